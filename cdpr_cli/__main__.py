@@ -1,0 +1,4 @@
+from cdpr_cli.cli import main
+
+if __name__ == "__main__":  # pragma: no cover - exercised via `python -m cdpr_cli`
+    main()

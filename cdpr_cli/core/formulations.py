@@ -1,0 +1,215 @@
+"""Four ways to turn the index-3 DAEs (eq 1) into accelerations q̈ and multipliers λ.
+
+* :class:`Projection` — minimal coordinates z = p, velocity projection matrix T (eqs 5–7). Exact, no
+  parameters; the simulator's reference model.
+* :class:`Penalty` — eq 10 (λ = α(Φ̈ + 2ξωΦ̇ + ω²Φ), eq 8). EKF-P.
+* :class:`UdwadiaKalaba` — eq 18 with Baumgarte (χ, φ) and γ = −Φ̇_q q̇ (ERRATA 3). EKF-UK.
+* :class:`UdwadiaKalabaPhohomsiri` — eq 20 with N = (BᵀB + VVᵀ)⁻¹ (ERRATA 6). EKF-UKP.
+
+All share one interface, :meth:`Formulation.dynamics`, returning :class:`Dynamics`: q̈, λ, and the
+velocity block ``A_vv`` of the first-order model (eqs 23, 26, 29 with the ERRATA 4–5 signs), i.e.
+q̈ = A_vv q̇ + M_eff⁻¹ f_eq, which the paper's approximate Jacobian (eq 35) is built from.
+
+Linear solves throughout, never explicit inverses: cond(M + αΦ_qᵀΦ_q) ≈ 4.5e10 at α = 1e7.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar, Protocol
+
+import numpy as np
+
+from cdpr_cli.core.model import phi, phi_q, phi_q_dot
+from cdpr_cli.core.robot import Robot
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """Result of a formulation at one state."""
+
+    qdd: np.ndarray  # (s,) accelerations
+    lam: np.ndarray  # (n,) Lagrange multipliers (tension T_i = 2 l_i λ_i)
+    A_vv: np.ndarray  # (s, s) velocity block of the first-order model (eq 35 uses only this block)
+
+
+class Formulation(Protocol):
+    """What an estimator or simulator needs from a DAE→ODE conversion."""
+
+    name: str
+
+    def dynamics(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
+        """q̈, λ and A_vv at state (q, q̇) under generalised forces f."""
+        ...
+
+    def baumgarte(self) -> tuple[float, float] | None:
+        """(χ, φ) of the constraint-error dynamics Φ̈ + 2χΦ̇ + φ²Φ = 0 it enforces, or None (exact)."""
+        ...
+
+
+def euler_constraint_radius(chi: float, phi_: float, dt: float) -> float:
+    """Spectral radius of the constraint-error dynamics Φ̈ + 2χΦ̇ + φ²Φ = 0 under forward Euler.
+
+    With e = Φ, d = Φ̇ and the filter's discretisation (q_k = q + Δt q̇, q̇_k = q̇ + Δt q̈) the error
+    propagates as [e; d]_k = [[1, Δt], [−φ²Δt, 1 − 2χΔt]] [e; d]_{k−1}, characteristic polynomial
+    z² + (2χΔt − 2) z + (1 − 2χΔt + φ²Δt²). χ = φ = 1/Δt makes it dead-beat (both roots 0).
+    """
+    a = 2.0 * chi * dt
+    b = (phi_ * dt) ** 2
+    roots = np.roots([1.0, a - 2.0, 1.0 - a + b])
+    return float(np.max(np.abs(roots)))
+
+
+def stability_limit_dt(chi: float, phi_: float) -> float:
+    """Largest Δt for which :func:`euler_constraint_radius` < 1 (found by bisection on (0, 10/χ])."""
+    lo, hi = 0.0, 10.0 / max(chi, phi_, 1e-12)
+    if euler_constraint_radius(chi, phi_, hi) < 1.0:
+        return hi
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if euler_constraint_radius(chi, phi_, mid) < 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _minv_sqrt(robot: Robot) -> np.ndarray:
+    return 1.0 / np.sqrt(robot.mass_diag)
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Projection-matrix method in minimal coordinates z = p (eqs 5–7).
+
+    q̇ = T ż with T = [I₃; diag(1/r) U], U_i = u_iᵀ = (p − a_i)ᵀ/l_i; the θ rows of Ṫż are
+    (|ṗ|² − (u_i·ṗ)²)/(l_i r_i). Only p and ṗ of the state are used: θ, θ̇ follow from them, so
+    the returned q̈ is exactly consistent. λ comes from the motor rows of M q̈ + Φ_qᵀλ = f with the
+    geometric cable length: λ_i = (J_i θ̈_i − f_θ,i)/(2 r_i l_i).
+    """
+
+    name: ClassVar[str] = "projection"
+
+    def baumgarte(self) -> tuple[float, float] | None:
+        return None
+
+    def accelerations(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray):
+        p, pd = q[:3], qd[:3]
+        r, J = robot.winch_radius, robot.motor_inertia
+        d = p - robot.exit_points
+        l = np.sqrt(np.einsum("ij,ij->i", d, d))
+        U = d / l[:, None]
+        Up = U @ pd
+        tdz = (pd @ pd - Up * Up) / (l * r)  # θ rows of Ṫ ż
+        Mbar = robot.mass * np.eye(3) + (U.T * (J / r**2)) @ U
+        fbar = f[:3] + U.T @ ((f[3:] - J * tdz) / r)
+        pdd = np.linalg.solve(Mbar, fbar)
+        thdd = (U @ pdd) / r + tdz
+        lam = (J * thdd - f[3:]) / (2.0 * r * l)
+        return np.concatenate([pdd, thdd]), lam
+
+    def dynamics(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
+        qdd, lam = self.accelerations(robot, q, qd, f)
+        # The projection model has no constant-f first-order form; A_vv is ∂q̈/∂q̇ at fixed f by
+        # central differences of the (quadratic-in-ṗ) Ṫż term.
+        s = robot.s
+        A = np.zeros((s, s))
+        h = 1e-6
+        for j in range(3):
+            e = np.zeros(s)
+            e[j] = h
+            A[:, j] = (self.accelerations(robot, q, qd + e, f)[0] - self.accelerations(robot, q, qd - e, f)[0]) / (
+                2 * h
+            )
+        return Dynamics(qdd, lam, A)
+
+
+@dataclass(frozen=True)
+class Penalty:
+    """Penalty formulation, eq 10: (M + αΦ_qᵀΦ_q) q̈ = f − αΦ_qᵀ[(Φ̇_q + 2ξωΦ_q) q̇ + ω²Φ].
+
+    In the notation of eqs 22–24: M̄ = M + αΦ_qᵀΦ_q, C̄ = αΦ_qᵀ(Φ̇_q + 2ξωΦ_q), k̄ = αω²Φ_qᵀΦ;
+    A_vv = −M̄⁻¹C̄. As α → ∞ it tends to Udwadia–Kalaba with χ = ξω, φ = ω (ERRATA 2).
+    """
+
+    alpha: float = 1e7
+    xi: float = 1.0
+    omega: float = 10.0
+    name: ClassVar[str] = "penalty"
+
+    def baumgarte(self) -> tuple[float, float] | None:
+        return (self.xi * self.omega, self.omega)
+
+    def dynamics(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
+        Pq = phi_q(robot, q)
+        Pqd = phi_q_dot(robot, qd)
+        Ph = phi(robot, q)
+        a = self.alpha
+        D = Pqd + (2.0 * self.xi * self.omega) * Pq
+        Mbar = np.diag(robot.mass_diag) + a * (Pq.T @ Pq)
+        Cbar = a * (Pq.T @ D)
+        kbar = (a * self.omega**2) * (Pq.T @ Ph)
+        sol = np.linalg.solve(Mbar, np.column_stack([f - kbar - Cbar @ qd, Cbar]))
+        qdd = sol[:, 0]
+        lam = a * (Pq @ qdd + D @ qd + self.omega**2 * Ph)
+        return Dynamics(qdd, lam, -sol[:, 1:])
+
+
+@dataclass(frozen=True)
+class UdwadiaKalaba:
+    """Udwadia–Kalaba with Baumgarte stabilisation, eq 18 (with ERRATA 3–5).
+
+    q̈ = M⁻¹f + M^{−½} B⁺ b,  b = −Φ̇_q q̇ − 2χΦ_q q̇ − φ²Φ − Φ_q M⁻¹ f,  B = Φ_q M^{−½} (eq 16),
+    λ = −(BBᵀ)⁺ b = −(B⁺)ᵀ B⁺ b,  A_vv = M⁻¹Ĉ = −M^{−½} B⁺ (Φ̇_q + 2χΦ_q).
+    B⁺ by SVD (numpy.linalg.pinv), as the paper's MATLAB ``pinv``.
+    """
+
+    chi: float = 1e3
+    phi: float = 1e3
+    name: ClassVar[str] = "uk"
+
+    def baumgarte(self) -> tuple[float, float] | None:
+        return (self.chi, self.phi)
+
+    def _gen_inverse(self, B: np.ndarray) -> np.ndarray:
+        return np.linalg.pinv(B)
+
+    def dynamics(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
+        w = _minv_sqrt(robot)
+        Pq = phi_q(robot, q)
+        D = phi_q_dot(robot, qd) + (2.0 * self.chi) * Pq
+        B = Pq * w  # Φ_q M^{-1/2}
+        Bp = self._gen_inverse(B)  # (s, n)
+        qdd_free = f * (w * w)
+        b = -(D @ qd) - self.phi**2 * phi(robot, q) - Pq @ qdd_free
+        y = Bp @ b
+        qdd = qdd_free + w * y
+        lam = -(Bp.T @ y)
+        A_vv = -(w[:, None] * (Bp @ D))
+        return Dynamics(qdd, lam, A_vv)
+
+
+@dataclass(frozen=True)
+class UdwadiaKalabaPhohomsiri(UdwadiaKalaba):
+    """Udwadia–Kalaba–Phohomsiri, eq 20 (ERRATA 6): B⁺ replaced by N Bᵀ, N = (BᵀB + VVᵀ)⁻¹.
+
+    V is an orthonormal basis of null(B) (from the SVD of B, as MATLAB's ``null``). N Bᵀ = B⁺
+    exactly, so EKF-UK and EKF-UKP agree to round-off.
+    """
+
+    name: ClassVar[str] = "ukp"
+
+    def _gen_inverse(self, B: np.ndarray) -> np.ndarray:
+        n, s = B.shape
+        _, sv, vt = np.linalg.svd(B)
+        rank = int(np.sum(sv > sv[0] * max(n, s) * np.finfo(float).eps)) if sv.size else 0
+        V = vt[rank:].T  # (s, s - rank)
+        return np.linalg.solve(B.T @ B + V @ V.T, B.T)
+
+
+FORMULATIONS = {
+    "projection": Projection,
+    "penalty": Penalty,
+    "uk": UdwadiaKalaba,
+    "ukp": UdwadiaKalabaPhohomsiri,
+}

@@ -1,0 +1,81 @@
+"""The robot description as the numerical core sees it (parsed from TOML by ``cdpr_cli.config``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+
+def _frozen(a: object, dtype: type = float) -> np.ndarray:
+    arr = np.array(a, dtype=dtype)  # always a private copy
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A point-mass cable-suspended robot with ``n`` winch-driven cables.
+
+    Generalised coordinates (paper §4.2): ``q = [p; theta]`` with ``s = 3 + n`` entries, where ``p`` is
+    the end-effector position (m) and ``theta`` the motor angles (rad). Cable ``i`` has length
+    ``l_i = l0_i + r_i theta_i`` (eq 3) and leaves the frame at ``exit_points[i]``.
+    """
+
+    name: str
+    mass: float
+    exit_points: np.ndarray  # (n, 3) m
+    winch_radius: np.ndarray  # (n,) m
+    motor_inertia: np.ndarray  # (n,) kg m^2 (rotor + winch, reflected to the motor shaft)
+    l0: np.ndarray  # (n,) m, cable length at theta = 0
+    gravity: float = 9.81  # m/s^2, along -z
+    home: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    torque_constant: np.ndarray | None = None  # (n,) N m/A, None when the file gives none
+    coulomb_friction: np.ndarray | None = None  # (n,) N m
+    viscous_friction: np.ndarray | None = None  # (n,) N m s/rad
+    motor_names: tuple[str, ...] = ()
+    angle_sign: np.ndarray | None = None  # (n,) +-1: logged angle = sign * theta + offset
+    angle_offset: np.ndarray | None = None  # (n,) rad
+
+    def __post_init__(self) -> None:
+        n = len(self.exit_points)
+        set_ = object.__setattr__
+        set_(self, "exit_points", _frozen(self.exit_points).reshape(n, 3))
+        for key in ("winch_radius", "motor_inertia", "l0"):
+            set_(self, key, _frozen(np.broadcast_to(getattr(self, key), (n,))))
+        set_(self, "home", _frozen(self.home).reshape(3))
+        zeros = np.zeros(n)
+        set_(self, "coulomb_friction", _frozen(zeros if self.coulomb_friction is None else self.coulomb_friction))
+        set_(self, "viscous_friction", _frozen(zeros if self.viscous_friction is None else self.viscous_friction))
+        set_(self, "angle_sign", _frozen(np.ones(n) if self.angle_sign is None else self.angle_sign))
+        set_(self, "angle_offset", _frozen(zeros if self.angle_offset is None else self.angle_offset))
+        if self.torque_constant is not None:
+            set_(self, "torque_constant", _frozen(np.broadcast_to(self.torque_constant, (n,))))
+        if not self.motor_names:
+            set_(self, "motor_names", tuple(f"motor{i + 1}" for i in range(n)))
+
+    @property
+    def n(self) -> int:
+        """Number of cables (= motors = constraints)."""
+        return len(self.exit_points)
+
+    @property
+    def s(self) -> int:
+        """Number of redundant generalised coordinates, 3 + n."""
+        return 3 + self.n
+
+    @property
+    def mass_diag(self) -> np.ndarray:
+        """Diagonal of the constant mass matrix M (eq 41)."""
+        return np.concatenate([np.full(3, self.mass), self.motor_inertia])
+
+    def cable_lengths(self, theta: np.ndarray) -> np.ndarray:
+        """Eq 3, l = l0 + r theta, for any leading shape of ``theta`` (..., n)."""
+        return self.l0 + self.winch_radius * np.asarray(theta)
+
+    def with_mass_scale(self, k: float) -> Robot:
+        """The same robot with m and every J scaled by ``k`` (paper §4.5's 20 % mismatch: k = 1.2)."""
+        return replace(self, mass=self.mass * k, motor_inertia=self.motor_inertia * k)
+
+    def with_geometry(self, exit_points: np.ndarray, l0: np.ndarray) -> Robot:
+        return replace(self, exit_points=exit_points, l0=l0)

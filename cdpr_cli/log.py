@@ -1,0 +1,106 @@
+"""The one in-memory log type that every reader returns and every writer takes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+EffortKind = Literal["current", "torque"]
+
+
+def _ro(a: np.ndarray | None, ndim: int) -> np.ndarray | None:
+    if a is None:
+        return None
+    arr = np.array(a, dtype=float)
+    if arr.ndim != ndim:
+        raise ValueError(f"expected a {ndim}-D array, got shape {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """Ground truth carried by simulated logs, one row per sample."""
+
+    p: np.ndarray  # (N, 3) end-effector position, m
+    v: np.ndarray  # (N, 3) end-effector velocity, m/s
+    theta: np.ndarray  # (N, n) motor angles, rad
+    omega: np.ndarray  # (N, n) motor speeds, rad/s
+    tension: np.ndarray  # (N, n) cable tensions, N
+
+    def __post_init__(self) -> None:
+        for key, nd in (("p", 2), ("v", 2), ("theta", 2), ("omega", 2), ("tension", 2)):
+            object.__setattr__(self, key, _ro(getattr(self, key), nd))
+
+    def slice(self, sl: slice | np.ndarray) -> Truth:
+        return Truth(self.p[sl], self.v[sl], self.theta[sl], self.omega[sl], self.tension[sl])
+
+
+@dataclass(frozen=True, eq=False)
+class Log:
+    """Motor angles and efforts sampled at times ``t``.
+
+    * ``t`` — (N,) seconds since ``t0_ns`` (float64); ``t0_ns`` — absolute time of t = 0 (ns since epoch,
+      0 when unknown).
+    * ``theta`` — (N, n) measured motor angles (rad); NaN marks a missing value.
+    * ``effort`` — (N, n) motor currents (A) when ``effort_kind == "current"``, torques (N m) otherwise.
+    * ``truth`` — ground truth when the log was simulated, else None.
+    * ``motor_names`` — channel names in column order; ``robot_name``, ``source`` (file path),
+      ``metadata`` (free-form strings, e.g. the simulator's settings or an embedded robot TOML).
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    effort: np.ndarray
+    effort_kind: EffortKind = "torque"
+    t0_ns: int = 0
+    truth: Truth | None = None
+    motor_names: tuple[str, ...] = ()
+    robot_name: str = ""
+    source: str = ""
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "t", _ro(self.t, 1))
+        set_(self, "theta", _ro(self.theta, 2))
+        set_(self, "effort", _ro(self.effort, 2))
+        if self.effort_kind not in ("current", "torque"):
+            raise ValueError(f"effort_kind must be 'current' or 'torque', not {self.effort_kind!r}")
+        N, n = self.theta.shape
+        if self.t.shape != (N,) or self.effort.shape != (N, n):
+            raise ValueError(f"inconsistent shapes: t {self.t.shape}, theta {self.theta.shape}, "
+                             f"effort {self.effort.shape}")
+        if not self.motor_names:
+            set_(self, "motor_names", tuple(f"motor{i + 1}" for i in range(n)))
+        if len(self.motor_names) != n:
+            raise ValueError(f"{len(self.motor_names)} motor names for {n} motors")
+        set_(self, "t0_ns", int(self.t0_ns))
+        set_(self, "metadata", dict(self.metadata))
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def n_motors(self) -> int:
+        return int(self.theta.shape[1])
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if self.n_samples else 0.0
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth is not None
+
+    def slice(self, sl: slice | np.ndarray) -> Log:
+        """A sub-log (rows ``sl``), truth included."""
+        return Log(
+            t=self.t[sl], theta=self.theta[sl], effort=self.effort[sl], effort_kind=self.effort_kind,
+            t0_ns=self.t0_ns, truth=None if self.truth is None else self.truth.slice(sl),
+            motor_names=self.motor_names, robot_name=self.robot_name, source=self.source,
+            metadata=self.metadata,
+        )
