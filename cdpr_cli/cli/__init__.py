@@ -1,0 +1,84 @@
+"""Command-line entry point: ``cdpr`` (``python -m cdpr_cli``).
+
+Each command lives in its own module, builds a frozen config from its options and calls one job
+function that returns a result object; nothing below the CLI sees click. Errors of the
+:class:`~cdpr_cli.errors.CdprError` family are caught once, here, and printed as one line.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import warnings
+
+import click
+
+from cdpr_cli import __version__
+from cdpr_cli.errors import CdprError, CdprWarning
+
+
+class CdprClickError(click.ClickException):
+    """A CdprError shown the click way (one line on stderr) with its exit code."""
+
+    def __init__(self, err: CdprError) -> None:
+        super().__init__(err.message)
+        self.exit_code = err.exit_code
+
+    def format_message(self) -> str:
+        return self.message
+
+    def show(self, file=None) -> None:  # noqa: ANN001 - click's signature
+        click.echo(f"cdpr: error: {self.message}", err=True)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+    text = str(message).replace("\n", " ")
+    if issubclass(category, CdprWarning):
+        click.echo(f"cdpr: warning: {text}", err=True)
+    else:  # a library's warning: still one line, never a source excerpt
+        click.echo(f"cdpr: warning: {category.__name__}: {text}", err=True)
+
+
+class CdprGroup(click.Group):
+    def invoke(self, ctx: click.Context):
+        old = warnings.showwarning
+        warnings.showwarning = _show_warning
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                warnings.showwarning = _show_warning
+                return super().invoke(ctx)
+        except CdprError as err:
+            raise CdprClickError(err) from None
+        finally:
+            warnings.showwarning = old
+
+
+@click.group(cls=CdprGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="cdpr")
+def cli() -> None:
+    """State estimation, forward kinematics and simulation for cable-driven parallel robots."""
+
+
+# Command modules register themselves on `cli` when imported.
+for _name in ("simulate", "fk_band", "estimate", "report", "inspect"):
+    try:
+        importlib.import_module(f"cdpr_cli.cli.{_name}")
+    except ModuleNotFoundError as _exc:  # pragma: no cover - only while a command is being written
+        if _exc.name != f"cdpr_cli.cli.{_name}":
+            raise
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point; an unexpected exception becomes one line, not a traceback."""
+    try:
+        cli.main(args=argv, prog_name="cdpr", standalone_mode=True)
+    except SystemExit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - last line of defence for users
+        if os.environ.get("CDPR_DEBUG"):
+            raise
+        click.echo(f"cdpr: internal error: {type(exc).__name__}: {exc} "
+                   "(please report it; CDPR_DEBUG=1 shows the traceback)", err=True)
+        sys.exit(70)
