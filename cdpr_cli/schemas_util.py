@@ -42,7 +42,6 @@ def validate(
     if err.validator == "additionalProperties":
         extra = sorted(set(err.instance) - set(err.schema.get("properties", {})))
         what = f"unknown key {', '.join(repr(k) for k in extra)}"
-        loc = json_path([*[p + index_base if isinstance(p, int) else p for p in err.path]]) if err.path else ""
         raise error(what, path=path, where=loc or None,
                     hint="allowed: " + ", ".join(sorted(err.schema.get("properties", {}))))
     if err.validator == "required":

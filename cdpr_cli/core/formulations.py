@@ -118,9 +118,8 @@ class Projection:
         for j in range(3):
             e = np.zeros(s)
             e[j] = h
-            A[:, j] = (self.accelerations(robot, q, qd + e, f)[0] - self.accelerations(robot, q, qd - e, f)[0]) / (
-                2 * h
-            )
+            hi, lo = self.accelerations(robot, q, qd + e, f)[0], self.accelerations(robot, q, qd - e, f)[0]
+            A[:, j] = (hi - lo) / (2 * h)
         return Dynamics(qdd, lam, A)
 
 

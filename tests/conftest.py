@@ -1,0 +1,37 @@
+"""Shared fixtures: the paper robot, a generic 5-cable robot, consistent random states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdpr_cli.config import load_robot
+from cdpr_cli.core.model import consistent_state
+from cdpr_cli.core.robot import Robot
+
+
+@pytest.fixture(scope="session")
+def paper_robot() -> Robot:
+    return load_robot()
+
+
+@pytest.fixture(scope="session")
+def pentagon_robot() -> Robot:
+    """A non-rectangular 5-cable robot with unequal radii, inertias and heights."""
+    ang = np.deg2rad([0, 70, 150, 215, 290])
+    a = np.column_stack([1.2 * np.cos(ang), 1.1 * np.sin(ang), [2.0, 2.1, 1.9, 2.05, 2.0]])
+    return Robot(
+        name="pentagon", mass=2.2, exit_points=a, winch_radius=[0.03, 0.035, 0.04, 0.03, 0.032],
+        motor_inertia=[4e-4, 5e-4, 6e-4, 4.5e-4, 5.5e-4], l0=[1.8, 1.7, 1.9, 1.75, 1.85],
+        home=[0.0, 0.0, 0.8], viscous_friction=[1e-3] * 5,
+    )
+
+
+def random_consistent_state(robot: Robot, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A state with Φ = 0 and Φ̇ = 0 inside the workspace, moving."""
+    centre = robot.exit_points.mean(axis=0)
+    span = np.ptp(robot.exit_points[:, :2], axis=0)
+    z = robot.exit_points[:, 2].min() - 0.6 - 0.5 * rng.random()
+    p = np.array([*(centre[:2] + (rng.random(2) - 0.5) * 0.5 * span), z])
+    pd = rng.normal(0, 0.5, 3)
+    return consistent_state(robot, p, pd)
