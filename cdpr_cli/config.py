@@ -8,11 +8,13 @@ and key (cables are counted from 1, as in the paper).
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cdpr_cli.core.ekf import Block4, Tuning
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.schemas_util import validate
@@ -152,3 +154,50 @@ def robot_to_toml(robot: Robot) -> str:
         if robot.angle_offset[i] != 0:
             out.append(f"angle_offset = {num(robot.angle_offset[i])}")
     return "\n".join(out) + "\n"
+
+
+TUNINGS_DIR = Path(__file__).resolve().parent / "tunings"
+
+
+@dataclass(frozen=True)
+class TuningFile:
+    """A parsed tuning file: the filter's covariances and the formulation parameters."""
+
+    tuning: Tuning
+    alpha: float
+    xi: float
+    omega: float
+    chi: float
+    phi: float
+    source: str
+
+
+def tuning_presets() -> list[str]:
+    return sorted(p.stem for p in TUNINGS_DIR.glob("*.toml"))
+
+
+def load_tuning(name_or_path: str | Path = "paper") -> TuningFile:
+    """Load a bundled preset by name (``paper``, ``experiment``) or a tuning TOML file."""
+    text = str(name_or_path)
+    if (TUNINGS_DIR / f"{text}.toml").is_file() and not Path(text).suffix:
+        p = TUNINGS_DIR / f"{text}.toml"
+    else:
+        p = Path(text)
+        if not p.is_file() and not p.suffix:
+            raise ConfigError(f"unknown tuning preset {text!r}", hint=f"presets: {', '.join(tuning_presets())}; "
+                              "or give a TOML file (schemas/tuning.schema.json)")
+    doc = read_toml(p)
+    validate(doc, "tuning", path=p)
+
+    def block(key: str) -> Block4:
+        b = doc[key]
+        return Block4(pd=float(b["pd"]), thetad=float(b["thetad"]), p=float(b["p"]), theta=float(b["theta"]))
+
+    pen = doc.get("penalty", {})
+    bg = doc.get("baumgarte", {})
+    name = doc.get("tuning", {}).get("name", p.stem)
+    return TuningFile(
+        tuning=Tuning(q=block("Q"), r=float(doc["R"]["theta"]), p0=block("P0"), name=name),
+        alpha=float(pen.get("alpha", 1e7)), xi=float(pen.get("xi", 1.0)), omega=float(pen.get("omega", 10.0)),
+        chi=float(bg.get("chi", 1e3)), phi=float(bg.get("phi", 1e3)), source=str(p),
+    )

@@ -1,0 +1,349 @@
+"""Extended Kalman filter on the redundant-coordinate model (paper §3, eqs 32–40).
+
+State ``x = [q̇; q]`` (2s entries, s = 3 + n). One step k−1 → k with the log's own Δt_k:
+
+* prediction (eqs 33–35, forward Euler with ZOH input): q̇⁻ = q̇ + Δt q̈(q, q̇, u), q⁻ = q + Δt q̇,
+  where q̈ comes from the chosen formulation (EKF-P / EKF-UK / EKF-UKP) and the input u is the
+  generalised force f̄ of eq 24 built from the motor torques at sample k−1 (ERRATA 8);
+* covariance (eq 37): P⁻ = A_d P Aᵀ_d + Q, with the paper's approximate Jacobian
+  A_d ≈ I + Δt [[A_vv, 0], [I, 0]] (eq 35) or, with ``jacobian="exact"``, the central-difference
+  Jacobian of the discrete transition itself;
+* correction (eqs 36, 38–40): H selects the observed motor angles from x (ERRATA 9); motors whose
+  value is NaN at sample k are left out of that correction (masked measurement). Covariance update
+  in Joseph form, P = (I − KH) P⁻ (I − KH)ᵀ + K R Kᵀ, which keeps P symmetric positive semi-definite.
+
+The filter core is pure numpy; progress is reported through an optional callback.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from cdpr_cli.core.formulations import Formulation, euler_constraint_radius, stability_limit_dt
+from cdpr_cli.core.model import generalized_forces, inverse_kinematics, tensions
+from cdpr_cli.core.robot import Robot
+
+Jacobian = Literal["paper", "exact"]
+FrictionComp = Literal["none", "coulomb"]
+
+
+@dataclass(frozen=True)
+class Block4:
+    """Per-block diagonal values of a 2s × 2s covariance for x = [ṗ; θ̇; p; θ]."""
+
+    pd: float
+    thetad: float
+    p: float
+    theta: float
+
+    def diag(self, n: int) -> np.ndarray:
+        parts = [np.full(3, self.pd), np.full(n, self.thetad), np.full(3, self.p), np.full(n, self.theta)]
+        return np.concatenate(parts)
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Noise covariances (diagonal) of the filter. ``r`` is the variance of one angle measurement (rad²)."""
+
+    q: Block4
+    r: float
+    p0: Block4
+    name: str = "custom"
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Everything the filter needs besides the robot model and the data."""
+
+    formulation: Formulation
+    tuning: Tuning
+    sensors: tuple[int, ...]  # 0-based indices of the observed motors
+    jacobian: Jacobian = "paper"
+    friction_comp: FrictionComp = "none"
+    friction_eps: float = 0.05  # rad/s, width of the smooth sign tanh(θ̇/ε) of eq 48's Coulomb model
+    open_loop: bool = False  # prediction only (paper §4.5, ΔM rows of Table 3)
+    gap_factor: float = 5.0  # Δt > gap_factor × median Δt: a gap, predicted through (sub-stepped)
+
+
+@dataclass(frozen=True, eq=False)
+class EstimateResult:
+    """Filter output, one row per log sample (row 0 is the initial state)."""
+
+    t: np.ndarray  # (N,)
+    x: np.ndarray  # (N, 2s) posterior [q̇; q]
+    sigma: np.ndarray  # (N, 2s) posterior 1σ (sqrt of diag P)
+    tension: np.ndarray  # (N, n) cable tensions T = 2 l λ at the posterior state and the sample's input
+    nis: np.ndarray  # (N,) normalised innovation squared (NaN where no correction)
+    n_obs: np.ndarray  # (N,) number of angles used in the correction
+    predict_s: np.ndarray  # (N,) CPU time of the prediction (s), NaN at row 0
+    correct_s: np.ndarray  # (N,) CPU time of the correction (s), NaN at row 0
+    gaps: np.ndarray  # (N,) True where the step before this sample was a gap
+    n: int = 0
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def s(self) -> int:
+        return 3 + self.n
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.x[:, self.s : self.s + 3]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.x[:, :3]
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.x[:, self.s + 3 :]
+
+    @property
+    def omega(self) -> np.ndarray:
+        return self.x[:, 3 : self.s]
+
+
+class FilterDivergence(Exception):
+    """Raised by the core when the filter leaves its valid regime; carries the time (s)."""
+
+    def __init__(self, what: str, t: float) -> None:
+        super().__init__(what)
+        self.what = what
+        self.t = t
+
+
+class BaumgarteUnstable(ValueError):
+    """The formulation's constraint-error dynamics are unstable at the log's Δt."""
+
+
+def check_stability(formulation: Formulation, dt_max: float) -> None:
+    """Refuse Baumgarte/penalty settings whose Euler-discretised constraint error grows (see formulations)."""
+    bg = formulation.baumgarte()
+    if bg is None:
+        return
+    chi, phi_ = bg
+    rho = euler_constraint_radius(chi, phi_, dt_max)
+    if rho >= 1.0 - 1e-9:
+        limit = stability_limit_dt(chi, phi_)
+        names = ("xi*omega", "omega") if formulation.name == "penalty" else ("chi", "phi")
+        raise BaumgarteUnstable(
+            f"{names[0]}={chi:g}, {names[1]}={phi_:g} make the constraint error grow under forward Euler at "
+            f"dt={dt_max * 1e3:.4g} ms (spectral radius {rho:.3g}); stable only for dt < {limit * 1e3:.4g} ms; "
+            f"dead-beat at {names[0]} = {names[1]} = 1/dt = {1.0 / dt_max:.4g}"
+        )
+
+
+def input_torques(
+    robot: Robot, effort: np.ndarray, effort_kind: str, omega_hat: np.ndarray, cfg: FilterConfig
+) -> np.ndarray:
+    """Motor torques fed to the model: k_t i (or τ) minus the estimated Coulomb friction (eq 48)."""
+    if effort_kind == "current":
+        tau = robot.torque_constant * effort
+    else:
+        tau = effort
+    if cfg.friction_comp == "coulomb":
+        tau = tau - robot.coulomb_friction * np.tanh(omega_hat / cfg.friction_eps)
+    return tau
+
+
+def _transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float):
+    s = robot.s
+    qd, q = x[:s], x[s:]
+    f = generalized_forces(robot, qd, tau)
+    dyn = form.dynamics(robot, q, qd, f)
+    x_new = np.concatenate([qd + dt * dyn.qdd, q + dt * qd])
+    return x_new, dyn
+
+
+def transition_jacobian(
+    robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float, A_vv: np.ndarray, kind: Jacobian
+) -> np.ndarray:
+    """A_d of eq 35 (``paper``) or the central-difference Jacobian of the discrete transition (``exact``).
+
+    The exact one includes ∂q̈/∂q (constraint stiffness, Baumgarte terms, gravity through the
+    geometry) and the velocity dependence of the friction and of Φ̇_q; the input torque is held fixed.
+    """
+    s = robot.s
+    A = np.eye(2 * s)
+    if kind == "paper":
+        A[:s, :s] += dt * A_vv
+        A[s:, :s] += dt * np.eye(s)
+        return A
+    for j in range(2 * s):
+        h = 1e-7 * max(1.0, abs(x[j]))
+        e = np.zeros(2 * s)
+        e[j] = h
+        xp, _ = _transition(robot, form, x + e, tau, dt)
+        xm, _ = _transition(robot, form, x - e, tau, dt)
+        A[:, j] = (xp - xm) / (2 * h)
+    return A
+
+
+def initial_state(
+    robot: Robot, p0: np.ndarray, theta_meas: np.ndarray, sensors: tuple[int, ...]
+) -> np.ndarray:
+    """x0 = [0; p0; θ0]: θ of observed motors as measured, the others by inverse kinematics of p0."""
+    _, theta = inverse_kinematics(robot, p0)
+    theta = np.array(theta, dtype=float)
+    for i in sensors:
+        if np.isfinite(theta_meas[i]):
+            theta[i] = theta_meas[i]
+    return np.concatenate([np.zeros(robot.s), p0, theta])
+
+
+def run_filter(
+    robot: Robot,
+    t: np.ndarray,
+    theta_meas: np.ndarray,
+    effort: np.ndarray,
+    effort_kind: str,
+    x0: np.ndarray,
+    cfg: FilterConfig,
+    progress: Callable[[int], None] | None = None,
+) -> EstimateResult:
+    """Run the EKF over a whole log (arrays of one robot), returning every posterior.
+
+    ``robot`` is the filter's model (already mass-scaled for §4.5 studies). ``theta_meas`` (N, n)
+    holds the measured angles of all motors; only ``cfg.sensors`` are used. Raises
+    :class:`FilterDivergence` (with the time) when the state or covariance stops being finite or P
+    loses positive definiteness, and :class:`BaumgarteUnstable` when the Δt of the log is too long
+    for the formulation's constraint stabilisation.
+    """
+    N = t.shape[0]
+    n, s = robot.n, robot.s
+    ns = 2 * s
+    dts = np.diff(t)
+    if N >= 2:
+        if not np.all(dts > 0):
+            k = int(np.argmax(~(dts > 0))) + 1
+            raise ValueError(f"sample times are not strictly increasing at sample {k} (t={t[k]:.6g} s)")
+        dt_nominal = float(np.median(dts))
+        is_gap = dts > cfg.gap_factor * dt_nominal
+        check_stability(cfg.formulation, float(np.max(np.where(is_gap, dt_nominal, dts))))
+    else:
+        dt_nominal = 0.0
+        is_gap = np.zeros(0, dtype=bool)
+    form = cfg.formulation
+    obs_idx = np.array(cfg.sensors, dtype=int)
+    Qd = cfg.tuning.q.diag(n)
+    r = cfg.tuning.r
+
+    X = np.empty((N, ns))
+    SIG = np.empty((N, ns))
+    TEN = np.full((N, n), np.nan)
+    NIS = np.full(N, np.nan)
+    NOBS = np.zeros(N, dtype=int)
+    TP = np.full(N, np.nan)
+    TC = np.full(N, np.nan)
+    GAPS = np.zeros(N, dtype=bool)
+
+    x = np.array(x0, dtype=float)
+    P = np.diag(cfg.tuning.p0.diag(n))
+    X[0] = x
+    SIG[0] = np.sqrt(np.diag(P))
+    step_report = max(1, N // 200)
+    perf = time.perf_counter
+
+    for k in range(1, N):
+        tk = float(t[k])
+        # ---- prediction from k−1 (input held over the step: ZOH) ----------------------------------
+        t0 = perf()
+        tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg)
+        dt = float(dts[k - 1])
+        substeps = 1
+        if is_gap[k - 1]:
+            GAPS[k] = True
+            substeps = int(np.ceil(dt / dt_nominal))
+            dt = dt / substeps
+        for j in range(substeps):
+            x_new, dyn = _transition(robot, form, x, tau, dt)
+            if j == 0:  # tension at the posterior of k−1 under its own input
+                TEN[k - 1] = tensions(robot, x[s:], dyn.lam)
+            A = transition_jacobian(robot, form, x, tau, dt, dyn.A_vv, cfg.jacobian)
+            P = A @ P @ A.T + np.diag(Qd)
+            x = x_new
+        t1 = perf()
+        # ---- correction -----------------------------------------------------------------------------
+        if not cfg.open_loop:
+            y = theta_meas[k, obs_idx]
+            ok = np.isfinite(y)
+            idx = s + 3 + obs_idx[ok]
+            m = idx.size
+            if m:
+                nu = y[ok] - x[idx]
+                Ph = P[:, idx]  # P Hᵀ
+                S = Ph[idx] + r * np.eye(m)  # H P Hᵀ + R
+                Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
+                x = x + Kt.T @ nu
+                # Joseph form: (I − KH) P (I − KH)ᵀ + K R Kᵀ
+                IKH = np.eye(ns)
+                IKH[:, idx] -= Kt.T
+                P = IKH @ P @ IKH.T + r * (Kt.T @ Kt)
+                P = 0.5 * (P + P.T)
+                NIS[k] = float(nu @ np.linalg.solve(S, nu))
+                NOBS[k] = m
+        t2 = perf()
+        TP[k] = t1 - t0
+        TC[k] = t2 - t1
+        d = np.diag(P)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(d))):
+            raise FilterDivergence("state or covariance is no longer finite", tk)
+        if np.min(d) < -1e-12 * max(1.0, float(np.max(d))):
+            raise FilterDivergence("covariance lost positive definiteness (negative variance)", tk)
+        if np.max(np.abs(x[s : s + 3] - robot.exit_points.mean(axis=0))) > 100.0:
+            raise FilterDivergence("end-effector estimate left the robot's workspace by more than 100 m", tk)
+        X[k] = x
+        SIG[k] = np.sqrt(np.maximum(d, 0.0))
+        if progress is not None and k % step_report == 0:
+            progress(step_report)
+    # tension at the last sample
+    tau = input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg)
+    _, dyn = _transition(robot, form, x, tau, dt_nominal)
+    TEN[N - 1] = tensions(robot, x[s:], dyn.lam)
+    if progress is not None:
+        progress((N - 1) % step_report)
+    return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
+                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n)
+
+
+def observability_rank(
+    robot: Robot, p: np.ndarray, pd: np.ndarray, tau: np.ndarray, sensors: tuple[int, ...]
+) -> tuple[int, float]:
+    """Rank of the local observability matrix in minimal coordinates z = [p; ṗ].
+
+    The measured angles are θ_i = (|p − a_i| − l0_i)/r_i for i in ``sensors``; the dynamics are the
+    exact projection-matrix model with the given motor torques. O = [C; C A; …; C A⁵] with A and C
+    from central differences; columns scaled to unit norm before the SVD. Returns (rank, smallest
+    relative singular value). Rank 6 means locally observable (paper §5.3: two angles suffice with gravity).
+    """
+    from cdpr_cli.core.formulations import Projection
+    from cdpr_cli.core.model import consistent_state
+
+    proj = Projection()
+    idx = np.array(sensors, dtype=int)
+
+    def fz(z: np.ndarray) -> np.ndarray:
+        q, qd = consistent_state(robot, z[:3], z[3:])
+        qdd, _ = proj.accelerations(robot, q, qd, generalized_forces(robot, qd, tau))
+        return np.concatenate([z[3:], qdd[:3]])
+
+    def gz(z: np.ndarray) -> np.ndarray:
+        return inverse_kinematics(robot, z[:3])[1][idx]
+
+    z0 = np.concatenate([p, pd])
+    h = 1e-6
+    A = np.column_stack([(fz(z0 + h * e) - fz(z0 - h * e)) / (2 * h) for e in np.eye(6)])
+    C = np.column_stack([(gz(z0 + h * e) - gz(z0 - h * e)) / (2 * h) for e in np.eye(6)])
+    blocks = [C]
+    for _ in range(5):
+        blocks.append(blocks[-1] @ A)
+    O = np.vstack([b / max(np.linalg.norm(b), 1e-300) for b in blocks])
+    O = O / np.maximum(np.linalg.norm(O, axis=0), 1e-300)
+    sv = np.linalg.svd(O, compute_uv=False)
+    rel = sv / sv[0]
+    rank = int(np.sum(rel > 1e-8))
+    return rank, float(rel[-1])
