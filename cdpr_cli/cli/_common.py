@@ -22,3 +22,33 @@ def progress(total: int, label: str, quiet: bool) -> Iterator[Callable[[int], No
         return
     with click.progressbar(length=total, label=label, file=click.get_text_stream("stderr")) as bar:
         yield bar.update
+
+
+class ClickProgress:
+    """A :class:`cdpr_cli.progress.Progress` drawing click progress bars on stderr; silent when quiet."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self._bar = None
+
+    def start(self, total: int, label: str) -> None:
+        self.close()
+        if self.quiet or total <= 0:
+            return
+        self._bar = click.progressbar(length=total, label=label, file=click.get_text_stream("stderr"))
+        self._bar.__enter__()
+
+    def advance(self, k: int) -> None:
+        if self._bar is not None:
+            self._bar.update(k)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(None, None, None)
+            self._bar = None
+
+    def __enter__(self) -> ClickProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

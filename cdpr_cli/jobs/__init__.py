@@ -1,0 +1,1 @@
+"""Jobs: one function per command, ``run(config) -> Result``; no click below this line."""
