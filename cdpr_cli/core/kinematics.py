@@ -353,17 +353,24 @@ class FKScheme:
             self._finish(u, rho2, l2.mean(axis=0), q, infeasible, degenerate)
         else:
             q = np.ascontiguousarray((np.linalg.pinv(2.0 * (a - a.mean(axis=0))) @ rhs).T)
-        # Gauss–Newton on r_i = |p − a_i| − l_i, J_i = (p − a_i)ᵀ/|p − a_i|; 3×3 normal equations by Cramer.
-        active = np.ones(m, dtype=bool)
+        # Gauss–Newton on r_i = |p − a_i| − l_i, J_i = (p − a_i)ᵀ/|p − a_i|; 3×3 normal equations by Cramer,
+        # iterating only on the samples still moving.
         singular = np.zeros(m, dtype=bool)
+        idx = np.arange(m)
+        qT = np.ascontiguousarray(q.T)  # (3, m)
         for _ in range(_GN_MAX_ITER):
-            d = q[None, :, :] - a[:, None, :]  # (k, m, 3)
-            dist = np.sqrt(np.einsum("kmj,kmj->km", d, d))
-            J = d / dist[..., None]
-            g = np.einsum("kmj,km->mj", J, dist - l_)
-            H = np.einsum("kmi,kmj->mij", J, J)
-            h00, h01, h02 = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
-            h11, h12, h22 = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+            x, y, z = qT[0, idx], qT[1, idx], qT[2, idx]
+            jx = x - a[:, 0, None]  # (k, m'): p − a_i, normalised below to the Jacobian rows
+            jy = y - a[:, 1, None]
+            jz = z - a[:, 2, None]
+            dist = np.sqrt(jx * jx + jy * jy + jz * jz)
+            r = dist - l_[:, idx]
+            jx /= dist
+            jy /= dist
+            jz /= dist
+            g0, g1, g2 = (jx * r).sum(axis=0), (jy * r).sum(axis=0), (jz * r).sum(axis=0)
+            h00, h11, h22 = (jx * jx).sum(axis=0), (jy * jy).sum(axis=0), (jz * jz).sum(axis=0)
+            h01, h02, h12 = (jx * jy).sum(axis=0), (jx * jz).sum(axis=0), (jy * jz).sum(axis=0)
             c00 = h11 * h22 - h12 * h12
             c01 = h02 * h12 - h01 * h22
             c02 = h01 * h12 - h02 * h11
@@ -373,20 +380,23 @@ class FKScheme:
             det = h00 * c00 + h01 * c01 + h02 * c02
             tr = h00 + h11 + h22
             # λ_min ≥ det / (tr/2)²: degenerate when the amplification 1/√λ_min may exceed MAX_AMPLIFICATION
-            sing = det < (0.25 * tr * tr) / MAX_AMPLIFICATION**2
-            singular |= sing & active
-            ok = active & ~sing
-            inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-            step = np.empty_like(q)
-            step[:, 0] = (c00 * g[:, 0] + c01 * g[:, 1] + c02 * g[:, 2]) * inv
-            step[:, 1] = (c01 * g[:, 0] + c11 * g[:, 1] + c12 * g[:, 2]) * inv
-            step[:, 2] = (c02 * g[:, 0] + c12 * g[:, 1] + c22 * g[:, 2]) * inv
-            q -= step
-            active &= ok & (np.abs(step).max(axis=1) > _GN_TOL)
-            if not active.any():
+            sing = ~(det >= (0.25 * tr * tr) / MAX_AMPLIFICATION**2)  # NaN (missing) counts as singular
+            inv = 1.0 / np.where(sing, 1.0, det)
+            inv[sing] = 0.0
+            s0 = (c00 * g0 + c01 * g1 + c02 * g2) * inv
+            s1 = (c01 * g0 + c11 * g1 + c12 * g2) * inv
+            s2 = (c02 * g0 + c12 * g1 + c22 * g2) * inv
+            qT[0, idx] = x - s0
+            qT[1, idx] = y - s1
+            qT[2, idx] = z - s2
+            singular[idx[sing]] = True
+            moving = ~sing & (np.maximum(np.maximum(np.abs(s0), np.abs(s1)), np.abs(s2)) > _GN_TOL)
+            idx = idx[moving]
+            if idx.size == 0:
                 break
         else:
-            singular |= active  # did not converge: the least-squares problem is ill-conditioned here
+            singular[idx] = True  # did not converge: the least-squares problem is ill-conditioned here
+        q = qT.T
         p[:] = q
         degenerate |= singular & ~infeasible
 
@@ -637,13 +647,16 @@ def sigma_band(fk: FKSet, k: float = 2.0, reference: str | None = None) -> Sigma
     mean = np.zeros_like(ref.p)
     for s in fk:
         mean += s.p
-    mean /= S
+    mean *= 1.0 / S
     var = np.zeros_like(ref.p)
+    d = np.empty_like(ref.p)
     for s in fk:
-        d = s.p - mean
-        var += d * d
-    spread = np.sqrt(var / S)
-    sigma = spread[used].mean(axis=0)
+        np.subtract(s.p, mean, out=d)
+        d *= d
+        var += d
+    var *= 1.0 / S
+    spread = np.sqrt(var, out=var)
+    sigma = np.mean(spread, axis=0, where=used[:, None])
     band = make_band(ref.p, sigma, k, valid=~ref.flagged)
     return SigmaBand(sigma, spread, band, float(k), ref.name, fk.names, used)
 
