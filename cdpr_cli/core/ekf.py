@@ -310,16 +310,36 @@ def run_filter(
                           predict_s=TP, correct_s=TC, gaps=GAPS, n=n)
 
 
-def observability_rank(
-    robot: Robot, p: np.ndarray, pd: np.ndarray, tau: np.ndarray, sensors: tuple[int, ...]
-) -> tuple[int, float]:
-    """Rank of the local observability matrix in minimal coordinates z = [p; ṗ].
+@dataclass(frozen=True)
+class Observability:
+    """Local observability of the end-effector state from a set of motor angles.
 
-    The measured angles are θ_i = (|p − a_i| − l0_i)/r_i for i in ``sensors``; the dynamics are the
-    exact projection-matrix model with the given motor torques. O = [C; C A; …; C A⁵] with A and C
-    from central differences; columns scaled to unit norm before the SVD. Returns (rank, smallest
-    relative singular value). Rank 6 means locally observable (paper §5.3: two angles suffice with gravity).
+    ``rank`` — numerical rank of the observability Gramian (6 = every direction of [p; ṗ] seen);
+    ``worst_std`` — the standard deviation (m or m/s) of the worst-determined direction of [p; ṗ]
+    after ``window`` seconds of angles with ``noise`` rad white noise per sample (the inverse square
+    root of the Gramian's smallest eigenvalue): a practical reading of how observable the state is.
     """
+
+    rank: int
+    worst_std: float
+    window: float
+    noise: float
+
+
+def observability(
+    robot: Robot, p: np.ndarray, pd: np.ndarray, tau: np.ndarray, sensors: tuple[int, ...],
+    *, dt: float = 1e-3, window: float = 1.0, noise: float = 1e-3,
+) -> Observability:
+    """Observability Gramian W = Σ_k (C Φ_k)ᵀ(C Φ_k)/noise² of the linearised projection model.
+
+    Minimal coordinates z = [p; ṗ] (the manifold Φ = 0, Φ̇ = 0), measured angles
+    θ_i = (|p − a_i| − l0_i)/r_i for i in ``sensors``, exact projection-matrix dynamics with the given
+    torques; A and C by central differences, Φ_k = exp(A k Δt). Two angles make the state observable
+    through gravity and the known torques (paper §5.3); one angle leaves a direction determined only
+    to centimetres or worse.
+    """
+    from scipy.linalg import expm
+
     from cdpr_cli.core.formulations import Projection
     from cdpr_cli.core.model import consistent_state
 
@@ -338,12 +358,15 @@ def observability_rank(
     h = 1e-6
     A = np.column_stack([(fz(z0 + h * e) - fz(z0 - h * e)) / (2 * h) for e in np.eye(6)])
     C = np.column_stack([(gz(z0 + h * e) - gz(z0 - h * e)) / (2 * h) for e in np.eye(6)])
-    blocks = [C]
-    for _ in range(5):
-        blocks.append(blocks[-1] @ A)
-    O = np.vstack([b / max(np.linalg.norm(b), 1e-300) for b in blocks])
-    O = O / np.maximum(np.linalg.norm(O, axis=0), 1e-300)
-    sv = np.linalg.svd(O, compute_uv=False)
-    rel = sv / sv[0]
-    rank = int(np.sum(rel > 1e-8))
-    return rank, float(rel[-1])
+    F = expm(A * dt)
+    Phi_k = np.eye(6)
+    W = np.zeros((6, 6))
+    for _ in range(max(1, int(round(window / dt)))):
+        O = C @ Phi_k
+        W += O.T @ O
+        Phi_k = F @ Phi_k
+    W /= noise**2
+    ev = np.linalg.eigvalsh(0.5 * (W + W.T))
+    rank = int(np.sum(ev > ev[-1] * 1e-13))
+    worst = float(1.0 / np.sqrt(ev[0])) if ev[0] > 0 else float("inf")
+    return Observability(rank=rank, worst_std=worst, window=window, noise=noise)

@@ -1,0 +1,335 @@
+"""`cdpr estimate`: run one EKF over one log and measure it against its reference (paper §4–5).
+
+``run(config) -> EstimateRun`` reads the robot, tuning and log, runs the filter and builds the
+metrics and the per-sample table; writing OUTDIR is :func:`cdpr_cli.report.export.write_estimate`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli import __version__
+from cdpr_cli.config import load_robot, load_tuning
+from cdpr_cli.core import kinematics, metrics
+from cdpr_cli.core.ekf import (
+    BaumgarteUnstable,
+    EstimateResult,
+    FilterConfig,
+    FilterDivergence,
+    initial_state,
+    input_torques,
+    observability,
+    run_filter,
+)
+from cdpr_cli.core.formulations import Formulation, Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.model import phi
+from cdpr_cli.core.robot import Robot
+from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
+from cdpr_cli.ingest import read_log
+from cdpr_cli.log import Log
+from cdpr_cli.progress import NoProgress, Progress
+from cdpr_cli.schemas_util import validate
+
+FILTERS = ("ekf-p", "ekf-uk", "ekf-ukp")
+OBSERVABILITY_LIMIT = 0.01  # m or m/s: worst-direction std above this → warn
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    """Everything `cdpr estimate` was asked to do (built by the CLI, or by tests and reproduce-paper)."""
+
+    log: str
+    robot: str | None = None
+    filter: str = "ekf-p"
+    sensors: tuple[int, ...] | None = None  # 1-based; None = every motor of the log
+    tuning: str = "paper"
+    band: str | None = None
+    jacobian: str = "paper"
+    friction_comp: str = "none"
+    mass_scale: float = 1.0
+    open_loop: bool = False
+    initial: tuple[float, float, float] | None = None
+    alpha: float | None = None
+    xi: float | None = None
+    omega: float | None = None
+    chi: float | None = None
+    phi: float | None = None
+    fk_cutoff_hz: float = 15.0
+
+
+@dataclass(frozen=True, eq=False)
+class EstimateRun:
+    """What one run produced: the filter result, the metrics document and the per-sample table."""
+
+    config: EstimateConfig
+    robot: Robot
+    log: Log
+    result: EstimateResult
+    metrics: dict
+    table: dict[str, np.ndarray]
+    band: dict | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def label(self) -> str:
+        return f"{self.config.filter.upper()} {{{','.join(str(i) for i in self.metrics['sensors'])}}}"
+
+
+def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, float]]:
+    """The formulation of ``cfg.filter`` with the tuning file's parameters and any command-line overrides."""
+
+    def pick(name: str) -> float:
+        v = getattr(cfg, name)
+        return float(getattr(tf, name) if v is None else v)
+
+    if cfg.filter == "ekf-p":
+        params = {"alpha": pick("alpha"), "xi": pick("xi"), "omega": pick("omega")}
+        return Penalty(**params), params
+    params = {"chi": pick("chi"), "phi": pick("phi")}
+    cls = UdwadiaKalaba if cfg.filter == "ekf-uk" else UdwadiaKalabaPhohomsiri
+    return cls(**params), params
+
+
+def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
+    """θ = (logged − angle_offset) / angle_sign, the robot file's per-motor convention."""
+    return (log.theta - robot.angle_offset) / robot.angle_sign
+
+
+def _check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...]:
+    if cfg.filter not in FILTERS:
+        raise ConfigError(f"unknown filter {cfg.filter!r}", where="--filter", hint=", ".join(FILTERS))
+    if log.n_motors != robot.n:
+        raise InputError(
+            f"log has {log.n_motors} motors but robot {robot.name!r} has {robot.n} cables", path=log.source,
+            hint="pass the robot file of this log with --robot",
+        )
+    if log.n_samples < 2:
+        raise InputError(f"log has {log.n_samples} sample(s); at least 2 are needed", path=log.source)
+    sensors = tuple(range(1, robot.n + 1)) if cfg.sensors is None else tuple(cfg.sensors)
+    if not sensors:
+        raise ConfigError("no motor selected", where="--sensors")
+    bad = [i for i in sensors if not 1 <= i <= robot.n]
+    if bad:
+        raise ConfigError(f"motor {bad[0]} does not exist (the robot has motors 1..{robot.n})", where="--sensors")
+    if len(set(sensors)) != len(sensors):
+        raise ConfigError("a motor is listed twice", where="--sensors")
+    if log.effort_kind == "current" and robot.torque_constant is None:
+        raise ConfigError(
+            "the log carries motor currents but the robot file gives no torque_constant", where="cable[*]",
+            hint="add torque_constant (N m/A) to every [[cable]] of the robot file",
+        )
+    if not np.all(np.isfinite(log.effort)):
+        k = int(np.argmax(~np.all(np.isfinite(log.effort), axis=1)))
+        raise InputError(f"motor {log.effort_kind} is missing or not finite", path=log.source,
+                         where=f"t={log.t[k]:.6g} s")
+    if cfg.mass_scale <= 0 or not np.isfinite(cfg.mass_scale):
+        raise ConfigError(f"must be positive, got {cfg.mass_scale}", where="--mass-scale")
+    if cfg.friction_comp == "coulomb" and not np.any(robot.coulomb_friction > 0):
+        warn("--friction-comp coulomb: the robot file gives no coulomb_friction, nothing is compensated")
+    for i in sensors:
+        if not np.any(np.isfinite(log.theta[:, i - 1])):
+            raise InputError(f"motor {i} ({log.motor_names[i - 1]}) has no finite angle", path=log.source,
+                             hint="drop it from --sensors")
+    return sensors
+
+
+def _initial_position(cfg: EstimateConfig, robot: Robot, lengths0: np.ndarray, sensors: tuple[int, ...]):
+    if cfg.initial is not None:
+        return np.array(cfg.initial, dtype=float), "--initial"
+    if len(sensors) >= 3 and np.all(np.isfinite(lengths0[[i - 1 for i in sensors]])):
+        name = (kinematics.all_cables_name(robot.n) if len(sensors) == robot.n
+                else kinematics.scheme_name(sensors[:3]))
+        sol = kinematics.forward_kinematics(robot, lengths0[None, :], name)
+        if not sol.flagged[0]:
+            return sol.p[0].copy(), f"FK {name} at the first sample"
+        warn(f"FK {name} at the first sample is infeasible; starting from the robot's home pose")
+    return robot.home.copy(), "robot home pose"
+
+
+def fk_baseline(robot: Robot, t: np.ndarray, theta: np.ndarray, cutoff_hz: float):
+    """FK1234 (all cables) positions and the paper's 15 Hz FK velocity; NaN rows where FK is flagged."""
+    sol = kinematics.forward_kinematics(robot, robot.cable_lengths(theta))
+    p = np.where(sol.flagged[:, None], np.nan, sol.p)
+    ok = np.all(np.isfinite(p), axis=1)
+    if ok.all():
+        return p, kinematics.fk_velocity(t, p, cutoff_hz), sol
+    if ok.sum() < 2:
+        return p, np.full_like(p, np.nan), sol
+    # differentiate over the valid samples only (a missing sample is a longer step)
+    v = np.full_like(p, np.nan)
+    v[ok] = kinematics.fk_velocity(t[ok], p[ok], cutoff_hz)
+    return p, v, sol
+
+
+def load_band(path: str) -> dict:
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("no such file", path=p, where="--band") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not a band JSON file ({exc})", path=p) from None
+    validate(doc, "band", path=p, error=InputError)
+    return doc
+
+
+def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
+    """Run one estimate, reporting the samples processed to ``progress``."""
+    progress = progress or NoProgress()
+    robot = load_robot(cfg.robot)
+    tf = load_tuning(cfg.tuning)
+    log = read_log(cfg.log)
+    band = load_band(cfg.band) if cfg.band else None
+    sensors = _check_inputs(cfg, log, robot)
+    if cfg.jacobian not in ("paper", "exact"):
+        raise ConfigError(f"unknown Jacobian {cfg.jacobian!r}", where="--jacobian", hint="paper, exact")
+    if cfg.friction_comp not in ("none", "coulomb"):
+        raise ConfigError(f"unknown friction compensation {cfg.friction_comp!r}", where="--friction-comp")
+    if log.robot_name and log.robot_name != robot.name:
+        warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, estimating with {robot.name!r}")
+    t = log.t
+    dts = np.diff(t)
+    if not np.all(dts > 0):
+        k = int(np.argmax(~(dts > 0))) + 1
+        raise InputError("sample times are not strictly increasing", path=log.source,
+                         where=f"sample {k} (t={t[k]:.6g} s)", hint="sort the log or drop duplicated samples")
+    form, params = make_formulation(cfg, tf)
+    theta = calibrated_angles(log, robot)
+    s0 = [i - 1 for i in sensors]
+    fcfg = FilterConfig(formulation=form, tuning=tf.tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
+                        friction_comp=cfg.friction_comp, open_loop=cfg.open_loop)
+    p0, p0_source = _initial_position(cfg, robot, robot.cable_lengths(theta[0]), sensors)
+    x0 = initial_state(robot, p0, theta[0], tuple(s0))
+    model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
+    warnings_out: list[str] = []
+    obs = observability(
+        model_robot, p0, np.zeros(3),
+        input_torques(model_robot, log.effort[0], log.effort_kind, np.zeros(robot.n), fcfg), tuple(s0),
+        dt=float(np.median(dts)),
+    )
+    if obs.worst_std > OBSERVABILITY_LIMIT:
+        msg = (f"motors {{{','.join(map(str, sensors))}}} leave the state practically unobservable at the start: "
+               f"after {obs.window:g} s of 1 mrad angle noise the worst direction of [p; ṗ] is known to "
+               f"±{obs.worst_std:.3g} (m, m/s); use at least two motors (three for kinematics alone)")
+        warn(msg)
+        warnings_out.append(msg)
+    try:
+        progress.start(log.n_samples, f"{cfg.filter} {Path(cfg.log).name}")
+        res = run_filter(model_robot, t, theta, log.effort, log.effort_kind, x0, fcfg, progress.advance)
+    except BaumgarteUnstable as exc:
+        raise ConfigError(str(exc), where="--chi/--phi" if cfg.filter != "ekf-p" else "--xi/--omega",
+                          hint=f"log {log.source} has dt up to {np.max(dts) * 1e3:.4g} ms") from None
+    except FilterDivergence as exc:
+        raise DivergenceError(f"filter diverged: {exc.what}", path=log.source, where=f"t={exc.t:.6g} s",
+                              hint="check units (rad, A or N m), --sensors and the tuning") from None
+
+    fk_p, fk_v, _ = fk_baseline(robot, t, theta, cfg.fk_cutoff_hz)
+    if log.truth is not None:
+        ref_p, ref_v, reference = log.truth.p, log.truth.v, "truth"
+    else:
+        ref_p, ref_v, reference = fk_p, fk_v, "fk1234"
+    m = _metrics(cfg, robot, log, res, params, tf.tuning.name, sensors, reference, ref_p, ref_v, fk_p, fk_v,
+                 band, warnings_out, p0_source)
+    table = _table(res, ref_p, ref_v, fk_p, fk_v)
+    return EstimateRun(cfg, robot, log, res, m, table, band, warnings_out)
+
+
+def _metrics(cfg, robot, log, res, params, tuning_name, sensors, reference, ref_p, ref_v, fk_p, fk_v, band,
+             warnings_out, p0_source) -> dict:
+    s = robot.s
+    q = res.x[:, s:]
+    phis = np.array([phi(robot, qk) for qk in q])
+    cv_max, cv_rms = metrics.constraint_violation(phis)
+    nis = res.nis[np.isfinite(res.nis)]
+    obs_counts = res.n_obs[res.n_obs > 0]
+    out = {
+        "format": "cdpr.metrics/1",
+        "cdpr_version": __version__,
+        "filter": cfg.filter,
+        "formulation": params,
+        "sensors": list(sensors),
+        "log": str(log.source or cfg.log),
+        "robot": robot.name,
+        "robot_file": cfg.robot,
+        "tuning": tuning_name,
+        "jacobian": cfg.jacobian,
+        "friction_comp": cfg.friction_comp,
+        "mass_scale": cfg.mass_scale,
+        "open_loop": cfg.open_loop,
+        "initial_state": p0_source,
+        "n_samples": int(log.n_samples),
+        "duration_s": float(log.duration),
+        "dt": float(np.median(np.diff(log.t))),
+        "reference": reference,
+        "position_error": metrics.error_stats(res.p, ref_p).to_dict(),
+        "velocity_error": metrics.error_stats(res.v, ref_v).to_dict(),
+        "timing": metrics.timing_stats(res.predict_s, res.correct_s).to_dict(),
+        "constraint_violation": {"max": cv_max, "rms": cv_rms},
+        "nis_mean": float(np.mean(nis)) if nis.size else None,
+        "nis_dof": float(np.mean(obs_counts)) if obs_counts.size else 0.0,
+        "n_gaps": int(np.count_nonzero(res.gaps)),
+        "n_masked": int(np.count_nonzero(~np.isfinite(log.theta[1:, [i - 1 for i in sensors]]))),
+        "warnings": list(warnings_out),
+    }
+    if reference == "truth":
+        out["fk_position_error"] = metrics.error_stats(fk_p, ref_p).to_dict()
+        out["fk_velocity_error"] = metrics.error_stats(fk_v, ref_v).to_dict()
+        tr = log.truth
+        out["motor_error"] = {
+            "theta_rms": [float(v) for v in np.sqrt(np.mean((res.theta - tr.theta) ** 2, axis=0))],
+            "omega_rms": [float(v) for v in np.sqrt(np.mean((res.omega - tr.omega) ** 2, axis=0))],
+        }
+    if band is not None:
+        sig = np.array([band["sigma"][a] for a in "xyz"], dtype=float)
+        k = float(band["k"])
+        inside = metrics.inside_fraction(res.p, fk_p, k * sig)
+        out["band"] = {"sigma": band["sigma"], "k": k, "inside_fraction": dict(zip("xyz", inside, strict=True)),
+                       "source": str(cfg.band)}
+    return _json_clean(out)
+
+
+def _json_clean(obj):
+    """NaN/inf → None, so metrics.json is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_clean(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v) -> dict[str, np.ndarray]:
+    n = res.n
+    s = 3 + n
+    cols: dict[str, np.ndarray] = {"t": res.t}
+    for j, a in enumerate("xyz"):
+        cols[a] = res.p[:, j]
+    for j, a in enumerate("xyz"):
+        cols[f"v{a}"] = res.v[:, j]
+    for i in range(n):
+        cols[f"theta_{i + 1}"] = res.theta[:, i]
+    for i in range(n):
+        cols[f"omega_{i + 1}"] = res.omega[:, i]
+    for i in range(n):
+        cols[f"tension_{i + 1}"] = res.tension[:, i]
+    for j, a in enumerate("xyz"):
+        cols[f"sigma_{a}"] = res.sigma[:, s + j]
+    for j, a in enumerate("xyz"):
+        cols[f"sigma_v{a}"] = res.sigma[:, j]
+    for i in range(n):
+        cols[f"sigma_theta_{i + 1}"] = res.sigma[:, s + 3 + i]
+    for i in range(n):
+        cols[f"sigma_omega_{i + 1}"] = res.sigma[:, 3 + i]
+    cols["nis"] = res.nis
+    for name, arr in (("ref", ref_p), ("fk", fk_p)):
+        for j, a in enumerate("xyz"):
+            cols[f"{name}_{a}"] = arr[:, j]
+        vel = ref_v if name == "ref" else fk_v
+        for j, a in enumerate("xyz"):
+            cols[f"{name}_v{a}"] = vel[:, j]
+    return cols

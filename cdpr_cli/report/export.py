@@ -1,0 +1,97 @@
+"""Write the outputs of one `cdpr estimate` run into OUTDIR, atomically (temp dir + rename)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli.atomic import atomic_dir
+from cdpr_cli.schemas_util import load_schema
+
+CSV_FLOAT = "%.17g"
+
+
+def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None) -> None:
+    """A header line and full-precision rows (``%.17g`` round-trips float64; NaN written as empty)."""
+    names = list(cols)
+    data = np.column_stack([np.asarray(cols[k], dtype=float) for k in names])
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        for k, v in (comments or {}).items():
+            fh.write(f"# {k}: {json.dumps(v)}\n")
+        fh.write(",".join(names) + "\n")
+        lines = []
+        for row in data:
+            lines.append(",".join("" if x != x else CSV_FLOAT % x for x in row))
+        fh.write("\n".join(lines))
+        fh.write("\n")
+
+
+def _num(x: float) -> float | None:
+    return None if x != x else float(x)
+
+
+def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: Path, metadata: dict) -> None:
+    """Channel ``/cdpr/estimate`` (schema cdpr.Estimate, JSON) with log_time = sample time, for Foxglove."""
+    from mcap.well_known import MessageEncoding, SchemaEncoding
+    from mcap.writer import CompressionType, Writer
+
+    schema = load_schema("mcap_estimate")
+    t = np.asarray(cols["t"])
+    stamps = t0_ns + np.round(t * 1e9).astype(np.int64)
+    P = np.column_stack([cols[a] for a in "xyz"])
+    V = np.column_stack([cols[f"v{a}"] for a in "xyz"])
+    TH = np.column_stack([cols[f"theta_{i + 1}"] for i in range(n)])
+    OM = np.column_stack([cols[f"omega_{i + 1}"] for i in range(n)])
+    TE = np.column_stack([cols[f"tension_{i + 1}"] for i in range(n)])
+    SP = np.column_stack([cols[f"sigma_{a}"] for a in "xyz"])
+    SV = np.column_stack([cols[f"sigma_v{a}"] for a in "xyz"])
+    RP = np.column_stack([cols[f"ref_{a}"] for a in "xyz"])
+    RV = np.column_stack([cols[f"ref_v{a}"] for a in "xyz"])
+    nis = np.asarray(cols["nis"])
+    with open(path, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True)
+        w.start(profile="", library="cdpr")
+        sid = w.register_schema("cdpr.Estimate", SchemaEncoding.JSONSchema, json.dumps(schema).encode())
+        cid = w.register_channel("/cdpr/estimate", MessageEncoding.JSON, sid)
+        for k in range(t.shape[0]):
+            ns = int(stamps[k])
+            msg = {
+                "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+                "p": P[k].tolist(), "v": V[k].tolist(), "theta": TH[k].tolist(), "omega": OM[k].tolist(),
+                "tension": [_num(x) for x in TE[k]], "sigma_p": SP[k].tolist(), "sigma_v": SV[k].tolist(),
+                "nis": _num(nis[k]), "reference_p": [_num(x) for x in RP[k]],
+                "reference_v": [_num(x) for x in RV[k]],
+            }
+            w.add_message(cid, log_time=ns, publish_time=ns, data=json.dumps(msg).encode(), sequence=k)
+        w.add_metadata("cdpr", {k: str(v) for k, v in metadata.items()})
+        w.finish()
+
+
+def write_estimate(run, outdir: str | Path, *, figures: bool = True) -> list[Path]:
+    """Write estimate.csv, estimate.mcap, metrics.json and (optionally) figures/*.png into ``outdir``.
+
+    Everything is built in a sibling temporary directory and moved into place at the end, so an
+    interrupted or failed run leaves no partial output. Returns the written paths (final locations).
+    """
+    outdir = Path(outdir)
+    written: list[str] = []
+    with atomic_dir(outdir) as tmp:
+        meta = {"filter": run.metrics["filter"], "sensors": run.metrics["sensors"], "log": run.metrics["log"],
+                "robot": run.metrics["robot"], "reference": run.metrics["reference"]}
+        write_table_csv(run.table, tmp / "estimate.csv", comments=meta)
+        write_estimate_mcap(run.table, run.result.n, run.log.t0_ns, tmp / "estimate.mcap",
+                            {k: json.dumps(v) for k, v in meta.items()})
+        with open(tmp / "metrics.json", "w", encoding="utf-8") as fh:
+            json.dump(run.metrics, fh, indent=2, allow_nan=False)
+            fh.write("\n")
+        written += ["estimate.csv", "estimate.mcap", "metrics.json"]
+        if figures:
+            from cdpr_cli.report.figures import write_estimate_figures
+
+            figdir = tmp / "figures"
+            figdir.mkdir()
+            paths = write_estimate_figures(run.table, figdir, label=run.label, band=run.band)
+            written += [f"figures/{Path(p).name}" for p in paths]
+    return [outdir / w for w in written]
