@@ -1,0 +1,298 @@
+"""CSV logs: one row per sample, SI units, metadata in leading ``# key: value`` comment lines.
+
+Layout (``schemas/csv_log.schema.json`` describes one row and these conventions)::
+
+    # format_version: "1"
+    # robot_name: "paper"
+    # motor_names: ["motor1", "motor2", "motor3", "motor4"]
+    # t0_ns: 1700000000000000000
+    # units: {"t": "s", "theta": "rad", "current": "A"}
+    # robot_toml: "[robot]\\nname = \\"paper\\"\\n..."
+    t,theta_1,...,theta_n,current_1,...,current_n[,true_x,true_y,true_z,true_vx,true_vy,true_vz,
+      true_theta_1..n,true_omega_1..n,true_tension_1..n]
+
+* Comment values are JSON (so multi-line text survives as one line); a value that is not valid JSON
+  is taken as the raw text. Keys other than the reserved ones (``cdpr_cli.ingest._common.RESERVED_KEYS``)
+  are ``Log.metadata``. Comment lines that are not ``# key: value`` are free comments and ignored.
+* ``t`` is seconds relative to ``t0_ns`` (ns since the epoch, default 0); ``current_i`` (A) or
+  ``torque_i`` (N m); an empty or ``nan`` theta cell is a missing value (NaN); every other cell must be
+  a finite number. Column order is free; unknown columns are an error.
+* Numbers are written as Python's shortest round-trip ``repr`` (17 significant digits at most), so a
+  write → read round trip is bit-exact. Rows stay in file order (times going backwards are kept).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from cdpr_cli.atomic import atomic_file
+from cdpr_cli.errors import InputError, LogFormatError
+from cdpr_cli.ingest._common import (
+    FORMAT_VERSION,
+    HEAD_SIZE,
+    METADATA_KEY,
+    RESERVED_KEYS,
+    UNITS,
+    check_format_version,
+    check_writable,
+    parse_motor_names,
+    parse_t0_ns,
+)
+from cdpr_cli.log import Log, Truth
+
+TRUTH_P = ("true_x", "true_y", "true_z")
+TRUTH_V = ("true_vx", "true_vy", "true_vz")
+_TRUTH_MOTOR = ("theta", "omega", "tension")
+_NA = ("", "nan", "NaN")  # the only spellings of a missing value
+_COMMENT = re.compile(r"#\s*(" + METADATA_KEY.pattern + r")\s*:\s?(.*)")
+_NUMBER = re.compile(r"\s*(?:[+-]?(?:\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|inf|infinity)"
+                     r"|nan|NaN)?\s*", re.IGNORECASE)
+# pandas < 3.1 needs "round_trip" for correctly rounded floats; 3.1 made it the only (deprecated) mode.
+_PD_VERSION = tuple(int(x) for x in re.findall(r"\d+", pd.__version__)[:2])
+_FLOAT_KW = {"float_precision": "round_trip"} if _PD_VERSION < (3, 1) else {}
+_BOM = b"\xef\xbb\xbf"
+
+
+def columns(n: int, effort_kind: str, truth: bool) -> list[str]:
+    """Column names of a log with ``n`` motors, in the order the writer uses."""
+    cols = ["t", *(f"theta_{i}" for i in range(1, n + 1)), *(f"{effort_kind}_{i}" for i in range(1, n + 1))]
+    if truth:
+        cols += [*TRUTH_P, *TRUTH_V]
+        cols += [f"true_{q}_{i}" for q in _TRUTH_MOTOR for i in range(1, n + 1)]
+    return cols
+
+
+def _lines(data: bytes, start: int = 0):
+    """(line number, start offset, end offset of the line without its newline), from 1."""
+    pos, number = start, 1
+    while pos < len(data):
+        end = data.find(b"\n", pos)
+        end = len(data) if end < 0 else end
+        yield number, pos, end
+        pos, number = end + 1, number + 1
+
+
+def _header_line(text: str) -> list[str]:
+    return [c.strip() for c in text.split(",")]
+
+
+def _has_t_column(line: bytes) -> bool:
+    return "t" in _header_line(line.decode("utf-8", errors="replace"))
+
+
+class CsvReader:
+    """Reader of CSV logs (text whose first non-comment line is a header with a ``t`` column)."""
+
+    def sniff(self, head: bytes, path: Path) -> bool:
+        head = head.removeprefix(_BOM)
+        if b"\0" in head:
+            return False
+        for _, a, b in _lines(head):
+            line = head[a:b].strip()
+            if not line or line.startswith(b"#"):
+                continue
+            if b == len(head) and len(head) >= HEAD_SIZE - len(_BOM):
+                break  # the header line is cut off by the end of the head: look at the file itself
+            return _has_t_column(line)
+        else:
+            if len(head) < HEAD_SIZE - len(_BOM):
+                return False
+        try:  # only comments in the head (e.g. a long embedded robot description): read on
+            with open(path, "rb") as fh:
+                for raw in fh:
+                    line = raw.strip()
+                    if line and not line.startswith(b"#"):
+                        return _has_t_column(line)
+        except OSError:
+            return False
+        return False
+
+    def read(self, path: Path) -> Log:
+        return read_csv(path)
+
+
+# --------------------------------------------------------------------------------------------- read
+
+def _preamble(data: bytes, path: Path) -> tuple[dict[str, tuple[int, object, str]], int, int]:
+    """Parse the comment lines; returns ({key: (line, decoded, raw)}, header line number, header offset)."""
+    meta: dict[str, tuple[int, object, str]] = {}
+    for number, a, b in _lines(data):
+        raw = data[a:b].rstrip(b"\r")
+        if raw.strip() and not raw.lstrip().startswith(b"#"):
+            return meta, number, a
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise LogFormatError("comment line is not UTF-8 text", path=path, where=f"line {number}") from None
+        m = _COMMENT.fullmatch(text.strip())
+        if m is None:
+            continue  # a free comment or a blank line
+        key, value_text = m.group(1), m.group(2).strip()
+        if key in meta:
+            raise LogFormatError(f"metadata key {key!r} given twice (first on line {meta[key][0]})",
+                                 path=path, where=f"line {number}")
+        try:
+            value: object = json.loads(value_text)
+        except (ValueError, RecursionError):
+            value = value_text
+        meta[key] = (number, value, value_text)
+    raise LogFormatError("no header line: the file has only comments", path=path,
+                         hint="the first non-comment line must name the columns: t,theta_1,...")
+
+
+def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, bool]:
+    """Check the header's columns; returns (n motors, effort kind, has truth)."""
+    if dup := sorted({c for c in cols if cols.count(c) > 1}):
+        raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
+    if "t" not in cols:
+        raise LogFormatError("no 't' column", path=path, where=where, hint="the time column is named t")
+    n = sum(1 for c in cols if re.fullmatch(r"theta_[0-9]+", c))
+    if n == 0:
+        raise LogFormatError("no theta_1 ... theta_n columns", path=path, where=where)
+    kinds = [k for k in ("current", "torque") if f"{k}_1" in cols]
+    if len(kinds) != 1:
+        raise LogFormatError("needs current_1 ... current_n or torque_1 ... torque_n columns (not both)"
+                             if kinds else "no current_1 ... or torque_1 ... columns", path=path, where=where)
+    kind = kinds[0]
+    truth = any(c.startswith("true_") for c in cols)
+    expected = columns(n, kind, truth)
+    if missing := [c for c in expected if c not in cols]:
+        raise LogFormatError("missing column " + ", ".join(map(repr, missing[:4])) +
+                             (" ..." if len(missing) > 4 else ""), path=path, where=where)
+    if unknown := [c for c in cols if c not in expected]:
+        raise LogFormatError("unknown column " + ", ".join(map(repr, unknown[:4])), path=path, where=where,
+                             hint=f"columns of a {n}-motor log: t, theta_i, {kind}_i, optional true_*")
+    return n, kind, truth
+
+
+def _locate_bad_row(body: bytes, ncols: int, first_line: int, path: Path) -> None:
+    """Find and report the first row with a wrong field count or a cell that is not a number."""
+    for number, a, b in _lines(body, 0):
+        line = body[a:b].rstrip(b"\r")
+        where = f"line {first_line + number - 1}"
+        if not line.strip():
+            raise LogFormatError("empty line inside the data", path=path, where=where)
+        cells = line.split(b",")
+        if len(cells) != ncols:
+            raise LogFormatError(f"{len(cells)} fields, expected {ncols}", path=path, where=where)
+        for j, cell in enumerate(cells):
+            text = cell.decode("utf-8", errors="replace")
+            if not _NUMBER.fullmatch(text):
+                raise LogFormatError(f"{text.strip()[:40]!r} is not a number", path=path,
+                                     where=f"{where}, column {j + 1}")
+
+
+def read_csv(path: str | Path) -> Log:
+    """Read a CSV log (see the module docstring); every problem is a LogFormatError naming file and line."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError("no such file", path=path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+    data = data.removeprefix(_BOM)
+    if not data.strip():
+        raise LogFormatError("file is empty", path=path)
+    meta, header_no, header_at = _preamble(data, path)
+    header_end = data.find(b"\n", header_at)
+    header_end = len(data) if header_end < 0 else header_end
+    header_where = f"line {header_no} (header)"
+    try:
+        cols = _header_line(data[header_at:header_end].decode("utf-8"))
+    except UnicodeDecodeError:
+        raise LogFormatError("header is not UTF-8 text", path=path, where=header_where) from None
+    n, kind, has_truth = _layout(cols, path, header_where)
+    body = data[header_end + 1:].rstrip(b" \t\r\n")
+    if not body:
+        raise LogFormatError("no data rows after the header", path=path, where=header_where)
+    first = header_no + 1
+    rows = body.count(b"\n") + 1
+    if body.count(b",") != rows * (len(cols) - 1):
+        _locate_bad_row(body, len(cols), first, path)
+    try:
+        frame = pd.read_csv(
+            io.BytesIO(body), header=None, dtype=np.float64, engine="c", keep_default_na=False,
+            na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **_FLOAT_KW)
+        arr = frame.to_numpy(dtype=np.float64)
+    except (ValueError, TypeError, OverflowError, pd.errors.ParserError) as exc:
+        _locate_bad_row(body, len(cols), first, path)
+        raise LogFormatError(f"cannot parse the numbers ({str(exc).strip()})", path=path) from None
+    if arr.shape != (rows, len(cols)):
+        _locate_bad_row(body, len(cols), first, path)
+        raise LogFormatError(f"read {arr.shape[0]} rows of {arr.shape[1]} fields, expected {rows} of "
+                             f"{len(cols)}", path=path)
+    col = {c: j for j, c in enumerate(cols)}
+
+    def take(names: list[str], *, nan_ok: bool = False) -> np.ndarray:
+        block = arr[:, [col[c] for c in names]]
+        bad = np.isinf(block) if nan_ok else ~np.isfinite(block)
+        if bad.any():
+            i, j = (int(k) for k in np.argwhere(bad)[0])
+            what = "is infinite" if np.isinf(block[i, j]) else "is missing (empty or nan)"
+            raise LogFormatError(f"{names[j]} {what}", path=path, where=f"line {first + i}, column {names[j]}",
+                                 hint=None if nan_ok else "only theta cells may be missing")
+        return block
+
+    t = take(["t"])[:, 0]
+    theta = take([f"theta_{i}" for i in range(1, n + 1)], nan_ok=True)
+    effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
+    truth = None
+    if has_truth:
+        motor = {q: take([f"true_{q}_{i}" for i in range(1, n + 1)]) for q in _TRUTH_MOTOR}
+        truth = Truth(p=take(list(TRUTH_P)), v=take(list(TRUTH_V)), **motor)
+    return Log(t=t, theta=theta, effort=effort, effort_kind=kind, truth=truth, source=str(path),
+               **_header_fields(meta, n, kind, path))
+
+
+def _header_fields(meta: dict[str, tuple[int, object, str]], n: int, kind: str, path: Path) -> dict:
+    """Log fields from the comment metadata (reserved keys checked, the rest as ``metadata``)."""
+    out: dict = {"metadata": {}}
+    for key, (line, value, raw) in meta.items():
+        where = f"line {line}, key {key}"
+        if key == "format_version":
+            check_format_version(value, path=path, where=where)
+        elif key == "robot_name":
+            out["robot_name"] = value if isinstance(value, str) else raw
+        elif key == "motor_names":
+            out["motor_names"] = parse_motor_names(value, n, path=path, where=where)
+        elif key == "t0_ns":
+            out["t0_ns"] = parse_t0_ns(value, path=path, where=where)
+        elif key == "effort_kind":
+            if value != kind:
+                raise LogFormatError(f"effort_kind {value!r} but the columns are {kind}_i", path=path, where=where)
+        elif key not in RESERVED_KEYS:  # units: informational only
+            out["metadata"][key] = value if isinstance(value, str) else raw
+    return out
+
+
+# -------------------------------------------------------------------------------------------- write
+
+def write_csv(log: Log, path: str | Path) -> None:
+    """Write ``log`` atomically as a CSV log (bit-exact numbers, JSON-encoded metadata comments)."""
+    path = Path(path)
+    check_writable(log, path)
+    units = {"t": UNITS["t"], "theta": UNITS["theta"], log.effort_kind: UNITS[log.effort_kind]}
+    blocks = [log.t[:, None], log.theta, log.effort]
+    if log.truth is not None:
+        units.update({f"true_{k}": UNITS[k] for k in ("p", "v", "theta", "omega", "tension")})
+        tr = log.truth
+        blocks += [tr.p, tr.v, tr.theta, tr.omega, tr.tension]
+    header = {"format_version": FORMAT_VERSION, "robot_name": log.robot_name,
+              "motor_names": list(log.motor_names), "t0_ns": log.t0_ns, "units": units, **log.metadata}
+    lines = [f"# {key}: {json.dumps(value)}" for key, value in header.items()]
+    cols = columns(log.n_motors, log.effort_kind, log.truth is not None)
+    lines.append(",".join(cols))
+    template = ",".join(["%r"] * len(cols))
+    matrix = np.concatenate(blocks, axis=1)
+    lines.extend(template % row for row in zip(*matrix.T.tolist(), strict=True))
+    with atomic_file(path, "w") as fh:
+        fh.write("\n".join(lines))
+        fh.write("\n")
