@@ -1,0 +1,76 @@
+"""`cdpr fk-band LOG -o band.json`: σ of the five forward-kinematics schemes and the ±kσ band (paper §5.2)."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from contextlib import ExitStack
+
+import click
+
+from cdpr_cli.cli import cli
+from cdpr_cli.cli._common import progress, quiet_option, robot_option
+from cdpr_cli.errors import CdprWarning
+from cdpr_cli.jobs.fk_band import FIGURE_NAME, FKBandConfig, run
+
+
+class _BarProgress:
+    """The job's Progress sink drawn as a click bar on stderr (nothing with --quiet)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self._quiet = quiet
+        self._stack = ExitStack()
+        self._advance: Callable[[int], None] = lambda k: None
+        self._left = 0
+
+    def start(self, total: int, label: str) -> None:
+        self._stack.close()
+        self._left = total
+        self._advance = self._stack.enter_context(progress(total, label, self._quiet))
+
+    def advance(self, k: int) -> None:
+        self._advance(k)
+        self._left -= k
+        if self._left <= 0:  # finish the bar's line before any warning is printed
+            self.close()
+
+    def close(self) -> None:
+        self._stack.close()
+        self._advance = lambda k: None
+
+
+@cli.command("fk-band")
+@click.argument("log", type=click.Path())
+@robot_option
+@click.option("--k", "k", type=float, default=2.0, show_default=True,
+              help="Band half-width in units of σ (2 ≈ 95 %, paper §5.2).")
+@click.option("-o", "--output", "out", type=click.Path(dir_okay=False), required=True,
+              help="Write the band here (JSON, schemas/band.schema.json), atomically.")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
+              help=f"Also write {FIGURE_NAME} (schemes and band over time) into this directory.")
+@click.option("--schemes", default=None, metavar="FK1234,FK123,...",
+              help="Comma-separated schemes, cables counted from 1. Default: all cables + every triplet.")
+@quiet_option
+def fk_band(log: str, robot_path: str | None, k: float, out: str, plot_dir: str | None, schemes: str | None,
+            quiet: bool) -> None:
+    """Forward kinematics of LOG by every scheme; prints σ per axis (mm) and writes the band JSON.
+
+    σ is the time average of the per-sample standard deviation of the schemes about their mean; the
+    band is FK1234 ± kσ. Samples a scheme cannot solve (no real intersection, degenerate geometry,
+    missing angle) are flagged, counted in the JSON and left out of σ, with one warning.
+    """
+    cfg = FKBandConfig(
+        log=log, robot=robot_path, k=k, out=out, plot_dir=plot_dir,
+        schemes=None if schemes is None else tuple(s for s in schemes.split(",") if s.strip()),
+    )
+    bar = _BarProgress(quiet)
+    with warnings.catch_warnings():
+        if quiet:
+            warnings.simplefilter("ignore", CdprWarning)
+        try:
+            result = run(cfg, bar)
+        finally:
+            bar.close()
+    if not quiet:
+        for axis, mm in result.sigma_mm.items():
+            click.echo(f"sigma_{axis} {mm:.4f} mm")

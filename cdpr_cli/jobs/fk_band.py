@@ -1,0 +1,195 @@
+"""`cdpr fk-band`: the five forward-kinematics schemes over a log and their σ band (paper §5.2).
+
+``run(config, progress) -> FKBandRun`` reads the robot and the log, turns motor angles into cable lengths
+(l = l0 + rθ, eq 3, after the robot file's angle_sign/angle_offset), runs every scheme, builds the band and
+writes ``band.json`` (``schemas/band.schema.json``) and the optional figure, each atomically and only once
+everything has been computed. Flagged samples (no real intersection, degenerate geometry, missing angle)
+give one warning line, never a crash; a log in which every sample is flagged is an InputError.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli import __version__
+from cdpr_cli.atomic import atomic_file
+from cdpr_cli.config import load_robot
+from cdpr_cli.core import kinematics as K
+from cdpr_cli.core.robot import Robot
+from cdpr_cli.errors import ConfigError, InputError, warn
+from cdpr_cli.ingest import read_log
+from cdpr_cli.log import Log
+from cdpr_cli.progress import NoProgress, Progress
+from cdpr_cli.report.figures_fk import figure_png, fk_band_figure
+from cdpr_cli.schemas_util import validate
+
+FIGURE_NAME = "fk_band.png"
+
+
+@dataclass(frozen=True)
+class FKBandConfig:
+    """What `cdpr fk-band` was asked to do."""
+
+    log: str
+    robot: str | None = None
+    k: float = 2.0
+    out: str | None = None  # band.json path, None = do not write
+    plot_dir: str | None = None  # directory for fk_band.png, None = no figure
+    schemes: tuple[str, ...] | None = None  # None = kinematics.default_schemes(robot)
+
+
+@dataclass(frozen=True, eq=False)
+class FKBandRun:
+    """The result of one run: the schemes, the band, the band.json document and the files written."""
+
+    config: FKBandConfig
+    robot: Robot
+    log: Log
+    fk: K.FKSet
+    band: K.SigmaBand
+    document: dict
+    written: tuple[Path, ...]
+
+    @property
+    def sigma_mm(self) -> dict[str, float]:
+        return {a: float(s) * 1e3 for a, s in zip("xyz", self.band.sigma, strict=True)}
+
+
+def _schemes(cfg: FKBandConfig, robot: Robot) -> tuple[str, ...]:
+    if cfg.schemes is None:
+        names = K.default_schemes(robot)
+    else:
+        names = []
+        for s in cfg.schemes:
+            try:
+                names.append(K.make_scheme(robot, s).name)
+            except ValueError as exc:
+                raise ConfigError(str(exc), where="--schemes", hint=", ".join(K.available_schemes(robot))) from None
+        if len(set(names)) != len(names):
+            raise ConfigError("a scheme is listed twice", where="--schemes")
+    if len(names) < 2:
+        raise ConfigError(f"the σ band needs at least two schemes; robot {robot.name!r} offers "
+                          f"{', '.join(K.available_schemes(robot)) or 'none'}", where="--schemes")
+    return tuple(names)
+
+
+def _columns(log: Log, robot: Robot) -> np.ndarray:
+    """Log columns in the robot's cable order (matched by motor name when both name the same set)."""
+    if log.n_motors != robot.n:
+        raise InputError(f"log has {log.n_motors} motors but robot {robot.name!r} has {robot.n} cables",
+                         path=log.source, hint="pass the robot file of this log with --robot")
+    if tuple(log.motor_names) == tuple(robot.motor_names):
+        return np.arange(robot.n)
+    if set(log.motor_names) == set(robot.motor_names):
+        return np.array([log.motor_names.index(m) for m in robot.motor_names])
+    warn(f"{log.source}: motor names {', '.join(log.motor_names)} differ from the robot's "
+         f"({', '.join(robot.motor_names)}); using the log's column order")
+    return np.arange(robot.n)
+
+
+def cable_lengths(log: Log, robot: Robot) -> np.ndarray:
+    """l = l0 + r θ (eq 3) with θ = (logged − angle_offset) / angle_sign, in the robot's cable order."""
+    theta = log.theta[:, _columns(log, robot)]
+    return robot.cable_lengths((theta - robot.angle_offset) / robot.angle_sign)
+
+
+def band_document(cfg: FKBandConfig, robot: Robot, log: Log, fk: K.FKSet, band: K.SigmaBand) -> dict:
+    """The band.json content (``schemas/band.schema.json``)."""
+    flagged = fk.flagged
+    first = float(log.t[int(np.argmax(flagged))]) if flagged.any() else None
+    doc = {
+        "format": "cdpr.band/1",
+        "cdpr_version": __version__,
+        "sigma": {a: float(s) for a, s in zip("xyz", band.sigma, strict=True)},
+        "k": float(band.k),
+        "schemes": list(band.schemes),
+        "reference": band.reference,
+        "n_samples": fk.n_samples,
+        "n_used": band.n_used,
+        "n_flagged": fk.n_flagged,
+        "flagged": fk.flagged_counts(),
+        "first_flagged_t": first,
+        "log": str(cfg.log),
+        "robot": robot.name,
+        "robot_file": None if cfg.robot is None else str(cfg.robot),
+    }
+    validate(doc, "band", path=cfg.out or "band.json", error=InputError)
+    return doc
+
+
+def _warn_flagged(log: Log, fk: K.FKSet) -> None:
+    flagged = fk.flagged
+    if not flagged.any():
+        return
+    k = int(np.argmax(flagged))
+    per = ", ".join(f"{s.name} {s.n_flagged}" for s in fk if s.n_flagged)
+    kinds = [what for what, mask in (("no real intersection", "infeasible"), ("degenerate geometry", "degenerate"),
+                                     ("missing angle", "missing"))
+             if any(getattr(s, mask).any() for s in fk)]
+    warn(f"{log.source}: {fk.n_flagged} of {fk.n_samples} samples flagged ({', '.join(kinds)}), first at "
+         f"t={log.t[k]:.6g} s; left out of σ (per scheme: {per})")
+
+
+def _parent(path: Path) -> Path:
+    return path.parent if str(path.parent) else Path(".")
+
+
+def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
+    """Forward kinematics of every scheme over ``cfg.log``, the σ band, and the requested outputs."""
+    progress = progress or NoProgress()
+    if not (cfg.k > 0 and math.isfinite(cfg.k)):
+        raise ConfigError(f"must be positive and finite, got {cfg.k}", where="--k")
+    out = None if cfg.out is None else Path(cfg.out)
+    plot_dir = None if cfg.plot_dir is None else Path(cfg.plot_dir)
+    # output places are checked before any work, so that nothing is written when one of them is wrong
+    if plot_dir is not None:
+        if plot_dir.exists() and not plot_dir.is_dir():
+            raise InputError("exists and is not a directory", path=plot_dir, where="--plot")
+        if not plot_dir.exists() and not _parent(plot_dir).is_dir():
+            raise InputError("parent directory does not exist", path=_parent(plot_dir), where="--plot")
+    if out is not None:
+        if out.is_dir():
+            raise InputError("is a directory, expected a file name for band.json", path=out, where="-o")
+        if not _parent(out).is_dir():
+            raise InputError("output directory does not exist", path=_parent(out), where="-o")
+    robot = load_robot(cfg.robot)
+    schemes = _schemes(cfg, robot)
+    log = read_log(cfg.log)
+    if log.n_samples == 0:
+        raise InputError("log has no samples", path=log.source)
+    if log.robot_name and log.robot_name != robot.name:
+        warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, computing FK with {robot.name!r}")
+    l = cable_lengths(log, robot)
+
+    progress.start(log.n_samples, "forward kinematics")
+    fk = K.forward_kinematics_all(robot, l, schemes, progress=progress.advance)
+    if fk.n_flagged == fk.n_samples:
+        k = int(np.argmax(fk.flagged))
+        raise InputError(
+            f"every one of the {fk.n_samples} samples is flagged by some FK scheme "
+            f"(no real intersection or degenerate geometry), first at t={log.t[k]:.6g} s", path=log.source,
+            hint="check the robot file (l0, winch_radius, exit points) and the angle units of the log",
+        )
+    _warn_flagged(log, fk)
+    band = K.sigma_band(fk, cfg.k)
+    doc = band_document(cfg, robot, log, fk, band)
+
+    png = None
+    if plot_dir is not None:
+        png = figure_png(fk_band_figure(log.t, fk, band, title=f"{Path(cfg.log).name} ({robot.name})"))
+    written: list[Path] = []
+    if out is not None:
+        with atomic_file(out, "w") as fh:
+            fh.write(json.dumps(doc, indent=2) + "\n")
+        written.append(out)
+    if png is not None:
+        plot_dir.mkdir(exist_ok=True)
+        with atomic_file(plot_dir / FIGURE_NAME, "wb") as fh:
+            fh.write(png)
+        written.append(plot_dir / FIGURE_NAME)
+    return FKBandRun(cfg, robot, log, fk, band, doc, tuple(written))

@@ -1,0 +1,105 @@
+"""Figure of the forward-kinematics schemes and their ±kσ band over time (paper §5.2). Agg, no pyplot.
+
+``plot_fk_positions`` and ``plot_fk_deviations`` draw onto three Axes passed in (x, y, z);
+``fk_band_figure`` lays both out side by side and ``figure_png`` renders a figure to PNG bytes.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from cdpr_cli.core.kinematics import FKSet, SigmaBand
+
+AXES = "xyz"
+MAX_POINTS = 20000  # samples drawn per line; longer logs are decimated evenly (flags are drawn in full)
+
+
+def _every(n: int, max_points: int) -> slice:
+    return slice(None, None, max(1, -(-n // max_points)))
+
+
+def _check(axes: Sequence[Axes], t: np.ndarray, fk: FKSet) -> None:
+    if len(axes) != 3:
+        raise ValueError(f"need three Axes (x, y, z), got {len(axes)}")
+    if t.shape != (fk.n_samples,):
+        raise ValueError(f"t has shape {t.shape}, the FK results {fk.n_samples} samples")
+
+
+def _mark_flagged(ax: Axes, t: np.ndarray, flagged: np.ndarray, first: bool) -> None:
+    if flagged.any():
+        for x in t[flagged][:: max(1, -(-int(flagged.sum()) // 500))]:
+            ax.axvline(x, color="tab:red", alpha=0.15, lw=0.8)
+        if first:
+            ax.plot([], [], color="tab:red", alpha=0.4, lw=0.8, label=f"flagged ({int(flagged.sum())})")
+
+
+def plot_fk_positions(axes: Sequence[Axes], t: np.ndarray, fk: FKSet, band: SigmaBand,
+                      max_points: int = MAX_POINTS) -> None:
+    """Each scheme's x, y, z (m) and the shaded band ``reference ± kσ`` on ``axes`` (three Axes)."""
+    t = np.asarray(t, dtype=float)
+    _check(axes, t, fk)
+    sl = _every(t.size, max_points)
+    ts = t[sl]
+    for c, ax in enumerate(axes):
+        ax.fill_between(ts, band.band.lower[sl, c], band.band.upper[sl, c], color="0.6", alpha=0.45, lw=0,
+                        label=f"{band.reference} ± {band.k:g}σ")
+        for s in fk:
+            ref = s.name == band.reference
+            ax.plot(ts, s.p[sl, c], lw=1.4 if ref else 0.8, color="k" if ref else None,
+                    zorder=3 if ref else 2, label=s.name)
+        _mark_flagged(ax, t, fk.flagged, c == 0)
+        ax.set_ylabel(f"{AXES[c]} (m)")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title("FK schemes and band")
+
+
+def plot_fk_deviations(axes: Sequence[Axes], t: np.ndarray, fk: FKSet, band: SigmaBand,
+                       max_points: int = MAX_POINTS) -> None:
+    """Each scheme minus the reference (mm) and the shaded ±kσ half-width, per axis, on three Axes."""
+    t = np.asarray(t, dtype=float)
+    _check(axes, t, fk)
+    sl = _every(t.size, max_points)
+    ts = t[sl]
+    ref = fk[band.reference].p[sl]
+    for c, ax in enumerate(axes):
+        half = band.k * band.sigma[c] * 1e3
+        for s in fk:
+            if s.name != band.reference:
+                ax.plot(ts, (s.p[sl, c] - ref[:, c]) * 1e3, lw=0.5, alpha=0.7, label=f"{s.name} − {band.reference}")
+        ax.axhspan(-half, half, color="0.35", alpha=0.35, lw=0, zorder=3, label=f"± {band.k:g}σ")
+        ax.axhline(0.0, color="k", lw=1.0, zorder=4, label=band.reference)
+        _mark_flagged(ax, t, fk.flagged, False)
+        ax.text(0.01, 0.97, f"± {band.k:g}σ{AXES[c]} = ± {half:.3g} mm", transform=ax.transAxes, va="top",
+                fontsize="small", bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+        ax.set_ylabel(f"Δ{AXES[c]} (mm)")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title(f"deviation from {band.reference}")
+
+
+def fk_band_figure(t: np.ndarray, fk: FKSet, band: SigmaBand, title: str | None = None) -> Figure:
+    """A 3 × 2 figure: positions with the band (left), deviations from the reference in mm (right)."""
+    fig = Figure(figsize=(13, 8.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.subplots(3, 2, sharex=True)
+    plot_fk_positions(grid[:, 0], t, fk, band)
+    plot_fk_deviations(grid[:, 1], t, fk, band)
+    for ax in grid[0]:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small")
+    sig = ", ".join(f"σ{a} = {s * 1e3:.3g} mm" for a, s in zip(AXES, band.sigma, strict=True))
+    fig.suptitle(f"{title + ': ' if title else ''}{sig}", fontsize="medium")
+    return fig
+
+
+def figure_png(fig: Figure, dpi: int = 110) -> bytes:
+    """Render ``fig`` to PNG bytes (Agg)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
