@@ -4,6 +4,7 @@ samples as one warning, one-line errors, the figure, the robot-name check and th
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import jsonschema
@@ -221,3 +222,17 @@ def test_sample_calibration_log_has_a_millimetre_band(tmp_path):
     sigma = json.loads((tmp_path / "band.json").read_text())["sigma"]
     for a in "xyz":
         assert 2e-4 < sigma[a] < 5e-3, sigma
+
+
+def test_robot_file_angle_sign_and_offset_are_undone_before_fk(paper, tmp_path):
+    """Logged angle = sign·θ + offset (the robot file's convention): FK must see θ again."""
+    t = np.arange(0, 1, 1e-3)
+    p = _path(t)
+    theta = K.inverse_kinematics(paper, p)[1]
+    sign, offset = np.array([1.0, -1.0, 1.0, -1.0]), np.array([0.0, 0.3, -2.0, 5.0])
+    write_log(_log(paper, sign * theta + offset, t), tmp_path / "signed.csv")
+    robot_file = tmp_path / "signed.toml"
+    robot_file.write_text(robot_to_toml(replace(paper, angle_sign=sign, angle_offset=offset)))
+    r = run(FKBandConfig(log=str(tmp_path / "signed.csv"), robot=str(robot_file)))
+    for s in r.fk:
+        np.testing.assert_allclose(s.p, p, rtol=0, atol=1e-9, err_msg=s.name)

@@ -511,7 +511,7 @@ def forward_kinematics_all(
 
 
 # --------------------------------------------------------------------------------------------------
-# FK velocities: numerical differentiation + first-order low-pass (paper §4.3 baseline)
+# FK velocities: numerical differentiation + first-order low-pass (paper §4.2 baseline)
 # --------------------------------------------------------------------------------------------------
 
 _BLOCK_DECAY = 30.0  # ω·(t − t_block_start) per block of the vectorised recursion: e^30 ≈ 1e13, no overflow
@@ -560,7 +560,7 @@ def lowpass_first_order(t: np.ndarray, u: np.ndarray, cutoff_hz: float = 15.0, y
 
 
 def fk_velocity(t: np.ndarray, p: np.ndarray, cutoff_hz: float = 15.0) -> np.ndarray:
-    """The paper's baseline velocity (§4.3): backward differences (p_k − p_{k−1})/Δt_k, then
+    """The paper's baseline velocity (§4.2): backward differences (p_k − p_{k−1})/Δt_k, then
     :func:`lowpass_first_order` at ``cutoff_hz`` (15 Hz default). The robot is taken at rest before the
     first sample (v_0 = 0), so a transient of time constant 1/(2π f_c) follows the start.
     """
