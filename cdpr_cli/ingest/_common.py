@@ -100,8 +100,9 @@ def check_writable(log: Log, path: str | Path) -> None:
         if bad.any():
             i, j = _first_bad(bad)
             col = "" if name == "t" else f"[{j + 1}]"
-            raise InputError(f"cannot write {name}{col} = {arr[i, j]!r} at sample {i + 1} (t = {log.t[i]!r})",
-                             path=path, hint="only finite values can be written (theta may be NaN)")
+            raise InputError(f"cannot write {name}{col} = {float(arr[i, j])!r} at sample {i + 1} "
+                             f"(t = {float(log.t[i])!r})", path=path,
+                             hint="only finite values can be written (theta may be NaN)")
     if not isinstance(log.robot_name, str) or not all(isinstance(s, str) for s in log.motor_names):
         raise InputError("robot_name and motor_names must be strings", path=path)
     if len(set(log.motor_names)) != len(log.motor_names):

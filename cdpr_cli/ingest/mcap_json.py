@@ -66,7 +66,8 @@ TRUTH_SCHEMA = "cdpr.Truth"
 METADATA_NAME = "cdpr"
 _SCHEMA_FILES = {MOTOR_SCHEMA: "mcap_motor_state", TRUTH_SCHEMA: "mcap_truth"}
 _MAX_SEC = 2**32  # Foxglove time: sec is a uint32
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = (
+    0x02, 0x03, 0x04, 0x05, 0x06, 0x0C, 0x0F)
 _FOOTER_LEN = 1 + 8 + 20  # opcode, record length, summary_start, summary_offset_start, summary_crc
 _DATA_END_LEN = 1 + 8 + 4
 
@@ -96,33 +97,38 @@ class McapJsonReader:
 
 # --------------------------------------------------------------------------------------------- read
 
-def _check_integrity(data: bytes, path: Path) -> None:
+def _check_integrity(data: bytes, path: Path) -> tuple[int, int, int]:
     """Magic at both ends, the footer, and the summary and data-section CRCs, before parsing anything.
 
     Checking the CRCs first means a flipped byte is reported as corruption, not as whatever the
-    damaged record would have decoded to (and no corrupted length is ever trusted).
+    damaged record would have decoded to (and no corrupted length is ever trusted). Returns the
+    offsets of the DataEnd record, of the summary section (or the footer if there is none) and of
+    the footer.
     """
     if not data:
         raise LogFormatError("file is empty", path=path)
     if not data.startswith(MAGIC):
         raise LogFormatError("not an MCAP file (bad magic bytes)", path=path)
-    if len(data) < 2 * len(MAGIC) + _FOOTER_LEN or not data.endswith(MAGIC):
+    if len(data) < 2 * len(MAGIC) + _FOOTER_LEN + _DATA_END_LEN or not data.endswith(MAGIC):
         raise LogFormatError("truncated MCAP file: no footer at the end", path=path,
                              hint="the recording was probably cut off; the file cannot be trusted")
     footer_at = len(data) - len(MAGIC) - _FOOTER_LEN
     opcode, length, summary_start, _, summary_crc = struct.unpack_from("<BQQQI", data, footer_at)
-    if opcode != 0x02 or length != 20 or summary_start > footer_at or 0 < summary_start < len(MAGIC):
+    if opcode != _OP_FOOTER or length != 20 or summary_start > footer_at or 0 < summary_start < len(MAGIC):
         raise LogFormatError("corrupt MCAP footer", path=path, where=f"byte {footer_at}")
     section_end = summary_start or footer_at
     if summary_crc and zlib.crc32(memoryview(data)[section_end:len(data) - len(MAGIC) - 4]) != summary_crc:
         raise LogFormatError("summary CRC mismatch: the file is corrupt", path=path,
                              where=f"bytes {section_end}..{footer_at}")
+    # The data section ends with a DataEnd record right before the summary (or the footer).
     data_end = section_end - _DATA_END_LEN
-    if data_end >= len(MAGIC):
-        op, size, crc = struct.unpack_from("<BQI", data, data_end)
-        if op == 0x0F and size == 4 and crc and zlib.crc32(memoryview(data)[:data_end]) != crc:
-            raise LogFormatError("data CRC mismatch: the file is corrupt", path=path,
-                                 where=f"bytes 0..{data_end}")
+    op, size, crc = struct.unpack_from("<BQI", data, max(data_end, 0))
+    if data_end < len(MAGIC) or op != _OP_DATA_END or size != 4:
+        raise LogFormatError("corrupt MCAP file: no DataEnd record before the summary", path=path,
+                             where=f"byte {data_end}")
+    if crc and zlib.crc32(memoryview(data)[:data_end]) != crc:
+        raise LogFormatError("data CRC mismatch: the file is corrupt", path=path, where=f"bytes 0..{data_end}")
+    return data_end, section_end, footer_at
 
 
 def _chunk_buffer(chunk: Chunk, path: Path, where: str) -> bytes:
@@ -152,7 +158,6 @@ def _chunk_buffer(chunk: Chunk, path: Path, where: str) -> bytes:
 
 _RECORD = struct.Struct("<BQ").unpack_from  # opcode, record length
 _MESSAGE = struct.Struct("<BQH4xQ").unpack_from  # ... + channel id, (sequence), log_time
-_OP_HEADER, _OP_FOOTER, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = 0x01, 0x02, 0x06, 0x0C, 0x0F
 
 
 def _stream(raw: bytes) -> ReadDataStream:
@@ -242,15 +247,15 @@ class _Collector:
                 self.walk(inner, 0, len(inner), at, top=False)
             elif top and opcode == _OP_METADATA:
                 self.meta(Metadata.read(_stream(buf[body:off])), f"record at byte {body - 9}")
-            elif top and opcode in (_OP_DATA_END, _OP_FOOTER):
-                return  # the summary section only repeats what we have read
 
 
 def _collect(data: bytes, path: Path) -> _Collector:
-    """One pass over the data section in file order."""
+    """One pass over the data section in file order, then the summary (for channels without messages)."""
+    data_end, summary_start, footer_at = _check_integrity(data, path)
     col = _Collector(path)
     try:
-        col.walk(data, len(MAGIC), len(data) - len(MAGIC), "data section", top=True)
+        col.walk(data, len(MAGIC), data_end, "data section", top=True)
+        col.walk(data, summary_start, footer_at, "summary section", top=False)
     except (McapError, ValueError, struct.error, zstandard.ZstdError, RuntimeError, OverflowError,
             MemoryError, IndexError, KeyError, EOFError) as exc:
         raise LogFormatError(f"corrupt MCAP file ({type(exc).__name__}: {exc})", path=path) from None
@@ -417,12 +422,13 @@ def _metadata(col: _Collector, n: int, effort_kind: str) -> dict[str, Any]:
     where = f"metadata record {METADATA_NAME!r}"
     if md is None:
         return {"robot_name": "", "motor_names": (), "t0_ns": None, "metadata": {}}
+    if isinstance(md.get("format_version"), str):  # first, for its hint about newer versions
+        check_format_version(md["format_version"], path=path, where=f"{where}, key format_version")
     try:
         validate(md, "mcap_metadata", path=path, error=LogFormatError)
     except LogFormatError as exc:
         raise LogFormatError(exc.what, path=path, where=f"{where}, key {exc.where}" if exc.where else where,
                              hint=exc.hint) from None
-    check_format_version(md["format_version"], path=path, where=f"{where}, key format_version")
     if "effort_kind" in md and md["effort_kind"] != effort_kind:
         raise LogFormatError(f"effort_kind is {md['effort_kind']!r} but {MOTORS_TOPIC} messages carry "
                              f"{effort_kind!r}", path=path, where=f"{where}, key effort_kind")
@@ -444,7 +450,6 @@ def read_mcap(path: str | Path) -> Log:
         raise InputError("no such file", path=path) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    _check_integrity(data, path)
     col = _collect(data, path)
     if not any(c.topic == MOTORS_TOPIC for c in col.channels.values()):
         raise LogFormatError(f"no {MOTORS_TOPIC} channel: not a cdpr log", path=path,
@@ -486,7 +491,7 @@ def _sample_times_ns(log: Log, path: Path) -> list[int]:
     limit = float(_MAX_SEC * 10**9)
     if not (np.abs(offsets) < limit).all():
         i = int(np.argmax(np.abs(offsets) >= limit))
-        raise InputError(f"t = {log.t[i]!r} s at sample {i + 1} is out of the range of MCAP times", path=path)
+        raise InputError(f"t = {float(log.t[i])!r} s at sample {i + 1} is out of the range of MCAP times", path=path)
     ns = [log.t0_ns + o for o in offsets.astype(np.int64).tolist()]
     lo, hi = min(ns), max(ns)
     if lo < 0 or hi >= _MAX_SEC * 10**9:
