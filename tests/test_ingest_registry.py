@@ -205,3 +205,35 @@ def test_random_bytes_only_raise_input_errors(tmp_path, blob, ext):
         read_log(path)
     except InputError:
         pass
+
+
+GOLDEN = Path(__file__).parent / "data" / "ingest"
+
+
+def golden_log() -> Log:
+    """The content of tests/data/ingest/golden_v1.{mcap,csv}, written by format version 1.
+
+    Regenerate (only for a new format version, as golden_v2.*) with
+    ``python -c "from test_ingest_registry import *; write_golden()"`` run in tests/.
+    """
+    from cdpr_cli.log import Truth
+
+    t = np.array([0.0, 0.001, 0.002, 0.0035])
+    theta = np.array([[0.1, -0.2, 0.3], [0.11, np.nan, 0.31], [0.12, -0.22, 0.32], [0.13, -0.23, -0.0]])
+    effort = np.array([[1.5, 2.5, -3.5], [1.25, 2.25, -3.25], [1e-300, 2.0, -3.0], [1.0, 2.0, 3.0]])
+    truth = Truth(p=np.arange(12.0).reshape(4, 3) / 10, v=-np.arange(12.0).reshape(4, 3) / 100,
+                  theta=np.full((4, 3), 0.5), omega=np.full((4, 3), 0.25), tension=np.full((4, 3), 40.0))
+    return Log(t=t, theta=theta, effort=effort, effort_kind="current", t0_ns=1_700_000_000_000_000_000,
+               truth=truth, motor_names=("north", "east", "south"), robot_name="golden",
+               metadata={"robot_toml": '[robot]\nname = "golden"\n', "seed": "7"})
+
+
+def write_golden() -> None:
+    for ext in ("mcap", "csv"):
+        write_log(golden_log(), GOLDEN / f"golden_v1.{ext}")
+
+
+@pytest.mark.parametrize("ext", ["mcap", "csv"])
+def test_golden_files_of_format_version_1_still_read(ext):
+    """Files written by an earlier cdpr keep reading the same (a reader change that breaks them fails here)."""
+    assert_same_log(read_log(GOLDEN / f"golden_v1.{ext}"), golden_log())

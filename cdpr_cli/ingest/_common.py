@@ -30,6 +30,14 @@ UNITS = {
 UINT64_MAX = 2**64 - 1
 
 
+def units(effort_kind: str, truth: bool) -> dict[str, str]:
+    """The ``units`` header entry of a log (the same in both formats)."""
+    out = {"t": UNITS["t"], "theta": UNITS["theta"], effort_kind: UNITS[effort_kind]}
+    if truth:
+        out.update({f"truth.{k}": UNITS[k] for k in ("p", "v", "theta", "omega", "tension")})
+    return out
+
+
 def check_format_version(value: object, *, path: str | Path, where: str) -> None:
     """Accept format major version 1 (``"1"``, ``"1.2"``); anything else is a LogFormatError."""
     text = str(value)
@@ -102,7 +110,7 @@ def check_writable(log: Log, path: str | Path) -> None:
             col = "" if name == "t" else f"[{j + 1}]"
             raise InputError(f"cannot write {name}{col} = {float(arr[i, j])!r} at sample {i + 1} "
                              f"(t = {float(log.t[i])!r})", path=path,
-                             hint="only finite values can be written (theta may be NaN)")
+                             hint="only finite values can be written (measured theta may be NaN)")
     if not isinstance(log.robot_name, str) or not all(isinstance(s, str) for s in log.motor_names):
         raise InputError("robot_name and motor_names must be strings", path=path)
     if len(set(log.motor_names)) != len(log.motor_names):

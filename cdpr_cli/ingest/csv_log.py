@@ -39,11 +39,11 @@ from cdpr_cli.ingest._common import (
     HEAD_SIZE,
     METADATA_KEY,
     RESERVED_KEYS,
-    UNITS,
     check_format_version,
     check_writable,
     parse_motor_names,
     parse_t0_ns,
+    units,
 )
 from cdpr_cli.log import Log, Truth
 
@@ -279,14 +279,13 @@ def write_csv(log: Log, path: str | Path) -> None:
     """Write ``log`` atomically as a CSV log (bit-exact numbers, JSON-encoded metadata comments)."""
     path = Path(path)
     check_writable(log, path)
-    units = {"t": UNITS["t"], "theta": UNITS["theta"], log.effort_kind: UNITS[log.effort_kind]}
     blocks = [log.t[:, None], log.theta, log.effort]
     if log.truth is not None:
-        units.update({f"true_{k}": UNITS[k] for k in ("p", "v", "theta", "omega", "tension")})
         tr = log.truth
         blocks += [tr.p, tr.v, tr.theta, tr.omega, tr.tension]
     header = {"format_version": FORMAT_VERSION, "robot_name": log.robot_name,
-              "motor_names": list(log.motor_names), "t0_ns": log.t0_ns, "units": units, **log.metadata}
+              "motor_names": list(log.motor_names), "t0_ns": log.t0_ns,
+              "units": units(log.effort_kind, log.truth is not None), **log.metadata}
     lines = [f"# {key}: {json.dumps(value)}" for key, value in header.items()]
     cols = columns(log.n_motors, log.effort_kind, log.truth is not None)
     lines.append(",".join(cols))

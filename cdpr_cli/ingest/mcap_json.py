@@ -48,12 +48,12 @@ from cdpr_cli.errors import InputError, LogFormatError
 from cdpr_cli.ingest._common import (
     FORMAT_VERSION,
     RESERVED_KEYS,
-    UNITS,
     check_format_version,
     check_writable,
     decode_json,
     parse_motor_names,
     parse_t0_ns,
+    units,
 )
 from cdpr_cli.log import Log, Truth
 from cdpr_cli.schemas_util import load_schema, validate
@@ -230,6 +230,9 @@ class _Collector:
                 raise LogFormatError("corrupt MCAP: a record runs past the end of its section", path=self.path,
                                      where=f"{where}, record at byte {body - 9}")
             if opcode == _OP_MESSAGE:
+                if length < 22:
+                    raise LogFormatError("corrupt MCAP: message record too short", path=self.path,
+                                         where=f"{where}, record at byte {body - 9}")
                 route = routes.get(channel_id, False)
                 if route is False:
                     raise LogFormatError(f"message on undeclared channel id {channel_id}", path=self.path,
@@ -338,7 +341,7 @@ def _check_one(msg: Any, fields: Sequence[_Array], n: int, path: Path, where: st
             if v is None and f.nullable:
                 continue
             if type(v) not in (int, float):
-                fail(f"{f.name}[{j}] = {json.dumps(v)} is not a number")
+                fail(f"{f.name}[{j}] = {json.dumps(v)[:40]} is not a number")
             try:
                 finite = math.isfinite(float(v))
             except OverflowError:
@@ -531,12 +534,10 @@ def write_mcap(log: Log, path: str | Path) -> None:
     truth = None if log.truth is None else _payloads(ns, [
         ("p", log.truth.p), ("v", log.truth.v), ("theta", log.truth.theta), ("omega", log.truth.omega),
         ("tension", log.truth.tension)])
-    units = {"t": UNITS["t"], "theta": UNITS["theta"], log.effort_kind: UNITS[log.effort_kind]}
-    if truth is not None:
-        units.update({f"truth.{k}": UNITS[k] for k in ("p", "v", "theta", "omega", "tension")})
     meta = {
         "format_version": FORMAT_VERSION, "robot_name": log.robot_name, "effort_kind": log.effort_kind,
-        "motor_names": json.dumps(list(log.motor_names)), "units": json.dumps(units), "t0_ns": str(log.t0_ns),
+        "motor_names": json.dumps(list(log.motor_names)),
+        "units": json.dumps(units(log.effort_kind, truth is not None)), "t0_ns": str(log.t0_ns),
         **log.metadata,
     }
     with atomic_file(path, "wb") as fh:
