@@ -1,0 +1,117 @@
+"""`cdpr report`: compare estimate runs in tables (paper Tables 1–3) and figures (Figs 5–8).
+
+``run(config)`` loads the run directories and calls :func:`build_report`, which also serves
+in-memory runs (``reproduce-paper``): a list of :class:`~cdpr_cli.report.runs.Run` or of
+``(label, metrics dict, estimate table | None)`` tuples. Nothing is written before everything has
+been read, checked and rendered; the figures directory and the output file are then written
+atomically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cdpr_cli.atomic import atomic_dir, atomic_file
+from cdpr_cli.errors import ConfigError, InputError, warn
+from cdpr_cli.report import figures as figs
+from cdpr_cli.report import tables
+from cdpr_cli.report.runs import ERROR_COLUMNS, Run, apply_labels, different_logs, load_run, log_key
+from cdpr_cli.schemas_util import validate
+
+FORMATS = ("md", "csv", "latex", "json")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """What `cdpr report` was asked: run directories, output format and files, label overrides."""
+
+    run_dirs: tuple[str, ...]
+    format: str = "md"
+    output: str | None = None
+    figures: str | None = None
+    labels: tuple[tuple[str, str], ...] = ()  # (label, run_dir) from --label NAME=RUN_DIR
+
+
+@dataclass(frozen=True, eq=False)
+class ReportResult:
+    """The rendered document, its tables, and the files written (output file, figure PNGs)."""
+
+    text: str
+    document: tables.Document
+    figures: tuple[Path, ...] = ()
+    output: Path | None = None
+
+    @property
+    def tables(self) -> tuple[tables.Table, ...]:
+        return self.document.tables
+
+
+RunLike = Run | tuple[str | None, dict[str, Any], Any]
+
+
+def _as_run(item: RunLike, k: int) -> Run:
+    if isinstance(item, Run):
+        return item
+    label, metrics, table = item
+    validate(metrics, "metrics", path=f"run {k + 1}" + (f" ({label})" if label else ""), error=InputError)
+    return Run(metrics=metrics, label=label, table=table)
+
+
+def _check_parent(path: str, what: str) -> Path:
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("directory does not exist", path=parent, where=what)
+    if p.is_dir() and what == "-o":
+        raise InputError("is a directory", path=p, where=what, hint="give a file name")
+    if p.exists() and not p.is_dir() and what == "--figures":
+        raise InputError("exists and is not a directory", path=p, where=what)
+    return p
+
+
+def build_report(runs: Sequence[RunLike], fmt: str = "md", figures_dir: str | Path | None = None,
+                 output: str | Path | None = None) -> ReportResult:
+    """Tables (and with ``figures_dir`` the figures) comparing ``runs``; writes ``output`` if given.
+
+    Runs without a label get :func:`~cdpr_cli.report.runs.assign_labels` ones. Warns (CdprWarning)
+    when the runs were estimated on different logs.
+    """
+    if fmt not in FORMATS:
+        raise ConfigError(f"unknown format {fmt!r}", where="--format", hint=", ".join(FORMATS))
+    runs = [_as_run(r, k) for k, r in enumerate(runs)]
+    if not runs:
+        raise ConfigError("no run to report", hint="give one or more `cdpr estimate` output directories")
+    out_path = _check_parent(str(output), "-o") if output is not None else None
+    fig_path = _check_parent(str(figures_dir), "--figures") if figures_dir is not None else None
+    runs = apply_labels(runs)
+    diff = different_logs(runs)
+    if diff:
+        logs = "; ".join(f"{r.label}: {log_key(r.metrics)[0]}" for r in runs)
+        warn(f"runs use different logs ({logs}); the comparison is labelled 'different logs'")
+    labels = [r.label or "" for r in runs]
+    doc = tables.build_document(labels, [r.metrics for r in runs],
+                                [str(r.path) if r.path is not None else "" for r in runs], diff)
+    text = tables.render(doc, fmt)
+    rendered: dict[str, Any] = {}
+    if fig_path is not None:
+        loaded = [r.with_table(ERROR_COLUMNS) for r in runs]
+        rendered = figs.report_figures(labels, [r.metrics for r in loaded], [r.table for r in loaded])
+    written: list[Path] = []
+    if rendered:
+        with atomic_dir(fig_path) as tmp:
+            names = [p.name for p in figs.save_figures(rendered, tmp)]
+        written = [fig_path / n for n in names]
+    if out_path is not None:
+        with atomic_file(out_path, "w") as fh:
+            fh.write(text)
+    return ReportResult(text=text, document=doc, figures=tuple(written), output=out_path)
+
+
+def run(config: ReportConfig) -> ReportResult:
+    """Load ``config.run_dirs`` (and directories named only by ``--label``) and build the report."""
+    loaded = [load_run(d) for d in config.run_dirs]
+    runs = apply_labels(loaded, config.labels)
+    return build_report(runs, config.format, config.figures, config.output)
