@@ -147,10 +147,10 @@ def _distinguishers(run: Run) -> list[str | None]:
     form = m.get("formulation") or {}
     return [
         Path(str(m["log"])).stem,
-        str(m.get("tuning")),
-        str(m.get("jacobian")) if "jacobian" in m else None,
-        str(m.get("friction_comp")) if "friction_comp" in m else None,
-        f"ref {m['reference']}",
+        f"tuning {m['tuning']}",
+        f"jacobian {m['jacobian']}" if "jacobian" in m else None,
+        f"friction {m['friction_comp']}" if "friction_comp" in m else None,
+        f"reference {m['reference']}",
         f"mass×{float(m.get('mass_scale', 1.0)):g}",
         ", ".join(f"{k}={v:g}" for k, v in sorted(form.items())) or None,
         run.path.name if run.path is not None else None,
@@ -175,7 +175,7 @@ def assign_labels(runs: Sequence[Run]) -> list[str]:
         if not r.label:
             groups.setdefault(lab, []).append(i)
     for lab, idx in groups.items():
-        if len(idx) == 1 and labels.count(lab) == 1:
+        if len(idx) == 1:  # unique, or clashing with an explicit label only: numbered below
             continue
         cands = list(zip(*(_distinguishers(runs[i]) for i in idx), strict=True))
         for cand in cands:
