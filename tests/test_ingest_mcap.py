@@ -453,3 +453,10 @@ def test_reader_leaves_gc_state_alone(tmp_path, small_file):
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+def test_lz4_chunks_from_other_writers(tmp_path):
+    pytest.importorskip("lz4")
+    path = craft(tmp_path / "lz4.mcap", compression=CompressionType.LZ4)
+    log = read_mcap(path)
+    assert log.n_samples == 5 and np.array_equal(log.effort[0], [1.0, 2.0, 3.0])

@@ -398,9 +398,10 @@ def _decode_topic(col: _Collector, topic: str, schema_name: str, fields: list[_A
     if fields is None and isinstance(msgs[0], dict) and ("current" in msgs[0]) == ("torque" in msgs[0]):
         raise LogFormatError("a motor message needs exactly one of 'current' and 'torque'", path=path,
                              where=where(0))
-    # Full JSON-Schema validation of the first message only: jsonschema costs ~100 us per message, which
-    # would cap reading at ~10k samples/s. All other messages get the structural checks of _fast_arrays
-    # (types, lengths, finiteness), which cover everything the schema says except the descriptions.
+    # Full JSON-Schema validation of the first message only: jsonschema takes ~90 us per motor message
+    # (measured here), which would cap reading at ~11k samples/s. All other messages get the structural
+    # checks of _fast_arrays (types, lengths, finiteness, key sets), which enforce everything the schema
+    # says plus what it cannot (equal lengths across fields and messages).
     try:
         validate(msgs[0], _SCHEMA_FILES[schema_name], path=path, error=LogFormatError)
     except LogFormatError as exc:
