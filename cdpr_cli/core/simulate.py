@@ -279,10 +279,14 @@ class Simulation:
         return float(self.tension[k, i]), float(self.t[k]), int(i)
 
 
+def sample_count(duration: float, rate: float) -> int:
+    """Number of samples t_k = k/rate in [0, duration]: floor(duration · rate) + 1."""
+    return int(math.floor(duration * rate + 1e-9)) + 1
+
+
 def sample_times(duration: float, rate: float) -> np.ndarray:
     """t_k = k/rate for k = 0 … floor(duration · rate) (the end included when it falls on a sample)."""
-    n = int(math.floor(duration * rate + 1e-9)) + 1
-    return np.arange(n) / rate
+    return np.arange(sample_count(duration, rate)) / rate
 
 
 def simulate(

@@ -1,0 +1,307 @@
+"""`cdpr simulate`: a ground-truth log of the robot following a trajectory (paper §4.2, §5.5, §5.6).
+
+``run(config) -> SimulateResult`` loads the robot file (the *nominal* robot, which the controller
+uses), draws the *true* robot when a calibration error is asked for, builds the trajectory and the
+sensor models, runs :func:`cdpr_cli.core.simulate.simulate` and writes the log with
+:func:`cdpr_cli.ingest.write_log` (format by the output's extension).
+
+What the log holds:
+
+* ``theta`` — the angle-sensor readings in the robot file's convention, angle_sign·θ + angle_offset;
+* ``effort`` — drive currents (A) = commanded torque / k_t + noise, or torques (N m) + noise when the
+  robot file has no torque_constant; in the model's sign (τ as in J θ̈ = τ + r T), like ``k_t i`` of eq 48;
+* ``truth`` — p, ṗ of the true robot and its θ, θ̇ (model convention, θ = (l − l0)/r of the *true*
+  l0) and cable tensions, at the sample times;
+* metadata ``true_robot_toml`` (the robot the truth was integrated with), ``nominal_robot_toml`` (the
+  robot file), ``simulate_settings`` (JSON: every option and derived setting, so a log documents how it
+  was made) and ``generator``. ``t0_ns`` is 0, so one seed reproduces a file bit for bit.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli import __version__
+from cdpr_cli.config import load_robot, read_toml, robot_to_toml
+from cdpr_cli.core import trajectories
+from cdpr_cli.core.control import COULOMB_FF_EPSILON, COULOMB_GUARD_SPEED, COULOMB_GUARD_TIME, default_gains
+from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.sensors import CurrentSensor, Encoder, Resolver, TorqueSensor
+from cdpr_cli.core.simulate import Simulation, SimulationSettings, perturb_geometry, sample_count, simulate
+from cdpr_cli.errors import ConfigError, InputError
+from cdpr_cli.ingest import write_log
+from cdpr_cli.log import Log, Truth
+from cdpr_cli.progress import NoProgress, Progress
+from cdpr_cli.schemas_util import validate
+
+TRAJECTORIES = ("line", "circle", "spiral", "waypoints")
+SENSORS = ("encoder", "resolver")
+OUTPUT_EXTENSIONS = (".mcap", ".csv")
+MAX_SAMPLES = 20_000_000  # a guard against typos such as --rate 1e9
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """Everything `cdpr simulate` was asked to do (built by the CLI, tests or scripts)."""
+
+    output: str
+    trajectory: str = "line"
+    waypoints: str | None = None
+    robot: str | None = None
+    sensor: str = "encoder"
+    ppr: int = 150
+    resolver_bits: int = 16
+    resolver_noise: float = 5e-5  # rad
+    rate: float = 1000.0  # Hz
+    friction: bool = True
+    current_noise: float = 0.01  # A
+    torque_noise: float = 0.003  # N m, when the robot file has no torque constant
+    calibration_error_mm: float = 0.0
+    duration: float | None = None  # s of the main motion; None = the trajectory's default
+    seed: int = 0
+    min_tension: float = 5.0  # N
+
+
+@dataclass(frozen=True, eq=False)
+class SimulateResult:
+    """The written log, the raw simulation and a summary of what was measured."""
+
+    config: SimulateConfig
+    log: Log
+    simulation: Simulation
+    summary: dict[str, object]
+
+
+def _check(cfg: SimulateConfig) -> None:
+    def positive(value: float, where: str, unit: str) -> None:
+        if not np.isfinite(value) or value <= 0:
+            raise ConfigError(f"must be a positive number of {unit}, got {value!r}", where=where)
+
+    def non_negative(value: float, where: str, unit: str) -> None:
+        if not np.isfinite(value) or value < 0:
+            raise ConfigError(f"must be zero or a positive number of {unit}, got {value!r}", where=where)
+
+    if cfg.trajectory not in TRAJECTORIES:
+        raise ConfigError(f"unknown trajectory {cfg.trajectory!r}", where="--trajectory", hint=", ".join(TRAJECTORIES))
+    if cfg.trajectory == "waypoints" and cfg.waypoints is None:
+        raise ConfigError("--trajectory waypoints needs a file", where="--waypoints",
+                          hint="a TOML file (schemas/waypoints.schema.json) or a CSV file x,y,z,duration[,dwell]")
+    if cfg.trajectory != "waypoints" and cfg.waypoints is not None:
+        raise ConfigError(f"given with --trajectory {cfg.trajectory}", where="--waypoints",
+                          hint="use --trajectory waypoints")
+    if cfg.sensor not in SENSORS:
+        raise ConfigError(f"unknown sensor {cfg.sensor!r}", where="--sensor", hint=", ".join(SENSORS))
+    if not 1 <= cfg.ppr <= 10_000_000:
+        raise ConfigError(f"must be a whole number of pulses per revolution ≥ 1, got {cfg.ppr}", where="--ppr")
+    if not 4 <= cfg.resolver_bits <= 32:
+        raise ConfigError(f"must be between 4 and 32, got {cfg.resolver_bits}", where="--resolver-bits")
+    positive(cfg.rate, "--rate", "Hz")
+    positive(cfg.min_tension, "--min-tension", "N")
+    for value, where, unit in ((cfg.resolver_noise, "--resolver-noise", "rad"),
+                               (cfg.current_noise, "--current-noise", "A"), (cfg.torque_noise, "--torque-noise", "N m"),
+                               (cfg.calibration_error_mm, "--calibration-error", "mm")):
+        non_negative(value, where, unit)
+    if cfg.calibration_error_mm > 100:
+        raise ConfigError(f"{cfg.calibration_error_mm} mm is not a calibration error", where="--calibration-error",
+                          hint="give the standard deviation per coordinate in mm, e.g. 1")
+    if cfg.duration is not None:
+        positive(cfg.duration, "--duration", "seconds")
+    if not 0 <= cfg.seed < 2**63:
+        raise ConfigError(f"must be a non-negative integer, got {cfg.seed}", where="--seed")
+    out = Path(cfg.output)
+    if out.suffix.lower() not in OUTPUT_EXTENSIONS:
+        raise ConfigError(f"cannot tell the log format from the extension {out.suffix!r}", path=out,
+                          hint="use " + " or ".join(OUTPUT_EXTENSIONS))
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("output directory does not exist", path=parent)
+    if out.is_dir():
+        raise InputError("is a directory", path=out)
+
+
+def read_waypoints(path: str | Path, home: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """(start, points (k, 3), durations (k,), dwells (k,), rest) from a TOML or CSV waypoint file.
+
+    TOML: ``schemas/waypoints.schema.json``. CSV: a header line naming the columns x, y, z, duration
+    and optionally dwell (any order), one point per line, ``#`` comment lines; the start is ``home``.
+    """
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        return (home, *_read_waypoints_csv(p), trajectories.DEFAULT_REST)
+    doc = read_toml(p)
+    validate(doc, "waypoints", path=p, index_base=1)
+    start = np.array(doc.get("start", home), float)
+    pts = np.array([w["p"] for w in doc["waypoint"]], float)
+    dur = np.array([w["duration"] for w in doc["waypoint"]], float)
+    dwell = np.array([w.get("dwell", 0.0) for w in doc["waypoint"]], float)
+    if not (np.all(np.isfinite(pts)) and np.all(np.isfinite(start))):
+        raise ConfigError("a coordinate is not finite", path=p, where="waypoint[*].p")
+    return start, pts, dur, dwell, float(doc.get("rest", trajectories.DEFAULT_REST))
+
+
+def _read_waypoints_csv(p: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise ConfigError("no such file", path=p) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read: {exc}", path=p) from None
+    rows = [(i, r) for i, r in enumerate(csv.reader(io.StringIO(text)), start=1)
+            if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)]
+    if not rows:
+        raise ConfigError("no header line and no waypoint", path=p, hint="header: x,y,z,duration[,dwell]")
+    line, header = rows[0]
+    names = [h.strip().lower() for h in header]
+    need, allowed = ["x", "y", "z", "duration"], {"x", "y", "z", "duration", "dwell"}
+    unknown = [h for h in names if h not in allowed]
+    if unknown or any(k not in names for k in need) or len(set(names)) != len(names):
+        raise ConfigError(f"header {','.join(header)!r} is not x,y,z,duration[,dwell]", path=p, where=f"line {line}")
+    if len(rows) == 1:
+        raise ConfigError("no waypoint after the header", path=p)
+    col = {k: names.index(k) for k in names}
+    table = np.zeros((len(rows) - 1, 5))
+    for k, (line, row) in enumerate(rows[1:]):
+        if len(row) != len(names):
+            raise ConfigError(f"{len(row)} values, the header has {len(names)}", path=p, where=f"line {line}")
+        for j, key in enumerate(("x", "y", "z", "duration", "dwell")):
+            if key not in col:
+                continue
+            cell = row[col[key]].strip()
+            try:
+                value = float(cell)
+            except ValueError:
+                raise ConfigError(f"{key} {cell!r} is not a number", path=p, where=f"line {line}") from None
+            if not np.isfinite(value):
+                raise ConfigError(f"{key} is not finite", path=p, where=f"line {line}")
+            if (key == "duration" and value <= 0) or (key == "dwell" and value < 0):
+                raise ConfigError(f"{key} must be {'positive' if key == 'duration' else '≥ 0'}, got {cell}",
+                                  path=p, where=f"line {line}")
+            table[k, j] = value
+    return table[:, :3], table[:, 3], table[:, 4]
+
+
+def build_trajectory(cfg: SimulateConfig, robot: Robot) -> trajectories.Trajectory:
+    """The desired motion; ``cfg.duration`` replaces the duration of the main motion."""
+    kw = {} if cfg.duration is None else {"duration": cfg.duration}
+    if cfg.trajectory == "line":
+        return trajectories.line(**kw)
+    if cfg.trajectory == "circle":
+        return trajectories.circle(robot.home, **kw)
+    if cfg.trajectory == "spiral":
+        return trajectories.spiral(robot.home, **kw)
+    start, pts, dur, dwell, rest = read_waypoints(cfg.waypoints, robot.home)  # type: ignore[arg-type]
+    return trajectories.waypoints(start, pts, dur, dwell, rest=rest, total=cfg.duration)
+
+
+def _sensors(cfg: SimulateConfig, robot: Robot):
+    angle = Encoder(cfg.ppr) if cfg.sensor == "encoder" else Resolver(cfg.resolver_bits, cfg.resolver_noise)
+    if robot.torque_constant is not None:
+        return angle, CurrentSensor(np.array(robot.torque_constant), cfg.current_noise)
+    return angle, TorqueSensor(cfg.torque_noise)
+
+
+def settings_document(cfg: SimulateConfig, settings: SimulationSettings, robot: Robot, angle, effort,
+                      traj: trajectories.Trajectory) -> dict[str, object]:
+    """Every option and derived setting, JSON-ready (stored in the log's ``simulate_settings``)."""
+    gains = default_gains(robot)
+    options = asdict(cfg)
+    options.pop("output")
+    return {
+        "options": options,
+        "trajectory": {"name": traj.name, "duration_s": traj.duration,
+                       "segments": [{k: v for k, v in asdict(s).items() if v or k in ("kind", "duration")}
+                                    for s in traj.segments]},
+        "integration": {"method": "RK4 on (p, p_dot), projection-matrix model", "sample_rate_hz": settings.rate,
+                        "substeps": settings.substeps, "substep_s": settings.dt / settings.substeps,
+                        "torque_hold": "zero-order hold over each sample period"},
+        "friction": {"coulomb": cfg.friction, "ripple": settings.friction_ripple,
+                     "cogging_periods_per_rev": settings.friction_cogging, "epsilon_rad_s": settings.friction_epsilon},
+        "controller": {"kp_Nm_per_rad": gains.kp.tolist(), "kd_Nms_per_rad": gains.kd.tolist(),
+                       "speed_cutoff_hz": gains.speed_cutoff_hz, "min_tension_N": settings.min_tension,
+                       "coulomb_compensation": cfg.friction, "coulomb_ff_epsilon_rad_s": COULOMB_FF_EPSILON,
+                       "coulomb_guard_time_s": COULOMB_GUARD_TIME, "coulomb_guard_speed_rad_s": COULOMB_GUARD_SPEED},
+        "angle_sensor": angle.describe(),
+        "effort_sensor": effort.describe(),
+        "calibration_error_m": cfg.calibration_error_mm / 1000.0,
+        "seed": cfg.seed,
+    }
+
+
+def to_log(sim: Simulation, nominal: Robot, metadata: dict[str, str]) -> Log:
+    """The simulation as a :class:`Log` in the robot file's angle convention, with truth."""
+    return Log(
+        t=sim.t, theta=nominal.angle_sign * sim.theta_measured + nominal.angle_offset, effort=sim.effort,
+        effort_kind=sim.effort_kind,  # type: ignore[arg-type]
+        t0_ns=0, truth=Truth(p=sim.p, v=sim.v, theta=sim.theta, omega=sim.omega, tension=sim.tension),
+        motor_names=nominal.motor_names, robot_name=nominal.name, source="cdpr simulate", metadata=metadata,
+    )
+
+
+def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult:
+    """Simulate, write ``cfg.output`` atomically, and summarise (see the module docstring)."""
+    progress = progress or NoProgress()
+    _check(cfg)
+    robot = load_robot(cfg.robot)
+    traj = build_trajectory(cfg, robot)
+    settings = SimulationSettings(rate=cfg.rate, min_tension=cfg.min_tension, friction=cfg.friction)
+    n_samples = sample_count(traj.duration, cfg.rate)
+    if n_samples > MAX_SAMPLES:
+        raise ConfigError(f"{traj.duration:g} s at {cfg.rate:g} Hz is {n_samples} samples, more than {MAX_SAMPLES}",
+                          where="--rate", hint="lower --rate or --duration")
+    rng = np.random.default_rng(cfg.seed)
+    true_robot = perturb_geometry(robot, cfg.calibration_error_mm / 1000.0, rng)
+    angle, effort = _sensors(cfg, robot)
+    started = []
+
+    def advance(k: int) -> None:  # the bar starts once the plan is accepted (no bar before an error)
+        if not started:
+            started.append(True)
+            progress.start(n_samples, f"simulating {traj.name}")
+        progress.advance(k)
+
+    t0 = time.perf_counter()
+    try:
+        sim = simulate(robot, traj, angle, effort, rng, settings, true_robot=true_robot, progress=advance)
+    except ConfigError as err:
+        if cfg.trajectory != "waypoints" or err.path:
+            raise
+        raise ConfigError(err.what, path=cfg.waypoints, where=err.where, hint=err.hint) from None
+    wall = time.perf_counter() - t0
+    metadata = {
+        "generator": f"cdpr {__version__} simulate",
+        "true_robot_toml": robot_to_toml(true_robot),
+        "nominal_robot_toml": robot_to_toml(robot),
+        "simulate_settings": json.dumps(settings_document(cfg, settings, robot, angle, effort, traj), sort_keys=True),
+    }
+    log = to_log(sim, robot, metadata)
+    write_log(log, cfg.output)
+    t_low, t_at, i_low = sim.min_tension()
+    err = sim.tracking_error
+    summary: dict[str, object] = {
+        "output": str(cfg.output),
+        "trajectory": traj.name,
+        "samples": log.n_samples,
+        "duration_s": log.duration,
+        "rate_hz": cfg.rate,
+        "motors": robot.n,
+        "sensor": cfg.sensor,
+        "effort": sim.effort_kind,
+        "substeps": sim.substeps,
+        "max_abs_phi_m2": sim.max_abs_phi,
+        "min_tension_N": t_low,
+        "min_tension_cable": i_low + 1,
+        "min_tension_t_s": t_at,
+        "tracking_rms_m": float(np.sqrt(np.mean(err**2))),
+        "tracking_max_m": float(err.max()),
+        "calibration_error_mm": cfg.calibration_error_mm,
+        "seed": cfg.seed,
+        "simulation_wall_s": wall,
+    }
+    return SimulateResult(config=cfg, log=log, simulation=sim, summary=summary)
