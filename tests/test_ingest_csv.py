@@ -177,8 +177,8 @@ def test_bad_header(tmp_path, header, what):
 
 
 @pytest.mark.parametrize("row, where, what", [
-    ("0,1,1,abc,0", "line 5, column 4", "'abc' is not a number"),
-    ("0,1,1,0x10,0", "line 5, column 4", "'0x10' is not a number"),
+    ("0,1,1,abc,0", "line 5, column current_1", "'abc' is not a number"),
+    ("0,1,1,0x10,0", "line 5, column current_1", "'0x10' is not a number"),
     ("0,1,1,0,0,0", "line 5", "6 fields, expected 5"),
     ("0,1,1,0", "line 5", "4 fields, expected 5"),
     ("", "line 5", "empty line inside the data"),
@@ -189,8 +189,8 @@ def test_bad_header(tmp_path, header, what):
     ("nan,1,1,0,0", "line 5, column t", "t is missing"),
     (",1,1,0,0", "line 5, column t", "t is missing"),
     ("0,-inf,1,0,0", "line 5, column theta_1", "theta_1 is infinite"),
-    ('"0",1,1,0,0', "line 5, column 1", "'\"0\"' is not a number"),
-    ("0,1,1,0,0 # note", "line 5, column 5", "is not a number"),
+    ('"0",1,1,0,0', "line 5, column t", "'\"0\"' is not a number"),
+    ("0,1,1,0,0 # note", "line 5, column current_2", "is not a number"),
 ])
 def test_bad_cell_names_line_and_column(tmp_path, row, where, what):
     """Lines are counted from 1 in the file, header and comment lines included."""

@@ -27,6 +27,7 @@ import csv
 import io
 import json
 import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -69,9 +70,9 @@ def columns(n: int, effort_kind: str, truth: bool) -> list[str]:
     return cols
 
 
-def _lines(data: bytes, start: int = 0):
-    """(line number, start offset, end offset of the line without its newline), from 1."""
-    pos, number = start, 1
+def _lines(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """(line number from 1, start offset, end offset without the newline) of each line of ``data``."""
+    pos, number = 0, 1
     while pos < len(data):
         end = data.find(b"\n", pos)
         end = len(data) if end < 0 else end
@@ -172,21 +173,21 @@ def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, bool]:
     return n, kind, truth
 
 
-def _locate_bad_row(body: bytes, ncols: int, first_line: int, path: Path) -> None:
+def _locate_bad_row(body: bytes, cols: list[str], first_line: int, path: Path) -> None:
     """Find and report the first row with a wrong field count or a cell that is not a number."""
-    for number, a, b in _lines(body, 0):
+    for number, a, b in _lines(body):
         line = body[a:b].rstrip(b"\r")
         where = f"line {first_line + number - 1}"
         if not line.strip():
             raise LogFormatError("empty line inside the data", path=path, where=where)
         cells = line.split(b",")
-        if len(cells) != ncols:
-            raise LogFormatError(f"{len(cells)} fields, expected {ncols}", path=path, where=where)
+        if len(cells) != len(cols):
+            raise LogFormatError(f"{len(cells)} fields, expected {len(cols)}", path=path, where=where)
         for j, cell in enumerate(cells):
             text = cell.decode("utf-8", errors="replace")
             if not _NUMBER.fullmatch(text):
                 raise LogFormatError(f"{text.strip()[:40]!r} is not a number", path=path,
-                                     where=f"{where}, column {j + 1}")
+                                     where=f"{where}, column {cols[j]}")
 
 
 def read_csv(path: str | Path) -> Log:
@@ -216,17 +217,17 @@ def read_csv(path: str | Path) -> Log:
     first = header_no + 1
     rows = body.count(b"\n") + 1
     if body.count(b",") != rows * (len(cols) - 1):
-        _locate_bad_row(body, len(cols), first, path)
+        _locate_bad_row(body, cols, first, path)
     try:
         frame = pd.read_csv(
             io.BytesIO(body), header=None, dtype=np.float64, engine="c", keep_default_na=False,
             na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **_FLOAT_KW)
         arr = frame.to_numpy(dtype=np.float64)
     except (ValueError, TypeError, OverflowError, pd.errors.ParserError) as exc:
-        _locate_bad_row(body, len(cols), first, path)
+        _locate_bad_row(body, cols, first, path)
         raise LogFormatError(f"cannot parse the numbers ({str(exc).strip()})", path=path) from None
     if arr.shape != (rows, len(cols)):
-        _locate_bad_row(body, len(cols), first, path)
+        _locate_bad_row(body, cols, first, path)
         raise LogFormatError(f"read {arr.shape[0]} rows of {arr.shape[1]} fields, expected {rows} of "
                              f"{len(cols)}", path=path)
     col = {c: j for j, c in enumerate(cols)}
