@@ -106,9 +106,17 @@ def test_writer_by_extension_or_format(tmp_path):
     assert not (tmp_path / "x.txt").exists() and not (tmp_path / "x.h5").exists()
 
 
-def test_missing_output_directory(tmp_path):
+def test_missing_output_directory_and_directory_as_output(tmp_path):
     with pytest.raises(InputError, match="output directory does not exist"):
         write_log(make_log(3, 5), tmp_path / "no" / "x.csv")
+    (tmp_path / "d.mcap").mkdir()
+    err = pytest.raises(InputError, write_log, make_log(3, 5), tmp_path / "d.mcap").value
+    assert_error(err, tmp_path / "d.mcap", "output path is a directory")
+
+
+def test_path_with_a_nul_byte():
+    with pytest.raises(InputError, match="invalid path"):
+        read_log("bad\0name.csv")
 
 
 @pytest.mark.parametrize("ext", ["mcap", "csv"])
@@ -132,7 +140,7 @@ def test_failed_write_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch, ext
             fh.write = boom
             return fh
         monkeypatch.setattr(cdpr_cli.atomic.os, "fdopen", fdopen)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(InputError, match="cannot write: disk full"):
         write_log(make_log(3, 50), out)
     assert out.read_bytes() == b"previous"
     assert [p.name for p in tmp_path.iterdir()] == [out.name]

@@ -70,15 +70,17 @@ def writer_names() -> list[str]:
 
 
 def _read_head(path: Path) -> bytes:
-    if path.is_dir():
-        return b""
     try:
+        if path.is_dir():
+            return b""
         with open(path, "rb") as fh:
             return fh.read(HEAD_SIZE)
     except FileNotFoundError:
         raise InputError("no such file", path=path) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+    except ValueError as exc:  # e.g. a NUL byte in the path
+        raise InputError(f"invalid path ({exc})", path=repr(str(path))) from None
 
 
 def detect_format(path: str | Path) -> str:
@@ -124,7 +126,12 @@ def write_log(log: Log, path: str | Path, *, fmt: str | None = None) -> None:
                               hint=f"use one of {known}")
     elif fmt not in _WRITERS:
         raise ConfigError(f"unknown log format {fmt!r}", path=path, hint="known: " + ", ".join(_WRITERS))
-    _WRITERS[fmt][0](log, path)
+    if path.is_dir():
+        raise InputError("output path is a directory", path=path)
+    try:
+        _WRITERS[fmt][0](log, path)
+    except OSError as exc:  # disk full, permissions: the atomic writer has already removed its temp file
+        raise InputError(f"cannot write: {exc.strerror or exc}", path=path) from None
 
 
 def _register_builtin() -> None:
