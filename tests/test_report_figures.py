@@ -169,3 +169,14 @@ def test_overlay_switches_to_symlog_when_runs_are_orders_apart(table):
     fig, ax = figures._figure(3, 1, (6, 5), "t")
     figures.plot_error_overlay(ax[:, 0], [("a", "ekf-p", table), ("b", "ekf-uk", table)], "position")
     assert all(a.get_yscale() == "linear" for a in ax[:, 0])
+
+
+def test_in_memory_report_writes_figures(table, metrics, tmp_path):
+    from cdpr_cli.jobs.report import build_report
+
+    res = build_report([("A", metrics[0], table), ("B", metrics[1], None)], "md", tmp_path / "figs",
+                       tmp_path / "r.md")
+    assert [p.name for p in res.figures] == ["errors_position.png", "errors_velocity.png", "rms.png",
+                                             "timing.png"]
+    assert all(p.read_bytes().startswith(PNG) for p in res.figures)
+    assert (tmp_path / "r.md").read_text(encoding="utf-8") == res.text and "| A | — |" in res.text

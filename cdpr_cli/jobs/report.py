@@ -16,7 +16,6 @@ from typing import Any
 
 from cdpr_cli.atomic import atomic_dir, atomic_file
 from cdpr_cli.errors import ConfigError, InputError, warn
-from cdpr_cli.report import figures as figs
 from cdpr_cli.report import tables
 from cdpr_cli.report.runs import ERROR_COLUMNS, Run, apply_labels, different_logs, load_run, log_key
 from cdpr_cli.schemas_util import validate
@@ -97,12 +96,16 @@ def build_report(runs: Sequence[RunLike], fmt: str = "md", figures_dir: str | Pa
     text = tables.render(doc, fmt)
     rendered: dict[str, Any] = {}
     if fig_path is not None:
-        loaded = [r.with_table(ERROR_COLUMNS) for r in runs]
-        rendered = figs.report_figures(labels, [r.metrics for r in loaded], [r.table for r in loaded])
+        from cdpr_cli.report import figures  # matplotlib only when figures are asked for
+
+        # a run directory must have its estimate.csv; an in-memory run without a table is left
+        # out of the error-over-time overlay only
+        loaded = [r.with_table(ERROR_COLUMNS) if r.path is not None else r for r in runs]
+        rendered = figures.report_figures(labels, [r.metrics for r in loaded], [r.table for r in loaded])
     written: list[Path] = []
     if rendered:
         with atomic_dir(fig_path) as tmp:
-            names = [p.name for p in figs.save_figures(rendered, tmp)]
+            names = [p.name for p in figures.save_figures(rendered, tmp)]
         written = [fig_path / n for n in names]
     if out_path is not None:
         with atomic_file(out_path, "w") as fh:
