@@ -210,3 +210,15 @@ def test_robot_without_torque_constant_logs_torques(tmp_path, paper_robot):
     log = read_log(out)
     assert log.effort_kind == "torque"
     assert -1.5 < log.effort.mean() < 0  # holding torques are negative (J θ̈ = τ + r T)
+
+
+def test_calibration_seed_shares_the_true_robot_across_logs(tmp_path):
+    logs = []
+    for name, seed in (("a", "1"), ("b", "2")):
+        out = tmp_path / f"{name}.mcap"
+        args = ("--sensor", "resolver", *FAST, "--calibration-error", "1", "--calibration-seed", "9", "--seed", seed)
+        assert _invoke(*args, "-q", "-o", str(out)).exit_code == 0
+        logs.append(read_log(out))
+    assert logs[0].metadata["true_robot_toml"] == logs[1].metadata["true_robot_toml"]
+    assert logs[0].metadata["true_robot_toml"] != logs[0].metadata["nominal_robot_toml"]
+    assert not np.array_equal(logs[0].theta, logs[1].theta)

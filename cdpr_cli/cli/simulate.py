@@ -38,13 +38,15 @@ from cdpr_cli.jobs.simulate import SENSORS, TRAJECTORIES, SimulateConfig, run
 @click.option("--min-tension", type=float, default=5.0, show_default=True, metavar="N",
               help="Lowest cable tension the controller's tension distribution may plan.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of all random draws.")
+@click.option("--calibration-seed", type=int, default=None,
+              help="Seed of the calibration-error draw only (default: --seed); logs sharing it share one true robot.")
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False), required=True,
               help="Log to write (.mcap or .csv), atomically.")
 @quiet_option
 def simulate(trajectory: str, waypoints: str | None, robot_path: str | None, sensor: str, ppr: int,
              resolver_bits: int, resolver_noise: float, rate: float, friction: bool, current_noise: float,
              torque_noise: float, calibration_error: float, duration: float | None, min_tension: float, seed: int,
-             output: str, quiet: bool) -> None:
+             calibration_seed: int | None, output: str, quiet: bool) -> None:
     """Simulate the robot following a trajectory under feed-forward + PD control; write a log with truth.
 
     The truth is the projection-matrix model (minimal coordinates) integrated by RK4 at ≤ 0.1 ms with
@@ -54,7 +56,7 @@ def simulate(trajectory: str, waypoints: str | None, robot_path: str | None, sen
         output=output, trajectory=trajectory, waypoints=waypoints, robot=robot_path, sensor=sensor, ppr=ppr,
         resolver_bits=resolver_bits, resolver_noise=resolver_noise, rate=rate, friction=friction,
         current_noise=current_noise, torque_noise=torque_noise, calibration_error_mm=calibration_error,
-        duration=duration, seed=seed, min_tension=min_tension,
+        duration=duration, seed=seed, min_tension=min_tension, calibration_seed=calibration_seed,
     )
     with ClickProgress(quiet) as bar:
         result = run(cfg, bar)

@@ -67,6 +67,7 @@ class SimulateConfig:
     duration: float | None = None  # s of the main motion; None = the trajectory's default
     seed: int = 0
     min_tension: float = 5.0  # N
+    calibration_seed: int | None = None  # seed of the calibration-error draw; None = ``seed``
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,8 +114,9 @@ def _check(cfg: SimulateConfig) -> None:
                           hint="give the standard deviation per coordinate in mm, e.g. 1")
     if cfg.duration is not None:
         positive(cfg.duration, "--duration", "seconds")
-    if not 0 <= cfg.seed < 2**63:
-        raise ConfigError(f"must be a non-negative integer, got {cfg.seed}", where="--seed")
+    for seed, where in ((cfg.seed, "--seed"), (cfg.calibration_seed, "--calibration-seed")):
+        if seed is not None and not 0 <= seed < 2**63:
+            raise ConfigError(f"must be a non-negative integer, got {seed}", where=where)
     out = Path(cfg.output)
     if out.suffix.lower() not in OUTPUT_EXTENSIONS:
         raise ConfigError(f"cannot tell the log format from the extension {out.suffix!r}", path=out,
@@ -257,6 +259,9 @@ def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult
                           where="--rate", hint="lower --rate or --duration")
     rng = np.random.default_rng(cfg.seed)
     true_robot = perturb_geometry(robot, cfg.calibration_error_mm / 1000.0, rng)
+    if cfg.calibration_seed is not None:  # several logs of one true robot, each with its own noise
+        true_robot = perturb_geometry(robot, cfg.calibration_error_mm / 1000.0,
+                                      np.random.default_rng(cfg.calibration_seed))
     angle, effort = _sensors(cfg, robot)
     started = []
 
