@@ -219,9 +219,12 @@ def test_sample_calibration_log_has_a_millimetre_band(tmp_path):
         args += ["--robot", str(robot)]
     res = _invoke(*args)
     assert res.exit_code == 0, res.output
-    sigma = json.loads((tmp_path / "band.json").read_text())["sigma"]
-    for a in "xyz":
-        assert 2e-4 < sigma[a] < 5e-3, sigma
+    doc = json.loads((tmp_path / "band.json").read_text())
+    sigma = doc["sigma"]
+    for a in "xyz":  # measured 0.98, 0.94, 1.68 mm when the file was generated
+        assert 5e-4 < sigma[a] < 2.5e-3, sigma
+    assert sigma["z"] > max(sigma["x"], sigma["y"])  # z is the worst-conditioned axis, as in the paper
+    assert doc["n_flagged"] == 0 and "warning" not in res.stderr
 
 
 def test_robot_file_angle_sign_and_offset_are_undone_before_fk(paper, tmp_path):
@@ -236,3 +239,15 @@ def test_robot_file_angle_sign_and_offset_are_undone_before_fk(paper, tmp_path):
     r = run(FKBandConfig(log=str(tmp_path / "signed.csv"), robot=str(robot_file)))
     for s in r.fk:
         np.testing.assert_allclose(s.p, p, rtol=0, atol=1e-9, err_msg=s.name)
+
+
+def test_sample_encoder_log_without_calibration_error_is_at_the_quantisation_level(paper, tmp_path):
+    """sample_logs/line_encoder.mcap: exact geometry, 150 ppr encoders: only quantisation spreads the schemes."""
+    log = SAMPLE_LOGS / "line_encoder.mcap"
+    if not log.exists():
+        pytest.skip("sample_logs/line_encoder.mcap not generated yet")
+    res = _invoke("fk-band", str(log), "-o", str(tmp_path / "band.json"))
+    assert res.exit_code == 0, res.output
+    sigma = np.array([json.loads((tmp_path / "band.json").read_text())["sigma"][a] for a in "xyz"])
+    q = paper.winch_radius[0] * ENCODER_STEP  # one count of cable length, 0.38 mm
+    assert np.all(sigma > 0.05 * q) and np.all(sigma < q), sigma / q  # measured 0.21, 0.20, 0.47 q
