@@ -16,9 +16,8 @@
 # calibration seed 1 was picked because its band is close to the paper's (sigma 0.95, 0.95, 1.5 mm):
 # `cdpr fk-band sample_logs/calibration.mcap` measures 0.98, 0.94, 1.68 mm.
 set -euo pipefail
-here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-root="$(dirname "$here")"
-cd "$root"
+cd "$(dirname "${BASH_SOURCE[0]}")/.."  # the repository root: paths below are relative, so the
+here=sample_logs                        # options recorded in each log do not depend on the checkout
 read -r -a cdpr <<< "${CDPR:-python3 -m cdpr_cli}"
 sim() { "${cdpr[@]}" simulate --quiet "$@"; }
 
