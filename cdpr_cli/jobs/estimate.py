@@ -76,7 +76,10 @@ class EstimateRun:
 
     @property
     def label(self) -> str:
-        return f"{self.config.filter.upper()} {{{','.join(str(i) for i in self.metrics['sensors'])}}}"
+        """The run's label as reports show it, e.g. ``EKF-P {1,2,3} ΔM open-loop``."""
+        from cdpr_cli.report.runs import default_label
+
+        return default_label(self.metrics)
 
 
 def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, float]]:

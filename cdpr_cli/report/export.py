@@ -15,17 +15,13 @@ CSV_FLOAT = "%.17g"
 
 def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None) -> None:
     """A header line and full-precision rows (``%.17g`` round-trips float64; NaN written as empty)."""
-    names = list(cols)
-    data = np.column_stack([np.asarray(cols[k], dtype=float) for k in names])
+    import pandas as pd
+
+    frame = pd.DataFrame({k: np.asarray(v, dtype=float) for k, v in cols.items()})
     with open(path, "w", encoding="utf-8", newline="") as fh:
         for k, v in (comments or {}).items():
             fh.write(f"# {k}: {json.dumps(v)}\n")
-        fh.write(",".join(names) + "\n")
-        lines = []
-        for row in data:
-            lines.append(",".join("" if x != x else CSV_FLOAT % x for x in row))
-        fh.write("\n".join(lines))
-        fh.write("\n")
+        frame.to_csv(fh, index=False, float_format=CSV_FLOAT, na_rep="", lineterminator="\n")
 
 
 def _num(x: float) -> float | None:

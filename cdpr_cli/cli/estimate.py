@@ -1,0 +1,114 @@
+"""`cdpr estimate LOG -o OUTDIR`: run an EKF over a log (paper §3–5)."""
+
+from __future__ import annotations
+
+import click
+
+from cdpr_cli.cli import cli
+from cdpr_cli.cli._common import ClickProgress, quiet_option, robot_option
+from cdpr_cli.jobs.estimate import FILTERS, EstimateConfig, EstimateRun
+from cdpr_cli.jobs.estimate import run as run_estimate
+
+
+def _int_list(ctx, param, value: str | None):  # noqa: ANN001 - click callback
+    if value is None:
+        return None
+    try:
+        out = tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise click.BadParameter(f"expected motor numbers like 1,2,3, got {value!r}") from None
+    if not out:
+        raise click.BadParameter("empty motor list")
+    return out
+
+
+def _xyz(ctx, param, value: str | None):  # noqa: ANN001
+    if value is None:
+        return None
+    try:
+        out = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        out = ()
+    if len(out) != 3:
+        raise click.BadParameter(f"expected x,y,z in metres, got {value!r}")
+    return out
+
+
+def _fmt(x) -> str:  # noqa: ANN001
+    return "—" if x is None else f"{x:.3g}"
+
+
+def summary(run: EstimateRun) -> str:
+    """A one-screen table of the run's RMS/max errors per axis."""
+    m = run.metrics
+    lines = [
+        f"{run.label} on {m['log']}: {m['n_samples']} samples, dt {m['dt'] * 1e3:.4g} ms, "
+        f"reference {m['reference']}",
+        f"{'':24}{'x':>11}{'y':>11}{'z':>11}",
+    ]
+    rows = [("position RMS [m]", "position_error", "rms"), ("position max [m]", "position_error", "max"),
+            ("velocity RMS [m/s]", "velocity_error", "rms"), ("velocity max [m/s]", "velocity_error", "max"),
+            ("FK position RMS [m]", "fk_position_error", "rms"), ("FK velocity RMS [m/s]", "fk_velocity_error", "rms")]
+    for title, key, stat in rows:
+        if key in m:
+            vals = m[key][stat]
+            lines.append(f"{title:24}" + "".join(f"{_fmt(vals[a]):>11}" for a in "xyz"))
+    if "band" in m:
+        f = m["band"]["inside_fraction"]
+        lines.append(f"{'inside ±' + format(m['band']['k'], 'g') + 'σ band':24}"
+                     + "".join(f"{_fmt(f[a]):>11}" for a in "xyz"))
+    tm = m["timing"]
+    lines.append(f"CPU per step: predict {_fmt(tm['predict_median_s'])} s, correct {_fmt(tm['correct_median_s'])} s"
+                 f" (median); total RMS {_fmt(tm['step_rms_s'])} s, max {_fmt(tm['step_max_s'])} s")
+    cv = m["constraint_violation"]
+    lines.append(f"ΦᵀΦ max {_fmt(cv['max'])} m⁴, RMS {_fmt(cv['rms'])} m⁴; mean NIS {_fmt(m['nis_mean'])}")
+    return "\n".join(lines)
+
+
+@cli.command("estimate")
+@click.argument("log", type=click.Path(dir_okay=False))
+@robot_option
+@click.option("--filter", "filter_", type=click.Choice(FILTERS), default="ekf-p", show_default=True,
+              help="DAE→ODE formulation of the filter model: penalty, Udwadia–Kalaba, Udwadia–Kalaba–Phohomsiri.")
+@click.option("--sensors", callback=_int_list, default=None,
+              help="Observed motors, e.g. 1,2,3 or 1,3 (counted from 1). Default: all.")
+@click.option("--tuning", default="paper", show_default=True,
+              help="Tuning preset (paper, experiment) or TOML file (schemas/tuning.schema.json).")
+@click.option("--band", "band", type=click.Path(dir_okay=False), default=None,
+              help="band.json from `cdpr fk-band`: report the fraction of the estimate inside FK1234 ± kσ.")
+@click.option("--jacobian", type=click.Choice(["paper", "exact"]), default="paper", show_default=True,
+              help="paper: eq 35's approximate A_d; exact: numerical Jacobian of the discrete transition.")
+@click.option("--friction-comp", type=click.Choice(["none", "coulomb"]), default="none", show_default=True,
+              help="Subtract the robot file's Coulomb friction from the input torque (eq 48).")
+@click.option("--mass-scale", type=float, default=1.0, show_default=True,
+              help="Scale m and J of the filter model (paper §4.5: 1.2).")
+@click.option("--open-loop", is_flag=True, help="Prediction only, no correction (paper Table 3, ΔM rows).")
+@click.option("--initial", callback=_xyz, default=None, help="Initial end-effector position x,y,z (m).")
+@click.option("--alpha", type=float, default=None, help="Penalty factor α (default from the tuning).")
+@click.option("--xi", type=float, default=None, help="Penalty damping ξ.")
+@click.option("--omega", type=float, default=None, help="Penalty natural frequency ω (rad/s).")
+@click.option("--chi", type=float, default=None, help="Baumgarte χ (EKF-UK/UKP).")
+@click.option("--phi", type=float, default=None, help="Baumgarte φ (EKF-UK/UKP).")
+@click.option("--fk-cutoff", type=float, default=15.0, show_default=True,
+              help="Low-pass cut-off (Hz) of the FK velocity baseline.")
+@click.option("-o", "--out", "outdir", type=click.Path(file_okay=False), required=True, help="Output directory.")
+@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@quiet_option
+def estimate_cmd(log, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
+                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, quiet) -> None:
+    """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF."""
+    from cdpr_cli.report.export import write_estimate
+
+    cfg = EstimateConfig(
+        log=log, robot=robot_path, filter=filter_, sensors=sensors, tuning=tuning, band=band, jacobian=jacobian,
+        friction_comp=friction_comp, mass_scale=mass_scale, open_loop=open_loop, initial=initial, alpha=alpha,
+        xi=xi, omega=omega, chi=chi, phi=phi, fk_cutoff_hz=fk_cutoff,
+    )
+    with ClickProgress(quiet) as bar:
+        run = run_estimate(cfg, progress=bar)
+    write_estimate(run, outdir, figures=not no_figures)
+    if not quiet:
+        click.echo(summary(run))
+        click.echo(f"wrote {outdir}/ (estimate.csv, estimate.mcap, metrics.json"
+                   + ("" if no_figures else ", figures/") + ")")
+
