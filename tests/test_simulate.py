@@ -330,8 +330,11 @@ def test_line_truth_is_consistent_tracks_and_stays_taut(line_sim, paper_robot):
     sim = line_sim
     assert sim.substeps == 10
     assert sim.max_abs_phi <= 1e-9
-    for k in range(0, len(sim.t), 97):  # the model's own Φ of the logged truth
+    for k in range(0, len(sim.t), 97):  # the model's own Φ and consistent_state agree with the truth
         assert np.abs(phi(paper_robot, np.concatenate([sim.p[k], sim.theta[k]]))).max() <= 1e-9
+        q, qd = consistent_state(paper_robot, sim.p[k], sim.v[k])
+        np.testing.assert_allclose(q[3:], sim.theta[k], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(qd[3:], sim.omega[k], rtol=0, atol=1e-12)
     assert sim.tension.min() >= 5.0 - 0.5
     assert sim.tracking_error.max() < 1e-3
     np.testing.assert_allclose(sim.p[-1], [1.0, 1.0, 1.5], atol=1e-3)
@@ -391,3 +394,11 @@ def test_calibration_error_truth_uses_the_true_robot(paper_robot):
     assert np.abs(phi(paper_robot, q)).max() > 1e-4  # ... and not with the nominal one
     assert sim.tension.min() > 0.0
     assert sim.tracking_error.max() < 1e-2
+
+
+def test_progress_reports_every_sample_once(paper_robot):
+    done = []
+    traj = trajectories.line(duration=0.8, rest=0.05)
+    sim = simulate(paper_robot, traj, Encoder(150), CurrentSensor(paper_robot.torque_constant),
+                   np.random.default_rng(0), SimulationSettings(rate=500.0), progress=done.append)
+    assert sum(done) == len(sim.t) and len(done) >= 50
