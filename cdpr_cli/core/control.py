@@ -252,9 +252,16 @@ class PDController:
     P_k = U U⁺ (at the desired pose) removes the component of the PD cable forces in null(Uᵀ): with
     n > 3 cables that component moves nothing and would only change the internal tension, so angle
     errors that no pose explains (quantisation, calibration error) do not make the motors fight each other.
+
+    ``deadband`` (rad, per motor) is the drive's in-position window: errors within it count as zero and
+    larger ones are reduced by it, e ← sign(e)·max(|e| − deadband, 0). With one count of a coarse encoder
+    (2π/600 rad) it stops the hunting limit cycle a PD on quantised feedback otherwise sustains at rest
+    (measured on the paper robot: the truth then dithers at ~1.2 mm/s RMS between two counts).
     """
 
-    def __init__(self, gains: PDGains, dt: float, error0: np.ndarray, radius: np.ndarray) -> None:
+    def __init__(self, gains: PDGains, dt: float, error0: np.ndarray, radius: np.ndarray,
+                 deadband: float | np.ndarray = 0.0) -> None:
+        self.deadband = np.broadcast_to(np.asarray(deadband, float), np.shape(radius))
         self.kp = np.asarray(gains.kp, float)
         self.kd = np.asarray(gains.kd, float)
         self.r = np.asarray(radius, float)
@@ -266,6 +273,7 @@ class PDController:
     def __call__(self, theta_m: np.ndarray, theta_d: np.ndarray, tau_ff: np.ndarray,
                  U: np.ndarray | None = None, U_pinv: np.ndarray | None = None) -> np.ndarray:
         e = theta_d - theta_m
+        e = np.sign(e) * np.maximum(np.abs(e) - self.deadband, 0.0)
         self.rate = self.rate + self.beta * ((e - self.prev) / self.dt - self.rate)
         self.prev = e
         y = (self.kp * e + self.kd * self.rate) / self.r

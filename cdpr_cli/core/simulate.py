@@ -16,7 +16,9 @@ period (zero-order hold; the control period is the sample period). Tensions T = 
 
 Friction of the true motors (:class:`MotorFriction`, paper §5.4): Coulomb friction whose level
 ripples with the cogging of the motor, F_C(θ) = F̄_C (1 + ρ sin(N_c θ)), ρ = 1/6 so that F̄_C = 0.18 N m
-varies between 0.15 and 0.21 N m, with N_c = 8 cogging periods per revolution, times a smooth sign
+varies between 0.15 and 0.21 N m, with N_c = 48 cogging periods per revolution (the least common
+multiple of slots and poles of a common 12-slot/16-pole servo motor; the period count sets how fast
+the ripple is at a given speed, and so how much of it the motion filters out), times a smooth sign
 tanh(θ̇/ε), ε = 0.01 rad/s; plus viscous friction c θ̇ from the robot file. ε is Coulomb-like (99.5 % of
 F_C above 3ε = 0.03 rad/s, far below the speeds of the motions) yet keeps RK4 stable at 0.1 ms: near
 θ̇ = 0 the friction acts as a damper F_C/ε, whose largest Cartesian rate on the paper robot is
@@ -56,7 +58,7 @@ class MotorFriction:
     coulomb: np.ndarray
     viscous: np.ndarray
     ripple: float = 1.0 / 6.0
-    cogging: int = 8
+    cogging: int = 48
     epsilon: float = 0.01
 
     @classmethod
@@ -233,7 +235,8 @@ class SimulationSettings:
     friction: bool = True
     gains: PDGains | None = None
     friction_ripple: float = 1.0 / 6.0
-    friction_cogging: int = 8
+    friction_cogging: int = 48
+    pd_deadband: float | None = None  # rad; None = one count of the angle sensor
     friction_epsilon: float = 0.01
 
     @property
@@ -345,7 +348,8 @@ def simulate(
         th = (np.sqrt(np.einsum("ij,ij->i", d, d)) - l0_true) / r_true
         theta_m[k] = angle_sensor.measure(th, z_angle[k])
         if controller is None:
-            controller = PDController(gains, dt, theta_d[0] - theta_m[0], nominal.winch_radius)
+            deadband = angle_sensor.step if settings.pd_deadband is None else settings.pd_deadband
+            controller = PDController(gains, dt, theta_d[0] - theta_m[0], nominal.winch_radius, deadband)
         torque[k] = controller(theta_m[k], theta_d[k], ff.torque[k], U_d[k], U_pinv[k])
         if k + 1 < N:
             state = plant.step(state, torque[k], h, m)

@@ -227,6 +227,7 @@ def settings_document(cfg: SimulateConfig, settings: SimulationSettings, robot: 
                      "cogging_periods_per_rev": settings.friction_cogging, "epsilon_rad_s": settings.friction_epsilon},
         "controller": {"kp_Nm_per_rad": gains.kp.tolist(), "kd_Nms_per_rad": gains.kd.tolist(),
                        "speed_cutoff_hz": gains.speed_cutoff_hz, "min_tension_N": settings.min_tension,
+                       "deadband_rad": angle.step if settings.pd_deadband is None else settings.pd_deadband,
                        "coulomb_compensation": cfg.friction, "coulomb_ff_epsilon_rad_s": COULOMB_FF_EPSILON,
                        "coulomb_guard_time_s": COULOMB_GUARD_TIME, "coulomb_guard_speed_rad_s": COULOMB_GUARD_SPEED},
         "angle_sensor": angle.describe(),
