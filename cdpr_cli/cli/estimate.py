@@ -34,8 +34,10 @@ def _xyz(ctx, param, value: str | None):  # noqa: ANN001
     return out
 
 
-def _fmt(x) -> str:  # noqa: ANN001
-    return "—" if x is None else f"{x:.3g}"
+def _fmt(x: float | None) -> str:
+    from cdpr_cli.report.tables import eng
+
+    return eng(x)
 
 
 def summary(run: EstimateRun) -> str:

@@ -24,7 +24,12 @@ from typing import Literal
 
 import numpy as np
 
-from cdpr_cli.core.formulations import Formulation, euler_constraint_radius, stability_limit_dt
+from cdpr_cli.core.formulations import (
+    Formulation,
+    euler_constraint_radius,
+    ideal_multipliers,
+    stability_limit_dt,
+)
 from cdpr_cli.core.model import generalized_forces, inverse_kinematics, tensions
 from cdpr_cli.core.robot import Robot
 
@@ -77,7 +82,7 @@ class EstimateResult:
     t: np.ndarray  # (N,)
     x: np.ndarray  # (N, 2s) posterior [q̇; q]
     sigma: np.ndarray  # (N, 2s) posterior 1σ (sqrt of diag P)
-    tension: np.ndarray  # (N, n) cable tensions T = 2 l λ at the posterior state and the sample's input
+    tension: np.ndarray  # (N, n) tensions T = 2 l λ (ideal-constraint λ) at the posterior and its input
     nis: np.ndarray  # (N,) normalised innovation squared (NaN where no correction)
     n_obs: np.ndarray  # (N,) number of angles used in the correction
     predict_s: np.ndarray  # (N,) CPU time of the prediction (s), NaN at row 0
@@ -157,6 +162,13 @@ def _transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray,
     dyn = form.dynamics(robot, q, qd, f)
     x_new = np.concatenate([qd + dt * dyn.qdd, q + dt * qd])
     return x_new, dyn
+
+
+def _tension(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Cable tensions T = 2 l λ at state x with the ideal-constraint multipliers (no stabilisation forces)."""
+    s = robot.s
+    qd, q = x[:s], x[s:]
+    return tensions(robot, q, ideal_multipliers(robot, q, qd, generalized_forces(robot, qd, tau)))
 
 
 def transition_jacobian(
@@ -262,7 +274,7 @@ def run_filter(
         for j in range(substeps):
             x_new, dyn = _transition(robot, form, x, tau, dt)
             if j == 0:  # tension at the posterior of k−1 under its own input
-                TEN[k - 1] = tensions(robot, x[s:], dyn.lam)
+                TEN[k - 1] = _tension(robot, x, tau)
             A = transition_jacobian(robot, form, x, tau, dt, dyn.A_vv, cfg.jacobian)
             P = A @ P @ A.T + np.diag(Qd)
             x = x_new
@@ -300,10 +312,7 @@ def run_filter(
         SIG[k] = np.sqrt(np.maximum(d, 0.0))
         if progress is not None and k % step_report == 0:
             progress(step_report)
-    # tension at the last sample
-    tau = input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg)
-    _, dyn = _transition(robot, form, x, tau, dt_nominal)
-    TEN[N - 1] = tensions(robot, x[s:], dyn.lam)
+    TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg))
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,

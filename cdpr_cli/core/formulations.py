@@ -206,6 +206,21 @@ class UdwadiaKalabaPhohomsiri(UdwadiaKalaba):
         return np.linalg.solve(B.T @ B + V @ V.T, B.T)
 
 
+def ideal_multipliers(robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """λ of the ideal constraints at (q, q̇): the multipliers that keep Φ̈ = 0, without stabilisation.
+
+    λ = (Φ_q M⁻¹ Φ_qᵀ)⁺ (Φ_q M⁻¹ f + Φ̇_q q̇), i.e. Udwadia–Kalaba with χ = φ = 0. The formulations'
+    own λ include their constraint-stabilisation forces (Baumgarte φ²Φ, penalty αω²Φ), which are
+    numerical, not cable forces: off the manifold (after a Kalman correction) φ²Φ with φ = 1e3 easily
+    exceeds the physical tension. Cable tensions are reported from this λ.
+    """
+    minv = 1.0 / robot.mass_diag
+    Pq = phi_q(robot, q)
+    G = (Pq * minv) @ Pq.T
+    rhs = Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd
+    return np.linalg.lstsq(G, rhs, rcond=None)[0]
+
+
 FORMULATIONS = {
     "projection": Projection,
     "penalty": Penalty,

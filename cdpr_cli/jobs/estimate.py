@@ -145,7 +145,7 @@ def _initial_position(cfg: EstimateConfig, robot: Robot, lengths0: np.ndarray, s
         return np.array(cfg.initial, dtype=float), "--initial"
     if len(sensors) >= 3 and np.all(np.isfinite(lengths0[[i - 1 for i in sensors]])):
         name = (kinematics.all_cables_name(robot.n) if len(sensors) == robot.n
-                else kinematics.scheme_name(sensors[:3]))
+                else kinematics.scheme_name([i - 1 for i in sensors[:3]]))  # 0-based cables
         sol = kinematics.forward_kinematics(robot, lengths0[None, :], name)
         if not sol.flagged[0]:
             return sol.p[0].copy(), f"FK {name} at the first sample"
@@ -286,6 +286,9 @@ def _metrics(cfg, robot, log, res, params, tuning_name, sensors, reference, ref_
             "theta_rms": [float(v) for v in np.sqrt(np.mean((res.theta - tr.theta) ** 2, axis=0))],
             "omega_rms": [float(v) for v in np.sqrt(np.mean((res.omega - tr.omega) ** 2, axis=0))],
         }
+        dT = res.tension - tr.tension
+        out["tension_error"] = {"rms": [float(v) for v in np.sqrt(np.nanmean(dT**2, axis=0))],
+                                "max": [float(v) for v in np.nanmax(np.abs(dT), axis=0)]}
     if band is not None:
         sig = np.array([band["sigma"][a] for a in "xyz"], dtype=float)
         k = float(band["k"])
