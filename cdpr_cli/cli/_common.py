@@ -33,7 +33,8 @@ class ClickProgress:
 
     def start(self, total: int, label: str) -> None:
         self.close()
-        if self.quiet or total <= 0:
+        stream = click.get_text_stream("stderr")
+        if self.quiet or total <= 0 or not stream.isatty():  # no bar in logs and pipes
             return
         self._bar = click.progressbar(length=total, label=label, file=click.get_text_stream("stderr"))
         self._bar.__enter__()

@@ -274,6 +274,12 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: Seque
     return out
 
 
+def table_to_markdown(t: Table) -> str:
+    """One table as a Markdown pipe table (metric, axis, then one column per run)."""
+    rows = [[r.metric, r.axis, *(r.cell(j) for j in range(len(t.columns)))] for r in t.rows]
+    return "\n".join(_md_table(["Metric", "Axis", *t.columns], rows, "ll" + "r" * len(t.columns)))
+
+
 def to_markdown(doc: Document) -> str:
     """The whole document: title, comparison line, runs, warnings, then one section per table."""
     lines = [f"# {doc.title}", "", f"Comparison: {doc.comparison}.", ""]
@@ -286,9 +292,7 @@ def to_markdown(doc: Document) -> str:
     if warned:
         lines += ["", "Warnings:", ""] + [f"- {_md_escape(lab)}: {_md_escape(w)}" for lab, w in warned]
     for t in doc.tables:
-        lines += ["", f"## {t.title}", ""]
-        rows = [[r.metric, r.axis, *(r.cell(j) for j in range(len(t.columns)))] for r in t.rows]
-        lines += _md_table(["Metric", "Axis", *t.columns], rows, "ll" + "r" * len(t.columns))
+        lines += ["", f"## {t.title}", "", table_to_markdown(t)]
     return "\n".join(lines) + "\n"
 
 
