@@ -1,0 +1,39 @@
+"""README's quick start is what CI runs, and its first command works from the repository root."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from cdpr_cli.cli import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def quick_start() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```bash\n(.+?)\n```", section)
+
+
+def test_two_commands_and_ci_runs_the_second_verbatim():
+    cmds = quick_start()
+    assert len(cmds) == 2
+    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()
+    assert ci[-1] == cmds[1]
+
+
+def test_first_quick_start_command_runs(tmp_path, monkeypatch):
+    install, run = quick_start()[0].split(" && ")
+    assert install.startswith("python -m pip install")
+    args = shlex.split(run)
+    assert args[:3] == ["python", "-m", "cdpr_cli"]
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "line"
+    args = [a if a != "out/line" else str(out) for a in args[3:]]
+    res = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert (out / "metrics.json").is_file() and (out / "figures" / "positions.png").is_file()
