@@ -20,11 +20,11 @@ def split(q: np.ndarray, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def phi(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """Eq 4: Φ_i = |p − a_i|² − (l0_i + r_i θ_i)²  (m²), shape (n,)."""
-    p, theta = q[:3], q[3:]
-    d = p - robot.exit_points
+    """Eq 4: Φ_i = |p − a_i|² − (l0_i + r_i θ_i)²  (m²), shape (n,); or (N, n) for q of shape (N, s)."""
+    p, theta = q[..., :3], q[..., 3:]
+    d = p[..., None, :] - robot.exit_points
     l = robot.l0 + robot.winch_radius * theta
-    return np.einsum("ij,ij->i", d, d) - l * l
+    return np.einsum("...ij,...ij->...i", d, d) - l * l
 
 
 def phi_q(robot: Robot, q: np.ndarray) -> np.ndarray:

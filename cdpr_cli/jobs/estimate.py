@@ -245,7 +245,7 @@ def _metrics(cfg, robot, log, res, params, tuning_name, sensors, reference, ref_
              warnings_out, p0_source) -> dict:
     s = robot.s
     q = res.x[:, s:]
-    phis = np.array([phi(robot, qk) for qk in q])
+    phis = phi(robot, q)  # (N, n), vectorised
     cv_max, cv_rms = metrics.constraint_violation(phis)
     nis = res.nis[np.isfinite(res.nis)]
     obs_counts = res.n_obs[res.n_obs > 0]

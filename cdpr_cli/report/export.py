@@ -13,15 +13,23 @@ from cdpr_cli.schemas_util import load_schema
 CSV_FLOAT = "%.17g"
 
 
-def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None) -> None:
-    """A header line and full-precision rows (``%.17g`` round-trips float64; NaN written as empty)."""
+def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
+                    chunk: int = 200_000) -> None:
+    """A header line and full-precision rows (``%.17g`` round-trips float64; NaN written as empty).
+
+    Written ``chunk`` rows at a time, so an hour-long log never needs a second copy of the whole table.
+    """
     import pandas as pd
 
-    frame = pd.DataFrame({k: np.asarray(v, dtype=float) for k, v in cols.items()})
+    names = list(cols)
+    n = len(next(iter(cols.values()))) if cols else 0
     with open(path, "w", encoding="utf-8", newline="") as fh:
         for k, v in (comments or {}).items():
             fh.write(f"# {k}: {json.dumps(v)}\n")
-        frame.to_csv(fh, index=False, float_format=CSV_FLOAT, na_rep="", lineterminator="\n")
+        fh.write(",".join(names) + "\n")
+        for start in range(0, n, chunk):
+            frame = pd.DataFrame({k: np.asarray(cols[k][start : start + chunk], dtype=float) for k in names})
+            frame.to_csv(fh, index=False, header=False, float_format=CSV_FLOAT, na_rep="", lineterminator="\n")
 
 
 def _num(x: float) -> float | None:
