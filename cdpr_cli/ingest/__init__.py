@@ -5,7 +5,10 @@ file: MCAP by its magic ``\\x89MCAP0\\r\\n``, CSV by a header line with a ``t`` 
 file **extension**; a file no reader claims is a :class:`~cdpr_cli.errors.LogFormatError` naming it.
 Writers are chosen by extension (``.mcap``, ``.csv``) or by ``fmt``; an unknown extension is a
 :class:`~cdpr_cli.errors.ConfigError`. Like rosbags' storage plugins or mcap's ``make_reader()``, the
-registry is open: later formats (ROS 2 JointState bags) call :func:`register_reader`.
+registry is open: :mod:`cdpr_cli.ingest.ros2` (ROS 2 ``sensor_msgs/msg/JointState`` bags: rosbag2
+directories and single ``.mcap`` files with the ``ros2`` profile) is registered the same way.
+Readers of foreign layouts take :class:`~cdpr_cli.ingest.options.ReadOptions` (topic, joint names,
+CSV column mapping, units).
 
 Every reader returns the one :class:`~cdpr_cli.log.Log` type, checked (finite times, numeric angles
 and efforts, consistent motor counts), with samples in **file order**: a log whose times go backwards
@@ -21,6 +24,7 @@ from typing import Protocol, runtime_checkable
 
 from cdpr_cli.errors import ConfigError, InputError, LogFormatError
 from cdpr_cli.ingest._common import HEAD_SIZE
+from cdpr_cli.ingest.options import ReadOptions
 from cdpr_cli.log import Log
 
 
@@ -102,16 +106,36 @@ def detect_format(path: str | Path) -> str:
     raise LogFormatError("not a log file of a known format", path=path, hint=f"known formats: {known}")
 
 
-def read_log(path: str | Path, *, fmt: str | None = None) -> Log:
-    """Read a log file of any registered format (``fmt`` forces one: ``"mcap"``, ``"csv"``)."""
+def read_log(path: str | Path, *, fmt: str | None = None, options: ReadOptions | None = None) -> Log:
+    """Read a log file of any registered format (``fmt`` forces one: ``"mcap"``, ``"csv"``, ``"ros2"``).
+
+    ``options`` go to the reader of the format (a reader that takes options has ``accepts``, the
+    option names it understands, and ``read_with(path, options)``); an option that the format does
+    not use is a ConfigError naming it. A CSV column mapping (``options.columns``) makes a file that
+    no reader recognises a CSV log.
+    """
     path = Path(path)
+    given = [] if options is None else options.given()
     if fmt is None:
-        fmt = detect_format(path)
+        try:
+            fmt = detect_format(path)
+        except LogFormatError:
+            if not (options is not None and options.columns is not None and "csv" in _READERS):
+                raise
+            fmt = "csv"
     elif fmt not in _READERS:
         raise ConfigError(f"unknown log format {fmt!r}", hint="known: " + ", ".join(_READERS))
     else:
         _read_head(path)  # the same missing-file / unreadable errors as with detection
-    return _READERS[fmt][0].read(path)
+    reader = _READERS[fmt][0]
+    accepts = getattr(reader, "accepts", frozenset())
+    if unused := [g for g in given if g not in accepts]:
+        raise ConfigError(f"{ReadOptions.flag(unused[0])} does not apply to a {fmt} log", path=path,
+                          hint=f"{fmt} logs take " + (", ".join(sorted(ReadOptions.flag(a) for a in accepts))
+                                                      or "no reader options"))
+    if options is not None and hasattr(reader, "read_with"):
+        return reader.read_with(path, options)
+    return reader.read(path)
 
 
 def write_log(log: Log, path: str | Path, *, fmt: str | None = None) -> None:
@@ -135,10 +159,11 @@ def write_log(log: Log, path: str | Path, *, fmt: str | None = None) -> None:
 
 
 def _register_builtin() -> None:
-    from cdpr_cli.ingest import csv_log, mcap_json
+    from cdpr_cli.ingest import csv_log, mcap_json, ros2
 
     register_reader("mcap", mcap_json.McapJsonReader(), extensions=(".mcap",))
     register_reader("csv", csv_log.CsvReader(), extensions=(".csv",))
+    register_reader("ros2", ros2.Ros2Reader(), extensions=(".db3",))
     register_writer("mcap", mcap_json.write_mcap, extensions=(".mcap",))
     register_writer("csv", csv_log.write_csv, extensions=(".csv",))
 
@@ -146,6 +171,6 @@ def _register_builtin() -> None:
 _register_builtin()
 
 __all__ = [
-    "HEAD_SIZE", "LogReader", "LogWriter", "detect_format", "read_log", "reader_names", "register_reader",
-    "register_writer", "write_log", "writer_names",
+    "HEAD_SIZE", "LogReader", "LogWriter", "ReadOptions", "detect_format", "read_log", "reader_names",
+    "register_reader", "register_writer", "write_log", "writer_names",
 ]
