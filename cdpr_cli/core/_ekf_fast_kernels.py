@@ -1,0 +1,739 @@
+"""Numba kernels of :mod:`cdpr_cli.core.ekf_fast` (imported lazily: importing numba costs ~0.4 s).
+
+Scalar loops over preallocated work arrays, so a filter step allocates nothing:
+
+* the constraint geometry Φ, Φ_q, Φ̇_q of :mod:`cdpr_cli.core.model` over Φ_q's non-zero pattern;
+* the three formulations of :mod:`cdpr_cli.core.formulations`, term for term: the penalty system of
+  eq 10 by an LU solve with partial pivoting; Udwadia–Kalaba's B⁺ of eq 18 (pinv) and the
+  Udwadia–Kalaba–Phohomsiri N Bᵀ, N = (BᵀB + VVᵀ)⁻¹ of eq 20 from a one-sided (Hestenes) Jacobi SVD of
+  B = Φ_q M^{−½}, VVᵀ being the projector onto null(B) built from the SVD's row-space vectors
+  (VVᵀ = I − U_r U_rᵀ for any orthonormal null basis V), then an LU solve for N Bᵀ;
+* the tensions of ``ekf._tension`` (ideal-constraint multipliers, a least-squares solve);
+* the covariance prediction of eq 37 by blocks for the paper's A_d (eq 35), dense for the exact one;
+* the correction of eqs 36, 38–40 with H a selector and the Joseph form.
+
+Everything called inside the loop is inlined into :func:`run_chunk` at numba-IR level, so the tuples
+of work arrays cost nothing to pass; the few shared routines (LU, SVD) keep short argument lists.
+``error_model="numpy"`` gives IEEE division (inf/NaN instead of ZeroDivisionError), so a diverging
+state reaches the end-of-step finiteness check like in the numpy reference. No fastmath: the kernels
+round like the reference's IEEE arithmetic (the order of the terms of a sum may differ).
+
+The per-step clock is ``clock_gettime`` (POSIX) or ``QueryPerformanceCounter`` (Windows) called
+directly from compiled code through an LLVM declaration of the C function, which numba can cache (a
+ctypes function pointer would be a dynamic global and disable the cache).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import sys
+
+import llvmlite.binding as llb
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+_EPS = float(np.finfo(float).eps)
+_WINDOWS = sys.platform == "win32"
+
+if _WINDOWS:  # pragma: no cover - exercised on Windows only
+    _k32 = ctypes.WinDLL("kernel32")
+    llb.add_symbol("QueryPerformanceCounter", ctypes.cast(_k32.QueryPerformanceCounter, ctypes.c_void_p).value)
+    _freq = ctypes.c_int64()
+    _k32.QueryPerformanceFrequency(ctypes.byref(_freq))
+    TICK_S = 1.0 / _freq.value
+    CLOCK_ID = 0  # unused by QueryPerformanceCounter
+    CLOCK_NAME = "QueryPerformanceCounter"
+else:
+    import time as _time
+
+    _libc = ctypes.CDLL(None)
+    llb.add_symbol("clock_gettime", ctypes.cast(_libc.clock_gettime, ctypes.c_void_p).value)
+    CLOCK_ID = int(_time.CLOCK_MONOTONIC)
+    TICK_S = 1e-9
+    CLOCK_NAME = "clock_gettime(CLOCK_MONOTONIC)"
+
+
+@intrinsic
+def _ticks(typingctx, clock_id):
+    """Monotonic clock in ticks (ns on POSIX) from nopython code; ``clock_id`` is ignored on Windows."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        i64, i32 = ir.IntType(64), ir.IntType(32)
+        if _WINDOWS:  # pragma: no cover
+            fnty = ir.FunctionType(i32, [i64.as_pointer()])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "QueryPerformanceCounter")
+            cnt = cgutils.alloca_once(builder, i64)
+            builder.call(fn, [cnt])
+            return builder.load(cnt)
+        ts_t = ir.LiteralStructType([i64, i64])  # struct timespec {time_t tv_sec; long tv_nsec} (LP64)
+        fnty = ir.FunctionType(i32, [i32, ts_t.as_pointer()])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        ts = cgutils.alloca_once(builder, ts_t)
+        builder.call(fn, [builder.trunc(args[0], i32), ts])
+        sec = builder.load(cgutils.gep_inbounds(builder, ts, 0, 0))
+        nsec = builder.load(cgutils.gep_inbounds(builder, ts, 0, 1))
+        return builder.add(builder.mul(sec, ir.Constant(i64, 1_000_000_000)), nsec)
+
+    return sig, codegen
+
+
+_jit = njit(cache=True, error_model="numpy", nogil=True)
+# Called from one place in the loop: inlined into run_chunk (numba IR level), so the tuples of arrays they
+# take are unpacked for free instead of being marshalled through a call (~7 words per array).
+_inline = njit(cache=True, error_model="numpy", nogil=True, inline="always")
+
+
+@_jit
+def clock_overhead(clock_id, reps):
+    """Mean cost of one clock read (ticks), for the benchmark's report."""
+    t0 = _ticks(clock_id)
+    acc = 0
+    for _ in range(reps):
+        acc += _ticks(clock_id) & 1
+    return (_ticks(clock_id) - t0) / reps, acc
+
+
+# ---------------------------------------------------------------------------------------------------
+# small dense linear algebra
+# ---------------------------------------------------------------------------------------------------
+@_jit
+def _lu(A, piv, m):
+    """In-place LU with partial pivoting of A[:m, :m] (LAPACK getrf's algorithm, unblocked)."""
+    for k in range(m):
+        p = k
+        amax = abs(A[k, k])
+        for i in range(k + 1, m):
+            v = abs(A[i, k])
+            if v > amax:
+                amax = v
+                p = i
+        piv[k] = p
+        if p != k:
+            for j in range(m):
+                tmp = A[k, j]
+                A[k, j] = A[p, j]
+                A[p, j] = tmp
+        akk = A[k, k]
+        for i in range(k + 1, m):
+            lik = A[i, k] / akk
+            A[i, k] = lik
+            for j in range(k + 1, m):
+                A[i, j] -= lik * A[k, j]
+
+
+@_jit
+def _lu_solve(A, piv, m, X, ncol):
+    """Solve A[:m, :m] X = X[:m, :ncol] in place from the factors of :func:`_lu` (row-wise, contiguous)."""
+    for k in range(m):
+        p = piv[k]
+        if p != k:
+            for c in range(ncol):
+                tmp = X[k, c]
+                X[k, c] = X[p, c]
+                X[p, c] = tmp
+    for i in range(1, m):
+        for j in range(i):
+            lij = A[i, j]
+            for c in range(ncol):
+                X[i, c] -= lij * X[j, c]
+    for i in range(m - 1, -1, -1):
+        for j in range(i + 1, m):
+            uij = A[i, j]
+            for c in range(ncol):
+                X[i, c] -= uij * X[j, c]
+        d = A[i, i]
+        for c in range(ncol):
+            X[i, c] /= d
+
+
+@_jit
+def _jacobi_svd(G, V, sig):
+    """One-sided Jacobi SVD of G (s × n, s ≥ n) in place: G V = U Σ, G ← U (unit columns where σ > 0).
+
+    Column pairs are rotated until mutually orthogonal to working precision (Hestenes, as LAPACK's
+    gesvj); V (n × n) accumulates the rotations, ``sig`` receives the column norms σ (unsorted).
+    """
+    s, n = G.shape
+    for i in range(n):
+        for j in range(n):
+            V[i, j] = 0.0
+        V[i, i] = 1.0
+    tol = s * 2.220446049250313e-16
+    for _sweep in range(60):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                alpha = 0.0
+                beta = 0.0
+                gamma = 0.0
+                for i in range(s):
+                    gp = G[i, p]
+                    gq = G[i, q]
+                    alpha += gp * gp
+                    beta += gq * gq
+                    gamma += gp * gq
+                if abs(gamma) > tol * math.sqrt(alpha) * math.sqrt(beta):
+                    rotated = True
+                    zeta = (beta - alpha) / (2.0 * gamma)
+                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                    c = 1.0 / math.sqrt(1.0 + t * t)
+                    sn = c * t
+                    for i in range(s):
+                        gp = G[i, p]
+                        gq = G[i, q]
+                        G[i, p] = c * gp - sn * gq
+                        G[i, q] = sn * gp + c * gq
+                    for i in range(n):
+                        vp = V[i, p]
+                        vq = V[i, q]
+                        V[i, p] = c * vp - sn * vq
+                        V[i, q] = sn * vp + c * vq
+        if not rotated:
+            break
+    for j in range(n):
+        acc = 0.0
+        for i in range(s):
+            acc += G[i, j] * G[i, j]
+        nrm = math.sqrt(acc)
+        sig[j] = nrm
+        if nrm > 0.0:
+            for i in range(s):
+                G[i, j] /= nrm
+
+
+# ---------------------------------------------------------------------------------------------------
+# model (cdpr_cli.core.model) and formulations (cdpr_cli.core.formulations)
+#
+# x = [q̇; q] is indexed in place (q̇_j = x[j], q_j = x[s + j]); no array views in the hot code.
+# Φ_q row i = [Pq3[i] (3 entries), 0…, pqm[i] at column 3+i, …0]; Φ̇_q, D = Φ̇_q + 2χΦ_q (D3, dm)
+# and B = Φ_q M^{-½} share the pattern, so products with them run over the non-zero entries only
+# (the zeros a dense product adds are exact). The q-dependent parts (Φ, Φ_q, the LU factors of M̄,
+# B⁺ or N Bᵀ) are computed when ``q_cached`` is false and reused otherwise: the velocity columns of
+# the exact Jacobian change q̇ only, so they get the same numbers computed once.
+#
+# Tuples passed to _transition:
+#   mdl   a, r, l0, mdiag, w, visc, mass, grav, coul   (exit points, radii, l0, diag M, M^{-½}, c, m, g, F_C)
+#   form  kind, c1, c2, c3   penalty: 0, α, 2ξω, αω²;  UK: 1 / UKP: 2, 2χ, φ², –
+#   ws    Pq3, pqm, ph, D3, dm, f, qdd, Ms, kb, Cb, Rh, piv, G, Vn, sig, Bp, qf, bb   (workspace)
+# ---------------------------------------------------------------------------------------------------
+@_inline
+def _geometry(x, s, a, r, l0, Pq3, pqm, ph):
+    """Φ (eq 4) and Φ_q (eq 42) at q = x[s:]."""
+    n = a.shape[0]
+    for i in range(n):
+        d0 = x[s] - a[i, 0]
+        d1 = x[s + 1] - a[i, 1]
+        d2 = x[s + 2] - a[i, 2]
+        li = l0[i] + r[i] * x[s + 3 + i]
+        ph[i] = (d0 * d0 + d1 * d1 + d2 * d2) - li * li
+        Pq3[i, 0] = 2.0 * d0
+        Pq3[i, 1] = 2.0 * d1
+        Pq3[i, 2] = 2.0 * d2
+        pqm[i] = -2.0 * r[i] * li
+
+
+@_inline
+def _sparse_t_times(Pq3, pqm, X3, xm, scale, out):
+    """out = scale · Φ_qᵀ X for X (n × s) of Φ_q's pattern, dense s × s."""
+    n = Pq3.shape[0]
+    s = 3 + n
+    for j in range(s):
+        for k in range(s):
+            out[j, k] = 0.0
+    for j in range(3):
+        for k in range(3):
+            acc = 0.0
+            for i in range(n):
+                acc += Pq3[i, j] * X3[i, k]
+            out[j, k] = scale * acc
+        for i in range(n):
+            out[j, 3 + i] = scale * (Pq3[i, j] * xm[i])
+            out[3 + i, j] = scale * (pqm[i] * X3[i, j])
+    for i in range(n):
+        out[3 + i, 3 + i] = scale * (pqm[i] * xm[i])
+
+
+@_inline
+def _sparse_times(X3, xm, v, i):
+    """(X v)_i for X (n × s) of Φ_q's pattern and v = v[:s]."""
+    return ((X3[i, 0] * v[0] + X3[i, 1] * v[1]) + X3[i, 2] * v[2]) + xm[i] * v[3 + i]
+
+
+@_inline
+def _penalty_q(Pq3, pqm, ph, mdiag, alpha, c_k, Ms, piv, kb):
+    """M̄ = M + αΦ_qᵀΦ_q (LU-factored in Ms) and k̄ = αω²Φ_qᵀΦ of eq 10."""
+    n = Pq3.shape[0]
+    s = 3 + n
+    _sparse_t_times(Pq3, pqm, Pq3, pqm, alpha, Ms)
+    for j in range(s):
+        Ms[j, j] = mdiag[j] + Ms[j, j]
+    for j in range(3):
+        acc = 0.0
+        for i in range(n):
+            acc += Pq3[i, j] * ph[i]
+        kb[j] = c_k * acc
+    for i in range(n):
+        kb[3 + i] = c_k * (pqm[i] * ph[i])
+    _lu(Ms, piv, s)
+
+
+@_inline
+def _penalty_qd(x, f, D3, dm, Pq3, pqm, alpha, need_avv, Ms, piv, kb, Cb, Rh, qdd, Avv):
+    """Eq 10: M̄ q̈ = f − k̄ − C̄ q̇ with C̄ = αΦ_qᵀ(Φ̇_q + 2ξωΦ_q); A_vv = −M̄⁻¹C̄."""
+    n = Pq3.shape[0]
+    s = 3 + n
+    _sparse_t_times(Pq3, pqm, D3, dm, alpha, Cb)
+    for j in range(s):
+        acc = 0.0
+        for k in range(s):
+            acc += Cb[j, k] * x[k]
+        Rh[j, 0] = (f[j] - kb[j]) - acc
+        if need_avv:
+            for k in range(s):
+                Rh[j, 1 + k] = Cb[j, k]
+    _lu_solve(Ms, piv, s, Rh, 1 + s if need_avv else 1)
+    for j in range(s):
+        qdd[j] = Rh[j, 0]
+    if need_avv:
+        for j in range(s):
+            for k in range(s):
+                Avv[j, k] = -Rh[j, 1 + k]
+
+
+@_inline
+def _uk_q(Pq3, pqm, w, ukp, G, Vn, sig, Bp, Ms, piv):
+    """B⁺ of eq 18 (as numpy.linalg.pinv, from an SVD) or N Bᵀ of eq 20, B = Φ_q M^{-½}, into Bp (s × n)."""
+    n = Pq3.shape[0]
+    s = 3 + n
+    for j in range(s):
+        for i in range(n):
+            G[j, i] = 0.0
+            Bp[j, i] = 0.0
+    for i in range(n):  # G = Bᵀ
+        G[0, i] = Pq3[i, 0] * w[0]
+        G[1, i] = Pq3[i, 1] * w[1]
+        G[2, i] = Pq3[i, 2] * w[2]
+        G[3 + i, i] = pqm[i] * w[3 + i]
+    _jacobi_svd(G, Vn, sig)  # B = Vn Σ Gᵀ: the columns of G with σ > 0 span the row space of B
+    smax = 0.0
+    for k in range(n):
+        smax = max(smax, sig[k])
+    if not ukp:  # pinv: B⁺ = U Σ⁺ Vnᵀ with σ ≤ 1e-15 σ_max dropped
+        cut = 1e-15 * smax
+        for j in range(s):
+            for i in range(n):
+                acc = 0.0
+                for k in range(n):
+                    if sig[k] > cut:
+                        acc += G[j, k] * ((1.0 / sig[k]) * Vn[i, k])
+                Bp[j, i] = acc
+        return
+    # UKP: N = (BᵀB + VVᵀ)⁻¹ with VVᵀ = I − U_r U_rᵀ the projector onto null(B) (rank as the reference's)
+    cut = smax * max(n, s) * 2.220446049250313e-16
+    for j in range(s):
+        for l in range(s):
+            uu = 0.0
+            for k in range(n):
+                if sig[k] > cut:
+                    uu += G[j, k] * G[l, k]
+            Ms[j, l] = (1.0 if j == l else 0.0) - uu
+    for j in range(3):  # + BᵀB, over B's non-zero entries
+        for l in range(3):
+            acc = 0.0
+            for i in range(n):
+                acc += (Pq3[i, j] * w[j]) * (Pq3[i, l] * w[l])
+            Ms[j, l] = acc + Ms[j, l]
+        for i in range(n):
+            bij = (Pq3[i, j] * w[j]) * (pqm[i] * w[3 + i])
+            Ms[j, 3 + i] = bij + Ms[j, 3 + i]
+            Ms[3 + i, j] = bij + Ms[3 + i, j]
+    for i in range(n):
+        bm = pqm[i] * w[3 + i]
+        Ms[3 + i, 3 + i] = bm * bm + Ms[3 + i, 3 + i]
+    for i in range(n):  # right-hand side Bᵀ
+        Bp[0, i] = Pq3[i, 0] * w[0]
+        Bp[1, i] = Pq3[i, 1] * w[1]
+        Bp[2, i] = Pq3[i, 2] * w[2]
+        Bp[3 + i, i] = pqm[i] * w[3 + i]
+    _lu(Ms, piv, s)
+    _lu_solve(Ms, piv, s, Bp, n)
+
+
+@_inline
+def _uk_qd(x, f, Pq3, pqm, ph, D3, dm, w, phi2, need_avv, Bp, qf, bb, qdd, Avv):
+    """Eq 18/20: q̈ = M⁻¹f + M^{-½} B⁺ b, b = −D q̇ − φ²Φ − Φ_q M⁻¹ f; A_vv = −M^{-½} B⁺ D."""
+    n = Pq3.shape[0]
+    s = 3 + n
+    for j in range(s):
+        qf[j] = f[j] * (w[j] * w[j])
+    for i in range(n):
+        bb[i] = (-_sparse_times(D3, dm, x, i) - phi2 * ph[i]) - _sparse_times(Pq3, pqm, qf, i)
+    for j in range(s):
+        acc = 0.0
+        for i in range(n):
+            acc += Bp[j, i] * bb[i]
+        qdd[j] = qf[j] + w[j] * acc
+    if need_avv:
+        for j in range(s):
+            for k in range(3):
+                acc = 0.0
+                for i in range(n):
+                    acc += Bp[j, i] * D3[i, k]
+                Avv[j, k] = -(w[j] * acc)
+            for i in range(n):
+                Avv[j, 3 + i] = -(w[j] * (Bp[j, i] * dm[i]))
+
+
+@_inline
+def _forces(x, tau, visc, mass, grav, f):
+    """model.generalized_forces: f = [0, 0, −m g, τ_i − c_i θ̇_i]."""
+    f[0] = 0.0
+    f[1] = 0.0
+    f[2] = -mass * grav
+    for i in range(tau.shape[0]):
+        f[3 + i] = tau[i] - visc[i] * x[3 + i]
+
+
+@_inline
+def _tension(x, tau, mdl, tw, TEN, row):
+    """TEN[row] = ekf._tension: T = 2 l λ with formulations.ideal_multipliers' λ at x under ``tau``.
+
+    λ = lstsq(G, Φ_q M⁻¹ f + Φ̇_q q̇), G = Φ_q M⁻¹ Φ_qᵀ. numpy's lstsq drops singular values
+    σ ≤ n ε σ_max; when κ_F(G) = ‖G‖_F ‖G⁻¹‖_F ≥ κ₂(G) is below 1e6 none is dropped and the LU
+    solution is that least-squares solution (to κ ε ≤ 2e-10 relative), otherwise the minimum-norm
+    solution is taken from an SVD with lstsq's cut-off (Φ_q rank-deficient: a cable of zero length).
+    """
+    a, r, l0, mdiag, _w, visc, mass, grav, _coul = mdl
+    Pq3, pqm, ph, f, Gt, Vt, sig, rhs, Gl, piv, Ginv, lam = tw
+    n = a.shape[0]
+    s = 3 + n
+    _geometry(x, s, a, r, l0, Pq3, pqm, ph)
+    _forces(x, tau, visc, mass, grav, f)
+    pdq = ((2.0 * x[0]) * x[0] + (2.0 * x[1]) * x[1]) + (2.0 * x[2]) * x[2]  # ṗ part of (Φ̇_q q̇)_i
+    gnorm = 0.0
+    for i in range(n):
+        for l in range(n):
+            acc = 0.0
+            for j in range(3):
+                acc += (Pq3[i, j] * (1.0 / mdiag[j])) * Pq3[l, j]
+            if i == l:
+                acc += (pqm[i] * (1.0 / mdiag[3 + i])) * pqm[i]
+            Gt[i, l] = acc
+            Gl[i, l] = acc
+            Ginv[i, l] = 1.0 if i == l else 0.0
+            gnorm += acc * acc
+        mf = 0.0
+        for j in range(3):
+            mf += Pq3[i, j] * ((1.0 / mdiag[j]) * f[j])
+        mf += pqm[i] * ((1.0 / mdiag[3 + i]) * f[3 + i])
+        rhs[i] = mf + (pdq + (-2.0 * r[i] ** 2 * x[3 + i]) * x[3 + i])
+        lam[i, 0] = rhs[i]
+    _lu(Gl, piv, n)
+    _lu_solve(Gl, piv, n, Ginv, n)
+    inorm = 0.0
+    for i in range(n):
+        for l in range(n):
+            inorm += Ginv[i, l] * Ginv[i, l]
+    if math.sqrt(gnorm) * math.sqrt(inorm) < 1e6:  # well conditioned (NaN goes to the SVD, as lstsq)
+        _lu_solve(Gl, piv, n, lam, 1)
+    else:
+        _jacobi_svd(Gt, Vt, sig)  # G = U Σ Vtᵀ with U in Gt
+        smax = 0.0
+        for i in range(n):
+            smax = max(smax, sig[i])
+        cut = 2.220446049250313e-16 * n * smax
+        for l in range(n):
+            acc = 0.0
+            for k in range(n):
+                if sig[k] > cut:
+                    ut = 0.0
+                    for i in range(n):
+                        ut += Gt[i, k] * rhs[i]
+                    acc += Vt[l, k] * (ut / sig[k])
+            lam[l, 0] = acc
+    for l in range(n):
+        TEN[row, l] = 2.0 * (l0[l] + r[l] * x[s + 3 + l]) * lam[l, 0]
+
+
+@_inline
+def _transition(x, tau, dt, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
+    """XN[row] = [q̇ + Δt q̈; q + Δt q̇] (eqs 33–34) and A_vv at x under the motor torques ``tau``.
+
+    ``q_cached``: x's q equals that of the previous call, whose q-dependent parts are reused.
+    """
+    a, r, l0, mdiag, w, visc, mass, grav, _coul = mdl
+    kind, c1, c2, c3 = form
+    Pq3, pqm, ph, D3, dm, f, qdd, Ms, kb, Cb, Rh, piv, G, Vn, sig, Bp, qf, bb = ws
+    n = a.shape[0]
+    s = 3 + n
+    if not q_cached:
+        _geometry(x, s, a, r, l0, Pq3, pqm, ph)
+        if kind == 0:
+            _penalty_q(Pq3, pqm, ph, mdiag, c1, c3, Ms, piv, kb)
+        else:
+            _uk_q(Pq3, pqm, w, kind == 2, G, Vn, sig, Bp, Ms, piv)
+    _forces(x, tau, visc, mass, grav, f)
+    cd = c2 if kind == 0 else c1  # 2ξω or 2χ
+    for i in range(n):  # D = Φ̇_q + cd Φ_q, Φ̇_q row i = 2 [ṗᵀ, 0…, −r_i² θ̇_i, …0]
+        for k in range(3):
+            D3[i, k] = 2.0 * x[k] + cd * Pq3[i, k]
+        dm[i] = -2.0 * r[i] ** 2 * x[3 + i] + cd * pqm[i]
+    if kind == 0:
+        _penalty_qd(x, f, D3, dm, Pq3, pqm, c1, need_avv, Ms, piv, kb, Cb, Rh, qdd, Avv)
+    else:
+        _uk_qd(x, f, Pq3, pqm, ph, D3, dm, w, c2, need_avv, Bp, qf, bb, qdd, Avv)
+    for j in range(s):
+        XN[row, j] = x[j] + dt * qdd[j]
+        XN[row, s + j] = x[s + j] + dt * x[j]
+
+
+# ---------------------------------------------------------------------------------------------------
+# covariance algebra (inner loops run along contiguous rows; every sum keeps its term order)
+# ---------------------------------------------------------------------------------------------------
+@_inline
+def _predict_cov_paper(P, Avv, dt, Qd, Ft, T1):
+    """P ← A P Aᵀ + Q for A = [[F, 0], [Δt I, I]], F = I + Δt A_vv (eq 35), by s × s blocks.
+
+    With T1 = F [Pvv Pvq] (the top block row of A P) and T2 = Δt [Pvv Pvq] + [Pqv Pqq] (the bottom one),
+    A P Aᵀ = [[T1_v Fᵀ, Δt T1_v + T1_q], [·, Δt T2_v + T2_q]]; the result is symmetric, so only its
+    upper triangle is computed (T2 entry by entry) and mirrored.
+    """
+    s = Avv.shape[0]
+    ns = 2 * s
+    for i in range(s):
+        for j in range(s):
+            Ft[j, i] = (1.0 if i == j else 0.0) + dt * Avv[i, j]
+    for i in range(s):
+        for j in range(ns):
+            T1[i, j] = 0.0
+        for k in range(s):
+            fik = Ft[k, i]
+            for j in range(ns):
+                T1[i, j] += fik * P[k, j]
+    for i in range(s):  # qq block first: it reads the old P
+        for j in range(i, s):
+            t2_v = dt * P[i, j] + P[s + i, j]
+            t2_q = dt * P[i, s + j] + P[s + i, s + j]
+            P[s + i, s + j] = t2_v * dt + t2_q
+    for i in range(s):
+        for j in range(s):
+            P[i, s + j] = T1[i, j] * dt + T1[i, s + j]
+        for j in range(i, s):
+            acc = 0.0
+            for k in range(s):
+                acc += T1[i, k] * Ft[k, j]
+            P[i, j] = acc
+    for i in range(ns):
+        P[i, i] += Qd[i]
+        for j in range(i + 1, ns):
+            P[j, i] = P[i, j]
+
+
+@_inline
+def _predict_cov_dense(P, A, Qd, At, T):
+    """P ← A P Aᵀ + Q for a dense A (the exact Jacobian); upper triangle of T Aᵀ, mirrored."""
+    m = A.shape[0]
+    for i in range(m):
+        for j in range(m):
+            At[j, i] = A[i, j]
+            T[i, j] = 0.0
+    for i in range(m):
+        for k in range(m):
+            c = A[i, k]
+            for j in range(m):
+                T[i, j] += c * P[k, j]
+    for i in range(m):
+        for j in range(i, m):
+            P[i, j] = 0.0
+        for k in range(m):
+            c = T[i, k]
+            for j in range(i, m):
+                P[i, j] += c * At[k, j]
+        P[i, i] += Qd[i]
+    for i in range(m):
+        for j in range(i + 1, m):
+            P[j, i] = P[i, j]
+
+
+@_inline
+def _correct(x, P, theta, k, obs, s, rvar, cw):
+    """Eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN).
+
+    H selects x[idx]: S = P[idx, idx] + r I, Kᵀ = S⁻¹ P[idx, :] (LU solve), and the Joseph form
+    P⁺ = (I − KH) P (I − KH)ᵀ + r K Kᵀ = G − G[:, idx] Kᵀ + r K Kᵀ with G = P − K P[idx, :], written
+    entry by entry over the upper triangle (P⁺ is symmetric) with the m-term sums in registers.
+    """
+    idx, nu, S, piv, Kt, K, PH, Gi, v1 = cw
+    ns = x.shape[0]
+    m = 0
+    for c in range(obs.shape[0]):
+        v = theta[k, obs[c]]
+        if math.isfinite(v):
+            idx[m] = s + 3 + obs[c]
+            nu[m] = v - x[s + 3 + obs[c]]
+            m += 1
+    if m == 0:
+        return 0, np.nan
+    for a in range(m):
+        for b in range(m):
+            S[a, b] = P[idx[a], idx[b]]
+        S[a, a] = S[a, a] + rvar
+        for j in range(ns):
+            Kt[a, j] = P[idx[a], j]  # H P
+            PH[j, a] = P[j, idx[a]]  # P Hᵀ
+    _lu(S, piv, m)
+    _lu_solve(S, piv, m, Kt, ns)  # Kᵀ = S⁻¹ H P, no explicit inverse
+    for j in range(ns):
+        acc = 0.0
+        for a in range(m):
+            K[j, a] = Kt[a, j]
+            acc += Kt[a, j] * nu[a]
+        x[j] = x[j] + acc
+    for i in range(ns):
+        for a in range(m):  # G[i, idx] (read before row i of P is overwritten)
+            acc = 0.0
+            for b in range(m):
+                acc += K[i, b] * PH[idx[a], b]
+            Gi[a] = P[i, idx[a]] - acc
+        for j in range(i, ns):
+            g = 0.0
+            gk = 0.0
+            kk = 0.0
+            for a in range(m):
+                g += K[i, a] * PH[j, a]
+                gk += Gi[a] * K[j, a]
+                kk += K[i, a] * K[j, a]
+            P[i, j] = ((P[i, j] - g) - gk) + rvar * kk
+    for i in range(ns):
+        for j in range(i + 1, ns):
+            P[j, i] = P[i, j]
+    for a in range(m):  # NIS = νᵀ S⁻¹ ν, reusing the factors of S
+        v1[a, 0] = nu[a]
+    _lu_solve(S, piv, m, v1, 1)
+    nis = 0.0
+    for a in range(m):
+        nis += nu[a] * v1[a, 0]
+    return m, nis
+
+
+@_inline
+def _input(tau_in, k, x, fric, coul, eps, tau):
+    """ekf.input_torques of sample k after the unit conversion: minus the estimated Coulomb friction (eq 48)."""
+    for i in range(tau.shape[0]):
+        tau[i] = tau_in[k, i]
+        if fric:
+            tau[i] = tau[i] - coul[i] * math.tanh(x[3 + i] / eps)
+
+
+@_jit
+def run_chunk(k0, k1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rvar, centre, x, P,
+              X, SIG, TEN, NIS, NOBS, TP, TC, GAPS):
+    """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter, carrying x and P in place; the last-sample
+    tension when k1 = N.
+
+    ``mdl`` = (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels), ``form`` = (kind, c1, c2, c3), ``opts`` =
+    (exact Jacobian, Coulomb compensation, friction ε, open loop, clock id, timed); TP, TC receive
+    clock ticks. Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the
+    workspace, at step k.
+    """
+    exact, fric, eps, open_loop, clock_id, timed = opts
+    coul = mdl[8]
+    n = tau_in.shape[1]
+    s = 3 + n
+    ns = 2 * s
+    N = X.shape[0]
+    false = k0 < 0  # a run-time False: a literal False would compile a second specialisation of callees
+    ws = (np.empty((n, 3)), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty(n), np.empty(s), np.empty(s),
+          np.empty((s, s)), np.empty(s), np.empty((s, s)), np.empty((s, 1 + s)), np.empty(s, dtype=np.int64),
+          np.empty((s, n)), np.empty((n, n)), np.empty(n), np.empty((s, n)), np.empty(s), np.empty(n))
+    tw = (np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(s), np.empty((n, n)), np.empty((n, n)), np.empty(n),
+          np.empty(n), np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((n, n)), np.empty((n, 1)))
+    m0 = obs.shape[0]
+    cw = (np.empty(m0, dtype=np.int64), np.empty(m0), np.empty((m0, m0)), np.empty(m0, dtype=np.int64),
+          np.empty((m0, ns)), np.empty((ns, m0)), np.empty((ns, m0)), np.empty(m0), np.empty((max(m0, 1), 1)))
+    tau = np.empty(n)
+    XN = np.empty((3, ns))  # transitions of x, x + h e_c, x − h e_c
+    xx = np.empty(ns)
+    Avv = np.empty((s, s))
+    A = np.empty((ns, ns))
+    T1 = np.empty((s, ns))
+    Ft = np.empty((s, s))
+    At = np.empty((ns, ns))
+    T = np.empty((ns, ns))
+    n_eval = 1 + 2 * ns if exact else 1  # transitions per (sub)step: x, then x ± h e_c for the exact A_d
+    t0 = 0
+    t1 = 0
+    # k = N is a last, partial pass: only the tension at the last sample (its posterior, its input)
+    for k in range(k0, k1 + 1 if k1 == N else k1):
+        if timed:
+            t0 = _ticks(clock_id)
+        # ---- prediction from k−1 (input held over the step: ZOH) ----
+        _input(tau_in, k - 1, x, fric, coul, eps, tau)
+        _tension(x, tau, mdl, tw, TEN, k - 1)  # at the posterior of k−1 under its own input
+        if k == N:
+            break
+        h = hsub[k - 1]
+        for _j in range(nsub[k - 1]):
+            for i in range(ns):
+                xx[i] = x[i]
+            for e in range(n_eval):
+                c = (e - 1) // 2  # the column of A_d this evaluation belongs to (e ≥ 1)
+                row = 0 if e == 0 else 1 + (e - 1) % 2
+                hc = 1e-7 * max(1.0, abs(x[c])) if e else 0.0  # transition_jacobian's step rule
+                if e:
+                    xx[c] = x[c] + hc if row == 1 else x[c] - hc
+                # velocity columns (c < s) change q̇ only: they reuse the q-parts of the evaluation at x
+                _transition(xx, tau, h, (not exact) if e == 0 else false, e > 0 and c < s, mdl, form, ws, XN, row,
+                            Avv)
+                if row == 2:  # central difference of the discrete transition
+                    xx[c] = x[c]
+                    for i in range(ns):
+                        A[i, c] = (XN[1, i] - XN[2, i]) / (2 * hc)
+            if exact:
+                _predict_cov_dense(P, A, Qd, At, T)
+            else:
+                _predict_cov_paper(P, Avv, h, Qd, Ft, T1)
+            for i in range(ns):
+                x[i] = XN[0, i]
+        if gap[k - 1]:
+            GAPS[k] = True
+        if timed:
+            t1 = _ticks(clock_id)
+        # ---- correction ----
+        if not open_loop:
+            mk, nis = _correct(x, P, theta, k, obs, s, rvar, cw)
+            if mk:
+                NIS[k] = nis
+                NOBS[k] = mk
+        if timed:
+            t2 = _ticks(clock_id)
+            TP[k] = t1 - t0
+            TC[k] = t2 - t1
+        # ---- divergence checks (as run_filter) ----
+        finite = True
+        dmax = -np.inf
+        dmin = np.inf
+        for i in range(ns):
+            d = P[i, i]
+            if not (math.isfinite(x[i]) and math.isfinite(d)):
+                finite = False
+            dmax = max(dmax, d)
+            dmin = min(dmin, d)
+        if not finite:
+            return 1, k
+        if dmin < -1e-12 * max(1.0, dmax):
+            return 2, k
+        far = 0.0
+        for i in range(3):
+            far = max(far, abs(x[s + i] - centre[i]))
+        if far > 100.0:
+            return 3, k
+        for i in range(ns):
+            X[k, i] = x[i]
+            SIG[k, i] = math.sqrt(max(P[i, i], 0.0))
+    return 0, k1
