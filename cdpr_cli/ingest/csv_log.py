@@ -19,6 +19,17 @@ Layout (``schemas/csv_log.schema.json`` describes one row and these conventions)
   a finite number. Column order is free; unknown columns are an error.
 * Numbers are written as Python's shortest round-trip ``repr`` (17 significant digits at most), so a
   write → read round trip is bit-exact. Rows stay in file order (times going backwards are kept).
+
+**CSV from other tools** (a PLC, a TwinCAT scope): any of the reader options ``columns``,
+``angle_unit``, ``counts_per_rev``, ``time_unit`` (:class:`~cdpr_cli.ingest.options.ReadOptions`)
+switches to the *mapped* layout: ``--columns t=time_s,theta_1=enc1,current_1=i1,...`` names the file
+column of each cdpr column (a cdpr column not mapped is looked up under its own name); other columns
+are ignored. The delimiter is ``,``, ``;`` or tab (the one of the header line), cells may be quoted,
+and a ``;`` file whose numbers use a decimal comma is read as such. Angles (``theta_i``,
+``true_theta_i``, ``true_omega_i`` per second) are converted from ``rad``/``deg``/``counts`` (with
+counts per revolution) to rad; time from ``s``/``ms``/``us``/``ns``, or ``epoch*`` (absolute time since
+1970, which sets ``t0_ns`` to the first sample and makes ``t`` relative to it). Errors name the file
+column (and the cdpr column it stands for).
 """
 
 from __future__ import annotations
@@ -34,7 +45,7 @@ import numpy as np
 import pandas as pd
 
 from cdpr_cli.atomic import atomic_file
-from cdpr_cli.errors import InputError, LogFormatError
+from cdpr_cli.errors import ConfigError, InputError, LogFormatError
 from cdpr_cli.ingest._common import (
     FORMAT_VERSION,
     HEAD_SIZE,
@@ -46,6 +57,7 @@ from cdpr_cli.ingest._common import (
     parse_t0_ns,
     units,
 )
+from cdpr_cli.ingest.options import CSV_OPTIONS, TIME_UNITS, ReadOptions
 from cdpr_cli.log import Log, Truth
 
 TRUTH_P = ("true_x", "true_y", "true_z")
@@ -91,6 +103,8 @@ def _has_t_column(line: bytes) -> bool:
 class CsvReader:
     """Reader of CSV logs (text whose first non-comment line is a header with a ``t`` column)."""
 
+    accepts = CSV_OPTIONS
+
     def sniff(self, head: bytes, path: Path) -> bool:
         head = head.removeprefix(_BOM)
         if b"\0" in head:
@@ -117,6 +131,9 @@ class CsvReader:
 
     def read(self, path: Path) -> Log:
         return read_csv(path)
+
+    def read_with(self, path: Path, options: ReadOptions) -> Log:
+        return read_csv(path, options)
 
 
 # --------------------------------------------------------------------------------------------- read
@@ -153,7 +170,9 @@ def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, bool]:
     if dup := sorted({c for c in cols if cols.count(c) > 1}):
         raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
     if "t" not in cols:
-        raise LogFormatError("no 't' column", path=path, where=where, hint="the time column is named t")
+        raise LogFormatError("no 't' column", path=path, where=where,
+                             hint="the time column is named t; for a CSV from another tool map its columns: "
+                                  "--columns t=TIME,theta_1=...,current_1=...")
     n = sum(1 for c in cols if re.fullmatch(r"theta_[0-9]+", c))
     if n == 0:
         raise LogFormatError("no theta_1 ... theta_n columns", path=path, where=where)
@@ -190,18 +209,30 @@ def _locate_bad_row(body: bytes, cols: list[str], first_line: int, path: Path) -
                                      where=f"{where}, column {cols[j]}")
 
 
-def read_csv(path: str | Path) -> Log:
-    """Read a CSV log (see the module docstring); every problem is a LogFormatError naming file and line."""
-    path = Path(path)
+def _file_bytes(path: Path) -> bytes:
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         raise InputError("no such file", path=path) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, not a CSV file", path=path) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
     data = data.removeprefix(_BOM)
     if not data.strip():
         raise LogFormatError("file is empty", path=path)
+    return data
+
+
+def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
+    """Read a CSV log (see the module docstring); every problem is a LogFormatError naming file and line.
+
+    With any CSV reader option set in ``options`` the file is read in the mapped layout.
+    """
+    path = Path(path)
+    if options is not None and any(getattr(options, k) is not None for k in CSV_OPTIONS):
+        return _read_mapped(path, options)
+    data = _file_bytes(path)
     meta, header_no, header_at = _preamble(data, path)
     header_end = data.find(b"\n", header_at)
     header_end = len(data) if header_end < 0 else header_end
@@ -272,6 +303,143 @@ def _header_fields(meta: dict[str, tuple[int, object, str]], n: int, kind: str, 
         elif key not in RESERVED_KEYS:  # units: informational only
             out["metadata"][key] = value if isinstance(value, str) else raw
     return out
+
+
+# ------------------------------------------------------------------------------ mapped (foreign) CSV
+
+_DELIMITERS = (",", ";", "\t")
+
+
+def _mapped_columns(header: list[str], options: ReadOptions, path: Path, where: str) -> dict[str, str]:
+    """cdpr column → file column, checked: theta_1..n, one effort kind for 1..n, all truth or none."""
+    mapping = dict(options.columns or ())
+    present = set(header)
+    for key, col in mapping.items():
+        if col not in present:
+            raise LogFormatError(f"column {col!r} (mapped to {key}) is not in the header", path=path, where=where,
+                                 hint="columns: " + ", ".join(header[:12]) + (" ..." if len(header) > 12 else ""))
+    for col in header:  # cdpr names used as they are, unless that file column is mapped to something else
+        if col not in mapping and col not in mapping.values() and re.fullmatch(r"t|theta_\d+|current_\d+|torque_\d+"
+                                                                              r"|true_\w+", col):
+            mapping[col] = col
+    if "t" not in mapping:
+        raise LogFormatError("no time column", path=path, where=where, hint="map it: --columns t=<time column>")
+    n = max((int(k[6:]) for k in mapping if re.fullmatch(r"theta_\d+", k)), default=0)
+    if n == 0:
+        raise LogFormatError("no angle column", path=path, where=where,
+                             hint="map them: --columns theta_1=<column>,theta_2=...")
+    kinds = sorted({k.split("_")[0] for k in mapping if re.fullmatch(r"(current|torque)_\d+", k)})
+    if len(kinds) != 1:
+        raise LogFormatError("needs current_i or torque_i columns (not both)" if kinds else
+                             "no torque or current column", path=path, where=where,
+                             hint="map them: --columns current_1=<column>,... (or torque_1=...)")
+    truth = any(k.startswith("true_") for k in mapping)
+    expected = columns(n, kinds[0], truth)
+    if missing := [c for c in expected if c not in mapping]:
+        raise LogFormatError(f"no column for {', '.join(missing[:4])}" + (" ..." if len(missing) > 4 else ""),
+                             path=path, where=where, hint=f"a {n}-motor log needs t, theta_1..{n}, "
+                             f"{kinds[0]}_1..{n}; map them with --columns")
+    if extra := [k for k in mapping if k not in expected]:
+        raise LogFormatError(f"{extra[0]} is beyond the {n} motors of theta_1..{n}", path=path, where=where)
+    return {c: mapping[c] for c in expected}
+
+
+def _angle_scale(options: ReadOptions, n: int) -> np.ndarray:
+    if options.angle_unit == "deg":
+        return np.full(n, np.pi / 180.0)
+    if options.angle_unit == "counts":
+        cpr = np.array(options.counts_per_rev, dtype=float)
+        if cpr.size not in (1, n):
+            raise ConfigError(f"{cpr.size} values for {n} motors", where="--counts-per-rev",
+                              hint="give one resolution for all motors or one per motor")
+        return np.broadcast_to(2 * np.pi / cpr, (n,)).copy()
+    return np.ones(n)
+
+
+def _read_mapped(path: Path, options: ReadOptions) -> Log:
+    data = _file_bytes(path)
+    meta, header_no, header_at = _preamble(data, path)
+    header_end = data.find(b"\n", header_at)
+    header_end = len(data) if header_end < 0 else header_end
+    where = f"line {header_no} (header)"
+    try:
+        header_text = data[header_at:header_end].decode("utf-8").rstrip("\r")
+    except UnicodeDecodeError:
+        raise LogFormatError("header is not UTF-8 text", path=path, where=where) from None
+    sep = max(_DELIMITERS, key=header_text.count)
+    header = [c.strip().strip('"').strip() for c in next(csv.reader([header_text], delimiter=sep))]
+    if dup := sorted({c for c in header if header.count(c) > 1 and c}):
+        raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
+    cmap = _mapped_columns(header, options, path, where)
+    body = data[header_end + 1:].rstrip(b" \t\r\n")
+    if not body:
+        raise LogFormatError("no data rows after the header", path=path, where=where)
+    first_row = body.split(b"\n", 1)[0].decode("utf-8", errors="replace")
+    decimal = "," if sep == ";" and re.search(r"(^|;)\s*\"?[-+]?\d+,\d", first_row) else "."
+    wanted = list(dict.fromkeys(cmap.values()))
+    try:
+        frame = pd.read_csv(io.BytesIO(body), header=None, names=header, usecols=wanted, sep=sep, decimal=decimal,
+                            dtype=str, keep_default_na=False, skip_blank_lines=False, engine="c")
+    except (ValueError, pd.errors.ParserError) as exc:
+        raise LogFormatError(f"cannot parse the rows ({str(exc).strip()[:120]})", path=path) from None
+    frame = frame.fillna("")  # a short row: its missing cells are empty
+    first = header_no + 1
+    n = sum(1 for k in cmap if k.startswith("theta_"))
+    kind = next(k.split("_")[0] for k in cmap if k.startswith(("current_", "torque_")))
+
+    def take(keys: list[str], *, nan_ok: bool = False) -> np.ndarray:
+        out = np.empty((len(frame), len(keys)))
+        for j, key in enumerate(keys):
+            cells = frame[cmap[key]].str.strip()
+            num = pd.to_numeric(cells.str.replace(",", ".") if decimal == "," else cells, errors="coerce")
+            vals = num.to_numpy(dtype=np.float64)
+            missing = cells.isin(_NA).to_numpy()
+            bad = np.isnan(vals) & ~missing
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise LogFormatError(f"{cells.iloc[i][:40]!r} is not a number", path=path,
+                                     where=f"line {first + i}, column {cmap[key]} ({key})")
+            bad = np.isinf(vals) | (missing & (not nan_ok))
+            if bad.any():
+                i = int(np.argmax(bad))
+                what = "is infinite" if np.isinf(vals[i]) else "is missing (empty or nan)"
+                raise LogFormatError(f"{cmap[key]} {what}", path=path,
+                                     where=f"line {first + i}, column {cmap[key]} ({key})",
+                                     hint=None if nan_ok else "only angle cells may be missing")
+            out[:, j] = vals
+        return out
+
+    t_raw = take(["t"])[:, 0]
+    scale, epoch = TIME_UNITS[options.time_unit or "s"]
+    fields_ = _header_fields(meta, n, kind, path)
+    if epoch:
+        cells = frame[cmap["t"]].str.strip()
+        if cells.str.fullmatch(r"[+-]?\d+").all():  # integer ticks: exact to the nanosecond
+            ticks = cells.astype(np.int64).to_numpy()
+            ns = int(ticks[0]) * round(scale * 1e9)
+            t = (ticks - ticks[0]) * scale
+        else:
+            ns = round(t_raw[0] * scale * 1e9)
+            t = (t_raw - t_raw[0]) * scale
+        if ns < 0:
+            raise LogFormatError(f"epoch time {cells.iloc[0]!r} is before 1970", path=path,
+                                 where=f"line {first}, column {cmap['t']} (t)", hint="check --time-unit")
+        fields_["t0_ns"] = int(ns)
+    else:
+        t = t_raw * scale
+    ang = _angle_scale(options, n)
+    theta = take([f"theta_{i}" for i in range(1, n + 1)], nan_ok=True) * ang
+    effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
+    truth = None
+    if "true_x" in cmap:
+        motor = {q: take([f"true_{q}_{i}" for i in range(1, n + 1)]) for q in _TRUTH_MOTOR}
+        motor["theta"] = motor["theta"] * ang
+        motor["omega"] = motor["omega"] * ang
+        truth = Truth(p=take(list(TRUTH_P)), v=take(list(TRUTH_V)), **motor)
+    fields_["metadata"]["csv.columns"] = json.dumps(cmap)
+    fields_["metadata"]["csv.units"] = json.dumps({"angle": options.angle_unit or "rad",
+                                                    "time": options.time_unit or "s"})
+    return Log(t=t, theta=theta, effort=effort, effort_kind=kind, truth=truth, source=str(path), **fields_)
 
 
 # -------------------------------------------------------------------------------------------- write
