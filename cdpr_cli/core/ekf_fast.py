@@ -79,6 +79,13 @@ def _f64(a: np.ndarray) -> np.ndarray:
     return np.array(a, dtype=np.float64, order="C", copy=True)
 
 
+def _model(robot: Robot) -> tuple:
+    """The robot as the kernels take it: (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels)."""
+    return (_f64(robot.exit_points), _f64(robot.winch_radius), _f64(robot.l0), _f64(robot.mass_diag),
+            _f64(1.0 / np.sqrt(robot.mass_diag)), _f64(robot.viscous_friction), float(robot.mass),
+            float(robot.gravity), _f64(robot.coulomb_friction))
+
+
 def run_filter_fast(
     robot: Robot,
     t: np.ndarray,
@@ -119,9 +126,7 @@ def run_filter_fast(
     hsub = dts / nsub  # the reference's dt / substeps
     effort = np.asarray(effort, dtype=float)
     tau_in = _f64(robot.torque_constant * effort if effort_kind == "current" else effort)
-    mdl = (_f64(robot.exit_points), _f64(robot.winch_radius), _f64(robot.l0), _f64(robot.mass_diag),
-           _f64(1.0 / np.sqrt(robot.mass_diag)), _f64(robot.viscous_friction), float(robot.mass),
-           float(robot.gravity), _f64(robot.coulomb_friction))
+    mdl = _model(robot)
     opts = (cfg.jacobian == "exact", cfg.friction_comp == "coulomb", float(cfg.friction_eps), bool(cfg.open_loop),
             int(K.CLOCK_ID), bool(timed))
     obs = np.array(cfg.sensors, dtype=np.int64).reshape(-1)
