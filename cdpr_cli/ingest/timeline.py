@@ -1,0 +1,104 @@
+"""What a job does with a real log's time axis before using it, and the checks that need the robot.
+
+:func:`regularise` sorts samples that went backwards (a warning, or an InputError with ``strict``),
+drops samples whose time repeats an earlier one (a warning; the first one is kept) and describes the
+result (:class:`~cdpr_cli.core.timeline.TimeAxis`: nominal period, jitter, gaps longer than
+``gap_factor`` periods). :func:`check_cable_speeds` refuses angles whose cable speed is implausible —
+degrees or encoder counts read as radians — before a filter or FK turns them into nonsense.
+The arithmetic is in :mod:`cdpr_cli.core.timeline`; here are the policy and the messages.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.timeline import DEFAULT_GAP_FACTOR, Order, TimeAxis, analyse, order, typical_peak_speed
+from cdpr_cli.errors import ConfigError, InputError, warn
+from cdpr_cli.log import Log
+
+MAX_CABLE_SPEED = 15.0  # m/s: beyond the fastest CDPRs built; degrees-as-radians give ~57x the real speed
+_DEG = 180.0 / math.pi
+
+
+@dataclass(frozen=True, eq=False)
+class Regularised:
+    """A log with a strictly increasing time axis, what was done to get it, and its statistics."""
+
+    log: Log
+    order: Order  # applied to the log as read (file order)
+    axis: TimeAxis
+    warnings: tuple[str, ...]
+
+
+def _at(log: Log, k: int) -> str:
+    return f"sample {k + 1} (t={log.t[k]:.6g} s)"
+
+
+def check_gap_factor(gap_factor: float) -> None:
+    if not (math.isfinite(gap_factor) and gap_factor > 1.0):
+        raise ConfigError(f"must be a number above 1 (periods), got {gap_factor:g}", where="--gap-factor")
+
+
+def regularise(log: Log, *, strict: bool = False, gap_factor: float = DEFAULT_GAP_FACTOR,
+               warn_gaps: bool = False, emit: bool = True) -> Regularised:
+    """Sort by time and drop repeated times (each with one warning), then analyse the time axis.
+
+    ``strict`` makes samples out of time order an InputError instead. ``warn_gaps`` adds one warning
+    for the gaps (for the filter, which predicts through them without corrections). ``emit=False``
+    only collects the messages (``cdpr inspect`` prints them itself).
+    """
+    check_gap_factor(gap_factor)
+    src = log.source or "log"
+    od = order(log.t)
+    msgs: list[str] = []
+    if od.n_backwards:
+        k = od.first_backwards
+        if strict:
+            raise InputError(f"sample time goes backwards ({log.t[k]:.9g} s after {log.t[k - 1]:.9g} s)",
+                             path=src, where=f"sample {k + 1}", hint="without --strict the samples are sorted by time")
+        msgs.append(f"{src}: {od.n_backwards} time step(s) go backwards, first at {_at(log, k)}; "
+                    "samples sorted by time")
+    if od.n_duplicates:
+        msgs.append(f"{src}: {od.n_duplicates} sample(s) repeat an earlier time and were dropped, first at "
+                    f"{_at(log, od.first_duplicate)}")
+    out = log if od.is_identity else log.slice(od.keep)
+    axis = analyse(out.t, gap_factor)
+    if warn_gaps and axis.gaps:
+        longest = max(axis.gaps, key=lambda g: g.periods)
+        first = axis.gaps[0]
+        msgs.append(f"{src}: {axis.n_gaps} gap(s) longer than {gap_factor:g} nominal periods "
+                    f"({axis.dt_nominal * 1e3:.4g} ms), first at t={first.t_start:.6g} s, longest "
+                    f"{longest.duration:.4g} s at t={longest.t_start:.6g} s; predicted through without corrections")
+    if emit:
+        for m in msgs:
+            warn(m)
+    return Regularised(out, od, axis, tuple(msgs))
+
+
+def check_cable_speeds(log: Log, robot: Robot, theta: np.ndarray, limit: float = MAX_CABLE_SPEED) -> np.ndarray:
+    """Refuse a log whose cables move faster than ``limit`` (99th percentile of |r_i Δθ_i/Δt|).
+
+    ``theta`` are the calibrated angles (rad) in cable order, ``log.t`` strictly increasing. Returns the
+    per-cable speeds (m/s). The hint tells degrees from other unit mistakes by the factor 180/π.
+    """
+    if not (math.isfinite(limit) and limit > 0):
+        raise ConfigError(f"must be a positive speed in m/s, got {limit:g}", where="cable speed limit")
+    if log.n_samples < 2:
+        return np.full(robot.n, np.nan)
+    lengths = theta * robot.winch_radius  # l = l0 + r θ: the speed needs no l0
+    speeds = typical_peak_speed(log.t, lengths)
+    bad = np.flatnonzero(speeds > limit)
+    if bad.size:
+        i = int(bad[np.argmax(speeds[bad])])
+        step = np.abs(np.diff(lengths[:, i])) / np.diff(log.t)
+        k = int(np.argmax(np.nan_to_num(step, nan=0.0) > limit)) + 1
+        hint = ("the angles look like degrees: read them with --angle-unit deg" if speeds[i] / _DEG <= limit else
+                "check the angle unit (--angle-unit deg, or counts with --counts-per-rev) and winch_radius")
+        raise InputError(f"cable {i + 1} ({log.motor_names[i]}) moves at {speeds[i]:.4g} m/s (99th percentile of "
+                         f"r·|Δθ/Δt|), more than a cable-driven robot can ({limit:g} m/s)", path=log.source or "log",
+                         where=_at(log, k), hint=hint)
+    return speeds
