@@ -112,7 +112,7 @@ def test_missing_and_bad_values(tmp_path):
     assert np.isnan(log.theta[4, 2]) and np.isfinite(np.delete(log.theta.ravel(), 4 * 4 + 2)).all()
     theta[6, 1] = np.inf
     path = write_joint_states(tmp_path / "inf.mcap", stamps, NAMES, theta, effort)
-    t6 = f"{stamps[6] / 1e9:.9f}"
+    t6 = f"{stamps[6] // 10**9}.{stamps[6] % 10**9:09d}"  # exact digits, not a float's
     assert_error(pytest.raises(LogFormatError, read_log, path).value, path,
                  rf"/joint_states message 7 \(stamp {t6} s\)", "position of joint motor2 is infinite")
     theta[6, 1] = 0.0
@@ -127,7 +127,8 @@ def test_joint_set_change_and_missing_effort_name_the_time(tmp_path):
     names[7] = ["motor1", "motor2", "motor3", "gripper"]
     path = write_joint_states(tmp_path / "set.mcap", stamps, names, theta, effort)
     err = pytest.raises(LogFormatError, read_log, path).value
-    assert_error(err, path, f"message 8 \\(stamp {stamps[7] / 1e9:.9f} s\\)", "missing motor4; extra gripper")
+    t7 = f"{stamps[7] // 10**9}.{stamps[7] % 10**9:09d}"
+    assert_error(err, path, f"message 8 \\(stamp {t7} s\\)", "missing motor4; extra gripper")
     path = write_joint_states(tmp_path / "noeff.mcap", stamps, NAMES, theta, [[]] * 10)
     assert_error(pytest.raises(LogFormatError, read_log, path).value, path, "message 1",
                  "effort is empty: no torque/current channel")

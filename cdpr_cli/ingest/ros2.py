@@ -317,7 +317,9 @@ def read_ros2(path: str | Path, options: ReadOptions | None = None) -> Log:
     index_cache: dict[tuple[str, ...], list[int]] = {}
 
     def fail(i: int, what: str, hint: str | None = None) -> LogFormatError:
-        when = f"stamp {stamps[i] / 1e9:.9f} s" if stamps[i] != 0 else f"log_time {raw[i][0]}"
+        ns = int(stamps[i])  # exact digits: a float of ~1.7e18 ns is off by up to 256 ns
+        sign, ns = ("-" if ns < 0 else ""), abs(ns)
+        when = f"stamp {sign}{ns // 10**9}.{ns % 10**9:09d} s" if ns != 0 else f"log_time {raw[i][0]}"
         return LogFormatError(what, path=path, where=f"{topic} message {i + 1} ({when})", hint=hint)
 
     for i, (_, payload) in enumerate(raw):
