@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import click
+
+from cdpr_cli.errors import ConfigError
+from cdpr_cli.ingest.options import ReadOptions, parse_columns
+from cdpr_cli.ingest.timeline import DEFAULT_GAP_FACTOR
 
 robot_option = click.option(
     "--robot", "robot_path", type=click.Path(dir_okay=False), default=None,
@@ -53,3 +58,63 @@ class ClickProgress:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _split(text: str | None) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    return tuple(p.strip() for p in text.split(",") if p.strip())
+
+
+def _counts(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(float(v) for v in _split(text) or ())
+    except ValueError:
+        raise ConfigError(f"expected counts per revolution like 4096 or 600,600,600,600, got {text!r}",
+                          where="--counts-per-rev") from None
+
+
+def read_options(command: Callable) -> Callable:
+    """Add the log-reading options to a command; it receives ``read_options``, ``strict``, ``gap_factor``.
+
+    One decorator for every command that reads a log (estimate, fk-band, inspect), so a lab's ROS 2
+    bag or PLC CSV is read the same way everywhere. The values are only parsed here; their validation
+    is :class:`~cdpr_cli.ingest.options.ReadOptions`' (a ConfigError, one line, like every other error)
+    and whether an option applies to the log's format is :func:`~cdpr_cli.ingest.read_log`'s.
+    """
+
+    @functools.wraps(command)
+    def wrapper(*args, topic, joints, effort, columns, angle_unit, counts_per_rev, time_unit, **kwargs):  # noqa: ANN001, ANN202
+        kwargs["read_options"] = ReadOptions(
+            topic=topic, joints=_split(joints), effort=effort,
+            columns=None if columns is None else parse_columns(columns), angle_unit=angle_unit,
+            counts_per_rev=_counts(counts_per_rev), time_unit=time_unit,
+        )
+        return command(*args, **kwargs)
+
+    options = [
+        click.option("--topic", default=None, metavar="TOPIC",
+                     help="ROS 2: the sensor_msgs/msg/JointState topic. Default: the only one in the bag."),
+        click.option("--joints", default=None, metavar="J1,J2,...",
+                     help="ROS 2: joint names in cable order. Default: the robot file's motor names when the "
+                          "message has them all, else the message's order."),
+        click.option("--effort", default=None, metavar="torque|current",
+                     help="ROS 2: what JointState.effort holds, torque (N m, default) or current (A)."),
+        click.option("--columns", default=None, metavar="t=COL,theta_1=COL,...",
+                     help="CSV: which file column is which cdpr column (t, theta_i, current_i or torque_i, true_*)."),
+        click.option("--angle-unit", default=None, metavar="rad|deg|counts",
+                     help="CSV: unit of the angle columns (default rad; counts needs --counts-per-rev)."),
+        click.option("--counts-per-rev", default=None, metavar="N[,N...]",
+                     help="CSV with --angle-unit counts: encoder counts per motor revolution, one or one per motor."),
+        click.option("--time-unit", default=None, metavar="s|ms|us|ns|epoch[_ms|_us|_ns]",
+                     help="CSV: unit of the time column (default s; epoch* = absolute time since 1970)."),
+        click.option("--strict", is_flag=True,
+                     help="Refuse samples out of time order instead of sorting them (with a warning)."),
+        click.option("--gap-factor", type=float, default=DEFAULT_GAP_FACTOR, show_default=True, metavar="F",
+                     help="A step longer than F nominal periods is a gap: predicted through, flagged in the outputs."),
+    ]
+    for opt in reversed(options):
+        wrapper = opt(wrapper)
+    return wrapper

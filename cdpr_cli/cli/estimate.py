@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from cdpr_cli.cli import cli
-from cdpr_cli.cli._common import ClickProgress, quiet_option, robot_option
+from cdpr_cli.cli._common import ClickProgress, quiet_option, read_options, robot_option
 from cdpr_cli.jobs.estimate import FILTERS, EstimateConfig, EstimateRun
 from cdpr_cli.jobs.estimate import run as run_estimate
 
@@ -95,9 +95,11 @@ def summary(run: EstimateRun) -> str:
               help="Low-pass cut-off (Hz) of the FK velocity baseline.")
 @click.option("-o", "--out", "outdir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@read_options
 @quiet_option
 def estimate_cmd(log, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
-                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, quiet) -> None:
+                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, quiet, read_options, strict,
+                 gap_factor) -> None:
     """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF."""
     from cdpr_cli.report.export import write_estimate
 
@@ -105,6 +107,7 @@ def estimate_cmd(log, robot_path, filter_, sensors, tuning, band, jacobian, fric
         log=log, robot=robot_path, filter=filter_, sensors=sensors, tuning=tuning, band=band, jacobian=jacobian,
         friction_comp=friction_comp, mass_scale=mass_scale, open_loop=open_loop, initial=initial, alpha=alpha,
         xi=xi, omega=omega, chi=chi, phi=phi, fk_cutoff_hz=fk_cutoff,
+        read_options=read_options, strict=strict, gap_factor=gap_factor,
     )
     with ClickProgress(quiet) as bar:
         run = run_estimate(cfg, progress=bar)

@@ -9,8 +9,9 @@ from contextlib import ExitStack
 import click
 
 from cdpr_cli.cli import cli
-from cdpr_cli.cli._common import progress, quiet_option, robot_option
+from cdpr_cli.cli._common import progress, quiet_option, read_options, robot_option
 from cdpr_cli.errors import CdprWarning
+from cdpr_cli.ingest.options import ReadOptions
 from cdpr_cli.jobs.fk_band import FIGURE_NAME, FKBandConfig, run
 
 
@@ -50,9 +51,10 @@ class _BarProgress:
               help=f"Also write {FIGURE_NAME} (schemes and band over time) into this directory.")
 @click.option("--schemes", default=None, metavar="FK1234,FK123,...",
               help="Comma-separated schemes, cables counted from 1. Default: all cables + every triplet.")
+@read_options
 @quiet_option
 def fk_band(log: str, robot_path: str | None, k: float, out: str, plot_dir: str | None, schemes: str | None,
-            quiet: bool) -> None:
+            quiet: bool, read_options: ReadOptions, strict: bool, gap_factor: float) -> None:
     """Forward kinematics of LOG by every scheme; prints σ per axis (mm) and writes the band JSON.
 
     σ is the time average of the per-sample standard deviation of the schemes about their mean; the
@@ -62,6 +64,7 @@ def fk_band(log: str, robot_path: str | None, k: float, out: str, plot_dir: str 
     cfg = FKBandConfig(
         log=log, robot=robot_path, k=k, out=out, plot_dir=plot_dir,
         schemes=None if schemes is None else tuple(s for s in schemes.split(",") if s.strip()),
+        read_options=read_options, strict=strict, gap_factor=gap_factor,
     )
     bar = _BarProgress(quiet)
     with warnings.catch_warnings():

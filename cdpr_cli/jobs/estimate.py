@@ -7,7 +7,7 @@ metrics and the per-sample table; writing OUTDIR is :func:`cdpr_cli.report.expor
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +29,8 @@ from cdpr_cli.core.formulations import Formulation, Penalty, UdwadiaKalaba, Udwa
 from cdpr_cli.core.model import phi
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
-from cdpr_cli.ingest import read_log
+from cdpr_cli.ingest import ReadOptions, read_log
+from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.schemas_util import validate
@@ -59,6 +60,9 @@ class EstimateConfig:
     chi: float | None = None
     phi: float | None = None
     fk_cutoff_hz: float = 15.0
+    read_options: ReadOptions = ReadOptions()  # how to read a foreign log (ROS 2 topic/joints, CSV columns/units)
+    strict: bool = False  # samples out of time order: an error instead of sorted with a warning
+    gap_factor: float = 5.0  # a step longer than this many nominal periods is a gap (prediction only)
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,7 +189,11 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     progress = progress or NoProgress()
     robot = load_robot(cfg.robot)
     tf = load_tuning(cfg.tuning)
-    log = read_log(cfg.log)
+    # the robot's motor names are the soft default for a ROS 2 bag's joint order
+    log = read_log(cfg.log, options=replace(cfg.read_options, robot_joints=robot.motor_names))
+    reg = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor, warn_gaps=True)
+    log = reg.log
+    warnings_out: list[str] = list(reg.warnings)
     band = load_band(cfg.band) if cfg.band else None
     sensors = _check_inputs(cfg, log, robot)
     if cfg.jacobian not in ("paper", "exact"):
@@ -194,21 +202,18 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
         raise ConfigError(f"unknown friction compensation {cfg.friction_comp!r}", where="--friction-comp")
     if log.robot_name and log.robot_name != robot.name:
         warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, estimating with {robot.name!r}")
-    t = log.t
+    t = log.t  # strictly increasing after regularise
     dts = np.diff(t)
-    if not np.all(dts > 0):
-        k = int(np.argmax(~(dts > 0))) + 1
-        raise InputError("sample times are not strictly increasing", path=log.source,
-                         where=f"sample {k} (t={t[k]:.6g} s)", hint="sort the log or drop duplicated samples")
     form, params = make_formulation(cfg, tf)
     theta = calibrated_angles(log, robot)
+    check_cable_speeds(log, robot, theta)  # degrees read as radians would make the filter diverge obscurely
     s0 = [i - 1 for i in sensors]
     fcfg = FilterConfig(formulation=form, tuning=tf.tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
-                        friction_comp=cfg.friction_comp, open_loop=cfg.open_loop)
+                        friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
+                        gap_factor=cfg.gap_factor)
     p0, p0_source = _initial_position(cfg, robot, robot.cable_lengths(theta[0]), sensors)
     x0 = initial_state(robot, p0, theta[0], tuple(s0))
     model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
-    warnings_out: list[str] = []
     obs = observability(
         model_robot, p0, np.zeros(3),
         input_torques(model_robot, log.effort[0], log.effort_kind, np.zeros(robot.n), fcfg), tuple(s0),
@@ -236,13 +241,13 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     else:
         ref_p, ref_v, reference = fk_p, fk_v, "fk1234"
     m = _metrics(cfg, robot, log, res, params, tf.tuning.name, sensors, reference, ref_p, ref_v, fk_p, fk_v,
-                 band, warnings_out, p0_source)
+                 band, warnings_out, p0_source, reg)
     table = _table(res, ref_p, ref_v, fk_p, fk_v)
     return EstimateRun(cfg, robot, log, res, m, table, band, warnings_out)
 
 
 def _metrics(cfg, robot, log, res, params, tuning_name, sensors, reference, ref_p, ref_v, fk_p, fk_v, band,
-             warnings_out, p0_source) -> dict:
+             warnings_out, p0_source, reg: Regularised | None = None) -> dict:
     s = robot.s
     q = res.x[:, s:]
     phis = phi(robot, q)  # (N, n), vectorised
@@ -278,6 +283,8 @@ def _metrics(cfg, robot, log, res, params, tuning_name, sensors, reference, ref_
         "n_masked": int(np.count_nonzero(~np.isfinite(log.theta[1:, [i - 1 for i in sensors]]))),
         "warnings": list(warnings_out),
     }
+    if reg is not None:
+        out["time"] = time_metrics(reg)
     if reference == "truth":
         out["fk_position_error"] = metrics.error_stats(fk_p, ref_p).to_dict()
         out["fk_velocity_error"] = metrics.error_stats(fk_v, ref_v).to_dict()
@@ -296,6 +303,21 @@ def _metrics(cfg, robot, log, res, params, tuning_name, sensors, reference, ref_
         out["band"] = {"sigma": band["sigma"], "k": k, "inside_fraction": dict(zip("xyz", inside, strict=True)),
                        "source": str(cfg.band)}
     return _json_clean(out)
+
+
+MAX_LISTED_GAPS = 100  # metrics.json stays small on a log with thousands of dropouts; n_gaps counts them all
+
+
+def time_metrics(reg: Regularised) -> dict:
+    """The ``time`` block of metrics.json: nominal period, jitter, what was sorted/dropped, and the gaps."""
+    ax = reg.axis
+    return {
+        "dt_nominal": ax.dt_nominal, "dt_min": ax.dt_min, "dt_max": ax.dt_max,
+        "jitter_rms": ax.jitter_rms, "jitter_max": ax.jitter_max,
+        "n_backwards": reg.order.n_backwards, "n_duplicates": reg.order.n_duplicates,
+        "gap_factor": ax.gap_factor, "n_gaps": ax.n_gaps,
+        "gaps": [[g.t_start, g.t_end] for g in ax.gaps[:MAX_LISTED_GAPS]],
+    }
 
 
 def _json_clean(obj):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,8 @@ from cdpr_cli.config import load_robot
 from cdpr_cli.core import kinematics as K
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError, InputError, warn
-from cdpr_cli.ingest import read_log
+from cdpr_cli.ingest import ReadOptions, read_log
+from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.report.figures_fk import figure_png, fk_band_figure
@@ -41,6 +42,9 @@ class FKBandConfig:
     out: str | None = None  # band.json path, None = do not write
     plot_dir: str | None = None  # directory for fk_band.png, None = no figure
     schemes: tuple[str, ...] | None = None  # None = kinematics.default_schemes(robot)
+    read_options: ReadOptions = ReadOptions()  # how to read a foreign log (ROS 2 topic/joints, CSV columns/units)
+    strict: bool = False  # samples out of time order: an error instead of sorted with a warning
+    gap_factor: float = 5.0  # FK is per sample, gaps do not matter to it; kept for the shared options
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,10 +96,15 @@ def _columns(log: Log, robot: Robot) -> np.ndarray:
     return np.arange(robot.n)
 
 
-def cable_lengths(log: Log, robot: Robot) -> np.ndarray:
-    """l = l0 + r θ (eq 3) with θ = (logged − angle_offset) / angle_sign, in the robot's cable order."""
+def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
+    """θ = (logged − angle_offset) / angle_sign in the robot's cable order (rad)."""
     theta = log.theta[:, _columns(log, robot)]
-    return robot.cable_lengths((theta - robot.angle_offset) / robot.angle_sign)
+    return (theta - robot.angle_offset) / robot.angle_sign
+
+
+def cable_lengths(log: Log, robot: Robot, theta: np.ndarray | None = None) -> np.ndarray:
+    """l = l0 + r θ (eq 3) with θ = (logged − angle_offset) / angle_sign, in the robot's cable order."""
+    return robot.cable_lengths(calibrated_angles(log, robot) if theta is None else theta)
 
 
 def band_document(cfg: FKBandConfig, robot: Robot, log: Log, fk: K.FKSet, band: K.SigmaBand) -> dict:
@@ -159,12 +168,16 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
             raise InputError("output directory does not exist", path=_parent(out), where="-o")
     robot = load_robot(cfg.robot)
     schemes = _schemes(cfg, robot)
-    log = read_log(cfg.log)
+    # the robot's motor names are the soft default for a ROS 2 bag's joint order
+    log = read_log(cfg.log, options=replace(cfg.read_options, robot_joints=robot.motor_names))
     if log.n_samples == 0:
         raise InputError("log has no samples", path=log.source)
+    log = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor).log
     if log.robot_name and log.robot_name != robot.name:
         warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, computing FK with {robot.name!r}")
-    l = cable_lengths(log, robot)
+    theta = calibrated_angles(log, robot)
+    check_cable_speeds(log, robot, theta)  # degrees read as radians: no FK error would say so
+    l = cable_lengths(log, robot, theta)
 
     progress.start(log.n_samples, "forward kinematics")
     fk = K.forward_kinematics_all(robot, l, schemes, progress=progress.advance)

@@ -73,6 +73,13 @@ def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: P
         w.finish()
 
 
+def gap_spans(run) -> list[tuple[float, float]]:
+    """[t_start, t_end] of every step the filter predicted through (``result.gaps`` marks its end sample)."""
+    t = np.asarray(run.result.t)
+    ends = np.flatnonzero(np.asarray(run.result.gaps))
+    return [(float(t[k - 1]), float(t[k])) for k in ends if k > 0]
+
+
 def write_estimate(run, outdir: str | Path, *, figures: bool = True) -> list[Path]:
     """Write estimate.csv, estimate.mcap, metrics.json and (optionally) figures/*.png into ``outdir``.
 
@@ -96,6 +103,6 @@ def write_estimate(run, outdir: str | Path, *, figures: bool = True) -> list[Pat
 
             figdir = tmp / "figures"
             figdir.mkdir()
-            paths = write_estimate_figures(run.table, figdir, label=run.label, band=run.band)
+            paths = write_estimate_figures(run.table, figdir, label=run.label, band=run.band, gaps=gap_spans(run))
             written += [f"figures/{Path(p).name}" for p in paths]
     return [outdir / w for w in written]

@@ -41,6 +41,7 @@ COLOURS = {
     "other": "#9467bd",
 }
 BAND_COLOUR = "#c8c8c8"
+GAP_COLOUR = "#f4c2a1"  # a light orange: a dropout must not read as the grey FK band
 MOTOR_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 LINESTYLES = ("-", "--", ":", "-.")
 HATCHES = ("", "//", "..", "xx")
@@ -231,6 +232,23 @@ def plot_tensions(ax: Axes, cols: Mapping[str, np.ndarray]) -> None:
     _legend(ax, ncol=min(max(n, 1), 4))
 
 
+def shade_gaps(axes: Sequence[Axes] | np.ndarray, gaps: Sequence[Sequence[float]] | None) -> None:
+    """Shade the time spans [t_start, t_end] of the log's gaps on every axis (prediction only there).
+
+    The filter has no measurement inside a gap, so its estimate there is a pure prediction; the
+    reader of a figure must see that a drift in such a span is not a filter fault. One legend entry.
+    """
+    if not gaps:
+        return
+    for ax in np.ravel(np.asarray(axes, dtype=object)):
+        for t0, t1 in gaps:
+            ax.axvspan(t0, t1, color=GAP_COLOUR, alpha=0.6, lw=0, zorder=0)
+    first = np.ravel(np.asarray(axes, dtype=object))[0]
+    handles, labels = first.get_legend_handles_labels()
+    handles.append(Patch(color=GAP_COLOUR, alpha=0.6, label=f"gap ({len(gaps)}), prediction only"))
+    first.legend(handles=handles, fontsize=8, loc="best")
+
+
 def _figure(nrows: int, ncols: int, size: tuple[float, float], title: str) -> tuple[Figure, np.ndarray]:
     fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
@@ -240,12 +258,13 @@ def _figure(nrows: int, ncols: int, size: tuple[float, float], title: str) -> tu
 
 
 def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str, band: Mapping | None = None,
-                     filter: str | None = None) -> dict[str, Figure]:
+                     filter: str | None = None, gaps: Sequence[Sequence[float]] | None = None) -> dict[str, Figure]:
     """The per-run figures of ``cdpr estimate``, by file stem.
 
     ``positions`` (3 axes), ``velocities`` (3), ``errors`` (6: position left, velocity right),
     ``motors`` (2) and ``tensions`` (1) — the last two only when the table has those columns.
-    ``filter`` picks the colour (default: from the label, ``EKF-P …`` → ekf-p).
+    ``filter`` picks the colour (default: from the label, ``EKF-P …`` → ekf-p). ``gaps`` — the log's
+    [t_start, t_end] gap spans — are shaded on every time axis (:func:`shade_gaps`).
     """
     cols = table_columns(table)
     _need(cols, ["t"])
@@ -270,6 +289,8 @@ def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str,
         fig, ax = _figure(1, 1, (9.0, 3.8), f"{label}: cable tensions")
         plot_tensions(ax[0, 0], cols)
         figs["tensions"] = fig
+    for fig in figs.values():
+        shade_gaps(fig.axes, gaps)
     return figs
 
 
@@ -287,9 +308,10 @@ def save_figures(figs: Mapping[str, Figure], outdir: str | Path) -> list[Path]:
 
 
 def write_estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, outdir: str | Path, label: str,
-                           band: Mapping | None = None, filter: str | None = None) -> list[Path]:
+                           band: Mapping | None = None, filter: str | None = None,
+                           gaps: Sequence[Sequence[float]] | None = None) -> list[Path]:
     """Render :func:`estimate_figures` into ``outdir`` (created if needed); returns the PNG paths."""
-    return save_figures(estimate_figures(table, label, band, filter), outdir)
+    return save_figures(estimate_figures(table, label, band, filter, gaps), outdir)
 
 
 # ------------------------------------------------------------------------------------ comparing runs
