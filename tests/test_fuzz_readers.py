@@ -178,3 +178,18 @@ def test_random_bytes(tmp_path, name, data):
     read_only_cdpr_errors(path, name, None)
     read_only_cdpr_errors(path, None, None)
 
+
+# ------------------------------------------------------------------ regressions found by wider fuzzing runs
+
+def _zeroed(blob: bytes, at: int, n: int = 8) -> bytes:
+    return blob[:at] + b"\0" * n + blob[at + n:]
+
+
+def test_ros2_damaged_zstd_frame_header(tmp_path, bases):
+    """zstandard.frame_content_size raised ZstdError (a traceback) on a chunk whose frame header was zeroed."""
+    blob = bases["ros2"][0][0]
+    at = blob.index(b"(\xb5/\xfd")  # the first zstd frame
+    path = tmp_path / "z.mcap"
+    path.write_bytes(_zeroed(blob, at))
+    with pytest.raises(CdprError, match="zstd frame header is damaged"):
+        read_log(path, fmt="ros2")

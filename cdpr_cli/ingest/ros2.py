@@ -193,9 +193,11 @@ def _records(data: bytes, path: Path) -> Iterable[Any]:
         if not isinstance(rec, Chunk):
             yield rec
             continue
-        if rec.uncompressed_size > _MAX_CHUNK or (
-                rec.compression == "zstd"
-                and zstandard.frame_content_size(rec.data) not in (-1, rec.uncompressed_size)):
+        try:  # a damaged zstd frame header makes frame_content_size itself raise
+            content_size = zstandard.frame_content_size(rec.data) if rec.compression == "zstd" else -1
+        except zstandard.ZstdError:
+            raise LogFormatError("corrupt MCAP chunk: its zstd frame header is damaged", path=path) from None
+        if rec.uncompressed_size > _MAX_CHUNK or content_size not in (-1, rec.uncompressed_size):
             raise LogFormatError("corrupt MCAP chunk: its sizes disagree", path=path)
         try:
             inner = breakup_chunk(rec, validate_crc=True)
