@@ -6,7 +6,9 @@ import click
 
 from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import ClickProgress, quiet_option, read_options, robot_option
-from cdpr_cli.jobs.estimate import FILTERS, EstimateConfig, EstimateRun
+from cdpr_cli.errors import CdprError, warn
+from cdpr_cli.jobs.batch import expand_logs, run_many
+from cdpr_cli.jobs.estimate import ENGINES, FILTERS, EstimateConfig, EstimateRun
 from cdpr_cli.jobs.estimate import run as run_estimate
 
 
@@ -68,7 +70,7 @@ def summary(run: EstimateRun) -> str:
 
 
 @cli.command("estimate")
-@click.argument("log", type=click.Path(dir_okay=False))
+@click.argument("logs", metavar="LOG...", nargs=-1, required=True)
 @robot_option
 @click.option("--filter", "filter_", type=click.Choice(FILTERS), default="ekf-p", show_default=True,
               help="DAE→ODE formulation of the filter model: penalty, Udwadia–Kalaba, Udwadia–Kalaba–Phohomsiri.")
@@ -95,20 +97,33 @@ def summary(run: EstimateRun) -> str:
               help="Low-pass cut-off (Hz) of the FK velocity baseline.")
 @click.option("-o", "--out", "outdir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@click.option("--engine", type=click.Choice(ENGINES), default="auto", show_default=True,
+              help="Filter loop: compiled (numba, same estimates to 1e-8) or the numpy reference; auto = compiled "
+                   "when numba is installed.")
+@click.option("--jobs", "-j", type=int, default=1, show_default=True,
+              help="With several logs: how many to estimate at once, in worker processes (0 = one per CPU).")
 @read_options
 @quiet_option
-def estimate_cmd(log, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
-                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, quiet, read_options, strict,
-                 gap_factor) -> None:
-    """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF."""
+def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
+                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, engine, jobs, quiet,
+                 read_options, strict, gap_factor) -> None:
+    """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF.
+
+    Several logs (or a quoted glob such as 'logs/*.mcap') are estimated with the same settings, each
+    into OUTDIR/<log name>/, --jobs at a time; a log that fails does not stop the others.
+    """
     from cdpr_cli.report.export import write_estimate
 
+    paths = expand_logs(logs)
     cfg = EstimateConfig(
-        log=log, robot=robot_path, filter=filter_, sensors=sensors, tuning=tuning, band=band, jacobian=jacobian,
+        log=paths[0], robot=robot_path, filter=filter_, sensors=sensors, tuning=tuning, band=band, jacobian=jacobian,
         friction_comp=friction_comp, mass_scale=mass_scale, open_loop=open_loop, initial=initial, alpha=alpha,
-        xi=xi, omega=omega, chi=chi, phi=phi, fk_cutoff_hz=fk_cutoff,
+        xi=xi, omega=omega, chi=chi, phi=phi, fk_cutoff_hz=fk_cutoff, engine=engine,
         read_options=read_options, strict=strict, gap_factor=gap_factor,
     )
+    if len(paths) > 1:
+        _estimate_many(cfg, paths, outdir, jobs, not no_figures, quiet)
+        return
     with ClickProgress(quiet) as bar:
         run = run_estimate(cfg, progress=bar)
     write_estimate(run, outdir, figures=not no_figures)
@@ -117,3 +132,31 @@ def estimate_cmd(log, robot_path, filter_, sensors, tuning, band, jacobian, fric
         click.echo(f"wrote {outdir}/ (estimate.csv, estimate.mcap, metrics.json"
                    + ("" if no_figures else ", figures/") + ")")
 
+
+
+class _BatchFailed(CdprError):
+    """Some logs of a batch failed (each was reported on its own line already)."""
+
+    exit_code = 2
+
+
+def _estimate_many(cfg: EstimateConfig, paths: list[str], outdir: str, jobs: int, figures: bool,
+                   quiet: bool) -> None:
+    if jobs < 0:
+        raise click.BadParameter(f"must be 0 (one per CPU) or more, got {jobs}", param_hint="--jobs")
+    with ClickProgress(quiet) as bar:
+        bar.start(len(paths), f"{cfg.filter} on {len(paths)} logs")
+        items = run_many(cfg, paths, outdir, jobs=jobs, figures=figures, summarise=None if quiet else summary,
+                         on_done=lambda item: bar.advance(1))
+    for item in items:
+        for w in item.warnings:
+            warn(w)
+        if item.ok:
+            if not quiet:
+                click.echo(item.summary)
+                click.echo(f"wrote {item.outdir}/")
+        else:
+            click.echo(f"cdpr: error: {item.error}", err=True)
+    failed = [i for i in items if not i.ok]
+    if failed:
+        raise _BatchFailed(f"{len(failed)} of {len(items)} logs failed: " + ", ".join(i.log for i in failed))

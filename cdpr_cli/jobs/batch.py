@@ -1,0 +1,142 @@
+"""`cdpr estimate LOG...`: one estimate per log, in parallel worker processes (``--jobs N``).
+
+Each log is an independent :func:`cdpr_cli.jobs.estimate.run` followed by
+:func:`cdpr_cli.report.export.write_estimate` into its own output directory, so the workers share
+nothing and a failing log does not stop the others (like ``make -k``): its one-line error is kept in
+its :class:`BatchItem` and the batch as a whole fails at the end. Warnings raised in a worker are
+recorded there and handed back, so the parent prints them once, in log order, the usual way.
+
+Processes, not threads: the filter loop holds the GIL (numpy's small-matrix calls and the compiled
+loop alike), and a worker that crashes cannot take the others down. Workers are started with
+``spawn`` — the same on every platform and safe with numba's threads — so each one pays the import
+and numba's cache load once (~1 s), amortised over the logs it takes.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import warnings
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+from cdpr_cli.errors import CdprError, ConfigError, InputError
+
+
+@dataclass(frozen=True)
+class BatchItem:
+    """What became of one log: its output directory, metrics and summary, or its error."""
+
+    log: str
+    outdir: str
+    metrics: dict | None = None
+    summary: str = ""
+    error: str | None = None
+    exit_code: int = 0
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def expand_logs(patterns: Sequence[str]) -> list[str]:
+    """Paths as given, with glob patterns (``'logs/*.mcap'``, quoted so the shell left them) expanded.
+
+    A pattern that matches nothing, or a path given twice, is a ConfigError: both are typing mistakes
+    that would otherwise silently estimate fewer logs than meant.
+    """
+    out: list[str] = []
+    for p in patterns:
+        if not os.path.exists(p) and glob.has_magic(p):
+            hits = sorted(glob.glob(p))
+            if not hits:
+                raise InputError("no file matches this pattern", path=p)
+            out += hits
+        else:
+            out.append(p)
+    seen: set[str] = set()
+    for p in out:
+        key = os.path.realpath(p)
+        if key in seen:
+            raise ConfigError(f"log {p} is given twice", where="LOG", hint="each log is estimated once")
+        seen.add(key)
+    return out
+
+
+def output_dirs(logs: Sequence[str], out: str) -> list[str]:
+    """``out`` itself for one log; ``out/<log name without extension>`` for several (numbered on a clash)."""
+    if len(logs) == 1:
+        return [out]
+    names: list[str] = []
+    for p in logs:
+        stem = Path(p.rstrip("/\\")).stem or "log"
+        name, k = stem, 2
+        while name in names:
+            name, k = f"{stem}-{k}", k + 1
+        names.append(name)
+    return [str(Path(out) / n) for n in names]
+
+
+def _one(cfg, outdir: str, figures: bool, summarise: Callable | None) -> BatchItem:  # noqa: ANN001
+    """Estimate one log and write its outputs; every CdprError becomes the item's error line."""
+    from cdpr_cli.jobs.estimate import run
+    from cdpr_cli.report.export import write_estimate
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            res = run(cfg)
+            write_estimate(res, outdir, figures=figures)
+        except CdprError as err:
+            return BatchItem(cfg.log, outdir, error=err.message, exit_code=err.exit_code,
+                             warnings=tuple(str(w.message) for w in caught))
+    return BatchItem(cfg.log, outdir, res.metrics, summarise(res) if summarise else "",
+                     warnings=tuple(str(w.message) for w in caught))
+
+
+def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool = True,  # noqa: ANN001
+             summarise: Callable | None = None, on_done: Callable[[BatchItem], None] | None = None
+             ) -> list[BatchItem]:
+    """Estimate every log with ``cfg`` (an EstimateConfig whose ``log`` is replaced), ``jobs`` at a time.
+
+    ``jobs`` ≤ 0 means one per CPU. Returns the items in the order of ``logs``; ``on_done`` is called
+    in the parent as each one finishes (for a progress bar). ``summarise`` (picklable, module level)
+    turns an EstimateRun into the text the CLI prints.
+    """
+    if not logs:
+        raise ConfigError("no log given", where="LOG")
+    if jobs <= 0:
+        jobs = os.cpu_count() or 1
+    dirs = output_dirs(logs, out)
+    if len(logs) > 1:  # the common parent of the per-log directories; its own parent must exist, as for one log
+        if not Path(out).absolute().parent.is_dir():
+            raise InputError("parent of the output directory does not exist", path=out)
+        try:
+            Path(out).mkdir(exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=out) from None
+    cfgs = [replace(cfg, log=p) for p in logs]
+    items: list[BatchItem | None] = [None] * len(logs)
+    if jobs == 1 or len(logs) == 1:
+        for i, (c, d) in enumerate(zip(cfgs, dirs, strict=True)):
+            items[i] = _one(c, d, figures, summarise)
+            if on_done:
+                on_done(items[i])
+        return items  # type: ignore[return-value]
+    with ProcessPoolExecutor(max_workers=min(jobs, len(logs)), mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(_one, c, d, figures, summarise): i for i, (c, d) in enumerate(zip(cfgs, dirs,
+                                                                                              strict=True))}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                items[i] = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker that died (out of memory, a bug) fails its log only
+                items[i] = BatchItem(logs[i], dirs[i], error=f"{logs[i]}: worker failed: {type(exc).__name__}: "
+                                     f"{exc}", exit_code=70)
+            if on_done:
+                on_done(items[i])
+    return items  # type: ignore[return-value]
