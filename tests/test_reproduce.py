@@ -26,4 +26,8 @@ def test_reproduce_paper_quick(tmp_path):
     assert cells[4] == f"{m['position_error']['rms']['x']:.2e}".replace("e-0", "e-")
     assert re.search(r"\| σ \(cdpr\) \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \|", text)
     assert (out / "band.json").is_file() and (out / "figures" / "rms.png").is_file()
-    assert len(list((out / "runs").iterdir())) == 13
+    assert len(list((out / "runs").iterdir())) == 16  # 13 paper cases + the 3 line runs on the compiled loop
+    cpu = [json.loads((out / "runs" / f"{k}_ekf-uk" / "metrics.json").read_text())["timing"] for k in ("line", "cpu")]
+    assert cpu[0]["engine"] == "numpy" and cpu[1]["engine"] in ("compiled", "numpy")
+    fig8 = next(ln for ln in text.splitlines() if ln.startswith("| EKF-UK |") and ln.count("|") == 9)
+    assert fig8.split("|")[8].strip().startswith(f"{cpu[1]['step_median_s']:.2e}".replace("e-0", "e-")[:4])

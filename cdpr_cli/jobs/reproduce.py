@@ -99,10 +99,13 @@ def _simulate_logs(logdir: Path, seed_offset: int) -> dict[str, str]:
 
 def _plan(logs: dict[str, str], band_path: str) -> list[tuple[str, est.EstimateConfig]]:
     line = logs["line_encoder.mcap"]
-    base = est.EstimateConfig(log=line, sensors=(1, 2, 3), tuning="paper")
+    # The line runs time the numpy reference path (the paper's Fig 8 is an interpreted MATLAB loop too);
+    # cpu_* repeat them on the compiled loop for the second timing column.
+    base = est.EstimateConfig(log=line, sensors=(1, 2, 3), tuning="paper", engine="numpy")
     plan: list[tuple[str, est.EstimateConfig]] = []
     for _, f in FILTERS:
         plan.append((f"line_{f}", replace(base, filter=f)))
+        plan.append((f"cpu_{f}", replace(base, filter=f, engine="auto")))
     plan.append(("line_ekf-p_omega100", replace(base, filter="ekf-p", omega=100.0)))
     for _, f in FILTERS:
         plan.append((f"mass_{f}", replace(base, filter=f, mass_scale=1.2)))
@@ -245,17 +248,19 @@ def _report(cfg: ReproduceConfig, runs: dict, band_run, source: str, phi_model: 
         "",
         "## CPU time per filter step (§4.6, Fig 8) [s]",
         "",
-        "cdpr: this machine, the numpy reference path; the paper: MATLAB on an i7-8565U laptop.",
+        "cdpr: this machine, the numpy reference path, and the compiled loop (`--engine`, numba when installed);"
+        " the paper: MATLAB on an i7-8565U laptop.",
         "",
         "| Filter | prediction median | correction median | total RMS (cdpr) | total RMS (paper) | total max (cdpr) "
-        "| total max (paper) |",
-        "|:---|---:|---:|---:|---:|---:|---:|",
+        "| total max (paper) | total median, compiled (cdpr) |",
+        "|:---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for lab, f in FILTERS:
-        tm = m[f"line_{f}"]["timing"]
+        tm, tc = m[f"line_{f}"]["timing"], m[f"cpu_{f}"]["timing"]
         pr, pm = P["cpu"][lab]
+        compiled = eng(tc["step_median_s"]) + ("" if tc.get("engine") == "compiled" else " (numba missing: numpy)")
         lines.append(f"| {lab} | {eng(tm['predict_median_s'])} | {eng(tm['correct_median_s'])} | "
-                     f"{eng(tm['step_rms_s'])} | {eng(pr)} | {eng(tm['step_max_s'])} | {eng(pm)} |")
+                     f"{eng(tm['step_rms_s'])} | {eng(pr)} | {eng(tm['step_max_s'])} | {eng(pm)} | {compiled} |")
     sig = band_run.sigma_mm
     lines += [
         "",
