@@ -193,3 +193,12 @@ def test_ros2_damaged_zstd_frame_header(tmp_path, bases):
     path.write_bytes(_zeroed(blob, at))
     with pytest.raises(CdprError, match="zstd frame header is damaged"):
         read_log(path, fmt="ros2")
+
+
+def test_mapped_csv_header_with_a_bare_carriage_return(tmp_path, bases):
+    """csv.reader raised _csv.Error ('new-line character seen in unquoted field'): a traceback."""
+    blob, _, options = bases["csv"][1]
+    path = tmp_path / "cr.csv"
+    path.write_bytes(b"\r" + blob)
+    with pytest.raises(CdprError, match=r"line 1 \(header\): cannot parse the header"):
+        read_log(path, options=options)

@@ -367,7 +367,10 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
     except UnicodeDecodeError:
         raise LogFormatError("header is not UTF-8 text", path=path, where=where) from None
     sep = max(_DELIMITERS, key=header_text.count)
-    header = [c.strip().strip('"').strip() for c in next(csv.reader([header_text], delimiter=sep))]
+    try:
+        header = [c.strip().strip('"').strip() for c in next(csv.reader([header_text], delimiter=sep))]
+    except csv.Error as exc:  # e.g. a bare carriage return inside the header line
+        raise LogFormatError(f"cannot parse the header ({exc})", path=path, where=where) from None
     if dup := sorted({c for c in header if header.count(c) > 1 and c}):
         raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
     cmap = _mapped_columns(header, options, path, where)
