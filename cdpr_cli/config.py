@@ -7,6 +7,7 @@ and key (cables are counted from 1, as in the paper).
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,12 +29,27 @@ ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 PAPER_ROBOT = ROBOTS_DIR / "paper.toml"
 
 
+def _reject_non_finite(value: Any, path: Path, where: str) -> None:
+    """Refuse TOML's ``nan`` and ``inf`` anywhere: JSON Schema bounds let them through (``exclusiveMinimum: 0``
+    accepts nan, since no comparison with nan fails, and inf), and they would reach the model."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{value!r} is not a finite number", path=path, where=where or None,
+                          hint="nan and inf are not valid in cdpr's TOML files")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _reject_non_finite(item, path, f"{where}.{key}" if where else str(key))
+    elif isinstance(value, list):
+        tables = all(isinstance(item, dict) for item in value)
+        for i, item in enumerate(value, start=1):  # tables counted from 1 (cable[1]); numbers by their key
+            _reject_non_finite(item, path, f"{where}[{i}]" if tables else where)
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; a missing file or a syntax error becomes a one-line ConfigError."""
+    """Parse a TOML file; a missing file, a syntax error or a nan/inf value becomes a one-line ConfigError."""
     p = Path(path)
     try:
         with open(p, "rb") as fh:
-            return tomllib.load(fh)
+            doc = tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError("no such file", path=p) from None
     except IsADirectoryError:
@@ -44,6 +60,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"invalid TOML: {exc}", path=p) from None
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", path=p) from None
+    _reject_non_finite(doc, p, "")
+    return doc
 
 
 def load_robot(path: str | Path | None = None) -> Robot:

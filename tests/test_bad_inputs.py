@@ -84,7 +84,13 @@ MANIFEST: dict[str, Case] = {
         "collinear_robot.toml: cable[*].exit_point: exit points are collinear", "hint: at least three exit points")),
     "collinear exit points, fk-band": Case("fk-band {c}/valid.csv --robot {c}/collinear_robot.toml -o {out}.json", E,
                                            ("collinear_robot.toml: cable[*].exit_point: exit points are collinear",)),
+    "nan in the robot file": Case("estimate {c}/valid.mcap --robot {c}/nan_robot.toml -o {out}", E, (
+        "nan_robot.toml: cable[3].winch_radius: nan is not a finite number", "hint: nan and inf are not valid")),
+    "nan in the robot file, fk-band": Case("fk-band {c}/valid.csv --robot {c}/nan_robot.toml -o {out}.json", E, (
+        "nan_robot.toml: cable[3].winch_radius: nan is not a finite number",)),
     # --- the filter
+    "inf in the tuning file": Case("estimate {c}/valid.mcap --tuning {c}/inf_tuning.toml -o {out}", E, (
+        "inf_tuning.toml: penalty.omega: inf is not a finite number",)),
     "unobservable sensor set": Case("estimate {c}/valid.mcap --sensors 1 -o {out} -q --no-figures", 0, (
         "motors {1} leave the state practically unobservable", "use at least two motors")),
     "Baumgarte unstable for the log's dt": Case(

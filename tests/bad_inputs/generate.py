@@ -175,6 +175,12 @@ def generate() -> dict[str, str]:
     robot = robot.replace("exit_point = [1.69, 1.775, 1.89]", "exit_point = [1.2, 0.0, 1.89]")
     robot = robot.replace("exit_point = [0.0, 1.775, 1.89]", "exit_point = [0.5, 0.0, 1.89]")
     (HERE / "collinear_robot.toml").write_text(robot, encoding="utf-8")
+    # TOML has nan and inf, and the JSON Schema's bounds let them through
+    robot = (ROOT / "cdpr_cli" / "robots" / "paper.toml").read_text(encoding="utf-8")
+    at = robot.index("winch_radius = 0.036", robot.index('name = "motor3"'))
+    (HERE / "nan_robot.toml").write_text(robot[:at] + "winch_radius = nan" + robot[at + 20:], encoding="utf-8")
+    tuning = (ROOT / "cdpr_cli" / "tunings" / "paper.toml").read_text(encoding="utf-8")
+    (HERE / "inf_tuning.toml").write_text(tuning.replace("omega = 10.0", "omega = inf"), encoding="utf-8")
 
     ros2_bags(log)
     files = sorted(p for p in HERE.iterdir() if p.is_file() and p.name not in ("generate.py",))
