@@ -319,6 +319,91 @@ def run_filter(
                           predict_s=TP, correct_s=TC, gaps=GAPS, n=n)
 
 
+# ---- innovation consistency (post hoc, on EstimateResult.nis) -----------------------------------------
+#
+# Measured on the bundled sample logs (359 runs: every filter, sensor sets {1,2,3}, {1,2,3,4}, {1,3}, {1,2},
+# {2,4}, both tunings, mass ×0.8/×1.2, Coulomb compensation, ω = 100): the largest 0.5 s windowed NIS was
+# 4.2e4 times its χ² bound (EKF-P, calibration.mcap, experiment tuning, mass ×0.8 — mistuned on purpose);
+# the acceptance cases stay below 1e3 (the paper tuning's R = 1e-3 rad² keeps them near 1e-3). A 16-turn
+# encoder-counter wrap (a 100.5 rad step on one motor) mid-way gave 5e5–6e6 under the experiment tuning.
+# 2e5 sits between: five times above the worst measured legitimate run, 2.5 times below the faults.
+NIS_WINDOW_S = 0.5
+NIS_FALSE_ALARM = 1e-12
+NIS_FACTOR = 2e5
+
+
+@dataclass(frozen=True)
+class NisExcess:
+    """A window [t_start, t_end] whose innovations are far beyond what the filter's own covariance allows.
+
+    ``nis_mean`` — mean NIS per measured angle over the window; ``bound`` — χ²(M)⁻¹(1 − false_alarm)/M
+    for the M angles of the window (≈ 1.3 for 0.5 s of three 1 kHz encoders); ``factor`` the margin
+    applied; ``t_peak`` the sample of the window with the largest NIS (where the fault most likely is).
+    """
+
+    t_start: float
+    t_end: float
+    t_peak: float
+    nis_mean: float
+    bound: float
+    factor: float
+    false_alarm: float
+
+    @property
+    def ratio(self) -> float:
+        return self.nis_mean / self.bound
+
+
+def windowed_nis(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: float = NIS_WINDOW_S):
+    """(Σ NIS, Σ m, index of the window's first sample) over the samples in (t_k − window, t_k], for every k.
+
+    Samples without a correction (NaN NIS: open loop, every angle missing) count for nothing. Running
+    sums make this O(N) for any window (an hour at 1 kHz is 3.6 M samples).
+    """
+    t = np.asarray(t, dtype=float)
+    ok = np.isfinite(nis) & (np.asarray(n_obs) > 0)
+    z = np.concatenate([[0.0], np.cumsum(np.where(ok, nis, 0.0))])
+    m = np.concatenate([[0], np.cumsum(np.where(ok, n_obs, 0))])
+    lo = np.searchsorted(t, t - window, side="right")
+    return z[1:] - z[lo], m[1:] - m[lo], lo
+
+
+def nis_divergence(
+    t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, *, window: float = NIS_WINDOW_S,
+    false_alarm: float = NIS_FALSE_ALARM, factor: float = NIS_FACTOR,
+) -> NisExcess | None:
+    """The first window whose NIS sum exceeds ``factor`` × the χ² upper bound of its degrees of freedom.
+
+    A consistent filter's NIS over M angles is χ²(M) distributed (Bar-Shalom et al., *Estimation with
+    Applications to Tracking*, §5.4): its sum over a window exceeds χ²⁻¹(1 − 1e-12; M) once in 10¹²
+    windows. Real logs are never that consistent (quantisation, cogging, mistuned or deliberately
+    mismatched models give 10³–10⁴ times the bound on the sample logs), hence the large ``factor``:
+    the check catches angles the model cannot explain at all (a counter wrap, a swapped or dead
+    channel under a tight tuning), not a poor tuning. The moving window weighs an ordinary outlier sample
+    against the whole window's degrees of freedom; only one beyond ~10⁵ σ trips it on its own. Works on
+    any :class:`EstimateResult` (numpy or compiled loop).
+    """
+    from scipy.stats import chi2
+
+    t = np.asarray(t, dtype=float)
+    nis = np.asarray(nis, dtype=float)
+    if t.size == 0 or not np.any(np.isfinite(nis)):
+        return None
+    S, M, lo = windowed_nis(t, nis, n_obs, window)
+    has = M > 0
+    bound = np.full(t.size, np.inf)
+    bound[has] = chi2.isf(false_alarm, M[has])
+    over = np.flatnonzero(S > factor * bound)
+    if not over.size:
+        return None
+    k = int(over[0])
+    i0 = int(lo[k])
+    seg = np.where(np.isfinite(nis[i0 : k + 1]), nis[i0 : k + 1], -np.inf)
+    peak = i0 + int(np.argmax(seg))
+    return NisExcess(t_start=float(t[i0]), t_end=float(t[k]), t_peak=float(t[peak]), nis_mean=float(S[k] / M[k]),
+                     bound=float(bound[k] / M[k]), factor=factor, false_alarm=false_alarm)
+
+
 @dataclass(frozen=True)
 class Observability:
     """Local observability of the end-effector state from a set of motor angles.

@@ -22,6 +22,7 @@ from cdpr_cli.core.ekf import (
     FilterDivergence,
     initial_state,
     input_torques,
+    nis_divergence,
     observability,
     run_filter,
 )
@@ -204,6 +205,22 @@ def filter_function(engine: str, fcfg: FilterConfig):  # noqa: ANN201 - run_filt
     return ekf_fast.run_filter_fast if ekf_fast.supports(fcfg) else run_filter
 
 
+def check_innovations(log: Log, res: EstimateResult) -> None:
+    """Refuse a run whose innovations left every plausible χ² bound (:func:`cdpr_cli.core.ekf.nis_divergence`).
+
+    Post hoc on the recorded NIS, so the numpy and the compiled loop are held to the same test; the
+    estimate past that point would follow angles that the model cannot explain, which is no estimate.
+    """
+    ex = nis_divergence(res.t, res.nis, res.n_obs)
+    if ex is not None:
+        raise DivergenceError(
+            f"filter diverged: innovation NIS {ex.nis_mean:.3g} per angle over t={ex.t_start:.6g}–{ex.t_end:.6g} s, "
+            f"{ex.ratio:.3g} times its χ² bound {ex.bound:.3g} (false-alarm probability {ex.false_alarm:g}); "
+            f"largest at t={ex.t_peak:.6g} s", path=log.source, where=f"t={ex.t_peak:.6g} s",
+            hint="the angles stop fitting the model there: check units, sensors (a jump or wrap of one channel), "
+                 "the tuning and the robot file")
+
+
 def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     """Run one estimate, reporting the samples processed to ``progress``."""
     progress = progress or NoProgress()
@@ -255,6 +272,7 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     except FilterDivergence as exc:
         raise DivergenceError(f"filter diverged: {exc.what}", path=log.source, where=f"t={exc.t:.6g} s",
                               hint="check units (rad, A or N m), --sensors and the tuning") from None
+    check_innovations(log, res)
 
     fk_p, fk_v, _ = fk_baseline(robot, t, theta, cfg.fk_cutoff_hz)
     if log.truth is not None:
