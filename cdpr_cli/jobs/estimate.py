@@ -215,8 +215,8 @@ def check_innovations(log: Log, res: EstimateResult) -> None:
     if ex is not None:
         raise DivergenceError(
             f"filter diverged: innovation NIS {ex.nis_mean:.3g} per angle over t={ex.t_start:.6g}–{ex.t_end:.6g} s, "
-            f"{ex.ratio:.3g} times its χ² bound {ex.bound:.3g} (false-alarm probability {ex.false_alarm:g}); "
-            f"largest at t={ex.t_peak:.6g} s", path=log.source, where=f"t={ex.t_peak:.6g} s",
+            f"{ex.ratio:.3g} times its χ² bound {ex.bound:.3g} (false-alarm probability {ex.false_alarm:g})",
+            path=log.source, where=f"t={ex.t_peak:.6g} s",
             hint="the angles stop fitting the model there: check units, sensors (a jump or wrap of one channel), "
                  "the tuning and the robot file")
 
