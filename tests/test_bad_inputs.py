@@ -200,3 +200,20 @@ def test_the_corpus_is_what_generate_py_makes(tmp_path):
     present = {p.name for p in CORPUS.iterdir() if p.is_file()} - {"generate.py"}
     assert named <= present
     assert present - named <= {"valid.csv", "valid.mcap"}  # only the bases are not a case of their own
+
+
+@pytest.mark.parametrize(("args", "expect"), [
+    ("estimate", "Missing argument 'LOG...'. (hint: cli estimate --help)"),
+    ("nonesuch", "No such command 'nonesuch'. (hint: cli --help)"),
+    ("--nonesuch", "No such option '--nonesuch'. (hint: cli --help)"),
+    ("estimate {c}/valid.mcap --sensors a -o {out}", "Invalid value for '--sensors': expected motor numbers"),
+    ("fk-band {c}/valid.csv --k", "Option '--k' requires an argument. (hint: cli fk-band --help)"),
+    ("inspect", "Missing argument 'LOG'. (hint: cli inspect --help)"),
+])
+def test_usage_errors_are_one_line(args, expect, tmp_path):
+    """Click prints usage, a 'Try --help' line, a blank line and the error; cdpr promises one line."""
+    res = CliRunner().invoke(cli, Case(args, E, ()).args.format(c=CORPUS, out=tmp_path / "out").split())
+    assert res.exit_code == 2
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(ERROR) and expect in lines[0], res.stderr
+    assert list(tmp_path.iterdir()) == []

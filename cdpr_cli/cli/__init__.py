@@ -15,6 +15,7 @@ import warnings
 import click
 
 from cdpr_cli import __version__
+from cdpr_cli._alloc import tune_allocator
 from cdpr_cli.errors import CdprError, CdprWarning
 
 
@@ -32,6 +33,29 @@ class CdprClickError(click.ClickException):
         click.echo(f"cdpr: error: {self.message}", err=True)
 
 
+class CdprUsageError(click.ClickException):
+    """A command-line usage error (unknown option, bad value, missing argument) as one line, exit code 2.
+
+    Click would print the usage line, a "Try ... --help" line, a blank line and the error: four lines,
+    where cdpr promises one.
+    """
+
+    exit_code = 2
+
+    def __init__(self, err: click.UsageError, command: str) -> None:
+        super().__init__(" ".join(err.format_message().split()))
+        # the subcommand's own context when click gives it; else (parser errors carry the group's) ours
+        own = err.ctx is not None and not isinstance(err.ctx.command, click.Group)
+        self.command = err.ctx.command_path if own else command
+
+    def show(self, file=None) -> None:  # noqa: ANN001 - click's signature
+        click.echo(f"cdpr: error: {self.message} (hint: {self.command} --help)", err=True)
+
+
+def _one_line(err: click.UsageError, command: str) -> click.ClickException:
+    return err if isinstance(err, click.exceptions.NoArgsIsHelpError) else CdprUsageError(err, command)
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
     text = str(message).replace("\n", " ")
     if issubclass(category, CdprWarning):
@@ -41,7 +65,15 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):  #
 
 
 class CdprGroup(click.Group):
+    def make_context(self, info_name, args, parent=None, **extra):  # noqa: ANN001, ANN003 - click's signature
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.UsageError as err:  # the group's own options, e.g. `cdpr --nonesuch`
+            raise _one_line(err, info_name or "cdpr") from None
+
     def invoke(self, ctx: click.Context):
+        words = [*getattr(ctx, "_protected_args", []), *ctx.args][:1]  # before click consumes them
+        sub = words[0] if words and words[0] in self.commands else None
         old = warnings.showwarning
         warnings.showwarning = _show_warning
         try:
@@ -51,6 +83,8 @@ class CdprGroup(click.Group):
                 return super().invoke(ctx)
         except CdprError as err:
             raise CdprClickError(err) from None
+        except click.UsageError as err:  # unknown command, or a command's options and arguments
+            raise _one_line(err, f"{ctx.command_path} {sub}" if sub else ctx.command_path) from None
         finally:
             warnings.showwarning = old
 
@@ -72,6 +106,7 @@ for _name in ("simulate", "fk_band", "estimate", "report", "reproduce", "inspect
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point; an unexpected exception becomes one line, not a traceback."""
+    tune_allocator()
     try:
         cli.main(args=argv, prog_name="cdpr", standalone_mode=True)
     except SystemExit:
