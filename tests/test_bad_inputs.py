@@ -108,6 +108,16 @@ MANIFEST: dict[str, Case] = {
     "ROS 2 missing effort": Case("estimate {c}/ros2_no_effort.mcap -o {out}", E, (
         "ros2_no_effort.mcap: /joint_states message 1 (stamp 1712000000.250000000 s): effort is empty: "
         "no torque/current channel", "hint: estimation needs the motor torques or currents")),
+    # --- cdpr inspect: the same readers, the same messages
+    "inspect empty file": Case("inspect {c}/empty.mcap", E, ("empty.mcap: file is empty",)),
+    "inspect flipped payload byte": Case("inspect {c}/crc_flip.mcap --json", E, ("crc_flip.mcap: bytes 0..",
+                                                                                  "data CRC mismatch")),
+    "inspect CSV non-numeric cell": Case("inspect {c}/non_numeric.csv", E, (
+        "non_numeric.csv: line 48, column theta_2: '12.5x' is not a number",)),
+    "inspect non-monotonic time, --strict": Case("inspect {c}/non_monotonic.csv --strict", E, (
+        "non_monotonic.csv: sample 102: sample time goes backwards",)),
+    "inspect ROS 2 missing effort": Case("inspect {c}/ros2_no_effort.mcap", E, (
+        "ros2_no_effort.mcap: /joint_states message 1 (stamp 1712000000.250000000 s): effort is empty",)),
 }
 
 
@@ -217,3 +227,21 @@ def test_usage_errors_are_one_line(args, expect, tmp_path):
     lines = res.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith(ERROR) and expect in lines[0], res.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("name", "extra", "key", "expect"), [
+    ("nan_motor.csv", [], "nan_angles", [0, 250, 0, 0]),
+    ("non_monotonic.csv", [], "n_backwards", 1),
+    ("degrees.csv", ["--robot", str(ROOT / "cdpr_cli" / "robots" / "paper.toml")], "warnings",
+     ["degrees.csv: a cable moves faster than 15 m/s (99th percentile): are the angles in degrees or counts? "
+      "(--angle-unit)"]),
+])
+def test_inspect_shows_what_estimate_refuses(name, extra, key, expect, corpus_before):
+    res = CliRunner().invoke(cli, ["inspect", str(CORPUS / name), "--json", *extra])
+    assert res.exit_code == 0, res.stderr
+    got = json.loads(res.stdout)[key]
+    if key == "warnings":
+        assert len(got) == 1 and got[0].endswith(expect[0]), got
+    else:
+        assert got == expect
+    assert corpus_state() == corpus_before
