@@ -20,7 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.writer import CompressionType, Writer
-from ros2_bags import T0_NS, write_joint_states
+from ros2_bags import T0_NS, write_bag_dir, write_joint_states
 
 from cdpr_cli.errors import CdprError, CdprWarning
 from cdpr_cli.ingest import ReadOptions, read_log, reader_names, write_log
@@ -177,6 +177,29 @@ def test_random_bytes(tmp_path, name, data):
     path.write_bytes(prefix + tail)
     read_only_cdpr_errors(path, name, None)
     read_only_cdpr_errors(path, None, None)
+
+
+@pytest.fixture(scope="module")
+def bag_metadata(tmp_path_factory) -> tuple[bytes, bytes]:
+    """metadata.yaml and the data file of a valid rosbag2 directory."""
+    stamps = [T0_NS + k * 1_000_000 for k in range(5)]
+    theta = np.arange(15.0).reshape(5, 3) / 10
+    bag = write_bag_dir(tmp_path_factory.mktemp("bag") / "bag", stamps, ["j1", "j2", "j3"], theta, theta + 1)
+    assert read_log(bag).n_samples == 5
+    return (bag / "metadata.yaml").read_bytes(), (bag / "bag_0.mcap").read_bytes()
+
+
+@FUZZ
+@given(data=st.data())
+def test_mutated_rosbag2_metadata(tmp_path, bag_metadata, data):
+    """A rosbag2 directory whose metadata.yaml is damaged (YAML structure, file names, storage, compression)."""
+    yaml_bytes, mcap_bytes = bag_metadata
+    bag = tmp_path / "bag"
+    bag.mkdir(exist_ok=True)
+    (bag / "bag_0.mcap").write_bytes(mcap_bytes)
+    (bag / "metadata.yaml").write_bytes(mutate(data, yaml_bytes))
+    read_only_cdpr_errors(bag, None, None)
+    read_only_cdpr_errors(bag / "metadata.yaml", "ros2", None)
 
 
 # ------------------------------------------------------------------ regressions found by wider fuzzing runs
