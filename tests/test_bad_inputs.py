@@ -99,6 +99,9 @@ MANIFEST: dict[str, Case] = {
             "stable only for dt < 0.6667 ms", "hint: log ", "valid.mcap has dt up to 1 ms")),
     "diverging filter": Case("estimate {c}/diverging.csv -o {out}", E, (
         r"re:diverging\.csv: t=0\.\d+ s: filter diverged: ", "hint: check units")),
+    "innovations beyond chi2 (encoder wrap)": Case("estimate {c}/encoder_wrap.csv --tuning experiment -o {out}", E, (
+        "encoder_wrap.csv: t=0.15 s: filter diverged: innovation NIS", "times its χ² bound",
+        "hint: the angles stop fitting the model there")),
     # --- ROS 2 bags
     "ROS 2 wrong joint set in one message": Case("estimate {c}/ros2_wrong_joints.mcap -o {out}", E, (
         "ros2_wrong_joints.mcap: /joint_states message 58 (stamp 1712000000.307000000 s): joint set differs from "

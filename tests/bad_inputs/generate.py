@@ -169,6 +169,10 @@ def generate() -> dict[str, str]:
     effort = np.array(log.effort)
     effort[150:, 0] = 1e4
     write_log(replace(log, effort=effort), HERE / "diverging.csv")
+    # motor 1's encoder counter wraps by 16 turns at t = 0.15 s: innovations far beyond their chi2 bound
+    theta = np.array(log.theta)
+    theta[150:, 0] += 16 * 2 * np.pi
+    write_log(replace(log, theta=theta), HERE / "encoder_wrap.csv")
 
     # all four exit points on the line y = 0, z = 1.89 (the paper robot otherwise)
     robot = (ROOT / "cdpr_cli" / "robots" / "paper.toml").read_text(encoding="utf-8")
