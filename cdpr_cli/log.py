@@ -13,7 +13,10 @@ EffortKind = Literal["current", "torque"]
 def _ro(a: np.ndarray | None, ndim: int) -> np.ndarray | None:
     if a is None:
         return None
-    arr = np.array(a, dtype=float)
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.owndata and not a.flags.writeable:
+        arr = a  # already frozen by its owner (a reader's fresh array): nothing can change it, no copy needed
+    else:
+        arr = np.array(a, dtype=float)
     if arr.ndim != ndim:
         raise ValueError(f"expected a {ndim}-D array, got shape {arr.shape}")
     arr.setflags(write=False)

@@ -12,6 +12,17 @@ Layout of a file written by :func:`write_mcap`:
 * channel ``/cdpr/truth`` — schema ``cdpr.Truth`` — only for simulated logs, one message per motor
   message with the same ``log_time``.
 
+That per-sample layout is what Foxglove plots, but JSON decoding caps reading near 0.1 M samples/s.
+The **batched layout** (``format_version`` 1.1) carries the same samples in channels
+``/cdpr/motors_batch`` and ``/cdpr/truth_batch`` (schemas ``cdpr.MotorStateBatch`` and
+``cdpr.TruthBatch``, message encoding ``cdpr.batch``): each message is a one-line JSON header
+(``count``, ``motors``, ``effort``), a newline, then the little-endian arrays of ``count`` samples
+(times as uint64 ns, then each field row-major as float64), read with one ``np.frombuffer`` per
+array straight out of the decompressed chunk. ``write_mcap(layout=...)``: ``samples``, ``batched``,
+``both`` (a file for Foxglove *and* fast reading; the reader checks that both agree bit for bit) or
+``auto`` (per-sample up to :data:`AUTO_BATCH_SAMPLES` samples, batched above). The reader accepts
+every layout. Files from 16 MiB up are memory-mapped rather than read into fresh memory.
+
 ``log_time = publish_time =`` the sample time in ns since the epoch, so times are quantised to 1 ns:
 the writer rounds ``t0_ns + t * 1e9`` to the nearest integer and the reader returns
 ``t = (log_time - t0_ns) / 1e9`` (bit-exact for times on a 1 ns grid). ``t0_ns`` is the metadata entry
@@ -25,9 +36,11 @@ import gc
 import io
 import json
 import math
+import mmap
+import os
 import struct
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import chain
 from operator import itemgetter, methodcaller
@@ -44,7 +57,7 @@ from mcap.writer import CompressionType, Writer
 
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_file
-from cdpr_cli.errors import InputError, LogFormatError
+from cdpr_cli.errors import ConfigError, InputError, LogFormatError
 from cdpr_cli.ingest._common import (
     FORMAT_VERSION,
     RESERVED_KEYS,
@@ -63,8 +76,24 @@ MOTORS_TOPIC = "/cdpr/motors"
 TRUTH_TOPIC = "/cdpr/truth"
 MOTOR_SCHEMA = "cdpr.MotorState"
 TRUTH_SCHEMA = "cdpr.Truth"
+MOTORS_BATCH_TOPIC = "/cdpr/motors_batch"
+TRUTH_BATCH_TOPIC = "/cdpr/truth_batch"
+MOTOR_BATCH_SCHEMA = "cdpr.MotorStateBatch"
+TRUTH_BATCH_SCHEMA = "cdpr.TruthBatch"
+BATCH_ENCODING = "cdpr.batch"  # message encoding: one JSON header line, then little-endian arrays
+BATCH_SIZE = 4096  # samples per batch message
+_MAP_FROM = 16 << 20  # bytes: files from this size are memory-mapped, smaller ones read
+_BATCH_HEAD_MAX = 1024  # a batch header is ~60 bytes; a reader looks this far for its newline
+AUTO_BATCH_SAMPLES = 50_000  # layout "auto": per-sample messages up to this many samples, batches above
+BATCH_FORMAT_VERSION = "1.1"  # format_version of files with batch channels (1.0 readers know only per-sample)
 METADATA_NAME = "cdpr"
-_SCHEMA_FILES = {MOTOR_SCHEMA: "mcap_motor_state", TRUTH_SCHEMA: "mcap_truth"}
+_SCHEMA_FILES = {MOTOR_SCHEMA: "mcap_motor_state", TRUTH_SCHEMA: "mcap_truth",
+                 MOTOR_BATCH_SCHEMA: "mcap_motor_batch", TRUTH_BATCH_SCHEMA: "mcap_truth_batch"}
+# topic -> (schema name, message encoding)
+_TOPICS = {MOTORS_TOPIC: (MOTOR_SCHEMA, MessageEncoding.JSON), TRUTH_TOPIC: (TRUTH_SCHEMA, MessageEncoding.JSON),
+           MOTORS_BATCH_TOPIC: (MOTOR_BATCH_SCHEMA, BATCH_ENCODING),
+           TRUTH_BATCH_TOPIC: (TRUTH_BATCH_SCHEMA, BATCH_ENCODING)}
+LAYOUTS = ("auto", "samples", "batched", "both")
 _MAX_SEC = 2**32  # Foxglove time: sec is a uint32
 _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = (
     0x02, 0x03, 0x04, 0x05, 0x06, 0x0C, 0x0F)
@@ -107,9 +136,9 @@ def _check_integrity(data: bytes, path: Path) -> tuple[int, int, int]:
     """
     if not data:
         raise LogFormatError("file is empty", path=path)
-    if not data.startswith(MAGIC):
+    if data[:len(MAGIC)] != MAGIC:  # (slices, not startswith: data may be an mmap)
         raise LogFormatError("not an MCAP file (bad magic bytes)", path=path)
-    if len(data) < 2 * len(MAGIC) + _FOOTER_LEN + _DATA_END_LEN or not data.endswith(MAGIC):
+    if len(data) < 2 * len(MAGIC) + _FOOTER_LEN + _DATA_END_LEN or data[-len(MAGIC):] != MAGIC:
         raise LogFormatError("truncated MCAP file: no footer at the end", path=path,
                              hint="the recording was probably cut off; the file cannot be trusted")
     footer_at = len(data) - len(MAGIC) - _FOOTER_LEN
@@ -146,7 +175,7 @@ def _chunk_buffer(chunk: Chunk, path: Path, where: str) -> bytes:
                              where=where, hint="pip install lz4") from None
         buf = lz4.frame.decompress(chunk.data)
     elif chunk.compression == "":
-        buf = chunk.data
+        buf = bytes(chunk.data)
     else:
         raise LogFormatError(f"unsupported chunk compression {chunk.compression!r}", path=path, where=where)
     if len(buf) != chunk.uncompressed_size:
@@ -154,6 +183,21 @@ def _chunk_buffer(chunk: Chunk, path: Path, where: str) -> bytes:
     if chunk.uncompressed_crc and zlib.crc32(buf) != chunk.uncompressed_crc:
         raise LogFormatError("chunk CRC mismatch: the file is corrupt", path=path, where=where)
     return buf
+
+
+_CHUNK_HEAD = struct.Struct("<QQQII").unpack_from  # start, end, uncompressed size and CRC, compression length
+
+
+def _chunk(view: memoryview, body: int, end: int) -> Chunk:
+    """A Chunk record whose ``data`` is a view into the file (mcap's Chunk.read copies it twice)."""
+    start_t, end_t, usize, ucrc, clen = _CHUNK_HEAD(view, body)
+    at = body + 32 + clen
+    compression = str(view[body + 32: at], "utf-8")
+    (dlen,) = struct.unpack_from("<Q", view, at)
+    if at + 8 + dlen > end:
+        raise ValueError("chunk data runs past the end of its record")
+    return Chunk(compression=compression, data=view[at + 8: at + 8 + dlen], message_end_time=end_t,
+                 message_start_time=start_t, uncompressed_crc=ucrc, uncompressed_size=usize)
 
 
 _RECORD = struct.Struct("<BQ").unpack_from  # opcode, record length
@@ -165,7 +209,7 @@ def _stream(raw: bytes) -> ReadDataStream:
 
 
 class _Collector:
-    """Schemas, channels, metadata and the raw message payloads of our two topics, in file order.
+    """Schemas, channels, metadata and the raw message payloads of our four topics, in file order.
 
     Records are walked here, not with mcap's StreamReader: that one also decodes every MessageIndex
     entry (a third of the reading time) which a full read in file order never needs. The records we
@@ -178,10 +222,10 @@ class _Collector:
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, str] | None = None
-        self.times: dict[str, list[int]] = {MOTORS_TOPIC: [], TRUTH_TOPIC: []}
-        self.payloads: dict[str, list[bytes]] = {MOTORS_TOPIC: [], TRUTH_TOPIC: []}
+        self.times: dict[str, list[int]] = {topic: [] for topic in _TOPICS}
+        self.payloads: dict[str, list[bytes]] = {topic: [] for topic in _TOPICS}
         # channel id -> (times, payloads) of its topic, or None for somebody else's topic (ignored)
-        self._route: dict[int, tuple[list[int], list[bytes]] | None] = {}
+        self._route: dict[int, tuple[list[int], list, bool] | None] = {}
 
     def schema(self, rec: Schema) -> None:
         self.schemas[rec.id] = rec
@@ -191,7 +235,7 @@ class _Collector:
         if rec.topic not in self.times:
             self._route[rec.id] = None
             return
-        expected = MOTOR_SCHEMA if rec.topic == MOTORS_TOPIC else TRUTH_SCHEMA
+        expected, encoding = _TOPICS[rec.topic]
         schema = self.schemas.get(rec.schema_id)
         if schema is None:
             raise LogFormatError(f"channel {rec.topic} has no schema (id {rec.schema_id})",
@@ -201,11 +245,12 @@ class _Collector:
             problems.append(f"schema {schema.name!r} instead of {expected!r}")
         if schema.encoding != SchemaEncoding.JSONSchema:
             problems.append(f"schema encoding {schema.encoding!r} instead of 'jsonschema'")
-        if rec.message_encoding != MessageEncoding.JSON:
-            problems.append(f"message encoding {rec.message_encoding!r} instead of 'json'")
+        if rec.message_encoding != encoding:
+            problems.append(f"message encoding {rec.message_encoding!r} instead of {encoding!r}")
         if problems:
             raise LogFormatError(f"channel {rec.topic} has " + ", ".join(problems), path=self.path, where=where)
-        self._route[rec.id] = (self.times[rec.topic], self.payloads[rec.topic])
+        # batch payloads stay views into their chunk (np.frombuffer needs no copy); JSON ones become bytes
+        self._route[rec.id] = (self.times[rec.topic], self.payloads[rec.topic], encoding == BATCH_ENCODING)
 
     def meta(self, rec: Metadata, where: str) -> None:
         if rec.name != METADATA_NAME:
@@ -219,7 +264,7 @@ class _Collector:
 
         The hot loop: one struct call per message record, payloads sliced straight into the lists.
         """
-        routes, off = self._route, start
+        routes, off, view = self._route, start, memoryview(buf)
         while off < end:
             try:
                 opcode, length, channel_id, log_time = _MESSAGE(buf, off)
@@ -239,14 +284,14 @@ class _Collector:
                                          where=f"{where}, record at byte {body - 9}")
                 if route is not None:
                     route[0].append(log_time)
-                    route[1].append(buf[body + 22: off])
+                    route[1].append((view if route[2] else buf)[body + 22: off])
             elif opcode == _OP_SCHEMA:
                 self.schema(Schema.read(_stream(buf[body:off])))
             elif opcode == _OP_CHANNEL:
                 self.channel(Channel.read(_stream(buf[body:off])), f"{where}, record at byte {body - 9}")
             elif top and opcode == _OP_CHUNK:
                 at = f"chunk at byte {body - 9}"
-                inner = _chunk_buffer(Chunk.read(_stream(buf[body:off])), self.path, at)
+                inner = _chunk_buffer(_chunk(view, body, off), self.path, at)
                 self.walk(inner, 0, len(inner), at, top=False)
             elif top and opcode == _OP_METADATA:
                 self.meta(Metadata.read(_stream(buf[body:off])), f"record at byte {body - 9}")
@@ -386,9 +431,36 @@ def _fast_arrays(msgs: list[Any], fields: Sequence[_Array], n: int) -> dict[str,
         return None
 
 
-def _decode_topic(col: _Collector, topic: str, schema_name: str, fields: list[_Array] | None,
-                  n: int | None) -> tuple[dict[str, np.ndarray], int]:
-    """Decode, validate and convert the messages of one topic; returns (arrays, motor count)."""
+_TRUTH_FIELDS = (_Array("p", 3), _Array("v", 3), _Array("theta", None), _Array("omega", None), _Array("tension", None))
+
+
+def _motor_fields(effort_kind: str) -> tuple[_Array, ...]:
+    return _Array("theta", None, nullable=True), _Array(effort_kind, None)
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """The decoded samples of one topic: uint64 times, (N, width) arrays, and how to name sample ``i``."""
+
+    topic: str
+    times: np.ndarray
+    arrays: dict[str, np.ndarray]
+    n: int
+    locate: Callable[[int], str]  # sample index -> "topic message k (log_time ...)[, sample j ...]"
+    unit: str  # what a count of this topic counts: "messages" (one per sample) or "samples" (batches)
+
+
+def _validate_first(doc: Any, schema_name: str, path: Path, where: str) -> None:
+    """Full JSON-Schema validation of one decoded message (or batch header), naming message and key."""
+    try:
+        validate(doc, _SCHEMA_FILES[schema_name], path=path, error=LogFormatError)
+    except LogFormatError as exc:
+        raise LogFormatError(exc.what, path=path, where=f"{where}, key {exc.where}" if exc.where else where,
+                             hint=exc.hint) from None
+
+
+def _decode_topic(col: _Collector, topic: str, fields: Sequence[_Array] | None, n: int | None) -> _Samples:
+    """Decode, validate and convert the per-sample messages of one topic (``fields`` None: motors)."""
     path, times = col.path, col.times[topic]
 
     def where(i: int) -> str:
@@ -402,14 +474,9 @@ def _decode_topic(col: _Collector, topic: str, schema_name: str, fields: list[_A
     # (measured here), which would cap reading at ~11k samples/s. All other messages get the structural
     # checks of _fast_arrays (types, lengths, finiteness, key sets), which enforce everything the schema
     # says plus what it cannot (equal lengths across fields and messages).
-    try:
-        validate(msgs[0], _SCHEMA_FILES[schema_name], path=path, error=LogFormatError)
-    except LogFormatError as exc:
-        raise LogFormatError(exc.what, path=path, where=f"{where(0)}, key {exc.where}" if exc.where
-                             else where(0), hint=exc.hint) from None
+    _validate_first(msgs[0], _TOPICS[topic][0], path, where(0))
     if fields is None:  # motors: the effort key of the first message decides for the whole log
-        effort_key = "current" if "current" in msgs[0] else "torque"
-        fields = [_Array("theta", None, nullable=True), _Array(effort_key, None)]
+        fields = _motor_fields("current" if "current" in msgs[0] else "torque")
     if n is None:
         n = len(msgs[0]["theta"])
     arrays = _fast_arrays(msgs, fields, n)
@@ -417,10 +484,143 @@ def _decode_topic(col: _Collector, topic: str, schema_name: str, fields: list[_A
         for i, msg in enumerate(msgs):
             _check_one(msg, fields, n, path, where(i))
         raise LogFormatError(f"malformed {topic} messages", path=path)  # pragma: no cover - checks agree
-    return arrays, n
+    return _Samples(topic, np.array(times, dtype=np.uint64), arrays, n, where, "messages")
 
 
-def _metadata(col: _Collector, n: int, effort_kind: str) -> dict[str, Any]:
+def _batch_header(payload: bytes, i: int, topic: str, path: Path, where: str) -> tuple[dict[str, Any], int]:
+    """The JSON header of batch message ``i`` and the offset of its binary body, structurally checked."""
+    def fail(what: str) -> None:
+        raise LogFormatError(what, path=path, where=where)
+
+    cut = bytes(payload[:_BATCH_HEAD_MAX]).find(b"\n")
+    if cut < 0:
+        fail(f"batch message has no newline after its JSON header (within {_BATCH_HEAD_MAX} bytes)")
+    try:
+        head = _DECODE(str(payload[:cut], "utf-8"))
+    except (ValueError, RecursionError) as exc:
+        raise LogFormatError(f"batch header is not valid JSON ({exc})", path=path, where=where) from None
+    if i == 0:
+        _validate_first(head, _TOPICS[topic][0], path, where)
+    if not isinstance(head, dict):
+        fail(f"batch header is a JSON {type(head).__name__}, not an object")
+    expected = {"count", "motors", "effort"} if topic == MOTORS_BATCH_TOPIC else {"count", "motors"}
+    if missing := sorted(expected - head.keys()):
+        fail("missing key " + ", ".join(map(repr, missing)))
+    if extra := sorted(head.keys() - expected):
+        fail("unexpected key " + ", ".join(map(repr, extra)))
+    for key in ("count", "motors"):
+        if type(head[key]) is not int or head[key] < 1:
+            fail(f"{key} = {json.dumps(head[key])[:40]} is not a positive integer")
+    if "effort" in head and head["effort"] not in ("current", "torque"):
+        fail(f"effort = {json.dumps(head['effort'])[:40]} is not 'current' or 'torque'")
+    return head, cut + 1
+
+
+def _decode_batches(col: _Collector, topic: str, n: int | None) -> _Samples:
+    """Decode the batch messages of ``topic`` (bulk: one ``frombuffer`` per array, then one concatenation).
+
+    Every header is checked (the first one against its JSON Schema), every body length is exact, and
+    the values are checked for finiteness on the whole concatenated arrays at once.
+    """
+    path, log_times, payloads = col.path, col.times[topic], col.payloads[topic]
+
+    def where(i: int) -> str:
+        return f"{topic} message {i + 1} (log_time {log_times[i]})"
+
+    first, _ = _batch_header(payloads[0], 0, topic, path, where(0))
+    n = first["motors"] if n is None else n
+    fields = _motor_fields(first["effort"]) if topic == MOTORS_BATCH_TOPIC else _TRUTH_FIELDS
+    widths = [f.width or n for f in fields]
+    parts: list[list[np.ndarray]] = [[] for _ in range(1 + len(fields))]
+    for i, payload in enumerate(payloads):
+        head, at = _batch_header(payload, i, topic, path, where(i))
+        for key, value in first.items():
+            if key != "count" and head[key] != value:
+                raise LogFormatError(f"{key} = {head[key]!r} but {value!r} in message 1", path=path, where=where(i))
+        if head["motors"] != n:
+            raise LogFormatError(f"motors = {head['motors']} but the motor samples have {n} motors", path=path,
+                                 where=where(i))
+        count = head["count"]
+        size = 8 * count * (1 + sum(widths))
+        if len(payload) - at != size:
+            raise LogFormatError(f"binary body has {len(payload) - at} bytes, expected {size} for {count} "
+                                 f"samples of {n} motors", path=path, where=where(i))
+        stamps = np.frombuffer(payload, "<u8", count, at)
+        if int(stamps[0]) != log_times[i]:
+            raise LogFormatError(f"first sample time {int(stamps[0])} is not the message log_time", path=path,
+                                 where=where(i))
+        parts[0].append(stamps)
+        at += 8 * count
+        for part, width in zip(parts[1:], widths, strict=True):
+            part.append(np.frombuffer(payload, "<f8", count * width, at).reshape(count, width))
+            at += 8 * count * width
+    ends = np.cumsum([len(p) for p in parts[0]])
+    times = np.concatenate(parts[0])
+
+    def locate(k: int) -> str:
+        i = int(np.searchsorted(ends, k, side="right"))
+        return f"{where(i)}, sample {k - (int(ends[i - 1]) if i else 0) + 1} (time {int(times[k])})"
+
+    arrays = {}
+    for f, part in zip(fields, parts[1:], strict=True):
+        arr = np.concatenate(part).astype(np.float64, copy=False)  # native byte order (a copy only on big-endian)
+        bad = np.isinf(arr) if f.nullable else ~np.isfinite(arr)
+        if bad.any():
+            k, j = (int(x) for x in np.argwhere(bad)[0])
+            raise LogFormatError(f"{f.name}[{j}] = {float(arr[k, j])!r} is not finite", path=path,
+                                 where=locate(k), hint=None if f.nullable else "only theta may be NaN")
+        if f.nullable and (nan := np.isnan(arr)).any():
+            arr[nan] = np.nan  # one NaN, the one the per-sample layout's null gives
+        arrays[f.name] = arr
+    return _Samples(topic, times, arrays, n, locate, "samples")
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only, so that :class:`~cdpr_cli.log.Log` adopts it instead of copying (~0.5 s and
+    one more copy of the samples in memory on an hour-long log)."""
+    if a.flags.owndata:
+        a.setflags(write=False)
+    return a
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
+
+
+def _check_duplicates(single: _Samples, batch: _Samples, path: Path) -> None:
+    """A file with both layouts of one stream must hold the same samples in both, bit for bit."""
+    def fail(what: str, where: str | None = None) -> None:
+        raise LogFormatError(f"inconsistent duplicates: {what}", path=path, where=where,
+                             hint=f"{single.topic} and {batch.topic} must hold the same samples")
+
+    if single.times.shape != batch.times.shape:
+        fail(f"{single.times.size} {single.topic} messages but {batch.times.size} {batch.topic} samples")
+    if single.arrays.keys() != batch.arrays.keys() or single.n != batch.n:
+        fail(f"{single.topic} has {single.n} motors with {', '.join(single.arrays)}; {batch.topic} has "
+             f"{batch.n} with {', '.join(batch.arrays)}")
+    if (diff := single.times != batch.times).any():
+        k = int(np.argmax(diff))
+        fail(f"log_time differs from the one of {batch.locate(k)}", single.locate(k))
+    for key, a in single.arrays.items():
+        b = batch.arrays[key]
+        if (diff := _bits(a) != _bits(b)).any():
+            k, j = (int(x) for x in np.argwhere(diff)[0])
+            fail(f"{key}[{j}] = {float(a[k, j])!r} but {float(b[k, j])!r} in {batch.locate(k)}", single.locate(k))
+
+
+def _samples(col: _Collector, topic: str, batch_topic: str, n: int | None) -> _Samples | None:
+    """The samples of one stream (motors or truth) from whichever layout the file has; both must agree."""
+    single = batch = None
+    if col.times[topic]:
+        single = _decode_topic(col, topic, None if topic == MOTORS_TOPIC else _TRUTH_FIELDS, n)
+    if col.times[batch_topic]:
+        batch = _decode_batches(col, batch_topic, n)
+    if single is not None and batch is not None:
+        _check_duplicates(single, batch, col.path)
+    return single if batch is None else batch
+
+
+def _metadata(col: _Collector, motors: _Samples, effort_kind: str) -> dict[str, Any]:
     """The ``cdpr`` metadata record, checked against its schema and the messages."""
     path, md = col.path, col.metadata
     where = f"metadata record {METADATA_NAME!r}"
@@ -434,76 +634,86 @@ def _metadata(col: _Collector, n: int, effort_kind: str) -> dict[str, Any]:
         raise LogFormatError(exc.what, path=path, where=f"{where}, key {exc.where}" if exc.where else where,
                              hint=exc.hint) from None
     if "effort_kind" in md and md["effort_kind"] != effort_kind:
-        raise LogFormatError(f"effort_kind is {md['effort_kind']!r} but {MOTORS_TOPIC} messages carry "
+        raise LogFormatError(f"effort_kind is {md['effort_kind']!r} but {motors.topic} messages carry "
                              f"{effort_kind!r}", path=path, where=f"{where}, key effort_kind")
     names: tuple[str, ...] = ()
     if "motor_names" in md:
         kw = {"path": path, "where": f"{where}, key motor_names"}
-        names = parse_motor_names(decode_json(md["motor_names"], **kw), n, **kw)
+        names = parse_motor_names(decode_json(md["motor_names"], **kw), motors.n, **kw)
     t0 = parse_t0_ns(md["t0_ns"], path=path, where=f"{where}, key t0_ns") if "t0_ns" in md else None
     return {"robot_name": md.get("robot_name", ""), "motor_names": names, "t0_ns": t0,
             "metadata": {k: v for k, v in md.items() if k not in RESERVED_KEYS}}
+
+
+def _map(path: Path) -> bytes | mmap.mmap:
+    """The file's bytes, memory-mapped when large: a 500 MB log is not copied into fresh memory first
+    (on this VM every fresh page costs a fault, ~1 s per GB), and chunks are decompressed straight from it."""
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size < _MAP_FROM:
+            return fh.read()
+        return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
 
 
 def read_mcap(path: str | Path) -> Log:
     """Read a cdpr MCAP log (see the module docstring); every problem is a LogFormatError naming ``path``."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = _map(path)
     except FileNotFoundError:
         raise InputError("no such file", path=path) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
     col = _collect(data, path)
-    if not any(c.topic == MOTORS_TOPIC for c in col.channels.values()):
+    del data
+    topics = {c.topic for c in col.channels.values()}
+    if MOTORS_TOPIC not in topics and MOTORS_BATCH_TOPIC not in topics:
         raise LogFormatError(f"no {MOTORS_TOPIC} channel: not a cdpr log", path=path,
-                             hint=f"a cdpr MCAP log has {MOTORS_TOPIC} ({MOTOR_SCHEMA}) messages")
-    if not col.times[MOTORS_TOPIC]:
-        raise LogFormatError(f"no messages on {MOTORS_TOPIC}", path=path)
-    motors, n = _decode_topic(col, MOTORS_TOPIC, MOTOR_SCHEMA, None, None)
-    effort_kind = "current" if "current" in motors else "torque"
-    times = np.array(col.times[MOTORS_TOPIC], dtype=np.uint64)
+                             hint=f"a cdpr MCAP log has {MOTORS_TOPIC} ({MOTOR_SCHEMA}) or {MOTORS_BATCH_TOPIC} "
+                                  f"({MOTOR_BATCH_SCHEMA}) messages")
+    motors = _samples(col, MOTORS_TOPIC, MOTORS_BATCH_TOPIC, None)
+    if motors is None:
+        raise LogFormatError(f"no messages on {MOTORS_TOPIC if MOTORS_TOPIC in topics else MOTORS_BATCH_TOPIC}",
+                             path=path)
+    effort_kind = "current" if "current" in motors.arrays else "torque"
+    times = motors.times
     truth = None
-    if col.times[TRUTH_TOPIC]:
-        arrays, _ = _decode_topic(col, TRUTH_TOPIC, TRUTH_SCHEMA, [
-            _Array("p", 3), _Array("v", 3), _Array("theta", None), _Array("omega", None),
-            _Array("tension", None)], n)
-        truth_times = np.array(col.times[TRUTH_TOPIC], dtype=np.uint64)
-        if truth_times.shape != times.shape:
-            raise LogFormatError(f"{truth_times.size} {TRUTH_TOPIC} messages for {times.size} "
-                                 f"{MOTORS_TOPIC} messages", path=path, hint="one truth message per sample")
-        if not np.array_equal(truth_times, times):
-            i = int(np.argmax(truth_times != times))
-            raise LogFormatError(f"log_time differs from the one of {MOTORS_TOPIC} message {i + 1} "
-                                 f"({times[i]})", path=path,
-                                 where=f"{TRUTH_TOPIC} message {i + 1} (log_time {truth_times[i]})")
-        truth = Truth(**arrays)
-    md = _metadata(col, n, effort_kind)
+    if (tr := _samples(col, TRUTH_TOPIC, TRUTH_BATCH_TOPIC, motors.n)) is not None:
+        if tr.times.shape != times.shape:
+            raise LogFormatError(f"{tr.times.size} {tr.topic} {tr.unit} for {times.size} {motors.topic} "
+                                 f"{motors.unit}", path=path, hint=f"one truth {tr.unit[:-1]} per sample")
+        if (diff := tr.times != times).any():
+            i = int(np.argmax(diff))
+            raise LogFormatError(f"log_time differs from the one of {motors.locate(i)}", path=path,
+                                 where=tr.locate(i))
+        truth = Truth(**{k: _frozen(v) for k, v in tr.arrays.items()})
+    md = _metadata(col, motors, effort_kind)
     t0 = int(times[0]) if md["t0_ns"] is None else md["t0_ns"]
     # uint64 difference, reinterpreted as int64: exact for |t| < 292 years, then one rounding to seconds.
     t = (times - np.uint64(t0)).view(np.int64) / 1e9
-    return Log(t=t, theta=motors["theta"], effort=motors[effort_kind], effort_kind=effort_kind, t0_ns=t0,
-               truth=truth, motor_names=md["motor_names"], robot_name=md["robot_name"], source=str(path),
-               metadata=md["metadata"])
+    return Log(t=_frozen(t), theta=_frozen(motors.arrays["theta"]), effort=_frozen(motors.arrays[effort_kind]),
+               effort_kind=effort_kind,
+               t0_ns=t0, truth=truth, motor_names=md["motor_names"], robot_name=md["robot_name"],
+               source=str(path), metadata=md["metadata"])
 
 
 # -------------------------------------------------------------------------------------------- write
 
-def _sample_times_ns(log: Log, path: Path) -> list[int]:
-    """Absolute sample times ``t0_ns + round(t * 1e9)``, each in [0, 2**32 s) (Foxglove's uint32 sec)."""
+def _sample_times_ns(log: Log, path: Path) -> np.ndarray:
+    """Absolute sample times ``t0_ns + round(t * 1e9)`` (uint64), each in [0, 2**32 s) (Foxglove's uint32 sec)."""
     offsets = np.rint(log.t * 1e9)
-    limit = float(_MAX_SEC * 10**9)
-    if not (np.abs(offsets) < limit).all():
-        i = int(np.argmax(np.abs(offsets) >= limit))
+    limit = _MAX_SEC * 10**9
+    if not (np.abs(offsets) < float(limit)).all():
+        i = int(np.argmax(np.abs(offsets) >= float(limit)))
         raise InputError(f"t = {float(log.t[i])!r} s at sample {i + 1} is out of the range of MCAP times", path=path)
-    ns = [log.t0_ns + o for o in offsets.astype(np.int64).tolist()]
-    lo, hi = min(ns), max(ns)
-    if lo < 0 or hi >= _MAX_SEC * 10**9:
-        i = ns.index(lo if lo < 0 else hi)
-        raise InputError(f"absolute time t0_ns + t = {ns[i]} ns at sample {i + 1} is outside "
-                         f"[0, 2**32 s)", path=path,
-                         hint="MCAP times are ns since the epoch: give the log a t0_ns that makes them positive")
-    return ns
+    offsets = offsets.astype(np.int64)
+    for i in (int(np.argmin(offsets)), int(np.argmax(offsets))):  # exact Python ints: t0_ns may be near 2**64
+        if not 0 <= log.t0_ns + int(offsets[i]) < limit:
+            raise InputError(f"absolute time t0_ns + t = {log.t0_ns + int(offsets[i])} ns at sample {i + 1} is "
+                             f"outside [0, 2**32 s)", path=path,
+                             hint="MCAP times are ns since the epoch: give the log a t0_ns that makes them positive")
+    # All sums are in [0, 2**32 s), so t0_ns < 2 * 2**32 s fits an int64 and nothing overflows.
+    return (np.int64(log.t0_ns) + offsets).astype(np.uint64)
 
 
 def _payloads(ns: list[int], arrays: list[tuple[str, np.ndarray]]) -> list[bytes]:
@@ -522,37 +732,76 @@ def _payloads(ns: list[int], arrays: list[tuple[str, np.ndarray]]) -> list[bytes
     return [s.encode("ascii") for s in texts]
 
 
+def _batch_payloads(ns: np.ndarray, head: dict[str, Any], arrays: list[np.ndarray], size: int) -> list[bytes]:
+    """Batch messages of ``size`` samples: a compact JSON header line, then the little-endian arrays."""
+    blocks = [ns.astype("<u8"), *(np.ascontiguousarray(a, dtype="<f8") for a in arrays)]
+    out = []
+    for s in range(0, ns.size, size):
+        e = min(s + size, ns.size)
+        header = json.dumps({"count": e - s, **head}, separators=(",", ":")).encode("ascii")
+        out.append(b"".join([header, b"\n", *(b[s:e].tobytes() for b in blocks)]))
+    return out
+
+
 def _schema_bytes(name: str) -> bytes:
     return json.dumps(load_schema(_SCHEMA_FILES[name]), indent=2).encode("utf-8")
 
 
-def write_mcap(log: Log, path: str | Path) -> None:
-    """Write ``log`` atomically as a cdpr MCAP file (see the module docstring for the layout)."""
+def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: int = BATCH_SIZE) -> None:
+    """Write ``log`` atomically as a cdpr MCAP file (see the module docstring for the layouts).
+
+    ``layout``: ``"samples"`` (one message per sample, what Foxglove plots), ``"batched"`` (``batch_size``
+    samples per message, fast), ``"both"``, or ``"auto"``: samples up to :data:`AUTO_BATCH_SAMPLES`
+    samples, batched above.
+    """
     path = Path(path)
+    if layout not in LAYOUTS:
+        raise ConfigError(f"unknown MCAP layout {layout!r}", path=path, hint="one of " + ", ".join(LAYOUTS))
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ConfigError(f"batch size {batch_size!r} is not a positive integer", path=path)
     check_writable(log, path)
     ns = _sample_times_ns(log, path)
-    motors = _payloads(ns, [("theta", log.theta), (log.effort_kind, log.effort)])
-    truth = None if log.truth is None else _payloads(ns, [
-        ("p", log.truth.p), ("v", log.truth.v), ("theta", log.truth.theta), ("omega", log.truth.omega),
-        ("tension", log.truth.tension)])
+    if layout == "auto":
+        layout = "batched" if log.n_samples > AUTO_BATCH_SAMPLES else "samples"
+    tr = log.truth
+    theta = np.where(np.isnan(log.theta), np.nan, log.theta)  # one NaN bit pattern, as JSON null reads back
+    single: list[tuple[str, str, list[bytes]]] = []
+    batch: list[tuple[str, str, list[bytes]]] = []
+    if layout in ("samples", "both"):
+        ns_list = ns.tolist()
+        single.append((MOTORS_TOPIC, MOTOR_SCHEMA, _payloads(ns_list, [("theta", theta),
+                                                                       (log.effort_kind, log.effort)])))
+        if tr is not None:
+            single.append((TRUTH_TOPIC, TRUTH_SCHEMA, _payloads(ns_list, [
+                ("p", tr.p), ("v", tr.v), ("theta", tr.theta), ("omega", tr.omega), ("tension", tr.tension)])))
+    if layout in ("batched", "both"):
+        head = {"motors": log.n_motors}
+        batch.append((MOTORS_BATCH_TOPIC, MOTOR_BATCH_SCHEMA, _batch_payloads(
+            ns, {**head, "effort": log.effort_kind}, [theta, log.effort], batch_size)))
+        if tr is not None:
+            batch.append((TRUTH_BATCH_TOPIC, TRUTH_BATCH_SCHEMA, _batch_payloads(
+                ns, head, [tr.p, tr.v, tr.theta, tr.omega, tr.tension], batch_size)))
     meta = {
-        "format_version": FORMAT_VERSION, "robot_name": log.robot_name, "effort_kind": log.effort_kind,
-        "motor_names": json.dumps(list(log.motor_names)),
-        "units": json.dumps(units(log.effort_kind, truth is not None)), "t0_ns": str(log.t0_ns),
-        **log.metadata,
+        "format_version": BATCH_FORMAT_VERSION if batch else FORMAT_VERSION, "robot_name": log.robot_name,
+        "effort_kind": log.effort_kind, "motor_names": json.dumps(list(log.motor_names)),
+        "units": json.dumps(units(log.effort_kind, tr is not None)), "t0_ns": str(log.t0_ns), **log.metadata,
     }
     with atomic_file(path, "wb") as fh:
         writer = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
         writer.start(profile="", library=f"cdpr {__version__}")
         writer.add_metadata(METADATA_NAME, meta)
-        channels = []
-        for topic, schema, payloads in ((MOTORS_TOPIC, MOTOR_SCHEMA, motors), (TRUTH_TOPIC, TRUTH_SCHEMA, truth)):
-            if payloads is not None:
+        channels: dict[str, list[tuple[int, list[bytes]]]] = {"single": [], "batch": []}
+        for kind, streams in (("batch", batch), ("single", single)):
+            for topic, schema, payloads in streams:
                 sid = writer.register_schema(schema, SchemaEncoding.JSONSchema, _schema_bytes(schema))
-                channels.append((writer.register_channel(topic, MessageEncoding.JSON, sid), payloads))
-        add = writer.add_message
-        for i, stamp in enumerate(ns):
-            for cid, payloads in channels:
-                add(cid, stamp, payloads[i], stamp, sequence=i & 0xFFFFFFFF)
+                cid = writer.register_channel(topic, _TOPICS[topic][1], sid)
+                channels[kind].append((cid, payloads))
+        add, stamps = writer.add_message, ns.tolist()
+        step = batch_size if batch else len(stamps)
+        for b, start in enumerate(range(0, len(stamps), step)):
+            for cid, payloads in channels["batch"]:  # a batch, then (layout "both") its samples one by one
+                add(cid, stamps[start], payloads[b], stamps[start], sequence=b & 0xFFFFFFFF)
+            for i in range(start, min(start + step, len(stamps))):
+                for cid, payloads in channels["single"]:
+                    add(cid, stamps[i], payloads[i], stamps[i], sequence=i & 0xFFFFFFFF)
         writer.finish()
-
