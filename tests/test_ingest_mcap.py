@@ -195,7 +195,7 @@ def test_round_trip_property(tmp_path, data):
         lambda k: k not in {"format_version", "robot_name", "effort_kind", "motor_names", "units", "t0_ns"})
     log = Log(t=ns / 1e9, theta=arr(n, nan=True), effort=arr(n),
               effort_kind=data.draw(st.sampled_from(["current", "torque"])),
-              t0_ns=data.draw(st.integers(0, 2**62)), truth=truth,
+              t0_ns=data.draw(st.integers(0, 2**32 * 10**9 - 1 - int(ns[-1]))), truth=truth,  # MCAP's time range
               motor_names=tuple(data.draw(st.lists(st.text(max_size=8), min_size=n, max_size=n, unique=True))),
               robot_name=data.draw(st.text(max_size=10)),
               metadata=data.draw(st.dictionaries(keys, st.text(max_size=30), max_size=4)))
