@@ -62,6 +62,12 @@ MANIFEST: dict[str, Case] = {
                                  ("non_numeric.csv: line 48, column theta_2: '12.5x' is not a number",)),
     "CSV inf": Case("estimate {c}/inf.csv -o {out}", E,
                     ("inf.csv: line 78, column current_1: current_1 is infinite", "hint: only theta cells")),
+    "CSV in UTF-16": Case("estimate {c}/utf16.csv -o {out}", E, (
+        "utf16.csv: the file is UTF-16 or UTF-32 text", "hint: save it as UTF-8")),
+    "CSV with ';' delimiters": Case("estimate {c}/semicolon.csv -o {out}", E, (
+        "semicolon.csv: line 1 (header): the header is ';'-separated", "hint: read it with a column mapping")),
+    "CSV header with a trailing comma": Case("fk-band {c}/trailing_comma.csv -o {out}.json -q", E, (
+        "trailing_comma.csv: line 7 (header): column 10 has no name (a trailing ',' at the end of the header?)",)),
     "all-NaN motor": Case("estimate {c}/nan_motor.csv -o {out}", E,
                           ("nan_motor.csv: motor 2 (motor2) has no finite angle", "hint: drop it from --sensors")),
     "non-monotonic time (sorted)": Case("estimate {c}/non_monotonic.csv -o {out} -q --no-figures", 0, (
@@ -212,7 +218,7 @@ def test_the_corpus_is_what_generate_py_makes(tmp_path):
     named = {m for case in MANIFEST.values() for m in re.findall(r"\{c\}/([\w.]+)", case.args)}
     present = {p.name for p in CORPUS.iterdir() if p.is_file()} - {"generate.py"}
     assert named <= present
-    assert present - named <= {"valid.csv", "valid.mcap"}  # only the bases are not a case of their own
+    assert present - named <= {"valid.csv", "valid.mcap", "mac_line_endings.csv"}  # bases, and read in a test
 
 
 @pytest.mark.parametrize(("args", "expect"), [
@@ -247,4 +253,15 @@ def test_inspect_shows_what_estimate_refuses(name, extra, key, expect, corpus_be
         assert len(got) == 1 and got[0].endswith(expect[0]), got
     else:
         assert got == expect
+    assert corpus_state() == corpus_before
+
+
+@pytest.mark.parametrize(("name", "extra"), [("mac_line_endings.csv", []), ("semicolon.csv", ["--columns", "t=t"])])
+def test_readable_oddities(name, extra, corpus_before):
+    """CR-only line endings are read as lines (they were one comment line: 'the file has only comments'), and
+    the hint of the ';' case works."""
+    res = CliRunner().invoke(cli, ["inspect", str(CORPUS / name), "--json", *extra])
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["n_samples"] == 20 and doc["n_motors"] == 4
     assert corpus_state() == corpus_before

@@ -71,6 +71,7 @@ _NUMBER = re.compile(r"\s*(?:[+-]?(?:\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]
 _PD_VERSION = tuple(int(x) for x in re.findall(r"\d+", pd.__version__)[:2])
 _FLOAT_KW = {"float_precision": "round_trip"} if _PD_VERSION < (3, 1) else {}
 _BOM = b"\xef\xbb\xbf"
+_UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")  # UTF-16 LE/BE; UTF-32 LE starts with the first one too
 
 
 def columns(n: int, effort_kind: str, truth: bool) -> list[str]:
@@ -109,6 +110,8 @@ class CsvReader:
         head = head.removeprefix(_BOM)
         if b"\0" in head:
             return False
+        if b"\n" not in head and b"\r" in head:  # classic Mac OS line endings, as read_csv takes them
+            head = head.replace(b"\r", b"\n")
         for _, a, b in _lines(head):
             line = head[a:b].strip()
             if not line or line.startswith(b"#"):
@@ -170,6 +173,14 @@ def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, bool]:
     if dup := sorted({c for c in cols if cols.count(c) > 1}):
         raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
     if "t" not in cols:
+        line = ",".join(cols)
+        sep = next((d for d in (";", "\t") if "t" in (c.strip() for c in line.split(d))), None)
+        if sep is not None or '"t"' in cols:
+            what = (f"the header is {'tab' if sep == chr(9) else repr(sep)}-separated" if sep is not None
+                    else "the column names are quoted")
+            raise LogFormatError(f"{what}; cdpr's own CSV layout has unquoted names separated by ','", path=path,
+                                 where=where, hint="read it with a column mapping, e.g. --columns t=t (a mapping "
+                                                   "reads ';' and tab delimiters, quotes and decimal commas)")
         raise LogFormatError("no 't' column", path=path, where=where,
                              hint="the time column is named t; for a CSV from another tool map its columns: "
                                   "--columns t=TIME,theta_1=...,current_1=...")
@@ -186,6 +197,10 @@ def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, bool]:
     if missing := [c for c in expected if c not in cols]:
         raise LogFormatError("missing column " + ", ".join(map(repr, missing[:4])) +
                              (" ..." if len(missing) > 4 else ""), path=path, where=where)
+    if "" in cols:
+        raise LogFormatError(f"column {cols.index('') + 1} has no name" +
+                             (" (a trailing ',' at the end of the header?)" if cols[-1] == "" else ""),
+                             path=path, where=where)
     if unknown := [c for c in cols if c not in expected]:
         raise LogFormatError("unknown column " + ", ".join(map(repr, unknown[:4])), path=path, where=where,
                              hint=f"columns of a {n}-motor log: t, theta_i, {kind}_i, optional true_*")
@@ -219,8 +234,13 @@ def _file_bytes(path: Path) -> bytes:
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
     data = data.removeprefix(_BOM)
+    if data.startswith(_UTF16_BOMS):
+        raise LogFormatError("the file is UTF-16 or UTF-32 text (it starts with that byte-order mark)", path=path,
+                             hint="save it as UTF-8 (e.g. iconv -f UTF-16 -t UTF-8 IN > OUT)")
     if not data.strip():
         raise LogFormatError("file is empty", path=path)
+    if b"\n" not in data and b"\r" in data.rstrip(b"\r"):  # classic Mac OS line endings: one CR per line
+        data = data.replace(b"\r", b"\n")
     return data
 
 

@@ -156,6 +156,13 @@ def generate() -> dict[str, str]:
     write_text(HERE / "missing_column.csv", drop_column(lines, "current_3"))
     write_text(HERE / "non_numeric.csv", edit_cell(lines, 40, "theta_2", "12.5x"))
     write_text(HERE / "inf.csv", edit_cell(lines, 70, "current_1", "inf"))
+    # text-level variants of a short CSV (20 samples): encodings, delimiters, line endings
+    short = csv_lines(log.slice(slice(0, 20)))
+    (HERE / "utf16.csv").write_bytes(("\n".join(short) + "\n").encode("utf-16"))
+    header = next(i for i, x in enumerate(short) if not x.startswith("#"))
+    write_text(HERE / "semicolon.csv", [x.replace(",", ";") for x in short[header:]])
+    write_text(HERE / "trailing_comma.csv", short[:header] + [x + "," for x in short[header:]])
+    (HERE / "mac_line_endings.csv").write_bytes(("\r".join(short) + "\r").encode("utf-8"))
     theta = np.array(log.theta)
     theta[:, 1] = np.nan
     write_log(replace(log, theta=theta), HERE / "nan_motor.csv")
