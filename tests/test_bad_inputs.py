@@ -117,6 +117,9 @@ MANIFEST: dict[str, Case] = {
     "ROS 2 missing effort": Case("estimate {c}/ros2_no_effort.mcap -o {out}", E, (
         "ros2_no_effort.mcap: /joint_states message 1 (stamp 1712000000.250000000 s): effort is empty: "
         "no torque/current channel", "hint: estimation needs the motor torques or currents")),
+    "ROS 2 stamp before 1970": Case("estimate {c}/ros2_negative_stamp.mcap -o {out}", E, (
+        "ros2_negative_stamp.mcap: /joint_states message 1 (stamp -5.000000000 s): header.stamp is not a time since "
+        "1970 (sec = -5, nanosec = 0)",)),
     # --- cdpr inspect: the same readers, the same messages
     "inspect empty file": Case("inspect {c}/empty.mcap", E, ("empty.mcap: file is empty",)),
     "inspect flipped payload byte": Case("inspect {c}/crc_flip.mcap --json", E, ("crc_flip.mcap: bytes 0..",

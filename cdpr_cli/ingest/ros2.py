@@ -335,6 +335,9 @@ def read_ros2(path: str | Path, options: ReadOptions | None = None) -> Log:
             what = f"message cannot be decoded as {JOINT_STATE} ({type(exc).__name__}: {str(exc)[:80]})"
             raise fail(i, what) from None
         stamps[i] = sec * 1_000_000_000 + nsec
+        if sec < 0 or nsec >= 1_000_000_000:  # a Log's t0_ns is ns since the epoch, never negative
+            raise fail(i, f"header.stamp is not a time since 1970 (sec = {sec}, nanosec = {nsec})",
+                       hint="stamps must have sec >= 0 and nanosec < 1e9")
         if first_names is None:
             first_names = names
             if len(set(names)) != len(names):

@@ -118,6 +118,10 @@ def ros2_bags(log: Log) -> None:
                        other_topics=())
     write_joint_states(HERE / "ros2_no_effort.mcap", stamps, names, log.theta[:100], [[]] * len(stamps),
                        other_topics=())
+    # header.stamp 5 s before the epoch (int32 sec = -5), received at a normal log_time
+    before = [s - T0_NS - 5_000_000_000 for s in stamps[:20]]
+    write_joint_states(HERE / "ros2_negative_stamp.mcap", before, names, log.theta[:20], torque[:20],
+                       other_topics=(), log_times=stamps[:20])
 
 
 # ------------------------------------------------------------------------------------------ cases
