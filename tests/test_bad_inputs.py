@@ -268,3 +268,11 @@ def test_readable_oddities(name, extra, corpus_before):
     doc = json.loads(res.stdout)
     assert doc["n_samples"] == 20 and doc["n_motors"] == 4
     assert corpus_state() == corpus_before
+
+
+def test_a_newline_in_a_file_name_stays_one_line(tmp_path):
+    log = tmp_path / "bad\nname\u2028.mcap"
+    log.write_bytes(b"")
+    res = CliRunner().invoke(cli, ["estimate", str(log), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 2
+    assert res.stderr.splitlines() == [f"{ERROR}{tmp_path}/bad\\nname\\u2028.mcap: file is empty"]

@@ -30,7 +30,16 @@ class CdprClickError(click.ClickException):
         return self.message
 
     def show(self, file=None) -> None:  # noqa: ANN001 - click's signature
-        click.echo(f"cdpr: error: {self.message}", err=True)
+        click.echo(f"cdpr: error: {one_line(self.message)}", err=True)
+
+
+# every character str.splitlines() breaks at, as its escape sequence
+_LINE_BREAKS = {ord(c): repr(c)[1:-1] for c in "\n\r\v\f\x1c\x1d\x1e\x85\u2028\u2029"}
+
+
+def one_line(text: str) -> str:
+    """``text`` with line breaks escaped (a file name may hold a newline): the message stays one line."""
+    return text.translate(_LINE_BREAKS)
 
 
 class CdprUsageError(click.ClickException):
@@ -49,7 +58,7 @@ class CdprUsageError(click.ClickException):
         self.command = err.ctx.command_path if own else command
 
     def show(self, file=None) -> None:  # noqa: ANN001 - click's signature
-        click.echo(f"cdpr: error: {self.message} (hint: {self.command} --help)", err=True)
+        click.echo(f"cdpr: error: {one_line(self.message)} (hint: {self.command} --help)", err=True)
 
 
 def _one_line(err: click.UsageError, command: str) -> click.ClickException:
@@ -57,7 +66,7 @@ def _one_line(err: click.UsageError, command: str) -> click.ClickException:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
-    text = str(message).replace("\n", " ")
+    text = one_line(str(message).replace("\n", " "))
     if issubclass(category, CdprWarning):
         click.echo(f"cdpr: warning: {text}", err=True)
     else:  # a library's warning: still one line, never a source excerpt
