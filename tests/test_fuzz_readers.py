@@ -225,3 +225,19 @@ def test_mapped_csv_header_with_a_bare_carriage_return(tmp_path, bases):
     path.write_bytes(b"\r" + blob)
     with pytest.raises(CdprError, match=r"line 1 \(header\): cannot parse the header"):
         read_log(path, options=options)
+
+
+def test_ros2_corruption_is_named_without_python_exception_names(tmp_path, bases):
+    """'corrupt MCAP file (UnicodeDecodeError: 'utf-8' codec can't decode byte 0xff ...)' said nothing to a user."""
+    blob = bytearray(bases["ros2"][0][0])
+    path = tmp_path / "c.mcap"
+    bad = bytearray(blob)
+    bad[blob.rindex(b"/joint_states") + 3] = 0xFF  # the topic name of the summary's channel record
+    path.write_bytes(bytes(bad))
+    with pytest.raises(CdprError, match=r"c\.mcap: corrupt MCAP file: a record's text .* is not UTF-8$"):
+        read_log(path, fmt="ros2")
+    bad = bytearray(blob)
+    bad[blob.index(b"(\xb5/\xfd") + 12] ^= 0x55  # inside the first zstd frame
+    path.write_bytes(bytes(bad))
+    with pytest.raises(CdprError, match=r"c\.mcap: corrupt MCAP chunk: its zstd data cannot be decompressed"):
+        read_log(path, fmt="ros2")

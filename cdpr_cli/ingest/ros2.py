@@ -173,8 +173,14 @@ def _corrupt(exc: Exception, path: Path) -> LogFormatError:
         return LogFormatError(f"CRC mismatch in a {type(exc.record).__name__} record: the file is corrupt", path=path)
     if isinstance(exc, InvalidMagic):
         return LogFormatError("not an MCAP file (bad magic bytes)", path=path)
-    if isinstance(exc, RecordLengthLimitExceeded):
+    if isinstance(exc, RecordLengthLimitExceeded | OverflowError | MemoryError):
         return LogFormatError("corrupt MCAP file: a record length is implausibly large", path=path)
+    if isinstance(exc, UnicodeDecodeError):
+        return LogFormatError("corrupt MCAP file: a record's text (a topic, schema or encoding name) is not UTF-8",
+                              path=path)
+    if isinstance(exc, zstandard.ZstdError):
+        return LogFormatError(f"corrupt MCAP chunk: its zstd data cannot be decompressed ({str(exc).strip()[:80]})",
+                              path=path)
     return LogFormatError(f"corrupt MCAP file ({type(exc).__name__}: {str(exc)[:120]})", path=path)
 
 
