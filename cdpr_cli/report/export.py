@@ -11,6 +11,8 @@ from cdpr_cli.atomic import atomic_dir
 from cdpr_cli.schemas_util import load_schema
 
 CSV_FLOAT = "%.17g"
+PER_SAMPLE_MAX = 50_000  # estimate.mcap: one JSON message per sample up to this many samples, batches above
+BATCH_SAMPLES = 4096
 
 
 def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
@@ -36,14 +38,46 @@ def _num(x: float) -> float | None:
     return None if x != x else float(x)
 
 
-def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: Path, metadata: dict) -> None:
-    """Channel ``/cdpr/estimate`` (schema cdpr.Estimate, JSON) with log_time = sample time, for Foxglove."""
+def _batched_estimate(w, cols: dict[str, np.ndarray], stamps: np.ndarray, batch: int) -> None:
+    """Channel ``/cdpr/estimate_batch`` (schemas/mcap_estimate_batch.schema.json): every CSV column, lossless."""
+    from mcap.well_known import SchemaEncoding
+
+    names = [k for k in cols if k != "t"]
+    sid = w.register_schema("cdpr.EstimateBatch", SchemaEncoding.JSONSchema,
+                            json.dumps(load_schema("mcap_estimate_batch")).encode())
+    cid = w.register_channel("/cdpr/estimate_batch", "cdpr.batch", sid)
+    for b, s in enumerate(range(0, stamps.size, batch)):
+        e = min(s + batch, stamps.size)
+        head = json.dumps({"count": e - s, "columns": names}, separators=(",", ":")).encode()
+        body = [stamps[s:e].astype("<u8").tobytes(), *(np.asarray(cols[k][s:e], dtype="<f8").tobytes() for k in names)]
+        ns = int(stamps[s])
+        w.add_message(cid, log_time=ns, publish_time=ns, data=b"".join([head, b"\n", *body]), sequence=b)
+
+
+def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: Path, metadata: dict,
+                        per_sample_max: int | None = None) -> None:
+    """The estimate for Foxglove, log_time = sample time: channel ``/cdpr/estimate`` (schema cdpr.Estimate,
+    one JSON message per sample) up to ``per_sample_max`` samples, else ``/cdpr/estimate_batch``.
+
+    Above that size one JSON message per sample would cost minutes (an hour at 1 kHz is 3.6 M messages
+    through Python) and no plot needs every one of them; the batched channel keeps every number of
+    estimate.csv (the same layout as the batched log format, :mod:`cdpr_cli.ingest.mcap_json`).
+    """
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import CompressionType, Writer
 
-    schema = load_schema("mcap_estimate")
     t = np.asarray(cols["t"])
     stamps = t0_ns + np.round(t * 1e9).astype(np.int64)
+    if t.shape[0] > (PER_SAMPLE_MAX if per_sample_max is None else per_sample_max):
+        with open(path, "wb") as fh:
+            w = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True)
+            w.start(profile="", library="cdpr")
+            _batched_estimate(w, cols, stamps, BATCH_SAMPLES)
+            w.add_metadata("cdpr", {k: str(v) for k, v in metadata.items()})
+            w.finish()
+        return
+
+    schema = load_schema("mcap_estimate")
     P = np.column_stack([cols[a] for a in "xyz"])
     V = np.column_stack([cols[f"v{a}"] for a in "xyz"])
     TH = np.column_stack([cols[f"theta_{i + 1}"] for i in range(n)])
