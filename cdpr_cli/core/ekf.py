@@ -392,7 +392,8 @@ def nis_divergence(
     S, M, lo = windowed_nis(t, nis, n_obs, window)
     has = M > 0
     bound = np.full(t.size, np.inf)
-    bound[has] = chi2.isf(false_alarm, M[has])
+    dof, inv = np.unique(M[has], return_inverse=True)  # few distinct window sizes: isf once each, not per sample
+    bound[has] = chi2.isf(false_alarm, dof)[inv]
     over = np.flatnonzero(S > factor * bound)
     if not over.size:
         return None
