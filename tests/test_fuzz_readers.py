@@ -241,3 +241,17 @@ def test_ros2_corruption_is_named_without_python_exception_names(tmp_path, bases
     path.write_bytes(bytes(bad))
     with pytest.raises(CdprError, match=r"c\.mcap: corrupt MCAP chunk: its zstd data cannot be decompressed"):
         read_log(path, fmt="ros2")
+
+
+@pytest.mark.parametrize(("body", "expect"), [
+    (b'0;1,5;2;",1;0,2\n1;1,6;;0,1;0,2\n', r"line 2: cannot split the line \(.*an unclosed quote"),
+    (b"0;1,5;2;0,1\n1;1,6;2;0,1\n", r"line 2: 4 fields, the header has 5$"),
+    (b"0;1,5;2;0,1;0,2\n1;1,6;\xff;0,1;0,2\n", r"line 3: line is not UTF-8 text$"),
+])
+def test_mapped_csv_rows_pandas_refuses_are_named_by_line(tmp_path, bases, body, expect):
+    """These were 'cannot parse the rows (Error tokenizing data. C error: EOF inside string ...)', no line."""
+    _, _, options = bases["csv"][1]
+    path = tmp_path / "rows.csv"
+    path.write_bytes(b"time_ms;enc1;enc2;i1;i2\n" + body)
+    with pytest.raises(CdprError, match=expect):
+        read_log(path, options=options)

@@ -364,6 +364,29 @@ def _mapped_columns(header: list[str], options: ReadOptions, path: Path, where: 
     return {c: mapping[c] for c in expected}
 
 
+def _locate_bad_mapped_row(body: bytes, sep: str, width: int, first_line: int, path: Path) -> None:
+    """Name the first data line that pandas could not take: not UTF-8, not splittable (an unclosed quote), too
+    many fields; else the first with fewer fields than the header (one short row is read, all short is not)."""
+    short = None
+    for number, a, b in _lines(body):
+        where = f"line {first_line + number - 1}"
+        try:
+            text = body[a:b].rstrip(b"\r").decode("utf-8")
+        except UnicodeDecodeError:
+            raise LogFormatError("line is not UTF-8 text", path=path, where=where) from None
+        try:
+            cells = next(csv.reader([text], delimiter=sep, strict=True), [])
+        except csv.Error as exc:
+            raise LogFormatError(f"cannot split the line ({exc}; an unclosed quote?)", path=path,
+                                 where=where) from None
+        if len(cells) > width:
+            raise LogFormatError(f"{len(cells)} fields, the header has {width}", path=path, where=where)
+        if len(cells) < width and short is None:
+            short = LogFormatError(f"{len(cells)} fields, the header has {width}", path=path, where=where)
+    if short is not None:
+        raise short
+
+
 def _angle_scale(options: ReadOptions, n: int) -> np.ndarray:
     if options.angle_unit == "deg":
         return np.full(n, np.pi / 180.0)
@@ -404,6 +427,7 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
         frame = pd.read_csv(io.BytesIO(body), header=None, names=header, usecols=wanted, sep=sep, decimal=decimal,
                             dtype=str, keep_default_na=False, skip_blank_lines=False, engine="c")
     except (ValueError, pd.errors.ParserError) as exc:
+        _locate_bad_mapped_row(body, sep, len(header), header_no + 1, path)
         raise LogFormatError(f"cannot parse the rows ({str(exc).strip()[:120]})", path=path) from None
     frame = frame.fillna("")  # a short row: its missing cells are empty
     first = header_no + 1
