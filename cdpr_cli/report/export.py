@@ -16,13 +16,19 @@ BATCH_SAMPLES = 4096
 
 
 def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
-                    chunk: int = 200_000) -> None:
+                    chunk: int = 50_000, compiled: bool | None = None) -> None:
     """A header line and full-precision rows (``%.17g`` round-trips float64; NaN written as empty).
 
     Written ``chunk`` rows at a time, so an hour-long log never needs a second copy of the whole table.
+    The rows are formatted by :mod:`cdpr_cli.report.csvfmt` (compiled, the same bytes ~10x faster) when
+    numba is there (``compiled=None``: when available), by pandas otherwise and for any chunk the
+    compiled formatter declines (ties, extreme exponents).
     """
     import pandas as pd
 
+    from cdpr_cli.report import csvfmt
+
+    use_compiled = csvfmt.available() if compiled is None else compiled
     names = list(cols)
     n = len(next(iter(cols.values()))) if cols else 0
     with open(path, "w", encoding="utf-8", newline="") as fh:
@@ -30,8 +36,14 @@ def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str,
             fh.write(f"# {k}: {json.dumps(v)}\n")
         fh.write(",".join(names) + "\n")
         for start in range(0, n, chunk):
-            frame = pd.DataFrame({k: np.asarray(cols[k][start : start + chunk], dtype=float) for k in names})
-            frame.to_csv(fh, index=False, header=False, float_format=CSV_FLOAT, na_rep="", lineterminator="\n")
+            block = {k: np.asarray(cols[k][start : start + chunk], dtype=float) for k in names}
+            text = csvfmt.format_rows(np.column_stack(list(block.values()))) if use_compiled and names else None
+            if text is not None:
+                fh.flush()
+                fh.buffer.write(text)
+                continue
+            pd.DataFrame(block).to_csv(fh, index=False, header=False, float_format=CSV_FLOAT, na_rep="",
+                                       lineterminator="\n")
 
 
 def _num(x: float) -> float | None:
