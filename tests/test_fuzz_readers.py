@@ -255,3 +255,47 @@ def test_mapped_csv_rows_pandas_refuses_are_named_by_line(tmp_path, bases, body,
     path.write_bytes(b"time_ms;enc1;enc2;i1;i2\n" + body)
     with pytest.raises(CdprError, match=expect):
         read_log(path, options=options)
+
+
+_CELL = st.one_of(st.integers(-(2**70), 2**70).map(str), st.floats(allow_nan=False, allow_infinity=False).map(repr),
+                  st.sampled_from(["0", "1e308", "-1e308", "9223372036854775807", "18446744073709551615", "1e-320"]))
+
+
+@FUZZ
+@given(data=st.data())
+def test_mapped_csv_any_units_and_magnitudes(tmp_path, data):
+    """Every time and angle unit on extreme cells: a Log with finite t, no infinite angle and t0_ns in [0, 2**64),
+    or a one-line error (an epoch tick beyond int64 gave OverflowError, 1e30 s since the epoch a t0_ns of 1e39,
+    a tiny --counts-per-rev infinite angles)."""
+    from cdpr_cli.ingest.options import TIME_UNITS
+
+    rows = data.draw(st.lists(st.tuples(_CELL, _CELL, _CELL), min_size=1, max_size=4))
+    unit = data.draw(st.sampled_from(sorted(TIME_UNITS)))
+    angle = data.draw(st.sampled_from(["rad", "deg", "counts"]))
+    cpr = (data.draw(st.sampled_from([1e-300, 1.0, 600.0, 1e300])),) if angle == "counts" else None
+    path = tmp_path / "u.csv"
+    path.write_text("time,a,i\n" + "".join(f"{t},{a},{i}\n" for t, a, i in rows), encoding="utf-8")
+    options = ReadOptions(columns=(("t", "time"), ("theta_1", "a"), ("current_1", "i")), time_unit=unit,
+                          angle_unit=angle, counts_per_rev=cpr)
+    read_only_cdpr_errors(path, None, options)
+
+
+def test_counts_per_rev_too_small_to_convert():
+    with pytest.raises(CdprError, match=r"^--counts-per-rev: 1e-320 counts per revolution is too small"):
+        ReadOptions(angle_unit="counts", counts_per_rev=(1e-320,))
+
+
+@pytest.mark.parametrize(("unit", "cells", "angle", "expect"), [
+    ("epoch_ns", ["99999999999999999999", "1"], "rad", r"line 2, column time \(t\): epoch time '99999999999999999999' "
+                                                       r"is beyond the range of 64-bit ticks"),
+    ("epoch", ["1e30", "1e30"], "rad", r"line 2, column time \(t\): epoch time '1e30' is after 2554"),
+    ("epoch", ["5", "-1"], "rad", r"line 3, column time \(t\): epoch time '-1' is before 1970"),
+    ("s", ["0", "1"], "counts", r"line 2, column a \(theta_1\): a = 1e\+308 counts is beyond the range of a float"),
+])
+def test_mapped_csv_out_of_range_times_and_angles(tmp_path, unit, cells, angle, expect):
+    path = tmp_path / "r.csv"
+    path.write_text("time,a,i\n" + "".join(f"{t},1e308,0\n" for t in cells), encoding="utf-8")
+    options = ReadOptions(columns=(("t", "time"), ("theta_1", "a"), ("current_1", "i")), time_unit=unit,
+                          angle_unit=angle, counts_per_rev=(1e-300,) if angle == "counts" else None)
+    with pytest.raises(CdprError, match=expect):
+        read_log(path, options=options)

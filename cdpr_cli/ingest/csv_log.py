@@ -395,7 +395,7 @@ def _angle_scale(options: ReadOptions, n: int) -> np.ndarray:
         if cpr.size not in (1, n):
             raise ConfigError(f"{cpr.size} values for {n} motors", where="--counts-per-rev",
                               hint="give one resolution for all motors or one per motor")
-        return np.broadcast_to(2 * np.pi / cpr, (n,)).copy()
+        return np.broadcast_to(2 * np.pi / cpr, (n,)).copy()  # finite: ReadOptions refuses tinier counts
     return np.ones(n)
 
 
@@ -461,27 +461,50 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
     fields_ = _header_fields(meta, n, kind, path)
     if epoch:
         cells = frame[cmap["t"]].str.strip()
+
+        def epoch_error(i: int, what: str) -> LogFormatError:
+            return LogFormatError(f"epoch time {cells.iloc[i][:40]!r} {what}", path=path,
+                                  where=f"line {first + i}, column {cmap['t']} (t)", hint="check --time-unit")
+
+        if (t_raw < 0).any():  # (also keeps the tick differences below inside int64)
+            raise epoch_error(int(np.argmax(t_raw < 0)), "is before 1970")
         if cells.str.fullmatch(r"[+-]?\d+").all():  # integer ticks: exact to the nanosecond
-            ticks = cells.astype(np.int64).to_numpy()
+            try:
+                ticks = cells.astype(np.int64).to_numpy()
+            except (OverflowError, ValueError):
+                raise epoch_error(next(i for i, c in enumerate(cells) if int(c) >= 2**63),
+                                  "is beyond the range of 64-bit ticks") from None
             ns = int(ticks[0]) * round(scale * 1e9)
             t = (ticks - ticks[0]) * scale
         else:
-            ns = round(t_raw[0] * scale * 1e9)
+            ns_float = float(t_raw[0]) * scale * 1e9  # a Python float: inf, no overflow warning
+            ns = round(ns_float) if ns_float < 2.0**64 else 2**64
             t = (t_raw - t_raw[0]) * scale
-        if ns < 0:
-            raise LogFormatError(f"epoch time {cells.iloc[0]!r} is before 1970", path=path,
-                                 where=f"line {first}, column {cmap['t']} (t)", hint="check --time-unit")
+        if ns >= 2**64:
+            raise epoch_error(0, "is after 2554 (2**64 ns since 1970)")
         fields_["t0_ns"] = int(ns)
     else:
         t = t_raw * scale
     ang = _angle_scale(options, n)
-    theta = take([f"theta_{i}" for i in range(1, n + 1)], nan_ok=True) * ang
+
+    def to_rad(keys: list[str], raw: np.ndarray) -> np.ndarray:
+        with np.errstate(over="ignore"):
+            out = raw * ang
+        if (bad := np.isinf(out)).any():  # a finite cell that the unit conversion overflows
+            i, j = (int(k) for k in np.argwhere(bad)[0])
+            raise LogFormatError(f"{cmap[keys[j]]} = {float(raw[i, j])!r} {options.angle_unit} is beyond the range "
+                                 "of a float in rad", path=path, where=f"line {first + i}, column {cmap[keys[j]]} "
+                                 f"({keys[j]})", hint="check --angle-unit and --counts-per-rev")
+        return out
+
+    keys = [f"theta_{i}" for i in range(1, n + 1)]
+    theta = to_rad(keys, take(keys, nan_ok=True))
     effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
     truth = None
     if "true_x" in cmap:
         motor = {q: take([f"true_{q}_{i}" for i in range(1, n + 1)]) for q in _TRUTH_MOTOR}
-        motor["theta"] = motor["theta"] * ang
-        motor["omega"] = motor["omega"] * ang
+        for q in ("theta", "omega"):
+            motor[q] = to_rad([f"true_{q}_{i}" for i in range(1, n + 1)], motor[q])
         truth = Truth(p=take(list(TRUTH_P)), v=take(list(TRUTH_V)), **motor)
     fields_["metadata"]["csv.columns"] = json.dumps(cmap)
     fields_["metadata"]["csv.units"] = json.dumps({"angle": options.angle_unit or "rad",

@@ -75,6 +75,9 @@ class ReadOptions:
             if not all(math.isfinite(c) and c > 0 for c in self.counts_per_rev):
                 raise ConfigError(f"must be positive numbers, got {list(self.counts_per_rev)}",
                                   where="--counts-per-rev")
+            if not all(math.isfinite(2 * math.pi / c) for c in self.counts_per_rev):  # 1e-320: 2π/c = inf
+                raise ConfigError(f"{min(self.counts_per_rev)!r} counts per revolution is too small to convert "
+                                  "angles", where="--counts-per-rev")
         if self.joints is not None:
             if not self.joints or len(set(self.joints)) != len(self.joints):
                 raise ConfigError(f"needs distinct joint names, got {list(self.joints)}", where="--joints")
