@@ -19,11 +19,13 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from ros2_bags import T0_NS, write_bag_dir, write_joint_states
 
 from cdpr_cli.errors import CdprError, CdprWarning
 from cdpr_cli.ingest import ReadOptions, read_log, reader_names, write_log
+from cdpr_cli.ingest.mcap_json import write_mcap
 from cdpr_cli.log import Log, Truth
 from cdpr_cli.schemas_util import load_schema
 
@@ -60,12 +62,33 @@ def _raw_mcap(path: Path) -> None:
         w.finish()
 
 
+def _without_crcs(src: Path, dst: Path) -> None:
+    """``src`` rewritten record for record without CRCs or compression (mutations then reach the batch decoder)."""
+    with open(src, "rb") as fh, open(dst, "wb") as out:
+        reader = make_reader(fh)
+        w = Writer(out, compression=CompressionType.NONE, enable_crcs=False, enable_data_crcs=False, chunk_size=300)
+        w.start(profile="", library="fuzz")
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, m.metadata)
+        sids: dict[int, int] = {}
+        cids: dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            if schema.id not in sids:
+                sids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in cids:
+                cids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sids[schema.id])
+            w.add_message(cids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        w.finish()
+
+
 @pytest.fixture(scope="module")
 def bases(tmp_path_factory) -> dict[str, list[tuple[bytes, str, ReadOptions | None]]]:
     """Per reader: valid small files (bytes, file suffix, reader options)."""
     d = tmp_path_factory.mktemp("fuzz-bases")
     write_log(_tiny_log(True), d / "a.mcap")
     _raw_mcap(d / "raw.mcap")
+    write_mcap(_tiny_log(True), d / "both.mcap", layout="both", batch_size=2)  # batches and samples, must agree
+    _without_crcs(d / "both.mcap", d / "both_raw.mcap")
     write_log(_tiny_log(True), d / "a.csv")
     (d / "mapped.csv").write_text("time_ms;enc1;enc2;i1;i2\n0;1,5;2;0,1;0,2\n1;1,6;;0,1;0,2\n2,5;1,7;2,1;0,1;0,3\n",
                                   encoding="utf-8")
@@ -75,7 +98,7 @@ def bases(tmp_path_factory) -> dict[str, list[tuple[bytes, str, ReadOptions | No
     theta = np.arange(18.0).reshape(6, 3) / 10
     write_joint_states(d / "b.mcap", stamps, ["j1", "j2", "j3"], theta, theta + 1, chunk_size=200)
     files = {
-        "mcap": [(d / "a.mcap", None), (d / "raw.mcap", None)],
+        "mcap": [(d / "a.mcap", None), (d / "raw.mcap", None), (d / "both.mcap", None), (d / "both_raw.mcap", None)],
         "csv": [(d / "a.csv", None), (d / "mapped.csv", mapped)],
         "ros2": [(d / "b.mcap", None)],
     }
