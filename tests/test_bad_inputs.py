@@ -9,6 +9,7 @@ byte for byte and mtime unchanged, and no output directory or partial/temporary 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import os
 import re
@@ -217,11 +218,17 @@ def test_following_the_degrees_hint_works(tmp_path):
 
 
 def test_the_corpus_is_what_generate_py_makes(tmp_path):
-    """Every corpus file the manifest names exists, and generate.py lists exactly the committed files."""
+    """generate.py rebuilds the committed corpus byte for byte, and every file is a case (or a base of some)."""
+    spec = importlib.util.spec_from_file_location("bad_inputs_generate", CORPUS / "generate.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    gen.generate(tmp_path)
+    made = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    committed = {p.name: p.read_bytes() for p in CORPUS.iterdir() if p.is_file() and p.name != "generate.py"}
+    assert sorted(made) == sorted(committed)
+    assert [n for n in made if made[n] != committed[n]] == [], "run python tests/bad_inputs/generate.py"
     named = {m for case in MANIFEST.values() for m in re.findall(r"\{c\}/([\w.]+)", case.args)}
-    present = {p.name for p in CORPUS.iterdir() if p.is_file()} - {"generate.py"}
-    assert named <= present
-    assert present - named <= {"valid.csv", "valid.mcap", "mac_line_endings.csv"}  # bases, and read in a test
+    assert set(committed) - named <= {"valid.csv", "valid.mcap", "mac_line_endings.csv"}  # bases; read in a test
 
 
 @pytest.mark.parametrize(("args", "expect"), [

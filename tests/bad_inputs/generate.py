@@ -106,7 +106,7 @@ def write_text(path: Path, lines: list[str]) -> None:
 
 # ----------------------------------------------------------------------------------------- ROS 2
 
-def ros2_bags(log: Log) -> None:
+def ros2_bags(log: Log, out: Path) -> None:
     from ros2_bags import T0_NS, write_joint_states
 
     stamps = [T0_NS + int(round(t * 1e9)) for t in log.t[:100]]
@@ -114,91 +114,92 @@ def ros2_bags(log: Log) -> None:
     torque = log.effort[:100] * 0.3  # k_t of the paper robot: torques in N m
     per_message = [names] * len(stamps)
     per_message[57] = [*names[:3], "gripper"]  # message 58 carries another joint set
-    write_joint_states(HERE / "ros2_wrong_joints.mcap", stamps, per_message, log.theta[:100], torque,
+    write_joint_states(out / "ros2_wrong_joints.mcap", stamps, per_message, log.theta[:100], torque,
                        other_topics=())
-    write_joint_states(HERE / "ros2_no_effort.mcap", stamps, names, log.theta[:100], [[]] * len(stamps),
+    write_joint_states(out / "ros2_no_effort.mcap", stamps, names, log.theta[:100], [[]] * len(stamps),
                        other_topics=())
     # header.stamp 5 s before the epoch (int32 sec = -5), received at a normal log_time
     before = [s - T0_NS - 5_000_000_000 for s in stamps[:20]]
-    write_joint_states(HERE / "ros2_negative_stamp.mcap", before, names, log.theta[:20], torque[:20],
+    write_joint_states(out / "ros2_negative_stamp.mcap", before, names, log.theta[:20], torque[:20],
                        other_topics=(), log_times=stamps[:20])
 
 
 # ------------------------------------------------------------------------------------------ cases
 
-def generate() -> dict[str, str]:
+def generate(out: Path = HERE) -> dict[str, str]:
+    """Write the corpus into ``out`` (this directory by default); returns {file name: short sha256}."""
     log = base_log()
-    for old in HERE.iterdir():
+    for old in out.iterdir():
         if old.suffix in (".mcap", ".csv", ".toml", ".bin") or old.name.startswith("empty"):
             old.unlink()
 
     # valid files (the base of the option/filter cases)
-    write_log(log, HERE / "valid.mcap")
-    write_log(log, HERE / "valid.csv")
+    write_log(log, out / "valid.mcap")
+    write_log(log, out / "valid.csv")
 
-    (HERE / "empty.mcap").write_bytes(b"")
-    (HERE / "empty.csv").write_bytes(b"")
-    valid = (HERE / "valid.mcap").read_bytes()
-    (HERE / "truncated.mcap").write_bytes(valid[: len(valid) * 3 // 5])
+    (out / "empty.mcap").write_bytes(b"")
+    (out / "empty.csv").write_bytes(b"")
+    valid = (out / "valid.mcap").read_bytes()
+    (out / "truncated.mcap").write_bytes(valid[: len(valid) * 3 // 5])
     flipped = bytearray(valid)
     flipped[len(valid) // 2] ^= 0x10  # inside the zstd chunk of the messages
-    (HERE / "crc_flip.mcap").write_bytes(bytes(flipped))
+    (out / "crc_flip.mcap").write_bytes(bytes(flipped))
 
     msgs, ns = motor_messages(log)
     # a well-formed MCAP log of somebody else: the motors on another topic
-    mcap_messages(HERE / "no_motor_channel.mcap", "/robot/motors", "cdpr.MotorState", "mcap_motor_state", msgs, ns)
+    mcap_messages(out / "no_motor_channel.mcap", "/robot/motors", "cdpr.MotorState", "mcap_motor_state", msgs, ns)
     # message 120 has theta[2] as a string: the structural checks name message and key
     bad = [dict(m) for m in msgs]
     bad[119] = {**bad[119], "theta": [*bad[119]["theta"][:2], "0.5", bad[119]["theta"][3]]}
-    mcap_messages(HERE / "schema_message.mcap", "/cdpr/motors", "cdpr.MotorState", "mcap_motor_state", bad, ns)
+    mcap_messages(out / "schema_message.mcap", "/cdpr/motors", "cdpr.MotorState", "mcap_motor_state", bad, ns)
     # the first message lacks its timestamp: JSON-Schema validation names the key
     bad = [dict(m) for m in msgs]
     del bad[0]["timestamp"]
-    mcap_messages(HERE / "schema_first.mcap", "/cdpr/motors", "cdpr.MotorState", "mcap_motor_state", bad, ns)
+    mcap_messages(out / "schema_first.mcap", "/cdpr/motors", "cdpr.MotorState", "mcap_motor_state", bad, ns)
 
     lines = csv_lines(log)
-    write_text(HERE / "missing_column.csv", drop_column(lines, "current_3"))
-    write_text(HERE / "non_numeric.csv", edit_cell(lines, 40, "theta_2", "12.5x"))
-    write_text(HERE / "inf.csv", edit_cell(lines, 70, "current_1", "inf"))
+    write_text(out / "missing_column.csv", drop_column(lines, "current_3"))
+    write_text(out / "non_numeric.csv", edit_cell(lines, 40, "theta_2", "12.5x"))
+    write_text(out / "inf.csv", edit_cell(lines, 70, "current_1", "inf"))
     # text-level variants of a short CSV (20 samples): encodings, delimiters, line endings
     short = csv_lines(log.slice(slice(0, 20)))
-    (HERE / "utf16.csv").write_bytes(("\n".join(short) + "\n").encode("utf-16"))
+    (out / "utf16.csv").write_bytes(("\n".join(short) + "\n").encode("utf-16"))
     header = next(i for i, x in enumerate(short) if not x.startswith("#"))
-    write_text(HERE / "semicolon.csv", [x.replace(",", ";") for x in short[header:]])
-    write_text(HERE / "trailing_comma.csv", short[:header] + [x + "," for x in short[header:]])
-    (HERE / "mac_line_endings.csv").write_bytes(("\r".join(short) + "\r").encode("utf-8"))
+    write_text(out / "semicolon.csv", [x.replace(",", ";") for x in short[header:]])
+    write_text(out / "trailing_comma.csv", short[:header] + [x + "," for x in short[header:]])
+    (out / "mac_line_endings.csv").write_bytes(("\r".join(short) + "\r").encode("utf-8"))
     theta = np.array(log.theta)
     theta[:, 1] = np.nan
-    write_log(replace(log, theta=theta), HERE / "nan_motor.csv")
+    write_log(replace(log, theta=theta), out / "nan_motor.csv")
     t = np.array(log.t)
     t[[100, 101]] = t[[101, 100]]  # two samples swapped
-    write_log(replace(log, t=t), HERE / "non_monotonic.csv")
+    write_log(replace(log, t=t), out / "non_monotonic.csv")
     write_log(replace(log, theta=log.theta[:, :3], effort=log.effort[:, :3], motor_names=log.motor_names[:3]),
-              HERE / "three_motors.csv")
-    write_log(replace(log, theta=np.degrees(log.theta)), HERE / "degrees.csv")
+              out / "three_motors.csv")
+    write_log(replace(log, theta=np.degrees(log.theta)), out / "degrees.csv")
     # motor 1's current jumps to 10 kA at t = 0.15 s: the filter's model is thrown out of the workspace
     effort = np.array(log.effort)
     effort[150:, 0] = 1e4
-    write_log(replace(log, effort=effort), HERE / "diverging.csv")
+    write_log(replace(log, effort=effort), out / "diverging.csv")
     # motor 1's encoder counter wraps by 16 turns at t = 0.15 s: innovations far beyond their chi2 bound
     theta = np.array(log.theta)
     theta[150:, 0] += 16 * 2 * np.pi
-    write_log(replace(log, theta=theta), HERE / "encoder_wrap.csv")
+    write_log(replace(log, theta=theta), out / "encoder_wrap.csv")
 
     # all four exit points on the line y = 0, z = 1.89 (the paper robot otherwise)
     robot = (ROOT / "cdpr_cli" / "robots" / "paper.toml").read_text(encoding="utf-8")
     robot = robot.replace("exit_point = [1.69, 1.775, 1.89]", "exit_point = [1.2, 0.0, 1.89]")
     robot = robot.replace("exit_point = [0.0, 1.775, 1.89]", "exit_point = [0.5, 0.0, 1.89]")
-    (HERE / "collinear_robot.toml").write_text(robot, encoding="utf-8")
+    (out / "collinear_robot.toml").write_text(robot, encoding="utf-8")
     # TOML has nan and inf, and the JSON Schema's bounds let them through
     robot = (ROOT / "cdpr_cli" / "robots" / "paper.toml").read_text(encoding="utf-8")
     at = robot.index("winch_radius = 0.036", robot.index('name = "motor3"'))
-    (HERE / "nan_robot.toml").write_text(robot[:at] + "winch_radius = nan" + robot[at + 20:], encoding="utf-8")
+    (out / "nan_robot.toml").write_text(robot[:at] + "winch_radius = nan" + robot[at + 20:], encoding="utf-8")
     tuning = (ROOT / "cdpr_cli" / "tunings" / "paper.toml").read_text(encoding="utf-8")
-    (HERE / "inf_tuning.toml").write_text(tuning.replace("omega = 10.0", "omega = inf"), encoding="utf-8")
+    (out / "inf_tuning.toml").write_text(tuning.replace("omega = 10.0", "omega = inf"), encoding="utf-8")
 
-    ros2_bags(log)
-    files = sorted(p for p in HERE.iterdir() if p.is_file() and p.name not in ("generate.py",))
+    ros2_bags(log, out)
+    files = sorted(p for p in out.iterdir() if p.is_file() and p.name not in ("generate.py",))
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest()[:16] for p in files}
 
 
