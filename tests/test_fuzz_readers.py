@@ -322,3 +322,14 @@ def test_mapped_csv_out_of_range_times_and_angles(tmp_path, unit, cells, angle, 
                           angle_unit=angle, counts_per_rev=(1e-300,) if angle == "counts" else None)
     with pytest.raises(CdprError, match=expect):
         read_log(path, options=options)
+
+
+def test_ros2_log_time_fallback_beyond_int64(tmp_path):
+    """Zero stamps fall back to log_time; one at or past 2**63 ns became a negative t0_ns through the int64 view."""
+    theta = np.arange(9.0).reshape(3, 3)
+    path = write_joint_states(tmp_path / "late.mcap", [0, 0, 0], ["a", "b", "c"], theta, theta,
+                              log_times=[2**63 + 5, 2**63 + 6, 2**63 + 7])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CdprWarning)
+        with pytest.raises(CdprError, match=r"/joint_states message 1: log_time 9223372036854775813 ns is after 2262"):
+            read_log(path)

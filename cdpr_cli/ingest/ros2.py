@@ -381,6 +381,10 @@ def read_ros2(path: str | Path, options: ReadOptions | None = None) -> Log:
 
     if not stamps.any():
         warn(f"{path}: header.stamp is zero in every {topic} message; using the bag's receive time (log_time)")
+        if (late := log_times >= np.uint64(2**63)).any():  # the int64 view below would turn negative
+            i = int(np.argmax(late))
+            raise LogFormatError(f"log_time {int(log_times[i])} ns is after 2262 (beyond int64 ns)", path=path,
+                                 where=f"{topic} message {i + 1}", hint="header.stamp is zero, so log_time is used")
         stamps = log_times.view(np.int64)
     t0 = int(stamps[0])
     t = (stamps - t0) / 1e9
