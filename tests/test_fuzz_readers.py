@@ -333,3 +333,11 @@ def test_ros2_log_time_fallback_beyond_int64(tmp_path):
         warnings.simplefilter("ignore", CdprWarning)
         with pytest.raises(CdprError, match=r"/joint_states message 1: log_time 9223372036854775813 ns is after 2262"):
             read_log(path)
+
+
+def test_ros2_message_without_joints(tmp_path):
+    """An empty name[] gave a Log with 0 motors, which no writer accepts (estimate then blamed the robot file)."""
+    path = write_joint_states(tmp_path / "none.mcap", [T0_NS + k * 10**6 for k in range(3)], [], np.zeros((3, 0)),
+                              np.zeros((3, 0)), other_topics=())
+    with pytest.raises(CdprError, match=r"/joint_states message 1 \(stamp .*\): the message names no joints"):
+        read_log(path)

@@ -346,6 +346,8 @@ def read_ros2(path: str | Path, options: ReadOptions | None = None) -> Log:
                        hint="stamps must have sec >= 0 and nanosec < 1e9")
         if first_names is None:
             first_names = names
+            if not names:
+                raise fail(i, "the message names no joints", hint="cdpr needs one joint per cable in name[]")
             if len(set(names)) != len(names):
                 raise fail(i, f"duplicate joint names {list(names)}")
             joints = _choose_joints(names, options, path)
