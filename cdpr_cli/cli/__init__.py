@@ -88,6 +88,10 @@ class CdprGroup(click.Group):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("default")
+                # A library's deprecation notice is for cdpr's developers (pytest shows them), not its users:
+                # a newer click deprecating an API must not add a warning line to every run.
+                warnings.simplefilter("ignore", DeprecationWarning)
+                warnings.simplefilter("ignore", PendingDeprecationWarning)
                 warnings.showwarning = _show_warning
                 return super().invoke(ctx)
         except CdprError as err:

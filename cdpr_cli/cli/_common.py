@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
@@ -25,7 +26,7 @@ def progress(total: int, label: str, quiet: bool) -> Iterator[Callable[[int], No
     if quiet or total <= 0:
         yield lambda k: None
         return
-    with click.progressbar(length=total, label=label, file=click.get_text_stream("stderr")) as bar:
+    with click.progressbar(length=total, label=label, file=sys.stderr) as bar:
         yield bar.update
 
 
@@ -38,10 +39,10 @@ class ClickProgress:
 
     def start(self, total: int, label: str) -> None:
         self.close()
-        stream = click.get_text_stream("stderr")
+        stream = sys.stderr
         if self.quiet or total <= 0 or not stream.isatty():  # no bar in logs and pipes
             return
-        self._bar = click.progressbar(length=total, label=label, file=click.get_text_stream("stderr"))
+        self._bar = click.progressbar(length=total, label=label, file=sys.stderr)
         self._bar.__enter__()
 
     def advance(self, k: int) -> None:
