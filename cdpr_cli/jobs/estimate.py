@@ -94,7 +94,14 @@ def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, fl
 
     def pick(name: str) -> float:
         v = getattr(cfg, name)
-        return float(getattr(tf, name) if v is None else v)
+        x = float(getattr(tf, name) if v is None else v)
+        # α must be positive (eq 10 divides by nothing, but α ≤ 0 turns the penalty into a push); the damping
+        # and stiffness terms may be 0 (no stabilisation) but not negative (an unstable constraint error).
+        ok = np.isfinite(x) and (x > 0 if name == "alpha" else x >= 0)
+        if not ok:
+            raise ConfigError(f"{name} = {x:g} must be a finite number " + ("above 0" if name == "alpha" else
+                              "of 0 or more"), where=f"--{name}" if v is not None else f"tuning {tf.tuning.name}")
+        return x
 
     if cfg.filter == "ekf-p":
         params = {"alpha": pick("alpha"), "xi": pick("xi"), "omega": pick("omega")}
@@ -136,6 +143,10 @@ def _check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...
         k = int(np.argmax(~np.all(np.isfinite(log.effort), axis=1)))
         raise InputError(f"motor {log.effort_kind} is missing or not finite", path=log.source,
                          where=f"t={log.t[k]:.6g} s")
+    if cfg.initial is not None and not np.all(np.isfinite(cfg.initial)):
+        raise ConfigError(f"must be finite x,y,z in metres, got {','.join(map(str, cfg.initial))}", where="--initial")
+    if not (np.isfinite(cfg.fk_cutoff_hz) and cfg.fk_cutoff_hz > 0):
+        raise ConfigError(f"must be a positive frequency in Hz, got {cfg.fk_cutoff_hz:g}", where="--fk-cutoff")
     if cfg.mass_scale <= 0 or not np.isfinite(cfg.mass_scale):
         raise ConfigError(f"must be positive, got {cfg.mass_scale}", where="--mass-scale")
     if cfg.friction_comp == "coulomb" and not np.any(robot.coulomb_friction > 0):

@@ -13,6 +13,7 @@ from cdpr_cli.schemas_util import load_schema
 CSV_FLOAT = "%.17g"
 PER_SAMPLE_MAX = 50_000  # estimate.mcap: one JSON message per sample up to this many samples, batches above
 BATCH_SAMPLES = 4096
+_MAX_NS = 2**32 * 10**9  # MCAP/Foxglove time range: [0, 2**32 s)
 
 
 def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
@@ -80,6 +81,16 @@ def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: P
 
     t = np.asarray(cols["t"])
     stamps = t0_ns + np.round(t * 1e9).astype(np.int64)
+    if t.size and not (stamps.min() >= 0 and stamps.max() < _MAX_NS):
+        # MCAP times are unsigned ns (Foxglove's sec a uint32): a CSV log may have negative relative times
+        # and no epoch. Shift the channel so its first sample is at 0 and record the shift, rather than fail.
+        shift = -int(stamps.min())
+        stamps = stamps + shift
+        if stamps.max() >= _MAX_NS:
+            from cdpr_cli.errors import InputError
+
+            raise InputError("the log spans more than 2**32 s, more than MCAP times can hold", path=path)
+        metadata = {**metadata, "log_time_offset_ns": str(shift)}
     if t.shape[0] > (PER_SAMPLE_MAX if per_sample_max is None else per_sample_max):
         with open(path, "wb") as fh:
             w = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True)
