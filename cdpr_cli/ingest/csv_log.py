@@ -237,7 +237,7 @@ def _file_bytes(path: Path) -> bytes:
     if data.startswith(_UTF16_BOMS):
         raise LogFormatError("the file is UTF-16 or UTF-32 text (it starts with that byte-order mark)", path=path,
                              hint="save it as UTF-8 (e.g. iconv -f UTF-16 -t UTF-8 IN > OUT)")
-    if not data.strip():
+    if not data or data.isspace():  # (not data.strip(): that copies the whole file)
         raise LogFormatError("file is empty", path=path)
     if b"\n" not in data and b"\r" in data.rstrip(b"\r"):  # classic Mac OS line endings: one CR per line
         data = data.replace(b"\r", b"\n")
@@ -262,23 +262,37 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
     except UnicodeDecodeError:
         raise LogFormatError("header is not UTF-8 text", path=path, where=header_where) from None
     n, kind, has_truth = _layout(cols, path, header_where)
-    body = data[header_end + 1:].rstrip(b" \t\r\n")
-    if not body:
+    # The rows are data[start:end] (trailing blanks cut). They are counted and parsed in place: a 170 MB
+    # body sliced out of the file and stripped would be two more copies, a fifth of the reading time.
+    start, end = header_end + 1, len(data)
+    while end > start and data[end - 1] in b" \t\r\n":
+        end -= 1
+    if end <= start:
         raise LogFormatError("no data rows after the header", path=path, where=header_where)
     first = header_no + 1
-    rows = body.count(b"\n") + 1
-    if body.count(b",") != rows * (len(cols) - 1):
-        _locate_bad_row(body, cols, first, path)
+
+    def body() -> bytes:  # only for locating a bad row
+        return data[start:end]
+
+    rows = data.count(b"\n", start, end) + 1
+    if data.count(b",", start, end) != rows * (len(cols) - 1):
+        _locate_bad_row(body(), cols, first, path)
+    if data[end:] in (b"", b"\n", b"\r\n"):
+        src = io.BytesIO(data)  # shares the bytes; pandas reads from the current position
+        src.seek(start)
+    else:  # trailing blank lines would be rows of NaN to pandas
+        src = io.BytesIO(body())
     try:
         frame = pd.read_csv(
-            io.BytesIO(body), header=None, dtype=np.float64, engine="c", keep_default_na=False,
+            src, header=None, dtype=np.float64, engine="c", keep_default_na=False,
             na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **_FLOAT_KW)
         arr = frame.to_numpy(dtype=np.float64)
+        del frame
     except (ValueError, TypeError, OverflowError, pd.errors.ParserError) as exc:
-        _locate_bad_row(body, cols, first, path)
+        _locate_bad_row(body(), cols, first, path)
         raise LogFormatError(f"cannot parse the numbers ({str(exc).strip()})", path=path) from None
     if arr.shape != (rows, len(cols)):
-        _locate_bad_row(body, cols, first, path)
+        _locate_bad_row(body(), cols, first, path)
         raise LogFormatError(f"read {arr.shape[0]} rows of {arr.shape[1]} fields, expected {rows} of "
                              f"{len(cols)}", path=path)
     col = {c: j for j, c in enumerate(cols)}
@@ -291,9 +305,11 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
             what = "is infinite" if np.isinf(block[i, j]) else "is missing (empty or nan)"
             raise LogFormatError(f"{names[j]} {what}", path=path, where=f"line {first + i}, column {names[j]}",
                                  hint=None if nan_ok else "only theta cells may be missing")
+        block.setflags(write=False)  # fresh and ours: Log adopts it without another copy
         return block
 
-    t = take(["t"])[:, 0]
+    t = np.ascontiguousarray(take(["t"])[:, 0])
+    t.setflags(write=False)
     theta = take([f"theta_{i}" for i in range(1, n + 1)], nan_ok=True)
     effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
     truth = None
