@@ -71,6 +71,8 @@ MANIFEST: dict[str, Case] = {
         "trailing_comma.csv: line 7 (header): column 10 has no name (a trailing ',' at the end of the header?)",)),
     "all-NaN motor": Case("estimate {c}/nan_motor.csv -o {out}", E,
                           ("nan_motor.csv: motor 2 (motor2) has no finite angle", "hint: drop it from --sensors")),
+    "all-NaN motor, fk-band": Case("fk-band {c}/nan_motor.csv -o {out}.json -q", E, (
+        "nan_motor.csv: motor 2 (motor2) has no finite angle; the forward kinematics schemes need every motor",)),
     "non-monotonic time (sorted)": Case("estimate {c}/non_monotonic.csv -o {out} -q --no-figures", 0, (
         "non_monotonic.csv: 1 time step(s) go backwards, first at sample 102", "samples sorted by time")),
     "non-monotonic time, --strict": Case("estimate {c}/non_monotonic.csv --strict -o {out}", E, (

@@ -175,6 +175,12 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
     log = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor).log
     if log.robot_name and log.robot_name != robot.name:
         warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, computing FK with {robot.name!r}")
+    dead = [i for i in range(min(robot.n, log.n_motors)) if not np.any(np.isfinite(log.theta[:, i]))]
+    if dead:  # every scheme needs this cable: say so, rather than flag every sample as bad geometry
+        i = dead[0]
+        raise InputError(f"motor {i + 1} ({log.motor_names[i]}) has no finite angle; the forward kinematics "
+                         "schemes need every motor of the robot", path=log.source,
+                         hint="fk-band needs a log with all motors recorded")
     theta = calibrated_angles(log, robot)
     check_cable_speeds(log, robot, theta)  # degrees read as radians: no FK error would say so
     l = cable_lengths(log, robot, theta)
