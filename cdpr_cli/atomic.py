@@ -38,6 +38,36 @@ def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO]:
         raise
 
 
+def _make_parents(parent: Path) -> list[Path]:
+    """Create ``parent`` and its missing ancestors; returns the ones created, deepest first."""
+    missing = []
+    p = parent
+    while not p.exists():
+        missing.append(p)
+        if p.parent == p:
+            break
+        p = p.parent
+    if p.exists() and not p.is_dir():
+        raise InputError("is not a directory", path=p, hint="the output path goes through a file")
+    for d in reversed(missing):
+        try:
+            d.mkdir()
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            _remove_empty(missing[missing.index(d) + 1:])
+            raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=d) from None
+    return missing
+
+
+def _remove_empty(dirs: list[Path]) -> None:
+    for d in dirs:  # deepest first
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | Path) -> Iterator[Path]:
     """Build an output directory in a sibling temp dir; on success it replaces ``path``.
@@ -47,11 +77,14 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     """
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError("parent of the output directory does not exist", path=parent)
     if path.exists() and not path.is_dir():
         raise InputError("output path exists and is not a directory", path=path)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
+    created = _make_parents(parent)  # `-o out/run` on a fresh checkout: make out/, as mkdir -p would
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
+    except OSError as exc:
+        _remove_empty(created)
+        raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=path) from None
     os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700
     try:
         yield tmp
@@ -67,4 +100,5 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_empty(created)  # a failed run leaves nothing behind, not even the parents it made
         raise

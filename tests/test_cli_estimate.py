@@ -139,3 +139,22 @@ def test_inputs_untouched(tmp_path, line_run):
     before = Path(LINE).read_bytes()
     invoke("estimate", LINE, "--sensors", "1,3", "-o", tmp_path / "o", "--quiet", "--no-figures")
     assert Path(LINE).read_bytes() == before
+
+
+def test_output_directory_parents_are_created_and_removed_on_failure(tmp_path):
+    # the README's quick start writes -o out/line on a fresh checkout, where out/ does not exist
+    out = tmp_path / "new" / "deeper" / "run"
+    res = invoke("estimate", LINE, "--sensors", "1,2,3", "--no-figures", "-q", "-o", out)
+    assert res.exit_code == 0, res.output
+    assert (out / "metrics.json").is_file()
+    # a run that fails while writing leaves none of the parents it made
+    from cdpr_cli.atomic import atomic_dir
+
+    target = tmp_path / "a" / "b" / "run"
+    with pytest.raises(RuntimeError), atomic_dir(target) as tmp:
+        (tmp / "partial.csv").write_text("x")
+        raise RuntimeError("disk full")
+    assert not (tmp_path / "a").exists()
+    (tmp_path / "f").write_text("")
+    res = CliRunner().invoke(cli, ["estimate", LINE, "-q", "-o", str(tmp_path / "f" / "run")])
+    assert res.exit_code == 2 and "is not a directory" in res.stderr

@@ -73,10 +73,9 @@ def test_glob_patterns_and_mistakes(tmp_path):
     assert res.exit_code == 2 and "no file matches this pattern" in res.stderr
     res = CliRunner().invoke(cli, ["estimate", str(LINE), str(LINE), "-o", str(tmp_path / "o")])
     assert res.exit_code == 2 and "is given twice" in res.stderr
-    res = CliRunner().invoke(cli, ["estimate", str(LINE), str(tmp_path / "x.mcap"), "-o",
-                                   str(tmp_path / "missing" / "o")])
-    assert res.exit_code == 2 and "parent of the output directory does not exist" in res.stderr
-    assert not (tmp_path / "missing").exists()
+    (tmp_path / "file").write_text("")
+    res = CliRunner().invoke(cli, ["estimate", str(LINE), str(tmp_path / "x.mcap"), "-o", str(tmp_path / "file")])
+    assert res.exit_code == 2 and "is a file" in res.stderr
 
 
 def test_output_dirs_are_unique():

@@ -112,11 +112,11 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
     if jobs <= 0:
         jobs = os.cpu_count() or 1
     dirs = output_dirs(logs, out)
-    if len(logs) > 1:  # the common parent of the per-log directories; its own parent must exist, as for one log
-        if not Path(out).absolute().parent.is_dir():
-            raise InputError("parent of the output directory does not exist", path=out)
+    if len(logs) > 1:  # the common parent of the per-log directories (made with its parents, as mkdir -p)
+        if Path(out).exists() and not Path(out).is_dir():
+            raise InputError("output path exists and is not a directory", path=out)
         try:
-            Path(out).mkdir(exist_ok=True)
+            Path(out).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=out) from None
     cfgs = [replace(cfg, log=p) for p in logs]
