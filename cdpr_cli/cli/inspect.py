@@ -16,6 +16,8 @@ def _ms(x: float | None) -> str:
     """A duration in the unit that reads best (jitter of a good clock is nanoseconds, a period milliseconds)."""
     if x is None:
         return "-"
+    if abs(x) < 0.5e-9:  # round-off of the time stamps, not jitter
+        return "0 ns" if x == 0 else "< 1 ns"
     for scale, unit in ((1.0, "s"), (1e-3, "ms"), (1e-6, "µs")):
         if abs(x) >= 0.9995 * scale:  # 0.99999 ms is "1 ms", not "1000 µs"
             return f"{x / scale:.4g} {unit}"

@@ -306,8 +306,25 @@ def _collect(data: bytes, path: Path) -> _Collector:
         col.walk(data, summary_start, footer_at, "summary section", top=False)
     except (McapError, ValueError, struct.error, zstandard.ZstdError, RuntimeError, OverflowError,
             MemoryError, IndexError, KeyError, EOFError) as exc:
-        raise LogFormatError(f"corrupt MCAP file ({type(exc).__name__}: {exc})", path=path) from None
+        raise _in_words(exc, path) from None
     return col
+
+
+def _in_words(exc: Exception, path: Path) -> LogFormatError:
+    """What a record-level failure means to a user (the CRCs passed, so the writer made a malformed record)."""
+    if isinstance(exc, UnicodeDecodeError):
+        what = "a record's text (a topic, schema, encoding or metadata name) is not UTF-8"
+    elif isinstance(exc, struct.error | EOFError | IndexError) or type(exc).__name__ == "EndOfFile":
+        what = "a record is shorter than its fields say"
+    elif isinstance(exc, OverflowError | MemoryError):
+        what = "a record length is implausibly large"
+    elif isinstance(exc, zstandard.ZstdError):
+        what = f"a chunk's zstd data cannot be decompressed ({str(exc).strip()[:80]})"
+    else:
+        detail = str(exc).strip()[:100]
+        what = "a record cannot be parsed" + (f" ({detail})" if detail else "")
+    return LogFormatError(f"corrupt MCAP file: {what}", path=path,
+                          hint="the file was written by a faulty writer; `mcap doctor` describes it in detail")
 
 
 @dataclass(frozen=True)
