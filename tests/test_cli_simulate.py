@@ -222,3 +222,25 @@ def test_calibration_seed_shares_the_true_robot_across_logs(tmp_path):
     assert logs[0].metadata["true_robot_toml"] == logs[1].metadata["true_robot_toml"]
     assert logs[0].metadata["true_robot_toml"] != logs[0].metadata["nominal_robot_toml"]
     assert not np.array_equal(logs[0].theta, logs[1].theta)
+
+
+def test_friction_ripple_period_and_size_are_options(tmp_path):
+    """--cogging-periods / --friction-ripple reach the true motors' friction and the recorded settings."""
+    base = ["--trajectory", "line", "--duration", "1.5", "--rate", "500", "-q"]
+    logs = {}
+    for name, extra in (("default", []), ("geared", ["--cogging-periods", "240"]),
+                        ("smooth", ["--friction-ripple", "0"])):
+        res = _invoke(*base, *extra, "-o", str(tmp_path / f"{name}.mcap"))
+        assert res.exit_code == 0, res.output
+        logs[name] = read_log(tmp_path / f"{name}.mcap")
+    friction = {k: json.loads(v.metadata["simulate_settings"])["friction"] for k, v in logs.items()}
+    assert friction["default"]["cogging_periods_per_rev"] == 48 and friction["geared"]["cogging_periods_per_rev"] == 240
+    assert friction["smooth"]["ripple"] == 0
+    # the ripple changes the motion (through the true motors' friction), so the truth differs
+    assert not np.array_equal(logs["default"].truth.p, logs["geared"].truth.p)
+    assert not np.array_equal(logs["default"].truth.p, logs["smooth"].truth.p)
+    for bad, where in ((["--friction-ripple", "1.5"], "--friction-ripple"), (["--cogging-periods", "0"],
+                                                                              "--cogging-periods")):
+        res = CliRunner().invoke(cli, ["simulate", *base, *bad, "-o", str(tmp_path / "bad.mcap")])
+        assert res.exit_code == 2 and where in res.stderr
+        assert not (tmp_path / "bad.mcap").exists()

@@ -27,6 +27,10 @@ from cdpr_cli.jobs.simulate import SENSORS, TRAJECTORIES, SimulateConfig, run
               help="Sample and control rate (the paper's experiments: 500).")
 @click.option("--friction/--no-friction", default=True, show_default=True,
               help="Coulomb friction with cogging ripple in the motors (paper §5.4) and its nominal compensation.")
+@click.option("--friction-ripple", type=float, default=1.0 / 6.0, show_default="1/6",
+              help="Relative ripple of the Coulomb level with the motor angle (1/6: 0.15–0.21 N m around 0.18).")
+@click.option("--cogging-periods", type=int, default=48, show_default=True, metavar="N",
+              help="Ripple periods per winch revolution: the motor's 48 cogging periods times its gear ratio.")
 @click.option("--current-noise", type=float, default=0.01, show_default=True, metavar="A",
               help="Gaussian noise on the logged motor currents, 1σ.")
 @click.option("--torque-noise", type=float, default=0.003, show_default=True, metavar="NM",
@@ -44,7 +48,8 @@ from cdpr_cli.jobs.simulate import SENSORS, TRAJECTORIES, SimulateConfig, run
               help="Log to write (.mcap or .csv), atomically.")
 @quiet_option
 def simulate(trajectory: str, waypoints: str | None, robot_path: str | None, sensor: str, ppr: int,
-             resolver_bits: int, resolver_noise: float, rate: float, friction: bool, current_noise: float,
+             resolver_bits: int, resolver_noise: float, rate: float, friction: bool, friction_ripple: float,
+             cogging_periods: int, current_noise: float,
              torque_noise: float, calibration_error: float, duration: float | None, min_tension: float, seed: int,
              calibration_seed: int | None, output: str, quiet: bool) -> None:
     """Simulate the robot following a trajectory under feed-forward + PD control; write a log with truth.
@@ -57,6 +62,7 @@ def simulate(trajectory: str, waypoints: str | None, robot_path: str | None, sen
         resolver_bits=resolver_bits, resolver_noise=resolver_noise, rate=rate, friction=friction,
         current_noise=current_noise, torque_noise=torque_noise, calibration_error_mm=calibration_error,
         duration=duration, seed=seed, min_tension=min_tension, calibration_seed=calibration_seed,
+        friction_ripple=friction_ripple, cogging_periods=cogging_periods,
     )
     with ClickProgress(quiet) as bar:
         result = run(cfg, bar)

@@ -68,6 +68,8 @@ class SimulateConfig:
     seed: int = 0
     min_tension: float = 5.0  # N
     calibration_seed: int | None = None  # seed of the calibration-error draw; None = ``seed``
+    friction_ripple: float = 1.0 / 6.0  # Coulomb level varies by ±ripple (paper §5.4: 0.15–0.21 N m around 0.18)
+    cogging_periods: int = 48  # ripple periods per winch revolution (48 per motor revolution × any gear ratio)
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,6 +106,12 @@ def _check(cfg: SimulateConfig) -> None:
     if not 4 <= cfg.resolver_bits <= 32:
         raise ConfigError(f"must be between 4 and 32, got {cfg.resolver_bits}", where="--resolver-bits")
     positive(cfg.rate, "--rate", "Hz")
+    if not (np.isfinite(cfg.friction_ripple) and 0 <= cfg.friction_ripple < 1):
+        raise ConfigError(f"must be in [0, 1) (a fraction of the Coulomb level), got {cfg.friction_ripple!r}",
+                          where="--friction-ripple")
+    if not 1 <= cfg.cogging_periods <= 100_000:
+        raise ConfigError(f"must be a whole number of periods per revolution ≥ 1, got {cfg.cogging_periods}",
+                          where="--cogging-periods")
     positive(cfg.min_tension, "--min-tension", "N")
     for value, where, unit in ((cfg.resolver_noise, "--resolver-noise", "rad"),
                                (cfg.current_noise, "--current-noise", "A"), (cfg.torque_noise, "--torque-noise", "N m"),
@@ -253,7 +261,8 @@ def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult
     _check(cfg)
     robot = load_robot(cfg.robot)
     traj = build_trajectory(cfg, robot)
-    settings = SimulationSettings(rate=cfg.rate, min_tension=cfg.min_tension, friction=cfg.friction)
+    settings = SimulationSettings(rate=cfg.rate, min_tension=cfg.min_tension, friction=cfg.friction,
+                                  friction_ripple=cfg.friction_ripple, friction_cogging=cfg.cogging_periods)
     n_samples = sample_count(traj.duration, cfg.rate)
     if n_samples > MAX_SAMPLES:
         raise ConfigError(f"{traj.duration:g} s at {cfg.rate:g} Hz is {n_samples} samples, more than {MAX_SAMPLES}",
