@@ -21,10 +21,15 @@ def split(q: np.ndarray, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 def phi(robot: Robot, q: np.ndarray) -> np.ndarray:
     """Eq 4: Φ_i = |p − a_i|² − (l0_i + r_i θ_i)²  (m²), shape (n,); or (N, n) for q of shape (N, s)."""
-    p, theta = q[..., :3], q[..., 3:]
-    d = p[..., None, :] - robot.exit_points
-    l = robot.l0 + robot.winch_radius * theta
-    return np.einsum("...ij,...ij->...i", d, d) - l * l
+    q = np.asarray(q)
+    a = robot.exit_points
+    l = robot.l0 + robot.winch_radius * q[..., 3:]
+    out = -(l * l)
+    # one cable at a time: no (…, n, 3) temporary (345 MB and 2 s for an hour-long log at once)
+    for i in range(robot.n):
+        dx, dy, dz = q[..., 0] - a[i, 0], q[..., 1] - a[i, 1], q[..., 2] - a[i, 2]
+        out[..., i] += dx * dx + dy * dy + dz * dz
+    return out
 
 
 def phi_q(robot: Robot, q: np.ndarray) -> np.ndarray:
