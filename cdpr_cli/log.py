@@ -10,6 +10,16 @@ import numpy as np
 EffortKind = Literal["current", "torque"]
 
 
+def frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only when it owns its data, so that :class:`Log` adopts it instead of copying it.
+
+    For readers handing over arrays they just built: an hour-long log is not held twice while read.
+    """
+    if a.flags.owndata:
+        a.setflags(write=False)
+    return a
+
+
 def _ro(a: np.ndarray | None, ndim: int) -> np.ndarray | None:
     if a is None:
         return None

@@ -93,15 +93,15 @@ def test_writer_refuses_bad_layouts(tmp_path):
 
 def _patched(monkeypatch, tmp_path, fn, *, truth=False, layout="batched"):
     """Write a log whose batch payloads went through ``fn(payloads) -> payloads``."""
-    orig = mcap_json._batch_payloads
+    orig = mcap_json.batch_payloads
 
     def bad(ns, head, arrays, size):
-        return fn(orig(ns, head, arrays, size)) if "effort" in head else orig(ns, head, arrays, size)
+        return fn(list(orig(ns, head, arrays, size))) if "effort" in head else orig(ns, head, arrays, size)
 
-    monkeypatch.setattr(mcap_json, "_batch_payloads", bad)
+    monkeypatch.setattr(mcap_json, "batch_payloads", bad)
     path = tmp_path / "bad.mcap"
     write_mcap(make_log(4, 50, truth=truth), path, layout=layout, batch_size=20)
-    monkeypatch.setattr(mcap_json, "_batch_payloads", orig)
+    monkeypatch.setattr(mcap_json, "batch_payloads", orig)
     return path
 
 

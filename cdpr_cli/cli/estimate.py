@@ -100,7 +100,7 @@ def summary(run: EstimateRun) -> str:
 @click.option("--engine", type=click.Choice(ENGINES), default="auto", show_default=True,
               help="Filter loop: compiled (numba, same estimates to 1e-8) or the numpy reference; auto = compiled "
                    "when numba is installed.")
-@click.option("--jobs", "-j", type=int, default=1, show_default=True,
+@click.option("--jobs", "-j", type=click.IntRange(min=0), default=1, show_default=True,
               help="With several logs: how many to estimate at once, in worker processes (0 = one per CPU).")
 @read_options
 @quiet_option
@@ -133,7 +133,6 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
                    + ("" if no_figures else ", figures/") + ")")
 
 
-
 class _BatchFailed(CdprError):
     """Some logs of a batch failed (each was reported on its own line already)."""
 
@@ -142,8 +141,6 @@ class _BatchFailed(CdprError):
 
 def _estimate_many(cfg: EstimateConfig, paths: list[str], outdir: str, jobs: int, figures: bool,
                    quiet: bool) -> None:
-    if jobs < 0:
-        raise click.BadParameter(f"must be 0 (one per CPU) or more, got {jobs}", param_hint="--jobs")
     with ClickProgress(quiet) as bar:
         bar.start(len(paths), f"{cfg.filter} on {len(paths)} logs")
         items = run_many(cfg, paths, outdir, jobs=jobs, figures=figures, summarise=None if quiet else summary,

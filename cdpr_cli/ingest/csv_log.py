@@ -58,7 +58,7 @@ from cdpr_cli.ingest._common import (
     units,
 )
 from cdpr_cli.ingest.options import CSV_OPTIONS, TIME_UNITS, ReadOptions
-from cdpr_cli.log import Log, Truth
+from cdpr_cli.log import Log, Truth, frozen
 
 TRUTH_P = ("true_x", "true_y", "true_z")
 TRUTH_V = ("true_vx", "true_vy", "true_vz")
@@ -305,11 +305,9 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
             what = "is infinite" if np.isinf(block[i, j]) else "is missing (empty or nan)"
             raise LogFormatError(f"{names[j]} {what}", path=path, where=f"line {first + i}, column {names[j]}",
                                  hint=None if nan_ok else "only theta cells may be missing")
-        block.setflags(write=False)  # fresh and ours: Log adopts it without another copy
-        return block
+        return frozen(block)  # fresh and ours: Log adopts it without another copy
 
-    t = np.ascontiguousarray(take(["t"])[:, 0])
-    t.setflags(write=False)
+    t = take(["t"])[:, 0]
     theta = take([f"theta_{i}" for i in range(1, n + 1)], nan_ok=True)
     effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
     truth = None

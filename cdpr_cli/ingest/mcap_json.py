@@ -40,7 +40,7 @@ import mmap
 import os
 import struct
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from itertools import chain
 from operator import itemgetter, methodcaller
@@ -68,7 +68,7 @@ from cdpr_cli.ingest._common import (
     parse_t0_ns,
     units,
 )
-from cdpr_cli.log import Log, Truth
+from cdpr_cli.log import Log, Truth, frozen
 from cdpr_cli.schemas_util import load_schema, validate
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -592,14 +592,6 @@ def _decode_batches(col: _Collector, topic: str, n: int | None) -> _Samples:
     return _Samples(topic, times, arrays, n, locate, "samples")
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    """``a`` made read-only, so that :class:`~cdpr_cli.log.Log` adopts it instead of copying (~0.5 s and
-    one more copy of the samples in memory on an hour-long log)."""
-    if a.flags.owndata:
-        a.setflags(write=False)
-    return a
-
-
 def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
 
@@ -664,7 +656,7 @@ def _metadata(col: _Collector, motors: _Samples, effort_kind: str) -> dict[str, 
 
 def _map(path: Path) -> bytes | mmap.mmap:
     """The file's bytes, memory-mapped when large: a 500 MB log is not copied into fresh memory first
-    (on this VM every fresh page costs a fault, ~1 s per GB), and chunks are decompressed straight from it."""
+    (every fresh page costs a fault), and chunks are decompressed straight from it."""
     with open(path, "rb") as fh:
         size = os.fstat(fh.fileno()).st_size
         if size < _MAP_FROM:
@@ -703,12 +695,12 @@ def read_mcap(path: str | Path) -> Log:
             i = int(np.argmax(diff))
             raise LogFormatError(f"log_time differs from the one of {motors.locate(i)}", path=path,
                                  where=tr.locate(i))
-        truth = Truth(**{k: _frozen(v) for k, v in tr.arrays.items()})
+        truth = Truth(**{k: frozen(v) for k, v in tr.arrays.items()})
     md = _metadata(col, motors, effort_kind)
     t0 = int(times[0]) if md["t0_ns"] is None else md["t0_ns"]
     # uint64 difference, reinterpreted as int64: exact for |t| < 292 years, then one rounding to seconds.
     t = (times - np.uint64(t0)).view(np.int64) / 1e9
-    return Log(t=_frozen(t), theta=_frozen(motors.arrays["theta"]), effort=_frozen(motors.arrays[effort_kind]),
+    return Log(t=frozen(t), theta=frozen(motors.arrays["theta"]), effort=frozen(motors.arrays[effort_kind]),
                effort_kind=effort_kind,
                t0_ns=t0, truth=truth, motor_names=md["motor_names"], robot_name=md["robot_name"],
                source=str(path), metadata=md["metadata"])
@@ -749,15 +741,18 @@ def _payloads(ns: list[int], arrays: list[tuple[str, np.ndarray]]) -> list[bytes
     return [s.encode("ascii") for s in texts]
 
 
-def _batch_payloads(ns: np.ndarray, head: dict[str, Any], arrays: list[np.ndarray], size: int) -> list[bytes]:
-    """Batch messages of ``size`` samples: a compact JSON header line, then the little-endian arrays."""
+def batch_payloads(ns: np.ndarray, head: dict[str, Any], arrays: Sequence[np.ndarray],
+                   size: int) -> Iterator[bytes]:
+    """Batch messages (message encoding ``cdpr.batch``) of ``size`` samples, one at a time: a compact JSON
+    header line (``count`` and ``head``), then the uint64 times and each array's rows, little-endian.
+
+    The layout of the batched log channels and of estimate.mcap's ``/cdpr/estimate_batch`` (1-D arrays).
+    """
     blocks = [ns.astype("<u8"), *(np.ascontiguousarray(a, dtype="<f8") for a in arrays)]
-    out = []
     for s in range(0, ns.size, size):
         e = min(s + size, ns.size)
         header = json.dumps({"count": e - s, **head}, separators=(",", ":")).encode("ascii")
-        out.append(b"".join([header, b"\n", *(b[s:e].tobytes() for b in blocks)]))
-    return out
+        yield b"".join([header, b"\n", *(b[s:e].tobytes() for b in blocks)])
 
 
 def _schema_bytes(name: str) -> bytes:
@@ -783,7 +778,7 @@ def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: 
     tr = log.truth
     theta = np.where(np.isnan(log.theta), np.nan, log.theta)  # one NaN bit pattern, as JSON null reads back
     single: list[tuple[str, str, list[bytes]]] = []
-    batch: list[tuple[str, str, list[bytes]]] = []
+    batch: list[tuple[str, str, Iterator[bytes]]] = []
     if layout in ("samples", "both"):
         ns_list = ns.tolist()
         single.append((MOTORS_TOPIC, MOTOR_SCHEMA, _payloads(ns_list, [("theta", theta),
@@ -793,11 +788,11 @@ def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: 
                 ("p", tr.p), ("v", tr.v), ("theta", tr.theta), ("omega", tr.omega), ("tension", tr.tension)])))
     if layout in ("batched", "both"):
         head = {"motors": log.n_motors}
-        batch.append((MOTORS_BATCH_TOPIC, MOTOR_BATCH_SCHEMA, _batch_payloads(
-            ns, {**head, "effort": log.effort_kind}, [theta, log.effort], batch_size)))
+        batch.append((MOTORS_BATCH_TOPIC, MOTOR_BATCH_SCHEMA, iter(batch_payloads(
+            ns, {**head, "effort": log.effort_kind}, [theta, log.effort], batch_size))))
         if tr is not None:
-            batch.append((TRUTH_BATCH_TOPIC, TRUTH_BATCH_SCHEMA, _batch_payloads(
-                ns, head, [tr.p, tr.v, tr.theta, tr.omega, tr.tension], batch_size)))
+            batch.append((TRUTH_BATCH_TOPIC, TRUTH_BATCH_SCHEMA, iter(batch_payloads(
+                ns, head, [tr.p, tr.v, tr.theta, tr.omega, tr.tension], batch_size))))
     meta = {
         "format_version": BATCH_FORMAT_VERSION if batch else FORMAT_VERSION, "robot_name": log.robot_name,
         "effort_kind": log.effort_kind, "motor_names": json.dumps(list(log.motor_names)),
@@ -807,7 +802,7 @@ def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: 
         writer = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
         writer.start(profile="", library=f"cdpr {__version__}")
         writer.add_metadata(METADATA_NAME, meta)
-        channels: dict[str, list[tuple[int, list[bytes]]]] = {"single": [], "batch": []}
+        channels: dict[str, list] = {"single": [], "batch": []}
         for kind, streams in (("batch", batch), ("single", single)):
             for topic, schema, payloads in streams:
                 sid = writer.register_schema(schema, SchemaEncoding.JSONSchema, _schema_bytes(schema))
@@ -817,7 +812,7 @@ def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: 
         step = batch_size if batch else len(stamps)
         for b, start in enumerate(range(0, len(stamps), step)):
             for cid, payloads in channels["batch"]:  # a batch, then (layout "both") its samples one by one
-                add(cid, stamps[start], payloads[b], stamps[start], sequence=b & 0xFFFFFFFF)
+                add(cid, stamps[start], next(payloads), stamps[start], sequence=b & 0xFFFFFFFF)
             for i in range(start, min(start + step, len(stamps))):
                 for cid, payloads in channels["single"]:
                     add(cid, stamps[i], payloads[i], stamps[i], sequence=i & 0xFFFFFFFF)

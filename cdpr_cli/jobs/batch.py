@@ -8,8 +8,8 @@ recorded there and handed back, so the parent prints them once, in log order, th
 
 Processes, not threads: the filter loop holds the GIL (numpy's small-matrix calls and the compiled
 loop alike), and a worker that crashes cannot take the others down. Workers are started with
-``spawn`` — the same on every platform and safe with numba's threads — so each one pays the import
-and numba's cache load once (~1 s), amortised over the logs it takes.
+``spawn`` — the same on every platform and safe with numba's threads — so each one pays the imports
+and numba's cache load once, amortised over the logs it takes.
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ class BatchItem:
     metrics: dict | None = None
     summary: str = ""
     error: str | None = None
-    exit_code: int = 0
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -46,8 +45,8 @@ class BatchItem:
 def expand_logs(patterns: Sequence[str]) -> list[str]:
     """Paths as given, with glob patterns (``'logs/*.mcap'``, quoted so the shell left them) expanded.
 
-    A pattern that matches nothing, or a path given twice, is a ConfigError: both are typing mistakes
-    that would otherwise silently estimate fewer logs than meant.
+    A pattern that matches nothing (InputError) or a path given twice (ConfigError) is refused: both are
+    typing mistakes that would otherwise silently estimate fewer logs than meant.
     """
     out: list[str] = []
     for p in patterns:
@@ -92,8 +91,7 @@ def _one(cfg, outdir: str, figures: bool, summarise: Callable | None) -> BatchIt
             res = run(cfg)
             write_estimate(res, outdir, figures=figures)
         except CdprError as err:
-            return BatchItem(cfg.log, outdir, error=err.message, exit_code=err.exit_code,
-                             warnings=tuple(str(w.message) for w in caught))
+            return BatchItem(cfg.log, outdir, error=err.message, warnings=tuple(str(w.message) for w in caught))
     return BatchItem(cfg.log, outdir, res.metrics, summarise(res) if summarise else "",
                      warnings=tuple(str(w.message) for w in caught))
 
@@ -136,7 +134,7 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
                 items[i] = fut.result()
             except Exception as exc:  # noqa: BLE001 - a worker that died (out of memory, a bug) fails its log only
                 items[i] = BatchItem(logs[i], dirs[i], error=f"{logs[i]}: worker failed: {type(exc).__name__}: "
-                                     f"{exc}", exit_code=70)
+                                     f"{exc}")
             if on_done:
                 on_done(items[i])
     return items  # type: ignore[return-value]

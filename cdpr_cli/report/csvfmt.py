@@ -1,4 +1,4 @@
-"""Compiled CSV formatting of float64 tables: the exact bytes of ``"%.17g" % v``, ~20x faster than pandas.
+"""Compiled CSV formatting of float64 tables: the exact bytes of ``"%.17g" % v``, ~10x faster than pandas.
 
 ``estimate.csv`` of an hour-long 1 kHz log is 3.6 M rows × ~60 columns; pandas' ``to_csv`` formats
 ~1 M values/s here (about 200 s for that table, most of an hour-long `cdpr estimate`). This module
@@ -20,6 +20,8 @@ from fractions import Fraction
 from functools import lru_cache
 
 import numpy as np
+
+from cdpr_cli.core.ekf_fast import available  # noqa: F401 - numba installed: one test for every compiled path
 
 _K_MIN, _K_MAX = -280, 300  # powers of ten tabulated (k = 16 - X, X the decimal exponent)
 _X_MIN, _X_MAX = -280, 290  # decimal exponents formatted here; others flag the chunk for pandas
@@ -63,7 +65,7 @@ def _kernels():
         p, e = two_prod(a, hi[k])
         s_lo = e + a * lo[k]
         f = np.floor(s_lo)
-        return np.int64(p) + np.int64(f), p, s_lo - f
+        return np.int64(p) + np.int64(f), s_lo - f
 
     @nb.njit(cache=True)
     def fmt(v, out, at, hi, lo, digits):
@@ -88,15 +90,15 @@ def _kernels():
         if x < _X_MIN or x > _X_MAX:
             return -1
         # d = floor(a·10^(16−x)) exactly, so the right exponent is the one with 10^16 ≤ d < 10^17
-        # (log10 can be one off near powers of ten, and p, the product rounded to a double, can sit on
-        # either side of a power of ten that the exact product does not reach).
-        d, p, frac = scaled(a, x, hi, lo)
+        # (log10 can be one off near powers of ten, and the product rounded to a double can sit on the
+        # other side of a power of ten than the exact product).
+        d, frac = scaled(a, x, hi, lo)
         if d >= E17:
             x += 1
-            d, p, frac = scaled(a, x, hi, lo)
+            d, frac = scaled(a, x, hi, lo)
         elif d < E16:
             x -= 1
-            d, p, frac = scaled(a, x, hi, lo)
+            d, frac = scaled(a, x, hi, lo)
         if lo[16 - x - _K_MIN] == 0.0:
             # 10^k is a double (0 ≤ k ≤ 22): the product is exact, so is a tie; round half to even, as % does
             if frac > 0.5 or (frac == 0.5 and d % 2 == 1):
@@ -199,15 +201,6 @@ def _kernels():
         return compact(buf, lens).tobytes()
 
     return format_block
-
-
-def available() -> bool:
-    """True when numba can be imported (else the caller formats with pandas)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def format_rows(block: np.ndarray) -> bytes | None:

@@ -32,19 +32,16 @@ def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str,
     use_compiled = csvfmt.available() if compiled is None else compiled
     names = list(cols)
     n = len(next(iter(cols.values()))) if cols else 0
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        for k, v in (comments or {}).items():
-            fh.write(f"# {k}: {json.dumps(v)}\n")
-        fh.write(",".join(names) + "\n")
+    with open(path, "wb") as fh:
+        head = "".join(f"# {k}: {json.dumps(v)}\n" for k, v in (comments or {}).items()) + ",".join(names) + "\n"
+        fh.write(head.encode("utf-8"))
         for start in range(0, n, chunk):
             block = {k: np.asarray(cols[k][start : start + chunk], dtype=float) for k in names}
             text = csvfmt.format_rows(np.column_stack(list(block.values()))) if use_compiled and names else None
-            if text is not None:
-                fh.flush()
-                fh.buffer.write(text)
-                continue
-            pd.DataFrame(block).to_csv(fh, index=False, header=False, float_format=CSV_FLOAT, na_rep="",
-                                       lineterminator="\n")
+            if text is None:
+                text = pd.DataFrame(block).to_csv(None, index=False, header=False, float_format=CSV_FLOAT,
+                                                  na_rep="", lineterminator="\n").encode("utf-8")
+            fh.write(text)
 
 
 def _num(x: float) -> float | None:
@@ -55,16 +52,16 @@ def _batched_estimate(w, cols: dict[str, np.ndarray], stamps: np.ndarray, batch:
     """Channel ``/cdpr/estimate_batch`` (schemas/mcap_estimate_batch.schema.json): every CSV column, lossless."""
     from mcap.well_known import SchemaEncoding
 
+    from cdpr_cli.ingest.mcap_json import batch_payloads
+
     names = [k for k in cols if k != "t"]
     sid = w.register_schema("cdpr.EstimateBatch", SchemaEncoding.JSONSchema,
                             json.dumps(load_schema("mcap_estimate_batch")).encode())
     cid = w.register_channel("/cdpr/estimate_batch", "cdpr.batch", sid)
-    for b, s in enumerate(range(0, stamps.size, batch)):
-        e = min(s + batch, stamps.size)
-        head = json.dumps({"count": e - s, "columns": names}, separators=(",", ":")).encode()
-        body = [stamps[s:e].astype("<u8").tobytes(), *(np.asarray(cols[k][s:e], dtype="<f8").tobytes() for k in names)]
+    payloads = batch_payloads(stamps, {"columns": names}, [cols[k] for k in names], batch)
+    for b, (s, data) in enumerate(zip(range(0, stamps.size, batch), payloads, strict=True)):
         ns = int(stamps[s])
-        w.add_message(cid, log_time=ns, publish_time=ns, data=b"".join([head, b"\n", *body]), sequence=b)
+        w.add_message(cid, log_time=ns, publish_time=ns, data=data, sequence=b)
 
 
 def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: Path, metadata: dict,
