@@ -217,15 +217,18 @@ class _Collector:
     :func:`_chunk_buffer`.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, budget: int = 0) -> None:
         self.path = path
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, str] | None = None
         self.times: dict[str, list[int]] = {topic: [] for topic in _TOPICS}
         self.payloads: dict[str, list[bytes]] = {topic: [] for topic in _TOPICS}
-        # channel id -> (times, payloads) of its topic, or None for somebody else's topic (ignored)
-        self._route: dict[int, tuple[list[int], list, bool] | None] = {}
+        # batch topics are decoded as they come; ``budget`` bounds the bytes of all messages (see _budget)
+        self.batches = {topic: _BatchStream(self, topic, self.times[topic], budget)
+                        for topic, (_, enc) in _TOPICS.items() if enc == BATCH_ENCODING}
+        # channel id -> (times of its topic, what takes a payload), or None for somebody else's topic (ignored)
+        self._route: dict[int, tuple[list[int], Callable[[Any], None], bool] | None] = {}
 
     def schema(self, rec: Schema) -> None:
         self.schemas[rec.id] = rec
@@ -249,8 +252,9 @@ class _Collector:
             problems.append(f"message encoding {rec.message_encoding!r} instead of {encoding!r}")
         if problems:
             raise LogFormatError(f"channel {rec.topic} has " + ", ".join(problems), path=self.path, where=where)
-        # batch payloads stay views into their chunk (np.frombuffer needs no copy); JSON ones become bytes
-        self._route[rec.id] = (self.times[rec.topic], self.payloads[rec.topic], encoding == BATCH_ENCODING)
+        # a batch payload is decoded on the spot from a view into its chunk; JSON ones are kept as bytes
+        take = (self.batches[rec.topic].add if encoding == BATCH_ENCODING else self.payloads[rec.topic].append)
+        self._route[rec.id] = (self.times[rec.topic], take, encoding == BATCH_ENCODING)
 
     def meta(self, rec: Metadata, where: str) -> None:
         if rec.name != METADATA_NAME:
@@ -284,7 +288,7 @@ class _Collector:
                                          where=f"{where}, record at byte {body - 9}")
                 if route is not None:
                     route[0].append(log_time)
-                    route[1].append((view if route[2] else buf)[body + 22: off])
+                    route[1]((view if route[2] else buf)[body + 22: off])
             elif opcode == _OP_SCHEMA:
                 self.schema(Schema.read(_stream(buf[body:off])))
             elif opcode == _OP_CHANNEL:
@@ -293,14 +297,45 @@ class _Collector:
                 at = f"chunk at byte {body - 9}"
                 inner = _chunk_buffer(_chunk(view, body, off), self.path, at)
                 self.walk(inner, 0, len(inner), at, top=False)
+                del inner
+                _release(buf, body - 9, off)
             elif top and opcode == _OP_METADATA:
                 self.meta(Metadata.read(_stream(buf[body:off])), f"record at byte {body - 9}")
+
+
+def _release(data: bytes | mmap.mmap, start: int, end: int) -> None:
+    """Drop the mapped file's pages in ``[start, end)`` from this process (they stay in the page cache).
+
+    File pages of a mapping count in the process's resident set: without this an hour-long log's
+    550 MB file would sit resident next to the arrays decoded from it, until the read ends.
+    """
+    if isinstance(data, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED"):
+        start -= start % mmap.PAGESIZE
+        end -= end % mmap.PAGESIZE
+        if end > start:
+            data.madvise(mmap.MADV_DONTNEED, start, end - start)
+
+
+def _budget(data: bytes, end: int) -> int:
+    """Bytes of the data section once every chunk is decompressed: no message payload can be longer.
+
+    One hop per top-level record (a few hundred for an hour-long log); a malformed record stops the
+    count, and the walk that follows reports it.
+    """
+    total, off = end, len(MAGIC)
+    while off + 9 <= end:
+        opcode, length = _RECORD(data, off)
+        if opcode == _OP_CHUNK and off + 9 + 24 <= end:
+            total += struct.unpack_from("<Q", data, off + 9 + 16)[0]
+        off += 9 + length
+    return total
 
 
 def _collect(data: bytes, path: Path) -> _Collector:
     """One pass over the data section in file order, then the summary (for channels without messages)."""
     data_end, summary_start, footer_at = _check_integrity(data, path)
-    col = _Collector(path)
+    _release(data, 0, data_end)  # the CRC pass touched every page; the walk faults them back in one by one
+    col = _Collector(path, min(_budget(data, data_end), 1 << 40))
     try:
         col.walk(data, len(MAGIC), data_end, "data section", top=True)
         col.walk(data, summary_start, footer_at, "summary section", top=False)
@@ -533,63 +568,106 @@ def _batch_header(payload: bytes, i: int, topic: str, path: Path, where: str) ->
     return head, cut + 1
 
 
-def _decode_batches(col: _Collector, topic: str, n: int | None) -> _Samples:
-    """Decode the batch messages of ``topic`` (bulk: one ``frombuffer`` per array, then one concatenation).
+class _Rows:
+    """Rows appended to one preallocated array, handed out slot by slot (no list of parts, no concatenation).
 
-    Every header is checked (the first one against its JSON Schema), every body length is exact, and
-    the values are checked for finiteness on the whole concatenated arrays at once.
+    ``capacity`` is an upper bound from the file's size (see :class:`_BatchStream`): pages of an
+    ``np.empty`` block that are never written are never resident, so the bound costs address space, not
+    memory. Should a writer ever beat the bound, the array grows by ``ndarray.resize`` (realloc).
     """
-    path, log_times, payloads = col.path, col.times[topic], col.payloads[topic]
 
-    def where(i: int) -> str:
-        return f"{topic} message {i + 1} (log_time {log_times[i]})"
+    def __init__(self, capacity: int, width: int | None, dtype: str) -> None:
+        self.a = np.empty((max(capacity, 1),) if width is None else (max(capacity, 1), width), dtype=dtype)
+        self.n = 0
 
-    first, _ = _batch_header(payloads[0], 0, topic, path, where(0))
-    n = first["motors"] if n is None else n
-    fields = _motor_fields(first["effort"]) if topic == MOTORS_BATCH_TOPIC else _TRUTH_FIELDS
-    widths = [f.width or n for f in fields]
-    parts: list[list[np.ndarray]] = [[] for _ in range(1 + len(fields))]
-    for i, payload in enumerate(payloads):
-        head, at = _batch_header(payload, i, topic, path, where(i))
-        for key, value in first.items():
-            if key != "count" and head[key] != value:
-                raise LogFormatError(f"{key} = {head[key]!r} but {value!r} in message 1", path=path, where=where(i))
-        if head["motors"] != n:
-            raise LogFormatError(f"motors = {head['motors']} but the motor samples have {n} motors", path=path,
-                                 where=where(i))
+    def slot(self, count: int) -> np.ndarray:
+        need = self.n + count
+        if need > self.a.shape[0]:
+            self.a.resize((max(need, self.a.shape[0] * 3 // 2), *self.a.shape[1:]), refcheck=False)
+        out = self.a[self.n: need]
+        self.n = need
+        return out
+
+    def done(self) -> np.ndarray:
+        self.a.resize((self.n, *self.a.shape[1:]), refcheck=False)  # realloc: the unused tail is given back
+        return self.a
+
+
+class _BatchStream:
+    """The batch messages of one topic, decoded as the walk meets them (one copy per array straight into
+    the final arrays), so a chunk's decompressed buffer is released as soon as it has been walked.
+
+    An hour-long log used to hold every decompressed chunk and then a concatenated copy (twice its
+    size resident, 1.7 GB for the hour of ``benchmarks/long_log.py``). Every header is checked (the first
+    one against its JSON Schema), every body length is exact; values are checked for finiteness on the
+    whole arrays at the end.
+    """
+
+    def __init__(self, col: _Collector, topic: str, log_times: list[int], budget: int) -> None:
+        self.col, self.topic, self.log_times, self.budget = col, topic, log_times, budget
+        self.first: dict[str, Any] | None = None
+        self.counts: list[int] = []
+
+    def where(self, i: int) -> str:
+        return f"{self.topic} message {i + 1} (log_time {self.log_times[i]})"
+
+    def add(self, payload: memoryview) -> None:
+        path, topic, i = self.col.path, self.topic, len(self.counts)
+        head, at = _batch_header(payload, i, topic, path, self.where(i))
+        if self.first is None:
+            self.first = first = head
+            self.n = n = head["motors"]
+            self.fields = _motor_fields(head["effort"]) if topic == MOTORS_BATCH_TOPIC else _TRUTH_FIELDS
+            self.widths = [f.width or n for f in self.fields]
+            cap = self.budget // (8 * (1 + sum(self.widths)))  # no more samples than the file has bytes for
+            self.rows = [_Rows(cap, None, "<u8"), *(_Rows(cap, w, "<f8") for w in self.widths)]
+        else:
+            first, n = self.first, self.n
+            for key, value in first.items():
+                if key != "count" and head[key] != value:
+                    raise LogFormatError(f"{key} = {head[key]!r} but {value!r} in message 1", path=path,
+                                         where=self.where(i))
         count = head["count"]
-        size = 8 * count * (1 + sum(widths))
+        size = 8 * count * (1 + sum(self.widths))
         if len(payload) - at != size:
             raise LogFormatError(f"binary body has {len(payload) - at} bytes, expected {size} for {count} "
-                                 f"samples of {n} motors", path=path, where=where(i))
+                                 f"samples of {n} motors", path=path, where=self.where(i))
         stamps = np.frombuffer(payload, "<u8", count, at)
-        if int(stamps[0]) != log_times[i]:
+        if int(stamps[0]) != self.log_times[i]:
             raise LogFormatError(f"first sample time {int(stamps[0])} is not the message log_time", path=path,
-                                 where=where(i))
-        parts[0].append(stamps)
+                                 where=self.where(i))
+        self.rows[0].slot(count)[:] = stamps
         at += 8 * count
-        for part, width in zip(parts[1:], widths, strict=True):
-            part.append(np.frombuffer(payload, "<f8", count * width, at).reshape(count, width))
+        for rows, width in zip(self.rows[1:], self.widths, strict=True):
+            rows.slot(count)[:] = np.frombuffer(payload, "<f8", count * width, at).reshape(count, width)
             at += 8 * count * width
-    ends = np.cumsum([len(p) for p in parts[0]])
-    times = np.concatenate(parts[0])
+        self.counts.append(count)
 
-    def locate(k: int) -> str:
-        i = int(np.searchsorted(ends, k, side="right"))
-        return f"{where(i)}, sample {k - (int(ends[i - 1]) if i else 0) + 1} (time {int(times[k])})"
+    def samples(self, n: int | None) -> _Samples:
+        """The decoded samples; ``n``: the motor count they must have (the motor samples'), if known."""
+        path, where = self.col.path, self.where
+        if n is not None and self.n != n:
+            raise LogFormatError(f"motors = {self.n} but the motor samples have {n} motors", path=path,
+                                 where=where(0))
+        ends = np.cumsum(self.counts)
+        times = self.rows[0].done()
 
-    arrays = {}
-    for f, part in zip(fields, parts[1:], strict=True):
-        arr = np.concatenate(part).astype(np.float64, copy=False)  # native byte order (a copy only on big-endian)
-        bad = np.isinf(arr) if f.nullable else ~np.isfinite(arr)
-        if bad.any():
-            k, j = (int(x) for x in np.argwhere(bad)[0])
-            raise LogFormatError(f"{f.name}[{j}] = {float(arr[k, j])!r} is not finite", path=path,
-                                 where=locate(k), hint=None if f.nullable else "only theta may be NaN")
-        if f.nullable and (nan := np.isnan(arr)).any():
-            arr[nan] = np.nan  # one NaN, the one the per-sample layout's null gives
-        arrays[f.name] = arr
-    return _Samples(topic, times, arrays, n, locate, "samples")
+        def locate(k: int) -> str:
+            i = int(np.searchsorted(ends, k, side="right"))
+            return f"{where(i)}, sample {k - (int(ends[i - 1]) if i else 0) + 1} (time {int(times[k])})"
+
+        arrays = {}
+        for f, rows in zip(self.fields, self.rows[1:], strict=True):
+            arr = rows.done().astype(np.float64, copy=False)  # native byte order (a copy only on big-endian)
+            bad = np.isinf(arr) if f.nullable else ~np.isfinite(arr)
+            if bad.any():
+                k, j = (int(x) for x in np.argwhere(bad)[0])
+                raise LogFormatError(f"{f.name}[{j}] = {float(arr[k, j])!r} is not finite", path=path,
+                                     where=locate(k), hint=None if f.nullable else "only theta may be NaN")
+            if f.nullable and (nan := np.isnan(arr)).any():
+                arr[nan] = np.nan  # one NaN, the one the per-sample layout's null gives
+            arrays[f.name] = arr
+        return _Samples(self.topic, times, arrays, self.n, locate, "samples")
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -623,7 +701,7 @@ def _samples(col: _Collector, topic: str, batch_topic: str, n: int | None) -> _S
     if col.times[topic]:
         single = _decode_topic(col, topic, None if topic == MOTORS_TOPIC else _TRUTH_FIELDS, n)
     if col.times[batch_topic]:
-        batch = _decode_batches(col, batch_topic, n)
+        batch = col.batches[batch_topic].samples(n)
     if single is not None and batch is not None:
         _check_duplicates(single, batch, col.path)
     return single if batch is None else batch
