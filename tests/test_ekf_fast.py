@@ -122,7 +122,8 @@ def test_chunks_carry_the_state_exactly(paper_robot, logs):
     parts = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg, calls.append, chunk=37)
     for name in ("x", "sigma", "tension", "nis", "n_obs", "gaps"):
         np.testing.assert_array_equal(getattr(parts, name), getattr(whole, name))
-    assert calls == [37] * (len(t) // 37) + [(len(t) - 1) % 37] and sum(calls) == len(t) - 1
+    # one report per part, every sample once (each part holds the samples whose tension is known)
+    assert calls[:-1] == [37] * (len(calls) - 1) and 1 <= calls[-1] <= 38 and sum(calls) == len(t)
     untimed = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg, timed=False)
     assert np.all(np.isnan(untimed.predict_s)) and np.all(np.isnan(untimed.correct_s))
     np.testing.assert_array_equal(untimed.x, whole.x)
@@ -213,3 +214,21 @@ def test_importing_needs_no_numba_and_a_missing_numba_is_a_clear_error():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "needs numba: pip install numba" in out
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 1000, 10**9])
+def test_stream_parts_tile_the_log_with_the_same_bits(paper_robot, logs, chunk):
+    r = paper_robot
+    t, theta, effort, effort_kind, p0 = logs["moving", "paper"]
+    t, theta, effort = t[:301], theta[:301], effort[:301]
+    cfg = FilterConfig(formulation=Penalty(), tuning=PAPER, sensors=SENSORS, friction_comp="coulomb")
+    x0 = initial_state(r, p0, theta[0], SENSORS)
+    whole = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg, chunk=10**9)
+    parts = list(ekf_fast.iter_filter_fast(r, t, theta, effort, effort_kind, x0, cfg, chunk=chunk))
+    starts = [s for s, _ in parts]
+    ends = [s + p.t.shape[0] for s, p in parts]
+    assert starts[0] == 0 and ends[-1] == len(t) and starts[1:] == ends[:-1]
+    for name in ("t", "x", "sigma", "tension", "nis", "n_obs", "gaps"):
+        np.testing.assert_array_equal(np.concatenate([getattr(p, name) for _, p in parts]), getattr(whole, name))
+    tp = np.concatenate([p.predict_s for _, p in parts])
+    assert np.isnan(tp[0]) and np.all(np.isfinite(tp[1:])) and np.all(tp[1:] < 0.1)  # seconds, not ticks

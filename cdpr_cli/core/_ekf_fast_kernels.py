@@ -631,10 +631,11 @@ def _input(tau_in, k, x, fric, coul, eps, tau):
 
 
 @_jit
-def run_chunk(k0, k1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rvar, centre, x, P,
-              X, SIG, TEN, NIS, NOBS, TP, TC, GAPS):
-    """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter, carrying x and P in place; the last-sample
-    tension when k1 = N.
+def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rvar, centre,
+              x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS):
+    """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
+    place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
+    so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0).
 
     ``mdl`` = (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels), ``form`` = (kind, c1, c2, c3), ``opts`` =
     (exact Jacobian, Coulomb compensation, friction ε, open loop, clock id, timed); TP, TC receive
@@ -646,7 +647,6 @@ def run_chunk(k0, k1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form
     n = tau_in.shape[1]
     s = 3 + n
     ns = 2 * s
-    N = X.shape[0]
     false = k0 < 0  # a run-time False: a literal False would compile a second specialisation of callees
     ws = (np.empty((n, 3)), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty(n), np.empty(s), np.empty(s),
           np.empty((s, s)), np.empty(s), np.empty((s, s)), np.empty((s, 1 + s)), np.empty(s, dtype=np.int64),
@@ -674,7 +674,7 @@ def run_chunk(k0, k1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form
             t0 = _ticks(clock_id)
         # ---- prediction from k−1 (input held over the step: ZOH) ----
         _input(tau_in, k - 1, x, fric, coul, eps, tau)
-        _tension(x, tau, mdl, tw, TEN, k - 1)  # at the posterior of k−1 under its own input
+        _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break
         h = hsub[k - 1]
@@ -701,19 +701,19 @@ def run_chunk(k0, k1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form
             for i in range(ns):
                 x[i] = XN[0, i]
         if gap[k - 1]:
-            GAPS[k] = True
+            GAPS[k - base] = True
         if timed:
             t1 = _ticks(clock_id)
         # ---- correction ----
         if not open_loop:
             mk, nis = _correct(x, P, theta, k, obs, s, rvar, cw)
             if mk:
-                NIS[k] = nis
-                NOBS[k] = mk
+                NIS[k - base] = nis
+                NOBS[k - base] = mk
         if timed:
             t2 = _ticks(clock_id)
-            TP[k] = t1 - t0
-            TC[k] = t2 - t1
+            TP[k - base] = t1 - t0
+            TC[k - base] = t2 - t1
         # ---- divergence checks (as run_filter) ----
         finite = True
         dmax = -np.inf
@@ -734,6 +734,6 @@ def run_chunk(k0, k1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form
         if far > 100.0:
             return 3, k
         for i in range(ns):
-            X[k, i] = x[i]
-            SIG[k, i] = math.sqrt(max(P[i, i], 0.0))
+            X[k - base, i] = x[i]
+            SIG[k - base, i] = math.sqrt(max(P[i, i], 0.0))
     return 0, k1

@@ -23,7 +23,7 @@ numba is needed only when the function runs: importing this module never imports
 from __future__ import annotations
 
 import importlib.util
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from types import ModuleType
 
 import numpy as np
@@ -74,6 +74,11 @@ def _form_params(cfg: FilterConfig) -> tuple[int, float, float, float]:
     raise ValueError(f"the compiled filter has no formulation {f.name!r} (penalty, uk, ukp); use ekf.run_filter")
 
 
+def _c64(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array, without a copy when it already is one (the kernels only read it)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
 def _f64(a: np.ndarray) -> np.ndarray:
     """A private, writable, C-contiguous float64 copy (one compiled signature whatever the caller passes)."""
     return np.array(a, dtype=np.float64, order="C", copy=True)
@@ -105,6 +110,42 @@ def run_filter_fast(
     ``timed=False`` skips the per-step clock reads (``predict_s``/``correct_s`` stay NaN), which the
     benchmark uses to measure the clock's overhead.
     """
+    N = np.shape(t)[0]
+    n, ns = robot.n, 2 * robot.s
+    full = EstimateResult(t=np.asarray(t, dtype=float), x=np.empty((N, ns)), sigma=np.empty((N, ns)),
+                          tension=np.empty((N, n)), nis=np.empty(N), n_obs=np.empty(N, dtype=int),
+                          predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n)
+    for start, part in iter_filter_fast(robot, t, theta_meas, effort, effort_kind, x0, cfg, chunk=chunk,
+                                        timed=timed):
+        full.meta.update(part.meta)
+        end = start + part.t.shape[0]
+        for name in ("x", "sigma", "tension", "nis", "n_obs", "predict_s", "correct_s", "gaps"):
+            getattr(full, name)[start:end] = getattr(part, name)
+        if progress is not None and end > start:
+            progress(end - start)
+    return full
+
+
+def iter_filter_fast(
+    robot: Robot,
+    t: np.ndarray,
+    theta_meas: np.ndarray,
+    effort: np.ndarray,
+    effort_kind: str,
+    x0: np.ndarray,
+    cfg: FilterConfig,
+    *,
+    chunk: int = CHUNK,
+    timed: bool = True,
+) -> Iterator[tuple[int, EstimateResult]]:
+    """The compiled filter as a stream: ``(start, part)`` pairs, ``part`` the :class:`EstimateResult` of
+    samples ``start …`` in fresh arrays (the caller may keep them), the parts in order and covering
+    the log once. x and P are carried from one compiled call to the next, so the estimates are the
+    same bits whatever ``chunk`` is; an hour-long log needs the outputs of one chunk at a time.
+
+    A sample's tension is computed with the next step (its input is the one held over that step), so
+    each part ends one sample before the samples filtered so far, except the last.
+    """
     form = _form_params(cfg)
     t = np.asarray(t, dtype=float)
     N = t.shape[0]
@@ -125,41 +166,43 @@ def run_filter_fast(
     nsub = np.where(is_gap, np.ceil(dts / dt_nominal) if N >= 2 else 1.0, 1.0).astype(np.int64)
     hsub = dts / nsub  # the reference's dt / substeps
     effort = np.asarray(effort, dtype=float)
-    tau_in = _f64(robot.torque_constant * effort if effort_kind == "current" else effort)
+    tau_in = _c64(robot.torque_constant * effort if effort_kind == "current" else effort)
     mdl = _model(robot)
     opts = (cfg.jacobian == "exact", cfg.friction_comp == "coulomb", float(cfg.friction_eps), bool(cfg.open_loop),
             int(K.CLOCK_ID), bool(timed))
     obs = np.array(cfg.sensors, dtype=np.int64).reshape(-1)
     Qd = _f64(cfg.tuning.q.diag(n))
-    theta = _f64(theta_meas)
+    theta = _c64(theta_meas)
     centre = _f64(robot.exit_points.mean(axis=0))
+    meta = {"engine": "numba", "clock": K.CLOCK_NAME}
 
-    X = np.empty((N, ns))
-    SIG = np.empty((N, ns))
-    TEN = np.full((N, n), np.nan)
-    NIS = np.full(N, np.nan)
-    NOBS = np.zeros(N, dtype=np.int64)
-    TP = np.full(N, np.nan)
-    TC = np.full(N, np.nan)
-    GAPS = np.zeros(N, dtype=bool)
     x = np.array(x0, dtype=float)
     P = np.diag(cfg.tuning.p0.diag(n))
-    X[0] = x
-    SIG[0] = np.sqrt(np.diag(P))
-
+    # sample 0 is the prior: no step before it (no NIS, no timing); later parts start with the carried sample
+    carry = (x.copy(), np.sqrt(np.diag(P)), np.nan, 0, False, np.nan, np.nan)
+    step = max(1, int(chunk))
     k0 = 1
     while True:
-        k1 = min(N, k0 + max(1, int(chunk)))
-        status, k = K.run_chunk(k0, k1, dt_nominal, is_gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd,
-                                float(cfg.tuning.r), centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS)
+        k1 = min(N, k0 + step)
+        rows = k1 - k0 + 1  # samples k0 − 1 … k1 − 1
+        X, SIG = np.empty((rows, ns)), np.empty((rows, ns))
+        TEN = np.full((rows, n), np.nan)
+        NIS, TP, TC = np.full(rows, np.nan), np.full(rows, np.nan), np.full(rows, np.nan)
+        NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
+        X[0], SIG[0], NIS[0], NOBS[0], GAPS[0], TP[0], TC[0] = carry
+        status, k = K.run_chunk(k0, k1, N, k0 - 1, dt_nominal, is_gap, nsub, hsub, tau_in, theta, obs, mdl, form,
+                                opts, Qd, float(cfg.tuning.r), centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
-        if progress is not None and k1 > k0:
-            progress(k1 - k0)
-        if k1 >= N:
+        TP[1:] *= K.TICK_S  # clock ticks → s
+        TC[1:] *= K.TICK_S
+        last = k1 >= N
+        m = rows if last else rows - 1  # the newest sample waits for its tension (the next step's)
+        if not last:
+            carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m])
+        yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m], nis=NIS[:m],
+                                     n_obs=NOBS[:m].astype(int), predict_s=TP[:m], correct_s=TC[:m],
+                                     gaps=GAPS[:m], n=n, meta=dict(meta))
+        if last:
             break
         k0 = k1
-    TP[1:] *= K.TICK_S
-    TC[1:] *= K.TICK_S
-    return EstimateResult(t=t, x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS.astype(int), predict_s=TP,
-                          correct_s=TC, gaps=GAPS, n=n, meta={"engine": "numba", "clock": K.CLOCK_NAME})
