@@ -8,8 +8,7 @@ from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import ClickProgress, quiet_option, read_options, robot_option
 from cdpr_cli.errors import CdprError, warn
 from cdpr_cli.jobs.batch import expand_logs, run_many
-from cdpr_cli.jobs.estimate import ENGINES, FILTERS, EstimateConfig, EstimateRun
-from cdpr_cli.jobs.estimate import run as run_estimate
+from cdpr_cli.jobs.estimate import ENGINES, FILTERS, EstimateConfig, EstimateRun, run_to_dir
 
 
 def _int_list(ctx, param, value: str | None):  # noqa: ANN001 - click callback
@@ -112,8 +111,6 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
     Several logs (or a quoted glob such as 'logs/*.mcap') are estimated with the same settings, each
     into OUTDIR/<log name>/, --jobs at a time; a log that fails does not stop the others.
     """
-    from cdpr_cli.report.export import write_estimate
-
     paths = expand_logs(logs)
     cfg = EstimateConfig(
         log=paths[0], robot=robot_path, filter=filter_, sensors=sensors, tuning=tuning, band=band, jacobian=jacobian,
@@ -125,8 +122,7 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
         _estimate_many(cfg, paths, outdir, jobs, not no_figures, quiet)
         return
     with ClickProgress(quiet) as bar:
-        run = run_estimate(cfg, progress=bar)
-    write_estimate(run, outdir, figures=not no_figures)
+        run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar)
     if not quiet:
         click.echo(summary(run))
         click.echo(f"wrote {outdir}/ (estimate.csv, estimate.mcap, metrics.json"

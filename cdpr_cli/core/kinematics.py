@@ -577,6 +577,38 @@ def fk_velocity(t: np.ndarray, p: np.ndarray, cutoff_hz: float = 15.0) -> np.nda
     return lowpass_first_order(t, raw, cutoff_hz, 0.0)
 
 
+class FKVelocityStream:
+    """:func:`fk_velocity` over the finite rows of positions that arrive in parts (a streamed log): the
+    last finite sample and the filter's output there are carried, so the velocities are the one-pass
+    ones to round-off. Rows with a non-finite position (a flagged FK sample) get NaN and are skipped:
+    the next finite sample differentiates across them.
+    """
+
+    def __init__(self, cutoff_hz: float = 15.0) -> None:
+        self.cutoff_hz = cutoff_hz
+        self.last: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, p, v) of the last finite row
+
+    def add(self, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        p = np.asarray(p, dtype=float)
+        v = np.full_like(p, np.nan)
+        ok = np.all(np.isfinite(p), axis=1)
+        if not ok.any():
+            return v
+        tt, pp = t[ok], p[ok]
+        if self.last is None:
+            vv = fk_velocity(tt, pp, self.cutoff_hz)
+        else:
+            t_prev, p_prev, v_prev = self.last
+            t2 = np.concatenate([[t_prev], tt])
+            raw = np.zeros((tt.shape[0] + 1, p.shape[1]))
+            raw[1:] = np.diff(np.vstack([p_prev, pp]), axis=0) / np.diff(t2)[:, None]
+            vv = lowpass_first_order(t2, raw, self.cutoff_hz, v_prev)[1:]
+        self.last = (float(tt[-1]), pp[-1].copy(), vv[-1].copy())
+        v[ok] = vv
+        return v
+
+
 # --------------------------------------------------------------------------------------------------
 # σ band (§5.2)
 # --------------------------------------------------------------------------------------------------

@@ -72,3 +72,84 @@ def timing_stats(predict_s: np.ndarray, correct_s: np.ndarray) -> TimingStats:
         return TimingStats(nan, nan, nan, nan, nan)
     return TimingStats(float(np.median(p)), float(np.median(c)), float(np.median(tot)),
                        float(np.sqrt(np.mean(tot * tot))), float(np.max(tot)))
+
+
+class ErrorAccumulator:
+    """:func:`error_stats` over samples that arrive in parts (a streamed hour-long log): the same RMS and
+    max, the squares summed part by part (equal to the one-pass value to round-off).
+
+    ``per_column=False`` (error_stats): a sample counts when every column of it is finite;
+    ``per_column=True``: each column on its own finite samples (nanmean/nanmax per column).
+    """
+
+    def __init__(self, width: int = 3, per_column: bool = False) -> None:
+        self.per_column = per_column
+        self.ss = np.zeros(width)
+        self.mx = np.full(width, -np.inf)
+        self.n = np.zeros(width, dtype=np.int64)
+
+    def add(self, est: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None) -> None:
+        e = np.asarray(est, dtype=float) - np.asarray(ref, dtype=float)
+        if self.per_column:
+            ok = np.isfinite(e)
+            if mask is not None:
+                ok &= mask[:, None]
+            e = np.where(ok, e, 0.0)
+            self.n += ok.sum(axis=0)
+        else:
+            ok = np.all(np.isfinite(e), axis=1)
+            if mask is not None:
+                ok &= mask
+            e = e[ok]
+            self.n += e.shape[0]
+        if e.shape[0]:
+            self.ss += np.einsum("ij,ij->j", e, e)
+            self.mx = np.maximum(self.mx, np.max(np.abs(e), axis=0))
+
+    def rms(self) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.n > 0, np.sqrt(self.ss / np.maximum(self.n, 1)), np.nan)
+
+    def max(self) -> np.ndarray:
+        return np.where(self.n > 0, self.mx, np.nan)
+
+    def stats(self) -> AxisStats:
+        """The :class:`AxisStats` of the samples so far (3 columns)."""
+        return AxisStats(tuple(map(float, self.rms())), tuple(map(float, self.max())), int(self.n.min()))
+
+
+class InsideAccumulator:
+    """:func:`inside_fraction` over samples that arrive in parts."""
+
+    def __init__(self, half_width: np.ndarray) -> None:
+        self.half_width = np.asarray(half_width, dtype=float)
+        self.inside = np.zeros(3, dtype=np.int64)
+        self.n = 0
+
+    def add(self, p: np.ndarray, center: np.ndarray) -> None:
+        d = np.abs(np.asarray(p) - np.asarray(center))
+        ok = np.all(np.isfinite(d), axis=1)
+        self.inside += np.count_nonzero(d[ok] <= self.half_width, axis=0)
+        self.n += int(np.count_nonzero(ok))
+
+    def fractions(self) -> tuple[float, float, float]:
+        return tuple(float(v) / self.n for v in self.inside) if self.n else (float("nan"),) * 3
+
+
+class ConstraintAccumulator:
+    """:func:`constraint_violation` (max and RMS of ΦᵀΦ) over samples that arrive in parts."""
+
+    def __init__(self) -> None:
+        self.mx = -np.inf
+        self.ss = 0.0
+        self.n = 0
+
+    def add(self, phi_values: np.ndarray) -> None:
+        sq = np.einsum("ij,ij->i", phi_values, phi_values)
+        if sq.size:
+            self.mx = max(self.mx, float(np.max(sq)))
+            self.ss += float(np.dot(sq, sq))
+            self.n += sq.size
+
+    def result(self) -> tuple[float, float]:
+        return (self.mx, float(np.sqrt(self.ss / self.n))) if self.n else (float("nan"), float("nan"))

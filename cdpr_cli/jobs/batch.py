@@ -1,14 +1,13 @@
 """`cdpr estimate LOG...`: one estimate per log, in parallel worker processes (``--jobs N``).
 
-Each log is an independent :func:`cdpr_cli.jobs.estimate.run` followed by
-:func:`cdpr_cli.report.export.write_estimate` into its own output directory, so the workers share
-nothing and a failing log does not stop the others (like ``make -k``): its one-line error is kept in
-its :class:`BatchItem` and the batch as a whole fails at the end. Warnings raised in a worker are
+Each log is an independent :func:`cdpr_cli.jobs.estimate.run_to_dir` into its own output directory,
+so the workers share nothing and a failing log does not stop the others (like ``make -k``): its
+one-line error is kept in its :class:`BatchItem` and the batch as a whole fails at the end. Warnings raised in a worker are
 recorded there and handed back, so the parent prints them once, in log order, the usual way.
 
-Processes, not threads: the filter loop holds the GIL (numpy's small-matrix calls and the compiled
-loop alike), and a worker that crashes cannot take the others down. Workers are started with
-``spawn`` — the same on every platform and safe with numba's threads — so each one pays the imports
+Processes, not threads: the numpy filter loop holds the GIL (the compiled one does not, but each
+run already overlaps its writers with it), and a worker that crashes cannot take the others down.
+Workers are started with ``spawn`` — the same on every platform and safe with numba's threads — so each one pays the imports
 and numba's cache load once, amortised over the logs it takes.
 """
 
@@ -82,14 +81,12 @@ def output_dirs(logs: Sequence[str], out: str) -> list[str]:
 
 def _one(cfg, outdir: str, figures: bool, summarise: Callable | None) -> BatchItem:  # noqa: ANN001
     """Estimate one log and write its outputs; every CdprError becomes the item's error line."""
-    from cdpr_cli.jobs.estimate import run
-    from cdpr_cli.report.export import write_estimate
+    from cdpr_cli.jobs.estimate import run_to_dir
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            res = run(cfg)
-            write_estimate(res, outdir, figures=figures)
+            res = run_to_dir(cfg, outdir, figures=figures)
         except CdprError as err:
             return BatchItem(cfg.log, outdir, error=err.message, warnings=tuple(str(w.message) for w in caught))
     return BatchItem(cfg.log, outdir, res.metrics, summarise(res) if summarise else "",

@@ -7,6 +7,9 @@ metrics and the per-sample table; writing OUTDIR is :func:`cdpr_cli.report.expor
 from __future__ import annotations
 
 import json
+import queue
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -75,9 +78,9 @@ class EstimateRun:
     config: EstimateConfig
     robot: Robot
     log: Log
-    result: EstimateResult
+    result: EstimateResult | None  # None for a streamed run (run_to_dir)
     metrics: dict
-    table: dict[str, np.ndarray]
+    table: dict[str, np.ndarray] | None  # a streamed run's: the figure rows only
     band: dict | None = None
     warnings: list[str] = field(default_factory=list)
 
@@ -232,9 +235,36 @@ def check_innovations(log: Log, res: EstimateResult) -> None:
                  "the tuning and the robot file")
 
 
-def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
-    """Run one estimate, reporting the samples processed to ``progress``."""
-    progress = progress or NoProgress()
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """A run up to its filter: the log read and checked, the filter configured, its initial state."""
+
+    cfg: EstimateConfig
+    robot: Robot
+    model_robot: Robot  # the filter's (masses scaled by --mass-scale)
+    log: Log
+    reg: Regularised
+    band: dict | None
+    sensors: tuple[int, ...]
+    fcfg: FilterConfig
+    filt: object  # the filter loop (filter_function)
+    params: dict[str, float]
+    tuning_name: str
+    theta: np.ndarray  # calibrated angles
+    x0: np.ndarray
+    p0_source: str
+    warnings: list[str]
+
+    @property
+    def reference(self) -> str:
+        return "truth" if self.log.truth is not None else "fk1234"
+
+    def filter_args(self) -> tuple:
+        log = self.log
+        return (self.model_robot, log.t, self.theta, log.effort, log.effort_kind, self.x0, self.fcfg)
+
+
+def _prepare(cfg: EstimateConfig) -> _Prepared:
     robot = load_robot(cfg.robot)
     tf = load_tuning(cfg.tuning)
     # the robot's motor names are the soft default for a ROS 2 bag's joint order
@@ -250,8 +280,7 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
         raise ConfigError(f"unknown friction compensation {cfg.friction_comp!r}", where="--friction-comp")
     if log.robot_name and log.robot_name != robot.name:
         warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, estimating with {robot.name!r}")
-    t = log.t  # strictly increasing after regularise
-    dts = np.diff(t)
+    dts = np.diff(log.t)  # strictly increasing after regularise
     form, params = make_formulation(cfg, tf)
     theta = calibrated_angles(log, robot)
     check_cable_speeds(log, robot, theta)  # degrees read as radians would make the filter diverge obscurely
@@ -274,84 +303,261 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
                f"±{obs.worst_std:.3g} (m, m/s); use at least two motors (three for kinematics alone)")
         warn(msg)
         warnings_out.append(msg)
+    return _Prepared(cfg, robot, model_robot, log, reg, band, sensors, fcfg, filt, params, tf.tuning.name, theta,
+                     x0, p0_source, warnings_out)
+
+
+class _FilterErrors:
+    """The core's filter exceptions in the user's words (one place for the whole-log and the streamed run)."""
+
+    def __init__(self, prep: _Prepared) -> None:
+        self.prep = prep
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
+        cfg, log = self.prep.cfg, self.prep.log
+        if isinstance(exc, BaumgarteUnstable):
+            raise ConfigError(str(exc), where="--chi/--phi" if cfg.filter != "ekf-p" else "--xi/--omega",
+                              hint=f"log {log.source} has dt up to {np.max(np.diff(log.t)) * 1e3:.4g} ms") from None
+        if isinstance(exc, FilterDivergence):
+            raise DivergenceError(f"filter diverged: {exc.what}", path=log.source, where=f"t={exc.t:.6g} s",
+                                  hint="check units (rad, A or N m), --sensors and the tuning") from None
+
+
+def _parts(prep: _Prepared, chunk: int) -> Iterator[tuple[int, EstimateResult]]:
+    """The filter's output in order, ``chunk`` samples at a time (the compiled loop streams; the numpy
+    reference runs whole and is cut up)."""
+    with _FilterErrors(prep):
+        if prep.filt is ekf_fast.run_filter_fast:
+            yield from ekf_fast.iter_filter_fast(*prep.filter_args(), chunk=chunk)
+            return
+        res = prep.filt(*prep.filter_args())
+    for start in range(0, res.t.shape[0], chunk):
+        yield start, _rows(res, start, start + chunk)
+
+
+def _rows(res: EstimateResult, a: int, b: int) -> EstimateResult:
+    return EstimateResult(t=res.t[a:b], x=res.x[a:b], sigma=res.sigma[a:b], tension=res.tension[a:b],
+                          nis=res.nis[a:b], n_obs=res.n_obs[a:b], predict_s=res.predict_s[a:b],
+                          correct_s=res.correct_s[a:b], gaps=res.gaps[a:b], n=res.n, meta=res.meta)
+
+
+class _Measure:
+    """Everything metrics.json says, accumulated over the filter's output as it arrives, and each
+    part's table rows (estimate, reference, FK1234 baseline).
+
+    The per-sample NIS, observation counts, step times and gap marks are kept whole (the χ² divergence
+    test and the timing medians need them: 29 MB each for an hour at 1 kHz); the rest is running sums.
+    """
+
+    def __init__(self, prep: _Prepared) -> None:
+        self.prep = prep
+        N, n = prep.log.n_samples, prep.robot.n
+        self.nis, self.n_obs = np.full(N, np.nan), np.zeros(N, dtype=np.int64)
+        self.predict_s, self.correct_s = np.full(N, np.nan), np.full(N, np.nan)
+        self.gaps = np.zeros(N, dtype=bool)
+        self.engine = None
+        self.pos, self.vel = metrics.ErrorAccumulator(), metrics.ErrorAccumulator()
+        self.fk_pos, self.fk_vel = metrics.ErrorAccumulator(), metrics.ErrorAccumulator()
+        self.theta_err, self.omega_err = metrics.ErrorAccumulator(n), metrics.ErrorAccumulator(n)
+        self.tension_err = metrics.ErrorAccumulator(n, per_column=True)
+        self.cv = metrics.ConstraintAccumulator()
+        self.inside = None
+        if prep.band is not None:
+            sig = np.array([prep.band["sigma"][a] for a in "xyz"], dtype=float)
+            self.inside = metrics.InsideAccumulator(float(prep.band["k"]) * sig)
+        self.fk_velocity = kinematics.FKVelocityStream(prep.cfg.fk_cutoff_hz)
+        self.done = 0
+
+    def add(self, start: int, part: EstimateResult) -> dict[str, np.ndarray]:
+        """Take the filter's samples ``start …``; returns their table rows."""
+        prep, robot = self.prep, self.prep.robot
+        end = start + part.t.shape[0]
+        if start != self.done:
+            raise ValueError(f"filter part starts at sample {start}, expected {self.done}")
+        self.done = end
+        self.engine = part.meta.get("engine")
+        for name in ("nis", "n_obs", "predict_s", "correct_s", "gaps"):
+            getattr(self, name)[start:end] = getattr(part, name)
+        sol = kinematics.forward_kinematics(robot, robot.cable_lengths(prep.theta[start:end]))
+        fk_p = np.where(sol.flagged[:, None], np.nan, sol.p)
+        fk_v = self.fk_velocity.add(part.t, fk_p)
+        tr = prep.log.truth
+        if tr is not None:
+            ref_p, ref_v = tr.p[start:end], tr.v[start:end]
+            self.fk_pos.add(fk_p, ref_p)
+            self.fk_vel.add(fk_v, ref_v)
+            self.theta_err.add(part.theta, tr.theta[start:end])
+            self.omega_err.add(part.omega, tr.omega[start:end])
+            self.tension_err.add(part.tension, tr.tension[start:end])
+        else:
+            ref_p, ref_v = fk_p, fk_v
+        self.pos.add(part.p, ref_p)
+        self.vel.add(part.v, ref_v)
+        self.cv.add(phi(robot, part.x[:, robot.s:]))
+        if self.inside is not None:
+            self.inside.add(part.p, fk_p)
+        return _table(part, ref_p, ref_v, fk_p, fk_v)
+
+    def check(self) -> None:
+        """The χ² test of the innovations over the whole run (:func:`check_innovations`)."""
+        if self.done != self.prep.log.n_samples:
+            raise ValueError(f"the filter stopped at sample {self.done} of {self.prep.log.n_samples}")
+        check_innovations(self.prep.log, self)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.prep.log.t
+
+    def metrics(self) -> dict:
+        return _metrics(self.prep, self)
+
+
+def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
+    """Run one estimate in memory (the whole :class:`EstimateResult` and table), reporting the samples
+    processed to ``progress``. `cdpr estimate` streams instead: :func:`run_to_dir`."""
+    progress = progress or NoProgress()
+    prep = _prepare(cfg)
+    progress.start(prep.log.n_samples, f"{cfg.filter} {Path(cfg.log).name}")
+    with _FilterErrors(prep):
+        res = prep.filt(*prep.filter_args(), progress.advance)
+    meas = _Measure(prep)
+    table = meas.add(0, res)
+    meas.check()
+    return EstimateRun(cfg, prep.robot, prep.log, res, meas.metrics(), table, prep.band, prep.warnings)
+
+
+STREAM_CHUNK = 1 << 16  # samples per streamed part: a multiple of the figure bins and of estimate.mcap's batches
+
+
+def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
+               progress: Progress | None = None) -> EstimateRun:
+    """Run one estimate and write OUTDIR as it goes (estimate.csv, estimate.mcap, metrics.json, figures).
+
+    The filter runs in a background thread (the compiled loop releases the GIL) one part ahead of the
+    writers, so on two cores formatting and writing the outputs costs little more than the filter
+    itself; only one part of the per-sample outputs is in memory at a time. The directory is atomic:
+    a run that fails (a divergence found at the end included) leaves nothing. The returned run has
+    the metrics and the figure rows as ``table``; ``result`` is None.
+    """
+    from cdpr_cli.atomic import atomic_dir
+    from cdpr_cli.report import export
+
+    progress = progress or NoProgress()
+    prep = _prepare(cfg)
+    meas = _Measure(prep)
+    log = prep.log
+    progress.start(log.n_samples, f"{cfg.filter} {Path(cfg.log).name}")
+    meta = {"filter": cfg.filter, "sensors": list(prep.sensors), "log": str(log.source or cfg.log),
+            "robot": prep.robot.name, "reference": prep.reference}
+    with atomic_dir(Path(outdir)) as tmp:
+        writer = None
+        for start, part in _ahead(_parts(prep, STREAM_CHUNK)):
+            cols = meas.add(start, part)
+            if writer is None:
+                writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures)
+            writer.add(start, cols)
+            progress.advance(part.t.shape[0])
+        meas.check()
+        m = meas.metrics()
+        run = EstimateRun(cfg, prep.robot, log, None, m, None, prep.band, prep.warnings)
+        writer.close(m, run.label, prep.band, export.gap_spans(log.t, meas.gaps))
+    table = writer.decimator.table() if writer.decimator is not None else None
+    return replace(run, table=table)
+
+
+_END = object()
+
+
+def _ahead(items: Iterator, depth: int = 2) -> Iterator:
+    """``items`` produced in a background thread, up to ``depth`` ahead of the consumer; an exception
+    in the producer is raised in the consumer, and a consumer that stops early stops the producer."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put((True, item)):
+                    return
+            put((True, _END))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer, raised there
+            put((False, exc))
+
+    worker = threading.Thread(target=produce, name="cdpr-filter", daemon=True)
+    worker.start()
     try:
-        progress.start(log.n_samples, f"{cfg.filter} {Path(cfg.log).name}")
-        res = filt(model_robot, t, theta, log.effort, log.effort_kind, x0, fcfg, progress.advance)
-    except BaumgarteUnstable as exc:
-        raise ConfigError(str(exc), where="--chi/--phi" if cfg.filter != "ekf-p" else "--xi/--omega",
-                          hint=f"log {log.source} has dt up to {np.max(dts) * 1e3:.4g} ms") from None
-    except FilterDivergence as exc:
-        raise DivergenceError(f"filter diverged: {exc.what}", path=log.source, where=f"t={exc.t:.6g} s",
-                              hint="check units (rad, A or N m), --sensors and the tuning") from None
-    check_innovations(log, res)
-
-    fk_p, fk_v, _ = fk_baseline(robot, t, theta, cfg.fk_cutoff_hz)
-    if log.truth is not None:
-        ref_p, ref_v, reference = log.truth.p, log.truth.v, "truth"
-    else:
-        ref_p, ref_v, reference = fk_p, fk_v, "fk1234"
-    m = _metrics(cfg, robot, log, res, params, tf.tuning.name, sensors, reference, ref_p, ref_v, fk_p, fk_v,
-                 band, warnings_out, p0_source, reg)
-    table = _table(res, ref_p, ref_v, fk_p, fk_v)
-    return EstimateRun(cfg, robot, log, res, m, table, band, warnings_out)
+        while True:
+            ok, item = q.get()
+            if not ok:
+                raise item
+            if item is _END:
+                return
+            yield item
+    finally:
+        stop.set()
+        worker.join()
 
 
-def _metrics(cfg, robot, log, res, params, tuning_name, sensors, reference, ref_p, ref_v, fk_p, fk_v, band,
-             warnings_out, p0_source, reg: Regularised | None = None) -> dict:
-    s = robot.s
-    q = res.x[:, s:]
-    phis = phi(robot, q)  # (N, n), vectorised
-    cv_max, cv_rms = metrics.constraint_violation(phis)
-    nis = res.nis[np.isfinite(res.nis)]
-    obs_counts = res.n_obs[res.n_obs > 0]
+def _metrics(prep: _Prepared, meas: _Measure) -> dict:
+    cfg, robot, log, sensors = prep.cfg, prep.robot, prep.log, prep.sensors
+    cv_max, cv_rms = meas.cv.result()
+    nis = meas.nis[np.isfinite(meas.nis)]
+    obs_counts = meas.n_obs[meas.n_obs > 0]
     out = {
         "format": "cdpr.metrics/1",
         "cdpr_version": __version__,
         "filter": cfg.filter,
-        "formulation": params,
+        "formulation": prep.params,
         "sensors": list(sensors),
         "log": str(log.source or cfg.log),
         "robot": robot.name,
         "robot_file": cfg.robot,
-        "tuning": tuning_name,
+        "tuning": prep.tuning_name,
         "jacobian": cfg.jacobian,
         "friction_comp": cfg.friction_comp,
         "mass_scale": cfg.mass_scale,
         "open_loop": cfg.open_loop,
-        "initial_state": p0_source,
+        "initial_state": prep.p0_source,
         "n_samples": int(log.n_samples),
         "duration_s": float(log.duration),
         "dt": float(np.median(np.diff(log.t))),
-        "reference": reference,
-        "position_error": metrics.error_stats(res.p, ref_p).to_dict(),
-        "velocity_error": metrics.error_stats(res.v, ref_v).to_dict(),
-        "timing": {**metrics.timing_stats(res.predict_s, res.correct_s).to_dict(),
-                   "engine": "compiled" if res.meta.get("engine") == "numba" else "numpy"},
+        "reference": prep.reference,
+        "position_error": meas.pos.stats().to_dict(),
+        "velocity_error": meas.vel.stats().to_dict(),
+        "timing": {**metrics.timing_stats(meas.predict_s, meas.correct_s).to_dict(),
+                   "engine": "compiled" if meas.engine == "numba" else "numpy"},
         "constraint_violation": {"max": cv_max, "rms": cv_rms},
         "nis_mean": float(np.mean(nis)) if nis.size else None,
         "nis_dof": float(np.mean(obs_counts)) if obs_counts.size else 0.0,
-        "n_gaps": int(np.count_nonzero(res.gaps)),
+        "n_gaps": int(np.count_nonzero(meas.gaps)),
         "n_masked": int(np.count_nonzero(~np.isfinite(log.theta[1:, [i - 1 for i in sensors]]))),
-        "warnings": list(warnings_out),
+        "warnings": list(prep.warnings),
     }
-    if reg is not None:
-        out["time"] = time_metrics(reg)
-    if reference == "truth":
-        out["fk_position_error"] = metrics.error_stats(fk_p, ref_p).to_dict()
-        out["fk_velocity_error"] = metrics.error_stats(fk_v, ref_v).to_dict()
-        tr = log.truth
+    out["time"] = time_metrics(prep.reg)
+    if prep.reference == "truth":
+        out["fk_position_error"] = meas.fk_pos.stats().to_dict()
+        out["fk_velocity_error"] = meas.fk_vel.stats().to_dict()
         out["motor_error"] = {
-            "theta_rms": [float(v) for v in np.sqrt(np.mean((res.theta - tr.theta) ** 2, axis=0))],
-            "omega_rms": [float(v) for v in np.sqrt(np.mean((res.omega - tr.omega) ** 2, axis=0))],
+            "theta_rms": [float(v) for v in meas.theta_err.rms()],
+            "omega_rms": [float(v) for v in meas.omega_err.rms()],
         }
-        dT = res.tension - tr.tension
-        out["tension_error"] = {"rms": [float(v) for v in np.sqrt(np.nanmean(dT**2, axis=0))],
-                                "max": [float(v) for v in np.nanmax(np.abs(dT), axis=0)]}
-    if band is not None:
-        sig = np.array([band["sigma"][a] for a in "xyz"], dtype=float)
-        k = float(band["k"])
-        inside = metrics.inside_fraction(res.p, fk_p, k * sig)
-        out["band"] = {"sigma": band["sigma"], "k": k, "inside_fraction": dict(zip("xyz", inside, strict=True)),
+        out["tension_error"] = {"rms": [float(v) for v in meas.tension_err.rms()],
+                                "max": [float(v) for v in meas.tension_err.max()]}
+    if prep.band is not None:
+        out["band"] = {"sigma": prep.band["sigma"], "k": float(prep.band["k"]),
+                       "inside_fraction": dict(zip("xyz", meas.inside.fractions(), strict=True)),
                        "source": str(cfg.band)}
     return _json_clean(out)
 

@@ -16,104 +16,132 @@ BATCH_SAMPLES = 4096
 _MAX_NS = 2**32 * 10**9  # MCAP/Foxglove time range: [0, 2**32 s)
 
 
-def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
-                    chunk: int = 50_000, compiled: bool | None = None) -> None:
-    """A header line and full-precision rows (``%.17g`` round-trips float64; NaN written as empty).
+class CsvWriter:
+    """estimate.csv written part by part: a header line, then full-precision rows (``%.17g`` round-trips
+    float64; NaN written as empty), so an hour-long log never needs the whole table, nor its text.
 
-    Written ``chunk`` rows at a time, so an hour-long log never needs a second copy of the whole table.
     The rows are formatted by :mod:`cdpr_cli.report.csvfmt` (compiled, the same bytes ~10x faster) when
-    numba is there (``compiled=None``: when available), by pandas otherwise and for any chunk the
+    numba is there (``compiled=None``: when available), by pandas otherwise and for any block the
     compiled formatter declines (ties, extreme exponents).
     """
-    import pandas as pd
 
-    from cdpr_cli.report import csvfmt
+    def __init__(self, path: Path, names: list[str], comments: dict[str, str] | None = None,
+                 chunk: int = 50_000, compiled: bool | None = None) -> None:
+        from cdpr_cli.report import csvfmt
 
-    use_compiled = csvfmt.available() if compiled is None else compiled
-    names = list(cols)
-    n = len(next(iter(cols.values()))) if cols else 0
-    with open(path, "wb") as fh:
+        self.names, self.chunk = list(names), chunk
+        self.compiled = csvfmt.available() if compiled is None else compiled
+        self.fh = open(path, "wb")  # noqa: SIM115 - closed by close(); the directory is atomic
         head = "".join(f"# {k}: {json.dumps(v)}\n" for k, v in (comments or {}).items()) + ",".join(names) + "\n"
-        fh.write(head.encode("utf-8"))
-        for start in range(0, n, chunk):
-            block = {k: np.asarray(cols[k][start : start + chunk], dtype=float) for k in names}
-            text = csvfmt.format_rows(np.column_stack(list(block.values()))) if use_compiled and names else None
+        self.fh.write(head.encode("utf-8"))
+
+    def add(self, cols: dict[str, np.ndarray]) -> None:
+        import pandas as pd
+
+        from cdpr_cli.report import csvfmt
+
+        n = len(cols[self.names[0]]) if self.names else 0
+        for start in range(0, n, self.chunk):
+            block = np.column_stack([np.asarray(cols[k][start: start + self.chunk], dtype=float)
+                                     for k in self.names])
+            text = csvfmt.format_rows(block) if self.compiled else None
             if text is None:
-                text = pd.DataFrame(block).to_csv(None, index=False, header=False, float_format=CSV_FLOAT,
-                                                  na_rep="", lineterminator="\n").encode("utf-8")
-            fh.write(text)
+                text = pd.DataFrame(block, columns=self.names).to_csv(
+                    None, index=False, header=False, float_format=CSV_FLOAT, na_rep="",
+                    lineterminator="\n").encode("utf-8")
+            self.fh.write(text)
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
+                    chunk: int = 50_000, compiled: bool | None = None) -> None:
+    """The whole table ``cols`` as a CSV file (:class:`CsvWriter` in one part)."""
+    w = CsvWriter(path, list(cols), comments, chunk, compiled)
+    try:
+        w.add(cols)
+    finally:
+        w.close()
 
 
 def _num(x: float) -> float | None:
     return None if x != x else float(x)
 
 
-def _batched_estimate(w, cols: dict[str, np.ndarray], stamps: np.ndarray, batch: int) -> None:
-    """Channel ``/cdpr/estimate_batch`` (schemas/mcap_estimate_batch.schema.json): every CSV column, lossless."""
-    from mcap.well_known import SchemaEncoding
-
-    from cdpr_cli.ingest.mcap_json import batch_payloads
-
-    names = [k for k in cols if k != "t"]
-    sid = w.register_schema("cdpr.EstimateBatch", SchemaEncoding.JSONSchema,
-                            json.dumps(load_schema("mcap_estimate_batch")).encode())
-    cid = w.register_channel("/cdpr/estimate_batch", "cdpr.batch", sid)
-    payloads = batch_payloads(stamps, {"columns": names}, [cols[k] for k in names], batch)
-    for b, (s, data) in enumerate(zip(range(0, stamps.size, batch), payloads, strict=True)):
-        ns = int(stamps[s])
-        w.add_message(cid, log_time=ns, publish_time=ns, data=data, sequence=b)
-
-
-def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: Path, metadata: dict,
-                        per_sample_max: int | None = None) -> None:
-    """The estimate for Foxglove, log_time = sample time: channel ``/cdpr/estimate`` (schema cdpr.Estimate,
-    one JSON message per sample) up to ``per_sample_max`` samples, else ``/cdpr/estimate_batch``.
-
-    Above that size one JSON message per sample would cost minutes (an hour at 1 kHz is 3.6 M messages
-    through Python) and no plot needs every one of them; the batched channel keeps every number of
-    estimate.csv (the same layout as the batched log format, :mod:`cdpr_cli.ingest.mcap_json`).
-    """
-    from mcap.well_known import MessageEncoding, SchemaEncoding
-    from mcap.writer import CompressionType, Writer
-
-    t = np.asarray(cols["t"])
-    stamps = t0_ns + np.round(t * 1e9).astype(np.int64)
-    if t.size and not (stamps.min() >= 0 and stamps.max() < _MAX_NS):
+def _stamps(t: np.ndarray, t0_ns: int, path: Path) -> tuple[np.ndarray, int]:
+    """MCAP log times of samples ``t`` and the shift (ns) that brings them into MCAP's range, if needed."""
+    stamps = t0_ns + np.round(np.asarray(t) * 1e9).astype(np.int64)
+    shift = 0
+    if stamps.size and not (stamps.min() >= 0 and stamps.max() < _MAX_NS):
         # MCAP times are unsigned ns (Foxglove's sec a uint32): a CSV log may have negative relative times
         # and no epoch. Shift the channel so its first sample is at 0 and record the shift, rather than fail.
         shift = -int(stamps.min())
-        stamps = stamps + shift
-        if stamps.max() >= _MAX_NS:
+        if stamps.max() + shift >= _MAX_NS:
             from cdpr_cli.errors import InputError
 
             raise InputError("the log spans more than 2**32 s, more than MCAP times can hold", path=path)
-        metadata = {**metadata, "log_time_offset_ns": str(shift)}
-    if t.shape[0] > (PER_SAMPLE_MAX if per_sample_max is None else per_sample_max):
-        with open(path, "wb") as fh:
-            w = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True)
-            w.start(profile="", library="cdpr")
-            _batched_estimate(w, cols, stamps, BATCH_SAMPLES)
-            w.add_metadata("cdpr", {k: str(v) for k, v in metadata.items()})
-            w.finish()
-        return
+    return stamps, shift
 
-    schema = load_schema("mcap_estimate")
-    P = np.column_stack([cols[a] for a in "xyz"])
-    V = np.column_stack([cols[f"v{a}"] for a in "xyz"])
-    TH = np.column_stack([cols[f"theta_{i + 1}"] for i in range(n)])
-    OM = np.column_stack([cols[f"omega_{i + 1}"] for i in range(n)])
-    TE = np.column_stack([cols[f"tension_{i + 1}"] for i in range(n)])
-    SP = np.column_stack([cols[f"sigma_{a}"] for a in "xyz"])
-    SV = np.column_stack([cols[f"sigma_v{a}"] for a in "xyz"])
-    RP = np.column_stack([cols[f"ref_{a}"] for a in "xyz"])
-    RV = np.column_stack([cols[f"ref_v{a}"] for a in "xyz"])
-    nis = np.asarray(cols["nis"])
-    with open(path, "wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True)
-        w.start(profile="", library="cdpr")
-        sid = w.register_schema("cdpr.Estimate", SchemaEncoding.JSONSchema, json.dumps(schema).encode())
-        cid = w.register_channel("/cdpr/estimate", MessageEncoding.JSON, sid)
-        for k in range(t.shape[0]):
+
+class McapEstimateWriter:
+    """estimate.mcap written part by part, for Foxglove, log_time = sample time: channel
+    ``/cdpr/estimate`` (schema cdpr.Estimate, one JSON message per sample) for logs up to
+    ``per_sample_max`` samples, else ``/cdpr/estimate_batch``.
+
+    Above that size one JSON message per sample would cost minutes (an hour at 1 kHz is 3.6 M messages
+    through Python) and no plot needs every one of them; the batched channel keeps every number of
+    estimate.csv (the layout of the batched log format, :mod:`cdpr_cli.ingest.mcap_json`). ``t`` are
+    the times of every sample of the log (the channel is shifted to start at 0 when they would fall
+    outside MCAP's time range; the shift is recorded in the metadata).
+    """
+
+    def __init__(self, path: Path, t: np.ndarray, t0_ns: int, n: int, names: list[str],
+                 per_sample_max: int | None = None) -> None:
+        from mcap.well_known import MessageEncoding, SchemaEncoding
+        from mcap.writer import CompressionType, Writer
+
+        self.stamps, self.shift = _stamps(t, t0_ns, path)
+        self.stamps += self.shift
+        self.n, self.names = n, [k for k in names if k != "t"]
+        self.batched = self.stamps.size > (PER_SAMPLE_MAX if per_sample_max is None else per_sample_max)
+        self.fh = open(path, "wb")  # noqa: SIM115 - closed by close(); the directory is atomic
+        self.w = Writer(self.fh, compression=CompressionType.ZSTD, enable_crcs=True)
+        self.w.start(profile="", library="cdpr")
+        self.seq = 0
+        if self.batched:
+            sid = self.w.register_schema("cdpr.EstimateBatch", SchemaEncoding.JSONSchema,
+                                         json.dumps(load_schema("mcap_estimate_batch")).encode())
+            self.cid = self.w.register_channel("/cdpr/estimate_batch", "cdpr.batch", sid)
+        else:
+            sid = self.w.register_schema("cdpr.Estimate", SchemaEncoding.JSONSchema,
+                                         json.dumps(load_schema("mcap_estimate")).encode())
+            self.cid = self.w.register_channel("/cdpr/estimate", MessageEncoding.JSON, sid)
+
+    def add(self, start: int, cols: dict[str, np.ndarray]) -> None:
+        m = len(cols["t"])
+        stamps = self.stamps[start: start + m]
+        if self.batched:
+            from cdpr_cli.ingest.mcap_json import batch_payloads
+
+            payloads = batch_payloads(stamps, {"columns": self.names}, [cols[k] for k in self.names], BATCH_SAMPLES)
+            for s, data in zip(range(0, m, BATCH_SAMPLES), payloads, strict=True):
+                ns = int(stamps[s])
+                self.w.add_message(self.cid, log_time=ns, publish_time=ns, data=data, sequence=self.seq)
+                self.seq += 1
+            return
+        n = self.n
+
+        def stack(keys: list[str]) -> np.ndarray:
+            return np.column_stack([cols[k] for k in keys])
+
+        P, V = stack([f"{a}" for a in "xyz"]), stack([f"v{a}" for a in "xyz"])
+        TH, OM = stack([f"theta_{i + 1}" for i in range(n)]), stack([f"omega_{i + 1}" for i in range(n)])
+        TE = stack([f"tension_{i + 1}" for i in range(n)])
+        SP, SV = stack([f"sigma_{a}" for a in "xyz"]), stack([f"sigma_v{a}" for a in "xyz"])
+        RP, RV = stack([f"ref_{a}" for a in "xyz"]), stack([f"ref_v{a}" for a in "xyz"])
+        nis = np.asarray(cols["nis"])
+        for k in range(m):
             ns = int(stamps[k])
             msg = {
                 "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
@@ -122,41 +150,95 @@ def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: P
                 "nis": _num(nis[k]), "reference_p": [_num(x) for x in RP[k]],
                 "reference_v": [_num(x) for x in RV[k]],
             }
-            w.add_message(cid, log_time=ns, publish_time=ns, data=json.dumps(msg).encode(), sequence=k)
-        w.add_metadata("cdpr", {k: str(v) for k, v in metadata.items()})
-        w.finish()
+            self.w.add_message(self.cid, log_time=ns, publish_time=ns, data=json.dumps(msg).encode(),
+                               sequence=self.seq)
+            self.seq += 1
+
+    def close(self, metadata: dict) -> None:
+        if self.shift:
+            metadata = {**metadata, "log_time_offset_ns": str(self.shift)}
+        self.w.add_metadata("cdpr", {k: str(v) for k, v in metadata.items()})
+        self.w.finish()
+        self.fh.close()
 
 
-def gap_spans(run) -> list[tuple[float, float]]:
-    """[t_start, t_end] of every step the filter predicted through (``result.gaps`` marks its end sample)."""
-    t = np.asarray(run.result.t)
-    ends = np.flatnonzero(np.asarray(run.result.gaps))
+def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: Path, metadata: dict,
+                        per_sample_max: int | None = None) -> None:
+    """The whole table ``cols`` as estimate.mcap (:class:`McapEstimateWriter` in one part)."""
+    w = McapEstimateWriter(path, cols["t"], t0_ns, n, list(cols), per_sample_max)
+    try:
+        w.add(0, cols)
+    finally:
+        w.close(metadata)
+
+
+def gap_spans(t: np.ndarray, gaps: np.ndarray) -> list[tuple[float, float]]:
+    """[t_start, t_end] of every step the filter predicted through (``gaps`` marks its end sample)."""
+    t = np.asarray(t)
+    ends = np.flatnonzero(np.asarray(gaps))
     return [(float(t[k - 1]), float(t[k])) for k in ends if k > 0]
 
 
+def output_meta(metrics: dict) -> dict:
+    """What estimate.csv's comment lines and estimate.mcap's metadata say of the run."""
+    return {k: metrics[k] for k in ("filter", "sensors", "log", "robot", "reference")}
+
+
+class EstimateWriter:
+    """The files of one `cdpr estimate` run, written into ``dirpath`` as the table's parts arrive.
+
+    ``add(start, cols)`` appends rows ``start …`` to estimate.csv and estimate.mcap and keeps the
+    figure rows (:class:`cdpr_cli.report.decimate.Decimator`); ``close`` writes metrics.json and the
+    figures. ``dirpath`` is meant to be an :func:`cdpr_cli.atomic.atomic_dir`: a run that fails half
+    way leaves nothing behind.
+    """
+
+    def __init__(self, dirpath: Path, t: np.ndarray, t0_ns: int, n: int, names: list[str], meta: dict,
+                 figures: bool = True) -> None:
+        from cdpr_cli.report.decimate import Decimator
+
+        self.dir = Path(dirpath)
+        self.meta = meta
+        self.csv = CsvWriter(self.dir / "estimate.csv", names, comments=meta)
+        self.mcap = McapEstimateWriter(self.dir / "estimate.mcap", t, t0_ns, n, names)
+        self.decimator = Decimator(len(t)) if figures else None
+
+    def add(self, start: int, cols: dict[str, np.ndarray]) -> None:
+        self.csv.add(cols)
+        self.mcap.add(start, cols)
+        if self.decimator is not None:
+            self.decimator.add(start, cols)
+
+    def close(self, metrics: dict, label: str, band: dict | None, gaps: list[tuple[float, float]]) -> list[str]:
+        """Finish the files; returns their names relative to the directory."""
+        self.csv.close()
+        self.mcap.close({k: json.dumps(v) for k, v in self.meta.items()})
+        with open(self.dir / "metrics.json", "w", encoding="utf-8") as fh:
+            json.dump(metrics, fh, indent=2, allow_nan=False)
+            fh.write("\n")
+        written = ["estimate.csv", "estimate.mcap", "metrics.json"]
+        if self.decimator is not None:
+            from cdpr_cli.report.figures import write_estimate_figures
+
+            figdir = self.dir / "figures"
+            figdir.mkdir()
+            paths = write_estimate_figures(self.decimator.table(), figdir, label=label, band=band, gaps=gaps,
+                                           metrics=metrics)
+            written += [f"figures/{Path(p).name}" for p in paths]
+        return written
+
+
 def write_estimate(run, outdir: str | Path, *, figures: bool = True) -> list[Path]:
-    """Write estimate.csv, estimate.mcap, metrics.json and (optionally) figures/*.png into ``outdir``.
+    """Write estimate.csv, estimate.mcap, metrics.json and (optionally) figures/*.png of an in-memory
+    run into ``outdir``.
 
     Everything is built in a sibling temporary directory and moved into place at the end, so an
     interrupted or failed run leaves no partial output. Returns the written paths (final locations).
     """
     outdir = Path(outdir)
-    written: list[str] = []
     with atomic_dir(outdir) as tmp:
-        meta = {"filter": run.metrics["filter"], "sensors": run.metrics["sensors"], "log": run.metrics["log"],
-                "robot": run.metrics["robot"], "reference": run.metrics["reference"]}
-        write_table_csv(run.table, tmp / "estimate.csv", comments=meta)
-        write_estimate_mcap(run.table, run.result.n, run.log.t0_ns, tmp / "estimate.mcap",
-                            {k: json.dumps(v) for k, v in meta.items()})
-        with open(tmp / "metrics.json", "w", encoding="utf-8") as fh:
-            json.dump(run.metrics, fh, indent=2, allow_nan=False)
-            fh.write("\n")
-        written += ["estimate.csv", "estimate.mcap", "metrics.json"]
-        if figures:
-            from cdpr_cli.report.figures import write_estimate_figures
-
-            figdir = tmp / "figures"
-            figdir.mkdir()
-            paths = write_estimate_figures(run.table, figdir, label=run.label, band=run.band, gaps=gap_spans(run))
-            written += [f"figures/{Path(p).name}" for p in paths]
+        w = EstimateWriter(tmp, run.table["t"], run.log.t0_ns, run.result.n, list(run.table),
+                           output_meta(run.metrics), figures)
+        w.add(0, run.table)
+        written = w.close(run.metrics, run.label, run.band, gap_spans(run.result.t, run.result.gaps))
     return [outdir / w for w in written]

@@ -173,11 +173,13 @@ def plot_state(axes: Sequence[Axes], cols: Mapping[str, np.ndarray], label: str,
 
 
 def plot_errors(axes: Sequence[Axes], cols: Mapping[str, np.ndarray], label: str, filt: str | None,
-                kind: str = "position", band: Mapping | None = None) -> None:
+                kind: str = "position", band: Mapping | None = None, rms: Mapping[str, float | None] | None = None
+                ) -> None:
     """Estimate − reference over time, one axis per coordinate (paper Figs 5–7, 15).
 
-    The RMS is printed in the legend; when the reference is FK1234 and a band is given, the ±kσ
-    band around zero shows where an error is detectable (Fig 15).
+    The RMS is printed in the legend: ``rms`` per axis when given (metrics.json's, for a table that
+    holds only the figure rows of a long log), else computed from ``cols``; when the reference is
+    FK1234 and a band is given, the ±kσ band around zero shows where an error is detectable (Fig 15).
     """
     pre = "" if kind == "position" else "v"
     scale, unit, si = _SCALE[kind]
@@ -190,9 +192,12 @@ def plot_errors(axes: Sequence[Axes], cols: Mapping[str, np.ndarray], label: str
         half = _band_half(band, a) if kind == "position" and ref_is_fk else None
         if half is not None:
             ax.axhspan(-half * scale, half * scale, color=BAND_COLOUR, lw=0, label=_band_label(band))
-        ok = np.isfinite(e)
-        rms = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None
-        plot_series(ax, t, e * scale, color=filter_colour(filt), lw=0.9, label=f"{label} (RMS {eng(rms)} {si})")
+        if rms is not None:
+            r = rms.get(a)
+        else:
+            ok = np.isfinite(e)
+            r = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None
+        plot_series(ax, t, e * scale, color=filter_colour(filt), lw=0.9, label=f"{label} (RMS {eng(r)} {si})")
         _zero_line(ax)
         name = f"e_{a}" if kind == "position" else f"e_d{a}/dt"
         _style(ax, f"{name} [{unit}]", xlabel=j == len(axes) - 1)
@@ -258,13 +263,15 @@ def _figure(nrows: int, ncols: int, size: tuple[float, float], title: str) -> tu
 
 
 def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str, band: Mapping | None = None,
-                     filter: str | None = None, gaps: Sequence[Sequence[float]] | None = None) -> dict[str, Figure]:
+                     filter: str | None = None, gaps: Sequence[Sequence[float]] | None = None,
+                     metrics: Mapping | None = None) -> dict[str, Figure]:
     """The per-run figures of ``cdpr estimate``, by file stem.
 
     ``positions`` (3 axes), ``velocities`` (3), ``errors`` (6: position left, velocity right),
     ``motors`` (2) and ``tensions`` (1) — the last two only when the table has those columns.
     ``filter`` picks the colour (default: from the label, ``EKF-P …`` → ekf-p). ``gaps`` — the log's
-    [t_start, t_end] gap spans — are shaded on every time axis (:func:`shade_gaps`).
+    [t_start, t_end] gap spans — are shaded on every time axis (:func:`shade_gaps`). ``metrics``
+    (the run's metrics.json) gives the error legends' RMS, for a table of figure rows only.
     """
     cols = table_columns(table)
     _need(cols, ["t"])
@@ -278,8 +285,9 @@ def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str,
     figs["velocities"] = fig
     ref = "FK1234" if _ref_is_fk(cols) else "the reference"
     fig, ax = _figure(3, 2, (12.0, 7.5), f"{label}: estimation error against {ref}")
-    plot_errors(ax[:, 0], cols, label, filt, "position", band)
-    plot_errors(ax[:, 1], cols, label, filt, "velocity")
+    m = metrics or {}
+    plot_errors(ax[:, 0], cols, label, filt, "position", band, (m.get("position_error") or {}).get("rms"))
+    plot_errors(ax[:, 1], cols, label, filt, "velocity", rms=(m.get("velocity_error") or {}).get("rms"))
     figs["errors"] = fig
     if _motor_count(cols):
         fig, ax = _figure(2, 1, (9.0, 6.0), f"{label}: motor angles and speeds")
@@ -309,9 +317,10 @@ def save_figures(figs: Mapping[str, Figure], outdir: str | Path) -> list[Path]:
 
 def write_estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, outdir: str | Path, label: str,
                            band: Mapping | None = None, filter: str | None = None,
-                           gaps: Sequence[Sequence[float]] | None = None) -> list[Path]:
+                           gaps: Sequence[Sequence[float]] | None = None, metrics: Mapping | None = None
+                           ) -> list[Path]:
     """Render :func:`estimate_figures` into ``outdir`` (created if needed); returns the PNG paths."""
-    return save_figures(estimate_figures(table, label, band, filter, gaps), outdir)
+    return save_figures(estimate_figures(table, label, band, filter, gaps, metrics), outdir)
 
 
 # ------------------------------------------------------------------------------------ comparing runs
