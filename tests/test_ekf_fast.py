@@ -191,7 +191,7 @@ def test_tension_of_a_rank_deficient_constraint_jacobian_is_the_minimum_norm_one
     x[s : s + 3] = r.exit_points[0]
     x[s + 3 :] = (np.linalg.norm(r.exit_points[0] - r.exit_points, axis=1) - r.l0) / r.winch_radius
     tau = holding(r, np.array([0.7, 1.0, 0.9]))
-    mdl = ekf_fast._model(r)
+    mdl = (*ekf_fast._model(r), np.ones(n))  # as iter_filter_fast builds it (torque inputs)
     tw = (np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(s), np.empty((n, n)), np.empty((n, n)), np.empty(n),
           np.empty(n), np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((n, n)), np.empty((n, 1)))
     ten = np.full((1, n), np.nan)

@@ -108,3 +108,16 @@ def test_sample_logs_stay_far_below_the_threshold(log, kw):
     S, M, _ = windowed_nis(r.t, r.nis, r.n_obs)
     has = M > 0
     assert np.max(S[has] / chi2.isf(NIS_FALSE_ALARM, M[has])) < NIS_FACTOR / 100
+
+
+@pytest.mark.parametrize("block", [1, 7, 1000, 1 << 18])
+def test_the_first_excess_does_not_depend_on_the_block_of_windows_tested(monkeypatch, block):
+    import cdpr_cli.core.ekf as ekf
+
+    t, nis, n_obs = _consistent(N=3000)
+    nis[1700:1720] = 1e12  # a burst the model cannot explain
+    nis[2500:2510] = 1e12  # and a later one: the first must be reported
+    whole = nis_divergence(t, nis, n_obs)
+    monkeypatch.setattr(ekf, "NIS_BLOCK", block)
+    assert whole is not None and nis_divergence(t, nis, n_obs) == whole
+    assert t[1700] - 0.2 <= whole.t_end <= t[1720] and whole.t_peak <= t[1720]

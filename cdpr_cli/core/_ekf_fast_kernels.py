@@ -408,7 +408,7 @@ def _tension(x, tau, mdl, tw, TEN, row):
     solution is that least-squares solution (to κ ε ≤ 2e-10 relative), otherwise the minimum-norm
     solution is taken from an SVD with lstsq's cut-off (Φ_q rank-deficient: a cable of zero length).
     """
-    a, r, l0, mdiag, _w, visc, mass, grav, _coul = mdl
+    a, r, l0, mdiag, _w, visc, mass, grav, _coul, _kt = mdl
     Pq3, pqm, ph, f, Gt, Vt, sig, rhs, Gl, piv, Ginv, lam = tw
     n = a.shape[0]
     s = 3 + n
@@ -466,7 +466,7 @@ def _transition(x, tau, dt, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
 
     ``q_cached``: x's q equals that of the previous call, whose q-dependent parts are reused.
     """
-    a, r, l0, mdiag, w, visc, mass, grav, _coul = mdl
+    a, r, l0, mdiag, w, visc, mass, grav, _coul, _kt = mdl
     kind, c1, c2, c3 = form
     Pq3, pqm, ph, D3, dm, f, qdd, Ms, kb, Cb, Rh, piv, G, Vn, sig, Bp, qf, bb = ws
     n = a.shape[0]
@@ -622,10 +622,12 @@ def _correct(x, P, theta, k, obs, s, rvar, cw):
 
 
 @_inline
-def _input(tau_in, k, x, fric, coul, eps, tau):
-    """ekf.input_torques of sample k after the unit conversion: minus the estimated Coulomb friction (eq 48)."""
+def _input(tau_in, k, x, fric, coul, eps, tau, kt):
+    """ekf.input_torques of sample k: the logged effort times ``kt`` (the torque constants for currents,
+    ones for torques; the product numpy's conversion would give), minus the estimated Coulomb
+    friction (eq 48)."""
     for i in range(tau.shape[0]):
-        tau[i] = tau_in[k, i]
+        tau[i] = kt[i] * tau_in[k, i]
         if fric:
             tau[i] = tau[i] - coul[i] * math.tanh(x[3 + i] / eps)
 
@@ -637,13 +639,14 @@ def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, 
     place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
     so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0).
 
-    ``mdl`` = (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels), ``form`` = (kind, c1, c2, c3), ``opts`` =
-    (exact Jacobian, Coulomb compensation, friction ε, open loop, clock id, timed); TP, TC receive
-    clock ticks. Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the
+    ``mdl`` = (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels, effort → torque factors), ``form`` =
+    (kind, c1, c2, c3), ``opts`` = (exact Jacobian, Coulomb compensation, friction ε, open loop, clock id,
+    timed); TP, TC receive clock ticks. Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the
     workspace, at step k.
     """
     exact, fric, eps, open_loop, clock_id, timed = opts
     coul = mdl[8]
+    kt = mdl[9]
     n = tau_in.shape[1]
     s = 3 + n
     ns = 2 * s
@@ -673,7 +676,7 @@ def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, 
         if timed:
             t0 = _ticks(clock_id)
         # ---- prediction from k−1 (input held over the step: ZOH) ----
-        _input(tau_in, k - 1, x, fric, coul, eps, tau)
+        _input(tau_in, k - 1, x, fric, coul, eps, tau, kt)
         _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break

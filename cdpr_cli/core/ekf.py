@@ -354,6 +354,25 @@ class NisExcess:
         return self.nis_mean / self.bound
 
 
+NIS_BLOCK = 1 << 18  # samples of windows tested at a time
+
+
+def _nis_sums(nis: np.ndarray, n_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Running sums (with a leading 0) of the NIS and of the angle counts of the corrected samples."""
+    n_obs = np.asarray(n_obs)
+    ok = np.isfinite(nis) & (n_obs > 0)
+    z = np.zeros(ok.size + 1)
+    np.cumsum(np.where(ok, nis, 0.0), out=z[1:])
+    m = np.zeros(ok.size + 1, dtype=np.int64)
+    np.cumsum(np.where(ok, n_obs, 0), out=m[1:])
+    return z, m
+
+
+def _windows(t: np.ndarray, z: np.ndarray, m: np.ndarray, window: float, a: int, b: int):
+    lo = np.searchsorted(t, t[a:b] - window, side="right")
+    return z[a + 1: b + 1] - z[lo], m[a + 1: b + 1] - m[lo], lo
+
+
 def windowed_nis(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: float = NIS_WINDOW_S):
     """(Σ NIS, Σ m, index of the window's first sample) over the samples in (t_k − window, t_k], for every k.
 
@@ -361,11 +380,8 @@ def windowed_nis(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: floa
     sums make this O(N) for any window (an hour at 1 kHz is 3.6 M samples).
     """
     t = np.asarray(t, dtype=float)
-    ok = np.isfinite(nis) & (np.asarray(n_obs) > 0)
-    z = np.concatenate([[0.0], np.cumsum(np.where(ok, nis, 0.0))])
-    m = np.concatenate([[0], np.cumsum(np.where(ok, n_obs, 0))])
-    lo = np.searchsorted(t, t - window, side="right")
-    return z[1:] - z[lo], m[1:] - m[lo], lo
+    z, m = _nis_sums(np.asarray(nis, dtype=float), n_obs)
+    return _windows(t, z, m, window, 0, t.size)
 
 
 def nis_divergence(
@@ -389,20 +405,25 @@ def nis_divergence(
     nis = np.asarray(nis, dtype=float)
     if t.size == 0 or not np.any(np.isfinite(nis)):
         return None
-    S, M, lo = windowed_nis(t, nis, n_obs, window)
-    has = M > 0
-    bound = np.full(t.size, np.inf)
-    dof, inv = np.unique(M[has], return_inverse=True)  # few distinct window sizes: isf once each, not per sample
-    bound[has] = chi2.isf(false_alarm, dof)[inv]
-    over = np.flatnonzero(S > factor * bound)
-    if not over.size:
+    z, m = _nis_sums(nis, n_obs)
+    for a in range(0, t.size, NIS_BLOCK):  # windows a block at a time: no N-long temporaries but the sums
+        b = min(t.size, a + NIS_BLOCK)
+        S, M, lo = _windows(t, z, m, window, a, b)
+        has = M > 0
+        bound = np.full(b - a, np.inf)
+        dof, inv = np.unique(M[has], return_inverse=True)  # few distinct window sizes: isf once each
+        bound[has] = chi2.isf(false_alarm, dof)[inv]
+        over = np.flatnonzero(S > factor * bound)
+        if over.size:
+            break
+    else:
         return None
-    k = int(over[0])
-    i0 = int(lo[k])
+    j = int(over[0])
+    k, i0 = a + j, int(lo[j])
     seg = np.where(np.isfinite(nis[i0 : k + 1]), nis[i0 : k + 1], -np.inf)
     peak = i0 + int(np.argmax(seg))
-    return NisExcess(t_start=float(t[i0]), t_end=float(t[k]), t_peak=float(t[peak]), nis_mean=float(S[k] / M[k]),
-                     bound=float(bound[k] / M[k]), factor=factor, false_alarm=false_alarm)
+    return NisExcess(t_start=float(t[i0]), t_end=float(t[k]), t_peak=float(t[peak]), nis_mean=float(S[j] / M[j]),
+                     bound=float(bound[j] / M[j]), factor=factor, false_alarm=false_alarm)
 
 
 @dataclass(frozen=True)

@@ -165,9 +165,9 @@ def iter_filter_fast(
     K = kernels()
     nsub = np.where(is_gap, np.ceil(dts / dt_nominal) if N >= 2 else 1.0, 1.0).astype(np.int64)
     hsub = dts / nsub  # the reference's dt / substeps
-    effort = np.asarray(effort, dtype=float)
-    tau_in = _c64(robot.torque_constant * effort if effort_kind == "current" else effort)
-    mdl = _model(robot)
+    tau_in = _c64(effort)  # scaled to torques in the kernel: no converted copy of an hour-long log
+    kt = _f64(robot.torque_constant if effort_kind == "current" else np.ones(n))
+    mdl = (*_model(robot), kt)
     opts = (cfg.jacobian == "exact", cfg.friction_comp == "coulomb", float(cfg.friction_eps), bool(cfg.open_loop),
             int(K.CLOCK_ID), bool(timed))
     obs = np.array(cfg.sensors, dtype=np.int64).reshape(-1)

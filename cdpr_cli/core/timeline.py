@@ -82,6 +82,9 @@ def order(t: np.ndarray) -> Order:
     """The stable sort of ``t`` without repeated times (the first sample of each time, in file order, is kept)."""
     t = np.asarray(t, dtype=float)
     steps = np.diff(t)
+    if np.all(steps > 0):  # the usual log: already in order, nothing repeated (no sort of millions of times)
+        return Order(keep=np.arange(t.shape[0]), n_backwards=0, first_backwards=None, n_duplicates=0,
+                     first_duplicate=None)
     back = np.flatnonzero(steps < 0) + 1
     idx = np.argsort(t, kind="stable")
     ts = t[idx]

@@ -89,12 +89,13 @@ def check_cable_speeds(log: Log, robot: Robot, theta: np.ndarray, limit: float =
         raise ConfigError(f"must be a positive speed in m/s, got {limit:g}", where="cable speed limit")
     if log.n_samples < 2:
         return np.full(robot.n, np.nan)
-    lengths = theta * robot.winch_radius  # l = l0 + r θ: the speed needs no l0
-    speeds = typical_peak_speed(log.t, lengths)
+    r = robot.winch_radius
+    # l = l0 + r θ: the speed needs no l0; one cable at a time (no (N, n) temporaries on an hour-long log)
+    speeds = np.array([typical_peak_speed(log.t, theta[:, i: i + 1] * r[i])[0] for i in range(robot.n)])
     bad = np.flatnonzero(speeds > limit)
     if bad.size:
         i = int(bad[np.argmax(speeds[bad])])
-        step = np.abs(np.diff(lengths[:, i])) / np.diff(log.t)
+        step = np.abs(np.diff(theta[:, i] * r[i])) / np.diff(log.t)
         k = int(np.argmax(np.nan_to_num(step, nan=0.0) > limit)) + 1
         hint = ("the angles look like degrees: read them with --angle-unit deg" if speeds[i] / _DEG <= limit else
                 "check the angle unit (--angle-unit deg, or counts with --counts-per-rev) and winch_radius")

@@ -2,13 +2,14 @@
 
 Each log is an independent :func:`cdpr_cli.jobs.estimate.run_to_dir` into its own output directory,
 so the workers share nothing and a failing log does not stop the others (like ``make -k``): its
-one-line error is kept in its :class:`BatchItem` and the batch as a whole fails at the end. Warnings raised in a worker are
-recorded there and handed back, so the parent prints them once, in log order, the usual way.
+one-line error is kept in its :class:`BatchItem` and the batch as a whole fails at the end. Warnings
+raised in a worker are recorded there and handed back, so the parent prints them once, in log
+order, the usual way.
 
 Processes, not threads: the numpy filter loop holds the GIL (the compiled one does not, but each
 run already overlaps its writers with it), and a worker that crashes cannot take the others down.
-Workers are started with ``spawn`` — the same on every platform and safe with numba's threads — so each one pays the imports
-and numba's cache load once, amortised over the logs it takes.
+Workers are started with ``spawn`` — the same on every platform and safe with numba's threads — so
+each one pays the imports and numba's cache load once, amortised over the logs it takes.
 """
 
 from __future__ import annotations

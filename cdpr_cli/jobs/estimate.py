@@ -115,7 +115,10 @@ def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, fl
 
 
 def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
-    """θ = (logged − angle_offset) / angle_sign, the robot file's per-motor convention."""
+    """θ = (logged − angle_offset) / angle_sign, the robot file's per-motor convention (the logged
+    array itself when that is the identity: no copy of an hour-long log's angles)."""
+    if np.all(robot.angle_offset == 0.0) and np.all(robot.angle_sign == 1.0):
+        return log.theta
     return (log.theta - robot.angle_offset) / robot.angle_sign
 
 
@@ -355,7 +358,7 @@ class _Measure:
     def __init__(self, prep: _Prepared) -> None:
         self.prep = prep
         N, n = prep.log.n_samples, prep.robot.n
-        self.nis, self.n_obs = np.full(N, np.nan), np.zeros(N, dtype=np.int64)
+        self.nis, self.n_obs = np.full(N, np.nan), np.zeros(N, dtype=np.int16)
         self.predict_s, self.correct_s = np.full(N, np.nan), np.full(N, np.nan)
         self.gaps = np.zeros(N, dtype=bool)
         self.engine = None
@@ -429,7 +432,7 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     return EstimateRun(cfg, prep.robot, prep.log, res, meas.metrics(), table, prep.band, prep.warnings)
 
 
-STREAM_CHUNK = 1 << 16  # samples per streamed part: a multiple of the figure bins and of estimate.mcap's batches
+STREAM_CHUNK = 1 << 15  # samples per streamed part: a multiple of estimate.mcap's batches (and of the figure bins)
 
 
 def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
@@ -443,7 +446,7 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     the metrics and the figure rows as ``table``; ``result`` is None.
     """
     from cdpr_cli.atomic import atomic_dir
-    from cdpr_cli.report import export
+    from cdpr_cli.report import decimate, export
 
     progress = progress or NoProgress()
     prep = _prepare(cfg)
@@ -454,7 +457,8 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
             "robot": prep.robot.name, "reference": prep.reference}
     with atomic_dir(Path(outdir)) as tmp:
         writer = None
-        for start, part in _ahead(_parts(prep, STREAM_CHUNK)):
+        chunk = max(STREAM_CHUNK, decimate.bin_size(log.n_samples))  # both powers of two
+        for start, part in _ahead(_parts(prep, chunk)):
             cols = meas.add(start, part)
             if writer is None:
                 writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures)

@@ -16,6 +16,7 @@ on random, edge-case and hypothesis-drawn values.
 
 from __future__ import annotations
 
+import math
 from fractions import Fraction
 from functools import lru_cache
 
@@ -46,6 +47,9 @@ def _kernels():
 
     HI, LO = _pow10_table()
     E17, E16 = 10**17, 10**16
+    PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8).copy()
+    LOG10_2 = 0.30102999566398119521
+    U1E8, U1E5, U1E4, U100 = np.uint64(10**8), np.uint32(10**5), np.uint32(10**4), np.uint32(100)
 
     @nb.njit(cache=True, inline="always")
     def two_prod(a, b):
@@ -58,7 +62,7 @@ def _kernels():
         bl = b - bh
         return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
-    @nb.njit(cache=True)
+    @nb.njit(cache=True, inline="always")
     def scaled(a, x, hi, lo):
         """(floor of a·10^(16−x) as int64, its fraction) in double-double."""
         k = 16 - x - _K_MIN
@@ -67,7 +71,7 @@ def _kernels():
         f = np.floor(s_lo)
         return np.int64(p) + np.int64(f), s_lo - f
 
-    @nb.njit(cache=True)
+    @nb.njit(cache=True, nogil=True)
     def fmt(v, out, at, hi, lo, digits):
         """Write "%.17g" % v at out[at:]; returns the new offset, or -1 when v must go to the fallback."""
         if v != v:
@@ -86,9 +90,14 @@ def _kernels():
             return at + 3
         if a < 2.2250738585072014e-308:
             return -1  # subnormal
-        x = int(np.floor(np.log10(a)))
+        # ⌊log10 a⌋ from the binary exponent: a ∈ [2^(e−1), 2^e) puts it at x or x + 1 (one table compare);
+        # the rare miss next to a power of ten is caught by the range check of d below
+        e2 = math.frexp(a)[1] - 1
+        x = int(math.floor(e2 * LOG10_2))
         if x < _X_MIN or x > _X_MAX:
             return -1
+        if x + 1 <= _X_MAX and a >= hi[x + 1 - _K_MIN]:
+            x += 1
         # d = floor(a·10^(16−x)) exactly, so the right exponent is the one with 10^16 ≤ d < 10^17
         # (log10 can be one off near powers of ten, and the product rounded to a double can sit on the
         # other side of a power of ten than the exact product).
@@ -112,9 +121,30 @@ def _kernels():
             x += 1
         if d < E16 or d >= E17:
             return -1
-        for j in range(16, -1, -1):
-            digits[j] = 48 + d % 10
-            d //= 10
+        # the 17 digits two at a time from a table, in 32-bit pieces (9 + 8 digits, then 4 + 5 and 4 + 4):
+        # short independent chains of divisions by constants (multiplies) instead of 17 dependent ones
+        du = np.uint64(d)
+        hi9 = np.uint32(du // U1E8)
+        lo8 = np.uint32(du - np.uint64(hi9) * U1E8)
+        a1 = lo8 // U1E4
+        a0 = lo8 - a1 * U1E4
+        b1 = hi9 // U1E5
+        b0 = hi9 - b1 * U1E5
+        q = a0 // U100
+        r = a0 - q * U100
+        digits[15], digits[16], digits[13], digits[14] = PAIRS[2 * r], PAIRS[2 * r + 1], PAIRS[2 * q], PAIRS[2 * q + 1]
+        q = a1 // U100
+        r = a1 - q * U100
+        digits[11], digits[12], digits[9], digits[10] = PAIRS[2 * r], PAIRS[2 * r + 1], PAIRS[2 * q], PAIRS[2 * q + 1]
+        q = b0 // U100
+        r = b0 - q * U100
+        digits[7], digits[8] = PAIRS[2 * r], PAIRS[2 * r + 1]
+        q2 = q // U100
+        r = q - q2 * U100
+        digits[5], digits[6], digits[4] = PAIRS[2 * r], PAIRS[2 * r + 1], 48 + q2
+        q = b1 // U100
+        r = b1 - q * U100
+        digits[2], digits[3], digits[0], digits[1] = PAIRS[2 * r], PAIRS[2 * r + 1], PAIRS[2 * q], PAIRS[2 * q + 1]
         last = 16
         while last > 0 and digits[last] == 48:
             last -= 1
@@ -159,51 +189,73 @@ def _kernels():
             at += 2
         return at
 
-    @nb.njit(cache=True, parallel=True)
-    def rows(block, hi, lo):
-        """Format each row of ``block`` into its own slot; returns (bytes per row slot, lengths, ok)."""
+    @nb.njit(cache=True, parallel=True, nogil=True)
+    def parts(block, hi, lo, out):
+        """Format rows of ``block`` into ``out[p]``, part p a contiguous run of rows (one per thread, no
+        per-row slots to compact); returns (bytes per part, the part has a value for the fallback)."""
         n, m = block.shape
-        width = m * SLOT + 1
-        buf = np.empty((n, width), dtype=np.uint8)
-        lens = np.empty(n, dtype=np.int64)
-        bad = np.zeros(n, dtype=np.bool_)
-        for i in nb.prange(n):
+        T = out.shape[0]
+        per = -(-n // T)
+        lens = np.zeros(T, dtype=np.int64)
+        bad = np.zeros(T, dtype=np.bool_)
+        for p in nb.prange(T):
             digits = np.empty(17, dtype=np.uint8)
-            row = buf[i]
+            buf = out[p]
             at = 0
-            for j in range(m):
-                if j:
-                    row[at] = 44  # ','
-                    at += 1
-                at = fmt(block[i, j], row, at, hi, lo, digits)
+            for i in range(p * per, min(n, (p + 1) * per)):
+                for j in range(m):
+                    if j:
+                        buf[at] = 44  # ','
+                        at += 1
+                    at = fmt(block[i, j], buf, at, hi, lo, digits)
+                    if at < 0:
+                        break
                 if at < 0:
-                    bad[i] = True
+                    bad[p] = True
                     at = 0
                     break
-            row[at] = 10  # '\n'
-            lens[i] = at + 1
-        return buf, lens, bad
+                buf[at] = 10  # '\n'
+                at += 1
+            lens[p] = at
+        return lens, bad
 
-    @nb.njit(cache=True)
-    def compact(buf, lens):
-        out = np.empty(lens.sum(), dtype=np.uint8)
-        at = 0
-        for i in range(buf.shape[0]):
-            k = lens[i]
-            out[at: at + k] = buf[i, :k]
-            at += k
-        return out
+    class Formatter:
+        """Formats blocks into buffers it keeps (fresh pages for every block would cost page faults)."""
 
-    def format_block(block: np.ndarray) -> bytes | None:
-        buf, lens, bad = rows(np.ascontiguousarray(block, dtype=np.float64), HI, LO)
-        if bad.any():
-            return None
-        return compact(buf, lens).tobytes()
+        def __init__(self) -> None:
+            self.out = np.empty((0, 0), dtype=np.uint8)
 
-    return format_block
+        def __call__(self, block: np.ndarray) -> list[memoryview] | None:
+            block = np.ascontiguousarray(block, dtype=np.float64)
+            n, m = block.shape
+            T = max(1, min(nb.get_num_threads(), n))
+            need = -(-n // T) * (m * SLOT + 1)
+            if self.out.shape[0] != T or self.out.shape[1] < need:
+                self.out = np.empty((T, need), dtype=np.uint8)
+            lens, bad = parts(block, HI, LO, self.out)
+            if bad.any():
+                return None
+            return [memoryview(self.out[p, : lens[p]]) for p in range(T) if lens[p]]
+
+    return Formatter
+
+
+class RowFormatter:
+    """CSV rows of 2-D float64 blocks ("%.17g", NaN empty, "," between, "\\n" after each row), formatted in
+    parallel over contiguous runs of rows into buffers reused from one block to the next.
+
+    ``rows(block)`` returns the text as buffers to write in order (valid until the next call), or None
+    when a value needs the exact fallback (a tie, an extreme exponent, a subnormal).
+    """
+
+    def __init__(self) -> None:
+        self._f = _kernels()()
+
+    def rows(self, block: np.ndarray) -> list[memoryview] | None:
+        return self._f(block)
 
 
 def format_rows(block: np.ndarray) -> bytes | None:
-    """The CSV rows of a 2-D float64 block ("%.17g", NaN empty, "," between, "\\n" after each row),
-    or None when a value needs the exact fallback (a tie, an extreme exponent, a subnormal)."""
-    return _kernels()(block)
+    """The CSV rows of a 2-D float64 block as bytes (see :class:`RowFormatter`), or None for the fallback."""
+    parts = RowFormatter().rows(block)
+    return None if parts is None else b"".join(parts)

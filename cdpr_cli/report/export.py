@@ -26,11 +26,12 @@ class CsvWriter:
     """
 
     def __init__(self, path: Path, names: list[str], comments: dict[str, str] | None = None,
-                 chunk: int = 50_000, compiled: bool | None = None) -> None:
+                 chunk: int = 1 << 15, compiled: bool | None = None) -> None:
         from cdpr_cli.report import csvfmt
 
         self.names, self.chunk = list(names), chunk
         self.compiled = csvfmt.available() if compiled is None else compiled
+        self.formatter = csvfmt.RowFormatter() if self.compiled else None
         self.fh = open(path, "wb")  # noqa: SIM115 - closed by close(); the directory is atomic
         head = "".join(f"# {k}: {json.dumps(v)}\n" for k, v in (comments or {}).items()) + ",".join(names) + "\n"
         self.fh.write(head.encode("utf-8"))
@@ -38,25 +39,24 @@ class CsvWriter:
     def add(self, cols: dict[str, np.ndarray]) -> None:
         import pandas as pd
 
-        from cdpr_cli.report import csvfmt
-
         n = len(cols[self.names[0]]) if self.names else 0
         for start in range(0, n, self.chunk):
             block = np.column_stack([np.asarray(cols[k][start: start + self.chunk], dtype=float)
                                      for k in self.names])
-            text = csvfmt.format_rows(block) if self.compiled else None
-            if text is None:
-                text = pd.DataFrame(block, columns=self.names).to_csv(
+            parts = self.formatter.rows(block) if self.formatter is not None else None
+            if parts is None:
+                parts = [pd.DataFrame(block, columns=self.names).to_csv(
                     None, index=False, header=False, float_format=CSV_FLOAT, na_rep="",
-                    lineterminator="\n").encode("utf-8")
-            self.fh.write(text)
+                    lineterminator="\n").encode("utf-8")]
+            for text in parts:
+                self.fh.write(text)
 
     def close(self) -> None:
         self.fh.close()
 
 
 def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
-                    chunk: int = 50_000, compiled: bool | None = None) -> None:
+                    chunk: int = 1 << 15, compiled: bool | None = None) -> None:
     """The whole table ``cols`` as a CSV file (:class:`CsvWriter` in one part)."""
     w = CsvWriter(path, list(cols), comments, chunk, compiled)
     try:

@@ -31,7 +31,7 @@ from cdpr_cli.report.tables import eng
 
 AXES = ("x", "y", "z")
 DPI = 120
-MAX_POINTS = 10_000
+MAX_POINTS = 4_000  # per line: ~1300 min/max bins, about one per pixel column of a 9-inch axis at 120 dpi
 COLOURS = {
     "reference": "#000000",
     "fk": "#7f7f7f",
