@@ -641,8 +641,8 @@ def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, 
 
     ``mdl`` = (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels, effort → torque factors), ``form`` =
     (kind, c1, c2, c3), ``opts`` = (exact Jacobian, Coulomb compensation, friction ε, open loop, clock id,
-    timed); TP, TC receive clock ticks. Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the
-    workspace, at step k.
+    timed); TP, TC receive clock ticks. Returns (status, k): 0 = fine, 1 = not finite, 2 = negative
+    variance, 3 = left the workspace, at step k.
     """
     exact, fric, eps, open_loop, clock_id, timed = opts
     coul = mdl[8]
