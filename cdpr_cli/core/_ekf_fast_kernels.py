@@ -637,7 +637,8 @@ def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, 
               x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS):
     """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
     place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
-    so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0).
+    so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0);
+    step k−1 → k is entry k − 1 − ``base`` of ``gap``, ``nsub`` and ``hsub`` (the chunk's steps only).
 
     ``mdl`` = (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels, effort → torque factors), ``form`` =
     (kind, c1, c2, c3), ``opts`` = (exact Jacobian, Coulomb compensation, friction ε, open loop, clock id,
@@ -680,8 +681,8 @@ def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, 
         _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break
-        h = hsub[k - 1]
-        for _j in range(nsub[k - 1]):
+        h = hsub[k - 1 - base]
+        for _j in range(nsub[k - 1 - base]):
             for i in range(ns):
                 xx[i] = x[i]
             for e in range(n_eval):
@@ -703,7 +704,7 @@ def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, 
                 _predict_cov_paper(P, Avv, h, Qd, Ft, T1)
             for i in range(ns):
                 x[i] = XN[0, i]
-        if gap[k - 1]:
+        if gap[k - 1 - base]:
             GAPS[k - base] = True
         if timed:
             t1 = _ticks(clock_id)

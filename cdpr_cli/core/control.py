@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
 
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError
@@ -122,6 +121,8 @@ def _distribute_qp(Ut: np.ndarray, b: np.ndarray, t_min: float) -> tuple[np.ndar
     b_s = b - Ut.sum(axis=1) * t_min
     A = np.vstack([rho * Ut, np.eye(n)])
     y = np.concatenate([rho * b_s, np.full(n, -t_min)])
+    from scipy.optimize import nnls  # here, not at import: scipy.optimize costs every command 0.3 s
+
     s, _ = nnls(A, y, maxiter=50 * n)
     free = s > 1e-9 * max(1.0, float(np.abs(b).max()))
     T = np.full(n, t_min)

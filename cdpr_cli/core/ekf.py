@@ -399,7 +399,7 @@ def nis_divergence(
     against the whole window's degrees of freedom; only one beyond ~10⁵ σ trips it on its own. Works on
     any :class:`EstimateResult` (numpy or compiled loop).
     """
-    from scipy.stats import chi2
+    from scipy.special import chdtri  # χ² inverse survival function (scipy.stats' chi2.isf, without its import)
 
     t = np.asarray(t, dtype=float)
     nis = np.asarray(nis, dtype=float)
@@ -412,7 +412,7 @@ def nis_divergence(
         has = M > 0
         bound = np.full(b - a, np.inf)
         dof, inv = np.unique(M[has], return_inverse=True)  # few distinct window sizes: isf once each
-        bound[has] = chi2.isf(false_alarm, dof)[inv]
+        bound[has] = chdtri(dof, false_alarm)[inv]
         over = np.flatnonzero(S > factor * bound)
         if over.size:
             break

@@ -163,8 +163,6 @@ def iter_filter_fast(
         dt_nominal = 0.0
         is_gap = np.zeros(0, dtype=bool)
     K = kernels()
-    nsub = np.where(is_gap, np.ceil(dts / dt_nominal) if N >= 2 else 1.0, 1.0).astype(np.int64)
-    hsub = dts / nsub  # the reference's dt / substeps
     tau_in = _c64(effort)  # scaled to torques in the kernel: no converted copy of an hour-long log
     kt = _f64(robot.torque_constant if effort_kind == "current" else np.ones(n))
     mdl = (*_model(robot), kt)
@@ -190,7 +188,12 @@ def iter_filter_fast(
         NIS, TP, TC = np.full(rows, np.nan), np.full(rows, np.nan), np.full(rows, np.nan)
         NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
         X[0], SIG[0], NIS[0], NOBS[0], GAPS[0], TP[0], TC[0] = carry
-        status, k = K.run_chunk(k0, k1, N, k0 - 1, dt_nominal, is_gap, nsub, hsub, tau_in, theta, obs, mdl, form,
+        # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1): a gap is sub-stepped at the nominal period
+        # (the reference's dt / substeps); per chunk, so an hour-long log needs no such arrays whole
+        gap, step_dt = is_gap[k0 - 1: k1 - 1], dts[k0 - 1: k1 - 1]
+        nsub = np.where(gap, np.ceil(step_dt / dt_nominal) if N >= 2 else 1.0, 1.0).astype(np.int64)
+        hsub = step_dt / nsub
+        status, k = K.run_chunk(k0, k1, N, k0 - 1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form,
                                 opts, Qd, float(cfg.tuning.r), centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))

@@ -42,7 +42,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from cdpr_cli.atomic import atomic_file
 from cdpr_cli.errors import ConfigError, InputError, LogFormatError
@@ -67,9 +66,19 @@ _NA = ("", "nan", "NaN")  # the only spellings of a missing value
 _COMMENT = re.compile(r"#\s*(" + METADATA_KEY.pattern + r")\s*:\s?(.*)")
 _NUMBER = re.compile(r"\s*(?:[+-]?(?:\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|inf|infinity)"
                      r"|nan|NaN)?\s*", re.IGNORECASE)
-# pandas < 3.1 needs "round_trip" for correctly rounded floats; 3.1 made it the only (deprecated) mode.
-_PD_VERSION = tuple(int(x) for x in re.findall(r"\d+", pd.__version__)[:2])
-_FLOAT_KW = {"float_precision": "round_trip"} if _PD_VERSION < (3, 1) else {}
+
+
+def _pandas():  # noqa: ANN202 - the pandas module
+    """pandas, imported when a CSV is parsed (40 MB resident: not for a run that reads MCAP)."""
+    import pandas as pd
+
+    return pd
+
+
+def _float_kw() -> dict:
+    """pandas < 3.1 needs "round_trip" for correctly rounded floats; 3.1 made it the only (deprecated) mode."""
+    version = tuple(int(x) for x in re.findall(r"\d+", _pandas().__version__)[:2])
+    return {"float_precision": "round_trip"} if version < (3, 1) else {}
 _BOM = b"\xef\xbb\xbf"
 _UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")  # UTF-16 LE/BE; UTF-32 LE starts with the first one too
 
@@ -282,10 +291,11 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
         src.seek(start)
     else:  # trailing blank lines would be rows of NaN to pandas
         src = io.BytesIO(body())
+    pd = _pandas()
     try:
         frame = pd.read_csv(
             src, header=None, dtype=np.float64, engine="c", keep_default_na=False,
-            na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **_FLOAT_KW)
+            na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **_float_kw())
         arr = frame.to_numpy(dtype=np.float64)
         del frame
     except (ValueError, TypeError, OverflowError, pd.errors.ParserError) as exc:
@@ -437,6 +447,7 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
     first_row = body.split(b"\n", 1)[0].decode("utf-8", errors="replace")
     decimal = "," if sep == ";" and re.search(r"(^|;)\s*\"?[-+]?\d+,\d", first_row) else "."
     wanted = list(dict.fromkeys(cmap.values()))
+    pd = _pandas()
     try:
         frame = pd.read_csv(io.BytesIO(body), header=None, names=header, usecols=wanted, sep=sep, decimal=decimal,
                             dtype=str, keep_default_na=False, skip_blank_lines=False, engine="c")

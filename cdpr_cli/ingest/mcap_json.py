@@ -229,6 +229,7 @@ class _Collector:
                         for topic, (_, enc) in _TOPICS.items() if enc == BATCH_ENCODING}
         # channel id -> (times of its topic, what takes a payload), or None for somebody else's topic (ignored)
         self._route: dict[int, tuple[list[int], Callable[[Any], None], bool] | None] = {}
+        self.ahead: _Ahead | None = None  # chunks decompressed ahead (a log of many chunks)
 
     def schema(self, rec: Schema) -> None:
         self.schemas[rec.id] = rec
@@ -295,7 +296,9 @@ class _Collector:
                 self.channel(Channel.read(_stream(buf[body:off])), f"{where}, record at byte {body - 9}")
             elif top and opcode == _OP_CHUNK:
                 at = f"chunk at byte {body - 9}"
-                inner = _chunk_buffer(_chunk(view, body, off), self.path, at)
+                inner = self.ahead.get(body - 9) if self.ahead is not None else None
+                if inner is None:
+                    inner = _chunk_buffer(_chunk(view, body, off), self.path, at)
                 self.walk(inner, 0, len(inner), at, top=False)
                 del inner
                 _release(buf, body - 9, off)
@@ -316,32 +319,81 @@ def _release(data: bytes | mmap.mmap, start: int, end: int) -> None:
             data.madvise(mmap.MADV_DONTNEED, start, end - start)
 
 
-def _budget(data: bytes, end: int) -> int:
-    """Bytes of the data section once every chunk is decompressed: no message payload can be longer.
+def _scan(data: bytes, end: int) -> tuple[int, list[int]]:
+    """(bytes of the data section once every chunk is decompressed, start of every chunk record).
 
-    One hop per top-level record (a few hundred for an hour-long log); a malformed record stops the
-    count, and the walk that follows reports it.
+    No message payload can be longer than the first; the second lets the walk decompress the next
+    chunks ahead. One hop per top-level record (a few hundred for an hour-long log); a malformed
+    record stops the scan, and the walk that follows reports it.
     """
-    total, off = end, len(MAGIC)
+    total, off, chunks = end, len(MAGIC), []
     while off + 9 <= end:
         opcode, length = _RECORD(data, off)
         if opcode == _OP_CHUNK and off + 9 + 24 <= end:
             total += struct.unpack_from("<Q", data, off + 9 + 16)[0]
+            chunks.append(off)
         off += 9 + length
-    return total
+    return total, chunks
+
+
+class _Ahead:
+    """Chunks decompressed (and CRC-checked) in a worker thread a few chunks ahead of the walk: zstd and
+    crc32 release the GIL, so on an hour-long log they overlap the decoding of the chunk before."""
+
+    DEPTH = 2
+
+    def __init__(self, data: bytes, starts: list[int], end: int, path: Path) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.data, self.starts, self.end, self.path = data, starts, end, path
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="cdpr-read")
+        self.futures: dict[int, Any] = {}
+        self.next = 0
+
+    def _submit(self) -> None:
+        while self.next < len(self.starts) and len(self.futures) < self.DEPTH:
+            start = self.starts[self.next]
+            view = memoryview(self.data)
+            (length,) = struct.unpack_from("<Q", self.data, start + 1)
+            body, off = start + 9, min(start + 9 + length, self.end)
+            self.futures[start] = self.pool.submit(
+                lambda v=view, b=body, o=off: _chunk_buffer(_chunk(v, b, o), self.path, f"chunk at byte {b - 9}"))
+            self.next += 1
+
+    def get(self, start: int) -> bytes | None:
+        """The decompressed chunk whose record starts at ``start`` (None: not one the scan found)."""
+        self._submit()
+        fut = self.futures.pop(start, None)
+        if fut is None:
+            return None
+        out = fut.result()
+        self._submit()
+        return out
+
+    def close(self) -> None:
+        for fut in self.futures.values():
+            fut.cancel()
+        self.pool.shutdown(wait=True)
 
 
 def _collect(data: bytes, path: Path) -> _Collector:
     """One pass over the data section in file order, then the summary (for channels without messages)."""
     data_end, summary_start, footer_at = _check_integrity(data, path)
     _release(data, 0, data_end)  # the CRC pass touched every page; the walk faults them back in one by one
-    col = _Collector(path, min(_budget(data, data_end), 1 << 40))
+    budget, chunks = _scan(data, data_end)
+    col = _Collector(path, min(budget, 1 << 40))
+    if len(chunks) >= 4:
+        col.ahead = _Ahead(data, chunks, data_end, path)
     try:
         col.walk(data, len(MAGIC), data_end, "data section", top=True)
         col.walk(data, summary_start, footer_at, "summary section", top=False)
     except (McapError, ValueError, struct.error, zstandard.ZstdError, RuntimeError, OverflowError,
             MemoryError, IndexError, KeyError, EOFError) as exc:
         raise _in_words(exc, path) from None
+    finally:
+        if col.ahead is not None:
+            col.ahead.close()
+            col.ahead = None
     return col
 
 

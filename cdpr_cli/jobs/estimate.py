@@ -466,8 +466,10 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
             progress.advance(part.t.shape[0])
         meas.check()
         m = meas.metrics()
+        gaps = export.gap_spans(log.t, meas.gaps)
+        del meas  # its per-sample arrays (~100 MB for an hour) are not needed by the figures
         run = EstimateRun(cfg, prep.robot, log, None, m, None, prep.band, prep.warnings)
-        writer.close(m, run.label, prep.band, export.gap_spans(log.t, meas.gaps))
+        writer.close(m, run.label, prep.band, gaps)
     table = writer.decimator.table() if writer.decimator is not None else None
     return replace(run, table=table)
 
@@ -475,7 +477,7 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
 _END = object()
 
 
-def _ahead(items: Iterator, depth: int = 2) -> Iterator:
+def _ahead(items: Iterator, depth: int = 1) -> Iterator:
     """``items`` produced in a background thread, up to ``depth`` ahead of the consumer; an exception
     in the producer is raised in the consumer, and a consumer that stops early stops the producer."""
     q: queue.Queue = queue.Queue(maxsize=depth)

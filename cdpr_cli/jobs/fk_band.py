@@ -26,7 +26,6 @@ from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
-from cdpr_cli.report.figures_fk import figure_png, fk_band_figure
 from cdpr_cli.schemas_util import validate
 
 FIGURE_NAME = "fk_band.png"
@@ -200,6 +199,8 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
 
     png = None
     if plot_dir is not None:
+        from cdpr_cli.report.figures_fk import figure_png, fk_band_figure  # matplotlib only when drawing
+
         png = figure_png(fk_band_figure(log.t, fk, band, title=f"{Path(cfg.log).name} ({robot.name})"))
     written: list[Path] = []
     if out is not None:

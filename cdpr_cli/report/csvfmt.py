@@ -1,9 +1,9 @@
 """Compiled CSV formatting of float64 tables: the exact bytes of ``"%.17g" % v``, ~10x faster than pandas.
 
-``estimate.csv`` of an hour-long 1 kHz log is 3.6 M rows × ~60 columns; pandas' ``to_csv`` formats
-~1 M values/s here (about 200 s for that table, most of an hour-long `cdpr estimate`). This module
+``estimate.csv`` of an hour-long 1 kHz log is 3.6 M rows × 46 columns; pandas' ``to_csv`` formats
+~1 M values/s here (about 170 s for that table, most of an hour-long `cdpr estimate`). This module
 writes the same text — byte for byte what ``float_format="%.17g", na_rep=""`` gives, which
-round-trips every float64 — with numba, in parallel over rows.
+round-trips every float64 — with numba, in threads over runs of rows.
 
 How a value becomes its 17 significant digits exactly, without big integers: v·10^k (k = 16 − ⌊log10 v⌋)
 is computed in double-double arithmetic (Dekker's exact product, 10^k as a double-double from exact
@@ -110,12 +110,11 @@ def _kernels():
             d, frac = scaled(a, x, hi, lo)
         if lo[16 - x - _K_MIN] == 0.0:
             # 10^k is a double (0 ≤ k ≤ 22): the product is exact, so is a tie; round half to even, as % does
-            if frac > 0.5 or (frac == 0.5 and d % 2 == 1):
-                d += 1
+            d += np.int64(frac > 0.5 or (frac == 0.5 and d % 2 == 1))
         elif abs(frac - 0.5) < 1e-9:
             return -1  # too close to ½ to call from ~1e-14 of precision: the exact formatter decides
-        elif frac > 0.5:
-            d += 1
+        else:
+            d += np.int64(frac > 0.5)  # no branch: half the values round up, unpredictably
         if d >= E17:  # rounding carried into an 18th digit
             d //= 10
             x += 1
@@ -148,114 +147,116 @@ def _kernels():
         last = 16
         while last > 0 and digits[last] == 48:
             last -= 1
-        if -4 <= x < 17:
-            if x >= 0:
-                for j in range(x + 1):
-                    out[at] = digits[j]
-                    at += 1
-                if last > x:
-                    out[at] = 46
-                    at += 1
-                    for j in range(x + 1, last + 1):
-                        out[at] = digits[j]
-                        at += 1
-            else:
-                out[at], out[at + 1] = 48, 46  # "0."
-                at += 2
-                for _ in range(-x - 1):
-                    out[at] = 48
-                    at += 1
-                for j in range(last + 1):
-                    out[at] = digits[j]
-                    at += 1
-        else:
-            out[at] = digits[0]
+        # Every digit is written, at a fixed place, whatever the length (loops of fixed trip count: no
+        # mispredicted branches); the cursor then moves past the significant ones only. The writes past
+        # it stay within this value's SLOT and are overwritten by what follows.
+        if 0 <= x < 17:  # ddd.ddd (no point when the digits after it are all zeros)
+            for j in range(17):
+                out[at + j + (j > x)] = digits[j]
+            out[at + x + 1] = 46
+            return at + (x + 1 if last <= x else last + 2)
+        if -4 <= x < 0:  # 0.000ddd
+            out[at], out[at + 1], out[at + 2], out[at + 3], out[at + 4] = 48, 46, 48, 48, 48
+            z = at + 1 - x
+            for j in range(17):
+                out[z + j] = digits[j]
+            return z + last + 1
+        out[at] = digits[0]  # d.ddde±XX
+        out[at + 1] = 46
+        for j in range(1, 17):
+            out[at + 1 + j] = digits[j]
+        at += last + 2 if last > 0 else 1
+        out[at] = 101  # 'e'
+        out[at + 1] = 45 if x < 0 else 43
+        at += 2
+        ax = -x if x < 0 else x
+        if ax >= 100:
+            out[at] = 48 + ax // 100
             at += 1
-            if last > 0:
-                out[at] = 46
-                at += 1
-                for j in range(1, last + 1):
-                    out[at] = digits[j]
-                    at += 1
-            out[at] = 101  # 'e'
-            out[at + 1] = 45 if x < 0 else 43
-            at += 2
-            ax = -x if x < 0 else x
-            if ax >= 100:
-                out[at] = 48 + ax // 100
-                at += 1
-            out[at] = 48 + (ax // 10) % 10
-            out[at + 1] = 48 + ax % 10
-            at += 2
+        out[at] = 48 + (ax // 10) % 10
+        out[at + 1] = 48 + ax % 10
+        at += 2
         return at
 
-    @nb.njit(cache=True, parallel=True, nogil=True)
-    def parts(block, hi, lo, out):
-        """Format rows of ``block`` into ``out[p]``, part p a contiguous run of rows (one per thread, no
-        per-row slots to compact); returns (bytes per part, the part has a value for the fallback)."""
-        n, m = block.shape
-        T = out.shape[0]
-        per = -(-n // T)
-        lens = np.zeros(T, dtype=np.int64)
-        bad = np.zeros(T, dtype=np.bool_)
-        for p in nb.prange(T):
-            digits = np.empty(17, dtype=np.uint8)
-            buf = out[p]
-            at = 0
-            for i in range(p * per, min(n, (p + 1) * per)):
-                for j in range(m):
-                    if j:
-                        buf[at] = 44  # ','
-                        at += 1
-                    at = fmt(block[i, j], buf, at, hi, lo, digits)
-                    if at < 0:
-                        break
+    @nb.njit(cache=True, nogil=True)
+    def serial(block, a, b, hi, lo, out):
+        """Format rows a ≤ i < b of ``block`` into ``out``; returns the byte count, or −1 when a value needs
+        the fallback. Releases the GIL: the threads of :class:`RowFormatter` run it side by side."""
+        m = block.shape[1]
+        digits = np.empty(17, dtype=np.uint8)
+        at = 0
+        for i in range(a, b):
+            for j in range(m):
+                if j:
+                    out[at] = 44  # ','
+                    at += 1
+                at = fmt(block[i, j], out, at, hi, lo, digits)
                 if at < 0:
-                    bad[p] = True
-                    at = 0
-                    break
-                buf[at] = 10  # '\n'
-                at += 1
-            lens[p] = at
-        return lens, bad
+                    return -1
+            out[at] = 10  # '\n'
+            at += 1
+        return at
 
-    class Formatter:
-        """Formats blocks into buffers it keeps (fresh pages for every block would cost page faults)."""
-
-        def __init__(self) -> None:
-            self.out = np.empty((0, 0), dtype=np.uint8)
-
-        def __call__(self, block: np.ndarray) -> list[memoryview] | None:
-            block = np.ascontiguousarray(block, dtype=np.float64)
-            n, m = block.shape
-            T = max(1, min(nb.get_num_threads(), n))
-            need = -(-n // T) * (m * SLOT + 1)
-            if self.out.shape[0] != T or self.out.shape[1] < need:
-                self.out = np.empty((T, need), dtype=np.uint8)
-            lens, bad = parts(block, HI, LO, self.out)
-            if bad.any():
-                return None
-            return [memoryview(self.out[p, : lens[p]]) for p in range(T) if lens[p]]
-
-    return Formatter
+    return serial
 
 
 class RowFormatter:
-    """CSV rows of 2-D float64 blocks ("%.17g", NaN empty, "," between, "\\n" after each row), formatted in
-    parallel over contiguous runs of rows into buffers reused from one block to the next.
+    """CSV rows of 2-D float64 blocks ("%.17g", NaN empty, "," between, "\\n" after each row).
 
-    ``rows(block)`` returns the text as buffers to write in order (valid until the next call), or None
-    when a value needs the exact fallback (a tie, an extreme exponent, a subnormal).
+    ``threads`` contiguous runs of rows are formatted side by side (the compiled kernel releases the
+    GIL; plain threads rather than numba's parallel loops, whose idle workers spin on the cores a
+    streamed run's filter thread needs), each into a buffer kept from one block to the next (fresh
+    pages for every block would cost page faults). ``rows(block)`` returns the text as buffers to
+    write in order (valid until the next call), or None when a value needs the exact fallback (a
+    tie, an extreme exponent, a subnormal).
     """
 
-    def __init__(self) -> None:
-        self._f = _kernels()()
+    def __init__(self, threads: int = 1) -> None:
+        self._serial = _kernels()
+        self.threads = max(1, int(threads))
+        self._out: list[np.ndarray] = []
+        self._pool = None
 
     def rows(self, block: np.ndarray) -> list[memoryview] | None:
-        return self._f(block)
+        block = np.ascontiguousarray(block, dtype=np.float64)
+        n, m = block.shape
+        T = max(1, min(self.threads, n // 1024 or 1))
+        per = -(-n // T)
+        need = per * (m * SLOT + 1)
+        if len(self._out) < T or self._out[0].size < need:
+            self._out = [np.empty(need, dtype=np.uint8) for _ in range(T)]
+        HI, LO = _tables()
+        spans = [(p * per, min(n, (p + 1) * per)) for p in range(T)]
+        if T == 1:
+            lens = [self._serial(block, 0, n, HI, LO, self._out[0])]
+        else:
+            if self._pool is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="cdpr-csv")
+            futs = [self._pool.submit(self._serial, block, a, b, HI, LO, self._out[p])
+                    for p, (a, b) in enumerate(spans[1:], start=1)]
+            lens = [self._serial(block, *spans[0], HI, LO, self._out[0])] + [f.result() for f in futs]
+        if min(lens) < 0:
+            return None
+        return [memoryview(self._out[p][: lens[p]]) for p in range(T) if lens[p]]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
 
 
-def format_rows(block: np.ndarray) -> bytes | None:
+@lru_cache(maxsize=1)
+def _tables() -> tuple[np.ndarray, np.ndarray]:
+    return _pow10_table()
+
+
+def format_rows(block: np.ndarray, threads: int = 1) -> bytes | None:
     """The CSV rows of a 2-D float64 block as bytes (see :class:`RowFormatter`), or None for the fallback."""
-    parts = RowFormatter().rows(block)
+    f = RowFormatter(threads)
+    try:
+        parts = f.rows(block)
+    finally:
+        f.close()
     return None if parts is None else b"".join(parts)

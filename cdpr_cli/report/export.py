@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -20,23 +21,51 @@ class CsvWriter:
     """estimate.csv written part by part: a header line, then full-precision rows (``%.17g`` round-trips
     float64; NaN written as empty), so an hour-long log never needs the whole table, nor its text.
 
-    The rows are formatted by :mod:`cdpr_cli.report.csvfmt` (compiled, the same bytes ~10x faster) when
-    numba is there (``compiled=None``: when available), by pandas otherwise and for any block the
-    compiled formatter declines (ties, extreme exponents).
+    The rows are formatted by :mod:`cdpr_cli.report.csvfmt` (compiled, the same bytes ~10x faster, in
+    ``threads`` threads) when numba is there (``compiled=None``: when available), by pandas otherwise
+    and for any block the compiled formatter declines (ties, extreme exponents). ``background=True``
+    formats and writes in a thread of its own, so ``add`` returns at once (a streamed run overlaps
+    the CSV with the filter and the other outputs); an error there is raised by ``close``.
     """
 
     def __init__(self, path: Path, names: list[str], comments: dict[str, str] | None = None,
-                 chunk: int = 1 << 15, compiled: bool | None = None) -> None:
+                 chunk: int = 1 << 15, compiled: bool | None = None, threads: int = 1,
+                 background: bool = False) -> None:
         from cdpr_cli.report import csvfmt
 
         self.names, self.chunk = list(names), chunk
         self.compiled = csvfmt.available() if compiled is None else compiled
-        self.formatter = csvfmt.RowFormatter() if self.compiled else None
+        self.formatter = csvfmt.RowFormatter(threads) if self.compiled else None
         self.fh = open(path, "wb")  # noqa: SIM115 - closed by close(); the directory is atomic
         head = "".join(f"# {k}: {json.dumps(v)}\n" for k, v in (comments or {}).items()) + ",".join(names) + "\n"
         self.fh.write(head.encode("utf-8"))
+        self._queue = self._thread = None
+        self._error: BaseException | None = None
+        if background:
+            import queue
+            import threading
+
+            self._queue = queue.Queue(maxsize=1)
+            self._thread = threading.Thread(target=self._work, name="cdpr-csv", daemon=True)
+            self._thread.start()
 
     def add(self, cols: dict[str, np.ndarray]) -> None:
+        if self._queue is None:
+            self._write(cols)
+            return
+        if self._error is not None:
+            self.close()
+        self._queue.put(cols)
+
+    def _work(self) -> None:
+        while (cols := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._write(cols)
+                except BaseException as exc:  # noqa: BLE001 - raised by close() in the caller's thread
+                    self._error = exc
+
+    def _write(self, cols: dict[str, np.ndarray]) -> None:
         import pandas as pd
 
         n = len(cols[self.names[0]]) if self.names else 0
@@ -52,13 +81,21 @@ class CsvWriter:
                 self.fh.write(text)
 
     def close(self) -> None:
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        if self.formatter is not None:
+            self.formatter.close()
         self.fh.close()
+        if self._error is not None:
+            raise self._error
 
 
 def write_table_csv(cols: dict[str, np.ndarray], path: Path, comments: dict[str, str] | None = None,
                     chunk: int = 1 << 15, compiled: bool | None = None) -> None:
-    """The whole table ``cols`` as a CSV file (:class:`CsvWriter` in one part)."""
-    w = CsvWriter(path, list(cols), comments, chunk, compiled)
+    """The whole table ``cols`` as a CSV file (:class:`CsvWriter` in one part, formatted in threads)."""
+    w = CsvWriter(path, list(cols), comments, chunk, compiled, threads=min(4, os.cpu_count() or 1))
     try:
         w.add(cols)
     finally:
@@ -199,7 +236,8 @@ class EstimateWriter:
 
         self.dir = Path(dirpath)
         self.meta = meta
-        self.csv = CsvWriter(self.dir / "estimate.csv", names, comments=meta)
+        # the CSV, the costliest output, is formatted in a thread of its own, beside the filter's
+        self.csv = CsvWriter(self.dir / "estimate.csv", names, comments=meta, background=True, threads=2)
         self.mcap = McapEstimateWriter(self.dir / "estimate.mcap", t, t0_ns, n, names)
         self.decimator = Decimator(len(t)) if figures else None
 

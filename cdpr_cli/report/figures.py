@@ -15,10 +15,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -28,6 +27,9 @@ from cdpr_cli.atomic import atomic_file
 from cdpr_cli.errors import InputError
 from cdpr_cli.report.runs import table_columns
 from cdpr_cli.report.tables import eng
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 AXES = ("x", "y", "z")
 DPI = 120
@@ -311,6 +313,9 @@ def save_figures(figs: Mapping[str, Figure], outdir: str | Path) -> list[Path]:
         path = outdir / f"{name}.png"
         with atomic_file(path, "wb") as fh:
             fig.savefig(fh, format="png", dpi=DPI)
+        # the Agg renderer (its pixel buffer and cell storage) stays on the canvas until released: one
+        # figure's worth of it at a time, not all of them
+        FigureCanvasAgg(fig)
         paths.append(path)
     return paths
 

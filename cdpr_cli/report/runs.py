@@ -10,16 +10,19 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from cdpr_cli.errors import ConfigError, InputError
 from cdpr_cli.schemas_util import validate
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 METRICS_FILE = "metrics.json"
 TABLE_FILE = "estimate.csv"
@@ -107,6 +110,8 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None) 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"no {TABLE_FILE} in the run directory (needed for figures)", path=path)
+    import pandas as pd
+
     try:
         skip = _comment_lines(path)
         header = pd.read_csv(path, skiprows=skip, nrows=0).columns
@@ -124,7 +129,8 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None) 
 
 def table_columns(table: Table | pd.DataFrame) -> dict[str, np.ndarray]:
     """A DataFrame or a mapping of arrays as a dict of float arrays."""
-    if isinstance(table, pd.DataFrame):
+    pd = sys.modules.get("pandas")  # a DataFrame means pandas is imported; no import for a dict of arrays
+    if pd is not None and isinstance(table, pd.DataFrame):
         return {str(c): table[c].to_numpy(dtype=float) for c in table.columns}
     return {str(k): np.asarray(v, dtype=float) for k, v in table.items()}
 
