@@ -5,8 +5,9 @@
 Goal (issue 6): estimate, metrics and figures in ≤ 30 s with peak RSS ≤ 1.5 GB. The log is the tiled
 circle of ``long_log.py`` (built once into ``benchmarks/.cache``, batched MCAP). The command runs as
 a user runs it, in its own process (``python -m cdpr_cli estimate LOG --sensors 1,2,3,4 -o DIR -q``);
-its peak RSS is the child's ``ru_maxrss``. A second, in-process run splits the time into phases
-(reading, filter, metrics, each output file) so the table shows where it goes.
+its peak RSS is the child's ``ru_maxrss``. A second, in-process run does the same work one component
+after another (reading, filter, metrics, each output file, figures) so the table shows where the CPU
+goes; the command overlaps the filter thread, the CSV thread and the rest on two cores.
 """
 
 from __future__ import annotations
@@ -19,8 +20,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -42,37 +41,62 @@ def _cli(log: Path, flt: str, figures: bool) -> dict:
 
 
 def _phases(log: Path, flt: str, figures: bool) -> dict:
+    """The work of each component, in seconds, measured one after another in this process (the CLI
+    overlaps the filter, the CSV thread and the rest, so its wall time is less than their sum)."""
     from cdpr_cli._alloc import tune_allocator
 
     tune_allocator()
     from cdpr_cli.jobs import estimate as est
-    from cdpr_cli.report import export
+    from cdpr_cli.report import decimate, export
 
     out: dict[str, float] = {}
+    cfg = est.EstimateConfig(log=str(log), filter=flt, sensors=(1, 2, 3, 4))
     t = time.perf_counter()
-    from cdpr_cli.ingest import read_log
-
-    read_log(log)
-    out["read log"] = time.perf_counter() - t
-    t = time.perf_counter()
-    r = est.run(est.EstimateConfig(log=str(log), filter=flt, sensors=(1, 2, 3, 4)))
-    out["estimate job (read + filter + metrics)"] = time.perf_counter() - t
-    out["  of which the filter loop (per-step times)"] = float(np.nansum(r.result.predict_s)
-                                                              + np.nansum(r.result.correct_s))
+    prep = est._prepare(cfg)
+    out["read + checks (serial)"] = time.perf_counter() - t
+    meas = est._Measure(prep)
+    names = None
+    timers = dict.fromkeys(("filter (compiled loop)", "metrics, FK1234 baseline", "estimate.csv (1 thread)",
+                            "estimate.mcap", "figure rows"), 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        parts = est._parts(prep, est.STREAM_CHUNK)
+        dec = decimate.Decimator(prep.log.n_samples)
+        csv = mcap = None
+        while True:
+            t = time.perf_counter()
+            item = next(parts, None)
+            timers["filter (compiled loop)"] += time.perf_counter() - t
+            if item is None:
+                break
+            start, part = item
+            t = time.perf_counter()
+            cols = meas.add(start, part)
+            timers["metrics, FK1234 baseline"] += time.perf_counter() - t
+            if names is None:
+                names = list(cols)
+                csv = export.CsvWriter(tmp / "estimate.csv", names)
+                mcap = export.McapEstimateWriter(tmp / "estimate.mcap", prep.log.t, prep.log.t0_ns, 4, names)
+            for key, fn, args in (("estimate.csv (1 thread)", csv.add, (cols,)),
+                                  ("estimate.mcap", mcap.add, (start, cols)), ("figure rows", dec.add, (start, cols))):
+                t = time.perf_counter()
+                fn(*args)
+                timers[key] += time.perf_counter() - t
         t = time.perf_counter()
-        export.write_table_csv(r.table, tmp / "estimate.csv")
-        out["estimate.csv"] = time.perf_counter() - t
+        csv.close()
+        mcap.close({})
+        timers["estimate.csv (1 thread)"] += time.perf_counter() - t
+        out.update(timers)
         t = time.perf_counter()
-        export.write_estimate_mcap(r.table, r.result.n, r.log.t0_ns, tmp / "estimate.mcap", {})
-        out["estimate.mcap"] = time.perf_counter() - t
+        meas.check()
+        m = meas.metrics()
+        out["NIS test, metrics.json"] = time.perf_counter() - t
         if figures:
             from cdpr_cli.report.figures import write_estimate_figures
 
             t = time.perf_counter()
-            write_estimate_figures(r.table, tmp / "figures", label=r.label, band=None)
-            out["figures"] = time.perf_counter() - t
+            write_estimate_figures(dec.table(), tmp / "figures", label="EKF-P", metrics=m)
+            out["figures (serial)"] = time.perf_counter() - t
     return out
 
 

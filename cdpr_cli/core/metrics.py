@@ -70,8 +70,10 @@ def timing_stats(predict_s: np.ndarray, correct_s: np.ndarray) -> TimingStats:
     if tot.size == 0:
         nan = float("nan")
         return TimingStats(nan, nan, nan, nan, nan)
-    return TimingStats(float(np.median(p)), float(np.median(c)), float(np.median(tot)),
-                       float(np.sqrt(np.mean(tot * tot))), float(np.max(tot)))
+    rms, mx = float(np.sqrt(np.dot(tot, tot) / tot.size)), float(np.max(tot))
+    # the medians partition these copies in place (an hour-long log: no fourth and fifth 29 MB array)
+    return TimingStats(float(np.median(p, overwrite_input=True)), float(np.median(c, overwrite_input=True)),
+                       float(np.median(tot, overwrite_input=True)), rms, mx)
 
 
 class ErrorAccumulator:
@@ -97,10 +99,11 @@ class ErrorAccumulator:
             e = np.where(ok, e, 0.0)
             self.n += ok.sum(axis=0)
         else:
-            ok = np.all(np.isfinite(e), axis=1)
+            ok = np.isfinite(e).all(axis=1)
             if mask is not None:
                 ok &= mask
-            e = e[ok]
+            if not ok.all():  # the usual part has no gap: no copy of it
+                e = e[ok]
             self.n += e.shape[0]
         if e.shape[0]:
             self.ss += np.einsum("ij,ij->j", e, e)

@@ -77,8 +77,8 @@ class EstimateRun:
 
     config: EstimateConfig
     robot: Robot
-    log: Log
-    result: EstimateResult | None  # None for a streamed run (run_to_dir)
+    log: Log | None  # None for a streamed run (run_to_dir)
+    result: EstimateResult | None  # None for a streamed run
     metrics: dict
     table: dict[str, np.ndarray] | None  # a streamed run's: the figure rows only
     band: dict | None = None
@@ -443,7 +443,8 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     writers, so on two cores formatting and writing the outputs costs little more than the filter
     itself; only one part of the per-sample outputs is in memory at a time. The directory is atomic:
     a run that fails (a divergence found at the end included) leaves nothing. The returned run has
-    the metrics and the figure rows as ``table``; ``result`` is None.
+    the metrics and the figure rows as ``table``; ``log`` and ``result`` are None (released before
+    the figures are drawn).
     """
     from cdpr_cli.atomic import atomic_dir
     from cdpr_cli.report import decimate, export
@@ -467,9 +468,11 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
         meas.check()
         m = meas.metrics()
         gaps = export.gap_spans(log.t, meas.gaps)
-        del meas  # its per-sample arrays (~100 MB for an hour) are not needed by the figures
-        run = EstimateRun(cfg, prep.robot, log, None, m, None, prep.band, prep.warnings)
-        writer.close(m, run.label, prep.band, gaps)
+        run = EstimateRun(cfg, prep.robot, None, None, m, None, prep.band, prep.warnings)
+        # the figures need none of the per-sample arrays: let the log (0.8 GB for an hour with truth)
+        # and the measuring go before drawing them
+        del prep, meas, log, part, cols
+        writer.close(m, run.label, run.band, gaps)
     table = writer.decimator.table() if writer.decimator is not None else None
     return replace(run, table=table)
 
@@ -538,7 +541,7 @@ def _metrics(prep: _Prepared, meas: _Measure) -> dict:
         "initial_state": prep.p0_source,
         "n_samples": int(log.n_samples),
         "duration_s": float(log.duration),
-        "dt": float(np.median(np.diff(log.t))),
+        "dt": float(prep.reg.axis.dt_nominal),  # the median step, computed once by regularise
         "reference": prep.reference,
         "position_error": meas.pos.stats().to_dict(),
         "velocity_error": meas.vel.stats().to_dict(),
@@ -548,7 +551,7 @@ def _metrics(prep: _Prepared, meas: _Measure) -> dict:
         "nis_mean": float(np.mean(nis)) if nis.size else None,
         "nis_dof": float(np.mean(obs_counts)) if obs_counts.size else 0.0,
         "n_gaps": int(np.count_nonzero(meas.gaps)),
-        "n_masked": int(np.count_nonzero(~np.isfinite(log.theta[1:, [i - 1 for i in sensors]]))),
+        "n_masked": sum(int(np.count_nonzero(~np.isfinite(log.theta[1:, i - 1]))) for i in sensors),
         "warnings": list(prep.warnings),
     }
     out["time"] = time_metrics(prep.reg)
