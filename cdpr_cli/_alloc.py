@@ -1,14 +1,13 @@
 """Allocator settings for the command-line process (glibc only; a no-op elsewhere).
 
 An hour-long log moves gigabytes through short-lived buffers: decompressed MCAP chunks, the
-concatenated sample arrays, the filter's outputs, CSV chunks. With glibc's defaults every large
-``free`` hands the pages back to the kernel (heap trimming above 128 KiB, ``mmap`` for blocks above
-the dynamic threshold) and the next allocation faults them in again, zeroed. On the VMs these
-benchmarks ran on that page-fault traffic was much of the reading time: `benchmarks/bench_ingest.py`
-measured 1.6 M samples/s with the defaults and 2.0 M samples/s with the settings below (1 M samples
-with truth, batched MCAP; 7.0 vs 9.5 M without truth), and reading the hour-long log of
-`benchmarks/long_log.py` went from 0.5 to 1.1 M samples/s. Keeping freed memory in the process costs nothing a CLI run
-cares about: the memory is reused by the next buffer, and returned when the process ends.
+filter's outputs part by part, CSV blocks. With glibc's defaults every large ``free`` hands the
+pages back to the kernel (heap trimming above 128 KiB, ``mmap`` for blocks above the dynamic
+threshold) and the next allocation faults them in again, zeroed. On the VMs these benchmarks ran on
+that page-fault traffic is a large part of reading: `benchmarks/bench_ingest.py` measured 1.54 M
+samples/s with the defaults and 2.48 M samples/s with the settings below (1 M samples with truth,
+batched MCAP; 8.2 vs 9.7 M without truth). Keeping freed memory in the process costs nothing a CLI
+run cares about: the memory is reused by the next buffer, and returned when the process ends.
 """
 
 from __future__ import annotations
