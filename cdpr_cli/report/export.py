@@ -21,7 +21,7 @@ class CsvWriter:
     """estimate.csv written part by part: a header line, then full-precision rows (``%.17g`` round-trips
     float64; NaN written as empty), so an hour-long log never needs the whole table, nor its text.
 
-    The rows are formatted by :mod:`cdpr_cli.report.csvfmt` (compiled, the same bytes ~10x faster, in
+    The rows are formatted by :mod:`cdpr_cli.report.csvfmt` (compiled, the same bytes ~20x faster, in
     ``threads`` threads) when numba is there (``compiled=None``: when available), by pandas otherwise
     and for any block the compiled formatter declines (ties, extreme exponents). ``background=True``
     formats and writes in a thread of its own, so ``add`` returns at once (a streamed run overlaps
