@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli.atomic import atomic_dir
+from cdpr_cli.report.directio import DirectWriter
 from cdpr_cli.schemas_util import load_schema
 
 CSV_FLOAT = "%.17g"
@@ -36,7 +37,7 @@ class CsvWriter:
         self.names, self.chunk = list(names), chunk
         self.compiled = csvfmt.available() if compiled is None else compiled
         self.formatter = csvfmt.RowFormatter(threads) if self.compiled else None
-        self.fh = open(path, "wb")  # noqa: SIM115 - closed by close(); the directory is atomic
+        self.fh = DirectWriter(path)  # O_DIRECT where it works: no kernel copy of gigabytes (directio.py)
         head = "".join(f"# {k}: {json.dumps(v)}\n" for k, v in (comments or {}).items()) + ",".join(names) + "\n"
         self.fh.write(head.encode("utf-8"))
         self._queue = self._thread = None
@@ -142,7 +143,7 @@ class McapEstimateWriter:
         self.stamps += self.shift
         self.n, self.names = n, [k for k in names if k != "t"]
         self.batched = self.stamps.size > (PER_SAMPLE_MAX if per_sample_max is None else per_sample_max)
-        self.fh = open(path, "wb")  # noqa: SIM115 - closed by close(); the directory is atomic
+        self.fh = DirectWriter(path)  # O_DIRECT where it works: no kernel copy of gigabytes (directio.py)
         self.w = Writer(self.fh, compression=CompressionType.ZSTD, enable_crcs=True)
         self.w.start(profile="", library="cdpr")
         self.seq = 0
@@ -248,8 +249,18 @@ class EstimateWriter:
             self.decimator.add(start, cols)
 
     def close(self, metrics: dict, label: str, band: dict | None, gaps: list[tuple[float, float]]) -> list[str]:
-        """Finish the files; returns their names relative to the directory."""
-        self.csv.close()
+        """Finish the files; returns their names relative to the directory.
+
+        The CSV thread is joined last: on a long log it is still writing its last parts while the
+        metrics and the figures are done here.
+        """
+        try:
+            written = self._finish(metrics, label, band, gaps)
+        finally:
+            self.csv.close()
+        return written
+
+    def _finish(self, metrics: dict, label: str, band: dict | None, gaps: list[tuple[float, float]]) -> list[str]:
         self.mcap.close({k: json.dumps(v) for k, v in self.meta.items()})
         with open(self.dir / "metrics.json", "w", encoding="utf-8") as fh:
             json.dump(metrics, fh, indent=2, allow_nan=False)
