@@ -205,7 +205,8 @@ def load_band(path: str) -> dict:
 
 
 def filter_function(engine: str, fcfg: FilterConfig):  # noqa: ANN201 - run_filter's signature
-    """The filter loop for ``engine``: the compiled one (same results to 1e-8, 50-80x faster here (bench_ekf.py)) or numpy's.
+    """The filter loop for ``engine``: the compiled one (same results to 1e-8, 50-80x faster here, as
+    bench_ekf.py measures) or numpy's.
 
     ``auto`` takes the compiled loop when numba is installed (it is a dependency; a platform without a
     numba wheel still gets the numpy reference path, which the tests hold the compiled one to).
