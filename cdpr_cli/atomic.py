@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 import tempfile
@@ -68,6 +69,9 @@ def _remove_empty(dirs: list[Path]) -> None:
             return
 
 
+_WRITE_FAILURES = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG}
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | Path) -> Iterator[Path]:
     """Build an output directory in a sibling temp dir; on success it replaces ``path``.
@@ -98,6 +102,16 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
             else:
                 os.replace(src, dst)
         shutil.rmtree(tmp, ignore_errors=True)
+    except OSError as exc:
+        if exc.errno not in _WRITE_FAILURES:
+            shutil.rmtree(tmp, ignore_errors=True)
+            _remove_empty(created)
+            raise
+        # writing the outputs failed (disk full, quota, I/O error): say so in the user's words
+        shutil.rmtree(tmp, ignore_errors=True)
+        _remove_empty(created)
+        raise InputError(f"cannot write the output: {exc.strerror or exc}", path=path,
+                         hint="nothing was written; free some space or choose another -o") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         _remove_empty(created)  # a failed run leaves nothing behind, not even the parents it made

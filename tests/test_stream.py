@@ -244,3 +244,33 @@ def test_background_csv_writer_writes_the_same_bytes_and_raises_its_error(tmp_pa
     with pytest.raises(KeyError):
         bad.close()
 
+
+
+def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, monkeypatch):
+    import errno
+
+    from cdpr_cli.errors import InputError
+    from cdpr_cli.report import directio
+
+    def full(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(directio.DirectWriter, "write", full)
+    cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), robot=str(SAMPLES / "robot.toml"))
+    with pytest.raises(InputError, match="cannot write the output: No space left on device"):
+        est.run_to_dir(cfg, tmp_path / "out", figures=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_run_leaves_no_writer_thread(tmp_path, monkeypatch):
+    from cdpr_cli.errors import DivergenceError
+
+    def diverged(log, res):
+        raise DivergenceError("filter diverged", path=log.source)
+
+    monkeypatch.setattr(est, "check_innovations", diverged)
+    before = {t.name for t in threading.enumerate()}
+    cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), robot=str(SAMPLES / "robot.toml"))
+    with pytest.raises(DivergenceError):
+        est.run_to_dir(cfg, tmp_path / "out", figures=False)
+    assert {t.name for t in threading.enumerate()} - before == set()

@@ -460,15 +460,20 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     with atomic_dir(Path(outdir)) as tmp:
         writer = None
         chunk = max(STREAM_CHUNK, decimate.bin_size(log.n_samples))  # both powers of two
-        for start, part in _ahead(_parts(prep, chunk)):
-            cols = meas.add(start, part)
-            if writer is None:
-                writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures)
-            writer.add(start, cols)
-            progress.advance(part.t.shape[0])
-        meas.check()
-        m = meas.metrics()
-        gaps = export.gap_spans(log.t, meas.gaps)
+        try:
+            for start, part in _ahead(_parts(prep, chunk)):
+                cols = meas.add(start, part)
+                if writer is None:
+                    writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures)
+                writer.add(start, cols)
+                progress.advance(part.t.shape[0])
+            meas.check()
+            m = meas.metrics()
+            gaps = export.gap_spans(log.t, meas.gaps)
+        except BaseException:
+            if writer is not None:
+                writer.abort()  # no CSV thread left waiting for parts that will not come
+            raise
         run = EstimateRun(cfg, prep.robot, None, None, m, None, prep.band, prep.warnings)
         # the figures need none of the per-sample arrays: let the log (0.8 GB for an hour with truth)
         # and the measuring go before drawing them

@@ -260,6 +260,14 @@ class EstimateWriter:
             self.csv.close()
         return written
 
+    def abort(self) -> None:
+        """Stop the CSV thread and close the files of a run that failed (its directory is discarded)."""
+        for close in (self.csv.close, self.mcap.fh.close):
+            try:
+                close()
+            except Exception:  # noqa: BLE001, S110 - the run's own error is the one to report
+                pass
+
     def _finish(self, metrics: dict, label: str, band: dict | None, gaps: list[tuple[float, float]]) -> list[str]:
         self.mcap.close({k: json.dumps(v) for k, v in self.meta.items()})
         with open(self.dir / "metrics.json", "w", encoding="utf-8") as fh:
