@@ -102,17 +102,10 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
             else:
                 os.replace(src, dst)
         shutil.rmtree(tmp, ignore_errors=True)
-    except OSError as exc:
-        if exc.errno not in _WRITE_FAILURES:
-            shutil.rmtree(tmp, ignore_errors=True)
-            _remove_empty(created)
-            raise
-        # writing the outputs failed (disk full, quota, I/O error): say so in the user's words
-        shutil.rmtree(tmp, ignore_errors=True)
-        _remove_empty(created)
-        raise InputError(f"cannot write the output: {exc.strerror or exc}", path=path,
-                         hint="nothing was written; free some space or choose another -o") from None
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         _remove_empty(created)  # a failed run leaves nothing behind, not even the parents it made
+        if isinstance(exc, OSError) and exc.errno in _WRITE_FAILURES:  # disk full, quota, I/O error
+            raise InputError(f"cannot write the output: {exc.strerror or exc}", path=path,
+                             hint="nothing was written; free some space or choose another -o") from None
         raise

@@ -191,7 +191,7 @@ def iter_filter_fast(
         # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1): a gap is sub-stepped at the nominal period
         # (the reference's dt / substeps); per chunk, so an hour-long log needs no such arrays whole
         gap, step_dt = is_gap[k0 - 1: k1 - 1], dts[k0 - 1: k1 - 1]
-        nsub = np.where(gap, np.ceil(step_dt / dt_nominal) if N >= 2 else 1.0, 1.0).astype(np.int64)
+        nsub = np.where(gap, np.ceil(step_dt / dt_nominal), 1.0).astype(np.int64)  # no steps when N < 2
         hsub = step_dt / nsub
         status, k = K.run_chunk(k0, k1, N, k0 - 1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form,
                                 opts, Qd, float(cfg.tuning.r), centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS)

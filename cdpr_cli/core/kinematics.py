@@ -596,14 +596,13 @@ class FKVelocityStream:
         if not ok.any():
             return v
         tt, pp = t[ok], p[ok]
-        if self.last is None:
-            vv = fk_velocity(tt, pp, self.cutoff_hz)
-        else:
-            t_prev, p_prev, v_prev = self.last
-            t2 = np.concatenate([[t_prev], tt])
-            raw = np.zeros((tt.shape[0] + 1, p.shape[1]))
-            raw[1:] = np.diff(np.vstack([p_prev, pp]), axis=0) / np.diff(t2)[:, None]
-            vv = lowpass_first_order(t2, raw, self.cutoff_hz, v_prev)[1:]
+        y0, skip = 0.0, 0  # the first part: at rest before its first sample, as fk_velocity
+        if self.last is not None:  # later ones start from the carried sample (its output is y0)
+            t_prev, p_prev, y0 = self.last
+            tt, pp, skip = np.concatenate([[t_prev], tt]), np.vstack([p_prev, pp]), 1
+        raw = np.zeros_like(pp)  # fk_velocity's backward differences
+        raw[1:] = np.diff(pp, axis=0) / np.diff(tt)[:, None]
+        vv = lowpass_first_order(tt, raw, self.cutoff_hz, y0)[skip:]
         self.last = (float(tt[-1]), pp[-1].copy(), vv[-1].copy())
         v[ok] = vv
         return v

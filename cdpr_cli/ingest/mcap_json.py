@@ -224,7 +224,7 @@ class _Collector:
         self.metadata: dict[str, str] | None = None
         self.times: dict[str, list[int]] = {topic: [] for topic in _TOPICS}
         self.payloads: dict[str, list[bytes]] = {topic: [] for topic in _TOPICS}
-        # batch topics are decoded as they come; ``budget`` bounds the bytes of all messages (see _budget)
+        # batch topics are decoded as they come; ``budget`` bounds the bytes of all messages (see _scan)
         self.batches = {topic: _BatchStream(self, topic, self.times[topic], budget)
                         for topic, (_, enc) in _TOPICS.items() if enc == BATCH_ENCODING}
         # channel id -> (times of its topic, what takes a payload), or None for somebody else's topic (ignored)
@@ -346,6 +346,7 @@ class _Ahead:
         from concurrent.futures import ThreadPoolExecutor
 
         self.data, self.starts, self.end, self.path = data, starts, end, path
+        self.view = memoryview(data)
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="cdpr-read")
         self.futures: dict[int, Any] = {}
         self.next = 0
@@ -353,11 +354,10 @@ class _Ahead:
     def _submit(self) -> None:
         while self.next < len(self.starts) and len(self.futures) < self.DEPTH:
             start = self.starts[self.next]
-            view = memoryview(self.data)
             (length,) = struct.unpack_from("<Q", self.data, start + 1)
             body, off = start + 9, min(start + 9 + length, self.end)
             self.futures[start] = self.pool.submit(
-                lambda v=view, b=body, o=off: _chunk_buffer(_chunk(v, b, o), self.path, f"chunk at byte {b - 9}"))
+                lambda b=body, o=off: _chunk_buffer(_chunk(self.view, b, o), self.path, f"chunk at byte {b - 9}"))
             self.next += 1
 
     def get(self, start: int) -> bytes | None:

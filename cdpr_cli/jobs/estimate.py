@@ -177,21 +177,6 @@ def _initial_position(cfg: EstimateConfig, robot: Robot, lengths0: np.ndarray, s
     return robot.home.copy(), "robot home pose"
 
 
-def fk_baseline(robot: Robot, t: np.ndarray, theta: np.ndarray, cutoff_hz: float):
-    """FK1234 (all cables) positions and the paper's 15 Hz FK velocity; NaN rows where FK is flagged."""
-    sol = kinematics.forward_kinematics(robot, robot.cable_lengths(theta))
-    p = np.where(sol.flagged[:, None], np.nan, sol.p)
-    ok = np.all(np.isfinite(p), axis=1)
-    if ok.all():
-        return p, kinematics.fk_velocity(t, p, cutoff_hz), sol
-    if ok.sum() < 2:
-        return p, np.full_like(p, np.nan), sol
-    # differentiate over the valid samples only (a missing sample is a longer step)
-    v = np.full_like(p, np.nan)
-    v[ok] = kinematics.fk_velocity(t[ok], p[ok], cutoff_hz)
-    return p, v, sol
-
-
 def load_band(path: str) -> dict:
     p = Path(path)
     try:

@@ -4,7 +4,7 @@
 ~1 M values/s here (about 170 s for that table, most of an hour-long `cdpr estimate`). This module
 writes the same text — byte for byte what ``float_format="%.17g", na_rep=""`` gives, which
 round-trips every float64 — with numba, in threads over runs of rows: 48 ns a value per thread on
-the hour-long log's table here (`python benchmarks/bench_e2e.py` splits the time), against ~1 µs.
+100 000 rows of an estimate table here, against ~1 µs.
 
 How a value becomes its 17 significant digits exactly, without big integers: v·10^k (k = 16 − ⌊log10 v⌋)
 is computed in double-double arithmetic (Dekker's exact product, 10^k as a double-double from exact
@@ -46,7 +46,7 @@ def _pow10_table() -> tuple[np.ndarray, np.ndarray]:
 def _kernels():
     import numba as nb
 
-    HI, LO = _pow10_table()
+    HI, LO = _tables()
     E17, E16 = 10**17, 10**16
     PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8).copy()
     LOG10_2 = 0.30102999566398119521

@@ -45,14 +45,14 @@ class Decimator:
             raise ValueError(f"part starts at sample {start}, not on a bin boundary (bins of {self.b})")
         b = self.b
         nb = -(-m // b)
-        picks = [np.arange(nb) * b]
+        base = np.arange(nb) * b  # each bin's first row
+        picks = [base]
         series = [v for k, v in cols.items() if k != "t"]
         series += [cols[c] - cols[f"ref_{c}"] for c in ERRORS if c in cols and f"ref_{c}" in cols]
         for y in series:
             y = np.asarray(y, dtype=float)
             yy = np.concatenate([y, np.full(nb * b - m, np.nan)]).reshape(nb, b)
             nan = np.isnan(yy)
-            base = np.arange(nb) * b
             picks.append(base + np.argmin(np.where(nan, np.inf, yy), axis=1))
             picks.append(base + np.argmax(np.where(nan, -np.inf, yy), axis=1))
             has = nan.any(axis=1)

@@ -108,7 +108,7 @@ def _num(x: float) -> float | None:
 
 
 def _stamps(t: np.ndarray, t0_ns: int, path: Path) -> tuple[np.ndarray, int]:
-    """MCAP log times of samples ``t`` and the shift (ns) that brings them into MCAP's range, if needed."""
+    """MCAP log times of samples ``t``, shifted into MCAP's range if needed, and that shift (ns)."""
     stamps = t0_ns + np.round(np.asarray(t) * 1e9).astype(np.int64)
     shift = 0
     if stamps.size and not (stamps.min() >= 0 and stamps.max() < _MAX_NS):
@@ -119,7 +119,7 @@ def _stamps(t: np.ndarray, t0_ns: int, path: Path) -> tuple[np.ndarray, int]:
             from cdpr_cli.errors import InputError
 
             raise InputError("the log spans more than 2**32 s, more than MCAP times can hold", path=path)
-    return stamps, shift
+    return stamps + shift, shift
 
 
 class McapEstimateWriter:
@@ -140,7 +140,6 @@ class McapEstimateWriter:
         from mcap.writer import CompressionType, Writer
 
         self.stamps, self.shift = _stamps(t, t0_ns, path)
-        self.stamps += self.shift
         self.n, self.names = n, [k for k in names if k != "t"]
         self.batched = self.stamps.size > (PER_SAMPLE_MAX if per_sample_max is None else per_sample_max)
         self.fh = DirectWriter(path)  # O_DIRECT where it works: no kernel copy of gigabytes (directio.py)
@@ -198,16 +197,6 @@ class McapEstimateWriter:
         self.w.add_metadata("cdpr", {k: str(v) for k, v in metadata.items()})
         self.w.finish()
         self.fh.close()
-
-
-def write_estimate_mcap(cols: dict[str, np.ndarray], n: int, t0_ns: int, path: Path, metadata: dict,
-                        per_sample_max: int | None = None) -> None:
-    """The whole table ``cols`` as estimate.mcap (:class:`McapEstimateWriter` in one part)."""
-    w = McapEstimateWriter(path, cols["t"], t0_ns, n, list(cols), per_sample_max)
-    try:
-        w.add(0, cols)
-    finally:
-        w.close(metadata)
 
 
 def gap_spans(t: np.ndarray, gaps: np.ndarray) -> list[tuple[float, float]]:

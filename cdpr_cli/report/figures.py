@@ -313,9 +313,6 @@ def save_figures(figs: Mapping[str, Figure], outdir: str | Path) -> list[Path]:
         path = outdir / f"{name}.png"
         with atomic_file(path, "wb") as fh:
             fig.savefig(fh, format="png", dpi=DPI)
-        # the Agg renderer (its pixel buffer and cell storage) stays on the canvas until released: one
-        # figure's worth of it at a time, not all of them
-        FigureCanvasAgg(fig)
         paths.append(path)
     return paths
 
