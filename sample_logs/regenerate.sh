@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Regenerate every file in sample_logs/ (deterministic: the same cdpr gives the same bytes).
+# Regenerate every file in sample_logs/ (the same cdpr and library versions give the same bytes; other versions
+# the same angles and times, and floats equal to round-off: tests/test_simulate_samples.py compares them).
 #
 #   bash sample_logs/regenerate.sh            # from anywhere; uses `python3 -m cdpr_cli`
 #   CDPR="cdpr" bash sample_logs/regenerate.sh  # or an installed console script

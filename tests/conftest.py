@@ -1,6 +1,9 @@
-"""Shared fixtures: the paper robot, a generic 5-cable robot, consistent random states."""
+"""Shared fixtures: the paper robot, a generic 5-cable robot, consistent random states; the leak guard."""
 
 from __future__ import annotations
+
+import os
+import warnings
 
 import numpy as np
 import pytest
@@ -8,6 +11,30 @@ import pytest
 from cdpr_cli.config import load_robot
 from cdpr_cli.core.model import consistent_state
 from cdpr_cli.core.robot import Robot
+
+# pytest's own bookkeeping
+_OWN_VARIABLES = {"PYTEST_CURRENT_TEST"}
+
+
+@pytest.fixture(autouse=True)
+def _leaves_the_process_as_it_found_it():
+    """Every test leaves the environment, the working directory, numpy's error state and the warning hook as
+    they were, so no result depends on the order the tests run in (CI runs them in random order)."""
+    env, cwd, err, hook = dict(os.environ), os.getcwd(), np.geterr(), warnings.showwarning
+    yield
+    changed = sorted(k for k in (set(env) | set(os.environ)) - _OWN_VARIABLES if env.get(k) != os.environ.get(k))
+    assert not changed, f"the test changed environment variables {changed}"
+    assert os.getcwd() == cwd, f"the test left the working directory at {os.getcwd()}"
+    assert np.geterr() == err, f"the test left numpy's error state at {np.geterr()}"
+    assert warnings.showwarning is hook, "the test left warnings.showwarning replaced"
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ANN001 - pytest's hook signature
+    """The random order's seed on the last lines (pytest-randomly's header line is hidden by -q)."""
+    seed = getattr(config.option, "randomly_seed", None)
+    if seed is not None and config.pluginmanager.has_plugin("randomly"):
+        terminalreporter.write_line(f"test order: random, seed {seed} "
+                                    f"(replay: python -m pytest -q --randomly-seed={seed})")
 
 
 @pytest.fixture(scope="session")

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from approx import assert_same_mcap_content, assert_same_table_text
 from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
@@ -220,15 +221,31 @@ def test_following_the_degrees_hint_works(tmp_path):
 
 
 def test_the_corpus_is_what_generate_py_makes(tmp_path):
-    """generate.py rebuilds the committed corpus byte for byte, and every file is a case (or a base of some)."""
+    """generate.py rebuilds the committed corpus, and every file is a case (or a base of some).
+
+    What is cdpr's own is compared exactly: the text layout, quantised angles, TOML edits, the damaged copies
+    of valid.mcap (from the committed valid.mcap's bytes). Re-simulated currents may differ in the last bits
+    with another numpy or BLAS: they are compared to approx.RESIM_RTOL, and MCAP files by what the mcap
+    library reads from them, never by their compressed bytes.
+    """
     spec = importlib.util.spec_from_file_location("bad_inputs_generate", CORPUS / "generate.py")
     gen = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(gen)
     gen.generate(tmp_path)
-    made = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
-    committed = {p.name: p.read_bytes() for p in CORPUS.iterdir() if p.is_file() and p.name != "generate.py"}
-    assert sorted(made) == sorted(committed)
-    assert [n for n in made if made[n] != committed[n]] == [], "run python tests/bad_inputs/generate.py"
+    made = sorted(p.name for p in tmp_path.iterdir())
+    committed = sorted(p.name for p in CORPUS.iterdir() if p.is_file() and p.name != "generate.py")
+    assert made == committed, "run python tests/bad_inputs/generate.py"
+    damaged = gen.damaged_mcaps((CORPUS / "valid.mcap").read_bytes())
+    for name in committed:
+        new, old = tmp_path / name, CORPUS / name
+        if name in damaged:
+            assert damaged[name] == old.read_bytes(), f"{name}: not valid.mcap damaged as generate.py damages it"
+        elif name.endswith(".mcap") and old.stat().st_size:
+            assert_same_mcap_content(new, old)
+        elif name.endswith(".csv"):
+            assert_same_table_text(new.read_bytes(), old.read_bytes(), what=name)
+        else:
+            assert new.read_bytes() == old.read_bytes(), f"{name}: differs (run python tests/bad_inputs/generate.py)"
     named = {m for case in MANIFEST.values() for m in re.findall(r"\{c\}/([\w.]+)", case.args)}
     assert set(committed) - named <= {"valid.csv", "valid.mcap", "mac_line_endings.csv"}  # bases; read in a test
 

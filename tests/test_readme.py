@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 from click.testing import CliRunner
@@ -19,11 +21,18 @@ def quick_start() -> list[str]:
     return re.findall(r"```bash\n(.+?)\n```", section)
 
 
-def test_two_commands_and_ci_runs_the_second_verbatim():
+def test_two_commands_and_ci_runs_them_verbatim(tmp_path):
+    """.ci/run reads both commands out of README.md (no copy to drift) and runs them as written."""
     cmds = quick_start()
     assert len(cmds) == 2
-    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()
-    assert ci[-1] == cmds[1]
+    ci = (ROOT / ".ci" / "run").read_text()
+    extractor = re.search(r"<<'EOF'\n(.+?)\nEOF\n", ci, re.S).group(1)
+    (tmp_path / "extract.py").write_text(extractor)
+    got = subprocess.run([sys.executable, str(tmp_path / "extract.py"), str(ROOT / "README.md")],
+                         capture_output=True, text=True, check=True).stdout.splitlines()
+    assert got == cmds
+    assert 'bash -c "$RUN_CMD"' in ci and 'bash -c "$TEST_CMD"' in ci
+    assert "--resolution lowest-direct" in ci  # the second pass: the oldest versions pyproject.toml allows
 
 
 def test_first_quick_start_command_runs(tmp_path, monkeypatch):

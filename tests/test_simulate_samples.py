@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from approx import assert_close
 
 from cdpr_cli.config import load_robot, robot_from_dict, tomllib
 from cdpr_cli.core.simulate import phi_of
@@ -75,12 +76,18 @@ def test_csv_twin_equals_the_mcap(logs):
 
 
 def test_line_sample_is_reproduced_from_its_recorded_options(logs, tmp_path):
-    """Re-simulating with the options stored in the log gives the same arrays (else: regenerate.sh)."""
+    """Re-simulating with the options stored in the log gives the same log, to round-off."""
     log = logs["line_encoder.mcap"]
     options = json.loads(log.metadata["simulate_settings"])["options"]
     assert set(options) == {f.name for f in fields(SimulateConfig)} - {"output"}
     again = run(SimulateConfig(output=str(tmp_path / "again.mcap"), **options)).log
-    for key in ("t", "theta", "effort"):
-        assert np.array_equal(getattr(again, key), getattr(log, key)), f"{key}: run bash sample_logs/regenerate.sh"
-    assert np.array_equal(again.truth.p, log.truth.p)
+    hint = " (a change of the simulator? then run bash sample_logs/regenerate.sh)"
+    # cdpr's own: the time axis, and the encoders' quantised counts (600 a turn: a count flips only if a true
+    # angle lies within round-off of a count boundary, about 1e-13 a sample)
+    assert np.array_equal(again.t, log.t), "t" + hint
+    assert np.array_equal(again.theta, log.theta), "theta (quantised counts)" + hint
+    # computed floats: equal to round-off (numpy, scipy and BLAS releases order their sums differently)
+    assert_close(again.effort, log.effort, what="effort" + hint)
+    for key in ("p", "v", "theta", "omega", "tension"):
+        assert_close(getattr(again.truth, key), getattr(log.truth, key), what=f"truth.{key}" + hint)
     assert again.metadata == log.metadata

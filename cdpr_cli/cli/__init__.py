@@ -12,18 +12,11 @@ import os
 import sys
 import warnings
 
-# One BLAS thread for the command line, unless the user asks for more: every matrix here is small
-# (3×3 to 14×14), and OpenBLAS's pool, woken by them, spins on the cores that a streamed estimate's
-# filter and CSV threads need (13% of an hour-long run's CPU samples under perf). Set before numpy
-# is first imported (by the command modules below); library users keep their own settings.
-for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import click
 
-import click  # noqa: E402 - after the thread settings
-
-from cdpr_cli import __version__  # noqa: E402
-from cdpr_cli._alloc import tune_allocator  # noqa: E402
-from cdpr_cli.errors import CdprError, CdprWarning  # noqa: E402
+from cdpr_cli import __version__
+from cdpr_cli._alloc import tune_allocator
+from cdpr_cli.errors import CdprError, CdprWarning
 
 
 class CdprClickError(click.ClickException):

@@ -1,4 +1,4 @@
-"""Regenerate the bad-input corpus in this directory (deterministic: the same cdpr gives the same bytes).
+"""Regenerate the bad-input corpus in this directory.
 
     python tests/bad_inputs/generate.py
 
@@ -126,6 +126,13 @@ def ros2_bags(log: Log, out: Path) -> None:
 
 # ------------------------------------------------------------------------------------------ cases
 
+def damaged_mcaps(valid: bytes) -> dict[str, bytes]:
+    """valid.mcap cut at 3/5 of its length, and with one bit flipped inside its zstd chunk of messages."""
+    flipped = bytearray(valid)
+    flipped[len(valid) // 2] ^= 0x10
+    return {"truncated.mcap": valid[: len(valid) * 3 // 5], "crc_flip.mcap": bytes(flipped)}
+
+
 def generate(out: Path = HERE) -> dict[str, str]:
     """Write the corpus into ``out`` (this directory by default); returns {file name: short sha256}."""
     log = base_log()
@@ -139,11 +146,8 @@ def generate(out: Path = HERE) -> dict[str, str]:
 
     (out / "empty.mcap").write_bytes(b"")
     (out / "empty.csv").write_bytes(b"")
-    valid = (out / "valid.mcap").read_bytes()
-    (out / "truncated.mcap").write_bytes(valid[: len(valid) * 3 // 5])
-    flipped = bytearray(valid)
-    flipped[len(valid) // 2] ^= 0x10  # inside the zstd chunk of the messages
-    (out / "crc_flip.mcap").write_bytes(bytes(flipped))
+    for name, data in damaged_mcaps((out / "valid.mcap").read_bytes()).items():
+        (out / name).write_bytes(data)
 
     msgs, ns = motor_messages(log)
     # a well-formed MCAP log of somebody else: the motors on another topic
