@@ -22,7 +22,7 @@ def test_long_runs_get_the_lossless_batched_channel(tmp_path, monkeypatch):
     monkeypatch.setattr(export, "BATCH_SAMPLES", 700)
     r = run(EstimateConfig(log=LINE, filter="ekf-uk", sensors=(1, 2, 3)))
     export.write_estimate(r, tmp_path / "out", figures=False)
-    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#")
+    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", float_precision="round_trip")
     with open(tmp_path / "out" / "estimate.mcap", "rb") as fh:
         msgs = list(make_reader(fh, validate_crcs=True).iter_messages())
     assert len(msgs) == 5  # ceil(3001 / 700)

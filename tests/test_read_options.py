@@ -128,7 +128,7 @@ def test_dirty_log_is_sorted_deduplicated_and_its_gap_reported(dirty_run, dirty_
     assert len(m["warnings"]) == 3
     # the filter predicted through the gap and still tracks the truth (UK, three encoders: sub-mm)
     assert max(m["position_error"]["rms"].values()) < 1e-3
-    table = pd.read_csv(out / "estimate.csv", comment="#")
+    table = pd.read_csv(out / "estimate.csv", comment="#", float_precision="round_trip")
     assert np.all(np.diff(table["t"]) > 0)
     assert (out / "figures" / "positions.png").exists()
 
@@ -150,8 +150,6 @@ def test_gap_factor_moves_the_gap_threshold(dirty_csv, tmp_path):
 
 
 def test_figures_shade_the_gaps():
-    from matplotlib.patches import Rectangle
-
     from cdpr_cli.report.figures import GAP_COLOUR, estimate_figures
 
     t = np.arange(200) * 1e-2
@@ -162,7 +160,7 @@ def test_figures_shade_the_gaps():
 
     for fig in figs.values():
         for ax in fig.axes:
-            spans = [p for p in ax.patches if isinstance(p, Rectangle) and to_hex(p.get_facecolor()) == GAP_COLOUR]
+            spans = [p for p in ax.patches if to_hex(p.get_facecolor()) == GAP_COLOUR]  # axvspan: a Polygon < 3.9
             assert len(spans) == 2
     plain = estimate_figures(cols, "EKF-UK {1,2,3}")
     assert not any(ax.patches for fig in plain.values() for ax in fig.axes)

@@ -80,8 +80,8 @@ def test_fk_reference_draws_fk_once_and_the_band_around_zero_error(table):
     assert "against FK1234" in figs["errors"].get_suptitle()
     zband = list(figs["errors"].axes[4].patches)  # z position error: ±2σ_z, in mm
     assert len(zband) == 1
-    lo, height = zband[0].get_y(), zband[0].get_height()
-    assert (lo, lo + height) == pytest.approx((-0.4, 0.4))
+    y = zband[0].get_patch_transform().transform(zband[0].get_path().vertices)[:, 1]  # Rectangle or Polygon
+    assert (y.min(), y.max()) == pytest.approx((-0.4, 0.4))
 
 
 def test_write_estimate_figures_writes_pngs(table, tmp_path):

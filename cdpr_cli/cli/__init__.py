@@ -52,13 +52,21 @@ class CdprUsageError(click.ClickException):
     exit_code = 2
 
     def __init__(self, err: click.UsageError, command: str) -> None:
-        super().__init__(" ".join(err.format_message().split()))
+        super().__init__(" ".join(_usage_text(err).split()))
         # the subcommand's own context when click gives it; else (parser errors carry the group's) ours
         own = err.ctx is not None and not isinstance(err.ctx.command, click.Group)
         self.command = err.ctx.command_path if own else command
 
     def show(self, file=None) -> None:  # noqa: ANN001 - click's signature
         click.echo(f"cdpr: error: {one_line(self.message)} (hint: {self.command} --help)", err=True)
+
+
+def _usage_text(err: click.UsageError) -> str:
+    """click's message, in one wording whatever click's version (8.2-8.3 say "No such option: --x")."""
+    text = err.format_message()
+    if isinstance(err, click.exceptions.NoSuchOption):
+        text = text.replace(f"No such option: {err.option_name}", f"No such option {err.option_name!r}.")
+    return text
 
 
 def _one_line(err: click.UsageError, command: str) -> click.ClickException:

@@ -118,7 +118,8 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None) 
         missing = [c for c in (columns or ()) if c not in header]
         if missing:
             raise InputError(f"column {missing[0]!r} is missing", path=path, where=f"line {skip + 1} (header)")
-        df = pd.read_csv(path, skiprows=skip, usecols=list(columns) if columns else None, dtype=float)
+        df = pd.read_csv(path, skiprows=skip, usecols=list(columns) if columns else None, dtype=float,
+                         float_precision="round_trip")  # %.17g back to the same doubles on pandas 2.x too
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"not a readable estimate table ({msg})", path=path) from None
