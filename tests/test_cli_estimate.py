@@ -13,6 +13,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 
 from cdpr_cli.cli import cli
+from cdpr_cli.ingest.csv_log import exact_float_kw
 from cdpr_cli.schemas_util import load_schema
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
@@ -36,7 +37,7 @@ def test_outputs_and_formats(line_run):
     m = json.loads((out / "metrics.json").read_text())
     jsonschema.validate(m, load_schema("metrics"))
     assert m["filter"] == "ekf-uk" and m["sensors"] == [1, 2, 3] and m["reference"] == "truth"
-    table = pd.read_csv(out / "estimate.csv", comment="#", float_precision="round_trip")
+    table = pd.read_csv(out / "estimate.csv", comment="#", **exact_float_kw())
     assert len(table) == m["n_samples"] == 3001
     for col in ("t", "x", "vz", "theta_4", "omega_1", "tension_3", "sigma_x", "sigma_omega_4", "nis", "ref_x",
                 "fk_vz"):

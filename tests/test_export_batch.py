@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 from mcap.reader import make_reader
 
+from cdpr_cli.ingest.csv_log import exact_float_kw
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.report import export
 from cdpr_cli.schemas_util import load_schema
@@ -22,7 +23,7 @@ def test_long_runs_get_the_lossless_batched_channel(tmp_path, monkeypatch):
     monkeypatch.setattr(export, "BATCH_SAMPLES", 700)
     r = run(EstimateConfig(log=LINE, filter="ekf-uk", sensors=(1, 2, 3)))
     export.write_estimate(r, tmp_path / "out", figures=False)
-    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", float_precision="round_trip")
+    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", **exact_float_kw())
     with open(tmp_path / "out" / "estimate.mcap", "rb") as fh:
         msgs = list(make_reader(fh, validate_crcs=True).iter_messages())
     assert len(msgs) == 5  # ceil(3001 / 700)

@@ -14,6 +14,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.ingest import read_log, write_log
+from cdpr_cli.ingest.csv_log import exact_float_kw
 from cdpr_cli.schemas_util import load_schema
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
@@ -128,7 +129,7 @@ def test_dirty_log_is_sorted_deduplicated_and_its_gap_reported(dirty_run, dirty_
     assert len(m["warnings"]) == 3
     # the filter predicted through the gap and still tracks the truth (UK, three encoders: sub-mm)
     assert max(m["position_error"]["rms"].values()) < 1e-3
-    table = pd.read_csv(out / "estimate.csv", comment="#", float_precision="round_trip")
+    table = pd.read_csv(out / "estimate.csv", comment="#", **exact_float_kw())
     assert np.all(np.diff(table["t"]) > 0)
     assert (out / "figures" / "positions.png").exists()
 

@@ -75,7 +75,7 @@ def _pandas():  # noqa: ANN202 - the pandas module
     return pd
 
 
-def _float_kw() -> dict:
+def exact_float_kw() -> dict:
     """pandas < 3.1 needs "round_trip" for correctly rounded floats; 3.1 made it the only (deprecated) mode."""
     version = tuple(int(x) for x in re.findall(r"\d+", _pandas().__version__)[:2])
     return {"float_precision": "round_trip"} if version < (3, 1) else {}
@@ -295,7 +295,7 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
     try:
         frame = pd.read_csv(
             src, header=None, dtype=np.float64, engine="c", keep_default_na=False,
-            na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **_float_kw())
+            na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **exact_float_kw())
         arr = frame.to_numpy(dtype=np.float64)
         del frame
     except (ValueError, TypeError, OverflowError, pd.errors.ParserError) as exc:

@@ -112,6 +112,8 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None) 
         raise InputError(f"no {TABLE_FILE} in the run directory (needed for figures)", path=path)
     import pandas as pd
 
+    from cdpr_cli.ingest.csv_log import exact_float_kw
+
     try:
         skip = _comment_lines(path)
         header = pd.read_csv(path, skiprows=skip, nrows=0).columns
@@ -119,7 +121,7 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None) 
         if missing:
             raise InputError(f"column {missing[0]!r} is missing", path=path, where=f"line {skip + 1} (header)")
         df = pd.read_csv(path, skiprows=skip, usecols=list(columns) if columns else None, dtype=float,
-                         float_precision="round_trip")  # %.17g back to the same doubles on pandas 2.x too
+                         **exact_float_kw())
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"not a readable estimate table ({msg})", path=path) from None
