@@ -33,22 +33,46 @@ def _ro(a: np.ndarray | None, ndim: int) -> np.ndarray | None:
     return arr
 
 
+TRUTH_FIELDS = ("p", "v", "theta", "omega", "tension")
+# the log columns of each truth field (CSV names; ``_i`` = one per motor)
+TRUTH_COLUMNS = {"p": "true_x/y/z", "v": "true_vx/vy/vz", "theta": "true_theta_i", "omega": "true_omega_i",
+                 "tension": "true_tension_i"}
+
+
 @dataclass(frozen=True, eq=False)
 class Truth:
-    """Ground truth carried by simulated logs, one row per sample."""
+    """Ground truth carried by the log (simulated, or measured in part), one row per sample.
 
-    p: np.ndarray  # (N, 3) end-effector position, m
-    v: np.ndarray  # (N, 3) end-effector velocity, m/s
-    theta: np.ndarray  # (N, n) motor angles, rad
-    omega: np.ndarray  # (N, n) motor speeds, rad/s
-    tension: np.ndarray  # (N, n) cable tensions, N
+    A field is None when the log does not carry it (partial truth: e.g. positions and angles, no
+    tensions); :attr:`missing` names those, and every present field is evaluated.
+    """
+
+    p: np.ndarray | None = None  # (N, 3) end-effector position, m
+    v: np.ndarray | None = None  # (N, 3) end-effector velocity, m/s
+    theta: np.ndarray | None = None  # (N, n) motor angles, rad
+    omega: np.ndarray | None = None  # (N, n) motor speeds, rad/s
+    tension: np.ndarray | None = None  # (N, n) cable tensions, N
 
     def __post_init__(self) -> None:
-        for key, nd in (("p", 2), ("v", 2), ("theta", 2), ("omega", 2), ("tension", 2)):
-            object.__setattr__(self, key, _ro(getattr(self, key), nd))
+        for key in TRUTH_FIELDS:
+            object.__setattr__(self, key, _ro(getattr(self, key), 2))
+        if not self.present:
+            raise ValueError("a Truth needs at least one field")
+
+    @property
+    def present(self) -> tuple[str, ...]:
+        return tuple(k for k in TRUTH_FIELDS if getattr(self, k) is not None)
+
+    @property
+    def missing(self) -> tuple[str, ...]:
+        return tuple(k for k in TRUTH_FIELDS if getattr(self, k) is None)
+
+    @property
+    def complete(self) -> bool:
+        return not self.missing
 
     def slice(self, sl: slice | np.ndarray) -> Truth:
-        return Truth(self.p[sl], self.v[sl], self.theta[sl], self.omega[sl], self.tension[sl])
+        return Truth(**{k: getattr(self, k)[sl] for k in self.present})
 
 
 @dataclass(frozen=True, eq=False)

@@ -100,6 +100,8 @@ def check_writable(log: Log, path: str | Path) -> None:
         N, n = log.theta.shape
         for key, width in (("p", 3), ("v", 3), ("theta", n), ("omega", n), ("tension", n)):
             arr = getattr(log.truth, key)
+            if arr is None:  # partial truth: the CSV writer writes the fields present (write_mcap needs all)
+                continue
             if arr.shape != (N, width):
                 raise InputError(f"truth.{key} has shape {arr.shape}, expected {(N, width)}", path=path)
             checks.append((f"truth.{key}", arr, np.isfinite))

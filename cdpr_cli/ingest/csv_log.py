@@ -57,11 +57,10 @@ from cdpr_cli.ingest._common import (
     units,
 )
 from cdpr_cli.ingest.options import CSV_OPTIONS, TIME_UNITS, ReadOptions
-from cdpr_cli.log import Log, Truth, frozen
+from cdpr_cli.log import TRUTH_FIELDS, Log, Truth, frozen
 
 TRUTH_P = ("true_x", "true_y", "true_z")
 TRUTH_V = ("true_vx", "true_vy", "true_vz")
-_TRUTH_MOTOR = ("theta", "omega", "tension")
 _NA = ("", "nan", "NaN")  # the only spellings of a missing value
 _COMMENT = re.compile(r"#\s*(" + METADATA_KEY.pattern + r")\s*:\s?(.*)")
 _NUMBER = re.compile(r"\s*(?:[+-]?(?:\d+\.?\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|inf|infinity)"
@@ -83,13 +82,27 @@ _BOM = b"\xef\xbb\xbf"
 _UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")  # UTF-16 LE/BE; UTF-32 LE starts with the first one too
 
 
-def columns(n: int, effort_kind: str, truth: bool) -> list[str]:
-    """Column names of a log with ``n`` motors, in the order the writer uses."""
+def columns(n: int, effort_kind: str, truth: bool | tuple[str, ...]) -> list[str]:
+    """Column names of a log with ``n`` motors, in the order the writer uses; ``truth`` is True (every
+    truth field), False, or the truth fields present (``Truth.present``: a partial truth)."""
     cols = ["t", *(f"theta_{i}" for i in range(1, n + 1)), *(f"{effort_kind}_{i}" for i in range(1, n + 1))]
-    if truth:
-        cols += [*TRUTH_P, *TRUTH_V]
-        cols += [f"true_{q}_{i}" for q in _TRUTH_MOTOR for i in range(1, n + 1)]
-    return cols
+    fields_ = TRUTH_FIELDS if truth is True else (truth or ())
+    return cols + [c for f in fields_ for c in truth_columns(f, n)]
+
+
+def truth_columns(field_: str, n: int) -> list[str]:
+    """The columns of one truth field (``Truth`` attribute name) of an ``n``-motor log."""
+    if field_ == "p":
+        return list(TRUTH_P)
+    if field_ == "v":
+        return list(TRUTH_V)
+    return [f"true_{field_}_{i}" for i in range(1, n + 1)]
+
+
+def truth_fields(cols, n: int) -> tuple[str, ...]:
+    """The truth fields that ``cols`` (column names) carry any column of, in TRUTH_FIELDS order."""
+    have = set(cols)
+    return tuple(f for f in TRUTH_FIELDS if have & set(truth_columns(f, n)))
 
 
 def _lines(data: bytes) -> Iterator[tuple[int, int, int]]:
@@ -177,8 +190,8 @@ def _preamble(data: bytes, path: Path) -> tuple[dict[str, tuple[int, object, str
                          hint="the first non-comment line must name the columns: t,theta_1,...")
 
 
-def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, bool]:
-    """Check the header's columns; returns (n motors, effort kind, has truth)."""
+def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, tuple[str, ...]]:
+    """Check the header's columns; returns (n motors, effort kind, the truth fields present)."""
     if dup := sorted({c for c in cols if cols.count(c) > 1}):
         raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
     if "t" not in cols:
@@ -201,7 +214,7 @@ def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, bool]:
         raise LogFormatError("needs current_1 ... current_n or torque_1 ... torque_n columns (not both)"
                              if kinds else "no current_1 ... or torque_1 ... columns", path=path, where=where)
     kind = kinds[0]
-    truth = any(c.startswith("true_") for c in cols)
+    truth = truth_fields(cols, n)  # a field is all its columns or none (partial truth: some fields)
     expected = columns(n, kind, truth)
     if missing := [c for c in expected if c not in cols]:
         raise LogFormatError("missing column " + ", ".join(map(repr, missing[:4])) +
@@ -320,10 +333,7 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
     t = take(["t"])[:, 0]
     theta = take([f"theta_{i}" for i in range(1, n + 1)], nan_ok=True)
     effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
-    truth = None
-    if has_truth:
-        motor = {q: take([f"true_{q}_{i}" for i in range(1, n + 1)]) for q in _TRUTH_MOTOR}
-        truth = Truth(p=take(list(TRUTH_P)), v=take(list(TRUTH_V)), **motor)
+    truth = Truth(**{f: take(truth_columns(f, n)) for f in has_truth}) if has_truth else None
     return Log(t=t, theta=theta, effort=effort, effort_kind=kind, truth=truth, source=str(path),
                **_header_fields(meta, n, kind, path))
 
@@ -377,7 +387,7 @@ def _mapped_columns(header: list[str], options: ReadOptions, path: Path, where: 
         raise LogFormatError("needs current_i or torque_i columns (not both)" if kinds else
                              "no torque or current column", path=path, where=where,
                              hint="map them: --columns current_1=<column>,... (or torque_1=...)")
-    truth = any(k.startswith("true_") for k in mapping)
+    truth = truth_fields(mapping, n)
     expected = columns(n, kinds[0], truth)
     if missing := [c for c in expected if c not in mapping]:
         raise LogFormatError(f"no column for {', '.join(missing[:4])}" + (" ..." if len(missing) > 4 else ""),
@@ -526,11 +536,12 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
     theta = to_rad(keys, take(keys, nan_ok=True))
     effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
     truth = None
-    if "true_x" in cmap:
-        motor = {q: take([f"true_{q}_{i}" for i in range(1, n + 1)]) for q in _TRUTH_MOTOR}
+    if present := truth_fields(cmap, n):
+        got = {f: take(truth_columns(f, n)) for f in present}
         for q in ("theta", "omega"):
-            motor[q] = to_rad([f"true_{q}_{i}" for i in range(1, n + 1)], motor[q])
-        truth = Truth(p=take(list(TRUTH_P)), v=take(list(TRUTH_V)), **motor)
+            if q in got:
+                got[q] = to_rad(truth_columns(q, n), got[q])
+        truth = Truth(**got)
     fields_["metadata"]["csv.columns"] = json.dumps(cmap)
     fields_["metadata"]["csv.units"] = json.dumps({"angle": options.angle_unit or "rad",
                                                     "time": options.time_unit or "s"})
@@ -545,13 +556,12 @@ def write_csv(log: Log, path: str | Path) -> None:
     check_writable(log, path)
     blocks = [log.t[:, None], log.theta, log.effort]
     if log.truth is not None:
-        tr = log.truth
-        blocks += [tr.p, tr.v, tr.theta, tr.omega, tr.tension]
+        blocks += [getattr(log.truth, f) for f in log.truth.present]
     header = {"format_version": FORMAT_VERSION, "robot_name": log.robot_name,
               "motor_names": list(log.motor_names), "t0_ns": log.t0_ns,
               "units": units(log.effort_kind, log.truth is not None), **log.metadata}
     lines = [f"# {key}: {json.dumps(value)}" for key, value in header.items()]
-    cols = columns(log.n_motors, log.effort_kind, log.truth is not None)
+    cols = columns(log.n_motors, log.effort_kind, log.truth.present if log.truth is not None else False)
     lines.append(",".join(cols))
     template = ",".join(["%r"] * len(cols))
     matrix = np.concatenate(blocks, axis=1)

@@ -906,6 +906,9 @@ def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: 
     if layout == "auto":
         layout = "batched" if log.n_samples > AUTO_BATCH_SAMPLES else "samples"
     tr = log.truth
+    if tr is not None and not tr.complete:
+        raise InputError(f"the log's truth has no {', '.join(tr.missing)}: the MCAP layout carries complete truth "
+                         "only", path=path, hint="write a .csv log (it carries partial truth)")
     theta = np.where(np.isnan(log.theta), np.nan, log.theta)  # one NaN bit pattern, as JSON null reads back
     single: list[tuple[str, str, list[bytes]]] = []
     batch: list[tuple[str, str, Iterator[bytes]]] = []

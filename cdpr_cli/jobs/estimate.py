@@ -35,6 +35,7 @@ from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
+from cdpr_cli.jobs.reference_eval import ReferenceConfig, ReferenceEvaluation, Trajectory
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.schemas_util import validate
@@ -69,6 +70,8 @@ class EstimateConfig:
     strict: bool = False  # samples out of time order: an error instead of sorted with a warning
     gap_factor: float = 5.0  # a step longer than this many nominal periods is a gap (prediction only)
     engine: str = "auto"
+    reference: ReferenceConfig | None = None  # --reference: a measured trajectory to evaluate against
+    export_tum: bool = False  # write estimate.tum (the estimate's positions, for evo)
 
 
 @dataclass(frozen=True, eq=False)
@@ -246,7 +249,8 @@ class _Prepared:
 
     @property
     def reference(self) -> str:
-        return "truth" if self.log.truth is not None else "fk1234"
+        """What position_error is measured against: the log's truth positions, else the FK1234 baseline."""
+        return "truth" if self.log.truth is not None and self.log.truth.p is not None else "fk1234"
 
     def filter_args(self) -> tuple:
         log = self.log
@@ -358,6 +362,10 @@ class _Measure:
             sig = np.array([prep.band["sigma"][a] for a in "xyz"], dtype=float)
             self.inside = metrics.InsideAccumulator(float(prep.band["k"]) * sig)
         self.fk_velocity = kinematics.FKVelocityStream(prep.cfg.fk_cutoff_hz)
+        cfg = prep.cfg
+        self.reference_eval = None if cfg.reference is None else ReferenceEvaluation(
+            cfg.reference, prep.log.t0_ns, prep.log.t, cfg.fk_cutoff_hz)
+        self.trajectory = Trajectory() if cfg.reference is not None or cfg.export_tum else None
         self.done = 0
 
     def add(self, start: int, part: EstimateResult) -> dict[str, np.ndarray]:
@@ -373,16 +381,21 @@ class _Measure:
         sol = kinematics.forward_kinematics(robot, robot.cable_lengths(prep.theta[start:end]))
         fk_p = np.where(sol.flagged[:, None], np.nan, sol.p)
         fk_v = self.fk_velocity.add(part.t, fk_p)
-        tr = prep.log.truth
+        ref_p, ref_v = fk_p, fk_v
+        tr = prep.log.truth  # every field it has is measured (a partial truth: the others are listed missing)
         if tr is not None:
-            ref_p, ref_v = tr.p[start:end], tr.v[start:end]
-            self.fk_pos.add(fk_p, ref_p)
-            self.fk_vel.add(fk_v, ref_v)
-            self.theta_err.add(part.theta, tr.theta[start:end])
-            self.omega_err.add(part.omega, tr.omega[start:end])
-            self.tension_err.add(part.tension, tr.tension[start:end])
-        else:
-            ref_p, ref_v = fk_p, fk_v
+            if tr.p is not None:
+                ref_p = tr.p[start:end]
+                self.fk_pos.add(fk_p, ref_p)
+            if tr.v is not None:
+                ref_v = tr.v[start:end]
+                self.fk_vel.add(fk_v, ref_v)
+            for name, acc, est in (("theta", self.theta_err, part.theta), ("omega", self.omega_err, part.omega),
+                                   ("tension", self.tension_err, part.tension)):
+                if getattr(tr, name) is not None:
+                    acc.add(est, getattr(tr, name)[start:end])
+        if self.trajectory is not None:
+            self.trajectory.add(part.t, part.p, part.v)
         self.pos.add(part.p, ref_p)
         self.vel.add(part.v, ref_v)
         self.cv.add(phi(robot, part.x[:, robot.s:]))
@@ -455,6 +468,7 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
             meas.check()
             m = meas.metrics()
             gaps = export.gap_spans(log.t, meas.gaps)
+            extra = _write_trajectory_files(tmp, meas, log.t0_ns)
         except BaseException:
             if writer is not None:
                 writer.abort()  # no CSV thread left waiting for parts that will not come
@@ -464,8 +478,28 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
         # and the measuring go before drawing them
         del prep, meas, log, part, cols
         writer.close(m, run.label, run.band, gaps)
+        if figures and extra is not None:
+            from cdpr_cli.report.figures_ref import write_reference_figure
+
+            write_reference_figure(extra, m["reference_eval"], Path(tmp) / "figures", run.label)
     table = writer.decimator.table() if writer.decimator is not None else None
     return replace(run, table=table)
+
+
+def _write_trajectory_files(tmp: Path, meas: _Measure, t0_ns: int):  # noqa: ANN202 - Pairs or None
+    """estimate.tum (``--export-tum`` or ``--reference``) and, with a reference, estimate_at_reference.tum
+    (the estimate at the associated reference stamps, in the reference's clock, before alignment: evo on
+    it and the reference file gives metrics.json's APE). Returns the reference pairs, if any."""
+    from cdpr_cli.report.tum import write_tum
+
+    if meas.trajectory is None:
+        return None
+    t, p, _ = meas.trajectory.arrays()
+    write_tum(Path(tmp) / "estimate.tum", t + t0_ns * 1e-9, p)
+    pairs = None if meas.reference_eval is None else meas.reference_eval.pairs
+    if pairs is not None:
+        write_tum(Path(tmp) / "estimate_at_reference.tum", pairs.stamps, pairs.est_p_raw)
+    return pairs
 
 
 _END = object()
@@ -546,20 +580,40 @@ def _metrics(prep: _Prepared, meas: _Measure) -> dict:
         "warnings": list(prep.warnings),
     }
     out["time"] = time_metrics(prep.reg)
-    if prep.reference == "truth":
-        out["fk_position_error"] = meas.fk_pos.stats().to_dict()
-        out["fk_velocity_error"] = meas.fk_vel.stats().to_dict()
-        out["motor_error"] = {
-            "theta_rms": [float(v) for v in meas.theta_err.rms()],
-            "omega_rms": [float(v) for v in meas.omega_err.rms()],
-        }
-        out["tension_error"] = {"rms": [float(v) for v in meas.tension_err.rms()],
-                                "max": [float(v) for v in meas.tension_err.max()]}
+    out.update(truth_metrics(log.truth, meas))
+    if meas.reference_eval is not None:
+        out["reference_eval"] = meas.reference_eval.result(meas.trajectory)
     if prep.band is not None:
         out["band"] = {"sigma": prep.band["sigma"], "k": float(prep.band["k"]),
                        "inside_fraction": dict(zip("xyz", meas.inside.fractions(), strict=True)),
                        "source": str(cfg.band)}
     return _json_clean(out)
+
+
+def truth_metrics(tr, meas: _Measure) -> dict:  # noqa: ANN001 - a Truth or None
+    """The blocks of metrics.json measured against the log's truth: each field the log has (a partial
+    truth is measured as far as it goes), and ``truth_missing``, the columns of the ones it lacks."""
+    from cdpr_cli.log import TRUTH_COLUMNS
+
+    if tr is None:
+        return {}
+    out: dict = {"truth_missing": [TRUTH_COLUMNS[k] for k in tr.missing]}
+    if tr.p is not None:
+        out["fk_position_error"] = meas.fk_pos.stats().to_dict()
+    if tr.v is not None:
+        out["fk_velocity_error"] = meas.fk_vel.stats().to_dict()
+        if tr.p is None:  # velocity_error is against the truth, positions against FK1234
+            out["velocity_reference"] = "truth"
+    if tr.theta is not None or tr.omega is not None:
+        out["motor_error"] = {}
+        if tr.theta is not None:
+            out["motor_error"]["theta_rms"] = [float(v) for v in meas.theta_err.rms()]
+        if tr.omega is not None:
+            out["motor_error"]["omega_rms"] = [float(v) for v in meas.omega_err.rms()]
+    if tr.tension is not None:
+        out["tension_error"] = {"rms": [float(v) for v in meas.tension_err.rms()],
+                                "max": [float(v) for v in meas.tension_err.max()]}
+    return out
 
 
 MAX_LISTED_GAPS = 100  # metrics.json stays small on a log with thousands of dropouts; n_gaps counts them all

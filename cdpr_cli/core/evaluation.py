@@ -1,0 +1,351 @@
+"""Trajectory evaluation against a measured reference (a laser tracker, motion capture), as evo does it.
+
+The pieces, each one equation or one procedure:
+
+* :func:`associate` — pairs at the reference's stamps: a reference sample is matched when the estimate
+  has samples within ``max_diff`` on both sides of it (evo's ``t_max_diff``), the estimate being linearly
+  interpolated there (evo takes the nearest sample, cdpr interpolates: a 1 kHz estimate sampled at the
+  nearest millisecond is up to 0.5 ms off, 0.25 mm at 0.5 m/s);
+* :func:`umeyama` — the least-squares Sim(3)/SE(3) transform (Umeyama 1991, eqs 34–43), the same
+  equations as ``evo.core.geometry.umeyama_alignment``;
+* :func:`ape` / :func:`rpe` — evo's ``translation_part`` APE and RPE, with evo's statistics
+  (:class:`Statistic`: rmse, mean, median, std, min, max);
+* :func:`estimate_offset` — the clock offset between two trajectories: the peak of the normalised
+  cross-correlation of their speed profiles (rotation and translation invariant), refined to a fraction
+  of a sample by minimising the aligned position residual over the offset.
+
+Clock convention: ``offset`` is how far the reference's clock runs ahead of the log's; a reference
+stamp τ is the log time τ − offset.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+
+class Statistic(Enum):
+    """evo's ``StatisticsType`` (the ones cdpr reports), names and definitions as evo/core/metrics.py."""
+
+    rmse = "rmse"
+    mean = "mean"
+    median = "median"
+    std = "std"
+    min = "min"
+    max = "max"
+
+
+def statistics(error: np.ndarray) -> dict[str, float]:
+    """evo's ``PE.get_all_statistics`` of a 1-D error array: rmse = √mean(e²), std the population one."""
+    e = np.asarray(error, dtype=float)
+    if e.size == 0:
+        return {s.value: float("nan") for s in Statistic}
+    return {"rmse": math.sqrt(float(np.mean(np.power(e, 2)))), "mean": float(np.mean(e)),
+            "median": float(np.median(e)), "std": float(np.std(e)), "min": float(np.min(e)),
+            "max": float(np.max(e))}
+
+
+# ------------------------------------------------------------------------------------------ association
+
+@dataclass(frozen=True, eq=False)
+class Association:
+    """Which reference samples have an estimate, and where to interpolate it.
+
+    ``ref_index`` (M,) indexes the reference; the estimate at pair m is
+    ``(1 − weight[m]) · x[lower[m]] + weight[m] · x[lower[m] + 1]`` (:meth:`interpolate`).
+    """
+
+    ref_index: np.ndarray
+    lower: np.ndarray
+    weight: np.ndarray
+    n_reference: int  # reference samples given
+    n_outside: int  # outside the estimate's time span
+    n_gap: int  # inside it, but no estimate sample within max_diff on both sides
+
+    @property
+    def n_matched(self) -> int:
+        return int(self.ref_index.shape[0])
+
+    @property
+    def n_unmatched(self) -> int:
+        return self.n_reference - self.n_matched
+
+    def interpolate(self, x: np.ndarray) -> np.ndarray:
+        """The estimate series ``x`` (N, ...) at the matched reference stamps."""
+        w = self.weight.reshape(-1, *(1,) * (np.ndim(x) - 1))
+        hi = np.minimum(self.lower + 1, x.shape[0] - 1)
+        return (1.0 - w) * x[self.lower] + w * x[hi]
+
+
+def associate(t_est: np.ndarray, t_ref: np.ndarray, max_diff: float = 0.01) -> Association:
+    """Match each reference stamp τ (already on the estimate's clock) to the estimate samples around it.
+
+    Parameters
+    ----------
+    t_est : (N,) strictly increasing estimate times, s.
+    t_ref : (M,) reference times on the same clock, s (any order, NaN = unusable).
+    max_diff : the largest distance, s, from τ to the estimate samples on either side of it (evo's
+        ``t_max_diff``); a τ equal to an estimate stamp matches it whatever the other side.
+    """
+    t_est = np.asarray(t_est, dtype=float)
+    t_ref = np.asarray(t_ref, dtype=float)
+    if not (max_diff >= 0 and math.isfinite(max_diff)):
+        raise ValueError(f"max_diff must be finite and non-negative, got {max_diff}")
+    N = t_est.shape[0]
+    finite = np.isfinite(t_ref)
+    inside = finite & (t_ref >= t_est[0]) & (t_ref <= t_est[-1]) if N else np.zeros_like(finite)
+    k = np.clip(np.searchsorted(t_est, t_ref, side="right") - 1, 0, max(N - 2, 0))
+    k = np.where(inside, k, 0)
+    lo = t_est[k] if N else np.zeros_like(t_ref)
+    hi = t_est[np.minimum(k + 1, N - 1)] if N else lo
+    with np.errstate(invalid="ignore"):
+        exact_lo = inside & (t_ref == lo)
+        exact_hi = inside & (t_ref == hi)
+        close = inside & (t_ref - lo <= max_diff) & (hi - t_ref <= max_diff)
+    ok = close | exact_lo | exact_hi
+    span = hi - lo
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(span > 0, (t_ref - lo) / np.where(span > 0, span, 1.0), 0.0)
+    w = np.where(exact_lo, 0.0, np.where(exact_hi, 1.0, w))
+    idx = np.flatnonzero(ok)
+    return Association(ref_index=idx, lower=k[idx], weight=np.clip(w[idx], 0.0, 1.0),
+                       n_reference=int(t_ref.shape[0]), n_outside=int(np.count_nonzero(~inside)),
+                       n_gap=int(np.count_nonzero(inside & ~ok)))
+
+
+# ----------------------------------------------------------------------------------------------- Umeyama
+
+@dataclass(frozen=True)
+class Transform:
+    """y ≈ scale · R x + t, the alignment of the estimate (x) onto the reference (y)."""
+
+    rotation: tuple[tuple[float, float, float], ...]
+    translation: tuple[float, float, float]
+    scale: float
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.array(self.rotation)
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.array(self.translation)
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """``scale · R x + t`` of (N, 3) points (evo's ``transform(sim3)`` on positions)."""
+        return self.scale * (np.asarray(x) @ self.R.T) + self.t
+
+    def rotate(self, v: np.ndarray) -> np.ndarray:
+        """``scale · R v`` of (N, 3) vectors (velocities: no translation)."""
+        return self.scale * (np.asarray(v) @ self.R.T)
+
+    @property
+    def angle_deg(self) -> float:
+        """The rotation angle, degrees: arccos((tr R − 1)/2)."""
+        return math.degrees(math.acos(min(1.0, max(-1.0, (float(np.trace(self.R)) - 1.0) / 2.0))))
+
+    def to_dict(self) -> dict:
+        return {"rotation": [list(r) for r in self.rotation], "translation": list(self.translation),
+                "scale": self.scale, "rotation_angle_deg": self.angle_deg}
+
+    @staticmethod
+    def identity() -> Transform:
+        return Transform(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), (0.0, 0.0, 0.0), 1.0)
+
+
+class DegenerateAlignment(ValueError):
+    """The points do not determine a rotation (fewer than 3, or all on one line)."""
+
+
+def umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> Transform:
+    """Least-squares ``y ≈ c R x + t`` (Umeyama 1991; evo's ``umeyama_alignment`` on (N, 3) rows).
+
+    Parameters
+    ----------
+    x, y : (N, 3) corresponding points (estimate, reference).
+    with_scale : also fit the scale c (Sim(3)); else c = 1 (SE(3)).
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if x.shape != y.shape or x.ndim != 2:
+        raise ValueError(f"point sets must have the same (N, m) shape, got {x.shape} and {y.shape}")
+    n, m = x.shape
+    if n < m:
+        raise DegenerateAlignment(f"{n} point pairs cannot fix a rotation in {m} dimensions")
+    mean_x, mean_y = x.mean(axis=0), y.mean(axis=0)  # eqs 34, 35
+    xc, yc = x - mean_x, y - mean_y
+    sigma_x = float(np.linalg.norm(xc) ** 2) / n  # eq 36
+    cov_xy = (yc.T @ xc) / n  # eq 38
+    u, d, v = np.linalg.svd(cov_xy)
+    if np.count_nonzero(d > np.finfo(d.dtype).eps) < m - 1:
+        raise DegenerateAlignment("the points lie on a line (degenerate covariance rank)")
+    s = np.eye(m)
+    if np.linalg.det(u) * np.linalg.det(v) < 0.0:  # a right-handed frame (eq 43)
+        s[m - 1, m - 1] = -1.0
+    r = u @ s @ v  # eq 40
+    c = float(np.trace(np.diag(d) @ s)) / sigma_x if with_scale else 1.0  # eq 42
+    t = mean_y - c * (r @ mean_x)  # eq 41
+    return Transform(tuple(tuple(float(a) for a in row) for row in r), tuple(float(a) for a in t), c)
+
+
+# ------------------------------------------------------------------------------------------- APE / RPE
+
+def ape(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """evo's APE, ``translation_part``: ‖p_est,i − p_ref,i‖ per pair (N,)."""
+    return np.linalg.norm(np.asarray(est, dtype=float) - np.asarray(ref, dtype=float), axis=1)
+
+
+def delta_pairs(t: np.ndarray, delta: float, rel_tol: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Consecutive index pairs (i, j), j the sample nearest t_i + delta, accepted when
+    |t_j − t_i − delta| ≤ rel_tol · delta; the next pair starts at j (evo's consecutive pairs, with
+    delta in seconds instead of frames: on a uniform stamp grid they are evo's ``delta`` frames)."""
+    t = np.asarray(t, dtype=float)
+    if not (delta > 0 and math.isfinite(delta)):
+        raise ValueError(f"delta must be a positive number of seconds, got {delta}")
+    first, second = [], []
+    i, N = 0, t.shape[0]
+    while i < N - 1:
+        target = t[i] + delta
+        j = int(np.searchsorted(t, target))
+        if j >= N:
+            j = N - 1
+        if j > i + 1 and abs(t[j - 1] - target) <= abs(t[j] - target):
+            j -= 1
+        if j <= i:
+            j = i + 1
+        if abs(t[j] - target) <= rel_tol * delta:
+            first.append(i)
+            second.append(j)
+        elif t[j] < target:  # the end of the series: nothing further reaches t_i + delta
+            break
+        i = j
+    return np.array(first, dtype=np.int64), np.array(second, dtype=np.int64)
+
+
+def rpe(est: np.ndarray, ref: np.ndarray, pairs: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """evo's RPE, ``translation_part``, for position-only poses (identity rotations):
+    ‖(p_est,j − p_est,i) − (p_ref,j − p_ref,i)‖ per pair."""
+    i, j = pairs
+    est = np.asarray(est, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    return np.linalg.norm((est[j] - est[i]) - (ref[j] - ref[i]), axis=1)
+
+
+# ------------------------------------------------------------------------------------------ clock offset
+
+def central_speed(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """‖dp/dt‖ by central differences on the samples' own stamps (zero phase: no lag to bias an offset)."""
+    t = np.asarray(t, dtype=float)
+    p = np.asarray(p, dtype=float)
+    if t.shape[0] < 3:
+        return np.zeros(t.shape[0])
+    return np.linalg.norm(np.gradient(p, t, axis=0), axis=1)
+
+
+@dataclass(frozen=True)
+class OffsetEstimate:
+    """The reference clock's lead over the log's, s, and how it was found."""
+
+    offset: float
+    correlation: float  # the normalised cross-correlation of the speed profiles at the coarse peak
+    coarse: float  # the coarse (cross-correlation, parabolic) estimate
+    residual_rms: float  # aligned position residual at ``offset``, m
+    n_pairs: int
+
+
+def _ncc(t_est: np.ndarray, s_est: np.ndarray, t_ref: np.ndarray, s_ref: np.ndarray, lags: np.ndarray,
+         min_pairs: int) -> np.ndarray:
+    """Normalised cross-correlation of the reference speed with the estimate speed, per lag."""
+    out = np.full(lags.shape[0], np.nan)
+    for k, lag in enumerate(lags):
+        tau = t_ref - lag
+        ok = (tau >= t_est[0]) & (tau <= t_est[-1])
+        if np.count_nonzero(ok) < min_pairs:
+            continue
+        a = s_ref[ok] - s_ref[ok].mean()
+        b = np.interp(tau[ok], t_est, s_est)
+        b = b - b.mean()
+        den = math.sqrt(float(a @ a) * float(b @ b))
+        out[k] = float(a @ b) / den if den > 0 else np.nan
+    return out
+
+
+def aligned_residual(t_est: np.ndarray, p_est: np.ndarray, t_ref: np.ndarray, p_ref: np.ndarray, offset: float,
+                     max_diff: float, align: bool = True) -> tuple[float, int]:
+    """RMS of the position residual of the reference against the estimate shifted by ``offset``
+    (Umeyama-aligned when ``align``), and the pair count."""
+    assoc = associate(t_est, t_ref - offset, max_diff)
+    if assoc.n_matched < 3:
+        return float("inf"), assoc.n_matched
+    pe = assoc.interpolate(p_est)
+    pr = p_ref[assoc.ref_index]
+    if align:
+        try:
+            pe = umeyama(pe, pr).apply(pe)
+        except DegenerateAlignment:
+            return float("inf"), assoc.n_matched
+    e = ape(pe, pr)
+    return math.sqrt(float(np.mean(e * e))), assoc.n_matched
+
+
+def estimate_offset(t_est: np.ndarray, p_est: np.ndarray, t_ref: np.ndarray, p_ref: np.ndarray, *,
+                    max_offset: float = 1.0, max_diff: float = 0.01, align: bool = True,
+                    tol: float = 1e-7) -> OffsetEstimate:
+    """The clock offset (reference minus log, s) that best superposes the two trajectories.
+
+    Coarse: the peak of the normalised cross-correlation of the speed profiles (:func:`central_speed`,
+    invariant to the frames' rotation and translation) over lags |offset| ≤ ``max_offset`` on a grid of the
+    reference's median period, with a parabola through the peak and its neighbours. Fine: a golden-section
+    search within one grid step of it for the least RMS position residual (:func:`aligned_residual`, the
+    estimate Umeyama-aligned when ``align``), to ``tol`` seconds.
+
+    Parameters
+    ----------
+    t_est, p_est : (N,), (N, 3) the estimate (finite rows), times strictly increasing.
+    t_ref, p_ref : (M,), (M, 3) the reference on its own clock (finite rows), times strictly increasing.
+    max_offset : the largest |offset| searched, s.
+    max_diff : association gap (:func:`associate`), s.
+    align : align the frames in the fine search (a reference in another frame).
+    """
+    t_est, p_est = np.asarray(t_est, dtype=float), np.asarray(p_est, dtype=float)
+    t_ref, p_ref = np.asarray(t_ref, dtype=float), np.asarray(p_ref, dtype=float)
+    if t_ref.shape[0] < 4 or t_est.shape[0] < 4:
+        raise ValueError("too few samples to estimate a clock offset")
+    h = float(np.median(np.diff(t_ref)))
+    s_est, s_ref = central_speed(t_est, p_est), central_speed(t_ref, p_ref)
+    stride = max(1, t_ref.shape[0] // 20000)  # the coarse search on at most ~20k reference samples
+    n_lags = int(math.ceil(max_offset / h))
+    lags = np.arange(-n_lags, n_lags + 1) * h
+    corr = _ncc(t_est, s_est, t_ref[::stride], s_ref[::stride], lags, min_pairs=max(4, 10 // stride))
+    if not np.isfinite(corr).any():
+        raise ValueError("the trajectories do not overlap in time at any offset searched")
+    k = int(np.nanargmax(corr))
+    coarse = float(lags[k])
+    if 0 < k < lags.shape[0] - 1 and np.isfinite(corr[k - 1]) and np.isfinite(corr[k + 1]):
+        c0, c1, c2 = corr[k - 1], corr[k], corr[k + 1]
+        den = c0 - 2.0 * c1 + c2
+        if den < 0:
+            coarse += 0.5 * h * float(c0 - c2) / float(den)
+
+    def f(x: float) -> float:
+        return aligned_residual(t_est, p_est, t_ref, p_ref, x, max_diff, align)[0]
+
+    a, b = coarse - h, coarse + h
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    while b - a > tol:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+    best = 0.5 * (a + b)
+    res, n = aligned_residual(t_est, p_est, t_ref, p_ref, best, max_diff, align)
+    return OffsetEstimate(offset=best, correlation=float(corr[k]), coarse=coarse, residual_rms=res, n_pairs=n)

@@ -1,0 +1,212 @@
+"""An estimate measured against a reference trajectory of its own rate, clock and frame (``--reference``).
+
+The job's side of :mod:`cdpr_cli.core.evaluation`: read the reference (:mod:`cdpr_cli.ingest.reference`),
+collect the estimate as the filter streams it, then put the reference on the log's clock (``--t-offset``
+or ``--sync auto``), associate, align (``--align``, Umeyama as evo), and measure: evo's APE and RPE
+statistics, per-axis RMS/max of position and velocity. The result is the ``reference_eval`` block of
+metrics.json; :meth:`ReferenceEvaluation.pairs` are the associated samples (for the TUM export and
+the figure).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cdpr_cli.core import evaluation, kinematics, metrics
+from cdpr_cli.errors import ConfigError, InputError
+from cdpr_cli.ingest.reference import Reference, ReferenceOptions, read_reference
+
+SYNC_MODES = ("none", "auto")
+MIN_PAIRS = 3  # a rotation needs three points; APE statistics of fewer mean little
+# without --align: refused as "another frame" when aligning would cut the APE RMSE this many times and
+# the unaligned RMSE is at least FRAME_ERROR_MIN metres
+FRAME_RATIO = 10.0
+FRAME_ERROR_MIN = 0.01
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """What ``--reference`` and its options asked for (see `cdpr estimate --help`)."""
+
+    path: str
+    options: ReferenceOptions = field(default_factory=ReferenceOptions)
+    t_offset: float = 0.0  # s: the reference clock's lead over the log's
+    sync: str = "none"
+    sync_window: float = 1.0  # s: |offset − t_offset| searched by --sync auto
+    align: bool = False
+    correct_scale: bool = False
+    t_max_diff: float = 0.01  # s, evo's default
+    delta: float = 1.0  # s, RPE
+
+    def __post_init__(self) -> None:
+        if self.sync not in SYNC_MODES:
+            raise ConfigError(f"unknown sync mode {self.sync!r}", where="--sync", hint=", ".join(SYNC_MODES))
+        for name, flag, positive in (("t_offset", "--t-offset", False), ("sync_window", "--sync-window", True),
+                                     ("t_max_diff", "--t-max-diff", True), ("delta", "--delta", True)):
+            x = getattr(self, name)
+            if not math.isfinite(x) or (positive and x <= 0):
+                raise ConfigError(f"must be a {'positive ' if positive else ''}finite number of seconds, got {x:g}",
+                                  where=flag)
+        if self.correct_scale and not self.align:
+            raise ConfigError("only applies with --align", where="--correct-scale")
+
+
+@dataclass(frozen=True, eq=False)
+class Pairs:
+    """The associated samples: reference index and stamps (its file's own), log-clock times, the reference
+    and the estimate (aligned onto the reference's frame when --align) positions, APE per pair."""
+
+    ref_index: np.ndarray
+    stamps: np.ndarray
+    t: np.ndarray
+    ref_p: np.ndarray
+    est_p: np.ndarray  # in the reference's frame (aligned) or as estimated
+    est_p_raw: np.ndarray  # as estimated, interpolated at the pairs
+    ape: np.ndarray
+
+
+class Trajectory:
+    """The estimate's times, positions and velocities, collected part by part as the filter streams."""
+
+    def __init__(self) -> None:
+        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._whole: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def add(self, t: np.ndarray, p: np.ndarray, v: np.ndarray) -> None:
+        self._parts.append((np.array(t, dtype=float), np.array(p, dtype=float), np.array(v, dtype=float)))
+        self._whole = None
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._whole is None:
+            self._whole = tuple(np.concatenate([part[k] for part in self._parts]) for k in range(3))
+            self._parts = [self._whole]
+        return self._whole
+
+
+class ReferenceEvaluation:
+    """Collects the estimate part by part (:meth:`add`); :meth:`result` measures it."""
+
+    def __init__(self, cfg: ReferenceConfig, log_t0_ns: int, log_t: np.ndarray, fk_cutoff_hz: float) -> None:
+        self.cfg = cfg
+        self.ref: Reference = read_reference(cfg.path, cfg.options)
+        # both clocks absolute: put the reference on the log's; otherwise both count from their start
+        self.base = (self.ref.t0_ns - log_t0_ns) * 1e-9 if self.ref.t0_ns and log_t0_ns else 0.0
+        self.fk_cutoff_hz = fk_cutoff_hz
+        self._check_overlap(float(log_t[0]), float(log_t[-1]))
+        self.pairs: Pairs | None = None
+
+    def _span(self, offset: float) -> tuple[float, float]:
+        return (float(self.ref.t[0]) + self.base - offset, float(self.ref.t[-1]) + self.base - offset)
+
+    def _check_overlap(self, a: float, b: float) -> None:
+        """No time in common with the log at any offset that will be tried: one line, before the filter runs."""
+        cfg = self.cfg
+        slack = cfg.sync_window if cfg.sync == "auto" else 0.0
+        r0, r1 = self._span(cfg.t_offset)
+        if r1 + slack < a or r0 - slack > b:
+            raise InputError(f"no overlap in time: the reference covers t={r0:.6g}–{r1:.6g} s on the log's clock "
+                             f"(offset {cfg.t_offset:g} s), the log t={a:.6g}–{b:.6g} s", path=self.ref.source,
+                             hint="check the two clocks (absolute stamps on both, or both from their start), or "
+                                  "give the offset with --t-offset")
+
+    def result(self, traj: Trajectory) -> dict:
+        """The ``reference_eval`` block of metrics.json (and :attr:`pairs`) of the estimate ``traj``."""
+        cfg, ref = self.cfg, self.ref
+        t, p, v = traj.arrays()
+        ok = np.isfinite(p).all(axis=1) & np.isfinite(v).all(axis=1)
+        t, p, v = t[ok], p[ok], v[ok]
+        t_ref = ref.t + self.base
+        sync = None
+        offset = cfg.t_offset
+        if cfg.sync == "auto":
+            sync = self._sync(t, p, t_ref)
+            offset = sync["offset"]
+        assoc = evaluation.associate(t, t_ref - offset, cfg.t_max_diff)
+        if assoc.n_outside == assoc.n_reference:
+            a, b = self._span(offset)
+            raise InputError(f"no overlap in time: the reference covers t={a:.6g}–{b:.6g} s on the log's clock "
+                             f"(offset {offset:g} s), the estimate t={t[0]:.6g}–{t[-1]:.6g} s", path=ref.source,
+                             hint="check the clocks or --t-offset")
+        if assoc.n_matched < MIN_PAIRS:
+            period = float(np.median(np.diff(ref.t)))
+            raise InputError(f"only {assoc.n_matched} of the {ref.n_samples} reference samples associate with the "
+                             f"estimate ({assoc.n_outside} outside its time span, {assoc.n_gap} without estimate "
+                             f"samples within --t-max-diff {cfg.t_max_diff:g} s on both sides; the reference's "
+                             f"period is {period:.4g} s); at least {MIN_PAIRS} are needed", path=ref.source,
+                             hint="a longer overlap, a denser reference, or a larger --t-max-diff")
+        est_p = assoc.interpolate(p)
+        est_v = assoc.interpolate(v)
+        ref_p = ref.p[assoc.ref_index]
+        try:
+            fit = evaluation.umeyama(est_p, ref_p, cfg.correct_scale)
+        except evaluation.DegenerateAlignment as exc:
+            if cfg.align:
+                raise InputError(f"cannot align: {exc}", path=ref.source, where="--align",
+                                 hint="the motion must span a plane at least") from None
+            fit = None
+        raw_rmse = evaluation.statistics(evaluation.ape(est_p, ref_p))["rmse"]
+        if fit is not None:
+            aligned_rmse = evaluation.statistics(evaluation.ape(fit.apply(est_p), ref_p))["rmse"]
+            if not cfg.align and raw_rmse >= FRAME_ERROR_MIN and raw_rmse > FRAME_RATIO * aligned_rmse:
+                raise InputError(
+                    f"the reference is in another frame: APE RMSE {raw_rmse:.4g} m as it is, {aligned_rmse:.4g} m "
+                    f"aligned (a rotation of {fit.angle_deg:.4g}° and a shift of "
+                    f"{float(np.linalg.norm(fit.t)):.4g} m)", path=ref.source,
+                    hint="pass --align to fit the tracker's frame to the robot's (Umeyama, as evo's --align)")
+        transform = fit if cfg.align else None
+        if transform is not None:
+            est_al, est_v_al = transform.apply(est_p), transform.rotate(est_v)
+        else:
+            est_al, est_v_al = est_p, est_v
+        ape = evaluation.ape(est_al, ref_p)
+        tau = t_ref[assoc.ref_index] - offset
+        pairs_rpe = evaluation.delta_pairs(tau, cfg.delta)
+        rpe = None
+        if pairs_rpe[0].size:
+            rpe = {"delta_s": cfg.delta, "n_pairs": int(pairs_rpe[0].size),
+                   **evaluation.statistics(evaluation.rpe(est_al, ref_p, pairs_rpe))}
+        ref_v, vsource = self._velocity(assoc.ref_index)
+        self.pairs = Pairs(ref_index=assoc.ref_index, stamps=ref.stamps[assoc.ref_index], t=tau, ref_p=ref_p,
+                           est_p=est_al, est_p_raw=est_p, ape=ape)
+        out = {
+            "file": ref.source, "kind": ref.kind, "n_rows": ref.n_rows, "n_skipped": ref.n_skipped,
+            "n_samples": ref.n_samples, "n_matched": assoc.n_matched, "n_unmatched": assoc.n_unmatched,
+            "n_outside": assoc.n_outside, "n_gap": assoc.n_gap, "t_max_diff": cfg.t_max_diff,
+            "association": "estimate interpolated at the reference stamps",
+            "t_offset": offset, "sync": sync,
+            "align": cfg.align, "correct_scale": cfg.correct_scale,
+            "alignment": None if transform is None else transform.to_dict(),
+            "ape": evaluation.statistics(ape), "ape_rmse_unaligned": raw_rmse,
+            "rpe": rpe,
+            "position_error": metrics.error_stats(est_al, ref_p).to_dict(),
+            "velocity_source": vsource,
+            "velocity_error": metrics.error_stats(est_v_al, ref_v).to_dict(),
+        }
+        if rpe is None:
+            out["rpe_note"] = f"no pair of reference samples {cfg.delta:g} s apart (--delta)"
+        return out
+
+    def _sync(self, t: np.ndarray, p: np.ndarray, t_ref: np.ndarray) -> dict:
+        cfg = self.cfg
+        try:
+            est = evaluation.estimate_offset(t, p, t_ref - cfg.t_offset, self.ref.p, max_offset=cfg.sync_window,
+                                             max_diff=cfg.t_max_diff, align=True)
+        except ValueError as exc:
+            raise InputError(f"--sync auto: {exc}", path=self.ref.source,
+                             hint="a longer overlap with motion in it, or give --t-offset") from None
+        if not math.isfinite(est.residual_rms):
+            raise InputError("--sync auto: too few reference samples associate at the offset found",
+                             path=self.ref.source)
+        return {"method": "speed cross-correlation, refined on the aligned position residual",
+                "offset": cfg.t_offset + est.offset, "coarse": cfg.t_offset + est.coarse,
+                "correlation": est.correlation, "residual_rms": est.residual_rms, "window_s": cfg.sync_window}
+
+    def _velocity(self, idx: np.ndarray) -> tuple[np.ndarray, str]:
+        ref = self.ref
+        if ref.v is not None:
+            return ref.v[idx], "file"
+        v = kinematics.fk_velocity(ref.t, ref.p, self.fk_cutoff_hz)
+        return v[idx], f"differentiated, {self.fk_cutoff_hz:g} Hz low-pass (as the FK baseline)"
