@@ -6,6 +6,7 @@ import click
 
 from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import ClickProgress, quiet_option, read_options, robot_option
+from cdpr_cli.cli._reference import reference_options
 from cdpr_cli.errors import CdprError, warn
 from cdpr_cli.jobs.batch import expand_logs, run_many
 from cdpr_cli.jobs.estimate import ENGINES, FILTERS, EstimateConfig, EstimateRun, run_to_dir
@@ -56,6 +57,10 @@ def summary(run: EstimateRun) -> str:
         if key in m:
             vals = m[key][stat]
             lines.append(f"{title:24}" + "".join(f"{_fmt(vals[a]):>11}" for a in "xyz"))
+    if m.get("truth_missing"):
+        lines.append("truth in the log lacks " + ", ".join(m["truth_missing"]) + " (not measured)")
+    if "reference_eval" in m:
+        lines.extend(reference_summary(m["reference_eval"]))
     if "band" in m:
         f = m["band"]["inside_fraction"]
         lines.append(f"{'inside ±' + format(m['band']['k'], 'g') + 'σ band':24}"
@@ -66,6 +71,30 @@ def summary(run: EstimateRun) -> str:
     cv = m["constraint_violation"]
     lines.append(f"ΦᵀΦ max {_fmt(cv['max'])} m⁴, RMS {_fmt(cv['rms'])} m⁴; mean NIS {_fmt(m['nis_mean'])}")
     return "\n".join(lines)
+
+
+def reference_summary(r: dict) -> list[str]:
+    """The summary's lines of a ``--reference`` evaluation: pairs, clock, frame, APE/RPE, per-axis errors."""
+    sync = f" (--sync auto, correlation {r['sync']['correlation']:.3f})" if r.get("sync") else ""
+    out = [f"reference {r['file']} ({r['kind']}): {r['n_matched']} of {r['n_rows']} samples associated "
+           f"({r['n_skipped']} skipped as non-finite or repeated, {r['n_unmatched']} unmatched); "
+           f"clock offset {r['t_offset'] * 1e3:.6g} ms{sync}"]
+    if r.get("alignment"):
+        a = r["alignment"]
+        out.append(f"aligned (Umeyama{' Sim(3)' if r['correct_scale'] else ' SE(3)'}): rotation "
+                   f"{a['rotation_angle_deg']:.4g}°, translation " + ",".join(f"{v:.6g}" for v in a["translation"])
+                   + " m" + (f", scale {a['scale']:.6g}" if r["correct_scale"] else ""))
+    ape = r["ape"]
+    out.append("APE [m]: " + ", ".join(f"{k} {_fmt(ape[k])}" for k in ("rmse", "mean", "median", "std", "min", "max")))
+    if r.get("rpe"):
+        rpe = r["rpe"]
+        out.append(f"RPE over {rpe['delta_s']:g} s [m]: " + ", ".join(
+            f"{k} {_fmt(rpe[k])}" for k in ("rmse", "mean", "median", "std", "min", "max")))
+    for title, key, stat in (("ref position RMS [m]", "position_error", "rms"),
+                             ("ref velocity RMS [m/s]", "velocity_error", "rms")):
+        vals = r[key][stat]
+        out.append(f"{title:24}" + "".join(f"{_fmt(vals[a]):>11}" for a in "xyz"))
+    return out
 
 
 @cli.command("estimate")
@@ -102,10 +131,13 @@ def summary(run: EstimateRun) -> str:
 @click.option("--jobs", "-j", type=click.IntRange(min=0), default=1, show_default=True,
               help="With several logs: how many to estimate at once, in worker processes (0 = one per CPU).")
 @read_options
+@reference_options
+@click.option("--export-tum", is_flag=True,
+              help="Write estimate.tum (t x y z qx qy qz qw, for evo); always written with --reference.")
 @quiet_option
 def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
                  initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, engine, jobs, quiet,
-                 read_options, strict, gap_factor) -> None:
+                 read_options, strict, gap_factor, reference=None, export_tum=False) -> None:
     """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF.
 
     Several logs (or a quoted glob such as 'logs/*.mcap') are estimated with the same settings, each
@@ -117,6 +149,7 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
         friction_comp=friction_comp, mass_scale=mass_scale, open_loop=open_loop, initial=initial, alpha=alpha,
         xi=xi, omega=omega, chi=chi, phi=phi, fk_cutoff_hz=fk_cutoff, engine=engine,
         read_options=read_options, strict=strict, gap_factor=gap_factor,
+        reference=reference, export_tum=export_tum or reference is not None,
     )
     if len(paths) > 1:
         _estimate_many(cfg, paths, outdir, jobs, not no_figures, quiet)
