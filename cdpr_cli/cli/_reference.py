@@ -76,8 +76,8 @@ def reference_options(command: Callable) -> Callable:
                           "evo's --align) before measuring; stored in metrics.json."),
         click.option("--correct-scale", is_flag=True, help="With --align: fit a scale too (Sim(3))."),
         click.option("--t-max-diff", type=float, default=0.01, show_default=True, metavar="SECONDS",
-                     help="A reference sample is evaluated when the estimate has samples this close on both "
-                          "sides (evo's --t_max_diff); the others are counted as unmatched."),
+                     help="A reference sample is evaluated when an estimate sample is this close (evo's "
+                          "--t_max_diff), the estimate interpolated at its stamp; the others are counted unmatched."),
         click.option("--delta", type=float, default=1.0, show_default=True, metavar="SECONDS",
                      help="RPE: the time between the pairs of reference samples compared."),
     ]

@@ -159,6 +159,8 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
     if not quiet:
         click.echo(summary(run))
         click.echo(f"wrote {outdir}/ (estimate.csv, estimate.mcap, metrics.json"
+                   + (", estimate.tum" if cfg.export_tum else "")
+                   + (", estimate_at_reference.tum" if reference is not None else "")
                    + ("" if no_figures else ", figures/") + ")")
 
 

@@ -2,10 +2,10 @@
 
 The pieces, each one equation or one procedure:
 
-* :func:`associate` — pairs at the reference's stamps: a reference sample is matched when the estimate
-  has samples within ``max_diff`` on both sides of it (evo's ``t_max_diff``), the estimate being linearly
-  interpolated there (evo takes the nearest sample, cdpr interpolates: a 1 kHz estimate sampled at the
-  nearest millisecond is up to 0.5 ms off, 0.25 mm at 0.5 m/s);
+* :func:`associate` — pairs at the reference's stamps: a reference sample is matched when the nearest
+  estimate sample is within ``max_diff`` (evo's ``t_max_diff``), the estimate being linearly interpolated
+  there — evo's ``SyncMethod.interpolation`` (the nearest sample instead, evo's default, would be up to
+  0.5 ms off on a 1 kHz estimate: 0.25 mm at 0.5 m/s);
 * :func:`umeyama` — the least-squares Sim(3)/SE(3) transform (Umeyama 1991, eqs 34–43), the same
   equations as ``evo.core.geometry.umeyama_alignment``;
 * :func:`ape` / :func:`rpe` — evo's ``translation_part`` APE and RPE, with evo's statistics
@@ -55,15 +55,15 @@ class Association:
     """Which reference samples have an estimate, and where to interpolate it.
 
     ``ref_index`` (M,) indexes the reference; the estimate at pair m is
-    ``(1 − weight[m]) · x[lower[m]] + weight[m] · x[lower[m] + 1]`` (:meth:`interpolate`).
+    ``x[lower[m]] + weight[m] · (x[lower[m] + 1] − x[lower[m]])`` (:meth:`interpolate`, evo's formula).
     """
 
     ref_index: np.ndarray
     lower: np.ndarray
     weight: np.ndarray
     n_reference: int  # reference samples given
-    n_outside: int  # outside the estimate's time span
-    n_gap: int  # inside it, but no estimate sample within max_diff on both sides
+    n_outside: int  # unmatched: outside the estimate's time span
+    n_gap: int  # unmatched: inside it, but no estimate sample within max_diff
 
     @property
     def n_matched(self) -> int:
@@ -76,44 +76,41 @@ class Association:
     def interpolate(self, x: np.ndarray) -> np.ndarray:
         """The estimate series ``x`` (N, ...) at the matched reference stamps."""
         w = self.weight.reshape(-1, *(1,) * (np.ndim(x) - 1))
-        hi = np.minimum(self.lower + 1, x.shape[0] - 1)
-        return (1.0 - w) * x[self.lower] + w * x[hi]
+        lo = x[self.lower]
+        return lo + w * (x[self.lower + 1] - lo)
 
 
 def associate(t_est: np.ndarray, t_ref: np.ndarray, max_diff: float = 0.01) -> Association:
-    """Match each reference stamp τ (already on the estimate's clock) to the estimate samples around it.
+    """Match each reference stamp τ (already on the estimate's clock) to the estimate around it, as evo's
+    ``associate_trajectories(..., sync_method=SyncMethod.interpolation)`` does when the reference is the
+    sparser trajectory: τ is matched when the nearest estimate stamp is within ``max_diff`` (evo's
+    ``t_max_diff``), and the estimate is linearly interpolated at τ (clamped to the first/last sample).
 
     Parameters
     ----------
-    t_est : (N,) strictly increasing estimate times, s.
-    t_ref : (M,) reference times on the same clock, s (any order, NaN = unusable).
-    max_diff : the largest distance, s, from τ to the estimate samples on either side of it (evo's
-        ``t_max_diff``); a τ equal to an estimate stamp matches it whatever the other side.
+    t_est : (N,) strictly increasing estimate times, s (N ≥ 2).
+    t_ref : (M,) reference times on the same clock, s (NaN = unusable).
+    max_diff : the largest distance, s, from τ to its nearest estimate stamp.
     """
     t_est = np.asarray(t_est, dtype=float)
     t_ref = np.asarray(t_ref, dtype=float)
     if not (max_diff >= 0 and math.isfinite(max_diff)):
         raise ValueError(f"max_diff must be finite and non-negative, got {max_diff}")
     N = t_est.shape[0]
+    if N < 2:
+        raise ValueError("the estimate needs at least two samples to interpolate")
     finite = np.isfinite(t_ref)
-    inside = finite & (t_ref >= t_est[0]) & (t_ref <= t_est[-1]) if N else np.zeros_like(finite)
-    k = np.clip(np.searchsorted(t_est, t_ref, side="right") - 1, 0, max(N - 2, 0))
-    k = np.where(inside, k, 0)
-    lo = t_est[k] if N else np.zeros_like(t_ref)
-    hi = t_est[np.minimum(k + 1, N - 1)] if N else lo
-    with np.errstate(invalid="ignore"):
-        exact_lo = inside & (t_ref == lo)
-        exact_hi = inside & (t_ref == hi)
-        close = inside & (t_ref - lo <= max_diff) & (hi - t_ref <= max_diff)
-    ok = close | exact_lo | exact_hi
-    span = hi - lo
-    with np.errstate(invalid="ignore", divide="ignore"):
-        w = np.where(span > 0, (t_ref - lo) / np.where(span > 0, span, 1.0), 0.0)
-    w = np.where(exact_lo, 0.0, np.where(exact_hi, 1.0, w))
-    idx = np.flatnonzero(ok)
-    return Association(ref_index=idx, lower=k[idx], weight=np.clip(w[idx], 0.0, 1.0),
-                       n_reference=int(t_ref.shape[0]), n_outside=int(np.count_nonzero(~inside)),
-                       n_gap=int(np.count_nonzero(inside & ~ok)))
+    tau = np.where(finite, t_ref, t_est[0])
+    idx = np.clip(np.searchsorted(t_est, tau, side="left"), 1, N - 1)  # evo's interpolate()
+    t_prev, t_next = t_est[idx - 1], t_est[idx]
+    nearest = np.minimum(np.abs(tau - t_prev), np.abs(t_next - tau))
+    ok = finite & (nearest <= max_diff)
+    dt = t_next - t_prev
+    frac = np.clip((tau - t_prev) / np.where(dt > 0.0, dt, 1.0), 0.0, 1.0)
+    inside = finite & (t_ref >= t_est[0]) & (t_ref <= t_est[-1])
+    sel = np.flatnonzero(ok)
+    return Association(ref_index=sel, lower=idx[sel] - 1, weight=frac[sel], n_reference=int(t_ref.shape[0]),
+                       n_outside=int(np.count_nonzero(~ok & ~inside)), n_gap=int(np.count_nonzero(~ok & inside)))
 
 
 # ----------------------------------------------------------------------------------------------- Umeyama
@@ -201,14 +198,25 @@ def ape(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def delta_pairs(t: np.ndarray, delta: float, rel_tol: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """Consecutive index pairs (i, j), j the sample nearest t_i + delta, accepted when
     |t_j − t_i − delta| ≤ rel_tol · delta; the next pair starts at j (evo's consecutive pairs, with
-    delta in seconds instead of frames: on a uniform stamp grid they are evo's ``delta`` frames)."""
+    delta in seconds instead of frames: on a uniform stamp grid they are evo's ``delta`` frames).
+
+    Parameters
+    ----------
+    t : (N,) increasing stamps, s.
+    delta : the time between the two samples of a pair, s.
+    rel_tol : accepted relative deviation from ``delta`` (evo's ``rel_delta_tol``).
+    """
     t = np.asarray(t, dtype=float)
     if not (delta > 0 and math.isfinite(delta)):
         raise ValueError(f"delta must be a positive number of seconds, got {delta}")
     first, second = [], []
     i, N = 0, t.shape[0]
+    # a target past the last stamp by more than half a period has no sample (evo: i + delta < N)
+    end = t[-1] + 0.5 * float(np.median(np.diff(t))) if N > 1 else -np.inf
     while i < N - 1:
         target = t[i] + delta
+        if target > end:
+            break
         j = int(np.searchsorted(t, target))
         if j >= N:
             j = N - 1

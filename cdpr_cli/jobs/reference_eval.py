@@ -133,8 +133,8 @@ class ReferenceEvaluation:
         if assoc.n_matched < MIN_PAIRS:
             period = float(np.median(np.diff(ref.t)))
             raise InputError(f"only {assoc.n_matched} of the {ref.n_samples} reference samples associate with the "
-                             f"estimate ({assoc.n_outside} outside its time span, {assoc.n_gap} without estimate "
-                             f"samples within --t-max-diff {cfg.t_max_diff:g} s on both sides; the reference's "
+                             f"estimate ({assoc.n_outside} outside its time span, {assoc.n_gap} with no estimate "
+                             f"sample within --t-max-diff {cfg.t_max_diff:g} s; the reference's "
                              f"period is {period:.4g} s); at least {MIN_PAIRS} are needed", path=ref.source,
                              hint="a longer overlap, a denser reference, or a larger --t-max-diff")
         est_p = assoc.interpolate(p)
@@ -175,7 +175,7 @@ class ReferenceEvaluation:
             "file": ref.source, "kind": ref.kind, "n_rows": ref.n_rows, "n_skipped": ref.n_skipped,
             "n_samples": ref.n_samples, "n_matched": assoc.n_matched, "n_unmatched": assoc.n_unmatched,
             "n_outside": assoc.n_outside, "n_gap": assoc.n_gap, "t_max_diff": cfg.t_max_diff,
-            "association": "estimate interpolated at the reference stamps",
+            "association": "estimate interpolated at the reference stamps (evo's SyncMethod.interpolation)",
             "t_offset": offset, "sync": sync,
             "align": cfg.align, "correct_scale": cfg.correct_scale,
             "alignment": None if transform is None else transform.to_dict(),

@@ -234,6 +234,28 @@ def mismatch_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table | None
                  tuple(labels[i] for i in idx), tuple(rows))
 
 
+EVO_STATS = ("rmse", "mean", "median", "std", "min", "max")
+
+
+def reference_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table | None:
+    """The runs against a measured reference (``--reference``): evo's APE and RPE statistics, the clock
+    offset and alignment used, the associated samples, and the per-axis position RMS."""
+    if all(_get(m, "reference_eval") is None for m in ms):
+        return None
+    ref = ("reference_eval",)
+    rows = [_scalar_row(ms, f"ape_{s}", f"APE {s}", "m", (*ref, "ape", s)) for s in EVO_STATS]
+    rows += [_scalar_row(ms, f"rpe_{s}", f"RPE {s}", "m", (*ref, "rpe", s)) for s in EVO_STATS]
+    rows += [_scalar_row(ms, "rpe_delta", "RPE delta", "s", (*ref, "rpe", "delta_s"), "plain"),
+             *_axis_rows([_get(m, *ref) or {} for m in ms], "position_error", "rms", "ref_rms", "RMS", "m"),
+             _scalar_row(ms, "t_offset", "clock offset", "s", (*ref, "t_offset")),
+             _scalar_row(ms, "alignment_angle", "alignment rotation", "°", (*ref, "alignment", "rotation_angle_deg")),
+             _scalar_row(ms, "n_matched", "samples associated", "", (*ref, "n_matched"), "count"),
+             _scalar_row(ms, "n_unmatched", "samples unmatched", "", (*ref, "n_unmatched"), "count"),
+             _scalar_row(ms, "n_skipped", "samples skipped (non-finite)", "", (*ref, "n_skipped"), "count")]
+    return Table("reference", "Error against the measured reference (evo's APE/RPE, translation part)",
+                 tuple(labels), tuple(rows))
+
+
 def _run_info(label: str, source: str, m: Mapping) -> RunInfo:
     return RunInfo(label=label, source=source, filter=str(m["filter"]),
                    sensors="{" + ",".join(str(i) for i in m["sensors"]) + "}",
@@ -248,7 +270,7 @@ def build_document(labels: Sequence[str], metrics: Sequence[Mapping[str, Any]],
     labels, ms = list(labels), list(metrics)
     sources = list(sources) if sources is not None else ["" for _ in ms]
     tables = [position_table(labels, ms), velocity_table(labels, ms)]
-    for extra in (mismatch_table(labels, ms), motor_table(labels, ms)):
+    for extra in (mismatch_table(labels, ms), motor_table(labels, ms), reference_table(labels, ms)):
         if extra is not None:
             tables.append(extra)
     tables += [consistency_table(labels, ms), timing_table(labels, ms)]
