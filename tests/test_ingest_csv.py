@@ -169,7 +169,8 @@ def test_empty_files(tmp_path, text, what):
     ("t,theta_1,theta_2,current_1", "missing column 'current_2'"),
     ("t,theta_1,current_1,speed_1", "unknown column 'speed_1'"),
     ("t,theta_1,theta_1,current_1", "duplicate column 'theta_1'"),
-    ("t,theta_1,current_1,true_x,true_y,true_z", "missing column 'true_vx'"),
+    # a partial truth is fine (issue 15), a partial field is not
+    ("t,theta_1,current_1,true_x,true_y", "missing column 'true_z'"),
 ])
 def test_bad_header(tmp_path, header, what):
     path = csv_file(tmp_path, f"# robot_name: \"x\"\n{header}\n" + ",".join(["0"] * len(header.split(","))) + "\n")
