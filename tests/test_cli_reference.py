@@ -305,3 +305,23 @@ def test_mapped_csv_reference_in_millimetres_and_epoch_ms(sim, tmp_path):
     truth_rms = np.array([m["position_error"]["rms"][a] for a in "xyz"])
     np.testing.assert_allclose([r["position_error"]["rms"][a] for a in "xyz"], np.sqrt(truth_rms ** 2 + NOISE ** 2),
                                rtol=0.1)
+
+
+# -------------------------------------------------------------------------------------------- fk-band
+
+def test_fk_band_against_the_tracker(sim, tmp_path):
+    log_path, log = sim
+    s, p = tracker(log)
+    ref = write_tum(tmp_path / "tracker.tum", s + OFFSET, p)
+    band = tmp_path / "band.json"
+    res = invoke("fk-band", log_path, "-o", band, "--reference", ref, "--sync", "auto", "--align")
+    assert res.exit_code == 0, res.output
+    r = json.loads(band.read_text())["reference_eval"]
+    assert r["scheme"] == "FK1234" and abs(r["t_offset"] - OFFSET) < 0.5e-3
+    assert abs(r["alignment"]["rotation_angle_deg"] - 3.0) < 0.01
+    assert sorted(r["schemes_ape"]) == ["FK123", "FK1234", "FK124", "FK134", "FK234"]
+    assert r["schemes_ape"]["FK1234"]["rmse"] == pytest.approx(r["ape"]["rmse"], rel=1e-12)
+    assert all(v["rmse"] < 3 * NOISE for v in r["schemes_ape"].values())  # the exact geometry: FK is µm-good
+    assert "APE rmse per scheme [mm]: FK1234" in res.stdout
+    res, m = estimate(log_path, tmp_path / "out", "--band", band)  # the band file is still a band file
+    assert res.exit_code == 0, res.output

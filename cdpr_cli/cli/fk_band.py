@@ -10,6 +10,7 @@ import click
 
 from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import progress, quiet_option, read_options, robot_option
+from cdpr_cli.cli._reference import reference_options
 from cdpr_cli.errors import CdprWarning
 from cdpr_cli.ingest.options import ReadOptions
 from cdpr_cli.jobs.fk_band import FIGURE_NAME, FKBandConfig, run
@@ -52,9 +53,10 @@ class _BarProgress:
 @click.option("--schemes", default=None, metavar="FK1234,FK123,...",
               help="Comma-separated schemes, cables counted from 1. Default: all cables + every triplet.")
 @read_options
+@reference_options
 @quiet_option
 def fk_band(log: str, robot_path: str | None, k: float, out: str, plot_dir: str | None, schemes: str | None,
-            quiet: bool, read_options: ReadOptions, strict: bool, gap_factor: float) -> None:
+            quiet: bool, read_options: ReadOptions, strict: bool, gap_factor: float, reference=None) -> None:
     """Forward kinematics of LOG by every scheme; prints σ per axis (mm) and writes the band JSON.
 
     σ is the time average of the per-sample standard deviation of the schemes about their mean; the
@@ -64,7 +66,7 @@ def fk_band(log: str, robot_path: str | None, k: float, out: str, plot_dir: str 
     cfg = FKBandConfig(
         log=log, robot=robot_path, k=k, out=out, plot_dir=plot_dir,
         schemes=None if schemes is None else tuple(s for s in schemes.split(",") if s.strip()),
-        read_options=read_options, strict=strict, gap_factor=gap_factor,
+        read_options=read_options, strict=strict, gap_factor=gap_factor, reference=reference,
     )
     bar = _BarProgress(quiet)
     with warnings.catch_warnings():
@@ -77,3 +79,11 @@ def fk_band(log: str, robot_path: str | None, k: float, out: str, plot_dir: str 
     if not quiet:
         for axis, mm in result.sigma_mm.items():
             click.echo(f"sigma_{axis} {mm:.4f} mm")
+        if "reference_eval" in result.document:
+            from cdpr_cli.cli.estimate import reference_summary
+
+            r = result.document["reference_eval"]
+            for line in reference_summary(r):
+                click.echo(f"{r['scheme']} {line}")
+            click.echo("APE rmse per scheme [mm]: " + ", ".join(
+                f"{name} {v['rmse'] * 1e3:.4g}" for name, v in r["schemes_ape"].items()))

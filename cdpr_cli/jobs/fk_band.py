@@ -24,6 +24,7 @@ from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
+from cdpr_cli.jobs.reference_eval import ReferenceConfig
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.schemas_util import validate
@@ -44,6 +45,7 @@ class FKBandConfig:
     read_options: ReadOptions = ReadOptions()  # how to read a foreign log (ROS 2 topic/joints, CSV columns/units)
     strict: bool = False  # samples out of time order: an error instead of sorted with a warning
     gap_factor: float = 5.0  # FK is per sample, gaps do not matter to it; kept for the shared options
+    reference: ReferenceConfig | None = None  # --reference: the band's reference scheme against a tracker
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,6 +145,38 @@ def _warn_flagged(log: Log, fk: K.FKSet) -> None:
          f"t={log.t[k]:.6g} s; left out of σ (per scheme: {per})")
 
 
+def fk_reference_eval(ref_cfg: ReferenceConfig, log: Log, fk: K.FKSet, cutoff_hz: float = 15.0) -> dict:
+    """The FK schemes against a measured reference (``--reference``): the reference scheme's full block
+    (clock offset, alignment, APE/RPE, as `cdpr estimate --reference`) and every scheme's APE with the
+    same offset and alignment."""
+    from cdpr_cli.core import evaluation
+    from cdpr_cli.jobs.reference_eval import ReferenceEvaluation, Trajectory
+
+    ev = ReferenceEvaluation(ref_cfg, log.t0_ns, log.t, cutoff_hz)
+
+    def trajectory(name: str) -> Trajectory:
+        p = np.where(fk[name].flagged[:, None], np.nan, fk[name].p)
+        traj = Trajectory()
+        traj.add(log.t, p, K.FKVelocityStream(cutoff_hz).add(log.t, p))
+        return traj
+
+    block = {"scheme": fk.reference, **ev.result(trajectory(fk.reference))}
+    transform = None if block["alignment"] is None else evaluation.Transform(
+        tuple(tuple(r) for r in block["alignment"]["rotation"]), tuple(block["alignment"]["translation"]),
+        block["alignment"]["scale"])
+    per = {}
+    for sol in fk:
+        t, p, _ = trajectory(sol.name).arrays()
+        ok = np.isfinite(p).all(axis=1)
+        assoc = evaluation.associate(t[ok], ev.ref.t + ev.base - block["t_offset"], ref_cfg.t_max_diff)
+        est = assoc.interpolate(p[ok])
+        est = transform.apply(est) if transform is not None else est
+        per[sol.name] = {"n_matched": assoc.n_matched,
+                         **evaluation.statistics(evaluation.ape(est, ev.ref.p[assoc.ref_index]))}
+    block["schemes_ape"] = per
+    return block
+
+
 def _parent(path: Path) -> Path:
     return path.parent if str(path.parent) else Path(".")
 
@@ -196,6 +230,9 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
     _warn_flagged(log, fk)
     band = K.sigma_band(fk, cfg.k)
     doc = band_document(cfg, robot, log, fk, band)
+    if cfg.reference is not None:
+        doc["reference_eval"] = fk_reference_eval(cfg.reference, log, fk)
+        validate(doc, "band", path=cfg.out or "band.json", error=InputError)
 
     png = None
     if plot_dir is not None:
