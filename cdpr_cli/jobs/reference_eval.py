@@ -66,6 +66,8 @@ class Pairs:
     est_p: np.ndarray  # in the reference's frame (aligned) or as estimated
     est_p_raw: np.ndarray  # as estimated, interpolated at the pairs
     ape: np.ndarray
+    rpe_t: np.ndarray  # log-clock time of the second sample of each RPE pair
+    rpe: np.ndarray
 
 
 class Trajectory:
@@ -155,7 +157,8 @@ class ReferenceEvaluation:
                     f"the reference is in another frame: APE RMSE {raw_rmse:.4g} m as it is, {aligned_rmse:.4g} m "
                     f"aligned (a rotation of {fit.angle_deg:.4g}° and a shift of "
                     f"{float(np.linalg.norm(fit.t)):.4g} m)", path=ref.source,
-                    hint="pass --align to fit the tracker's frame to the robot's (Umeyama, as evo's --align)")
+                    hint="pass --align to fit the tracker's frame to the robot's (Umeyama, as evo's --align); "
+                         "if the frames do agree, the clocks may not: --sync auto")
         transform = fit if cfg.align else None
         if transform is not None:
             est_al, est_v_al = transform.apply(est_p), transform.rotate(est_v)
@@ -165,12 +168,12 @@ class ReferenceEvaluation:
         tau = t_ref[assoc.ref_index] - offset
         pairs_rpe = evaluation.delta_pairs(tau, cfg.delta)
         rpe = None
+        rpe_err = evaluation.rpe(est_al, ref_p, pairs_rpe)
         if pairs_rpe[0].size:
-            rpe = {"delta_s": cfg.delta, "n_pairs": int(pairs_rpe[0].size),
-                   **evaluation.statistics(evaluation.rpe(est_al, ref_p, pairs_rpe))}
+            rpe = {"delta_s": cfg.delta, "n_pairs": int(pairs_rpe[0].size), **evaluation.statistics(rpe_err)}
         ref_v, vsource = self._velocity(assoc.ref_index)
         self.pairs = Pairs(ref_index=assoc.ref_index, stamps=ref.stamps[assoc.ref_index], t=tau, ref_p=ref_p,
-                           est_p=est_al, est_p_raw=est_p, ape=ape)
+                           est_p=est_al, est_p_raw=est_p, ape=ape, rpe_t=tau[pairs_rpe[1]], rpe=rpe_err)
         out = {
             "file": ref.source, "kind": ref.kind, "n_rows": ref.n_rows, "n_skipped": ref.n_skipped,
             "n_samples": ref.n_samples, "n_matched": assoc.n_matched, "n_unmatched": assoc.n_unmatched,

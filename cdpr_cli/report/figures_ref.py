@@ -1,5 +1,6 @@
-"""Figure of an estimate against a measured reference (``--reference``): APE over time and the per-axis
-error of the associated samples, evo's statistics in the legend. Agg, no pyplot."""
+"""Figure of an estimate against a measured reference (``--reference``): APE and RPE over time and the
+per-axis error of the associated samples, evo's statistics in the legend. Agg, no pyplot; each plot draws
+onto an Axes passed in."""
 
 from __future__ import annotations
 
@@ -25,6 +26,17 @@ def plot_ape(ax: Axes, t: np.ndarray, ape: np.ndarray, stats: Mapping[str, float
     ax.legend(loc="upper right", fontsize="small")
 
 
+def plot_rpe(ax: Axes, t: np.ndarray, rpe: np.ndarray, stats: Mapping[str, float] | None) -> None:
+    """RPE (mm) of each pair, at the time of its second sample, with its rmse."""
+    ax.plot(t, rpe * 1e3, "o-", ms=3, lw=0.8, color="tab:green", label="RPE")
+    if stats:
+        ax.axhline(stats["rmse"] * 1e3, color="tab:red", lw=1.0, label=f"rmse {stats['rmse'] * 1e3:.3g} mm "
+                   f"(delta {stats['delta_s']:g} s)")
+    ax.set_ylabel("RPE [mm]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize="small")
+
+
 def plot_axis_errors(axes: Sequence[Axes], t: np.ndarray, est: np.ndarray, ref: np.ndarray) -> None:
     """est − ref per axis (mm) of the associated samples on three Axes."""
     for j, ax in enumerate(axes):
@@ -35,10 +47,12 @@ def plot_axis_errors(axes: Sequence[Axes], t: np.ndarray, est: np.ndarray, ref: 
 
 
 def reference_figure(pairs, block: Mapping, label: str) -> Figure:  # noqa: ANN001 - jobs.reference_eval.Pairs
-    fig = Figure(figsize=(10, 9), layout="constrained")
-    axes = fig.subplots(4, 1, sharex=True)
+    """The figure of ``block`` (metrics.json's reference_eval) and its ``pairs``."""
+    fig = Figure(figsize=(10, 11), layout="constrained")
+    axes = fig.subplots(5, 1, sharex=True)
     plot_ape(axes[0], pairs.t, pairs.ape, block["ape"])
-    plot_axis_errors(axes[1:], pairs.t, pairs.est_p, pairs.ref_p)
+    plot_rpe(axes[1], pairs.rpe_t, pairs.rpe, block.get("rpe"))
+    plot_axis_errors(axes[2:], pairs.t, pairs.est_p, pairs.ref_p)
     axes[-1].set_xlabel("t [s] (log clock)")
     al = "aligned (Umeyama)" if block.get("align") else "not aligned"
     fig.suptitle(f"{label} against {Path(block['file']).name}: {block['n_matched']} samples, {al}, "
