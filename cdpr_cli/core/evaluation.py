@@ -266,15 +266,25 @@ class OffsetEstimate:
 
 def _ncc(t_est: np.ndarray, s_est: np.ndarray, t_ref: np.ndarray, s_ref: np.ndarray, lags: np.ndarray,
          min_pairs: int) -> np.ndarray:
-    """Normalised cross-correlation of the reference speed with the estimate speed, per lag."""
+    """Normalised cross-correlation of the reference speed with the estimate speed, per lag.
+
+    The estimate speed is resampled once on a uniform grid a tenth of the lag step fine, so each lag is a
+    lookup (no search in an hour-long estimate per lag)."""
+    step = float(lags[1] - lags[0]) / 10.0 if lags.shape[0] > 1 else float(np.median(np.diff(t_est)))
+    g0 = float(t_est[0])
+    n_grid = int((t_est[-1] - g0) / step) + 1
+    s_grid = np.interp(g0 + step * np.arange(n_grid), t_est, s_est)
     out = np.full(lags.shape[0], np.nan)
     for k, lag in enumerate(lags):
-        tau = t_ref - lag
-        ok = (tau >= t_est[0]) & (tau <= t_est[-1])
+        x = (t_ref - lag - g0) / step
+        ok = (x >= 0.0) & (x <= n_grid - 1)
         if np.count_nonzero(ok) < min_pairs:
             continue
+        x = x[ok]
+        i = np.minimum(x.astype(np.int64), n_grid - 2)
+        f = x - i
+        b = s_grid[i] + f * (s_grid[i + 1] - s_grid[i])
         a = s_ref[ok] - s_ref[ok].mean()
-        b = np.interp(tau[ok], t_est, s_est)
         b = b - b.mean()
         den = math.sqrt(float(a @ a) * float(b @ b))
         out[k] = float(a @ b) / den if den > 0 else np.nan
@@ -308,7 +318,8 @@ def estimate_offset(t_est: np.ndarray, p_est: np.ndarray, t_ref: np.ndarray, p_r
     invariant to the frames' rotation and translation) over lags |offset| ≤ ``max_offset`` on a grid of the
     reference's median period, with a parabola through the peak and its neighbours. Fine: a golden-section
     search within one grid step of it for the least RMS position residual (:func:`aligned_residual`, the
-    estimate Umeyama-aligned when ``align``), to ``tol`` seconds.
+    estimate Umeyama-aligned when ``align``), to ``tol`` seconds. A long reference is thinned to ~20k
+    evenly spaced samples for both searches (an hour at 100 Hz: every 18th).
 
     Parameters
     ----------
@@ -324,7 +335,7 @@ def estimate_offset(t_est: np.ndarray, p_est: np.ndarray, t_ref: np.ndarray, p_r
         raise ValueError("too few samples to estimate a clock offset")
     h = float(np.median(np.diff(t_ref)))
     s_est, s_ref = central_speed(t_est, p_est), central_speed(t_ref, p_ref)
-    stride = max(1, t_ref.shape[0] // 20000)  # the coarse search on at most ~20k reference samples
+    stride = max(1, t_ref.shape[0] // 20000)  # both searches on at most ~20k reference samples
     n_lags = int(math.ceil(max_offset / h))
     lags = np.arange(-n_lags, n_lags + 1) * h
     corr = _ncc(t_est, s_est, t_ref[::stride], s_ref[::stride], lags, min_pairs=max(4, 10 // stride))
@@ -338,8 +349,10 @@ def estimate_offset(t_est: np.ndarray, p_est: np.ndarray, t_ref: np.ndarray, p_r
         if den < 0:
             coarse += 0.5 * h * float(c0 - c2) / float(den)
 
+    t_fine, p_fine = t_ref[::stride], p_ref[::stride]  # the fine search on the same ~20k samples
+
     def f(x: float) -> float:
-        return aligned_residual(t_est, p_est, t_ref, p_ref, x, max_diff, align)[0]
+        return aligned_residual(t_est, p_est, t_fine, p_fine, x, max_diff, align)[0]
 
     a, b = coarse - h, coarse + h
     g = (math.sqrt(5.0) - 1.0) / 2.0
