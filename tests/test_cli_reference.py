@@ -325,3 +325,22 @@ def test_fk_band_against_the_tracker(sim, tmp_path):
     assert "APE rmse per scheme [mm]: FK1234" in res.stdout
     res, m = estimate(log_path, tmp_path / "out", "--band", band)  # the band file is still a band file
     assert res.exit_code == 0, res.output
+
+
+# --------------------------------------------------------------------------------------------- report
+
+def test_report_evaluates_finished_runs_against_a_reference(sim, tmp_path):
+    log_path, log = sim
+    s, p = tracker(log)
+    ref = write_tum(tmp_path / "tracker.tum", s + OFFSET, p)
+    res, m_ref = estimate(log_path, tmp_path / "with", "--reference", ref, "--sync", "auto", "--align")
+    assert res.exit_code == 0, res.output
+    res, _ = estimate(log_path, tmp_path / "without")
+    assert res.exit_code == 0, res.output
+    res = invoke("report", tmp_path / "without", "--reference", ref, "--sync", "auto", "--align", "--format", "json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    table = next(t for t in doc["tables"] if t["key"] == "reference")
+    row = next(r for r in table["rows"] if r["key"] == "ape_rmse")
+    # from estimate.csv's numbers: the same APE as the run measured against the tracker itself
+    assert row["values"][0] == pytest.approx(m_ref["reference_eval"]["ape"]["rmse"], rel=1e-6)

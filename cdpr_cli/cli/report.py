@@ -8,6 +8,7 @@ import click
 
 from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import quiet_option
+from cdpr_cli.cli._reference import reference_options
 from cdpr_cli.errors import CdprWarning, ConfigError
 from cdpr_cli.jobs import report as job
 
@@ -29,13 +30,14 @@ def _parse_label(text: str) -> tuple[str, str]:
               help="Also write comparison figures (errors over time, RMS bars, CPU time) into DIR.")
 @click.option("--label", "labels", multiple=True, metavar="NAME=RUN_DIR",
               help="Column name of a run (repeatable); default e.g. 'EKF-P {1,2,3}', ' ΔM', ' open-loop'.")
+@reference_options
 @quiet_option
 def report_command(run_dirs: tuple[str, ...], fmt: str, output: str | None, figures: str | None,
-                   labels: tuple[str, ...], quiet: bool) -> None:
+                   labels: tuple[str, ...], quiet: bool, reference=None) -> None:
     """Compare estimate runs: position, velocity, model-mismatch, consistency and CPU-time tables
     (paper Tables 1–3, Fig 8), one column per run. RUN_DIR is a `cdpr estimate -o` directory."""
     config = job.ReportConfig(run_dirs=tuple(run_dirs), format=fmt, output=output, figures=figures,
-                              labels=tuple(_parse_label(s) for s in labels))
+                              labels=tuple(_parse_label(s) for s in labels), reference=reference)
     with warnings.catch_warnings():
         if quiet:
             warnings.simplefilter("ignore", CdprWarning)

@@ -564,6 +564,7 @@ def _metrics(prep: _Prepared, meas: _Measure) -> dict:
         "mass_scale": cfg.mass_scale,
         "open_loop": cfg.open_loop,
         "initial_state": prep.p0_source,
+        "t0_ns": int(log.t0_ns),  # the log's clock origin (ns since 1970, 0 = relative): a reference's clock needs it
         "n_samples": int(log.n_samples),
         "duration_s": float(log.duration),
         "dt": float(prep.reg.axis.dt_nominal),  # the median step, computed once by regularise

@@ -16,8 +16,17 @@ from typing import Any
 
 from cdpr_cli.atomic import atomic_dir, atomic_file
 from cdpr_cli.errors import ConfigError, InputError, warn
+from cdpr_cli.jobs.reference_eval import ReferenceConfig
 from cdpr_cli.report import tables
-from cdpr_cli.report.runs import ERROR_COLUMNS, Run, apply_labels, different_logs, load_run, log_key
+from cdpr_cli.report.runs import (
+    ERROR_COLUMNS,
+    Run,
+    apply_labels,
+    different_logs,
+    load_estimate_table,
+    load_run,
+    log_key,
+)
 from cdpr_cli.schemas_util import validate
 
 FORMATS = ("md", "csv", "latex", "json")
@@ -32,6 +41,7 @@ class ReportConfig:
     output: str | None = None
     figures: str | None = None
     labels: tuple[tuple[str, str], ...] = ()  # (label, run_dir) from --label NAME=RUN_DIR
+    reference: ReferenceConfig | None = None  # --reference: (re-)evaluate every run against this trajectory
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,8 +123,29 @@ def build_report(runs: Sequence[RunLike], fmt: str = "md", figures_dir: str | Pa
     return ReportResult(text=text, document=doc, figures=tuple(written), output=out_path)
 
 
+def evaluate_run(run: Run, ref: ReferenceConfig) -> Run:
+    """``run`` with its ``reference_eval`` (re)computed from its estimate.csv against ``ref`` (the log's
+    clock origin from metrics.json's ``t0_ns``; 0, a relative clock, for runs that predate it)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from cdpr_cli.jobs.reference_eval import ReferenceEvaluation, Trajectory
+
+    if run.path is None:
+        raise InputError("--reference needs run directories (their estimate.csv)", path=run.name)
+    cols = load_estimate_table(run.path / "estimate.csv", ("t", "x", "y", "z", "vx", "vy", "vz"))
+    t = cols["t"]
+    traj = Trajectory()
+    traj.add(t, np.column_stack([cols[a] for a in "xyz"]), np.column_stack([cols[f"v{a}"] for a in "xyz"]))
+    ev = ReferenceEvaluation(ref, int(run.metrics.get("t0_ns", 0)), t, 15.0)
+    return replace(run, metrics={**run.metrics, "reference_eval": ev.result(traj)})
+
+
 def run(config: ReportConfig) -> ReportResult:
     """Load ``config.run_dirs`` (and directories named only by ``--label``) and build the report."""
     loaded = [load_run(d) for d in config.run_dirs]
+    if config.reference is not None:
+        loaded = [evaluate_run(r, config.reference) for r in loaded]
     runs = apply_labels(loaded, config.labels)
     return build_report(runs, config.format, config.figures, config.output)
