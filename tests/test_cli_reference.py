@@ -344,3 +344,29 @@ def test_report_evaluates_finished_runs_against_a_reference(sim, tmp_path):
     row = next(r for r in table["rows"] if r["key"] == "ape_rmse")
     # from estimate.csv's numbers: the same APE as the run measured against the tracker itself
     assert row["values"][0] == pytest.approx(m_ref["reference_eval"]["ape"]["rmse"], rel=1e-6)
+
+
+def test_export_tum_without_a_reference(sim, tmp_path):
+    log_path, _ = sim
+    res, m = estimate(log_path, tmp_path / "out", "--export-tum")
+    assert res.exit_code == 0, res.output
+    rows = np.loadtxt(tmp_path / "out" / "estimate.tum")
+    import pandas as pd
+
+    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#")[["t", "x", "y", "z"]].to_numpy()
+    assert rows.shape == (m["n_samples"], 8) and np.all(rows[:, 4:7] == 0) and np.all(rows[:, 7] == 1)
+    np.testing.assert_allclose(rows[:, :4], table, rtol=0, atol=1e-12)
+    assert not (tmp_path / "out" / "estimate_at_reference.tum").exists()
+    res, _ = estimate(log_path, tmp_path / "plain")
+    assert not (tmp_path / "plain" / "estimate.tum").exists()  # only when asked (an hour of TUM lines costs)
+
+
+def test_correct_scale_fits_a_tracker_in_another_unit_scale(sim, tmp_path):
+    log_path, log = sim
+    s, p = tracker(log, noise=0.0)
+    ref = write_tum(tmp_path / "scaled.tum", s, 1.001 * p)  # a 0.1 % scale error of the tracker
+    res, m = estimate(log_path, tmp_path / "out", "--reference", ref, "--align", "--correct-scale")
+    assert res.exit_code == 0, res.output
+    a = m["reference_eval"]["alignment"]
+    assert a["scale"] == pytest.approx(1.001, abs=2e-5) and abs(a["rotation_angle_deg"] - 3.0) < 0.01
+    assert "scale 1.00" in res.stdout
