@@ -39,7 +39,12 @@ class Statistic(Enum):
 
 
 def statistics(error: np.ndarray) -> dict[str, float]:
-    """evo's ``PE.get_all_statistics`` of a 1-D error array: rmse = √mean(e²), std the population one."""
+    """evo's ``PE.get_all_statistics`` of a 1-D error array: rmse = √mean(e²), std the population one.
+
+    Parameters
+    ----------
+    error : (N,) per-pair errors (APE or RPE), m; NaN for every statistic when empty.
+    """
     e = np.asarray(error, dtype=float)
     if e.size == 0:
         return {s.value: float("nan") for s in Statistic}
@@ -191,7 +196,12 @@ def umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> Transform
 # ------------------------------------------------------------------------------------------- APE / RPE
 
 def ape(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """evo's APE, ``translation_part``: ‖p_est,i − p_ref,i‖ per pair (N,)."""
+    """evo's APE, ``translation_part``: ‖p_est,i − p_ref,i‖ per pair (N,).
+
+    Parameters
+    ----------
+    est, ref : (N, 3) associated positions (the estimate aligned first when aligning), m.
+    """
     return np.linalg.norm(np.asarray(est, dtype=float) - np.asarray(ref, dtype=float), axis=1)
 
 
@@ -235,7 +245,13 @@ def delta_pairs(t: np.ndarray, delta: float, rel_tol: float = 0.1) -> tuple[np.n
 
 def rpe(est: np.ndarray, ref: np.ndarray, pairs: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """evo's RPE, ``translation_part``, for position-only poses (identity rotations):
-    ‖(p_est,j − p_est,i) − (p_ref,j − p_ref,i)‖ per pair."""
+    ‖(p_est,j − p_est,i) − (p_ref,j − p_ref,i)‖ per pair.
+
+    Parameters
+    ----------
+    est, ref : (N, 3) associated positions, m.
+    pairs : (i, j) index arrays (:func:`delta_pairs`).
+    """
     i, j = pairs
     est = np.asarray(est, dtype=float)
     ref = np.asarray(ref, dtype=float)
@@ -294,7 +310,16 @@ def _ncc(t_est: np.ndarray, s_est: np.ndarray, t_ref: np.ndarray, s_ref: np.ndar
 def aligned_residual(t_est: np.ndarray, p_est: np.ndarray, t_ref: np.ndarray, p_ref: np.ndarray, offset: float,
                      max_diff: float, align: bool = True) -> tuple[float, int]:
     """RMS of the position residual of the reference against the estimate shifted by ``offset``
-    (Umeyama-aligned when ``align``), and the pair count."""
+    (Umeyama-aligned when ``align``), and the pair count (inf with fewer than 3 pairs).
+
+    Parameters
+    ----------
+    t_est, p_est : (N,), (N, 3) the estimate.
+    t_ref, p_ref : (M,), (M, 3) the reference on its own clock.
+    offset : the reference clock's lead, s.
+    max_diff : association gap (:func:`associate`), s.
+    align : fit the frames (SE(3)) before measuring.
+    """
     assoc = associate(t_est, t_ref - offset, max_diff)
     if assoc.n_matched < 3:
         return float("inf"), assoc.n_matched
