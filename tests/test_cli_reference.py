@@ -19,6 +19,8 @@ from cdpr_cli.ingest import read_log
 from tests.ros2_bags import T0_NS
 from tests.ros2_tracker_bags import write_robot_and_tracker
 
+EVO_MISSING = "evo is in the test extra (pip install -e '.[test]') on Python >= 3.11, which evo needs"
+
 OFFSET = 0.0123  # s, the tracker's clock ahead of the log's
 NOISE = 50e-6  # m, 1σ per axis
 
@@ -179,7 +181,7 @@ def _evo_ape(ref_file: Path, est_file: Path, align: bool, max_diff: float = 0.01
 
 @pytest.mark.parametrize("align", [False, True], ids=["unaligned", "aligned"])
 def test_evo_on_the_exported_estimate_gives_the_same_ape(sim, tmp_path, align):
-    pytest.importorskip("evo", reason="evo is in the test extra: pip install -e '.[test]'")
+    pytest.importorskip("evo", reason=EVO_MISSING)
     log_path, log = sim
     # a tracker on the log's clock and sample grid (every 10th sample): evo's nearest-sample association
     # pairs exactly the samples cdpr does, on the full estimate.tum

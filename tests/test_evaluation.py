@@ -9,6 +9,8 @@ import pytest
 
 from cdpr_cli.core import evaluation as ev
 
+EVO_MISSING = "evo is in the test extra (pip install -e '.[test]') on Python >= 3.11, which evo needs"
+
 
 def rotation(axis, deg: float) -> np.ndarray:
     a = np.asarray(axis, dtype=float)
@@ -106,7 +108,7 @@ def test_estimate_offset_recovers_a_clock_offset_in_another_frame(offset):
 # ------------------------------------------------------------------------------------ the same as evo's
 
 def test_the_same_numbers_as_evo():
-    evo = pytest.importorskip("evo", reason="evo is in the test extra: pip install -e '.[test]'")  # noqa: F841
+    evo = pytest.importorskip("evo", reason=EVO_MISSING)  # noqa: F841
     from evo.core import geometry, metrics, trajectory
 
     rng = np.random.default_rng(11)
