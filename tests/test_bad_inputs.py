@@ -50,7 +50,7 @@ MANIFEST: dict[str, Case] = {
     "truncated MCAP": Case("estimate {c}/truncated.mcap -o {out}", E,
                            ("truncated.mcap: truncated MCAP file: no footer at the end", "hint: the recording was")),
     "flipped payload byte": Case("estimate {c}/crc_flip.mcap -o {out}", E,
-                                 ("crc_flip.mcap: bytes 0..", "data CRC mismatch: the file is corrupt")),
+                                 ("crc_flip.mcap: chunk 1 (log_time", "chunk CRC mismatch: the file is corrupt")),
     "MCAP without the motor channel": Case("estimate {c}/no_motor_channel.mcap -o {out}", E, (
         "no_motor_channel.mcap: no /cdpr/motors channel: not a cdpr log", "hint: a cdpr MCAP log has /cdpr/motors")),
     "JSON message failing its schema": Case("estimate {c}/schema_message.mcap -o {out}", E, (
@@ -126,8 +126,8 @@ MANIFEST: dict[str, Case] = {
         "1970 (sec = -5, nanosec = 0)",)),
     # --- cdpr inspect: the same readers, the same messages
     "inspect empty file": Case("inspect {c}/empty.mcap", E, ("empty.mcap: file is empty",)),
-    "inspect flipped payload byte": Case("inspect {c}/crc_flip.mcap --json", E, ("crc_flip.mcap: bytes 0..",
-                                                                                  "data CRC mismatch")),
+    "inspect flipped payload byte": Case("inspect {c}/crc_flip.mcap --json", E, (
+        "crc_flip.mcap: chunk 1 (log_time", "chunk CRC mismatch")),
     "inspect CSV non-numeric cell": Case("inspect {c}/non_numeric.csv", E, (
         "non_numeric.csv: line 48, column theta_2: '12.5x' is not a number",)),
     "inspect non-monotonic time, --strict": Case("inspect {c}/non_monotonic.csv --strict", E, (

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import jsonschema
@@ -10,6 +11,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
+from mcap.records import Footer
+from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from test_ingest_common import T0_NS, assert_error, assert_same_log, make_log
@@ -231,15 +234,32 @@ def test_truncated_file_at_any_length(tmp_path, small_file):
 
 
 def test_every_flipped_byte_is_detected(tmp_path, small_file):
-    """All bytes are covered by a CRC or the magic: one flipped bit anywhere is reported, never decoded."""
+    """Every byte of the data section is covered by a CRC (chunks, DataEnd) or the magic: one flipped bit there
+    is reported, never decoded. The summary section is only an index, which the mcap library does not
+    CRC-check and cdpr does not read values from: a flip there is an error or reads back the same log."""
     path = tmp_path / "flip.mcap"
+    path.write_bytes(small_file)
+    good = read_mcap(path)
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary_start = next(r for r in StreamReader(io.BytesIO(small_file[-37:]), skip_magic=True).records
+                             if isinstance(r, Footer)).summary_start
+        assert reader.get_summary() is not None and summary_start > 0
     for pos in range(len(small_file)):
         bad = bytearray(small_file)
         bad[pos] ^= 0x10
         path.write_bytes(bytes(bad))
-        with pytest.raises(LogFormatError) as info:
-            read_mcap(path)
-        assert_error(info.value, path, "CRC mismatch|magic|truncated|corrupt")
+        if pos < summary_start or pos >= len(small_file) - 8:
+            with pytest.raises(LogFormatError) as info:
+                read_mcap(path)
+            assert_error(info.value, path, "CRC mismatch|magic|truncated|corrupt")
+            continue
+        try:
+            log = read_mcap(path)
+        except LogFormatError as exc:
+            assert_error(exc, path, "truncated|corrupt|chunk|summary")
+        else:
+            assert_same_log(log, good)
 
 
 def test_flipped_byte_names_the_crc(tmp_path, small_file):
@@ -249,7 +269,8 @@ def test_flipped_byte_names_the_crc(tmp_path, small_file):
     path.write_bytes(bytes(bad))
     with pytest.raises(LogFormatError) as info:
         read_mcap(path)
-    assert_error(info.value, path, "data CRC mismatch: the file is corrupt", "bytes 0..")
+    assert_error(info.value, path, "chunk CRC mismatch: the file is corrupt|zstd data cannot be decompressed",
+                 "chunk 1")
 
 
 def test_missing_motor_channel(tmp_path):

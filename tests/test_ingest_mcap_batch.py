@@ -75,14 +75,6 @@ def test_headers_follow_their_schema(tmp_path):
         assert int(stamps[0]) == msg.log_time == msg.publish_time
 
 
-def test_read_from_a_memory_map(tmp_path, monkeypatch):
-    monkeypatch.setattr(mcap_json, "_MAP_FROM", 1)  # every file mapped, as hour-long logs are
-    log = make_log(4, 3000, truth=True, seed=7)
-    for layout in ("samples", "batched"):
-        write_mcap(log, tmp_path / f"{layout}.mcap", layout=layout, batch_size=256)
-        assert_same_log(read_mcap(tmp_path / f"{layout}.mcap"), log)
-
-
 def test_writer_refuses_bad_layouts(tmp_path):
     with pytest.raises(ConfigError, match="unknown MCAP layout"):
         write_mcap(make_log(), tmp_path / "x.mcap", layout="columnar")

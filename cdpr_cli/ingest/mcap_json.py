@@ -33,13 +33,9 @@ log whose times go backwards is returned as it is.
 from __future__ import annotations
 
 import gc
-import io
 import json
 import math
-import mmap
-import os
-import struct
-import zlib
+import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from itertools import chain
@@ -48,16 +44,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zstandard
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, Metadata, Schema
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_file
 from cdpr_cli.errors import ConfigError, InputError, LogFormatError
+from cdpr_cli.ingest import mcap_reader
 from cdpr_cli.ingest._common import (
     FORMAT_VERSION,
     RESERVED_KEYS,
@@ -71,7 +65,7 @@ from cdpr_cli.ingest._common import (
 from cdpr_cli.log import Log, Truth, frozen
 from cdpr_cli.schemas_util import load_schema, validate
 
-MAGIC = b"\x89MCAP0\r\n"
+MAGIC = mcap_reader.MAGIC
 MOTORS_TOPIC = "/cdpr/motors"
 TRUTH_TOPIC = "/cdpr/truth"
 MOTOR_SCHEMA = "cdpr.MotorState"
@@ -82,43 +76,45 @@ MOTOR_BATCH_SCHEMA = "cdpr.MotorStateBatch"
 TRUTH_BATCH_SCHEMA = "cdpr.TruthBatch"
 BATCH_ENCODING = "cdpr.batch"  # message encoding: one JSON header line, then little-endian arrays
 BATCH_SIZE = 4096  # samples per batch message
-_MAP_FROM = 16 << 20  # bytes: files from this size are memory-mapped, smaller ones read
 _BATCH_HEAD_MAX = 1024  # a batch header is ~60 bytes; a reader looks this far for its newline
 AUTO_BATCH_SAMPLES = 50_000  # layout "auto": per-sample messages up to this many samples, batches above
 BATCH_FORMAT_VERSION = "1.1"  # format_version of files with batch channels (1.0 readers know only per-sample)
 METADATA_NAME = "cdpr"
 _SCHEMA_FILES = {MOTOR_SCHEMA: "mcap_motor_state", TRUTH_SCHEMA: "mcap_truth",
                  MOTOR_BATCH_SCHEMA: "mcap_motor_batch", TRUTH_BATCH_SCHEMA: "mcap_truth_batch"}
-# topic -> (schema name, message encoding)
-_TOPICS = {MOTORS_TOPIC: (MOTOR_SCHEMA, MessageEncoding.JSON), TRUTH_TOPIC: (TRUTH_SCHEMA, MessageEncoding.JSON),
-           MOTORS_BATCH_TOPIC: (MOTOR_BATCH_SCHEMA, BATCH_ENCODING),
-           TRUTH_BATCH_TOPIC: (TRUTH_BATCH_SCHEMA, BATCH_ENCODING)}
+CDR_MOTOR_SCHEMA = "cdpr/msg/MotorState"
+CDR_TRUTH_SCHEMA = "cdpr/msg/Truth"
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """One way a topic's messages may be encoded: its schema name and encoding, its message encoding."""
+
+    schema: str
+    schema_encoding: str
+    message_encoding: str
+
+
+_JSON = {MOTORS_TOPIC: _Layout(MOTOR_SCHEMA, SchemaEncoding.JSONSchema, MessageEncoding.JSON),
+         TRUTH_TOPIC: _Layout(TRUTH_SCHEMA, SchemaEncoding.JSONSchema, MessageEncoding.JSON)}
+_CDR = {MOTORS_TOPIC: _Layout(CDR_MOTOR_SCHEMA, SchemaEncoding.ROS2, MessageEncoding.CDR),
+        TRUTH_TOPIC: _Layout(CDR_TRUTH_SCHEMA, SchemaEncoding.ROS2, MessageEncoding.CDR)}
+# topic -> the layouts a reader accepts (the first is named in errors)
+_TOPICS = {MOTORS_TOPIC: (_CDR[MOTORS_TOPIC], _JSON[MOTORS_TOPIC]),
+           TRUTH_TOPIC: (_CDR[TRUTH_TOPIC], _JSON[TRUTH_TOPIC]),
+           MOTORS_BATCH_TOPIC: (_Layout(MOTOR_BATCH_SCHEMA, SchemaEncoding.JSONSchema, BATCH_ENCODING),),
+           TRUTH_BATCH_TOPIC: (_Layout(TRUTH_BATCH_SCHEMA, SchemaEncoding.JSONSchema, BATCH_ENCODING),)}
 LAYOUTS = ("auto", "samples", "batched", "both")
 _MAX_SEC = 2**32  # Foxglove time: sec is a uint32
-_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA, _OP_DATA_END = (
-    0x02, 0x03, 0x04, 0x05, 0x06, 0x0C, 0x0F)
-_FOOTER_LEN = 1 + 8 + 20  # opcode, record length, summary_start, summary_offset_start, summary_crc
-_DATA_END_LEN = 1 + 8 + 4
 
 
 # --------------------------------------------------------------------------------------------- sniff
 
-def _profile(head: bytes) -> str | None:
-    """The header record's profile (``""`` for JSON files, ``"ros2"`` for ROS 2 bags), if readable."""
-    try:
-        opcode, _length, size = struct.unpack_from("<BQI", head, len(MAGIC))
-        if opcode != 0x01:
-            return None
-        return head[len(MAGIC) + 13: len(MAGIC) + 13 + size].decode("utf-8")
-    except (struct.error, UnicodeDecodeError):
-        return None
-
-
 class McapJsonReader:
-    """Reader of MCAP files with JSON messages; ROS profiles are left to the ROS readers."""
+    """Reader of cdpr's MCAP logs; ROS profiles are left to the ROS readers."""
 
     def sniff(self, head: bytes, path: Path) -> bool:
-        return head.startswith(MAGIC) and _profile(head) not in ("ros1", "ros2")
+        return head.startswith(MAGIC) and mcap_reader.profile(head) not in ("ros1", "ros2")
 
     def read(self, path: Path) -> Log:
         return read_mcap(path)
@@ -126,292 +122,128 @@ class McapJsonReader:
 
 # --------------------------------------------------------------------------------------------- read
 
-def _check_integrity(data: bytes, path: Path) -> tuple[int, int, int]:
-    """Magic at both ends, the footer, and the summary and data-section CRCs, before parsing anything.
-
-    Checking the CRCs first means a flipped byte is reported as corruption, not as whatever the
-    damaged record would have decoded to (and no corrupted length is ever trusted). Returns the
-    offsets of the DataEnd record, of the summary section (or the footer if there is none) and of
-    the footer.
-    """
-    if not data:
-        raise LogFormatError("file is empty", path=path)
-    if data[:len(MAGIC)] != MAGIC:  # (slices, not startswith: data may be an mmap)
-        raise LogFormatError("not an MCAP file (bad magic bytes)", path=path)
-    if len(data) < 2 * len(MAGIC) + _FOOTER_LEN + _DATA_END_LEN or data[-len(MAGIC):] != MAGIC:
-        raise LogFormatError("truncated MCAP file: no footer at the end", path=path,
-                             hint="the recording was probably cut off; the file cannot be trusted")
-    footer_at = len(data) - len(MAGIC) - _FOOTER_LEN
-    opcode, length, summary_start, _, summary_crc = struct.unpack_from("<BQQQI", data, footer_at)
-    if opcode != _OP_FOOTER or length != 20 or summary_start > footer_at or 0 < summary_start < len(MAGIC):
-        raise LogFormatError("corrupt MCAP footer", path=path, where=f"byte {footer_at}")
-    section_end = summary_start or footer_at
-    if summary_crc and zlib.crc32(memoryview(data)[section_end:len(data) - len(MAGIC) - 4]) != summary_crc:
-        raise LogFormatError("summary CRC mismatch: the file is corrupt", path=path,
-                             where=f"bytes {section_end}..{footer_at}")
-    # The data section ends with a DataEnd record right before the summary (or the footer).
-    data_end = section_end - _DATA_END_LEN
-    op, size, crc = struct.unpack_from("<BQI", data, max(data_end, 0))
-    if data_end < len(MAGIC) or op != _OP_DATA_END or size != 4:
-        raise LogFormatError("corrupt MCAP file: no DataEnd record before the summary", path=path,
-                             where=f"byte {data_end}")
-    if crc and zlib.crc32(memoryview(data)[:data_end]) != crc:
-        raise LogFormatError("data CRC mismatch: the file is corrupt", path=path, where=f"bytes 0..{data_end}")
-    return data_end, section_end, footer_at
-
-
-def _chunk_buffer(chunk: Chunk, path: Path, where: str) -> bytes:
-    """Decompress a chunk and check its CRC."""
-    if chunk.compression == "zstd":
-        # The frame's own content size decides the allocation: refuse one that disagrees with the chunk.
-        if zstandard.frame_content_size(chunk.data) not in (-1, chunk.uncompressed_size):
-            raise LogFormatError("corrupt chunk: sizes disagree", path=path, where=where)
-        buf = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        try:
-            import lz4.frame
-        except ImportError:
-            raise InputError("lz4-compressed MCAP chunk but lz4 is not installed", path=path,
-                             where=where, hint="pip install lz4") from None
-        buf = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        buf = bytes(chunk.data)
-    else:
-        raise LogFormatError(f"unsupported chunk compression {chunk.compression!r}", path=path, where=where)
-    if len(buf) != chunk.uncompressed_size:
-        raise LogFormatError("corrupt chunk: wrong uncompressed size", path=path, where=where)
-    if chunk.uncompressed_crc and zlib.crc32(buf) != chunk.uncompressed_crc:
-        raise LogFormatError("chunk CRC mismatch: the file is corrupt", path=path, where=where)
-    return buf
-
-
-_CHUNK_HEAD = struct.Struct("<QQQII").unpack_from  # start, end, uncompressed size and CRC, compression length
-
-
-def _chunk(view: memoryview, body: int, end: int) -> Chunk:
-    """A Chunk record whose ``data`` is a view into the file (mcap's Chunk.read copies it twice)."""
-    start_t, end_t, usize, ucrc, clen = _CHUNK_HEAD(view, body)
-    at = body + 32 + clen
-    compression = str(view[body + 32: at], "utf-8")
-    (dlen,) = struct.unpack_from("<Q", view, at)
-    if at + 8 + dlen > end:
-        raise ValueError("chunk data runs past the end of its record")
-    return Chunk(compression=compression, data=view[at + 8: at + 8 + dlen], message_end_time=end_t,
-                 message_start_time=start_t, uncompressed_crc=ucrc, uncompressed_size=usize)
-
-
-_RECORD = struct.Struct("<BQ").unpack_from  # opcode, record length
-_MESSAGE = struct.Struct("<BQH4xQ").unpack_from  # ... + channel id, (sequence), log_time
-
-
-def _stream(raw: bytes) -> ReadDataStream:
-    return ReadDataStream(io.BytesIO(raw))
-
-
 class _Collector:
-    """Schemas, channels, metadata and the raw message payloads of our four topics, in file order.
+    """Schemas, channels, metadata and the message payloads of our topics, in file order, from the
+    records :func:`cdpr_cli.ingest.mcap_reader.records` yields.
 
-    Records are walked here, not with mcap's StreamReader: that one also decodes every MessageIndex
-    entry (a third of the reading time) which a full read in file order never needs. The records we
-    use are parsed by mcap's own record classes; CRCs are checked by :func:`_check_integrity` and
-    :func:`_chunk_buffer`.
+    Per-sample JSON payloads are kept as bytes (decoded at the end); batch and CDR payloads are
+    decoded as they come into preallocated arrays (``counts``: the summary's message count of each
+    channel, the capacity), so a chunk's records are released as soon as they have been taken.
     """
 
-    def __init__(self, path: Path, budget: int = 0) -> None:
+    def __init__(self, path: Path, counts: dict[int, int]) -> None:
         self.path = path
+        self.counts = counts
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, str] | None = None
         self.times: dict[str, list[int]] = {topic: [] for topic in _TOPICS}
         self.payloads: dict[str, list[bytes]] = {topic: [] for topic in _TOPICS}
-        # batch topics are decoded as they come; ``budget`` bounds the bytes of all messages (see _scan)
-        self.batches = {topic: _BatchStream(self, topic, self.times[topic], budget)
-                        for topic, (_, enc) in _TOPICS.items() if enc == BATCH_ENCODING}
-        # channel id -> (times of its topic, what takes a payload), or None for somebody else's topic (ignored)
-        self._route: dict[int, tuple[list[int], Callable[[Any], None], bool] | None] = {}
-        self.ahead: _Ahead | None = None  # chunks decompressed ahead (a log of many chunks)
+        self.batches: dict[str, _BatchStream] = {}
+        self.cdr: dict[str, _CdrStream] = {}
+        # channel id -> what takes (log_time, payload), or None for somebody else's topic (ignored)
+        self._route: dict[int, Callable[[int, bytes], None] | None] = {}
 
     def schema(self, rec: Schema) -> None:
         self.schemas[rec.id] = rec
 
-    def channel(self, rec: Channel, where: str) -> None:
+    def channel(self, rec: Channel) -> None:
+        where = f"channel id {rec.id}"
+        if rec.id in self.channels and self.channels[rec.id] != rec:
+            raise LogFormatError(f"channel id {rec.id} is declared twice, differently", path=self.path, where=where)
         self.channels[rec.id] = rec
-        if rec.topic not in self.times:
+        if rec.topic not in _TOPICS:
             self._route[rec.id] = None
             return
-        expected, encoding = _TOPICS[rec.topic]
         schema = self.schemas.get(rec.schema_id)
         if schema is None:
-            raise LogFormatError(f"channel {rec.topic} has no schema (id {rec.schema_id})",
-                                 path=self.path, where=where)
+            raise LogFormatError(f"channel {rec.topic} has no schema (id {rec.schema_id})", path=self.path,
+                                 where=where)
+        if rec.topic in self.batches or rec.topic in self.cdr or any(
+                c.topic == rec.topic for i, c in self.channels.items() if i != rec.id):
+            raise LogFormatError(f"two channels named {rec.topic}", path=self.path, where=where)
+        layouts = _TOPICS[rec.topic]
+        layout = (next((lay for lay in layouts if lay.schema == schema.name), None)
+                  or next((lay for lay in layouts if lay.message_encoding == rec.message_encoding), layouts[0]))
         problems = []
-        if schema.name != expected:
-            problems.append(f"schema {schema.name!r} instead of {expected!r}")
-        if schema.encoding != SchemaEncoding.JSONSchema:
-            problems.append(f"schema encoding {schema.encoding!r} instead of 'jsonschema'")
-        if rec.message_encoding != encoding:
-            problems.append(f"message encoding {rec.message_encoding!r} instead of {encoding!r}")
+        if schema.name != layout.schema:
+            problems.append(f"schema {schema.name!r} instead of {layout.schema!r}")
+        if schema.encoding != layout.schema_encoding:
+            problems.append(f"schema encoding {schema.encoding!r} instead of {layout.schema_encoding!r}")
+        if rec.message_encoding != layout.message_encoding:
+            problems.append(f"message encoding {rec.message_encoding!r} instead of {layout.message_encoding!r}")
         if problems:
             raise LogFormatError(f"channel {rec.topic} has " + ", ".join(problems), path=self.path, where=where)
-        # a batch payload is decoded on the spot from a view into its chunk; JSON ones are kept as bytes
-        take = (self.batches[rec.topic].add if encoding == BATCH_ENCODING else self.payloads[rec.topic].append)
-        self._route[rec.id] = (self.times[rec.topic], take, encoding == BATCH_ENCODING)
+        capacity = self.counts.get(rec.id, 0)
+        if layout.message_encoding == BATCH_ENCODING:
+            stream = self.batches[rec.topic] = _BatchStream(self, rec.topic, self.times[rec.topic], capacity)
+            self._route[rec.id] = stream.add
+        elif layout.message_encoding == MessageEncoding.CDR:
+            stream = self.cdr[rec.topic] = _CdrStream(self.path, rec.topic, schema, capacity)
+            self._route[rec.id] = stream.add
+        else:
+            times, payloads = self.times[rec.topic].append, self.payloads[rec.topic].append
 
-    def meta(self, rec: Metadata, where: str) -> None:
+            def take(log_time: int, data: bytes) -> None:
+                times(log_time)
+                payloads(data)
+
+            self._route[rec.id] = take
+
+    def meta(self, rec: Metadata) -> None:
         if rec.name != METADATA_NAME:
             return
         if self.metadata is not None:
-            raise LogFormatError(f"two metadata records named {METADATA_NAME!r}", path=self.path, where=where)
+            raise LogFormatError(f"two metadata records named {METADATA_NAME!r}", path=self.path,
+                                 where="data section")
         self.metadata = dict(rec.metadata)
 
-    def walk(self, buf: bytes, start: int, end: int, where: str, *, top: bool) -> None:
-        """Handle the records in ``buf[start:end]`` (the file's data section, or a decompressed chunk).
-
-        The hot loop: one struct call per message record, payloads sliced straight into the lists.
-        """
-        routes, off, view = self._route, start, memoryview(buf)
-        while off < end:
-            try:
-                opcode, length, channel_id, log_time = _MESSAGE(buf, off)
-            except struct.error:  # a record shorter than a message header, at the very end
-                (opcode, length), channel_id, log_time = _RECORD(buf, off), -1, 0
-            body, off = off + 9, off + 9 + length
-            if off > end:
-                raise LogFormatError("corrupt MCAP: a record runs past the end of its section", path=self.path,
-                                     where=f"{where}, record at byte {body - 9}")
-            if opcode == _OP_MESSAGE:
-                if length < 22:
-                    raise LogFormatError("corrupt MCAP: message record too short", path=self.path,
-                                         where=f"{where}, record at byte {body - 9}")
-                route = routes.get(channel_id, False)
+    def take(self, records: Iterator[Any]) -> None:
+        """Route every record; the hot loop is one dict lookup and one call per message."""
+        routes = self._route
+        for rec in records:
+            if type(rec) is Message:
+                route = routes.get(rec.channel_id, False)
                 if route is False:
-                    raise LogFormatError(f"message on undeclared channel id {channel_id}", path=self.path,
-                                         where=f"{where}, record at byte {body - 9}")
+                    raise LogFormatError(f"message on undeclared channel id {rec.channel_id}", path=self.path,
+                                         where=f"message at log_time {rec.log_time}")
                 if route is not None:
-                    route[0].append(log_time)
-                    route[1]((view if route[2] else buf)[body + 22: off])
-            elif opcode == _OP_SCHEMA:
-                self.schema(Schema.read(_stream(buf[body:off])))
-            elif opcode == _OP_CHANNEL:
-                self.channel(Channel.read(_stream(buf[body:off])), f"{where}, record at byte {body - 9}")
-            elif top and opcode == _OP_CHUNK:
-                at = f"chunk at byte {body - 9}"
-                inner = self.ahead.get(body - 9) if self.ahead is not None else None
-                if inner is None:
-                    inner = _chunk_buffer(_chunk(view, body, off), self.path, at)
-                self.walk(inner, 0, len(inner), at, top=False)
-                del inner
-                _release(buf, body - 9, off)
-            elif top and opcode == _OP_METADATA:
-                self.meta(Metadata.read(_stream(buf[body:off])), f"record at byte {body - 9}")
+                    route(rec.log_time, rec.data)
+            elif isinstance(rec, Schema):
+                self.schema(rec)
+            elif isinstance(rec, Channel):
+                self.channel(rec)
+            elif isinstance(rec, Metadata):
+                self.meta(rec)
 
 
-def _release(data: bytes | mmap.mmap, start: int, end: int) -> None:
-    """Drop the mapped file's pages in ``[start, end)`` from this process (they stay in the page cache).
-
-    File pages of a mapping count in the process's resident set: without this an hour-long log's
-    550 MB file would sit resident next to the arrays decoded from it, until the read ends.
-    """
-    if isinstance(data, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED"):
-        start -= start % mmap.PAGESIZE
-        end -= end % mmap.PAGESIZE
-        if end > start:
-            data.madvise(mmap.MADV_DONTNEED, start, end - start)
-
-
-def _scan(data: bytes, end: int) -> tuple[int, list[int]]:
-    """(bytes of the data section once every chunk is decompressed, start of every chunk record).
-
-    No message payload can be longer than the first; the second lets the walk decompress the next
-    chunks ahead. One hop per top-level record (a few hundred for an hour-long log); a malformed
-    record stops the scan, and the walk that follows reports it.
-    """
-    total, off, chunks = end, len(MAGIC), []
-    while off + 9 <= end:
-        opcode, length = _RECORD(data, off)
-        if opcode == _OP_CHUNK and off + 9 + 24 <= end:
-            total += struct.unpack_from("<Q", data, off + 9 + 16)[0]
-            chunks.append(off)
-        off += 9 + length
-    return total, chunks
-
-
-class _Ahead:
-    """Chunks decompressed (and CRC-checked) in a worker thread a few chunks ahead of the walk: zstd and
-    crc32 release the GIL, so on an hour-long log they overlap the decoding of the chunk before."""
-
-    DEPTH = 2
-
-    def __init__(self, data: bytes, starts: list[int], end: int, path: Path) -> None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        self.data, self.starts, self.end, self.path = data, starts, end, path
-        self.view = memoryview(data)
-        self.pool = ThreadPoolExecutor(1, thread_name_prefix="cdpr-read")
-        self.futures: dict[int, Any] = {}
-        self.next = 0
-
-    def _submit(self) -> None:
-        while self.next < len(self.starts) and len(self.futures) < self.DEPTH:
-            start = self.starts[self.next]
-            (length,) = struct.unpack_from("<Q", self.data, start + 1)
-            body, off = start + 9, min(start + 9 + length, self.end)
-            self.futures[start] = self.pool.submit(
-                lambda b=body, o=off: _chunk_buffer(_chunk(self.view, b, o), self.path, f"chunk at byte {b - 9}"))
-            self.next += 1
-
-    def get(self, start: int) -> bytes | None:
-        """The decompressed chunk whose record starts at ``start`` (None: not one the scan found)."""
-        self._submit()
-        fut = self.futures.pop(start, None)
-        if fut is None:
-            return None
-        out = fut.result()
-        self._submit()
-        return out
-
-    def close(self) -> None:
-        for fut in self.futures.values():
-            fut.cancel()
-        self.pool.shutdown(wait=True)
-
-
-def _collect(data: bytes, path: Path) -> _Collector:
-    """One pass over the data section in file order, then the summary (for channels without messages)."""
-    data_end, summary_start, footer_at = _check_integrity(data, path)
-    _release(data, 0, data_end)  # the CRC pass touched every page; the walk faults them back in one by one
-    budget, chunks = _scan(data, data_end)
-    col = _Collector(path, min(budget, 1 << 40))
-    if len(chunks) >= 4:
-        col.ahead = _Ahead(data, chunks, data_end, path)
-    try:
-        col.walk(data, len(MAGIC), data_end, "data section", top=True)
-        col.walk(data, summary_start, footer_at, "summary section", top=False)
-    except (McapError, ValueError, struct.error, zstandard.ZstdError, RuntimeError, OverflowError,
-            MemoryError, IndexError, KeyError, EOFError) as exc:
-        raise _in_words(exc, path) from None
-    finally:
-        if col.ahead is not None:
-            col.ahead.close()
-            col.ahead = None
+def _collect(path: Path) -> _Collector:
+    """One pass over the data section in file order through the mcap library (:mod:`.mcap_reader`)."""
+    fh = mcap_reader.open_file(path)
+    with fh:
+        try:
+            if not fh.read(1):
+                raise LogFormatError("file is empty", path=path)
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+        fh.seek(0)
+        summ = mcap_reader.summary(fh, path)
+        stats = summ.statistics if summ is not None else None
+        col = _Collector(path, dict(stats.channel_message_counts) if stats is not None else {})
+        try:
+            col.take(mcap_reader.records(fh, path))
+            if summ is not None:  # channels declared only in the summary (a log without messages)
+                for sch in summ.schemas.values():
+                    col.schemas.setdefault(sch.id, sch)
+                seen = {c.topic for c in col.channels.values()}
+                for ch in summ.channels.values():
+                    if ch.id not in col.channels and ch.topic not in seen:
+                        col.channel(ch)
+        except (LogFormatError, InputError):
+            raise
+        except Exception as exc:  # noqa: BLE001 - a malformed record's fields (the CRCs passed)
+            raise mcap_reader.corrupt(exc, path) from None
     return col
-
-
-def _in_words(exc: Exception, path: Path) -> LogFormatError:
-    """What a record-level failure means to a user (the CRCs passed, so the writer made a malformed record)."""
-    if isinstance(exc, UnicodeDecodeError):
-        what = "a record's text (a topic, schema, encoding or metadata name) is not UTF-8"
-    elif isinstance(exc, struct.error | EOFError | IndexError) or type(exc).__name__ == "EndOfFile":
-        what = "a record is shorter than its fields say"
-    elif isinstance(exc, OverflowError | MemoryError):
-        what = "a record length is implausibly large"
-    elif isinstance(exc, zstandard.ZstdError):
-        what = f"a chunk's zstd data cannot be decompressed ({str(exc).strip()[:80]})"
-    else:
-        detail = str(exc).strip()[:100]
-        what = "a record cannot be parsed" + (f" ({detail})" if detail else "")
-    return LogFormatError(f"corrupt MCAP file: {what}", path=path,
-                          hint="the file was written by a faulty writer; `mcap doctor` describes it in detail")
 
 
 @dataclass(frozen=True)
@@ -578,7 +410,7 @@ def _decode_topic(col: _Collector, topic: str, fields: Sequence[_Array] | None, 
     # (measured here), which would cap reading at ~11k samples/s. All other messages get the structural
     # checks of _fast_arrays (types, lengths, finiteness, key sets), which enforce everything the schema
     # says plus what it cannot (equal lengths across fields and messages).
-    _validate_first(msgs[0], _TOPICS[topic][0], path, where(0))
+    _validate_first(msgs[0], _JSON[topic].schema, path, where(0))
     if fields is None:  # motors: the effort key of the first message decides for the whole log
         fields = _motor_fields("current" if "current" in msgs[0] else "torque")
     if n is None:
@@ -604,7 +436,7 @@ def _batch_header(payload: bytes, i: int, topic: str, path: Path, where: str) ->
     except (ValueError, RecursionError) as exc:
         raise LogFormatError(f"batch header is not valid JSON ({exc})", path=path, where=where) from None
     if i == 0:
-        _validate_first(head, _TOPICS[topic][0], path, where)
+        _validate_first(head, _TOPICS[topic][0].schema, path, where)
     if not isinstance(head, dict):
         fail(f"batch header is a JSON {type(head).__name__}, not an object")
     expected = {"count", "motors", "effort"} if topic == MOTORS_BATCH_TOPIC else {"count", "motors"}
@@ -623,9 +455,9 @@ def _batch_header(payload: bytes, i: int, topic: str, path: Path, where: str) ->
 class _Rows:
     """Rows appended to one preallocated array, handed out slot by slot (no list of parts, no concatenation).
 
-    ``capacity`` is an upper bound from the file's size (see :class:`_BatchStream`): pages of an
-    ``np.empty`` block that are never written are never resident, so the bound costs address space, not
-    memory. Should a writer ever beat the bound, the array grows by ``ndarray.resize`` (realloc).
+    ``capacity`` is the summary's count (an upper bound for batches): pages of an ``np.empty`` block that
+    are never written are never resident, so the bound costs address space, not memory. Without a
+    summary, or should a writer beat the bound, the array grows by ``ndarray.resize`` (realloc).
     """
 
     def __init__(self, capacity: int, width: int | None, dtype: str) -> None:
@@ -645,33 +477,57 @@ class _Rows:
         return self.a
 
 
-class _BatchStream:
-    """The batch messages of one topic, decoded as the walk meets them (one copy per array straight into
-    the final arrays), so a chunk's decompressed buffer is released as soon as it has been walked.
+def _finish(topic: str, times: np.ndarray, counts: list[int] | None, fields: Sequence[_Array],
+            rows: Sequence[_Rows], n: int, where: Callable[[int], str], path: Path) -> _Samples:
+    """The decoded samples of a batch or CDR stream, checked: finite values (theta may be NaN: missing).
 
-    An hour-long log used to hold every decompressed chunk and then a concatenated copy (twice its
-    size resident, 1.7 GB for the hour of ``benchmarks/long_log.py``). Every header is checked (the first
-    one against its JSON Schema), every body length is exact; values are checked for finiteness on the
-    whole arrays at the end.
+    ``counts``: samples per message (batches), None for one message per sample.
     """
+    ends = np.cumsum(counts) if counts is not None else None
 
-    def __init__(self, col: _Collector, topic: str, log_times: list[int], budget: int) -> None:
-        self.col, self.topic, self.log_times, self.budget = col, topic, log_times, budget
+    def locate(k: int) -> str:
+        if ends is None:
+            return where(k)
+        i = int(np.searchsorted(ends, k, side="right"))
+        return f"{where(i)}, sample {k - (int(ends[i - 1]) if i else 0) + 1} (time {int(times[k])})"
+
+    arrays = {}
+    for f, r in zip(fields, rows, strict=True):
+        arr = r.done().astype(np.float64, copy=False)  # native byte order (a copy only on big-endian)
+        bad = np.isinf(arr) if f.nullable else ~np.isfinite(arr)
+        if bad.any():
+            k, j = (int(x) for x in np.argwhere(bad)[0])
+            raise LogFormatError(f"{f.name}[{j}] = {float(arr[k, j])!r} is not finite", path=path,
+                                 where=locate(k), hint=None if f.nullable else "only theta may be NaN")
+        if f.nullable and (nan := np.isnan(arr)).any():
+            arr[nan] = np.nan  # one NaN, the one the per-sample layout's null gives
+        arrays[f.name] = arr
+    return _Samples(topic, times, arrays, n, locate, "samples" if counts is not None else "messages")
+
+
+class _BatchStream:
+    """The batch messages (``cdpr.batch``, format 1.1) of one topic, decoded as they come (one copy per
+    array straight into the final arrays). Every header is checked (the first one against its JSON
+    Schema), every body length is exact; values are checked for finiteness at the end."""
+
+    def __init__(self, col: _Collector, topic: str, log_times: list[int], capacity: int) -> None:
+        self.col, self.topic, self.log_times, self.capacity = col, topic, log_times, capacity
         self.first: dict[str, Any] | None = None
         self.counts: list[int] = []
 
     def where(self, i: int) -> str:
         return f"{self.topic} message {i + 1} (log_time {self.log_times[i]})"
 
-    def add(self, payload: memoryview) -> None:
+    def add(self, log_time: int, payload: bytes) -> None:
         path, topic, i = self.col.path, self.topic, len(self.counts)
+        self.log_times.append(log_time)
         head, at = _batch_header(payload, i, topic, path, self.where(i))
         if self.first is None:
             self.first = first = head
             self.n = n = head["motors"]
             self.fields = _motor_fields(head["effort"]) if topic == MOTORS_BATCH_TOPIC else _TRUTH_FIELDS
             self.widths = [f.width or n for f in self.fields]
-            cap = self.budget // (8 * (1 + sum(self.widths)))  # no more samples than the file has bytes for
+            cap = min(self.capacity * head["count"], 1 << 31)  # messages (the summary's count) x the first's samples
             self.rows = [_Rows(cap, None, "<u8"), *(_Rows(cap, w, "<f8") for w in self.widths)]
         else:
             first, n = self.first, self.n
@@ -685,7 +541,7 @@ class _BatchStream:
             raise LogFormatError(f"binary body has {len(payload) - at} bytes, expected {size} for {count} "
                                  f"samples of {n} motors", path=path, where=self.where(i))
         stamps = np.frombuffer(payload, "<u8", count, at)
-        if int(stamps[0]) != self.log_times[i]:
+        if int(stamps[0]) != log_time:
             raise LogFormatError(f"first sample time {int(stamps[0])} is not the message log_time", path=path,
                                  where=self.where(i))
         self.rows[0].slot(count)[:] = stamps
@@ -697,29 +553,100 @@ class _BatchStream:
 
     def samples(self, n: int | None) -> _Samples:
         """The decoded samples; ``n``: the motor count they must have (the motor samples'), if known."""
-        path, where = self.col.path, self.where
         if n is not None and self.n != n:
-            raise LogFormatError(f"motors = {self.n} but the motor samples have {n} motors", path=path,
-                                 where=where(0))
-        ends = np.cumsum(self.counts)
-        times = self.rows[0].done()
+            raise LogFormatError(f"motors = {self.n} but the motor samples have {n} motors", path=self.col.path,
+                                 where=self.where(0))
+        return _finish(self.topic, self.rows[0].done(), self.counts, self.fields, self.rows[1:], self.n,
+                       self.where, self.col.path)
 
-        def locate(k: int) -> str:
-            i = int(np.searchsorted(ends, k, side="right"))
-            return f"{where(i)}, sample {k - (int(ends[i - 1]) if i else 0) + 1} (time {int(times[k])})"
 
-        arrays = {}
-        for f, rows in zip(self.fields, self.rows[1:], strict=True):
-            arr = rows.done().astype(np.float64, copy=False)  # native byte order (a copy only on big-endian)
-            bad = np.isinf(arr) if f.nullable else ~np.isfinite(arr)
-            if bad.any():
-                k, j = (int(x) for x in np.argwhere(bad)[0])
-                raise LogFormatError(f"{f.name}[{j}] = {float(arr[k, j])!r} is not finite", path=path,
-                                     where=locate(k), hint=None if f.nullable else "only theta may be NaN")
-            if f.nullable and (nan := np.isnan(arr)).any():
-                arr[nan] = np.nan  # one NaN, the one the per-sample layout's null gives
-            arrays[f.name] = arr
-        return _Samples(self.topic, times, arrays, self.n, locate, "samples")
+def cdr_definition(fields: Sequence[tuple[str, int, str]]) -> str:
+    """The ``ros2msg`` text of a message of fixed-size float64 arrays (``name``, length, comment)."""
+    return "".join(f"float64[{width}] {name}  # {comment}\n" for name, width, comment in fields)
+
+
+def cdr_fields(topic: str, n: int, effort_kind: str = "current") -> list[tuple[str, int, str]]:
+    """The fields of cdpr's CDR messages on ``topic`` for ``n`` motors."""
+    if topic == MOTORS_TOPIC:
+        unit = "A" if effort_kind == "current" else "N m"
+        return [("theta", n, "motor angle, rad (NaN: missing)"), (effort_kind, n, f"motor {effort_kind}, {unit}")]
+    return [("p", 3, "position, m"), ("v", 3, "velocity, m/s"), ("theta", n, "motor angle, rad"),
+            ("omega", n, "motor speed, rad/s"), ("tension", n, "cable tension, N")]
+
+
+CDR_HEADER = b"\x00\x01\x00\x00"  # CDR encapsulation: little-endian plain CDR, no options
+_CDR_FLUSH = 1 << 15  # CDR payloads joined and decoded this many at a time
+
+
+def cdr_dtype(fields: Sequence[tuple[str, int, str]]) -> np.dtype:
+    """The byte layout of a CDR message of fixed-size float64 arrays: the 4-byte encapsulation header, then
+    the arrays back to back (8-byte aligned from the header's end, so no padding)."""
+    return np.dtype([("cdr", "V4"), *((name, "<f8", (width,)) for name, width, _ in fields)])
+
+
+class _CdrStream:
+    """The per-sample CDR messages of one topic (format 1.2), decoded a block at a time with one
+    ``np.frombuffer`` over the joined payloads: every payload must be exactly the schema's fixed size
+    and start with the little-endian CDR header (the library's own decoder reads the same values:
+    tests decode every message with ``mcap_ros2``)."""
+
+    def __init__(self, path: Path, topic: str, schema: Schema, capacity: int) -> None:
+        self.path, self.topic = path, topic
+        where = f"schema of {topic}"
+        try:
+            text = schema.data.decode("utf-8")
+        except UnicodeDecodeError:
+            raise LogFormatError("schema text is not UTF-8", path=path, where=where) from None
+        m = re.search(r"float64\[([0-9]{1,4})\] theta ", text)
+        self.n = int(m.group(1)) if m else 0
+        candidates = [cdr_fields(topic, self.n, kind) for kind in ("current", "torque")]
+        self.spec = next((f for f in candidates if cdr_definition(f) == text), None)
+        if self.spec is None or self.n < 1:
+            raise LogFormatError(f"schema {schema.name} is not cdpr's (fixed-size float64 arrays of one motor "
+                                 "count)", path=path, where=where,
+                                 hint="a cdpr log's schemas are written by cdpr; convert other logs to CSV")
+        self.fields = (_motor_fields(self.spec[1][0]) if topic == MOTORS_TOPIC else _TRUTH_FIELDS)
+        self.dtype = cdr_dtype(self.spec)
+        self.times = _Rows(capacity, None, "<u8")
+        self.rows = [_Rows(capacity, width, "<f8") for _, width, _ in self.spec]
+        self.pending_t: list[int] = []
+        self.pending: list[bytes] = []
+        self.done = 0
+
+    def where(self, i: int) -> str:
+        return f"{self.topic} message {i + 1} (log_time {int(self.times.a[i]) if i < self.times.n else '?'})"
+
+    def add(self, log_time: int, payload: bytes) -> None:
+        self.pending_t.append(log_time)
+        self.pending.append(payload)
+        if len(self.pending) >= _CDR_FLUSH:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.pending:
+            return
+        size, count = self.dtype.itemsize, len(self.pending)
+        self.times.slot(count)[:] = self.pending_t
+        if set(map(len, self.pending)) != {size}:
+            k = next(i for i, p in enumerate(self.pending) if len(p) != size)
+            raise LogFormatError(f"message has {len(self.pending[k])} bytes, expected {size} for "
+                                 f"{self.n} motors", path=self.path, where=self.where(self.done + k))
+        rec = np.frombuffer(b"".join(self.pending), self.dtype)
+        if (bad := rec["cdr"] != np.void(CDR_HEADER)).any():
+            k = int(np.argmax(bad))
+            raise LogFormatError("message is not little-endian plain CDR (encapsulation header "
+                                 f"{bytes(rec['cdr'][k]).hex()})", path=self.path, where=self.where(self.done + k))
+        for (name, _, _), r in zip(self.spec, self.rows, strict=True):
+            r.slot(count)[:] = rec[name]
+        self.done += count
+        self.pending_t, self.pending = [], []
+
+    def samples(self, n: int | None) -> _Samples:
+        self.flush()
+        if n is not None and self.n != n:
+            raise LogFormatError(f"{self.n} motors in the schema but the motor samples have {n} motors",
+                                 path=self.path, where=f"schema of {self.topic}")
+        return _finish(self.topic, self.times.done(), None, self.fields, self.rows, self.n, self.where, self.path)
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -750,7 +677,9 @@ def _check_duplicates(single: _Samples, batch: _Samples, path: Path) -> None:
 def _samples(col: _Collector, topic: str, batch_topic: str, n: int | None) -> _Samples | None:
     """The samples of one stream (motors or truth) from whichever layout the file has; both must agree."""
     single = batch = None
-    if col.times[topic]:
+    if topic in col.cdr and (col.cdr[topic].pending or col.cdr[topic].done):
+        single = col.cdr[topic].samples(n)
+    elif col.times[topic]:
         single = _decode_topic(col, topic, None if topic == MOTORS_TOPIC else _TRUTH_FIELDS, n)
     if col.times[batch_topic]:
         batch = col.batches[batch_topic].samples(n)
@@ -784,32 +713,15 @@ def _metadata(col: _Collector, motors: _Samples, effort_kind: str) -> dict[str, 
             "metadata": {k: v for k, v in md.items() if k not in RESERVED_KEYS}}
 
 
-def _map(path: Path) -> bytes | mmap.mmap:
-    """The file's bytes, memory-mapped when large: a 500 MB log is not copied into fresh memory first
-    (every fresh page costs a fault), and chunks are decompressed straight from it."""
-    with open(path, "rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
-        if size < _MAP_FROM:
-            return fh.read()
-        return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
-
-
 def read_mcap(path: str | Path) -> Log:
     """Read a cdpr MCAP log (see the module docstring); every problem is a LogFormatError naming ``path``."""
     path = Path(path)
-    try:
-        data = _map(path)
-    except FileNotFoundError:
-        raise InputError("no such file", path=path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    col = _collect(data, path)
-    del data
+    col = _collect(path)
     topics = {c.topic for c in col.channels.values()}
     if MOTORS_TOPIC not in topics and MOTORS_BATCH_TOPIC not in topics:
         raise LogFormatError(f"no {MOTORS_TOPIC} channel: not a cdpr log", path=path,
-                             hint=f"a cdpr MCAP log has {MOTORS_TOPIC} ({MOTOR_SCHEMA}) or {MOTORS_BATCH_TOPIC} "
-                                  f"({MOTOR_BATCH_SCHEMA}) messages")
+                             hint=f"a cdpr MCAP log has {MOTORS_TOPIC} ({CDR_MOTOR_SCHEMA} or {MOTOR_SCHEMA}) or "
+                                  f"{MOTORS_BATCH_TOPIC} ({MOTOR_BATCH_SCHEMA}) messages")
     motors = _samples(col, MOTORS_TOPIC, MOTORS_BATCH_TOPIC, None)
     if motors is None:
         raise LogFormatError(f"no messages on {MOTORS_TOPIC if MOTORS_TOPIC in topics else MOTORS_BATCH_TOPIC}",
@@ -939,7 +851,8 @@ def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: 
         for kind, streams in (("batch", batch), ("single", single)):
             for topic, schema, payloads in streams:
                 sid = writer.register_schema(schema, SchemaEncoding.JSONSchema, _schema_bytes(schema))
-                cid = writer.register_channel(topic, _TOPICS[topic][1], sid)
+                encoding = BATCH_ENCODING if kind == "batch" else MessageEncoding.JSON
+                cid = writer.register_channel(topic, encoding, sid)
                 channels[kind].append((cid, payloads))
         add, stamps = writer.add_message, ns.tolist()
         step = batch_size if batch else len(stamps)

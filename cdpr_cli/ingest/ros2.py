@@ -28,41 +28,28 @@ import io
 import json
 import math
 import re
-import struct
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zstandard
-from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
-from mcap.records import Channel, Chunk, Header, Message, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.records import Channel, Message, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from cdpr_cli.errors import InputError, LogFormatError, warn
+from cdpr_cli.ingest import mcap_reader
+from cdpr_cli.ingest._common import decompression_limit
 from cdpr_cli.ingest.options import ROS2_OPTIONS, ReadOptions
 from cdpr_cli.log import Log
 
-MAGIC = b"\x89MCAP0\r\n"
+MAGIC = mcap_reader.MAGIC
 SQLITE_MAGIC = b"SQLite format 3\x00"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 METADATA_FILE = "metadata.yaml"
 _BAG_KEY = b"rosbag2_bagfile_information"
-_MAX_CHUNK = 2**32  # bytes: a larger uncompressed chunk size is a corrupt length, not a real chunk
 _CONVERT_HINT = ("convert it to MCAP: ros2 bag convert -i BAG -o out.yaml, with out.yaml giving "
                  "output_bags: [{uri: BAG_mcap, storage_id: mcap}]")
-
-
-def _mcap_profile(head: bytes) -> str | None:
-    """The profile of the MCAP header record at the start of ``head`` (None if it cannot be read)."""
-    try:
-        stream = StreamReader(io.BytesIO(head + b"\0" * 16), skip_magic=False)
-        rec = next(iter(stream.records))
-    except Exception:  # noqa: BLE001 - whatever the bytes are, they are not a readable MCAP header
-        return None
-    return rec.profile if isinstance(rec, Header) else None
 
 
 class Ros2Reader:
@@ -77,7 +64,7 @@ class Ros2Reader:
         except OSError:
             return False
         if head.startswith(MAGIC):
-            return _mcap_profile(head) == "ros2"
+            return mcap_reader.profile(head) == "ros2"
         return head.startswith(SQLITE_MAGIC) or (_BAG_KEY in head[:4096] and path.name.endswith((".yaml", ".yml")))
 
     def read(self, path: Path) -> Log:
@@ -165,86 +152,55 @@ class _Messages:
     schema_of: dict[str, Schema] = field(default_factory=dict)
 
 
-def _corrupt(exc: Exception, path: Path) -> LogFormatError:
-    if isinstance(exc, EndOfFile | struct.error):
-        return LogFormatError("truncated MCAP file: it ends inside a record", path=path,
-                              hint="the recording was probably cut off; `mcap recover` can salvage whole chunks")
-    if isinstance(exc, CRCValidationError):
-        return LogFormatError(f"CRC mismatch in a {type(exc.record).__name__} record: the file is corrupt", path=path)
-    if isinstance(exc, InvalidMagic):
-        return LogFormatError("not an MCAP file (bad magic bytes)", path=path)
-    if isinstance(exc, RecordLengthLimitExceeded | OverflowError | MemoryError):
-        return LogFormatError("corrupt MCAP file: a record length is implausibly large", path=path)
-    if isinstance(exc, UnicodeDecodeError):
-        return LogFormatError("corrupt MCAP file: a record's text (a topic, schema or encoding name) is not UTF-8",
-                              path=path)
-    if isinstance(exc, zstandard.ZstdError):
-        return LogFormatError(f"corrupt MCAP chunk: its zstd data cannot be decompressed ({str(exc).strip()[:80]})",
-                              path=path)
-    return LogFormatError(f"corrupt MCAP file ({type(exc).__name__}: {str(exc)[:120]})", path=path)
-
-
-def _records(data: bytes, path: Path) -> Iterable[Any]:
-    """Every record of one MCAP file; chunks are opened only after the whole file parsed (and its CRCs held)."""
-    chunks: list[Chunk] = []
-    out: list[Any] = []
+def _decompressed(f: Path) -> io.BytesIO:
+    """A whole-file-zstd bag file decompressed as a stream, refused past :func:`decompression_limit` bytes
+    (a 98 KB file can declare, or simply hold, gigabytes of zeros)."""
+    limit = decompression_limit(f.stat().st_size)
+    out = io.BytesIO()
     try:
-        for rec in StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True).records:
-            if isinstance(rec, Chunk):
-                chunks.append(rec)
-            out.append(rec)
-    except Exception as exc:  # noqa: BLE001 - mcap's record parsers raise many types on damaged bytes
-        raise _corrupt(exc, path) from None
-    for rec in out:
-        if not isinstance(rec, Chunk):
-            yield rec
-            continue
-        try:  # a damaged zstd frame header makes frame_content_size itself raise
-            content_size = zstandard.frame_content_size(rec.data) if rec.compression == "zstd" else -1
-        except zstandard.ZstdError:
-            raise LogFormatError("corrupt MCAP chunk: its zstd frame header is damaged", path=path) from None
-        if rec.uncompressed_size > _MAX_CHUNK or content_size not in (-1, rec.uncompressed_size):
-            raise LogFormatError("corrupt MCAP chunk: its sizes disagree", path=path)
-        try:
-            inner = breakup_chunk(rec, validate_crc=True)
-        except Exception as exc:  # noqa: BLE001 - zstd/lz4/mcap raise many types on corrupt chunk bytes
-            raise _corrupt(exc, path) from None
-        yield from inner
+        with open(f, "rb") as fh, zstandard.ZstdDecompressor().stream_reader(fh) as src:
+            while piece := src.read(1 << 20):
+                out.write(piece)
+                if out.tell() > limit:
+                    raise LogFormatError(f"decompresses to more than {limit} bytes: a corrupt file or a "
+                                         "decompression bomb", path=f,
+                                         hint="cdpr_cli.ingest._common.MAX_DECOMPRESSED_BYTES raises the limit")
+    except zstandard.ZstdError as exc:
+        raise LogFormatError(f"cannot decompress ({exc})", path=f) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", path=f) from None
+    out.seek(0)
+    return out
 
 
 def _collect(files: list[Path], compression: str) -> _Messages:
     col = _Messages()
     for f in files:
-        try:
-            data = f.read_bytes()
-        except OSError as exc:
-            raise InputError(f"cannot read: {exc.strerror or exc}", path=f) from None
-        if compression == "zstd":
-            try:
-                data = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data)).read()
-            except zstandard.ZstdError as exc:
-                raise LogFormatError(f"cannot decompress ({exc})", path=f) from None
-        if not data:
-            raise LogFormatError("file is empty", path=f)
-        if data.startswith(SQLITE_MAGIC):
-            raise LogFormatError("SQLite3 (.db3) rosbag2 storage is not supported", path=f, hint=_CONVERT_HINT)
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        for rec in _records(data, f):
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-                sch = schemas.get(rec.schema_id)
-                col.topics.setdefault(rec.topic, (sch.name if sch else "", sch.encoding if sch else "",
-                                                  rec.message_encoding))
-                if sch is not None:
-                    col.schema_of.setdefault(rec.topic, sch)
-            elif isinstance(rec, Message):
-                ch = channels.get(rec.channel_id)
-                if ch is None:
-                    raise LogFormatError(f"message on undeclared channel id {rec.channel_id}", path=f)
-                col.messages.setdefault(ch.topic, []).append((rec.log_time, rec.data))
+        fh = _decompressed(f) if compression == "zstd" else mcap_reader.open_file(f)
+        with fh:
+            head = fh.read(len(SQLITE_MAGIC))
+            if not head:
+                raise LogFormatError("file is empty", path=f)
+            if head == SQLITE_MAGIC:
+                raise LogFormatError("SQLite3 (.db3) rosbag2 storage is not supported", path=f, hint=_CONVERT_HINT)
+            mcap_reader.summary(fh, f)
+            schemas: dict[int, Schema] = {}
+            channels: dict[int, Channel] = {}
+            for rec in mcap_reader.records(fh, f):
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                    sch = schemas.get(rec.schema_id)
+                    col.topics.setdefault(rec.topic, (sch.name if sch else "", sch.encoding if sch else "",
+                                                      rec.message_encoding))
+                    if sch is not None:
+                        col.schema_of.setdefault(rec.topic, sch)
+                elif isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is None:
+                        raise LogFormatError(f"message on undeclared channel id {rec.channel_id}", path=f)
+                    col.messages.setdefault(ch.topic, []).append((rec.log_time, rec.data))
     return col
 
 

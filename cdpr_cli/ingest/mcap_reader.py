@@ -1,0 +1,162 @@
+"""The one MCAP reader of cdpr's JSON/CDR layouts and of ROS 2 bags, on the ``mcap`` library's public API.
+
+Records come from :class:`mcap.stream_reader.StreamReader` (``validate_crcs``: the data section's
+and every chunk's CRC are checked by the library) in file order; every chunk is opened by the
+library's :func:`~mcap.stream_reader.breakup_chunk` only after its declared sizes passed
+:func:`check_chunk` (a decompression bomb is refused before anything is allocated). The summary
+(:meth:`mcap.reader.SeekingReader.get_summary`) is read first: it proves the file has its footer and
+lets every chunk index be checked before the first chunk is read. Every failure of the library is
+one :class:`~cdpr_cli.errors.LogFormatError` line (:func:`corrupt`).
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import zstandard
+from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
+from mcap.reader import FOOTER_SIZE, SeekingReader
+from mcap.records import Chunk, DataEnd, Footer, Header
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.summary import Summary
+
+from cdpr_cli.errors import InputError, LogFormatError
+from cdpr_cli.ingest._common import decompression_limit
+
+MAGIC = b"\x89MCAP0\r\n"
+_HINT = "the file was written by a faulty writer or damaged since; `mcap doctor` describes it in detail"
+
+
+def profile(head: bytes) -> str | None:
+    """The profile of the MCAP header record at the start of ``head`` (None if it cannot be read)."""
+    try:
+        rec = next(iter(StreamReader(io.BytesIO(head + b"\0" * 16), skip_magic=False).records))
+    except Exception:  # noqa: BLE001 - whatever the bytes are, they are not a readable MCAP header
+        return None
+    return rec.profile if isinstance(rec, Header) else None
+
+
+def corrupt(exc: BaseException, path: Path, where: str | None = None) -> LogFormatError:
+    """What a failure of the mcap library (or of zstd under it) means to a user, in one line."""
+    if isinstance(exc, LogFormatError | InputError):
+        return exc
+    if isinstance(exc, CRCValidationError):
+        what = "data section" if isinstance(exc.record, DataEnd) else "chunk"
+        return LogFormatError(f"{what} CRC mismatch: the file is corrupt", path=path, where=where)
+    if isinstance(exc, InvalidMagic):
+        return LogFormatError("not an MCAP file (bad magic bytes)", path=path)
+    if isinstance(exc, EndOfFile):
+        return LogFormatError("truncated MCAP file: it ends inside a record", path=path, where=where,
+                              hint="the recording was probably cut off; `mcap recover` can salvage whole chunks")
+    if isinstance(exc, RecordLengthLimitExceeded | OverflowError | MemoryError):
+        return LogFormatError("corrupt MCAP file: a record length is implausibly large", path=path, where=where)
+    if isinstance(exc, UnicodeDecodeError):
+        return LogFormatError("corrupt MCAP file: a record's text (a topic, schema, encoding or metadata name) "
+                              "is not UTF-8", path=path, where=where)
+    if isinstance(exc, UnsupportedCompressionError):
+        return LogFormatError(f"chunk compression {str(exc)!r} is not installed", path=path, where=where,
+                              hint=f"pip install {exc}")
+    if isinstance(exc, zstandard.ZstdError):
+        return LogFormatError(f"corrupt MCAP chunk: its zstd data cannot be decompressed ({str(exc).strip()[:80]})",
+                              path=path, where=where)
+    detail = str(exc).strip()[:100]
+    return LogFormatError("corrupt MCAP file: a record cannot be parsed" + (f" ({detail})" if detail else ""),
+                          path=path, where=where, hint=_HINT)
+
+
+def check_chunk(size: int, compressed: int, path: Path, where: str) -> None:
+    """Refuse a chunk whose declared uncompressed ``size`` exceeds :func:`decompression_limit`."""
+    limit = decompression_limit(compressed)
+    if size > limit:
+        raise LogFormatError(f"a chunk declares {size} bytes uncompressed from {compressed}, over the "
+                             f"{limit}-byte limit: a corrupt size or a decompression bomb", path=path, where=where,
+                             hint="cdpr_cli.ingest._common.MAX_DECOMPRESSED_BYTES raises the limit for a real log")
+
+
+def summary(fh: IO[bytes], path: Path) -> Summary | None:
+    """The file's summary (None: the writer wrote none), its chunk indexes checked; the footer must be there."""
+    fh.seek(0)
+    try:
+        reader = SeekingReader(fh, validate_crcs=True)
+    except InvalidMagic as exc:
+        raise corrupt(exc, path) from None
+    except Exception:  # noqa: BLE001 - fewer bytes than the magic
+        raise LogFormatError("truncated MCAP file: no footer at the end", path=path,
+                             hint="the recording was probably cut off; the file cannot be trusted") from None
+    try:
+        fh.seek(-(FOOTER_SIZE + len(MAGIC)), io.SEEK_END)
+        tail = StreamReader(fh, skip_magic=True).records
+        footer = next(tail)
+        if isinstance(footer, Footer):
+            next(tail, None)  # the closing magic
+    except Exception:  # noqa: BLE001 - whatever is there, it is not a footer and the closing magic
+        footer = None
+    if not isinstance(footer, Footer):
+        raise LogFormatError("truncated MCAP file: no footer at the end", path=path,
+                             hint="the recording was probably cut off; the file cannot be trusted")
+    try:
+        summ = reader.get_summary()
+    except Exception as exc:  # noqa: BLE001 - the summary's record parsers raise many types on damaged bytes
+        raise corrupt(exc, path) from None
+    for k, ci in enumerate(summ.chunk_indexes if summ is not None else ()):
+        check_chunk(ci.uncompressed_size, ci.compressed_size, path, f"chunk index {k + 1}")
+    return summ
+
+
+def _open_chunk(chunk: Chunk, path: Path, where: str) -> list[Any]:
+    """The records of ``chunk``, its sizes checked before the library decompresses and CRC-checks it."""
+    check_chunk(chunk.uncompressed_size, len(chunk.data), path, where)
+    if chunk.compression == "zstd":
+        try:  # the frame's own content size decides zstd's allocation: it must be the chunk's
+            content = zstandard.frame_content_size(chunk.data)
+        except zstandard.ZstdError:
+            raise LogFormatError("corrupt MCAP chunk: its zstd frame header is damaged", path=path,
+                                 where=where) from None
+        if content not in (-1, chunk.uncompressed_size):
+            raise LogFormatError("corrupt MCAP chunk: its sizes disagree", path=path, where=where)
+    records = breakup_chunk(chunk, validate_crc=True)
+    return records
+
+
+def records(fh: IO[bytes], path: Path) -> Iterator[Any]:
+    """Every record of the data section in file order, chunks opened in place (see the module docstring).
+
+    The summary section is parsed to the footer (a file cut short is an error) but not yielded: a
+    reader in file order needs nothing from it, and no CRC of the library covers it.
+    """
+    fh.seek(0)
+    n_chunks = 0
+    where = None
+    in_data = True
+    try:
+        for rec in StreamReader(fh, emit_chunks=True, validate_crcs=True).records:
+            if not in_data:
+                continue
+            if isinstance(rec, Chunk):
+                n_chunks += 1
+                where = f"chunk {n_chunks} (log_time {rec.message_start_time}..{rec.message_end_time})"
+                yield from _open_chunk(rec, path, where)
+                where = None
+            elif isinstance(rec, DataEnd):
+                in_data = False
+            else:
+                yield rec
+    except (LogFormatError, InputError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - mcap's record parsers raise many types on damaged bytes
+        raise corrupt(exc, path, where) from None
+    if in_data:  # the data section's CRC is in its DataEnd record: without one nothing was checked
+        raise LogFormatError("corrupt MCAP file: no DataEnd record before the summary", path=path, hint=_HINT)
+
+
+def open_file(path: Path) -> IO[bytes]:
+    """``path`` opened for reading, as one line naming the file when it cannot be."""
+    try:
+        return open(path, "rb")  # noqa: SIM115 - the caller closes it
+    except FileNotFoundError:
+        raise InputError("no such file", path=path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None

@@ -1,0 +1,95 @@
+"""Decompression bombs: small files that expand to 4 GiB are refused with one line, before the memory is taken.
+
+Each file is built once (zstd of 4 GiB of zeros, ~200 KB) and read in a child process whose peak RSS is
+measured: a reader that trusted a declared size, or decompressed a whole-file-zstd bag without a cap,
+would need 4 GiB.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.records import Chunk, DataEnd, Footer, Header
+
+BOMB = 4 << 30  # bytes once decompressed
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def _zeros_frame() -> bytes:
+    cobj = zstandard.ZstdCompressor(level=19).compressobj(size=BOMB)
+    block = bytes(1 << 24)
+    return b"".join([*(cobj.compress(block) for _ in range(BOMB // len(block))), cobj.flush()])
+
+
+def _mcap(frame: bytes, profile: str, declared: int) -> bytes:
+    rb = RecordBuilder()
+    rb.write(MAGIC)
+    Header(profile=profile, library="bomb").write(rb)
+    Chunk(compression="zstd", data=frame, message_start_time=0, message_end_time=0, uncompressed_crc=0,
+          uncompressed_size=declared).write(rb)
+    DataEnd(data_section_crc=0).write(rb)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(rb)
+    rb.write(MAGIC)
+    return rb.end()
+
+
+@pytest.fixture(scope="module")
+def bombs(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("bombs")
+    frame = _zeros_frame()
+    out = {}
+    for name, profile, declared in (("json", "", BOMB), ("json_lying", "", 1000), ("ros2", "ros2", BOMB)):
+        out[name] = d / f"{name}.mcap"
+        out[name].write_bytes(_mcap(frame, profile, declared))
+    bag = d / "bag"
+    bag.mkdir()
+    (bag / "bag_0.mcap.zstd").write_bytes(frame)
+    (bag / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n"
+        "  relative_file_paths: [bag_0.mcap.zstd]\n  compression_mode: FILE\n  compression_format: zstd\n")
+    out["bag"] = bag
+    return out
+
+
+_CHILD = """
+import json, resource, sys
+from cdpr_cli.errors import CdprError
+from cdpr_cli.ingest import read_log
+out = {}
+for path in sys.argv[1:]:
+    try:
+        read_log(path)
+        out[path] = None
+    except CdprError as exc:
+        out[path] = str(exc)
+out["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(out))
+"""
+
+
+def test_bombs_are_refused_within_the_memory_goal(bombs):
+    assert all(p.stat().st_size < 400_000 for p in bombs.values() if p.is_file())
+    paths = [str(p) for p in bombs.values()]
+    res = json.loads(subprocess.run([sys.executable, "-c", _CHILD, *paths], capture_output=True, text=True,
+                                    check=True, timeout=300).stdout)
+    for name, path in zip(bombs, paths, strict=True):
+        msg = res[path]
+        assert msg is not None and "\n" not in msg and path in msg, (name, msg)
+        expect = {"json_lying": "sizes disagree", "bag": "decompresses to more than"}.get(name, "decompression bomb")
+        assert expect in msg, (name, msg)
+    assert res["rss_mb"] < 1500, res["rss_mb"]
+
+
+@pytest.mark.parametrize("command", ["inspect", "estimate"])
+def test_inspect_and_estimate_refuse_the_same_bomb(bombs, tmp_path, command):
+    path = bombs["json"]
+    args = [str(path)] + (["-o", str(tmp_path / "out"), "-q"] if command == "estimate" else [])
+    r = subprocess.run([sys.executable, "-m", "cdpr_cli", command, *args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert "decompression bomb" in r.stderr and "Traceback" not in r.stderr
