@@ -262,8 +262,8 @@ def test_ros2_corruption_is_named_without_python_exception_names(tmp_path, bases
     bad = bytearray(blob)
     bad[blob.index(b"(\xb5/\xfd") + 12] ^= 0x55  # inside the first zstd frame
     path.write_bytes(bytes(bad))
-    with pytest.raises(CdprError, match=r"c\.mcap: chunk 1 \(log_time .*\): corrupt MCAP chunk: its zstd data cannot be "
-                       r"decompressed"):
+    with pytest.raises(CdprError, match=r"c\.mcap: chunk 1 \(log_time .*\): corrupt MCAP chunk: its zstd "
+                       r"data cannot be decompressed"):
         read_log(path, fmt="ros2")
 
 
