@@ -1,13 +1,20 @@
-"""End to end: `cdpr estimate` on an hour-long 1 kHz 4-motor log (3.6 M samples), wall time and peak RSS.
+"""End to end: `cdpr estimate` on 3.6 M-sample logs, a CSV and an MCAP side by side: wall time and peak RSS.
 
-    python benchmarks/bench_e2e.py [--hours 1] [--filter ekf-p] [--no-figures] [--json PATH]
+    python benchmarks/bench_e2e.py [--format csv|parquet] [--no-figures] [--no-phases] [--cdr] [--json PATH]
 
-Goal (issue 6): estimate, metrics and figures in ≤ 30 s with peak RSS ≤ 1.5 GB. The log is the tiled
-circle of ``long_log.py`` (built once into ``benchmarks/.cache``, batched MCAP). The command runs as
-a user runs it, in its own process (``python -m cdpr_cli estimate LOG --sensors 1,2,3,4 -o DIR -q``);
-its peak RSS is the child's ``ru_maxrss``. A second, in-process run does the same work one component
-after another (reading, filter, metrics, each output file, figures) so the table shows where the CPU
-goes; the command overlaps the filter thread, the CSV thread and the rest on two cores.
+Goal (issue 14): each ≤ 30 s with peak RSS ≤ 1.5 GB. The logs are the tiled circle of ``long_log.py``
+(built once into ``benchmarks/.cache``):
+
+* CSV: the circle at 500 Hz tiled to two hours, truth columns (1.6 GB), through
+  ``cdpr estimate --filter ekf-p --sensors 1,3 --friction-comp coulomb --tuning experiment``;
+* MCAP: the hour at 1 kHz in the batched layout cdpr wrote before format 1.2 (old files stay readable),
+  through ``cdpr estimate --sensors 1,2,3,4``;
+* with ``--cdr`` also that hour as cdpr writes it now (one CDR message per sample, read by the mcap
+  library's Python record reader).
+
+Each command runs as a user runs it, in its own process; its peak RSS is the child's ``ru_maxrss``. A
+second, in-process run of the MCAP case does the same work one component after another (reading,
+filter, metrics, each output file, figures) so the table shows where the CPU goes.
 """
 
 from __future__ import annotations
@@ -25,9 +32,18 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 
-def _cli(log: Path, flt: str, figures: bool) -> dict:
+CASES = {  # name -> (long_log.make arguments, cdpr estimate options)
+    "csv": ({"hours": 2.0, "rate": 500.0, "layout": "csv"},
+            ["--filter", "ekf-p", "--sensors", "1,3", "--friction-comp", "coulomb", "--tuning", "experiment"]),
+    "mcap": ({"hours": 1.0, "rate": 1000.0, "layout": "batched"}, ["--filter", "ekf-p", "--sensors", "1,2,3,4"]),
+    "mcap (per-sample CDR)": ({"hours": 1.0, "rate": 1000.0, "layout": "cdr"},
+                              ["--filter", "ekf-p", "--sensors", "1,2,3,4"]),
+}
+
+
+def _cli(log: Path, options: list[str], figures: bool, table_format: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), "--filter", flt, "--sensors", "1,2,3,4",
+        cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), *options, "--format", table_format,
                "-o", str(Path(tmp) / "out"), "-q"] + ([] if figures else ["--no-figures"])
         before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
         t = time.perf_counter()
@@ -43,9 +59,6 @@ def _cli(log: Path, flt: str, figures: bool) -> dict:
 def _phases(log: Path, flt: str, figures: bool) -> dict:
     """The work of each component, in seconds, measured one after another in this process (the CLI
     overlaps the filter, the CSV thread and the rest, so its wall time is less than their sum)."""
-    from cdpr_cli._alloc import tune_allocator
-
-    tune_allocator()
     from cdpr_cli.jobs import estimate as est
     from cdpr_cli.report import decimate, export
 
@@ -56,7 +69,7 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
     out["read + checks (serial)"] = time.perf_counter() - t
     meas = est._Measure(prep)
     names = None
-    timers = dict.fromkeys(("filter (compiled loop)", "metrics, FK1234 baseline", "estimate.csv (1 thread)",
+    timers = dict.fromkeys(("filter (compiled loop)", "metrics, FK1234 baseline", "estimate.csv",
                             "estimate.mcap", "figure rows"), 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -77,7 +90,7 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
                 names = list(cols)
                 csv = export.CsvWriter(tmp / "estimate.csv", names)
                 mcap = export.McapEstimateWriter(tmp / "estimate.mcap", prep.log.t, prep.log.t0_ns, 4, names)
-            for key, fn, args in (("estimate.csv (1 thread)", csv.add, (cols,)),
+            for key, fn, args in (("estimate.csv", csv.add, (cols,)),
                                   ("estimate.mcap", mcap.add, (start, cols)), ("figure rows", dec.add, (start, cols))):
                 t = time.perf_counter()
                 fn(*args)
@@ -85,7 +98,7 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
         t = time.perf_counter()
         csv.close()
         mcap.close({})
-        timers["estimate.csv (1 thread)"] += time.perf_counter() - t
+        timers["estimate.csv"] += time.perf_counter() - t
         out.update(timers)
         t = time.perf_counter()
         meas.check()
@@ -100,35 +113,48 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
     return out
 
 
-def run(hours: float = 1.0, flt: str = "ekf-p", figures: bool = True, phases: bool = True) -> dict:
+def run(figures: bool = True, phases: bool = True, table_format: str = "csv", cdr: bool = False,
+        scale: float = 1.0) -> dict:
     from long_log import make
 
-    log = make(hours)
-    res = {"log": str(log), "hours": hours, "filter": flt, "figures": figures, **_cli(log, flt, figures)}
+    res: dict = {"figures": figures, "format": table_format, "scale": scale, "cases": {}}
+    for name, (log_args, options) in CASES.items():
+        if name.endswith("CDR)") and not cdr:
+            continue
+        log = make(**{**log_args, "hours": log_args["hours"] * scale})
+        res["cases"][name] = {"log": str(log), "log_mb": log.stat().st_size / 1e6, "options": options,
+                              **_cli(log, options, figures, table_format)}
     if phases:
-        res["phases_s"] = _phases(log, flt, figures)
+        log = make(**{**CASES["mcap"][0], "hours": scale})
+        res["phases_s"] = _phases(log, "ekf-p", figures)
     return res
 
 
 def report(res: dict) -> str:
-    lines = [f"cdpr estimate, {res['hours']:g} h at 1 kHz ({res['filter']}, 4 motors"
-             f"{', figures' if res['figures'] else ''}): {res['wall_s']:.1f} s wall, peak RSS "
-             f"{res['peak_rss_mb']:.0f} MB (goal: 30 s, 1500 MB)"]
-    lines.append("  outputs: " + ", ".join(f"{k} {v:.0f} MB" for k, v in res["outputs_mb"].items()))
+    lines = [f"cdpr estimate on {3.6 * res['scale']:g} M samples (--format {res['format']}"
+             f"{', figures' if res['figures'] else ''}; goal: each 30 s, 1500 MB):",
+             f"  {'log':32}{'size':>9}{'wall':>9}{'peak RSS':>11}"]
+    for name, c in res["cases"].items():
+        lines.append(f"  {name:32}{c['log_mb']:7.0f} MB{c['wall_s']:7.1f} s{c['peak_rss_mb']:8.0f} MB")
+    for name, c in res["cases"].items():
+        lines.append(f"  {name} outputs: " + ", ".join(f"{k} {v:.0f} MB" for k, v in c["outputs_mb"].items()))
+    if "phases_s" in res:
+        lines.append("  the MCAP case one component after another, in one process:")
     for k, v in res.get("phases_s", {}).items():
-        lines.append(f"  {k:42}{v:8.1f} s")
+        lines.append(f"    {k:40}{v:8.1f} s")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--filter", default="ekf-p", choices=["ekf-p", "ekf-uk", "ekf-ukp"])
+    ap.add_argument("--format", default="csv", choices=["csv", "parquet"])
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-phases", action="store_true", help="skip the in-process run that splits the time")
+    ap.add_argument("--cdr", action="store_true", help="also the hour as cdpr writes it now (slow to read)")
+    ap.add_argument("--hours", type=float, default=1.0, help="scale: the MCAP log's hours (the CSV's are twice)")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
-    res = run(args.hours, args.filter, not args.no_figures, not args.no_phases)
+    res = run(not args.no_figures, not args.no_phases, args.format, args.cdr, args.hours)
     print(report(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))

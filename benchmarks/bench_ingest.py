@@ -2,12 +2,12 @@
 
     python benchmarks/bench_ingest.py [--samples 1000000] [--json-samples 200000] [--repeat 3] [--json PATH]
 
-Formats: cdpr MCAP in the per-sample JSON layout (what Foxglove plots), in the batched layout
-(format 1.1, what long logs get), and CSV; each with and without ground truth. The data are the
-tiled circle of ``long_log.py`` (real motion and noise, so compression behaves as on real logs).
-Every read runs in a fresh process — twice, with glibc's default allocator settings and with the
-ones the ``cdpr`` command applies (:mod:`cdpr_cli._alloc`) — so neither warms the other's caches
-or heap; the time is the best of ``--repeat`` reads inside that process.
+Formats: cdpr MCAP as cdpr writes it now (format 1.2, one CDR message per sample, what Foxglove plots),
+the older per-sample JSON (1.0) and batched (1.1) layouts (written by tests/legacy_mcap.py), and CSV;
+each with and without ground truth. The per-sample MCAP files have ``--json-samples`` samples (their
+reading goes message by message through the mcap library). The data are the tiled circle of
+``long_log.py`` (real motion and noise, so compression behaves as on real logs). Every read runs in a
+fresh process; the time is the best of ``--repeat`` reads inside that process.
 """
 
 from __future__ import annotations
@@ -24,9 +24,6 @@ sys.path.insert(0, str(HERE))
 
 _CHILD = r"""
 import sys, time, json
-if sys.argv[2] == "tuned":
-    from cdpr_cli._alloc import tune_allocator
-    tune_allocator()
 from cdpr_cli.ingest import read_log
 best = float("inf")
 for _ in range(int(sys.argv[3])):
@@ -43,8 +40,10 @@ def _files(tmp: Path, samples: int, json_samples: int) -> list[tuple[str, bool, 
     from long_log import tile
 
     from cdpr_cli.ingest import read_log, write_log
-    from cdpr_cli.ingest.mcap_json import write_mcap
     from cdpr_cli.jobs import simulate as sim
+
+    sys.path.insert(0, str(HERE.parent / "tests"))
+    from legacy_mcap import write_legacy_mcap
 
     sim.run(sim.SimulateConfig(output=str(tmp / "cycle.mcap"), trajectory="circle", seed=1))
     cycle = read_log(tmp / "cycle.mcap")
@@ -56,17 +55,19 @@ def _files(tmp: Path, samples: int, json_samples: int) -> list[tuple[str, bool, 
                 type(lg)(t=lg.t, theta=lg.theta, effort=lg.effort, effort_kind=lg.effort_kind, t0_ns=lg.t0_ns,
                          motor_names=lg.motor_names, robot_name=lg.robot_name) for lg in (big, small))
         tag = "truth" if truth else "motors"
-        write_mcap(big, tmp / f"batched_{tag}.mcap", layout="batched")
-        write_mcap(small, tmp / f"samples_{tag}.mcap", layout="samples")
+        write_legacy_mcap(big, tmp / f"batched_{tag}.mcap", layout="batched")
+        write_legacy_mcap(small, tmp / f"samples_{tag}.mcap", layout="samples")
+        write_log(small, tmp / f"cdr_{tag}.mcap")
         write_log(big, tmp / f"{tag}.csv")
-        out += [("mcap, batched", truth, tmp / f"batched_{tag}.mcap"),
-                ("mcap, per-sample JSON", truth, tmp / f"samples_{tag}.mcap"),
+        out += [("mcap, batched (1.1)", truth, tmp / f"batched_{tag}.mcap"),
+                ("mcap, per-sample JSON (1.0)", truth, tmp / f"samples_{tag}.mcap"),
+                ("mcap, per-sample CDR (1.2)", truth, tmp / f"cdr_{tag}.mcap"),
                 ("csv", truth, tmp / f"{tag}.csv")]
     return out
 
 
-def _read(path: Path, alloc: str, repeat: int) -> dict:
-    res = subprocess.run([sys.executable, "-c", _CHILD, str(path), alloc, str(repeat)], capture_output=True,
+def _read(path: Path, repeat: int) -> dict:
+    res = subprocess.run([sys.executable, "-c", _CHILD, str(path), "", str(repeat)], capture_output=True,
                          text=True, check=True)
     return json.loads(res.stdout)
 
@@ -76,20 +77,18 @@ def run(samples: int = 1_000_000, json_samples: int = 200_000, repeat: int = 3) 
     with tempfile.TemporaryDirectory() as tmp:
         for fmt, truth, path in _files(Path(tmp), samples, json_samples):
             row = {"format": fmt, "truth": truth, "bytes": path.stat().st_size}
-            for alloc in ("default", "tuned"):
-                r = _read(path, alloc, repeat)
-                row["samples"] = r["samples"]
-                row[f"{alloc}_samples_per_s"] = r["samples"] / r["seconds"]
+            r = _read(path, repeat)
+            row["samples"] = r["samples"]
+            row["samples_per_s"] = r["samples"] / r["seconds"]
             rows.append(row)
     return rows
 
 
 def report(rows: list[dict]) -> str:
-    lines = [f"{'format':24}{'truth':>7}{'samples':>10}{'MB':>8}{'M samples/s':>13}{'(glibc defaults)':>18}"]
+    lines = [f"{'format':30}{'truth':>7}{'samples':>10}{'MB':>8}{'M samples/s':>13}"]
     for r in rows:
-        lines.append(f"{r['format']:24}{'yes' if r['truth'] else 'no':>7}{r['samples']:>10}"
-                     f"{r['bytes'] / 1e6:>8.1f}{r['tuned_samples_per_s'] / 1e6:>13.2f}"
-                     f"{r['default_samples_per_s'] / 1e6:>18.2f}")
+        lines.append(f"{r['format']:30}{'yes' if r['truth'] else 'no':>7}{r['samples']:>10}"
+                     f"{r['bytes'] / 1e6:>8.1f}{r['samples_per_s'] / 1e6:>13.3f}")
     return "\n".join(lines)
 
 

@@ -1,6 +1,10 @@
 """An hour-long simulated log for the benchmarks, without an hour of simulation.
 
-    python benchmarks/long_log.py [--hours 1] [-o benchmarks/.cache/hour.mcap] [--layout batched]
+    python benchmarks/long_log.py [--hours 1] [--rate 1000] [--layout batched|cdr|csv] [-o PATH]
+
+Layouts: ``batched`` (the format-1.1 batched MCAP cdpr wrote before, by tests/legacy_mcap.py: old
+files must stay readable and fast), ``cdr`` (what ``cdpr simulate`` writes now: one CDR message per
+sample) and ``csv`` (cdpr's CSV with truth columns).
 
 The simulator integrates the projection model by RK4 at 0.1 ms (~0.35 ms of CPU per 1 kHz sample
 here), so 3.6 M samples would take ~20 minutes. Instead one cycle is simulated — the paper's circle
@@ -19,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.ingest import read_log
-from cdpr_cli.ingest.mcap_json import write_mcap
+from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs import simulate as sim
 from cdpr_cli.log import Log, Truth
 
 CACHE = Path(__file__).resolve().parent / ".cache"
+LAYOUTS = ("batched", "cdr", "csv")
 
 
 def tile(cycle: Log, n_samples: int) -> Log:
@@ -45,7 +49,7 @@ def tile(cycle: Log, n_samples: int) -> Log:
 
 def make(hours: float = 1.0, out: Path | None = None, layout: str = "batched", rate: float = 1000.0) -> Path:
     """Write (once; cached by name) the tiled log and return its path."""
-    out = out or CACHE / f"circle_{hours:g}h_{rate:g}hz_{layout}.mcap"
+    out = out or CACHE / f"circle_{hours:g}h_{rate:g}hz_{layout}.{'csv' if layout == 'csv' else 'mcap'}"
     if out.is_file():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -54,17 +58,24 @@ def make(hours: float = 1.0, out: Path | None = None, layout: str = "batched", r
         sim.run(sim.SimulateConfig(output=str(cyc_path), trajectory="circle", rate=rate, seed=1))
         cycle = read_log(cyc_path)
     log = tile(cycle, int(round(hours * 3600 * rate)) + 1)
-    write_mcap(log, out, layout=layout)
+    if layout == "batched":
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        from legacy_mcap import write_legacy_mcap
+
+        write_legacy_mcap(log, out, layout="batched")
+    else:
+        write_log(log, out)  # cdr: write_mcap; csv: write_csv
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--layout", default="batched", choices=["batched", "samples"])
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--layout", default="batched", choices=LAYOUTS)
     ap.add_argument("-o", "--output", type=Path, default=None)
     args = ap.parse_args()
-    path = make(args.hours, args.output, args.layout)
+    path = make(args.hours, args.output, args.layout, args.rate)
     print(path, file=sys.stdout)
 
 

@@ -47,15 +47,15 @@ def test_outputs_and_formats(line_run):
     np.testing.assert_allclose(np.sqrt((e**2).mean(axis=0)), [m["position_error"]["rms"][a] for a in "xyz"],
                                rtol=1e-12)
     assert (table[[f"tension_{i}" for i in range(1, 5)]] > 0).all().all()
+    from mcap_ros2.decoder import DecoderFactory
+
     with open(out / "estimate.mcap", "rb") as fh:
-        reader = make_reader(fh, validate_crcs=True)
-        msgs = list(reader.iter_decoded_messages()) if False else list(reader.iter_messages())
+        reader = make_reader(fh, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        msgs = list(reader.iter_decoded_messages(log_time_order=False))
     assert len(msgs) == 3001
-    schema, channel, message = msgs[10]
-    assert channel.topic == "/cdpr/estimate" and schema.encoding == "jsonschema"
-    body = json.loads(message.data)
-    jsonschema.validate(body, load_schema("mcap_estimate"))
-    assert body["p"] == pytest.approx(table.loc[10, ["x", "y", "z"]].tolist(), abs=0)
+    schema, channel, message, body = msgs[10]
+    assert channel.topic == "/cdpr/estimate" and schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+    assert list(body.p) == table.loc[10, ["x", "y", "z"]].tolist()
     assert message.log_time == round(table.loc[10, "t"] * 1e9)
     figs = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert {"positions.png", "velocities.png", "errors.png", "motors.png"} <= set(figs)

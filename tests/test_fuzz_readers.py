@@ -19,13 +19,13 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from legacy_mcap import write_legacy_mcap
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from ros2_bags import T0_NS, write_bag_dir, write_joint_states
 
 from cdpr_cli.errors import CdprError, CdprWarning
 from cdpr_cli.ingest import ReadOptions, read_log, reader_names, write_log
-from cdpr_cli.ingest.mcap_json import write_mcap
 from cdpr_cli.log import Log, Truth
 from cdpr_cli.schemas_util import load_schema
 
@@ -87,7 +87,7 @@ def bases(tmp_path_factory) -> dict[str, list[tuple[bytes, str, ReadOptions | No
     d = tmp_path_factory.mktemp("fuzz-bases")
     write_log(_tiny_log(True), d / "a.mcap")
     _raw_mcap(d / "raw.mcap")
-    write_mcap(_tiny_log(True), d / "both.mcap", layout="both", batch_size=2)  # batches and samples, must agree
+    write_legacy_mcap(_tiny_log(True), d / "both.mcap", layout="both", batch_size=2)  # batches and samples, must agree
     _without_crcs(d / "both.mcap", d / "both_raw.mcap")
     write_log(_tiny_log(True), d / "a.csv")
     (d / "mapped.csv").write_text("time_ms;enc1;enc2;i1;i2\n0;1,5;2;0,1;0,2\n1;1,6;;0,1;0,2\n2,5;1,7;2,1;0,1;0,3\n",

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from legacy_mcap import write_legacy_mcap
 from mcap.reader import make_reader
 from mcap.records import Footer
 from mcap.stream_reader import StreamReader
@@ -84,51 +85,47 @@ def test_round_trip_is_bit_exact(tmp_path, n, effort_kind, truth):
     assert back.source == str(path)
 
 
-def test_file_is_standard_foxglove_json_mcap(tmp_path):
-    """Any MCAP tool can read it: our schemas embedded verbatim, every message valid, CRCs and zstd on."""
+def test_file_is_standard_foxglove_cdr_mcap(tmp_path):
+    """Any MCAP tool can read it: ros2msg schemas, CDR messages the library's decoder reads, CRCs and zstd on."""
+    from mcap_ros2.decoder import DecoderFactory
+
     log = make_log(4, 30, truth=True)
     path = tmp_path / "log.mcap"
     write_mcap(log, path)
     with open(path, "rb") as fh:
-        reader = make_reader(fh, validate_crcs=True)
+        reader = make_reader(fh, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == ""
         summary = reader.get_summary()
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
         schemas = {s.name: s for s in summary.schemas.values()}
-        assert json.loads(schemas["cdpr.MotorState"].data) == load_schema("mcap_motor_state")
-        assert json.loads(schemas["cdpr.Truth"].data) == load_schema("mcap_truth")
-        assert {s.encoding for s in schemas.values()} == {"jsonschema"}
-        assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+        assert set(schemas) == {"cdpr/msg/MotorState", "cdpr/msg/Truth"}
+        assert {s.encoding for s in schemas.values()} == {"ros2msg"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
         (meta,) = [m for m in reader.iter_metadata() if m.name == "cdpr"]
-        validators = {name: jsonschema.Draft202012Validator(load_schema(f)) for name, f in
-                      (("cdpr.MotorState", "mcap_motor_state"), ("cdpr.Truth", "mcap_truth"))}
         count = {"/cdpr/motors": 0, "/cdpr/truth": 0}
-        for schema, channel, msg in reader.iter_messages(log_time_order=False):
-            doc = json.loads(msg.data)
-            validators[schema.name].validate(doc)
+        for _, channel, msg, dec in reader.iter_decoded_messages(log_time_order=False):
             k = count[channel.topic]
             count[channel.topic] += 1
             assert msg.log_time == msg.publish_time == T0_NS + round(log.t[k] * 1e9)
-            assert doc["timestamp"] == {"sec": msg.log_time // 10**9, "nsec": msg.log_time % 10**9}
+            if channel.topic == "/cdpr/motors":
+                np.testing.assert_array_equal(np.array(dec.theta), log.theta[k])
+                np.testing.assert_array_equal(np.array(dec.current), log.effort[k])
+            else:
+                np.testing.assert_array_equal(np.array(dec.tension), log.truth.tension[k])
         assert count == {"/cdpr/motors": 30, "/cdpr/truth": 30}
     jsonschema.Draft202012Validator(load_schema("mcap_metadata")).validate(meta.metadata)
-    assert meta.metadata["format_version"] == "1"
+    assert meta.metadata["format_version"] == "1.2"
     assert json.loads(meta.metadata["motor_names"]) == list(log.motor_names)
     assert json.loads(meta.metadata["units"])["current"] == "A"
     assert meta.metadata["robot_toml"] == log.metadata["robot_toml"]
-    data = path.read_bytes()
-    footer_at = len(data) - 8 - 29
-    summary_start = int.from_bytes(data[footer_at + 9:footer_at + 17], "little")
-    assert data[summary_start - 13] == 0x0F  # DataEnd record ...
-    assert int.from_bytes(data[summary_start - 4:summary_start], "little") != 0  # ... with a data CRC
-    assert int.from_bytes(data[-12:-8], "little") != 0  # summary CRC
 
 
-def test_nan_theta_is_written_as_json_null(tmp_path):
+def test_nan_theta_is_written_as_json_null_and_read_back(tmp_path):
     log = make_log(3, 5, nan=False)
     theta = log.theta.copy()
     theta[2, 1] = np.nan
     path = tmp_path / "x.mcap"
-    write_mcap(Log(t=log.t, theta=theta, effort=log.effort), path)
+    write_legacy_mcap(Log(t=log.t, theta=theta, effort=log.effort), path, layout="samples")  # format 1.0
     with open(path, "rb") as fh:
         docs = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages()]
     assert docs[2]["theta"][1] is None and None not in docs[1]["theta"]

@@ -1,19 +1,22 @@
-"""The batched MCAP layout (/cdpr/motors_batch, /cdpr/truth_batch): lossless, equal to the per-sample layout,
-chosen by ``layout``, and every malformed batch a one-line error naming the message and sample."""
+"""Old batched MCAP files (format 1.1: /cdpr/motors_batch, /cdpr/truth_batch, written here by the legacy writer
+of tests/legacy_mcap.py) stay readable: lossless, equal to the per-sample layout, and every malformed batch a
+one-line error naming the message and sample."""
 
 from __future__ import annotations
 
 import json
 
 import jsonschema
+import legacy_mcap
 import numpy as np
 import pytest
+from legacy_mcap import write_legacy_mcap as write_mcap
 from mcap.reader import make_reader
 from test_ingest_common import assert_error, assert_same_log, make_log
 
 from cdpr_cli.errors import ConfigError, LogFormatError
 from cdpr_cli.ingest import mcap_json
-from cdpr_cli.ingest.mcap_json import read_mcap, write_mcap
+from cdpr_cli.ingest.mcap_json import read_mcap
 from cdpr_cli.schemas_util import load_schema
 
 
@@ -46,7 +49,7 @@ def test_batched_equals_per_sample(tmp_path):
 
 
 def test_auto_layout_keeps_short_logs_plottable(tmp_path, monkeypatch):
-    monkeypatch.setattr(mcap_json, "AUTO_BATCH_SAMPLES", 300)
+    monkeypatch.setattr(legacy_mcap, "AUTO_BATCH_SAMPLES", 300)
     write_mcap(make_log(4, 300), tmp_path / "short.mcap")
     write_mcap(make_log(4, 301), tmp_path / "long.mcap")
     assert set(_topics(tmp_path / "short.mcap")) == {"/cdpr/motors"}
@@ -85,15 +88,15 @@ def test_writer_refuses_bad_layouts(tmp_path):
 
 def _patched(monkeypatch, tmp_path, fn, *, truth=False, layout="batched"):
     """Write a log whose batch payloads went through ``fn(payloads) -> payloads``."""
-    orig = mcap_json.batch_payloads
+    orig = legacy_mcap.batch_payloads
 
     def bad(ns, head, arrays, size):
         return fn(list(orig(ns, head, arrays, size))) if "effort" in head else orig(ns, head, arrays, size)
 
-    monkeypatch.setattr(mcap_json, "batch_payloads", bad)
+    monkeypatch.setattr(legacy_mcap, "batch_payloads", bad)
     path = tmp_path / "bad.mcap"
     write_mcap(make_log(4, 50, truth=truth), path, layout=layout, batch_size=20)
-    monkeypatch.setattr(mcap_json, "batch_payloads", orig)
+    monkeypatch.setattr(legacy_mcap, "batch_payloads", orig)
     return path
 
 

@@ -177,15 +177,17 @@ def test_streamed_mcap_reads_back_as_the_csv(both):
     from mcap.reader import make_reader
 
     _, _, tmp = both
+    from mcap_ros2.decoder import DecoderFactory
+
     with open(tmp / "stream" / "estimate.mcap", "rb") as fh:
-        msgs = [m for _, _, m in make_reader(fh).iter_messages(topics=["/cdpr/estimate"])]
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        msgs = [d for _, _, _, d in reader.iter_decoded_messages(topics=["/cdpr/estimate"])]
     lines = [ln for ln in (tmp / "stream" / "estimate.csv").read_text().splitlines() if not ln.startswith("#")]
     names, rows = lines[0].split(","), lines[1:]
     assert len(msgs) == len(rows)
     k = len(msgs) // 2
     row = dict(zip(names, rows[k].split(","), strict=True))
-    doc = json.loads(msgs[k].data)
-    assert doc["p"] == [float(row["x"]), float(row["y"]), float(row["z"])]
+    assert list(msgs[k].p) == [float(row["x"]), float(row["y"]), float(row["z"])]
 
 
 def test_a_divergence_found_at_the_end_leaves_no_output(tmp_path, monkeypatch):
@@ -231,7 +233,7 @@ def test_background_csv_writer_writes_the_same_bytes_and_raises_its_error(tmp_pa
     cols = {"t": np.arange(5000) * 1e-3, "x": rng.normal(size=5000), "y": np.where(rng.random(5000) < 0.1,
                                                                                   np.nan, 1.0)}
     fg = export.CsvWriter(tmp_path / "a.csv", list(cols))
-    bg = export.CsvWriter(tmp_path / "b.csv", list(cols), background=True, threads=2)
+    bg = export.CsvWriter(tmp_path / "b.csv", list(cols), background=True)
     for a, b in _splits(5000, [100, 2500]):
         part = {k: v[a:b] for k, v in cols.items()}
         fg.add(part)
@@ -250,12 +252,11 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, monkeypatch):
     import errno
 
     from cdpr_cli.errors import InputError
-    from cdpr_cli.report import directio
 
-    def full(self, data):
+    def full(names, cols):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(directio.DirectWriter, "write", full)
+    monkeypatch.setattr(export, "_arrow_table", full)
     cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), robot=str(SAMPLES / "robot.toml"))
     with pytest.raises(InputError, match="cannot write the output: No space left on device"):
         est.run_to_dir(cfg, tmp_path / "out", figures=False)

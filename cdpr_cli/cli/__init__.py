@@ -15,7 +15,6 @@ import warnings
 import click
 
 from cdpr_cli import __version__
-from cdpr_cli._alloc import tune_allocator
 from cdpr_cli.errors import CdprError, CdprWarning
 
 
@@ -127,7 +126,6 @@ for _name in ("simulate", "fk_band", "estimate", "report", "reproduce", "inspect
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point; an unexpected exception becomes one line, not a traceback."""
-    tune_allocator()
     try:
         cli.main(args=argv, prog_name="cdpr", standalone_mode=True)
     except SystemExit:

@@ -9,7 +9,7 @@ from cdpr_cli.cli._common import ClickProgress, quiet_option, read_options, robo
 from cdpr_cli.cli._reference import reference_options
 from cdpr_cli.errors import CdprError, warn
 from cdpr_cli.jobs.batch import expand_logs, run_many
-from cdpr_cli.jobs.estimate import ENGINES, FILTERS, EstimateConfig, EstimateRun, run_to_dir
+from cdpr_cli.jobs.estimate import ENGINES, FILTERS, TABLE_FORMATS, EstimateConfig, EstimateRun, run_to_dir
 
 
 def _int_list(ctx, param, value: str | None):  # noqa: ANN001 - click callback
@@ -125,6 +125,9 @@ def reference_summary(r: dict) -> list[str]:
               help="Low-pass cut-off (Hz) of the FK velocity baseline.")
 @click.option("-o", "--out", "outdir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@click.option("--format", "table_format", type=click.Choice(TABLE_FORMATS), default="csv", show_default=True,
+              help="The per-sample table: estimate.csv, or estimate.parquet (columnar, smaller, faster to write "
+                   "and read for long logs).")
 @click.option("--engine", type=click.Choice(ENGINES), default="auto", show_default=True,
               help="Filter loop: compiled (numba, same estimates to 1e-8) or the numpy reference; auto = compiled "
                    "when numba is installed.")
@@ -136,8 +139,8 @@ def reference_summary(r: dict) -> list[str]:
               help="Write estimate.tum (t x y z qx qy qz qw, for evo); always written with --reference.")
 @quiet_option
 def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
-                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, engine, jobs, quiet,
-                 read_options, strict, gap_factor, reference=None, export_tum=False) -> None:
+                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, table_format, engine, jobs,
+                 quiet, read_options, strict, gap_factor, reference=None, export_tum=False) -> None:
     """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF.
 
     Several logs (or a quoted glob such as 'logs/*.mcap') are estimated with the same settings, each
@@ -152,13 +155,13 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
         reference=reference, export_tum=export_tum or reference is not None,
     )
     if len(paths) > 1:
-        _estimate_many(cfg, paths, outdir, jobs, not no_figures, quiet)
+        _estimate_many(cfg, paths, outdir, jobs, not no_figures, quiet, table_format)
         return
     with ClickProgress(quiet) as bar:
-        run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar)
+        run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar, table_format=table_format)
     if not quiet:
         click.echo(summary(run))
-        click.echo(f"wrote {outdir}/ (estimate.csv, estimate.mcap, metrics.json"
+        click.echo(f"wrote {outdir}/ (estimate.{table_format}, estimate.mcap, metrics.json"
                    + (", estimate.tum" if cfg.export_tum else "")
                    + (", estimate_at_reference.tum" if reference is not None else "")
                    + ("" if no_figures else ", figures/") + ")")
@@ -171,11 +174,11 @@ class _BatchFailed(CdprError):
 
 
 def _estimate_many(cfg: EstimateConfig, paths: list[str], outdir: str, jobs: int, figures: bool,
-                   quiet: bool) -> None:
+                   quiet: bool, table_format: str = "csv") -> None:
     with ClickProgress(quiet) as bar:
         bar.start(len(paths), f"{cfg.filter} on {len(paths)} logs")
         items = run_many(cfg, paths, outdir, jobs=jobs, figures=figures, summarise=None if quiet else summary,
-                         on_done=lambda item: bar.advance(1))
+                         on_done=lambda item: bar.advance(1), table_format=table_format)
     for item in items:
         for w in item.warnings:
             warn(w)

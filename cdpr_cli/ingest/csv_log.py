@@ -40,6 +40,7 @@ import json
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -266,62 +267,111 @@ def _file_bytes(path: Path) -> bytes:
     return data
 
 
+def _head(path: Path) -> tuple[bytes, int]:
+    """The file's bytes up to and including its header line (comments can be long: read line by line),
+    and the offset where the rows start."""
+    try:
+        fh = open(path, "rb")  # noqa: SIM115 - closed below
+    except FileNotFoundError:
+        raise InputError("no such file", path=path) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, not a CSV file", path=path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+    with fh:
+        try:
+            lines = []
+            while line := fh.readline():
+                lines.append(line)
+                stripped = line.removeprefix(_BOM) if len(lines) == 1 else line
+                if stripped.strip() and not stripped.lstrip().startswith(b"#"):
+                    break
+            return b"".join(lines), fh.tell()
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+
+
+def _arrow_rows(src: IO[bytes], names: list[str]):  # noqa: ANN202 - a pyarrow.Table
+    """The rows of ``src`` from its position on, parsed by pyarrow's CSV reader (multi-threaded, into float64
+    columns; empty, ``nan`` and ``NaN`` cells are null, every line a row so that rows keep their line numbers)."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    return pacsv.read_csv(
+            src, read_options=pacsv.ReadOptions(column_names=names, block_size=4 << 20),
+            parse_options=pacsv.ParseOptions(quote_char=False, ignore_empty_lines=False),
+            convert_options=pacsv.ConvertOptions(column_types=dict.fromkeys(names, pa.float64()),
+                                                 null_values=list(_NA), strings_can_be_null=False))
+
+
 def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
     """Read a CSV log (see the module docstring); every problem is a LogFormatError naming file and line.
 
-    With any CSV reader option set in ``options`` the file is read in the mapped layout.
+    With any CSV reader option set in ``options`` the file is read in the mapped layout. The rows are
+    parsed by pyarrow straight from the file (no copy of its text in memory); the checks of the rows
+    run on the columns, and a file pyarrow refuses is searched line by line for the first bad row.
     """
     path = Path(path)
     if options is not None and any(getattr(options, k) is not None for k in CSV_OPTIONS):
         return _read_mapped(path, options)
-    data = _file_bytes(path)
+    head, _ = _head(path)
+    whole = head.startswith(_UTF16_BOMS) or (b"\n" not in head and b"\r" in head.rstrip(b"\r"))
+    data = _file_bytes(path) if whole else head.removeprefix(_BOM)  # UTF-16 (refused there), or Mac CR lines
+    bom = 0 if whole else len(head) - len(data)
+    if not data or data.isspace():
+        raise LogFormatError("file is empty", path=path)
     meta, header_no, header_at = _preamble(data, path)
     header_end = data.find(b"\n", header_at)
     header_end = len(data) if header_end < 0 else header_end
     header_where = f"line {header_no} (header)"
     try:
-        cols = _header_line(data[header_at:header_end].decode("utf-8"))
+        cols = _header_line(data[header_at:header_end].rstrip(b"\r").decode("utf-8"))
     except UnicodeDecodeError:
         raise LogFormatError("header is not UTF-8 text", path=path, where=header_where) from None
     n, kind, has_truth = _layout(cols, path, header_where)
-    # The rows are data[start:end] (trailing blanks cut). They are counted and parsed in place: a 170 MB
-    # body sliced out of the file and stripped would be two more copies, a fifth of the reading time.
-    start, end = header_end + 1, len(data)
-    while end > start and data[end - 1] in b" \t\r\n":
-        end -= 1
-    if end <= start:
-        raise LogFormatError("no data rows after the header", path=path, where=header_where)
     first = header_no + 1
+    offset = header_end + 1  # where the rows start (in the text without its BOM)
 
-    def body() -> bytes:  # only for locating a bad row
-        return data[start:end]
+    def bad_row(exc: Exception | None = None) -> LogFormatError:
+        body = _file_bytes(path)[offset:].rstrip(b" \t\r\n")
+        if not body:
+            return LogFormatError("no data rows after the header", path=path, where=header_where)
+        _locate_bad_row(body, cols, first, path)
+        return LogFormatError(f"cannot parse the numbers ({str(exc or '').strip()[:120]})", path=path)
 
-    rows = data.count(b"\n", start, end) + 1
-    if data.count(b",", start, end) != rows * (len(cols) - 1):
-        _locate_bad_row(body(), cols, first, path)
-    if data[end:] in (b"", b"\n", b"\r\n"):
-        src = io.BytesIO(data)  # shares the bytes; pandas reads from the current position
-        src.seek(start)
-    else:  # trailing blank lines would be rows of NaN to pandas
-        src = io.BytesIO(body())
-    pd = _pandas()
+    import pyarrow as pa
+
     try:
-        frame = pd.read_csv(
-            src, header=None, dtype=np.float64, engine="c", keep_default_na=False,
-            na_values=list(_NA), skip_blank_lines=False, quoting=csv.QUOTE_NONE, **exact_float_kw())
-        arr = frame.to_numpy(dtype=np.float64)
-        del frame
-    except (ValueError, TypeError, OverflowError, pd.errors.ParserError) as exc:
-        _locate_bad_row(body(), cols, first, path)
-        raise LogFormatError(f"cannot parse the numbers ({str(exc).strip()})", path=path) from None
-    if arr.shape != (rows, len(cols)):
-        _locate_bad_row(body(), cols, first, path)
-        raise LogFormatError(f"read {arr.shape[0]} rows of {arr.shape[1]} fields, expected {rows} of "
-                             f"{len(cols)}", path=path)
-    col = {c: j for j, c in enumerate(cols)}
+        if whole:
+            src = io.BytesIO(data)
+            src.seek(offset)
+        else:
+            src = open(path, "rb")  # noqa: SIM115 - closed below
+            src.seek(offset + bom)
+        with src:
+            table = _arrow_rows(src, cols)
+    except (pa.ArrowInvalid, ValueError) as exc:
+        raise bad_row(exc) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+    # blank lines at the end are null rows here (ignore_empty_lines=False keeps one row a line): cut them
+    rows = table.num_rows
+    if rows and table.column("t").null_count:
+        valid = np.zeros(rows, dtype=bool)
+        for c in table.columns:
+            valid |= c.is_valid().to_numpy(zero_copy_only=False)
+        rows = int(np.flatnonzero(valid)[-1]) + 1 if valid.any() else 0
+        table = table.slice(0, rows)
+        if not valid[:rows].all():
+            i = int(np.argmin(valid[:rows]))
+            raise LogFormatError("empty line inside the data", path=path, where=f"line {first + i}")
+    if rows == 0:
+        raise LogFormatError("no data rows after the header", path=path, where=header_where)
 
     def take(names: list[str], *, nan_ok: bool = False) -> np.ndarray:
-        block = arr[:, [col[c] for c in names]]
+        block = np.empty((rows, len(names)))
+        for j, c in enumerate(names):
+            block[:, j] = table.column(c).to_numpy(zero_copy_only=False)
         bad = np.isinf(block) if nan_ok else ~np.isfinite(block)
         if bad.any():
             i, j = (int(k) for k in np.argwhere(bad)[0])

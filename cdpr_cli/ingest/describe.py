@@ -45,21 +45,50 @@ def container(path: str | Path, fmt: str, options: ReadOptions | None = None) ->
 
 
 def mcap_channels(path: Path, fmt: str) -> list[dict]:
-    """Topic, schema name and encodings and message count of every channel, over all files of a bag."""
-    from cdpr_cli.ingest import ros2
+    """Topic, schema name and encodings and message count of every channel, over all files of a bag (one pass
+    through the records the readers trust: CRCs, chunk sizes; no payload is kept)."""
+    from mcap.records import Channel, Message, Schema
+
+    from cdpr_cli.ingest import mcap_reader, ros2
 
     files, compression = ros2.bag_files(path) if fmt == "ros2" else ([path], "")
-    col = ros2._collect(files, compression)  # the records parser the ROS 2 reader trusts (CRCs, chunks)
+    topics: dict[str, tuple[str, str, str]] = {}
+    counts: dict[str, int] = {}
+    for f in files:
+        fh = ros2._decompressed(f) if compression == "zstd" else mcap_reader.open_file(f)
+        with fh:
+            if not fh.read(1):
+                raise LogFormatError("file is empty", path=f)
+            mcap_reader.summary(fh, f)
+            schemas: dict[int, Schema] = {}
+            channels: dict[int, str] = {}
+            for rec in mcap_reader.records(fh, f):
+                if isinstance(rec, Message):
+                    if rec.channel_id not in channels:
+                        raise LogFormatError(f"message on undeclared channel id {rec.channel_id}", path=f)
+                    topic = channels[rec.channel_id]
+                    counts[topic] = counts.get(topic, 0) + 1
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                    sch = schemas.get(rec.schema_id)
+                    topics.setdefault(rec.topic, (sch.name if sch else "", sch.encoding if sch else "",
+                                                  rec.message_encoding))
     return [{"topic": topic, "schema": name, "schema_encoding": sch_enc, "message_encoding": msg_enc,
-             "messages": len(col.messages.get(topic, ()))}
-            for topic, (name, sch_enc, msg_enc) in sorted(col.topics.items())]
+             "messages": counts.get(topic, 0)}
+            for topic, (name, sch_enc, msg_enc) in sorted(topics.items())]
 
 
 def csv_columns(path: Path, options: ReadOptions) -> dict:
     """The header's columns in file order, each with the cdpr column it is read as (``None``: unused)."""
     from cdpr_cli.ingest import csv_log
 
-    data = csv_log._file_bytes(path)
+    head, _ = csv_log._head(path)  # the comments and the header line, not the whole file
+    whole = head.startswith(csv_log._UTF16_BOMS) or (b"\n" not in head and b"\r" in head.rstrip(b"\r"))
+    data = csv_log._file_bytes(path) if whole else head.removeprefix(csv_log._BOM)
+    if not data or data.isspace():
+        raise LogFormatError("file is empty", path=path)
     _, header_no, header_at = csv_log._preamble(data, path)
     end = data.find(b"\n", header_at)
     text = data[header_at: len(data) if end < 0 else end].decode("utf-8", errors="replace").rstrip("\r")

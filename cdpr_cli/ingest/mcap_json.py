@@ -1,27 +1,23 @@
-"""cdpr's own log format: MCAP with JSON messages (Foxglove-compatible).
+"""cdpr's own log format: MCAP with one message per sample, what Foxglove plots.
 
-Layout of a file written by :func:`write_mcap`:
+Layout of a file written by :func:`write_mcap` (``format_version`` 1.2):
 
-* profile ``""``, zstd-compressed chunks, chunk CRCs, data-section CRC and summary CRC all on;
+* profile ``""``, zstd-compressed chunks with CRCs, written by foxglove-sdk (:mod:`.mcap_writer`);
 * a metadata record ``cdpr`` (``schemas/mcap_metadata.schema.json``): ``format_version``,
   ``robot_name``, ``effort_kind``, ``motor_names`` (JSON list), ``units`` (JSON object), ``t0_ns``,
   plus every entry of ``Log.metadata``;
-* channel ``/cdpr/motors`` — schema ``cdpr.MotorState`` (``schemas/mcap_motor_state.schema.json``,
-  encoding ``jsonschema``, messages ``json``): ``timestamp`` (Foxglove time), ``theta`` (``null`` =
-  missing value) and either ``current`` or ``torque``;
-* channel ``/cdpr/truth`` — schema ``cdpr.Truth`` — only for simulated logs, one message per motor
-  message with the same ``log_time``.
+* channel ``/cdpr/motors`` — schema ``cdpr/msg/MotorState`` (``ros2msg``, messages ROS 2 ``cdr``):
+  ``float64[n] theta`` (NaN = missing value) and ``float64[n] current`` or ``torque``;
+* channel ``/cdpr/truth`` — schema ``cdpr/msg/Truth``: ``p[3]``, ``v[3]``, ``theta[n]``, ``omega[n]``,
+  ``tension[n]`` — only for simulated logs, one message per motor message with the same ``log_time``.
 
-That per-sample layout is what Foxglove plots, but JSON decoding caps reading near 0.1 M samples/s.
-The **batched layout** (``format_version`` 1.1) carries the same samples in channels
-``/cdpr/motors_batch`` and ``/cdpr/truth_batch`` (schemas ``cdpr.MotorStateBatch`` and
-``cdpr.TruthBatch``, message encoding ``cdpr.batch``): each message is a one-line JSON header
-(``count``, ``motors``, ``effort``), a newline, then the little-endian arrays of ``count`` samples
-(times as uint64 ns, then each field row-major as float64), read with one ``np.frombuffer`` per
-array straight out of the decompressed chunk. ``write_mcap(layout=...)``: ``samples``, ``batched``,
-``both`` (a file for Foxglove *and* fast reading; the reader checks that both agree bit for bit) or
-``auto`` (per-sample up to :data:`AUTO_BATCH_SAMPLES` samples, batched above). The reader accepts
-every layout. Files from 16 MiB up are memory-mapped rather than read into fresh memory.
+Files of earlier versions stay readable: per-sample JSON messages (1.0, schemas ``cdpr.MotorState``
+and ``cdpr.Truth``, ``jsonschema``) and the **batched layout** (1.1: channels ``/cdpr/motors_batch``
+and ``/cdpr/truth_batch``, message encoding ``cdpr.batch``: a one-line JSON header — ``count``,
+``motors``, ``effort`` — a newline, then the little-endian arrays of ``count`` samples, times as
+uint64 ns then each field row-major as float64). A file with both a per-sample and a batched stream
+must hold the same samples in both, bit for bit. Records are read by the mcap library
+(:mod:`.mcap_reader`); per-sample CDR payloads are decoded a block at a time by numpy.
 
 ``log_time = publish_time =`` the sample time in ns since the epoch, so times are quantised to 1 ns:
 the writer rounds ``t0_ns + t * 1e9`` to the nearest integer and the reader returns
@@ -46,14 +42,11 @@ from typing import Any
 import numpy as np
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
 
-from cdpr_cli import __version__
-from cdpr_cli.atomic import atomic_file
-from cdpr_cli.errors import ConfigError, InputError, LogFormatError
-from cdpr_cli.ingest import mcap_reader
+from cdpr_cli.atomic import atomic_path
+from cdpr_cli.errors import InputError, LogFormatError
+from cdpr_cli.ingest import mcap_reader, mcap_writer
 from cdpr_cli.ingest._common import (
-    FORMAT_VERSION,
     RESERVED_KEYS,
     check_format_version,
     check_writable,
@@ -63,7 +56,7 @@ from cdpr_cli.ingest._common import (
     units,
 )
 from cdpr_cli.log import Log, Truth, frozen
-from cdpr_cli.schemas_util import load_schema, validate
+from cdpr_cli.schemas_util import validate
 
 MAGIC = mcap_reader.MAGIC
 MOTORS_TOPIC = "/cdpr/motors"
@@ -77,8 +70,8 @@ TRUTH_BATCH_SCHEMA = "cdpr.TruthBatch"
 BATCH_ENCODING = "cdpr.batch"  # message encoding: one JSON header line, then little-endian arrays
 BATCH_SIZE = 4096  # samples per batch message
 _BATCH_HEAD_MAX = 1024  # a batch header is ~60 bytes; a reader looks this far for its newline
-AUTO_BATCH_SAMPLES = 50_000  # layout "auto": per-sample messages up to this many samples, batches above
 BATCH_FORMAT_VERSION = "1.1"  # format_version of files with batch channels (1.0 readers know only per-sample)
+CDR_FORMAT_VERSION = "1.2"  # format_version of files with per-sample CDR messages (what cdpr writes)
 METADATA_NAME = "cdpr"
 _SCHEMA_FILES = {MOTOR_SCHEMA: "mcap_motor_state", TRUTH_SCHEMA: "mcap_truth",
                  MOTOR_BATCH_SCHEMA: "mcap_motor_batch", TRUTH_BATCH_SCHEMA: "mcap_truth_batch"}
@@ -104,7 +97,6 @@ _TOPICS = {MOTORS_TOPIC: (_CDR[MOTORS_TOPIC], _JSON[MOTORS_TOPIC]),
            TRUTH_TOPIC: (_CDR[TRUTH_TOPIC], _JSON[TRUTH_TOPIC]),
            MOTORS_BATCH_TOPIC: (_Layout(MOTOR_BATCH_SCHEMA, SchemaEncoding.JSONSchema, BATCH_ENCODING),),
            TRUTH_BATCH_TOPIC: (_Layout(TRUTH_BATCH_SCHEMA, SchemaEncoding.JSONSchema, BATCH_ENCODING),)}
-LAYOUTS = ("auto", "samples", "batched", "both")
 _MAX_SEC = 2**32  # Foxglove time: sec is a uint32
 
 
@@ -149,8 +141,11 @@ class _Collector:
 
     def channel(self, rec: Channel) -> None:
         where = f"channel id {rec.id}"
-        if rec.id in self.channels and self.channels[rec.id] != rec:
-            raise LogFormatError(f"channel id {rec.id} is declared twice, differently", path=self.path, where=where)
+        if rec.id in self.channels:
+            if self.channels[rec.id] != rec:
+                raise LogFormatError(f"channel id {rec.id} is declared twice, differently", path=self.path,
+                                     where=where)
+            return  # the same declaration again (MCAP allows it)
         self.channels[rec.id] = rec
         if rec.topic not in _TOPICS:
             self._route[rec.id] = None
@@ -560,11 +555,6 @@ class _BatchStream:
                        self.where, self.col.path)
 
 
-def cdr_definition(fields: Sequence[tuple[str, int, str]]) -> str:
-    """The ``ros2msg`` text of a message of fixed-size float64 arrays (``name``, length, comment)."""
-    return "".join(f"float64[{width}] {name}  # {comment}\n" for name, width, comment in fields)
-
-
 def cdr_fields(topic: str, n: int, effort_kind: str = "current") -> list[tuple[str, int, str]]:
     """The fields of cdpr's CDR messages on ``topic`` for ``n`` motors."""
     if topic == MOTORS_TOPIC:
@@ -574,14 +564,8 @@ def cdr_fields(topic: str, n: int, effort_kind: str = "current") -> list[tuple[s
             ("omega", n, "motor speed, rad/s"), ("tension", n, "cable tension, N")]
 
 
-CDR_HEADER = b"\x00\x01\x00\x00"  # CDR encapsulation: little-endian plain CDR, no options
+CDR_HEADER = mcap_writer.CDR_HEADER
 _CDR_FLUSH = 1 << 15  # CDR payloads joined and decoded this many at a time
-
-
-def cdr_dtype(fields: Sequence[tuple[str, int, str]]) -> np.dtype:
-    """The byte layout of a CDR message of fixed-size float64 arrays: the 4-byte encapsulation header, then
-    the arrays back to back (8-byte aligned from the header's end, so no padding)."""
-    return np.dtype([("cdr", "V4"), *((name, "<f8", (width,)) for name, width, _ in fields)])
 
 
 class _CdrStream:
@@ -600,13 +584,13 @@ class _CdrStream:
         m = re.search(r"float64\[([0-9]{1,4})\] theta ", text)
         self.n = int(m.group(1)) if m else 0
         candidates = [cdr_fields(topic, self.n, kind) for kind in ("current", "torque")]
-        self.spec = next((f for f in candidates if cdr_definition(f) == text), None)
+        self.spec = next((f for f in candidates if mcap_writer.definition(f) == text), None)
         if self.spec is None or self.n < 1:
             raise LogFormatError(f"schema {schema.name} is not cdpr's (fixed-size float64 arrays of one motor "
                                  "count)", path=path, where=where,
                                  hint="a cdpr log's schemas are written by cdpr; convert other logs to CSV")
         self.fields = (_motor_fields(self.spec[1][0]) if topic == MOTORS_TOPIC else _TRUTH_FIELDS)
-        self.dtype = cdr_dtype(self.spec)
+        self.dtype = mcap_writer.dtype(self.spec)
         self.times = _Rows(capacity, None, "<u8")
         self.rows = [_Rows(capacity, width, "<f8") for _, width, _ in self.spec]
         self.pending_t: list[int] = []
@@ -767,99 +751,44 @@ def _sample_times_ns(log: Log, path: Path) -> np.ndarray:
     return (np.int64(log.t0_ns) + offsets).astype(np.uint64)
 
 
-def _payloads(ns: list[int], arrays: list[tuple[str, np.ndarray]]) -> list[bytes]:
-    """JSON messages, formatted with one ``%`` per message (float repr = shortest round-trip text)."""
-    parts = ['{"timestamp":{"sec":%d,"nsec":%d}']
-    columns: list[list[Any]] = [[v // 10**9 for v in ns], [v % 10**9 for v in ns]]
-    nan = False
-    for name, arr in arrays:
-        parts.append(f'"{name}":[' + ",".join(["%r"] * arr.shape[1]) + "]")
-        columns.extend(arr.T.tolist())
-        nan = nan or bool(np.isnan(arr).any())
-    template = ",".join(parts) + "}"
-    texts = [template % row for row in zip(*columns, strict=True)]
-    if nan:  # only theta may hold NaN (check_writable), written as JSON null
-        texts = [s.replace("nan", "null") for s in texts]
-    return [s.encode("ascii") for s in texts]
+def _fields(log: Log) -> tuple[list, dict[str, np.ndarray], list | None, dict[str, np.ndarray] | None]:
+    motors = cdr_fields(MOTORS_TOPIC, log.n_motors, log.effort_kind)
+    mcols = {"theta": log.theta, log.effort_kind: log.effort}
+    tr = log.truth
+    if tr is None:
+        return motors, mcols, None, None
+    return motors, mcols, cdr_fields(TRUTH_TOPIC, log.n_motors), {
+        "p": tr.p, "v": tr.v, "theta": tr.theta, "omega": tr.omega, "tension": tr.tension}
 
 
-def batch_payloads(ns: np.ndarray, head: dict[str, Any], arrays: Sequence[np.ndarray],
-                   size: int) -> Iterator[bytes]:
-    """Batch messages (message encoding ``cdpr.batch``) of ``size`` samples, one at a time: a compact JSON
-    header line (``count`` and ``head``), then the uint64 times and each array's rows, little-endian.
-
-    The layout of the batched log channels and of estimate.mcap's ``/cdpr/estimate_batch`` (1-D arrays).
-    """
-    blocks = [ns.astype("<u8"), *(np.ascontiguousarray(a, dtype="<f8") for a in arrays)]
-    for s in range(0, ns.size, size):
-        e = min(s + size, ns.size)
-        header = json.dumps({"count": e - s, **head}, separators=(",", ":")).encode("ascii")
-        yield b"".join([header, b"\n", *(b[s:e].tobytes() for b in blocks)])
+WRITE_BLOCK = 1 << 16  # samples encoded at a time
 
 
-def _schema_bytes(name: str) -> bytes:
-    return json.dumps(load_schema(_SCHEMA_FILES[name]), indent=2).encode("utf-8")
-
-
-def write_mcap(log: Log, path: str | Path, *, layout: str = "auto", batch_size: int = BATCH_SIZE) -> None:
-    """Write ``log`` atomically as a cdpr MCAP file (see the module docstring for the layouts).
-
-    ``layout``: ``"samples"`` (one message per sample, what Foxglove plots), ``"batched"`` (``batch_size``
-    samples per message, fast), ``"both"``, or ``"auto"``: samples up to :data:`AUTO_BATCH_SAMPLES`
-    samples, batched above.
-    """
+def write_mcap(log: Log, path: str | Path) -> None:
+    """Write ``log`` atomically as a cdpr MCAP file (format 1.2): one CDR message per sample on
+    ``/cdpr/motors`` (and ``/cdpr/truth``), what Foxglove plots, through :mod:`.mcap_writer`."""
     path = Path(path)
-    if layout not in LAYOUTS:
-        raise ConfigError(f"unknown MCAP layout {layout!r}", path=path, hint="one of " + ", ".join(LAYOUTS))
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ConfigError(f"batch size {batch_size!r} is not a positive integer", path=path)
     check_writable(log, path)
     ns = _sample_times_ns(log, path)
-    if layout == "auto":
-        layout = "batched" if log.n_samples > AUTO_BATCH_SAMPLES else "samples"
     tr = log.truth
     if tr is not None and not tr.complete:
         raise InputError(f"the log's truth has no {', '.join(tr.missing)}: the MCAP layout carries complete truth "
                          "only", path=path, hint="write a .csv log (it carries partial truth)")
-    theta = np.where(np.isnan(log.theta), np.nan, log.theta)  # one NaN bit pattern, as JSON null reads back
-    single: list[tuple[str, str, list[bytes]]] = []
-    batch: list[tuple[str, str, Iterator[bytes]]] = []
-    if layout in ("samples", "both"):
-        ns_list = ns.tolist()
-        single.append((MOTORS_TOPIC, MOTOR_SCHEMA, _payloads(ns_list, [("theta", theta),
-                                                                       (log.effort_kind, log.effort)])))
-        if tr is not None:
-            single.append((TRUTH_TOPIC, TRUTH_SCHEMA, _payloads(ns_list, [
-                ("p", tr.p), ("v", tr.v), ("theta", tr.theta), ("omega", tr.omega), ("tension", tr.tension)])))
-    if layout in ("batched", "both"):
-        head = {"motors": log.n_motors}
-        batch.append((MOTORS_BATCH_TOPIC, MOTOR_BATCH_SCHEMA, iter(batch_payloads(
-            ns, {**head, "effort": log.effort_kind}, [theta, log.effort], batch_size))))
-        if tr is not None:
-            batch.append((TRUTH_BATCH_TOPIC, TRUTH_BATCH_SCHEMA, iter(batch_payloads(
-                ns, head, [tr.p, tr.v, tr.theta, tr.omega, tr.tension], batch_size))))
+    motors, mcols, truth, tcols = _fields(log)
     meta = {
-        "format_version": BATCH_FORMAT_VERSION if batch else FORMAT_VERSION, "robot_name": log.robot_name,
+        "format_version": CDR_FORMAT_VERSION, "robot_name": log.robot_name,
         "effort_kind": log.effort_kind, "motor_names": json.dumps(list(log.motor_names)),
-        "units": json.dumps(units(log.effort_kind, tr is not None)), "t0_ns": str(log.t0_ns), **log.metadata,
+        "units": json.dumps(units(log.effort_kind, truth is not None)), "t0_ns": str(log.t0_ns), **log.metadata,
     }
-    with atomic_file(path, "wb") as fh:
-        writer = Writer(fh, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
-        writer.start(profile="", library=f"cdpr {__version__}")
-        writer.add_metadata(METADATA_NAME, meta)
-        channels: dict[str, list] = {"single": [], "batch": []}
-        for kind, streams in (("batch", batch), ("single", single)):
-            for topic, schema, payloads in streams:
-                sid = writer.register_schema(schema, SchemaEncoding.JSONSchema, _schema_bytes(schema))
-                encoding = BATCH_ENCODING if kind == "batch" else MessageEncoding.JSON
-                cid = writer.register_channel(topic, encoding, sid)
-                channels[kind].append((cid, payloads))
-        add, stamps = writer.add_message, ns.tolist()
-        step = batch_size if batch else len(stamps)
-        for b, start in enumerate(range(0, len(stamps), step)):
-            for cid, payloads in channels["batch"]:  # a batch, then (layout "both") its samples one by one
-                add(cid, stamps[start], next(payloads), stamps[start], sequence=b & 0xFFFFFFFF)
-            for i in range(start, min(start + step, len(stamps))):
-                for cid, payloads in channels["single"]:
-                    add(cid, stamps[i], payloads[i], stamps[i], sequence=i & 0xFFFFFFFF)
-        writer.finish()
+    with atomic_path(path) as tmp:
+        w = mcap_writer.CdrMcapWriter(tmp)
+        w.channel(MOTORS_TOPIC, CDR_MOTOR_SCHEMA, motors)
+        if truth is not None:
+            w.channel(TRUTH_TOPIC, CDR_TRUTH_SCHEMA, truth)
+        for s in range(0, ns.size, WRITE_BLOCK):
+            part = slice(s, s + WRITE_BLOCK)
+            blocks = [{k: v[part] for k, v in mcols.items()}]
+            if tcols is not None:
+                blocks.append({k: v[part] for k, v in tcols.items()})
+            w.add(ns[part], blocks)
+        w.close(meta)

@@ -80,14 +80,15 @@ def output_dirs(logs: Sequence[str], out: str) -> list[str]:
     return [str(Path(out) / n) for n in names]
 
 
-def _one(cfg, outdir: str, figures: bool, summarise: Callable | None) -> BatchItem:  # noqa: ANN001
+def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: ANN001
+         table_format: str = "csv") -> BatchItem:
     """Estimate one log and write its outputs; every CdprError becomes the item's error line."""
     from cdpr_cli.jobs.estimate import run_to_dir
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            res = run_to_dir(cfg, outdir, figures=figures)
+            res = run_to_dir(cfg, outdir, figures=figures, table_format=table_format)
         except CdprError as err:
             return BatchItem(cfg.log, outdir, error=err.message, warnings=tuple(str(w.message) for w in caught))
     return BatchItem(cfg.log, outdir, res.metrics, summarise(res) if summarise else "",
@@ -95,8 +96,8 @@ def _one(cfg, outdir: str, figures: bool, summarise: Callable | None) -> BatchIt
 
 
 def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool = True,  # noqa: ANN001
-             summarise: Callable | None = None, on_done: Callable[[BatchItem], None] | None = None
-             ) -> list[BatchItem]:
+             summarise: Callable | None = None, on_done: Callable[[BatchItem], None] | None = None,
+             table_format: str = "csv") -> list[BatchItem]:
     """Estimate every log with ``cfg`` (an EstimateConfig whose ``log`` is replaced), ``jobs`` at a time.
 
     ``jobs`` ≤ 0 means one per CPU. Returns the items in the order of ``logs``; ``on_done`` is called
@@ -119,13 +120,13 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
     items: list[BatchItem | None] = [None] * len(logs)
     if jobs == 1 or len(logs) == 1:
         for i, (c, d) in enumerate(zip(cfgs, dirs, strict=True)):
-            items[i] = _one(c, d, figures, summarise)
+            items[i] = _one(c, d, figures, summarise, table_format)
             if on_done:
                 on_done(items[i])
         return items  # type: ignore[return-value]
     with ProcessPoolExecutor(max_workers=min(jobs, len(logs)), mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_one, c, d, figures, summarise): i for i, (c, d) in enumerate(zip(cfgs, dirs,
-                                                                                              strict=True))}
+        futures = {pool.submit(_one, c, d, figures, summarise, table_format): i
+                   for i, (c, d) in enumerate(zip(cfgs, dirs, strict=True))}
         for fut in as_completed(futures):
             i = futures[fut]
             try:

@@ -42,6 +42,7 @@ from cdpr_cli.schemas_util import validate
 
 FILTERS = ("ekf-p", "ekf-uk", "ekf-ukp")
 ENGINES = ("auto", "compiled", "numpy")  # auto: compiled when numba is installed
+TABLE_FORMATS = ("csv", "parquet")  # estimate.csv (the default) or estimate.parquet
 OBSERVABILITY_LIMIT = 0.01  # m or m/s: worst-direction std above this → warn
 
 
@@ -435,8 +436,9 @@ STREAM_CHUNK = 1 << 15  # samples per streamed part: a multiple of estimate.mcap
 
 
 def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
-               progress: Progress | None = None) -> EstimateRun:
-    """Run one estimate and write OUTDIR as it goes (estimate.csv, estimate.mcap, metrics.json, figures).
+               progress: Progress | None = None, table_format: str = "csv") -> EstimateRun:
+    """Run one estimate and write OUTDIR as it goes (estimate.csv or, ``table_format="parquet"``,
+    estimate.parquet; estimate.mcap, metrics.json, figures).
 
     The filter runs in a background thread (the compiled loop releases the GIL) one part ahead of the
     writers, so on two cores formatting and writing the outputs costs little more than the filter
@@ -462,7 +464,8 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
             for start, part in _ahead(_parts(prep, chunk)):
                 cols = meas.add(start, part)
                 if writer is None:
-                    writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures)
+                    writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures,
+                                                   table_format)
                 writer.add(start, cols)
                 progress.advance(part.t.shape[0])
             meas.check()

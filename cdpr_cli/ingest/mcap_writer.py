@@ -1,0 +1,93 @@
+"""cdpr's MCAP files written through foxglove-sdk: one ROS 2 CDR message per sample, schemas in the file.
+
+Every message is a ``ros2msg`` struct of fixed-size float64 arrays (:func:`definition`), so Foxglove and
+any ROS 2 decoder (``mcap_ros2``) read it, and a whole block of samples is encoded at once by numpy
+(:func:`encode`); the SDK's writer (Rust) chunks, compresses (zstd) and indexes. ``log_time =
+publish_time`` is the sample time in ns since the epoch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+CDR_HEADER = b"\x00\x01\x00\x00"  # CDR encapsulation: little-endian plain CDR, no options
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+CHUNK_SIZE = 4 << 20  # bytes of messages per chunk (zstd level 1: float64 samples barely compress beyond it)
+
+# one field: (name, array length or 0 for a scalar, comment with the unit)
+Field = tuple[str, int, str]
+
+
+def definition(fields: Sequence[Field]) -> str:
+    """The ``ros2msg`` text of a message of float64 fields (fixed-size arrays, or scalars for length 0)."""
+    return "".join(f"float64{f'[{w}]' if w else ''} {name}  # {comment}\n" for name, w, comment in fields)
+
+
+def dtype(fields: Sequence[Field]) -> np.dtype:
+    """The byte layout of such a message: the 4-byte encapsulation header, then the float64 values back to
+    back (8-byte aligned from the header's end, so CDR puts no padding between them)."""
+    return np.dtype([("cdr", "V4"), *((name, "<f8", (w,)) if w else (name, "<f8") for name, w, _ in fields)])
+
+
+def encode(fields: Sequence[Field], columns: dict[str, np.ndarray], count: int) -> bytes:
+    """``count`` messages of ``fields`` back to back, from ``columns`` (each (count,) or (count, width))."""
+    rec = np.empty(count, dtype(fields))
+    rec["cdr"] = np.void(CDR_HEADER)
+    for name, _, _ in fields:
+        rec[name] = columns[name]
+    return rec.tobytes()
+
+
+class CdrMcapWriter:
+    """A cdpr MCAP file written at ``path`` (the caller makes it atomic), one channel per topic; samples
+    are added a block at a time, each sample's messages in channel order."""
+
+    def __init__(self, path: Path) -> None:
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._fg = foxglove
+        self.ctx = foxglove.Context()  # a context of its own: nothing else is logged into this file
+        self.writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self.ctx,
+                                         writer_options=MCAPWriteOptions(
+                                             compression=MCAPCompression.Zstd, compression_level=1,
+                                             chunk_size=CHUNK_SIZE, profile=""))
+        self.channels: list[tuple[object, list[Field], int]] = []
+
+    def channel(self, topic: str, schema: str, fields: Sequence[Field]) -> int:
+        """Declare ``topic`` with the ros2msg schema ``schema`` of ``fields``; returns its index for :meth:`add`."""
+        fg = self._fg
+        ch = fg.Channel(topic, message_encoding=MESSAGE_ENCODING, context=self.ctx,
+                        schema=fg.Schema(name=schema, encoding=SCHEMA_ENCODING,
+                                         data=definition(fields).encode("utf-8")))
+        self.channels.append((ch, list(fields), dtype(fields).itemsize))
+        return len(self.channels) - 1
+
+    def add(self, stamps: np.ndarray, blocks: Sequence[dict[str, np.ndarray]]) -> None:
+        """One message per sample and channel: ``blocks[k]`` holds channel ``k``'s columns for ``stamps``."""
+        count = len(stamps)
+        times = np.asarray(stamps, dtype=np.uint64).tolist()
+        # Channel.log checks the message's type on every call, then calls its BaseChannel's log with
+        # (bytes, log_time, sink_id): called directly here, a third of the writing time is saved
+        encoded = [(ch.base.log, encode(fields, cols, count), size)
+                   for (ch, fields, size), cols in zip(self.channels, blocks, strict=True)]
+        if len(encoded) == 1:  # the common case, one call per message
+            (log, buf, size), = encoded
+            for i, ns in enumerate(times):
+                log(buf[i * size: (i + 1) * size], ns, None)
+            return
+        for i, ns in enumerate(times):
+            for log, buf, size in encoded:
+                log(buf[i * size: (i + 1) * size], ns, None)
+
+    def close(self, metadata: dict[str, str] | None = None) -> None:
+        """Write the ``cdpr`` metadata record and finish the file (summary, indexes, footer)."""
+        if metadata:
+            self.writer.write_metadata("cdpr", {str(k): str(v) for k, v in metadata.items()})
+        self.writer.close()
+        for ch, _, _ in self.channels:
+            ch.close()
