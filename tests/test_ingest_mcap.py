@@ -448,7 +448,10 @@ def test_unprotected_file_is_valid(tmp_path, unprotected_file):
     assert log.motor_names == ("a", "b", "c") and log.has_truth and log.n_samples == 4
 
 
-def test_reads_a_large_log_in_file_order(tmp_path):
+def test_reads_a_large_log_in_file_order(tmp_path, monkeypatch):
+    from cdpr_cli.ingest import mcap_writer
+
+    monkeypatch.setattr(mcap_writer, "CHUNK_SIZE", 256 << 10)
     log = make_log(4, 20000, seed=9)
     path = tmp_path / "big.mcap"
     write_mcap(log, path)

@@ -121,7 +121,7 @@ def test_path_with_a_nul_byte():
 
 @pytest.mark.parametrize("ext", ["mcap", "csv"])
 def test_failed_write_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch, ext):
-    import mcap.writer
+    from cdpr_cli.ingest import mcap_writer
 
     out = tmp_path / f"x.{ext}"
     out.write_bytes(b"previous")
@@ -130,7 +130,7 @@ def test_failed_write_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch, ext
         raise OSError("disk full")
 
     if ext == "mcap":
-        monkeypatch.setattr(mcap.writer.Writer, "finish", boom)
+        monkeypatch.setattr(mcap_writer.CdrMcapWriter, "close", boom)
     else:
         import cdpr_cli.atomic
         real = cdpr_cli.atomic.os.fdopen
