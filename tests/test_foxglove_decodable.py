@@ -63,7 +63,7 @@ def test_simulated_log_is_decoded_by_the_library(tmp_path):
 def test_estimate_mcap_is_decoded_by_the_library(tmp_path):
     r = run(EstimateConfig(log=LINE, filter="ekf-uk", sensors=(1, 2, 3)))
     export.write_estimate(r, tmp_path / "out", figures=False)
-    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#")
+    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", float_precision="round_trip")
     got = decoded(tmp_path / "out" / "estimate.mcap")
     assert list(got) == ["/cdpr/estimate"]
     times, msgs = got["/cdpr/estimate"]
