@@ -45,15 +45,19 @@ def _cli(log: Path, options: list[str], figures: bool, table_format: str) -> dic
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), *options, "--format", table_format,
                "-o", str(Path(tmp) / "out"), "-q"] + ([] if figures else ["--no-figures"])
-        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        before = r0.ru_maxrss
         t = time.perf_counter()
         subprocess.run(cmd, check=True)
         wall = time.perf_counter() - t
-        rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+        rss = r1.ru_maxrss
         sizes = {p.name: p.stat().st_size for p in (Path(tmp) / "out").iterdir() if p.is_file()}
     if rss <= before:  # ru_maxrss of children is the max over all of them: only trust a new maximum
         rss = float("nan")
-    return {"wall_s": wall, "peak_rss_mb": rss / 1024, "outputs_mb": {k: v / 1e6 for k, v in sizes.items()}}
+    return {"wall_s": wall, "cpu_s": cpu, "peak_rss_mb": rss / 1024,
+            "outputs_mb": {k: v / 1e6 for k, v in sizes.items()}}
 
 
 def _phases(log: Path, flt: str, figures: bool) -> dict:
@@ -133,9 +137,10 @@ def run(figures: bool = True, phases: bool = True, table_format: str = "csv", cd
 def report(res: dict) -> str:
     lines = [f"cdpr estimate on {3.6 * res['scale']:g} M samples (--format {res['format']}"
              f"{', figures' if res['figures'] else ''}; goal: each 30 s, 1500 MB):",
-             f"  {'log':32}{'size':>9}{'wall':>9}{'peak RSS':>11}"]
+             f"  {'log':32}{'size':>9}{'wall':>9}{'CPU':>9}{'peak RSS':>11}"]
     for name, c in res["cases"].items():
-        lines.append(f"  {name:32}{c['log_mb']:7.0f} MB{c['wall_s']:7.1f} s{c['peak_rss_mb']:8.0f} MB")
+        lines.append(f"  {name:32}{c['log_mb']:7.0f} MB{c['wall_s']:7.1f} s{c.get('cpu_s', float('nan')):7.1f} s"
+                     f"{c['peak_rss_mb']:8.0f} MB")
     for name, c in res["cases"].items():
         lines.append(f"  {name} outputs: " + ", ".join(f"{k} {v:.0f} MB" for k, v in c["outputs_mb"].items()))
     if "phases_s" in res:

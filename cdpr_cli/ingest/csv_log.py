@@ -37,6 +37,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -291,17 +292,49 @@ def _head(path: Path) -> tuple[bytes, int]:
             raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
 
 
-def _arrow_rows(src: IO[bytes], names: list[str]):  # noqa: ANN202 - a pyarrow.Table
-    """The rows of ``src`` from its position on, parsed by pyarrow's CSV reader (multi-threaded, into float64
+_BLOCK = 4 << 20  # bytes of CSV text pyarrow parses at a time
+
+
+def _arrow_batches(src: IO[bytes], names: list[str]):  # noqa: ANN202 - a pyarrow.csv.CSVStreamingReader
+    """The rows of ``src`` from its position on, parsed block by block by pyarrow's CSV reader (into float64
     columns; empty, ``nan`` and ``NaN`` cells are null, every line a row so that rows keep their line numbers)."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    return pacsv.read_csv(
-            src, read_options=pacsv.ReadOptions(column_names=names, block_size=4 << 20),
-            parse_options=pacsv.ParseOptions(quote_char=False, ignore_empty_lines=False),
-            convert_options=pacsv.ConvertOptions(column_types=dict.fromkeys(names, pa.float64()),
-                                                 null_values=list(_NA), strings_can_be_null=False))
+    return pacsv.open_csv(
+        src, read_options=pacsv.ReadOptions(column_names=names, block_size=_BLOCK),
+        parse_options=pacsv.ParseOptions(quote_char=False, ignore_empty_lines=False),
+        convert_options=pacsv.ConvertOptions(column_types=dict.fromkeys(names, pa.float64()),
+                                             null_values=list(_NA), strings_can_be_null=False))
+
+
+class _Blocks:
+    """The log's arrays, filled batch by batch straight from pyarrow's columns (no table of the whole file
+    next to them): ``groups`` name the CSV columns of each array; the row capacity is estimated from the
+    file's size and the first batch, grown if a file beats it, and cut to the rows read at the end."""
+
+    def __init__(self, groups: dict[str, list[str]], cols: list[str]) -> None:
+        self.groups, self.rows, self.arrays = groups, 0, {}
+        self.where = {c: (g, j) for g, names in groups.items() for j, c in enumerate(names)}
+        self.index = {c: i for i, c in enumerate(cols)}
+
+    def add(self, batch, remaining: int) -> None:  # noqa: ANN001 - a pyarrow.RecordBatch
+        m = batch.num_rows
+        if not self.arrays:  # the first batch: ~_BLOCK bytes of text (or the whole file)
+            cap = m if remaining <= 0 else m + int(remaining * m / _BLOCK * 1.25) + 16
+            self.arrays = {g: np.empty((cap, len(names))) for g, names in self.groups.items()}
+        cap = next(iter(self.arrays.values())).shape[0]
+        if self.rows + m > cap:
+            for a in self.arrays.values():
+                a.resize((max(self.rows + m, cap * 3 // 2), a.shape[1]), refcheck=False)
+        for c, (g, j) in self.where.items():
+            self.arrays[g][self.rows: self.rows + m, j] = batch.column(self.index[c]).to_numpy(zero_copy_only=False)
+        self.rows += m
+
+    def done(self, rows: int) -> dict[str, np.ndarray]:
+        for a in self.arrays.values():
+            a.resize((rows, a.shape[1]), refcheck=False)  # realloc: the unused tail is given back
+        return self.arrays
 
 
 def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
@@ -341,37 +374,47 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
 
     import pyarrow as pa
 
+    groups = {"t": ["t"], "theta": [f"theta_{i}" for i in range(1, n + 1)],
+              "effort": [f"{kind}_{i}" for i in range(1, n + 1)]}
+    if has_truth:
+        groups.update({"p": list(TRUTH_P), "v": list(TRUTH_V)})
+        groups.update({f"true_{q}": [f"true_{q}_{i}" for i in range(1, n + 1)] for q in _TRUTH_MOTOR})
+    blocks = _Blocks(groups, cols)
+    valid: list[np.ndarray] = []  # per batch: rows with any cell (blank lines are all-null rows)
     try:
         if whole:
             src = io.BytesIO(data)
             src.seek(offset)
+            size = len(data)
         else:
             src = open(path, "rb")  # noqa: SIM115 - closed below
             src.seek(offset + bom)
+            size = os.fstat(src.fileno()).st_size
         with src:
-            table = _arrow_rows(src, cols)
+            for batch in _arrow_batches(src, cols):
+                blocks.add(batch, size - src.tell())
+                if sum(c.null_count for c in batch.columns):
+                    mask = np.zeros(batch.num_rows, dtype=bool)
+                    for c in batch.columns:
+                        mask |= c.is_valid().to_numpy(zero_copy_only=False)
+                    valid.append(mask)
+                else:
+                    valid.append(np.ones(batch.num_rows, dtype=bool))
     except (pa.ArrowInvalid, ValueError) as exc:
         raise bad_row(exc) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
     # blank lines at the end are null rows here (ignore_empty_lines=False keeps one row a line): cut them
-    rows = table.num_rows
-    if rows and table.column("t").null_count:
-        valid = np.zeros(rows, dtype=bool)
-        for c in table.columns:
-            valid |= c.is_valid().to_numpy(zero_copy_only=False)
-        rows = int(np.flatnonzero(valid)[-1]) + 1 if valid.any() else 0
-        table = table.slice(0, rows)
-        if not valid[:rows].all():
-            i = int(np.argmin(valid[:rows]))
-            raise LogFormatError("empty line inside the data", path=path, where=f"line {first + i}")
+    ok = np.concatenate(valid) if valid else np.zeros(0, dtype=bool)
+    rows = int(np.flatnonzero(ok)[-1]) + 1 if ok.any() else 0
+    if not ok[:rows].all():
+        raise LogFormatError("empty line inside the data", path=path, where=f"line {first + int(np.argmin(ok))}")
     if rows == 0:
         raise LogFormatError("no data rows after the header", path=path, where=header_where)
+    arrays = blocks.done(rows)
 
-    def take(names: list[str], *, nan_ok: bool = False) -> np.ndarray:
-        block = np.empty((rows, len(names)))
-        for j, c in enumerate(names):
-            block[:, j] = table.column(c).to_numpy(zero_copy_only=False)
+    def take(group: str, *, nan_ok: bool = False) -> np.ndarray:
+        block, names = arrays[group], groups[group]
         bad = np.isinf(block) if nan_ok else ~np.isfinite(block)
         if bad.any():
             i, j = (int(k) for k in np.argwhere(bad)[0])
@@ -380,10 +423,12 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
                                  hint=None if nan_ok else "only theta cells may be missing")
         return frozen(block)  # fresh and ours: Log adopts it without another copy
 
-    t = take(["t"])[:, 0]
-    theta = take([f"theta_{i}" for i in range(1, n + 1)], nan_ok=True)
-    effort = take([f"{kind}_{i}" for i in range(1, n + 1)])
-    truth = Truth(**{f: take(truth_columns(f, n)) for f in has_truth}) if has_truth else None
+    t = take("t")[:, 0]
+    theta = take("theta", nan_ok=True)
+    effort = take("effort")
+    truth = None
+    if has_truth:
+        truth = Truth(p=take("p"), v=take("v"), **{q: take(f"true_{q}") for q in _TRUTH_MOTOR})
     return Log(t=t, theta=theta, effort=effort, effort_kind=kind, truth=truth, source=str(path),
                **_header_fields(meta, n, kind, path))
 
