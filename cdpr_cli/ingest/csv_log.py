@@ -376,9 +376,7 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
 
     groups = {"t": ["t"], "theta": [f"theta_{i}" for i in range(1, n + 1)],
               "effort": [f"{kind}_{i}" for i in range(1, n + 1)]}
-    if has_truth:
-        groups.update({"p": list(TRUTH_P), "v": list(TRUTH_V)})
-        groups.update({f"true_{q}": [f"true_{q}_{i}" for i in range(1, n + 1)] for q in _TRUTH_MOTOR})
+    groups.update({f"true_{f}": truth_columns(f, n) for f in has_truth})  # the truth fields present
     blocks = _Blocks(groups, cols)
     valid: list[np.ndarray] = []  # per batch: rows with any cell (blank lines are all-null rows)
     try:
@@ -426,9 +424,7 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
     t = take("t")[:, 0]
     theta = take("theta", nan_ok=True)
     effort = take("effort")
-    truth = None
-    if has_truth:
-        truth = Truth(p=take("p"), v=take("v"), **{q: take(f"true_{q}") for q in _TRUTH_MOTOR})
+    truth = Truth(**{f: take(f"true_{f}") for f in has_truth}) if has_truth else None
     return Log(t=t, theta=theta, effort=effort, effort_kind=kind, truth=truth, source=str(path),
                **_header_fields(meta, n, kind, path))
 

@@ -1,13 +1,12 @@
 """TUM trajectory files (``timestamp x y z qx qy qz qw``, what evo reads) of cdpr's estimates.
 
 The estimate is a position (a point-mass end effector): the orientation written is the identity. Numbers
-are ``%.17g`` (the compiled formatter of estimate.csv, :mod:`cdpr_cli.report.csvfmt`, with spaces), so
-evo reads back the very floats cdpr measured with.
+are shortest round-trip text (pyarrow's CSV writer, as estimate.csv, with spaces), so evo reads back the
+very floats cdpr measured with.
 """
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
@@ -18,18 +17,13 @@ _BLOCK = 1 << 16  # rows formatted at a time
 
 
 def _rows(block: np.ndarray) -> bytes:
-    from cdpr_cli.report.csvfmt import RowFormatter
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
 
-    fmt = RowFormatter(threads=2)
-    try:
-        parts = fmt.rows(block)
-    finally:
-        fmt.close()
-    if parts is not None:
-        return b"".join(parts).replace(b",", b" ")
-    buf = io.StringIO()  # a value the compiled formatter leaves to the exact path
-    np.savetxt(buf, block, fmt="%.17g", delimiter=" ")
-    return buf.getvalue().encode()
+    table = pa.table({str(j): block[:, j] for j in range(block.shape[1])})
+    out = pa.BufferOutputStream()
+    pacsv.write_csv(table, out, pacsv.WriteOptions(include_header=False, delimiter=" "))
+    return out.getvalue().to_pybytes()
 
 
 def write_tum(path: str | Path, stamps: np.ndarray, p: np.ndarray) -> None:
