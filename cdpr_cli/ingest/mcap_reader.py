@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import IO, Any
 
 import zstandard
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
-from mcap.reader import FOOTER_SIZE, SeekingReader
+from mcap.reader import SeekingReader
 from mcap.records import Chunk, DataEnd, Footer, Header
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.summary import Summary
@@ -27,6 +28,14 @@ from cdpr_cli.errors import InputError, LogFormatError
 from cdpr_cli.ingest._common import decompression_limit
 
 MAGIC = b"\x89MCAP0\r\n"
+def _footer_size() -> int:
+    """Bytes of a Footer record, as the library writes one (what its own reader seeks back by)."""
+    rb = RecordBuilder()
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(rb)
+    return rb.count
+
+
+FOOTER_SIZE = _footer_size()
 _HINT = "the file was written by a faulty writer or damaged since; `mcap doctor` describes it in detail"
 
 
