@@ -18,6 +18,18 @@ robot_option = click.option(
     help="Robot description (TOML, schemas/robot.schema.json). Default: the paper's prototype.",
 )
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary.")
+scheduler_option = click.option(
+    "--scheduler", default=None, envvar="DASK_SCHEDULER_ADDRESS", metavar="tcp://HOST:PORT|local",
+    help="Run each task on this Dask cluster (env DASK_SCHEDULER_ADDRESS); 'local' starts a LocalCluster of "
+         "--jobs workers. Needs pip install \"cdpr[dask]\".",
+)
+
+
+def default_jobs(jobs: int | None, scheduler: str | None) -> int:
+    """``--jobs`` not given: 1 worker process here, one LocalCluster worker per CPU with ``--scheduler local``."""
+    if jobs is not None:
+        return jobs
+    return 0 if scheduler == "local" else 1
 
 
 @contextmanager

@@ -5,7 +5,14 @@ from __future__ import annotations
 import click
 
 from cdpr_cli.cli import cli
-from cdpr_cli.cli._common import ClickProgress, quiet_option, read_options, robot_option
+from cdpr_cli.cli._common import (
+    ClickProgress,
+    default_jobs,
+    quiet_option,
+    read_options,
+    robot_option,
+    scheduler_option,
+)
 from cdpr_cli.cli._reference import reference_options
 from cdpr_cli.errors import CdprError, warn
 from cdpr_cli.jobs.batch import expand_logs, run_many
@@ -131,8 +138,10 @@ def reference_summary(r: dict) -> list[str]:
 @click.option("--engine", type=click.Choice(ENGINES), default="auto", show_default=True,
               help="Filter loop: compiled (numba, same estimates to 1e-8) or the numpy reference; auto = compiled "
                    "when numba is installed.")
-@click.option("--jobs", "-j", type=click.IntRange(min=0), default=1, show_default=True,
-              help="With several logs: how many to estimate at once, in worker processes (0 = one per CPU).")
+@click.option("--jobs", "-j", type=click.IntRange(min=0), default=None, show_default="1",
+              help="With several logs: how many to estimate at once, in worker processes (0 = one per CPU); "
+                   "with --scheduler local, the cluster's workers (default one per CPU).")
+@scheduler_option
 @read_options
 @reference_options
 @click.option("--export-tum", is_flag=True,
@@ -140,13 +149,16 @@ def reference_summary(r: dict) -> list[str]:
 @quiet_option
 def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
                  initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, table_format, engine, jobs,
+                 scheduler,
                  quiet, read_options, strict, gap_factor, reference=None, export_tum=False) -> None:
     """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF.
 
     Several logs (or a quoted glob such as 'logs/*.mcap') are estimated with the same settings, each
-    into OUTDIR/<log name>/, --jobs at a time; a log that fails does not stop the others.
+    into OUTDIR/<log name>/, --jobs at a time; a log that fails does not stop the others. With
+    --scheduler each log is a task on a Dask cluster (OUTDIR must be storage its workers share).
     """
     paths = expand_logs(logs)
+    scheduler = scheduler or None  # DASK_SCHEDULER_ADDRESS= (empty): no cluster
     cfg = EstimateConfig(
         log=paths[0], robot=robot_path, filter=filter_, sensors=sensors, tuning=tuning, band=band, jacobian=jacobian,
         friction_comp=friction_comp, mass_scale=mass_scale, open_loop=open_loop, initial=initial, alpha=alpha,
@@ -154,8 +166,9 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
         read_options=read_options, strict=strict, gap_factor=gap_factor,
         reference=reference, export_tum=export_tum or reference is not None,
     )
-    if len(paths) > 1:
-        _estimate_many(cfg, paths, outdir, jobs, not no_figures, quiet, table_format)
+    if len(paths) > 1 or scheduler:
+        _estimate_many(cfg, paths, outdir, default_jobs(jobs, scheduler), not no_figures, quiet, table_format,
+                       scheduler)
         return
     with ClickProgress(quiet) as bar:
         run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar, table_format=table_format)
@@ -174,11 +187,11 @@ class _BatchFailed(CdprError):
 
 
 def _estimate_many(cfg: EstimateConfig, paths: list[str], outdir: str, jobs: int, figures: bool,
-                   quiet: bool, table_format: str = "csv") -> None:
+                   quiet: bool, table_format: str = "csv", scheduler: str | None = None) -> None:
     with ClickProgress(quiet) as bar:
         bar.start(len(paths), f"{cfg.filter} on {len(paths)} logs")
         items = run_many(cfg, paths, outdir, jobs=jobs, figures=figures, summarise=None if quiet else summary,
-                         on_done=lambda item: bar.advance(1), table_format=table_format)
+                         on_done=lambda item: bar.advance(1), table_format=table_format, scheduler=scheduler)
     for item in items:
         for w in item.warnings:
             warn(w)

@@ -31,13 +31,18 @@ def _parse_label(text: str) -> tuple[str, str]:
 @click.option("--label", "labels", multiple=True, metavar="NAME=RUN_DIR",
               help="Column name of a run (repeatable); default e.g. 'EKF-P {1,2,3}', ' ΔM', ' open-loop'.")
 @reference_options
+@click.option("--metric", default=None, metavar="NAME",
+              help="Sweep: the results column the best cells are chosen by (default pos_rms, the RMS of the "
+                   "position error's norm; nis_mean: closest to its dof).")
 @quiet_option
 def report_command(run_dirs: tuple[str, ...], fmt: str, output: str | None, figures: str | None,
-                   labels: tuple[str, ...], quiet: bool, reference=None) -> None:
+                   labels: tuple[str, ...], metric: str | None, quiet: bool, reference=None) -> None:
     """Compare estimate runs: position, velocity, model-mismatch, consistency and CPU-time tables
-    (paper Tables 1–3, Fig 8), one column per run. RUN_DIR is a `cdpr estimate -o` directory."""
+    (paper Tables 1–3, Fig 8), one column per run. RUN_DIR is a `cdpr estimate -o` directory, or
+    one `cdpr sweep -o` directory: its best cells per log and overall, and sensitivity figures."""
     config = job.ReportConfig(run_dirs=tuple(run_dirs), format=fmt, output=output, figures=figures,
-                              labels=tuple(_parse_label(s) for s in labels), reference=reference)
+                              labels=tuple(_parse_label(s) for s in labels), reference=reference,
+                              metric=metric)
     with warnings.catch_warnings():
         if quiet:
             warnings.simplefilter("ignore", CdprWarning)
@@ -48,6 +53,6 @@ def report_command(run_dirs: tuple[str, ...], fmt: str, output: str | None, figu
         return
     to_stderr = result.output is None
     if result.output is not None:
-        click.echo(f"wrote {result.output} ({len(result.tables)} tables, {len(result.document.runs)} runs)")
+        click.echo(f"wrote {result.output} ({len(result.tables)} tables, {result.what})")
     if result.figures:
         click.echo(f"wrote {len(result.figures)} figures to {result.figures[0].parent}", err=to_stderr)

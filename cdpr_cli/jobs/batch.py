@@ -97,12 +97,14 @@ def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: A
 
 def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool = True,  # noqa: ANN001
              summarise: Callable | None = None, on_done: Callable[[BatchItem], None] | None = None,
-             table_format: str = "csv") -> list[BatchItem]:
+             table_format: str = "csv", scheduler: str | None = None) -> list[BatchItem]:
     """Estimate every log with ``cfg`` (an EstimateConfig whose ``log`` is replaced), ``jobs`` at a time.
 
     ``jobs`` ≤ 0 means one per CPU. Returns the items in the order of ``logs``; ``on_done`` is called
     in the parent as each one finishes (for a progress bar). ``summarise`` (picklable, module level)
-    turns an EstimateRun into the text the CLI prints.
+    turns an EstimateRun into the text the CLI prints. ``scheduler`` (a Dask address, or ``local``) runs
+    each log as a task on that cluster instead (:mod:`cdpr_cli.jobs.engine`); the workers write the
+    per-log directories, so ``out`` must be on storage they share.
     """
     if not logs:
         raise ConfigError("no log given", where="LOG")
@@ -118,6 +120,8 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
             raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=out) from None
     cfgs = [replace(cfg, log=p) for p in logs]
     items: list[BatchItem | None] = [None] * len(logs)
+    if scheduler is not None:
+        return _run_on_cluster(cfgs, dirs, out, jobs, scheduler, figures, summarise, on_done, table_format)
     if jobs == 1 or len(logs) == 1:
         for i, (c, d) in enumerate(zip(cfgs, dirs, strict=True)):
             items[i] = _one(c, d, figures, summarise, table_format)
@@ -136,4 +140,25 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
                                      f"{exc}")
             if on_done:
                 on_done(items[i])
+    return items  # type: ignore[return-value]
+
+
+def _run_on_cluster(cfgs: list, dirs: list[str], out: str, jobs: int, scheduler: str, figures: bool,
+                    summarise: Callable | None, on_done: Callable[[BatchItem], None] | None,
+                    table_format: str = "csv") -> list[BatchItem]:
+    from cdpr_cli.jobs.engine import Engine, ledger_dir, run_tasks
+
+    items: list[BatchItem | None] = [None] * len(cfgs)
+
+    def done(i: int, outcome) -> None:  # noqa: ANN001
+        items[i] = outcome.value if outcome.ok else BatchItem(cfgs[i].log, dirs[i],
+                                                               error=f"{cfgs[i].log}: {outcome.error}")
+        if on_done:
+            on_done(items[i])
+
+    parent = out if len(cfgs) > 1 else str(Path(out).parent)
+    with ledger_dir(parent) as ledger:
+        run_tasks(_one, [(c, d, figures, summarise, table_format) for c, d in zip(cfgs, dirs, strict=True)],
+                  Engine(jobs=jobs, scheduler=scheduler), on_done=done, ledger=ledger,
+                  keys=[f"log{i}" for i in range(len(cfgs))], name="cdpr-estimate")
     return items  # type: ignore[return-value]

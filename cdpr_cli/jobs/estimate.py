@@ -505,6 +505,19 @@ def _write_trajectory_files(tmp: Path, meas: _Measure, t0_ns: int):  # noqa: ANN
     return pairs
 
 
+def run_metrics(cfg: EstimateConfig) -> dict:
+    """The metrics document of :func:`run_to_dir` — the same parts, so the same numbers — without writing
+    anything (`cdpr sweep`'s cells: hundreds of runs whose tables nobody reads)."""
+    from cdpr_cli.report import decimate
+
+    prep = _prepare(cfg)
+    meas = _Measure(prep)
+    for start, part in _ahead(_parts(prep, max(STREAM_CHUNK, decimate.bin_size(prep.log.n_samples)))):
+        meas.add(start, part)
+    meas.check()
+    return meas.metrics()
+
+
 _END = object()
 
 

@@ -17,6 +17,7 @@ from typing import Any
 from cdpr_cli.atomic import atomic_dir, atomic_file
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.jobs.reference_eval import ReferenceConfig
+from cdpr_cli.report import sweep as sweep_report
 from cdpr_cli.report import tables
 from cdpr_cli.report.runs import (
     ERROR_COLUMNS,
@@ -42,6 +43,7 @@ class ReportConfig:
     figures: str | None = None
     labels: tuple[tuple[str, str], ...] = ()  # (label, run_dir) from --label NAME=RUN_DIR
     reference: ReferenceConfig | None = None  # --reference: (re-)evaluate every run against this trajectory
+    metric: str | None = None  # a sweep's ranking metric (default report.sweep.DEFAULT_METRIC)
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,13 +51,20 @@ class ReportResult:
     """The rendered document, its tables, and the files written (output file, figure PNGs)."""
 
     text: str
-    document: tables.Document
+    document: tables.Document | sweep_report.SweepDocument
     figures: tuple[Path, ...] = ()
     output: Path | None = None
 
     @property
-    def tables(self) -> tuple[tables.Table, ...]:
+    def tables(self) -> tuple:
         return self.document.tables
+
+    @property
+    def what(self) -> str:
+        """What was reported, for the CLI's one line: ``3 runs`` or ``a sweep``."""
+        if isinstance(self.document, sweep_report.SweepDocument):
+            return "a sweep"
+        return f"{len(self.document.runs)} runs"
 
 
 RunLike = Run | tuple[str | None, dict[str, Any], Any]
@@ -143,9 +152,44 @@ def evaluate_run(run: Run, ref: ReferenceConfig) -> Run:
 
 
 def run(config: ReportConfig) -> ReportResult:
-    """Load ``config.run_dirs`` (and directories named only by ``--label``) and build the report."""
+    """Load ``config.run_dirs`` (and directories named only by ``--label``) and build the report; a single
+    `cdpr sweep` directory gets the sweep report (:func:`build_sweep_report`)."""
+    if any(sweep_report.is_sweep_dir(d) for d in config.run_dirs):
+        if len(config.run_dirs) != 1 or config.labels:
+            raise ConfigError("a sweep directory is reported on its own", where="RUN_DIR",
+                              hint="cdpr report SWEEP_DIR [--metric NAME]")
+        return build_sweep_report(config.run_dirs[0], config.format, config.figures, config.output,
+                                  config.metric or sweep_report.DEFAULT_METRIC)
+    if config.metric is not None:
+        raise ConfigError("--metric ranks the cells of a sweep; these are estimate runs", where="--metric")
     loaded = [load_run(d) for d in config.run_dirs]
     if config.reference is not None:
         loaded = [evaluate_run(r, config.reference) for r in loaded]
     runs = apply_labels(loaded, config.labels)
     return build_report(runs, config.format, config.figures, config.output)
+
+
+def build_sweep_report(sweep_dir: str | Path, fmt: str = "md", figures_dir: str | Path | None = None,
+                       output: str | Path | None = None, metric: str = sweep_report.DEFAULT_METRIC) -> ReportResult:
+    """The best cell per log and overall by ``metric``, the failed cells, and (with ``figures_dir``) one
+    sensitivity figure per swept option."""
+    if fmt not in FORMATS:
+        raise ConfigError(f"unknown format {fmt!r}", where="--format", hint=", ".join(FORMATS))
+    out_path = _check_parent(str(output), "-o") if output is not None else None
+    fig_path = _check_parent(str(figures_dir), "--figures") if figures_dir is not None else None
+    sweep = sweep_report.load_sweep(sweep_dir)
+    doc = sweep_report.build(sweep, metric)
+    text = sweep_report.render(doc, fmt)
+    written: list[Path] = []
+    if fig_path is not None:
+        from cdpr_cli.report import figures  # matplotlib only when figures are asked for
+
+        rendered = sweep_report.sensitivity_figures(sweep, metric)
+        if rendered:
+            with atomic_dir(fig_path) as tmp:
+                names = [p.name for p in figures.save_figures(rendered, tmp)]
+            written = [fig_path / n for n in names]
+    if out_path is not None:
+        with atomic_file(out_path, "w") as fh:
+            fh.write(text)
+    return ReportResult(text=text, document=doc, figures=tuple(written), output=out_path)

@@ -1,0 +1,63 @@
+"""`cdpr sweep SPEC.toml -o DIR`: estimate every cell of a grid of logs × options; one table row per cell."""
+
+from __future__ import annotations
+
+import click
+
+from cdpr_cli.cli import cli
+from cdpr_cli.cli._common import ClickProgress, default_jobs, quiet_option, scheduler_option
+from cdpr_cli.errors import CdprError, warn
+from cdpr_cli.jobs import sweep as job
+from cdpr_cli.jobs.engine import Engine
+
+
+class _Interrupted(CdprError):
+    """Ctrl-C: the finished cells are in the table; the same command resumes."""
+
+    exit_code = 130
+
+
+@cli.command("sweep")
+@click.argument("spec", type=click.Path(dir_okay=False), metavar="SPEC.toml")
+@click.option("-o", "--out", "outdir", type=click.Path(file_okay=False), required=True,
+              help="Sweep directory: results.parquet, results.csv, sweep.json, cells.jsonl (the journal).")
+@click.option("--jobs", "-j", type=click.IntRange(min=0), default=None, show_default="1",
+              help="Cells at once, in worker processes (0 = one per CPU); with --scheduler local, the cluster's "
+                   "workers (default one per CPU).")
+@scheduler_option
+@click.option("--retry-failed", is_flag=True, help="Run again the cells that failed in an earlier run.")
+@quiet_option
+def sweep_cmd(spec: str, outdir: str, jobs: int | None, scheduler: str | None, retry_failed: bool,
+              quiet: bool) -> None:
+    """Estimate every combination of SPEC's logs and [grid] options (any `cdpr estimate` option) into one
+    table, DIR/results.parquet (and .csv): the cell's options, metrics, timing, status and error.
+
+    Resumable: a cell whose content hash (its inputs' bytes, options and the cdpr version) is already in
+    DIR is skipped. `cdpr report DIR` ranks the cells and draws each option's sensitivity.
+    """
+    scheduler = scheduler or None
+    config = job.SweepConfig(spec=spec, outdir=outdir, engine=Engine(jobs=default_jobs(jobs, scheduler),
+                                                                     scheduler=scheduler),
+                             retry_failed=retry_failed)
+    state = {"done": 0, "total": 0, "todo": 0}
+    with ClickProgress(quiet) as bar:
+        def start(todo: int, total: int) -> None:
+            state.update(todo=todo, total=total)
+            bar.start(todo, f"sweep: {todo} of {total} cells on {config.engine.describe()}")
+
+        def cell(c: job.Cell, rec: dict) -> None:
+            state["done"] += 1
+            bar.advance(1)
+
+        try:
+            result = job.run(config, on_start=start, on_cell=cell)
+        except KeyboardInterrupt:
+            bar.close()
+            raise _Interrupted(f"interrupted: {state['done']} of {state['todo']} cells to run finished; the table "
+                               f"holds every finished cell", path=outdir,
+                               hint="run the same command again to resume") from None
+    if result.failed:
+        warn(f"{result.failed} of {result.n_cells} cells failed (their error is in the table's error column)")
+    if not quiet:
+        click.echo(f"sweep: {result.n_cells} cells ({result.ran} run, {result.skipped} already done), "
+                   f"{result.failed} failed; wrote " + ", ".join(str(p) for p in result.files))

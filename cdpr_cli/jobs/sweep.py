@@ -1,0 +1,647 @@
+"""`cdpr sweep SPEC.toml -o DIR`: one estimate per cell of a grid of logs × options, one row per cell.
+
+The spec (TOML) names the logs (paths or globs, relative to the spec), options every cell shares
+(top-level keys) and the swept ones (``[grid]``, each a list of values); any `cdpr estimate` option is
+allowed in either place. Every combination is a cell, run with :func:`cdpr_cli.jobs.estimate.run_metrics`
+(the numbers of `cdpr estimate` on that cell, without its files) on an :class:`~cdpr_cli.jobs.engine.Engine`.
+
+Each cell has a content hash — the bytes of its inputs (log, robot, tuning, band files), its options
+and the cdpr version — and its outcome is appended to ``DIR/cells.jsonl`` as it arrives, on the
+client, so an interrupted sweep keeps every finished cell and a rerun skips them (``--retry-failed``
+reruns the failures). ``DIR/results.parquet`` and ``DIR/results.csv`` — the grid's cells in grid order,
+options then metrics — and ``DIR/sweep.json`` are rewritten atomically from the journal at the end
+(and on Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from cdpr_cli import __version__
+from cdpr_cli.atomic import atomic_file
+from cdpr_cli.config import TUNINGS_DIR, read_toml
+from cdpr_cli.errors import CdprError, ConfigError, InputError, warn
+from cdpr_cli.ingest.options import ReadOptions, parse_columns
+from cdpr_cli.jobs.engine import Engine, Outcome, ledger_dir, run_tasks
+from cdpr_cli.jobs.estimate import ENGINES, FILTERS, EstimateConfig, run_metrics
+from cdpr_cli.report.sweep import JOURNAL, META, META_FORMAT, RESULTS_CSV, RESULTS_PARQUET
+from cdpr_cli.schemas_util import validate
+
+STATUSES = ("ok", "failed")
+
+
+# ------------------------------------------------------------------------------------------ options
+
+@dataclass(frozen=True)
+class Value:
+    """One value of an option: as the table shows it, as EstimateConfig takes it, as the hash sees it."""
+
+    shown: Any
+    config: Any
+    hashed: Any
+
+
+def _where(key: str, swept: bool, k: int | None) -> str:
+    return f"grid.{key}[{k + 1}]" if swept and k is not None else key
+
+
+def _float(v: Any, where: str, spec: Path) -> Value:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+        raise ConfigError(f"expected a finite number, got {v!r}", path=spec, where=where)
+    return Value(float(v), float(v), float(v))
+
+
+def _bool(v: Any, where: str, spec: Path) -> Value:
+    if not isinstance(v, bool):
+        raise ConfigError(f"expected true or false, got {v!r}", path=spec, where=where)
+    return Value(v, v, v)
+
+
+def _choice(choices: Sequence[str]) -> Callable[[Any, str, Path], Value]:
+    def conv(v: Any, where: str, spec: Path) -> Value:
+        if v not in choices:
+            raise ConfigError(f"expected one of {', '.join(choices)}, got {v!r}", path=spec, where=where)
+        return Value(v, v, v)
+    return conv
+
+
+def _text(v: Any, where: str, spec: Path) -> Value:
+    if not isinstance(v, str) or not v:
+        raise ConfigError(f"expected a non-empty string, got {v!r}", path=spec, where=where)
+    return Value(v, v, v)
+
+
+def _sensors(v: Any, where: str, spec: Path) -> Value:
+    if v == "all":
+        return Value("all", None, None)
+    items = v.split(",") if isinstance(v, str) else v
+    try:
+        if isinstance(items, bool) or not isinstance(items, list) or not items:
+            raise ValueError
+        out = tuple(int(x) if not isinstance(x, bool) and float(x) == int(x) else None for x in items)
+        if None in out:
+            raise ValueError
+    except (TypeError, ValueError):
+        raise ConfigError(f"expected motor numbers like [1, 2, 3] or \"1,3\" (or \"all\"), got {v!r}", path=spec,
+                          where=where) from None
+    return Value(",".join(map(str, out)), out, list(out))
+
+
+def _xyz(v: Any, where: str, spec: Path) -> Value:
+    if not isinstance(v, list) or len(v) != 3:
+        raise ConfigError(f"expected [x, y, z] in metres, got {v!r}", path=spec, where=where)
+    out = tuple(_float(x, where, spec).config for x in v)
+    return Value(",".join(f"{x:g}" for x in out), out, list(out))
+
+
+def file_digest(path: str | Path, _cache: dict = {}) -> str:  # noqa: B006 - one digest per file and run
+    """SHA-256 of a file's bytes (cached by path, size and mtime: a log shared by many cells is read once)."""
+    p = Path(path)
+    st = p.stat()
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _cache:
+        h = hashlib.sha256()
+        with open(p, "rb") as fh:
+            while chunk := fh.read(1 << 22):
+                h.update(chunk)
+        _cache[key] = h.hexdigest()
+    return _cache[key]
+
+
+def _input_file(v: Any, where: str, spec: Path, what: str) -> tuple[str, str]:
+    if not isinstance(v, str) or not v:
+        raise ConfigError(f"expected a file name, got {v!r}", path=spec, where=where)
+    p = Path(v) if Path(v).is_absolute() else spec.parent / v
+    if not p.is_file():
+        raise ConfigError(f"no such {what} file: {p}", path=spec, where=where)
+    try:
+        return str(p), file_digest(p)
+    except OSError as exc:
+        raise ConfigError(f"cannot read {p}: {exc.strerror or exc}", path=spec, where=where) from None
+
+
+def _path_option(what: str) -> Callable[[Any, str, Path], Value]:
+    def conv(v: Any, where: str, spec: Path) -> Value:
+        p, digest = _input_file(v, where, spec, what)
+        return Value(v, p, {"sha256": digest})
+    return conv
+
+
+_TOML_TABLES = ("tuning", "Q", "R", "P0", "penalty", "baumgarte")
+
+
+def _tuning_toml(doc: Mapping[str, Any]) -> str:
+    """An inline tuning (a schema-valid table of numbers and a name) as a TOML file."""
+    out = []
+    for table in _TOML_TABLES:
+        if table in doc:
+            out.append(f"[{table}]")
+            out += [f"{k} = {json.dumps(v) if isinstance(v, str) else repr(float(v))}" for k, v in doc[table].items()]
+            out.append("")
+    return "\n".join(out)
+
+
+def _tuning(v: Any, where: str, spec: Path, inline_dir: Path | None) -> Value:
+    if isinstance(v, dict):  # inline values: written next to the results, so the workers read a file
+        try:
+            validate(v, "tuning", path=spec)
+        except ConfigError as err:
+            raise ConfigError(err.what, path=spec, where=f"{where}.{err.where}" if err.where else where,
+                              hint=err.hint) from None
+        name = str(v.get("tuning", {}).get("name", "")) or None
+        text = _tuning_toml(v)
+        digest = hashlib.sha256(text.encode()).hexdigest()
+        shown = name or f"inline-{digest[:8]}"
+        if inline_dir is None:
+            return Value(shown, None, {"inline": digest})
+        p = inline_dir / f"{shown}-{digest[:8]}.toml"
+        if not p.is_file():
+            inline_dir.mkdir(parents=True, exist_ok=True)
+            with atomic_file(p, "w") as fh:
+                fh.write(text)
+        return Value(shown, str(p), {"inline": digest})
+    if isinstance(v, str) and (TUNINGS_DIR / f"{v}.toml").is_file() and not Path(v).suffix:
+        return Value(v, v, {"preset": v, "sha256": file_digest(TUNINGS_DIR / f"{v}.toml")})
+    p, digest = _input_file(v, where, spec, "tuning")
+    return Value(v, p, {"sha256": digest})
+
+
+def _counts(v: Any, where: str, spec: Path) -> Value:
+    items = v if isinstance(v, list) else [v]
+    out = tuple(_float(x, where, spec).config for x in items)
+    return Value(",".join(f"{x:g}" for x in out), out, list(out))
+
+
+def _names(v: Any, where: str, spec: Path) -> Value:
+    items = v.split(",") if isinstance(v, str) else v
+    if not isinstance(items, list) or not items or not all(isinstance(x, str) and x.strip() for x in items):
+        raise ConfigError(f"expected names like [\"j1\", \"j2\"] or \"j1,j2\", got {v!r}", path=spec, where=where)
+    out = tuple(x.strip() for x in items)
+    return Value(",".join(out), out, list(out))
+
+
+def _columns(v: Any, where: str, spec: Path) -> Value:
+    if isinstance(v, dict):
+        out = tuple((str(k), str(c)) for k, c in v.items())
+    elif isinstance(v, str):
+        try:
+            out = parse_columns(v)
+        except ConfigError as err:
+            raise ConfigError(err.what, path=spec, where=where, hint=err.hint) from None
+    else:
+        raise ConfigError(f"expected \"t=COL,theta_1=COL,...\" or a table, got {v!r}", path=spec, where=where)
+    return Value(",".join(f"{k}={c}" for k, c in out), out, [list(p) for p in out])
+
+
+# spec key -> (EstimateConfig field, or "read." + ReadOptions field; converter)
+OPTIONS: dict[str, tuple[str, Callable]] = {
+    "robot": ("robot", _path_option("robot")),
+    "filter": ("filter", _choice(FILTERS)),
+    "sensors": ("sensors", _sensors),
+    "tuning": ("tuning", None),  # see _tuning
+    "band": ("band", _path_option("band")),
+    "jacobian": ("jacobian", _choice(("paper", "exact"))),
+    "friction_comp": ("friction_comp", _choice(("none", "coulomb"))),
+    "mass_scale": ("mass_scale", _float),
+    "open_loop": ("open_loop", _bool),
+    "initial": ("initial", _xyz),
+    **{k: (k, _float) for k in ("alpha", "xi", "omega", "chi", "phi")},
+    "fk_cutoff": ("fk_cutoff_hz", _float),
+    "engine": ("engine", _choice(ENGINES)),
+    "strict": ("strict", _bool),
+    "gap_factor": ("gap_factor", _float),
+    "topic": ("read.topic", _text),
+    "joints": ("read.joints", _names),
+    "effort": ("read.effort", _choice(("torque", "current"))),
+    "columns": ("read.columns", _columns),
+    "angle_unit": ("read.angle_unit", _text),
+    "counts_per_rev": ("read.counts_per_rev", _counts),
+    "time_unit": ("read.time_unit", _text),
+}
+_ALIASES = {"fk_cutoff_hz": "fk_cutoff", "friction": "friction_comp"}
+
+
+def _generic(default: Any) -> Callable:
+    """An EstimateConfig field this module does not know yet (added by a later cdpr): typed by its default."""
+    def conv(v: Any, where: str, spec: Path) -> Value:
+        if isinstance(default, bool):
+            return _bool(v, where, spec)
+        if isinstance(default, int | float):
+            return _float(v, where, spec)
+        if isinstance(v, str | int | float | bool):
+            return Value(v, v, v)
+        raise ConfigError(f"expected a single value, got {v!r}", path=spec, where=where)
+    return conv
+
+
+def option_names() -> list[str]:
+    """Every key a spec may set (besides ``logs``): the estimate options."""
+    known = set(OPTIONS)
+    mapped = {f for f, _ in OPTIONS.values()}
+    extra = [f.name for f in fields(EstimateConfig) if f.name not in mapped and f.name not in ("log", "read_options")]
+    return sorted(known | set(extra))
+
+
+def _option(key: str) -> tuple[str, Callable | None]:
+    norm = _ALIASES.get(key.replace("-", "_"), key.replace("-", "_"))
+    if norm in OPTIONS:
+        return OPTIONS[norm][0], OPTIONS[norm][1]
+    for f in fields(EstimateConfig):
+        if f.name == norm and f.name not in ("log", "read_options"):
+            return f.name, _generic(f.default)
+    return "", None
+
+
+# --------------------------------------------------------------------------------------------- spec
+
+@dataclass(frozen=True)
+class Axis:
+    key: str  # as the spec spells it; also the results column
+    target: str  # EstimateConfig field or read.<field>
+    values: tuple[Value, ...]
+
+
+@dataclass(frozen=True)
+class Spec:
+    path: Path
+    logs: tuple[str, ...]  # resolved paths
+    log_shown: tuple[str, ...]  # as the table shows them (relative to the spec when under it)
+    fixed: tuple[Axis, ...]  # one value each
+    grid: tuple[Axis, ...]
+
+    @property
+    def swept(self) -> list[str]:
+        return ["log", *(a.key for a in self.grid)] if len(self.logs) > 1 else [a.key for a in self.grid]
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.logs) * math.prod(len(a.values) for a in self.grid)
+
+
+def _expand_logs(value: Any, spec: Path) -> tuple[list[str], list[str]]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        raise ConfigError("expected a non-empty list of log files or globs", path=spec, where="logs")
+    out: list[str] = []
+    for k, pattern in enumerate(value):
+        where = f"logs[{k + 1}]"
+        if not isinstance(pattern, str) or not pattern:
+            raise ConfigError(f"expected a file name or glob, got {pattern!r}", path=spec, where=where)
+        full = pattern if Path(pattern).is_absolute() else str(spec.parent / pattern)
+        if glob.has_magic(pattern) and not os.path.exists(full):
+            hits = sorted(p for p in glob.glob(full, recursive=True) if os.path.isfile(p) or os.path.isdir(p))
+            if not hits:
+                raise ConfigError(f"no file matches {pattern!r}", path=spec, where=where)
+            out += hits
+        elif not os.path.exists(full):
+            raise ConfigError(f"no such log: {full}", path=spec, where=where)
+        else:
+            out.append(full)
+    seen: dict[str, str] = {}
+    uniq: list[str] = []
+    for p in out:
+        key = os.path.realpath(p)
+        if key in seen:
+            continue  # two globs matching one file: estimated once
+        seen[key] = p
+        uniq.append(p)
+    shown = []
+    for p in uniq:
+        try:
+            shown.append(os.path.relpath(p, spec.parent) if not Path(p).is_absolute() or
+                         Path(p).resolve().is_relative_to(spec.parent.resolve()) else p)
+        except ValueError:  # another drive (Windows)
+            shown.append(p)
+    return uniq, shown
+
+
+def _axis(key: str, raw: Any, spec: Path, swept: bool, inline_dir: Path | None) -> Axis:
+    target, conv = _option(key)
+    where = f"grid.{key}" if swept else key
+    if not target:
+        raise ConfigError(f"unknown option {key!r}", path=spec, where=where,
+                          hint="an estimate option: " + ", ".join(option_names()))
+    items = raw if swept else [raw]
+    if swept and (not isinstance(raw, list) or not raw):
+        raise ConfigError("expected a non-empty list of values" + (" (the grid is empty)" if raw == [] else ""),
+                          path=spec, where=where)
+    vals = []
+    for k, v in enumerate(items):
+        w = _where(key, swept, k)
+        vals.append(_tuning(v, w, spec, inline_dir) if target == "tuning" else conv(v, w, spec))
+    shown = [json.dumps(v.hashed, sort_keys=True) for v in vals]
+    dup = next((i for i, s in enumerate(shown) if shown.index(s) != i), None)
+    if dup is not None:
+        raise ConfigError("value is listed twice", path=spec, where=_where(key, swept, dup))
+    return Axis(key, target, tuple(vals))
+
+
+def load_spec(path: str | Path, inline_dir: Path | None = None) -> Spec:
+    """Read and check a sweep spec; every mistake is a ConfigError naming the spec and the key.
+
+    ``inline_dir``: where inline tunings are written as files (the sweep's output directory).
+    """
+    p = Path(path)
+    doc = read_toml(p)
+    if "logs" not in doc:
+        raise ConfigError("'logs' is missing (the log files or globs to estimate)", path=p, where="logs")
+    grid = doc.get("grid", {})
+    if not isinstance(grid, dict):
+        raise ConfigError("expected a table of option = [values]", path=p, where="grid")
+    logs, shown = _expand_logs(doc["logs"], p)
+    fixed = [_axis(k, v, p, False, inline_dir) for k, v in doc.items() if k not in ("logs", "grid")]
+    axes = [_axis(k, v, p, True, inline_dir) for k, v in grid.items()]
+    targets = [a.target for a in fixed + axes]
+    dup = next((a for a in fixed + axes if targets.count(a.target) > 1), None)
+    if dup is not None:
+        raise ConfigError("set both as a fixed option and in the grid (or under two names)", path=p,
+                          where=dup.key)
+    return Spec(p, tuple(logs), tuple(shown), tuple(fixed), tuple(axes))
+
+
+# --------------------------------------------------------------------------------------------- cells
+
+@dataclass(frozen=True)
+class Cell:
+    """One combination: its options as the table shows them, its EstimateConfig and its content hash."""
+
+    index: int
+    options: dict[str, Any]
+    config: EstimateConfig
+    hash: str
+
+
+def _config(log: str, chosen: Sequence[tuple[Axis, Value]]) -> EstimateConfig:
+    kw: dict[str, Any] = {}
+    read: dict[str, Any] = {}
+    for axis, val in chosen:
+        if axis.target.startswith("read."):
+            read[axis.target[5:]] = val.config
+        else:
+            kw[axis.target] = val.config
+    return EstimateConfig(log=log, read_options=ReadOptions(**read), **kw)
+
+
+def cells(spec: Spec) -> list[Cell]:
+    """Every cell of the grid, logs outermost, then the grid's options in the spec's order."""
+    out = []
+    digests = {}
+    for log, shown in zip(spec.logs, spec.log_shown, strict=True):
+        try:
+            digests[log] = {"sha256": file_digest(log)} if os.path.isfile(log) else {"dir": _dir_digest(log)}
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror or exc}", path=log) from None
+    combos = itertools.product(spec.logs, *(a.values for a in spec.grid))
+    shown_log = dict(zip(spec.logs, spec.log_shown, strict=True))
+    for k, (log, *vals) in enumerate(combos):
+        chosen = [(a, a.values[0]) for a in spec.fixed] + list(zip(spec.grid, vals, strict=True))
+        cfg = _config(log, chosen)
+        hashed = {"cdpr": __version__, "log": digests[log],
+                  "options": {a.target: v.hashed for a, v in sorted(chosen, key=lambda av: av[0].target)}}
+        h = hashlib.sha256(json.dumps(hashed, sort_keys=True).encode()).hexdigest()
+        options = {"log": shown_log[log], **{a.key: v.shown for a, v in chosen}}
+        out.append(Cell(k, options, cfg, h))
+    return out
+
+
+def _dir_digest(path: str) -> str:
+    """A rosbag2 directory's content: its files' names and bytes."""
+    h = hashlib.sha256()
+    for p in sorted(Path(path).rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(path)).encode() + b"\0" + file_digest(p).encode())
+    return h.hexdigest()
+
+
+# ------------------------------------------------------------------------------------------- worker
+
+def flatten(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """The table's metric columns of one metrics document: RMS/max per axis, the RMS of the error's norm
+    (√(Σ RMS²), the RMS of ‖e‖), NIS/NEES when present, constraint, timing."""
+    row: dict[str, Any] = {}
+    for block, name in (("position_error", "pos"), ("velocity_error", "vel"), ("fk_position_error", "fk_pos"),
+                        ("fk_velocity_error", "fk_vel")):
+        b = metrics.get(block)
+        if not b:
+            continue
+        for stat in ("rms", "max"):
+            for a in "xyz":
+                row[f"{name}_{stat}_{a}"] = b[stat][a]
+        rms = [b["rms"][a] for a in "xyz"]
+        row[f"{name}_rms"] = math.sqrt(sum(v * v for v in rms)) if None not in rms else None
+    for key, v in metrics.items():  # nis_mean, nis_dof, and whatever NEES a cdpr writes
+        if key.startswith(("nis", "nees")):
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                row[key] = float(v)
+            elif isinstance(v, dict):
+                row.update({f"{key}_{k}": float(x) for k, x in v.items() if isinstance(x, int | float)})
+    cv = metrics.get("constraint_violation") or {}
+    row["constraint_max"] = cv.get("max")
+    tm = metrics.get("timing") or {}
+    for k in ("predict_median_s", "correct_median_s", "step_median_s", "step_max_s"):
+        row[k] = tm.get(k)
+    row["n_samples"] = metrics.get("n_samples")
+    row["reference"] = metrics.get("reference")
+    return row
+
+
+def run_cell(cfg: EstimateConfig) -> dict[str, Any]:
+    """One cell on a worker: its metric columns, or its error line; the warnings it raised; its wall time."""
+    import warnings
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            row = {"status": "ok", "error": "", **flatten(run_metrics(cfg))}
+        except CdprError as err:
+            row = {"status": "failed", "error": err.message}
+    row["warnings"] = " | ".join(dict.fromkeys(str(w.message) for w in caught))
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+# ------------------------------------------------------------------------------------------- journal
+
+def read_journal(outdir: Path) -> dict[str, dict]:
+    """The outcome of every cell ever finished into ``outdir`` (the last one per hash); a line cut short by
+    a crash of the client is ignored."""
+    path = outdir / JOURNAL
+    out: dict[str, dict] = {}
+    if not path.exists():
+        return out
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read the sweep journal ({exc})", path=path) from None
+    lines = text.splitlines()
+    for n, line in enumerate(lines, start=1):
+        try:
+            rec = json.loads(line)
+            if not isinstance(rec, dict) or not isinstance(rec.get("hash"), str) or rec.get("status") not in STATUSES:
+                raise ValueError
+        except ValueError:
+            if n == len(lines) and not text.endswith("\n"):
+                continue  # the client died writing it: that cell runs again
+            raise InputError("not a sweep journal line", path=path, where=f"line {n}",
+                             hint="a cells.jsonl of `cdpr sweep`; delete the line to rerun its cell") from None
+        out[rec["hash"]] = rec
+    return out
+
+
+class Journal:
+    """Append-only, one JSON line per finished cell, flushed and synced: what survives a crash or a Ctrl-C."""
+
+    def __init__(self, outdir: Path) -> None:
+        self.path = outdir / JOURNAL
+        if self.path.exists() and self.path.stat().st_size and not self.path.read_bytes().endswith(b"\n"):
+            with open(self.path, "ab") as fh:  # a line cut short: end it, so the next one is whole
+                fh.write(b"\n")
+        self.fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - closed by close()
+
+    def add(self, rec: Mapping[str, Any]) -> None:
+        self.fh.write(json.dumps(rec, allow_nan=False, default=_json_default) + "\n")
+        self.fh.flush()
+        with contextlib.suppress(OSError):
+            os.fsync(self.fh.fileno())
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+def _json_default(o: Any) -> Any:
+    raise TypeError(f"not JSON: {type(o).__name__}")
+
+
+def _clean(v: Any) -> Any:
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+# --------------------------------------------------------------------------------------------- sweep
+
+@dataclass(frozen=True)
+class SweepConfig:
+    spec: str
+    outdir: str
+    engine: Engine = Engine()
+    retry_failed: bool = False
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    spec: Spec
+    n_cells: int
+    ran: int
+    skipped: int
+    failed: int
+    files: tuple[Path, ...]
+    interrupted: bool = False
+    rows: list[dict] = field(default_factory=list)
+
+
+def _prepare_outdir(outdir: Path) -> None:
+    if outdir.exists() and not outdir.is_dir():
+        raise InputError("output path exists and is not a directory", path=outdir)
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=outdir) from None
+
+
+def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
+        on_cell: Callable[[Cell, dict], None] | None = None) -> SweepResult:
+    """Run every cell of ``config.spec`` not yet in ``config.outdir``'s journal; write the results table.
+
+    ``on_start(to_run, total)`` once the grid is known, ``on_cell(cell, record)`` as each finishes (the
+    progress bar). A KeyboardInterrupt still writes the table of every finished cell, then propagates.
+    """
+    outdir = Path(config.outdir)
+    spec_path = Path(config.spec)
+    spec = load_spec(spec_path)  # everything checked before anything is written
+    _prepare_outdir(outdir)
+    spec = load_spec(spec_path, inline_dir=outdir / "tunings")
+    grid = cells(spec)
+    if len({c.hash for c in grid}) < len(grid):  # the same bytes under two names: one row each, one run
+        warn(f"{spec_path}: some logs have identical content; each is estimated once")
+    done = read_journal(outdir)
+    todo = [c for c in grid if c.hash not in done or (config.retry_failed and done[c.hash]["status"] == "failed")]
+    todo = list({c.hash: c for c in todo}.values())
+    if on_start:
+        on_start(len(todo), len(grid))
+    journal = Journal(outdir)
+    interrupted = False
+
+    def finished(i: int, outcome: Outcome) -> None:
+        cell = todo[i]
+        if outcome.ok:
+            row = {k: _clean(v) for k, v in outcome.value.items()}
+        else:
+            row = {"status": "failed", "error": f"{cell.config.log}: {outcome.error}"}
+        rec = {"hash": cell.hash, **row, "options": cell.options, "worker": outcome.worker,
+               "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cdpr_version": __version__}
+        journal.add(rec)
+        done[cell.hash] = rec
+        if on_cell:
+            on_cell(cell, rec)
+
+    try:
+        with ledger_dir(outdir) as ledger:
+            run_tasks(run_cell, [(c.config,) for c in todo], config.engine, on_done=finished, ledger=ledger,
+                      keys=[c.hash[:16] for c in todo], name="cdpr-cell")
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        journal.close()
+        rows = [_row(c, done[c.hash]) for c in grid if c.hash in done]
+        files = write_results(outdir, spec, rows, interrupted)
+    ran = len(todo)
+    return SweepResult(spec, len(grid), ran, len(grid) - ran, sum(r["status"] != "ok" for r in rows), files,
+                       rows=rows)
+
+
+def _row(cell: Cell, rec: Mapping[str, Any]) -> dict[str, Any]:
+    """A results row: the cell's options as the spec has them now, then its recorded outcome."""
+    skip = {"hash", "options"}
+    return {"cell": cell.hash[:16], **cell.options, **{k: v for k, v in rec.items() if k not in skip},
+            "hash": cell.hash}
+
+
+def write_results(outdir: Path, spec: Spec, rows: list[dict], interrupted: bool = False) -> tuple[Path, ...]:
+    """``results.csv``, ``results.parquet`` (when pyarrow is installed) and ``sweep.json``, each atomically."""
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    written = []
+    with atomic_file(outdir / RESULTS_CSV, "w") as fh:
+        df.to_csv(fh, index=False)
+    written.append(outdir / RESULTS_CSV)
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        if not interrupted:
+            warn(f"{outdir / RESULTS_PARQUET} not written: it needs pyarrow (pip install \"cdpr[dask]\")")
+    else:
+        with atomic_file(outdir / RESULTS_PARQUET, "wb") as fh:
+            df.to_parquet(fh, index=False)
+        written.append(outdir / RESULTS_PARQUET)
+    meta = {"format": META_FORMAT, "cdpr_version": __version__, "spec": str(spec.path),
+            "options": [*(["log"]), *(a.key for a in spec.fixed), *(a.key for a in spec.grid)],
+            "swept": spec.swept, "cells": spec.n_cells, "finished": len(rows),
+            "failed": sum(r.get("status") != "ok" for r in rows)}
+    with atomic_file(outdir / META, "w") as fh:
+        fh.write(json.dumps(meta, indent=2) + "\n")
+    written.append(outdir / META)
+    return tuple(written)
