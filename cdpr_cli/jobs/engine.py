@@ -131,6 +131,7 @@ def _terminated(signum: int, frame: object) -> None:
 
 def _pool_init() -> None:
     signal.signal(signal.SIGTERM, _terminated)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the client's to handle (it stops the pool)
 
 
 def cdpr_version() -> str:
@@ -209,12 +210,17 @@ def _run_pool(fn: Callable, args: Sequence[tuple], workers: int, on_done: Callab
                     continue
                 except Exception as exc:  # noqa: BLE001 - escaped the task function: its own failure only
                     out = Outcome(error=_describe(exc))
+                except KeyboardInterrupt:  # interrupted in the worker: not an outcome of the task
+                    raise KeyboardInterrupt from None
                 else:
                     out = _unwrap(raw)
                 pending.remove(i)
                 on_done(i, out)
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
+            for proc in list(getattr(pool, "_processes", {}).values()):  # a running cell stops now, not when done
+                with contextlib.suppress(Exception):
+                    proc.terminate()
             raise
         pool.shutdown(wait=True)
         if broken:
@@ -318,6 +324,8 @@ def _run_dask(fn: Callable, args: Sequence[tuple], engine: Engine, on_done: Call
                         exc = fut.exception()
                     except BaseException as e:  # noqa: BLE001 - cancelled (the scheduler lost it)
                         exc = e
+                    if isinstance(exc, KeyboardInterrupt):  # interrupted in the worker: not an outcome
+                        raise KeyboardInterrupt
                     out = Outcome(error=_describe(exc))
                 fut.release()
                 on_done(i, out)

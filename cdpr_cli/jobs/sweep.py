@@ -398,7 +398,7 @@ def cells(spec: Spec) -> list[Cell]:
     """Every cell of the grid, logs outermost, then the grid's options in the spec's order."""
     out = []
     digests = {}
-    for log, shown in zip(spec.logs, spec.log_shown, strict=True):
+    for log in spec.logs:
         try:
             digests[log] = {"sha256": file_digest(log)} if os.path.isfile(log) else {"dir": _dir_digest(log)}
         except OSError as exc:

@@ -1,0 +1,208 @@
+"""`cdpr sweep SPEC -o DIR`: a grid of logs × options into one resumable table, and `cdpr report DIR` on it."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from sweep_tasks import double_or_crash, make_logs
+
+from cdpr_cli.cli import cli
+from cdpr_cli.jobs.engine import MAX_CRASHES, Engine, ledger_dir, run_tasks
+
+METRIC_KEYS = [("position_error", "pos"), ("velocity_error", "vel")]
+
+
+def invoke(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    return make_logs(tmp_path_factory.mktemp("logs"))
+
+
+def write_spec(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def spec_text(logs, grid: str, extra: str = "") -> str:
+    names = ", ".join(json.dumps(str(p)) for p in logs)
+    return f"logs = [{names}]\n{extra}\n[grid]\n{grid}\n"
+
+
+def error_line(res) -> str:
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 2, res.output
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+@pytest.mark.parametrize("body, key, what", [
+    ('logs = ["{d}/log1.mcap"]\nnonesuch = 1\n', "nonesuch", "unknown option 'nonesuch'"),
+    ('logs = ["{d}/log1.mcap"]\n[grid]\nfliter = ["ekf-p"]\n', "grid.fliter", "unknown option 'fliter'"),
+    ('logs = ["{d}/log1.mcap"]\n[grid]\nfilter = []\n', "grid.filter", "the grid is empty"),
+    ('logs = ["{d}/nothing*.mcap"]\n', "logs[1]", "no file matches"),
+    ('logs = ["{d}/log1.mcap"]\n[grid]\nfilter = ["ekf-p", "ekf-x"]\n', "grid.filter[2]", "expected one of"),
+    ('logs = ["{d}/log1.mcap"]\n[grid]\nalpha = [1e7, "big"]\n', "grid.alpha[2]", "finite number"),
+    ('logs = ["{d}/log1.mcap"]\nfilter = "ekf-p"\n[grid]\nfilter = ["ekf-uk"]\n', "filter", "both"),
+    ('[grid]\nfilter = ["ekf-p"]\n', "logs", "'logs' is missing"),
+    ('logs = ["{d}/log1.mcap"]\n[grid]\ntuning = [{{R = {{theta = 1e-3}}}}]\n', "grid.tuning[1]", "is missing"),
+])
+def test_spec_mistakes_are_one_line_naming_the_key(tmp_path, logs, body, key, what):
+    spec = write_spec(tmp_path / "spec.toml", body.format(d=logs[0].parent.as_posix()))
+    line = error_line(invoke("sweep", spec, "-o", tmp_path / "out"))
+    assert line.startswith(f"cdpr: error: {spec}: {key}: "), line
+    assert what in line
+    assert not (tmp_path / "out").exists()  # nothing written for a bad spec
+
+
+def estimate_metrics(tmp_path: Path, log: Path, *args) -> dict:
+    out = tmp_path / f"single-{len(list(tmp_path.iterdir()))}"
+    res = invoke("estimate", log, *args, "--no-figures", "-q", "-o", out)
+    assert res.exit_code == 0, res.output
+    return json.loads((out / "metrics.json").read_text())
+
+
+def assert_row_equals_metrics(row: pd.Series, m: dict) -> None:
+    """Every error statistic of the row is the single run's, to the last bit (same parts, same sums)."""
+    for block, name in METRIC_KEYS:
+        for stat in ("rms", "max"):
+            for a in "xyz":
+                assert row[f"{name}_{stat}_{a}"] == m[block][stat][a], (name, stat, a)
+        assert row[f"{name}_rms"] == pytest.approx(np.sqrt(sum(m[block]["rms"][a] ** 2 for a in "xyz")),
+                                                   rel=1e-15)
+    assert row["nis_mean"] == m["nis_mean"]
+    assert row["constraint_max"] == m["constraint_violation"]["max"]
+
+
+def test_sweep_table_resume_and_retry(tmp_path, logs):
+    spec = write_spec(tmp_path / "spec.toml", spec_text(logs, 'filter = ["ekf-uk", "ekf-ukp"]\nsensors = ["1,2,3"]'))
+    out = tmp_path / "sweep"
+    res = invoke("sweep", spec, "-o", out)
+    assert res.exit_code == 0, res.output
+    assert "6 cells (6 run, 0 already done), 0 failed" in res.stdout
+    table = pd.read_parquet(out / "results.parquet")
+    csv = pd.read_csv(out / "results.csv")
+    assert len(table) == len(csv) == 6 and table["cell"].is_unique
+    assert list(table.columns[:4]) == ["cell", "log", "filter", "sensors"]
+    assert (table["status"] == "ok").all()
+    np.testing.assert_array_equal(csv["pos_rms_x"].to_numpy(), table["pos_rms_x"].to_numpy())  # CSV: full precision
+    # a cell's numbers are those of `cdpr estimate` on it
+    row = table[(table["log"] == str(logs[1])) & (table["filter"] == "ekf-ukp")].iloc[0]
+    assert_row_equals_metrics(row, estimate_metrics(tmp_path, logs[1], "--filter", "ekf-ukp", "--sensors", "1,2,3"))
+
+    # resume: nothing reruns; a grown grid runs only its new cells
+    res = invoke("sweep", spec, "-o", out)
+    assert "6 cells (0 run, 6 already done)" in res.stdout
+    write_spec(spec, spec_text(logs, 'filter = ["ekf-uk", "ekf-ukp"]\nsensors = ["1,2,3", "1,5"]'))
+    res = invoke("sweep", spec, "-o", out)
+    assert res.exit_code == 0, res.output
+    assert "12 cells (6 run, 6 already done), 6 failed" in res.stdout
+    assert "cdpr: warning: 6 of 12 cells failed" in res.stderr
+    table = pd.read_parquet(out / "results.parquet")
+    bad = table[table["sensors"] == "1,5"]
+    assert len(table) == 12 and (bad["status"] == "failed").all()
+    assert bad["error"].str.contains("--sensors: motor 5 does not exist").all()
+    journal = (out / "cells.jsonl").read_text().splitlines()
+    assert len(journal) == 12
+    # failures stay failed until asked; --retry-failed reruns those only, still one row per cell
+    assert "0 run" in invoke("sweep", spec, "-o", out).stdout
+    res = invoke("sweep", spec, "-o", out, "--retry-failed")
+    assert "12 cells (6 run, 6 already done), 6 failed" in res.stdout
+    assert len(pd.read_parquet(out / "results.parquet")) == 12
+    assert len((out / "cells.jsonl").read_text().splitlines()) == 18
+
+
+def test_inline_tuning_and_numeric_options(tmp_path, logs):
+    tuning = ('{tuning = {name = "loose"}, Q = {pd = 1.0, thetad = 1.0, p = 1.0, theta = 1.0}, R = {theta = 1e-3}, '
+              'P0 = {pd = 0.2, thetad = 0.2, p = 0.2, theta = 0.2}}')
+    grid = f'tuning = ["paper", {tuning}]\nmass_scale = [1.0, 1.2]'
+    spec = write_spec(tmp_path / "spec.toml", spec_text(logs[:1], grid, 'filter = "ekf-uk"\nsensors = [1, 2, 3]'))
+    out = tmp_path / "sweep"
+    res = invoke("sweep", spec, "-o", out)
+    assert res.exit_code == 0, res.output
+    table = pd.read_parquet(out / "results.parquet")
+    assert table["mass_scale"].dtype.kind == "f" and (table["status"] == "ok").all()
+    assert sorted(table["tuning"].unique()) == ["loose", "paper"]
+    assert len(list((out / "tunings").glob("loose-*.toml"))) == 1
+    row = table[(table["tuning"] == "loose") & (table["mass_scale"] == 1.2)].iloc[0]
+    m = estimate_metrics(tmp_path, logs[0], "--filter", "ekf-uk", "--sensors", "1,2,3", "--mass-scale", "1.2",
+                         "--tuning", next((out / "tunings").glob("loose-*.toml")))
+    assert_row_equals_metrics(row, m)
+    assert table["cell"].is_unique  # the tuning's content is in the hash
+
+
+def test_report_on_a_sweep(tmp_path, logs):
+    grid = 'filter = ["ekf-p", "ekf-uk"]\nsensors = ["1,2,3", "1,3"]'
+    spec = write_spec(tmp_path / "spec.toml", spec_text(logs, grid))
+    out = tmp_path / "sweep"
+    assert invoke("sweep", spec, "-o", out, "-q").exit_code == 0
+    table = pd.read_parquet(out / "results.parquet")
+    res = invoke("report", out, "--format", "json", "--figures", tmp_path / "fig")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    best = {t["key"]: t for t in doc["tables"]}["best_per_log"]
+    assert best["header"] == ["log", "filter", "sensors", "pos_rms", "cell"]
+    for log, flt, sensors, value, cell in best["rows"]:
+        sub = table[table["log"] == log]
+        i = sub["pos_rms"].idxmin()
+        assert (flt, sensors, value, cell) == (sub.at[i, "filter"], sub.at[i, "sensors"], sub.at[i, "pos_rms"],
+                                               sub.at[i, "cell"])
+    overall = {t["key"]: t for t in doc["tables"]}["best_overall"]["rows"][0]
+    means = table.groupby(["filter", "sensors"])["pos_rms"].mean()
+    assert tuple(overall[:2]) == means.idxmin() and overall[2] == pytest.approx(means.min(), rel=1e-12)
+    assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == ["sensitivity_filter.png",
+                                                                    "sensitivity_sensors.png"]
+    for fmt, marker in (("md", "| log | filter | sensors | pos_rms | cell |"), ("latex", r"\begin{tabular}"),
+                        ("csv", "table,log,filter,sensors,pos_rms,cell")):
+        assert marker in invoke("report", out, "--format", fmt).stdout
+    res = invoke("report", out, "--metric", "vel_max_z", "--format", "json")
+    rows = {t["key"]: t for t in json.loads(res.stdout)["tables"]}["best_per_log"]["rows"]
+    assert all(r[3] == table[table["log"] == r[0]]["vel_max_z"].min() for r in rows)
+    line = error_line(invoke("report", out, "--metric", "nonesuch"))
+    assert "--metric: no metric 'nonesuch'" in line
+
+
+def test_a_task_that_kills_its_worker_twice_fails_and_the_others_finish(tmp_path):
+    got: dict[int, list] = {}
+    with ledger_dir(tmp_path) as ledger:
+        run_tasks(double_or_crash, [(1,), (-1,), (3,), (4,)], Engine(jobs=2), ledger=ledger,
+                  on_done=lambda i, o: got.setdefault(i, []).append(o))
+    assert sorted(got) == [0, 1, 2, 3] and all(len(v) == 1 for v in got.values())  # each exactly once
+    assert [got[i][0].value for i in (0, 2, 3)] == [2, 6, 8]
+    assert got[1][0].error.startswith(f"crashed its worker {MAX_CRASHES} times")
+    assert not any(tmp_path.iterdir())  # the ledger is gone
+
+
+def test_ctrl_c_keeps_every_finished_cell_and_a_rerun_resumes(tmp_path, logs):
+    spec = write_spec(tmp_path / "spec.toml", spec_text(logs, 'filter = ["ekf-p", "ekf-uk", "ekf-ukp"]\n'
+                                                        'sensors = ["1,2,3"]', 'engine = "numpy"'))
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "cdpr_cli", "sweep", str(spec), "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = out / "cells.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (journal.exists() and journal.read_text().count("\n") >= 1):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1].startswith(f"cdpr: error: {out}: interrupted: ")
+    done = journal.read_text().count("\n")
+    assert 1 <= done < 9
+    assert len(pd.read_csv(out / "results.csv")) == done
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"9 cells ({9 - done} run, {done} already done), 0 failed" in res.stdout
+    assert len(pd.read_parquet(out / "results.parquet")) == 9
+    assert not [p for p in out.iterdir() if p.name.startswith(".cdpr-attempts")]
