@@ -13,12 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from sweep_tasks import double_or_crash, make_logs
+from sweep_tasks import assert_row_equals_metrics, double_or_crash, make_logs
 
 from cdpr_cli.cli import cli
 from cdpr_cli.jobs.engine import MAX_CRASHES, Engine, ledger_dir, run_tasks
-
-METRIC_KEYS = [("position_error", "pos"), ("velocity_error", "vel")]
 
 
 def invoke(*args):
@@ -71,18 +69,6 @@ def estimate_metrics(tmp_path: Path, log: Path, *args) -> dict:
     res = invoke("estimate", log, *args, "--no-figures", "-q", "-o", out)
     assert res.exit_code == 0, res.output
     return json.loads((out / "metrics.json").read_text())
-
-
-def assert_row_equals_metrics(row: pd.Series, m: dict) -> None:
-    """Every error statistic of the row is the single run's, to the last bit (same parts, same sums)."""
-    for block, name in METRIC_KEYS:
-        for stat in ("rms", "max"):
-            for a in "xyz":
-                assert row[f"{name}_{stat}_{a}"] == m[block][stat][a], (name, stat, a)
-        assert row[f"{name}_rms"] == pytest.approx(np.sqrt(sum(m[block]["rms"][a] ** 2 for a in "xyz")),
-                                                   rel=1e-15)
-    assert row["nis_mean"] == m["nis_mean"]
-    assert row["constraint_max"] == m["constraint_violation"]["max"]
 
 
 def test_sweep_table_resume_and_retry(tmp_path, logs):
@@ -186,23 +172,44 @@ def test_a_task_that_kills_its_worker_twice_fails_and_the_others_finish(tmp_path
 
 def test_ctrl_c_keeps_every_finished_cell_and_a_rerun_resumes(tmp_path, logs):
     spec = write_spec(tmp_path / "spec.toml", spec_text(logs, 'filter = ["ekf-p", "ekf-uk", "ekf-ukp"]\n'
-                                                        'sensors = ["1,2,3"]', 'engine = "numpy"'))
+                                                        'sensors = ["1,2,3", "1,2,3,4"]'))
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "cdpr_cli", "sweep", str(spec), "-o", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     journal = out / "cells.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (journal.exists() and journal.read_text().count("\n") >= 1):
-        time.sleep(0.05)
+        time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1].startswith(f"cdpr: error: {out}: interrupted: ")
     done = journal.read_text().count("\n")
-    assert 1 <= done < 9
+    assert 1 <= done < 18
     assert len(pd.read_csv(out / "results.csv")) == done
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert f"9 cells ({9 - done} run, {done} already done), 0 failed" in res.stdout
-    assert len(pd.read_parquet(out / "results.parquet")) == 9
+    assert f"18 cells ({18 - done} run, {done} already done), 0 failed" in res.stdout
+    assert len(pd.read_parquet(out / "results.parquet")) == 18
     assert not [p for p in out.iterdir() if p.name.startswith(".cdpr-attempts")]
+
+
+def test_readme_spec_example_is_a_valid_spec(tmp_path, logs):
+    """The README's sweep.toml, with its files in place, loads: every key is an option, every value valid."""
+    import re
+    import shutil
+
+    from cdpr_cli.jobs.sweep import cells, load_spec
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    example = re.search(r"```toml\n(# sweep\.toml.+?)```", text, re.S).group(1)
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "extra").mkdir()
+    for p in logs[:2]:
+        shutil.copyfile(p, tmp_path / "logs" / p.name)
+    assert invoke("simulate", "--duration", "1", "-q", "-o", tmp_path / "extra" / "line.csv").exit_code == 0
+    shutil.copyfile(Path(__file__).resolve().parents[1] / "sample_logs" / "robot.toml", tmp_path / "robot.toml")
+    shutil.copyfile(Path(__file__).resolve().parents[1] / "cdpr_cli" / "tunings" / "experiment.toml",
+                    tmp_path / "my_tuning.toml")
+    spec = load_spec(write_spec(tmp_path / "sweep.toml", example), inline_dir=tmp_path / "out")
+    assert len(cells(spec)) == 3 * 3 * 3 * 4 * 2 == spec.n_cells

@@ -149,16 +149,27 @@ def _run_on_cluster(cfgs: list, dirs: list[str], out: str, jobs: int, scheduler:
     from cdpr_cli.jobs.engine import Engine, ledger_dir, run_tasks
 
     items: list[BatchItem | None] = [None] * len(cfgs)
+    # a worker's working directory is not ours: it gets absolute paths (the items keep the paths as given)
+    tasks = [(_absolute(c), os.path.abspath(d), figures, summarise, table_format)
+             for c, d in zip(cfgs, dirs, strict=True)]
 
     def done(i: int, outcome) -> None:  # noqa: ANN001
-        items[i] = outcome.value if outcome.ok else BatchItem(cfgs[i].log, dirs[i],
-                                                               error=f"{cfgs[i].log}: {outcome.error}")
+        items[i] = (replace(outcome.value, log=cfgs[i].log, outdir=dirs[i]) if outcome.ok else
+                    BatchItem(cfgs[i].log, dirs[i], error=f"{cfgs[i].log}: {outcome.error}"))
         if on_done:
             on_done(items[i])
 
     parent = out if len(cfgs) > 1 else str(Path(out).parent)
     with ledger_dir(parent) as ledger:
-        run_tasks(_one, [(c, d, figures, summarise, table_format) for c, d in zip(cfgs, dirs, strict=True)],
-                  Engine(jobs=jobs, scheduler=scheduler), on_done=done, ledger=ledger,
+        run_tasks(_one, tasks, Engine(jobs=jobs, scheduler=scheduler), on_done=done, ledger=ledger,
                   keys=[f"log{i}" for i in range(len(cfgs))], name="cdpr-estimate")
     return items  # type: ignore[return-value]
+
+
+def _absolute(cfg):  # noqa: ANN001, ANN202 - EstimateConfig
+    """``cfg`` with its log, robot, band and tuning files (not presets) as absolute paths."""
+    def ab(p: str | None) -> str | None:
+        return os.path.abspath(p) if p is not None and os.path.exists(p) else p
+
+    return replace(cfg, log=os.path.abspath(cfg.log), robot=ab(cfg.robot), band=ab(cfg.band),
+                   tuning=ab(cfg.tuning) if Path(cfg.tuning).suffix else cfg.tuning)

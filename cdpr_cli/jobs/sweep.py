@@ -122,7 +122,7 @@ def file_digest(path: str | Path, _cache: dict = {}) -> str:  # noqa: B006 - one
 def _input_file(v: Any, where: str, spec: Path, what: str) -> tuple[str, str]:
     if not isinstance(v, str) or not v:
         raise ConfigError(f"expected a file name, got {v!r}", path=spec, where=where)
-    p = Path(v) if Path(v).is_absolute() else spec.parent / v
+    p = Path(os.path.abspath(spec.parent / v))  # an absolute v stays itself
     if not p.is_file():
         raise ConfigError(f"no such {what} file: {p}", path=spec, where=where)
     try:
@@ -290,41 +290,36 @@ class Spec:
 
 
 def _expand_logs(value: Any, spec: Path) -> tuple[list[str], list[str]]:
+    """The logs' absolute paths (a worker's working directory is not the client's) and how the table shows
+    them: relative to the spec when the spec gave them so, else absolute."""
     if isinstance(value, str):
         value = [value]
     if not isinstance(value, list) or not value:
         raise ConfigError("expected a non-empty list of log files or globs", path=spec, where="logs")
-    out: list[str] = []
+    base = Path(os.path.abspath(spec.parent))
+    out: list[tuple[str, str]] = []
     for k, pattern in enumerate(value):
         where = f"logs[{k + 1}]"
         if not isinstance(pattern, str) or not pattern:
             raise ConfigError(f"expected a file name or glob, got {pattern!r}", path=spec, where=where)
-        full = pattern if Path(pattern).is_absolute() else str(spec.parent / pattern)
+        full = str(base / pattern)  # an absolute pattern stays itself
         if glob.has_magic(pattern) and not os.path.exists(full):
-            hits = sorted(p for p in glob.glob(full, recursive=True) if os.path.isfile(p) or os.path.isdir(p))
+            hits = sorted(glob.glob(full, recursive=True))
             if not hits:
                 raise ConfigError(f"no file matches {pattern!r}", path=spec, where=where)
-            out += hits
         elif not os.path.exists(full):
             raise ConfigError(f"no such log: {full}", path=spec, where=where)
         else:
-            out.append(full)
-    seen: dict[str, str] = {}
-    uniq: list[str] = []
-    for p in out:
+            hits = [full]
+        out += [(h, h if Path(pattern).is_absolute() else os.path.relpath(h, base)) for h in hits]
+    seen: set[str] = set()
+    uniq: list[tuple[str, str]] = []
+    for p, shown in out:
         key = os.path.realpath(p)
-        if key in seen:
-            continue  # two globs matching one file: estimated once
-        seen[key] = p
-        uniq.append(p)
-    shown = []
-    for p in uniq:
-        try:
-            shown.append(os.path.relpath(p, spec.parent) if not Path(p).is_absolute() or
-                         Path(p).resolve().is_relative_to(spec.parent.resolve()) else p)
-        except ValueError:  # another drive (Windows)
-            shown.append(p)
-    return uniq, shown
+        if key not in seen:  # two globs matching one file: estimated once
+            seen.add(key)
+            uniq.append((p, shown))
+    return [p for p, _ in uniq], [s for _, s in uniq]
 
 
 def _axis(key: str, raw: Any, spec: Path, swept: bool, inline_dir: Path | None) -> Axis:

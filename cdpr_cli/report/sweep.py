@@ -95,7 +95,7 @@ def load_sweep(path: str | Path) -> Sweep:
 
 def metric_names(sweep: Sweep) -> list[str]:
     """The numeric metric columns a report may rank by."""
-    skip = {"wall_s", "n_samples", "nis_dof", *sweep.options}
+    skip = {"n_samples", "nis_dof", *sweep.options}
     return [c for c in sweep.table.columns if c not in skip and sweep.table[c].dtype.kind == "f"]
 
 
