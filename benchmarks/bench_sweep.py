@@ -47,8 +47,8 @@ def _run(cmd: list[str]) -> float:
     return time.perf_counter() - t
 
 
-def measure(logs: list[Path], repeat: int) -> dict:
-    times: dict[str, dict[str, list[float]]] = {"sweep": {e: [] for e in ENGINES}, "estimate": {e: [] for e in ENGINES}}
+def measure(logs: list[Path], repeat: int, commands: tuple[str, ...] = ("sweep", "estimate")) -> dict:
+    times: dict[str, dict[str, list[float]]] = {c: {e: [] for e in ENGINES} for c in commands}
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "spec.toml"
         spec.write_text(f"logs = {json.dumps([str(p) for p in logs])}\nfilter = \"ekf-uk\"\nsensors = [1, 2, 3]\n")
@@ -57,11 +57,13 @@ def measure(logs: list[Path], repeat: int) -> dict:
             for name, flags in ENGINES.items():
                 k += 1
                 out = Path(tmp) / f"out{k}"
-                times["sweep"][name].append(_run([sys.executable, "-m", "cdpr_cli", "sweep", str(spec), "-o",
-                                                  str(out), "-q", *flags]))
-                times["estimate"][name].append(_run([sys.executable, "-m", "cdpr_cli", "estimate", *map(str, logs),
-                                                     "--filter", "ekf-uk", "--sensors", "1,2,3", "--no-figures",
-                                                     "-q", "-o", str(out / "est"), *flags]))
+                if "sweep" in times:
+                    times["sweep"][name].append(_run([sys.executable, "-m", "cdpr_cli", "sweep", str(spec), "-o",
+                                                      str(out), "-q", *flags]))
+                if "estimate" in times:
+                    times["estimate"][name].append(_run([sys.executable, "-m", "cdpr_cli", "estimate",
+                                                         *map(str, logs), "--filter", "ekf-uk", "--sensors", "1,2,3",
+                                                         "--no-figures", "-q", "-o", str(out / "est"), *flags]))
     result = {}
     for command, by_engine in times.items():
         med = {e: statistics.median(v) for e, v in by_engine.items()}
@@ -75,9 +77,10 @@ def main() -> None:
     ap.add_argument("--logs", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--command", choices=("sweep", "estimate", "both"), default="both")
     args = ap.parse_args()
     logs = short_logs(args.logs)
-    res = measure(logs, args.repeat)
+    res = measure(logs, args.repeat, ("sweep", "estimate") if args.command == "both" else (args.command,))
     print(f"{args.logs} logs of 1.8 s at 1 kHz, EKF-UK on motors 1-3, median of {args.repeat} runs each:")
     print("| command | --jobs 2 [s] | --scheduler local --jobs 2 [s] | Dask overhead |")
     print("| --- | ---: | ---: | ---: |")

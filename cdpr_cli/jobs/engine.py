@@ -37,6 +37,15 @@ CONNECT_TIMEOUT_S = 3.0  # an unreachable scheduler is one error line well withi
 MAX_CRASHES = 2  # a task that took down this many workers is failed, not retried
 LOCAL = "local"
 ENV_SCHEDULER = "DASK_SCHEDULER_ADDRESS"
+#: the LocalCluster's settings: one worker per core doing nothing but cells, so no statistical profiler
+#: (it walks every thread's stack 100 times a second, under the GIL the numpy code needs) and the
+#: monitors tick once a second instead of 10-50 times (bench_sweep.py measures the difference)
+LOCAL_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
 
 
 @dataclass(frozen=True)
@@ -260,8 +269,12 @@ def connect(engine: Engine):  # noqa: ANN201 - (distributed.Client, LocalCluster
                           hint='pip install "cdpr[dask]" (dask[distributed])') from None
     cluster = None
     if address == LOCAL:
-        cluster = distributed.LocalCluster(n_workers=engine.workers, threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", dashboard_address=None, silence_logs=logging.CRITICAL)
+        import dask
+
+        with dask.config.set(LOCAL_CONFIG):  # the nannies hand it on to their worker processes
+            cluster = distributed.LocalCluster(n_workers=engine.workers, threads_per_worker=1, processes=True,
+                                               host="127.0.0.1", dashboard_address=None,
+                                               silence_logs=logging.CRITICAL)
         client = distributed.Client(cluster, set_as_default=False)
     else:
         from distributed.comm.addressing import parse_address, parse_host_port
@@ -312,9 +325,10 @@ def _run_dask(fn: Callable, args: Sequence[tuple], engine: Engine, on_done: Call
         run_id = uuid.uuid4().hex[:8]
         futures: dict = {}
         try:
-            for i, a in enumerate(args):
-                fut = client.submit(guarded, fn, ledger, keys[i], a, key=f"{name}-{run_id}-{i}", pure=False)
-                futures[fut] = i
+            n = len(args)  # one batched submission: a sweep may have thousands of cells
+            submitted = client.map(guarded, [fn] * n, [ledger] * n, list(keys), list(args),
+                                   key=[f"{name}-{run_id}-{i}" for i in range(n)])
+            futures = {fut: i for i, fut in enumerate(submitted)}
             for fut in dask_as_completed(list(futures), loop=client.loop):
                 i = futures.pop(fut)
                 if fut.status == "finished":

@@ -601,7 +601,9 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
     finally:
         journal.close()
         rows = [_row(c, done[c.hash]) for c in grid if c.hash in done]
-        files = write_results(outdir, spec, rows, interrupted)
+        files = ()
+        if rows or (outdir / RESULTS_CSV).exists():  # nothing finished (an unreachable cluster): no empty table
+            files = write_results(outdir, spec, rows, interrupted)
     ran = len(todo)
     return SweepResult(spec, len(grid), ran, len(grid) - ran, sum(r["status"] != "ok" for r in rows), files,
                        rows=rows)
