@@ -318,34 +318,49 @@ def _close(client, cluster) -> None:  # noqa: ANN001
 
 def _run_dask(fn: Callable, args: Sequence[tuple], engine: Engine, on_done: Callable[[int, Outcome], None],
               ledger: str | None, keys: Sequence[str], name: str) -> None:
-    with _quiet_dask_logs():
-        client, cluster = connect(engine)
-        from distributed import as_completed as dask_as_completed
+    environ = dict(os.environ)  # a LocalCluster's nannies set their workers' variables in ours (and leave them)
+    try:
+        with _quiet_dask_logs():
+            _run_on_client(fn, args, engine, on_done, ledger, keys, name)
+    finally:
+        if engine.scheduler == LOCAL and dict(os.environ) != environ:
+            os.environ.clear()
+            os.environ.update(environ)
 
-        run_id = uuid.uuid4().hex[:8]
-        futures: dict = {}
-        try:
-            n = len(args)  # one batched submission: a sweep may have thousands of cells
-            submitted = client.map(guarded, [fn] * n, [ledger] * n, list(keys), list(args),
-                                   key=[f"{name}-{run_id}-{i}" for i in range(n)])
-            futures = {fut: i for i, fut in enumerate(submitted)}
-            for fut in dask_as_completed(list(futures), loop=client.loop):
-                i = futures.pop(fut)
-                if fut.status == "finished":
-                    out = _unwrap(fut.result())
-                else:
-                    try:
-                        exc = fut.exception()
-                    except BaseException as e:  # noqa: BLE001 - cancelled (the scheduler lost it)
-                        exc = e
-                    if isinstance(exc, KeyboardInterrupt):  # interrupted in the worker: not an outcome
-                        raise KeyboardInterrupt
-                    out = Outcome(error=_describe(exc))
-                fut.release()
-                on_done(i, out)
-        finally:
-            if futures:
-                with contextlib.suppress(Exception):
-                    client.cancel(list(futures))
-            _close(client, cluster)
-            sys.stderr.flush()
+
+def _run_on_client(fn: Callable, args: Sequence[tuple], engine: Engine, on_done: Callable[[int, Outcome], None],
+                   ledger: str | None, keys: Sequence[str], name: str) -> None:
+    client, cluster = connect(engine)
+    from distributed import as_completed as dask_as_completed
+
+    run_id = uuid.uuid4().hex[:8]
+    futures: dict = {}
+    try:
+        n = len(args)  # one batched submission: a sweep may have thousands of cells
+        submitted = client.map(guarded, [fn] * n, [ledger] * n, list(keys), list(args),
+                               key=[f"{name}-{run_id}-{i}" for i in range(n)])
+        futures = {fut: i for i, fut in enumerate(submitted)}
+        pending = dask_as_completed(list(futures), loop=client.loop)
+        for fut in pending:
+            if fut.status not in ("finished", "error", "cancelled"):  # its result was lost with a worker before
+                pending.add(fut)  # we fetched it: Dask computes it again, we wait for that
+                continue
+            i = futures.pop(fut)
+            if fut.status == "finished":
+                out = _unwrap(fut.result())
+            else:
+                try:
+                    exc = fut.exception()
+                except BaseException as e:  # noqa: BLE001 - cancelled (the scheduler lost it)
+                    exc = e
+                if isinstance(exc, KeyboardInterrupt):  # interrupted in the worker: not an outcome
+                    raise KeyboardInterrupt
+                out = Outcome(error=_describe(exc))
+            fut.release()
+            on_done(i, out)
+    finally:
+        if futures:
+            with contextlib.suppress(Exception):
+                client.cancel(list(futures))
+        _close(client, cluster)
+        sys.stderr.flush()
