@@ -213,3 +213,9 @@ def test_readme_spec_example_is_a_valid_spec(tmp_path, logs):
                     tmp_path / "my_tuning.toml")
     spec = load_spec(write_spec(tmp_path / "sweep.toml", example), inline_dir=tmp_path / "out")
     assert len(cells(spec)) == 3 * 3 * 3 * 4 * 2 == spec.n_cells
+
+
+def test_a_bad_reader_option_names_the_spec_key(tmp_path, logs):
+    spec = write_spec(tmp_path / "spec.toml", spec_text(logs[:1], 'effort = ["torque"]', 'angle_unit = "furlong"'))
+    line = error_line(invoke("sweep", spec, "-o", tmp_path / "out"))
+    assert line.startswith(f"cdpr: error: {spec}: angle_unit: "), line

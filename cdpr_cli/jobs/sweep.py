@@ -402,7 +402,12 @@ def cells(spec: Spec) -> list[Cell]:
     shown_log = dict(zip(spec.logs, spec.log_shown, strict=True))
     for k, (log, *vals) in enumerate(combos):
         chosen = [(a, a.values[0]) for a in spec.fixed] + list(zip(spec.grid, vals, strict=True))
-        cfg = _config(log, chosen)
+        try:
+            cfg = _config(log, chosen)
+        except ConfigError as err:  # ReadOptions' own checks name the command-line flag: name the spec's key
+            key = (err.where or "").lstrip("-").replace("-", "_")
+            raise ConfigError(err.what, path=spec.path, where=next((a.key for a, _ in chosen if a.key == key), key),
+                              hint=err.hint) from None
         hashed = {"cdpr": __version__, "log": digests[log],
                   "options": {a.target: v.hashed for a, v in sorted(chosen, key=lambda av: av[0].target)}}
         h = hashlib.sha256(json.dumps(hashed, sort_keys=True).encode()).hexdigest()
