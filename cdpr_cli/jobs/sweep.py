@@ -605,6 +605,7 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
         raise
     finally:
         journal.close()
+        done = read_journal(outdir)  # what is on disk, even if Ctrl-C came between a line and its bookkeeping
         rows = [_row(c, done[c.hash]) for c in grid if c.hash in done]
         files = ()
         if rows or (outdir / RESULTS_CSV).exists():  # nothing finished (an unreachable cluster): no empty table
