@@ -230,6 +230,9 @@ OPTIONS: dict[str, tuple[str, Callable]] = {
     "time_unit": ("read.time_unit", _text),
 }
 _ALIASES = {"fk_cutoff_hz": "fk_cutoff", "friction": "friction_comp"}
+#: EstimateConfig fields a spec cannot set: the log is the grid's; a cell writes no files (export_tum); a
+#: measured reference (--reference) is not yet a sweep option
+_NOT_OPTIONS = ("log", "read_options", "reference", "export_tum")
 
 
 def _generic(default: Any) -> Callable:
@@ -249,7 +252,7 @@ def option_names() -> list[str]:
     """Every key a spec may set (besides ``logs``): the estimate options."""
     known = set(OPTIONS)
     mapped = {f for f, _ in OPTIONS.values()}
-    extra = [f.name for f in fields(EstimateConfig) if f.name not in mapped and f.name not in ("log", "read_options")]
+    extra = [f.name for f in fields(EstimateConfig) if f.name not in mapped and f.name not in _NOT_OPTIONS]
     return sorted(known | set(extra))
 
 
@@ -258,7 +261,7 @@ def _option(key: str) -> tuple[str, Callable | None]:
     if norm in OPTIONS:
         return OPTIONS[norm][0], OPTIONS[norm][1]
     for f in fields(EstimateConfig):
-        if f.name == norm and f.name not in ("log", "read_options"):
+        if f.name == norm and f.name not in _NOT_OPTIONS:
             return f.name, _generic(f.default)
     return "", None
 
