@@ -272,8 +272,11 @@ def connect(engine: Engine):  # noqa: ANN201 - (distributed.Client, LocalCluster
         import dask
 
         with dask.config.set(LOCAL_CONFIG):  # the nannies hand it on to their worker processes
+            # no dashboard; the scheduler's HTTP routes (health, metrics) on a free local port, not on a 8787
+            # that another cluster may hold (Dask would warn and take another)
             cluster = distributed.LocalCluster(n_workers=engine.workers, threads_per_worker=1, processes=True,
                                                host="127.0.0.1", dashboard_address=None,
+                                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                                silence_logs=logging.CRITICAL)
         client = distributed.Client(cluster, set_as_default=False)
     else:
