@@ -550,7 +550,6 @@ class SweepResult:
     skipped: int
     failed: int
     files: tuple[Path, ...]
-    interrupted: bool = False
     rows: list[dict] = field(default_factory=list)
 
 
@@ -584,7 +583,6 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
     if on_start:
         on_start(len(todo), len(grid))
     journal = Journal(outdir)
-    interrupted = False
 
     def finished(i: int, outcome: Outcome) -> None:
         cell = todo[i]
@@ -603,16 +601,13 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
         with ledger_dir(outdir) as ledger:
             run_tasks(run_cell, [(c.config,) for c in todo], config.engine, on_done=finished, ledger=ledger,
                       keys=[c.hash[:16] for c in todo], name="cdpr-cell")
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
-    finally:
+    finally:  # also on Ctrl-C: the table of every finished cell
         journal.close()
         done = read_journal(outdir)  # what is on disk, even if Ctrl-C came between a line and its bookkeeping
         rows = [_row(c, done[c.hash]) for c in grid if c.hash in done]
         files = ()
         if rows or (outdir / RESULTS_CSV).exists():  # nothing finished (an unreachable cluster): no empty table
-            files = write_results(outdir, spec, rows, interrupted)
+            files = write_results(outdir, spec, rows)
     ran = len(todo)
     return SweepResult(spec, len(grid), ran, len(grid) - ran, sum(r["status"] != "ok" for r in rows), files,
                        rows=rows)
@@ -625,8 +620,8 @@ def _row(cell: Cell, rec: Mapping[str, Any]) -> dict[str, Any]:
             "hash": cell.hash}
 
 
-def write_results(outdir: Path, spec: Spec, rows: list[dict], interrupted: bool = False) -> tuple[Path, ...]:
-    """``results.csv``, ``results.parquet`` (when pyarrow is installed) and ``sweep.json``, each atomically."""
+def write_results(outdir: Path, spec: Spec, rows: list[dict]) -> tuple[Path, ...]:
+    """``results.csv``, ``results.parquet`` and ``sweep.json``, each atomically."""
     import pandas as pd
 
     df = pd.DataFrame(rows)
@@ -634,15 +629,9 @@ def write_results(outdir: Path, spec: Spec, rows: list[dict], interrupted: bool 
     with atomic_file(outdir / RESULTS_CSV, "w") as fh:
         df.to_csv(fh, index=False)
     written.append(outdir / RESULTS_CSV)
-    try:
-        import pyarrow  # noqa: F401
-    except ImportError:
-        if not interrupted:
-            warn(f"{outdir / RESULTS_PARQUET} not written: it needs pyarrow (pip install \"cdpr[dask]\")")
-    else:
-        with atomic_file(outdir / RESULTS_PARQUET, "wb") as fh:
-            df.to_parquet(fh, index=False)
-        written.append(outdir / RESULTS_PARQUET)
+    with atomic_file(outdir / RESULTS_PARQUET, "wb") as fh:
+        df.to_parquet(fh, index=False)
+    written.append(outdir / RESULTS_PARQUET)
     meta = {"format": META_FORMAT, "cdpr_version": __version__, "spec": str(spec.path),
             "options": [*(["log"]), *(a.key for a in spec.fixed), *(a.key for a in spec.grid)],
             "swept": spec.swept, "cells": spec.n_cells, "finished": len(rows),

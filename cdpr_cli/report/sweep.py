@@ -56,7 +56,7 @@ class Sweep:
 
 
 def load_sweep(path: str | Path) -> Sweep:
-    """Read ``sweep.json`` and ``results.parquet`` (``results.csv`` without pyarrow); InputError naming the file."""
+    """Read ``sweep.json`` and ``results.parquet`` (else ``results.csv``); InputError naming the file."""
     import pandas as pd
 
     path = Path(path)
@@ -71,15 +71,12 @@ def load_sweep(path: str | Path) -> Sweep:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"not a sweep description ({exc})", path=mpath) from None
     table_path = path / RESULTS_PARQUET
-    try:
-        import pyarrow  # noqa: F401
-
-        table = pd.read_parquet(table_path) if table_path.is_file() else None
-    except ImportError:
-        table = None
-    except Exception as exc:  # noqa: BLE001 - pyarrow's errors are many; any of them: an unreadable file
-        raise InputError(f"not a readable results table ({type(exc).__name__}: {exc})", path=table_path) from None
-    if table is None:
+    if table_path.is_file():
+        try:
+            table = pd.read_parquet(table_path)
+        except Exception as exc:  # noqa: BLE001 - pyarrow's errors are many; any of them: an unreadable file
+            raise InputError(f"not a readable results table ({type(exc).__name__}: {exc})", path=table_path) from None
+    else:  # results.csv alone (copied without its parquet twin)
         table_path = path / RESULTS_CSV
         try:
             table = pd.read_csv(table_path, keep_default_na=True)
