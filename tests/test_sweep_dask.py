@@ -51,9 +51,10 @@ def local_cluster(tmp_path: Path, n_workers: int = 2):
     sched_file = tmp_path / "scheduler.json"
     log = open(tmp_path / "dask.log", "w")  # noqa: SIM115 - closed below
     dask = [sys.executable, "-m", "dask"]
+    # if this process dies without its finally (killed), the cluster ends itself: idle scheduler, orphaned workers
     procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sched_file)], stdout=log, stderr=log, env=_env(),
-                              start_new_session=True)]
+                               "--idle-timeout", "120", "--scheduler-file", str(sched_file)],
+                              stdout=log, stderr=log, env=_env(), start_new_session=True)]
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not (sched_file.exists() and sched_file.stat().st_size):
@@ -61,7 +62,7 @@ def local_cluster(tmp_path: Path, n_workers: int = 2):
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         workers = [subprocess.Popen([*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-                                     "--nworkers", "1", "--no-dashboard", "--name", f"w{k}"],
+                                     "--nworkers", "1", "--no-dashboard", "--death-timeout", "30", "--name", f"w{k}"],
                                     stdout=log, stderr=log, env=_env(), start_new_session=True)
                    for k in range(n_workers)]
         procs += workers
