@@ -76,6 +76,17 @@ def _pandas():  # noqa: ANN202 - the pandas module
     return pd
 
 
+def _exact_floats(text: np.ndarray, approx: np.ndarray) -> np.ndarray:
+    """The cells ``approx`` could parse, parsed again correctly rounded (the rest stay NaN)."""
+    good = ~np.isnan(approx)
+    out = approx.copy()
+    try:
+        out[good] = np.asarray(text[good], dtype=str).astype(np.float64)
+    except ValueError:  # a spelling pandas reads and numpy does not: keep pandas' value
+        return approx
+    return out
+
+
 def exact_float_kw() -> dict:
     """pandas < 3.1 needs "round_trip" for correctly rounded floats; 3.1 made it the only (deprecated) mode."""
     version = tuple(int(x) for x in re.findall(r"\d+", _pandas().__version__)[:2])
@@ -564,8 +575,10 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
         out = np.empty((len(frame), len(keys)))
         for j, key in enumerate(keys):
             cells = frame[cmap[key]].str.strip()
-            num = pd.to_numeric(cells.str.replace(",", ".") if decimal == "," else cells, errors="coerce")
-            vals = num.to_numpy(dtype=np.float64)
+            text = cells.str.replace(",", ".") if decimal == "," else cells
+            vals = pd.to_numeric(text, errors="coerce").to_numpy(dtype=np.float64)
+            if exact_float_kw():  # pandas < 3.1's to_numeric is up to 1 ulp off; numpy's parse is correctly rounded
+                vals = _exact_floats(text.to_numpy(dtype=object), vals)
             missing = cells.isin(_NA).to_numpy()
             bad = np.isnan(vals) & ~missing
             if bad.any():
