@@ -16,6 +16,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.ingest import read_log
+from cdpr_cli.ingest.csv_log import exact_float_kw
 from tests.ros2_bags import T0_NS
 from tests.ros2_tracker_bags import write_robot_and_tracker
 
@@ -355,7 +356,8 @@ def test_export_tum_without_a_reference(sim, tmp_path):
     rows = np.loadtxt(tmp_path / "out" / "estimate.tum")
     import pandas as pd
 
-    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#")[["t", "x", "y", "z"]].to_numpy()
+    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", **exact_float_kw())
+    table = table[["t", "x", "y", "z"]].to_numpy()
     assert rows.shape == (m["n_samples"], 8) and np.all(rows[:, 4:7] == 0) and np.all(rows[:, 7] == 1)
     np.testing.assert_allclose(rows[:, :4], table, rtol=0, atol=1e-12)
     assert not (tmp_path / "out" / "estimate_at_reference.tum").exists()

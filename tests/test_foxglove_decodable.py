@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from cdpr_cli.ingest import read_log
+from cdpr_cli.ingest.csv_log import exact_float_kw
 from cdpr_cli.jobs import simulate as sim
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.report import export
@@ -63,7 +64,7 @@ def test_simulated_log_is_decoded_by_the_library(tmp_path):
 def test_estimate_mcap_is_decoded_by_the_library(tmp_path):
     r = run(EstimateConfig(log=LINE, filter="ekf-uk", sensors=(1, 2, 3)))
     export.write_estimate(r, tmp_path / "out", figures=False)
-    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", float_precision="round_trip")
+    table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", **exact_float_kw())
     got = decoded(tmp_path / "out" / "estimate.mcap")
     assert list(got) == ["/cdpr/estimate"]
     times, msgs = got["/cdpr/estimate"]

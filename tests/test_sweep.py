@@ -16,6 +16,7 @@ from click.testing import CliRunner
 from sweep_tasks import assert_row_equals_metrics, double_or_crash, make_logs
 
 from cdpr_cli.cli import cli
+from cdpr_cli.ingest.csv_log import exact_float_kw
 from cdpr_cli.jobs.engine import MAX_CRASHES, Engine, ledger_dir, run_tasks
 
 
@@ -78,7 +79,7 @@ def test_sweep_table_resume_and_retry(tmp_path, logs):
     assert res.exit_code == 0, res.output
     assert "6 cells (6 run, 0 already done), 0 failed" in res.stdout
     table = pd.read_parquet(out / "results.parquet")
-    csv = pd.read_csv(out / "results.csv")
+    csv = pd.read_csv(out / "results.csv", **exact_float_kw())
     assert len(table) == len(csv) == 6 and table["cell"].is_unique
     assert list(table.columns[:4]) == ["cell", "log", "filter", "sensors"]
     assert (table["status"] == "ok").all()

@@ -14,6 +14,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.errors import ConfigError
+from cdpr_cli.ingest.csv_log import exact_float_kw
 from cdpr_cli.jobs.estimate import EstimateConfig, run_to_dir
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
@@ -24,7 +25,7 @@ def test_parquet_holds_the_csv_numbers(tmp_path):
     run_to_dir(cfg, tmp_path / "csv", figures=False)
     run_to_dir(cfg, tmp_path / "pq", figures=False, table_format="parquet")
     assert not (tmp_path / "pq" / "estimate.csv").exists() and not (tmp_path / "csv" / "estimate.parquet").exists()
-    csv = pd.read_csv(tmp_path / "csv" / "estimate.csv", comment="#", float_precision="round_trip")
+    csv = pd.read_csv(tmp_path / "csv" / "estimate.csv", comment="#", **exact_float_kw())
     pf = pq.read_table(tmp_path / "pq" / "estimate.parquet")
     assert pf.column_names == list(csv.columns) and pf.num_rows == len(csv) == 3001
     for name in csv.columns:
