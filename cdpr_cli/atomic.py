@@ -1,17 +1,29 @@
-"""Atomic outputs: a file or a whole output directory appears complete or not at all."""
+"""Atomic outputs: a file or a whole output directory appears complete or not at all.
+
+Temporary files and directories are siblings of the output named ``.<name>.cdpr-<host>-<pid>-<random>.tmp``
+(``.old`` for a replaced directory on its way out): a run killed with SIGKILL cannot remove its own, so every
+later run sweeps the ones whose owner, on this host, is no longer alive (:func:`sweep_stale`).
+:func:`check_output` is the check every command makes before it reads anything: an output never is,
+contains or lies inside an input, and an output that cannot be written is refused before the run.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import errno
 import os
+import re
 import shutil
+import socket
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO
 
-from cdpr_cli.errors import InputError
+from cdpr_cli.errors import ConfigError, InputError
+
+_NAME_KEEP = 64  # characters of the output's name kept in its temporary sibling's name
+_STALE = re.compile(r"\..*\.cdpr-(?P<host>[A-Za-z0-9_]+)-(?P<pid>[0-9]+)-[A-Za-z0-9_]+\.(?:tmp|old)", re.DOTALL)
 
 
 def _umask() -> int:
@@ -20,6 +32,157 @@ def _umask() -> int:
     return mask
 
 
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9]", "_", socket.gethostname())[:32] or "host"
+
+
+def _tag(name: str) -> str:
+    """The prefix of a temporary sibling of output ``name``, owned by this process on this host."""
+    return f".{name[:_NAME_KEEP]}.cdpr-{_host()}-{os.getpid()}-"
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: alive, someone else's
+        return True
+    return True
+
+
+def sweep_stale(parent: str | Path) -> list[Path]:
+    """Remove the temporary outputs in ``parent`` left by cdpr processes of this host that died (SIGKILL,
+    a power cut); returns what was removed. Leftovers of another host (a shared disk) are left alone."""
+    parent = Path(parent) if str(parent) else Path(".")
+    removed: list[Path] = []
+    host = _host()
+    try:
+        entries = list(os.scandir(parent))
+    except OSError:
+        return removed
+    for entry in entries:
+        m = _STALE.fullmatch(entry.name)
+        if m is None or m.group("host") != host or _alive(int(m.group("pid"))):
+            continue
+        p = Path(entry.path)
+        try:
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+        except OSError:
+            continue
+        removed.append(p)
+    return removed
+
+
+# ---------------------------------------------------------------------------------- checks before a run
+
+def _name_max(d: Path) -> int:
+    try:
+        return int(os.pathconf(d, "PC_NAME_MAX"))
+    except (OSError, ValueError):
+        return 255
+
+
+def _exists(p: Path) -> bool:
+    try:
+        return p.exists()
+    except OSError:  # a name too long, a loop of links
+        return False
+
+
+def _existing_ancestor(p: Path) -> Path:
+    p = Path(os.path.abspath(p))
+    while not _exists(p) and p.parent != p:
+        p = p.parent
+    return p
+
+
+def _inside(a: str, b: str) -> bool:
+    """``a`` is ``b`` or lies inside directory ``b`` (both real paths)."""
+    return a == b or a.startswith(b.rstrip(os.sep) + os.sep)
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_output(path: str | Path, inputs: Iterable[str | Path | None] = (), *, kind: str = "file",
+                 whole: bool = False, option: str = "-o") -> None:
+    """Refuse, before any work, an output ``path`` that cdpr could not write or that would touch an input.
+
+    Parameters
+    ----------
+    path
+        The output file (``kind="file"``) or directory (``kind="dir"``).
+    inputs
+        Every file or directory the command reads (None entries are skipped).
+    whole
+        The directory is replaced as a whole: it must not contain an input either.
+    option
+        The option that named ``path``, for the message.
+    """
+    p = Path(path)
+    limit = _name_max(_existing_ancestor(Path(os.path.abspath(p)).parent))
+    for part in Path(os.path.abspath(p)).parts[1:]:  # first: stat() itself fails on such a name
+        size = len(os.fsencode(part))
+        if size > limit:
+            raise InputError(f"a name in the output path is {size} bytes, more than the {limit} the file system "
+                             "allows", path=p, where=option, hint="choose a shorter output name")
+    if p.is_symlink() and not p.exists():
+        raise InputError(f"is a symbolic link to {os.readlink(p)!r}, which does not exist", path=p, where=option,
+                         hint="remove the dangling link or choose another output")
+    base = _existing_ancestor(p.parent if str(p.parent) else Path("."))
+    real = os.path.realpath(p)
+    for src in inputs:
+        if src is None:
+            continue
+        s = Path(src)
+        if not s.exists():
+            continue
+        s_real = os.path.realpath(s)
+        if real == s_real or _same(p, s):
+            rel = "is the input"
+        elif _inside(real, s_real):
+            rel = "lies inside the input"
+        elif whole and _inside(s_real, real):
+            rel = "contains the input"
+        else:
+            continue
+        raise ConfigError(f"the output {rel} {s}", path=p, where=option,
+                          hint="write the output elsewhere: cdpr never modifies its inputs")
+    if kind == "dir" and p.exists() and not p.is_dir():
+        raise InputError("output path exists and is not a directory", path=p, where=option)
+    if kind == "file" and p.is_dir():
+        raise InputError("output path is a directory, expected a file name", path=p, where=option)
+    probes = [base] + ([p] if kind == "dir" and p.is_dir() else [])
+    if base.exists() and not base.is_dir():
+        raise InputError("is not a directory", path=base, hint="the output path goes through a file")
+    for d in probes:  # root ignores permission bits, not an immutable or read-only directory: try it
+        try:
+            fd, probe = tempfile.mkstemp(prefix=_tag("probe"), suffix=".tmp", dir=d)
+        except OSError as exc:
+            raise InputError(f"cannot write the output here: {exc.strerror or exc}", path=d, where=option,
+                             hint="nothing was run; choose another output") from None
+        os.close(fd)
+        os.unlink(probe)
+    if kind == "file" and p.is_file():
+        try:
+            os.close(os.open(p, os.O_WRONLY))  # an immutable file refuses this; nothing is changed
+        except OSError as exc:
+            raise InputError(f"cannot replace the output: {exc.strerror or exc}", path=p, where=option,
+                             hint="nothing was run; choose another output") from None
+
+
+# --------------------------------------------------------------------------------------------- writers
+
 @contextlib.contextmanager
 def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     """Write ``path`` through a temporary file in the same directory, renamed on success only."""
@@ -27,15 +190,22 @@ def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise InputError("output directory does not exist", path=parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    sweep_stale(parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=_tag(path.name), suffix=".tmp", dir=parent)
+    except OSError as exc:
+        raise InputError(f"cannot write the output: {exc.strerror or exc}", path=path) from None
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as fh:
             yield fh
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual permissions
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno in _WRITE_FAILURES:
+            raise InputError(f"cannot write the output: {exc.strerror or exc}", path=path,
+                             hint="nothing was written; free some space or choose another output") from None
         raise
 
 
@@ -69,23 +239,27 @@ def _remove_empty(dirs: list[Path]) -> None:
             return
 
 
-_WRITE_FAILURES = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG}
+_WRITE_FAILURES = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG, errno.EPERM, errno.EACCES,
+                   errno.ENAMETOOLONG}
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | Path) -> Iterator[Path]:
+def atomic_dir(path: str | Path, *, replace: bool = False) -> Iterator[Path]:
     """Build an output directory in a sibling temp dir; on success it replaces ``path``.
 
-    Files already in an existing ``path`` that the new run does not write are kept (so a user's
-    notes in OUTDIR survive); files it does write are replaced, each by rename.
+    ``replace=False``: files already in an existing ``path`` that the new run does not write are kept,
+    files it does write are replaced, each by rename. ``replace=True``: the existing directory is
+    replaced as a whole (renamed away, the new one renamed in, the old one removed), so two runs never
+    mix; the caller decides that it may be (:func:`check_output`, ``--force``).
     """
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
     if path.exists() and not path.is_dir():
         raise InputError("output path exists and is not a directory", path=path)
     created = _make_parents(parent)  # `-o out/run` on a fresh checkout: make out/, as mkdir -p would
+    sweep_stale(parent)
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
+        tmp = Path(tempfile.mkdtemp(prefix=_tag(path.name), suffix=".tmp", dir=parent))
     except OSError as exc:
         _remove_empty(created)
         raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=path) from None
@@ -94,6 +268,16 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
         yield tmp
         if not path.exists():
             os.replace(tmp, path)
+            return
+        if replace:
+            old = Path(tempfile.mkdtemp(prefix=_tag(path.name), suffix=".old", dir=parent))
+            os.replace(path, old)  # (an empty directory is replaced by rename)
+            try:
+                os.replace(tmp, path)
+            except BaseException:
+                os.replace(old, path)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
             return
         for src in sorted(tmp.rglob("*")):
             dst = path / src.relative_to(tmp)

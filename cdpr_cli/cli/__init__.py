@@ -7,15 +7,17 @@ function that returns a result object; nothing below the CLI sees click. Errors 
 
 from __future__ import annotations
 
+import errno
 import importlib
 import os
+import signal
 import sys
 import warnings
 
 import click
 
 from cdpr_cli import __version__
-from cdpr_cli.errors import CdprError, CdprWarning
+from cdpr_cli.errors import CdprError, CdprWarning, InputError
 
 
 class CdprClickError(click.ClickException):
@@ -68,6 +70,32 @@ def _usage_text(err: click.UsageError) -> str:
     return text
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where SIGINT raises KeyboardInterrupt: the same cleanup (every ``finally``, every
+    atomic output removed), the same one line; exit code 143 instead of 130."""
+
+    signum = signal.SIGTERM
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def handle_sigterm() -> None:
+    """SIGTERM handled like SIGINT (main thread only: Python runs signal handlers there)."""
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _on_sigterm)
+
+
+def _interrupted(exc: KeyboardInterrupt) -> click.exceptions.Exit:
+    """One line for Ctrl-C or SIGTERM; the exit code of a shell's killed job (128 + the signal)."""
+    signum = getattr(exc, "signum", signal.SIGINT)
+    click.echo(f"cdpr: interrupted ({signal.Signals(signum).name}); unfinished outputs were removed", err=True)
+    return click.exceptions.Exit(128 + int(signum))
+
+
 def _one_line(err: click.UsageError, command: str) -> click.ClickException:
     return err if isinstance(err, click.exceptions.NoArgsIsHelpError) else CdprUsageError(err, command)
 
@@ -99,10 +127,19 @@ class CdprGroup(click.Group):
                 # a newer click deprecating an API must not add a warning line to every run.
                 warnings.simplefilter("ignore", DeprecationWarning)
                 warnings.simplefilter("ignore", PendingDeprecationWarning)
+                # a file closed by the garbage collector is a note for cdpr's developers too (and an
+                # interrupted run unwinds through them: it must still say one line)
+                warnings.simplefilter("ignore", ResourceWarning)
                 warnings.showwarning = _show_warning
                 return super().invoke(ctx)
+        except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Terminated): the outputs were cleaned up on the way
+            raise _interrupted(exc) from None
         except CdprError as err:
             raise CdprClickError(err) from None
+        except OSError as exc:  # a path the system cannot even look up: the user's, not a bug of cdpr
+            if exc.errno not in (errno.ENAMETOOLONG, errno.ELOOP) or exc.filename is None:
+                raise
+            raise CdprClickError(InputError(f"cannot open: {exc.strerror}", path=os.fsdecode(exc.filename))) from None
         except click.UsageError as err:  # unknown command, or a command's options and arguments
             raise _one_line(err, f"{ctx.command_path} {sub}" if sub else ctx.command_path) from None
         finally:
@@ -126,10 +163,13 @@ for _name in ("simulate", "fk_band", "estimate", "sweep", "report", "reproduce",
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point; an unexpected exception becomes one line, not a traceback."""
+    handle_sigterm()
     try:
         cli.main(args=argv, prog_name="cdpr", standalone_mode=True)
     except SystemExit:
         raise
+    except KeyboardInterrupt as exc:  # outside a command (while parsing the options)
+        sys.exit(_interrupted(exc).exit_code)
     except Exception as exc:  # noqa: BLE001 - last line of defence for users
         if os.environ.get("CDPR_DEBUG"):
             raise

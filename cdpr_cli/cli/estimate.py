@@ -135,6 +135,8 @@ def reference_summary(r: dict) -> list[str]:
 @click.option("--format", "table_format", type=click.Choice(TABLE_FORMATS), default="csv", show_default=True,
               help="The per-sample table: estimate.csv, or estimate.parquet (columnar, smaller, faster to write "
                    "and read for long logs).")
+@click.option("--force", is_flag=True,
+              help="Replace an OUTDIR that holds another log's estimate (whole: two runs never mix).")
 @click.option("--engine", type=click.Choice(ENGINES), default="auto", show_default=True,
               help="Filter loop: compiled (numba, same estimates to 1e-8) or the numpy reference; auto = compiled "
                    "when numba is installed.")
@@ -148,9 +150,8 @@ def reference_summary(r: dict) -> list[str]:
               help="Write estimate.tum (t x y z qx qy qz qw, for evo); always written with --reference.")
 @quiet_option
 def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
-                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, table_format, engine, jobs,
-                 scheduler,
-                 quiet, read_options, strict, gap_factor, reference=None, export_tum=False) -> None:
+                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, force, table_format, engine,
+                 jobs, scheduler, quiet, read_options, strict, gap_factor, reference=None, export_tum=False) -> None:
     """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF.
 
     Several logs (or a quoted glob such as 'logs/*.mcap') are estimated with the same settings, each
@@ -168,10 +169,10 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
     )
     if len(paths) > 1 or scheduler:
         _estimate_many(cfg, paths, outdir, default_jobs(jobs, scheduler), not no_figures, quiet, table_format,
-                       scheduler)
+                       scheduler, force)
         return
     with ClickProgress(quiet) as bar:
-        run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar, table_format=table_format)
+        run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar, table_format=table_format, force=force)
     if not quiet:
         click.echo(summary(run))
         click.echo(f"wrote {outdir}/ (estimate.{table_format}, estimate.mcap, metrics.json"
@@ -187,11 +188,12 @@ class _BatchFailed(CdprError):
 
 
 def _estimate_many(cfg: EstimateConfig, paths: list[str], outdir: str, jobs: int, figures: bool,
-                   quiet: bool, table_format: str = "csv", scheduler: str | None = None) -> None:
+                   quiet: bool, table_format: str = "csv", scheduler: str | None = None, force: bool = False) -> None:
     with ClickProgress(quiet) as bar:
         bar.start(len(paths), f"{cfg.filter} on {len(paths)} logs")
         items = run_many(cfg, paths, outdir, jobs=jobs, figures=figures, summarise=None if quiet else summary,
-                         on_done=lambda item: bar.advance(1), table_format=table_format, scheduler=scheduler)
+                         on_done=lambda item: bar.advance(1), table_format=table_format, scheduler=scheduler,
+                         force=force)
     for item in items:
         for w in item.warnings:
             warn(w)

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import glob
 import os
+import signal
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -80,15 +82,57 @@ def output_dirs(logs: Sequence[str], out: str) -> list[str]:
     return [str(Path(out) / n) for n in names]
 
 
+_BUSY = False  # a worker process is estimating a log (its SIGTERM then unwinds through the cleanup)
+
+
+def _worker_sigterm(signum: int, frame: object) -> None:
+    if _BUSY:
+        raise KeyboardInterrupt
+    os._exit(128 + signum)  # idle: nothing to clean up, and no traceback from multiprocessing
+
+
+def _worker_init() -> None:
+    """Workers leave Ctrl-C to the parent (the terminal sends it to every process of the group), which
+    stops them with SIGTERM; a busy worker then removes its unfinished output directory and exits."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_sigterm)
+
+
+def _one_in_worker(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: ANN001
+                   table_format: str, force: bool) -> BatchItem:
+    global _BUSY
+    _BUSY = True
+    try:
+        return _one(cfg, outdir, figures, summarise, table_format, force)
+    except KeyboardInterrupt:
+        os._exit(130)  # the output was removed on the way here; the parent is not listening any more
+    finally:
+        _BUSY = False
+
+
+def _stop(pool: ProcessPoolExecutor, grace: float = 0.8) -> None:
+    """Cancel the logs not started, stop the running ones (SIGTERM: each cleans up), within ``grace`` s."""
+    procs = list((pool._processes or {}).values())  # (shutdown forgets them)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + grace
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+
+
 def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: ANN001
-         table_format: str = "csv") -> BatchItem:
+         table_format: str = "csv", force: bool = False) -> BatchItem:
     """Estimate one log and write its outputs; every CdprError becomes the item's error line."""
     from cdpr_cli.jobs.estimate import run_to_dir
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            res = run_to_dir(cfg, outdir, figures=figures, table_format=table_format)
+            res = run_to_dir(cfg, outdir, figures=figures, table_format=table_format, force=force)
         except CdprError as err:
             return BatchItem(cfg.log, outdir, error=err.message, warnings=tuple(str(w.message) for w in caught))
     return BatchItem(cfg.log, outdir, res.metrics, summarise(res) if summarise else "",
@@ -97,7 +141,7 @@ def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: A
 
 def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool = True,  # noqa: ANN001
              summarise: Callable | None = None, on_done: Callable[[BatchItem], None] | None = None,
-             table_format: str = "csv", scheduler: str | None = None) -> list[BatchItem]:
+             table_format: str = "csv", scheduler: str | None = None, force: bool = False) -> list[BatchItem]:
     """Estimate every log with ``cfg`` (an EstimateConfig whose ``log`` is replaced), ``jobs`` at a time.
 
     ``jobs`` ≤ 0 means one per CPU. Returns the items in the order of ``logs``; ``on_done`` is called
@@ -105,12 +149,24 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
     turns an EstimateRun into the text the CLI prints. ``scheduler`` (a Dask address, or ``local``) runs
     each log as a task on that cluster instead (:mod:`cdpr_cli.jobs.engine`); the workers write the
     per-log directories, so ``out`` must be on storage they share.
+    Every output directory is checked before any log
+    is estimated (:func:`cdpr_cli.jobs.outputs.check_estimate_outdir`; ``force`` replaces other logs'
+    runs). Ctrl-C or SIGTERM stops the batch: logs not started never start, running ones remove their
+    unfinished directory, and the interrupt is raised within a second.
     """
+    from cdpr_cli.atomic import check_output
+    from cdpr_cli.jobs.outputs import check_estimate_outdir
+
     if not logs:
         raise ConfigError("no log given", where="LOG")
     if jobs <= 0:
         jobs = os.cpu_count() or 1
     dirs = output_dirs(logs, out)
+    cfgs = [replace(cfg, log=p) for p in logs]
+    if len(logs) > 1:
+        check_output(out, logs, kind="dir")
+    for c, d in zip(cfgs, dirs, strict=True):  # an output dir of one log may be (or hold) another log
+        check_estimate_outdir(d, c, force=force, also=logs)
     if len(logs) > 1:  # the common parent of the per-log directories (made with its parents, as mkdir -p)
         if Path(out).exists() and not Path(out).is_dir():
             raise InputError("output path exists and is not a directory", path=out)
@@ -118,18 +174,19 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
             Path(out).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=out) from None
-    cfgs = [replace(cfg, log=p) for p in logs]
     items: list[BatchItem | None] = [None] * len(logs)
     if scheduler is not None:
         return _run_on_cluster(cfgs, dirs, out, jobs, scheduler, figures, summarise, on_done, table_format)
     if jobs == 1 or len(logs) == 1:
         for i, (c, d) in enumerate(zip(cfgs, dirs, strict=True)):
-            items[i] = _one(c, d, figures, summarise, table_format)
+            items[i] = _one(c, d, figures, summarise, table_format, force)
             if on_done:
                 on_done(items[i])
         return items  # type: ignore[return-value]
-    with ProcessPoolExecutor(max_workers=min(jobs, len(logs)), mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_one, c, d, figures, summarise, table_format): i
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(logs)), mp_context=get_context("spawn"),
+                               initializer=_worker_init)
+    try:
+        futures = {pool.submit(_one_in_worker, c, d, figures, summarise, table_format, force): i
                    for i, (c, d) in enumerate(zip(cfgs, dirs, strict=True))}
         for fut in as_completed(futures):
             i = futures[fut]
@@ -140,6 +197,10 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
                                      f"{exc}")
             if on_done:
                 on_done(items[i])
+    except BaseException:
+        _stop(pool)
+        raise
+    pool.shutdown()
     return items  # type: ignore[return-value]
 
 

@@ -320,14 +320,26 @@ class _FilterErrors:
                                   hint="check units (rad, A or N m), --sensors and the tuning") from None
 
 
-def _parts(prep: _Prepared, chunk: int) -> Iterator[tuple[int, EstimateResult]]:
+class _Stopped(Exception):
+    """The consumer of a streamed run went away (an error, Ctrl-C): the numpy filter stops at its next report."""
+
+
+def _stopper(stop: threading.Event | None):  # noqa: ANN202 - a progress callback
+    def check(k: int) -> None:
+        if stop is not None and stop.is_set():
+            raise _Stopped
+
+    return check
+
+
+def _parts(prep: _Prepared, chunk: int, stop: threading.Event | None = None) -> Iterator[tuple[int, EstimateResult]]:
     """The filter's output in order, ``chunk`` samples at a time (the compiled loop streams; the numpy
-    reference runs whole and is cut up)."""
+    reference runs whole and is cut up, and stops within 1/200 of the log once ``stop`` is set)."""
     with _FilterErrors(prep):
         if prep.filt is ekf_fast.run_filter_fast:
             yield from ekf_fast.iter_filter_fast(*prep.filter_args(), chunk=chunk)
             return
-        res = prep.filt(*prep.filter_args())
+        res = prep.filt(*prep.filter_args(), _stopper(stop))
     for start in range(0, res.t.shape[0], chunk):
         yield start, _rows(res, start, start + chunk)
 
@@ -436,7 +448,8 @@ STREAM_CHUNK = 1 << 15  # samples per streamed part: a multiple of estimate.mcap
 
 
 def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
-               progress: Progress | None = None, table_format: str = "csv") -> EstimateRun:
+               progress: Progress | None = None, table_format: str = "csv",
+               force: bool = False) -> EstimateRun:
     """Run one estimate and write OUTDIR as it goes (estimate.csv or, ``table_format="parquet"``,
     estimate.parquet; estimate.mcap, metrics.json, figures).
 
@@ -445,11 +458,15 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     itself; only one part of the per-sample outputs is in memory at a time. The directory is atomic:
     a run that fails (a divergence found at the end included) leaves nothing. The returned run has
     the metrics and the figure rows as ``table``; ``log`` and ``result`` are None (released before
-    the figures are drawn).
+    the figures are drawn). An existing OUTDIR is replaced whole, and only when it may be
+    (:func:`cdpr_cli.jobs.outputs.check_estimate_outdir`, checked before anything is read; ``force``
+    replaces another log's run).
     """
     from cdpr_cli.atomic import atomic_dir
+    from cdpr_cli.jobs.outputs import check_estimate_outdir
     from cdpr_cli.report import decimate, export
 
+    check_estimate_outdir(outdir, cfg, force=force)
     progress = progress or NoProgress()
     prep = _prepare(cfg)
     meas = _Measure(prep)
@@ -457,11 +474,14 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     progress.start(log.n_samples, f"{cfg.filter} {Path(cfg.log).name}")
     meta = {"filter": cfg.filter, "sensors": list(prep.sensors), "log": str(log.source or cfg.log),
             "robot": prep.robot.name, "reference": prep.reference}
-    with atomic_dir(Path(outdir)) as tmp:
+    with atomic_dir(Path(outdir), replace=True) as tmp:
         writer = None
         chunk = max(STREAM_CHUNK, decimate.bin_size(log.n_samples))  # both powers of two
         try:
-            for start, part in _ahead(_parts(prep, chunk)):
+            stop = threading.Event()
+            if prep.filt is ekf_fast.run_filter_fast:
+                ekf_fast.kernels()  # imported here, not first in the filter thread (see CsvWriter: pandas)
+            for start, part in _ahead(_parts(prep, chunk, stop), stop=stop):
                 cols = meas.add(start, part)
                 if writer is None:
                     writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures,
@@ -519,13 +539,15 @@ def run_metrics(cfg: EstimateConfig) -> dict:
 
 
 _END = object()
+_JOIN_GRACE = 0.5  # s: the longest a stopped stream waits for its producer thread
 
 
-def _ahead(items: Iterator, depth: int = 1) -> Iterator:
+def _ahead(items: Iterator, depth: int = 1, stop: threading.Event | None = None) -> Iterator:
     """``items`` produced in a background thread, up to ``depth`` ahead of the consumer; an exception
-    in the producer is raised in the consumer, and a consumer that stops early stops the producer."""
+    in the producer is raised in the consumer, and a consumer that stops early stops the producer
+    (sets ``stop``, which the producer may watch inside a long item)."""
     q: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
+    stop = stop if stop is not None else threading.Event()
 
     def put(item: object) -> bool:
         while not stop.is_set():
@@ -557,7 +579,10 @@ def _ahead(items: Iterator, depth: int = 1) -> Iterator:
             yield item
     finally:
         stop.set()
-        worker.join()
+        # A consumer that stopped (an error, Ctrl-C) waits for the producer only briefly: the numpy loop
+        # stops at its next report, but a compiled part runs to its end (seconds on a long log) and then
+        # finds ``stop`` set. Left alone, the daemon thread ends there; the interrupt is not held up.
+        worker.join(_JOIN_GRACE)
 
 
 def _metrics(prep: _Prepared, meas: _Measure) -> dict:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli import __version__
-from cdpr_cli.atomic import atomic_file
+from cdpr_cli.atomic import atomic_file, check_output
 from cdpr_cli.config import load_robot
 from cdpr_cli.core import kinematics as K
 from cdpr_cli.core.robot import Robot
@@ -189,6 +189,11 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
     out = None if cfg.out is None else Path(cfg.out)
     plot_dir = None if cfg.plot_dir is None else Path(cfg.plot_dir)
     # output places are checked before any work, so that nothing is written when one of them is wrong
+    inputs = [cfg.log, cfg.robot]
+    if out is not None:
+        check_output(out, inputs, kind="file", option="-o")
+    if plot_dir is not None:
+        check_output(plot_dir / FIGURE_NAME, inputs, kind="file", option="--plot")
     if plot_dir is not None:
         if plot_dir.exists() and not plot_dir.is_dir():
             raise InputError("exists and is not a directory", path=plot_dir, where="--plot")

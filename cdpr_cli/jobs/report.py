@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cdpr_cli.atomic import atomic_dir, atomic_file
+from cdpr_cli.atomic import atomic_dir, atomic_file, check_output
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.jobs.reference_eval import ReferenceConfig
 from cdpr_cli.report import sweep as sweep_report
@@ -154,6 +154,11 @@ def evaluate_run(run: Run, ref: ReferenceConfig) -> Run:
 def run(config: ReportConfig) -> ReportResult:
     """Load ``config.run_dirs`` (and directories named only by ``--label``) and build the report; a single
     `cdpr sweep` directory gets the sweep report (:func:`build_sweep_report`)."""
+    inputs = [*config.run_dirs, *(d for _, d in config.labels)]
+    if config.output is not None:  # before anything is read: `-o RUN/metrics.json` would destroy the run
+        check_output(config.output, inputs, kind="file", option="-o")
+    if config.figures is not None:
+        check_output(config.figures, inputs, kind="dir", option="--figures")
     if any(sweep_report.is_sweep_dir(d) for d in config.run_dirs):
         if len(config.run_dirs) != 1 or config.labels:
             raise ConfigError("a sweep directory is reported on its own", where="RUN_DIR",

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli import __version__
-from cdpr_cli.atomic import atomic_dir
+from cdpr_cli.atomic import atomic_dir, check_output
 from cdpr_cli.jobs import estimate as est
 from cdpr_cli.jobs import fk_band
 from cdpr_cli.jobs.report import build_report
@@ -145,6 +145,7 @@ def run(cfg: ReproduceConfig, progress: Progress | None = None) -> ReproduceResu
     """Run the study and write ``cfg.out`` (see the module docstring)."""
     progress = progress or NoProgress()
     out = Path(cfg.out)
+    check_output(out, [SAMPLES], kind="dir")
     with atomic_dir(out) as tmp:
         if cfg.fresh or not all((SAMPLES / n).is_file() for n in LOGS):
             (tmp / "logs").mkdir()

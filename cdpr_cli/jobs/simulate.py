@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli import __version__
+from cdpr_cli.atomic import check_output
 from cdpr_cli.config import load_robot, read_toml, robot_to_toml
 from cdpr_cli.core import trajectories
 from cdpr_cli.core.control import COULOMB_FF_EPSILON, COULOMB_GUARD_SPEED, COULOMB_GUARD_TIME, default_gains
@@ -258,6 +259,7 @@ def to_log(sim: Simulation, nominal: Robot, metadata: dict[str, str]) -> Log:
 def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult:
     """Simulate, write ``cfg.output`` atomically, and summarise (see the module docstring)."""
     progress = progress or NoProgress()
+    check_output(cfg.output, [cfg.robot, cfg.waypoints], kind="file")
     _check(cfg)
     robot = load_robot(cfg.robot)
     traj = build_trajectory(cfg, robot)
