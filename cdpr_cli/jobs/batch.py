@@ -14,6 +14,7 @@ each one pays the imports and numba's cache load once, amortised over the logs i
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import signal
@@ -86,6 +87,8 @@ _BUSY = False  # a worker process is estimating a log (its SIGTERM then unwinds 
 
 
 def _worker_sigterm(signum: int, frame: object) -> None:
+    # once: the pool, seeing a worker gone, terminates the others again while they clean up
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if _BUSY:
         raise KeyboardInterrupt
     os._exit(128 + signum)  # idle: nothing to clean up, and no traceback from multiprocessing
@@ -122,6 +125,7 @@ def _stop(pool: ProcessPoolExecutor, grace: float = 0.8) -> None:
         p.join(max(0.0, deadline - time.monotonic()))
         if p.is_alive():
             p.kill()
+            p.join(0.5)  # reaped: a zombie would still look alive to the sweep of its leftovers
 
 
 def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: ANN001
@@ -167,6 +171,7 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
         check_output(out, logs, kind="dir")
     for c, d in zip(cfgs, dirs, strict=True):  # an output dir of one log may be (or hold) another log
         check_estimate_outdir(d, c, force=force, also=logs)
+    made = not Path(out).exists()
     if len(logs) > 1:  # the common parent of the per-log directories (made with its parents, as mkdir -p)
         if Path(out).exists() and not Path(out).is_dir():
             raise InputError("output path exists and is not a directory", path=out)
@@ -174,6 +179,18 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
             Path(out).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=out) from None
+    try:
+        return _run_all(cfgs, logs, dirs, jobs, figures, summarise, on_done, force)
+    except BaseException:
+        if made and len(logs) > 1:  # an interrupted batch that finished nothing leaves no empty parent
+            with contextlib.suppress(OSError):
+                Path(out).rmdir()
+        raise
+
+
+def _run_all(cfgs: list, logs: Sequence[str], dirs: list[str], jobs: int, figures: bool,
+             summarise: Callable | None, on_done: Callable[[BatchItem], None] | None, force: bool
+             ) -> list[BatchItem]:
     items: list[BatchItem | None] = [None] * len(logs)
     if scheduler is not None:
         return _run_on_cluster(cfgs, dirs, out, jobs, scheduler, figures, summarise, on_done, table_format)
@@ -199,6 +216,10 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
                 on_done(items[i])
     except BaseException:
         _stop(pool)
+        from cdpr_cli.atomic import sweep_stale
+
+        for parent in sorted({str(Path(d).parent) for d in dirs}):  # a worker killed before it cleaned up
+            sweep_stale(parent)
         raise
     pool.shutdown()
     return items  # type: ignore[return-value]

@@ -539,7 +539,7 @@ def run_metrics(cfg: EstimateConfig) -> dict:
 
 
 _END = object()
-_JOIN_GRACE = 0.5  # s: the longest a stopped stream waits for its producer thread
+_JOIN_GRACE = 0.25  # s: the longest a stopped stream waits for its producer thread
 
 
 def _ahead(items: Iterator, depth: int = 1, stop: threading.Event | None = None) -> Iterator:

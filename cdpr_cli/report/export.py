@@ -77,7 +77,7 @@ class _Background:
             for text in parts:
                 self.fh.write(text)
 
-    def abort(self, grace: float = 0.5) -> None:
+    def abort(self, grace: float = 0.25) -> None:
         """Stop without writing what is queued (the file is being discarded), waiting at most ``grace`` s for
         the block in hand: a first block may be compiling the formatter for seconds, and Ctrl-C must not wait.
         A thread still busy then is left to finish that block (a daemon: it never holds the process up)."""
