@@ -196,7 +196,9 @@ def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     except OSError as exc:
         raise InputError(f"cannot write the output: {exc.strerror or exc}", path=path) from None
     try:
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as fh:
+        # text: a file name that is not UTF-8 (bytes \xff\xfe, held as surrogates) is written escaped, as \udcff
+        text = {"encoding": "utf-8", "newline": "", "errors": "backslashreplace"}
+        with os.fdopen(fd, mode, **({} if "b" in mode else text)) as fh:
             yield fh
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual permissions
         os.replace(tmp, path)

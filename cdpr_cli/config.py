@@ -8,6 +8,7 @@ and key (cables are counted from 1, as in the paper).
 from __future__ import annotations
 
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,7 @@ import numpy as np
 from cdpr_cli.core.ekf import Block4, Tuning
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError
+from cdpr_cli.limits import MAX_CABLES, MAX_NESTING, MAX_TOML_BYTES, nesting_depth
 from cdpr_cli.schemas_util import validate
 
 if sys.version_info >= (3, 11):
@@ -26,6 +28,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+COINCIDENT_M = 1e-3  # exit points closer than this are one point: a 1.1 µm gap gave a confident wrong estimate
 PAPER_ROBOT = ROBOTS_DIR / "paper.toml"
 
 
@@ -49,6 +52,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     try:
         with open(p, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size > MAX_TOML_BYTES:
+                raise ConfigError(f"{size} bytes, more than the {MAX_TOML_BYTES} a cdpr TOML file may be", path=p,
+                                  hint=f"a robot has at most {MAX_CABLES} cables")
             doc = tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError("no such file", path=p) from None
@@ -58,8 +65,14 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"not UTF-8 text ({exc.reason})", path=p) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"invalid TOML: {exc}", path=p) from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise ConfigError(f"nested too deeply to parse (more than {MAX_NESTING} levels is never a cdpr file)",
+                          path=p) from None
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", path=p) from None
+    if nesting_depth(doc) > MAX_NESTING:
+        raise ConfigError(f"nested more than {MAX_NESTING} levels deep", path=p,
+                          hint="cdpr's TOML files nest a few levels; this is not one")
     _reject_non_finite(doc, p, "")
     return doc
 
@@ -68,8 +81,80 @@ def load_robot(path: str | Path | None = None) -> Robot:
     """Load and check a robot description; ``None`` loads the paper's prototype."""
     p = PAPER_ROBOT if path is None else Path(path)
     doc = read_toml(p)
+    cables = doc.get("cable")
+    if isinstance(cables, list) and len(cables) > MAX_CABLES:  # before the schema: it would take minutes
+        raise ConfigError(f"{len(cables)} cables, more than the {MAX_CABLES} cdpr models", path=p, where="cable")
     validate(doc, "robot", path=p, index_base=1)
     return robot_from_dict(doc, path=p)
+
+
+FLAT_RATIO = 0.01  # a spread below 1 % of the span is a line or a plane: the position across it is undetermined
+#: physically plausible ranges (SI) of a robot file's values; outside them is a typing or unit mistake
+PLAUSIBLE: dict[str, tuple[float, float, str]] = {
+    "end_effector.mass": (1e-4, 1e5, "kg"),
+    "winch_radius": (1e-4, 10.0, "m"),
+    "motor_inertia": (1e-10, 1e3, "kg m²"),
+    "torque_constant": (1e-6, 1e4, "N m/A"),
+    "coulomb_friction": (0.0, 1e4, "N m"),
+    "viscous_friction": (0.0, 1e4, "N m s/rad"),
+    "l0": (1e-4, 1e4, "m"),
+    "robot.gravity": (0.0, 100.0, "m/s²"),
+    "exit_point": (-1e4, 1e4, "m"),
+    "robot.home": (-1e4, 1e4, "m"),
+}
+
+
+def _check_values(doc: dict[str, Any], path: str | Path) -> None:
+    """Refuse values no real cable robot has (a unit slip such as mm for m, or 1e300)."""
+
+    def check(key: str, where: str, value: Any) -> None:
+        lo, hi, unit = PLAUSIBLE[key]
+        for v in np.atleast_1d(np.asarray(value, dtype=float)):
+            if not lo <= v <= hi:
+                raise ConfigError(f"{float(v):g} {unit} is not a plausible value (expected {lo:g} to {hi:g} {unit})",
+                                  path=path, where=where, hint="check the unit (SI: m, kg, kg m², N m/A)")
+
+    check("end_effector.mass", "end_effector.mass", doc["end_effector"]["mass"])
+    for key in ("gravity", "home"):
+        if key in doc["robot"]:
+            check(f"robot.{key}", f"robot.{key}", doc["robot"][key])
+    for i, c in enumerate(doc["cable"], start=1):
+        for key in ("exit_point", "winch_radius", "motor_inertia", "torque_constant", "coulomb_friction",
+                    "viscous_friction", "l0"):
+            if key in c:
+                check(key, f"cable[{i}].{key}", c[key])
+
+
+def _check_geometry(exit_points: np.ndarray, home: np.ndarray, gravity: float, home_given: bool,
+                    path: str | Path) -> None:
+    """Refuse a frame in which the cable lengths cannot determine (or hold) the end-effector: exit points and
+    home in one plane, or — suspended under gravity — home above every exit point or outside their hull."""
+    where = "robot.home" if home_given else "cable[*].exit_point"
+    pts = np.vstack([exit_points, home])
+    sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+    if sv[2] < FLAT_RATIO * sv[0]:
+        raise ConfigError("the exit points and the home position lie in one plane: the position across it is not "
+                          f"determined by the cable lengths (spread {sv[2] / sv[0]:.2g} of the span)", path=path,
+                          where=where, hint="check the exit points' coordinates (a column of zeros? a swapped axis?)")
+    if gravity <= 0:
+        return
+    if home[2] >= exit_points[:, 2].max():
+        raise ConfigError(f"home z = {home[2]:g} m is at or above every exit point (highest z = "
+                          f"{exit_points[:, 2].max():g} m): cables cannot hold the mass up there", path=path,
+                          where=where, hint="z points up (gravity along -z); check the sign of z")
+    from scipy.spatial import ConvexHull, QhullError
+
+    xy = exit_points[:, :2]
+    try:
+        hull = ConvexHull(xy)
+    except (QhullError, ValueError):
+        return  # exit points in one vertical plane: the plane test above already spoke for a home inside it
+    span = float(np.ptp(xy, axis=0).max())
+    outside = hull.equations[:, :2] @ home[:2] + hull.equations[:, 2]
+    if outside.max() > FLAT_RATIO * span:
+        raise ConfigError(f"home ({home[0]:g}, {home[1]:g}) m lies {outside.max():.3g} m outside the exit points' "
+                          "footprint: hanging cables cannot hold the mass there", path=path, where=where,
+                          hint="check the exit points' and home's x, y")
 
 
 def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Robot:
@@ -82,21 +167,24 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Rob
         if not np.all(np.isfinite(c["exit_point"])):
             raise ConfigError("exit_point is not finite", path=path, where=f"cable[{i}].exit_point")
     # Coincident exit points: two cables from one point give no independent constraint.
-    for i in range(n):
-        for j in range(i + 1, n):
-            if np.linalg.norm(exit_points[i] - exit_points[j]) < 1e-6:
-                raise ConfigError(
-                    f"exit points of cables {i + 1} and {j + 1} coincide", path=path,
-                    where=f"cable[{j + 1}].exit_point",
-                )
+    gaps = np.linalg.norm(exit_points[:, None, :] - exit_points[None, :, :], axis=2)  # n ≤ MAX_CABLES
+    gaps[np.tril_indices(n)] = np.inf
+    if (gaps < COINCIDENT_M).any():
+        i, j = (int(k) for k in np.argwhere(gaps < COINCIDENT_M)[0])
+        raise ConfigError(f"exit points of cables {i + 1} and {j + 1} coincide ({gaps[i, j] * 1e3:.3g} mm apart)",
+                          path=path, where=f"cable[{j + 1}].exit_point",
+                          hint=f"exit points closer than {COINCIDENT_M * 1e3:g} mm act as one")
     # Collinear exit points: all cables in one line leave the pose undetermined (rotation about it).
     centred = exit_points - exit_points.mean(axis=0)
     sv = np.linalg.svd(centred, compute_uv=False)
-    if sv[1] < 1e-6 * max(sv[0], 1e-12):
+    if sv[1] < FLAT_RATIO * max(sv[0], 1e-12):
         raise ConfigError(
-            "exit points are collinear: the end-effector position is not determined by the cable lengths",
+            "exit points are collinear: the end-effector position is not determined by the cable lengths"
+            + (f" (they leave a line by {sv[1] / sv[0]:.2g} of their span)" if sv[1] > 0 else ""),
             path=path, where="cable[*].exit_point", hint="at least three exit points must span a plane",
         )
+    _check_geometry(exit_points, home, float(doc["robot"].get("gravity", 9.81)), "home" in doc["robot"], path)
+    _check_values(doc, path)
     l0 = []
     for i, c in enumerate(cables, start=1):
         if "l0" in c:
@@ -175,6 +263,8 @@ def robot_to_toml(robot: Robot) -> str:
 
 
 TUNINGS_DIR = Path(__file__).resolve().parent / "tunings"
+R_PLAUSIBLE = (1e-20, 1e2)  # rad²: an encoder count of 2^-30 rev to 10 rad of noise
+BLOCK_MAX = 1e12  # the largest diagonal entry of Q or P0 that float64 arithmetic of the filter survives
 
 
 @dataclass(frozen=True)
@@ -206,6 +296,16 @@ def load_tuning(name_or_path: str | Path = "paper") -> TuningFile:
                               "or give a TOML file (schemas/tuning.schema.json)")
     doc = read_toml(p)
     validate(doc, "tuning", path=p)
+    r = float(doc["R"]["theta"])
+    if not R_PLAUSIBLE[0] <= r <= R_PLAUSIBLE[1]:  # 1e-300: the innovation covariance is singular in float64
+        raise ConfigError(f"{r:g} rad² is not a plausible angle variance (expected {R_PLAUSIBLE[0]:g} to "
+                          f"{R_PLAUSIBLE[1]:g} rad²)", path=p, where="R.theta",
+                          hint="R is the variance of one angle: (1 mrad)² = 1e-6")
+    for key in ("Q", "P0"):
+        for name, v in doc[key].items():
+            if isinstance(v, int | float) and not 0 <= float(v) <= BLOCK_MAX:
+                raise ConfigError(f"{float(v):g} is not a plausible variance (expected 0 to {BLOCK_MAX:g})", path=p,
+                                  where=f"{key}.{name}")
 
     def block(key: str) -> Block4:
         b = doc[key]

@@ -10,6 +10,7 @@ from typing import Any
 import jsonschema
 
 from cdpr_cli.errors import CdprError, ConfigError
+from cdpr_cli.limits import MAX_NESTING, nesting_depth
 
 SCHEMA_DIR = Path(__file__).resolve().parent / "schemas"
 
@@ -32,7 +33,14 @@ def json_path(path: Any) -> str:
 def validate(
     instance: Any, schema: str, *, path: str | Path, error: type[CdprError] = ConfigError, index_base: int = 0
 ) -> None:
-    """Validate ``instance`` against a schema; raise ``error`` naming the file and the first bad key."""
+    """Validate ``instance`` against a schema; raise ``error`` naming the file and the first bad key.
+
+    A document nested deeper than :data:`cdpr_cli.limits.MAX_NESTING` is refused first (jsonschema
+    walks it recursively: a RecursionError, not a message).
+    """
+    if nesting_depth(instance) > MAX_NESTING:
+        raise error(f"nested more than {MAX_NESTING} levels deep", path=path,
+                    hint=f"cdpr's {schema} files nest a few levels; this is not one")
     validator = jsonschema.Draft202012Validator(load_schema(schema))
     errors = sorted(validator.iter_errors(instance), key=lambda e: (len(e.path), list(map(str, e.path))))
     if not errors:

@@ -12,6 +12,7 @@ import click
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.ingest.options import ReadOptions, parse_columns
 from cdpr_cli.ingest.timeline import DEFAULT_GAP_FACTOR
+from cdpr_cli.limits import parse_size
 
 robot_option = click.option(
     "--robot", "robot_path", type=click.Path(dir_okay=False), default=None,
@@ -89,6 +90,15 @@ def _counts(text: str | None) -> tuple[float, ...] | None:
                           where="--counts-per-rev") from None
 
 
+def _size(text: str | None) -> int | None:
+    if text is None:
+        return None
+    size = parse_size(text)
+    if size is None:
+        raise ConfigError(f"expected a size like 2G, 512M or 1500000000, got {text!r}", where="--max-memory")
+    return size
+
+
 def read_options(command: Callable) -> Callable:
     """Add the log-reading options to a command; it receives ``read_options``, ``strict``, ``gap_factor``.
 
@@ -99,11 +109,12 @@ def read_options(command: Callable) -> Callable:
     """
 
     @functools.wraps(command)
-    def wrapper(*args, topic, joints, effort, columns, angle_unit, counts_per_rev, time_unit, **kwargs):  # noqa: ANN001, ANN202
+    def wrapper(*args, topic, joints, effort, columns, angle_unit, counts_per_rev, time_unit, max_memory,  # noqa: ANN001, ANN202
+                **kwargs):
         kwargs["read_options"] = ReadOptions(
             topic=topic, joints=_split(joints), effort=effort,
             columns=None if columns is None else parse_columns(columns), angle_unit=angle_unit,
-            counts_per_rev=_counts(counts_per_rev), time_unit=time_unit,
+            counts_per_rev=_counts(counts_per_rev), time_unit=time_unit, max_memory=_size(max_memory),
         )
         return command(*args, **kwargs)
 
@@ -123,6 +134,9 @@ def read_options(command: Callable) -> Callable:
                      help="CSV with --angle-unit counts: encoder counts per motor revolution, one or one per motor."),
         click.option("--time-unit", default=None, metavar="s|ms|us|ns|epoch[_ms|_us|_ns]",
                      help="CSV: unit of the time column (default s; epoch* = absolute time since 1970)."),
+        click.option("--max-memory", default=None, metavar="SIZE",
+                     help="Most memory a log's reading may take (decompressed data), e.g. 2G, 512M. Default: "
+                          "$CDPR_MAX_MEMORY, else 1G; a file that needs more is refused, not read."),
         click.option("--strict", is_flag=True,
                      help="Refuse samples out of time order instead of sorting them (with a warning)."),
         click.option("--gap-factor", type=float, default=DEFAULT_GAP_FACTOR, show_default=True, metavar="F",

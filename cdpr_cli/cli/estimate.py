@@ -135,6 +135,8 @@ def reference_summary(r: dict) -> list[str]:
 @click.option("--format", "table_format", type=click.Choice(TABLE_FORMATS), default="csv", show_default=True,
               help="The per-sample table: estimate.csv, or estimate.parquet (columnar, smaller, faster to write "
                    "and read for long logs).")
+@click.option("--no-checks", is_flag=True,
+              help="Estimate even when the wiring checks suspect the log (a flipped sign, swapped motors, ...).")
 @click.option("--force", is_flag=True,
               help="Replace an OUTDIR that holds another log's estimate (whole: two runs never mix).")
 @click.option("--engine", type=click.Choice(ENGINES), default="auto", show_default=True,
@@ -150,8 +152,9 @@ def reference_summary(r: dict) -> list[str]:
               help="Write estimate.tum (t x y z qx qy qz qw, for evo); always written with --reference.")
 @quiet_option
 def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
-                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, force, table_format, engine,
-                 jobs, scheduler, quiet, read_options, strict, gap_factor, reference=None, export_tum=False) -> None:
+                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, no_checks, force, table_format,
+                 engine, jobs, scheduler, quiet, read_options, strict, gap_factor, reference=None,
+                 export_tum=False) -> None:
     """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF.
 
     Several logs (or a quoted glob such as 'logs/*.mcap') are estimated with the same settings, each
@@ -164,7 +167,7 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
         log=paths[0], robot=robot_path, filter=filter_, sensors=sensors, tuning=tuning, band=band, jacobian=jacobian,
         friction_comp=friction_comp, mass_scale=mass_scale, open_loop=open_loop, initial=initial, alpha=alpha,
         xi=xi, omega=omega, chi=chi, phi=phi, fk_cutoff_hz=fk_cutoff, engine=engine,
-        read_options=read_options, strict=strict, gap_factor=gap_factor,
+        read_options=read_options, strict=strict, gap_factor=gap_factor, checks=not no_checks,
         reference=reference, export_tum=export_tum or reference is not None,
     )
     if len(paths) > 1 or scheduler:

@@ -73,6 +73,7 @@ def report(r: InspectResult) -> str:
                                                    else "" if c["maps_to"] else " (not used)")
                                       for c in r.container["columns"]))
     lines += [f"note: {w}" for w in r.warnings]
+    lines += [f"suspect: {s}" for s in r.suspicions]
     return "\n".join(lines)
 
 

@@ -59,6 +59,7 @@ from cdpr_cli.ingest._common import (
     units,
 )
 from cdpr_cli.ingest.options import CSV_OPTIONS, TIME_UNITS, ReadOptions
+from cdpr_cli.limits import MAX_CABLES, MAX_COMMENT_BYTES, MAX_HEADER_BYTES, max_row_bytes
 from cdpr_cli.log import TRUTH_FIELDS, Log, Truth, frozen
 
 TRUTH_P = ("true_x", "true_y", "true_z")
@@ -159,7 +160,9 @@ class CsvReader:
                 return False
         try:  # only comments in the head (e.g. a long embedded robot description): read on
             with open(path, "rb") as fh:
-                for raw in fh:
+                while raw := fh.readline(MAX_COMMENT_BYTES + 1):  # (bounded: a 500 MB line is not read whole)
+                    if len(raw) > MAX_COMMENT_BYTES:  # longer than any comment or header: the reader says so
+                        return raw.lstrip().startswith(b"#")
                     line = raw.strip()
                     if line and not line.startswith(b"#"):
                         return _has_t_column(line)
@@ -180,9 +183,17 @@ def _preamble(data: bytes, path: Path) -> tuple[dict[str, tuple[int, object, str
     """Parse the comment lines; returns ({key: (line, decoded, raw)}, header line number, header offset)."""
     meta: dict[str, tuple[int, object, str]] = {}
     for number, a, b in _lines(data):
-        raw = data[a:b].rstrip(b"\r")
-        if raw.strip() and not raw.lstrip().startswith(b"#"):
+        head = data[a:min(b, a + 64)].lstrip()  # (not the whole line: it may be 500 MB)
+        if head and not head.startswith(b"#"):
+            if b - a > MAX_HEADER_BYTES:
+                raise LogFormatError(f"header line is {b - a} bytes, more than the {MAX_HEADER_BYTES} a header may be",
+                                     path=path, where=f"line {number}",
+                                     hint=f"a log has at most {MAX_CABLES} motors; is this a CSV log?")
             return meta, number, a
+        if b - a > MAX_COMMENT_BYTES:
+            raise LogFormatError(f"comment line is {b - a} bytes, more than the {MAX_COMMENT_BYTES} a comment may be",
+                                 path=path, where=f"line {number}")
+        raw = data[a:b].rstrip(b"\r")
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError:
@@ -204,8 +215,9 @@ def _preamble(data: bytes, path: Path) -> tuple[dict[str, tuple[int, object, str
 
 
 def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, tuple[str, ...]]:
-    """Check the header's columns; returns (n motors, effort kind, the truth fields present)."""
-    if dup := sorted({c for c in cols if cols.count(c) > 1}):
+    """Check the header's columns; returns (n motors, effort kind, the truth fields present). Linear in the
+    columns."""
+    if dup := _duplicates(cols):
         raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
     if "t" not in cols:
         line = ",".join(cols)
@@ -222,31 +234,71 @@ def _layout(cols: list[str], path: Path, where: str) -> tuple[int, str, tuple[st
     n = sum(1 for c in cols if re.fullmatch(r"theta_[0-9]+", c))
     if n == 0:
         raise LogFormatError("no theta_1 ... theta_n columns", path=path, where=where)
-    kinds = [k for k in ("current", "torque") if f"{k}_1" in cols]
+    if n > MAX_CABLES:
+        raise LogFormatError(f"{n} theta columns, more than the {MAX_CABLES} motors cdpr reads", path=path,
+                             where=where)
+    present = set(cols)
+    kinds = [k for k in ("current", "torque") if f"{k}_1" in present]
     if len(kinds) != 1:
         raise LogFormatError("needs current_1 ... current_n or torque_1 ... torque_n columns (not both)"
                              if kinds else "no current_1 ... or torque_1 ... columns", path=path, where=where)
     kind = kinds[0]
     truth = truth_fields(cols, n)  # a field is all its columns or none (partial truth: some fields)
     expected = columns(n, kind, truth)
-    if missing := [c for c in expected if c not in cols]:
+    wanted = set(expected)
+    if missing := [c for c in expected if c not in present]:
         raise LogFormatError("missing column " + ", ".join(map(repr, missing[:4])) +
                              (" ..." if len(missing) > 4 else ""), path=path, where=where)
-    if "" in cols:
+    if "" in present:
         raise LogFormatError(f"column {cols.index('') + 1} has no name" +
                              (" (a trailing ',' at the end of the header?)" if cols[-1] == "" else ""),
                              path=path, where=where)
-    if unknown := [c for c in cols if c not in expected]:
+    if unknown := [c for c in cols if c not in wanted]:
         raise LogFormatError("unknown column " + ", ".join(map(repr, unknown[:4])), path=path, where=where,
                              hint=f"columns of a {n}-motor log: t, theta_i, {kind}_i, optional true_*")
     return n, kind, truth
 
 
+def _duplicates(names: list[str]) -> list[str]:
+    seen: set[str] = set()
+    return sorted({c for c in names if c in seen or seen.add(c)})
+
+
+def _row_too_long(size: int, width: int, path: Path, where: str, *, at_least: bool = False) -> LogFormatError:
+    size_text = f"at least {size}" if at_least else str(size)
+    return LogFormatError(f"line is {size_text} bytes, more than the {max_row_bytes(width)} a row of {width} columns "
+                          "may be", path=path, where=where,
+                          hint="a row holds one sample: is a line break missing?")
+
+
+def check_row_lengths(data: bytes, start: int, end: int, width: int, first_line: int, path: Path) -> None:
+    """Refuse the first line of ``data[start:end]`` longer than a row of ``width`` columns can be
+    (:func:`cdpr_cli.limits.max_row_bytes`), before any parser holds it: scanned in blocks, so a
+    250 MB row costs no more memory than the file."""
+    limit = max_row_bytes(width)
+    block = 1 << 24
+    line_start, line_no = start, 0
+    for a in range(start, end, block):
+        b = min(end, a + block)
+        nl = np.flatnonzero(np.frombuffer(data, dtype=np.uint8, count=b - a, offset=a) == 10) + a
+        if nl.size:
+            lens = np.diff(nl, prepend=line_start - 1) - 1  # (line_start - 1: where the newline before would be)
+            k = int(np.argmax(lens))
+            if lens[k] > limit:
+                raise _row_too_long(int(lens[k]), width, path, f"line {first_line + line_no + k}")
+            line_start, line_no = int(nl[-1]) + 1, line_no + nl.size
+        if b - line_start > limit:  # a line still going on at the block's end
+            raise _row_too_long(b - line_start, width, path, f"line {first_line + line_no}", at_least=b < end)
+
+
 def _locate_bad_row(body: bytes, cols: list[str], first_line: int, path: Path) -> None:
     """Find and report the first row with a wrong field count or a cell that is not a number."""
+    limit = max_row_bytes(len(cols))
     for number, a, b in _lines(body):
-        line = body[a:b].rstrip(b"\r")
         where = f"line {first_line + number - 1}"
+        if b - a > limit:  # (not split: a 250 MB line is millions of cells)
+            raise _row_too_long(b - a, len(cols), path, where)
+        line = body[a:b].rstrip(b"\r")
         if not line.strip():
             raise LogFormatError("empty line inside the data", path=path, where=where)
         cells = line.split(b",")
@@ -470,12 +522,13 @@ def _mapped_columns(header: list[str], options: ReadOptions, path: Path, where: 
     """cdpr column → file column, checked: theta_1..n, one effort kind for 1..n, all truth or none."""
     mapping = dict(options.columns or ())
     present = set(header)
+    mapped_to = set(mapping.values())
     for key, col in mapping.items():
         if col not in present:
             raise LogFormatError(f"column {col!r} (mapped to {key}) is not in the header", path=path, where=where,
                                  hint="columns: " + ", ".join(header[:12]) + (" ..." if len(header) > 12 else ""))
     for col in header:  # cdpr names used as they are, unless that file column is mapped to something else
-        if col not in mapping and col not in mapping.values() and re.fullmatch(r"t|theta_\d+|current_\d+|torque_\d+"
+        if col not in mapping and col not in mapped_to and re.fullmatch(r"t|theta_\d+|current_\d+|torque_\d+"
                                                                               r"|true_\w+", col):
             mapping[col] = col
     if "t" not in mapping:
@@ -484,6 +537,9 @@ def _mapped_columns(header: list[str], options: ReadOptions, path: Path, where: 
     if n == 0:
         raise LogFormatError("no angle column", path=path, where=where,
                              hint="map them: --columns theta_1=<column>,theta_2=...")
+    if n > MAX_CABLES:
+        raise LogFormatError(f"angle columns up to theta_{n}, more than the {MAX_CABLES} motors cdpr reads",
+                             path=path, where=where)
     kinds = sorted({k.split("_")[0] for k in mapping if re.fullmatch(r"(current|torque)_\d+", k)})
     if len(kinds) != 1:
         raise LogFormatError("needs current_i or torque_i columns (not both)" if kinds else
@@ -495,7 +551,8 @@ def _mapped_columns(header: list[str], options: ReadOptions, path: Path, where: 
         raise LogFormatError(f"no column for {', '.join(missing[:4])}" + (" ..." if len(missing) > 4 else ""),
                              path=path, where=where, hint=f"a {n}-motor log needs t, theta_1..{n}, "
                              f"{kinds[0]}_1..{n}; map them with --columns")
-    if extra := [k for k in mapping if k not in expected]:
+    expected_set = set(expected)
+    if extra := [k for k in mapping if k not in expected_set]:
         raise LogFormatError(f"{extra[0]} is beyond the {n} motors of theta_1..{n}", path=path, where=where)
     return {c: mapping[c] for c in expected}
 
@@ -504,8 +561,11 @@ def _locate_bad_mapped_row(body: bytes, sep: str, width: int, first_line: int, p
     """Name the first data line that pandas could not take: not UTF-8, not splittable (an unclosed quote), too
     many fields; else the first with fewer fields than the header (one short row is read, all short is not)."""
     short = None
+    limit = max_row_bytes(width)
     for number, a, b in _lines(body):
         where = f"line {first_line + number - 1}"
+        if b - a > limit:
+            raise _row_too_long(b - a, width, path, where)
         try:
             text = body[a:b].rstrip(b"\r").decode("utf-8")
         except UnicodeDecodeError:
@@ -550,9 +610,10 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
         header = [c.strip().strip('"').strip() for c in next(csv.reader([header_text], delimiter=sep))]
     except csv.Error as exc:  # e.g. a bare carriage return inside the header line
         raise LogFormatError(f"cannot parse the header ({exc})", path=path, where=where) from None
-    if dup := sorted({c for c in header if header.count(c) > 1 and c}):
+    if dup := [c for c in _duplicates(header) if c]:
         raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
     cmap = _mapped_columns(header, options, path, where)
+    check_row_lengths(data, header_end + 1, len(data), len(header), header_no + 1, path)
     body = data[header_end + 1:].rstrip(b" \t\r\n")
     if not body:
         raise LogFormatError("no data rows after the header", path=path, where=where)

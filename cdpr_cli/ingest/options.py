@@ -27,7 +27,8 @@ EFFORT_KINDS = ("torque", "current")
 _CANONICAL = re.compile(r"t|(theta|current|torque|true_theta|true_omega|true_tension)_[1-9][0-9]*"
                         r"|true_(x|y|z|vx|vy|vz)")
 _OPTION_FLAGS = {"topic": "--topic", "joints": "--joints", "effort": "--effort", "columns": "--columns",
-                 "angle_unit": "--angle-unit", "counts_per_rev": "--counts-per-rev", "time_unit": "--time-unit"}
+                 "angle_unit": "--angle-unit", "counts_per_rev": "--counts-per-rev", "time_unit": "--time-unit",
+                 "max_memory": "--max-memory"}
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,10 @@ class ReadOptions:
     * ``columns`` — CSV: ``(canonical, file column)`` pairs, e.g. ``(("t", "time_s"), ("theta_1", "enc1"))``;
     * ``angle_unit`` — CSV: ``rad`` (default), ``deg`` or ``counts`` (with ``counts_per_rev``, one value
       or one per motor);
-    * ``time_unit`` — CSV: one of :data:`TIME_UNITS` (``epoch*`` = absolute time since 1970).
+    * ``time_unit`` — CSV: one of :data:`TIME_UNITS` (``epoch*`` = absolute time since 1970);
+    * ``max_memory`` — every format: the most bytes a reader may decompress or hold for the log
+      (``--max-memory``); None: :func:`cdpr_cli.limits.max_memory`'s default. Not a format option
+      (never refused as one that the format does not use).
     """
 
     topic: str | None = None
@@ -53,8 +57,11 @@ class ReadOptions:
     counts_per_rev: tuple[float, ...] | None = None
     time_unit: str | None = None
     robot_joints: tuple[str, ...] | None = None
+    max_memory: int | None = None
 
     def __post_init__(self) -> None:
+        if self.max_memory is not None and not (isinstance(self.max_memory, int) and self.max_memory >= 1 << 20):
+            raise ConfigError(f"must be at least 1M, got {self.max_memory!r} bytes", where="--max-memory")
         if self.effort is not None and self.effort not in EFFORT_KINDS:
             raise ConfigError(f"unknown effort kind {self.effort!r}", where="--effort", hint="torque or current")
         if self.angle_unit is not None and self.angle_unit not in ANGLE_UNITS:
@@ -94,7 +101,7 @@ class ReadOptions:
 
     def given(self) -> list[str]:
         """Names of the options set by the user (``robot_joints`` is a default, not a user option)."""
-        return [f.name for f in fields(self) if f.name != "robot_joints" and getattr(self, f.name) is not None]
+        return [f.name for f in fields(self) if f.name not in _NOT_FORMAT_OPTIONS and getattr(self, f.name) is not None]
 
     @staticmethod
     def flag(name: str) -> str:
@@ -103,6 +110,7 @@ class ReadOptions:
 
 
 ROS2_OPTIONS = frozenset({"topic", "joints", "effort"})
+_NOT_FORMAT_OPTIONS = frozenset({"robot_joints", "max_memory"})  # defaults and budgets: for every format
 CSV_OPTIONS = frozenset({"columns", "angle_unit", "counts_per_rev", "time_unit"})
 
 

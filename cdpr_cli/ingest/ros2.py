@@ -27,6 +27,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,6 +94,8 @@ def _load_yaml(path: Path) -> Any:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise LogFormatError(f"invalid YAML ({str(exc).splitlines()[0]})", path=path) from None
+    except RecursionError:  # PyYAML composes nested nodes recursively
+        raise LogFormatError("invalid YAML (nested too deeply to parse)", path=path) from None
 
 
 def bag_files(path: Path) -> tuple[list[Path], str]:
@@ -132,8 +135,13 @@ def bag_files(path: Path) -> tuple[list[Path], str]:
             raise LogFormatError(f"unsupported file compression {compression!r}", path=meta_path,
                                  where="compression_format", hint="decompress with ros2 bag decompress")
     files = []
+    inside = os.path.realpath(path)
     for r in rel:
         f = path / r
+        real = os.path.realpath(f)  # `../other/x.mcap`, `/etc/passwd` or a link out of the bag: never opened
+        if os.path.isabs(r) or not real.startswith(inside.rstrip(os.sep) + os.sep):
+            raise LogFormatError(f"data file {r!r} lies outside the bag directory", path=meta_path,
+                                 where="relative_file_paths", hint="a bag lists its own files, by name")
         if not f.is_file():
             raise InputError(f"data file {r!r} listed in {METADATA_FILE} is missing", path=path)
         files.append(f)

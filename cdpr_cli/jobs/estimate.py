@@ -32,6 +32,7 @@ from cdpr_cli.core.ekf import (
 from cdpr_cli.core.formulations import Formulation, Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 from cdpr_cli.core.model import phi
 from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.wiring import NegativeTensions
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
@@ -44,6 +45,7 @@ FILTERS = ("ekf-p", "ekf-uk", "ekf-ukp")
 ENGINES = ("auto", "compiled", "numpy")  # auto: compiled when numba is installed
 TABLE_FORMATS = ("csv", "parquet")  # estimate.csv (the default) or estimate.parquet
 OBSERVABILITY_LIMIT = 0.01  # m or m/s: worst-direction std above this → warn
+INITIAL_REACH_M = 100.0  # --initial farther than this from every exit point is no pose of the robot
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,7 @@ class EstimateConfig:
     engine: str = "auto"
     reference: ReferenceConfig | None = None  # --reference: a measured trajectory to evaluate against
     export_tum: bool = False  # write estimate.tum (the estimate's positions, for evo)
+    checks: bool = True  # wiring checks before the filter (cdpr_cli.jobs.checks); --no-checks turns them off
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,6 +158,11 @@ def _check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...
                          where=f"t={log.t[k]:.6g} s")
     if cfg.initial is not None and not np.all(np.isfinite(cfg.initial)):
         raise ConfigError(f"must be finite x,y,z in metres, got {','.join(map(str, cfg.initial))}", where="--initial")
+    if cfg.initial is not None:  # 1e308: the filter's first Jacobian is inf, a LinAlgError, not an estimate
+        gap = np.abs(robot.exit_points - np.asarray(cfg.initial)).max(axis=1)  # (no squares: 1e308² is inf)
+        if gap.min() > INITIAL_REACH_M:
+            raise ConfigError(f"{','.join(f'{v:g}' for v in cfg.initial)} lies more than {INITIAL_REACH_M:g} m from "
+                              "every exit point", where="--initial", hint="x,y,z in metres, in the robot file's frame")
     if not (np.isfinite(cfg.fk_cutoff_hz) and cfg.fk_cutoff_hz > 0):
         raise ConfigError(f"must be a positive frequency in Hz, got {cfg.fk_cutoff_hz:g}", where="--fk-cutoff")
     if cfg.mass_scale <= 0 or not np.isfinite(cfg.mass_scale):
@@ -189,6 +197,8 @@ def load_band(path: str) -> dict:
         raise InputError("no such file", path=p, where="--band") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(f"not a band JSON file ({exc})", path=p) from None
+    except RecursionError:
+        raise InputError("not a band JSON file (nested too deeply to parse)", path=p) from None
     validate(doc, "band", path=p, error=InputError)
     return doc
 
@@ -278,6 +288,10 @@ def _prepare(cfg: EstimateConfig) -> _Prepared:
     form, params = make_formulation(cfg, tf)
     theta = calibrated_angles(log, robot)
     check_cable_speeds(log, robot, theta)  # degrees read as radians would make the filter diverge obscurely
+    if cfg.checks:
+        from cdpr_cli.jobs.checks import check_wiring
+
+        check_wiring(log, robot, theta)  # a flipped sign or swapped motors: refused, not estimated confidently
     s0 = [i - 1 for i in sensors]
     fcfg = FilterConfig(formulation=form, tuning=tf.tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
                         friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
@@ -379,6 +393,7 @@ class _Measure:
         self.reference_eval = None if cfg.reference is None else ReferenceEvaluation(
             cfg.reference, prep.log.t0_ns, prep.log.t, cfg.fk_cutoff_hz)
         self.trajectory = Trajectory() if cfg.reference is not None or cfg.export_tum else None
+        self.negative = NegativeTensions(n)
         self.done = 0
 
     def add(self, start: int, part: EstimateResult) -> dict[str, np.ndarray]:
@@ -412,6 +427,7 @@ class _Measure:
         self.pos.add(part.p, ref_p)
         self.vel.add(part.v, ref_v)
         self.cv.add(phi(robot, part.x[:, robot.s:]))
+        self.negative.add(part.t, part.tension)
         if self.inside is not None:
             self.inside.add(part.p, fk_p)
         return _table(part, ref_p, ref_v, fk_p, fk_v)
@@ -421,6 +437,11 @@ class _Measure:
         if self.done != self.prep.log.n_samples:
             raise ValueError(f"the filter stopped at sample {self.done} of {self.prep.log.n_samples}")
         check_innovations(self.prep.log, self)
+        from cdpr_cli.jobs.checks import warn_negative_tensions
+
+        msg = warn_negative_tensions(self.prep.log, self.negative)
+        if msg is not None:
+            self.prep.warnings.append(msg)
 
     @property
     def t(self) -> np.ndarray:

@@ -20,6 +20,7 @@ from cdpr_cli.core.timeline import typical_peak_speed
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.describe import container, detect
 from cdpr_cli.ingest.timeline import DEFAULT_GAP_FACTOR, MAX_CABLE_SPEED, regularise
+from cdpr_cli.jobs.checks import suspicions
 
 MAX_LISTED_GAPS = 20  # the longest ones; the count is always complete
 
@@ -70,6 +71,7 @@ class InspectResult:
     metadata_keys: tuple[str, ...]
     robot: str | None = None  # the robot file's robot, when --robot was given
     cable_speed_p99: tuple[float, ...] | None = None  # m/s per cable, with --robot
+    suspicions: tuple[str, ...] = field(default_factory=tuple)  # wiring checks (jobs/checks.py), with --robot
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -110,6 +112,7 @@ def run(cfg: InspectConfig) -> InspectResult:
     ax = reg.axis
     longest = sorted(ax.gaps, key=lambda g: -g.duration)[:MAX_LISTED_GAPS]
     speeds = None
+    found: tuple[str, ...] = ()
     msgs = list(reg.warnings)
     if robot is not None:
         if robot.n != log.n_motors:
@@ -117,6 +120,7 @@ def run(cfg: InspectConfig) -> InspectResult:
         else:
             theta = (reg.log.theta - robot.angle_offset) / robot.angle_sign
             speeds = tuple(float(v) for v in typical_peak_speed(reg.log.t, theta * robot.winch_radius))
+            found = tuple(suspicions(reg.log, robot, theta))
             if any(v > MAX_CABLE_SPEED for v in speeds if math.isfinite(v)):
                 msgs.append(f"{log.source}: a cable moves faster than {MAX_CABLE_SPEED:g} m/s (99th percentile): "
                             "are the angles in degrees or counts? (--angle-unit)")
@@ -134,5 +138,5 @@ def run(cfg: InspectConfig) -> InspectResult:
         nan_angles=tuple(int(v) for v in np.count_nonzero(~np.isfinite(log.theta), axis=0)),
         nan_efforts=tuple(int(v) for v in np.count_nonzero(~np.isfinite(log.effort), axis=0)),
         has_truth=log.has_truth, robot_name=log.robot_name, metadata_keys=tuple(sorted(log.metadata)),
-        robot=None if robot is None else robot.name, cable_speed_p99=speeds, warnings=tuple(msgs),
+        robot=None if robot is None else robot.name, cable_speed_p99=speeds, warnings=tuple(msgs), suspicions=found,
     )

@@ -75,6 +75,8 @@ def load_metrics(path: str | Path) -> dict[str, Any]:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON ({exc.msg})", path=path, where=f"line {exc.lineno}") from None
+    except RecursionError:
+        raise InputError("not a cdpr metrics file (JSON nested too deeply to parse)", path=path) from None
     validate(doc, "metrics", path=path, error=InputError)
     return doc
 

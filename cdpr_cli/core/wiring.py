@@ -1,0 +1,316 @@
+"""Wiring checks before estimating: a log's angles and efforts against the robot's geometry and statics.
+
+The commonest mistakes on a new robot — a motor's angle sign flipped, two motors swapped, an angle
+offset by whole turns, a frozen encoder, a current's sign flipped — each leave a signature that the
+log itself shows, without any filter:
+
+* with more cables than degrees of freedom the cable lengths ``l = l0 + r θ`` (eq 3) over-determine
+  the position, so the least-squares forward kinematics leaves a residual ``l_i − |p − a_i|``; an
+  error in one motor's angle makes it large, and the repair that brings it back to the noise floor
+  names the motor and the fix (:func:`kinematic_suspicions`);
+* a frozen encoder holds one value while the cables of the other motors say its length is changing
+  (:func:`frozen_encoders`);
+* a cable can only pull, so the holding torque ``τ_i = −r_i T_i`` (model: ``J θ̈ = τ + r T``) of a
+  suspended robot is negative: a motor whose torque is positive over most of the log has its
+  current (or torque) sign flipped (:func:`effort_sign_suspicions`).
+
+Every function returns :class:`Suspicion` records with the evidence (residual before → after, in m)
+and the fix; whether to refuse is the caller's.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from cdpr_cli.core.kinematics import forward_kinematics
+from cdpr_cli.core.robot import Robot
+
+MAX_SAMPLES = 2000  # the kinematic tests look at this many samples, evenly spread over the log
+RESIDUAL_FLOOR_M = 0.005  # an RMS FK residual below this is encoder noise and calibration, not wiring
+IMPROVEMENT = 20.0  # a repair must shrink the residual this many times, to at most RESIDUAL_FLOOR_M
+FROZEN_MOTION_M = 0.02  # a stuck angle while the other cables move its length by more than this
+FROZEN_MIN_SAMPLES = 50
+TENSION_MIN_FRACTION = 0.8  # a motor pulling the wrong way on more than this share of the log
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class Suspicion:
+    """One wiring mistake the log shows: which motors (1-based), the evidence, and the fix."""
+
+    kind: str  # angle_sign | swap | turns | frozen | effort_sign
+    motors: tuple[int, ...]
+    before_m: float | None  # RMS residual (m) as configured
+    after_m: float | None  # RMS residual (m) with the fix
+    detail: str  # evidence and fix in words
+
+
+def _subset(robot: Robot, idx: list[int]) -> Robot:
+    """The robot made of cables ``idx`` only (for forward kinematics from a subset)."""
+    sel = np.asarray(idx)
+    kt = None if robot.torque_constant is None else robot.torque_constant[sel]
+    return replace(robot, exit_points=robot.exit_points[sel], winch_radius=robot.winch_radius[sel],
+                   motor_inertia=robot.motor_inertia[sel], l0=robot.l0[sel], torque_constant=kt,
+                   coulomb_friction=robot.coulomb_friction[sel], viscous_friction=robot.viscous_friction[sel],
+                   motor_names=tuple(robot.motor_names[i] for i in idx), angle_sign=robot.angle_sign[sel],
+                   angle_offset=robot.angle_offset[sel])
+
+
+def sample_rows(n_samples: int, limit: int = MAX_SAMPLES) -> np.ndarray:
+    """Indices of at most ``limit`` samples spread evenly over the log."""
+    return np.unique(np.linspace(0, n_samples - 1, min(n_samples, limit)).round().astype(int))
+
+
+def fk_residual(robot: Robot, lengths: np.ndarray) -> float:
+    """RMS over samples and cables of ``l_i − |p − a_i|`` at the least-squares position (m); samples with a
+    missing length are left out. Needs more cables than 3 (else it is 0 by construction)."""
+    ok = np.all(np.isfinite(lengths), axis=1)
+    if not ok.any():
+        return float("nan")
+    lengths = lengths[ok]
+    sol = forward_kinematics(robot, lengths)
+    d = np.linalg.norm(sol.p[:, None, :] - robot.exit_points[None, :, :], axis=2)
+    r = lengths - d
+    return float(np.sqrt(np.nanmean(r**2)))
+
+
+def kinematic_suspicions(robot: Robot, theta: np.ndarray, effort: np.ndarray | None = None,
+                         effort_kind: str = "torque") -> list[Suspicion]:
+    """Angle-sign, swap and whole-turn suspicions from the FK residual (``theta``: calibrated angles,
+    (N, n) rad; needs n > 3 cables). Each repair is tried alone; the best one that brings the residual
+    down :data:`IMPROVEMENT` times to the noise floor is reported (none when the log fits as it is)."""
+    n = robot.n
+    if n <= 3:
+        return []
+    th = theta[sample_rows(theta.shape[0])]
+    before = fk_residual(robot, robot.cable_lengths(th))
+    if not before > RESIDUAL_FLOOR_M:
+        return []
+    trials: list[tuple[float, Suspicion]] = []
+    names = robot.motor_names
+
+    def trial(kind: str, motors: tuple[int, ...], fixed: np.ndarray, words: str) -> None:
+        after = fk_residual(robot, robot.cable_lengths(fixed))
+        if np.isfinite(after):
+            trials.append((after, Suspicion(kind, motors, before, after, words), fixed))
+
+    for i in range(n):
+        fixed = th.copy()
+        fixed[:, i] = -fixed[:, i]
+        new_sign = int(-robot.angle_sign[i])
+        trial("angle_sign", (i + 1,), fixed, f"motor {i + 1} ({names[i]}) looks sign-flipped: residual "
+              f"{_m(before)} → {_m(None)} with angle_sign = {new_sign} in the robot file (cable[{i + 1}])")
+    for i, j in itertools.combinations(range(n), 2):
+        fixed = th.copy()
+        fixed[:, [i, j]] = fixed[:, [j, i]]
+        trial("swap", (i + 1, j + 1), fixed, f"motors {i + 1} and {j + 1} ({names[i]}, {names[j]}) look swapped: "
+              f"residual {_m(before)} → {_m(None)} with their angles exchanged; fix the wiring or the log's "
+              f"motor order (or exchange cable[{i + 1}] and cable[{j + 1}] in the robot file)")
+    for i in range(n):
+        others = [k for k in range(n) if k != i]
+        if len(others) < 3:
+            continue
+        sub = _subset(robot, others)
+        ok = np.all(np.isfinite(th), axis=1)
+        sol = forward_kinematics(sub, sub.cable_lengths(th[ok][:, others]))
+        pred = np.linalg.norm(sol.p - robot.exit_points[i], axis=1)
+        turns = float(np.nanmedian(pred - robot.cable_lengths(th[ok])[:, i])) / (TWO_PI * robot.winch_radius[i])
+        k = int(round(turns))
+        if k == 0 or abs(turns - k) > 0.25:
+            continue
+        fixed = th.copy()
+        fixed[:, i] += TWO_PI * k
+        offset = float(robot.angle_offset[i] - robot.angle_sign[i] * TWO_PI * k)
+        trial("turns", (i + 1,), fixed, f"motor {i + 1} ({names[i]}) looks offset by {-k:+d} whole turn(s): "
+              f"residual {_m(before)} → {_m(None)} with angle_offset = {offset:.6g} rad in the robot file "
+              f"(cable[{i + 1}])")
+    if not trials:
+        return []
+    least = min(x[0] for x in trials)
+    if not (least <= RESIDUAL_FLOOR_M and least * IMPROVEMENT <= before):
+        return []
+    # Repairs that fit equally well are mirror images (on a rectangle, exchanging motors 1, 2 or 3, 4 gives
+    # consistent lengths alike): the one whose positions the held tensions carry is the real one.
+    fits = [x for x in trials if x[0] <= max(2.0 * least, least + 1e-4)]
+    if len(fits) > 1 and effort is not None:
+        ten = _holding_tensions(robot, effort[sample_rows(theta.shape[0])], effort_kind)
+        fits.sort(key=lambda x: force_residual(robot, x[2], ten))
+    after, best, _ = fits[0]
+    return [replace(best, detail=best.detail.replace(_m(None), _m(after)))]
+
+
+def _m(x: float | None) -> str:
+    if x is None:
+        return "\0after\0"  # replaced once the residual after the fix is known
+    return f"{x * 1e3:.3g} mm" if x < 0.1 else f"{x:.3g} m"
+
+
+def _longest_run(values: np.ndarray) -> tuple[int, int]:
+    """(start, length) of the longest run of exactly equal consecutive finite values."""
+    v = np.asarray(values)
+    same = np.isfinite(v[1:]) & (v[1:] == v[:-1])
+    if not same.any():
+        return 0, 1
+    edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    k = int(np.argmax(ends - starts))
+    return int(starts[k]), int(ends[k] - starts[k] + 1)
+
+
+def frozen_encoders(robot: Robot, t: np.ndarray, theta: np.ndarray) -> list[Suspicion]:
+    """Motors whose angle holds one value over a stretch in which the other cables (at least three) say
+    that its cable length changes by more than :data:`FROZEN_MOTION_M`."""
+    n = robot.n
+    out: list[Suspicion] = []
+    if n <= 3:
+        return out
+    for i in range(n):
+        start, length = _longest_run(theta[:, i])
+        if length < FROZEN_MIN_SAMPLES:
+            continue
+        rows = np.arange(start, start + length)
+        rows = rows[sample_rows(rows.size)]
+        others = [k for k in range(n) if k != i]
+        th = theta[rows][:, others]
+        ok = np.all(np.isfinite(th), axis=1)
+        if ok.sum() < 2:
+            continue
+        sub = _subset(robot, others)
+        sol = forward_kinematics(sub, sub.cable_lengths(th[ok]))
+        pred = np.linalg.norm(sol.p[~sol.flagged] - robot.exit_points[i], axis=1)
+        if pred.size < 2:
+            continue
+        moved = float(np.ptp(pred))
+        if moved > FROZEN_MOTION_M:
+            out.append(Suspicion("frozen", (i + 1,), None, None,
+                                 f"motor {i + 1} ({robot.motor_names[i]})'s encoder looks frozen: its angle stays at "
+                                 f"{theta[start, i]:.6g} rad over t={t[start]:.6g}–{t[start + length - 1]:.6g} s "
+                                 f"while the other cables change its length by {moved * 1e3:.3g} mm; check the "
+                                 f"encoder and its wiring, or leave it out with --sensors"))
+    return out
+
+
+def effort_sign_suspicions(robot: Robot, effort: np.ndarray, effort_kind: str) -> list[Suspicion]:
+    """Motors whose torque holds the cable the wrong way (positive: ``τ = −r T`` with ``T > 0``) on more
+    than :data:`TENSION_MIN_FRACTION` of the samples while the others hold it the right way."""
+    if robot.gravity <= 0:
+        return []
+    tau = effort * (robot.torque_constant if effort_kind == "current" and robot.torque_constant is not None
+                    else 1.0)
+    ok = np.all(np.isfinite(tau), axis=1)
+    if ok.sum() < 10:
+        return []
+    pos = np.mean(tau[ok] > 0, axis=0)
+    wrong = [i for i in range(robot.n) if pos[i] > TENSION_MIN_FRACTION]
+    if not wrong or len(wrong) == robot.n:  # every motor positive: a convention, not one miswired motor
+        if len(wrong) == robot.n:
+            return [Suspicion("effort_sign", tuple(range(1, robot.n + 1)), None, None,
+                              f"every motor's {effort_kind} is positive on most samples: cdpr's holding torques are "
+                              f"negative (J θ̈ = τ + r T); negate the {effort_kind} channels (or the torque_constant "
+                              f"signs are wrong)")]
+        return []
+    return [Suspicion("effort_sign", (i + 1,), None, None,
+                      f"motor {i + 1} ({robot.motor_names[i]})'s {effort_kind} looks sign-flipped: it pushes the "
+                      f"cable (positive) on {pos[i]:.0%} of the samples, where holding a hanging load is negative; "
+                      f"negate that channel" + (" (or its torque_constant)" if effort_kind == "current" else ""))
+            for i in wrong]
+
+
+def _holding_tensions(robot: Robot, effort: np.ndarray, effort_kind: str) -> np.ndarray:
+    """T = −τ / r (N): the tension each motor's torque holds, quasi-statically (``J θ̈ = τ + r T``)."""
+    kt = robot.torque_constant if effort_kind == "current" and robot.torque_constant is not None else 1.0
+    return -(effort * kt) / robot.winch_radius
+
+
+def force_residual(robot: Robot, theta: np.ndarray, tension: np.ndarray) -> float:
+    """RMS over samples of |Σ T_i u_i − m g ẑ| / (m g): how far the held tensions are from carrying the
+    mass at the FK position (accelerations, friction and noise stay well below 1)."""
+    sol = forward_kinematics(robot, robot.cable_lengths(theta))
+    ok = ~sol.flagged & np.all(np.isfinite(tension), axis=1)
+    if ok.sum() < 10:
+        return float("nan")
+    d = robot.exit_points[None, :, :] - sol.p[ok][:, None, :]
+    u = d / np.linalg.norm(d, axis=2, keepdims=True)
+    f = np.einsum("ni,nij->nj", tension[ok], u)
+    f[:, 2] -= robot.mass * robot.gravity
+    return float(np.sqrt(np.mean(np.sum(f**2, axis=1)))) / (robot.mass * robot.gravity)
+
+
+STATICS_FLOOR = 0.3  # a force residual below this share of the weight is dynamics and friction
+STATICS_IMPROVEMENT = 3.0
+
+
+def statics_swaps(robot: Robot, theta: np.ndarray, effort: np.ndarray, effort_kind: str) -> list[Suspicion]:
+    """Two motors whose angles (or efforts) are exchanged, seen in the force balance: the tensions held by
+    the motors carry the mass at the FK position only with the pair put back. It sees what the FK residual
+    cannot: on a rectangle of exit points l₁² + l₃² = l₂² + l₄² for every position (the British flag
+    theorem), so exchanging the angles of a diagonal pair leaves every cable length consistent."""
+    if robot.gravity <= 0 or robot.mass <= 0:
+        return []
+    rows = sample_rows(theta.shape[0])
+    th, ten = theta[rows], _holding_tensions(robot, effort[rows], effort_kind)
+    before = force_residual(robot, th, ten)
+    if not before > STATICS_FLOOR:
+        return []
+    best = None
+    for i, j in itertools.combinations(range(robot.n), 2):
+        t2 = ten.copy()
+        t2[:, [i, j]] = t2[:, [j, i]]
+        after = force_residual(robot, th, t2)
+        if np.isfinite(after) and (best is None or after < best[0]):
+            best = (after, i, j)
+    if best is None or not (best[0] < STATICS_FLOOR and best[0] * STATICS_IMPROVEMENT < before):
+        return []
+    after, i, j = best
+    names = robot.motor_names
+    return [Suspicion("swap", (i + 1, j + 1), None, None,
+                      f"motors {i + 1} and {j + 1} ({names[i]}, {names[j]}) look swapped: the held tensions miss "
+                      f"the weight by {before:.2g} of it at the FK positions, {after:.2g} with their angles (or "
+                      f"{effort_kind}s) exchanged; fix the wiring or the log's motor order")]
+
+
+def suspicions(robot: Robot, t: np.ndarray, theta: np.ndarray, effort: np.ndarray,
+               effort_kind: str) -> list[Suspicion]:
+    """Every wiring suspicion of a log (calibrated angles ``theta``), most telling first."""
+    out = frozen_encoders(robot, t, theta)
+    if not out:  # a frozen motor spoils the residual of every repair
+        out += kinematic_suspicions(robot, theta, effort, effort_kind)
+    signs = effort_sign_suspicions(robot, effort, effort_kind)
+    if not out and not signs:  # (a sign or a kinematic mistake spoils the force balance too)
+        out += statics_swaps(robot, theta, effort, effort_kind)
+    return out + signs
+
+
+@dataclass
+class NegativeTensions:
+    """The longest stretch, per cable, over which an estimate's tension stays below zero (a cable
+    cannot push: a long stretch means a model or wiring problem), accumulated part by part."""
+
+    n: int
+
+    def __post_init__(self) -> None:
+        self.run_start = np.full(self.n, np.nan)  # time the current negative stretch began
+        self.longest = np.zeros(self.n)
+        self.where = np.full(self.n, np.nan)
+
+    def add(self, t: np.ndarray, tension: np.ndarray) -> None:
+        neg = np.asarray(tension) < 0
+        for i in range(self.n):
+            col = neg[:, i]
+            if not col.any():
+                self.run_start[i] = np.nan
+                continue
+            edges = np.diff(np.concatenate([[0], col.astype(np.int8), [0]]))
+            starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+            t0 = np.nan
+            for a, b in zip(starts, ends, strict=True):
+                t0 = self.run_start[i] if a == 0 and np.isfinite(self.run_start[i]) else float(t[a])
+                self._close(i, t0, float(t[b - 1]))
+            self.run_start[i] = t0 if col[-1] else np.nan
+
+    def _close(self, i: int, t0: float, t1: float) -> None:
+        if t1 - t0 > self.longest[i]:
+            self.longest[i], self.where[i] = t1 - t0, t0

@@ -1,0 +1,82 @@
+"""The bounds cdpr puts on what it reads, in one place: sizes, counts, nesting and memory.
+
+Every reader and loader takes its limits from here, so a file that would make cdpr run away (a
+decompression bomb, a 250 MB CSV row, 100 000 columns, TOML nested 10 000 deep) is refused with one
+line instead, in bounded memory and time. The values are far above any real robot or log:
+
+* :data:`MAX_CABLES` — cables of a robot file and motors of a log (real cable robots have 3 to 16);
+* :data:`MAX_COMMENT_BYTES` — one ``#`` comment line of a CSV log (an embedded robot description is a
+  few kB per cable);
+* :func:`max_row_bytes` — one CSV data row: :data:`ROW_BYTES_PER_COLUMN` per header column (a
+  float's ``repr`` is at most 24 characters) plus :data:`ROW_BYTES_SLACK`;
+* :data:`MAX_HEADER_BYTES` — the CSV header line;
+* :data:`MAX_TOML_BYTES` — a robot, tuning or waypoints TOML file (100 000 cables took minutes to parse);
+* :data:`MAX_NESTING` — arrays/tables/objects in TOML, YAML and JSON (cdpr's own files nest 4 deep);
+* :func:`max_memory` — the most bytes a reader may decompress or hold for one log: ``--max-memory``
+  (``ReadOptions.max_memory``), else the ``CDPR_MAX_MEMORY`` environment variable, else
+  :data:`DEFAULT_MAX_MEMORY`. The readers check a chunk's declared size against it before allocating
+  and stop a streamed decompression at it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from typing import Any
+
+MAX_CABLES = 256
+MAX_COMMENT_BYTES = 16 << 20
+MAX_HEADER_BYTES = 1 << 20
+ROW_BYTES_PER_COLUMN = 64
+ROW_BYTES_SLACK = 1024
+MAX_NESTING = 64
+MAX_TOML_BYTES = 1 << 20  # a 256-cable robot file is ~100 kB; tomllib (pure Python) reads ~0.5 MB/s
+DEFAULT_MAX_MEMORY = 1 << 30  # 1 GiB: an hour at 1 kHz decodes to ~0.3 GB; a bomb stops here, peak RSS < 1.5 GB
+MAX_MEMORY_ENV = "CDPR_MAX_MEMORY"
+
+_SIZE = re.compile(r"\s*([0-9]+(?:\.[0-9]*)?)\s*([kmgt]?)(i?b?)\s*", re.IGNORECASE)
+_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+
+
+def max_row_bytes(n_columns: int) -> int:
+    """The longest CSV data row accepted for a header of ``n_columns`` columns."""
+    return ROW_BYTES_PER_COLUMN * max(1, n_columns) + ROW_BYTES_SLACK
+
+
+def parse_size(text: str) -> int | None:
+    """``"2G"``, ``"512M"``, ``"1.5GiB"``, ``"1000000"`` → bytes (powers of 1024); None when not a size."""
+    m = _SIZE.fullmatch(text)
+    if m is None:
+        return None
+    value = float(m.group(1)) * _UNITS[m.group(2).lower()]
+    return int(value) if value >= 1 else None
+
+
+def max_memory(option: int | None = None) -> int:
+    """The memory budget of one log's reading, bytes: ``option`` (``--max-memory``), else the environment's
+    ``CDPR_MAX_MEMORY`` (ignored when not a size), else :data:`DEFAULT_MAX_MEMORY`."""
+    if option is not None:
+        return int(option)
+    env = parse_size(os.environ.get(MAX_MEMORY_ENV, "") or "")
+    return env if env is not None else DEFAULT_MAX_MEMORY
+
+
+def nesting_depth(doc: Any, limit: int = MAX_NESTING) -> int:
+    """Depth of nested lists/dicts in ``doc`` (a scalar is 0), counted without recursion and stopping
+    once past ``limit`` (then ``limit + 1`` is returned)."""
+    depth = 0
+    level = [doc]
+    while level:
+        nxt: list = []
+        for item in level:
+            if isinstance(item, dict):
+                nxt.extend(item.values())
+            elif isinstance(item, list | tuple):
+                nxt.extend(item)
+        if not nxt and not any(isinstance(i, dict | list | tuple) for i in level):
+            break
+        depth += 1
+        if depth > limit:
+            return depth
+        level = nxt
+    return depth
