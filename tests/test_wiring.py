@@ -86,16 +86,28 @@ def test_each_mistake_on_the_sample_logs_names_its_motor(name):
             assert found[0].after_m < wiring.RESIDUAL_FLOOR_M < found[0].before_m
 
 
-def test_a_diagonal_swap_on_the_rectangle_is_seen_by_the_statics():
-    """l₁² + l₃² = l₂² + l₄² on a rectangle: the FK residual is blind to it, the force balance is not (line log)."""
+@pytest.mark.parametrize("name", SAMPLE_LOGS)
+def test_a_diagonal_swap_on_the_rectangle_is_seen_by_the_force_balance(name):
+    """l₁² + l₃² = l₂² + l₄² on a rectangle: the FK residual is blind to it, the force balance is not (quasi-static
+    on the slow encoder log, with the accelerations on the resolver logs)."""
     robot = load_robot(SAMPLES / "robot.toml")
-    log = read_log(SAMPLES / "line_encoder.mcap")
+    log = read_log(SAMPLES / name)
     th = log.theta.copy()
     th[:, [0, 2]] = th[:, [2, 0]]
     rows = wiring.sample_rows(th.shape[0])
-    assert wiring.fk_residual(robot, robot.cable_lengths(th[rows])) < 1e-3
+    assert wiring.fk_residual(robot, robot.cable_lengths(th[rows])) < wiring.RESIDUAL_FLOOR_M
     found = wiring.suspicions(robot, log.t, th, log.effort, log.effort_kind)
-    assert [(s.kind, s.motors) for s in found] == [("swap", (1, 3))]
+    assert [(s.kind, s.motors) for s in found] == [("swap", (1, 3))], [s.detail for s in found]
+
+
+def test_savitzky_golay_derivatives_of_a_cubic_are_exact():
+    t = np.linspace(0.0, 2.0, 201)
+    y = np.column_stack([t**3 - 2 * t, 0.5 * t**2])
+    d1, d2 = wiring._savgol(y, 21, 1, t[1] - t[0]), wiring._savgol(y, 21, 2, t[1] - t[0])
+    inner = slice(10, -10)
+    np.testing.assert_allclose(d1[inner], np.column_stack([3 * t**2 - 2, t])[inner], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(d2[inner], np.column_stack([6 * t, np.ones_like(t)])[inner], rtol=0, atol=1e-7)
+    assert np.isnan(d1[:10]).all() and np.isnan(d2[-10:]).all()
 
 
 def test_each_mistake_on_a_five_cable_robot_names_its_motor(pentagon_log):

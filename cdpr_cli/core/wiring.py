@@ -21,6 +21,7 @@ and the fix; whether to refuse is the caller's.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -198,8 +199,8 @@ def effort_sign_suspicions(robot: Robot, effort: np.ndarray, effort_kind: str) -
     than :data:`TENSION_MIN_FRACTION` of the samples while the others hold it the right way."""
     if robot.gravity <= 0:
         return []
-    tau = effort * (robot.torque_constant if effort_kind == "current" and robot.torque_constant is not None
-                    else 1.0)
+    tau = effort[sample_rows(effort.shape[0], 20 * MAX_SAMPLES)] * (
+        robot.torque_constant if effort_kind == "current" and robot.torque_constant is not None else 1.0)
     ok = np.all(np.isfinite(tau), axis=1)
     if ok.sum() < 10:
         return []
@@ -239,37 +240,96 @@ def force_residual(robot: Robot, theta: np.ndarray, tension: np.ndarray) -> floa
     return float(np.sqrt(np.mean(np.sum(f**2, axis=1)))) / (robot.mass * robot.gravity)
 
 
-STATICS_FLOOR = 0.3  # a force residual below this share of the weight is dynamics and friction
+STATICS_FLOOR = 0.3  # a force residual below this share of the weight is noise, friction and dynamics left out
 STATICS_IMPROVEMENT = 3.0
+DYNAMICS_SAMPLES = 4000  # the dynamic balance is taken on every k-th sample, k = N // this
+DYNAMICS_WINDOW = 21  # samples of that grid in the Savitzky–Golay derivatives
+FRICTION_SPEED = 0.05  # rad/s: the tanh width of the Coulomb friction (as eq 48's compensation)
 
 
-def statics_swaps(robot: Robot, theta: np.ndarray, effort: np.ndarray, effort_kind: str) -> list[Suspicion]:
-    """Two motors whose angles (or efforts) are exchanged, seen in the force balance: the tensions held by
-    the motors carry the mass at the FK position only with the pair put back. It sees what the FK residual
-    cannot: on a rectangle of exit points l₁² + l₃² = l₂² + l₄² for every position (the British flag
-    theorem), so exchanging the angles of a diagonal pair leaves every cable length consistent."""
+def _savgol(y: np.ndarray, window: int, deriv: int, dt: float) -> np.ndarray:
+    """Savitzky–Golay derivative (cubic over ``window`` samples) along axis 0, ends left as NaN: the
+    least-squares polynomial's ``deriv``-th derivative at the window's centre (scipy.signal's, without
+    importing it: 1-2 s of every estimate)."""
+    h = window // 2
+    x = np.arange(-h, h + 1, dtype=float)
+    coef = np.linalg.pinv(np.vander(x, 4, increasing=True))[deriv] * math.factorial(deriv) / dt**deriv
+    out = np.full(y.shape, np.nan)
+    for j in range(y.shape[1]):
+        out[h:-h, j] = np.convolve(y[:, j], coef[::-1], mode="valid")
+    return out
+
+
+def dynamic_residual(robot: Robot, t: np.ndarray, theta: np.ndarray, effort: np.ndarray,
+                     effort_kind: str) -> float:
+    """RMS of |Σ T_i u_i − m (g ẑ + p̈)| / (m g), the tensions from the motor equation
+    ``T = (J θ̈ + c θ̇ + τ_c tanh(θ̇/ε) − τ) / r`` and p̈, θ̇, θ̈ by Savitzky–Golay derivatives on an even grid:
+    the balance of a log that moves fast (where the quasi-static one is dominated by the accelerations)."""
+    k = max(1, theta.shape[0] // DYNAMICS_SAMPLES)
+    th, eff = theta[::k], effort[::k]
+    w = DYNAMICS_WINDOW
+    if th.shape[0] < 3 * w or not np.all(np.isfinite(th)) or not np.all(np.isfinite(eff)):
+        return float("nan")
+    dt = float(np.median(np.diff(t))) * k
+    sol = forward_kinematics(robot, robot.cable_lengths(th))
+    acc = _savgol(sol.p, w, 2, dt)
+    om, al = _savgol(th, w, 1, dt), _savgol(th, w, 2, dt)
+    kt = robot.torque_constant if effort_kind == "current" and robot.torque_constant is not None else 1.0
+    ten = (robot.motor_inertia * al + robot.viscous_friction * om
+           + robot.coulomb_friction * np.tanh(om / FRICTION_SPEED) - eff * kt) / robot.winch_radius
+    d = robot.exit_points[None, :, :] - sol.p[:, None, :]
+    u = d / np.linalg.norm(d, axis=2, keepdims=True)
+    f = np.einsum("ni,nij->nj", ten, u) - robot.mass * acc
+    f[:, 2] -= robot.mass * robot.gravity
+    ok = ~sol.flagged & np.all(np.isfinite(acc), axis=1)
+    ok[:w], ok[-w:] = False, False
+    if ok.sum() < 10:
+        return float("nan")
+    return float(np.sqrt(np.mean(np.sum(f[ok] ** 2, axis=1)))) / (robot.mass * robot.gravity)
+
+
+def statics_swaps(robot: Robot, t: np.ndarray, theta: np.ndarray, effort: np.ndarray,
+                  effort_kind: str) -> list[Suspicion]:
+    """Two motors whose angles are exchanged, seen in the force balance: the tensions held by the motors
+    carry the mass at the FK positions only with the pair put back. It sees what the FK residual cannot:
+    on a rectangle of exit points l₁² + l₃² = l₂² + l₄² for every position (the British flag theorem),
+    so exchanging the angles of a diagonal pair leaves every cable length consistent. Two balances are
+    tried, the quasi-static one (slow logs, coarse encoders whose derivatives are noise) and the dynamic
+    one (:func:`dynamic_residual`); either must fall below :data:`STATICS_FLOOR` with the pair put back."""
     if robot.gravity <= 0 or robot.mass <= 0:
         return []
     rows = sample_rows(theta.shape[0])
-    th, ten = theta[rows], _holding_tensions(robot, effort[rows], effort_kind)
-    before = force_residual(robot, th, ten)
-    if not before > STATICS_FLOOR:
-        return []
-    best = None
-    for i, j in itertools.combinations(range(robot.n), 2):
-        t2 = ten.copy()
-        t2[:, [i, j]] = t2[:, [j, i]]
-        after = force_residual(robot, th, t2)
-        if np.isfinite(after) and (best is None or after < best[0]):
-            best = (after, i, j)
-    if best is None or not (best[0] < STATICS_FLOOR and best[0] * STATICS_IMPROVEMENT < before):
-        return []
-    after, i, j = best
+    ten = _holding_tensions(robot, effort[rows], effort_kind)
+    k = max(1, theta.shape[0] // DYNAMICS_SAMPLES)  # the dynamic balance's grid, cut out once (an hour-long
+    t_k, eff_k = t[::k], effort[::k]  # log's angles are not copied for every pair)
+
+    def static(th: np.ndarray) -> float:
+        return force_residual(robot, th, ten)
+
+    def dynamic(th: np.ndarray) -> float:
+        return dynamic_residual(robot, t_k, th, eff_k, effort_kind)
+
     names = robot.motor_names
-    return [Suspicion("swap", (i + 1, j + 1), None, None,
-                      f"motors {i + 1} and {j + 1} ({names[i]}, {names[j]}) look swapped: the held tensions miss "
-                      f"the weight by {before:.2g} of it at the FK positions, {after:.2g} with their angles (or "
-                      f"{effort_kind}s) exchanged; fix the wiring or the log's motor order")]
+    for balance, base in ((static, theta[rows]), (dynamic, theta[::k])):
+        before = balance(base)
+        if not before > STATICS_FLOOR:
+            continue
+        best = None
+        for i, j in itertools.combinations(range(robot.n), 2):
+            th = base.copy()
+            th[:, [i, j]] = th[:, [j, i]]
+            after = balance(th)
+            if np.isfinite(after) and (best is None or after < best[0]):
+                best = (after, i, j)
+        if best is None or not (best[0] < STATICS_FLOOR and best[0] * STATICS_IMPROVEMENT < before):
+            continue
+        after, i, j = best
+        return [Suspicion("swap", (i + 1, j + 1), None, None,
+                          f"motors {i + 1} and {j + 1} ({names[i]}, {names[j]}) look swapped: the motors' tensions "
+                          f"miss the {'weight' if balance is static else 'mass times acceleration'} by {before:.2g} "
+                          f"of the weight at the FK positions, {after:.2g} with their angles exchanged; fix the "
+                          "wiring or the log's motor order")]
+    return []
 
 
 def suspicions(robot: Robot, t: np.ndarray, theta: np.ndarray, effort: np.ndarray,
@@ -280,7 +340,7 @@ def suspicions(robot: Robot, t: np.ndarray, theta: np.ndarray, effort: np.ndarra
         out += kinematic_suspicions(robot, theta, effort, effort_kind)
     signs = effort_sign_suspicions(robot, effort, effort_kind)
     if not out and not signs:  # (a sign or a kinematic mistake spoils the force balance too)
-        out += statics_swaps(robot, theta, effort, effort_kind)
+        out += statics_swaps(robot, t, theta, effort, effort_kind)
     return out + signs
 
 

@@ -1,0 +1,121 @@
+"""Bounded resources on hostile input, and how fast an interrupted run stops (issue 13).
+
+    python benchmarks/bench_bad_inputs.py [--json PATH] [--skip-signals]
+
+Each case is a real `cdpr` process on a generated file (in a temporary directory); the table gives its
+exit code, wall time and peak RSS (the child's ``ru_maxrss``). Goals: every bomb refused (exit 2) with
+peak RSS ≤ 1.5 GB; 100 k columns / motors / cables refused in ≤ 5 s. The signal rows send SIGINT or
+SIGTERM to `cdpr estimate` on a 60 s simulated log two seconds into its filter, on either engine, and
+time the exit (goal ≤ 1 s, nothing left behind).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "sample_logs"
+
+
+def _csv_parts() -> tuple[bytes, list[bytes]]:
+    src = (SAMPLES / "line_encoder.csv").read_bytes()
+    i = src.index(b"\nt,") + 1
+    j = src.index(b"\n", i) + 1
+    return src[:j], src[j:].rstrip(b"\n").split(b"\n")
+
+
+def build(d: Path) -> dict[str, list[str]]:
+    head, rows = _csv_parts()
+    (d / "row.csv").write_bytes(head + b"\n".join(rows[:100]) + b"\n" + b"1," * 125_000_000 + b"1\n")
+    with open(d / "comment.csv", "wb") as fh:
+        fh.write(b"# note: " + b"x" * 500_000_000 + b"\n")
+        fh.write((SAMPLES / "line_encoder.csv").read_bytes())
+    (d / "columns.csv").write_text("t," + ",".join(f"c{i}" for i in range(100_000)) + "\n0" + ",0" * 100_000 + "\n")
+    n = 50_000
+    cols = ["t", *(f"theta_{i}" for i in range(1, n + 1)), *(f"current_{i}" for i in range(1, n + 1))]
+    (d / "motors.csv").write_text(",".join(cols) + "\n" + ",".join(["0"] * len(cols)) + "\n")
+    robot = (SAMPLES / "robot.toml").read_text()
+    head_t, *cables = robot.split("[[cable]]")
+    (d / "cables.toml").write_text(head_t + ("[[cable]]" + cables[0]) * 100_000)
+    log = str(SAMPLES / "line_encoder.mcap")
+    out = str(d / "out")
+    return {
+        "CSV with one 250 MB row": ["estimate", str(d / "row.csv"), "-o", out],
+        "CSV with a 500 MB comment line": ["estimate", str(d / "comment.csv"), "-o", out],
+        "CSV header of 100 k columns": ["inspect", str(d / "columns.csv"), "--columns", "t=t"],
+        "CSV of 50 k motors": ["estimate", str(d / "motors.csv"), "-o", out],
+        "robot file of 100 k cables": ["estimate", log, "--robot", str(d / "cables.toml"), "-o", out],
+    }
+
+
+def run_case(args: list[str]) -> dict:
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "cdpr_cli", *args, "-q"] if args[0] != "inspect"
+                          else [sys.executable, "-m", "cdpr_cli", *args], capture_output=True, text=True, cwd=ROOT)
+    wall = time.perf_counter() - t
+    rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return {"exit": proc.returncode, "wall_s": wall, "peak_rss_mb": rss / 1024 if rss > before else None,
+            "stderr": proc.stderr.strip()[:160]}
+
+
+def stop_time(log: Path, out: Path, engine: str, sig: int) -> dict:
+    proc = subprocess.Popen([sys.executable, "-m", "cdpr_cli", "estimate", str(log), "--engine", engine, "-o",
+                             str(out), "-q"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, start_new_session=True)
+    while not any(p.name.endswith(".tmp") for p in out.parent.iterdir()):
+        if proc.poll() is not None:
+            return {"exit": proc.returncode, "stop_s": None, "left": []}
+        time.sleep(0.02)
+    time.sleep(2.0)
+    t = time.perf_counter()
+    proc.send_signal(sig)
+    _, err = proc.communicate()
+    return {"exit": proc.returncode, "stop_s": time.perf_counter() - t, "stderr": err.strip(),
+            "left": sorted(p.name for p in out.parent.iterdir() if p.name != log.name)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--skip-signals", action="store_true")
+    args = ap.parse_args()
+    doc: dict = {"bombs": {}, "signals": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        for name, argv in build(d).items():
+            r = doc["bombs"][name] = run_case(argv)
+            rss = "-" if r["peak_rss_mb"] is None else f"{r['peak_rss_mb']:.0f} MB"
+            print(f"{name:34} exit {r['exit']}  {r['wall_s']:6.2f} s  peak {rss:>8}  {r['stderr'][:90]}")
+        for f in d.iterdir():
+            if f.is_file():
+                f.unlink()
+        if not args.skip_signals:
+            log = d / "long.mcap"
+            subprocess.run([sys.executable, "-m", "cdpr_cli", "simulate", "--trajectory", "line", "--duration", "60",
+                            "-o", str(log), "-q"], check=True, cwd=ROOT)
+            for engine in ("compiled", "numpy"):
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    work = d / f"w-{engine}-{sig.name}"
+                    work.mkdir()
+                    os.link(log, work / log.name) if hasattr(os, "link") else shutil.copy(log, work / log.name)
+                    r = doc["signals"][f"{engine} {sig.name}"] = stop_time(work / log.name, work / "out", engine, sig)
+                    stop = "-" if r["stop_s"] is None else f"{r['stop_s']:.2f} s"
+                    print(f"{engine:8} {sig.name:7} exit {r['exit']}  stopped in {stop}  left {r['left']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
