@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shutil
 import signal
 import subprocess
@@ -59,14 +58,15 @@ def build(d: Path) -> dict[str, list[str]]:
 
 
 def run_case(args: list[str]) -> dict:
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "cdpr_cli", *args, "-q"] if args[0] != "inspect"
-                          else [sys.executable, "-m", "cdpr_cli", *args], capture_output=True, text=True, cwd=ROOT)
-    wall = time.perf_counter() - t
-    rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return {"exit": proc.returncode, "wall_s": wall, "peak_rss_mb": rss / 1024 if rss > before else None,
-            "stderr": proc.stderr.strip()[:160]}
+    """One command in a child of its own (a fork server would not do: ``ru_maxrss`` of RUSAGE_CHILDREN is
+    the largest child so far, so each case is measured by a fresh python that reports its child's)."""
+    cmd = [sys.executable, "-m", "cdpr_cli", *args] + ([] if args[0] == "inspect" else ["-q"])
+    probe = ("import resource, subprocess, sys, time, json; t = time.perf_counter(); "
+             "p = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
+             "print(json.dumps({'exit': p.returncode, 'wall_s': time.perf_counter() - t, 'peak_rss_mb': "
+             "resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 'stderr': p.stderr.strip()[:160]}))")
+    out = subprocess.run([sys.executable, "-c", probe, *cmd], capture_output=True, text=True, cwd=ROOT, check=True)
+    return json.loads(out.stdout)
 
 
 def stop_time(log: Path, out: Path, engine: str, sig: int) -> dict:

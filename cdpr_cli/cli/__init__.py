@@ -91,9 +91,14 @@ def handle_sigterm() -> None:
 
 def _interrupted(exc: KeyboardInterrupt) -> click.exceptions.Exit:
     """One line for Ctrl-C or SIGTERM; the exit code of a shell's killed job (128 + the signal)."""
+    global _INTERRUPTED
     signum = getattr(exc, "signum", signal.SIGINT)
     click.echo(f"cdpr: interrupted ({signal.Signals(signum).name}); unfinished outputs were removed", err=True)
+    _INTERRUPTED = True
     return click.exceptions.Exit(128 + int(signum))
+
+
+_INTERRUPTED = False  # set once an interrupt has been cleaned up and reported
 
 
 def _one_line(err: click.UsageError, command: str) -> click.ClickException:
@@ -166,7 +171,11 @@ def main(argv: list[str] | None = None) -> None:
     handle_sigterm()
     try:
         cli.main(args=argv, prog_name="cdpr", standalone_mode=True)
-    except SystemExit:
+    except SystemExit as exc:
+        if _INTERRUPTED:  # cleaned up and said: skip the interpreter's teardown (numba/LLVM's, with a compile or a
+            sys.stdout.flush()  # filter part still running in a daemon thread, takes 1-2 s more)
+            sys.stderr.flush()
+            os._exit(exc.code if isinstance(exc.code, int) else 1)
         raise
     except KeyboardInterrupt as exc:  # outside a command (while parsing the options)
         sys.exit(_interrupted(exc).exit_code)

@@ -500,8 +500,8 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
         chunk = max(STREAM_CHUNK, decimate.bin_size(log.n_samples))  # both powers of two
         try:
             stop = threading.Event()
-            if prep.filt is ekf_fast.run_filter_fast:
-                ekf_fast.kernels()  # imported here, not first in the filter thread (see CsvWriter: pandas)
+            # (the compiled kernels load in the filter thread: a first compile is seconds inside LLVM, where the
+            # main thread could not take Ctrl-C; nothing else imports them, so no other thread races it)
             for start, part in _ahead(_parts(prep, chunk, stop), stop=stop):
                 cols = meas.add(start, part)
                 if writer is None:
