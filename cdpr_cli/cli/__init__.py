@@ -101,6 +101,11 @@ def _interrupted(exc: KeyboardInterrupt) -> click.exceptions.Exit:
 _INTERRUPTED = False  # set once an interrupt has been cleaned up and reported
 
 
+def _used_multiprocessing() -> bool:
+    tracker = sys.modules.get("multiprocessing.resource_tracker")
+    return tracker is not None and getattr(tracker._resource_tracker, "_pid", None) is not None
+
+
 def _one_line(err: click.UsageError, command: str) -> click.ClickException:
     return err if isinstance(err, click.exceptions.NoArgsIsHelpError) else CdprUsageError(err, command)
 
@@ -172,8 +177,11 @@ def main(argv: list[str] | None = None) -> None:
     try:
         cli.main(args=argv, prog_name="cdpr", standalone_mode=True)
     except SystemExit as exc:
-        if _INTERRUPTED:  # cleaned up and said: skip the interpreter's teardown (numba/LLVM's, with a compile or a
-            sys.stdout.flush()  # filter part still running in a daemon thread, takes 1-2 s more)
+        if _INTERRUPTED and not _used_multiprocessing():
+            # cleaned up and said: skip the interpreter's teardown (numba/LLVM's, with a compile or a filter part
+            # still running in a daemon thread, takes 1-2 s more). Not after a batch's worker pool: its
+            # semaphores are unlinked by that teardown (else multiprocessing's tracker warns of leaks).
+            sys.stdout.flush()
             sys.stderr.flush()
             os._exit(exc.code if isinstance(exc.code, int) else 1)
         raise
