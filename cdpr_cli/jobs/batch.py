@@ -180,7 +180,7 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
         except OSError as exc:
             raise InputError(f"cannot create the output directory: {exc.strerror or exc}", path=out) from None
     try:
-        return _run_all(cfgs, logs, dirs, jobs, figures, summarise, on_done, force)
+        return _run_all(cfgs, logs, dirs, jobs, figures, summarise, on_done, force, out, scheduler, table_format)
     except BaseException:
         if made and len(logs) > 1:  # an interrupted batch that finished nothing leaves no empty parent
             with contextlib.suppress(OSError):
@@ -189,8 +189,8 @@ def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool
 
 
 def _run_all(cfgs: list, logs: Sequence[str], dirs: list[str], jobs: int, figures: bool,
-             summarise: Callable | None, on_done: Callable[[BatchItem], None] | None, force: bool
-             ) -> list[BatchItem]:
+             summarise: Callable | None, on_done: Callable[[BatchItem], None] | None, force: bool,
+             out: str, scheduler: str | None, table_format: str) -> list[BatchItem]:
     items: list[BatchItem | None] = [None] * len(logs)
     if scheduler is not None:
         return _run_on_cluster(cfgs, dirs, out, jobs, scheduler, figures, summarise, on_done, table_format)

@@ -59,47 +59,7 @@ class _Background:
                 except BaseException as exc:  # noqa: BLE001 - raised by join() in the caller's thread
                     self._error = exc
 
-<<<<<<< HEAD
     def join(self) -> None:
-=======
-    def _write(self, cols: dict[str, np.ndarray]) -> None:
-        import pandas as pd
-
-        n = len(cols[self.names[0]]) if self.names else 0
-        for start in range(0, n, self.chunk):
-            block = np.column_stack([np.asarray(cols[k][start: start + self.chunk], dtype=float)
-                                     for k in self.names])
-            parts = self.formatter.rows(block) if self.formatter is not None else None
-            if parts is None:
-                parts = [pd.DataFrame(block, columns=self.names).to_csv(
-                    None, index=False, header=False, float_format=CSV_FLOAT, na_rep="",
-                    lineterminator="\n").encode("utf-8")]
-            for text in parts:
-                self.fh.write(text)
-
-    def abort(self, grace: float = 0.25) -> None:
-        """Stop without writing what is queued (the file is being discarded), waiting at most ``grace`` s for
-        the block in hand: a first block may be compiling the formatter for seconds, and Ctrl-C must not wait.
-        A thread still busy then is left to finish that block (a daemon: it never holds the process up)."""
-        self._aborted = True
-        if self._thread is not None:
-            import queue
-
-            try:
-                self._queue.get_nowait()  # a part not started: dropped, and room for the sentinel
-            except queue.Empty:
-                pass
-            self._queue.put_nowait(None)
-            self._thread.join(grace)
-            if self._thread.is_alive():
-                return
-            self._thread = None
-        if self.formatter is not None:
-            self.formatter.close()
-        self.fh.close()
-
-    def close(self) -> None:
->>>>>>> 3b86ccd (Outputs never touch inputs: every command checks its outputs before any work (not an input, not inside one, an estimate dir not around one; writable, not a dangling link, names within NAME_MAX); an estimate OUTDIR holding another log's run is refused unless --force, and is replaced whole (no figures of one run beside another's metrics); temp siblings carry host+pid so later runs sweep a dead owner's leftovers; SIGTERM handled like SIGINT, one line, exit 130/143 within a second (numpy loop stops at its next report, compiled part and CSV thread not waited for); a batch stops on Ctrl-C (pending logs cancelled, workers SIGTERMed and cleaned up); pandas imported before the CSV thread starts (the intermittent 'partially initialized module' crash))
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join()
@@ -297,11 +257,7 @@ class EstimateWriter:
 
     def abort(self) -> None:
         """Stop the CSV thread and close the files of a run that failed (its directory is discarded)."""
-<<<<<<< HEAD
         for close in (self.csv.close, self.mcap.w.writer.close):
-=======
-        for close in (self.csv.abort, self.mcap.fh.close):
->>>>>>> 3b86ccd (Outputs never touch inputs: every command checks its outputs before any work (not an input, not inside one, an estimate dir not around one; writable, not a dangling link, names within NAME_MAX); an estimate OUTDIR holding another log's run is refused unless --force, and is replaced whole (no figures of one run beside another's metrics); temp siblings carry host+pid so later runs sweep a dead owner's leftovers; SIGTERM handled like SIGINT, one line, exit 130/143 within a second (numpy loop stops at its next report, compiled part and CSV thread not waited for); a batch stops on Ctrl-C (pending logs cancelled, workers SIGTERMed and cleaned up); pandas imported before the CSV thread starts (the intermittent 'partially initialized module' crash))
             try:
                 close()
             except Exception:  # noqa: BLE001, S110 - the run's own error is the one to report
