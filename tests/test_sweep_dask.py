@@ -125,7 +125,7 @@ def test_worker_killed_mid_sweep_every_cell_once_with_the_single_run_numbers(tmp
     for _, row in table.iterrows():
         single = tmp_path / "single"
         r = CliRunner().invoke(cli, ["estimate", row["log"], "--filter", row["filter"], "--sensors", row["sensors"],
-                                     "--no-figures", "-q", "-o", str(single)])
+                                     "--no-figures", "-q", "--force", "-o", str(single)])  # replaces the last
         assert r.exit_code == 0, r.output
         assert_row_equals_metrics(row, json.loads((single / "metrics.json").read_text()))
 
