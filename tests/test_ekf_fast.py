@@ -191,11 +191,9 @@ def test_tension_of_a_rank_deficient_constraint_jacobian_is_the_minimum_norm_one
     x[s : s + 3] = r.exit_points[0]
     x[s + 3 :] = (np.linalg.norm(r.exit_points[0] - r.exit_points, axis=1) - r.l0) / r.winch_radius
     tau = holding(r, np.array([0.7, 1.0, 0.9]))
-    mdl = (*ekf_fast._model(r), np.ones(n))  # as iter_filter_fast builds it (torque inputs)
-    tw = (np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(s), np.empty((n, n)), np.empty((n, n)), np.empty(n),
-          np.empty(n), np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((n, n)), np.empty((n, 1)))
+    mdl = ekf_fast._model(K, r, "torque")  # as iter_filter_fast builds it (torque inputs)
     ten = np.full((1, n), np.nan)
-    K._tension(x, tau, mdl, tw, ten, 0)
+    K._tension(x, tau, mdl, K.tension_work(n), ten, 0)
     ref = _tension(r, x, tau)
     assert ref[0] == 0.0 and ten[0, 0] == 0.0
     np.testing.assert_allclose(ten[0], ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())

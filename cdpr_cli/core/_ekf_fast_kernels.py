@@ -10,10 +10,15 @@ Scalar loops over preallocated work arrays, so a filter step allocates nothing:
   (VVᵀ = I − U_r U_rᵀ for any orthonormal null basis V), then an LU solve for N Bᵀ;
 * the tensions of ``ekf._tension`` (ideal-constraint multipliers, a least-squares solve);
 * the covariance prediction of eq 37 by blocks for the paper's A_d (eq 35), dense for the exact one;
-* the correction of eqs 36, 38–40 with H a selector and the Joseph form.
+* the correction of eqs 36, 38–40 with H a selector and the Joseph form;
+* the constraint pseudo-measurements of ``ekf.constrain`` (dense H, Joseph form);
+* the Rauch–Tung–Striebel backward step of ``ekf.rts_step``.
 
-Everything called inside the loop is inlined into :func:`run_chunk` at numba-IR level, so the tuples
-of work arrays cost nothing to pass; the few shared routines (LU, SVD) keep short argument lists.
+:func:`run_chunk` is one sample step after another of :func:`_predict`, :func:`_correct` and
+:func:`_constrain` — ``ekf.predict``, ``ekf.correct`` and ``ekf.constrain`` — and :func:`smooth_chunk`
+the backward pass of ``ekf.rts_smooth``. Work arrays are named tuples (:class:`TransitionWork` …),
+made once per compiled call. Everything called inside the loop is inlined at numba-IR level, so the
+tuples cost nothing to pass; the few shared routines (LU, SVD) keep short argument lists.
 ``error_model="numpy"`` gives IEEE division (inf/NaN instead of ZeroDivisionError), so a diverging
 state reaches the end-of-step finiteness check like in the numpy reference. No fastmath: the kernels
 round like the reference's IEEE arithmetic (the order of the terms of a sum may differ).
@@ -28,6 +33,7 @@ from __future__ import annotations
 import ctypes
 import math
 import sys
+from collections import namedtuple
 
 import llvmlite.binding as llb
 import numpy as np
@@ -86,6 +92,64 @@ _jit = njit(cache=True, error_model="numpy", nogil=True)
 # Called from one place in the loop: inlined into run_chunk (numba IR level), so the tuples of arrays they
 # take are unpacked for free instead of being marshalled through a call (~7 words per array).
 _inline = njit(cache=True, error_model="numpy", nogil=True, inline="always")
+
+
+Model = namedtuple("Model", "a r l0 mdiag w visc mass grav coul kt")
+"""The robot: exit points, winch radii, l0, diag M, M^{-½}, viscous c, mass, g, Coulomb levels, effort → torque."""
+Form = namedtuple("Form", "kind c1 c2 c3")
+"""A formulation: ``Filter.kernel`` and its coefficients (penalty α, 2ξω, αω²; UK/UKP 2χ, φ², –)."""
+Options = namedtuple("Options", "exact fric eps open_loop clock_id timed constrained rc_phi rc_phid")
+"""Exact Jacobian, Coulomb compensation and its ε, open loop, clock, timing, constraint pseudo-measurements."""
+TransitionWork = namedtuple("TransitionWork", "Pq3 pqm ph D3 dm f qdd Ms kb Cb Rh piv G Vn sig Bp qf bb")
+"""Φ_q (Pq3, pqm), Φ, D = Φ̇_q + cΦ_q (D3, dm), f, q̈, M̄ or N and its pivots, k̄, C̄, the solve's right side,
+the SVD of Bᵀ (G, Vn, sig), B⁺ (Bp), M⁻¹f (qf) and b (bb) of one transition."""
+TensionWork = namedtuple("TensionWork", "Pq3 pqm ph f Gt Vt sig rhs Gl piv Ginv lam")
+"""Φ_q, Φ, f, G = Φ_q M⁻¹ Φ_qᵀ and its SVD, the right side, G's LU and inverse, λ of :func:`_tension`."""
+PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp")
+"""Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step."""
+CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
+"""H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
+ConstraintWork = namedtuple("ConstraintWork", "g H PHt S piv Kt IKH T Pq3 pqm ph")
+"""g(x), H_c, P H_cᵀ, S and its pivots, Kᵀ, I − K H_c, a product and Φ_q, Φ of ``ekf.constrain``."""
+
+
+@njit(cache=True)
+def transition_work(n):
+    """Work arrays of :func:`_transition` for n cables."""
+    s = 3 + n
+    return TransitionWork(np.empty((n, 3)), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty(n), np.empty(s),
+                          np.empty(s), np.empty((s, s)), np.empty(s), np.empty((s, s)), np.empty((s, 1 + s)),
+                          np.empty(s, dtype=np.int64), np.empty((s, n)), np.empty((n, n)), np.empty(n),
+                          np.empty((s, n)), np.empty(s), np.empty(n))
+
+
+@njit(cache=True)
+def tension_work(n):
+    """Work arrays of :func:`_tension`."""
+    s = 3 + n
+    return TensionWork(np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(s), np.empty((n, n)), np.empty((n, n)),
+                       np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((n, n)),
+                       np.empty((n, 1)))
+
+
+@njit(cache=True)
+def predict_work(n):
+    """Work arrays of :func:`_predict`."""
+    s = 3 + n
+    ns = 2 * s
+    return PredictWork(np.empty((3, ns)), np.empty(ns), np.empty((s, s)), np.empty((ns, ns)), np.empty((s, ns)),
+                       np.empty((s, s)), np.empty((ns, ns)), np.empty((ns, ns)), np.empty((ns, ns)),
+                       np.empty((ns, ns)))
+
+
+@njit(cache=True)
+def constraint_work(n):
+    """Work arrays of :func:`_constrain`."""
+    s = 3 + n
+    ns, m = 2 * s, 2 * n
+    return ConstraintWork(np.empty(m), np.zeros((m, ns)), np.empty((ns, m)), np.empty((m, m)),
+                          np.empty(m, dtype=np.int64), np.empty((m, ns)), np.empty((ns, ns)), np.empty((ns, ns)),
+                          np.empty((n, 3)), np.empty(n), np.empty(n))
 
 
 @_jit
@@ -216,10 +280,7 @@ def _jacobi_svd(G, V, sig):
 # B⁺ or N Bᵀ) are computed when ``q_cached`` is false and reused otherwise: the velocity columns of
 # the exact Jacobian change q̇ only, so they get the same numbers computed once.
 #
-# Tuples passed to _transition:
-#   mdl   a, r, l0, mdiag, w, visc, mass, grav, coul   (exit points, radii, l0, diag M, M^{-½}, c, m, g, F_C)
-#   form  kind, c1, c2, c3   penalty: 0, α, 2ξω, αω²;  UK: 1 / UKP: 2, 2χ, φ², –
-#   ws    Pq3, pqm, ph, D3, dm, f, qdd, Ms, kb, Cb, Rh, piv, G, Vn, sig, Bp, qf, bb   (workspace)
+# ---------------------------------------------------------------------------------------------------
 # ---------------------------------------------------------------------------------------------------
 @_inline
 def _geometry(x, s, a, r, l0, Pq3, pqm, ph):
@@ -408,8 +469,9 @@ def _tension(x, tau, mdl, tw, TEN, row):
     solution is that least-squares solution (to κ ε ≤ 2e-10 relative), otherwise the minimum-norm
     solution is taken from an SVD with lstsq's cut-off (Φ_q rank-deficient: a cable of zero length).
     """
-    a, r, l0, mdiag, _w, visc, mass, grav, _coul, _kt = mdl
-    Pq3, pqm, ph, f, Gt, Vt, sig, rhs, Gl, piv, Ginv, lam = tw
+    a, r, l0, mdiag, visc, mass, grav = mdl.a, mdl.r, mdl.l0, mdl.mdiag, mdl.visc, mdl.mass, mdl.grav
+    Pq3, pqm, ph, f, Gt, Vt, sig, rhs = tw.Pq3, tw.pqm, tw.ph, tw.f, tw.Gt, tw.Vt, tw.sig, tw.rhs
+    Gl, piv, Ginv, lam = tw.Gl, tw.piv, tw.Ginv, tw.lam
     n = a.shape[0]
     s = 3 + n
     _geometry(x, s, a, r, l0, Pq3, pqm, ph)
@@ -466,9 +528,10 @@ def _transition(x, tau, dt, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
 
     ``q_cached``: x's q equals that of the previous call, whose q-dependent parts are reused.
     """
-    a, r, l0, mdiag, w, visc, mass, grav, _coul, _kt = mdl
-    kind, c1, c2, c3 = form
-    Pq3, pqm, ph, D3, dm, f, qdd, Ms, kb, Cb, Rh, piv, G, Vn, sig, Bp, qf, bb = ws
+    a, r, l0, mdiag, w, visc, mass, grav = mdl.a, mdl.r, mdl.l0, mdl.mdiag, mdl.w, mdl.visc, mdl.mass, mdl.grav
+    kind, c1, c2, c3 = form.kind, form.c1, form.c2, form.c3
+    Pq3, pqm, ph, D3, dm, f, qdd, Ms = ws.Pq3, ws.pqm, ws.ph, ws.D3, ws.dm, ws.f, ws.qdd, ws.Ms
+    kb, Cb, Rh, piv, G, Vn, sig, Bp, qf, bb = ws.kb, ws.Cb, ws.Rh, ws.piv, ws.G, ws.Vn, ws.sig, ws.Bp, ws.qf, ws.bb
     n = a.shape[0]
     s = 3 + n
     if not q_cached:
@@ -561,14 +624,14 @@ def _predict_cov_dense(P, A, Qd, At, T):
 
 
 @_inline
-def _correct(x, P, theta, k, obs, s, rvar, cw):
-    """Eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN).
+def _correct(x, P, theta, k, obs, s, rdiag, cw):
+    """ekf.correct: eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN).
 
-    H selects x[idx]: S = P[idx, idx] + r I, Kᵀ = S⁻¹ P[idx, :] (LU solve), and the Joseph form
-    P⁺ = (I − KH) P (I − KH)ᵀ + r K Kᵀ = G − G[:, idx] Kᵀ + r K Kᵀ with G = P − K P[idx, :], written
+    H selects x[idx]: S = P[idx, idx] + R, Kᵀ = S⁻¹ P[idx, :] (LU solve), and the Joseph form
+    P⁺ = (I − KH) P (I − KH)ᵀ + K R Kᵀ = G − G[:, idx] Kᵀ + r K Kᵀ with G = P − K P[idx, :], written
     entry by entry over the upper triangle (P⁺ is symmetric) with the m-term sums in registers.
     """
-    idx, nu, S, piv, Kt, K, PH, Gi, v1 = cw
+    idx, nu, S, piv, Kt, K, PH, Gi, v1, rs = cw.idx, cw.nu, cw.S, cw.piv, cw.Kt, cw.K, cw.PH, cw.Gi, cw.v1, cw.rs
     ns = x.shape[0]
     m = 0
     for c in range(obs.shape[0]):
@@ -576,13 +639,14 @@ def _correct(x, P, theta, k, obs, s, rvar, cw):
         if math.isfinite(v):
             idx[m] = s + 3 + obs[c]
             nu[m] = v - x[s + 3 + obs[c]]
+            rs[m] = rdiag[obs[c]]
             m += 1
     if m == 0:
         return 0, np.nan
     for a in range(m):
         for b in range(m):
             S[a, b] = P[idx[a], idx[b]]
-        S[a, a] = S[a, a] + rvar
+        S[a, a] = S[a, a] + rs[a]
         for j in range(ns):
             Kt[a, j] = P[idx[a], j]  # H P
             PH[j, a] = P[j, idx[a]]  # P Hᵀ
@@ -607,8 +671,8 @@ def _correct(x, P, theta, k, obs, s, rvar, cw):
             for a in range(m):
                 g += K[i, a] * PH[j, a]
                 gk += Gi[a] * K[j, a]
-                kk += K[i, a] * K[j, a]
-            P[i, j] = ((P[i, j] - g) - gk) + rvar * kk
+                kk += K[i, a] * (K[j, a] * (rs[a] / rs[0]))  # K R Kᵀ = r0 K (R/r0) Kᵀ, as ekf.correct
+            P[i, j] = ((P[i, j] - g) - gk) + rs[0] * kk
     for i in range(ns):
         for j in range(i + 1, ns):
             P[j, i] = P[i, j]
@@ -622,6 +686,156 @@ def _correct(x, P, theta, k, obs, s, rvar, cw):
 
 
 @_inline
+def _predict(x, P, tau, h, nsub, exact, mdl, form, Qd, ws, pw, want_a):
+    """ekf.predict: ``nsub`` sub-steps of length h of eqs 33–35 and 37 from (x, P) in place, input ``tau``
+    held; with ``want_a`` the step's A (the product over its sub-steps) in ``pw.Astep``."""
+    ns = x.shape[0]
+    s = ns // 2
+    false = nsub < 0  # a run-time False: a literal False would compile a second specialisation of callees
+    XN, xx, Avv, A, Astep, Atmp = pw.XN, pw.xx, pw.Avv, pw.A, pw.Astep, pw.Atmp
+    n_eval = 1 + 2 * ns if exact else 1  # transitions per (sub)step: x, then x ± h e_c for the exact A_d
+    for _j in range(nsub):
+        for i in range(ns):
+            xx[i] = x[i]
+        for e in range(n_eval):
+            c = (e - 1) // 2  # the column of A_d this evaluation belongs to (e ≥ 1)
+            row = 0 if e == 0 else 1 + (e - 1) % 2
+            hc = 1e-7 * max(1.0, abs(x[c])) if e else 0.0  # transition_jacobian's step rule
+            if e:
+                xx[c] = x[c] + hc if row == 1 else x[c] - hc
+            # velocity columns (c < s) change q̇ only: they reuse the q-parts of the evaluation at x
+            _transition(xx, tau, h, (not exact) if e == 0 else false, e > 0 and c < s, mdl, form, ws, XN, row, Avv)
+            if row == 2:  # central difference of the discrete transition
+                xx[c] = x[c]
+                for i in range(ns):
+                    A[i, c] = (XN[1, i] - XN[2, i]) / (2 * hc)
+        if exact:
+            _predict_cov_dense(P, A, Qd, pw.At, pw.T)
+        else:
+            _predict_cov_paper(P, Avv, h, Qd, pw.Ft, pw.T1)
+        if want_a:
+            if not exact:  # A = [[I + h A_vv, 0], [h I, I]]
+                for i in range(ns):
+                    for j in range(ns):
+                        A[i, j] = 1.0 if i == j else 0.0
+                for i in range(s):
+                    for j in range(s):
+                        A[i, j] += h * Avv[i, j]
+                    A[s + i, i] = h
+            for i in range(ns):
+                for j in range(ns):
+                    if _j == 0:
+                        acc = A[i, j]
+                    else:
+                        acc = 0.0
+                        for k in range(ns):
+                            acc += A[i, k] * Astep[k, j]
+                    Atmp[i, j] = acc
+            for i in range(ns):
+                for j in range(ns):
+                    Astep[i, j] = Atmp[i, j]
+        for i in range(ns):
+            x[i] = XN[0, i]
+
+
+@_inline
+def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
+    """ekf.constrain: Φ(q) = 0 and Φ_q q̇ = 0 as pseudo-measurements, dense H_c, Joseph form."""
+    a, r, l0 = mdl.a, mdl.r, mdl.l0
+    g, H, PHt, S, piv, Kt, IKH, T = kw.g, kw.H, kw.PHt, kw.S, kw.piv, kw.Kt, kw.IKH, kw.T
+    n = a.shape[0]
+    s = 3 + n
+    ns = 2 * s
+    m = 2 * n
+    _geometry(x, s, a, r, l0, kw.Pq3, kw.pqm, kw.ph)
+    for i in range(n):  # H_c = [[0, Φ_q], [Φ_q, Φ̇_q]]; g = [Φ; Φ_q q̇]
+        for j in range(ns):
+            H[i, j] = 0.0
+            H[n + i, j] = 0.0
+        for j in range(3):
+            H[i, s + j] = kw.Pq3[i, j]
+            H[n + i, j] = kw.Pq3[i, j]
+            H[n + i, s + j] = 2.0 * x[j]
+        H[i, s + 3 + i] = kw.pqm[i]
+        H[n + i, 3 + i] = kw.pqm[i]
+        H[n + i, s + 3 + i] = -2.0 * r[i] ** 2 * x[3 + i]
+        g[i] = kw.ph[i]
+        acc = 0.0
+        for j in range(s):
+            acc += H[n + i, j] * x[j]
+        g[n + i] = acc
+    for i in range(ns):  # P H_cᵀ
+        for b in range(m):
+            acc = 0.0
+            for j in range(ns):
+                acc += P[i, j] * H[b, j]
+            PHt[i, b] = acc
+    for b in range(m):
+        for c in range(m):
+            acc = 0.0
+            for j in range(ns):
+                acc += H[b, j] * PHt[j, c]
+            S[b, c] = acc
+        S[b, b] += rc_phi if b < n else rc_phid
+        for j in range(ns):
+            Kt[b, j] = PHt[j, b]
+    _lu(S, piv, m)
+    _lu_solve(S, piv, m, Kt, ns)  # Kᵀ = S⁻¹ H_c P
+    for j in range(ns):  # x ← x + K (0 − g)
+        acc = 0.0
+        for b in range(m):
+            acc += Kt[b, j] * g[b]
+        x[j] = x[j] - acc
+    for i in range(ns):  # I − K H_c
+        for j in range(ns):
+            acc = 0.0
+            for b in range(m):
+                acc += Kt[b, i] * H[b, j]
+            IKH[i, j] = (1.0 if i == j else 0.0) - acc
+    for i in range(ns):  # T = (I − K H_c) P
+        for j in range(ns):
+            acc = 0.0
+            for k in range(ns):
+                acc += IKH[i, k] * P[k, j]
+            T[i, j] = acc
+    for i in range(ns):  # P = T (I − K H_c)ᵀ + K R Kᵀ, upper triangle, mirrored
+        for j in range(i, ns):
+            acc = 0.0
+            for k in range(ns):
+                acc += T[i, k] * IKH[j, k]
+            kk = 0.0
+            for b in range(m):
+                kk += (Kt[b, i] * (rc_phi if b < n else rc_phid)) * Kt[b, j]
+            P[i, j] = acc + kk
+    for i in range(ns):
+        for j in range(i + 1, ns):
+            P[j, i] = P[i, j]
+
+
+@_inline
+def _pack(P, out, row):
+    """out[row] = the upper triangle of P, row by row (ekf.pack_upper)."""
+    ns = P.shape[0]
+    c = 0
+    for i in range(ns):
+        for j in range(i, ns):
+            out[row, c] = P[i, j]
+            c += 1
+
+
+@_inline
+def _unpack(v, row, P):
+    """P from row ``row`` of packed upper triangles (ekf.unpack_upper)."""
+    ns = P.shape[0]
+    c = 0
+    for i in range(ns):
+        for j in range(i, ns):
+            P[i, j] = v[row, c]
+            P[j, i] = v[row, c]
+            c += 1
+
+
+@_inline
 def _input(tau_in, k, x, fric, coul, eps, tau, kt):
     """ekf.input_torques of sample k: the logged effort times ``kt`` (the torque constants for currents,
     ones for torques; the product numpy's conversion would give), minus the estimated Coulomb
@@ -632,112 +846,168 @@ def _input(tau_in, k, x, fric, coul, eps, tau, kt):
             tau[i] = tau[i] - coul[i] * math.tanh(x[3 + i] / eps)
 
 
+@_inline
+def _check(x, P, centre, s):
+    """ekf.check_step: 0 fine, 1 not finite, 2 negative variance, 3 left the workspace."""
+    ns = x.shape[0]
+    finite = True
+    dmax = -np.inf
+    dmin = np.inf
+    for i in range(ns):
+        d = P[i, i]
+        if not (math.isfinite(x[i]) and math.isfinite(d)):
+            finite = False
+        dmax = max(dmax, d)
+        dmin = min(dmin, d)
+    if not finite:
+        return 1
+    if dmin < -1e-12 * max(1.0, dmax):
+        return 2
+    far = 0.0
+    for i in range(3):
+        far = max(far, abs(x[s + i] - centre[i]))
+    if far > 100.0:
+        return 3
+    return 0
+
+
 @_jit
-def run_chunk(k0, k1, N, base, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rvar, centre,
-              x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS):
+def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag, centre,
+              x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS, COV):
     """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
     place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
     so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0);
     step k−1 → k is entry k − 1 − ``base`` of ``gap``, ``nsub`` and ``hsub`` (the chunk's steps only).
 
-    ``mdl`` = (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels, effort → torque factors), ``form`` =
-    (kind, c1, c2, c3), ``opts`` = (exact Jacobian, Coulomb compensation, friction ε, open loop, clock id,
-    timed); TP, TC receive clock ticks. Returns (status, k): 0 = fine, 1 = not finite, 2 = negative
-    variance, 3 = left the workspace, at step k.
+    ``mdl`` a :class:`Model`, ``form`` a :class:`Form`, ``opts`` :class:`Options`; TP, TC receive clock
+    ticks; COV (rows × 2s(2s+1)/2, or no rows) the packed posterior P of each sample when it has rows.
+    Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the workspace, at step k.
     """
-    exact, fric, eps, open_loop, clock_id, timed = opts
-    coul = mdl[8]
-    kt = mdl[9]
     n = tau_in.shape[1]
     s = 3 + n
     ns = 2 * s
-    false = k0 < 0  # a run-time False: a literal False would compile a second specialisation of callees
-    ws = (np.empty((n, 3)), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty(n), np.empty(s), np.empty(s),
-          np.empty((s, s)), np.empty(s), np.empty((s, s)), np.empty((s, 1 + s)), np.empty(s, dtype=np.int64),
-          np.empty((s, n)), np.empty((n, n)), np.empty(n), np.empty((s, n)), np.empty(s), np.empty(n))
-    tw = (np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(s), np.empty((n, n)), np.empty((n, n)), np.empty(n),
-          np.empty(n), np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((n, n)), np.empty((n, 1)))
+    record = COV.shape[0] > 0
+    ws = transition_work(n)
+    pw = predict_work(n)
+    kw = constraint_work(n)
+    tw = tension_work(n)
     m0 = obs.shape[0]
-    cw = (np.empty(m0, dtype=np.int64), np.empty(m0), np.empty((m0, m0)), np.empty(m0, dtype=np.int64),
-          np.empty((m0, ns)), np.empty((ns, m0)), np.empty((ns, m0)), np.empty(m0), np.empty((max(m0, 1), 1)))
+    cw = CorrectionWork(np.empty(m0, dtype=np.int64), np.empty(m0), np.empty((m0, m0)), np.empty(m0, dtype=np.int64),
+                        np.empty((m0, ns)), np.empty((ns, m0)), np.empty((ns, m0)), np.empty(m0),
+                        np.empty((max(m0, 1), 1)), np.empty(m0))
     tau = np.empty(n)
-    XN = np.empty((3, ns))  # transitions of x, x + h e_c, x − h e_c
-    xx = np.empty(ns)
-    Avv = np.empty((s, s))
-    A = np.empty((ns, ns))
-    T1 = np.empty((s, ns))
-    Ft = np.empty((s, s))
-    At = np.empty((ns, ns))
-    T = np.empty((ns, ns))
-    n_eval = 1 + 2 * ns if exact else 1  # transitions per (sub)step: x, then x ± h e_c for the exact A_d
     t0 = 0
     t1 = 0
     # k = N is a last, partial pass: only the tension at the last sample (its posterior, its input)
     for k in range(k0, k1 + 1 if k1 == N else k1):
-        if timed:
-            t0 = _ticks(clock_id)
+        if opts.timed:
+            t0 = _ticks(opts.clock_id)
         # ---- prediction from k−1 (input held over the step: ZOH) ----
-        _input(tau_in, k - 1, x, fric, coul, eps, tau, kt)
+        _input(tau_in, k - 1, x, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
         _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break
-        h = hsub[k - 1 - base]
-        for _j in range(nsub[k - 1 - base]):
-            for i in range(ns):
-                xx[i] = x[i]
-            for e in range(n_eval):
-                c = (e - 1) // 2  # the column of A_d this evaluation belongs to (e ≥ 1)
-                row = 0 if e == 0 else 1 + (e - 1) % 2
-                hc = 1e-7 * max(1.0, abs(x[c])) if e else 0.0  # transition_jacobian's step rule
-                if e:
-                    xx[c] = x[c] + hc if row == 1 else x[c] - hc
-                # velocity columns (c < s) change q̇ only: they reuse the q-parts of the evaluation at x
-                _transition(xx, tau, h, (not exact) if e == 0 else false, e > 0 and c < s, mdl, form, ws, XN, row,
-                            Avv)
-                if row == 2:  # central difference of the discrete transition
-                    xx[c] = x[c]
-                    for i in range(ns):
-                        A[i, c] = (XN[1, i] - XN[2, i]) / (2 * hc)
-            if exact:
-                _predict_cov_dense(P, A, Qd, At, T)
-            else:
-                _predict_cov_paper(P, Avv, h, Qd, Ft, T1)
-            for i in range(ns):
-                x[i] = XN[0, i]
+        _predict(x, P, tau, hsub[k - 1 - base], nsub[k - 1 - base], opts.exact, mdl, form, Qd, ws, pw, k < 0)
         if gap[k - 1 - base]:
             GAPS[k - base] = True
-        if timed:
-            t1 = _ticks(clock_id)
+        if opts.timed:
+            t1 = _ticks(opts.clock_id)
         # ---- correction ----
-        if not open_loop:
-            mk, nis = _correct(x, P, theta, k, obs, s, rvar, cw)
+        if not opts.open_loop:
+            mk, nis = _correct(x, P, theta, k, obs, s, rdiag, cw)
             if mk:
                 NIS[k - base] = nis
                 NOBS[k - base] = mk
-        if timed:
-            t2 = _ticks(clock_id)
+            if opts.constrained:
+                _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw)
+        if opts.timed:
+            t2 = _ticks(opts.clock_id)
             TP[k - base] = t1 - t0
             TC[k - base] = t2 - t1
-        # ---- divergence checks (as run_filter) ----
-        finite = True
-        dmax = -np.inf
-        dmin = np.inf
-        for i in range(ns):
-            d = P[i, i]
-            if not (math.isfinite(x[i]) and math.isfinite(d)):
-                finite = False
-            dmax = max(dmax, d)
-            dmin = min(dmin, d)
-        if not finite:
-            return 1, k
-        if dmin < -1e-12 * max(1.0, dmax):
-            return 2, k
-        far = 0.0
-        for i in range(3):
-            far = max(far, abs(x[s + i] - centre[i]))
-        if far > 100.0:
-            return 3, k
+        status = _check(x, P, centre, s)
+        if status:
+            return status, k
         for i in range(ns):
             X[k - base, i] = x[i]
             SIG[k - base, i] = math.sqrt(max(P[i, i], 0.0))
+        if record:
+            _pack(P, COV, k - base)
     return 0, k1
+
+
+@_jit
+def constrain_state(x, P, mdl, opts):
+    """The initial state's constraint update (ekf.run_filter does it before the first step)."""
+    n = mdl.a.shape[0]
+    _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, constraint_work(n))
+
+
+@_jit
+def smooth_chunk(k_hi, k_lo, base, nsub, hsub, tau_in, mdl, form, opts, Qd, Xf, COVf, xs, Ps, XS, SS):
+    """Backward RTS steps k = k_hi − 1 … k_lo of ekf.rts_smooth, carrying the smoothed (xs, Ps) of sample
+    k + 1 in place. Sample k is row k − ``base`` of Xf, COVf (filtered posteriors) and of XS, SS (smoothed
+    state and σ); step k → k + 1 is entry k − ``base`` of ``nsub``, ``hsub``. Each step's prediction is
+    computed again from the filtered posterior (the same bits as the forward pass)."""
+    n = tau_in.shape[1]
+    s = 3 + n
+    ns = 2 * s
+    ws = transition_work(n)
+    pw = predict_work(n)
+    tau = np.empty(n)
+    xf = np.empty(ns)
+    Pf = np.empty((ns, ns))
+    xp = np.empty(ns)
+    Pp = np.empty((ns, ns))
+    Ct = np.empty((ns, ns))
+    D = np.empty((ns, ns))
+    T = np.empty((ns, ns))
+    piv = np.empty(ns, dtype=np.int64)
+    for k in range(k_hi - 1, k_lo - 1, -1):
+        row = k - base
+        for i in range(ns):
+            xf[i] = Xf[row, i]
+            xp[i] = xf[i]
+        _unpack(COVf, row, Pf)
+        _unpack(COVf, row, Pp)
+        _input(tau_in, k, xf, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
+        _predict(xp, Pp, tau, hsub[row], nsub[row], opts.exact, mdl, form, Qd, ws, pw, k >= 0)
+        A = pw.Astep
+        for i in range(ns):  # Cᵀ = P⁻⁻¹ (A P_f)
+            for j in range(ns):
+                acc = 0.0
+                for l in range(ns):
+                    acc += A[i, l] * Pf[l, j]
+                Ct[i, j] = acc
+        for i in range(ns):
+            for j in range(ns):
+                D[i, j] = Pp[i, j]
+        _lu(D, piv, ns)
+        _lu_solve(D, piv, ns, Ct, ns)
+        for j in range(ns):  # the innovation of the smoothed next state, xs − x⁻
+            xp[j] = xs[j] - xp[j]
+        for i in range(ns):  # xs ← x_f + C (xs − x⁻)
+            acc = 0.0
+            for j in range(ns):
+                acc += Ct[j, i] * xp[j]
+            xs[i] = xf[i] + acc
+        for i in range(ns):
+            for j in range(ns):
+                D[i, j] = Ps[i, j] - Pp[i, j]
+        for i in range(ns):  # T = (Ps − P⁻) Cᵀ
+            for j in range(ns):
+                acc = 0.0
+                for l in range(ns):
+                    acc += D[i, l] * Ct[l, j]
+                T[i, j] = acc
+        for i in range(ns):  # Ps = P_f + C T, symmetrised
+            for j in range(i, ns):
+                acc = 0.0
+                for l in range(ns):
+                    acc += Ct[l, i] * T[l, j]
+                Ps[i, j] = Pf[i, j] + acc
+        for i in range(ns):
+            for j in range(i + 1, ns):
+                Ps[j, i] = Ps[i, j]
+        for i in range(ns):
+            XS[row, i] = xs[i]
+            SS[row, i] = math.sqrt(max(Ps[i, i], 0.0))

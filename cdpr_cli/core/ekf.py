@@ -1,6 +1,7 @@
 """Extended Kalman filter on the redundant-coordinate model (paper §3, eqs 32–40).
 
-State ``x = [q̇; q]`` (2s entries, s = 3 + n). One step k−1 → k with the log's own Δt_k:
+State ``x = [q̇; q]`` (2s entries, s = 3 + n). One step k−1 → k with the log's own Δt_k is
+:func:`predict` then :func:`correct` (then :func:`constrain` when the tuning asks for it):
 
 * prediction (eqs 33–35, forward Euler with ZOH input): q̇⁻ = q̇ + Δt q̈(q, q̇, u), q⁻ = q + Δt q̇,
   where q̈ comes from the chosen formulation (EKF-P / EKF-UK / EKF-UKP) and the input u is the
@@ -10,17 +11,20 @@ State ``x = [q̇; q]`` (2s entries, s = 3 + n). One step k−1 → k with the lo
   Jacobian of the discrete transition itself;
 * correction (eqs 36, 38–40): H selects the observed motor angles from x (ERRATA 9); motors whose
   value is NaN at sample k are left out of that correction (masked measurement). Covariance update
-  in Joseph form, P = (I − KH) P⁻ (I − KH)ᵀ + K R Kᵀ, which keeps P symmetric positive semi-definite.
+  in Joseph form, P = (I − KH) P⁻ (I − KH)ᵀ + K R Kᵀ, which keeps P symmetric positive semi-definite;
+* constraints (optional): Φ(q) = 0 and Φ_q q̇ = 0 as tight pseudo-measurements (D. Simon, IET CTA
+  2010, §2.3), so that x lies on the constraint manifold and P has no variance across it.
 
-The filter core is pure numpy; progress is reported through an optional callback.
+The compiled loop (:mod:`cdpr_cli.core.ekf_fast`) has one kernel per function here. The filter core
+is pure numpy; progress is reported through an optional callback.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass, field, replace
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -30,7 +34,7 @@ from cdpr_cli.core.formulations import (
     ideal_multipliers,
     stability_limit_dt,
 )
-from cdpr_cli.core.model import generalized_forces, inverse_kinematics, tensions
+from cdpr_cli.core.model import generalized_forces, inverse_kinematics, phi, phi_q, phi_q_dot, tensions
 from cdpr_cli.core.robot import Robot
 
 Jacobian = Literal["paper", "exact"]
@@ -52,13 +56,29 @@ class Block4:
 
 
 @dataclass(frozen=True)
+class Constraints:
+    """Variances of the constraint pseudo-measurements Φ(q) = 0 (m⁴) and Φ_q q̇ = 0 (m⁴/s²)."""
+
+    phi: float
+    phi_dot: float
+
+
+@dataclass(frozen=True)
 class Tuning:
-    """Noise covariances (diagonal) of the filter. ``r`` is the variance of one angle measurement (rad²)."""
+    """Noise covariances (diagonal) of the filter. ``r`` is the variance of one angle measurement (rad²),
+    or one per motor; ``constraints`` the pseudo-measurement variances (None: not applied, as the paper)."""
 
     q: Block4
-    r: float
+    r: float | tuple[float, ...]
     p0: Block4
     name: str = "custom"
+    constraints: Constraints | None = None
+    notes: tuple[str, ...] = ()  # how the values were obtained (shown in the run's summary)
+
+    def r_diag(self, n: int) -> np.ndarray:
+        """R's diagonal for every motor (n,)."""
+        r = np.asarray(self.r, dtype=float)
+        return np.full(n, float(r)) if r.ndim == 0 else r.copy()
 
 
 @dataclass(frozen=True)
@@ -90,6 +110,9 @@ class EstimateResult:
     gaps: np.ndarray  # (N,) True where the step before this sample was a gap
     n: int = 0
     meta: dict = field(default_factory=dict)
+    cov: np.ndarray | None = None  # (N, 2s(2s+1)/2) packed upper triangle of P (row-major), when recorded
+    x_smooth: np.ndarray | None = None  # (N, 2s) RTS-smoothed state, when smoothed
+    sigma_smooth: np.ndarray | None = None  # (N, 2s) its 1σ
 
     @property
     def s(self) -> int:
@@ -207,29 +230,148 @@ def initial_state(
     return np.concatenate([np.zeros(robot.s), p0, theta])
 
 
-def run_filter(
-    robot: Robot,
-    t: np.ndarray,
-    theta_meas: np.ndarray,
-    effort: np.ndarray,
-    effort_kind: str,
-    x0: np.ndarray,
-    cfg: FilterConfig,
-    progress: Callable[[int], None] | None = None,
-) -> EstimateResult:
-    """Run the EKF over a whole log (arrays of one robot), returning every posterior.
+class Prediction(NamedTuple):
+    """x⁻ and P⁻ of one step and the step's transition Jacobian A (the product over its sub-steps)."""
 
-    ``robot`` is the filter's model (already mass-scaled for §4.5 studies). ``theta_meas`` (N, n)
-    holds the measured angles of all motors; only ``cfg.sensors`` are used. Raises
-    :class:`FilterDivergence` (with the time) when the state or covariance stops being finite or P
-    loses positive definiteness, and :class:`BaumgarteUnstable` when the Δt of the log is too long
-    for the formulation's constraint stabilisation.
+    x: np.ndarray
+    P: np.ndarray
+    A: np.ndarray
+
+
+def predict(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, tau: np.ndarray, dt: float,
+            substeps: int = 1) -> Prediction:
+    """Eqs 33–35 and 37 over one sample step of ``substeps`` × ``dt`` (a gap is sub-stepped), input held.
+
+    Parameters
+    ----------
+    robot, cfg : the filter's model and configuration.
+    x, P : posterior of the previous sample.
+    tau : motor torques held over the step (:func:`input_torques`).
+    dt : sub-step length (s).
+    substeps : number of sub-steps.
     """
-    N = t.shape[0]
-    n, s = robot.n, robot.s
-    ns = 2 * s
+    Qd = cfg.tuning.q.diag(robot.n)
+    A_step = np.eye(2 * robot.s)
+    for _ in range(substeps):
+        x_new, dyn = _transition(robot, cfg.formulation, x, tau, dt)
+        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, cfg.jacobian)
+        P = A @ P @ A.T + np.diag(Qd)
+        A_step = A @ A_step
+        x = x_new
+    return Prediction(x, P, A_step)
+
+
+class Correction(NamedTuple):
+    """Posterior of one update, its normalised innovation squared νᵀS⁻¹ν and the number of values used."""
+
+    x: np.ndarray
+    P: np.ndarray
+    nis: float
+    m: int
+
+
+def kalman_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray) -> Correction:
+    """Eqs 38–40 for a dense H and diagonal R (``R`` its diagonal), Joseph form; ν the innovation."""
+    Ph = P @ H.T
+    S = H @ Ph + np.diag(R)
+    Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
+    x = x + Kt.T @ nu
+    IKH = np.eye(x.size) - Kt.T @ H
+    P = IKH @ P @ IKH.T + (Kt.T * R) @ Kt
+    P = 0.5 * (P + P.T)
+    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), int(nu.size))
+
+
+def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np.ndarray) -> Correction:
+    """Eqs 36, 38–40 with the finite angles ``y`` of the observed motors (H a selector, ERRATA 9).
+
+    Parameters
+    ----------
+    robot, cfg : the filter's model and configuration (``cfg.sensors`` are the motors of ``y``).
+    x, P : prediction of the sample.
+    y : measured angles of ``cfg.sensors`` (NaN = missing, left out).
+    """
+    s = robot.s
+    obs = np.array(cfg.sensors, dtype=int)
+    ok = np.isfinite(y)
+    idx = s + 3 + obs[ok]
+    m = idx.size
+    if not m:
+        return Correction(x, P, float("nan"), 0)
+    nu = y[ok] - x[idx]
+    Ph = P[:, idx]  # P Hᵀ
+    r = cfg.tuning.r_diag(robot.n)[obs[ok]]
+    S = Ph[idx] + np.diag(r)  # H P Hᵀ + R
+    Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
+    x = x + Kt.T @ nu
+    # Joseph form: (I − KH) P (I − KH)ᵀ + K R Kᵀ
+    IKH = np.eye(2 * s)
+    IKH[:, idx] -= Kt.T
+    r0 = r[0]  # K R Kᵀ = r0 K (R/r0) Kᵀ: for equal variances the paper's r K Kᵀ, bit for bit
+    P = IKH @ P @ IKH.T + r0 * ((Kt.T * (r / r0)) @ Kt)
+    P = 0.5 * (P + P.T)
+    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), m)
+
+
+def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """g(x) = [Φ(q); Φ_q q̇] and its Jacobian H_c = [[0, Φ_q], [Φ_q, Φ̇_q]] (∂(Φ_q q̇)/∂q = Φ̇_q for eq 4)."""
+    s, n = robot.s, robot.n
+    qd, q = x[:s], x[s:]
+    Pq = phi_q(robot, q)
+    H = np.zeros((2 * n, 2 * s))
+    H[:n, s:] = Pq
+    H[n:, :s] = Pq
+    H[n:, s:] = phi_q_dot(robot, qd)
+    return np.concatenate([phi(robot, q), Pq @ qd]), H
+
+
+def constrain(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray) -> Correction:
+    """Φ(q) = 0 and Φ_q q̇ = 0 as pseudo-measurements z = 0 of variance ``cfg.tuning.constraints``.
+
+    Simon (IET CTA 2010) eq 21: the tight-measurement form of the projection; x moves onto the
+    manifold and P loses its variance across it. Returns x, P and the constraints' NIS (not a sensor's).
+    """
+    c = cfg.tuning.constraints
+    g, H = constraint_residual(robot, x)
+    R = np.concatenate([np.full(robot.n, c.phi), np.full(robot.n, c.phi_dot)])
+    return kalman_update(x, P, H, -g, R)
+
+
+def pack_upper(P: np.ndarray) -> np.ndarray:
+    """The upper triangle of a symmetric matrix, row by row (what the smoother's spill stores)."""
+    return P[np.triu_indices(P.shape[0])]
+
+
+def unpack_upper(v: np.ndarray, m: int) -> np.ndarray:
+    """Inverse of :func:`pack_upper`."""
+    P = np.zeros((m, m))
+    iu = np.triu_indices(m)
+    P[iu] = v
+    P.T[iu] = v
+    return P
+
+
+@dataclass(frozen=True)
+class Steps:
+    """The step structure of a log: Δt per step, which steps are gaps and their sub-steps."""
+
+    dts: np.ndarray
+    is_gap: np.ndarray
+    dt_nominal: float
+
+    def substeps(self, k: int) -> tuple[int, float]:
+        """(number of sub-steps, sub-step length) of step k → k + 1."""
+        dt = float(self.dts[k])
+        if self.is_gap[k]:
+            m = int(np.ceil(dt / self.dt_nominal))
+            return m, dt / m
+        return 1, dt
+
+
+def steps_of(t: np.ndarray, cfg: FilterConfig) -> Steps:
+    """Check the time axis and the formulation's stability at it; the log's :class:`Steps`."""
     dts = np.diff(t)
-    if N >= 2:
+    if t.shape[0] >= 2:
         if not np.all(dts > 0):
             k = int(np.argmax(~(dts > 0))) + 1
             raise ValueError(f"sample times are not strictly increasing at sample {k} (t={t[k]:.6g} s)")
@@ -239,10 +381,48 @@ def run_filter(
     else:
         dt_nominal = 0.0
         is_gap = np.zeros(0, dtype=bool)
-    form = cfg.formulation
+    return Steps(dts, is_gap, dt_nominal)
+
+
+def check_step(robot: Robot, x: np.ndarray, P: np.ndarray, tk: float) -> None:
+    """Raise :class:`FilterDivergence` when x or P stopped being finite, P lost definiteness or x left the robot."""
+    d = np.diag(P)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(d))):
+        raise FilterDivergence("state or covariance is no longer finite", tk)
+    if np.min(d) < -1e-12 * max(1.0, float(np.max(d))):
+        raise FilterDivergence("covariance lost positive definiteness (negative variance)", tk)
+    s = robot.s
+    if np.max(np.abs(x[s : s + 3] - robot.exit_points.mean(axis=0))) > 100.0:
+        raise FilterDivergence("end-effector estimate left the robot's workspace by more than 100 m", tk)
+
+
+def run_filter(
+    robot: Robot,
+    t: np.ndarray,
+    theta_meas: np.ndarray,
+    effort: np.ndarray,
+    effort_kind: str,
+    x0: np.ndarray,
+    cfg: FilterConfig,
+    progress: Callable[[int], None] | None = None,
+    *,
+    record_cov: bool = False,
+) -> EstimateResult:
+    """Run the EKF over a whole log (arrays of one robot), returning every posterior.
+
+    ``robot`` is the filter's model (already mass-scaled for §4.5 studies). ``theta_meas`` (N, n)
+    holds the measured angles of all motors; only ``cfg.sensors`` are used. ``record_cov`` keeps
+    every posterior P (packed) in ``cov``, which :func:`rts_smooth` needs. Raises
+    :class:`FilterDivergence` (with the time) when the state or covariance stops being finite or P
+    loses positive definiteness, and :class:`BaumgarteUnstable` when the Δt of the log is too long
+    for the formulation's constraint stabilisation.
+    """
+    N = t.shape[0]
+    n, s = robot.n, robot.s
+    ns = 2 * s
+    steps = steps_of(t, cfg)
     obs_idx = np.array(cfg.sensors, dtype=int)
-    Qd = cfg.tuning.q.diag(n)
-    r = cfg.tuning.r
+    constrained = cfg.tuning.constraints is not None
 
     X = np.empty((N, ns))
     SIG = np.empty((N, ns))
@@ -252,71 +432,87 @@ def run_filter(
     TP = np.full(N, np.nan)
     TC = np.full(N, np.nan)
     GAPS = np.zeros(N, dtype=bool)
+    COV = np.empty((N, ns * (ns + 1) // 2)) if record_cov else None
 
     x = np.array(x0, dtype=float)
     P = np.diag(cfg.tuning.p0.diag(n))
+    if constrained and not cfg.open_loop:
+        x, P, _, _ = constrain(robot, cfg, x, P)
     X[0] = x
-    SIG[0] = np.sqrt(np.diag(P))
+    SIG[0] = np.sqrt(np.maximum(np.diag(P), 0.0))
+    if COV is not None:
+        COV[0] = pack_upper(P)
     step_report = max(1, N // 200)
     perf = time.perf_counter
 
     for k in range(1, N):
-        tk = float(t[k])
-        # ---- prediction from k−1 (input held over the step: ZOH) ----------------------------------
         t0 = perf()
         tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg)
-        dt = float(dts[k - 1])
-        substeps = 1
-        if is_gap[k - 1]:
-            GAPS[k] = True
-            substeps = int(np.ceil(dt / dt_nominal))
-            dt = dt / substeps
-        for j in range(substeps):
-            x_new, dyn = _transition(robot, form, x, tau, dt)
-            if j == 0:  # tension at the posterior of k−1 under its own input
-                TEN[k - 1] = _tension(robot, x, tau)
-            A = transition_jacobian(robot, form, x, tau, dt, dyn.A_vv, cfg.jacobian)
-            P = A @ P @ A.T + np.diag(Qd)
-            x = x_new
+        TEN[k - 1] = _tension(robot, x, tau)  # at the posterior of k−1 under its own input
+        m_sub, dt = steps.substeps(k - 1)
+        GAPS[k] = bool(steps.is_gap[k - 1])
+        x, P, _ = predict(robot, cfg, x, P, tau, dt, m_sub)
         t1 = perf()
-        # ---- correction -----------------------------------------------------------------------------
         if not cfg.open_loop:
-            y = theta_meas[k, obs_idx]
-            ok = np.isfinite(y)
-            idx = s + 3 + obs_idx[ok]
-            m = idx.size
+            x, P, nis, m = correct(robot, cfg, x, P, theta_meas[k, obs_idx])
             if m:
-                nu = y[ok] - x[idx]
-                Ph = P[:, idx]  # P Hᵀ
-                S = Ph[idx] + r * np.eye(m)  # H P Hᵀ + R
-                Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
-                x = x + Kt.T @ nu
-                # Joseph form: (I − KH) P (I − KH)ᵀ + K R Kᵀ
-                IKH = np.eye(ns)
-                IKH[:, idx] -= Kt.T
-                P = IKH @ P @ IKH.T + r * (Kt.T @ Kt)
-                P = 0.5 * (P + P.T)
-                NIS[k] = float(nu @ np.linalg.solve(S, nu))
-                NOBS[k] = m
+                NIS[k], NOBS[k] = nis, m
+            if constrained:
+                x, P, _, _ = constrain(robot, cfg, x, P)
         t2 = perf()
         TP[k] = t1 - t0
         TC[k] = t2 - t1
-        d = np.diag(P)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(d))):
-            raise FilterDivergence("state or covariance is no longer finite", tk)
-        if np.min(d) < -1e-12 * max(1.0, float(np.max(d))):
-            raise FilterDivergence("covariance lost positive definiteness (negative variance)", tk)
-        if np.max(np.abs(x[s : s + 3] - robot.exit_points.mean(axis=0))) > 100.0:
-            raise FilterDivergence("end-effector estimate left the robot's workspace by more than 100 m", tk)
+        check_step(robot, x, P, float(t[k]))
         X[k] = x
-        SIG[k] = np.sqrt(np.maximum(d, 0.0))
+        SIG[k] = np.sqrt(np.maximum(np.diag(P), 0.0))
+        if COV is not None:
+            COV[k] = pack_upper(P)
         if progress is not None and k % step_report == 0:
             progress(step_report)
     TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg))
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
-                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n)
+                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV)
+
+
+def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray, P_s: np.ndarray):
+    """One backward step of the Rauch–Tung–Striebel smoother (Särkkä, *Bayesian Filtering and Smoothing*, eq 8.6):
+
+    C = P_k|k Aᵀ (P_k+1|k)⁻¹, x_k|N = x_k|k + C (x_k+1|N − x_k+1|k), P_k|N = P_k|k + C (P_k+1|N − P_k+1|k) Cᵀ.
+    """
+    Ct = np.linalg.solve(pred.P, pred.A @ P_f)  # Cᵀ (P⁻ symmetric)
+    x = x_f + Ct.T @ (x_s - pred.x)
+    P = P_f + Ct.T @ (P_s - pred.P) @ Ct
+    return x, 0.5 * (P + P.T)
+
+
+def rts_smooth(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig,
+               res: EstimateResult) -> EstimateResult:
+    """The filtered ``res`` (run with ``record_cov``) smoothed backwards: ``x_smooth`` and ``sigma_smooth``.
+
+    Each step's prediction (x⁻, P⁻, A) is computed again from the stored posterior with the same
+    input, so only x_k|k and P_k|k need keeping (the streamed job spills them to disk). It is computed
+    with the exact Jacobian whatever the forward pass used: the smoother's gain C = P Aᵀ (P⁻)⁻¹ carries
+    errors back along A, and eq 35's A drops ∂q̈/∂q (the cable stiffness and gravity through the
+    geometry), which made smoothed positions worse than the filtered ones on the sample line log.
+    """
+    cfg = replace(cfg, jacobian="exact")
+    N, ns = res.x.shape
+    steps = steps_of(np.asarray(t, dtype=float), cfg)
+    XS, SS = np.empty_like(res.x), np.empty_like(res.x)
+    x_s, P_s = res.x[N - 1].copy(), unpack_upper(res.cov[N - 1], ns)
+    XS[N - 1], SS[N - 1] = x_s, np.sqrt(np.maximum(np.diag(P_s), 0.0))
+    s = robot.s
+    for k in range(N - 2, -1, -1):
+        x_f, P_f = res.x[k], unpack_upper(res.cov[k], ns)
+        tau = input_torques(robot, effort[k], effort_kind, x_f[3:s], cfg)
+        m_sub, dt = steps.substeps(k)
+        x_s, P_s = rts_step(x_f, P_f, predict(robot, cfg, x_f, P_f, tau, dt, m_sub), x_s, P_s)
+        XS[k], SS[k] = x_s, np.sqrt(np.maximum(np.diag(P_s), 0.0))
+    return EstimateResult(t=res.t, x=res.x, sigma=res.sigma, tension=res.tension, nis=res.nis, n_obs=res.n_obs,
+                          predict_s=res.predict_s, correct_s=res.correct_s, gaps=res.gaps, n=res.n, meta=res.meta,
+                          cov=res.cov, x_smooth=XS, sigma_smooth=SS)
 
 
 # ---- innovation consistency (post hoc, on EstimateResult.nis) -----------------------------------------

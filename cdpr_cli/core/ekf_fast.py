@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import importlib.util
 from collections.abc import Callable, Iterator
+from dataclasses import replace
+from enum import Enum
 from types import ModuleType
 
 import numpy as np
 
-from cdpr_cli.core.ekf import EstimateResult, FilterConfig, FilterDivergence, check_stability
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.ekf import EstimateResult, FilterConfig, FilterDivergence, steps_of
+from cdpr_cli.core.formulations import Filter
 from cdpr_cli.core.robot import Robot
 
 CHUNK = 10_000  # samples per compiled call (between two progress reports)
@@ -40,6 +42,25 @@ _DIVERGED = {
 }
 
 
+class Engine(Enum):
+    """The filter loop: ``compiled`` (numba, this module), ``numpy`` (:func:`cdpr_cli.core.ekf.run_filter`), or
+    ``auto`` — compiled when numba is installed and the formulation has kernels."""
+
+    AUTO = "auto"
+    COMPILED = "compiled"
+    NUMPY = "numpy"
+
+    def resolve(self, cfg: FilterConfig) -> Engine:
+        """The engine that runs ``cfg``: AUTO becomes COMPILED or NUMPY; COMPILED without numba is an ImportError."""
+        if self is Engine.NUMPY:
+            return self
+        if not available():
+            if self is Engine.COMPILED:
+                raise ImportError("the compiled filter needs numba, which is not installed")
+            return Engine.NUMPY
+        return Engine.COMPILED if supports(cfg) else Engine.NUMPY
+
+
 def available() -> bool:
     """True when numba is installed (the compiled filter can run)."""
     return importlib.util.find_spec("numba") is not None
@@ -47,7 +68,7 @@ def available() -> bool:
 
 def supports(cfg: FilterConfig) -> bool:
     """True for the formulations the compiled loop implements (penalty, UK, UKP — not the projection model)."""
-    return type(cfg.formulation) in (Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri)
+    return Filter.of(cfg.formulation) is not None
 
 
 def kernels() -> ModuleType:
@@ -64,14 +85,12 @@ def kernels() -> ModuleType:
     return _ekf_fast_kernels
 
 
-def _form_params(cfg: FilterConfig) -> tuple[int, float, float, float]:
-    """(kind, c1, c2, c3) with the coefficients computed exactly as the formulations compute them."""
-    f = cfg.formulation
-    if type(f) is Penalty:
-        return 0, float(f.alpha), float(2.0 * f.xi * f.omega), float(f.alpha * f.omega**2)
-    if type(f) in (UdwadiaKalaba, UdwadiaKalabaPhohomsiri):
-        return (2 if type(f) is UdwadiaKalabaPhohomsiri else 1), float(2.0 * f.chi), float(f.phi**2), 0.0
-    raise ValueError(f"the compiled filter has no formulation {f.name!r} (penalty, uk, ukp); use ekf.run_filter")
+def _form(K: ModuleType, cfg: FilterConfig):  # noqa: ANN202 - a kernels.Form
+    f = Filter.of(cfg.formulation)
+    if f is None:
+        raise ValueError(f"the compiled filter has no formulation {cfg.formulation.name!r} (penalty, uk, ukp); "
+                         "use ekf.run_filter")
+    return K.Form(f.kernel, *f.coefficients(cfg.formulation))
 
 
 def _c64(a: np.ndarray) -> np.ndarray:
@@ -84,11 +103,25 @@ def _f64(a: np.ndarray) -> np.ndarray:
     return np.array(a, dtype=np.float64, order="C", copy=True)
 
 
-def _model(robot: Robot) -> tuple:
-    """The robot as the kernels take it: (a, r, l0, diag M, M^{-½}, c, m, g, Coulomb levels)."""
-    return (_f64(robot.exit_points), _f64(robot.winch_radius), _f64(robot.l0), _f64(robot.mass_diag),
-            _f64(1.0 / np.sqrt(robot.mass_diag)), _f64(robot.viscous_friction), float(robot.mass),
-            float(robot.gravity), _f64(robot.coulomb_friction))
+def _model(K: ModuleType, robot: Robot, effort_kind: str):  # noqa: ANN202 - a kernels.Model
+    kt = robot.torque_constant if effort_kind == "current" else np.ones(robot.n)
+    return K.Model(_f64(robot.exit_points), _f64(robot.winch_radius), _f64(robot.l0), _f64(robot.mass_diag),
+                   _f64(1.0 / np.sqrt(robot.mass_diag)), _f64(robot.viscous_friction), float(robot.mass),
+                   float(robot.gravity), _f64(robot.coulomb_friction), _f64(kt))
+
+
+def _options(K: ModuleType, cfg: FilterConfig, timed: bool):  # noqa: ANN202 - a kernels.Options
+    c = cfg.tuning.constraints
+    return K.Options(cfg.jacobian == "exact", cfg.friction_comp == "coulomb", float(cfg.friction_eps),
+                     bool(cfg.open_loop), int(K.CLOCK_ID), bool(timed), c is not None,
+                     float(c.phi) if c else 0.0, float(c.phi_dot) if c else 0.0)
+
+
+def _substeps(steps, a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(gap, sub-step count, sub-step length) of steps a … b − 1 (a gap sub-stepped at the nominal period)."""
+    gap, step_dt = steps.is_gap[a:b], steps.dts[a:b]
+    nsub = np.where(gap, np.ceil(step_dt / steps.dt_nominal), 1.0).astype(np.int64)  # no steps when N < 2
+    return gap, nsub, step_dt / nsub
 
 
 def run_filter_fast(
@@ -103,6 +136,7 @@ def run_filter_fast(
     *,
     chunk: int = CHUNK,
     timed: bool = True,
+    record_cov: bool = False,
 ) -> EstimateResult:
     """:func:`cdpr_cli.core.ekf.run_filter` (same arguments, result and exceptions), compiled.
 
@@ -114,12 +148,15 @@ def run_filter_fast(
     n, ns = robot.n, 2 * robot.s
     full = EstimateResult(t=np.asarray(t, dtype=float), x=np.empty((N, ns)), sigma=np.empty((N, ns)),
                           tension=np.empty((N, n)), nis=np.empty(N), n_obs=np.empty(N, dtype=int),
-                          predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n)
+                          predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n,
+                          cov=np.empty((N, ns * (ns + 1) // 2)) if record_cov else None)
+    names = ("x", "sigma", "tension", "nis", "n_obs", "predict_s", "correct_s", "gaps") + (("cov",) if record_cov
+                                                                                            else ())
     for start, part in iter_filter_fast(robot, t, theta_meas, effort, effort_kind, x0, cfg, chunk=chunk,
-                                        timed=timed):
+                                        timed=timed, record_cov=record_cov):
         full.meta.update(part.meta)
         end = start + part.t.shape[0]
-        for name in ("x", "sigma", "tension", "nis", "n_obs", "predict_s", "correct_s", "gaps"):
+        for name in names:
             getattr(full, name)[start:end] = getattr(part, name)
         if progress is not None and end > start:
             progress(end - start)
@@ -137,47 +174,42 @@ def iter_filter_fast(
     *,
     chunk: int = CHUNK,
     timed: bool = True,
+    record_cov: bool = False,
 ) -> Iterator[tuple[int, EstimateResult]]:
     """The compiled filter as a stream: ``(start, part)`` pairs, ``part`` the :class:`EstimateResult` of
     samples ``start …`` in fresh arrays (the caller may keep them), the parts in order and covering
     the log once. x and P are carried from one compiled call to the next, so the estimates are the
     same bits whatever ``chunk`` is; an hour-long log needs the outputs of one chunk at a time.
+    ``record_cov`` fills each part's ``cov`` (the packed posterior P the smoother needs).
 
     A sample's tension is computed with the next step (its input is the one held over that step), so
     each part ends one sample before the samples filtered so far, except the last.
     """
-    form = _form_params(cfg)
+    K = kernels()
+    form = _form(K, cfg)
     t = np.asarray(t, dtype=float)
     N = t.shape[0]
     n, s = robot.n, robot.s
     ns = 2 * s
-    dts = np.diff(t)
-    if N >= 2:
-        if not np.all(dts > 0):
-            k = int(np.argmax(~(dts > 0))) + 1
-            raise ValueError(f"sample times are not strictly increasing at sample {k} (t={t[k]:.6g} s)")
-        dt_nominal = float(np.median(dts))
-        is_gap = dts > cfg.gap_factor * dt_nominal
-        check_stability(cfg.formulation, float(np.max(np.where(is_gap, dt_nominal, dts))))
-    else:
-        dt_nominal = 0.0
-        is_gap = np.zeros(0, dtype=bool)
-    K = kernels()
+    nc = ns * (ns + 1) // 2
+    steps = steps_of(t, cfg)
     tau_in = _c64(effort)  # scaled to torques in the kernel: no converted copy of an hour-long log
-    kt = _f64(robot.torque_constant if effort_kind == "current" else np.ones(n))
-    mdl = (*_model(robot), kt)
-    opts = (cfg.jacobian == "exact", cfg.friction_comp == "coulomb", float(cfg.friction_eps), bool(cfg.open_loop),
-            int(K.CLOCK_ID), bool(timed))
+    mdl = _model(K, robot, effort_kind)
+    opts = _options(K, cfg, timed)
     obs = np.array(cfg.sensors, dtype=np.int64).reshape(-1)
     Qd = _f64(cfg.tuning.q.diag(n))
+    rdiag = _f64(cfg.tuning.r_diag(n))
     theta = _c64(theta_meas)
     centre = _f64(robot.exit_points.mean(axis=0))
     meta = {"engine": "numba", "clock": K.CLOCK_NAME}
 
     x = np.array(x0, dtype=float)
     P = np.diag(cfg.tuning.p0.diag(n))
+    if opts.constrained and not cfg.open_loop:
+        K.constrain_state(x, P, mdl, opts)
     # sample 0 is the prior: no step before it (no NIS, no timing); later parts start with the carried sample
-    carry = (x.copy(), np.sqrt(np.diag(P)), np.nan, 0, False, np.nan, np.nan)
+    carry = (x.copy(), np.sqrt(np.maximum(np.diag(P), 0.0)), np.nan, 0, False, np.nan, np.nan,
+             _pack(P) if record_cov else None)
     step = max(1, int(chunk))
     k0 = 1
     while True:
@@ -187,14 +219,14 @@ def iter_filter_fast(
         TEN = np.full((rows, n), np.nan)
         NIS, TP, TC = np.full(rows, np.nan), np.full(rows, np.nan), np.full(rows, np.nan)
         NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
-        X[0], SIG[0], NIS[0], NOBS[0], GAPS[0], TP[0], TC[0] = carry
-        # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1): a gap is sub-stepped at the nominal period
-        # (the reference's dt / substeps); per chunk, so an hour-long log needs no such arrays whole
-        gap, step_dt = is_gap[k0 - 1: k1 - 1], dts[k0 - 1: k1 - 1]
-        nsub = np.where(gap, np.ceil(step_dt / dt_nominal), 1.0).astype(np.int64)  # no steps when N < 2
-        hsub = step_dt / nsub
-        status, k = K.run_chunk(k0, k1, N, k0 - 1, dt_nominal, gap, nsub, hsub, tau_in, theta, obs, mdl, form,
-                                opts, Qd, float(cfg.tuning.r), centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS)
+        COV = np.empty((rows if record_cov else 0, nc))
+        X[0], SIG[0], NIS[0], NOBS[0], GAPS[0], TP[0], TC[0] = carry[:7]
+        if record_cov:
+            COV[0] = carry[7]
+        # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1); per chunk, so an hour-long log needs no such arrays whole
+        gap, nsub, hsub = _substeps(steps, k0 - 1, k1 - 1)
+        status, k = K.run_chunk(k0, k1, N, k0 - 1, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag,
+                                centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS, COV)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
         TP[1:] *= K.TICK_S  # clock ticks → s
@@ -202,10 +234,81 @@ def iter_filter_fast(
         last = k1 >= N
         m = rows if last else rows - 1  # the newest sample waits for its tension (the next step's)
         if not last:
-            carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m])
+            carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m],
+                     COV[m].copy() if record_cov else None)
         yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m], nis=NIS[:m],
                                      n_obs=NOBS[:m].astype(int), predict_s=TP[:m], correct_s=TC[:m],
-                                     gaps=GAPS[:m], n=n, meta=dict(meta))
+                                     gaps=GAPS[:m], n=n, meta=dict(meta), cov=COV[:m] if record_cov else None)
         if last:
             break
         k0 = k1
+
+
+def _pack(P: np.ndarray) -> np.ndarray:
+    return P[np.triu_indices(P.shape[0])]
+
+
+class Smoother:
+    """The compiled RTS backward pass over a log, one block of samples at a time in reverse
+    (:func:`cdpr_cli.core.ekf.rts_smooth`, same bits as its steps to round-off).
+
+    ``block(a, b, x_f, cov_f)`` takes the filtered x and packed P of samples a … b − 1 and returns their
+    smoothed (x, σ); blocks must come in reverse order, b of each the a of the one before, the first
+    ending at the last sample.
+    """
+
+    def __init__(self, robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig) -> None:
+        self.K = K = kernels()
+        self.form = _form(K, cfg)
+        self.steps = steps_of(np.asarray(t, dtype=float), cfg)
+        self.N = np.shape(t)[0]
+        self.tau_in = _c64(effort)
+        self.mdl = _model(K, robot, effort_kind)
+        self.opts = _options(K, replace(cfg, jacobian="exact"), False)  # see ekf.rts_smooth
+        self.Qd = _f64(cfg.tuning.q.diag(robot.n))
+        self.ns = 2 * robot.s
+        self.xs: np.ndarray | None = None
+        self.Ps: np.ndarray | None = None
+        self.next = self.N
+
+    def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Smoothed (x, σ) of samples a … b − 1 from their filtered x (b − a, 2s) and packed P."""
+        if b != self.next:
+            raise ValueError(f"smoother block ends at sample {b}, expected {self.next}")
+        ns = self.ns
+        XS, SS = np.empty((b - a, ns)), np.empty((b - a, ns))
+        x_f, cov_f = _c64(x_f), _c64(cov_f)
+        hi = b
+        if self.xs is None:  # the last sample: smoothed = filtered
+            self.xs = x_f[-1].copy()
+            P = np.zeros((ns, ns))
+            iu = np.triu_indices(ns)
+            P[iu] = cov_f[-1]
+            P.T[iu] = cov_f[-1]
+            self.Ps = P
+            XS[-1], SS[-1] = self.xs, np.sqrt(np.maximum(np.diag(P), 0.0))
+            hi = b - 1
+        # steps a … hi − 1 (step k → k + 1 for sample k)
+        _, nsub, hsub = _substeps(self.steps, a, hi)
+        nsub = np.concatenate([nsub, np.ones(b - a - nsub.size, dtype=np.int64)])
+        hsub = np.concatenate([hsub, np.zeros(b - a - hsub.size)])
+        self.K.smooth_chunk(hi, a, a, nsub, hsub, self.tau_in, self.mdl, self.form, self.opts, self.Qd, x_f, cov_f,
+                            self.xs, self.Ps, XS, SS)
+        self.next = a
+        return XS, SS
+
+
+def rts_smooth_fast(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig,
+                    res: EstimateResult, *, chunk: int = CHUNK) -> EstimateResult:
+    """:func:`cdpr_cli.core.ekf.rts_smooth` compiled (``res`` recorded with ``record_cov``)."""
+    sm = Smoother(robot, t, effort, effort_kind, cfg)
+    N = res.x.shape[0]
+    XS, SS = np.empty_like(res.x), np.empty_like(res.x)
+    b = N
+    while b > 0:
+        a = max(0, b - chunk)
+        XS[a:b], SS[a:b] = sm.block(a, b, res.x[a:b], res.cov[a:b])
+        b = a
+    return EstimateResult(t=res.t, x=res.x, sigma=res.sigma, tension=res.tension, nis=res.nis, n_obs=res.n_obs,
+                          predict_s=res.predict_s, correct_s=res.correct_s, gaps=res.gaps, n=res.n, meta=res.meta,
+                          cov=res.cov, x_smooth=XS, sigma_smooth=SS)

@@ -16,6 +16,7 @@ Linear solves throughout, never explicit inverses: cond(M + αΦ_qᵀΦ_q) ≈ 4
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 from typing import ClassVar, Protocol
 
 import numpy as np
@@ -227,3 +228,43 @@ FORMULATIONS = {
     "uk": UdwadiaKalaba,
     "ukp": UdwadiaKalabaPhohomsiri,
 }
+
+
+class Filter(Enum):
+    """The filters cdpr runs: CLI name ↔ formulation class ↔ the compiled kernels' code (one place for all three)."""
+
+    EKF_P = ("ekf-p", Penalty, 0)
+    EKF_UK = ("ekf-uk", UdwadiaKalaba, 1)
+    EKF_UKP = ("ekf-ukp", UdwadiaKalabaPhohomsiri, 2)
+
+    def __init__(self, cli: str, formulation: type, kernel: int) -> None:
+        self.cli = cli
+        self.formulation = formulation
+        self.kernel = kernel
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The CLI names, in order."""
+        return tuple(f.cli for f in cls)
+
+    @classmethod
+    def from_cli(cls, name: str) -> Filter:
+        """The filter of a CLI name (``ekf-p``, ``ekf-uk``, ``ekf-ukp``); ValueError for another."""
+        for f in cls:
+            if f.cli == name:
+                return f
+        raise ValueError(f"unknown filter {name!r} ({', '.join(cls.names())})")
+
+    @classmethod
+    def of(cls, formulation: Formulation) -> Filter | None:
+        """The filter running ``formulation`` (None for the projection model, which no filter uses)."""
+        for f in cls:
+            if type(formulation) is f.formulation:
+                return f
+        return None
+
+    def coefficients(self, form: Formulation) -> tuple[float, float, float]:
+        """The kernels' (c1, c2, c3): penalty α, 2ξω, αω²; UK/UKP 2χ, φ², 0 — computed as the formulations do."""
+        if self is Filter.EKF_P:
+            return float(form.alpha), float(2.0 * form.xi * form.omega), float(form.alpha * form.omega**2)
+        return float(2.0 * form.chi), float(form.phi**2), 0.0

@@ -29,7 +29,8 @@ from cdpr_cli.core.ekf import (
     observability,
     run_filter,
 )
-from cdpr_cli.core.formulations import Formulation, Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.ekf_fast import Engine
+from cdpr_cli.core.formulations import Filter, Formulation
 from cdpr_cli.core.model import phi
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.core.wiring import NegativeTensions
@@ -41,8 +42,8 @@ from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.schemas_util import validate
 
-FILTERS = ("ekf-p", "ekf-uk", "ekf-ukp")
-ENGINES = ("auto", "compiled", "numpy")  # auto: compiled when numba is installed
+FILTERS = Filter.names()
+ENGINES = tuple(e.value for e in Engine)  # auto: compiled when numba is installed
 TABLE_FORMATS = ("csv", "parquet")  # estimate.csv (the default) or estimate.parquet
 OBSERVABILITY_LIMIT = 0.01  # m or m/s: worst-direction std above this → warn
 INITIAL_REACH_M = 100.0  # --initial farther than this from every exit point is no pose of the robot
@@ -113,12 +114,10 @@ def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, fl
                               "of 0 or more"), where=f"--{name}" if v is not None else f"tuning {tf.tuning.name}")
         return x
 
-    if cfg.filter == "ekf-p":
-        params = {"alpha": pick("alpha"), "xi": pick("xi"), "omega": pick("omega")}
-        return Penalty(**params), params
-    params = {"chi": pick("chi"), "phi": pick("phi")}
-    cls = UdwadiaKalaba if cfg.filter == "ekf-uk" else UdwadiaKalabaPhohomsiri
-    return cls(**params), params
+    f = Filter.from_cli(cfg.filter)
+    names = ("alpha", "xi", "omega") if f is Filter.EKF_P else ("chi", "phi")
+    params = {name: pick(name) for name in names}
+    return f.formulation(**params), params
 
 
 def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
@@ -210,16 +209,14 @@ def filter_function(engine: str, fcfg: FilterConfig):  # noqa: ANN201 - run_filt
     ``auto`` takes the compiled loop when numba is installed (it is a dependency; a platform without a
     numba wheel still gets the numpy reference path, which the tests hold the compiled one to).
     """
-    if engine not in ENGINES:
-        raise ConfigError(f"unknown engine {engine!r}", where="--engine", hint=", ".join(ENGINES))
-    if engine == "numpy":
-        return run_filter
-    if not ekf_fast.available():
-        if engine == "compiled":
-            raise ConfigError("the compiled filter needs numba, which is not installed", where="--engine",
-                              hint="pip install numba, or --engine numpy")
-        return run_filter
-    return ekf_fast.run_filter_fast if ekf_fast.supports(fcfg) else run_filter
+    try:
+        eng = Engine(engine).resolve(fcfg)
+    except ValueError:
+        raise ConfigError(f"unknown engine {engine!r}", where="--engine", hint=", ".join(ENGINES)) from None
+    except ImportError:
+        raise ConfigError("the compiled filter needs numba, which is not installed", where="--engine",
+                          hint="pip install numba, or --engine numpy") from None
+    return ekf_fast.run_filter_fast if eng is Engine.COMPILED else run_filter
 
 
 def check_innovations(log: Log, res: EstimateResult) -> None:
