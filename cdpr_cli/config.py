@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from cdpr_cli.core.ekf import Block4, Tuning
+from cdpr_cli.core.ekf import Block4, Constraints, Tuning
 from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.tuning import SensorSpec
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.limits import MAX_CABLES, MAX_NESTING, MAX_TOML_BYTES, nesting_depth
 from cdpr_cli.schemas_util import validate
@@ -269,15 +270,20 @@ BLOCK_MAX = 1e12  # the largest diagonal entry of Q or P0 that float64 arithmeti
 
 @dataclass(frozen=True)
 class TuningFile:
-    """A parsed tuning file: the filter's covariances and the formulation parameters."""
+    """A parsed tuning file: the filter's covariances and the formulation parameters.
 
-    tuning: Tuning
+    A ``[sensors]`` file has no covariances yet: ``tuning`` is None and ``sensors`` says how to build them
+    for a log (:func:`cdpr_cli.core.tuning.sensors_tuning`)."""
+
+    tuning: Tuning | None
     alpha: float
     xi: float
     omega: float
     chi: float
     phi: float
     source: str
+    sensors: SensorSpec | None = None
+    name: str = ""
 
 
 def tuning_presets() -> list[str]:
@@ -314,8 +320,19 @@ def load_tuning(name_or_path: str | Path = "paper") -> TuningFile:
     pen = doc.get("penalty", {})
     bg = doc.get("baumgarte", {})
     name = doc.get("tuning", {}).get("name", p.stem)
+    cons = doc.get("constraints")
+    constraints = Constraints(float(cons["phi"]), float(cons["phi_dot"])) if cons else None
+    tuning, spec = None, None
+    if "sensors" in doc:
+        if constraints is None:
+            raise ConfigError("a [sensors] tuning needs a [constraints] table (phi, phi_dot)", where=str(p))
+        spec = SensorSpec(model_torque=float(doc["sensors"]["model_torque"]),
+                          model_force=float(doc["sensors"].get("model_force", 0.0)),
+                          constraint_phi=constraints.phi, constraint_phi_dot=constraints.phi_dot, p0=block("P0"))
+    else:
+        tuning = Tuning(q=block("Q"), r=float(doc["R"]["theta"]), p0=block("P0"), name=name, constraints=constraints)
     return TuningFile(
-        tuning=Tuning(q=block("Q"), r=float(doc["R"]["theta"]), p0=block("P0"), name=name),
+        tuning=tuning, sensors=spec, name=name,
         alpha=float(pen.get("alpha", 1e7)), xi=float(pen.get("xi", 1.0)), omega=float(pen.get("omega", 10.0)),
         chi=float(bg.get("chi", 1e3)), phi=float(bg.get("phi", 1e3)), source=str(p),
     )

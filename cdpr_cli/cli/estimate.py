@@ -77,6 +77,7 @@ def summary(run: EstimateRun) -> str:
                  f" (median); total RMS {_fmt(tm['step_rms_s'])} s, max {_fmt(tm['step_max_s'])} s")
     cv = m["constraint_violation"]
     lines.append(f"ΦᵀΦ max {_fmt(cv['max'])} m⁴, RMS {_fmt(cv['rms'])} m⁴; mean NIS {_fmt(m['nis_mean'])}")
+    lines.extend(consistency_lines(m))
     return "\n".join(lines)
 
 
@@ -104,6 +105,37 @@ def reference_summary(r: dict) -> list[str]:
     return out
 
 
+def consistency_lines(m: dict) -> list[str]:
+    """NIS against its χ² band; with truth, NEES, 2σ coverage and σ/RMS; the smoothed errors; tuning notes."""
+    out = []
+    nis = m.get("nis") or {}
+    if nis.get("mean") is not None:
+        lo, hi = nis["mean_band"]
+        out.append(f"NIS mean {_fmt(nis['mean'])} (χ² 95 % band of the mean {_fmt(lo)}–{_fmt(hi)} for "
+                   f"{nis['dof']:.3g} angles); {nis['inside_fraction'] * 100:.1f} % of samples inside their band")
+    for title, key in (("position", "position"), ("velocity", "velocity")):
+        c = (m.get("consistency") or {}).get(key)
+        if c:
+            cov, r = c["coverage_2sigma"], c["sigma_over_rms"]
+            line = (f"{title}: inside ±2σ " + "/".join(f"{cov[a]:.2f}" for a in "xyz") + ", median σ/RMS "
+                    + "/".join(f"{_fmt(r[a])}" for a in "xyz"))
+            if "nees" in c:
+                line += f", NEES mean {_fmt(c['nees']['mean'])} (band {_fmt(c['nees']['mean_band'][0])}–" \
+                        f"{_fmt(c['nees']['mean_band'][1])})"
+            out.append(line)
+    sm = m.get("smoothed")
+    if sm:
+        for title, key in (("smoothed position RMS [m]", "position_error"), ("smoothed velocity RMS [m/s]",
+                                                                              "velocity_error")):
+            out.append(f"{title:24}" + "".join(f"{_fmt(sm[key]['rms'][a]):>11}" for a in "xyz"))
+        for key in ("position", "velocity"):
+            c = (sm.get("consistency") or {}).get(key)
+            if c:
+                out.append(f"smoothed {key}: inside ±2σ " + "/".join(f"{c['coverage_2sigma'][a]:.2f}" for a in "xyz"))
+    out.extend(f"tuning: {note}" for note in m.get("tuning_notes", []))
+    return out
+
+
 @cli.command("estimate")
 @click.argument("logs", metavar="LOG...", nargs=-1, required=True)
 @robot_option
@@ -111,8 +143,12 @@ def reference_summary(r: dict) -> list[str]:
               help="DAE→ODE formulation of the filter model: penalty, Udwadia–Kalaba, Udwadia–Kalaba–Phohomsiri.")
 @click.option("--sensors", callback=_int_list, default=None,
               help="Observed motors, e.g. 1,2,3 or 1,3 (counted from 1). Default: all.")
-@click.option("--tuning", default="paper", show_default=True,
-              help="Tuning preset (paper, experiment) or TOML file (schemas/tuning.schema.json).")
+@click.option("--tuning", default="sensors", show_default=True,
+              help="Tuning preset (sensors: R and Q from this log's sensors; paper; experiment) or TOML file "
+                   "(schemas/tuning.schema.json).")
+@click.option("--smoother", type=click.Choice(["none", "rts"]), default="none", show_default=True,
+              help="rts: Rauch–Tung–Striebel smoothing over the whole log; the outputs keep the filtered estimate "
+                   "and add the smoothed one (smoothed_* columns).")
 @click.option("--band", "band", type=click.Path(dir_okay=False), default=None,
               help="band.json from `cdpr fk-band`: report the fraction of the estimate inside FK1234 ± kσ.")
 @click.option("--jacobian", type=click.Choice(["paper", "exact"]), default="paper", show_default=True,
@@ -151,9 +187,9 @@ def reference_summary(r: dict) -> list[str]:
 @click.option("--export-tum", is_flag=True,
               help="Write estimate.tum (t x y z qx qy qz qw, for evo); always written with --reference.")
 @quiet_option
-def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, friction_comp, mass_scale, open_loop,
-                 initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, no_checks, force, table_format,
-                 engine, jobs, scheduler, quiet, read_options, strict, gap_factor, reference=None,
+def estimate_cmd(logs, robot_path, filter_, sensors, tuning, smoother, band, jacobian, friction_comp, mass_scale,
+                 open_loop, initial, alpha, xi, omega, chi, phi, fk_cutoff, outdir, no_figures, no_checks, force,
+                 table_format, engine, jobs, scheduler, quiet, read_options, strict, gap_factor, reference=None,
                  export_tum=False) -> None:
     """Estimate the full state (end-effector p, ṗ; motor θ, θ̇; tensions) from LOG with an EKF.
 
@@ -169,6 +205,7 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, band, jacobian, fri
         xi=xi, omega=omega, chi=chi, phi=phi, fk_cutoff_hz=fk_cutoff, engine=engine,
         read_options=read_options, strict=strict, gap_factor=gap_factor, checks=not no_checks,
         reference=reference, export_tum=export_tum or reference is not None,
+        smoother=smoother,
     )
     if len(paths) > 1 or scheduler:
         _estimate_many(cfg, paths, outdir, default_jobs(jobs, scheduler), not no_figures, quiet, table_format,

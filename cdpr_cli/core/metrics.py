@@ -156,3 +156,87 @@ class ConstraintAccumulator:
 
     def result(self) -> tuple[float, float]:
         return (self.mx, float(np.sqrt(self.ss / self.n))) if self.n else (float("nan"), float("nan"))
+
+
+# ---- consistency (Bar-Shalom et al., *Estimation with Applications to Tracking*, §5.4) ---------------------
+CHI2_BAND = 0.95  # two-sided probability of the χ² bands reported
+
+
+def chi2_band(dof: np.ndarray | float, prob: float = CHI2_BAND) -> tuple[np.ndarray, np.ndarray]:
+    """Two-sided χ²(dof) interval holding ``prob`` of a consistent filter's NIS or NEES samples."""
+    from scipy.special import chdtri  # inverse survival function of χ²
+
+    a = 0.5 * (1.0 - prob)
+    dof = np.asarray(dof, dtype=float)
+    return chdtri(dof, 1.0 - a), chdtri(dof, a)
+
+
+def nis_consistency(nis: np.ndarray, n_obs: np.ndarray) -> dict:
+    """Mean NIS with the 95 % band of the mean of that many χ²(m) samples, and the fraction of samples
+    inside their own χ²(m) 95 % band (a consistent filter: the mean inside its band, the fraction ≈ 0.95)."""
+    ok = np.isfinite(nis) & (np.asarray(n_obs) > 0)
+    if not np.any(ok):
+        return {"mean": None, "dof": None, "mean_band": None, "inside_fraction": None}
+    v, m = np.asarray(nis, dtype=float)[ok], np.asarray(n_obs)[ok].astype(float)
+    lo, hi = chi2_band(m)
+    tot_lo, tot_hi = chi2_band(float(np.sum(m)))
+    return {"mean": float(np.mean(v)), "dof": float(np.mean(m)),
+            "mean_band": [float(tot_lo / v.size), float(tot_hi / v.size)],
+            "inside_fraction": float(np.mean((v >= lo) & (v <= hi))), "probability": CHI2_BAND}
+
+
+def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """eᵀ P⁻¹ e per sample for errors (N, d) and covariances (N, d, d) (NaN where P is singular or e missing)."""
+    out = np.full(err.shape[0], np.nan)
+    ok = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
+    if np.any(ok):
+        try:
+            sol = np.linalg.solve(cov[ok], err[ok][..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return out
+        out[ok] = np.einsum("ij,ij->i", err[ok], sol)
+    return out
+
+
+class ConsistencyAccumulator:
+    """NEES (when covariance blocks are given), per-axis 2σ coverage and σ/RMS of one 3-axis quantity,
+    accumulated part by part (σ kept per sample in float32 for the median: 12 bytes a sample)."""
+
+    def __init__(self, n_samples: int) -> None:
+        self.sig = np.full((n_samples, 3), np.nan, dtype=np.float32)
+        self.err2 = np.zeros(3)
+        self.inside = np.zeros(3)
+        self.count = np.zeros(3)
+        self.nees_sum = 0.0
+        self.nees_in = 0
+        self.nees_n = 0
+
+    def add(self, start: int, err: np.ndarray, sigma: np.ndarray, cov: np.ndarray | None = None) -> None:
+        """Errors (m, 3) of samples ``start …``, their 1σ (m, 3) and, optionally, covariance blocks (m, 3, 3)."""
+        ok = np.isfinite(err) & np.isfinite(sigma)
+        self.sig[start: start + err.shape[0]] = np.where(ok, sigma, np.nan)
+        e = np.where(ok, err, 0.0)
+        self.err2 += np.sum(e * e, axis=0)
+        self.inside += np.sum(ok & (np.abs(np.where(ok, err, np.inf)) <= 2.0 * np.where(ok, sigma, 0.0)), axis=0)
+        self.count += np.sum(ok, axis=0)
+        if cov is not None:
+            v = nees(err, cov)
+            v = v[np.isfinite(v)]
+            lo, hi = chi2_band(3)
+            self.nees_sum += float(np.sum(v))
+            self.nees_in += int(np.sum((v >= lo) & (v <= hi)))
+            self.nees_n += v.size
+
+    def result(self) -> dict:
+        """Coverage of ±2σ per axis, median σ / RMS error per axis and, with covariances, the NEES summary."""
+        n = np.maximum(self.count, 1)
+        rms = np.sqrt(self.err2 / n)
+        med = np.nanmedian(self.sig.astype(float), axis=0) if np.any(np.isfinite(self.sig)) else np.full(3, np.nan)
+        out = {"coverage_2sigma": dict(zip("xyz", map(float, self.inside / n), strict=True)),
+               "sigma_over_rms": dict(zip("xyz", map(float, med / np.where(rms > 0, rms, np.nan)), strict=True))}
+        if self.nees_n:
+            lo, hi = chi2_band(3.0 * self.nees_n)
+            out["nees"] = {"mean": self.nees_sum / self.nees_n, "dof": 3,
+                           "mean_band": [float(lo / self.nees_n), float(hi / self.nees_n)],
+                           "inside_fraction": self.nees_in / self.nees_n, "probability": CHI2_BAND}
+        return out

@@ -58,13 +58,15 @@ def noise_from_differences(x: np.ndarray) -> float:
     return 1.4826 * mad / np.sqrt(6.0)
 
 
-def angle_resolution(theta: np.ndarray, metadata: dict, counts_per_rev: int | None = None) -> AngleResolution:
-    """Δ and σ of the angles from ``--counts-per-rev``, else the log's own sensor description
-    (cdpr's ``simulate_settings.angle_sensor``), else inferred from the readings."""
+def angle_resolution(theta: np.ndarray, metadata: dict,
+                     counts_per_rev: tuple[float, ...] | None = None) -> AngleResolution:
+    """Δ and σ of the angles from the counts per revolution a CSV of counts was read with, else the log's own
+    sensor description (cdpr's ``simulate_settings.angle_sensor``), else inferred from the readings."""
     n = theta.shape[1]
-    if counts_per_rev is not None:
-        return AngleResolution(np.full(n, 2 * np.pi / counts_per_rev), np.zeros(n),
-                               f"--counts-per-rev {counts_per_rev}")
+    if counts_per_rev:
+        cpr = np.broadcast_to(np.asarray(counts_per_rev, dtype=float), (n,))
+        return AngleResolution(2 * np.pi / cpr, np.zeros(n),
+                               "--counts-per-rev " + ",".join(f"{c:g}" for c in counts_per_rev))
     sensor = _logged_sensor(metadata)
     if sensor is not None and sensor.get("step_rad"):
         noise = float(sensor.get("noise_rad", 0.0) or 0.0)

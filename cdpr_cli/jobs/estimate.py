@@ -57,7 +57,7 @@ class EstimateConfig:
     robot: str | None = None
     filter: str = "ekf-p"
     sensors: tuple[int, ...] | None = None  # 1-based; None = every motor of the log
-    tuning: str = "paper"
+    tuning: str = "sensors"
     band: str | None = None
     jacobian: str = "paper"
     friction_comp: str = "none"
@@ -77,6 +77,10 @@ class EstimateConfig:
     reference: ReferenceConfig | None = None  # --reference: a measured trajectory to evaluate against
     export_tum: bool = False  # write estimate.tum (the estimate's positions, for evo)
     checks: bool = True  # wiring checks before the filter (cdpr_cli.jobs.checks); --no-checks turns them off
+    smoother: str = "none"  # "rts": Rauch–Tung–Striebel smoothing after the filter
+
+
+SMOOTHERS = ("none", "rts")
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,7 +115,7 @@ def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, fl
         ok = np.isfinite(x) and (x > 0 if name == "alpha" else x >= 0)
         if not ok:
             raise ConfigError(f"{name} = {x:g} must be a finite number " + ("above 0" if name == "alpha" else
-                              "of 0 or more"), where=f"--{name}" if v is not None else f"tuning {tf.tuning.name}")
+                              "of 0 or more"), where=f"--{name}" if v is not None else f"tuning {tf.name}")
         return x
 
     f = Filter.from_cli(cfg.filter)
@@ -264,6 +268,23 @@ class _Prepared:
         log = self.log
         return (self.model_robot, log.t, self.theta, log.effort, log.effort_kind, self.x0, self.fcfg)
 
+    @property
+    def record_cov(self) -> bool:
+        """Keep each posterior P: for the NEES against truth and for the smoother."""
+        return self.log.truth is not None or self.cfg.smoother == "rts"
+
+
+def build_tuning(tf, cfg: EstimateConfig, log: Log, robot: Robot, theta: np.ndarray, dt: float):  # noqa: ANN001, ANN201
+    """The tuning file's covariances, or for a ``[sensors]`` file (the default preset) those of this log's
+    sensors (:func:`cdpr_cli.core.tuning.sensors_tuning`), with notes on where each value came from."""
+    from cdpr_cli.core import tuning as sensor_tuning
+
+    if tf.sensors is None:
+        return tf.tuning
+    ang = sensor_tuning.angle_resolution(theta, log.metadata, cfg.read_options.counts_per_rev)
+    tn, note = sensor_tuning.effort_torque_noise(log.effort, log.effort_kind, robot, log.metadata)
+    return sensor_tuning.sensors_tuning(robot, dt, ang, tn, note, tf.sensors, name=tf.name)
+
 
 def _prepare(cfg: EstimateConfig) -> _Prepared:
     robot = load_robot(cfg.robot)
@@ -290,13 +311,16 @@ def _prepare(cfg: EstimateConfig) -> _Prepared:
 
         check_wiring(log, robot, theta)  # a flipped sign or swapped motors: refused, not estimated confidently
     s0 = [i - 1 for i in sensors]
-    fcfg = FilterConfig(formulation=form, tuning=tf.tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
+    if cfg.smoother not in SMOOTHERS:
+        raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint=", ".join(SMOOTHERS))
+    model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
+    tuning = build_tuning(tf, cfg, log, model_robot, theta, float(np.median(dts)))
+    fcfg = FilterConfig(formulation=form, tuning=tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
                         friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
                         gap_factor=cfg.gap_factor)
     filt = filter_function(cfg.engine, fcfg)
     p0, p0_source = _initial_position(cfg, robot, robot.cable_lengths(theta[0]), sensors)
     x0 = initial_state(robot, p0, theta[0], tuple(s0))
-    model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
     obs = observability(
         model_robot, p0, np.zeros(3),
         input_torques(model_robot, log.effort[0], log.effort_kind, np.zeros(robot.n), fcfg), tuple(s0),
@@ -308,7 +332,7 @@ def _prepare(cfg: EstimateConfig) -> _Prepared:
                f"±{obs.worst_std:.3g} (m, m/s); use at least two motors (three for kinematics alone)")
         warn(msg)
         warnings_out.append(msg)
-    return _Prepared(cfg, robot, model_robot, log, reg, band, sensors, fcfg, filt, params, tf.tuning.name, theta,
+    return _Prepared(cfg, robot, model_robot, log, reg, band, sensors, fcfg, filt, params, tf.name, theta,
                      x0, p0_source, warnings_out)
 
 
@@ -348,17 +372,72 @@ def _parts(prep: _Prepared, chunk: int, stop: threading.Event | None = None) -> 
     reference runs whole and is cut up, and stops within 1/200 of the log once ``stop`` is set)."""
     with _FilterErrors(prep):
         if prep.filt is ekf_fast.run_filter_fast:
-            yield from ekf_fast.iter_filter_fast(*prep.filter_args(), chunk=chunk)
+            yield from ekf_fast.iter_filter_fast(*prep.filter_args(), chunk=chunk, record_cov=prep.record_cov)
             return
-        res = prep.filt(*prep.filter_args(), _stopper(stop))
+        res = prep.filt(*prep.filter_args(), _stopper(stop), record_cov=prep.record_cov)
     for start in range(0, res.t.shape[0], chunk):
         yield start, _rows(res, start, start + chunk)
+
+
+def _cut(a: np.ndarray | None, i: int, j: int) -> np.ndarray | None:
+    return None if a is None else a[i:j]
 
 
 def _rows(res: EstimateResult, a: int, b: int) -> EstimateResult:
     return EstimateResult(t=res.t[a:b], x=res.x[a:b], sigma=res.sigma[a:b], tension=res.tension[a:b],
                           nis=res.nis[a:b], n_obs=res.n_obs[a:b], predict_s=res.predict_s[a:b],
-                          correct_s=res.correct_s[a:b], gaps=res.gaps[a:b], n=res.n, meta=res.meta)
+                          correct_s=res.correct_s[a:b], gaps=res.gaps[a:b], n=res.n, meta=res.meta,
+                          cov=_cut(res.cov, a, b), x_smooth=_cut(res.x_smooth, a, b),
+                          sigma_smooth=_cut(res.sigma_smooth, a, b))
+
+
+def _blocks(cov: np.ndarray, first: int, ns: int) -> np.ndarray:
+    """The 3 × 3 blocks P[first:first+3, first:first+3] of packed upper triangles (m, ns(ns+1)/2)."""
+    iu = {(i, j): c for c, (i, j) in enumerate(zip(*np.triu_indices(ns), strict=True))}
+    out = np.empty((cov.shape[0], 3, 3))
+    for a in range(3):
+        for b in range(3):
+            i, j = sorted((first + a, first + b))
+            out[:, a, b] = cov[:, iu[(i, j)]]
+    return out
+
+
+def _smoother(prep: _Prepared):  # noqa: ANN202 - a block smoother
+    """The backward pass of the engine that ran the filter: ``block(a, b, x_f, cov_f) -> (x_s, σ_s)``."""
+    log = prep.log
+    if prep.filt is ekf_fast.run_filter_fast:
+        return ekf_fast.Smoother(prep.model_robot, log.t, log.effort, log.effort_kind, prep.fcfg)
+    return _NumpySmoother(prep)
+
+
+class _NumpySmoother:
+    """:func:`cdpr_cli.core.ekf.rts_smooth` a block at a time in reverse (as ``ekf_fast.Smoother``)."""
+
+    def __init__(self, prep: _Prepared) -> None:
+        from cdpr_cli.core import ekf
+
+        self.prep, self.ekf = prep, ekf
+        self.steps = ekf.steps_of(prep.log.t, replace(prep.fcfg, jacobian="exact"))
+        self.cfg = replace(prep.fcfg, jacobian="exact")  # as ekf.rts_smooth
+        self.next_x = None
+
+    def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ekf, robot, log = self.ekf, self.prep.model_robot, self.prep.log
+        ns = x_f.shape[1]
+        XS, SS = np.empty_like(x_f), np.empty_like(x_f)
+        hi = b
+        if self.next_x is None:
+            self.next_x, self.next_P = x_f[-1].copy(), ekf.unpack_upper(cov_f[-1], ns)
+            XS[-1], SS[-1] = self.next_x, np.sqrt(np.maximum(np.diag(self.next_P), 0.0))
+            hi = b - 1
+        for k in range(hi - 1, a - 1, -1):
+            xf, Pf = x_f[k - a], ekf.unpack_upper(cov_f[k - a], ns)
+            tau = ekf.input_torques(robot, log.effort[k], log.effort_kind, xf[3:robot.s], self.cfg)
+            m_sub, dt = self.steps.substeps(k)
+            pred = ekf.predict(robot, self.cfg, xf, Pf, tau, dt, m_sub)
+            self.next_x, self.next_P = ekf.rts_step(xf, Pf, pred, self.next_x, self.next_P)
+            XS[k - a], SS[k - a] = self.next_x, np.sqrt(np.maximum(np.diag(self.next_P), 0.0))
+        return XS, SS
 
 
 class _Measure:
@@ -391,6 +470,11 @@ class _Measure:
             cfg.reference, prep.log.t0_ns, prep.log.t, cfg.fk_cutoff_hz)
         self.trajectory = Trajectory() if cfg.reference is not None or cfg.export_tum else None
         self.negative = NegativeTensions(n)
+        self.smoothed = prep.cfg.smoother == "rts"
+        self.cons_p, self.cons_v = metrics.ConsistencyAccumulator(N), metrics.ConsistencyAccumulator(N)
+        if self.smoothed:
+            self.spos, self.svel = metrics.ErrorAccumulator(), metrics.ErrorAccumulator()
+            self.scons_p, self.scons_v = metrics.ConsistencyAccumulator(N), metrics.ConsistencyAccumulator(N)
         self.done = 0
 
     def add(self, start: int, part: EstimateResult) -> dict[str, np.ndarray]:
@@ -423,6 +507,23 @@ class _Measure:
             self.trajectory.add(part.t, part.p, part.v)
         self.pos.add(part.p, ref_p)
         self.vel.add(part.v, ref_v)
+        s, ns = robot.s, 2 * robot.s
+        has_p, has_v = tr is not None and tr.p is not None, tr is not None and tr.v is not None
+        # consistency against the truth: NEES from the P blocks, coverage, σ/RMS
+        if has_p:
+            self.cons_p.add(start, part.p - ref_p, part.sigma[:, s:s + 3],
+                            None if part.cov is None else _blocks(part.cov, s, ns))
+        if has_v:
+            self.cons_v.add(start, part.v - ref_v, part.sigma[:, :3],
+                            None if part.cov is None else _blocks(part.cov, 0, ns))
+        if self.smoothed:
+            xs = part.x_smooth
+            self.spos.add(xs[:, s:s + 3], ref_p)
+            self.svel.add(xs[:, :3], ref_v)
+            if has_p:
+                self.scons_p.add(start, xs[:, s:s + 3] - ref_p, part.sigma_smooth[:, s:s + 3])
+            if has_v:
+                self.scons_v.add(start, xs[:, :3] - ref_v, part.sigma_smooth[:, :3])
         self.cv.add(phi(robot, part.x[:, robot.s:]))
         self.negative.add(part.t, part.tension)
         if self.inside is not None:
@@ -455,7 +556,10 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     prep = _prepare(cfg)
     progress.start(prep.log.n_samples, f"{cfg.filter} {Path(cfg.log).name}")
     with _FilterErrors(prep):
-        res = prep.filt(*prep.filter_args(), progress.advance)
+        res = prep.filt(*prep.filter_args(), progress.advance, record_cov=prep.record_cov)
+    if cfg.smoother == "rts":
+        xs, ss = _smoother(prep).block(0, res.x.shape[0], res.x, res.cov)
+        res = replace(res, x_smooth=xs, sigma_smooth=ss)
     meas = _Measure(prep)
     table = meas.add(0, res)
     meas.check()
@@ -489,7 +593,8 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     prep = _prepare(cfg)
     meas = _Measure(prep)
     log = prep.log
-    progress.start(log.n_samples, f"{cfg.filter} {Path(cfg.log).name}")
+    passes = 3 if cfg.smoother == "rts" else 1  # filter, backward pass, output
+    progress.start(log.n_samples * passes, f"{cfg.filter} {Path(cfg.log).name}")
     meta = {"filter": cfg.filter, "sensors": list(prep.sensors), "log": str(log.source or cfg.log),
             "robot": prep.robot.name, "reference": prep.reference}
     with atomic_dir(Path(outdir), replace=True) as tmp:
@@ -499,7 +604,9 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
             stop = threading.Event()
             # (the compiled kernels load in the filter thread: a first compile is seconds inside LLVM, where the
             # main thread could not take Ctrl-C; nothing else imports them, so no other thread races it)
-            for start, part in _ahead(_parts(prep, chunk, stop), stop=stop):
+            parts = (_smoothed_parts(prep, chunk, tmp.parent, progress, stop) if cfg.smoother == "rts"
+                     else _ahead(_parts(prep, chunk, stop), stop=stop))
+            for start, part in parts:
                 cols = meas.add(start, part)
                 if writer is None:
                     writer = export.EstimateWriter(tmp, log.t, log.t0_ns, prep.robot.n, list(cols), meta, figures,
@@ -550,10 +657,71 @@ def run_metrics(cfg: EstimateConfig) -> dict:
 
     prep = _prepare(cfg)
     meas = _Measure(prep)
-    for start, part in _ahead(_parts(prep, max(STREAM_CHUNK, decimate.bin_size(prep.log.n_samples)))):
+    chunk = max(STREAM_CHUNK, decimate.bin_size(prep.log.n_samples))
+    if cfg.smoother == "rts":
+        import tempfile
+
+        parts = _smoothed_parts(prep, chunk, Path(tempfile.gettempdir()), NoProgress())
+    else:
+        parts = _ahead(_parts(prep, chunk))
+    for start, part in parts:
         meas.add(start, part)
     meas.check()
     return meas.metrics()
+
+
+def _smoothed_parts(prep: _Prepared, chunk: int, where: Path, progress: Progress,
+                    stop: threading.Event | None = None) -> Iterator[tuple[int, EstimateResult]]:
+    """The filter's parts with their RTS-smoothed state and σ, in order, for a log of any length.
+
+    The forward pass spills each part's posteriors (x, packed P, tension, NIS, counts, timings: ~1 kB a
+    sample) to an unlinked temporary file next to the output; the backward pass reads them back a
+    part at a time in reverse and spills the smoothed x and σ to a second one; the parts are then read
+    forward and yielded. Memory: one part of matrices at a time; both files vanish when closed, on
+    success or failure alike (they have no name on disk).
+    """
+    import tempfile
+
+    n, ns = prep.robot.n, 2 * prep.robot.s
+    nc = ns * (ns + 1) // 2
+    width = ns + nc + n + 5
+    meta: dict = {}
+    bounds: list[tuple[int, int]] = []
+    with tempfile.TemporaryFile(dir=where, prefix=".cdpr-spill-") as fwd, \
+            tempfile.TemporaryFile(dir=where, prefix=".cdpr-smooth-") as bwd:
+        for start, part in _ahead(_parts(prep, chunk, stop), stop=stop):
+            m = part.t.shape[0]
+            rec = np.empty((m, width))
+            rec[:, :ns], rec[:, ns:ns + nc], rec[:, ns + nc:ns + nc + n] = part.x, part.cov, part.tension
+            rec[:, -5], rec[:, -4], rec[:, -3], rec[:, -2] = part.nis, part.n_obs, part.predict_s, part.correct_s
+            rec[:, -1] = part.gaps
+            fwd.write(rec.tobytes())
+            bounds.append((start, start + m))
+            meta = part.meta
+            progress.advance(m)
+        sm = _smoother(prep)
+
+        def read(f, a: int, b: int, w: int) -> np.ndarray:  # noqa: ANN001
+            f.seek(a * w * 8)
+            return np.frombuffer(f.read((b - a) * w * 8), dtype=np.float64).reshape(b - a, w)
+
+        bwd.truncate(bounds[-1][1] * 2 * ns * 8 if bounds else 0)
+        for a, b in reversed(bounds):
+            rec = read(fwd, a, b, width)
+            xs, ss = sm.block(a, b, rec[:, :ns], rec[:, ns:ns + nc])
+            bwd.seek(a * 2 * ns * 8)
+            bwd.write(np.hstack([xs, ss]).tobytes())
+            progress.advance(b - a)
+        t = prep.log.t
+        for a, b in bounds:
+            rec, smo = read(fwd, a, b, width), read(bwd, a, b, 2 * ns)
+            x = rec[:, :ns]
+            cov = rec[:, ns:ns + nc]
+            diag = np.cumsum(np.r_[0, np.arange(ns, 1, -1)])  # packed positions of P's diagonal
+            yield a, EstimateResult(t=t[a:b], x=x, sigma=np.sqrt(np.maximum(cov[:, diag], 0.0)),
+                                    tension=rec[:, ns + nc:ns + nc + n], nis=rec[:, -5], n_obs=rec[:, -4].astype(int),
+                                    predict_s=rec[:, -3], correct_s=rec[:, -2], gaps=rec[:, -1].astype(bool), n=n,
+                                    meta=meta, cov=cov, x_smooth=smo[:, :ns], sigma_smooth=smo[:, ns:])
 
 
 _END = object()
@@ -634,6 +802,9 @@ def _metrics(prep: _Prepared, meas: _Measure) -> dict:
                    "engine": "compiled" if meas.engine == "numba" else "numpy"},
         "constraint_violation": {"max": cv_max, "rms": cv_rms},
         "nis_mean": float(np.mean(nis)) if nis.size else None,
+        "nis": metrics.nis_consistency(meas.nis, meas.n_obs),
+        "tuning_notes": list(prep.fcfg.tuning.notes),
+        "smoother": cfg.smoother,
         "nis_dof": float(np.mean(obs_counts)) if obs_counts.size else 0.0,
         "n_gaps": int(np.count_nonzero(meas.gaps)),
         "n_masked": sum(int(np.count_nonzero(~np.isfinite(log.theta[1:, i - 1]))) for i in sensors),
@@ -643,6 +814,16 @@ def _metrics(prep: _Prepared, meas: _Measure) -> dict:
     out.update(truth_metrics(log.truth, meas))
     if meas.reference_eval is not None:
         out["reference_eval"] = meas.reference_eval.result(meas.trajectory)
+    tr = log.truth
+    which = [] if tr is None else [w for w, f in (("position", tr.p), ("velocity", tr.v)) if f is not None]
+    acc = {"position": (meas.cons_p, getattr(meas, "scons_p", None)),
+           "velocity": (meas.cons_v, getattr(meas, "scons_v", None))}
+    if which:
+        out["consistency"] = {w: acc[w][0].result() for w in which}
+    if meas.smoothed:
+        out["smoothed"] = {"position_error": meas.spos.stats().to_dict(), "velocity_error": meas.svel.stats().to_dict()}
+        if which:
+            out["smoothed"]["consistency"] = {w: acc[w][1].result() for w in which}
     if prep.band is not None:
         out["band"] = {"sigma": prep.band["sigma"], "k": float(prep.band["k"]),
                        "inside_fraction": dict(zip("xyz", meas.inside.fractions(), strict=True)),
@@ -725,6 +906,15 @@ def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v) -> dict[str, np.ndarra
     for i in range(n):
         cols[f"sigma_omega_{i + 1}"] = res.sigma[:, 3 + i]
     cols["nis"] = res.nis
+    if res.x_smooth is not None:  # the smoothed estimate next to the filtered one
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_{a}"] = res.x_smooth[:, s + j]
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_v{a}"] = res.x_smooth[:, j]
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_sigma_{a}"] = res.sigma_smooth[:, s + j]
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_sigma_v{a}"] = res.sigma_smooth[:, j]
     for name, arr in (("ref", ref_p), ("fk", fk_p)):
         for j, a in enumerate("xyz"):
             cols[f"{name}_{a}"] = arr[:, j]
