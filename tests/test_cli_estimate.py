@@ -110,7 +110,7 @@ def test_bad_options_one_line_exit_2(tmp_path, args, expect):
 def test_paper_baumgarte_refused_at_500_hz(tmp_path):
     """ERRATA: χ = φ = 1e3 is unstable at the experiments' Δt = 2 ms; the message names the limit."""
     res = CliRunner().invoke(cli, ["estimate", str(SAMPLES / "circle_resolver.mcap"), "--filter", "ekf-uk",
-                                   "--sensors", "1,3", "-o", str(tmp_path / "o")])
+                                   "--sensors", "1,3", "--tuning", "paper", "-o", str(tmp_path / "o")])
     assert res.exit_code == 2
     lines = [x for x in res.stderr.splitlines() if x.startswith("cdpr: error:")]
     assert len(lines) == 1 and "dt=2 ms" in lines[0] and "stable only for dt < 2 ms" in lines[0]

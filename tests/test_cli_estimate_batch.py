@@ -89,8 +89,11 @@ def test_engines_agree_and_are_recorded(tmp_path, flt):
     runs = {}
     for engine in ("numpy", "compiled"):
         out = tmp_path / engine
+        # the paper tuning: with two motors the sensors tuning's tight constraints leave the state weakly
+        # determined along the free arc, where the engines' round-off grows to ~1e-5 m (test_smoother has
+        # the constrained filter's agreement on a well-determined case)
         res = invoke("estimate", LINE, "--filter", flt, "--sensors", "1,3", "--no-figures", "--engine", engine,
-                     "-q", "-o", out)
+                     "--tuning", "paper", "-q", "-o", out)
         assert res.exit_code == 0, res.output
         runs[engine] = _metrics(out)
         assert runs[engine]["timing"]["engine"] == engine

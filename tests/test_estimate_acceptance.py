@@ -21,6 +21,8 @@ AXES = "xyz"
 
 @cache
 def estimate(log: str, **kw):
+    """The paper's figures are the paper tuning's (the CLI's default is the sensors tuning)."""
+    kw.setdefault("tuning", "paper")
     return run(EstimateConfig(log=log, **kw))
 
 

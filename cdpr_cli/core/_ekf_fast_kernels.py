@@ -98,14 +98,15 @@ Model = namedtuple("Model", "a r l0 mdiag w visc mass grav coul kt")
 """The robot: exit points, winch radii, l0, diag M, M^{-½}, viscous c, mass, g, Coulomb levels, effort → torque."""
 Form = namedtuple("Form", "kind c1 c2 c3")
 """A formulation: ``Filter.kernel`` and its coefficients (penalty α, 2ξω, αω²; UK/UKP 2χ, φ², –)."""
-Options = namedtuple("Options", "exact fric eps open_loop clock_id timed constrained rc_phi rc_phid")
-"""Exact Jacobian, Coulomb compensation and its ε, open loop, clock, timing, constraint pseudo-measurements."""
+Options = namedtuple("Options", "exact stiff fric eps open_loop clock_id timed constrained rc_phi rc_phid")
+"""Exact Jacobian, eq 35 + constraint stiffness (ekf.constraint_stiffness), Coulomb compensation and
+its ε, open loop, clock, timing, constraint pseudo-measurements and their variances."""
 TransitionWork = namedtuple("TransitionWork", "Pq3 pqm ph D3 dm f qdd Ms kb Cb Rh piv G Vn sig Bp qf bb")
 """Φ_q (Pq3, pqm), Φ, D = Φ̇_q + cΦ_q (D3, dm), f, q̈, M̄ or N and its pivots, k̄, C̄, the solve's right side,
 the SVD of Bᵀ (G, Vn, sig), B⁺ (Bp), M⁻¹f (qf) and b (bb) of one transition."""
 TensionWork = namedtuple("TensionWork", "Pq3 pqm ph f Gt Vt sig rhs Gl piv Ginv lam")
 """Φ_q, Φ, f, G = Φ_q M⁻¹ Φ_qᵀ and its SVD, the right side, G's LU and inverse, λ of :func:`_tension`."""
-PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp")
+PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq")
 """Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step."""
 CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
 """H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
@@ -139,7 +140,7 @@ def predict_work(n):
     ns = 2 * s
     return PredictWork(np.empty((3, ns)), np.empty(ns), np.empty((s, s)), np.empty((ns, ns)), np.empty((s, ns)),
                        np.empty((s, s)), np.empty((ns, ns)), np.empty((ns, ns)), np.empty((ns, ns)),
-                       np.empty((ns, ns)))
+                       np.empty((ns, ns)), np.empty((s, s)))
 
 
 @njit(cache=True)
@@ -686,7 +687,7 @@ def _correct(x, P, theta, k, obs, s, rdiag, cw):
 
 
 @_inline
-def _predict(x, P, tau, h, nsub, exact, mdl, form, Qd, ws, pw, want_a):
+def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, Qd, ws, pw, want_a):
     """ekf.predict: ``nsub`` sub-steps of length h of eqs 33–35 and 37 from (x, P) in place, input ``tau``
     held; with ``want_a`` the step's A (the product over its sub-steps) in ``pw.Astep``."""
     ns = x.shape[0]
@@ -709,12 +710,22 @@ def _predict(x, P, tau, h, nsub, exact, mdl, form, Qd, ws, pw, want_a):
                 xx[c] = x[c]
                 for i in range(ns):
                     A[i, c] = (XN[1, i] - XN[2, i]) / (2 * hc)
-        if exact:
+        if stiff:  # A = [[I + h A_vv, h A_vq], [h I, I]], A_vq = ekf.constraint_stiffness
+            _stiffness(mdl, form, ws, pw.Avq)
+            for i in range(ns):
+                for j in range(ns):
+                    A[i, j] = 1.0 if i == j else 0.0
+            for i in range(s):
+                for j in range(s):
+                    A[i, j] += h * Avv[i, j]
+                    A[i, s + j] = h * pw.Avq[i, j]
+                A[s + i, i] = h
+        if exact or stiff:
             _predict_cov_dense(P, A, Qd, pw.At, pw.T)
         else:
             _predict_cov_paper(P, Avv, h, Qd, pw.Ft, pw.T1)
         if want_a:
-            if not exact:  # A = [[I + h A_vv, 0], [h I, I]]
+            if not (exact or stiff):  # A = [[I + h A_vv, 0], [h I, I]]
                 for i in range(ns):
                     for j in range(ns):
                         A[i, j] = 1.0 if i == j else 0.0
@@ -736,6 +747,30 @@ def _predict(x, P, tau, h, nsub, exact, mdl, form, Qd, ws, pw, want_a):
                     Astep[i, j] = Atmp[i, j]
         for i in range(ns):
             x[i] = XN[0, i]
+
+
+@_inline
+def _stiffness(mdl, form, ws, Avq):
+    """ekf.constraint_stiffness from the transition's q-parts: penalty −M̄⁻¹ αω² Φ_qᵀΦ_q (M̄'s LU in ws.Ms),
+    UK/UKP −φ² M^{−½} B⁺ Φ_q (B⁺ or N Bᵀ in ws.Bp)."""
+    Pq3, pqm, Bp, w = ws.Pq3, ws.pqm, ws.Bp, mdl.w
+    n = Pq3.shape[0]
+    s = 3 + n
+    if form.kind == 0:
+        _sparse_t_times(Pq3, pqm, Pq3, pqm, form.c3, Avq)
+        _lu_solve(ws.Ms, ws.piv, s, Avq, s)
+        for i in range(s):
+            for j in range(s):
+                Avq[i, j] = -Avq[i, j]
+        return
+    for j in range(s):
+        for k in range(3):
+            acc = 0.0
+            for i in range(n):
+                acc += Bp[j, i] * Pq3[i, k]
+            Avq[j, k] = -(form.c2 * (w[j] * acc))
+        for i in range(n):
+            Avq[j, 3 + i] = -(form.c2 * (w[j] * (Bp[j, i] * pqm[i])))
 
 
 @_inline
@@ -907,7 +942,8 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
         _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break
-        _predict(x, P, tau, hsub[k - 1 - base], nsub[k - 1 - base], opts.exact, mdl, form, Qd, ws, pw, k < 0)
+        _predict(x, P, tau, hsub[k - 1 - base], nsub[k - 1 - base], opts.exact, opts.stiff, mdl, form, Qd, ws, pw,
+                 k < 0)
         if gap[k - 1 - base]:
             GAPS[k - base] = True
         if opts.timed:
@@ -970,7 +1006,7 @@ def smooth_chunk(k_hi, k_lo, base, nsub, hsub, tau_in, mdl, form, opts, Qd, Xf, 
         _unpack(COVf, row, Pf)
         _unpack(COVf, row, Pp)
         _input(tau_in, k, xf, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
-        _predict(xp, Pp, tau, hsub[row], nsub[row], opts.exact, mdl, form, Qd, ws, pw, k >= 0)
+        _predict(xp, Pp, tau, hsub[row], nsub[row], opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k >= 0)
         A = pw.Astep
         for i in range(ns):  # Cᵀ = P⁻⁻¹ (A P_f)
             for j in range(ns):

@@ -37,7 +37,7 @@ from cdpr_cli.core.formulations import (
 from cdpr_cli.core.model import generalized_forces, inverse_kinematics, phi, phi_q, phi_q_dot, tensions
 from cdpr_cli.core.robot import Robot
 
-Jacobian = Literal["paper", "exact"]
+Jacobian = Literal["paper", "exact", "stiffness"]
 FrictionComp = Literal["none", "coulomb"]
 
 
@@ -197,16 +197,20 @@ def _tension(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
 def transition_jacobian(
     robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float, A_vv: np.ndarray, kind: Jacobian
 ) -> np.ndarray:
-    """A_d of eq 35 (``paper``) or the central-difference Jacobian of the discrete transition (``exact``).
+    """A_d of eq 35 (``paper``), the same with the constraint stabilisation's stiffness ∂q̈/∂q
+    (``stiffness``, :func:`constraint_stiffness`), or the central-difference Jacobian of the discrete
+    transition (``exact``).
 
     The exact one includes ∂q̈/∂q (constraint stiffness, Baumgarte terms, gravity through the
     geometry) and the velocity dependence of the friction and of Φ̇_q; the input torque is held fixed.
     """
     s = robot.s
     A = np.eye(2 * s)
-    if kind == "paper":
+    if kind in ("paper", "stiffness"):
         A[:s, :s] += dt * A_vv
         A[s:, :s] += dt * np.eye(s)
+        if kind == "stiffness":
+            A[:s, s:] += dt * constraint_stiffness(robot, form, x[s:])
         return A
     for j in range(2 * s):
         h = 1e-7 * max(1.0, abs(x[j]))
@@ -216,6 +220,22 @@ def transition_jacobian(
         xm, _ = _transition(robot, form, x - e, tau, dt)
         A[:, j] = (xp - xm) / (2 * h)
     return A
+
+
+def constraint_stiffness(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
+    """The dominant ∂q̈/∂q: the stabilisation's pull back onto Φ = 0 (analytic, no differences).
+
+    Penalty (eq 10): −M̄⁻¹ αω² Φ_qᵀΦ_q; Udwadia–Kalaba (eq 18) and UKP: −φ² M^{−½} B⁺ Φ_q. Eq 35 drops
+    it; the RTS smoother needs it (its gain carries errors back along A), and unlike the exact
+    Jacobian's central differences it adds no round-off (numpy and compiled smoothers agree to 1e-8).
+    """
+    Pq = phi_q(robot, q)
+    if form.name == "penalty":
+        Mbar = np.diag(robot.mass_diag) + form.alpha * (Pq.T @ Pq)
+        return -np.linalg.solve(Mbar, (form.alpha * form.omega**2) * (Pq.T @ Pq))
+    w = 1.0 / np.sqrt(robot.mass_diag)
+    Bp = form._gen_inverse(Pq * w)
+    return -(form.phi**2) * (w[:, None] * (Bp @ Pq))
 
 
 def initial_state(
@@ -487,17 +507,22 @@ def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray
     return x, 0.5 * (P + P.T)
 
 
+def smoother_config(cfg: FilterConfig) -> FilterConfig:
+    """The configuration of the smoother's re-predictions (see :func:`rts_smooth`)."""
+    return replace(cfg, jacobian="stiffness")
+
+
 def rts_smooth(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig,
                res: EstimateResult) -> EstimateResult:
     """The filtered ``res`` (run with ``record_cov``) smoothed backwards: ``x_smooth`` and ``sigma_smooth``.
 
     Each step's prediction (x⁻, P⁻, A) is computed again from the stored posterior with the same
     input, so only x_k|k and P_k|k need keeping (the streamed job spills them to disk). It is computed
-    with the exact Jacobian whatever the forward pass used: the smoother's gain C = P Aᵀ (P⁻)⁻¹ carries
-    errors back along A, and eq 35's A drops ∂q̈/∂q (the cable stiffness and gravity through the
-    geometry), which made smoothed positions worse than the filtered ones on the sample line log.
+    with eq 35's A plus the constraint stiffness (:func:`constraint_stiffness`) whatever the forward pass
+    used: the smoother's gain C = P Aᵀ (P⁻)⁻¹ carries errors back along A, and eq 35 alone (no ∂q̈/∂q)
+    made the smoothed positions worse than the filtered ones on the sample line log.
     """
-    cfg = replace(cfg, jacobian="exact")
+    cfg = smoother_config(cfg)
     N, ns = res.x.shape
     steps = steps_of(np.asarray(t, dtype=float), cfg)
     XS, SS = np.empty_like(res.x), np.empty_like(res.x)

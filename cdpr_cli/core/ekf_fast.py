@@ -24,13 +24,12 @@ from __future__ import annotations
 
 import importlib.util
 from collections.abc import Callable, Iterator
-from dataclasses import replace
 from enum import Enum
 from types import ModuleType
 
 import numpy as np
 
-from cdpr_cli.core.ekf import EstimateResult, FilterConfig, FilterDivergence, steps_of
+from cdpr_cli.core.ekf import EstimateResult, FilterConfig, FilterDivergence, smoother_config, steps_of
 from cdpr_cli.core.formulations import Filter
 from cdpr_cli.core.robot import Robot
 
@@ -112,8 +111,8 @@ def _model(K: ModuleType, robot: Robot, effort_kind: str):  # noqa: ANN202 - a k
 
 def _options(K: ModuleType, cfg: FilterConfig, timed: bool):  # noqa: ANN202 - a kernels.Options
     c = cfg.tuning.constraints
-    return K.Options(cfg.jacobian == "exact", cfg.friction_comp == "coulomb", float(cfg.friction_eps),
-                     bool(cfg.open_loop), int(K.CLOCK_ID), bool(timed), c is not None,
+    return K.Options(cfg.jacobian == "exact", cfg.jacobian == "stiffness", cfg.friction_comp == "coulomb",
+                     float(cfg.friction_eps), bool(cfg.open_loop), int(K.CLOCK_ID), bool(timed), c is not None,
                      float(c.phi) if c else 0.0, float(c.phi_dot) if c else 0.0)
 
 
@@ -264,7 +263,7 @@ class Smoother:
         self.N = np.shape(t)[0]
         self.tau_in = _c64(effort)
         self.mdl = _model(K, robot, effort_kind)
-        self.opts = _options(K, replace(cfg, jacobian="exact"), False)  # see ekf.rts_smooth
+        self.opts = _options(K, smoother_config(cfg), False)  # see ekf.rts_smooth
         self.Qd = _f64(cfg.tuning.q.diag(robot.n))
         self.ns = 2 * robot.s
         self.xs: np.ndarray | None = None

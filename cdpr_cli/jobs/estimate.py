@@ -417,8 +417,8 @@ class _NumpySmoother:
         from cdpr_cli.core import ekf
 
         self.prep, self.ekf = prep, ekf
-        self.steps = ekf.steps_of(prep.log.t, replace(prep.fcfg, jacobian="exact"))
-        self.cfg = replace(prep.fcfg, jacobian="exact")  # as ekf.rts_smooth
+        self.cfg = ekf.smoother_config(prep.fcfg)  # as ekf.rts_smooth
+        self.steps = ekf.steps_of(prep.log.t, self.cfg)
         self.next_x = None
 
     def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,185 @@
+"""RTS smoother and consistency: closed forms (linear-Gaussian batch least squares, Monte-Carlo NEES),
+the numpy reference against the compiled backward pass, and the consistency metrics against χ² facts."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_ekf import static_log
+
+from cdpr_cli.core import ekf, metrics
+from cdpr_cli.core.ekf import Block4, Constraints, FilterConfig, Prediction, Tuning
+from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+
+# ---- a linear-Gaussian model: 1-D constant acceleration, position measured --------------------------------
+DT = 0.1
+A_LIN = np.array([[1.0, DT, 0.5 * DT**2], [0.0, 1.0, DT], [0.0, 0.0, 1.0]])
+Q_LIN = np.diag([1e-4, 1e-3, 1e-2])
+H_LIN = np.array([[1.0, 0.0, 0.0]])
+R_LIN = np.array([0.05])
+M0, P0_LIN = np.array([0.0, 1.0, 0.0]), np.diag([1.0, 0.5, 0.2])
+
+
+def _simulate(rng, N):
+    x = rng.multivariate_normal(M0, P0_LIN)
+    X, Y = np.empty((N, 3)), np.empty(N)
+    for k in range(N):
+        if k:
+            x = A_LIN @ x + rng.multivariate_normal(np.zeros(3), Q_LIN)
+        X[k], Y[k] = x, x[0] + rng.normal(0, np.sqrt(R_LIN[0]))
+    return X, Y
+
+
+def _filter_smooth(Y):
+    N = Y.size
+    XF, PF = np.empty((N, 3)), np.empty((N, 3, 3))
+    x, P = M0.copy(), P0_LIN.copy()
+    for k in range(N):
+        if k:
+            x, P = A_LIN @ x, A_LIN @ P @ A_LIN.T + Q_LIN
+        x, P, _, _ = ekf.kalman_update(x, P, H_LIN, Y[k:k + 1] - H_LIN @ x, R_LIN)
+        XF[k], PF[k] = x, P
+    XS, PS = XF.copy(), PF.copy()
+    for k in range(N - 2, -1, -1):
+        pred = Prediction(A_LIN @ XF[k], A_LIN @ PF[k] @ A_LIN.T + Q_LIN, A_LIN)
+        XS[k], PS[k] = ekf.rts_step(XF[k], PF[k], pred, XS[k + 1], PS[k + 1])
+    return XF, PF, XS, PS
+
+
+def _batch_least_squares(Y):
+    """The MAP trajectory of the joint Gaussian: one weighted least-squares problem over all states, and
+    the diagonal blocks of its inverse information matrix (the smoothed covariances)."""
+    N = Y.size
+    rows, rhs, w = [], [], []
+
+    def add(coef: dict[int, np.ndarray], b: np.ndarray, cov: np.ndarray) -> None:
+        L = np.linalg.cholesky(np.linalg.inv(cov))  # whitening: ‖Lᵀ(J x − b)‖²
+        J = np.zeros((b.size, 3 * N))
+        for k, c in coef.items():
+            J[:, 3 * k: 3 * k + 3] = c
+        rows.append(L.T @ J)
+        rhs.append(L.T @ b)
+        w.append(None)
+
+    add({0: np.eye(3)}, M0, P0_LIN)
+    for k in range(1, N):
+        add({k: np.eye(3), k - 1: -A_LIN}, np.zeros(3), Q_LIN)
+    for k in range(N):
+        add({k: H_LIN}, Y[k:k + 1], np.diag(R_LIN))
+    J, b = np.vstack(rows), np.concatenate(rhs)
+    x = np.linalg.lstsq(J, b, rcond=None)[0].reshape(N, 3)
+    cov = np.linalg.inv(J.T @ J)
+    return x, np.array([cov[3 * k: 3 * k + 3, 3 * k: 3 * k + 3] for k in range(N)])
+
+
+def test_rts_equals_batch_least_squares_on_a_linear_gaussian_model():
+    _, Y = _simulate(np.random.default_rng(3), 60)
+    _, _, XS, PS = _filter_smooth(Y)
+    xb, pb = _batch_least_squares(Y)
+    np.testing.assert_allclose(XS, xb, rtol=0, atol=1e-9 * max(1.0, np.abs(xb).max()))
+    np.testing.assert_allclose(PS, pb, rtol=0, atol=1e-9 * max(1.0, np.abs(pb).max()))
+
+
+def test_monte_carlo_nees_of_filter_and_smoother_is_inside_its_chi2_band():
+    seeds, N = 25, 80
+    nf, ns = [], []
+    for seed in range(seeds):
+        X, Y = _simulate(np.random.default_rng(100 + seed), N)
+        XF, PF, XS, PS = _filter_smooth(Y)
+        nf.append(metrics.nees(XF - X, PF))
+        ns.append(metrics.nees(XS - X, PS))
+    for v in (np.array(nf), np.array(ns)):  # per time step, averaged over the runs: χ²(3 × seeds)/seeds
+        lo, hi = metrics.chi2_band(3 * seeds, 0.99)
+        inside = np.mean((v.mean(axis=0) >= lo / seeds) & (v.mean(axis=0) <= hi / seeds))
+        assert inside >= 0.95
+        # the mean over time and runs: samples of one run are correlated, so count each run as one χ²(3)
+        lo, hi = metrics.chi2_band(3 * seeds)
+        assert lo / seeds <= v.mean() <= hi / seeds
+
+
+def test_nis_consistency_of_chi2_samples():
+    rng = np.random.default_rng(5)
+    m = np.full(20000, 3)
+    nis = rng.chisquare(3, m.size)
+    c = metrics.nis_consistency(nis, m)
+    assert c["mean_band"][0] <= c["mean"] <= c["mean_band"][1]
+    assert abs(c["inside_fraction"] - 0.95) < 0.01
+    c = metrics.nis_consistency(nis * 1e-3, m)  # the paper tuning's picture: far below its band
+    assert c["mean"] < c["mean_band"][0] and c["inside_fraction"] < 0.01
+
+
+def test_consistency_accumulator_coverage_and_nees_of_gaussian_errors():
+    rng = np.random.default_rng(8)
+    sig = np.array([1e-4, 2e-4, 3e-4])
+    e = rng.normal(size=(30000, 3)) * sig
+    acc = metrics.ConsistencyAccumulator(e.shape[0])
+    cov = np.broadcast_to(np.diag(sig**2), (e.shape[0], 3, 3))
+    acc.add(0, e[:10000], np.broadcast_to(sig, (10000, 3)), cov[:10000])
+    acc.add(10000, e[10000:], np.broadcast_to(sig, (20000, 3)), cov[10000:])
+    r = acc.result()
+    for a in "xyz":
+        assert abs(r["coverage_2sigma"][a] - 0.9545) < 0.01
+        assert abs(r["sigma_over_rms"][a] - 1.0) < 0.02
+    assert r["nees"]["mean_band"][0] <= r["nees"]["mean"] <= r["nees"]["mean_band"][1]
+
+
+# ---- the cable robot: constraints and smoother, numpy against compiled ------------------------------------
+SENSORS_LIKE = Tuning(q=Block4(7e-9, 6e-6, 2e-15, 1.4e-12), r=9.14e-6, p0=Block4(1e-4, 1e-1, 2.5e-5, 1e-2),
+                      name="sensors-like", constraints=Constraints(1e-14, 1e-12))
+
+
+def _moving(robot, N, seed=4):
+    p = np.array([0.8, 0.9, 0.95])
+    t, theta, effort = static_log(robot, p, N=N)
+    rng = np.random.default_rng(seed)
+    effort = effort + 0.02 * np.sin(np.outer(t, [3.0, 4.0, 5.0, 6.0])) + rng.normal(0, 3e-3, effort.shape)
+    step = 2 * np.pi / 600
+    theta = step * np.round((theta + 1e-3 * np.sin(np.outer(t, [2.0, 3.0, 4.0, 5.0]))) / step)
+    return t, theta, effort, p  # a start on the manifold (see the test below)
+
+
+@pytest.mark.parametrize("form", [Penalty(), UdwadiaKalaba(chi=500, phi=500), UdwadiaKalabaPhohomsiri(chi=500,
+                                                                                                       phi=500)],
+                         ids=["ekf-p", "ekf-uk", "ekf-ukp"])
+def test_constrained_filter_and_smoother_numpy_equals_compiled(paper_robot, form):
+    """Both loops to 1e-8. The start is consistent with the angles: from a start off the manifold the first
+    tight update amplifies round-off by ~H P0 Hᵀ / r_c (1e11 here), and neither loop is then reproducible
+    to 1e-8 even against itself (x0 moved by one ulp moves the numpy result by 3e-9, the compiled one is 6e-8
+    away)."""
+    pytest.importorskip("numba")
+    from cdpr_cli.core import ekf_fast
+
+    r = paper_robot
+    t, theta, effort, p0 = _moving(r, 300)
+    cfg = FilterConfig(formulation=form, tuning=SENSORS_LIKE, sensors=(0, 1, 2))
+    x0 = ekf.initial_state(r, p0, theta[0], cfg.sensors)
+    ref = ekf.run_filter(r, t, theta, effort, "torque", x0, cfg, record_cov=True)
+    fast = ekf_fast.run_filter_fast(r, t, theta, effort, "torque", x0, cfg, record_cov=True, chunk=97)
+    np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(fast.sigma, ref.sigma, rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(fast.cov, ref.cov, rtol=0, atol=1e-8 * np.abs(ref.cov).max())
+    # on the manifold: Φ ≈ 0, Φ_q q̇ ≈ 0, and P has no variance across it (H_c P H_cᵀ at the r_c level)
+    g, H = ekf.constraint_residual(r, ref.x[-1])
+    assert np.max(np.abs(g[:4])) < 1e-9 and np.max(np.abs(g[4:])) < 1e-8
+    HPH = H @ ekf.unpack_upper(ref.cov[-1], 2 * r.s) @ H.T
+    assert np.max(np.abs(np.diag(HPH))) < 1e-12
+    sm_ref = ekf.rts_smooth(r, t, effort, "torque", cfg, ref)
+    sm_fast = ekf_fast.rts_smooth_fast(r, t, effort, "torque", cfg, fast, chunk=61)
+    np.testing.assert_allclose(sm_fast.x_smooth, sm_ref.x_smooth, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(sm_fast.sigma_smooth, sm_ref.sigma_smooth, rtol=0, atol=1e-8 * sm_ref.sigma_smooth.max())
+    # the last sample's smoothed estimate is its filtered one; earlier ones are at least as certain
+    np.testing.assert_array_equal(sm_ref.x_smooth[-1], ref.x[-1])
+    assert np.all(sm_ref.sigma_smooth[:, r.s:r.s + 3] <= ref.sigma[:, r.s:r.s + 3] * (1 + 1e-9))
+
+
+def test_unconstrained_tunings_are_unchanged_by_the_constraint_option(paper_robot):
+    """The paper's filter (no [constraints]) and the same with constraints differ; without them it is eq 36–40."""
+    r = paper_robot
+    t, theta, effort, p0 = _moving(r, 60)
+    cfg = FilterConfig(formulation=UdwadiaKalaba(), tuning=replace(SENSORS_LIKE, constraints=None), sensors=(0, 1, 2))
+    x0 = ekf.initial_state(r, p0, theta[0], cfg.sensors)
+    plain = ekf.run_filter(r, t, theta, effort, "torque", x0, cfg)
+    cons = ekf.run_filter(r, t, theta, effort, "torque", x0, replace(cfg, tuning=SENSORS_LIKE))
+    assert np.max(np.abs(ekf.phi(r, cons.x[:, r.s:]))) < 1e-3 * np.max(np.abs(ekf.phi(r, plain.x[:, r.s:])))
