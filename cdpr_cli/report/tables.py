@@ -155,13 +155,37 @@ def _scalar_row(ms: Sequence[Mapping], key: str, metric: str, unit: str, path: t
                tuple(_num(_get(m, *path)) for m in ms), kind)
 
 
+def _smoothed_rows(ms: Sequence[Mapping], block: str, unit: str) -> list[Row]:
+    """``--smoother rts`` runs: the smoothed estimate's RMS and max error per axis."""
+    if all(_get(m, "smoothed", block) is None for m in ms):
+        return []
+    return [Row(f"smoothed_{stat}_{a}", f"smoothed {stat.upper() if stat == 'rms' else stat} [{unit}]", a, unit,
+                tuple(_num(_get(m, "smoothed", block, stat, a)) for m in ms)) for stat in ("rms", "max") for a in AXES]
+
+
+def _coverage_rows(ms: Sequence[Mapping], what: str) -> list[Row]:
+    """With truth: the fraction of errors inside ±2σ and median σ / RMS per axis, filtered and smoothed."""
+    rows: list[Row] = []
+    for pre, path, name in (("", ("consistency", what), ""), ("smoothed_", ("smoothed", "consistency", what),
+                                                              "smoothed ")):
+        if all(_get(m, *path) is None for m in ms):
+            continue
+        rows += [Row(f"{pre}coverage_{a}", f"{name}inside ±2σ", a, "",
+                     tuple(_num(_get(m, *path, "coverage_2sigma", a)) for m in ms), "fraction") for a in AXES]
+        rows += [Row(f"{pre}sigma_over_rms_{a}", f"{name}median σ / RMS", a, "",
+                     tuple(_num(_get(m, *path, "sigma_over_rms", a)) for m in ms)) for a in AXES]
+    return rows
+
+
 def position_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table:
     """Paper Table 1 (+ max errors, the FK1234 baseline and the ±kσ band inclusion of §5.2)."""
     rows = [*_axis_rows(ms, "position_error", "rms", "rms", "RMS", "m"),
             *_axis_rows(ms, "position_error", "max", "max", "max", "m"),
             *_axis_rows(ms, "fk_position_error", "rms", "fk_rms", "FK1234 RMS", "m"),
             *_axis_rows(ms, "fk_position_error", "max", "fk_max", "FK1234 max", "m"),
-            *_band_rows(ms)]
+            *_band_rows(ms),
+            *_smoothed_rows(ms, "position_error", "m"),
+            *_coverage_rows(ms, "position")]
     return Table("position", "Position error against the reference", tuple(labels), tuple(rows))
 
 
@@ -170,7 +194,9 @@ def velocity_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table:
     rows = [*_axis_rows(ms, "velocity_error", "rms", "rms", "RMS", "m/s"),
             *_axis_rows(ms, "velocity_error", "max", "max", "max", "m/s"),
             *_axis_rows(ms, "fk_velocity_error", "rms", "fk_rms", "FK1234 RMS", "m/s"),
-            *_axis_rows(ms, "fk_velocity_error", "max", "fk_max", "FK1234 max", "m/s")]
+            *_axis_rows(ms, "fk_velocity_error", "max", "fk_max", "FK1234 max", "m/s"),
+            *_smoothed_rows(ms, "velocity_error", "m/s"),
+            *_coverage_rows(ms, "velocity")]
     return Table("velocity", "Velocity error against the reference", tuple(labels), tuple(rows))
 
 
@@ -187,6 +213,19 @@ def consistency_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table:
     rows = [_scalar_row(ms, "constraint_max", "ΦᵀΦ max", "m⁴", ("constraint_violation", "max")),
             _scalar_row(ms, "constraint_rms", "ΦᵀΦ RMS", "m⁴", ("constraint_violation", "rms")),
             _scalar_row(ms, "nis_mean", "NIS mean", "", ("nis_mean",))]
+    if any(_get(m, "nis", "mean_band") is not None for m in ms):
+        rows += [Row("nis_band_lo", "NIS mean: χ² 95 % band, low", "", "",
+                     tuple(_num((_get(m, "nis", "mean_band") or [None, None])[0]) for m in ms)),
+                 Row("nis_band_hi", "NIS mean: χ² 95 % band, high", "", "",
+                     tuple(_num((_get(m, "nis", "mean_band") or [None, None])[1]) for m in ms)),
+                 _scalar_row(ms, "nis_inside", "NIS samples inside their χ² 95 % band", "",
+                             ("nis", "inside_fraction"), "fraction")]
+    for what in ("position", "velocity"):
+        if any(_get(m, "consistency", what, "nees") is not None for m in ms):
+            rows += [_scalar_row(ms, f"nees_{what}", f"NEES {what} mean (3 dof)", "",
+                                 ("consistency", what, "nees", "mean")),
+                     _scalar_row(ms, f"nees_{what}_inside", f"NEES {what} inside χ²(3) 95 % band", "",
+                                 ("consistency", what, "nees", "inside_fraction"), "fraction")]
     if any(_get(m, "nis_dof") is not None for m in ms):
         rows.append(_scalar_row(ms, "nis_dof", "NIS dof (mean observed angles)", "", ("nis_dof",)))
     for key, name in (("n_gaps", "gaps in the log"), ("n_masked", "missing angle readings")):
