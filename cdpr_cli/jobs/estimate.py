@@ -510,12 +510,17 @@ class _Measure:
         s, ns = robot.s, 2 * robot.s
         has_p, has_v = tr is not None and tr.p is not None, tr is not None and tr.v is not None
         # consistency against the truth: NEES from the P blocks, coverage, σ/RMS
+        nees: dict[str, np.ndarray] = {}
         if has_p:
-            self.cons_p.add(start, part.p - ref_p, part.sigma[:, s:s + 3],
-                            None if part.cov is None else _blocks(part.cov, s, ns))
+            cp = None if part.cov is None else _blocks(part.cov, s, ns)
+            self.cons_p.add(start, part.p - ref_p, part.sigma[:, s:s + 3], cp)
+            if cp is not None:
+                nees["nees_p"] = metrics.nees(part.p - ref_p, cp)
         if has_v:
-            self.cons_v.add(start, part.v - ref_v, part.sigma[:, :3],
-                            None if part.cov is None else _blocks(part.cov, 0, ns))
+            cv = None if part.cov is None else _blocks(part.cov, 0, ns)
+            self.cons_v.add(start, part.v - ref_v, part.sigma[:, :3], cv)
+            if cv is not None:
+                nees["nees_v"] = metrics.nees(part.v - ref_v, cv)
         if self.smoothed:
             xs = part.x_smooth
             self.spos.add(xs[:, s:s + 3], ref_p)
@@ -528,7 +533,7 @@ class _Measure:
         self.negative.add(part.t, part.tension)
         if self.inside is not None:
             self.inside.add(part.p, fk_p)
-        return _table(part, ref_p, ref_v, fk_p, fk_v)
+        return {**_table(part, ref_p, ref_v, fk_p, fk_v), **nees}
 
     def check(self) -> None:
         """The χ² test of the innovations over the whole run (:func:`check_innovations`)."""

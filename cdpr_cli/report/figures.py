@@ -199,10 +199,39 @@ def plot_errors(axes: Sequence[Axes], cols: Mapping[str, np.ndarray], label: str
         else:
             ok = np.isfinite(e)
             r = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None
+        sig = cols.get(f"sigma_{c}")
+        if sig is not None and not ref_is_fk:  # the filter's own ±2σ around zero: where its error should lie
+            idx = minmax_indices(sig)
+            ax.fill_between(t[idx], -2 * scale * np.asarray(sig)[idx], 2 * scale * np.asarray(sig)[idx],
+                            color=filter_colour(filt), alpha=0.15, linewidth=0, label="±2σ (filter)")
         plot_series(ax, t, e * scale, color=filter_colour(filt), lw=0.9, label=f"{label} (RMS {eng(r)} {si})")
+        if f"smoothed_{c}" in cols:
+            plot_series(ax, t, (cols[f"smoothed_{c}"] - cols[f"ref_{c}"]) * scale, color="#ff7f0e", lw=0.8,
+                        label="RTS smoothed")
         _zero_line(ax)
         name = f"e_{a}" if kind == "position" else f"e_d{a}/dt"
         _style(ax, f"{name} [{unit}]", xlabel=j == len(axes) - 1)
+        _legend(ax)
+
+
+def plot_consistency(axes: Sequence[Axes], cols: Mapping[str, np.ndarray], dof: float) -> None:
+    """NIS over time against its χ²(dof) 95 % bounds, and with truth the position and velocity NEES against
+    χ²(3)'s (MBDE-MATLAB's Mahalanobis plot): a consistent filter keeps ~95 % of the samples between the lines."""
+    from cdpr_cli.core.metrics import chi2_band
+
+    t = cols["t"]
+    series = [("nis", "NIS", dof), ("nees_p", "NEES position", 3.0), ("nees_v", "NEES velocity", 3.0)]
+    for j, (ax, (key, name, d)) in enumerate(zip(axes, [x for x in series if x[0] in cols], strict=False)):
+        v = np.asarray(cols[key], dtype=float)
+        ok = np.isfinite(v) & (v > 0)
+        if ok.any():
+            idx = minmax_indices(np.where(ok, v, np.nan))
+            ax.semilogy(t[idx], v[idx], lw=0.6, color="#1f77b4", label=name)
+        lo, hi = chi2_band(d)
+        for b in (lo, hi):
+            ax.axhline(float(b), color="#d62728", lw=0.9, ls="--")
+        ax.plot([], [], color="#d62728", ls="--", label=f"χ²({d:g}) 95 % bounds")
+        _style(ax, name, xlabel=j == len(axes) - 1)
         _legend(ax)
 
 
@@ -295,6 +324,11 @@ def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str,
         fig, ax = _figure(2, 1, (9.0, 6.0), f"{label}: motor angles and speeds")
         plot_motors(ax[:, 0], cols)
         figs["motors"] = fig
+    if "nis" in cols and np.any(np.isfinite(np.asarray(cols["nis"], dtype=float))):
+        rows = 1 + sum(k in cols for k in ("nees_p", "nees_v"))
+        fig, ax = _figure(rows, 1, (9.0, 2.6 * rows + 1.0), f"{label}: consistency (NIS, NEES)")
+        plot_consistency(ax[:, 0], cols, float(m.get("nis_dof") or 1.0))
+        figs["consistency"] = fig
     if "tension_1" in cols:
         fig, ax = _figure(1, 1, (9.0, 3.8), f"{label}: cable tensions")
         plot_tensions(ax[0, 0], cols)
