@@ -45,7 +45,7 @@ def infer_step(theta: np.ndarray) -> float | None:
         return None
     step = float(np.min(d))
     frac = np.abs(d / step - np.round(d / step))
-    return step if np.mean(frac < GRID_TOL * np.maximum(1.0, np.round(d / step))) > 0.9 else None
+    return step if np.mean(frac < GRID_TOL) > 0.9 else None
 
 
 def noise_from_differences(x: np.ndarray) -> float:
@@ -61,7 +61,9 @@ def noise_from_differences(x: np.ndarray) -> float:
 def angle_resolution(theta: np.ndarray, metadata: dict,
                      counts_per_rev: tuple[float, ...] | None = None) -> AngleResolution:
     """Δ and σ of the angles from the counts per revolution a CSV of counts was read with, else the log's own
-    sensor description (cdpr's ``simulate_settings.angle_sensor``), else inferred from the readings."""
+    sensor description (cdpr's ``simulate_settings.angle_sensor``), else inferred from the readings: Δ from
+    their steps; σ from their second differences when they are not on a grid (on one, the differences are
+    the rounding's, so a quantised sensor's own noise is known only from a description)."""
     n = theta.shape[1]
     if counts_per_rev:
         cpr = np.broadcast_to(np.asarray(counts_per_rev, dtype=float), (n,))
@@ -80,7 +82,7 @@ def angle_resolution(theta: np.ndarray, metadata: dict,
         st = infer_step(theta[:, i])
         sd = noise_from_differences(theta[:, i])
         steps[i] = st if st is not None else 0.0
-        noise[i] = sd if st is None or sd > st / np.sqrt(12) else 0.0
+        noise[i] = sd if st is None else 0.0  # on a grid, the differences are the rounding's, not noise
     counts = [f"{2 * np.pi / v:.0f}" if v > 0 else "none" for v in steps]
     return AngleResolution(steps, noise, "inferred from the log's angle steps (counts/rev " + ", ".join(counts) + ")")
 
