@@ -107,7 +107,7 @@ MANIFEST: dict[str, Case] = {
         "estimate {c}/valid.mcap --filter ekf-uk --chi 3000 --phi 3000 -o {out}", E, (
             "--chi/--phi: chi=3000, phi=3000 make the constraint error grow under forward Euler at dt=1 ms",
             "stable only for dt < 0.6667 ms", "hint: log ", "valid.mcap has dt up to 1 ms")),
-    "diverging filter": Case("estimate {c}/diverging.csv -o {out}", E, (
+    "diverging filter": Case("estimate {c}/diverging.csv --tuning paper -o {out}", E, (
         r"re:diverging\.csv: t=0\.\d+ s: filter diverged: ", "hint: check units")),
     "innovations beyond chi2 (encoder wrap)": Case("estimate {c}/encoder_wrap.csv --tuning experiment -o {out}", E, (
         "encoder_wrap.csv: t=0.15 s: filter diverged: innovation NIS", "times its χ² bound",

@@ -37,7 +37,7 @@ def _lines(ax) -> dict[str, object]:
 def test_estimate_figures_have_the_paper_panels(table):
     figs = figures.estimate_figures(table, "EKF-P {1,2,3}", BAND)
     assert {k: len(f.axes) for k, f in figs.items()} == {
-        "positions": 3, "velocities": 3, "errors": 6, "motors": 2, "tensions": 1}
+        "positions": 3, "velocities": 3, "errors": 6, "motors": 2, "consistency": 1, "tensions": 1}
     pos = figs["positions"].axes
     for ax, a in zip(pos, "xyz", strict=True):
         lines = _lines(ax)
@@ -87,7 +87,7 @@ def test_fk_reference_draws_fk_once_and_the_band_around_zero_error(table):
 def test_write_estimate_figures_writes_pngs(table, tmp_path):
     paths = figures.write_estimate_figures(table, tmp_path / "figures", "EKF-P {1,2,3}", BAND)
     assert [p.name for p in paths] == ["positions.png", "velocities.png", "errors.png", "motors.png",
-                                       "tensions.png"]
+                                       "consistency.png", "tensions.png"]
     from matplotlib.image import imread
 
     for p in paths:
@@ -97,7 +97,8 @@ def test_write_estimate_figures_writes_pngs(table, tmp_path):
 
 def test_table_without_motor_columns_and_missing_columns(table):
     core = {k: v for k, v in table.items() if not k.startswith(("theta", "omega", "tension"))}
-    assert set(figures.estimate_figures(core, "EKF-P {1,2,3}")) == {"positions", "velocities", "errors"}
+    assert set(figures.estimate_figures(core, "EKF-P {1,2,3}")) == {"positions", "velocities", "errors",
+                                                                     "consistency"}
     with pytest.raises(InputError, match="no column 'vz'"):
         figures.estimate_figures({k: v for k, v in core.items() if k != "vz"}, "EKF-P {1,2,3}")
 
@@ -180,3 +181,18 @@ def test_in_memory_report_writes_figures(table, metrics, tmp_path):
                                              "timing.png"]
     assert all(p.read_bytes().startswith(PNG) for p in res.figures)
     assert (tmp_path / "r.md").read_text(encoding="utf-8") == res.text and "| A | — |" in res.text
+
+
+def test_consistency_figure_draws_nis_and_nees_against_their_chi2_bounds(table):
+    from scipy.stats import chi2
+
+    cols = dict(table)
+    n = len(cols["t"])
+    cols["nees_p"], cols["nees_v"] = np.full(n, 3.0), np.full(n, 2.0)
+    figs = figures.estimate_figures(cols, "EKF-P {1,2,3}", metrics={"nis_dof": 3.0})
+    axes = figs["consistency"].axes
+    assert len(axes) == 3
+    for ax in axes:  # the two dashed χ² lines of each panel at the 2.5 % and 97.5 % points
+        levels = sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--"
+                        and len(line.get_ydata()))
+        np.testing.assert_allclose(levels, [chi2.ppf(0.025, 3), chi2.ppf(0.975, 3)], rtol=1e-9)

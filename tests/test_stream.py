@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -169,7 +170,7 @@ def test_streamed_outputs_are_the_whole_runs(both):
 
     close(ma, mb)
     assert sorted(p.name for p in (tmp / "stream" / "figures").iterdir()) == [
-        "errors.png", "motors.png", "positions.png", "tensions.png", "velocities.png"]
+        "consistency.png", "errors.png", "motors.png", "positions.png", "tensions.png", "velocities.png"]
     assert streamed.result is None and streamed.log is None and streamed.metrics == mb
 
 
@@ -275,3 +276,48 @@ def test_a_failed_run_leaves_no_writer_thread(tmp_path, monkeypatch):
     with pytest.raises(DivergenceError):
         est.run_to_dir(cfg, tmp_path / "out", figures=False)
     assert {t.name for t in threading.enumerate()} - before == set()
+
+
+@pytest.fixture(scope="module")
+def smoothed_runs():
+    """--smoother rts on the line log in memory, with both engines."""
+    cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), sensors=(1, 2, 3), smoother="rts")
+    return {e: est.run(replace(cfg, engine=e)) for e in ("numpy", "compiled")}
+
+
+def test_smoother_engines_agree_on_the_line_log(smoothed_runs):
+    pytest.importorskip("numba")
+    a, b = smoothed_runs["numpy"].result, smoothed_runs["compiled"].result
+    np.testing.assert_allclose(b.x_smooth, a.x_smooth, rtol=1e-8, atol=1e-8)  # 1e-8 of max(1, |x|): θ̇ ~ 5 rad/s
+    np.testing.assert_allclose(b.x, a.x, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(b.sigma_smooth, a.sigma_smooth, rtol=0, atol=1e-8 * a.sigma_smooth.max())
+
+
+def test_streamed_smoother_equals_the_in_memory_one_and_leaves_no_spill(smoothed_runs, tmp_path, monkeypatch):
+    whole = smoothed_runs["compiled"]
+    monkeypatch.setattr(est, "STREAM_CHUNK", 512)  # six parts, read back in reverse
+    est.run_to_dir(whole.config, tmp_path / "out", figures=False)
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]  # the spill files had no name, nothing is left
+    b = _csv(tmp_path / "out" / "estimate.csv")
+    s, res = whole.robot.s, whole.result
+    for j, a in enumerate("xyz"):
+        np.testing.assert_array_equal(b[f"smoothed_{a}"], res.x_smooth[:, s + j])
+        np.testing.assert_array_equal(b[f"smoothed_sigma_v{a}"], res.sigma_smooth[:, j])
+        np.testing.assert_array_equal(b[a], res.x[:, s + j])  # the filtered estimate is kept
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["smoothed"]["position_error"]["rms"] == pytest.approx(whole.metrics["smoothed"]["position_error"]["rms"],
+                                                                   rel=1e-12)
+
+
+def test_a_failing_backward_pass_leaves_nothing(tmp_path, monkeypatch):
+    from cdpr_cli.core import ekf_fast
+
+    def fail(self, a, b, x_f, cov_f):  # noqa: ANN001
+        raise OSError("disk gone")
+
+    monkeypatch.setattr(ekf_fast.Smoother, "block", fail)
+    monkeypatch.setattr(est, "_NumpySmoother", type("F", (), {"__init__": lambda s, p: None, "block": fail}))
+    cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), sensors=(1, 2, 3), smoother="rts")
+    with pytest.raises(OSError, match="disk gone"):
+        est.run_to_dir(cfg, tmp_path / "out", figures=False)
+    assert list(tmp_path.iterdir()) == []
