@@ -75,7 +75,9 @@ def write_tum(path: Path, stamps, p) -> Path:
 
 
 def estimate(log_path, out, *extra):
-    res = invoke("estimate", log_path, "--filter", "ekf-uk", "-o", out, "--no-figures", *extra)
+    # the paper tuning, as these offsets and frames were measured with (the default sensors tuning moves them
+    # within the evaluation's own accuracy, e.g. a 3° rotation recovered as 2.993°)
+    res = invoke("estimate", log_path, "--filter", "ekf-uk", "--tuning", "paper", "-o", out, "--no-figures", *extra)
     return res, (json.loads((out / "metrics.json").read_text()) if res.exit_code == 0 else None)
 
 

@@ -19,6 +19,11 @@ from cdpr_cli.log import Log, Truth
 LINE = Path(__file__).resolve().parents[1] / "sample_logs" / "line_encoder.csv"
 
 
+# a fixed tuning: the default sensors tuning reads the sample's sensor description, which a CSV rewritten
+# here does not carry (it would infer the same step but the effort noise from the data: another tuning)
+TUNING = "paper"
+
+
 def with_truth(log: Log, **fields) -> Log:
     return Log(t=log.t, theta=log.theta, effort=log.effort, effort_kind=log.effort_kind, t0_ns=log.t0_ns,
                truth=Truth(**fields), motor_names=log.motor_names, robot_name=log.robot_name)
@@ -27,7 +32,7 @@ def with_truth(log: Log, **fields) -> Log:
 @pytest.fixture(scope="module")
 def full():
     log = read_log(LINE)
-    return log, run(EstimateConfig(log=str(LINE), filter="ekf-uk", sensors=(1, 2, 3))).metrics
+    return log, run(EstimateConfig(log=str(LINE), filter="ekf-uk", sensors=(1, 2, 3), tuning=TUNING)).metrics
 
 
 def test_no_tensions_is_measured_as_far_as_it_goes(full, tmp_path):
@@ -40,7 +45,7 @@ def test_no_tensions_is_measured_as_far_as_it_goes(full, tmp_path):
     back = read_log(path)
     assert back.truth.missing == ("tension",)
     np.testing.assert_array_equal(back.truth.p, tr.p)
-    m = run(EstimateConfig(log=str(path), filter="ekf-uk", sensors=(1, 2, 3))).metrics
+    m = run(EstimateConfig(log=str(path), filter="ekf-uk", sensors=(1, 2, 3), tuning=TUNING)).metrics
     assert m["reference"] == "truth" and m["truth_missing"] == ["true_tension_i"]
     assert "tension_error" not in m
     for key in ("position_error", "velocity_error", "fk_position_error", "fk_velocity_error", "motor_error"):
@@ -52,7 +57,8 @@ def test_velocities_only_measure_the_velocity(full, tmp_path):
     log, m_full = full
     path = tmp_path / "v_only.csv"
     write_log(with_truth(log, v=log.truth.v), path)
-    res = CliRunner().invoke(cli, ["estimate", str(path), "--filter", "ekf-uk", "--sensors", "1,2,3", "-o",
+    res = CliRunner().invoke(cli, ["estimate", str(path), "--filter", "ekf-uk", "--sensors", "1,2,3", "--tuning",
+                                   TUNING, "-o",
                                    str(tmp_path / "out"), "--no-figures"])
     assert res.exit_code == 0, res.output
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
