@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -61,8 +62,9 @@ def test_simulated_log_is_decoded_by_the_library(tmp_path):
         np.testing.assert_array_equal(stack(truth, key), getattr(log.truth, key), err_msg=key)
 
 
-def test_estimate_mcap_is_decoded_by_the_library(tmp_path):
-    r = run(EstimateConfig(log=LINE, filter="ekf-uk", sensors=(1, 2, 3)))
+@pytest.mark.parametrize("smoother", ["none", "rts"])
+def test_estimate_mcap_is_decoded_by_the_library(tmp_path, smoother):
+    r = run(EstimateConfig(log=LINE, filter="ekf-uk", sensors=(1, 2, 3), smoother=smoother))
     export.write_estimate(r, tmp_path / "out", figures=False)
     table = pd.read_csv(tmp_path / "out" / "estimate.csv", comment="#", **exact_float_kw())
     got = decoded(tmp_path / "out" / "estimate.mcap")
@@ -70,7 +72,7 @@ def test_estimate_mcap_is_decoded_by_the_library(tmp_path):
     times, msgs = got["/cdpr/estimate"]
     assert len(msgs) == len(table) == 3001
     np.testing.assert_allclose((np.array(times) - r.log.t0_ns) / 1e9, table["t"], rtol=0, atol=1e-9)
-    for name, width, _, columns in export.estimate_fields(r.result.n):
+    for name, width, _, columns in export.estimate_fields(r.result.n, list(table.columns)):
         values = stack(msgs, name)
         expect = table[columns].to_numpy(dtype=float)
         # the CSV round-trips float64: the message and the CSV hold the same doubles (NaN where the CSV is empty)

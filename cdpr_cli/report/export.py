@@ -146,9 +146,10 @@ def _stamps(t: np.ndarray, t0_ns: int, path: Path) -> tuple[np.ndarray, int]:
     return stamps + shift, shift
 
 
-def estimate_fields(n: int) -> list[tuple[str, int, str, list[str]]]:
+def estimate_fields(n: int, names: list[str] | None = None) -> list[tuple[str, int, str, list[str]]]:
     """The fields of estimate.mcap's ``cdpr/msg/Estimate`` message for ``n`` motors: (name, array length or
-    0 for a scalar, comment, the estimate.csv columns it holds)."""
+    0 for a scalar, comment, the estimate.csv columns it holds); with the table's column ``names``, also
+    the optional ones it has (``--smoother rts``'s smoothed state and σ, the NEES against truth)."""
     def axes(prefix: str) -> list[str]:
         return [f"{prefix}{a}" for a in "xyz"]
 
@@ -165,7 +166,14 @@ def estimate_fields(n: int) -> list[tuple[str, int, str, list[str]]]:
             ("reference_p", 3, "reference position, m", axes("ref_")),
             ("reference_v", 3, "reference velocity, m/s", axes("ref_v")),
             ("fk_p", 3, "FK1234 position, m (NaN: infeasible)", axes("fk_")),
-            ("fk_v", 3, "FK1234 velocity, m/s", axes("fk_v"))]
+            ("fk_v", 3, "FK1234 velocity, m/s", axes("fk_v"))] + [
+        f for f in (("smoothed_p", 3, "RTS-smoothed position, m", axes("smoothed_")),
+                    ("smoothed_v", 3, "RTS-smoothed velocity, m/s", axes("smoothed_v")),
+                    ("smoothed_sigma_p", 3, "RTS-smoothed position std, m", axes("smoothed_sigma_")),
+                    ("smoothed_sigma_v", 3, "RTS-smoothed velocity std, m/s", axes("smoothed_sigma_v")),
+                    ("nees_p", 0, "position NEES against the truth (3 dof)", ["nees_p"]),
+                    ("nees_v", 0, "velocity NEES against the truth (3 dof)", ["nees_v"]))
+        if names is not None and all(c in names for c in f[3])]
 
 
 class McapEstimateWriter:
@@ -182,7 +190,7 @@ class McapEstimateWriter:
         from cdpr_cli.ingest.mcap_writer import CdrMcapWriter
 
         self.stamps, self.shift = _stamps(t, t0_ns, path)
-        self.spec = estimate_fields(n)
+        self.spec = estimate_fields(n, names)
         self.fields = [(name, w, comment) for name, w, comment, _ in self.spec]
         self.w = CdrMcapWriter(path)
         self.w.channel("/cdpr/estimate", "cdpr/msg/Estimate", self.fields)
