@@ -302,13 +302,13 @@ def load_tuning(name_or_path: str | Path = "paper") -> TuningFile:
                               "or give a TOML file (schemas/tuning.schema.json)")
     doc = read_toml(p)
     validate(doc, "tuning", path=p)
-    r = float(doc["R"]["theta"])
+    r = float(doc["R"]["theta"]) if "R" in doc else R_PLAUSIBLE[0]  # a [sensors] file: R is built per log
     if not R_PLAUSIBLE[0] <= r <= R_PLAUSIBLE[1]:  # 1e-300: the innovation covariance is singular in float64
         raise ConfigError(f"{r:g} rad² is not a plausible angle variance (expected {R_PLAUSIBLE[0]:g} to "
                           f"{R_PLAUSIBLE[1]:g} rad²)", path=p, where="R.theta",
                           hint="R is the variance of one angle: (1 mrad)² = 1e-6")
     for key in ("Q", "P0"):
-        for name, v in doc[key].items():
+        for name, v in doc.get(key, {}).items():
             if isinstance(v, int | float) and not 0 <= float(v) <= BLOCK_MAX:
                 raise ConfigError(f"{float(v):g} is not a plausible variance (expected 0 to {BLOCK_MAX:g})", path=p,
                                   where=f"{key}.{name}")
