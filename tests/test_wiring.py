@@ -145,7 +145,7 @@ def test_estimate_refuses_with_the_fix_and_inspect_lists_it(tmp_path):
         f"suspect: {s}" for s in wiring.suspicions(load_robot(robot), log.t, theta, log.effort, log.effort_kind)
         for s in [s.detail]]
     res = CliRunner().invoke(cli, ["estimate", str(bad), "--robot", robot, "-o", str(tmp_path / "o"), "-q",
-                                   "--no-checks", "--no-figures"])
+                                   "--no-checks", "--tuning", "paper", "--no-figures"])
     assert res.exit_code == 0, res.stderr
 
 
