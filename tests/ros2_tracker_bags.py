@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 from mcap_ros2.writer import Writer
-
-from tests.ros2_bags import JOINT_STATE_MSGDEF, joint_state
+from ros2_bags import JOINT_STATE_MSGDEF, joint_state
 
 _HEADER = """\
 ================================================================================

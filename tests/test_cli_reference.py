@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from ros2_bags import T0_NS
+from ros2_tracker_bags import write_robot_and_tracker
 
 from cdpr_cli.cli import cli
 from cdpr_cli.ingest import read_log
 from cdpr_cli.ingest.csv_log import exact_float_kw
-from tests.ros2_bags import T0_NS
-from tests.ros2_tracker_bags import write_robot_and_tracker
 
 EVO_MISSING = "evo is in the test extra (pip install -e '.[test]') on Python >= 3.11, which evo needs"
 
