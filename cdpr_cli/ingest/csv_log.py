@@ -40,6 +40,7 @@ import json
 import os
 import re
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
@@ -595,40 +596,86 @@ def _angle_scale(options: ReadOptions, n: int) -> np.ndarray:
     return np.ones(n)
 
 
-def _read_mapped(path: Path, options: ReadOptions) -> Log:
+@dataclass(frozen=True)
+class CsvHeader:
+    """A CSV's bytes, its metadata comments, its header's cells and delimiter, and where the header is."""
+
+    data: bytes
+    meta: dict
+    columns: tuple[str, ...]
+    sep: str
+    line: int  # the header's line number
+    end: int  # offset of the newline that ends the header
+
+    @property
+    def where(self) -> str:
+        return f"line {self.line} (header)"
+
+
+@dataclass(frozen=True)
+class MappedRows:
+    """The text cells of a CSV's wanted columns ("" where a short row has none) and how to read them."""
+
+    frame: object  # pandas.DataFrame of str cells
+    decimal: str  # "," for a semicolon-separated file with decimal commas
+    first: int  # line number of the first data row
+
+
+def read_header(path: Path) -> CsvHeader:
+    """The header of a CSV whose columns are mapped by name (a log or a reference), duplicates refused."""
     data = _file_bytes(path)
-    meta, header_no, header_at = _preamble(data, path)
-    header_end = data.find(b"\n", header_at)
-    header_end = len(data) if header_end < 0 else header_end
-    where = f"line {header_no} (header)"
+    meta, line, header_at = _preamble(data, path)
+    end = data.find(b"\n", header_at)
+    end = len(data) if end < 0 else end
+    where = f"line {line} (header)"
     try:
-        header_text = data[header_at:header_end].decode("utf-8").rstrip("\r")
+        text = data[header_at:end].decode("utf-8").rstrip("\r")
     except UnicodeDecodeError:
         raise LogFormatError("header is not UTF-8 text", path=path, where=where) from None
-    sep = max(_DELIMITERS, key=header_text.count)
+    sep = max(_DELIMITERS, key=text.count)
     try:
-        header = [c.strip().strip('"').strip() for c in next(csv.reader([header_text], delimiter=sep))]
+        cells = [c.strip().strip('"').strip() for c in next(csv.reader([text], delimiter=sep))]
     except csv.Error as exc:  # e.g. a bare carriage return inside the header line
         raise LogFormatError(f"cannot parse the header ({exc})", path=path, where=where) from None
-    if dup := [c for c in _duplicates(header) if c]:
+    if dup := [c for c in _duplicates(cells) if c]:
         raise LogFormatError("duplicate column " + ", ".join(map(repr, dup)), path=path, where=where)
-    cmap = _mapped_columns(header, options, path, where)
-    check_row_lengths(data, header_end + 1, len(data), len(header), header_no + 1, path)
-    body = data[header_end + 1:].rstrip(b" \t\r\n")
+    return CsvHeader(data, meta, tuple(cells), sep, line, end)
+
+
+def read_rows(path: Path, head: CsvHeader, wanted: list[str]) -> MappedRows:
+    """The cells of the ``wanted`` columns below ``head``, every row within the length limit."""
+    data, width = head.data, len(head.columns)
+    check_row_lengths(data, head.end + 1, len(data), width, head.line + 1, path)
+    body = data[head.end + 1:].rstrip(b" \t\r\n")
     if not body:
-        raise LogFormatError("no data rows after the header", path=path, where=where)
+        raise LogFormatError("no data rows after the header", path=path, where=head.where)
     first_row = body.split(b"\n", 1)[0].decode("utf-8", errors="replace")
-    decimal = "," if sep == ";" and re.search(r"(^|;)\s*\"?[-+]?\d+,\d", first_row) else "."
-    wanted = list(dict.fromkeys(cmap.values()))
+    decimal = "," if head.sep == ";" and re.search(r"(^|;)\s*\"?[-+]?\d+,\d", first_row) else "."
     pd = _pandas()
     try:
-        frame = pd.read_csv(io.BytesIO(body), header=None, names=header, usecols=wanted, sep=sep, decimal=decimal,
-                            dtype=str, keep_default_na=False, skip_blank_lines=False, engine="c")
+        frame = pd.read_csv(io.BytesIO(body), header=None, names=list(head.columns), usecols=wanted, sep=head.sep,
+                            decimal=decimal, dtype=str, keep_default_na=False, skip_blank_lines=False, engine="c")
     except (ValueError, pd.errors.ParserError) as exc:
-        _locate_bad_mapped_row(body, sep, len(header), header_no + 1, path)
+        _locate_bad_mapped_row(body, head.sep, width, head.line + 1, path)
         raise LogFormatError(f"cannot parse the rows ({str(exc).strip()[:120]})", path=path) from None
-    frame = frame.fillna("")  # a short row: its missing cells are empty
-    first = header_no + 1
+    return MappedRows(frame.fillna(""), decimal, head.line + 1)
+
+
+def parse_numbers(cells, decimal: str) -> np.ndarray:  # noqa: ANN001 - a pandas Series of stripped str cells
+    """Float64 of text cells, correctly rounded; NaN where a cell is not a number (the caller says which)."""
+    text = cells.str.replace(",", ".") if decimal == "," else cells
+    vals = _pandas().to_numeric(text, errors="coerce").to_numpy(dtype=np.float64)
+    if exact_float_kw():  # pandas < 3.1's to_numeric is up to 1 ulp off; numpy's parse is correctly rounded
+        vals = _exact_floats(text.to_numpy(dtype=object), vals)
+    return vals
+
+
+def _read_mapped(path: Path, options: ReadOptions) -> Log:
+    head = read_header(path)
+    meta = head.meta
+    cmap = _mapped_columns(list(head.columns), options, path, head.where)
+    rows = read_rows(path, head, list(dict.fromkeys(cmap.values())))
+    frame, first = rows.frame, rows.first
     n = sum(1 for k in cmap if k.startswith("theta_"))
     kind = next(k.split("_")[0] for k in cmap if k.startswith(("current_", "torque_")))
 
@@ -636,10 +683,7 @@ def _read_mapped(path: Path, options: ReadOptions) -> Log:
         out = np.empty((len(frame), len(keys)))
         for j, key in enumerate(keys):
             cells = frame[cmap[key]].str.strip()
-            text = cells.str.replace(",", ".") if decimal == "," else cells
-            vals = pd.to_numeric(text, errors="coerce").to_numpy(dtype=np.float64)
-            if exact_float_kw():  # pandas < 3.1's to_numeric is up to 1 ulp off; numpy's parse is correctly rounded
-                vals = _exact_floats(text.to_numpy(dtype=object), vals)
+            vals = parse_numbers(cells, rows.decimal)
             missing = cells.isin(_NA).to_numpy()
             bad = np.isnan(vals) & ~missing
             if bad.any():

@@ -19,9 +19,6 @@ its first row, counted in ``n_skipped``).
 
 from __future__ import annotations
 
-import csv
-import io
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -205,21 +202,10 @@ def _is_float(x: str) -> bool:
 
 def read_reference_csv(path: Path, options: ReferenceOptions) -> Reference:
     """A CSV reference: ``t,x,y,z[,vx,vy,vz]`` (or mapped columns), times in ``time_unit`` (default s)."""
-    import pandas as pd
+    from cdpr_cli.ingest.csv_log import parse_numbers, read_header, read_rows
 
-    from cdpr_cli.ingest.csv_log import _DELIMITERS, _file_bytes, _preamble
-
-    data = _file_bytes(path)
-    _, header_no, header_at = _preamble(data, path)
-    header_end = data.find(b"\n", header_at)
-    header_end = len(data) if header_end < 0 else header_end
-    where = f"line {header_no} (header)"
-    try:
-        header_text = data[header_at:header_end].decode("utf-8").rstrip("\r")
-    except UnicodeDecodeError:
-        raise LogFormatError("header is not UTF-8 text", path=path, where=where) from None
-    sep = max(_DELIMITERS, key=header_text.count)
-    header = [c.strip().strip('"').strip() for c in next(csv.reader([header_text], delimiter=sep))]
+    head = read_header(path)
+    header, where = list(head.columns), head.where
     mapping = dict(options.columns or ())
     for key, col in mapping.items():
         if col not in header:
@@ -236,24 +222,12 @@ def read_reference_csv(path: Path, options: ReferenceOptions) -> Reference:
     if vel and len(vel) != 3:
         raise LogFormatError(f"velocity columns {', '.join(vel)} without the others", path=path, where=where,
                              hint="give vx, vy and vz, or none (then the velocity is differentiated)")
-    body = data[header_end + 1:].rstrip(b" \t\r\n")
-    if not body:
-        raise LogFormatError("no data rows after the header", path=path, where=where)
-    first_row = body.split(b"\n", 1)[0].decode("utf-8", errors="replace")
-    decimal = "," if sep == ";" and re.search(r"(^|;)\s*\"?[-+]?\d+,\d", first_row) else "."
-    try:
-        frame = pd.read_csv(io.BytesIO(body), header=None, names=header, usecols=list(dict.fromkeys(mapping.values())),
-                            sep=sep, decimal=decimal, dtype=str, keep_default_na=False, skip_blank_lines=False,
-                            engine="c")
-    except (ValueError, pd.errors.ParserError) as exc:
-        raise LogFormatError(f"cannot parse the rows ({str(exc).strip()[:120]})", path=path) from None
-    frame = frame.fillna("")
-    first = header_no + 1
+    rows = read_rows(path, head, list(dict.fromkeys(mapping.values())))
+    frame, first = rows.frame, rows.first
 
     def column(key: str) -> np.ndarray:
         cells = frame[mapping[key]].str.strip()
-        num = pd.to_numeric(cells.str.replace(",", ".") if decimal == "," else cells, errors="coerce")
-        vals = num.to_numpy(dtype=np.float64)
+        vals = parse_numbers(cells, rows.decimal)
         bad = np.isnan(vals) & ~cells.str.lower().isin(("", "nan")).to_numpy()
         if bad.any():
             i = int(np.argmax(bad))
