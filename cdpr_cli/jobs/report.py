@@ -121,8 +121,15 @@ def build_report(runs: Sequence[RunLike], fmt: str = "md", figures_dir: str | Pa
         # out of the error-over-time overlay only
         loaded = [r.with_table(ERROR_COLUMNS) if r.path is not None else r for r in runs]
         rendered = figures.report_figures(labels, [r.metrics for r in loaded], [r.table for r in loaded])
+    return _save(text, doc, rendered, fig_path, out_path)
+
+
+def _save(text: str, doc: Any, rendered: dict[str, Any], fig_path: Path | None, out_path: Path | None) -> ReportResult:
+    """Write the rendered figures (one atomic directory) and the report text (one atomic file)."""
     written: list[Path] = []
-    if rendered:
+    if rendered and fig_path is not None:
+        from cdpr_cli.report import figures
+
         with atomic_dir(fig_path) as tmp:
             names = [p.name for p in figures.save_figures(rendered, tmp)]
         written = [fig_path / n for n in names]
@@ -185,16 +192,5 @@ def build_sweep_report(sweep_dir: str | Path, fmt: str = "md", figures_dir: str 
     sweep = sweep_report.load_sweep(sweep_dir)
     doc = sweep_report.build(sweep, metric)
     text = sweep_report.render(doc, fmt)
-    written: list[Path] = []
-    if fig_path is not None:
-        from cdpr_cli.report import figures  # matplotlib only when figures are asked for
-
-        rendered = sweep_report.sensitivity_figures(sweep, metric)
-        if rendered:
-            with atomic_dir(fig_path) as tmp:
-                names = [p.name for p in figures.save_figures(rendered, tmp)]
-            written = [fig_path / n for n in names]
-    if out_path is not None:
-        with atomic_file(out_path, "w") as fh:
-            fh.write(text)
-    return ReportResult(text=text, document=doc, figures=tuple(written), output=out_path)
+    rendered = sweep_report.sensitivity_figures(sweep, metric) if fig_path is not None else {}
+    return _save(text, doc, rendered, fig_path, out_path)

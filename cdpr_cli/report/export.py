@@ -68,7 +68,28 @@ class _Background:
             raise self._error
 
 
-class CsvWriter:
+class _ArrowWriter:
+    """A table written part by part through a pyarrow writer (``self.writer``), in a thread when asked."""
+
+    def __init__(self, names: list[str], writer: object, background: bool) -> None:
+        self.names = list(names)
+        self.writer = writer
+        self.bg = _Background(lambda cols: self.writer.write_table(_arrow_table(self.names, cols)), background)
+
+    def add(self, cols: dict[str, np.ndarray]) -> None:
+        self.bg.add(cols)
+
+    def close(self) -> None:
+        try:
+            self.bg.join()
+        finally:
+            self._close()
+
+    def _close(self) -> None:
+        raise NotImplementedError
+
+
+class CsvWriter(_ArrowWriter):
     """estimate.csv written part by part by pyarrow's CSV writer: ``# key: value`` comment lines, a header,
     then rows of shortest round-trip float64 text (NaN written as empty), so an hour-long log never needs
     the whole table, nor its text. ``background=True`` writes in a thread of its own."""
@@ -78,27 +99,20 @@ class CsvWriter:
         import pyarrow as pa
         import pyarrow.csv as pacsv
 
-        self.names = list(names)
         self.fh = pa.OSFile(str(path), "wb")
         head = "".join(f"# {k}: {json.dumps(v)}\n" for k, v in (comments or {}).items()) + ",".join(names) + "\n"
         self.fh.write(head.encode("utf-8"))
-        schema = pa.schema([(k, pa.float64()) for k in self.names])
-        self.writer = pacsv.CSVWriter(self.fh, schema, write_options=pacsv.WriteOptions(include_header=False))
-        self.bg = _Background(lambda cols: self.writer.write_table(_arrow_table(self.names, cols)), background)
+        schema = pa.schema([(k, pa.float64()) for k in names])
+        options = pacsv.WriteOptions(include_header=False)
+        super().__init__(names, pacsv.CSVWriter(self.fh, schema, write_options=options), background)
 
-    def add(self, cols: dict[str, np.ndarray]) -> None:
-        self.bg.add(cols)
-
-    def close(self) -> None:
-        try:
-            self.bg.join()
-        finally:
-            if not self.fh.closed:
-                self.writer.close()
-                self.fh.close()
+    def _close(self) -> None:
+        if not self.fh.closed:
+            self.writer.close()
+            self.fh.close()
 
 
-class ParquetWriter:
+class ParquetWriter(_ArrowWriter):
     """estimate.parquet written part by part by pyarrow (one row group a part, float64 columns, NaN as null);
     the CSV's comment lines are the file's key-value metadata (``cdpr.<key>``, JSON values)."""
 
@@ -107,21 +121,13 @@ class ParquetWriter:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        self.names = list(names)
         meta = {f"cdpr.{k}": json.dumps(v) for k, v in (comments or {}).items()}
-        schema = pa.schema([(k, pa.float64()) for k in self.names], metadata=meta)
-        self.writer = pq.ParquetWriter(str(path), schema)
-        self.bg = _Background(lambda cols: self.writer.write_table(_arrow_table(self.names, cols)), background)
+        schema = pa.schema([(k, pa.float64()) for k in names], metadata=meta)
+        super().__init__(names, pq.ParquetWriter(str(path), schema), background)
 
-    def add(self, cols: dict[str, np.ndarray]) -> None:
-        self.bg.add(cols)
-
-    def close(self) -> None:
-        try:
-            self.bg.join()
-        finally:
-            if self.writer.is_open:
-                self.writer.close()
+    def _close(self) -> None:
+        if self.writer.is_open:
+            self.writer.close()
 
 
 TABLE_WRITERS = {"csv": CsvWriter, "parquet": ParquetWriter}
