@@ -20,13 +20,15 @@ filter, metrics, each output file, figures) so the table shows where the CPU goe
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import publish  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -160,9 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
     res = run(not args.no_figures, not args.no_phases, args.format, args.cdr, args.hours)
-    print(report(res))
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
+    publish(res, report(res), args.json)
     return 0
 
 

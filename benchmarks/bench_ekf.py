@@ -31,8 +31,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +42,7 @@ from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.estimate import EstimateConfig, _initial_position, calibrated_angles, make_formulation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import best_of, publish  # noqa: E402
 from _filterpy_model import run_filterpy  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,14 +67,6 @@ ULP_SEEDS = 3
 ROUNDOFF_FACTOR = 10.0
 TOL = 1e-8
 
-
-def _best(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def load_case(log_path: Path = LOG, samples: int | None = None):
@@ -109,10 +100,10 @@ def bench_row(case, name: str, jacobian: str, ref_samples: int, repeat: int, str
 
     ekf_fast.run_filter_fast(*args)  # warm (compiled or loaded from the cache)
     fast_repeat = max(repeat, FAST_REPEAT_MIN)
-    t_fast, fast = _best(lambda: ekf_fast.run_filter_fast(*args), fast_repeat)
-    t_untimed, _ = _best(lambda: ekf_fast.run_filter_fast(*args, timed=False), fast_repeat)
-    t_np, ref = _best(lambda: run_filter(*ref_args), repeat)
-    t_fp, fp = _best(lambda: run_filterpy(*ref_args), repeat)
+    t_fast, fast = best_of(lambda: ekf_fast.run_filter_fast(*args), fast_repeat)
+    t_untimed, _ = best_of(lambda: ekf_fast.run_filter_fast(*args, timed=False), fast_repeat)
+    t_np, ref = best_of(lambda: run_filter(*ref_args), repeat)
+    t_fp, fp = best_of(lambda: run_filterpy(*ref_args), repeat)
 
     spread = 0.0
     for seed in range(ULP_SEEDS if jacobian == "exact" else 1):
@@ -247,9 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH", help="also write the numbers as JSON")
     args = ap.parse_args(argv)
     res = run(args.samples, args.repeat, args.ref_samples, args.log, cold=not args.no_cold, strict=args.strict)
-    print(report(res))
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    publish(res, report(res), args.json)
     return 0 if res["ok"] else 1
 
 

@@ -10,14 +10,17 @@ a five-cable robot (Gauss–Newton, the general-geometry path) for comparison.
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
+import sys
+from pathlib import Path
 
 import numpy as np
 
 from cdpr_cli.config import load_robot
 from cdpr_cli.core import kinematics as K
 from cdpr_cli.core.robot import Robot
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import best_of  # noqa: E402
 
 
 def _poses(robot: Robot, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -26,14 +29,6 @@ def _poses(robot: Robot, n: int, rng: np.random.Generator) -> np.ndarray:
     xy = c + 0.5 * (rng.dirichlet(np.ones(robot.n), size=n) @ a[:, :2] - c)
     return np.column_stack([xy, a[:, 2].min() - 0.3 - rng.random(n)])
 
-
-def _best(fn: Callable[[], object], repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def main() -> None:
@@ -48,13 +43,13 @@ def main() -> None:
     l = K.inverse_kinematics(robot, _poses(robot, N, rng))[0] + rng.normal(0, 1e-3, (N, robot.n))
     names = K.default_schemes(robot)
     rows = []
-    t = _best(lambda: K.forward_kinematics_all(robot, l, names), args.repeat)
+    t = best_of(lambda: K.forward_kinematics_all(robot, l, names), args.repeat)[0]
     rows.append((f"{len(names)} schemes together ({', '.join(names)})", t))
     for name in names:
         sch = K.make_scheme(robot, name)
-        rows.append((f"{name} alone ({sch.method})", _best(lambda sch=sch: sch.solve(l), args.repeat)))
+        rows.append((f"{name} alone ({sch.method})", best_of(lambda sch=sch: sch.solve(l), args.repeat)[0]))
     fk = K.forward_kinematics_all(robot, l, names)
-    rows.append(("sigma band from the five", _best(lambda: K.sigma_band(fk), args.repeat)))
+    rows.append(("sigma band from the five", best_of(lambda: K.sigma_band(fk), args.repeat)[0]))
 
     ang = np.deg2rad([0, 70, 150, 215, 290])
     a = np.column_stack([1.2 * np.cos(ang), 1.1 * np.sin(ang), [2.0, 2.1, 1.9, 2.05, 2.0]])
@@ -63,7 +58,7 @@ def main() -> None:
     l5 = K.inverse_kinematics(five, _poses(five, N, rng))[0] + rng.normal(0, 1e-3, (N, five.n))
     sch5 = K.make_scheme(five, "FK12345")
     rows.append(("FK12345, 5-cable robot (least-squares + Gauss-Newton)",
-                 _best(lambda: sch5.solve(l5), args.repeat)))
+                 best_of(lambda: sch5.solve(l5), args.repeat)[0]))
 
     print(f"forward kinematics, {N:,} samples, best of {args.repeat}")
     print(f"{'what':<62} {'time (ms)':>10} {'samples/s':>12}")

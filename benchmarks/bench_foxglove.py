@@ -11,13 +11,15 @@ sample); estimate.mcap gets the same number of rows (one message a sample). Goal
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import publish  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -95,9 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
     res = run(args.samples, not args.no_decode)
-    print(report(res))
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
+    publish(res, report(res), args.json)
     return 0
 
 

@@ -13,21 +13,15 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
-from collections.abc import Callable
+import sys
+from pathlib import Path
 
 import numpy as np
 
 from cdpr_cli.core import evaluation as ev
 
-
-def _best(fn: Callable[[], object], repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import best_of  # noqa: E402
 
 
 def _data(seconds: float, rng: np.random.Generator):
@@ -54,12 +48,12 @@ def main() -> None:
     a = ev.associate(t, s - 0.0123)
     pe, pr = a.interpolate(p), q[a.ref_index]
     fit = ev.umeyama(pe, pr)
-    rows = [("associate (interpolating)", _best(lambda: ev.associate(t, s - 0.0123), args.repeat)),
-            ("umeyama SE(3)", _best(lambda: ev.umeyama(pe, pr), args.repeat)),
-            ("APE + statistics", _best(lambda: ev.statistics(ev.ape(fit.apply(pe), pr)), args.repeat)),
+    rows = [("associate (interpolating)", best_of(lambda: ev.associate(t, s - 0.0123), args.repeat)[0]),
+            ("umeyama SE(3)", best_of(lambda: ev.umeyama(pe, pr), args.repeat)[0]),
+            ("APE + statistics", best_of(lambda: ev.statistics(ev.ape(fit.apply(pe), pr)), args.repeat)[0]),
             ("RPE over 1 s + statistics",
-             _best(lambda: ev.statistics(ev.rpe(pe, pr, ev.delta_pairs(s, 1.0))), args.repeat)),
-            ("--sync auto (estimate_offset, ±1 s)", _best(lambda: ev.estimate_offset(t, p, s, q), 1))]
+             best_of(lambda: ev.statistics(ev.rpe(pe, pr, ev.delta_pairs(s, 1.0))), args.repeat)[0]),
+            ("--sync auto (estimate_offset, ±1 s)", best_of(lambda: ev.estimate_offset(t, p, s, q), 1)[0])]
     off = ev.estimate_offset(t, p, s, q)
     for name, sec in rows:
         print(f"{name:40} {sec:9.3f} s")
@@ -91,7 +85,7 @@ def main() -> None:
         pr = qq[a.ref_index]
         return ev.statistics(ev.ape(ev.umeyama(pe, pr).apply(pe), pr))["rmse"]
 
-    te_, tc_ = _best(evo_steps, args.repeat), _best(cdpr_steps, args.repeat)
+    te_, tc_ = best_of(evo_steps, args.repeat)[0], best_of(cdpr_steps, args.repeat)[0]
     print(f"\n{args.evo_seconds:g} s of data: associate + align + APE")
     print(f"{'evo 1.38 (interpolation)':40} {te_:9.4f} s   rmse {evo_steps():.12e}")
     print(f"{'cdpr':40} {tc_:9.4f} s   rmse {cdpr_steps():.12e}   ({te_ / tc_:.1f}x faster)")

@@ -14,15 +14,7 @@ import numpy as np
 import yaml
 from mcap_ros2.writer import Writer
 
-JOINT_STATE_MSGDEF = """\
-# This is a message that holds data to describe the state of a set of torque controlled joints.
-std_msgs/Header header
-
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-
+HEADER_MSGDEFS = """\
 ================================================================================
 MSG: std_msgs/Header
 builtin_interfaces/Time stamp
@@ -32,16 +24,31 @@ string frame_id
 MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
-"""
+"""  # the dependencies a stamped message's ros2msg schema carries after its own fields
+
+JOINT_STATE_MSGDEF = """\
+# This is a message that holds data to describe the state of a set of torque controlled joints.
+std_msgs/Header header
+
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+
+""" + HEADER_MSGDEFS
 
 STRING_MSGDEF = "string data\n"
 T0_NS = 1_712_000_000_250_000_000  # a stamp in 2024, not on a second boundary
 
 
+def stamp(ns: int) -> dict:
+    """builtin_interfaces/Time of a nanosecond stamp."""
+    return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
+
+
 def joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float], effort: Sequence[float],
                 velocity: Sequence[float] = ()) -> dict:
-    return {"header": {"stamp": {"sec": int(stamp_ns // 1_000_000_000), "nanosec": int(stamp_ns % 1_000_000_000)},
-                       "frame_id": ""},
+    return {"header": {"stamp": stamp(stamp_ns), "frame_id": ""},
             "name": list(names), "position": [float(v) for v in position], "velocity": [float(v) for v in velocity],
             "effort": [float(v) for v in effort]}
 

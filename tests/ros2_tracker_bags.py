@@ -7,19 +7,8 @@ from pathlib import Path
 
 import numpy as np
 from mcap_ros2.writer import Writer
-from ros2_bags import JOINT_STATE_MSGDEF, joint_state
+from ros2_bags import HEADER_MSGDEFS, JOINT_STATE_MSGDEF, joint_state, stamp
 
-_HEADER = """\
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
 _POINT = """
 ================================================================================
 MSG: geometry_msgs/Point
@@ -43,23 +32,19 @@ float64 y
 float64 z
 """
 MSGDEFS = {
-    "geometry_msgs/msg/PointStamped": "std_msgs/Header header\ngeometry_msgs/Point point\n\n" + _HEADER + _POINT,
-    "geometry_msgs/msg/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose\n\n" + _HEADER
+    "geometry_msgs/msg/PointStamped": "std_msgs/Header header\ngeometry_msgs/Point point\n\n" + HEADER_MSGDEFS + _POINT,
+    "geometry_msgs/msg/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose\n\n" + HEADER_MSGDEFS
     + "\n================================================================================\nMSG: geometry_msgs/Pose\n"
       "Point position\nQuaternion orientation\n" + _POINT + _QUAT,
     "geometry_msgs/msg/TransformStamped": "std_msgs/Header header\nstring child_frame_id\n"
-    "geometry_msgs/Transform transform\n\n" + _HEADER
+    "geometry_msgs/Transform transform\n\n" + HEADER_MSGDEFS
     + "\n================================================================================\n"
       "MSG: geometry_msgs/Transform\nVector3 translation\nQuaternion rotation\n" + _VECTOR3 + _QUAT,
 }
 
 
-def _stamp(ns: int) -> dict:
-    return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
-
-
 def tracker_message(kind: str, ns: int, p) -> dict:
-    header = {"stamp": _stamp(ns), "frame_id": "tracker"}
+    header = {"stamp": stamp(ns), "frame_id": "tracker"}
     xyz = {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
     quat = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     if kind == "geometry_msgs/msg/PointStamped":
