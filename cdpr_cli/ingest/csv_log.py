@@ -312,15 +312,24 @@ def _locate_bad_row(body: bytes, cols: list[str], first_line: int, path: Path) -
                                      where=f"{where}, column {cols[j]}")
 
 
-def _file_bytes(path: Path) -> bytes:
+def _open(path: Path) -> IO[bytes]:
+    """The CSV file opened for reading; a missing, unreadable or directory path is one InputError line."""
     try:
-        data = path.read_bytes()
+        return open(path, "rb")  # noqa: SIM115 - the caller closes it
     except FileNotFoundError:
         raise InputError("no such file", path=path) from None
     except IsADirectoryError:
         raise InputError("is a directory, not a CSV file", path=path) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+
+
+def _file_bytes(path: Path) -> bytes:
+    with _open(path) as fh:
+        try:
+            data = fh.read()
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
     data = data.removeprefix(_BOM)
     if data.startswith(_UTF16_BOMS):
         raise LogFormatError("the file is UTF-16 or UTF-32 text (it starts with that byte-order mark)", path=path,
@@ -335,15 +344,7 @@ def _file_bytes(path: Path) -> bytes:
 def _head(path: Path) -> tuple[bytes, int]:
     """The file's bytes up to and including its header line (comments can be long: read line by line),
     and the offset where the rows start."""
-    try:
-        fh = open(path, "rb")  # noqa: SIM115 - closed below
-    except FileNotFoundError:
-        raise InputError("no such file", path=path) from None
-    except IsADirectoryError:
-        raise InputError("is a directory, not a CSV file", path=path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    with fh:
+    with _open(path) as fh:
         try:
             lines = []
             while line := fh.readline():
