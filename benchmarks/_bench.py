@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -23,3 +25,16 @@ def publish(res: dict, text: str, json_path: str | Path | None) -> None:
     print(text)
     if json_path:
         Path(json_path).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+
+
+def measure(cmd: list[str]) -> dict:
+    """Run ``cmd`` and return its wall time, CPU time and peak RSS — its own, from ``os.wait4`` (a
+    ``getrusage(RUSAGE_CHILDREN)`` peak is the maximum over every child this process ever had)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    code = os.waitstatus_to_exitcode(status)
+    if code:
+        raise SystemExit(f"exit {code}: {' '.join(cmd)}")
+    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_mb": usage.ru_maxrss / 1024}

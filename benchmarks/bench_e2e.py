@@ -20,15 +20,13 @@ filter, metrics, each output file, figures) so the table shows where the CPU goe
 from __future__ import annotations
 
 import argparse
-import resource
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import publish  # noqa: E402
+from _bench import measure, publish  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -47,19 +45,9 @@ def _cli(log: Path, options: list[str], figures: bool, table_format: str) -> dic
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), *options, "--format", table_format,
                "-o", str(Path(tmp) / "out"), "-q"] + ([] if figures else ["--no-figures"])
-        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        before = r0.ru_maxrss
-        t = time.perf_counter()
-        subprocess.run(cmd, check=True)
-        wall = time.perf_counter() - t
-        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-        rss = r1.ru_maxrss
+        res = measure(cmd)
         sizes = {p.name: p.stat().st_size for p in (Path(tmp) / "out").iterdir() if p.is_file()}
-    if rss <= before:  # ru_maxrss of children is the max over all of them: only trust a new maximum
-        rss = float("nan")
-    return {"wall_s": wall, "cpu_s": cpu, "peak_rss_mb": rss / 1024,
-            "outputs_mb": {k: v / 1e6 for k, v in sizes.items()}}
+    return {**res, "outputs_mb": {k: v / 1e6 for k, v in sizes.items()}}
 
 
 def _phases(log: Path, flt: str, figures: bool) -> dict:

@@ -9,29 +9,21 @@ Goal (issue 12): smoother ≤ 2.5× the filter's wall time, ≤ 2 GB peak RSS.
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import long_log  # noqa: E402
+from _bench import measure  # noqa: E402
 
 
 def run(log: Path, out: Path, smoother: str, flt: str, sensors: str) -> tuple[float, float]:
     """(wall s, peak RSS GB) of one `cdpr estimate` process."""
     cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), "--filter", flt, "--sensors", sensors,
            "--smoother", smoother, "--no-figures", "-q", "-o", str(out)]
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd)
-    _, status, usage = os.wait4(proc.pid, 0)  # this child's own rusage (RUSAGE_CHILDREN is the max of all)
-    wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise SystemExit(f"cdpr estimate failed ({proc.returncode}): {' '.join(cmd)}")
-    return wall, usage.ru_maxrss / 2**20  # KiB on Linux
+    res = measure(cmd)
+    return res["wall_s"], res["peak_rss_mb"] / 1024
 
 
 def main() -> None:
