@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,14 +27,20 @@ def publish(res: dict, text: str, json_path: str | Path | None) -> None:
         Path(json_path).write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
 
 
+_PROBE = ("import json, os, subprocess, sys, time; t = time.perf_counter(); p = subprocess.Popen(sys.argv[1:]); "
+          "_, st, u = os.wait4(p.pid, 0); print(json.dumps({'code': os.waitstatus_to_exitcode(st), "
+          "'wall_s': time.perf_counter() - t, 'cpu_s': u.ru_utime + u.ru_stime, 'peak_rss_mb': u.ru_maxrss / 1024}))")
+
+
 def measure(cmd: list[str]) -> dict:
-    """Run ``cmd`` and return its wall time, CPU time and peak RSS — its own, from ``os.wait4`` (a
-    ``getrusage(RUSAGE_CHILDREN)`` peak is the maximum over every child this process ever had)."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    code = os.waitstatus_to_exitcode(status)
-    if code:
-        raise SystemExit(f"exit {code}: {' '.join(cmd)}")
-    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_mb": usage.ru_maxrss / 1024}
+    """Run ``cmd``; its wall time, CPU time and peak RSS, from ``os.wait4`` in a small probe python.
+
+    ``getrusage(RUSAGE_CHILDREN)`` is the maximum over every child ever waited for, and Linux's ``ru_maxrss``
+    of an exec'd child includes the high-water RSS of the process it was forked from: forked from this
+    (possibly large) benchmark, a 14 MB command could report this process's size. The probe is ~10 MB.
+    """
+    out = subprocess.run([sys.executable, "-c", _PROBE, *cmd], stdout=subprocess.PIPE, text=True, check=True).stdout
+    res = json.loads(out.strip().splitlines()[-1])
+    if res.pop("code"):
+        raise SystemExit(f"failed: {' '.join(cmd)}")
+    return res
