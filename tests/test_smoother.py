@@ -140,10 +140,11 @@ def _moving(robot, N, seed=4):
     return t, theta, effort, p  # a start on the manifold (see the test below)
 
 
+@pytest.mark.parametrize("quant", [False, True], ids=["white-R", "repeat-R"])
 @pytest.mark.parametrize("form", [Penalty(), UdwadiaKalaba(chi=500, phi=500), UdwadiaKalabaPhohomsiri(chi=500,
                                                                                                        phi=500)],
                          ids=["ekf-p", "ekf-uk", "ekf-ukp"])
-def test_constrained_filter_and_smoother_numpy_equals_compiled(paper_robot, form):
+def test_constrained_filter_and_smoother_numpy_equals_compiled(paper_robot, form, quant):
     """Both loops to 1e-8. The start is consistent with the angles: from a start off the manifold the first
     tight update amplifies round-off by ~H P0 Hᵀ / r_c (1e11 here), and neither loop is then reproducible
     to 1e-8 even against itself (x0 moved by one ulp moves the numpy result by 3e-9, the compiled one is 6e-8
@@ -153,12 +154,20 @@ def test_constrained_filter_and_smoother_numpy_equals_compiled(paper_robot, form
 
     r = paper_robot
     t, theta, effort, p0 = _moving(r, 300)
-    cfg = FilterConfig(formulation=form, tuning=SENSORS_LIKE, sensors=(0, 1, 2))
+    tuning = replace(SENSORS_LIKE, quant_step=(2 * np.pi / 600,) * 4) if quant else SENSORS_LIKE
+    cfg = FilterConfig(formulation=form, tuning=tuning, sensors=(0, 1, 2))
     x0 = ekf.initial_state(r, p0, theta[0], cfg.sensors)
     ref = ekf.run_filter(r, t, theta, effort, "torque", x0, cfg, record_cov=True)
+    if quant:  # most readings of this slow log repeat: the repeat variance is what is compared
+        white = ekf.run_filter(r, t, theta, effort, "torque", x0, replace(cfg, tuning=SENSORS_LIKE))
+        assert np.mean(theta[1:, :3] == theta[:-1, :3]) > 0.5
+        assert np.median(ref.sigma[:, r.s:r.s + 3] / white.sigma[:, r.s:r.s + 3]) > 1.5
     fast = ekf_fast.run_filter_fast(r, t, theta, effort, "torque", x0, cfg, record_cov=True, chunk=97)
     np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(fast.sigma, ref.sigma, rtol=1e-8, atol=1e-14)
+    if quant:  # P stays wide at rest, where the tight constraint update amplifies round-off: 1e-8 of each column
+        assert np.all(np.abs(fast.sigma - ref.sigma) <= 1e-8 * ref.sigma.max(axis=0))
+    else:
+        np.testing.assert_allclose(fast.sigma, ref.sigma, rtol=1e-8, atol=1e-14)
     np.testing.assert_allclose(fast.cov, ref.cov, rtol=0, atol=1e-8 * np.abs(ref.cov).max())
     # on the manifold: Φ ≈ 0, Φ_q q̇ ≈ 0, and P has no variance across it (H_c P H_cᵀ at the r_c level)
     g, H = ekf.constraint_residual(r, ref.x[-1])

@@ -43,6 +43,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 _EPS = float(np.finfo(float).eps)
+REPEAT_WEIGHT_MIN = 1e-12  # ekf.REPEAT_WEIGHT_MIN
 _WINDOWS = sys.platform == "win32"
 
 if _WINDOWS:  # pragma: no cover - exercised on Windows only
@@ -625,9 +626,11 @@ def _predict_cov_dense(P, A, Qd, At, T):
 
 
 @_inline
-def _correct(x, P, theta, k, obs, s, rdiag, cw):
+def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
     """ekf.correct: eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN).
 
+    A reading equal to the previous sample's on a motor with a quantisation step (``qstep`` > 0) gets
+    ``ekf.repeat_variance`` (the predicted speed's displacement over ``dt_step``).
     H selects x[idx]: S = P[idx, idx] + R, Kᵀ = S⁻¹ P[idx, :] (LU solve), and the Joseph form
     P⁺ = (I − KH) P (I − KH)ᵀ + K R Kᵀ = G − G[:, idx] Kᵀ + r K Kᵀ with G = P − K P[idx, :], written
     entry by entry over the upper triangle (P⁺ is symmetric) with the m-term sums in registers.
@@ -641,6 +644,12 @@ def _correct(x, P, theta, k, obs, s, rdiag, cw):
             idx[m] = s + 3 + obs[c]
             nu[m] = v - x[s + 3 + obs[c]]
             rs[m] = rdiag[obs[c]]
+            st = qstep[obs[c]]
+            if st > 0.0 and k >= 2 and v == theta[k - 1, obs[c]]:  # ekf.repeat_variance (from k = 2, as ekf)
+                u = abs(x[3 + obs[c]]) * dt_step / st
+                rho = 1.0 - 6.0 * u * (1.0 - u) if u < 1.0 else 0.0
+                w = min(max((1.0 - rho) / (1.0 + rho), REPEAT_WEIGHT_MIN), 1.0)
+                rs[m] = rs[m] + st**2 / 12.0 * (1.0 / w - 1.0)
             m += 1
     if m == 0:
         return 0, np.nan
@@ -907,7 +916,7 @@ def _check(x, P, centre, s):
 
 
 @_jit
-def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag, centre,
+def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag, qstep, centre,
               x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS, COV):
     """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
     place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
@@ -950,7 +959,7 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
             t1 = _ticks(opts.clock_id)
         # ---- correction ----
         if not opts.open_loop:
-            mk, nis = _correct(x, P, theta, k, obs, s, rdiag, cw)
+            mk, nis = _correct(x, P, theta, k, obs, s, rdiag, qstep, hsub[k - 1 - base] * nsub[k - 1 - base], cw)
             if mk:
                 NIS[k - base] = nis
                 NOBS[k - base] = mk

@@ -74,6 +74,9 @@ class Tuning:
     name: str = "custom"
     constraints: Constraints | None = None
     notes: tuple[str, ...] = ()  # how the values were obtained (shown in the run's summary)
+    # quantisation step Δ per motor (rad) when R holds Δ²/12 of a rounded reading: a reading equal to the
+    # previous one then gets the correlated rounding error's variance (:func:`repeat_variance`); None: R is white
+    quant_step: tuple[float, ...] | None = None
 
     def r_diag(self, n: int) -> np.ndarray:
         """R's diagonal for every motor (n,)."""
@@ -302,7 +305,45 @@ def kalman_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R
     return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), int(nu.size))
 
 
-def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np.ndarray) -> Correction:
+REPEAT_WEIGHT_MIN = 1e-12  # numerical floor of the weight w of a repeated reading (w = 0: no information)
+
+
+def repeat_weight(u: np.ndarray) -> np.ndarray:
+    """Weight w ∈ (0, 1] of a rounded reading equal to the previous one when the angle moved ``u`` steps Δ since.
+
+    The rounding error of an angle that moves slowly is not white: for a uniformly distributed phase it
+    is a sawtooth of the angle, whose autocorrelation at a displacement of u steps is
+    ρ(u) = 1 − 6u(1 − u) for 0 ≤ u ≤ 1 (Widrow & Kollár, *Quantization Noise*, 2008, §10: quantisation
+    noise is white only when the input moves by many Δ between samples). N readings with correlation ρ
+    carry the information of N (1 − ρ)/(1 + ρ) independent ones (the effective sample size of an AR(1)
+    sequence; Bayley & Hammersley, JRSS Suppl. 8, 1946), so each repeated reading counts
+    w = (1 − ρ)/(1 + ρ) ≈ 3u of a white one: a motor at rest (u → 0) repeats the one rounding error and
+    adds nothing. w is capped at 1 (ρ < 0 for 0.21 < u < 0.79 is not taken as extra information).
+    """
+    u = np.asarray(u, dtype=float)
+    rho = np.where(u < 1.0, 1.0 - 6.0 * u * (1.0 - u), 0.0)
+    return np.clip((1.0 - rho) / (1.0 + rho), REPEAT_WEIGHT_MIN, 1.0)
+
+
+def repeat_variance(r: np.ndarray, step: np.ndarray, repeated: np.ndarray, speed: np.ndarray,
+                    dt: float) -> np.ndarray:
+    """R of each reading: a repeated reading's rounding part Δ²/12 divided by :func:`repeat_weight`.
+
+    Parameters
+    ----------
+    r : white variance of each reading, Δ²/12 + σ² (rad²).
+    step : quantisation step Δ of each (rad).
+    repeated : True where the reading equals the previous sample's exactly.
+    speed : |θ̇| of the prediction (rad/s), so u = |θ̇| Δt / Δ.
+    dt : the step since the previous sample (s).
+    """
+    q = step**2 / 12.0
+    w = repeat_weight(np.where(step > 0, speed * dt / np.where(step > 0, step, 1.0), np.inf))
+    return np.where(repeated & (step > 0), r + q * (1.0 / w - 1.0), r)
+
+
+def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np.ndarray,
+            y_prev: np.ndarray | None = None, dt: float = 0.0) -> Correction:
     """Eqs 36, 38–40 with the finite angles ``y`` of the observed motors (H a selector, ERRATA 9).
 
     Parameters
@@ -310,6 +351,8 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     robot, cfg : the filter's model and configuration (``cfg.sensors`` are the motors of ``y``).
     x, P : prediction of the sample.
     y : measured angles of ``cfg.sensors`` (NaN = missing, left out).
+    y_prev, dt : the previous sample's readings and the step since (s): with a tuning's ``quant_step``,
+        a reading equal to its previous one gets :func:`repeat_variance`.
     """
     s = robot.s
     obs = np.array(cfg.sensors, dtype=int)
@@ -321,6 +364,9 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     nu = y[ok] - x[idx]
     Ph = P[:, idx]  # P Hᵀ
     r = cfg.tuning.r_diag(robot.n)[obs[ok]]
+    if cfg.tuning.quant_step is not None and y_prev is not None:
+        step = np.asarray(cfg.tuning.quant_step, dtype=float)[obs[ok]]
+        r = repeat_variance(r, step, y[ok] == y_prev[ok], np.abs(x[3 + obs[ok]]), dt)
     S = Ph[idx] + np.diag(r)  # H P Hᵀ + R
     Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
     x = x + Kt.T @ nu
@@ -474,7 +520,9 @@ def run_filter(
         x, P, _ = predict(robot, cfg, x, P, tau, dt, m_sub)
         t1 = perf()
         if not cfg.open_loop:
-            x, P, nis, m = correct(robot, cfg, x, P, theta_meas[k, obs_idx])
+            # the previous sample's readings were used in a correction from k = 2 on (sample 0 only gave x0)
+            prev = theta_meas[k - 1, obs_idx] if k >= 2 else None
+            x, P, nis, m = correct(robot, cfg, x, P, theta_meas[k, obs_idx], prev, m_sub * dt)
             if m:
                 NIS[k], NOBS[k] = nis, m
             if constrained:

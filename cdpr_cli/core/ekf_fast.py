@@ -198,6 +198,7 @@ def iter_filter_fast(
     obs = np.array(cfg.sensors, dtype=np.int64).reshape(-1)
     Qd = _f64(cfg.tuning.q.diag(n))
     rdiag = _f64(cfg.tuning.r_diag(n))
+    qstep = _f64(cfg.tuning.quant_step if cfg.tuning.quant_step is not None else np.zeros(n))
     theta = _c64(theta_meas)
     centre = _f64(robot.exit_points.mean(axis=0))
     meta = {"engine": "numba", "clock": K.CLOCK_NAME}
@@ -225,7 +226,7 @@ def iter_filter_fast(
         # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1); per chunk, so an hour-long log needs no such arrays whole
         gap, nsub, hsub = _substeps(steps, k0 - 1, k1 - 1)
         status, k = K.run_chunk(k0, k1, N, k0 - 1, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag,
-                                centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS, COV)
+                                qstep, centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS, COV)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
         TP[1:] *= K.TICK_S  # clock ticks → s

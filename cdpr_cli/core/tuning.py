@@ -1,7 +1,10 @@
 """A filter tuning from the sensors (the ``sensors`` preset): R from the angle quantisation, Q from the effort noise.
 
 * R_i = Δ_i²/12 + σ_i²: the variance of a reading rounded to steps of Δ_i (uniform error, Widrow &
-  Kollár, *Quantization Noise*, 2008, §4) plus a resolver's own noise σ_i.
+  Kollár, *Quantization Noise*, 2008, §4) plus a resolver's own noise σ_i. The rounding error is white
+  only while the angle moves by about a step or more per sample; a reading that repeats the previous
+  one carries its rounding part Δ²/12 divided by its effective weight (:func:`cdpr_cli.core.ekf.repeat_weight`),
+  so a motor at rest does not shrink P by repeating one error.
 * Q: the torque noise σ_τ of the logged effort and an explicit model-uncertainty torque σ_m (friction
   level and ripple that eq 48 does not model), both held over a step, accelerate the motor and, through
   its cable, the end effector: σ_θ̈ = σ_t / J_eff with σ_t² = σ_τ² + σ_m² and J_eff = J + r² m (the
@@ -160,5 +163,7 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
              f"Q from the effort noise ({effort_note}: σ_τ ≤ {np.max(torque_noise):.3g} N m) and the stated model "
              f"uncertainty {spec.model_torque:g} N m per motor, {spec.model_force:g} N on the end effector")
     r_out: float | tuple[float, ...] = float(r_var[0]) if np.all(r_var == r_var[0]) else tuple(map(float, r_var))
+    quant = tuple(map(float, angles.step)) if np.any(angles.step > 0) else None
     return Tuning(q=q, r=r_out, p0=spec.p0, name=name,
-                  constraints=Constraints(spec.constraint_phi, spec.constraint_phi_dot), notes=notes)
+                  constraints=Constraints(spec.constraint_phi, spec.constraint_phi_dot), notes=notes,
+                  quant_step=quant)
