@@ -192,3 +192,22 @@ def test_unconstrained_tunings_are_unchanged_by_the_constraint_option(paper_robo
     plain = ekf.run_filter(r, t, theta, effort, "torque", x0, cfg)
     cons = ekf.run_filter(r, t, theta, effort, "torque", x0, replace(cfg, tuning=SENSORS_LIKE))
     assert np.max(np.abs(ekf.phi(r, cons.x[:, r.s:]))) < 1e-3 * np.max(np.abs(ekf.phi(r, plain.x[:, r.s:])))
+
+
+def test_repeat_weight_is_the_sawtooth_effective_sample_size():
+    """ρ(u) = 1 − 6u(1 − u) is the rounding error's autocorrelation at a displacement of u steps (Monte Carlo
+    over a uniform phase), and a repeated reading's weight is (1 − ρ)/(1 + ρ), capped at 1."""
+    rng = np.random.default_rng(12)
+    phase = rng.uniform(0, 1, 200_000)
+    for u in (0.02, 0.1, 0.2):
+        e0, e1 = np.round(phase) - phase, np.round(phase + u) - (phase + u)
+        rho = np.mean(e0 * e1) / np.mean(e0 * e0)
+        assert abs(rho - (1 - 6 * u * (1 - u))) < 0.01
+        assert abs(ekf.repeat_weight(u) - (1 - rho) / (1 + rho)) < 0.01
+    assert ekf.repeat_weight(0.0) == ekf.REPEAT_WEIGHT_MIN and ekf.repeat_weight(0.5) == 1.0
+    r = np.array([1e-5, 1e-5, 2e-5])
+    step = np.array([1e-2, 1e-2, 0.0])
+    got = ekf.repeat_variance(r, step, np.array([True, False, True]), np.array([0.1, 0.1, 0.1]), 1e-3)
+    q, u = 1e-4 / 12, 0.1 * 1e-3 / 1e-2
+    w = (6 * u * (1 - u)) / (2 - 6 * u * (1 - u))
+    np.testing.assert_allclose(got, [1e-5 + q * (1 / w - 1), 1e-5, 2e-5], rtol=1e-12)  # white where not repeated

@@ -318,7 +318,9 @@ def repeat_weight(u: np.ndarray) -> np.ndarray:
     carry the information of N (1 − ρ)/(1 + ρ) independent ones (the effective sample size of an AR(1)
     sequence; Bayley & Hammersley, JRSS Suppl. 8, 1946), so each repeated reading counts
     w = (1 − ρ)/(1 + ρ) ≈ 3u of a white one: a motor at rest (u → 0) repeats the one rounding error and
-    adds nothing. w is capped at 1 (ρ < 0 for 0.21 < u < 0.79 is not taken as extra information).
+    adds nothing. w is capped at 1: ρ < 0 (0.21 < u < 0.79) is not taken as extra information (uncapped,
+    w = 3 at u = ½, the smoother's position coverage on the sample line log fell to 0.59–0.74). A repeat at
+    u ≥ 1 (the prediction moved a whole step, the reading did not) is taken as white (ρ = 0).
     """
     u = np.asarray(u, dtype=float)
     rho = np.where(u < 1.0, 1.0 - 6.0 * u * (1.0 - u), 0.0)
