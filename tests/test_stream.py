@@ -288,13 +288,13 @@ def smoothed_runs():
 def test_smoother_engines_agree_on_the_line_log(smoothed_runs):
     pytest.importorskip("numba")
     a, b = smoothed_runs["numpy"].result, smoothed_runs["compiled"].result
-    # 1e-7 of max(1, |x|) (θ̇ ~ 5 rad/s), σ to 1e-6 of its largest; measured 7e-8 and 6e-7 (filter), 5e-8 and
-    # 3e-7 (smoother). Before repeated readings carried the correlated rounding variance it was 1e-8: at rest
-    # they now add (rightly) no information, θ̇'s variance grows under Q, and the tight Φ_q q̇ = 0 update
-    # (r_c = 1e-12) then has a condition number ~1e7, which amplifies the engines' different round-off.
+    # 1e-7 of max(1, |x|) (θ̇ ~ 5 rad/s) and of σ's largest; measured 3e-8 (x) and 2e-8 (σ). Before repeated
+    # readings carried the correlated rounding variance it was within 1e-8: at rest they add (rightly) almost no
+    # information, θ̇'s variance grows under Q, and the tight Φ_q q̇ = 0 update (r_c = 1e-12) amplifies the
+    # engines' different round-off.
     np.testing.assert_allclose(b.x_smooth, a.x_smooth, rtol=1e-7, atol=1e-7)
     np.testing.assert_allclose(b.x, a.x, rtol=1e-7, atol=1e-7)
-    np.testing.assert_allclose(b.sigma_smooth, a.sigma_smooth, rtol=0, atol=1e-6 * a.sigma_smooth.max())
+    np.testing.assert_allclose(b.sigma_smooth, a.sigma_smooth, rtol=0, atol=1e-7 * a.sigma_smooth.max())
 
 
 def test_streamed_smoother_equals_the_in_memory_one_and_leaves_no_spill(smoothed_runs, tmp_path, monkeypatch):

@@ -630,7 +630,7 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
     """ekf.correct: eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN).
 
     A reading equal to the previous sample's on a motor with a quantisation step (``qstep`` > 0) gets
-    ``ekf.repeat_variance`` (the predicted speed's displacement over ``dt_step``).
+    ``ekf.repeat_variance`` (the predicted RMS speed's displacement over ``dt_step``).
     H selects x[idx]: S = P[idx, idx] + R, Kᵀ = S⁻¹ P[idx, :] (LU solve), and the Joseph form
     P⁺ = (I − KH) P (I − KH)ᵀ + K R Kᵀ = G − G[:, idx] Kᵀ + r K Kᵀ with G = P − K P[idx, :], written
     entry by entry over the upper triangle (P⁺ is symmetric) with the m-term sums in registers.
@@ -646,7 +646,8 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
             rs[m] = rdiag[obs[c]]
             st = qstep[obs[c]]
             if st > 0.0 and k >= 2 and v == theta[k - 1, obs[c]]:  # ekf.repeat_variance (from k = 2, as ekf)
-                u = abs(x[3 + obs[c]]) * dt_step / st
+                j = 3 + obs[c]
+                u = math.sqrt(x[j] ** 2 + P[j, j]) * dt_step / st
                 rho = 1.0 - 6.0 * u * (1.0 - u) if u < 1.0 else 0.0
                 w = min(max((1.0 - rho) / (1.0 + rho), REPEAT_WEIGHT_MIN), 1.0)
                 rs[m] = rs[m] + st**2 / 12.0 * (1.0 / w - 1.0)

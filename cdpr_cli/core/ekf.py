@@ -336,7 +336,8 @@ def repeat_variance(r: np.ndarray, step: np.ndarray, repeated: np.ndarray, speed
     r : white variance of each reading, Δ²/12 + σ² (rad²).
     step : quantisation step Δ of each (rad).
     repeated : True where the reading equals the previous sample's exactly.
-    speed : |θ̇| of the prediction (rad/s), so u = |θ̇| Δt / Δ.
+    speed : the prediction's RMS speed √(θ̇² + P_θ̇θ̇) (rad/s), so u = speed Δt / Δ: how far the angle may
+        have moved, which also keeps w from hanging on a speed estimate near zero.
     dt : the step since the previous sample (s).
     """
     q = step**2 / 12.0
@@ -354,7 +355,7 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     x, P : prediction of the sample.
     y : measured angles of ``cfg.sensors`` (NaN = missing, left out).
     y_prev, dt : the previous sample's readings and the step since (s): with a tuning's ``quant_step``,
-        a reading equal to its previous one gets :func:`repeat_variance`.
+        a reading equal to its previous one gets :func:`repeat_variance` at the prediction's RMS speed.
     """
     s = robot.s
     obs = np.array(cfg.sensors, dtype=int)
@@ -368,7 +369,8 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     r = cfg.tuning.r_diag(robot.n)[obs[ok]]
     if cfg.tuning.quant_step is not None and y_prev is not None:
         step = np.asarray(cfg.tuning.quant_step, dtype=float)[obs[ok]]
-        r = repeat_variance(r, step, y[ok] == y_prev[ok], np.abs(x[3 + obs[ok]]), dt)
+        w_idx = 3 + obs[ok]
+        r = repeat_variance(r, step, y[ok] == y_prev[ok], np.sqrt(x[w_idx] ** 2 + P[w_idx, w_idx]), dt)
     S = Ph[idx] + np.diag(r)  # H P Hᵀ + R
     Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
     x = x + Kt.T @ nu
