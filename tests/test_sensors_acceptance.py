@@ -10,6 +10,7 @@ an honest σ covers nearly all of them within 2σ (velocity 0.997–1.000, posit
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import cache
 from pathlib import Path
 
@@ -89,3 +90,33 @@ def test_csv_gives_the_same_honesty():
             a, b = csv["consistency"][kind]["coverage_2sigma"][ax], ref["consistency"][kind]["coverage_2sigma"][ax]
             assert abs(a - b) <= 0.01, (kind, ax, a, b)
     assert abs(csv["nis"]["mean"] - ref["nis"]["mean"]) <= 0.05 * ref["nis"]["mean"]
+
+
+@pytest.fixture(scope="module")
+def pentagon(tmp_path_factory):
+    """A 5-cable robot (tests/test_wiring.py's) on a 4 s circle, 600-count encoders at 1 kHz, no friction."""
+    from test_wiring import _pentagon
+
+    from cdpr_cli.config import robot_to_toml
+    from cdpr_cli.jobs.simulate import SimulateConfig
+    from cdpr_cli.jobs.simulate import run as simulate
+
+    d = tmp_path_factory.mktemp("pentagon-sigma")
+    robot = d / "pentagon.toml"
+    robot.write_text(robot_to_toml(_pentagon()))
+    log = d / "circle.mcap"
+    simulate(SimulateConfig(output=str(log), trajectory="circle", robot=str(robot), duration=4.0, min_tension=2.0,
+                            friction=False))
+    return str(log), str(robot)
+
+
+def test_another_robot_gets_the_same_honesty(pentagon):
+    log, robot = pentagon
+    cfg = EstimateConfig(log=log, robot=robot, filter="ekf-uk", sensors=(1, 2, 3))
+    m, p = run(cfg).metrics, run(replace(cfg, tuning="paper")).metrics
+    for key, kind in (("position_error", "position"), ("velocity_error", "velocity")):
+        for ax in AXES:
+            assert m[key]["rms"][ax] <= 0.6 * p[key]["rms"][ax]  # measured 0.27–0.47 and 0.08–0.23
+            assert 0.7 <= m["consistency"][kind]["coverage_2sigma"][ax] <= 0.995  # measured 0.91–0.99
+            assert 0.3 <= m["consistency"][kind]["sigma_over_rms"][ax] <= 2.5  # measured 0.38–1.33
+    assert 0.3 * 3 <= m["nis"]["mean"] <= 2 * 3  # measured 2.00
