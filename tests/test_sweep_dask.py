@@ -168,3 +168,19 @@ def test_a_task_that_kills_its_dask_worker_twice_fails_and_the_others_finish(tmp
     assert sorted(got) == [0, 1, 2] and all(len(v) == 1 for v in got.values())
     assert [got[0][0].value, got[2][0].value] == [2, 6]
     assert got[1][0].error.startswith(f"crashed its worker {MAX_CRASHES} times")
+
+
+def test_force_reaches_the_dask_workers(tmp_path, logs):
+    """`--force` with `--scheduler`: the worker's own check of the output directory lets it replace another
+    log's run, as the client's check did (issue 16: it was not passed on, and the worker refused)."""
+    out = tmp_path / "est"
+    r = CliRunner().invoke(cli, ["estimate", str(logs[2]), "--no-figures", "-q", "-o", str(out / logs[0].stem)])
+    assert r.exit_code == 0, r.output
+    args = ["estimate", str(logs[0]), str(logs[1]), "--no-figures", "-q", "--scheduler", "local", "--jobs", "1",
+            "-o", str(out)]
+    refused = CliRunner().invoke(cli, args)
+    assert refused.exit_code == 2 and "holds the estimate of another log" in refused.stderr, refused.output
+    r = CliRunner().invoke(cli, [*args, "--force"])
+    assert r.exit_code == 0, r.output
+    for log in logs[:2]:
+        assert json.loads((out / log.stem / "metrics.json").read_text())["log"] == str(log)

@@ -193,7 +193,7 @@ def _run_all(cfgs: list, logs: Sequence[str], dirs: list[str], jobs: int, figure
              out: str, scheduler: str | None, table_format: str) -> list[BatchItem]:
     items: list[BatchItem | None] = [None] * len(logs)
     if scheduler is not None:
-        return _run_on_cluster(cfgs, dirs, out, jobs, scheduler, figures, summarise, on_done, table_format)
+        return _run_on_cluster(cfgs, dirs, out, jobs, scheduler, figures, summarise, on_done, table_format, force)
     if jobs == 1 or len(logs) == 1:
         for i, (c, d) in enumerate(zip(cfgs, dirs, strict=True)):
             items[i] = _one(c, d, figures, summarise, table_format, force)
@@ -227,12 +227,13 @@ def _run_all(cfgs: list, logs: Sequence[str], dirs: list[str], jobs: int, figure
 
 def _run_on_cluster(cfgs: list, dirs: list[str], out: str, jobs: int, scheduler: str, figures: bool,
                     summarise: Callable | None, on_done: Callable[[BatchItem], None] | None,
-                    table_format: str = "csv") -> list[BatchItem]:
+                    table_format: str = "csv", force: bool = False) -> list[BatchItem]:
     from cdpr_cli.jobs.engine import Engine, ledger_dir, run_tasks
 
     items: list[BatchItem | None] = [None] * len(cfgs)
-    # a worker's working directory is not ours: it gets absolute paths (the items keep the paths as given)
-    tasks = [(_absolute(c), os.path.abspath(d), figures, summarise, table_format)
+    # a worker's working directory is not ours: it gets absolute paths (the items keep the paths as given);
+    # ``force`` goes with each task: the worker's run_to_dir checks the directory again before replacing it
+    tasks = [(_absolute(c), os.path.abspath(d), figures, summarise, table_format, force)
              for c, d in zip(cfgs, dirs, strict=True)]
 
     def done(i: int, outcome) -> None:  # noqa: ANN001
