@@ -159,3 +159,37 @@ def test_output_directory_parents_are_created_and_removed_on_failure(tmp_path):
     (tmp_path / "f").write_text("")
     res = CliRunner().invoke(cli, ["estimate", LINE, "-q", "-o", str(tmp_path / "f" / "run")])
     assert res.exit_code == 2 and "is not a directory" in res.stderr
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "csv", "ros2"])
+def test_a_log_too_short_to_check_is_refused_naming_the_file_and_the_count(tmp_path, fmt):
+    """Fewer samples than the wiring checks can judge (a 2-sample log estimated "fine", issue 13) is one line,
+    exit 2, on every format; the shortest log accepted is exactly MIN_SAMPLES long."""
+    from ros2_bags import T0_NS, write_bag_dir
+
+    from cdpr_cli.core.wiring import MIN_SAMPLES
+    from cdpr_cli.ingest import read_log, write_log
+    from cdpr_cli.log import Log
+
+    src = read_log(LINE)
+    for n, ok in ((2, False), (MIN_SAMPLES - 1, False), (MIN_SAMPLES, True)):
+        cut = Log(t=src.t[:n], theta=src.theta[:n], effort=src.effort[:n], effort_kind=src.effort_kind,
+                  motor_names=src.motor_names, robot_name=src.robot_name)
+        extra = []
+        if fmt == "ros2":  # JointState.effort carries the currents
+            path = write_bag_dir(tmp_path / f"bag{n}", [T0_NS + int(round(x * 1e9)) for x in cut.t],
+                                 list(cut.motor_names), cut.theta, cut.effort)
+            extra = ["--effort", src.effort_kind]
+        else:
+            path = tmp_path / f"short{n}.{fmt}"
+            write_log(cut, path)
+        res = CliRunner().invoke(cli, ["estimate", str(path), *extra, "--no-figures", "-q", "-o",
+                                       str(tmp_path / f"o{n}")])
+        if ok:
+            assert res.exit_code == 0, res.output
+            continue
+        lines = res.stderr.strip().splitlines()
+        assert res.exit_code == 2 and len(lines) == 1, res.output
+        assert lines[0].startswith(f"cdpr: error: {path}: log has {n} sample(s); an estimate needs at least "
+                                   f"{MIN_SAMPLES}"), lines
+        assert not (tmp_path / f"o{n}").exists()

@@ -244,6 +244,10 @@ STATICS_FLOOR = 0.3  # a force residual below this share of the weight is noise,
 STATICS_IMPROVEMENT = 3.0
 DYNAMICS_SAMPLES = 4000  # the dynamic balance is taken on every k-th sample, k = N // this
 DYNAMICS_WINDOW = 21  # samples of that grid in the Savitzky–Golay derivatives
+#: the fewest samples every check above can judge: a frozen run of FROZEN_MIN_SAMPLES, and three
+#: Savitzky–Golay windows for the dynamic balance (one at each end is discarded); a shorter log passes
+#: every check unseen, so an estimate refuses it
+MIN_SAMPLES = max(FROZEN_MIN_SAMPLES, 3 * DYNAMICS_WINDOW)
 FRICTION_SPEED = 0.05  # rad/s: the tanh width of the Coulomb friction (as eq 48's compensation)
 
 

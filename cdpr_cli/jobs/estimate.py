@@ -33,7 +33,7 @@ from cdpr_cli.core.ekf_fast import Engine
 from cdpr_cli.core.formulations import Filter, Formulation
 from cdpr_cli.core.model import phi
 from cdpr_cli.core.robot import Robot
-from cdpr_cli.core.wiring import NegativeTensions
+from cdpr_cli.core.wiring import MIN_SAMPLES, NegativeTensions
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
@@ -140,8 +140,10 @@ def _check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...
             f"log has {log.n_motors} motors but robot {robot.name!r} has {robot.n} cables", path=log.source,
             hint="pass the robot file of this log with --robot",
         )
-    if log.n_samples < 2:
-        raise InputError(f"log has {log.n_samples} sample(s); at least 2 are needed", path=log.source)
+    if log.n_samples < MIN_SAMPLES:  # a 2-sample log gave a confident estimate of nothing (issue 13)
+        raise InputError(f"log has {log.n_samples} sample(s); an estimate needs at least {MIN_SAMPLES}",
+                         path=log.source, hint="the wiring checks and the innovation test cannot judge fewer; "
+                                               "record a longer log")
     sensors = tuple(range(1, robot.n + 1)) if cfg.sensors is None else tuple(cfg.sensors)
     if not sensors:
         raise ConfigError("no motor selected", where="--sensors")
