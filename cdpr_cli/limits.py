@@ -14,8 +14,12 @@ line instead, in bounded memory and time. The values are far above any real robo
 * :data:`MAX_NESTING` — arrays/tables/objects in TOML, YAML and JSON (cdpr's own files nest 4 deep);
 * :func:`max_memory` — the most bytes a reader may decompress or hold for one log: ``--max-memory``
   (``ReadOptions.max_memory``), else the ``CDPR_MAX_MEMORY`` environment variable, else
-  :data:`DEFAULT_MAX_MEMORY`. The readers check a chunk's declared size against it before allocating
-  and stop a streamed decompression at it.
+  :data:`DEFAULT_MAX_MEMORY`;
+* :func:`decompression_limit` — what the MCAP readers (an MCAP chunk, all chunks of a file, a
+  whole-file-zstd rosbag2 file) may decompress: the budget the user set, else one derived from the data
+  (:data:`BOMB_RATIO` times the compressed size, at least :data:`DECOMPRESSED_FLOOR`, at most
+  :data:`DEFAULT_MAX_MEMORY`). A chunk's declared size is checked against it before allocating, a streamed
+  decompression stops at it.
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ MAX_NESTING = 64
 MAX_TOML_BYTES = 1 << 20  # a 256-cable robot file is ~100 kB; tomllib (pure Python) reads ~0.5 MB/s
 DEFAULT_MAX_MEMORY = 1 << 30  # 1 GiB: an hour at 1 kHz decodes to ~0.3 GB; a bomb stops here, peak RSS < 1.5 GB
 MAX_MEMORY_ENV = "CDPR_MAX_MEMORY"
+BOMB_RATIO = 1000  # zstd reaches ~1000x only on constant data: more, from a small input, is a bomb
+DECOMPRESSED_FLOOR = 256 << 20  # bytes any input may expand to, whatever its compressed size
+MEMORY_HINT = "--max-memory SIZE (or $CDPR_MAX_MEMORY) raises the limit for a real log"
 
 _SIZE = re.compile(r"\s*([0-9]+(?:\.[0-9]*)?)\s*([kmgt]?)(i?b?)\s*", re.IGNORECASE)
 _UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
@@ -52,13 +59,28 @@ def parse_size(text: str) -> int | None:
     return int(value) if value >= 1 else None
 
 
-def max_memory(option: int | None = None) -> int:
-    """The memory budget of one log's reading, bytes: ``option`` (``--max-memory``), else the environment's
-    ``CDPR_MAX_MEMORY`` (ignored when not a size), else :data:`DEFAULT_MAX_MEMORY`."""
+def given_max_memory(option: int | None = None) -> int | None:
+    """The budget the user set, bytes: ``option`` (``--max-memory``), else the environment's ``CDPR_MAX_MEMORY``
+    (ignored when not a size); None when neither is set."""
     if option is not None:
         return int(option)
-    env = parse_size(os.environ.get(MAX_MEMORY_ENV, "") or "")
-    return env if env is not None else DEFAULT_MAX_MEMORY
+    return parse_size(os.environ.get(MAX_MEMORY_ENV, "") or "")
+
+
+def max_memory(option: int | None = None) -> int:
+    """The memory budget of one log's reading, bytes: :func:`given_max_memory`, else :data:`DEFAULT_MAX_MEMORY`."""
+    given = given_max_memory(option)
+    return given if given is not None else DEFAULT_MAX_MEMORY
+
+
+def decompression_limit(compressed: int, option: int | None = None) -> int:
+    """The most bytes ``compressed`` bytes may expand to: the budget the user set (:func:`given_max_memory`,
+    which then also admits a log beyond the ratio), else :data:`BOMB_RATIO` times ``compressed``, at least
+    :data:`DECOMPRESSED_FLOOR` and at most :data:`DEFAULT_MAX_MEMORY`."""
+    given = given_max_memory(option)
+    if given is not None:
+        return given
+    return min(DEFAULT_MAX_MEMORY, max(DECOMPRESSED_FLOOR, BOMB_RATIO * int(compressed)))
 
 
 def nesting_depth(doc: Any, limit: int = MAX_NESTING) -> int:

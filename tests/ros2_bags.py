@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer
 
 HEADER_MSGDEFS = """\
@@ -56,13 +57,14 @@ def joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float], 
 def write_joint_states(path: Path, stamps_ns: Sequence[int], names: Sequence[str] | Sequence[Sequence[str]],
                        position: np.ndarray, effort: np.ndarray | Sequence, *, topic: str = "/joint_states",
                        log_times: Sequence[int] | None = None, other_topics: Sequence[str] = ("/rosout_text",),
-                       extra_joint_topics: Sequence[str] = (), chunk_size: int = 1024 * 1024) -> Path:
+                       extra_joint_topics: Sequence[str] = (), chunk_size: int = 1024 * 1024,
+                       compression: CompressionType = CompressionType.ZSTD) -> Path:
     """One JointState message per row. ``names`` is one list for all messages or one per message;
     ``effort`` rows may be shorter (e.g. ``[]``) to build bad bags. ``log_time`` defaults to stamp + 0.3 ms."""
     path = Path(path)
     per_message = len(names) > 0 and not isinstance(names[0], str)
     with open(path, "wb") as fh:
-        w = Writer(fh, chunk_size=chunk_size)
+        w = Writer(fh, chunk_size=chunk_size, compression=compression)
         js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE_MSGDEF)
         txt = w.register_msgdef("std_msgs/msg/String", STRING_MSGDEF)
         for k, stamp in enumerate(stamps_ns):

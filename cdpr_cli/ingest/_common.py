@@ -28,19 +28,6 @@ UNITS = {
     "p": "m", "v": "m/s", "omega": "rad/s", "tension": "N",
 }
 UINT64_MAX = 2**64 - 1
-# The most bytes one decompression may produce (an MCAP chunk, a zstd-compressed rosbag2 file), whatever
-# the input declares; settable (a module attribute, read at each call) for a real log beyond it.
-MAX_DECOMPRESSED_BYTES = 1 << 30
-_BOMB_RATIO = 1000  # zstd reaches ~1000x only on constant data; a chunk declaring more is refused above the floor
-_DECOMPRESSED_FLOOR = 256 << 20  # bytes any input may expand to, whatever its compressed size
-
-
-def decompression_limit(compressed: int) -> int:
-    """The most bytes ``compressed`` bytes may expand to: 256 MiB, or 1000 times as much for a large input,
-    and never more than :data:`MAX_DECOMPRESSED_BYTES`."""
-    return min(MAX_DECOMPRESSED_BYTES, max(_DECOMPRESSED_FLOOR, _BOMB_RATIO * compressed))
-
-
 def units(effort_kind: str, truth: bool) -> dict[str, str]:
     """The ``units`` header entry of a log (the same in both formats)."""
     out = {"t": UNITS["t"], "theta": UNITS["theta"], effort_kind: UNITS[effort_kind]}

@@ -38,13 +38,13 @@ def container(path: str | Path, fmt: str, options: ReadOptions | None = None) ->
     """``{"channels": [...]}`` for MCAP-based formats, ``{"columns": [...], "delimiter": ...}`` for CSV."""
     path = Path(path)
     if fmt in ("mcap", "ros2"):
-        return {"channels": mcap_channels(path, fmt)}
+        return {"channels": mcap_channels(path, fmt, None if options is None else options.max_memory)}
     if fmt == "csv":
         return csv_columns(path, options or ReadOptions())
     return {}
 
 
-def mcap_channels(path: Path, fmt: str) -> list[dict]:
+def mcap_channels(path: Path, fmt: str, max_memory: int | None = None) -> list[dict]:
     """Topic, schema name and encodings and message count of every channel, over all files of a bag (one pass
     through the records the readers trust: CRCs, chunk sizes; no payload is kept)."""
     from mcap.records import Channel, Message, Schema
@@ -55,14 +55,14 @@ def mcap_channels(path: Path, fmt: str) -> list[dict]:
     topics: dict[str, tuple[str, str, str]] = {}
     counts: dict[str, int] = {}
     for f in files:
-        fh = ros2._decompressed(f) if compression == "zstd" else mcap_reader.open_file(f)
+        fh = ros2._decompressed(f, max_memory) if compression == "zstd" else mcap_reader.open_file(f)
         with fh:
             if not fh.read(1):
                 raise LogFormatError("file is empty", path=f)
-            mcap_reader.summary(fh, f)
+            mcap_reader.summary(fh, f, max_memory)
             schemas: dict[int, Schema] = {}
             channels: dict[int, str] = {}
-            for rec in mcap_reader.records(fh, f):
+            for rec in mcap_reader.records(fh, f, max_memory):
                 if isinstance(rec, Message):
                     if rec.channel_id not in channels:
                         raise LogFormatError(f"message on undeclared channel id {rec.channel_id}", path=f)

@@ -55,6 +55,7 @@ from cdpr_cli.ingest._common import (
     parse_t0_ns,
     units,
 )
+from cdpr_cli.ingest.options import ReadOptions
 from cdpr_cli.log import Log, Truth, frozen
 from cdpr_cli.schemas_util import validate
 
@@ -110,6 +111,9 @@ class McapJsonReader:
 
     def read(self, path: Path) -> Log:
         return read_mcap(path)
+
+    def read_with(self, path: Path, options: ReadOptions) -> Log:
+        return read_mcap(path, max_memory=options.max_memory)  # the only option of every format
 
 
 # --------------------------------------------------------------------------------------------- read
@@ -212,7 +216,7 @@ class _Collector:
                 self.meta(rec)
 
 
-def _collect(path: Path) -> _Collector:
+def _collect(path: Path, max_memory: int | None = None) -> _Collector:
     """One pass over the data section in file order through the mcap library (:mod:`.mcap_reader`)."""
     fh = mcap_reader.open_file(path)
     with fh:
@@ -222,11 +226,11 @@ def _collect(path: Path) -> _Collector:
         except OSError as exc:
             raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
         fh.seek(0)
-        summ = mcap_reader.summary(fh, path)
+        summ = mcap_reader.summary(fh, path, max_memory)
         stats = summ.statistics if summ is not None else None
         col = _Collector(path, dict(stats.channel_message_counts) if stats is not None else {})
         try:
-            col.take(mcap_reader.records(fh, path))
+            col.take(mcap_reader.records(fh, path, max_memory))
             if summ is not None:  # channels declared only in the summary (a log without messages)
                 for sch in summ.schemas.values():
                     col.schemas.setdefault(sch.id, sch)
@@ -697,10 +701,11 @@ def _metadata(col: _Collector, motors: _Samples, effort_kind: str) -> dict[str, 
             "metadata": {k: v for k, v in md.items() if k not in RESERVED_KEYS}}
 
 
-def read_mcap(path: str | Path) -> Log:
-    """Read a cdpr MCAP log (see the module docstring); every problem is a LogFormatError naming ``path``."""
+def read_mcap(path: str | Path, *, max_memory: int | None = None) -> Log:
+    """Read a cdpr MCAP log (see the module docstring); every problem is a LogFormatError naming ``path``.
+    ``max_memory``: ``--max-memory``, the bound of what its chunks decompress (:mod:`cdpr_cli.limits`)."""
     path = Path(path)
-    col = _collect(path)
+    col = _collect(path, max_memory)
     topics = {c.topic for c in col.channels.values()}
     if MOTORS_TOPIC not in topics and MOTORS_BATCH_TOPIC not in topics:
         raise LogFormatError(f"no {MOTORS_TOPIC} channel: not a cdpr log", path=path,

@@ -25,7 +25,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.summary import Summary
 
 from cdpr_cli.errors import InputError, LogFormatError
-from cdpr_cli.ingest._common import decompression_limit
+from cdpr_cli.limits import MEMORY_HINT, decompression_limit
 
 MAGIC = b"\x89MCAP0\r\n"
 def _footer_size() -> int:
@@ -76,17 +76,41 @@ def corrupt(exc: BaseException, path: Path, where: str | None = None) -> LogForm
                           path=path, where=where, hint=_HINT)
 
 
-def check_chunk(size: int, compressed: int, path: Path, where: str) -> None:
-    """Refuse a chunk whose declared uncompressed ``size`` exceeds :func:`decompression_limit`."""
-    limit = decompression_limit(compressed)
+def check_chunk(size: int, compressed: int, path: Path, where: str, max_memory: int | None = None) -> None:
+    """Refuse a chunk whose declared uncompressed ``size`` exceeds :func:`~cdpr_cli.limits.decompression_limit`
+    (``max_memory``: the user's ``--max-memory``, None for the default)."""
+    limit = decompression_limit(compressed, max_memory)
     if size > limit:
         raise LogFormatError(f"a chunk declares {size} bytes uncompressed from {compressed}, over the "
                              f"{limit}-byte limit: a corrupt size or a decompression bomb", path=path, where=where,
-                             hint="cdpr_cli.ingest._common.MAX_DECOMPRESSED_BYTES raises the limit for a real log")
+                             hint=MEMORY_HINT)
 
 
-def summary(fh: IO[bytes], path: Path) -> Summary | None:
-    """The file's summary (None: the writer wrote none), its chunk indexes checked; the footer must be there."""
+class Budget:
+    """What all chunks of one file may decompress in all (:func:`~cdpr_cli.limits.decompression_limit` of the
+    file's size): many chunks each under their own limit must not add up to a bomb."""
+
+    def __init__(self, fh: IO[bytes], path: Path, max_memory: int | None) -> None:
+        size = fh.seek(0, io.SEEK_END)
+        fh.seek(0)
+        self.path, self.max_memory = path, max_memory
+        self.limit = decompression_limit(size, max_memory)
+        self.size = size
+        self.used = 0
+
+    def take(self, size: int, compressed: int, where: str) -> None:
+        """Check one chunk's declared ``size`` on its own and against what is left; count it."""
+        check_chunk(size, compressed, self.path, where, self.max_memory)
+        self.used += size
+        if self.used > self.limit:
+            raise LogFormatError(f"the chunks so far declare {self.used} bytes uncompressed in all from a "
+                                 f"{self.size}-byte file, over the {self.limit}-byte limit: a decompression bomb",
+                                 path=self.path, where=where, hint=MEMORY_HINT)
+
+
+def summary(fh: IO[bytes], path: Path, max_memory: int | None = None) -> Summary | None:
+    """The file's summary (None: the writer wrote none), its chunk indexes checked (each and in all, against
+    ``max_memory``: see :class:`Budget`); the footer must be there."""
     fh.seek(0)
     try:
         reader = SeekingReader(fh, validate_crcs=True)
@@ -110,14 +134,15 @@ def summary(fh: IO[bytes], path: Path) -> Summary | None:
         summ = reader.get_summary()
     except Exception as exc:  # noqa: BLE001 - the summary's record parsers raise many types on damaged bytes
         raise corrupt(exc, path) from None
+    budget = Budget(fh, path, max_memory)
     for k, ci in enumerate(summ.chunk_indexes if summ is not None else ()):
-        check_chunk(ci.uncompressed_size, ci.compressed_size, path, f"chunk index {k + 1}")
+        budget.take(ci.uncompressed_size, ci.compressed_size, f"chunk index {k + 1}")
     return summ
 
 
-def _open_chunk(chunk: Chunk, path: Path, where: str) -> list[Any]:
+def _open_chunk(chunk: Chunk, path: Path, where: str, budget: Budget) -> list[Any]:
     """The records of ``chunk``, its sizes checked before the library decompresses and CRC-checks it."""
-    check_chunk(chunk.uncompressed_size, len(chunk.data), path, where)
+    budget.take(chunk.uncompressed_size, len(chunk.data), where)
     if chunk.compression == "zstd":
         try:  # the frame's own content size decides zstd's allocation: it must be the chunk's
             content = zstandard.frame_content_size(chunk.data)
@@ -130,13 +155,14 @@ def _open_chunk(chunk: Chunk, path: Path, where: str) -> list[Any]:
     return records
 
 
-def records(fh: IO[bytes], path: Path) -> Iterator[Any]:
-    """Every record of the data section in file order, chunks opened in place (see the module docstring).
+def records(fh: IO[bytes], path: Path, max_memory: int | None = None) -> Iterator[Any]:
+    """Every record of the data section in file order, chunks opened in place (see the module docstring);
+    ``max_memory`` (``--max-memory``, None: derived from the file's size) bounds what the chunks decompress.
 
     The summary section is parsed to the footer (a file cut short is an error) but not yielded: a
     reader in file order needs nothing from it, and no CRC of the library covers it.
     """
-    fh.seek(0)
+    budget = Budget(fh, path, max_memory)
     n_chunks = 0
     where = None
     in_data = True
@@ -147,7 +173,7 @@ def records(fh: IO[bytes], path: Path) -> Iterator[Any]:
             if isinstance(rec, Chunk):
                 n_chunks += 1
                 where = f"chunk {n_chunks} (log_time {rec.message_start_time}..{rec.message_end_time})"
-                yield from _open_chunk(rec, path, where)
+                yield from _open_chunk(rec, path, where, budget)
                 where = None
             elif isinstance(rec, DataEnd):
                 in_data = False

@@ -40,8 +40,8 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from cdpr_cli.errors import InputError, LogFormatError, warn
 from cdpr_cli.ingest import mcap_reader
-from cdpr_cli.ingest._common import decompression_limit
 from cdpr_cli.ingest.options import ROS2_OPTIONS, ReadOptions
+from cdpr_cli.limits import MEMORY_HINT, decompression_limit
 from cdpr_cli.log import Log
 
 MAGIC = mcap_reader.MAGIC
@@ -160,10 +160,11 @@ class _Messages:
     schema_of: dict[str, Schema] = field(default_factory=dict)
 
 
-def _decompressed(f: Path) -> io.BytesIO:
-    """A whole-file-zstd bag file decompressed as a stream, refused past :func:`decompression_limit` bytes
-    (a 98 KB file can declare, or simply hold, gigabytes of zeros)."""
-    limit = decompression_limit(f.stat().st_size)
+def _decompressed(f: Path, max_memory: int | None = None) -> io.BytesIO:
+    """A whole-file-zstd bag file decompressed as a stream, refused past
+    :func:`~cdpr_cli.limits.decompression_limit` bytes (a 98 KB file can declare, or simply hold, gigabytes of
+    zeros); ``max_memory``: ``--max-memory``."""
+    limit = decompression_limit(f.stat().st_size, max_memory)
     out = io.BytesIO()
     try:
         with open(f, "rb") as fh, zstandard.ZstdDecompressor().stream_reader(fh) as src:
@@ -172,7 +173,7 @@ def _decompressed(f: Path) -> io.BytesIO:
                 if out.tell() > limit:
                     raise LogFormatError(f"decompresses to more than {limit} bytes: a corrupt file or a "
                                          "decompression bomb", path=f,
-                                         hint="cdpr_cli.ingest._common.MAX_DECOMPRESSED_BYTES raises the limit")
+                                         hint=MEMORY_HINT)
     except zstandard.ZstdError as exc:
         raise LogFormatError(f"cannot decompress ({exc})", path=f) from None
     except OSError as exc:
@@ -181,20 +182,20 @@ def _decompressed(f: Path) -> io.BytesIO:
     return out
 
 
-def _collect(files: list[Path], compression: str) -> _Messages:
+def _collect(files: list[Path], compression: str, max_memory: int | None = None) -> _Messages:
     col = _Messages()
     for f in files:
-        fh = _decompressed(f) if compression == "zstd" else mcap_reader.open_file(f)
+        fh = _decompressed(f, max_memory) if compression == "zstd" else mcap_reader.open_file(f)
         with fh:
             head = fh.read(len(SQLITE_MAGIC))
             if not head:
                 raise LogFormatError("file is empty", path=f)
             if head == SQLITE_MAGIC:
                 raise LogFormatError("SQLite3 (.db3) rosbag2 storage is not supported", path=f, hint=_CONVERT_HINT)
-            mcap_reader.summary(fh, f)
+            mcap_reader.summary(fh, f, max_memory)
             schemas: dict[int, Schema] = {}
             channels: dict[int, Channel] = {}
-            for rec in mcap_reader.records(fh, f):
+            for rec in mcap_reader.records(fh, f, max_memory):
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
@@ -275,7 +276,7 @@ def read_ros2(path: str | Path, options: ReadOptions | None = None) -> Log:
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
     if not files:
         raise LogFormatError("no .mcap file in the bag directory", path=path)
-    col = _collect(files, compression)
+    col = _collect(files, compression, options.max_memory)
     topic = _pick_topic(col, options, path)
     decode = _decoder(col.schema_of[topic], path, topic)
     raw = col.messages[topic]
