@@ -10,7 +10,14 @@ from click.testing import CliRunner
 from scipy.stats import chi2
 
 from cdpr_cli.cli import cli
-from cdpr_cli.core.ekf import NIS_FACTOR, NIS_FALSE_ALARM, nis_divergence, windowed_nis
+from cdpr_cli.core.ekf import (
+    CABLE_MISMATCH_M,
+    NIS_FACTOR,
+    NIS_FALSE_ALARM,
+    calibrated_nis_limit,
+    nis_divergence,
+    windowed_nis,
+)
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.log import Log
@@ -100,6 +107,11 @@ def test_cli_stops_on_the_wrapped_angle_with_its_time(wrapped_log, tmp_path):
 
 @pytest.mark.parametrize("log, kw, margin", [
     ("calibration.mcap", {"tuning": "paper"}, 100),
+    # the default sensors tuning on the encoder log (exact geometry): 1.26 per angle at most, 1/600 of its
+    # calibrated limit (760); on the resolver logs that limit (2e6) is above the factor's
+    ("line_encoder.mcap", {}, 100),
+    ("circle_resolver.mcap", {}, 2),
+    ("spiral_resolver.mcap", {}, 2),
     # the acceptance case furthest from its bound (measured 904 times it, 1/200 of the threshold)
     ("spiral_resolver.mcap", {"sensors": (1, 3), "tuning": "experiment"}, 100),
     # the default sensors tuning on a log with uncompensated Coulomb friction (0.18 N m, far above the stated
@@ -107,10 +119,16 @@ def test_cli_stops_on_the_wrapped_angle_with_its_time(wrapped_log, tmp_path):
     ("calibration.mcap", {}, 2),
 ])
 def test_sample_logs_stay_far_below_the_threshold(log, kw, margin):
-    r = run(EstimateConfig(log=str(SAMPLES / log), filter="ekf-p", **kw)).result
+    from cdpr_cli.jobs import estimate
+
+    cfg = EstimateConfig(log=str(SAMPLES / log), filter="ekf-p", **kw)
+    r = run(cfg).result
     S, M, _ = windowed_nis(r.t, r.nis, r.n_obs)
     has = M > 0
     assert np.max(S[has] / chi2.isf(NIS_FALSE_ALARM, M[has])) < NIS_FACTOR / margin
+    limit = estimate._prepare(cfg).nis_limit  # the calibrated limit: inf for the paper and experiment tunings
+    assert np.isfinite(limit) == ("tuning" not in kw)
+    assert np.max(S[has] / M[has]) < limit / margin
 
 
 @pytest.mark.parametrize("block", [1, 7, 1000, 1 << 18])
@@ -124,3 +142,61 @@ def test_the_first_excess_does_not_depend_on_the_block_of_windows_tested(monkeyp
     monkeypatch.setattr(ekf, "NIS_BLOCK", block)
     assert whole is not None and nis_divergence(t, nis, n_obs) == whole
     assert t[1700] - 0.2 <= whole.t_end <= t[1720] and whole.t_peak <= t[1720]
+
+
+def test_the_calibrated_limit_is_the_nis_of_a_cable_length_mismatch():
+    r, R = np.array([0.036, 0.02, 0.05]), np.array([9e-6, 4e-6, 1e-8])
+    lim = calibrated_nis_limit(r, R)
+    # per cable 772, 5625 and 3.6e5 (a floor-like R): the median cable's
+    assert lim == pytest.approx((CABLE_MISMATCH_M / 0.02) ** 2 / 4e-6, rel=1e-15) == pytest.approx(5625, rel=1e-12)
+    assert calibrated_nis_limit(r[:2], R[:2], mismatch=1e-3) == pytest.approx(
+        0.5 * ((1e-3 / 0.036) ** 2 / 9e-6 + (1e-3 / 0.02) ** 2 / 4e-6), rel=1e-15)
+
+
+def test_a_steady_excess_below_the_factor_is_caught_by_the_calibrated_limit_only():
+    t, nis, n_obs = _consistent()
+    steady = nis * 800  # innovations ~28 sigma throughout: far outside the band, 1/300 of the factor
+    assert nis_divergence(t, steady, n_obs) is None
+    ex = nis_divergence(t, steady, n_obs, per_angle_limit=500.0)
+    assert ex is not None and ex.per_angle_limit == 500.0 and ex.nis_mean > 500.0
+    assert nis_divergence(t, nis, n_obs, per_angle_limit=500.0) is None  # a consistent run never trips it
+    wrap = nis.copy()
+    wrap[3000:] *= 100 * NIS_FACTOR  # the factor's own excess: reported as such, not as the calibrated limit
+    ex = nis_divergence(t, wrap, n_obs, per_angle_limit=1e12)
+    assert ex is not None and ex.per_angle_limit == float("inf")
+
+
+def _wired_wrong(path: Path, kind: str) -> Path:
+    log = read_log(SAMPLES / "line_encoder.mcap")
+    theta, effort = log.theta.copy(), log.effort.copy()
+    if kind == "angle sign of motor 2":
+        theta[:, 1] *= -1
+    elif kind == "motors 1 and 3 swapped":
+        theta[:, [0, 2]] = theta[:, [2, 0]]
+    elif kind == "motor 1 frozen":
+        theta[:, 0] = theta[0, 0]
+    elif kind == "current sign of motor 3":
+        effort[:, 2] *= -1
+    write_log(Log(t=log.t, theta=theta, effort=effort, effort_kind=log.effort_kind, truth=log.truth,
+                  motor_names=log.motor_names, robot_name=log.robot_name), path)
+    return path
+
+
+@pytest.mark.parametrize("kind", ["angle sign of motor 2", "motors 1 and 3 swapped", "motor 1 frozen",
+                                  "current sign of motor 3"])
+def test_wiring_mistakes_past_no_checks_are_caught_under_the_calibrated_tuning(tmp_path, kind):
+    """The confident wrong answers of issue 13 (position RMS 0.17-0.8 m) with the wiring checks off: the default
+    sensors tuning's NIS says the angles stay more than 3 mm of cable from the model; the paper tuning's hand-set
+    R (1e-3 rad², 0.0004-0.009 mean NIS) cannot tell, so its runs of the swap and the frozen encoder pass."""
+    bad = _wired_wrong(tmp_path / "bad.mcap", kind)
+    res = CliRunner().invoke(cli, ["estimate", str(bad), "--no-checks", "--no-figures", "-q", "-o",
+                                   str(tmp_path / "run")], catch_exceptions=False)
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert lines[0].startswith(f"cdpr: error: {bad}: t=") and "filter diverged: innovation NIS " in lines[0]
+    assert "innovations of more than 3 mm of cable length under the calibrated tuning" in lines[0]
+    assert not (tmp_path / "run").exists()
+    if kind in ("motors 1 and 3 swapped", "motor 1 frozen"):
+        paper = CliRunner().invoke(cli, ["estimate", str(bad), "--no-checks", "--no-figures", "-q", "--tuning",
+                                         "paper", "-o", str(tmp_path / "paper")], catch_exceptions=False)
+        assert paper.exit_code == 0, paper.output

@@ -603,6 +603,14 @@ def rts_smooth(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str
 NIS_WINDOW_S = 0.5
 NIS_FALSE_ALARM = 1e-12
 NIS_FACTOR = 2e5
+# Under a calibrated tuning (R the sensors' own quantisation and noise: the `sensors` tuning) the NIS is the
+# innovation in units of the sensor's noise, so it converts to cable length (ν ≈ √(NIS R) r). The sample
+# logs' correct runs, whose robot file is off by the paper's 1 mm calibration error, reach 0.63 mm windowed
+# RMS (resolvers; 0.12 mm on the exact-geometry encoder log); the confident wrong answers of issue 13 on the
+# encoder log 4.4 mm (two motors swapped), 22 mm (an encoder frozen), 25 mm (a current sign flipped), far
+# more for a flipped angle sign or a whole-turn offset. 3 mm, three times the calibration error a robot file
+# of the paper's quality carries, sits between.
+CABLE_MISMATCH_M = 3e-3
 
 
 @dataclass(frozen=True)
@@ -621,6 +629,7 @@ class NisExcess:
     bound: float
     factor: float
     false_alarm: float
+    per_angle_limit: float = float("inf")  # the calibrated limit (calibrated_nis_limit), when it was the one crossed
 
     @property
     def ratio(self) -> float:
@@ -657,11 +666,27 @@ def windowed_nis(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: floa
     return _windows(t, z, m, window, 0, t.size)
 
 
+def calibrated_nis_limit(winch_radius: np.ndarray, r_diag: np.ndarray, mismatch: float = CABLE_MISMATCH_M) -> float:
+    """The NIS per angle of an innovation of ``mismatch`` metres of cable length, for a tuning whose R is the
+    sensors' own variance: (mismatch / r_i)² / R_i, the median over the measured cables (one odd channel, e.g. a
+    frozen encoder whose inferred R is a floor, does not set it).
+
+    Parameters
+    ----------
+    winch_radius : winch radius r_i (m) of each measured motor.
+    r_diag : R_i (rad²) of each measured motor.
+    mismatch : cable length (m) no calibration error explains (:data:`CABLE_MISMATCH_M`).
+    """
+    r = np.asarray(winch_radius, dtype=float)
+    return float(np.median((mismatch / r) ** 2 / np.asarray(r_diag, dtype=float)))
+
+
 def nis_divergence(
     t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, *, window: float = NIS_WINDOW_S,
-    false_alarm: float = NIS_FALSE_ALARM, factor: float = NIS_FACTOR,
+    false_alarm: float = NIS_FALSE_ALARM, factor: float = NIS_FACTOR, per_angle_limit: float = float("inf"),
 ) -> NisExcess | None:
-    """The first window whose NIS sum exceeds ``factor`` × the χ² upper bound of its degrees of freedom.
+    """The first window whose NIS sum exceeds ``factor`` × the χ² upper bound of its degrees of freedom, or
+    ``per_angle_limit`` × its angle count (a calibrated tuning's :func:`calibrated_nis_limit`), whichever is lower.
 
     A consistent filter's NIS over M angles is χ²(M) distributed (Bar-Shalom et al., *Estimation with
     Applications to Tracking*, §5.4): its sum over a window exceeds χ²⁻¹(1 − 1e-12; M) once in 10¹²
@@ -669,8 +694,10 @@ def nis_divergence(
     mismatched models give 10³–10⁴ times the bound on the sample logs), hence the large ``factor``:
     the check catches angles the model cannot explain at all (a counter wrap, a swapped or dead
     channel under a tight tuning), not a poor tuning. The moving window weighs an ordinary outlier sample
-    against the whole window's degrees of freedom; only one beyond ~10⁵ σ trips it on its own. Works on
-    any :class:`EstimateResult` (numpy or compiled loop).
+    against the whole window's degrees of freedom; only one beyond ~10⁵ σ trips it on its own. Under a
+    calibrated tuning the NIS has a physical scale, and ``per_angle_limit`` catches angles that stay
+    centimetres away from the model (swapped or frozen motors, a flipped current sign) far below the factor.
+    Works on any :class:`EstimateResult` (numpy or compiled loop).
     """
     from scipy.special import chdtri  # χ² inverse survival function (scipy.stats' chi2.isf, without its import)
 
@@ -686,7 +713,10 @@ def nis_divergence(
         bound = np.full(b - a, np.inf)
         dof, inv = np.unique(M[has], return_inverse=True)  # few distinct window sizes: isf once each
         bound[has] = chdtri(dof, false_alarm)[inv]
-        over = np.flatnonzero(S > factor * bound)
+        limit = factor * bound
+        if np.isfinite(per_angle_limit):
+            limit = np.minimum(limit, per_angle_limit * M)
+        over = np.flatnonzero(S > limit)
         if over.size:
             break
     else:
@@ -695,8 +725,10 @@ def nis_divergence(
     k, i0 = a + j, int(lo[j])
     seg = np.where(np.isfinite(nis[i0 : k + 1]), nis[i0 : k + 1], -np.inf)
     peak = i0 + int(np.argmax(seg))
+    calibrated = bool(np.isfinite(per_angle_limit)) and per_angle_limit * M[j] < factor * bound[j]
     return NisExcess(t_start=float(t[i0]), t_end=float(t[k]), t_peak=float(t[peak]), nis_mean=float(S[j] / M[j]),
-                     bound=float(bound[j] / M[j]), factor=factor, false_alarm=false_alarm)
+                     bound=float(bound[j] / M[j]), factor=factor, false_alarm=false_alarm,
+                     per_angle_limit=per_angle_limit if calibrated else float("inf"))
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,12 @@ from cdpr_cli import __version__
 from cdpr_cli.config import load_robot, load_tuning
 from cdpr_cli.core import ekf_fast, kinematics, metrics
 from cdpr_cli.core.ekf import (
+    CABLE_MISMATCH_M,
     BaumgarteUnstable,
     EstimateResult,
     FilterConfig,
     FilterDivergence,
+    calibrated_nis_limit,
     initial_state,
     input_torques,
     nis_divergence,
@@ -225,20 +227,30 @@ def filter_function(engine: str, fcfg: FilterConfig):  # noqa: ANN201 - run_filt
     return ekf_fast.run_filter_fast if eng is Engine.COMPILED else run_filter
 
 
-def check_innovations(log: Log, res: EstimateResult) -> None:
-    """Refuse a run whose innovations left every plausible χ² bound (:func:`cdpr_cli.core.ekf.nis_divergence`).
+def check_innovations(log: Log, res: EstimateResult, per_angle_limit: float = float("inf")) -> None:
+    """Refuse a run whose innovations left every plausible χ² bound (:func:`cdpr_cli.core.ekf.nis_divergence`),
+    or under a calibrated tuning stayed more than :data:`~cdpr_cli.core.ekf.CABLE_MISMATCH_M` of cable length
+    from the model (``per_angle_limit``: :func:`~cdpr_cli.core.ekf.calibrated_nis_limit`).
 
     Post hoc on the recorded NIS, so the numpy and the compiled loop are held to the same test; the
     estimate past that point would follow angles that the model cannot explain, which is no estimate.
     """
-    ex = nis_divergence(res.t, res.nis, res.n_obs)
-    if ex is not None:
-        raise DivergenceError(
-            f"filter diverged: innovation NIS {ex.nis_mean:.3g} per angle over t={ex.t_start:.6g}–{ex.t_end:.6g} s, "
-            f"{ex.ratio:.3g} times its χ² bound {ex.bound:.3g} (false-alarm probability {ex.false_alarm:g})",
-            path=log.source, where=f"t={ex.t_peak:.6g} s",
-            hint="the angles stop fitting the model there: check units, sensors (a jump or wrap of one channel), "
-                 "the tuning and the robot file")
+    ex = nis_divergence(res.t, res.nis, res.n_obs, per_angle_limit=per_angle_limit)
+    if ex is None:
+        return
+    if np.isfinite(ex.per_angle_limit):
+        what = (f"innovations of more than {CABLE_MISMATCH_M * 1e3:g} mm of cable length under the calibrated "
+                f"tuning (NIS limit {ex.per_angle_limit:.3g} per angle), {ex.ratio:.3g} times its χ² bound "
+                f"{ex.bound:.3g}")
+        hint = ("the angles stay centimetres from the model: check the wiring (cdpr inspect LOG --robot R), the "
+                "effort signs and the robot file's geometry")
+    else:
+        what = (f"{ex.ratio:.3g} times its χ² bound {ex.bound:.3g} (false-alarm probability {ex.false_alarm:g})")
+        hint = ("the angles stop fitting the model there: check units, sensors (a jump or wrap of one channel), "
+                "the tuning and the robot file")
+    raise DivergenceError(
+        f"filter diverged: innovation NIS {ex.nis_mean:.3g} per angle over t={ex.t_start:.6g}–{ex.t_end:.6g} s, "
+        + what, path=log.source, where=f"t={ex.t_peak:.6g} s", hint=hint)
 
 
 @dataclass(frozen=True, eq=False)
@@ -260,6 +272,7 @@ class _Prepared:
     x0: np.ndarray
     p0_source: str
     warnings: list[str]
+    calibrated: bool = False  # R and Q from the log's sensors (a [sensors] tuning)
 
     @property
     def reference(self) -> str:
@@ -269,6 +282,15 @@ class _Prepared:
     def filter_args(self) -> tuple:
         log = self.log
         return (self.model_robot, log.t, self.theta, log.effort, log.effort_kind, self.x0, self.fcfg)
+
+    @property
+    def nis_limit(self) -> float:
+        """The calibrated NIS limit per angle (:func:`~cdpr_cli.core.ekf.calibrated_nis_limit`) when R is the
+        sensors' own (a ``[sensors]`` tuning), else inf: a hand-set R gives the NIS no physical scale."""
+        if not self.calibrated or not self.fcfg.sensors:
+            return float("inf")
+        s = list(self.fcfg.sensors)
+        return calibrated_nis_limit(self.model_robot.winch_radius[s], self.fcfg.tuning.r_diag(self.robot.n)[s])
 
     @property
     def record_cov(self) -> bool:
@@ -335,7 +357,7 @@ def _prepare(cfg: EstimateConfig) -> _Prepared:
         warn(msg)
         warnings_out.append(msg)
     return _Prepared(cfg, robot, model_robot, log, reg, band, sensors, fcfg, filt, params, tf.name, theta,
-                     x0, p0_source, warnings_out)
+                     x0, p0_source, warnings_out, calibrated=tf.sensors is not None)
 
 
 class _FilterErrors:
@@ -541,7 +563,7 @@ class _Measure:
         """The χ² test of the innovations over the whole run (:func:`check_innovations`)."""
         if self.done != self.prep.log.n_samples:
             raise ValueError(f"the filter stopped at sample {self.done} of {self.prep.log.n_samples}")
-        check_innovations(self.prep.log, self)
+        check_innovations(self.prep.log, self, self.prep.nis_limit)
         from cdpr_cli.jobs.checks import warn_negative_tensions
 
         msg = warn_negative_tensions(self.prep.log, self.negative)
