@@ -1,12 +1,14 @@
 """Bounded resources on hostile input, and how fast an interrupted run stops (issue 13).
 
-    python benchmarks/bench_bad_inputs.py [--json PATH] [--skip-signals]
+    python benchmarks/bench_bad_inputs.py [--json PATH] [--skip-signals] [--python PY]
 
 Each case is a real `cdpr` process on a generated file (in a temporary directory); the table gives its
 exit code, wall time and peak RSS (the child's ``ru_maxrss``). Goals: every bomb refused (exit 2) with
 peak RSS ≤ 1.5 GB; 100 k columns / motors / cables refused in ≤ 5 s. The signal rows send SIGINT or
 SIGTERM to `cdpr estimate` on a 60 s simulated log two seconds into its filter, on either engine, and
-time the exit (goal ≤ 1 s, nothing left behind).
+time the exit (goal ≤ 1 s, nothing left behind; benchmarks/bench_stop.py does so for batches and under load).
+``--python`` runs the cases with another interpreter (e.g. a venv of the oldest versions CI installs), the
+files being built by this one.
 """
 
 from __future__ import annotations
@@ -33,6 +35,56 @@ def _csv_parts() -> tuple[bytes, list[bytes]]:
     return src[:j], src[j:].rstrip(b"\n").split(b"\n")
 
 
+BOMB = 4 << 30  # bytes a decompression bomb expands to
+
+
+def _zeros_frame() -> bytes:
+    import zstandard
+
+    cobj = zstandard.ZstdCompressor(level=19).compressobj(size=BOMB)
+    block = bytes(1 << 24)
+    return b"".join([*(cobj.compress(block) for _ in range(BOMB // len(block))), cobj.flush()])
+
+
+def _bomb_mcap(frame: bytes, profile: str, declared: int) -> bytes:
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk, DataEnd, Footer, Header
+
+    rb = RecordBuilder()
+    rb.write(b"\x89MCAP0\r\n")
+    Header(profile=profile, library="bomb").write(rb)
+    Chunk(compression="zstd", data=frame, message_start_time=0, message_end_time=0, uncompressed_crc=0,
+          uncompressed_size=declared).write(rb)
+    DataEnd(data_section_crc=0).write(rb)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(rb)
+    rb.write(b"\x89MCAP0\r\n")
+    return rb.end()
+
+
+def build_bombs(d: Path) -> dict[str, list[str]]:
+    """The decompression bombs of tests/test_decompression_bombs.py (4 GiB of zeros in ~200 KB), each read by
+    `inspect` and by `estimate` in a process of its own."""
+    frame = _zeros_frame()
+    files = {}
+    for name, profile, declared in (("json", "", BOMB), ("json_lying", "", 1000), ("ros2", "ros2", BOMB)):
+        files[name] = d / f"bomb_{name}.mcap"
+        files[name].write_bytes(_bomb_mcap(frame, profile, declared))
+    bag = files["bag"] = d / "bomb_bag"
+    bag.mkdir()
+    (bag / "bag_0.mcap.zstd").write_bytes(frame)
+    (bag / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n"
+        "  relative_file_paths: [bag_0.mcap.zstd]\n  compression_mode: FILE\n  compression_format: zstd\n")
+    label = {"json": "MCAP chunk declaring 4 GiB", "json_lying": "MCAP chunk lying (declares 1000 B)",
+             "ros2": "ROS 2 MCAP chunk declaring 4 GiB", "bag": "whole-file-zstd bag of 4 GiB"}
+    out = str(d / "out")
+    cases = {}
+    for name, path in files.items():
+        cases[f"{label[name]}, inspect"] = ["inspect", str(path)]
+        cases[f"{label[name]}, estimate"] = ["estimate", str(path), "-o", out]
+    return cases
+
+
 def build(d: Path) -> dict[str, list[str]]:
     head, rows = _csv_parts()
     (d / "row.csv").write_bytes(head + b"\n".join(rows[:100]) + b"\n" + b"1," * 125_000_000 + b"1\n")
@@ -57,15 +109,15 @@ def build(d: Path) -> dict[str, list[str]]:
     }
 
 
-def run_case(args: list[str]) -> dict:
+def run_case(args: list[str], python: str = sys.executable) -> dict:
     """One command in a child of its own (a fork server would not do: ``ru_maxrss`` of RUSAGE_CHILDREN is
     the largest child so far, so each case is measured by a fresh python that reports its child's)."""
-    cmd = [sys.executable, "-m", "cdpr_cli", *args] + ([] if args[0] == "inspect" else ["-q"])
+    cmd = [python, "-m", "cdpr_cli", *args] + ([] if args[0] == "inspect" else ["-q"])
     probe = ("import resource, subprocess, sys, time, json; t = time.perf_counter(); "
              "p = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
              "print(json.dumps({'exit': p.returncode, 'wall_s': time.perf_counter() - t, 'peak_rss_mb': "
              "resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, 'stderr': p.stderr.strip()[:160]}))")
-    out = subprocess.run([sys.executable, "-c", probe, *cmd], capture_output=True, text=True, cwd=ROOT, check=True)
+    out = subprocess.run([python, "-c", probe, *cmd], capture_output=True, text=True, cwd=ROOT, check=True)
     return json.loads(out.stdout)
 
 
@@ -89,17 +141,22 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", default=None)
     ap.add_argument("--skip-signals", action="store_true")
+    ap.add_argument("--python", default=sys.executable, help="the interpreter of the cases")
+    ap.add_argument("--only", choices=("decompression", "csv"), default=None, help="one group of cases")
     args = ap.parse_args()
     doc: dict = {"bombs": {}, "signals": {}}
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        for name, argv in build(d).items():
-            r = doc["bombs"][name] = run_case(argv)
+        cases = {**(build_bombs(d) if args.only != "csv" else {}), **(build(d) if args.only != "decompression" else {})}
+        for name, argv in cases.items():
+            r = doc["bombs"][name] = run_case(argv, args.python)
             rss = "-" if r["peak_rss_mb"] is None else f"{r['peak_rss_mb']:.0f} MB"
-            print(f"{name:34} exit {r['exit']}  {r['wall_s']:6.2f} s  peak {rss:>8}  {r['stderr'][:90]}")
+            print(f"{name:46} exit {r['exit']}  {r['wall_s']:6.2f} s  peak {rss:>8}  {r['stderr'][:90]}", flush=True)
         for f in d.iterdir():
             if f.is_file():
                 f.unlink()
+            elif f.name == "bomb_bag":
+                shutil.rmtree(f)
         if not args.skip_signals:
             log = d / "long.mcap"
             subprocess.run([sys.executable, "-m", "cdpr_cli", "simulate", "--trajectory", "line", "--duration", "60",
