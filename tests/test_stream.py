@@ -194,7 +194,7 @@ def test_streamed_mcap_reads_back_as_the_csv(both):
 def test_a_divergence_found_at_the_end_leaves_no_output(tmp_path, monkeypatch):
     from cdpr_cli.errors import DivergenceError
 
-    def diverged(log, res):  # what check_innovations raises for a run the χ² test refuses
+    def diverged(log, res, *limit):  # what check_innovations raises for a run the χ² test refuses
         raise DivergenceError("filter diverged: innovation NIS", path=log.source)
 
     monkeypatch.setattr(est, "check_innovations", diverged)
@@ -267,7 +267,7 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, monkeypatch):
 def test_a_failed_run_leaves_no_writer_thread(tmp_path, monkeypatch):
     from cdpr_cli.errors import DivergenceError
 
-    def diverged(log, res):
+    def diverged(log, res, *limit):
         raise DivergenceError("filter diverged", path=log.source)
 
     monkeypatch.setattr(est, "check_innovations", diverged)

@@ -177,10 +177,15 @@ def main(argv: list[str] | None = None) -> None:
     try:
         cli.main(args=argv, prog_name="cdpr", standalone_mode=True)
     except SystemExit as exc:
-        if _INTERRUPTED and not _used_multiprocessing():
+        if _INTERRUPTED:
             # cleaned up and said: skip the interpreter's teardown (numba/LLVM's, with a compile or a filter part
-            # still running in a daemon thread, takes 1-2 s more). Not after a batch's worker pool: its
-            # semaphores are unlinked by that teardown (else multiprocessing's tracker warns of leaks).
+            # still running in a daemon thread, takes 1-2 s more, and seconds on a loaded machine). After a
+            # batch's worker pool, only multiprocessing's own exit step runs first: it unlinks the pool's
+            # semaphores (else its resource tracker warns of leaks) and reaps the stopped workers.
+            if _used_multiprocessing():
+                from multiprocessing import util
+
+                util._exit_function()
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(exc.code if isinstance(exc.code, int) else 1)

@@ -383,6 +383,13 @@ class _Stopped(Exception):
     """The consumer of a streamed run went away (an error, Ctrl-C): the numpy filter stops at its next report."""
 
 
+class _Stop(threading.Event):
+    """Set when the consumer of a streamed run went away; ``interrupted`` when by Ctrl-C or SIGTERM (then nobody
+    waits for the filter thread: the process, or a batch's worker, exits once its outputs are removed)."""
+
+    interrupted = False
+
+
 def _stopper(stop: threading.Event | None):  # noqa: ANN202 - a progress callback
     def check(k: int) -> None:
         if stop is not None and stop.is_set():
@@ -629,8 +636,8 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     with atomic_dir(Path(outdir), replace=True) as tmp:
         writer = None
         chunk = max(STREAM_CHUNK, decimate.bin_size(log.n_samples))  # both powers of two
+        stop = _Stop()
         try:
-            stop = threading.Event()
             # (the compiled kernels load in the filter thread: a first compile is seconds inside LLVM, where the
             # main thread could not take Ctrl-C; nothing else imports them, so no other thread races it)
             parts = (_smoothed_parts(prep, chunk, tmp.parent, progress, stop) if cfg.smoother == "rts"
@@ -646,9 +653,11 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
             m = meas.metrics()
             gaps = export.gap_spans(log.t, meas.gaps)
             extra = _write_trajectory_files(tmp, meas, log.t0_ns)
-        except BaseException:
-            if writer is not None:
-                writer.abort()  # no CSV thread left waiting for parts that will not come
+        except BaseException as exc:
+            if isinstance(exc, KeyboardInterrupt):
+                stop.interrupted = True
+            if writer is not None:  # no CSV thread left waiting for parts that will not come
+                writer.abort(wait=not stop.interrupted)
             raise
         run = EstimateRun(cfg, prep.robot, None, None, m, None, prep.band, prep.warnings)
         # the figures need none of the per-sample arrays: let the log (0.8 GB for an hour with truth)
@@ -784,6 +793,7 @@ def _ahead(items: Iterator, depth: int = 1, stop: threading.Event | None = None)
 
     worker = threading.Thread(target=produce, name="cdpr-filter", daemon=True)
     worker.start()
+    interrupted = False
     try:
         while True:
             ok, item = q.get()
@@ -792,12 +802,17 @@ def _ahead(items: Iterator, depth: int = 1, stop: threading.Event | None = None)
             if item is _END:
                 return
             yield item
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
         stop.set()
-        # A consumer that stopped (an error, Ctrl-C) waits for the producer only briefly: the numpy loop
-        # stops at its next report, but a compiled part runs to its end (seconds on a long log) and then
-        # finds ``stop`` set. Left alone, the daemon thread ends there; the interrupt is not held up.
-        worker.join(_JOIN_GRACE)
+        # A consumer that stopped (an error) waits for the producer only briefly: the numpy loop stops at
+        # its next report, but a compiled part runs to its end (seconds on a long log) and then finds
+        # ``stop`` set. Left alone, the daemon thread ends there. Ctrl-C/SIGTERM does not wait at all: the
+        # process exits (or a batch's worker does) once its outputs are removed.
+        if not (interrupted or getattr(stop, "interrupted", False)):
+            worker.join(_JOIN_GRACE)
 
 
 def _metrics(prep: _Prepared, meas: _Measure) -> dict:

@@ -67,6 +67,22 @@ class _Background:
         if self._error is not None:
             raise self._error
 
+    def abort(self) -> bool:
+        """Stop without waiting (an interrupted run: its directory is discarded): a queued part is dropped and
+        the part being written, if any, ends on its own in the daemon thread. True when nothing writes any more."""
+        import queue
+
+        self._aborted = True
+        if self._thread is None:
+            return True
+        for step in (self._queue.get_nowait, lambda: self._queue.put_nowait(None)):
+            try:
+                step()
+            except (queue.Empty, queue.Full):
+                pass
+        self._thread = None
+        return False
+
 
 class _ArrowWriter:
     """A table written part by part through a pyarrow writer (``self.writer``), in a thread when asked."""
@@ -111,6 +127,12 @@ class CsvWriter(_ArrowWriter):
             self.writer.close()
             self.fh.close()
 
+    def abort(self) -> None:
+        """Stop at once (see ``_Background.abort``); the files are closed here only when no thread writes them."""
+        if self.bg.abort() and not self.fh.closed:
+            self.writer.close()
+            self.fh.close()
+
 
 class ParquetWriter(_ArrowWriter):
     """estimate.parquet written part by part by pyarrow (one row group a part, float64 columns, NaN as null);
@@ -127,6 +149,11 @@ class ParquetWriter(_ArrowWriter):
 
     def _close(self) -> None:
         if self.writer.is_open:
+            self.writer.close()
+
+    def abort(self) -> None:
+        """Stop at once (see ``_Background.abort``); the file is closed here only when no thread writes it."""
+        if self.bg.abort() and self.writer.is_open:
             self.writer.close()
 
 
@@ -269,9 +296,11 @@ class EstimateWriter:
             self.csv.close()
         return written
 
-    def abort(self) -> None:
-        """Stop the CSV thread and close the files of a run that failed (its directory is discarded)."""
-        for close in (self.csv.close, self.mcap.w.writer.close):
+    def abort(self, wait: bool = True) -> None:
+        """Stop the table's thread and close the files of a run that failed (its directory is discarded);
+        ``wait=False`` (Ctrl-C, SIGTERM) does not wait for the part being formatted (~0.1 s, a second on a
+        loaded machine): the daemon thread ends it on its own."""
+        for close in ((self.csv.close if wait else self.csv.abort), self.mcap.w.writer.close):
             try:
                 close()
             except Exception:  # noqa: BLE001, S110 - the run's own error is the one to report
