@@ -111,7 +111,10 @@ def build(d: Path) -> dict[str, list[str]]:
 
 def run_case(args: list[str], python: str = sys.executable) -> dict:
     """One command in a child of its own (a fork server would not do: ``ru_maxrss`` of RUSAGE_CHILDREN is
-    the largest child so far, so each case is measured by a fresh python that reports its child's)."""
+    the largest child so far, so each case is measured by a fresh python that reports its child's). Linux's
+    ``ru_maxrss`` of an exec'd child includes the RSS of the process it was forked from (the exec keeps the old
+    mm's high-water mark): measured from this ~10 MB probe, not from the benchmark (or a pytest process,
+    which once made a bomb's child look like 1.86 GB)."""
     cmd = [python, "-m", "cdpr_cli", *args] + ([] if args[0] == "inspect" else ["-q"])
     probe = ("import resource, subprocess, sys, time, json; t = time.perf_counter(); "
              "p = subprocess.run(sys.argv[1:], capture_output=True, text=True); "

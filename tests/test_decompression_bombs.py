@@ -1,8 +1,7 @@
 """Decompression bombs: small files that expand to 4 GiB are refused with one line, before the memory is taken.
 
-Each file is built once (zstd of 4 GiB of zeros, ~200 KB) and read in a child process whose peak RSS is
-measured: a reader that trusted a declared size, or decompressed a whole-file-zstd bag without a cap,
-would need 4 GiB.
+Each file is built once (zstd of 4 GiB of zeros, ~200 KB) and read in a child process: a reader that trusted
+a declared size, or decompressed a whole-file-zstd bag without a cap, would need 4 GiB.
 """
 
 from __future__ import annotations
@@ -58,7 +57,7 @@ def bombs(tmp_path_factory) -> dict[str, Path]:
 
 
 _CHILD = """
-import json, resource, sys
+import json, sys
 from cdpr_cli.errors import CdprError
 from cdpr_cli.ingest import read_log
 out = {}
@@ -68,7 +67,6 @@ for path in sys.argv[1:]:
         out[path] = None
     except CdprError as exc:
         out[path] = str(exc)
-out["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(json.dumps(out))
 """
 
@@ -83,8 +81,10 @@ def test_bombs_are_refused_with_one_line_naming_the_file(bombs):
         assert msg is not None and "\n" not in msg and path in msg, (name, msg)
         expect = {"json_lying": "sizes disagree", "bag": "decompresses to more than"}.get(name, "decompression bomb")
         assert expect in msg, (name, msg)
-    # Their peak memory (goal 1.5 GB) is a measurement, not a test: 312 MB for all four in one process here, but
-    # one full CI run on the oldest versions saw 1.86 GB, not yet explained (issue 13).
+    # Their peak memory (goal 1.5 GB) is a measurement (benchmarks/bench_bad_inputs.py), not a test. The 1.86 GB
+    # one full CI run once saw here was not the reader's: Linux's ru_maxrss of an exec'd child includes the
+    # peak RSS of the process it was forked from (the exec records the old mm's high-water mark), and by then
+    # that was a pytest process grown by the whole suite. The child's own /proc/self/status VmHWM is its peak.
 
 
 @pytest.mark.parametrize("command", ["inspect", "estimate"])
