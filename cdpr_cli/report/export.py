@@ -101,6 +101,11 @@ class _ArrowWriter:
         finally:
             self._close()
 
+    def abort(self) -> None:
+        """Stop at once (see ``_Background.abort``); the files are closed here only when no thread writes them."""
+        if self.bg.abort():
+            self._close()
+
     def _close(self) -> None:
         raise NotImplementedError
 
@@ -127,12 +132,6 @@ class CsvWriter(_ArrowWriter):
             self.writer.close()
             self.fh.close()
 
-    def abort(self) -> None:
-        """Stop at once (see ``_Background.abort``); the files are closed here only when no thread writes them."""
-        if self.bg.abort() and not self.fh.closed:
-            self.writer.close()
-            self.fh.close()
-
 
 class ParquetWriter(_ArrowWriter):
     """estimate.parquet written part by part by pyarrow (one row group a part, float64 columns, NaN as null);
@@ -149,11 +148,6 @@ class ParquetWriter(_ArrowWriter):
 
     def _close(self) -> None:
         if self.writer.is_open:
-            self.writer.close()
-
-    def abort(self) -> None:
-        """Stop at once (see ``_Background.abort``); the file is closed here only when no thread writes it."""
-        if self.bg.abort() and self.writer.is_open:
             self.writer.close()
 
 
