@@ -280,3 +280,25 @@ def test_random_text_only_raises_input_errors(tmp_path, text):
         read_log(path)
     except InputError:
         pass
+
+
+def test_a_row_longer_than_a_parse_block_is_refused_as_it_is_read(tmp_path):
+    """A 10 MB row (the parser reads 4 MB blocks) is refused from the bytes streaming past, before pyarrow holds
+    it (pyarrow 15 crashed the process on a 250 MB row): one line naming its line number, the size known so far."""
+    from pathlib import Path
+
+    from cdpr_cli.limits import max_row_bytes
+
+    src = (Path(__file__).resolve().parents[1] / "sample_logs" / "line_encoder.csv").read_bytes()
+    i = src.index(b"\nt,") + 1
+    j = src.index(b"\n", i) + 1
+    rows = src[j:].split(b"\n")
+    header_line = src[:j].count(b"\n")
+    path = tmp_path / "long_row.csv"
+    path.write_bytes(src[:j] + b"\n".join(rows[:1000]) + b"\n" + b"1," * 5_000_000 + b"1\n" + b"\n".join(rows[1000:]))
+    with pytest.raises(LogFormatError) as err:
+        read_log(path)
+    width = src[i:j].count(b",") + 1
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: line {header_line + 1001}: line is at least "), msg
+    assert f"bytes, more than the {max_row_bytes(width)} a row of {width} columns may be" in msg and "\n" not in msg

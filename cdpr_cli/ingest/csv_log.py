@@ -341,15 +341,36 @@ def _file_bytes(path: Path) -> bytes:
     return data
 
 
+def _rest_of_line(fh: IO[bytes]) -> int:
+    """Bytes up to and including the next newline (or the end), read in blocks and not kept."""
+    n = 0
+    while block := fh.read(1 << 24):
+        i = block.find(b"\n")
+        if i >= 0:
+            return n + i + 1
+        n += len(block)
+    return n
+
+
 def _head(path: Path) -> tuple[bytes, int]:
-    """The file's bytes up to and including its header line (comments can be long: read line by line),
+    """The file's bytes up to and including its header line (comments can be long: read line by line, each
+    at most :data:`MAX_COMMENT_BYTES`: a longer one is refused as _preamble would, without holding it),
     and the offset where the rows start."""
     with _open(path) as fh:
         try:
             lines = []
-            while line := fh.readline():
+            while line := fh.readline(MAX_COMMENT_BYTES + 1):
                 lines.append(line)
                 stripped = line.removeprefix(_BOM) if len(lines) == 1 else line
+                if len(line) > MAX_COMMENT_BYTES and not line.endswith(b"\n"):
+                    size = len(line) + _rest_of_line(fh)
+                    size -= 1 + (len(line) - len(stripped))  # without its newline and a BOM, as _preamble counts
+                    if stripped.lstrip().startswith(b"#"):
+                        raise LogFormatError(f"comment line is {size} bytes, more than the {MAX_COMMENT_BYTES} a "
+                                             "comment may be", path=path, where=f"line {len(lines)}")
+                    raise LogFormatError(f"header line is {size} bytes, more than the {MAX_HEADER_BYTES} a header "
+                                         "may be", path=path, where=f"line {len(lines)}",
+                                         hint=f"a log has at most {MAX_CABLES} motors; is this a CSV log?")
                 if stripped.strip() and not stripped.lstrip().startswith(b"#"):
                     break
             return b"".join(lines), fh.tell()
@@ -358,6 +379,50 @@ def _head(path: Path) -> tuple[bytes, int]:
 
 
 _BLOCK = 4 << 20  # bytes of CSV text pyarrow parses at a time
+
+
+class _RowGuard(io.RawIOBase):
+    """The file as pyarrow reads it, each block scanned for a line longer than a row of ``width`` columns may
+    be (:func:`cdpr_cli.limits.max_row_bytes`): refused before any parser holds it (pyarrow 15 crashed on a
+    250 MB row; newer ones make the search for the bad row read the whole file). ``error`` is the refusal."""
+
+    def __init__(self, fh: IO[bytes], width: int, first_line: int, path: Path) -> None:
+        self.fh, self.width, self.path = fh, width, path
+        self.limit = max_row_bytes(width)
+        self.line, self.run = first_line, 0  # the current line's number, and its bytes so far
+        self.error: LogFormatError | None = None
+
+    def readable(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        self.fh.close()
+        super().close()
+
+    def read(self, size: int = -1) -> bytes:
+        data = self.fh.read(size)
+        nl = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 10)
+        if nl.size:
+            lens = np.diff(nl, prepend=-1) - 1
+            lens[0] += self.run
+            k = int(np.argmax(lens))
+            if lens[k] > self.limit:
+                self._fail(int(lens[k]), self.line + k, at_least=False)
+            self.line, self.run = self.line + nl.size, len(data) - int(nl[-1]) - 1
+        else:
+            self.run += len(data)
+        if self.run > self.limit:
+            self._fail(self.run, self.line, at_least=bool(data))
+        return data
+
+    def readinto(self, buf) -> int:  # noqa: ANN001 - a writable buffer
+        data = self.read(len(buf))
+        buf[: len(data)] = data
+        return len(data)
+
+    def _fail(self, size: int, line: int, *, at_least: bool) -> None:
+        self.error = _row_too_long(size, self.width, self.path, f"line {line}", at_least=at_least)
+        raise self.error
 
 
 def _arrow_batches(src: IO[bytes], names: list[str]):  # noqa: ANN202 - a pyarrow.csv.CSVStreamingReader
@@ -446,16 +511,17 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
     valid: list[np.ndarray] = []  # per batch: rows with any cell (blank lines are all-null rows)
     try:
         if whole:
-            src = io.BytesIO(data)
-            src.seek(offset)
+            src = fh = io.BytesIO(data)
+            fh.seek(offset)
             size = len(data)
         else:
-            src = open(path, "rb")  # noqa: SIM115 - closed below
-            src.seek(offset + bom)
-            size = os.fstat(src.fileno()).st_size
+            fh = open(path, "rb")  # noqa: SIM115 - closed below
+            fh.seek(offset + bom)
+            size = os.fstat(fh.fileno()).st_size
+            src = _RowGuard(fh, len(cols), first, path)
         with src:
             for batch in _arrow_batches(src, cols):
-                blocks.add(batch, size - src.tell())
+                blocks.add(batch, size - fh.tell())
                 if sum(c.null_count for c in batch.columns):
                     mask = np.zeros(batch.num_rows, dtype=bool)
                     for c in batch.columns:
@@ -463,9 +529,15 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
                     valid.append(mask)
                 else:
                     valid.append(np.ones(batch.num_rows, dtype=bool))
+    except LogFormatError:
+        raise
     except (pa.ArrowInvalid, ValueError) as exc:
+        if getattr(src, "error", None) is not None:  # the guard's refusal, as pyarrow handed it on
+            raise src.error from None
         raise bad_row(exc) from None
     except OSError as exc:
+        if getattr(src, "error", None) is not None:
+            raise src.error from None
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
     # blank lines at the end are null rows here (ignore_empty_lines=False keeps one row a line): cut them
     ok = np.concatenate(valid) if valid else np.zeros(0, dtype=bool)
