@@ -99,13 +99,12 @@ def main() -> int:
             site = d / "site"
             site.mkdir()
             (site / "sitecustomize.py").write_text(_SITE)
-            logs = []
-            for k in range(4):
-                p = d / "logs" / f"long{k}.mcap"
-                p.parent.mkdir(exist_ok=True)
-                subprocess.run([sys.executable, "-m", "cdpr_cli", "simulate", "--trajectory", "line", "--duration",
-                                "60", "--seed", str(k + 1), "-o", str(p), "-q"], check=True, cwd=ROOT)
-                logs.append(p)
+            (d / "logs").mkdir()
+            logs = [d / "logs" / f"long{k}.mcap" for k in range(4)]  # one 60 s log under four names
+            subprocess.run([sys.executable, "-m", "cdpr_cli", "simulate", "--trajectory", "line", "--duration", "60",
+                            "-o", str(logs[0]), "-q"], check=True, cwd=ROOT)
+            for p in logs[1:]:
+                os.link(logs[0], p)
             print(f"load average before: {open('/proc/loadavg').read().split()[:3]}, {args.load} busy processes")
             for batch in (False, True):
                 for engine in ("compiled", "numpy"):
