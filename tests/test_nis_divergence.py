@@ -160,6 +160,10 @@ def test_a_steady_excess_below_the_factor_is_caught_by_the_calibrated_limit_only
     ex = nis_divergence(t, steady, n_obs, per_angle_limit=500.0)
     assert ex is not None and ex.per_angle_limit == 500.0 and ex.nis_mean > 500.0
     assert nis_divergence(t, nis, n_obs, per_angle_limit=500.0) is None  # a consistent run never trips it
+    assert ex.t_end >= 0.5  # not before a whole window (the initial transient)
+    start = nis.copy()
+    start[:100] *= 800  # a start far from the truth, converged within 0.1 s: no fault
+    assert nis_divergence(t, start, n_obs, per_angle_limit=500.0) is None
     wrap = nis.copy()
     wrap[3000:] *= 100 * NIS_FACTOR  # the factor's own excess: reported as such, not as the calibrated limit
     ex = nis_divergence(t, wrap, n_obs, per_angle_limit=1e12)
@@ -194,8 +198,9 @@ def test_wiring_mistakes_past_no_checks_are_caught_under_the_calibrated_tuning(t
     lines = res.stderr.strip().splitlines()
     assert res.exit_code == 2 and len(lines) == 1, res.output
     assert lines[0].startswith(f"cdpr: error: {bad}: t=") and "filter diverged: innovation NIS " in lines[0]
-    assert "innovations of more than 3 mm of cable length under the calibrated tuning" in lines[0]
     assert not (tmp_path / "run").exists()
+    if kind != "angle sign of motor 2":  # (that one trips the χ² factor first, at t = 0.067 s)
+        assert "innovations of more than 3 mm of cable length under the calibrated tuning" in lines[0]
     if kind in ("motors 1 and 3 swapped", "motor 1 frozen"):
         paper = CliRunner().invoke(cli, ["estimate", str(bad), "--no-checks", "--no-figures", "-q", "--tuning",
                                          "paper", "-o", str(tmp_path / "paper")], catch_exceptions=False)

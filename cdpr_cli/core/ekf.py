@@ -686,7 +686,9 @@ def nis_divergence(
     false_alarm: float = NIS_FALSE_ALARM, factor: float = NIS_FACTOR, per_angle_limit: float = float("inf"),
 ) -> NisExcess | None:
     """The first window whose NIS sum exceeds ``factor`` × the χ² upper bound of its degrees of freedom, or
-    ``per_angle_limit`` × its angle count (a calibrated tuning's :func:`calibrated_nis_limit`), whichever is lower.
+    ``per_angle_limit`` × its angle count (a calibrated tuning's :func:`calibrated_nis_limit`, on the windows that
+    start after the log's first ``window`` s: the filter's initial transient, from a guessed start, is not a
+    fault), whichever is lower.
 
     A consistent filter's NIS over M angles is χ²(M) distributed (Bar-Shalom et al., *Estimation with
     Applications to Tracking*, §5.4): its sum over a window exceeds χ²⁻¹(1 − 1e-12; M) once in 10¹²
@@ -714,8 +716,9 @@ def nis_divergence(
         dof, inv = np.unique(M[has], return_inverse=True)  # few distinct window sizes: isf once each
         bound[has] = chdtri(dof, false_alarm)[inv]
         limit = factor * bound
-        if np.isfinite(per_angle_limit):
-            limit = np.minimum(limit, per_angle_limit * M)
+        if np.isfinite(per_angle_limit):  # on whole windows only: the first `window` s is the initial transient
+            whole = t[a:b] - t[0] >= window
+            limit = np.where(whole, np.minimum(limit, per_angle_limit * M), limit)
         over = np.flatnonzero(S > limit)
         if over.size:
             break
@@ -725,7 +728,7 @@ def nis_divergence(
     k, i0 = a + j, int(lo[j])
     seg = np.where(np.isfinite(nis[i0 : k + 1]), nis[i0 : k + 1], -np.inf)
     peak = i0 + int(np.argmax(seg))
-    calibrated = bool(np.isfinite(per_angle_limit)) and per_angle_limit * M[j] < factor * bound[j]
+    calibrated = bool(np.isfinite(per_angle_limit)) and limit[j] < factor * bound[j]
     return NisExcess(t_start=float(t[i0]), t_end=float(t[k]), t_peak=float(t[peak]), nis_mean=float(S[j] / M[j]),
                      bound=float(bound[j] / M[j]), factor=factor, false_alarm=false_alarm,
                      per_angle_limit=per_angle_limit if calibrated else float("inf"))
