@@ -286,8 +286,10 @@ class _Prepared:
     @property
     def nis_limit(self) -> float:
         """The calibrated NIS limit per angle (:func:`~cdpr_cli.core.ekf.calibrated_nis_limit`) when R is the
-        sensors' own (a ``[sensors]`` tuning), else inf: a hand-set R gives the NIS no physical scale."""
-        if not self.calibrated or not self.fcfg.sensors:
+        sensors' own (a ``[sensors]`` tuning) and at least three angles pin the position by kinematics, else
+        inf: a hand-set R gives the NIS no physical scale, and with one or two angles the state converges
+        through the dynamics, for seconds (line_encoder with motors {1,2}: 7e4 per angle over its first 0.5 s)."""
+        if not self.calibrated or len(self.fcfg.sensors) < 3:
             return float("inf")
         s = list(self.fcfg.sensors)
         return calibrated_nis_limit(self.model_robot.winch_radius[s], self.fcfg.tuning.r_diag(self.robot.n)[s])
