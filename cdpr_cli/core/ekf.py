@@ -604,13 +604,13 @@ NIS_WINDOW_S = 0.5
 NIS_FALSE_ALARM = 1e-12
 NIS_FACTOR = 2e5
 # Under a calibrated tuning (R the sensors' own quantisation and noise: the `sensors` tuning) the NIS is the
-# innovation in units of the sensor's noise, so it converts to cable length (ν ≈ √(NIS R) r). The sample
-# logs' correct runs, whose robot file is off by the paper's 1 mm calibration error, reach 0.63 mm windowed
-# RMS (resolvers; 0.12 mm on the exact-geometry encoder log); the confident wrong answers of issue 13 on the
-# encoder log 4.4 mm (two motors swapped), 22 mm (an encoder frozen), 25 mm (a current sign flipped), far
-# more for a flipped angle sign or a whole-turn offset. 3 mm, three times the calibration error a robot file
-# of the paper's quality carries, sits between.
-CABLE_MISMATCH_M = 3e-3
+# innovation in units of the sensor's noise, so it converts to cable length (ν ≈ √(NIS R) r). Correct runs
+# reach 0.12 mm windowed RMS on the exact-geometry encoder log, 0.63 mm on the resolver logs (robot file off
+# by the paper's 1 mm calibration error) and 3.2 mm on the suite's short (1-1.4 s) simulated line logs; the
+# confident wrong answers of issue 13 on the encoder log 22 mm (an encoder frozen) and 25 mm (a current sign
+# flipped), far more for a flipped angle sign or a whole-turn offset (two swapped motors, 4.4 mm, are left to
+# the wiring checks). 10 mm sits between: three times the largest legitimate level, half the faults'.
+CABLE_MISMATCH_M = 10e-3
 
 
 @dataclass(frozen=True)

@@ -243,7 +243,7 @@ def check_innovations(log: Log, res: EstimateResult, per_angle_limit: float = fl
                 f"tuning (NIS limit {ex.per_angle_limit:.3g} per angle), {ex.ratio:.3g} times its χ² bound "
                 f"{ex.bound:.3g}")
         hint = ("the angles stay centimetres from the model: check the wiring (cdpr inspect LOG --robot R), the "
-                "effort signs and the robot file's geometry")
+                "effort signs and the robot file's geometry")  # (--no-checks turns the wiring checks off, not this)
     else:
         what = (f"{ex.ratio:.3g} times its χ² bound {ex.bound:.3g} (false-alarm probability {ex.false_alarm:g})")
         hint = ("the angles stop fitting the model there: check units, sensors (a jump or wrap of one channel), "
