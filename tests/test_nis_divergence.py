@@ -107,7 +107,7 @@ def test_cli_stops_on_the_wrapped_angle_with_its_time(wrapped_log, tmp_path):
 
 @pytest.mark.parametrize("log, kw, margin", [
     ("calibration.mcap", {"tuning": "paper"}, 100),
-    # the default sensors tuning on the encoder log (exact geometry): 1.26 per angle at most, 1/6600 of its
+    # the default sensors tuning on the encoder log (exact geometry): 0.98 per angle at most, 1/8600 of its
     # calibrated limit (8440); on the resolver logs that limit (2e7) is above the factor's
     ("line_encoder.mcap", {}, 100),
     ("circle_resolver.mcap", {}, 2),

@@ -605,7 +605,7 @@ NIS_FALSE_ALARM = 1e-12
 NIS_FACTOR = 2e5
 # Under a calibrated tuning (R the sensors' own quantisation and noise: the `sensors` tuning) the NIS is the
 # innovation in units of the sensor's noise, so it converts to cable length (ν ≈ √(NIS R) r). Correct runs
-# reach 0.12 mm windowed RMS on the exact-geometry encoder log, 0.63 mm on the resolver logs (robot file off
+# reach 0.11 mm windowed RMS on the exact-geometry encoder log, 0.63 mm on the resolver logs (robot file off
 # by the paper's 1 mm calibration error) and 3.2 mm on the suite's short (1-1.4 s) simulated line logs; the
 # confident wrong answers of issue 13 on the encoder log 22 mm (an encoder frozen) and 25 mm (a current sign
 # flipped), far more for a flipped angle sign or a whole-turn offset (two swapped motors, 4.4 mm, are left to
