@@ -83,7 +83,8 @@ def _rel(a, b):
 
 def _diffs(a, b):
     return {"x": float(np.max(np.abs(a.x - b.x))), "sigma": _rel(a.sigma, b.sigma),
-            "tension": _rel(a.tension, b.tension), "nis": _rel(a.nis, b.nis)}
+            "tension": _rel(a.tension, b.tension), "nis": _rel(a.nis, b.nis),
+            "log_det_s": float(np.nanmax(np.abs(a.log_det_s - b.log_det_s), initial=0.0))}  # log: absolute
 
 
 @pytest.mark.parametrize("kind", ["static", "moving"])
@@ -105,6 +106,7 @@ def test_same_estimates_as_the_numpy_reference(paper_robot, logs, kind, form, ja
     np.testing.assert_array_equal(fast.n_obs, ref.n_obs)
     np.testing.assert_array_equal(fast.gaps, ref.gaps)
     np.testing.assert_array_equal(np.isnan(fast.nis), np.isnan(ref.nis))
+    np.testing.assert_array_equal(np.isnan(fast.log_det_s), np.isnan(ref.nis))
     assert not np.isnan(fast.tension).any() and fast.n == ref.n
     assert np.isnan(fast.predict_s[0]) and np.isnan(fast.correct_s[0])
     assert np.all(fast.predict_s[1:] > 0) and np.all(fast.correct_s[1:] >= 0)
@@ -120,7 +122,7 @@ def test_chunks_carry_the_state_exactly(paper_robot, logs):
     calls = []
     whole = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg)
     parts = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg, calls.append, chunk=37)
-    for name in ("x", "sigma", "tension", "nis", "n_obs", "gaps"):
+    for name in ("x", "sigma", "tension", "nis", "log_det_s", "n_obs", "gaps"):
         np.testing.assert_array_equal(getattr(parts, name), getattr(whole, name))
     # one report per part, every sample once (each part holds the samples whose tension is known)
     assert calls[:-1] == [37] * (len(calls) - 1) and 1 <= calls[-1] <= 38 and sum(calls) == len(t)
@@ -226,7 +228,7 @@ def test_stream_parts_tile_the_log_with_the_same_bits(paper_robot, logs, chunk):
     starts = [s for s, _ in parts]
     ends = [s + p.t.shape[0] for s, p in parts]
     assert starts[0] == 0 and ends[-1] == len(t) and starts[1:] == ends[:-1]
-    for name in ("t", "x", "sigma", "tension", "nis", "n_obs", "gaps"):
+    for name in ("t", "x", "sigma", "tension", "nis", "log_det_s", "n_obs", "gaps"):
         np.testing.assert_array_equal(np.concatenate([getattr(p, name) for _, p in parts]), getattr(whole, name))
     tp = np.concatenate([p.predict_s for _, p in parts])
     assert np.isnan(tp[0]) and np.all(np.isfinite(tp[1:])) and np.all(tp[1:] < 0.1)  # seconds, not ticks

@@ -39,7 +39,7 @@ def _filter_smooth(Y):
     for k in range(N):
         if k:
             x, P = A_LIN @ x, A_LIN @ P @ A_LIN.T + Q_LIN
-        x, P, _, _ = ekf.kalman_update(x, P, H_LIN, Y[k:k + 1] - H_LIN @ x, R_LIN)
+        x, P = ekf.kalman_update(x, P, H_LIN, Y[k:k + 1] - H_LIN @ x, R_LIN)[:2]
         XF[k], PF[k] = x, P
     XS, PS = XF.copy(), PF.copy()
     for k in range(N - 2, -1, -1):

@@ -627,7 +627,8 @@ def _predict_cov_dense(P, A, Qd, At, T):
 
 @_inline
 def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
-    """ekf.correct: eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN).
+    """ekf.correct: eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN,
+    log det S or NaN).
 
     A reading equal to the previous sample's on a motor with a quantisation step (``qstep`` > 0) gets
     ``ekf.repeat_variance`` (the predicted RMS speed's displacement over ``dt_step``).
@@ -653,7 +654,7 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
                 rs[m] = rs[m] + st**2 / 12.0 * (1.0 / w - 1.0)
             m += 1
     if m == 0:
-        return 0, np.nan
+        return 0, np.nan, np.nan
     for a in range(m):
         for b in range(m):
             S[a, b] = P[idx[a], idx[b]]
@@ -662,6 +663,9 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
             Kt[a, j] = P[idx[a], j]  # H P
             PH[j, a] = P[j, idx[a]]  # P Hᵀ
     _lu(S, piv, m)
+    logdet = 0.0  # log det S = Σ log |U_aa| of the LU factors (S is positive definite)
+    for a in range(m):
+        logdet += math.log(abs(S[a, a]))
     _lu_solve(S, piv, m, Kt, ns)  # Kᵀ = S⁻¹ H P, no explicit inverse
     for j in range(ns):
         acc = 0.0
@@ -693,7 +697,7 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
     nis = 0.0
     for a in range(m):
         nis += nu[a] * v1[a, 0]
-    return m, nis
+    return m, nis, logdet
 
 
 @_inline
@@ -918,14 +922,15 @@ def _check(x, P, centre, s):
 
 @_jit
 def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag, qstep, centre,
-              x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS, COV):
+              x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV):
     """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
     place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
     so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0);
     step k−1 → k is entry k − 1 − ``base`` of ``gap``, ``nsub`` and ``hsub`` (the chunk's steps only).
 
     ``mdl`` a :class:`Model`, ``form`` a :class:`Form`, ``opts`` :class:`Options`; TP, TC receive clock
-    ticks; COV (rows × 2s(2s+1)/2, or no rows) the packed posterior P of each sample when it has rows.
+    ticks; NIS and LDS the NIS and log det S of each correction; COV (rows × 2s(2s+1)/2, or no rows) the
+    packed posterior P of each sample when it has rows.
     Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the workspace, at step k.
     """
     n = tau_in.shape[1]
@@ -960,9 +965,11 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
             t1 = _ticks(opts.clock_id)
         # ---- correction ----
         if not opts.open_loop:
-            mk, nis = _correct(x, P, theta, k, obs, s, rdiag, qstep, hsub[k - 1 - base] * nsub[k - 1 - base], cw)
+            mk, nis, lds = _correct(x, P, theta, k, obs, s, rdiag, qstep, hsub[k - 1 - base] * nsub[k - 1 - base],
+                                    cw)
             if mk:
                 NIS[k - base] = nis
+                LDS[k - base] = lds
                 NOBS[k - base] = mk
             if opts.constrained:
                 _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw)

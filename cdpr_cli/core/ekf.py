@@ -116,6 +116,7 @@ class EstimateResult:
     cov: np.ndarray | None = None  # (N, 2s(2s+1)/2) packed upper triangle of P (row-major), when recorded
     x_smooth: np.ndarray | None = None  # (N, 2s) RTS-smoothed state, when smoothed
     sigma_smooth: np.ndarray | None = None  # (N, 2s) its 1σ
+    log_det_s: np.ndarray | None = None  # (N,) log det S of each correction (NaN where none), for the likelihood
 
     @property
     def s(self) -> int:
@@ -285,12 +286,14 @@ def predict(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, tau: 
 
 
 class Correction(NamedTuple):
-    """Posterior of one update, its normalised innovation squared νᵀS⁻¹ν and the number of values used."""
+    """Posterior of one update, its normalised innovation squared νᵀS⁻¹ν, the number of values used and
+    log det S (with the NIS, the innovation's Gaussian log-likelihood, :func:`innovation_loglik`)."""
 
     x: np.ndarray
     P: np.ndarray
     nis: float
     m: int
+    log_det_s: float = float("nan")
 
 
 def kalman_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray) -> Correction:
@@ -302,7 +305,7 @@ def kalman_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R
     IKH = np.eye(x.size) - Kt.T @ H
     P = IKH @ P @ IKH.T + (Kt.T * R) @ Kt
     P = 0.5 * (P + P.T)
-    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), int(nu.size))
+    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), int(nu.size), _log_det(S))
 
 
 REPEAT_WEIGHT_MIN = 1e-12  # numerical floor of the weight w of a repeated reading (w = 0: no information)
@@ -380,7 +383,13 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     r0 = r[0]  # K R Kᵀ = r0 K (R/r0) Kᵀ: for equal variances the paper's r K Kᵀ, bit for bit
     P = IKH @ P @ IKH.T + r0 * ((Kt.T * (r / r0)) @ Kt)
     P = 0.5 * (P + P.T)
-    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), m)
+    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), m, _log_det(S))
+
+
+def _log_det(S: np.ndarray) -> float:
+    """log det of a positive-definite innovation covariance (NaN if it is not)."""
+    sign, ld = np.linalg.slogdet(S)
+    return float(ld) if sign > 0 else float("nan")
 
 
 def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -498,6 +507,7 @@ def run_filter(
     SIG = np.empty((N, ns))
     TEN = np.full((N, n), np.nan)
     NIS = np.full(N, np.nan)
+    LDS = np.full(N, np.nan)
     NOBS = np.zeros(N, dtype=int)
     TP = np.full(N, np.nan)
     TC = np.full(N, np.nan)
@@ -507,7 +517,7 @@ def run_filter(
     x = np.array(x0, dtype=float)
     P = np.diag(cfg.tuning.p0.diag(n))
     if constrained and not cfg.open_loop:
-        x, P, _, _ = constrain(robot, cfg, x, P)
+        x, P = constrain(robot, cfg, x, P)[:2]
     X[0] = x
     SIG[0] = np.sqrt(np.maximum(np.diag(P), 0.0))
     if COV is not None:
@@ -526,11 +536,11 @@ def run_filter(
         if not cfg.open_loop:
             # the previous sample's readings were used in a correction from k = 2 on (sample 0 only gave x0)
             prev = theta_meas[k - 1, obs_idx] if k >= 2 else None
-            x, P, nis, m = correct(robot, cfg, x, P, theta_meas[k, obs_idx], prev, m_sub * dt)
+            x, P, nis, m, lds = correct(robot, cfg, x, P, theta_meas[k, obs_idx], prev, m_sub * dt)
             if m:
-                NIS[k], NOBS[k] = nis, m
+                NIS[k], NOBS[k], LDS[k] = nis, m, lds
             if constrained:
-                x, P, _, _ = constrain(robot, cfg, x, P)
+                x, P = constrain(robot, cfg, x, P)[:2]
         t2 = perf()
         TP[k] = t1 - t0
         TC[k] = t2 - t1
@@ -545,7 +555,7 @@ def run_filter(
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
-                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV)
+                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV, log_det_s=LDS)
 
 
 def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray, P_s: np.ndarray):
@@ -587,9 +597,7 @@ def rts_smooth(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str
         m_sub, dt = steps.substeps(k)
         x_s, P_s = rts_step(x_f, P_f, predict(robot, cfg, x_f, P_f, tau, dt, m_sub), x_s, P_s)
         XS[k], SS[k] = x_s, np.sqrt(np.maximum(np.diag(P_s), 0.0))
-    return EstimateResult(t=res.t, x=res.x, sigma=res.sigma, tension=res.tension, nis=res.nis, n_obs=res.n_obs,
-                          predict_s=res.predict_s, correct_s=res.correct_s, gaps=res.gaps, n=res.n, meta=res.meta,
-                          cov=res.cov, x_smooth=XS, sigma_smooth=SS)
+    return replace(res, x_smooth=XS, sigma_smooth=SS)
 
 
 # ---- innovation consistency (post hoc, on EstimateResult.nis) -----------------------------------------

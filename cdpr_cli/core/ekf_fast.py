@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import importlib.util
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from enum import Enum
 from types import ModuleType
 
@@ -146,11 +147,12 @@ def run_filter_fast(
     N = np.shape(t)[0]
     n, ns = robot.n, 2 * robot.s
     full = EstimateResult(t=np.asarray(t, dtype=float), x=np.empty((N, ns)), sigma=np.empty((N, ns)),
-                          tension=np.empty((N, n)), nis=np.empty(N), n_obs=np.empty(N, dtype=int),
+                          tension=np.empty((N, n)), nis=np.empty(N), log_det_s=np.empty(N),
+                          n_obs=np.empty(N, dtype=int),
                           predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n,
                           cov=np.empty((N, ns * (ns + 1) // 2)) if record_cov else None)
-    names = ("x", "sigma", "tension", "nis", "n_obs", "predict_s", "correct_s", "gaps") + (("cov",) if record_cov
-                                                                                            else ())
+    names = ("x", "sigma", "tension", "nis", "log_det_s", "n_obs", "predict_s", "correct_s", "gaps") + \
+        (("cov",) if record_cov else ())
     for start, part in iter_filter_fast(robot, t, theta_meas, effort, effort_kind, x0, cfg, chunk=chunk,
                                         timed=timed, record_cov=record_cov):
         full.meta.update(part.meta)
@@ -208,7 +210,7 @@ def iter_filter_fast(
     if opts.constrained and not cfg.open_loop:
         K.constrain_state(x, P, mdl, opts)
     # sample 0 is the prior: no step before it (no NIS, no timing); later parts start with the carried sample
-    carry = (x.copy(), np.sqrt(np.maximum(np.diag(P), 0.0)), np.nan, 0, False, np.nan, np.nan,
+    carry = (x.copy(), np.sqrt(np.maximum(np.diag(P), 0.0)), np.nan, 0, False, np.nan, np.nan, np.nan,
              _pack(P) if record_cov else None)
     step = max(1, int(chunk))
     k0 = 1
@@ -217,16 +219,17 @@ def iter_filter_fast(
         rows = k1 - k0 + 1  # samples k0 − 1 … k1 − 1
         X, SIG = np.empty((rows, ns)), np.empty((rows, ns))
         TEN = np.full((rows, n), np.nan)
-        NIS, TP, TC = np.full(rows, np.nan), np.full(rows, np.nan), np.full(rows, np.nan)
+        NIS, LDS = np.full(rows, np.nan), np.full(rows, np.nan)
+        TP, TC = np.full(rows, np.nan), np.full(rows, np.nan)
         NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
         COV = np.empty((rows if record_cov else 0, nc))
-        X[0], SIG[0], NIS[0], NOBS[0], GAPS[0], TP[0], TC[0] = carry[:7]
+        X[0], SIG[0], NIS[0], NOBS[0], GAPS[0], TP[0], TC[0], LDS[0] = carry[:8]
         if record_cov:
-            COV[0] = carry[7]
+            COV[0] = carry[8]
         # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1); per chunk, so an hour-long log needs no such arrays whole
         gap, nsub, hsub = _substeps(steps, k0 - 1, k1 - 1)
         status, k = K.run_chunk(k0, k1, N, k0 - 1, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag,
-                                qstep, centre, x, P, X, SIG, TEN, NIS, NOBS, TP, TC, GAPS, COV)
+                                qstep, centre, x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
         TP[1:] *= K.TICK_S  # clock ticks → s
@@ -234,10 +237,10 @@ def iter_filter_fast(
         last = k1 >= N
         m = rows if last else rows - 1  # the newest sample waits for its tension (the next step's)
         if not last:
-            carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m],
+            carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m], LDS[m],
                      COV[m].copy() if record_cov else None)
         yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m], nis=NIS[:m],
-                                     n_obs=NOBS[:m].astype(int), predict_s=TP[:m], correct_s=TC[:m],
+                                     log_det_s=LDS[:m], n_obs=NOBS[:m].astype(int), predict_s=TP[:m], correct_s=TC[:m],
                                      gaps=GAPS[:m], n=n, meta=dict(meta), cov=COV[:m] if record_cov else None)
         if last:
             break
@@ -309,6 +312,4 @@ def rts_smooth_fast(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind
         a = max(0, b - chunk)
         XS[a:b], SS[a:b] = sm.block(a, b, res.x[a:b], res.cov[a:b])
         b = a
-    return EstimateResult(t=res.t, x=res.x, sigma=res.sigma, tension=res.tension, nis=res.nis, n_obs=res.n_obs,
-                          predict_s=res.predict_s, correct_s=res.correct_s, gaps=res.gaps, n=res.n, meta=res.meta,
-                          cov=res.cov, x_smooth=XS, sigma_smooth=SS)
+    return replace(res, x_smooth=XS, sigma_smooth=SS)

@@ -418,7 +418,8 @@ def _cut(a: np.ndarray | None, i: int, j: int) -> np.ndarray | None:
 
 def _rows(res: EstimateResult, a: int, b: int) -> EstimateResult:
     return EstimateResult(t=res.t[a:b], x=res.x[a:b], sigma=res.sigma[a:b], tension=res.tension[a:b],
-                          nis=res.nis[a:b], n_obs=res.n_obs[a:b], predict_s=res.predict_s[a:b],
+                          nis=res.nis[a:b], log_det_s=_cut(res.log_det_s, a, b), n_obs=res.n_obs[a:b],
+                          predict_s=res.predict_s[a:b],
                           correct_s=res.correct_s[a:b], gaps=res.gaps[a:b], n=res.n, meta=res.meta,
                           cov=_cut(res.cov, a, b), x_smooth=_cut(res.x_smooth, a, b),
                           sigma_smooth=_cut(res.sigma_smooth, a, b))
