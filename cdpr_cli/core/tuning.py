@@ -133,6 +133,31 @@ class SensorSpec:
     constraint_phi: float  # m⁴
     constraint_phi_dot: float  # m⁴/s²
     p0: Block4
+    r_scale: float = 1.0  # factor on every R the sensors give (a fitted tuning's, `cdpr tune`)
+
+
+@dataclass(frozen=True)
+class Tunable:
+    """A ``[sensors]`` value `cdpr tune` may fit: its unit, its search range (> 0: searched in log space) and the
+    start when the file's value is 0 (no stated term)."""
+
+    unit: str
+    lower: float
+    upper: float
+    start_if_zero: float
+
+
+#: the log-independent scalars of the sensors tuning that `cdpr tune` can fit (SensorSpec field → range);
+#: every other value (the constraints' tightness, P0) is the file's
+TUNABLE: dict[str, Tunable] = {
+    "model_torque": Tunable("N m", 1e-5, 10.0, 1e-2),
+    "model_force": Tunable("N", 1e-4, 1e3, 1e-1),
+    "r_scale": Tunable("", 1e-3, 1e3, 1.0),
+}
+#: what `cdpr tune` fits unless told: Q's model uncertainty and R's scale. The end-effector force is left out: the
+#: cable constraints remove most of what it adds to Q, so the logs hardly determine it (on the sample line log its
+#: standard error is many orders of magnitude; --fit can still ask for it)
+TUNED_BY_DEFAULT: tuple[str, ...] = ("model_torque", "r_scale")
 
 
 def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_noise: np.ndarray, effort_note: str,
@@ -149,7 +174,7 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
     spec : stated model uncertainty and constraint variances.
     name : the tuning's name.
     """
-    r_var = angles.step**2 / 12.0 + angles.noise**2
+    r_var = spec.r_scale * (angles.step**2 / 12.0 + angles.noise**2)
     r_var = np.where(r_var > 0, r_var, 1e-12)  # an unquantised noiseless channel: a tiny floor, not zero
     sig_t = np.sqrt(np.max(torque_noise) ** 2 + spec.model_torque**2)
     J = float(np.max(robot.motor_inertia))
@@ -159,7 +184,8 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
     a_p = np.hypot(rr * a_theta, spec.model_force / robot.mass)
     q = Block4(pd=(dt * a_p) ** 2, thetad=(dt * a_theta) ** 2, p=(0.5 * dt**2 * a_p) ** 2,
                theta=(0.5 * dt**2 * a_theta) ** 2)
-    notes = (f"R from the angle quantisation Δ²/12 (+ noise²): {angles.source}",
+    scaled = f", × {spec.r_scale:.4g} (fitted)" if spec.r_scale != 1.0 else ""
+    notes = (f"R from the angle quantisation Δ²/12 (+ noise²){scaled}: {angles.source}",
              f"Q from the effort noise ({effort_note}: σ_τ ≤ {np.max(torque_noise):.3g} N m) and the stated model "
              f"uncertainty {spec.model_torque:g} N m per motor, {spec.model_force:g} N on the end effector")
     r_out: float | tuple[float, ...] = float(r_var[0]) if np.all(r_var == r_var[0]) else tuple(map(float, r_var))

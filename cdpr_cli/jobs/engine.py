@@ -199,14 +199,19 @@ def run_tasks(fn: Callable, args: Sequence[tuple], engine: Engine, *, on_done: C
 
 
 def _run_pool(fn: Callable, args: Sequence[tuple], workers: int, on_done: Callable[[int, Outcome], None],
-              ledger: str | None, keys: Sequence[str]) -> None:
+              ledger: str | None, keys: Sequence[str], keep: Session | None = None) -> None:
     """A spawn process pool (the same on every platform and safe with numba's threads); rebuilt with the
-    unfinished tasks when a worker dies (the pool is then broken for every task in it)."""
+    unfinished tasks when a worker dies (the pool is then broken for every task in it). With ``keep`` the
+    pool is the session's, left running for its next round."""
     pending = list(range(len(args)))
     breaks = 0
     while pending:
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=get_context("spawn"),
-                                   initializer=_pool_init)
+        pool = keep._pool if keep is not None else None
+        if pool is None:
+            pool = ProcessPoolExecutor(max_workers=workers if keep is not None else min(workers, len(pending)),
+                                       mp_context=get_context("spawn"), initializer=_pool_init)
+            if keep is not None:
+                keep._pool = pool
         broken = False
         try:
             futures = {pool.submit(guarded, fn, ledger, keys[i], args[i]): i for i in pending}
@@ -226,18 +231,28 @@ def _run_pool(fn: Callable, args: Sequence[tuple], workers: int, on_done: Callab
                 pending.remove(i)
                 on_done(i, out)
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in list(getattr(pool, "_processes", {}).values()):  # a running cell stops now, not when done
-                with contextlib.suppress(Exception):
-                    proc.terminate()
+            if keep is not None:
+                keep._pool = None
+            _stop_pool(pool)
             raise
-        pool.shutdown(wait=True)
+        if keep is None or broken:
+            if keep is not None:
+                keep._pool = None
+            pool.shutdown(wait=True)
         if broken:
             breaks += 1
             if ledger is None or breaks > MAX_CRASHES * len(args):  # no ledger to count on: stop somewhere
                 for i in pending:
                     on_done(i, Outcome(error="crashed its worker; not retried"))
                 return
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: queued tasks cancelled, a running one terminated (not left to finish)."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        with contextlib.suppress(Exception):
+            proc.terminate()
 
 
 def _quiet_dask_logs() -> contextlib.AbstractContextManager:
@@ -321,19 +336,12 @@ def _close(client, cluster) -> None:  # noqa: ANN001
 
 def _run_dask(fn: Callable, args: Sequence[tuple], engine: Engine, on_done: Callable[[int, Outcome], None],
               ledger: str | None, keys: Sequence[str], name: str) -> None:
-    environ = dict(os.environ)  # a LocalCluster's nannies set their workers' variables in ours (and leave them)
-    try:
-        with _quiet_dask_logs():
-            _run_on_client(fn, args, engine, on_done, ledger, keys, name)
-    finally:
-        if engine.scheduler == LOCAL and dict(os.environ) != environ:
-            os.environ.clear()
-            os.environ.update(environ)
+    with Session(engine) as session:
+        session.run(fn, args, on_done=on_done, ledger=ledger, keys=keys, name=name)
 
 
-def _run_on_client(fn: Callable, args: Sequence[tuple], engine: Engine, on_done: Callable[[int, Outcome], None],
-                   ledger: str | None, keys: Sequence[str], name: str) -> None:
-    client, cluster = connect(engine)
+def _submit(client, fn: Callable, args: Sequence[tuple], on_done: Callable[[int, Outcome], None],  # noqa: ANN001
+            ledger: str | None, keys: Sequence[str], name: str) -> None:
     from distributed import as_completed as dask_as_completed
 
     run_id = uuid.uuid4().hex[:8]
@@ -365,5 +373,64 @@ def _run_on_client(fn: Callable, args: Sequence[tuple], engine: Engine, on_done:
         if futures:
             with contextlib.suppress(Exception):
                 client.cancel(list(futures))
-        _close(client, cluster)
-        sys.stderr.flush()
+
+
+class Session:
+    """An engine held open for several rounds of tasks: its worker processes, or its Dask client (and the
+    LocalCluster it started), made once (`cdpr tune`'s optimiser asks for a few filter runs at a time, tens
+    of times: a pool or a cluster started per round would cost more than the runs). A context manager;
+    :meth:`run` is :func:`run_tasks` on the open engine."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+        self._pool: ProcessPoolExecutor | None = None
+        self._client = None
+        self._stack = contextlib.ExitStack()
+
+    def __enter__(self) -> Session:
+        if self.engine.scheduler is None:
+            return self
+        environ = dict(os.environ)  # a LocalCluster's nannies set their workers' variables in ours (and leave them)
+
+        def restore() -> None:
+            if self.engine.scheduler == LOCAL and dict(os.environ) != environ:
+                os.environ.clear()
+                os.environ.update(environ)
+            sys.stderr.flush()
+
+        self._stack.callback(restore)
+        try:
+            self._stack.enter_context(_quiet_dask_logs())
+            client, cluster = connect(self.engine)
+        except BaseException:
+            self._stack.close()
+            raise
+        self._stack.callback(_close, client, cluster)
+        self._client = client
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
+        pool, self._pool = self._pool, None
+        try:
+            if pool is not None:
+                if exc is None:
+                    pool.shutdown(wait=True)
+                else:
+                    _stop_pool(pool)
+        finally:
+            self._client = None
+            self._stack.close()
+
+    def run(self, fn: Callable, args: Sequence[tuple], *, on_done: Callable[[int, Outcome], None],
+            ledger: str | None = None, keys: Sequence[str] | None = None, name: str = "cdpr") -> None:
+        """:func:`run_tasks` on this session's engine (same contract)."""
+        keys = list(keys) if keys is not None else [str(i) for i in range(len(args))]
+        if not args:
+            return
+        if self._client is not None:
+            _submit(self._client, fn, args, on_done, ledger, keys, name)
+        elif self.engine.workers == 1:
+            for i, a in enumerate(args):
+                on_done(i, _unwrap(guarded(fn, None, keys[i], a)))
+        else:
+            _run_pool(fn, args, self.engine.workers, on_done, ledger, keys, self)

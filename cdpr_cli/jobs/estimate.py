@@ -273,6 +273,7 @@ class _Prepared:
     p0_source: str
     warnings: list[str]
     calibrated: bool = False  # R and Q from the log's sensors (a [sensors] tuning)
+    tuning_file: object = None  # the TuningFile the tuning was built from
 
     @property
     def reference(self) -> str:
@@ -340,7 +341,7 @@ def _prepare(cfg: EstimateConfig) -> _Prepared:
     if cfg.smoother not in SMOOTHERS:
         raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint=", ".join(SMOOTHERS))
     model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
-    tuning = build_tuning(tf, cfg, log, model_robot, theta, float(np.median(dts)))
+    tuning = build_tuning(tf, cfg, log, model_robot, theta, _sample_period(log))
     fcfg = FilterConfig(formulation=form, tuning=tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
                         friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
                         gap_factor=cfg.gap_factor)
@@ -359,7 +360,27 @@ def _prepare(cfg: EstimateConfig) -> _Prepared:
         warn(msg)
         warnings_out.append(msg)
     return _Prepared(cfg, robot, model_robot, log, reg, band, sensors, fcfg, filt, params, tf.name, theta,
-                     x0, p0_source, warnings_out, calibrated=tf.sensors is not None)
+                     x0, p0_source, warnings_out, calibrated=tf.sensors is not None,
+                     tuning_file=tf)
+
+
+def _sample_period(log: Log) -> float:
+    """The nominal Δt the sensors tuning is built for: the median step."""
+    return float(np.median(np.diff(log.t)))
+
+
+def prepare(cfg: EstimateConfig) -> _Prepared:
+    """A run up to its filter: the log read and checked, the filter configured, its initial state (what
+    `cdpr tune` then filters many times with trial tunings, :func:`sensors_config`)."""
+    return _prepare(cfg)
+
+
+def sensors_config(prep: _Prepared, spec) -> FilterConfig:  # noqa: ANN001 - a core.tuning.SensorSpec
+    """The prepared run's filter configuration with its ``[sensors]`` tuning built from ``spec`` instead, as
+    :func:`build_tuning` builds it for `cdpr estimate` (so a fitted file gives the filter that was fitted)."""
+    tf = replace(prep.tuning_file, sensors=spec)
+    return replace(prep.fcfg, tuning=build_tuning(tf, prep.cfg, prep.log, prep.model_robot, prep.theta,
+                                                  _sample_period(prep.log)))
 
 
 class _FilterErrors:

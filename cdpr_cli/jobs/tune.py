@@ -1,0 +1,417 @@
+"""`cdpr tune LOG... -o TUNING.toml`: the sensors tuning's parameters fitted to the logs alone (no truth).
+
+The ``[sensors]`` tuning (:mod:`cdpr_cli.core.tuning`) builds Q and R for each log from a few log-independent
+scalars (:data:`cdpr_cli.core.tuning.TUNABLE`: the stated model uncertainty, a factor on R). ``tune`` finds the
+values that maximise the innovations' log-likelihood summed over every given log
+(:func:`cdpr_cli.core.ml_fit.maximise`): each trial value is the preset's own builder called with it, each
+evaluation filters every log with the compiled loop, and the (log, trial) runs of one optimiser step are tasks
+on an :class:`~cdpr_cli.jobs.engine.Engine` (this process, ``--jobs N`` processes, or Dask), kept open for the
+whole fit. The logs' sums are added in log order, so every engine gives the same bits.
+
+The result is the base tuning file with the fitted values in its ``[sensors]`` table, written atomically under a
+header that says what it was fitted on and the consistency it reaches (NIS mean and its χ² band).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli import __version__
+from cdpr_cli.atomic import atomic_path, check_output
+from cdpr_cli.config import TUNINGS_DIR, load_tuning, read_toml
+from cdpr_cli.core import ekf_fast, metrics
+from cdpr_cli.core.ekf import FilterDivergence, run_filter
+from cdpr_cli.core.ml_fit import Fit, Parameter, innovation_loglik, maximise
+from cdpr_cli.core.tuning import TUNABLE, TUNED_BY_DEFAULT
+from cdpr_cli.errors import CdprError, CdprWarning, ConfigError, DivergenceError, InputError, warn
+from cdpr_cli.jobs.engine import Engine, Session, ledger_dir
+from cdpr_cli.jobs.estimate import EstimateConfig, prepare, sensors_config
+
+MAX_ITERATIONS = 60
+CACHE_BYTES = 1 << 30  # prepared logs a worker keeps between trials (beyond it: read again)
+HEADER_LOGS = 20  # logs named one per line in the file's header
+UNDETERMINED = math.log(10.0)  # a standard error of log(value) above this (a factor 10): the logs do not say
+
+
+def _factor(se: float) -> str:
+    return "none: the likelihood is flat" if not math.isfinite(se) else f"a factor {math.exp(se):.3g}"
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """What `cdpr tune` was asked: the logs, the output file, the filter options every log is run with
+    (``estimate``: its ``log`` is replaced by each log, its ``tuning`` is the base ``[sensors]`` file), the
+    parameters to fit (None: :data:`TUNED_BY_DEFAULT`; any of :data:`TUNABLE`) and the engine."""
+
+    logs: tuple[str, ...]
+    out: str
+    estimate: EstimateConfig
+    fit: tuple[str, ...] | None = None
+    engine: Engine = Engine()
+    max_iterations: int = MAX_ITERATIONS
+
+
+@dataclass(frozen=True)
+class LogScore:
+    """One filter run over one log with one trial tuning: its ℓ and the NIS sums of its consistency."""
+
+    loglik: float
+    corrections: int
+    nis_sum: float
+    dof_sum: float
+    inside: int  # corrections whose NIS lies in its own χ²(m) 95 % band
+
+    def consistency(self) -> dict:
+        return consistency([self])
+
+
+def consistency(scores: Sequence[LogScore]) -> dict:
+    """NIS mean, the 95 % band of the mean of that many χ² samples and the fraction inside their own band
+    (:func:`cdpr_cli.core.metrics.nis_consistency`, from the sums)."""
+    n = sum(s.corrections for s in scores)
+    if not n:
+        return {"mean": None, "dof": None, "mean_band": None, "inside_fraction": None}
+    dof = sum(s.dof_sum for s in scores)
+    lo, hi = metrics.chi2_band(dof)
+    return {"mean": sum(s.nis_sum for s in scores) / n, "dof": dof / n,
+            "mean_band": [float(lo) / n, float(hi) / n], "inside_fraction": sum(s.inside for s in scores) / n,
+            "probability": metrics.CHI2_BAND}
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """The fit, the values written, each log's consistency at them, and where the file went."""
+
+    config: TuneConfig
+    fit: Fit
+    values: dict[str, float]  # every [sensors] value of the written file
+    logs: tuple[dict, ...]  # per log: path, samples, duration, ℓ, consistency
+    consistency: dict
+    base: str
+    seconds: float
+    filter_runs: int
+    out: Path
+    header: tuple[str, ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict:
+        f = self.fit
+        return {
+            "format": "cdpr.tune/1", "cdpr_version": __version__, "out": str(self.out), "base_tuning": self.base,
+            "filter": self.config.estimate.filter, "sensors": None if self.config.estimate.sensors is None
+            else list(self.config.estimate.sensors),
+            "parameters": {n: {"value": v, "unit": TUNABLE[n].unit, "log_se": _finite(se), "at_bound": b}
+                           for n, v, se, b in zip(f.names, f.values, f.log_se, f.at_bound, strict=True)},
+            "sensors_table": self.values, "loglik": f.loglik, "evaluations": f.evaluations,
+            "filter_runs": self.filter_runs, "iterations": f.iterations, "converged": f.converged,
+            "message": f.message, "consistency": self.consistency, "logs": list(self.logs),
+            "seconds": self.seconds, "engine": self.config.engine.describe(),
+        }
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+# ------------------------------------------------------------------------------------------ worker side
+
+_cache: dict[tuple, object] = {}  # (run id, config, file identity) → a prepared run; one tune's at a time
+
+
+def _prepared(run_id: str, cfg: EstimateConfig):  # noqa: ANN202 - estimate._Prepared
+    try:
+        st = os.stat(cfg.log)
+        ident = (st.st_size, st.st_mtime_ns)
+    except OSError:
+        ident = None
+    key = (run_id, repr(cfg), ident)
+    if key in _cache:
+        _cache[key] = _cache.pop(key)  # most recently used last
+        return _cache[key]
+    for k in [k for k in _cache if k[0] != run_id]:  # another tune's logs: not needed any more
+        del _cache[k]
+    prep = prepare(cfg)
+    prep = replace(prep, log=replace(prep.log, truth=None))  # the fit never sees the truth a log may carry
+    _cache[key] = prep
+    while sum(_size(p) for p in _cache.values()) > CACHE_BYTES and len(_cache) > 1:
+        del _cache[next(iter(_cache))]
+    return prep
+
+
+def _size(prep) -> int:  # noqa: ANN001
+    log = prep.log
+    return int(log.t.nbytes + log.theta.nbytes + log.effort.nbytes + prep.theta.nbytes)
+
+
+def clear_cache() -> None:
+    """Forget the prepared logs of this process (the in-process engine's, at the end of a fit)."""
+    _cache.clear()
+
+
+def score_log(prep, fcfg) -> LogScore:  # noqa: ANN001 - estimate._Prepared, FilterConfig
+    """Filter one prepared log with ``fcfg`` and add up ℓ and the NIS sums, a part at a time."""
+    log = prep.log
+    args = (prep.model_robot, log.t, prep.theta, log.effort, log.effort_kind, prep.x0, fcfg)
+    if prep.filt is ekf_fast.run_filter_fast:
+        parts = (p for _, p in ekf_fast.iter_filter_fast(*args, timed=False))
+    else:
+        parts = iter([run_filter(*args)])
+    ll, n, nis_sum, dof_sum, inside = 0.0, 0, 0.0, 0.0, 0
+    for part in parts:
+        part_ll, part_n = innovation_loglik(part.nis, part.log_det_s, part.n_obs)
+        ok = np.isfinite(part.nis) & (part.n_obs > 0)
+        v, m = part.nis[ok], part.n_obs[ok].astype(float)
+        lo, hi = metrics.chi2_band(m)
+        ll += part_ll
+        n += part_n
+        nis_sum += float(np.sum(v))
+        dof_sum += float(np.sum(m))
+        inside += int(np.count_nonzero((v >= lo) & (v <= hi)))
+    return LogScore(ll, n, nis_sum, dof_sum, inside)
+
+
+def score_task(run_id: str, cfg: EstimateConfig, values: tuple[tuple[str, float], ...]) -> dict:
+    """One (log, trial) task: ``{"score": LogScore}``, ``{"diverged": message}``, or ``{"error": message}``
+    for a log that cannot be filtered at all (read, checked) — the engine's function contract — each with the
+    warnings its preparation raised (``"warnings"``), which the client shows once."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CdprWarning)
+        try:
+            prep = _prepared(run_id, cfg)
+            spec = replace(prep.tuning_file.sensors, **dict(values))
+            fcfg = sensors_config(prep, spec)
+            try:
+                out: dict = {"score": score_log(prep, fcfg)}
+            except FilterDivergence as exc:
+                out = {"diverged": f"{cfg.log}: t={exc.t:.6g} s: filter diverged: {exc.what}"}
+        except CdprError as exc:
+            out = {"error": exc.message, "kind": type(exc).__name__}
+    out["warnings"] = [str(w.message) for w in caught if issubclass(w.category, CdprWarning)]
+    return out
+
+
+# ------------------------------------------------------------------------------------------ client side
+
+class _TaskFailed(CdprError):
+    """A log that cannot be filtered (its own one-line error), or a task whose worker died."""
+
+
+def _parameters(cfg: TuneConfig, spec) -> list[Parameter]:  # noqa: ANN001 - a SensorSpec
+    names = TUNED_BY_DEFAULT if cfg.fit is None else cfg.fit
+    if not names:
+        raise ConfigError("no parameter to fit", where="--fit", hint=", ".join(TUNABLE))
+    bad = [n for n in names if n not in TUNABLE]
+    if bad:
+        raise ConfigError(f"unknown parameter {bad[0]!r}", where="--fit", hint="one or more of " + ", ".join(TUNABLE))
+    if len(set(names)) != len(names):
+        raise ConfigError("a parameter is listed twice", where="--fit")
+    out = []
+    for n in names:
+        t = TUNABLE[n]
+        v = float(getattr(spec, n))
+        start = v if v > 0 else t.start_if_zero
+        out.append(Parameter(n, float(np.clip(start, t.lower, t.upper)), t.lower, t.upper))
+    return out
+
+
+def _base(cfg: TuneConfig):  # noqa: ANN202 - (TuningFile, its TOML document)
+    tf = load_tuning(cfg.estimate.tuning)
+    if tf.sensors is None:
+        raise ConfigError(f"tuning {tf.name!r} gives Q and R outright: cdpr tune fits the parameters of a [sensors] "
+                          "tuning", where="--tuning", hint="start from the sensors preset (the default) or a file "
+                          "with a [sensors] table")
+    return tf, read_toml(tf.source)
+
+
+def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
+        on_round: Callable[[int, float], None] | None = None) -> TuneResult:
+    """Fit, write ``cfg.out`` and return what was fitted.
+
+    ``on_start(budget, label)`` is called once with the most optimiser rounds the fit may take and
+    ``on_round(filter runs so far, best ℓ)`` after each (the CLI draws them as a progress bar).
+    """
+    from cdpr_cli.jobs.batch import expand_logs
+
+    t_start = time.perf_counter()
+    logs = tuple(expand_logs(cfg.logs))
+    if not logs:
+        raise ConfigError("no log given", where="LOG")
+    check_output(cfg.out, [*logs, cfg.estimate.robot, _tuning_path(cfg.estimate.tuning)], option="-o")
+    tf, doc = _base(cfg)
+    params = _parameters(cfg, tf.sensors)
+    configs = [replace(cfg.estimate, log=p, smoother="none", reference=None, band=None) for p in logs]
+    run_id = f"{os.getpid()}-{time.time_ns()}"
+    runs = [0]
+    last: dict[tuple, list[LogScore]] = {}
+    shown: set[str] = set()
+    if on_start is not None:
+        on_start(cfg.max_iterations + 2, f"tune: {len(params)} parameters on {len(logs)} log"
+                 + ("s" if len(logs) > 1 else "") + f", {cfg.engine.describe()}")
+    try:
+        with ledger_dir(Path(cfg.out).parent if str(Path(cfg.out).parent) else ".") as ledger, \
+                Session(cfg.engine) as session:
+
+            def batch(points: list[dict[str, float]]) -> np.ndarray:
+                tasks = [(run_id, c, tuple(sorted(pt.items()))) for pt in points for c in configs]
+                got: dict[int, dict] = {}
+
+                def done(i: int, outcome) -> None:  # noqa: ANN001 - an engine.Outcome
+                    if not outcome.ok:
+                        raise _TaskFailed(outcome.error, path=tasks[i][1].log)
+                    got[i] = outcome.value
+
+                session.run(score_task, tasks, on_done=done, ledger=ledger, name="cdpr-tune")
+                runs[0] += len(tasks)
+                for r in got.values():
+                    for w in r.get("warnings", ()):
+                        if w not in shown:
+                            shown.add(w)
+                            warn(w)
+                out = np.empty(len(points))
+                for j, pt in enumerate(points):
+                    row = [got[j * len(configs) + i] for i in range(len(configs))]
+                    for r in row:
+                        if "error" in r:
+                            raise _error(r)
+                    if any("diverged" in r for r in row):
+                        out[j] = np.nan
+                        if not last:  # the first point is the start: nothing to back away to
+                            raise DivergenceError(next(r["diverged"] for r in row if "diverged" in r),
+                                                  hint="the start values of the fit make the filter diverge: "
+                                                       "check the logs with cdpr estimate first")
+                        continue
+                    scores = [r["score"] for r in row]
+                    last[tuple(sorted(pt.items()))] = scores
+                    out[j] = math.fsum(s.loglik for s in scores)  # in log order: the same bits on every engine
+                return out
+
+            fit = maximise(batch, params, max_iterations=cfg.max_iterations, on_round=on_round)
+            best = {n: v for n, v in zip(fit.names, fit.values, strict=True)}
+            key = tuple(sorted(best.items()))
+            if key not in last:
+                batch([best])
+            scores = last[key]
+    finally:
+        clear_cache()
+    for n, se, b in zip(fit.names, fit.log_se, fit.at_bound, strict=True):
+        if not b and not se <= UNDETERMINED:  # NaN (no curvature) included
+            warn(f"{n} is not determined by these logs (standard error {_factor(se)}): its fitted value means "
+                 "little; leave it out of --fit")
+    values = dict(doc.get("sensors", {}))
+    values.update(best)
+    per_log = []
+    for path, s in zip(logs, scores, strict=True):
+        per_log.append({"log": path, "corrections": s.corrections, "loglik": s.loglik, "nis": s.consistency()})
+    cons = consistency(scores)
+    header = _header(cfg, logs, tf, fit, cons, per_log)
+    out = _write(cfg.out, doc, values, header, _tuning_name(cfg.out))
+    return TuneResult(config=cfg, fit=fit, values=values, logs=tuple(per_log), consistency=cons,
+                      base=str(tf.source), seconds=time.perf_counter() - t_start, filter_runs=runs[0], out=out,
+                      header=header)
+
+
+def _error(r: dict) -> CdprError:
+    kinds = {"ConfigError": ConfigError, "InputError": InputError, "DivergenceError": DivergenceError}
+    return kinds.get(r.get("kind"), _TaskFailed)(r["error"])
+
+
+def _tuning_path(tuning: str) -> str | None:
+    """The base tuning's file when it is one (a preset name reads a bundled file, never the output)."""
+    p = Path(tuning)
+    if (TUNINGS_DIR / f"{tuning}.toml").is_file() and not p.suffix:
+        return str(TUNINGS_DIR / f"{tuning}.toml")
+    return tuning
+
+
+def _tuning_name(out: str) -> str:
+    stem = Path(out).stem
+    return stem if stem else "tuned"
+
+
+# ------------------------------------------------------------------------------------------ the file
+
+def _fmt_value(name: str, value: float, se: float = float("nan"), at_bound: bool = False) -> str:
+    unit = TUNABLE[name].unit if name in TUNABLE else ""
+    text = f"{name} = {value:.4g}" + (f" {unit}" if unit else "")
+    if at_bound:
+        return text + " (at its bound)"
+    if not se <= UNDETERMINED:
+        return text + " (not determined by the logs)"
+    return text + f" (±{100 * math.expm1(se):.2g} %)"
+
+
+def _nis_text(c: dict) -> str:
+    if c["mean"] is None:
+        return "no corrections"
+    lo, hi = c["mean_band"]
+    return (f"NIS mean {c['mean']:.4g} (χ² 95 % band of the mean {lo:.4g}–{hi:.4g} for {c['dof']:.3g} angles); "
+            f"{100 * c['inside_fraction']:.1f} % of samples inside their band")
+
+
+def _header(cfg: TuneConfig, logs: Sequence[str], tf, fit: Fit, cons: dict, per_log: list[dict]) -> tuple[str, ...]:  # noqa: ANN001
+    e = cfg.estimate
+    lines = [
+        f"Fitted by `cdpr tune` (cdpr {__version__}) from the logs alone, no truth used: the [sensors] values below",
+        "maximise the innovations' log-likelihood -1/2 sum(nu' S^-1 nu + log det S + m log 2 pi) over every log.",
+        f"Base tuning: {tf.name} ({Path(tf.source).name}); filter {e.filter}, motors "
+        + ("all" if e.sensors is None else ",".join(map(str, e.sensors)))
+        + f", jacobian {e.jacobian}, friction compensation {e.friction_comp}"
+        + (f", mass scale {e.mass_scale:g}" if e.mass_scale != 1.0 else "") + ".",
+        f"Fitted on {len(logs)} log" + ("s" if len(logs) > 1 else "") + ":",
+    ]
+    for d in per_log[:HEADER_LOGS]:
+        lines.append(f"  {d['log']}: {d['corrections']} corrections, {_nis_text(d['nis'])}")
+    if len(per_log) > HEADER_LOGS:
+        lines.append(f"  ... and {len(per_log) - HEADER_LOGS} more")
+    lines.append("Fitted: " + ", ".join(_fmt_value(n, v, se, b) for n, v, se, b in
+                                       zip(fit.names, fit.values, fit.log_se, fit.at_bound, strict=True)))
+    lines.append(f"Log-likelihood {fit.loglik:.10g} after {fit.evaluations} evaluations, {fit.iterations} iterations "
+                 f"({'converged' if fit.converged else 'NOT converged'}: {fit.message}).")
+    lines.append(f"Consistency reached: {_nis_text(cons)}.")
+    lines.append("Use: cdpr estimate LOG --tuning THIS_FILE with the same filter options.")
+    return tuple(lines)
+
+
+def _toml_value(v: object) -> str:
+    import json
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)  # the shortest text that reads back as the same double
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # JSON's escapes are TOML basic-string escapes
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to a tuning file")
+
+
+def render(doc: dict, sensors: dict, header: Sequence[str], name: str) -> str:
+    """The tuning file: ``header`` as comments, then the base document's tables with ``sensors`` and ``name``."""
+    doc = {k: dict(v) for k, v in doc.items()}
+    doc["tuning"] = {**doc.get("tuning", {}), "name": name}
+    doc["sensors"] = dict(sensors)
+    order = ["tuning", "sensors"] + [k for k in doc if k not in ("tuning", "sensors")]
+    lines = [f"# {h}".rstrip() for h in header]
+    for table in order:
+        lines += ["", f"[{table}]"] + [f"{k} = {_toml_value(v)}" for k, v in doc[table].items()]
+    return "\n".join(lines) + "\n"
+
+
+def _write(out: str, doc: dict, sensors: dict, header: Sequence[str], name: str) -> Path:
+    """Write atomically; the file must load through `--tuning` (schema and plausibility checks) before it appears."""
+    path = Path(out)
+    text = render(doc, sensors, header, name)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+        load_tuning(str(tmp))
+    return path
