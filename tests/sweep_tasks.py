@@ -46,3 +46,8 @@ def assert_row_equals_metrics(row, m: dict) -> None:  # noqa: ANN001 - a pandas 
                                                    rel=1e-15)
     assert row["nis_mean"] == m["nis_mean"]
     assert row["constraint_max"] == m["constraint_violation"]["max"]
+
+
+def worker_pid(i: int) -> int:
+    """The process that ran the task (the engine-session test: the same workers from round to round)."""
+    return os.getpid()
