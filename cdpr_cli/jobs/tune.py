@@ -38,6 +38,7 @@ from cdpr_cli.jobs.estimate import EstimateConfig, prepare, sensors_config
 MAX_ITERATIONS = 60
 CACHE_BYTES = 1 << 30  # prepared logs a worker keeps between trials (beyond it: read again)
 HEADER_LOGS = 20  # logs named one per line in the file's header
+NOT_WHITE = 0.9  # innovations inside their 95 % band below this share: not the white Gaussian the likelihood assumes
 UNDETERMINED = math.log(10.0)  # a standard error of log(value) above this (a factor 10): the logs do not say
 
 
@@ -304,12 +305,16 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
         if not b and not se <= UNDETERMINED:  # NaN (no curvature) included
             warn(f"{n} is not determined by these logs (standard error {_factor(se)}): its fitted value means "
                  "little; leave it out of --fit")
+    cons = consistency(scores)
+    if cons["inside_fraction"] is not None and cons["inside_fraction"] < NOT_WHITE:
+        warn(f"only {100 * cons['inside_fraction']:.0f} % of the innovations lie in their χ² 95 % band at the fitted "
+             "values: they are not white Gaussian (a quantised angle repeating its rounding error while it rests or "
+             "creeps?), and the likelihood then inflates Q; compare the fitted tuning with the preset in cdpr estimate")
     values = dict(doc.get("sensors", {}))
     values.update(best)
     per_log = []
     for path, s in zip(logs, scores, strict=True):
         per_log.append({"log": path, "corrections": s.corrections, "loglik": s.loglik, "nis": s.consistency()})
-    cons = consistency(scores)
     header = _header(cfg, logs, tf, fit, cons, per_log)
     out = _write(cfg.out, doc, values, header, _tuning_name(cfg.out))
     return TuneResult(config=cfg, fit=fit, values=values, logs=tuple(per_log), consistency=cons,
