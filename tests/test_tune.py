@@ -320,6 +320,10 @@ def test_an_output_that_is_an_input_is_refused_before_anything_is_read(tmp_path)
     _one_error_line(invoke("tune", copy, "--tuning", base, "-o", base), "the output is the input")
 
 
+def test_a_missing_output_directory_is_refused_before_the_fit(tmp_path):
+    _one_error_line(invoke("tune", LINE, "-o", tmp_path / "nonesuch" / "t.toml"), "output directory does not exist")
+
+
 @pytest.mark.parametrize(("args", "expect"), [
     (("--tuning", "paper"), "cdpr tune fits the parameters of a [sensors] tuning"),
     (("--fit", "model_torque,nonesuch"), "unknown parameter 'nonesuch'"),

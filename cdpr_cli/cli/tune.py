@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 import click
@@ -31,10 +32,10 @@ class _Bar:
         self.bar = click.progressbar(length=total, label=label, file=sys.stderr, item_show_func=lambda _: self.text)
         self.bar.__enter__()
 
-    def round(self, runs: int, best: float) -> None:
+    def round(self, evaluations: int, best: float) -> None:
         if self.bar is None:
             return
-        self.text = f"{runs} filter runs, log-likelihood {best:.10g}"
+        self.text = f"{evaluations} evaluations, log-likelihood {best:.10g}"
         if self.done < self.bar.length - 1:
             self.done += 1
             self.bar.update(1)
@@ -58,7 +59,7 @@ def summary(result: job.TuneResult) -> str:
     for name, v, se, b in zip(f.names, f.values, f.log_se, f.at_bound, strict=True):
         unit = TUNABLE[name].unit
         tail = " (at its bound)" if b else (" (not determined)" if not se <= job.UNDETERMINED
-                                            else f" ±{100 * (pow(2.718281828459045, se) - 1):.2g} %")
+                                            else f" ±{100 * math.expm1(se):.2g} %")
         lines.append(f"{name} {v:.6g}" + (f" {unit}" if unit else "") + tail)
     lines.append(f"loglik {f.loglik:.10g}")
     if c["mean"] is not None:

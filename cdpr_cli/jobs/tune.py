@@ -14,6 +14,7 @@ header that says what it was fitted on and the consistency it reaches (NIS mean 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -231,6 +232,61 @@ def _base(cfg: TuneConfig):  # noqa: ANN202 - (TuningFile, its TOML document)
     return tf, read_toml(tf.source)
 
 
+class _Trials:
+    """ℓ at trial values (:data:`cdpr_cli.core.ml_fit.Batch`): every (trial, log) pair one task on the session,
+    each trial's per-log scores kept; the one-line errors of a log that cannot be filtered, and its warnings once."""
+
+    def __init__(self, session: Session, configs: Sequence[EstimateConfig], ledger: str | None) -> None:
+        self.session, self.configs, self.ledger = session, list(configs), ledger
+        self.run_id = f"{os.getpid()}-{time.time_ns()}"
+        self.runs = 0
+        self._scores: dict[tuple, list[LogScore]] = {}
+        self._shown: set[str] = set()
+
+    def __call__(self, points: list[dict[str, float]]) -> np.ndarray:
+        L = len(self.configs)
+        tasks = [(self.run_id, c, _key(pt)) for pt in points for c in self.configs]
+        got: dict[int, dict] = {}
+
+        def done(i: int, outcome) -> None:  # noqa: ANN001 - an engine.Outcome
+            if not outcome.ok:
+                raise _TaskFailed(outcome.error, path=tasks[i][1].log)
+            got[i] = outcome.value
+
+        self.session.run(score_task, tasks, on_done=done, ledger=self.ledger, name="cdpr-tune")
+        self.runs += len(tasks)
+        for i in range(len(tasks)):
+            for w in got[i].get("warnings", ()):
+                if w not in self._shown:
+                    self._shown.add(w)
+                    warn(w)
+            if "error" in got[i]:
+                raise _error(got[i])
+        out = np.empty(len(points))
+        for j, pt in enumerate(points):
+            row = [got[j * L + i] for i in range(L)]
+            diverged = [r["diverged"] for r in row if "diverged" in r]
+            if diverged:
+                if not self._scores:  # the start of the fit: nothing to back away to
+                    raise DivergenceError(diverged[0], hint="the fit's start values make the filter diverge: check "
+                                                            "the logs with cdpr estimate first")
+                out[j] = np.nan
+                continue
+            self._scores[_key(pt)] = [r["score"] for r in row]
+            out[j] = math.fsum(s.loglik for s in self._scores[_key(pt)])  # in log order: the same bits everywhere
+        return out
+
+    def scores(self, values: dict[str, float]) -> list[LogScore]:
+        """Each log's score at ``values`` (filtered again only if no trial was exactly there)."""
+        if _key(values) not in self._scores:
+            self([values])
+        return self._scores[_key(values)]
+
+
+def _key(values: dict[str, float]) -> tuple[tuple[str, float], ...]:
+    return tuple(sorted(values.items()))
+
+
 def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
         on_round: Callable[[int, float], None] | None = None) -> TuneResult:
     """Fit, write ``cfg.out`` and return what was fitted.
@@ -245,60 +301,21 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
     if not logs:
         raise ConfigError("no log given", where="LOG")
     check_output(cfg.out, [*logs, cfg.estimate.robot, _tuning_path(cfg.estimate.tuning)], option="-o")
+    parent = Path(cfg.out).parent if str(Path(cfg.out).parent) else Path(".")
+    if not parent.is_dir():  # found now, not after the fit
+        raise InputError("output directory does not exist", path=parent, where="-o")
     tf, doc = _base(cfg)
     params = _parameters(cfg, tf.sensors)
     configs = [replace(cfg.estimate, log=p, smoother="none", reference=None, band=None) for p in logs]
-    run_id = f"{os.getpid()}-{time.time_ns()}"
-    runs = [0]
-    last: dict[tuple, list[LogScore]] = {}
-    shown: set[str] = set()
     if on_start is not None:
         on_start(cfg.max_iterations + 2, f"tune: {len(params)} parameters on {len(logs)} log"
                  + ("s" if len(logs) > 1 else "") + f", {cfg.engine.describe()}")
+    local = cfg.engine.scheduler is None and cfg.engine.workers == 1  # no worker to crash: no ledger
     try:
-        with ledger_dir(Path(cfg.out).parent if str(Path(cfg.out).parent) else ".") as ledger, \
-                Session(cfg.engine) as session:
-
-            def batch(points: list[dict[str, float]]) -> np.ndarray:
-                tasks = [(run_id, c, tuple(sorted(pt.items()))) for pt in points for c in configs]
-                got: dict[int, dict] = {}
-
-                def done(i: int, outcome) -> None:  # noqa: ANN001 - an engine.Outcome
-                    if not outcome.ok:
-                        raise _TaskFailed(outcome.error, path=tasks[i][1].log)
-                    got[i] = outcome.value
-
-                session.run(score_task, tasks, on_done=done, ledger=ledger, name="cdpr-tune")
-                runs[0] += len(tasks)
-                for r in got.values():
-                    for w in r.get("warnings", ()):
-                        if w not in shown:
-                            shown.add(w)
-                            warn(w)
-                out = np.empty(len(points))
-                for j, pt in enumerate(points):
-                    row = [got[j * len(configs) + i] for i in range(len(configs))]
-                    for r in row:
-                        if "error" in r:
-                            raise _error(r)
-                    if any("diverged" in r for r in row):
-                        out[j] = np.nan
-                        if not last:  # the first point is the start: nothing to back away to
-                            raise DivergenceError(next(r["diverged"] for r in row if "diverged" in r),
-                                                  hint="the start values of the fit make the filter diverge: "
-                                                       "check the logs with cdpr estimate first")
-                        continue
-                    scores = [r["score"] for r in row]
-                    last[tuple(sorted(pt.items()))] = scores
-                    out[j] = math.fsum(s.loglik for s in scores)  # in log order: the same bits on every engine
-                return out
-
-            fit = maximise(batch, params, max_iterations=cfg.max_iterations, on_round=on_round)
-            best = {n: v for n, v in zip(fit.names, fit.values, strict=True)}
-            key = tuple(sorted(best.items()))
-            if key not in last:
-                batch([best])
-            scores = last[key]
+        with (contextlib.nullcontext(None) if local else ledger_dir(parent)) as ledger, Session(cfg.engine) as session:
+            trials = _Trials(session, configs, ledger)
+            fit = maximise(trials, params, max_iterations=cfg.max_iterations, on_round=on_round)
+            scores = trials.scores(fit.as_dict())
     finally:
         clear_cache()
     for n, se, b in zip(fit.names, fit.log_se, fit.at_bound, strict=True):
@@ -311,14 +328,14 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
              "values: they are not white Gaussian (a quantised angle repeating its rounding error while it rests or "
              "creeps?), and the likelihood then inflates Q; compare the fitted tuning with the preset in cdpr estimate")
     values = dict(doc.get("sensors", {}))
-    values.update(best)
+    values.update(fit.as_dict())
     per_log = []
     for path, s in zip(logs, scores, strict=True):
         per_log.append({"log": path, "corrections": s.corrections, "loglik": s.loglik, "nis": s.consistency()})
     header = _header(cfg, logs, tf, fit, cons, per_log)
     out = _write(cfg.out, doc, values, header, _tuning_name(cfg.out))
     return TuneResult(config=cfg, fit=fit, values=values, logs=tuple(per_log), consistency=cons,
-                      base=str(tf.source), seconds=time.perf_counter() - t_start, filter_runs=runs[0], out=out,
+                      base=str(tf.source), seconds=time.perf_counter() - t_start, filter_runs=trials.runs, out=out,
                       header=header)
 
 
