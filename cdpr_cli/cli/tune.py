@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import warnings
 
 import click
 
@@ -117,10 +118,14 @@ def tune_cmd(logs, out, robot_path, filter_, sensors, tuning, fit, jacobian, fri
     cfg = job.TuneConfig(logs=tuple(logs), out=out, estimate=est, fit=names, max_iterations=max_iterations,
                          engine=Engine(jobs=default_jobs(jobs, scheduler), scheduler=scheduler))
     bar = _Bar(quiet)
+    caught: list[warnings.WarningMessage] = []
     try:
-        result = job.run(cfg, on_start=bar.start, on_round=bar.round)
+        with warnings.catch_warnings(record=True) as caught:  # shown after the bar, not through it
+            result = job.run(cfg, on_start=bar.start, on_round=bar.round)
     finally:
         bar.close()
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if as_json:
         click.echo(json.dumps(result.to_dict(), allow_nan=False))
     elif not quiet:

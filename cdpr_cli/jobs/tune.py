@@ -318,6 +318,9 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
             scores = trials.scores(fit.as_dict())
     finally:
         clear_cache()
+    if not fit.converged:
+        warn(f"the fit stopped after {fit.iterations} iterations without converging ({fit.message}): the values "
+             "written are the best found; more --max-iterations may move them")
     for n, se, b in zip(fit.names, fit.log_se, fit.at_bound, strict=True):
         if not b and not se <= UNDETERMINED:  # NaN (no curvature) included
             warn(f"{n} is not determined by these logs (standard error {_factor(se)}): its fitted value means "
