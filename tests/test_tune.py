@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 from functools import cache
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from cdpr_cli.config import load_tuning
 from cdpr_cli.core import ekf
 from cdpr_cli.core.ml_fit import Parameter, innovation_loglik, maximise
 from cdpr_cli.core.tuning import TUNABLE, TUNED_BY_DEFAULT, SensorSpec
+from cdpr_cli.errors import CdprWarning
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs import tune
 from cdpr_cli.jobs.engine import Engine
@@ -173,10 +175,13 @@ def _line(sensors: tuple[int, ...] | None, tmp: str) -> tuple[dict, dict, dict]:
     bare = Path(tmp) / "line_no_truth.mcap"
     write_log(dataclasses.replace(log, truth=None), bare)
     out = Path(tmp) / "line.toml"
-    r = tune.run(tune.TuneConfig(logs=(str(bare),), out=str(out), estimate=EstimateConfig(log=str(bare),
-                                                                                      sensors=sensors)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CdprWarning)
+        r = tune.run(tune.TuneConfig(logs=(str(bare),), out=str(out), estimate=EstimateConfig(log=str(bare),
+                                                                                          sensors=sensors)))
     est = EstimateConfig(log=str(LINE), sensors=sensors)
-    return run(dataclasses.replace(est, tuning=str(out))).metrics, run(est).metrics, r.to_dict()
+    doc = {**r.to_dict(), "warnings": [str(w.message) for w in caught]}
+    return run(dataclasses.replace(est, tuning=str(out))).metrics, run(est).metrics, doc
 
 
 @pytest.fixture(scope="module")
@@ -194,6 +199,15 @@ def test_tuned_position_rms_within_1_2_of_the_sensors_preset_all_motors(line_tmp
     assert all(v <= 1.2 for v in ratio.values()), ratio  # measured 1.10 / 1.06 / 1.12
     nis = fit["consistency"]
     assert nis["mean_band"][0] <= nis["mean"] <= nis["mean_band"][1]  # the fit's own consistency: 4.00 (4 angles)
+
+
+def test_innovations_outside_their_band_are_warned_about(line_tmp):
+    """With motors {1,2,3} only 69 % of the NIS samples lie in their χ² 95 % band: the fit says so."""
+    _, _, fit = _line((1, 2, 3), line_tmp)
+    assert fit["consistency"]["inside_fraction"] < 0.9
+    assert any("not white Gaussian" in w for w in fit["warnings"]), fit["warnings"]
+    _, _, fit = _line(None, line_tmp)
+    assert not any("not white Gaussian" in w for w in fit["warnings"])  # 92 % with all four
 
 
 @pytest.mark.xfail(strict=True, reason="the quantised encoder repeats its rounding error at rests: white-R ML "
