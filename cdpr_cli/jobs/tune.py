@@ -179,20 +179,23 @@ def score_log(prep, fcfg) -> LogScore:  # noqa: ANN001 - estimate._Prepared, Fil
     return LogScore(ll, n, nis_sum, dof_sum, inside)
 
 
-def score_task(run_id: str, cfg: EstimateConfig, values: tuple[tuple[str, float], ...]) -> dict:
-    """One (log, trial) task: ``{"score": LogScore}``, ``{"diverged": message}``, or ``{"error": message}``
-    for a log that cannot be filtered at all (read, checked) — the engine's function contract — each with the
-    warnings its preparation raised (``"warnings"``), which the client shows once."""
+def score_task(run_id: str, cfg: EstimateConfig, trials: tuple[tuple[tuple[str, float], ...], ...]) -> dict:
+    """One task: a log filtered at each of a few trial values. ``{"scores": [...]}``, each a LogScore or
+    ``{"diverged": message}``, or ``{"error": message}`` for a log that cannot be filtered at all (read,
+    checked) — the engine's function contract — with the warnings its preparation raised (``"warnings"``),
+    which the client shows once."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CdprWarning)
         try:
             prep = _prepared(run_id, cfg)
-            spec = replace(prep.tuning_file.sensors, **dict(values))
-            fcfg = sensors_config(prep, spec)
-            try:
-                out: dict = {"score": score_log(prep, fcfg)}
-            except FilterDivergence as exc:
-                out = {"diverged": f"{cfg.log}: t={exc.t:.6g} s: filter diverged: {exc.what}"}
+            scores: list = []
+            for values in trials:
+                fcfg = sensors_config(prep, replace(prep.tuning_file.sensors, **dict(values)))
+                try:
+                    scores.append(score_log(prep, fcfg))
+                except FilterDivergence as exc:
+                    scores.append({"diverged": f"{cfg.log}: t={exc.t:.6g} s: filter diverged: {exc.what}"})
+            out: dict = {"scores": scores}
         except CdprError as exc:
             out = {"error": exc.message, "kind": type(exc).__name__}
     out["warnings"] = [str(w.message) for w in caught if issubclass(w.category, CdprWarning)]
@@ -244,36 +247,46 @@ class _Trials:
         self._shown: set[str] = set()
 
     def __call__(self, points: list[dict[str, float]]) -> np.ndarray:
-        L = len(self.configs)
-        tasks = [(self.run_id, c, _key(pt)) for pt in points for c in self.configs]
+        L, P = len(self.configs), len(points)
+        # tasks: each log with a share of the points, enough shares to keep every worker busy on few logs
+        shares = max(1, min(P, -(-self.session.engine.workers // L)))
+        cuts = np.linspace(0, P, shares + 1).astype(int)
+        tasks, where = [], []
+        for i, c in enumerate(self.configs):
+            for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+                tasks.append((self.run_id, c, tuple(_key(pt) for pt in points[a:b])))
+                where.append((i, a))
         got: dict[int, dict] = {}
 
-        def done(i: int, outcome) -> None:  # noqa: ANN001 - an engine.Outcome
+        def done(k: int, outcome) -> None:  # noqa: ANN001 - an engine.Outcome
             if not outcome.ok:
-                raise _TaskFailed(outcome.error, path=tasks[i][1].log)
-            got[i] = outcome.value
+                raise _TaskFailed(outcome.error, path=tasks[k][1].log)
+            got[k] = outcome.value
 
         self.session.run(score_task, tasks, on_done=done, ledger=self.ledger, name="cdpr-tune")
-        self.runs += len(tasks)
-        for i in range(len(tasks)):
-            for w in got[i].get("warnings", ()):
+        self.runs += L * P
+        table: list[list] = [[None] * L for _ in range(P)]  # [point][log]
+        for k in range(len(tasks)):
+            for w in got[k].get("warnings", ()):
                 if w not in self._shown:
                     self._shown.add(w)
                     warn(w)
-            if "error" in got[i]:
-                raise _error(got[i])
-        out = np.empty(len(points))
+            if "error" in got[k]:
+                raise _error(got[k])
+            i, a = where[k]
+            for j, score in enumerate(got[k]["scores"]):
+                table[a + j][i] = score
+        out = np.empty(P)
         for j, pt in enumerate(points):
-            row = [got[j * L + i] for i in range(L)]
-            diverged = [r["diverged"] for r in row if "diverged" in r]
+            diverged = [r["diverged"] for r in table[j] if isinstance(r, dict)]
             if diverged:
                 if not self._scores:  # the start of the fit: nothing to back away to
                     raise DivergenceError(diverged[0], hint="the fit's start values make the filter diverge: check "
                                                             "the logs with cdpr estimate first")
                 out[j] = np.nan
                 continue
-            self._scores[_key(pt)] = [r["score"] for r in row]
-            out[j] = math.fsum(s.loglik for s in self._scores[_key(pt)])  # in log order: the same bits everywhere
+            self._scores[_key(pt)] = table[j]
+            out[j] = math.fsum(s.loglik for s in table[j])  # in log order: the same bits on every engine
         return out
 
     def scores(self, values: dict[str, float]) -> list[LogScore]:
