@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _bench import publish
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "sample_logs"
 CASES = {
@@ -73,16 +75,14 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     res = measure(args.repeat)
-    print(f"load before {res['load_before']}, after {res['load_after']}; median of {args.repeat} runs")
-    print("| case | engine | wall [s] | filter runs | samples (all logs) | per filter run [ms] |")
-    print("| --- | --- | ---: | ---: | ---: | ---: |")
+    lines = [f"load before {res['load_before']}, after {res['load_after']}; median of {args.repeat} runs",
+             "| case | engine | wall [s] | filter runs | samples (all logs) | per filter run [ms] |",
+             "| --- | --- | ---: | ---: | ---: | ---: |"]
     for case in CASES:
         for name, r in res[case].items():
-            print(f"| {case} | {name} | {r['median_s']:.1f} | {r['filter_runs']} | {r['samples']} | "
-                  f"{1e3 * r['fit_s'] / r['filter_runs']:.0f} |")
-    if args.json:
-        args.json.write_text(json.dumps(res, indent=2))
-
+            lines.append(f"| {case} | {name} | {r['median_s']:.1f} | {r['filter_runs']} | {r['samples']} | "
+                         f"{1e3 * r['fit_s'] / r['filter_runs']:.0f} |")
+    publish(res, "\n".join(lines), args.json)
 
 if __name__ == "__main__":
     main()
