@@ -193,42 +193,43 @@ def _rms_ratio(a: dict, b: dict) -> dict[str, float]:
     return {ax: a["position_error"]["rms"][ax] / b["position_error"]["rms"][ax] for ax in AXES}
 
 
-# With the repeated-reading R (a repeat's weight from the predicted speed's RMS, which Q sets) the likelihood of the
-# quantised line log climbs with the model torque to 6.6-7.1 N m (the search's bound is 10), and the fitted tuning
-# is far from the preset's: position RMS 1.53 / 1.38 / 1.51 (all motors) and 2.11 / 1.71 / 1.95 ({1,2,3}) of the
-# preset's, velocity RMS ~50x. Before that R (white Δ²/12) the fit gave 1.10 / 1.05 / 1.12 and 1.22 / 1.00 / 1.07.
-# Kept at the goal as strict expected failures, so a fix of the likelihood or the R model shows here.
-NOT_MET = "ML on the repeated-reading R inflates Q to 6.6-7.1 N m (README, cdpr tune): measured "
+# The likelihood is taken over fresh readings only (core/ml_fit.py: a repeat's inflated R is no density; with the
+# repeats in, the fit ran to a model torque of 6.6-7.1 N m). Measured: model torque 0.011 N m (all motors) and
+# 0.013 N m ({1,2,3}) against the preset's stated 0.01; position RMS 0.99-1.00 and 1.03-1.05 of the preset's.
+# The coverage stays as conservative as the preset's (velocity 1.00, position x/y 0.99-1.00: the errors are
+# bounded by the quantisation): kept at the goal as a strict expected failure, so a fix shows here.
+NOT_MET = "sigma as conservative as the sensors preset's (README, calibrated uncertainty): measured "
 
 
-@pytest.mark.xfail(strict=True, reason=NOT_MET + "1.53 / 1.38 / 1.51 of the preset's position RMS")
-def test_tuned_position_rms_within_1_2_of_the_sensors_preset_all_motors(line_tmp):
-    tuned, preset, _ = _line(None, line_tmp)
+@pytest.mark.parametrize("sensors", [None, (1, 2, 3)], ids=["all", "123"])
+def test_tuned_position_rms_within_1_2_of_the_sensors_preset(line_tmp, sensors):
+    tuned, preset, _ = _line(sensors, line_tmp)
     ratio = _rms_ratio(tuned, preset)
     assert all(v <= 1.2 for v in ratio.values()), ratio
 
 
+def test_the_fitted_model_torque_is_the_stated_ones_order(line_tmp):
+    """No truth, yet the fit lands near the 0.01 N m the preset states for this log's unmodelled torque."""
+    _, _, doc = _line(None, line_tmp)
+    torque = doc["parameters"]["model_torque"]["value"]
+    assert 0.003 <= torque <= 0.03, doc["parameters"]
+    assert not doc["warnings"], doc["warnings"]  # its fresh readings' innovations are white: no false alarm
+
+
 def test_fitting_r_alone_keeps_the_presets_errors(line_tmp, tmp_path):
-    """What the README advises for quantised logs until then: --fit r_scale (measured 0.95, RMS 1.01 / 1.00 / 1.01)."""
+    """R alone (measured 1.11 ± 10 %: Δ²/12 is the fresh readings' variance): within three standard errors of 1."""
     out = tmp_path / "r.toml"
     r = tune.run(tune.TuneConfig(logs=(str(LINE),), out=str(out), estimate=EstimateConfig(log=str(LINE)),
                                  fit=("r_scale",)))
-    assert 0.8 < r.fit.values[0] < 1.1
+    assert abs(np.log(r.fit.values[0])) <= 3 * r.fit.log_se[0], (r.fit.values, r.fit.log_se)
     tuned = run(EstimateConfig(log=str(LINE), tuning=str(out))).metrics
     preset = run(EstimateConfig(log=str(LINE))).metrics
     ratio = _rms_ratio(tuned, preset)
     assert all(v <= 1.2 for v in ratio.values()), ratio
 
 
-@pytest.mark.xfail(strict=True, reason=NOT_MET + "2.11 / 1.71 / 1.95 of the preset's position RMS ({1,2,3})")
-def test_tuned_position_rms_within_1_2_of_the_sensors_preset_motors_123(line_tmp):
-    tuned, preset, _ = _line((1, 2, 3), line_tmp)
-    ratio = _rms_ratio(tuned, preset)
-    assert all(v <= 1.2 for v in ratio.values()), ratio
-
-
-@pytest.mark.xfail(strict=True, reason=NOT_MET + "position coverage 0.84 / 0.90 / 0.76 (all motors), 0.73 / 0.74 / "
-                   "0.60 ({1,2,3}); velocity 1.00 (above 0.995: Q far too large)")
+@pytest.mark.xfail(strict=True, reason=NOT_MET + "position coverage 0.996 / 0.990 / 0.945 (all motors), 0.994 / "
+                   "0.998 / 0.944 ({1,2,3}); velocity 1.00")
 @pytest.mark.parametrize("sensors", [None, (1, 2, 3)], ids=["all", "123"])
 def test_tuned_coverage_in_band(line_tmp, sensors):
     tuned, _, _ = _line(sensors, line_tmp)

@@ -11,6 +11,12 @@ the usual approximation (prediction error decomposition of the linearised model)
 maximum over bounded log-scale parameters (L-BFGS-B, Byrd et al. 1995, with central-difference gradients whose
 points are evaluated together, so a caller can spread them over workers) and its curvature there: the
 observed information, whose inverse gives each parameter's standard error.
+
+Only fresh readings enter ℓ (:func:`fresh_readings`): a quantised angle that repeats its previous reading
+repeats its rounding error, and the filter's inflated R for it (:func:`cdpr_cli.core.ekf.repeat_weight`) is an
+effective-sample-size approximation of that correlation, not a density. Left in, ℓ is raised by any Q
+large enough to make the predicted motion count every repeat as fresh again (the line log's fit ran to a
+model torque of 7 N m, 700 times the stated one, and twice the preset's position error).
 """
 
 from __future__ import annotations
@@ -30,6 +36,18 @@ def innovation_loglik(nis: np.ndarray, log_det_s: np.ndarray, n_obs: np.ndarray)
     ok = np.isfinite(nis) & (np.asarray(n_obs) > 0)
     m = np.asarray(n_obs, dtype=float)[ok]
     return float(-0.5 * np.sum(nis[ok] + np.asarray(log_det_s, dtype=float)[ok] + m * LOG_2PI)), int(np.sum(ok))
+
+
+def fresh_readings(theta: np.ndarray) -> np.ndarray:
+    """(N,) True where no observed angle of ``theta`` (N, m) equals its previous reading (sample 0 is fresh).
+
+    Parameters
+    ----------
+    theta : the observed motors' angle readings, one row a sample (NaN where a reading is missing).
+    """
+    fresh = np.ones(theta.shape[0], dtype=bool)
+    fresh[1:] = ~np.any(theta[1:] == theta[:-1], axis=1)
+    return fresh
 
 
 @dataclass(frozen=True)

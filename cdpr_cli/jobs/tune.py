@@ -30,7 +30,7 @@ from cdpr_cli.atomic import atomic_path, check_output
 from cdpr_cli.config import TUNINGS_DIR, load_tuning, read_toml
 from cdpr_cli.core import ekf_fast, metrics
 from cdpr_cli.core.ekf import FilterDivergence, run_filter
-from cdpr_cli.core.ml_fit import Fit, Parameter, innovation_loglik, maximise
+from cdpr_cli.core.ml_fit import Fit, Parameter, fresh_readings, innovation_loglik, maximise
 from cdpr_cli.core.tuning import TUNABLE, TUNED_BY_DEFAULT
 from cdpr_cli.errors import CdprError, CdprWarning, ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.jobs.engine import Engine, Session, ledger_dir
@@ -70,6 +70,8 @@ class LogScore:
     nis_sum: float
     dof_sum: float
     inside: int  # corrections whose NIS lies in its own χ²(m) 95 % band
+    fresh: int = 0  # corrections of fresh readings (those ℓ is taken over)
+    fresh_inside: int = 0  # of them, inside their band
 
     def consistency(self) -> dict:
         return consistency([self])
@@ -162,21 +164,25 @@ def score_log(prep, fcfg) -> LogScore:  # noqa: ANN001 - estimate._Prepared, Fil
     log = prep.log
     args = (prep.model_robot, log.t, prep.theta, log.effort, log.effort_kind, prep.x0, fcfg)
     if prep.filt is ekf_fast.run_filter_fast:
-        parts = (p for _, p in ekf_fast.iter_filter_fast(*args, timed=False))
+        parts = ekf_fast.iter_filter_fast(*args, timed=False)
     else:
-        parts = iter([run_filter(*args)])
-    ll, n, nis_sum, dof_sum, inside = 0.0, 0, 0.0, 0.0, 0
-    for part in parts:
-        part_ll, part_n = innovation_loglik(part.nis, part.log_det_s, part.n_obs)
-        ok = np.isfinite(part.nis) & (part.n_obs > 0)
+        parts = iter([(0, run_filter(*args))])
+    fresh = fresh_readings(prep.theta[:, list(fcfg.sensors)])  # ℓ over these only (core/ml_fit.py)
+    ll, n, nis_sum, dof_sum, inside, n_fresh, fresh_inside = 0.0, 0, 0.0, 0.0, 0, 0, 0
+    for start, part in parts:
+        use = fresh[start:start + len(part.nis)]
+        ll += innovation_loglik(part.nis[use], part.log_det_s[use], part.n_obs[use])[0]
+        ok = np.isfinite(part.nis) & (part.n_obs > 0)  # the consistency is over every correction, as estimate's
         v, m = part.nis[ok], part.n_obs[ok].astype(float)
         lo, hi = metrics.chi2_band(m)
-        ll += part_ll
-        n += part_n
+        n += int(np.count_nonzero(ok))
         nis_sum += float(np.sum(v))
         dof_sum += float(np.sum(m))
-        inside += int(np.count_nonzero((v >= lo) & (v <= hi)))
-    return LogScore(ll, n, nis_sum, dof_sum, inside)
+        band = (v >= lo) & (v <= hi)
+        inside += int(np.count_nonzero(band))
+        n_fresh += int(np.count_nonzero(use[ok]))
+        fresh_inside += int(np.count_nonzero(band & use[ok]))
+    return LogScore(ll, n, nis_sum, dof_sum, inside, n_fresh, fresh_inside)
 
 
 def score_task(run_id: str, cfg: EstimateConfig, trials: tuple[tuple[tuple[str, float], ...], ...]) -> dict:
@@ -339,10 +345,11 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
             warn(f"{n} is not determined by these logs (standard error {_factor(se)}): its fitted value means "
                  "little; leave it out of --fit")
     cons = consistency(scores)
-    if cons["inside_fraction"] is not None and cons["inside_fraction"] < NOT_WHITE:
-        warn(f"only {100 * cons['inside_fraction']:.0f} % of the innovations lie in their χ² 95 % band at the fitted "
-             "values: they are not white Gaussian (a quantised angle repeating its rounding error while it rests or "
-             "creeps?), and the likelihood then inflates Q; compare the fitted tuning with the preset in cdpr estimate")
+    n_fresh = sum(s.fresh for s in scores)
+    if n_fresh and sum(s.fresh_inside for s in scores) / n_fresh < NOT_WHITE:
+        warn(f"only {100 * sum(s.fresh_inside for s in scores) / n_fresh:.0f} % of the fresh readings' innovations "
+             "lie in their χ² 95 % band at the fitted values: they are not white Gaussian (unmodelled dynamics, "
+             "a wrong robot file?); compare the fitted tuning with the preset in cdpr estimate")
     values = dict(doc.get("sensors", {}))
     values.update(fit.as_dict())
     per_log = []
