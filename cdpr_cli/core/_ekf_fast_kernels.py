@@ -18,76 +18,26 @@ Scalar loops over preallocated work arrays, so a filter step allocates nothing:
 :func:`_constrain` — ``ekf.predict``, ``ekf.correct`` and ``ekf.constrain`` — and :func:`smooth_chunk`
 the backward pass of ``ekf.rts_smooth``. Work arrays are named tuples (:class:`TransitionWork` …),
 made once per compiled call. Everything called inside the loop is inlined at numba-IR level, so the
-tuples cost nothing to pass; the few shared routines (LU, SVD) keep short argument lists.
+tuples cost nothing to pass; the shared LU and SVD keep short argument lists.
 ``error_model="numpy"`` gives IEEE division (inf/NaN instead of ZeroDivisionError), so a diverging
 state reaches the end-of-step finiteness check like in the numpy reference. No fastmath: the kernels
 round like the reference's IEEE arithmetic (the order of the terms of a sum may differ).
 
-The per-step clock is ``clock_gettime`` (POSIX) or ``QueryPerformanceCounter`` (Windows) called
-directly from compiled code through an LLVM declaration of the C function, which numba can cache (a
-ctypes function pointer would be a dynamic global and disable the cache).
+The per-step clock is :mod:`cdpr_cli.core._clock`'s, the LU and SVD :mod:`cdpr_cli.core._small_linalg`'s.
 """
 
 from __future__ import annotations
 
-import ctypes
 import math
-import sys
 from collections import namedtuple
 
-import llvmlite.binding as llb
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit
 
-_EPS = float(np.finfo(float).eps)
+from cdpr_cli.core._clock import CLOCK_ID, CLOCK_NAME, TICK_S, _ticks  # noqa: F401 - CLOCK_ID, CLOCK_NAME, TICK_S for ekf_fast
+from cdpr_cli.core._small_linalg import _jacobi_svd, _lu, _lu_solve
+
 REPEAT_WEIGHT_MIN = 1e-12  # ekf.REPEAT_WEIGHT_MIN
-_WINDOWS = sys.platform == "win32"
-
-if _WINDOWS:  # pragma: no cover - exercised on Windows only
-    _k32 = ctypes.WinDLL("kernel32")
-    llb.add_symbol("QueryPerformanceCounter", ctypes.cast(_k32.QueryPerformanceCounter, ctypes.c_void_p).value)
-    _freq = ctypes.c_int64()
-    _k32.QueryPerformanceFrequency(ctypes.byref(_freq))
-    TICK_S = 1.0 / _freq.value
-    CLOCK_ID = 0  # unused by QueryPerformanceCounter
-    CLOCK_NAME = "QueryPerformanceCounter"
-else:
-    import time as _time
-
-    _libc = ctypes.CDLL(None)
-    llb.add_symbol("clock_gettime", ctypes.cast(_libc.clock_gettime, ctypes.c_void_p).value)
-    CLOCK_ID = int(_time.CLOCK_MONOTONIC)
-    TICK_S = 1e-9
-    CLOCK_NAME = "clock_gettime(CLOCK_MONOTONIC)"
-
-
-@intrinsic
-def _ticks(typingctx, clock_id):
-    """Monotonic clock in ticks (ns on POSIX) from nopython code; ``clock_id`` is ignored on Windows."""
-    sig = types.int64(types.int64)
-
-    def codegen(context, builder, signature, args):
-        i64, i32 = ir.IntType(64), ir.IntType(32)
-        if _WINDOWS:  # pragma: no cover
-            fnty = ir.FunctionType(i32, [i64.as_pointer()])
-            fn = cgutils.get_or_insert_function(builder.module, fnty, "QueryPerformanceCounter")
-            cnt = cgutils.alloca_once(builder, i64)
-            builder.call(fn, [cnt])
-            return builder.load(cnt)
-        ts_t = ir.LiteralStructType([i64, i64])  # struct timespec {time_t tv_sec; long tv_nsec} (LP64)
-        fnty = ir.FunctionType(i32, [i32, ts_t.as_pointer()])
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
-        ts = cgutils.alloca_once(builder, ts_t)
-        builder.call(fn, [builder.trunc(args[0], i32), ts])
-        sec = builder.load(cgutils.gep_inbounds(builder, ts, 0, 0))
-        nsec = builder.load(cgutils.gep_inbounds(builder, ts, 0, 1))
-        return builder.add(builder.mul(sec, ir.Constant(i64, 1_000_000_000)), nsec)
-
-    return sig, codegen
-
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 # Called from one place in the loop: inlined into run_chunk (numba IR level), so the tuples of arrays they
@@ -152,124 +102,6 @@ def constraint_work(n):
     return ConstraintWork(np.empty(m), np.zeros((m, ns)), np.empty((ns, m)), np.empty((m, m)),
                           np.empty(m, dtype=np.int64), np.empty((m, ns)), np.empty((ns, ns)), np.empty((ns, ns)),
                           np.empty((n, 3)), np.empty(n), np.empty(n))
-
-
-@_jit
-def clock_overhead(clock_id, reps):
-    """Mean cost of one clock read (ticks), for the benchmark's report."""
-    t0 = _ticks(clock_id)
-    acc = 0
-    for _ in range(reps):
-        acc += _ticks(clock_id) & 1
-    return (_ticks(clock_id) - t0) / reps, acc
-
-
-# ---------------------------------------------------------------------------------------------------
-# small dense linear algebra
-# ---------------------------------------------------------------------------------------------------
-@_jit
-def _lu(A, piv, m):
-    """In-place LU with partial pivoting of A[:m, :m] (LAPACK getrf's algorithm, unblocked)."""
-    for k in range(m):
-        p = k
-        amax = abs(A[k, k])
-        for i in range(k + 1, m):
-            v = abs(A[i, k])
-            if v > amax:
-                amax = v
-                p = i
-        piv[k] = p
-        if p != k:
-            for j in range(m):
-                tmp = A[k, j]
-                A[k, j] = A[p, j]
-                A[p, j] = tmp
-        akk = A[k, k]
-        for i in range(k + 1, m):
-            lik = A[i, k] / akk
-            A[i, k] = lik
-            for j in range(k + 1, m):
-                A[i, j] -= lik * A[k, j]
-
-
-@_jit
-def _lu_solve(A, piv, m, X, ncol):
-    """Solve A[:m, :m] X = X[:m, :ncol] in place from the factors of :func:`_lu` (row-wise, contiguous)."""
-    for k in range(m):
-        p = piv[k]
-        if p != k:
-            for c in range(ncol):
-                tmp = X[k, c]
-                X[k, c] = X[p, c]
-                X[p, c] = tmp
-    for i in range(1, m):
-        for j in range(i):
-            lij = A[i, j]
-            for c in range(ncol):
-                X[i, c] -= lij * X[j, c]
-    for i in range(m - 1, -1, -1):
-        for j in range(i + 1, m):
-            uij = A[i, j]
-            for c in range(ncol):
-                X[i, c] -= uij * X[j, c]
-        d = A[i, i]
-        for c in range(ncol):
-            X[i, c] /= d
-
-
-@_jit
-def _jacobi_svd(G, V, sig):
-    """One-sided Jacobi SVD of G (s × n, s ≥ n) in place: G V = U Σ, G ← U (unit columns where σ > 0).
-
-    Column pairs are rotated until mutually orthogonal to working precision (Hestenes, as LAPACK's
-    gesvj); V (n × n) accumulates the rotations, ``sig`` receives the column norms σ (unsorted).
-    """
-    s, n = G.shape
-    for i in range(n):
-        for j in range(n):
-            V[i, j] = 0.0
-        V[i, i] = 1.0
-    tol = s * 2.220446049250313e-16
-    for _sweep in range(60):
-        rotated = False
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                alpha = 0.0
-                beta = 0.0
-                gamma = 0.0
-                for i in range(s):
-                    gp = G[i, p]
-                    gq = G[i, q]
-                    alpha += gp * gp
-                    beta += gq * gq
-                    gamma += gp * gq
-                if abs(gamma) > tol * math.sqrt(alpha) * math.sqrt(beta):
-                    rotated = True
-                    zeta = (beta - alpha) / (2.0 * gamma)
-                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                    c = 1.0 / math.sqrt(1.0 + t * t)
-                    sn = c * t
-                    for i in range(s):
-                        gp = G[i, p]
-                        gq = G[i, q]
-                        G[i, p] = c * gp - sn * gq
-                        G[i, q] = sn * gp + c * gq
-                    for i in range(n):
-                        vp = V[i, p]
-                        vq = V[i, q]
-                        V[i, p] = c * vp - sn * vq
-                        V[i, q] = sn * vp + c * vq
-        if not rotated:
-            break
-    for j in range(n):
-        acc = 0.0
-        for i in range(s):
-            acc += G[i, j] * G[i, j]
-        nrm = math.sqrt(acc)
-        sig[j] = nrm
-        if nrm > 0.0:
-            for i in range(s):
-                G[i, j] /= nrm
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -862,25 +694,17 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
 
 
 @_inline
-def _pack(P, out, row):
-    """out[row] = the upper triangle of P, row by row (ekf.pack_upper)."""
+def _triangle(P, v, row, pack):
+    """Row ``row`` of packed upper triangles ← P (``pack``, ekf.pack_upper) or P ← it (ekf.unpack_upper)."""
     ns = P.shape[0]
     c = 0
     for i in range(ns):
         for j in range(i, ns):
-            out[row, c] = P[i, j]
-            c += 1
-
-
-@_inline
-def _unpack(v, row, P):
-    """P from row ``row`` of packed upper triangles (ekf.unpack_upper)."""
-    ns = P.shape[0]
-    c = 0
-    for i in range(ns):
-        for j in range(i, ns):
-            P[i, j] = v[row, c]
-            P[j, i] = v[row, c]
+            if pack:
+                v[row, c] = P[i, j]
+            else:
+                P[i, j] = v[row, c]
+                P[j, i] = v[row, c]
             c += 1
 
 
@@ -984,7 +808,7 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
             X[k - base, i] = x[i]
             SIG[k - base, i] = math.sqrt(max(P[i, i], 0.0))
         if record:
-            _pack(P, COV, k - base)
+            _triangle(P, COV, k - base, True)
     return 0, k1
 
 
@@ -1020,8 +844,8 @@ def smooth_chunk(k_hi, k_lo, base, nsub, hsub, tau_in, mdl, form, opts, Qd, Xf, 
         for i in range(ns):
             xf[i] = Xf[row, i]
             xp[i] = xf[i]
-        _unpack(COVf, row, Pf)
-        _unpack(COVf, row, Pp)
+        _triangle(Pf, COVf, row, False)
+        _triangle(Pp, COVf, row, False)
         _input(tau_in, k, xf, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
         _predict(xp, Pp, tau, hsub[row], nsub[row], opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k >= 0)
         A = pw.Astep
