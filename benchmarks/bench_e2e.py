@@ -54,20 +54,21 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
     """The work of each component, in seconds, measured one after another in this process (the CLI
     overlaps the filter, the CSV thread and the rest, so its wall time is less than their sum)."""
     from cdpr_cli.jobs import estimate as est
+    from cdpr_cli.jobs import measure, prepare, stream
     from cdpr_cli.report import decimate, export
 
     out: dict[str, float] = {}
     cfg = est.EstimateConfig(log=str(log), filter=flt, sensors=(1, 2, 3, 4))
     t = time.perf_counter()
-    prep = est._prepare(cfg)
+    prep = prepare.prepare(cfg)
     out["read + checks (serial)"] = time.perf_counter() - t
-    meas = est._Measure(prep)
+    meas = measure.Measure(prep)
     names = None
     timers = dict.fromkeys(("filter (compiled loop)", "metrics, FK1234 baseline", "estimate.csv",
                             "estimate.mcap", "figure rows"), 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        parts = est._parts(prep, est.STREAM_CHUNK)
+        parts = stream.parts(prep, est.STREAM_CHUNK)
         dec = decimate.Decimator(prep.log.n_samples)
         csv = mcap = None
         while True:

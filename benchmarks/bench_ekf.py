@@ -39,7 +39,8 @@ from cdpr_cli.config import load_robot, load_tuning
 from cdpr_cli.core import ekf_fast
 from cdpr_cli.core.ekf import FilterConfig, initial_state, run_filter
 from cdpr_cli.ingest import read_log
-from cdpr_cli.jobs.estimate import EstimateConfig, _initial_position, calibrated_angles, make_formulation
+from cdpr_cli.jobs.estimate import EstimateConfig
+from cdpr_cli.jobs.prepare import _initial_position, calibrated_angles, make_formulation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import best_of, publish  # noqa: E402

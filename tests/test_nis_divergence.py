@@ -126,7 +126,7 @@ def test_sample_logs_stay_far_below_the_threshold(log, kw, margin):
     S, M, _ = windowed_nis(r.t, r.nis, r.n_obs)
     has = M > 0
     assert np.max(S[has] / chi2.isf(NIS_FALSE_ALARM, M[has])) < NIS_FACTOR / margin
-    limit = estimate._prepare(cfg).nis_limit  # the calibrated limit: inf for the paper and experiment tunings
+    limit = estimate.prepare(cfg).nis_limit  # the calibrated limit: inf for the paper and experiment tunings
     assert np.isfinite(limit) == ("tuning" not in kw)
     assert np.max(S[has] / M[has]) < limit / margin
 

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from cdpr_cli.core import kinematics, metrics
 from cdpr_cli.jobs import estimate as est
+from cdpr_cli.jobs import measure, stream
 from cdpr_cli.report import decimate, export
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
@@ -197,7 +198,7 @@ def test_a_divergence_found_at_the_end_leaves_no_output(tmp_path, monkeypatch):
     def diverged(log, res, *limit):  # what check_innovations raises for a run the χ² test refuses
         raise DivergenceError("filter diverged: innovation NIS", path=log.source)
 
-    monkeypatch.setattr(est, "check_innovations", diverged)
+    monkeypatch.setattr(measure, "check_innovations", diverged)
     cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), robot=str(SAMPLES / "robot.toml"))
     with pytest.raises(DivergenceError):
         est.run_to_dir(cfg, tmp_path / "out")
@@ -209,7 +210,7 @@ def test_ahead_hands_the_producers_error_to_the_consumer_and_stops_early():
         yield 1
         raise RuntimeError("producer failed")
 
-    it = est._ahead(boom())
+    it = stream.ahead(boom())
     assert next(it) == 1
     with pytest.raises(RuntimeError, match="producer failed"):
         next(it)
@@ -223,7 +224,7 @@ def test_ahead_hands_the_producers_error_to_the_consumer_and_stops_early():
             k += 1
 
     before = threading.active_count()
-    for k in est._ahead(endless()):
+    for k in stream.ahead(endless()):
         if k == 3:
             break
     assert threading.active_count() == before and len(produced) <= 6  # the producer stopped too
@@ -270,7 +271,7 @@ def test_a_failed_run_leaves_no_writer_thread(tmp_path, monkeypatch):
     def diverged(log, res, *limit):
         raise DivergenceError("filter diverged", path=log.source)
 
-    monkeypatch.setattr(est, "check_innovations", diverged)
+    monkeypatch.setattr(measure, "check_innovations", diverged)
     before = {t.name for t in threading.enumerate()}
     cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), robot=str(SAMPLES / "robot.toml"))
     with pytest.raises(DivergenceError):
@@ -320,7 +321,7 @@ def test_a_failing_backward_pass_leaves_nothing(tmp_path, monkeypatch):
         raise OSError("disk gone")
 
     monkeypatch.setattr(ekf_fast.Smoother, "block", fail)
-    monkeypatch.setattr(est, "_NumpySmoother", type("F", (), {"__init__": lambda s, p: None, "block": fail}))
+    monkeypatch.setattr(stream, "NumpySmoother", type("F", (), {"__init__": lambda s, p: None, "block": fail}))
     cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), sensors=(1, 2, 3), smoother="rts")
     with pytest.raises(OSError, match="disk gone"):
         est.run_to_dir(cfg, tmp_path / "out", figures=False)

@@ -129,7 +129,7 @@ def _finite(x: float) -> float | None:
 _cache: dict[tuple, object] = {}  # (run id, config, file identity) → a prepared run; one tune's at a time
 
 
-def _prepared(run_id: str, cfg: EstimateConfig):  # noqa: ANN202 - estimate._Prepared
+def _prepared(run_id: str, cfg: EstimateConfig):  # noqa: ANN202 - prepare.Prepared
     try:
         st = os.stat(cfg.log)
         ident = (st.st_size, st.st_mtime_ns)
@@ -159,7 +159,7 @@ def clear_cache() -> None:
     _cache.clear()
 
 
-def score_log(prep, fcfg) -> LogScore:  # noqa: ANN001 - estimate._Prepared, FilterConfig
+def score_log(prep, fcfg) -> LogScore:  # noqa: ANN001 - prepare.Prepared, FilterConfig
     """Filter one prepared log with ``fcfg`` and add up ℓ and the NIS sums, a part at a time."""
     log = prep.log
     args = (prep.model_robot, log.t, prep.theta, log.effort, log.effort_kind, prep.x0, fcfg)

@@ -1,0 +1,321 @@
+"""What `cdpr estimate` measures over the filter's parts as they arrive: metrics.json's numbers and each
+part's table rows (:class:`Measure`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdpr_cli import __version__
+from cdpr_cli.core import kinematics, metrics
+from cdpr_cli.core.ekf import CABLE_MISMATCH_M, EstimateResult, nis_divergence
+from cdpr_cli.core.model import phi
+from cdpr_cli.core.wiring import NegativeTensions
+from cdpr_cli.errors import DivergenceError
+from cdpr_cli.ingest.timeline import Regularised
+from cdpr_cli.jobs.prepare import Prepared
+from cdpr_cli.jobs.reference_eval import ReferenceEvaluation, Trajectory
+from cdpr_cli.log import Log
+
+
+def check_innovations(log: Log, res: EstimateResult, per_angle_limit: float = float("inf")) -> None:
+    """Refuse a run whose innovations left every plausible χ² bound (:func:`cdpr_cli.core.ekf.nis_divergence`),
+    or under a calibrated tuning stayed more than :data:`~cdpr_cli.core.ekf.CABLE_MISMATCH_M` of cable length
+    from the model (``per_angle_limit``: :func:`~cdpr_cli.core.ekf.calibrated_nis_limit`).
+
+    Post hoc on the recorded NIS, so the numpy and the compiled loop are held to the same test; the
+    estimate past that point would follow angles that the model cannot explain, which is no estimate.
+    """
+    ex = nis_divergence(res.t, res.nis, res.n_obs, per_angle_limit=per_angle_limit)
+    if ex is None:
+        return
+    if np.isfinite(ex.per_angle_limit):
+        what = (f"innovations of more than {CABLE_MISMATCH_M * 1e3:g} mm of cable length under the calibrated "
+                f"tuning (NIS limit {ex.per_angle_limit:.3g} per angle), {ex.ratio:.3g} times its χ² bound "
+                f"{ex.bound:.3g}")
+        hint = ("the angles stay centimetres from the model: check the wiring (cdpr inspect LOG --robot R), the "
+                "effort signs and the robot file's geometry")  # (--no-checks turns the wiring checks off, not this)
+    else:
+        what = (f"{ex.ratio:.3g} times its χ² bound {ex.bound:.3g} (false-alarm probability {ex.false_alarm:g})")
+        hint = ("the angles stop fitting the model there: check units, sensors (a jump or wrap of one channel), "
+                "the tuning and the robot file")
+    raise DivergenceError(
+        f"filter diverged: innovation NIS {ex.nis_mean:.3g} per angle over t={ex.t_start:.6g}–{ex.t_end:.6g} s, "
+        + what, path=log.source, where=f"t={ex.t_peak:.6g} s", hint=hint)
+
+
+def _blocks(cov: np.ndarray, first: int, ns: int) -> np.ndarray:
+    """The 3 × 3 blocks P[first:first+3, first:first+3] of packed upper triangles (m, ns(ns+1)/2)."""
+    iu = {(i, j): c for c, (i, j) in enumerate(zip(*np.triu_indices(ns), strict=True))}
+    out = np.empty((cov.shape[0], 3, 3))
+    for a in range(3):
+        for b in range(3):
+            i, j = sorted((first + a, first + b))
+            out[:, a, b] = cov[:, iu[(i, j)]]
+    return out
+
+
+class Measure:
+    """Everything metrics.json says, accumulated over the filter's output as it arrives, and each
+    part's table rows (estimate, reference, FK1234 baseline).
+
+    The per-sample NIS, observation counts, step times and gap marks are kept whole (the χ² divergence
+    test and the timing medians need them: 29 MB each for an hour at 1 kHz); the rest is running sums.
+    """
+
+    def __init__(self, prep: Prepared) -> None:
+        self.prep = prep
+        N, n = prep.log.n_samples, prep.robot.n
+        self.nis, self.n_obs = np.full(N, np.nan), np.zeros(N, dtype=np.int16)
+        self.predict_s, self.correct_s = np.full(N, np.nan), np.full(N, np.nan)
+        self.gaps = np.zeros(N, dtype=bool)
+        self.engine = None
+        self.pos, self.vel = metrics.ErrorAccumulator(), metrics.ErrorAccumulator()
+        self.fk_pos, self.fk_vel = metrics.ErrorAccumulator(), metrics.ErrorAccumulator()
+        self.theta_err, self.omega_err = metrics.ErrorAccumulator(n), metrics.ErrorAccumulator(n)
+        self.tension_err = metrics.ErrorAccumulator(n, per_column=True)
+        self.cv = metrics.ConstraintAccumulator()
+        self.inside = None
+        if prep.band is not None:
+            sig = np.array([prep.band["sigma"][a] for a in "xyz"], dtype=float)
+            self.inside = metrics.InsideAccumulator(float(prep.band["k"]) * sig)
+        self.fk_velocity = kinematics.FKVelocityStream(prep.cfg.fk_cutoff_hz)
+        cfg = prep.cfg
+        self.reference_eval = None if cfg.reference is None else ReferenceEvaluation(
+            cfg.reference, prep.log.t0_ns, prep.log.t, cfg.fk_cutoff_hz)
+        self.trajectory = Trajectory() if cfg.reference is not None or cfg.export_tum else None
+        self.negative = NegativeTensions(n)
+        self.smoothed = prep.cfg.smoother == "rts"
+        self.cons_p, self.cons_v = metrics.ConsistencyAccumulator(N), metrics.ConsistencyAccumulator(N)
+        if self.smoothed:
+            self.spos, self.svel = metrics.ErrorAccumulator(), metrics.ErrorAccumulator()
+            self.scons_p, self.scons_v = metrics.ConsistencyAccumulator(N), metrics.ConsistencyAccumulator(N)
+        self.done = 0
+
+    def add(self, start: int, part: EstimateResult) -> dict[str, np.ndarray]:
+        """Take the filter's samples ``start …``; returns their table rows."""
+        prep, robot = self.prep, self.prep.robot
+        end = start + part.t.shape[0]
+        if start != self.done:
+            raise ValueError(f"filter part starts at sample {start}, expected {self.done}")
+        self.done = end
+        self.engine = part.meta.get("engine")
+        for name in ("nis", "n_obs", "predict_s", "correct_s", "gaps"):
+            getattr(self, name)[start:end] = getattr(part, name)
+        sol = kinematics.forward_kinematics(robot, robot.cable_lengths(prep.theta[start:end]))
+        fk_p = np.where(sol.flagged[:, None], np.nan, sol.p)
+        fk_v = self.fk_velocity.add(part.t, fk_p)
+        ref_p, ref_v = fk_p, fk_v
+        tr = prep.log.truth  # every field it has is measured (a partial truth: the others are listed missing)
+        if tr is not None:
+            if tr.p is not None:
+                ref_p = tr.p[start:end]
+                self.fk_pos.add(fk_p, ref_p)
+            if tr.v is not None:
+                ref_v = tr.v[start:end]
+                self.fk_vel.add(fk_v, ref_v)
+            for name, acc, est in (("theta", self.theta_err, part.theta), ("omega", self.omega_err, part.omega),
+                                   ("tension", self.tension_err, part.tension)):
+                if getattr(tr, name) is not None:
+                    acc.add(est, getattr(tr, name)[start:end])
+        if self.trajectory is not None:
+            self.trajectory.add(part.t, part.p, part.v)
+        self.pos.add(part.p, ref_p)
+        self.vel.add(part.v, ref_v)
+        s, ns = robot.s, 2 * robot.s
+        has_p, has_v = tr is not None and tr.p is not None, tr is not None and tr.v is not None
+        # consistency against the truth: NEES from the P blocks, coverage, σ/RMS
+        nees: dict[str, np.ndarray] = {}
+        if has_p:
+            cp = None if part.cov is None else _blocks(part.cov, s, ns)
+            self.cons_p.add(start, part.p - ref_p, part.sigma[:, s:s + 3], cp)
+            if cp is not None:
+                nees["nees_p"] = metrics.nees(part.p - ref_p, cp)
+        if has_v:
+            cv = None if part.cov is None else _blocks(part.cov, 0, ns)
+            self.cons_v.add(start, part.v - ref_v, part.sigma[:, :3], cv)
+            if cv is not None:
+                nees["nees_v"] = metrics.nees(part.v - ref_v, cv)
+        if self.smoothed:
+            xs = part.x_smooth
+            self.spos.add(xs[:, s:s + 3], ref_p)
+            self.svel.add(xs[:, :3], ref_v)
+            if has_p:
+                self.scons_p.add(start, xs[:, s:s + 3] - ref_p, part.sigma_smooth[:, s:s + 3])
+            if has_v:
+                self.scons_v.add(start, xs[:, :3] - ref_v, part.sigma_smooth[:, :3])
+        self.cv.add(phi(robot, part.x[:, robot.s:]))
+        self.negative.add(part.t, part.tension)
+        if self.inside is not None:
+            self.inside.add(part.p, fk_p)
+        return {**_table(part, ref_p, ref_v, fk_p, fk_v), **nees}
+
+    def check(self) -> None:
+        """The χ² test of the innovations over the whole run (:func:`check_innovations`)."""
+        if self.done != self.prep.log.n_samples:
+            raise ValueError(f"the filter stopped at sample {self.done} of {self.prep.log.n_samples}")
+        check_innovations(self.prep.log, self, self.prep.nis_limit)
+        from cdpr_cli.jobs.checks import warn_negative_tensions
+
+        msg = warn_negative_tensions(self.prep.log, self.negative)
+        if msg is not None:
+            self.prep.warnings.append(msg)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.prep.log.t
+
+    def metrics(self) -> dict:
+        return _metrics(self.prep, self)
+
+
+def _metrics(prep: Prepared, meas: Measure) -> dict:
+    cfg, robot, log, sensors = prep.cfg, prep.robot, prep.log, prep.sensors
+    cv_max, cv_rms = meas.cv.result()
+    nis = meas.nis[np.isfinite(meas.nis)]
+    obs_counts = meas.n_obs[meas.n_obs > 0]
+    out = {
+        "format": "cdpr.metrics/1",
+        "cdpr_version": __version__,
+        "filter": cfg.filter,
+        "formulation": prep.params,
+        "sensors": list(sensors),
+        "log": str(log.source or cfg.log),
+        "robot": robot.name,
+        "robot_file": cfg.robot,
+        "tuning": prep.tuning_name,
+        "jacobian": cfg.jacobian,
+        "friction_comp": cfg.friction_comp,
+        "mass_scale": cfg.mass_scale,
+        "open_loop": cfg.open_loop,
+        "initial_state": prep.p0_source,
+        "t0_ns": int(log.t0_ns),  # the log's clock origin (ns since 1970, 0 = relative): a reference's clock needs it
+        "n_samples": int(log.n_samples),
+        "duration_s": float(log.duration),
+        "dt": float(prep.reg.axis.dt_nominal),  # the median step, computed once by regularise
+        "reference": prep.reference,
+        "position_error": meas.pos.stats().to_dict(),
+        "velocity_error": meas.vel.stats().to_dict(),
+        "timing": {**metrics.timing_stats(meas.predict_s, meas.correct_s).to_dict(),
+                   "engine": "compiled" if meas.engine == "numba" else "numpy"},
+        "constraint_violation": {"max": cv_max, "rms": cv_rms},
+        "nis_mean": float(np.mean(nis)) if nis.size else None,
+        "nis": metrics.nis_consistency(meas.nis, meas.n_obs),
+        "tuning_notes": list(prep.fcfg.tuning.notes),
+        "smoother": cfg.smoother,
+        "nis_dof": float(np.mean(obs_counts)) if obs_counts.size else 0.0,
+        "n_gaps": int(np.count_nonzero(meas.gaps)),
+        "n_masked": sum(int(np.count_nonzero(~np.isfinite(log.theta[1:, i - 1]))) for i in sensors),
+        "warnings": list(prep.warnings),
+    }
+    out["time"] = time_metrics(prep.reg)
+    out.update(truth_metrics(log.truth, meas))
+    if meas.reference_eval is not None:
+        out["reference_eval"] = meas.reference_eval.result(meas.trajectory)
+    tr = log.truth
+    which = [] if tr is None else [w for w, f in (("position", tr.p), ("velocity", tr.v)) if f is not None]
+    acc = {"position": (meas.cons_p, getattr(meas, "scons_p", None)),
+           "velocity": (meas.cons_v, getattr(meas, "scons_v", None))}
+    if which:
+        out["consistency"] = {w: acc[w][0].result() for w in which}
+    if meas.smoothed:
+        out["smoothed"] = {"position_error": meas.spos.stats().to_dict(), "velocity_error": meas.svel.stats().to_dict()}
+        if which:
+            out["smoothed"]["consistency"] = {w: acc[w][1].result() for w in which}
+    if prep.band is not None:
+        out["band"] = {"sigma": prep.band["sigma"], "k": float(prep.band["k"]),
+                       "inside_fraction": dict(zip("xyz", meas.inside.fractions(), strict=True)),
+                       "source": str(cfg.band)}
+    return _json_clean(out)
+
+
+def truth_metrics(tr, meas: Measure) -> dict:  # noqa: ANN001 - a Truth or None
+    """The blocks of metrics.json measured against the log's truth: each field the log has (a partial
+    truth is measured as far as it goes), and ``truth_missing``, the columns of the ones it lacks."""
+    from cdpr_cli.log import TRUTH_COLUMNS
+
+    if tr is None:
+        return {}
+    out: dict = {"truth_missing": [TRUTH_COLUMNS[k] for k in tr.missing]}
+    if tr.p is not None:
+        out["fk_position_error"] = meas.fk_pos.stats().to_dict()
+    if tr.v is not None:
+        out["fk_velocity_error"] = meas.fk_vel.stats().to_dict()
+        if tr.p is None:  # velocity_error is against the truth, positions against FK1234
+            out["velocity_reference"] = "truth"
+    if tr.theta is not None or tr.omega is not None:
+        out["motor_error"] = {}
+        if tr.theta is not None:
+            out["motor_error"]["theta_rms"] = [float(v) for v in meas.theta_err.rms()]
+        if tr.omega is not None:
+            out["motor_error"]["omega_rms"] = [float(v) for v in meas.omega_err.rms()]
+    if tr.tension is not None:
+        out["tension_error"] = {"rms": [float(v) for v in meas.tension_err.rms()],
+                                "max": [float(v) for v in meas.tension_err.max()]}
+    return out
+
+
+MAX_LISTED_GAPS = 100  # metrics.json stays small on a log with thousands of dropouts; n_gaps counts them all
+
+
+def time_metrics(reg: Regularised) -> dict:
+    """The ``time`` block of metrics.json: nominal period, jitter, what was sorted/dropped, and the gaps."""
+    ax = reg.axis
+    return {
+        "dt_nominal": ax.dt_nominal, "dt_min": ax.dt_min, "dt_max": ax.dt_max,
+        "jitter_rms": ax.jitter_rms, "jitter_max": ax.jitter_max,
+        "n_backwards": reg.order.n_backwards, "n_duplicates": reg.order.n_duplicates,
+        "gap_factor": ax.gap_factor, "n_gaps": ax.n_gaps,
+        "gaps": [[g.t_start, g.t_end] for g in ax.gaps[:MAX_LISTED_GAPS]],
+    }
+
+
+def _json_clean(obj):
+    """NaN/inf → None, so metrics.json is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_clean(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v) -> dict[str, np.ndarray]:
+    n = res.n
+    s = 3 + n
+    cols: dict[str, np.ndarray] = {"t": res.t}
+    for j, a in enumerate("xyz"):
+        cols[a] = res.p[:, j]
+    for j, a in enumerate("xyz"):
+        cols[f"v{a}"] = res.v[:, j]
+    for i in range(n):
+        cols[f"theta_{i + 1}"] = res.theta[:, i]
+    for i in range(n):
+        cols[f"omega_{i + 1}"] = res.omega[:, i]
+    for i in range(n):
+        cols[f"tension_{i + 1}"] = res.tension[:, i]
+    for j, a in enumerate("xyz"):
+        cols[f"sigma_{a}"] = res.sigma[:, s + j]
+    for j, a in enumerate("xyz"):
+        cols[f"sigma_v{a}"] = res.sigma[:, j]
+    for i in range(n):
+        cols[f"sigma_theta_{i + 1}"] = res.sigma[:, s + 3 + i]
+    for i in range(n):
+        cols[f"sigma_omega_{i + 1}"] = res.sigma[:, 3 + i]
+    cols["nis"] = res.nis
+    if res.x_smooth is not None:  # the smoothed estimate next to the filtered one
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_{a}"] = res.x_smooth[:, s + j]
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_v{a}"] = res.x_smooth[:, j]
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_sigma_{a}"] = res.sigma_smooth[:, s + j]
+        for j, a in enumerate("xyz"):
+            cols[f"smoothed_sigma_v{a}"] = res.sigma_smooth[:, j]
+    for name, arr in (("ref", ref_p), ("fk", fk_p)):
+        for j, a in enumerate("xyz"):
+            cols[f"{name}_{a}"] = arr[:, j]
+        vel = ref_v if name == "ref" else fk_v
+        for j, a in enumerate("xyz"):
+            cols[f"{name}_v{a}"] = vel[:, j]
+    return cols

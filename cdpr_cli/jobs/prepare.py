@@ -1,0 +1,308 @@
+"""`cdpr estimate` up to its filter: the robot, tuning and log read and checked, the filter configured and
+its initial state (:func:`prepare` → :class:`Prepared`)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cdpr_cli.config import load_robot, load_tuning
+from cdpr_cli.core import ekf_fast, kinematics
+from cdpr_cli.core.ekf import (
+    BaumgarteUnstable,
+    FilterConfig,
+    FilterDivergence,
+    calibrated_nis_limit,
+    initial_state,
+    input_torques,
+    observability,
+    run_filter,
+)
+from cdpr_cli.core.ekf_fast import Engine
+from cdpr_cli.core.formulations import Filter, Formulation
+from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.wiring import MIN_SAMPLES
+from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
+from cdpr_cli.ingest import read_log
+from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
+from cdpr_cli.log import Log
+from cdpr_cli.schemas_util import validate
+
+if TYPE_CHECKING:
+    from cdpr_cli.jobs.estimate import EstimateConfig
+
+FILTERS = Filter.names()
+ENGINES = tuple(e.value for e in Engine)  # auto: compiled when numba is installed
+OBSERVABILITY_LIMIT = 0.01  # m or m/s: worst-direction std above this → warn
+INITIAL_REACH_M = 100.0  # --initial farther than this from every exit point is no pose of the robot
+SMOOTHERS = ("none", "rts")
+
+
+def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, float]]:
+    """The formulation of ``cfg.filter`` with the tuning file's parameters and any command-line overrides."""
+
+    def pick(name: str) -> float:
+        v = getattr(cfg, name)
+        x = float(getattr(tf, name) if v is None else v)
+        # α must be positive (eq 10 divides by nothing, but α ≤ 0 turns the penalty into a push); the damping
+        # and stiffness terms may be 0 (no stabilisation) but not negative (an unstable constraint error).
+        ok = np.isfinite(x) and (x > 0 if name == "alpha" else x >= 0)
+        if not ok:
+            raise ConfigError(f"{name} = {x:g} must be a finite number " + ("above 0" if name == "alpha" else
+                              "of 0 or more"), where=f"--{name}" if v is not None else f"tuning {tf.name}")
+        return x
+
+    f = Filter.from_cli(cfg.filter)
+    names = ("alpha", "xi", "omega") if f is Filter.EKF_P else ("chi", "phi")
+    params = {name: pick(name) for name in names}
+    return f.formulation(**params), params
+
+
+def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
+    """θ = (logged − angle_offset) / angle_sign, the robot file's per-motor convention (the logged
+    array itself when that is the identity: no copy of an hour-long log's angles)."""
+    if np.all(robot.angle_offset == 0.0) and np.all(robot.angle_sign == 1.0):
+        return log.theta
+    return (log.theta - robot.angle_offset) / robot.angle_sign
+
+
+def _check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...]:
+    if cfg.filter not in FILTERS:
+        raise ConfigError(f"unknown filter {cfg.filter!r}", where="--filter", hint=", ".join(FILTERS))
+    if log.n_motors != robot.n:
+        raise InputError(
+            f"log has {log.n_motors} motors but robot {robot.name!r} has {robot.n} cables", path=log.source,
+            hint="pass the robot file of this log with --robot",
+        )
+    if log.n_samples < MIN_SAMPLES:  # a 2-sample log gave a confident estimate of nothing (issue 13)
+        raise InputError(f"log has {log.n_samples} sample(s); an estimate needs at least {MIN_SAMPLES}",
+                         path=log.source, hint="the wiring checks and the innovation test cannot judge fewer; "
+                                               "record a longer log")
+    sensors = tuple(range(1, robot.n + 1)) if cfg.sensors is None else tuple(cfg.sensors)
+    if not sensors:
+        raise ConfigError("no motor selected", where="--sensors")
+    bad = [i for i in sensors if not 1 <= i <= robot.n]
+    if bad:
+        raise ConfigError(f"motor {bad[0]} does not exist (the robot has motors 1..{robot.n})", where="--sensors")
+    if len(set(sensors)) != len(sensors):
+        raise ConfigError("a motor is listed twice", where="--sensors")
+    if log.effort_kind == "current" and robot.torque_constant is None:
+        raise ConfigError(
+            "the log carries motor currents but the robot file gives no torque_constant", where="cable[*]",
+            hint="add torque_constant (N m/A) to every [[cable]] of the robot file",
+        )
+    if not np.all(np.isfinite(log.effort)):
+        k = int(np.argmax(~np.all(np.isfinite(log.effort), axis=1)))
+        raise InputError(f"motor {log.effort_kind} is missing or not finite", path=log.source,
+                         where=f"t={log.t[k]:.6g} s")
+    if cfg.initial is not None and not np.all(np.isfinite(cfg.initial)):
+        raise ConfigError(f"must be finite x,y,z in metres, got {','.join(map(str, cfg.initial))}", where="--initial")
+    if cfg.initial is not None:  # 1e308: the filter's first Jacobian is inf, a LinAlgError, not an estimate
+        gap = np.abs(robot.exit_points - np.asarray(cfg.initial)).max(axis=1)  # (no squares: 1e308² is inf)
+        if gap.min() > INITIAL_REACH_M:
+            raise ConfigError(f"{','.join(f'{v:g}' for v in cfg.initial)} lies more than {INITIAL_REACH_M:g} m from "
+                              "every exit point", where="--initial", hint="x,y,z in metres, in the robot file's frame")
+    if not (np.isfinite(cfg.fk_cutoff_hz) and cfg.fk_cutoff_hz > 0):
+        raise ConfigError(f"must be a positive frequency in Hz, got {cfg.fk_cutoff_hz:g}", where="--fk-cutoff")
+    if cfg.mass_scale <= 0 or not np.isfinite(cfg.mass_scale):
+        raise ConfigError(f"must be positive, got {cfg.mass_scale}", where="--mass-scale")
+    if cfg.friction_comp == "coulomb" and not np.any(robot.coulomb_friction > 0):
+        warn("--friction-comp coulomb: the robot file gives no coulomb_friction, nothing is compensated")
+    for i in sensors:
+        if not np.any(np.isfinite(log.theta[:, i - 1])):
+            raise InputError(f"motor {i} ({log.motor_names[i - 1]}) has no finite angle", path=log.source,
+                             hint="drop it from --sensors")
+    return sensors
+
+
+def _initial_position(cfg: EstimateConfig, robot: Robot, lengths0: np.ndarray, sensors: tuple[int, ...]):
+    if cfg.initial is not None:
+        return np.array(cfg.initial, dtype=float), "--initial"
+    if len(sensors) >= 3 and np.all(np.isfinite(lengths0[[i - 1 for i in sensors]])):
+        name = (kinematics.all_cables_name(robot.n) if len(sensors) == robot.n
+                else kinematics.scheme_name([i - 1 for i in sensors[:3]]))  # 0-based cables
+        sol = kinematics.forward_kinematics(robot, lengths0[None, :], name)
+        if not sol.flagged[0]:
+            return sol.p[0].copy(), f"FK {name} at the first sample"
+        warn(f"FK {name} at the first sample is infeasible; starting from the robot's home pose")
+    return robot.home.copy(), "robot home pose"
+
+
+def load_band(path: str) -> dict:
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("no such file", path=p, where="--band") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not a band JSON file ({exc})", path=p) from None
+    except RecursionError:
+        raise InputError("not a band JSON file (nested too deeply to parse)", path=p) from None
+    validate(doc, "band", path=p, error=InputError)
+    return doc
+
+
+def filter_function(engine: str, fcfg: FilterConfig):  # noqa: ANN201 - run_filter's signature
+    """The filter loop for ``engine``: the compiled one (same results to 1e-8, 50-80x faster here, as
+    bench_ekf.py measures) or numpy's.
+
+    ``auto`` takes the compiled loop when numba is installed (it is a dependency; a platform without a
+    numba wheel still gets the numpy reference path, which the tests hold the compiled one to).
+    """
+    try:
+        eng = Engine(engine).resolve(fcfg)
+    except ValueError:
+        raise ConfigError(f"unknown engine {engine!r}", where="--engine", hint=", ".join(ENGINES)) from None
+    except ImportError:
+        raise ConfigError("the compiled filter needs numba, which is not installed", where="--engine",
+                          hint="pip install numba, or --engine numpy") from None
+    return ekf_fast.run_filter_fast if eng is Engine.COMPILED else run_filter
+
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """A run up to its filter: the log read and checked, the filter configured, its initial state."""
+
+    cfg: EstimateConfig
+    robot: Robot
+    model_robot: Robot  # the filter's (masses scaled by --mass-scale)
+    log: Log
+    reg: Regularised
+    band: dict | None
+    sensors: tuple[int, ...]
+    fcfg: FilterConfig
+    filt: object  # the filter loop (filter_function)
+    params: dict[str, float]
+    tuning_name: str
+    theta: np.ndarray  # calibrated angles
+    x0: np.ndarray
+    p0_source: str
+    warnings: list[str]
+    calibrated: bool = False  # R and Q from the log's sensors (a [sensors] tuning)
+    tuning_file: object = None  # the TuningFile the tuning was built from
+
+    @property
+    def reference(self) -> str:
+        """What position_error is measured against: the log's truth positions, else the FK1234 baseline."""
+        return "truth" if self.log.truth is not None and self.log.truth.p is not None else "fk1234"
+
+    def filter_args(self) -> tuple:
+        log = self.log
+        return (self.model_robot, log.t, self.theta, log.effort, log.effort_kind, self.x0, self.fcfg)
+
+    @property
+    def nis_limit(self) -> float:
+        """The calibrated NIS limit per angle (:func:`~cdpr_cli.core.ekf.calibrated_nis_limit`) when R is the
+        sensors' own (a ``[sensors]`` tuning) and at least three angles pin the position by kinematics, else
+        inf: a hand-set R gives the NIS no physical scale, and with one or two angles the state converges
+        through the dynamics, for seconds (line_encoder with motors {1,2}: 7e4 per angle over its first 0.5 s)."""
+        if not self.calibrated or len(self.fcfg.sensors) < 3:
+            return float("inf")
+        s = list(self.fcfg.sensors)
+        return calibrated_nis_limit(self.model_robot.winch_radius[s], self.fcfg.tuning.r_diag(self.robot.n)[s])
+
+    @property
+    def record_cov(self) -> bool:
+        """Keep each posterior P: for the NEES against truth and for the smoother."""
+        return self.log.truth is not None or self.cfg.smoother == "rts"
+
+
+def build_tuning(tf, cfg: EstimateConfig, log: Log, robot: Robot, theta: np.ndarray, dt: float):  # noqa: ANN001, ANN201
+    """The tuning file's covariances, or for a ``[sensors]`` file (the default preset) those of this log's
+    sensors (:func:`cdpr_cli.core.tuning.sensors_tuning`), with notes on where each value came from."""
+    from cdpr_cli.core import tuning as sensor_tuning
+
+    if tf.sensors is None:
+        return tf.tuning
+    ang = sensor_tuning.angle_resolution(theta, log.metadata, cfg.read_options.counts_per_rev)
+    tn, note = sensor_tuning.effort_torque_noise(log.effort, log.effort_kind, robot, log.metadata)
+    return sensor_tuning.sensors_tuning(robot, dt, ang, tn, note, tf.sensors, name=tf.name)
+
+
+def prepare(cfg: EstimateConfig) -> Prepared:
+    """A run up to its filter: the log read and checked, the filter configured, its initial state (what
+    `cdpr tune` then filters many times with trial tunings, :func:`sensors_config`)."""
+    robot = load_robot(cfg.robot)
+    tf = load_tuning(cfg.tuning)
+    # the robot's motor names are the soft default for a ROS 2 bag's joint order
+    log = read_log(cfg.log, options=replace(cfg.read_options, robot_joints=robot.motor_names))
+    reg = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor, warn_gaps=True)
+    log = reg.log
+    warnings_out: list[str] = list(reg.warnings)
+    band = load_band(cfg.band) if cfg.band else None
+    sensors = _check_inputs(cfg, log, robot)
+    if cfg.jacobian not in ("paper", "exact"):
+        raise ConfigError(f"unknown Jacobian {cfg.jacobian!r}", where="--jacobian", hint="paper, exact")
+    if cfg.friction_comp not in ("none", "coulomb"):
+        raise ConfigError(f"unknown friction compensation {cfg.friction_comp!r}", where="--friction-comp")
+    if log.robot_name and log.robot_name != robot.name:
+        warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, estimating with {robot.name!r}")
+    dts = np.diff(log.t)  # strictly increasing after regularise
+    form, params = make_formulation(cfg, tf)
+    theta = calibrated_angles(log, robot)
+    check_cable_speeds(log, robot, theta)  # degrees read as radians would make the filter diverge obscurely
+    if cfg.checks:
+        from cdpr_cli.jobs.checks import check_wiring
+
+        check_wiring(log, robot, theta)  # a flipped sign or swapped motors: refused, not estimated confidently
+    s0 = [i - 1 for i in sensors]
+    if cfg.smoother not in SMOOTHERS:
+        raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint=", ".join(SMOOTHERS))
+    model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
+    tuning = build_tuning(tf, cfg, log, model_robot, theta, _sample_period(log))
+    fcfg = FilterConfig(formulation=form, tuning=tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
+                        friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
+                        gap_factor=cfg.gap_factor)
+    filt = filter_function(cfg.engine, fcfg)
+    p0, p0_source = _initial_position(cfg, robot, robot.cable_lengths(theta[0]), sensors)
+    x0 = initial_state(robot, p0, theta[0], tuple(s0))
+    obs = observability(
+        model_robot, p0, np.zeros(3),
+        input_torques(model_robot, log.effort[0], log.effort_kind, np.zeros(robot.n), fcfg), tuple(s0),
+        dt=float(np.median(dts)),
+    )
+    if obs.worst_std > OBSERVABILITY_LIMIT:
+        msg = (f"motors {{{','.join(map(str, sensors))}}} leave the state practically unobservable at the start: "
+               f"after {obs.window:g} s of 1 mrad angle noise the worst direction of [p; ṗ] is known to "
+               f"±{obs.worst_std:.3g} (m, m/s); use at least two motors (three for kinematics alone)")
+        warn(msg)
+        warnings_out.append(msg)
+    return Prepared(cfg, robot, model_robot, log, reg, band, sensors, fcfg, filt, params, tf.name, theta,
+                     x0, p0_source, warnings_out, calibrated=tf.sensors is not None,
+                    tuning_file=tf)
+
+
+def _sample_period(log: Log) -> float:
+    """The nominal Δt the sensors tuning is built for: the median step."""
+    return float(np.median(np.diff(log.t)))
+
+
+def sensors_config(prep: Prepared, spec) -> FilterConfig:  # noqa: ANN001 - a core.tuning.SensorSpec
+    """The prepared run's filter configuration with its ``[sensors]`` tuning built from ``spec`` instead, as
+    :func:`build_tuning` builds it for `cdpr estimate` (so a fitted file gives the filter that was fitted)."""
+    tf = replace(prep.tuning_file, sensors=spec)
+    return replace(prep.fcfg, tuning=build_tuning(tf, prep.cfg, prep.log, prep.model_robot, prep.theta,
+                                                  _sample_period(prep.log)))
+
+
+class FilterErrors:
+    """The core's filter exceptions in the user's words (one place for the whole-log and the streamed run)."""
+
+    def __init__(self, prep: Prepared) -> None:
+        self.prep = prep
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
+        cfg, log = self.prep.cfg, self.prep.log
+        if isinstance(exc, BaumgarteUnstable):
+            raise ConfigError(str(exc), where="--chi/--phi" if cfg.filter != "ekf-p" else "--xi/--omega",
+                              hint=f"log {log.source} has dt up to {np.max(np.diff(log.t)) * 1e3:.4g} ms") from None
+        if isinstance(exc, FilterDivergence):
+            raise DivergenceError(f"filter diverged: {exc.what}", path=log.source, where=f"t={exc.t:.6g} s",
+                                  hint="check units (rad, A or N m), --sensors and the tuning") from None

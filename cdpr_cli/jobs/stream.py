@@ -1,0 +1,206 @@
+"""The filter's output as parts in order, ahead of their consumer: the compiled loop streamed or the numpy
+reference cut up (:func:`parts`), with the RTS backward pass spilled to disk (:func:`smoothed_parts`), in a
+background thread (:func:`ahead`)."""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli.core import ekf_fast
+from cdpr_cli.core.ekf import EstimateResult
+from cdpr_cli.jobs.prepare import FilterErrors, Prepared
+from cdpr_cli.progress import Progress
+
+
+class _Stopped(Exception):
+    """The consumer of a streamed run went away (an error, Ctrl-C): the numpy filter stops at its next report."""
+
+
+class Stop(threading.Event):
+    """Set when the consumer of a streamed run went away; ``interrupted`` when by Ctrl-C or SIGTERM (then nobody
+    waits for the filter thread: the process, or a batch's worker, exits once its outputs are removed)."""
+
+    interrupted = False
+
+
+def _stopper(stop: threading.Event | None):  # noqa: ANN202 - a progress callback
+    def check(k: int) -> None:
+        if stop is not None and stop.is_set():
+            raise _Stopped
+
+    return check
+
+
+def parts(prep: Prepared, chunk: int, stop: threading.Event | None = None) -> Iterator[tuple[int, EstimateResult]]:
+    """The filter's output in order, ``chunk`` samples at a time (the compiled loop streams; the numpy
+    reference runs whole and is cut up, and stops within 1/200 of the log once ``stop`` is set)."""
+    with FilterErrors(prep):
+        if prep.filt is ekf_fast.run_filter_fast:
+            yield from ekf_fast.iter_filter_fast(*prep.filter_args(), chunk=chunk, record_cov=prep.record_cov)
+            return
+        res = prep.filt(*prep.filter_args(), _stopper(stop), record_cov=prep.record_cov)
+    for start in range(0, res.t.shape[0], chunk):
+        yield start, _rows(res, start, start + chunk)
+
+
+def _cut(a: np.ndarray | None, i: int, j: int) -> np.ndarray | None:
+    return None if a is None else a[i:j]
+
+
+def _rows(res: EstimateResult, a: int, b: int) -> EstimateResult:
+    return EstimateResult(t=res.t[a:b], x=res.x[a:b], sigma=res.sigma[a:b], tension=res.tension[a:b],
+                          nis=res.nis[a:b], log_det_s=_cut(res.log_det_s, a, b), n_obs=res.n_obs[a:b],
+                          predict_s=res.predict_s[a:b],
+                          correct_s=res.correct_s[a:b], gaps=res.gaps[a:b], n=res.n, meta=res.meta,
+                          cov=_cut(res.cov, a, b), x_smooth=_cut(res.x_smooth, a, b),
+                          sigma_smooth=_cut(res.sigma_smooth, a, b))
+
+
+def smoother(prep: Prepared):  # noqa: ANN202 - a block smoother
+    """The backward pass of the engine that ran the filter: ``block(a, b, x_f, cov_f) -> (x_s, σ_s)``."""
+    log = prep.log
+    if prep.filt is ekf_fast.run_filter_fast:
+        return ekf_fast.Smoother(prep.model_robot, log.t, log.effort, log.effort_kind, prep.fcfg)
+    return NumpySmoother(prep)
+
+
+class NumpySmoother:
+    """:func:`cdpr_cli.core.ekf.rts_smooth` a block at a time in reverse (as ``ekf_fast.Smoother``)."""
+
+    def __init__(self, prep: Prepared) -> None:
+        from cdpr_cli.core import ekf
+
+        self.prep, self.ekf = prep, ekf
+        self.cfg = ekf.smoother_config(prep.fcfg)  # as ekf.rts_smooth
+        self.steps = ekf.steps_of(prep.log.t, self.cfg)
+        self.next_x = None
+
+    def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ekf, robot, log = self.ekf, self.prep.model_robot, self.prep.log
+        ns = x_f.shape[1]
+        XS, SS = np.empty_like(x_f), np.empty_like(x_f)
+        hi = b
+        if self.next_x is None:
+            self.next_x, self.next_P = x_f[-1].copy(), ekf.unpack_upper(cov_f[-1], ns)
+            XS[-1], SS[-1] = self.next_x, np.sqrt(np.maximum(np.diag(self.next_P), 0.0))
+            hi = b - 1
+        for k in range(hi - 1, a - 1, -1):
+            xf, Pf = x_f[k - a], ekf.unpack_upper(cov_f[k - a], ns)
+            tau = ekf.input_torques(robot, log.effort[k], log.effort_kind, xf[3:robot.s], self.cfg)
+            m_sub, dt = self.steps.substeps(k)
+            pred = ekf.predict(robot, self.cfg, xf, Pf, tau, dt, m_sub)
+            self.next_x, self.next_P = ekf.rts_step(xf, Pf, pred, self.next_x, self.next_P)
+            XS[k - a], SS[k - a] = self.next_x, np.sqrt(np.maximum(np.diag(self.next_P), 0.0))
+        return XS, SS
+
+
+def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
+                    stop: threading.Event | None = None) -> Iterator[tuple[int, EstimateResult]]:
+    """The filter's parts with their RTS-smoothed state and σ, in order, for a log of any length.
+
+    The forward pass spills each part's posteriors (x, packed P, tension, NIS, counts, timings: ~1 kB a
+    sample) to an unlinked temporary file next to the output; the backward pass reads them back a
+    part at a time in reverse and spills the smoothed x and σ to a second one; the parts are then read
+    forward and yielded. Memory: one part of matrices at a time; both files vanish when closed, on
+    success or failure alike (they have no name on disk).
+    """
+    import tempfile
+
+    n, ns = prep.robot.n, 2 * prep.robot.s
+    nc = ns * (ns + 1) // 2
+    width = ns + nc + n + 5
+    meta: dict = {}
+    bounds: list[tuple[int, int]] = []
+    with tempfile.TemporaryFile(dir=where, prefix=".cdpr-spill-") as fwd, \
+            tempfile.TemporaryFile(dir=where, prefix=".cdpr-smooth-") as bwd:
+        for start, part in ahead(parts(prep, chunk, stop), stop=stop):
+            m = part.t.shape[0]
+            rec = np.empty((m, width))
+            rec[:, :ns], rec[:, ns:ns + nc], rec[:, ns + nc:ns + nc + n] = part.x, part.cov, part.tension
+            rec[:, -5], rec[:, -4], rec[:, -3], rec[:, -2] = part.nis, part.n_obs, part.predict_s, part.correct_s
+            rec[:, -1] = part.gaps
+            fwd.write(rec.tobytes())
+            bounds.append((start, start + m))
+            meta = part.meta
+            progress.advance(m)
+        sm = smoother(prep)
+
+        def read(f, a: int, b: int, w: int) -> np.ndarray:  # noqa: ANN001
+            f.seek(a * w * 8)
+            return np.frombuffer(f.read((b - a) * w * 8), dtype=np.float64).reshape(b - a, w)
+
+        bwd.truncate(bounds[-1][1] * 2 * ns * 8 if bounds else 0)
+        for a, b in reversed(bounds):
+            rec = read(fwd, a, b, width)
+            xs, ss = sm.block(a, b, rec[:, :ns], rec[:, ns:ns + nc])
+            bwd.seek(a * 2 * ns * 8)
+            bwd.write(np.hstack([xs, ss]).tobytes())
+            progress.advance(b - a)
+        t = prep.log.t
+        for a, b in bounds:
+            rec, smo = read(fwd, a, b, width), read(bwd, a, b, 2 * ns)
+            x = rec[:, :ns]
+            cov = rec[:, ns:ns + nc]
+            diag = np.cumsum(np.r_[0, np.arange(ns, 1, -1)])  # packed positions of P's diagonal
+            yield a, EstimateResult(t=t[a:b], x=x, sigma=np.sqrt(np.maximum(cov[:, diag], 0.0)),
+                                    tension=rec[:, ns + nc:ns + nc + n], nis=rec[:, -5], n_obs=rec[:, -4].astype(int),
+                                    predict_s=rec[:, -3], correct_s=rec[:, -2], gaps=rec[:, -1].astype(bool), n=n,
+                                    meta=meta, cov=cov, x_smooth=smo[:, :ns], sigma_smooth=smo[:, ns:])
+
+
+_END = object()
+_JOIN_GRACE = 0.25  # s: the longest a stopped stream waits for its producer thread
+
+
+def ahead(items: Iterator, depth: int = 1, stop: threading.Event | None = None) -> Iterator:
+    """``items`` produced in a background thread, up to ``depth`` ahead of the consumer; an exception
+    in the producer is raised in the consumer, and a consumer that stops early stops the producer
+    (sets ``stop``, which the producer may watch inside a long item)."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = stop if stop is not None else threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put((True, item)):
+                    return
+            put((True, _END))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer, raised there
+            put((False, exc))
+
+    worker = threading.Thread(target=produce, name="cdpr-filter", daemon=True)
+    worker.start()
+    interrupted = False
+    try:
+        while True:
+            ok, item = q.get()
+            if not ok:
+                raise item
+            if item is _END:
+                return
+            yield item
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        stop.set()
+        # A consumer that stopped (an error) waits for the producer only briefly: the numpy loop stops at
+        # its next report, but a compiled part runs to its end (seconds on a long log) and then finds
+        # ``stop`` set. Left alone, the daemon thread ends there. Ctrl-C/SIGTERM does not wait at all: the
+        # process exits (or a batch's worker does) once its outputs are removed.
+        if not (interrupted or getattr(stop, "interrupted", False)):
+            worker.join(_JOIN_GRACE)
