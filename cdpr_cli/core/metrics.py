@@ -177,12 +177,17 @@ def nis_consistency(nis: np.ndarray, n_obs: np.ndarray) -> dict:
     ok = np.isfinite(nis) & (np.asarray(n_obs) > 0)
     if not np.any(ok):
         return {"mean": None, "dof": None, "mean_band": None, "inside_fraction": None}
-    v, m = np.asarray(nis, dtype=float)[ok], np.asarray(n_obs)[ok].astype(float)
-    lo, hi = chi2_band(m)
-    tot_lo, tot_hi = chi2_band(float(np.sum(m)))
-    return {"mean": float(np.mean(v)), "dof": float(np.mean(m)),
+    v, m = np.asarray(nis, dtype=float)[ok], np.asarray(n_obs)[ok]
+    inside = 0
+    for k in range(1, int(np.max(m)) + 1):  # per number of angles (a few): no per-sample band arrays
+        lo, hi = chi2_band(float(k))
+        vk = v[m == k]
+        inside += int(np.count_nonzero((vk >= lo) & (vk <= hi)))
+    total = float(np.sum(m, dtype=np.float64))
+    tot_lo, tot_hi = chi2_band(total)
+    return {"mean": float(np.mean(v)), "dof": total / m.size,
             "mean_band": [float(tot_lo / v.size), float(tot_hi / v.size)],
-            "inside_fraction": float(np.mean((v >= lo) & (v <= hi))), "probability": CHI2_BAND}
+            "inside_fraction": inside / v.size, "probability": CHI2_BAND}
 
 
 def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -231,7 +236,11 @@ class ConsistencyAccumulator:
         """Coverage of ±2σ per axis, median σ / RMS error per axis and, with covariances, the NEES summary."""
         n = np.maximum(self.count, 1)
         rms = np.sqrt(self.err2 / n)
-        med = np.nanmedian(self.sig.astype(float), axis=0) if np.any(np.isfinite(self.sig)) else np.full(3, np.nan)
+        med = np.full(3, np.nan)
+        for j in range(3):  # a column at a time: an hour-long log's σ are 43 MB as float32, 86 MB as float64
+            col = self.sig[:, j].astype(float)
+            if np.any(np.isfinite(col)):
+                med[j] = np.nanmedian(col)
         out = {"coverage_2sigma": dict(zip("xyz", map(float, self.inside / n), strict=True)),
                "sigma_over_rms": dict(zip("xyz", map(float, med / np.where(rms > 0, rms, np.nan)), strict=True))}
         if self.nees_n:

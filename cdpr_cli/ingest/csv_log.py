@@ -539,6 +539,8 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
         if getattr(src, "error", None) is not None:
             raise src.error from None
         raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
+    finally:  # the parsed blocks are copied out: give pyarrow's pool back to the system, not beside the log
+        pa.default_memory_pool().release_unused()
     # blank lines at the end are null rows here (ignore_empty_lines=False keeps one row a line): cut them
     ok = np.concatenate(valid) if valid else np.zeros(0, dtype=bool)
     rows = int(np.flatnonzero(ok)[-1]) + 1 if ok.any() else 0

@@ -39,7 +39,7 @@ from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 
 TABLE_FORMATS = ("csv", "parquet")  # estimate.csv (the default) or estimate.parquet
-STREAM_CHUNK = 1 << 15  # samples per streamed part: a multiple of estimate.mcap's batches (and of the figure bins)
+STREAM_CHUNK = 1 << 13  # samples per streamed part (a power of two, as the figure bins): ~25 MB of a part in flight
 
 
 @dataclass(frozen=True)
