@@ -651,10 +651,12 @@ def _nis_sums(nis: np.ndarray, n_obs: np.ndarray) -> tuple[np.ndarray, np.ndarra
     """Running sums (with a leading 0) of the NIS and of the angle counts of the corrected samples."""
     n_obs = np.asarray(n_obs)
     ok = np.isfinite(nis) & (n_obs > 0)
-    z = np.zeros(ok.size + 1)
-    np.cumsum(np.where(ok, nis, 0.0), out=z[1:])
+    z = np.zeros(ok.size + 1)  # the sums are built in place: an hour-long log has no N-long temporaries here
+    np.copyto(z[1:], nis, where=ok)
+    np.cumsum(z[1:], out=z[1:])
     m = np.zeros(ok.size + 1, dtype=np.int64)
-    np.cumsum(np.where(ok, n_obs, 0), out=m[1:])
+    np.copyto(m[1:], n_obs, where=ok)
+    np.cumsum(m[1:], out=m[1:])
     return z, m
 
 

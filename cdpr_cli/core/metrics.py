@@ -65,15 +65,17 @@ class TimingStats:
 def timing_stats(predict_s: np.ndarray, correct_s: np.ndarray) -> TimingStats:
     """Per-step CPU-time statistics (paper §4.6 / Fig 8: median, RMS and max of the total)."""
     ok = np.isfinite(predict_s) & np.isfinite(correct_s)
-    p, c = predict_s[ok], correct_s[ok]
-    tot = p + c
+    tot = predict_s[ok]
+    tot += correct_s[ok]
     if tot.size == 0:
         nan = float("nan")
         return TimingStats(nan, nan, nan, nan, nan)
     rms, mx = float(np.sqrt(np.dot(tot, tot) / tot.size)), float(np.max(tot))
-    # the medians partition these copies in place (an hour-long log: no fourth and fifth 29 MB array)
-    return TimingStats(float(np.median(p, overwrite_input=True)), float(np.median(c, overwrite_input=True)),
-                       float(np.median(tot, overwrite_input=True)), rms, mx)
+    # one copy at a time, each median partitioning it in place (an hour-long log: one 29 MB array, not five)
+    med_tot = float(np.median(tot, overwrite_input=True))
+    del tot
+    med_p = float(np.median(predict_s[ok], overwrite_input=True))
+    return TimingStats(med_p, float(np.median(correct_s[ok], overwrite_input=True)), med_tot, rms, mx)
 
 
 class ErrorAccumulator:
