@@ -533,6 +533,21 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
 
 
 @_inline
+def _euler_jacobian(A, Avv, Avq, h, stiff):
+    """A = [[I + h A_vv, h A_vq], [h I, I]]: eq 35, with ekf.constraint_stiffness's A_vq when ``stiff`` (else 0)."""
+    s = Avv.shape[0]
+    for i in range(2 * s):
+        for j in range(2 * s):
+            A[i, j] = 1.0 if i == j else 0.0
+    for i in range(s):
+        for j in range(s):
+            A[i, j] += h * Avv[i, j]
+            if stiff:
+                A[i, s + j] = h * Avq[i, j]
+        A[s + i, i] = h
+
+
+@_inline
 def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, Qd, ws, pw, want_a):
     """ekf.predict: ``nsub`` sub-steps of length h of eqs 33–35 and 37 from (x, P) in place, input ``tau``
     held; with ``want_a`` the step's A (the product over its sub-steps) in ``pw.Astep``."""
@@ -556,41 +571,21 @@ def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, Qd, ws, pw, want_a):
                 xx[c] = x[c]
                 for i in range(ns):
                     A[i, c] = (XN[1, i] - XN[2, i]) / (2 * hc)
-        if stiff:  # A = [[I + h A_vv, h A_vq], [h I, I]], A_vq = ekf.constraint_stiffness
+        if stiff:
             _stiffness(mdl, form, ws, pw.Avq)
-            for i in range(ns):
-                for j in range(ns):
-                    A[i, j] = 1.0 if i == j else 0.0
-            for i in range(s):
-                for j in range(s):
-                    A[i, j] += h * Avv[i, j]
-                    A[i, s + j] = h * pw.Avq[i, j]
-                A[s + i, i] = h
+            _euler_jacobian(A, Avv, pw.Avq, h, True)
         if exact or stiff:
             _predict_cov_dense(P, A, Qd, pw.At, pw.T)
         else:
             _predict_cov_paper(P, Avv, h, Qd, pw.Ft, pw.T1)
         if want_a:
-            if not (exact or stiff):  # A = [[I + h A_vv, 0], [h I, I]]
-                for i in range(ns):
-                    for j in range(ns):
-                        A[i, j] = 1.0 if i == j else 0.0
-                for i in range(s):
-                    for j in range(s):
-                        A[i, j] += h * Avv[i, j]
-                    A[s + i, i] = h
-            for i in range(ns):
-                for j in range(ns):
-                    if _j == 0:
-                        acc = A[i, j]
-                    else:
-                        acc = 0.0
-                        for k in range(ns):
-                            acc += A[i, k] * Astep[k, j]
-                    Atmp[i, j] = acc
-            for i in range(ns):
-                for j in range(ns):
-                    Astep[i, j] = Atmp[i, j]
+            if not (exact or stiff):
+                _euler_jacobian(A, Avv, pw.Avq, h, False)
+            if _j == 0:
+                Astep[:] = A
+            else:
+                _matmul(A, Astep, Atmp)
+                Astep[:] = Atmp
         for i in range(ns):
             x[i] = XN[0, i]
 
@@ -673,12 +668,7 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
             for b in range(m):
                 acc += Kt[b, i] * H[b, j]
             IKH[i, j] = (1.0 if i == j else 0.0) - acc
-    for i in range(ns):  # T = (I − K H_c) P
-        for j in range(ns):
-            acc = 0.0
-            for k in range(ns):
-                acc += IKH[i, k] * P[k, j]
-            T[i, j] = acc
+    _matmul(IKH, P, T)  # T = (I − K H_c) P
     for i in range(ns):  # P = T (I − K H_c)ᵀ + K R Kᵀ, upper triangle, mirrored
         for j in range(i, ns):
             acc = 0.0
@@ -691,6 +681,18 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
     for i in range(ns):
         for j in range(i + 1, ns):
             P[j, i] = P[i, j]
+
+
+@_inline
+def _matmul(A, B, out):
+    """out = A B for square A, B, each entry summed over k in order (the loops' products, one place)."""
+    m = A.shape[0]
+    for i in range(m):
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += A[i, k] * B[k, j]
+            out[i, j] = acc
 
 
 @_inline
@@ -848,13 +850,7 @@ def smooth_chunk(k_hi, k_lo, base, nsub, hsub, tau_in, mdl, form, opts, Qd, Xf, 
         _triangle(Pp, COVf, row, False)
         _input(tau_in, k, xf, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
         _predict(xp, Pp, tau, hsub[row], nsub[row], opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k >= 0)
-        A = pw.Astep
-        for i in range(ns):  # Cᵀ = P⁻⁻¹ (A P_f)
-            for j in range(ns):
-                acc = 0.0
-                for l in range(ns):
-                    acc += A[i, l] * Pf[l, j]
-                Ct[i, j] = acc
+        _matmul(pw.Astep, Pf, Ct)  # Cᵀ = P⁻⁻¹ (A P_f)
         for i in range(ns):
             for j in range(ns):
                 D[i, j] = Pp[i, j]
@@ -870,12 +866,7 @@ def smooth_chunk(k_hi, k_lo, base, nsub, hsub, tau_in, mdl, form, opts, Qd, Xf, 
         for i in range(ns):
             for j in range(ns):
                 D[i, j] = Ps[i, j] - Pp[i, j]
-        for i in range(ns):  # T = (Ps − P⁻) Cᵀ
-            for j in range(ns):
-                acc = 0.0
-                for l in range(ns):
-                    acc += D[i, l] * Ct[l, j]
-                T[i, j] = acc
+        _matmul(D, Ct, T)  # T = (Ps − P⁻) Cᵀ
         for i in range(ns):  # Ps = P_f + C T, symmetrised
             for j in range(i, ns):
                 acc = 0.0
