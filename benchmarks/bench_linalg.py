@@ -12,7 +12,6 @@ to ``time.perf_counter``. The end-to-end cost of the library path is in the READ
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -23,6 +22,9 @@ from numba import njit, objmode
 
 from cdpr_cli.core import _clock
 from cdpr_cli.core._small_linalg import _jacobi_svd, _lu, _lu_solve
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _bench import publish  # noqa: E402
 
 
 @njit(cache=True)
@@ -124,9 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
     res = run(args.reps)
-    print(report(res))
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
+    publish(res, report(res), args.json)
     return 0
 
 
