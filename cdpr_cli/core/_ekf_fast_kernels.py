@@ -38,6 +38,7 @@ from cdpr_cli.core._clock import CLOCK_ID, CLOCK_NAME, TICK_S, _ticks  # noqa: F
 from cdpr_cli.core._small_linalg import _jacobi_svd, _lu, _lu_solve
 
 REPEAT_WEIGHT_MIN = 1e-12  # ekf.REPEAT_WEIGHT_MIN
+FRESH_TOL = 1e-6  # ekf.FRESH_TOL
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 # Called from one place in the loop: inlined into run_chunk (numba IR level), so the tuples of arrays they
@@ -463,7 +464,8 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
     log det S or NaN).
 
     A reading equal to the previous sample's on a motor with a quantisation step (``qstep`` > 0) gets
-    ``ekf.repeat_variance`` (the predicted RMS speed's displacement over ``dt_step``).
+    ``ekf.repeat_variance`` (the predicted RMS speed's displacement over ``dt_step``), one that changed by
+    one step ``ekf.fresh_reading``'s mean and variance.
     H selects x[idx]: S = P[idx, idx] + R, Kᵀ = S⁻¹ P[idx, :] (LU solve), and the Joseph form
     P⁺ = (I − KH) P (I − KH)ᵀ + K R Kᵀ = G − G[:, idx] Kᵀ + r K Kᵀ with G = P − K P[idx, :], written
     entry by entry over the upper triangle (P⁺ is symmetric) with the m-term sums in registers.
@@ -478,12 +480,19 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
             nu[m] = v - x[s + 3 + obs[c]]
             rs[m] = rdiag[obs[c]]
             st = qstep[obs[c]]
-            if st > 0.0 and k >= 2 and v == theta[k - 1, obs[c]]:  # ekf.repeat_variance (from k = 2, as ekf)
+            if st > 0.0 and k >= 2:  # from k = 2, as ekf
                 j = 3 + obs[c]
                 u = math.sqrt(x[j] ** 2 + P[j, j]) * dt_step / st
-                rho = 1.0 - 6.0 * u * (1.0 - u) if u < 1.0 else 0.0
-                w = min(max((1.0 - rho) / (1.0 + rho), REPEAT_WEIGHT_MIN), 1.0)
-                rs[m] = rs[m] + st**2 / 12.0 * (1.0 / w - 1.0)
+                change = v - theta[k - 1, obs[c]]
+                q = st**2 / 12.0
+                if change == 0.0:  # ekf.repeat_variance
+                    rho = 1.0 - 6.0 * u * (1.0 - u) if u < 1.0 else 0.0
+                    w = min(max((1.0 - rho) / (1.0 + rho), REPEAT_WEIGHT_MIN), 1.0)
+                    rs[m] = rs[m] + q * (1.0 / w - 1.0)
+                elif u < 1.0 and abs(abs(change) - st) <= FRESH_TOL * st:  # ekf.fresh_reading
+                    sgn = 1.0 if change > 0.0 else -1.0
+                    nu[m] = nu[m] + -sgn * (1.0 - u) * 0.5 * st
+                    rs[m] = rs[m] - q + u**2 * q
             m += 1
     if m == 0:
         return 0, np.nan, np.nan

@@ -348,6 +348,36 @@ def repeat_variance(r: np.ndarray, step: np.ndarray, repeated: np.ndarray, speed
     return np.where(repeated & (step > 0), r + q * (1.0 / w - 1.0), r)
 
 
+FRESH_TOL = 1e-6  # a change is "one step" when within this fraction of Δ of it
+
+
+def fresh_reading(nu: np.ndarray, r: np.ndarray, step: np.ndarray, change: np.ndarray, speed: np.ndarray,
+                  dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """ν and R of rounded readings that changed by one step Δ while the angle moved u = speed Δt / Δ < 1 steps.
+
+    The count changed, so the angle crossed the cell boundary b = y ∓ Δ/2 during the step, and it moved
+    at most uΔ since: it lies in [b, b ± uΔ], not anywhere in the cell. Its rounding error θ − y is uniform
+    there (a uniform phase of the crossing), mean ∓(1 − u)Δ/2 and variance (uΔ)²/12, instead of the white
+    reading's 0 and Δ²/12 (the crossing time of an encoder edge, as edge-timing velocity estimators use
+    it: Merry, van de Molengraft & Steinbuch, Mechatronics 20, 2010). Taking the white model there put
+    every fresh reading of a slow motion Δ/2 ahead of the angle, a bias along the path that the down-weighted
+    repeats did not balance. From u ≥ 1 (or a change of several steps) the reading is white again.
+
+    Parameters
+    ----------
+    nu, r : innovation y − θ⁻ (rad) and variance (rad²) of each reading.
+    step : quantisation step Δ (rad; 0: not quantised, left as is).
+    change : y − y_prev, the reading's change since the previous sample (rad).
+    speed : the prediction's RMS speed √(θ̇² + P_θ̇θ̇) (rad/s), as :func:`repeat_variance`.
+    dt : the step since the previous sample (s).
+    """
+    q = step**2 / 12.0
+    u = np.where(step > 0, speed * dt / np.where(step > 0, step, 1.0), np.inf)
+    one = (step > 0) & (np.abs(np.abs(change) - step) <= FRESH_TOL * step) & (u < 1.0)
+    shift = -np.sign(change) * (1.0 - u) * 0.5 * step  # E[θ − y | the boundary was crossed in the step]
+    return np.where(one, nu + shift, nu), np.where(one, r - q + u**2 * q, r)
+
+
 def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np.ndarray,
             y_prev: np.ndarray | None = None, dt: float = 0.0) -> Correction:
     """Eqs 36, 38–40 with the finite angles ``y`` of the observed motors (H a selector, ERRATA 9).
@@ -358,7 +388,8 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     x, P : prediction of the sample.
     y : measured angles of ``cfg.sensors`` (NaN = missing, left out).
     y_prev, dt : the previous sample's readings and the step since (s): with a tuning's ``quant_step``,
-        a reading equal to its previous one gets :func:`repeat_variance` at the prediction's RMS speed.
+        a reading equal to its previous one gets :func:`repeat_variance` at the prediction's RMS speed, one
+        that changed by one step :func:`fresh_reading`'s mean and variance.
     """
     s = robot.s
     obs = np.array(cfg.sensors, dtype=int)
@@ -373,7 +404,9 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     if cfg.tuning.quant_step is not None and y_prev is not None:
         step = np.asarray(cfg.tuning.quant_step, dtype=float)[obs[ok]]
         w_idx = 3 + obs[ok]
-        r = repeat_variance(r, step, y[ok] == y_prev[ok], np.sqrt(x[w_idx] ** 2 + P[w_idx, w_idx]), dt)
+        speed = np.sqrt(x[w_idx] ** 2 + P[w_idx, w_idx])
+        r = repeat_variance(r, step, y[ok] == y_prev[ok], speed, dt)
+        nu, r = fresh_reading(nu, r, step, y[ok] - y_prev[ok], speed, dt)
     S = Ph[idx] + np.diag(r)  # H P Hᵀ + R
     Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
     x = x + Kt.T @ nu
