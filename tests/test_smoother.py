@@ -211,3 +211,29 @@ def test_repeat_weight_is_the_sawtooth_effective_sample_size():
     q, u = 1e-4 / 12, 0.1 * 1e-3 / 1e-2
     w = (6 * u * (1 - u)) / (2 - 6 * u * (1 - u))
     np.testing.assert_allclose(got, [1e-5 + q * (1 / w - 1), 1e-5, 2e-5], rtol=1e-12)  # white where not repeated
+
+
+def test_a_fresh_reading_carries_the_crossing_of_its_cell_boundary():
+    """An angle moving u < 1 steps a sample, read rounded: where the count changed by one, the rounding error
+    θ − y is uniform on the reachable part of the cell, mean −(1 − u)Δ/2 (moving up) and variance (uΔ)²/12
+    (Monte Carlo over a uniform phase), which is what ekf.fresh_reading adds to ν and puts in R."""
+    rng = np.random.default_rng(7)
+    step = 2 * np.pi / 600
+    for u in (0.1, 0.4, 0.8):
+        th0 = rng.uniform(0, 50 * step, 400_000)
+        th1 = th0 + u * step
+        y0, y1 = step * np.round(th0 / step), step * np.round(th1 / step)
+        fresh = np.isclose(y1 - y0, step)
+        e = (th1 - y1)[fresh]
+        assert abs(np.mean(e) - (-(1 - u) * step / 2)) < 0.01 * step
+        assert abs(np.var(e) / ((u * step) ** 2 / 12) - 1) < 0.02
+        r0 = step**2 / 12
+        nu, r = ekf.fresh_reading(np.array([0.0, 0.0]), np.array([r0, r0]), np.array([step, step]),
+                                  np.array([step, -step]), np.array([u * step / 1e-3] * 2), 1e-3)
+        np.testing.assert_allclose(nu, [-(1 - u) * step / 2, (1 - u) * step / 2], rtol=1e-12)
+        np.testing.assert_allclose(r, [(u * step) ** 2 / 12] * 2, rtol=1e-9)
+    # a repeat, a change of two steps, a fast angle (u ≥ 1) and an unquantised channel: the white reading
+    nu, r = ekf.fresh_reading(np.zeros(4), np.full(4, 1e-5), np.array([step, step, step, 0.0]),
+                              np.array([0.0, 2 * step, step, step]), np.array([1.0, 1.0, 20.0, 1.0]), 1e-3)
+    np.testing.assert_array_equal(nu, np.zeros(4))
+    np.testing.assert_array_equal(r, np.full(4, 1e-5))
