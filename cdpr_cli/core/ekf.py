@@ -372,7 +372,7 @@ def fresh_reading(nu: np.ndarray, r: np.ndarray, step: np.ndarray, change: np.nd
     dt : the step since the previous sample (s).
     """
     q = step**2 / 12.0
-    u = np.where(step > 0, speed * dt / np.where(step > 0, step, 1.0), np.inf)
+    u = np.where(step > 0, speed * dt / np.where(step > 0, step, 1.0), 1.0)  # 1: unquantised, left white
     one = (step > 0) & (np.abs(np.abs(change) - step) <= FRESH_TOL * step) & (u < 1.0)
     shift = -np.sign(change) * (1.0 - u) * 0.5 * step  # E[θ − y | the boundary was crossed in the step]
     return np.where(one, nu + shift, nu), np.where(one, r - q + u**2 * q, r)
