@@ -229,11 +229,15 @@ def test_a_fresh_reading_carries_the_crossing_of_its_cell_boundary():
         assert abs(np.var(e) / ((u * step) ** 2 / 12) - 1) < 0.02
         r0 = step**2 / 12
         nu, r = ekf.fresh_reading(np.array([0.0, 0.0]), np.array([r0, r0]), np.array([step, step]),
-                                  np.array([step, -step]), np.array([u * step / 1e-3] * 2), 1e-3)
+                                  np.array([r0, r0]), np.array([step, -step]), np.array([u * step / 1e-3] * 2), 1e-3)
         np.testing.assert_allclose(nu, [-(1 - u) * step / 2, (1 - u) * step / 2], rtol=1e-12)
         np.testing.assert_allclose(r, [(u * step) ** 2 / 12] * 2, rtol=1e-9)
     # a repeat, a change of two steps, a fast angle (u ≥ 1) and an unquantised channel: the white reading
-    nu, r = ekf.fresh_reading(np.zeros(4), np.full(4, 1e-5), np.array([step, step, step, 0.0]),
+    nu, r = ekf.fresh_reading(np.zeros(4), np.full(4, 1e-5), np.array([step, step, step, 0.0]), np.full(4, 1e-5),
                               np.array([0.0, 2 * step, step, step]), np.array([1.0, 1.0, 20.0, 1.0]), 1e-3)
     np.testing.assert_array_equal(nu, np.zeros(4))
     np.testing.assert_array_equal(r, np.full(4, 1e-5))
+    # a resolver's own noise stays: only R's rounding part shrinks (a fitted r_scale scales that part)
+    nu, r = ekf.fresh_reading(np.zeros(1), np.array([r0 + 4e-6]), np.array([step]), np.array([r0]),
+                              np.array([step]), np.array([0.5 * step / 1e-3]), 1e-3)
+    np.testing.assert_allclose(r, [4e-6 + 0.25 * r0], rtol=1e-12)

@@ -463,7 +463,8 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
     """ekf.correct: eqs 36, 38–40 with the finite angles of sample k; returns (number used, NIS or NaN,
     log det S or NaN).
 
-    A reading equal to the previous sample's on a motor with a quantisation step (``qstep`` > 0) gets
+    ``qstep`` (2, n): each motor's quantisation step Δ and the rounding variance its R holds (Tuning.quant_var_diag).
+    A reading equal to the previous sample's on a motor with a quantisation step (Δ > 0) gets
     ``ekf.repeat_variance`` (the predicted RMS speed's displacement over ``dt_step``), one that changed by
     one step ``ekf.fresh_reading``'s mean and variance.
     H selects x[idx]: S = P[idx, idx] + R, Kᵀ = S⁻¹ P[idx, :] (LU solve), and the Joseph form
@@ -479,7 +480,7 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
             idx[m] = s + 3 + obs[c]
             nu[m] = v - x[s + 3 + obs[c]]
             rs[m] = rdiag[obs[c]]
-            st = qstep[obs[c]]
+            st = qstep[0, obs[c]]
             if st > 0.0 and k >= 2:  # from k = 2, as ekf
                 j = 3 + obs[c]
                 u = math.sqrt(x[j] ** 2 + P[j, j]) * dt_step / st
@@ -492,7 +493,7 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
                 elif u < 1.0 and abs(abs(change) - st) <= FRESH_TOL * st:  # ekf.fresh_reading
                     sgn = 1.0 if change > 0.0 else -1.0
                     nu[m] = nu[m] + -sgn * (1.0 - u) * 0.5 * st
-                    rs[m] = rs[m] - q + u**2 * q
+                    rs[m] = rs[m] - (1.0 - u**2) * qstep[1, obs[c]]
             m += 1
     if m == 0:
         return 0, np.nan, np.nan

@@ -77,6 +77,15 @@ class Tuning:
     # quantisation step Δ per motor (rad) when R holds Δ²/12 of a rounded reading: a reading equal to the
     # previous one then gets the correlated rounding error's variance (:func:`repeat_variance`); None: R is white
     quant_step: tuple[float, ...] | None = None
+    # the rounding variance R holds per motor (rad²): Δ²/12 times a fitted tuning's r_scale; None: Δ²/12, at most R
+    quant_var: tuple[float, ...] | None = None
+
+    def quant_var_diag(self, n: int) -> np.ndarray:
+        """The rounding part of R's diagonal (n,): what :func:`fresh_reading` replaces (0 where not quantised)."""
+        step = np.zeros(n) if self.quant_step is None else np.asarray(self.quant_step, dtype=float)
+        if self.quant_var is not None:
+            return np.asarray(self.quant_var, dtype=float).copy()
+        return np.minimum(step**2 / 12.0, self.r_diag(n))
 
     def r_diag(self, n: int) -> np.ndarray:
         """R's diagonal for every motor (n,)."""
@@ -351,8 +360,8 @@ def repeat_variance(r: np.ndarray, step: np.ndarray, repeated: np.ndarray, speed
 FRESH_TOL = 1e-6  # a change is "one step" when within this fraction of Δ of it
 
 
-def fresh_reading(nu: np.ndarray, r: np.ndarray, step: np.ndarray, change: np.ndarray, speed: np.ndarray,
-                  dt: float) -> tuple[np.ndarray, np.ndarray]:
+def fresh_reading(nu: np.ndarray, r: np.ndarray, step: np.ndarray, qvar: np.ndarray, change: np.ndarray,
+                  speed: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """ν and R of rounded readings that changed by one step Δ while the angle moved u = speed Δt / Δ < 1 steps.
 
     The count changed, so the angle crossed the cell boundary b = y ∓ Δ/2 during the step, and it moved
@@ -367,15 +376,15 @@ def fresh_reading(nu: np.ndarray, r: np.ndarray, step: np.ndarray, change: np.nd
     ----------
     nu, r : innovation y − θ⁻ (rad) and variance (rad²) of each reading.
     step : quantisation step Δ (rad; 0: not quantised, left as is).
+    qvar : the rounding part of each R (rad²; Δ²/12 unless a fitted r_scale scaled it): replaced by its u² share.
     change : y − y_prev, the reading's change since the previous sample (rad).
     speed : the prediction's RMS speed √(θ̇² + P_θ̇θ̇) (rad/s), as :func:`repeat_variance`.
     dt : the step since the previous sample (s).
     """
-    q = step**2 / 12.0
     u = np.where(step > 0, speed * dt / np.where(step > 0, step, 1.0), 1.0)  # 1: unquantised, left white
     one = (step > 0) & (np.abs(np.abs(change) - step) <= FRESH_TOL * step) & (u < 1.0)
     shift = -np.sign(change) * (1.0 - u) * 0.5 * step  # E[θ − y | the boundary was crossed in the step]
-    return np.where(one, nu + shift, nu), np.where(one, r - q + u**2 * q, r)
+    return np.where(one, nu + shift, nu), np.where(one, r - (1.0 - u**2) * qvar, r)
 
 
 def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np.ndarray,
@@ -406,7 +415,8 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
         w_idx = 3 + obs[ok]
         speed = np.sqrt(x[w_idx] ** 2 + P[w_idx, w_idx])
         r = repeat_variance(r, step, y[ok] == y_prev[ok], speed, dt)
-        nu, r = fresh_reading(nu, r, step, y[ok] - y_prev[ok], speed, dt)
+        nu, r = fresh_reading(nu, r, step, cfg.tuning.quant_var_diag(robot.n)[obs[ok]], y[ok] - y_prev[ok], speed,
+                              dt)
     S = Ph[idx] + np.diag(r)  # H P Hᵀ + R
     Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
     x = x + Kt.T @ nu

@@ -200,7 +200,8 @@ def iter_filter_fast(
     obs = np.array(cfg.sensors, dtype=np.int64).reshape(-1)
     Qd = _f64(cfg.tuning.q.diag(n))
     rdiag = _f64(cfg.tuning.r_diag(n))
-    qstep = _f64(cfg.tuning.quant_step if cfg.tuning.quant_step is not None else np.zeros(n))
+    qstep = _f64(np.stack([cfg.tuning.quant_step if cfg.tuning.quant_step is not None else np.zeros(n),
+                           cfg.tuning.quant_var_diag(n)]))  # Δ and R's rounding part per motor
     theta = _c64(theta_meas)
     centre = _f64(robot.exit_points.mean(axis=0))
     meta = {"engine": "numba", "clock": K.CLOCK_NAME}
