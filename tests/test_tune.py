@@ -194,12 +194,12 @@ def _rms_ratio(a: dict, b: dict) -> dict[str, float]:
 
 
 # The likelihood is taken over fresh readings only (core/ml_fit.py: a repeat's inflated R is no density; with the
-# repeats in, the fit ran to a model torque of 6.6-7.1 N m). Measured: model torque 0.011 N m (all motors) and
-# 0.013 N m ({1,2,3}) against the preset's stated 0.01; position RMS 0.99-1.00 and 1.03-1.05 of the preset's.
-# The coverage stays as conservative as the preset's (velocity 1.00, position x/y 0.99-1.00: the errors are
-# bounded by the quantisation): kept at the goal as a strict expected failure, so a fix shows here.
+# repeats in, the fit ran to a model torque of 6.6-7.1 N m). Measured: model torque 0.0098 N m ± 46 % (all motors)
+# and 0.0084 N m ± 40 % ({1,2,3}) against the preset's stated 0.01, r_scale 1.07 and 1.04 (± 9 %); position RMS
+# 0.99 and 0.92-1.01 of the preset's. Coverage ({1,2,3}): position 0.953-0.970, velocity 0.984-0.989, in band.
+# With all four motors the velocity's is not (0.997 / 0.999 / 0.992, position 0.875-0.978): a strict expected
+# failure, so a fix shows here.
 NOT_MET = "sigma as conservative as the sensors preset's (README, calibrated uncertainty): measured "
-
 
 @pytest.mark.parametrize("sensors", [None, (1, 2, 3)], ids=["all", "123"])
 def test_tuned_position_rms_within_1_2_of_the_sensors_preset(line_tmp, sensors):
@@ -228,9 +228,9 @@ def test_fitting_r_alone_keeps_the_presets_errors(line_tmp, tmp_path):
     assert all(v <= 1.2 for v in ratio.values()), ratio
 
 
-@pytest.mark.xfail(strict=True, reason=NOT_MET + "position coverage 0.996 / 0.990 / 0.945 (all motors), 0.994 / "
-                   "0.998 / 0.944 ({1,2,3}); velocity 1.00")
-@pytest.mark.parametrize("sensors", [None, (1, 2, 3)], ids=["all", "123"])
+@pytest.mark.parametrize("sensors", [
+    pytest.param(None, marks=pytest.mark.xfail(strict=True, reason=NOT_MET + "all motors, velocity coverage "
+                                               "0.997 / 0.999 / 0.992")), (1, 2, 3)], ids=["all", "123"])
 def test_tuned_coverage_in_band(line_tmp, sensors):
     tuned, _, _ = _line(sensors, line_tmp)
     c = tuned["consistency"]
