@@ -3,12 +3,13 @@
 What these hold is what is reached (README "Calibrated uncertainty"): the issue's lines on the RMS against
 the paper tuning, the NIS and the smoother, met; the filter's 2σ coverage in its band [0.7, 0.995] on
 every axis but EKF-UK/UKP's velocity z (0.9953). A reading that repeats the previous one gets the
-correlated rounding error's variance (ekf.repeat_variance), one that changed by one step while the angle moved less than a step the crossing of
-its cell boundary (ekf.fresh_reading: mean ∓(1 − u)Δ/2, variance (uΔ)²/12): with the white model there every
-fresh reading of a slow motion sat Δ/2 ahead of the angle, and σ, inflated by the repeats' correlation, covered
-0.997–1.000 of the velocity errors. Left short: the median σ / RMS of position z (0.31–0.33): σ is 10× smaller
-in fast motion (white rounding) than at the slow ends, where the largest errors are, so the median σ is the
-fast motion's while the RMS is the slow ends' (the per-sample coverage is in band).
+correlated rounding error's variance (ekf.repeat_variance), one that changed by one step while the angle
+moved less than a step the crossing of its cell boundary (ekf.fresh_reading: mean ∓(1 − u)Δ/2, variance
+(uΔ)²/12): with the white model there every fresh reading of a slow motion sat Δ/2 ahead of the angle, and
+σ, inflated by the repeats' correlation, covered 0.997–1.000 of the velocity errors. Left short: the median
+σ / RMS of position z (0.31–0.33): σ is 6–10× smaller in fast motion (white rounding) than at the slow ends
+and at rest, where the largest errors are, so the median σ is the fast motion's while the RMS is the rests'
+(the per-sample coverage is in band).
 """
 
 from __future__ import annotations
