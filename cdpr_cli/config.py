@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from cdpr_cli.core.ekf import Block4, Constraints, Tuning
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.robot import Calibration, Robot
 from cdpr_cli.core.tuning import SensorSpec
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.limits import MAX_CABLES, MAX_NESTING, MAX_TOML_BYTES, nesting_depth
@@ -219,7 +219,24 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Rob
         motor_names=names,
         angle_sign=[float(c.get("angle_sign", 1)) for c in cables],
         angle_offset=[float(c.get("angle_offset", 0.0)) for c in cables],
+        calibration=_calibration(doc, path),
     )
+
+
+CALIBRATION_MAX_M = 0.1  # a stated 1σ above 10 cm is a unit slip (mm for m), not a calibration
+
+
+def _calibration(doc: dict[str, Any], path: str | Path) -> Calibration | None:
+    """The optional ``[calibration]`` table: 1σ (m) of the exit-point coordinates and of l0."""
+    c = doc.get("calibration")
+    if c is None:
+        return None
+    for key in ("exit_point", "l0"):
+        v = float(c.get(key, 0.0))
+        if not 0.0 <= v <= CALIBRATION_MAX_M:
+            raise ConfigError(f"{v:g} m is not a plausible calibration 1σ (expected 0 to {CALIBRATION_MAX_M:g} m)",
+                              path=path, where=f"calibration.{key}", hint="SI units: 1 mm is 0.001")
+    return Calibration(exit_point=float(c.get("exit_point", 0.0)), l0=float(c.get("l0", 0.0)))
 
 
 def robot_to_toml(robot: Robot) -> str:
@@ -260,6 +277,9 @@ def robot_to_toml(robot: Robot) -> str:
             out.append(f"angle_sign = {int(robot.angle_sign[i])}")
         if robot.angle_offset[i] != 0:
             out.append(f"angle_offset = {num(robot.angle_offset[i])}")
+    if robot.calibration is not None:
+        out += ["", "[calibration]", f"exit_point = {num(robot.calibration.exit_point)}",
+                f"l0 = {num(robot.calibration.l0)}"]
     return "\n".join(out) + "\n"
 
 

@@ -28,6 +28,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from cdpr_cli.core import consider
 from cdpr_cli.core.formulations import (
     Formulation,
     euler_constraint_radius,
@@ -126,6 +127,9 @@ class EstimateResult:
     x_smooth: np.ndarray | None = None  # (N, 2s) RTS-smoothed state, when smoothed
     sigma_smooth: np.ndarray | None = None  # (N, 2s) its 1σ
     log_det_s: np.ndarray | None = None  # (N,) log det S of each correction (NaN where none), for the likelihood
+    # (N, 2s(2s+1)/2) packed D Σ_g Dᵀ, the stated geometry uncertainty's part of the covariance (cdpr_cli.core.consider),
+    # when the robot states one and P is recorded: ``cov`` stays P (the smoother's), ``sigma`` includes it
+    cov_consider: np.ndarray | None = None
 
     @property
     def s(self) -> int:
@@ -303,6 +307,7 @@ class Correction(NamedTuple):
     nis: float
     m: int
     log_det_s: float = float("nan")
+    gain: np.ndarray | None = None  # K (2s × m), for the consider sensitivity (cdpr_cli.core.consider)
 
 
 def kalman_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray) -> Correction:
@@ -314,7 +319,7 @@ def kalman_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R
     IKH = np.eye(x.size) - Kt.T @ H
     P = IKH @ P @ IKH.T + (Kt.T * R) @ Kt
     P = 0.5 * (P + P.T)
-    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), int(nu.size), _log_det(S))
+    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), int(nu.size), _log_det(S), Kt.T)
 
 
 REPEAT_WEIGHT_MIN = 1e-12  # numerical floor of the weight w of a repeated reading (w = 0: no information)
@@ -426,7 +431,7 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     r0 = r[0]  # K R Kᵀ = r0 K (R/r0) Kᵀ: for equal variances the paper's r K Kᵀ, bit for bit
     P = IKH @ P @ IKH.T + r0 * ((Kt.T * (r / r0)) @ Kt)
     P = 0.5 * (P + P.T)
-    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), m, _log_det(S))
+    return Correction(x, P, float(nu @ np.linalg.solve(S, nu)), m, _log_det(S), Kt.T)
 
 
 def _log_det(S: np.ndarray) -> float:
@@ -457,6 +462,45 @@ def constrain(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray) -> 
     g, H = constraint_residual(robot, x)
     R = np.concatenate([np.full(robot.n, c.phi), np.full(robot.n, c.phi_dot)])
     return kalman_update(x, P, H, -g, R)
+
+
+def posterior_sigma(P: np.ndarray, D: np.ndarray | None, sigma_g: np.ndarray | None) -> np.ndarray:
+    """The reported 1σ: √diag(P), plus the consider part diag(D Σ_g Dᵀ) when a geometry uncertainty is stated."""
+    d = np.diag(P)
+    if D is not None:
+        d = d + np.einsum("ij,ij->i", D * sigma_g, D * sigma_g)
+    return np.sqrt(np.maximum(d, 0.0))
+
+
+def predict_consider(robot: Robot, cfg: FilterConfig, x: np.ndarray, D: np.ndarray, tau: np.ndarray, dt: float,
+                     substeps: int = 1) -> np.ndarray:
+    """The consider sensitivity over :func:`predict`'s step (:func:`cdpr_cli.core.consider.predict_sensitivity`),
+    from the same posterior x and input, with eq 35's A plus the constraint stiffness.
+
+    Parameters
+    ----------
+    robot, cfg : the filter's model and configuration.
+    x, D : posterior of the previous sample and its sensitivity ∂e/∂g.
+    tau, dt, substeps : as :func:`predict`.
+    """
+    s = robot.s
+    for _ in range(substeps):
+        x_new, dyn = _transition(robot, cfg.formulation, x, tau, dt)
+        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, "stiffness")
+        D = consider.predict_sensitivity(D, A, dt, consider.accel_g(robot, cfg.formulation, x[s:]))
+        x = x_new
+    return D
+
+
+def constrain_step(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, D: np.ndarray | None):
+    """:func:`constrain`, and the consider sensitivity through it when one is carried: (x, P, D)."""
+    c = constrain(robot, cfg, x, P)
+    if D is not None:
+        s = robot.s
+        _, H = constraint_residual(robot, x)
+        h_g = np.vstack([consider.phi_g(robot, x[s:]), consider.phi_dot_g(robot, x[:s])])
+        D = consider.constrain_sensitivity(D, c.gain, H, h_g)
+    return c.x, c.P, D
 
 
 def pack_upper(P: np.ndarray) -> np.ndarray:
@@ -556,15 +600,20 @@ def run_filter(
     TC = np.full(N, np.nan)
     GAPS = np.zeros(N, dtype=bool)
     COV = np.empty((N, ns * (ns + 1) // 2)) if record_cov else None
+    sig_g = robot.geometry_sigma()  # stated geometry uncertainty: carried as a consider covariance
+    COVC = np.empty_like(COV) if (COV is not None and sig_g is not None) else None
 
     x = np.array(x0, dtype=float)
     P = np.diag(cfg.tuning.p0.diag(n))
+    D = None if sig_g is None else consider.initial_sensitivity(robot, x, cfg.sensors)
     if constrained and not cfg.open_loop:
-        x, P = constrain(robot, cfg, x, P)[:2]
+        x, P, D = constrain_step(robot, cfg, x, P, D)
     X[0] = x
-    SIG[0] = np.sqrt(np.maximum(np.diag(P), 0.0))
+    SIG[0] = posterior_sigma(P, D, sig_g)
     if COV is not None:
         COV[0] = pack_upper(P)
+    if COVC is not None:
+        COVC[0] = pack_upper(consider.consider_cov(D, sig_g))
     step_report = max(1, N // 200)
     perf = time.perf_counter
 
@@ -574,31 +623,37 @@ def run_filter(
         TEN[k - 1] = _tension(robot, x, tau)  # at the posterior of k−1 under its own input
         m_sub, dt = steps.substeps(k - 1)
         GAPS[k] = bool(steps.is_gap[k - 1])
+        if D is not None:
+            D = predict_consider(robot, cfg, x, D, tau, dt, m_sub)
         x, P, _ = predict(robot, cfg, x, P, tau, dt, m_sub)
         t1 = perf()
         if not cfg.open_loop:
             # the previous sample's readings were used in a correction from k = 2 on (sample 0 only gave x0)
             prev = theta_meas[k - 1, obs_idx] if k >= 2 else None
-            x, P, nis, m, lds = correct(robot, cfg, x, P, theta_meas[k, obs_idx], prev, m_sub * dt)
+            x, P, nis, m, lds, K = correct(robot, cfg, x, P, theta_meas[k, obs_idx], prev, m_sub * dt)
             if m:
                 NIS[k], NOBS[k], LDS[k] = nis, m, lds
+                if D is not None:
+                    D = consider.correct_sensitivity(D, K, s + 3 + obs_idx[np.isfinite(theta_meas[k, obs_idx])])
             if constrained:
-                x, P = constrain(robot, cfg, x, P)[:2]
+                x, P, D = constrain_step(robot, cfg, x, P, D)
         t2 = perf()
         TP[k] = t1 - t0
         TC[k] = t2 - t1
         check_step(robot, x, P, float(t[k]))
         X[k] = x
-        SIG[k] = np.sqrt(np.maximum(np.diag(P), 0.0))
+        SIG[k] = posterior_sigma(P, D, sig_g)
         if COV is not None:
             COV[k] = pack_upper(P)
+        if COVC is not None:
+            COVC[k] = pack_upper(consider.consider_cov(D, sig_g))
         if progress is not None and k % step_report == 0:
             progress(step_report)
     TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg))
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
-                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV, log_det_s=LDS)
+                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV, log_det_s=LDS, cov_consider=COVC)
 
 
 def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray, P_s: np.ndarray):

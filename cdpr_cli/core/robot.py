@@ -13,6 +13,16 @@ def _frozen(a: object, dtype: type = float) -> np.ndarray:
     return arr
 
 
+@dataclass(frozen=True)
+class Calibration:
+    """The stated 1σ uncertainty of the geometry a robot file gives (the robot's ``[calibration]`` table):
+    of every exit-point coordinate and of every l0 (m), independent. The filter carries it as a consider
+    covariance (:mod:`cdpr_cli.core.consider`): the estimate is unchanged, its reported σ includes it."""
+
+    exit_point: float = 0.0
+    l0: float = 0.0
+
+
 @dataclass(frozen=True, eq=False)
 class Robot:
     """A point-mass cable-suspended robot with ``n`` winch-driven cables.
@@ -36,6 +46,7 @@ class Robot:
     motor_names: tuple[str, ...] = ()
     angle_sign: np.ndarray | None = None  # (n,) +-1: logged angle = sign * theta + offset
     angle_offset: np.ndarray | None = None  # (n,) rad
+    calibration: Calibration | None = None  # stated geometry uncertainty (None: the geometry is taken as exact)
 
     def __post_init__(self) -> None:
         n = len(self.exit_points)
@@ -68,6 +79,14 @@ class Robot:
     def mass_diag(self) -> np.ndarray:
         """Diagonal of the constant mass matrix M (eq 41)."""
         return np.concatenate([np.full(3, self.mass), self.motor_inertia])
+
+    def geometry_sigma(self) -> np.ndarray | None:
+        """1σ of the geometry parameters g = [a_1x, a_1y, a_1z, …, a_nz, l0_1 … l0_n] (4n,), or None when the
+        robot states no calibration uncertainty (or a zero one): the order of :mod:`cdpr_cli.core.consider`."""
+        c = self.calibration
+        if c is None or (c.exit_point == 0.0 and c.l0 == 0.0):
+            return None
+        return np.concatenate([np.full(3 * self.n, float(c.exit_point)), np.full(self.n, float(c.l0))])
 
     def cable_lengths(self, theta: np.ndarray) -> np.ndarray:
         """Eq 3, l = l0 + r theta, for any leading shape of ``theta`` (..., n)."""
