@@ -64,6 +64,9 @@ CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
 """H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
 ConstraintWork = namedtuple("ConstraintWork", "g H PHt S piv Kt IKH T Pq3 pqm ph")
 """g(x), H_c, P H_cᵀ, S and its pivots, Kᵀ, I − K H_c, a product and Φ_q, Φ of ``ekf.constrain``."""
+ConsiderWork = namedtuple("ConsiderWork", "ws xx XN Avv Avq Ag Dn hg T")
+"""A transition's work, its state, A_vv, the stiffness, ∂q̈/∂g, the new D, ∂[Φ; Φ_q q̇]/∂g and a product, of
+the consider sensitivity (:mod:`cdpr_cli.core.consider`)."""
 
 
 @njit(cache=True)
@@ -93,6 +96,15 @@ def predict_work(n):
     return PredictWork(np.empty((3, ns)), np.empty(ns), np.empty((s, s)), np.empty((ns, ns)), np.empty((s, ns)),
                        np.empty((s, s)), np.empty((ns, ns)), np.empty((ns, ns)), np.empty((ns, ns)),
                        np.empty((ns, ns)), np.empty((s, s)))
+
+
+@njit(cache=True)
+def consider_work(n):
+    """Work arrays of the consider sensitivity's kernels (:func:`_consider_predict` …)."""
+    s = 3 + n
+    ns, ng = 2 * s, 4 * n
+    return ConsiderWork(transition_work(n), np.empty(ns), np.empty((3, ns)), np.empty((s, s)), np.empty((s, s)),
+                        np.empty((s, ng)), np.empty((ns, ng)), np.empty((2 * n, ng)), np.empty((2 * n, ng)))
 
 
 @njit(cache=True)
@@ -693,6 +705,138 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
             P[j, i] = P[i, j]
 
 
+# ---------------------------------------------------------------------------------------------------
+# the consider sensitivity D = ∂e/∂g (cdpr_cli.core.consider), g = [a_1x … a_nz, l0_1 … l0_n]
+# ---------------------------------------------------------------------------------------------------
+@_inline
+def _phi_g(Pq3, pqm, r, i, col, n):
+    """∂Φ_i/∂g_col (consider.phi_g) from Φ_q: −2 (p − a_i)_k = −Pq3[i, k], −2 l_i = pqm_i / r_i; 0 off cable i."""
+    if col < 3 * n:
+        return -Pq3[i, col - 3 * i] if col // 3 == i else 0.0
+    return pqm[i] / r[i] if col - 3 * n == i else 0.0
+
+
+@_inline
+def _accel_g(mdl, form, ws, Ag):
+    """consider.accel_g from the transition's q-parts: penalty −M̄⁻¹ αω² Φ_qᵀΦ_g, UK/UKP −φ² M^{−½} B⁺ Φ_g."""
+    Pq3, pqm, r, w = ws.Pq3, ws.pqm, mdl.r, mdl.w
+    n = Pq3.shape[0]
+    s = 3 + n
+    ng = 4 * n
+    for j in range(s):
+        for c in range(ng):
+            i = c // 3 if c < 3 * n else c - 3 * n  # the cable of parameter c
+            pg = _phi_g(Pq3, pqm, r, i, c, n)
+            if form.kind == 0:
+                pq = Pq3[i, j] if j < 3 else (pqm[i] if j == 3 + i else 0.0)
+                Ag[j, c] = form.c3 * (pq * pg)
+            else:
+                Ag[j, c] = -(form.c2 * (w[j] * (ws.Bp[j, i] * pg)))
+    if form.kind == 0:
+        _lu_solve(ws.Ms, ws.piv, s, Ag, ng)
+        for j in range(s):
+            for c in range(ng):
+                Ag[j, c] = -Ag[j, c]
+
+
+@_inline
+def _consider_predict(x, D, tau, h, nsub, mdl, form, cs):
+    """ekf.predict_consider: D ← A D + [h ∂q̈/∂g; 0] over ``nsub`` sub-steps from the posterior x (not changed),
+    A = eq 35's with the constraint stiffness."""
+    ns, ng = D.shape[0], D.shape[1]
+    s = ns // 2
+    ws, xx, XN, Avv, Avq, Ag, Dn = cs.ws, cs.xx, cs.XN, cs.Avv, cs.Avq, cs.Ag, cs.Dn
+    for i in range(ns):
+        xx[i] = x[i]
+    for _j in range(nsub):
+        _transition(xx, tau, h, True, False, mdl, form, ws, XN, 0, Avv)
+        _stiffness(mdl, form, ws, Avq)
+        _accel_g(mdl, form, ws, Ag)
+        for i in range(s):
+            for c in range(ng):
+                acc = 0.0
+                for j in range(s):
+                    acc += Avv[i, j] * D[j, c] + Avq[i, j] * D[s + j, c]
+                Dn[i, c] = D[i, c] + h * (acc + Ag[i, c])
+                Dn[s + i, c] = D[s + i, c] + h * D[i, c]
+        for i in range(ns):
+            xx[i] = XN[0, i]
+            for c in range(ng):
+                D[i, c] = Dn[i, c]
+
+
+@_inline
+def _consider_correct(D, K, idx, m, T):
+    """consider.correct_sensitivity: D ← D − K D[idx] (H selects x[idx]; K from :func:`_correct`)."""
+    ns, ng = D.shape[0], D.shape[1]
+    for a in range(m):
+        for c in range(ng):
+            T[a, c] = D[idx[a], c]
+    for i in range(ns):
+        for c in range(ng):
+            acc = 0.0
+            for a in range(m):
+                acc += K[i, a] * T[a, c]
+            D[i, c] = D[i, c] - acc
+
+
+@_inline
+def _consider_constraint_g(x, mdl, hg):
+    """∂[Φ; Φ_q q̇]/∂g at x (consider.phi_g, consider.phi_dot_g), before the constraint update moves x."""
+    a, r, l0 = mdl.a, mdl.r, mdl.l0
+    n = a.shape[0]
+    s = 3 + n
+    for i in range(2 * n):
+        for c in range(4 * n):
+            hg[i, c] = 0.0
+    for i in range(n):
+        for k in range(3):
+            hg[i, 3 * i + k] = -2.0 * (x[s + k] - a[i, k])
+            hg[n + i, 3 * i + k] = -2.0 * x[k]
+        hg[i, 3 * n + i] = -2.0 * (l0[i] + r[i] * x[s + 3 + i])
+        hg[n + i, 3 * n + i] = -2.0 * r[i] * x[3 + i]
+
+
+@_inline
+def _consider_constrain(D, kw, hg, T):
+    """consider.constrain_sensitivity: D ← D − K (H_c D + ∂h_c/∂g), H_c and Kᵀ from :func:`_constrain`."""
+    H, Kt = kw.H, kw.Kt
+    m, ns = H.shape[0], H.shape[1]
+    ng = D.shape[1]
+    for b in range(m):
+        for c in range(ng):
+            acc = 0.0
+            for j in range(ns):
+                acc += H[b, j] * D[j, c]
+            T[b, c] = acc + hg[b, c]
+    for i in range(ns):
+        for c in range(ng):
+            acc = 0.0
+            for b in range(m):
+                acc += Kt[b, i] * T[b, c]
+            D[i, c] = D[i, c] - acc
+
+
+@_inline
+def _consider_out(P, D, sig_g, SIG, COVC, row, record):
+    """SIG[row] = √diag(P + D Σ_g Dᵀ) (ekf.posterior_sigma); COVC[row] ← packed D Σ_g Dᵀ when ``record``."""
+    ns, ng = D.shape[0], D.shape[1]
+    c = 0
+    for i in range(ns):
+        acc = 0.0
+        for k in range(ng):
+            v = D[i, k] * sig_g[k]
+            acc += v * v
+        SIG[row, i] = math.sqrt(max(P[i, i] + acc, 0.0))
+        if record:
+            for j in range(i, ns):
+                acc = 0.0
+                for k in range(ng):
+                    acc += (D[i, k] * sig_g[k]) * (D[j, k] * sig_g[k])
+                COVC[row, c] = acc
+                c += 1
+
+
 @_inline
 def _matmul(A, B, out):
     """out = A B for square A, B, each entry summed over k in order (the loops' products, one place)."""
@@ -758,7 +902,7 @@ def _check(x, P, centre, s):
 
 @_jit
 def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag, qstep, centre,
-              x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV):
+              x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, D, sig_g, COVC):
     """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
     place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
     so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0);
@@ -766,7 +910,8 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
 
     ``mdl`` a :class:`Model`, ``form`` a :class:`Form`, ``opts`` :class:`Options`; TP, TC receive clock
     ticks; NIS and LDS the NIS and log det S of each correction; COV (rows × 2s(2s+1)/2, or no rows) the
-    packed posterior P of each sample when it has rows.
+    packed posterior P of each sample when it has rows. D (2s × 4n, or no columns) the consider sensitivity,
+    carried in place, with the geometry's 1σ ``sig_g``: SIG then includes D Σ_g Dᵀ, packed into COVC when it has rows.
     Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the workspace, at step k.
     """
     n = tau_in.shape[1]
@@ -784,6 +929,8 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
     tau = np.empty(n)
     t0 = 0
     t1 = 0
+    consider = sig_g.shape[0] > 0
+    cs = consider_work(n)
     # k = N is a last, partial pass: only the tension at the last sample (its posterior, its input)
     for k in range(k0, k1 + 1 if k1 == N else k1):
         if opts.timed:
@@ -793,6 +940,8 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
         _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break
+        if consider:
+            _consider_predict(x, D, tau, hsub[k - 1 - base], nsub[k - 1 - base], mdl, form, cs)
         _predict(x, P, tau, hsub[k - 1 - base], nsub[k - 1 - base], opts.exact, opts.stiff, mdl, form, Qd, ws, pw,
                  k < 0)
         if gap[k - 1 - base]:
@@ -807,8 +956,14 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
                 NIS[k - base] = nis
                 LDS[k - base] = lds
                 NOBS[k - base] = mk
+                if consider:
+                    _consider_correct(D, cw.K, cw.idx, mk, cs.T)
             if opts.constrained:
+                if consider:
+                    _consider_constraint_g(x, mdl, cs.hg)
                 _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw)
+                if consider:
+                    _consider_constrain(D, kw, cs.hg, cs.T)
         if opts.timed:
             t2 = _ticks(opts.clock_id)
             TP[k - base] = t1 - t0
@@ -819,16 +974,31 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
         for i in range(ns):
             X[k - base, i] = x[i]
             SIG[k - base, i] = math.sqrt(max(P[i, i], 0.0))
+        if consider:
+            _consider_out(P, D, sig_g, SIG, COVC, k - base, COVC.shape[0] > 0)
         if record:
             _triangle(P, COV, k - base, True)
     return 0, k1
 
 
 @_jit
-def constrain_state(x, P, mdl, opts):
-    """The initial state's constraint update (ekf.run_filter does it before the first step)."""
+def constrain_state(x, P, mdl, opts, D):
+    """The initial state's constraint update (ekf.run_filter does it before the first step), with the
+    consider sensitivity D when it has columns."""
     n = mdl.a.shape[0]
-    _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, constraint_work(n))
+    kw = constraint_work(n)
+    cs = consider_work(n)
+    if D.shape[1] > 0:
+        _consider_constraint_g(x, mdl, cs.hg)
+    _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw)
+    if D.shape[1] > 0:
+        _consider_constrain(D, kw, cs.hg, cs.T)
+
+
+@_jit
+def consider_out(P, D, sig_g, SIG, COVC, record):
+    """:func:`_consider_out` of the initial state (row 0)."""
+    _consider_out(P, D, sig_g, SIG, COVC, 0, record)
 
 
 @_jit

@@ -127,7 +127,7 @@ class EstimateResult:
     x_smooth: np.ndarray | None = None  # (N, 2s) RTS-smoothed state, when smoothed
     sigma_smooth: np.ndarray | None = None  # (N, 2s) its 1σ
     log_det_s: np.ndarray | None = None  # (N,) log det S of each correction (NaN where none), for the likelihood
-    # (N, 2s(2s+1)/2) packed D Σ_g Dᵀ, the stated geometry uncertainty's part of the covariance (cdpr_cli.core.consider),
+    # (N, 2s(2s+1)/2) packed D Σ_g Dᵀ, the stated geometry uncertainty's part of the covariance (core.consider),
     # when the robot states one and P is recorded: ``cov`` stays P (the smoother's), ``sigma`` includes it
     cov_consider: np.ndarray | None = None
 

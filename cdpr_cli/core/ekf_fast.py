@@ -30,7 +30,15 @@ from types import ModuleType
 
 import numpy as np
 
-from cdpr_cli.core.ekf import EstimateResult, FilterConfig, FilterDivergence, smoother_config, steps_of
+from cdpr_cli.core import consider
+from cdpr_cli.core.ekf import (
+    EstimateResult,
+    FilterConfig,
+    FilterDivergence,
+    posterior_sigma,
+    smoother_config,
+    steps_of,
+)
 from cdpr_cli.core.formulations import Filter
 from cdpr_cli.core.robot import Robot
 
@@ -150,9 +158,11 @@ def run_filter_fast(
                           tension=np.empty((N, n)), nis=np.empty(N), log_det_s=np.empty(N),
                           n_obs=np.empty(N, dtype=int),
                           predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n,
-                          cov=np.empty((N, ns * (ns + 1) // 2)) if record_cov else None)
+                          cov=np.empty((N, ns * (ns + 1) // 2)) if record_cov else None,
+                          cov_consider=(np.empty((N, ns * (ns + 1) // 2))
+                                        if record_cov and robot.geometry_sigma() is not None else None))
     names = ("x", "sigma", "tension", "nis", "log_det_s", "n_obs", "predict_s", "correct_s", "gaps") + \
-        (("cov",) if record_cov else ())
+        (("cov",) if record_cov else ()) + (("cov_consider",) if full.cov_consider is not None else ())
     for start, part in iter_filter_fast(robot, t, theta_meas, effort, effort_kind, x0, cfg, chunk=chunk,
                                         timed=timed, record_cov=record_cov):
         full.meta.update(part.meta)
@@ -208,11 +218,17 @@ def iter_filter_fast(
 
     x = np.array(x0, dtype=float)
     P = np.diag(cfg.tuning.p0.diag(n))
+    # the stated geometry uncertainty, carried as a consider covariance (cdpr_cli.core.consider); none: no columns
+    sig_g = robot.geometry_sigma()
+    D = (np.zeros((ns, 0)) if sig_g is None else _f64(consider.initial_sensitivity(robot, x, cfg.sensors)))
+    sig_g = np.zeros(0) if sig_g is None else _f64(sig_g)
+    rec_c = record_cov and sig_g.size > 0
     if opts.constrained and not cfg.open_loop:
-        K.constrain_state(x, P, mdl, opts)
+        K.constrain_state(x, P, mdl, opts, D)
     # sample 0 is the prior: no step before it (no NIS, no timing); later parts start with the carried sample
-    carry = (x.copy(), np.sqrt(np.maximum(np.diag(P), 0.0)), np.nan, 0, False, np.nan, np.nan, np.nan,
-             _pack(P) if record_cov else None)
+    carry = (x.copy(), posterior_sigma(P, D if sig_g.size else None, sig_g), np.nan, 0, False, np.nan, np.nan,
+             np.nan, _pack(P) if record_cov else None,
+             _pack(consider.consider_cov(D, sig_g)) if rec_c else None)
     step = max(1, int(chunk))
     k0 = 1
     while True:
@@ -224,13 +240,16 @@ def iter_filter_fast(
         TP, TC = np.full(rows, np.nan), np.full(rows, np.nan)
         NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
         COV = np.empty((rows if record_cov else 0, nc))
+        COVC = np.empty((rows if rec_c else 0, nc))
         X[0], SIG[0], NIS[0], NOBS[0], GAPS[0], TP[0], TC[0], LDS[0] = carry[:8]
         if record_cov:
             COV[0] = carry[8]
+        if rec_c:
+            COVC[0] = carry[9]
         # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1); per chunk, so an hour-long log needs no such arrays whole
         gap, nsub, hsub = _substeps(steps, k0 - 1, k1 - 1)
         status, k = K.run_chunk(k0, k1, N, k0 - 1, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag,
-                                qstep, centre, x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV)
+                                qstep, centre, x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, D, sig_g, COVC)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
         TP[1:] *= K.TICK_S  # clock ticks → s
@@ -239,10 +258,11 @@ def iter_filter_fast(
         m = rows if last else rows - 1  # the newest sample waits for its tension (the next step's)
         if not last:
             carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m], LDS[m],
-                     COV[m].copy() if record_cov else None)
+                     COV[m].copy() if record_cov else None, COVC[m].copy() if rec_c else None)
         yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m], nis=NIS[:m],
                                      log_det_s=LDS[:m], n_obs=NOBS[:m].astype(int), predict_s=TP[:m], correct_s=TC[:m],
-                                     gaps=GAPS[:m], n=n, meta=dict(meta), cov=COV[:m] if record_cov else None)
+                                     gaps=GAPS[:m], n=n, meta=dict(meta), cov=COV[:m] if record_cov else None,
+                                     cov_consider=COVC[:m] if rec_c else None)
         if last:
             break
         k0 = k1

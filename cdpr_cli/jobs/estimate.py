@@ -134,6 +134,7 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
         res = prep.filt(*prep.filter_args(), progress.advance, record_cov=prep.record_cov)
     if cfg.smoother == "rts":
         xs, ss = stream.smoother(prep).block(0, res.x.shape[0], res.x, res.cov)
+        ss = stream.with_consider(ss, res.cov_consider)
         res = replace(res, x_smooth=xs, sigma_smooth=ss)
     table: dict[str, np.ndarray] = {}
     meas = measure(prep, [(0, res)], lambda start, part, rows: table.update(rows))

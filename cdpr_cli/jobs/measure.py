@@ -125,13 +125,14 @@ class Measure:
         has_p, has_v = tr is not None and tr.p is not None, tr is not None and tr.v is not None
         # consistency against the truth: NEES from the P blocks, coverage, σ/RMS
         nees: dict[str, np.ndarray] = {}
+        cov = part.cov if part.cov is None or part.cov_consider is None else part.cov + part.cov_consider
         if has_p:
-            cp = None if part.cov is None else _blocks(part.cov, s, ns)
+            cp = None if cov is None else _blocks(cov, s, ns)
             self.cons_p.add(start, part.p - ref_p, part.sigma[:, s:s + 3], cp)
             if cp is not None:
                 nees["nees_p"] = metrics.nees(part.p - ref_p, cp)
         if has_v:
-            cv = None if part.cov is None else _blocks(part.cov, 0, ns)
+            cv = None if cov is None else _blocks(cov, 0, ns)
             self.cons_v.add(start, part.v - ref_v, part.sigma[:, :3], cv)
             if cv is not None:
                 nees["nees_v"] = metrics.nees(part.v - ref_v, cv)

@@ -58,7 +58,20 @@ def _rows(res: EstimateResult, a: int, b: int) -> EstimateResult:
                           predict_s=res.predict_s[a:b],
                           correct_s=res.correct_s[a:b], gaps=res.gaps[a:b], n=res.n, meta=res.meta,
                           cov=_cut(res.cov, a, b), x_smooth=_cut(res.x_smooth, a, b),
-                          sigma_smooth=_cut(res.sigma_smooth, a, b))
+                          sigma_smooth=_cut(res.sigma_smooth, a, b), cov_consider=_cut(res.cov_consider, a, b))
+
+
+def _diagonal(ns: int) -> np.ndarray:
+    """Positions of the diagonal in a packed upper triangle (ekf.pack_upper) of an ns × ns matrix."""
+    return np.cumsum(np.r_[0, np.arange(ns, 1, -1)])
+
+
+def with_consider(sigma: np.ndarray, cov_consider: np.ndarray | None) -> np.ndarray:
+    """A smoothed σ with the stated geometry uncertainty's part added (cdpr_cli.core.consider): the filtered
+    D Σ_g Dᵀ of the same sample, since the smoother's gain uses P alone and cannot remove a geometry error."""
+    if cov_consider is None:
+        return sigma
+    return np.sqrt(sigma**2 + np.maximum(cov_consider[:, _diagonal(sigma.shape[1])], 0.0))
 
 
 def smoother(prep: Prepared):  # noqa: ANN202 - a block smoother
@@ -113,7 +126,8 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
 
     n, ns = prep.robot.n, 2 * prep.robot.s
     nc = ns * (ns + 1) // 2
-    width = ns + nc + n + 5
+    ncc = nc if prep.record_cov and prep.model_robot.geometry_sigma() is not None else 0  # packed D Σ_g Dᵀ
+    width = ns + nc + n + 5 + ncc
     meta: dict = {}
     bounds: list[tuple[int, int]] = []
     with tempfile.TemporaryFile(dir=where, prefix=".cdpr-spill-") as fwd, \
@@ -124,6 +138,8 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
             rec[:, :ns], rec[:, ns:ns + nc], rec[:, ns + nc:ns + nc + n] = part.x, part.cov, part.tension
             rec[:, -5], rec[:, -4], rec[:, -3], rec[:, -2] = part.nis, part.n_obs, part.predict_s, part.correct_s
             rec[:, -1] = part.gaps
+            if ncc:
+                rec[:, ns + nc + n:ns + nc + n + ncc] = part.cov_consider
             fwd.write(rec.tobytes())
             bounds.append((start, start + m))
             meta = part.meta
@@ -138,6 +154,7 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
         for a, b in reversed(bounds):
             rec = read(fwd, a, b, width)
             xs, ss = sm.block(a, b, rec[:, :ns], rec[:, ns:ns + nc])
+            ss = with_consider(ss, rec[:, ns + nc + n:ns + nc + n + ncc] if ncc else None)
             bwd.seek(a * 2 * ns * 8)
             bwd.write(np.hstack([xs, ss]).tobytes())
             progress.advance(b - a)
@@ -146,8 +163,9 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
             rec, smo = read(fwd, a, b, width), read(bwd, a, b, 2 * ns)
             x = rec[:, :ns]
             cov = rec[:, ns:ns + nc]
-            diag = np.cumsum(np.r_[0, np.arange(ns, 1, -1)])  # packed positions of P's diagonal
-            yield a, EstimateResult(t=t[a:b], x=x, sigma=np.sqrt(np.maximum(cov[:, diag], 0.0)),
+            cc = rec[:, ns + nc + n:ns + nc + n + ncc] if ncc else None
+            var = cov[:, _diagonal(ns)] + (0.0 if cc is None else cc[:, _diagonal(ns)])
+            yield a, EstimateResult(t=t[a:b], x=x, sigma=np.sqrt(np.maximum(var, 0.0)), cov_consider=cc,
                                     tension=rec[:, ns + nc:ns + nc + n], nis=rec[:, -5], n_obs=rec[:, -4].astype(int),
                                     predict_s=rec[:, -3], correct_s=rec[:, -2], gaps=rec[:, -1].astype(bool), n=n,
                                     meta=meta, cov=cov, x_smooth=smo[:, :ns], sigma_smooth=smo[:, ns:])
