@@ -23,6 +23,11 @@ read -r -a cdpr <<< "${CDPR:-python3 -m cdpr_cli}"
 sim() { "${cdpr[@]}" simulate --quiet "$@"; }
 
 cp cdpr_cli/robots/paper.toml "$here/robot.toml"
+# the same robot with the calibration the circle, spiral and calibration logs were simulated with (1 mm, below)
+{ cat "$here/robot.toml"; printf '%s\n' "" \
+  "# The calibration of the circle, spiral and calibration logs (regenerate.sh: --calibration-error 1 mm): 1σ of" \
+  "# every exit-point coordinate and of every l0, what \`cdpr fk-band sample_logs/calibration.mcap\` also measures." \
+  "[calibration]" "exit_point = 0.001" "l0 = 0.001"; } > "$here/robot_calibrated.toml"
 line=(--trajectory line --sensor encoder --ppr 150 --rate 1000 --no-friction --seed 1)
 sim "${line[@]}" -o "$here/line_encoder.mcap"
 sim "${line[@]}" -o "$here/line_encoder.csv"
