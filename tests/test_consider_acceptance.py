@@ -60,7 +60,7 @@ def test_experiment_tuning_rms_is_the_papers_level():
 def test_sensors_tuning_coverage_at_the_measured_level(log, flt):
     """The consider term lifts the sensors tuning's coverage, not to 0.7 in x, y (the free arc's cogging drift)."""
     cov, cov0 = _coverage(metrics(log, flt, "sensors")), _coverage(metrics(log, flt, "sensors", "robot.toml"))
-    # measured: circle P 0.56/0.56/0.81, UK 0.61/0.65/0.89; spiral P 0.37/0.38/0.69, UK 0.44/0.47/0.74
+    # measured: circle P 0.56/0.56/0.81, UK 0.61/0.65/0.89; spiral P 0.37/0.38/0.69, UK 0.44/0.47/0.74 (7ce310e)
     low = {"circle_resolver.mcap": (0.5, 0.75), "spiral_resolver.mcap": (0.33, 0.62)}[log]
     for ax in AXES:
         assert cov[ax] >= (low[1] if ax == "z" else low[0]), (ax, cov)
