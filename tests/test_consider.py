@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,13 +82,14 @@ def test_accel_g_is_the_stabilisation_pull_of_a_shifted_manifold(paper_robot, st
 
 
 def _moving_log(robot: Robot, N: int = 400):
+    """The simulator's plant under torques wobbling around a static balance, 500 Hz, angles with 1e-4 rad noise."""
+    from test_ekf import holding
+
     from cdpr_cli.core.simulate import MotorFriction, Plant, motor_state
 
     dt = 2e-3
     p0 = np.array([0.8, 0.9, 0.95])
     t = np.arange(N) * dt
-    from test_ekf import holding
-
     tau = holding(robot, p0) + 0.03 * np.sin(2 * np.pi * np.outer(t, [1.0, 1.5, 2.0, 2.5]))
     P, V = Plant(robot, MotorFriction.of(robot, coulomb=False)).integrate(p0, np.zeros(3), tau[:-1], dt, 10)
     theta, _ = motor_state(robot, P, V)
@@ -201,8 +203,8 @@ def test_robot_file_calibration_table(tmp_path):
     from cdpr_cli.config import load_robot, robot_to_toml
     from cdpr_cli.errors import ConfigError
 
-    base = (tmp_path / "r.toml")
-    src = (__import__("pathlib").Path(__file__).resolve().parents[1] / "sample_logs" / "robot_calibrated.toml")
+    base = tmp_path / "r.toml"
+    src = Path(__file__).resolve().parents[1] / "sample_logs" / "robot_calibrated.toml"
     text = src.read_text()
     r = load_robot(src)
     assert r.calibration == Calibration(exit_point=0.001, l0=0.001)
