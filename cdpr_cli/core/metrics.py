@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 AXES = ("x", "y", "z")
+
+
+def _by_column(a: np.ndarray) -> np.ndarray:
+    """``a`` (N, k) as a C-contiguous (k, N) copy: numpy reduces a long contiguous row ~10x faster than it
+    reduces a tall (N, 3) array along its first axis, so the accumulators below reduce rows of this."""
+    return np.ascontiguousarray(np.asarray(a, dtype=float).T)
 
 
 @dataclass(frozen=True)
@@ -93,23 +100,24 @@ class ErrorAccumulator:
         self.n = np.zeros(width, dtype=np.int64)
 
     def add(self, est: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None) -> None:
-        e = np.asarray(est, dtype=float) - np.asarray(ref, dtype=float)
+        e = _by_column(est) - _by_column(ref)  # (width, m)
         if self.per_column:
             ok = np.isfinite(e)
             if mask is not None:
-                ok &= mask[:, None]
+                ok &= mask[None, :]
             e = np.where(ok, e, 0.0)
-            self.n += ok.sum(axis=0)
+            self.n += np.count_nonzero(ok, axis=1)
         else:
-            ok = np.isfinite(e).all(axis=1)
-            if mask is not None:
-                ok &= mask
-            if not ok.all():  # the usual part has no gap: no copy of it
-                e = e[ok]
-            self.n += e.shape[0]
-        if e.shape[0]:
-            self.ss += np.einsum("ij,ij->j", e, e)
-            self.mx = np.maximum(self.mx, np.max(np.abs(e), axis=0))
+            ok = np.isfinite(e)
+            if not ok.all() or mask is not None:  # the usual part has no gap: no copy of it
+                keep = ok.all(axis=0)
+                if mask is not None:
+                    keep &= mask
+                e = e[:, keep]
+            self.n += e.shape[1]
+        if e.shape[1]:
+            self.ss += np.einsum("ij,ij->i", e, e)
+            self.mx = np.maximum(self.mx, np.max(np.abs(e), axis=1))
 
     def rms(self) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -132,9 +140,9 @@ class InsideAccumulator:
         self.n = 0
 
     def add(self, p: np.ndarray, center: np.ndarray) -> None:
-        d = np.abs(np.asarray(p) - np.asarray(center))
-        ok = np.all(np.isfinite(d), axis=1)
-        self.inside += np.count_nonzero(d[ok] <= self.half_width, axis=0)
+        d = np.abs(_by_column(p) - _by_column(center))  # (3, m)
+        ok = np.isfinite(d).all(axis=0)
+        self.inside += np.count_nonzero((d <= self.half_width[:, None]) & ok, axis=1)
         self.n += int(np.count_nonzero(ok))
 
     def fractions(self) -> tuple[float, float, float]:
@@ -193,16 +201,39 @@ def nis_consistency(nis: np.ndarray, n_obs: np.ndarray) -> dict:
 
 
 def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """eᵀ P⁻¹ e per sample for errors (N, d) and covariances (N, d, d) (NaN where P is singular or e missing)."""
-    out = np.full(err.shape[0], np.nan)
-    ok = np.all(np.isfinite(err), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
-    if np.any(ok):
-        try:
-            sol = np.linalg.solve(cov[ok], err[ok][..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            return out
-        out[ok] = np.einsum("ij,ij->i", err[ok], sol)
+    """eᵀ P⁻¹ e per sample for errors (N, 3) and covariances (N, 3, 3) (NaN where P is singular or e missing).
+
+    P⁻¹ e = adj(P) e / det P, the 3 × 3 inverse by cofactors, evaluated elementwise over the samples
+    (a batched LAPACK solve costs ~20x more per sample for a 3 × 3 system; the two agree to round-off
+    times P's condition number).
+    """
+    err, cov = np.asarray(err, dtype=float), np.asarray(cov, dtype=float)
+    if err.shape[1:] != (3,) or cov.shape[1:] != (3, 3):
+        raise ValueError(f"nees takes errors (N, 3) and covariances (N, 3, 3), got {err.shape} and {cov.shape}")
+    e = _by_column(err)
+    p = np.ascontiguousarray(cov.reshape(-1, 9).T).reshape(3, 3, -1)  # p[i, j] is P_ij over the samples
+    # cofactors C_ij of P; adj(P) = Cᵀ
+    c = np.empty_like(p)
+    for i in range(3):
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            c[i, j] = p[i1, j1] * p[i2, j2] - p[i1, j2] * p[i2, j1]
+    det = p[0, 0] * c[0, 0] + p[0, 1] * c[0, 1] + p[0, 2] * c[0, 2]
+    q = np.zeros_like(det)
+    for i in range(3):
+        q += e[i] * (c[0, i] * e[0] + c[1, i] * e[1] + c[2, i] * e[2])  # e_i (adj(P) e)_i
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = q / det
+    out[~((det != 0) & np.isfinite(out))] = np.nan
     return out
+
+
+@lru_cache(maxsize=1)
+def _chi2_3() -> tuple[float, float]:
+    """The per-sample 95 % band of a 3-dof NEES (computed once: scipy's inverse χ² costs ~50 µs a call)."""
+    lo, hi = chi2_band(3.0)
+    return float(lo), float(hi)
 
 
 class ConsistencyAccumulator:
@@ -218,20 +249,24 @@ class ConsistencyAccumulator:
         self.nees_in = 0
         self.nees_n = 0
 
-    def add(self, start: int, err: np.ndarray, sigma: np.ndarray, cov: np.ndarray | None = None) -> None:
-        """Errors (m, 3) of samples ``start …``, their 1σ (m, 3) and, optionally, covariance blocks (m, 3, 3)."""
-        ok = np.isfinite(err) & np.isfinite(sigma)
-        self.sig[start: start + err.shape[0]] = np.where(ok, sigma, np.nan)
-        e = np.where(ok, err, 0.0)
-        self.err2 += np.sum(e * e, axis=0)
-        self.inside += np.sum(ok & (np.abs(np.where(ok, err, np.inf)) <= 2.0 * np.where(ok, sigma, 0.0)), axis=0)
-        self.count += np.sum(ok, axis=0)
-        if cov is not None:
-            v = nees(err, cov)
-            v = v[np.isfinite(v)]
-            lo, hi = chi2_band(3)
+    def add(self, start: int, err: np.ndarray, sigma: np.ndarray, cov: np.ndarray | None = None,
+            nees_values: np.ndarray | None = None) -> None:
+        """Errors (m, 3) of samples ``start …``, their 1σ (m, 3) and, optionally, covariance blocks (m, 3, 3)
+        or their NEES already computed (``nees_values``, (m,): :func:`nees` of the same errors and blocks)."""
+        e, sg = _by_column(err), _by_column(sigma)  # (3, m)
+        ok = np.isfinite(e) & np.isfinite(sg)
+        self.sig[start: start + e.shape[1]] = np.where(ok, sg, np.nan).T
+        e0 = np.where(ok, e, 0.0)
+        self.err2 += np.einsum("ij,ij->i", e0, e0)
+        self.inside += np.count_nonzero(ok & (np.abs(e0) <= 2.0 * np.where(ok, sg, 0.0)), axis=1)
+        self.count += np.count_nonzero(ok, axis=1)
+        if nees_values is None and cov is not None:
+            nees_values = nees(err, cov)
+        if nees_values is not None:
+            v = nees_values[np.isfinite(nees_values)]
+            lo, hi = _chi2_3()
             self.nees_sum += float(np.sum(v))
-            self.nees_in += int(np.sum((v >= lo) & (v <= hi)))
+            self.nees_in += int(np.count_nonzero((v >= lo) & (v <= hi)))
             self.nees_n += v.size
 
     def result(self) -> dict:

@@ -3,6 +3,8 @@ part's table rows (:class:`Measure`)."""
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from cdpr_cli import __version__
@@ -43,15 +45,16 @@ def check_innovations(log: Log, res: EstimateResult, per_angle_limit: float = fl
         + what, path=log.source, where=f"t={ex.t_peak:.6g} s", hint=hint)
 
 
+@lru_cache(maxsize=8)
+def _block_columns(first: int, ns: int) -> list[int]:
+    """Where P[first + a, first + b] (a, b < 3, row-major) sits in a packed upper triangle of size ns."""
+    iu = {(i, j): c for c, (i, j) in enumerate(zip(*np.triu_indices(ns), strict=True))}
+    return [iu[tuple(sorted((first + a, first + b)))] for a in range(3) for b in range(3)]
+
+
 def _blocks(cov: np.ndarray, first: int, ns: int) -> np.ndarray:
     """The 3 × 3 blocks P[first:first+3, first:first+3] of packed upper triangles (m, ns(ns+1)/2)."""
-    iu = {(i, j): c for c, (i, j) in enumerate(zip(*np.triu_indices(ns), strict=True))}
-    out = np.empty((cov.shape[0], 3, 3))
-    for a in range(3):
-        for b in range(3):
-            i, j = sorted((first + a, first + b))
-            out[:, a, b] = cov[:, iu[(i, j)]]
-    return out
+    return cov[:, _block_columns(first, ns)].reshape(-1, 3, 3)
 
 
 class Measure:
@@ -125,17 +128,16 @@ class Measure:
         has_p, has_v = tr is not None and tr.p is not None, tr is not None and tr.v is not None
         # consistency against the truth: NEES from the P blocks, coverage, σ/RMS
         nees: dict[str, np.ndarray] = {}
-        cov = part.cov if part.cov is None or part.cov_consider is None else part.cov + part.cov_consider
-        if has_p:
-            cp = None if cov is None else _blocks(cov, s, ns)
-            self.cons_p.add(start, part.p - ref_p, part.sigma[:, s:s + 3], cp)
-            if cp is not None:
-                nees["nees_p"] = metrics.nees(part.p - ref_p, cp)
-        if has_v:
-            cv = None if cov is None else _blocks(cov, 0, ns)
-            self.cons_v.add(start, part.v - ref_v, part.sigma[:, :3], cv)
-            if cv is not None:
-                nees["nees_v"] = metrics.nees(part.v - ref_v, cv)
+        for key, has, acc, est, ref, first in (("nees_p", has_p, self.cons_p, part.p, ref_p, s),
+                                               ("nees_v", has_v, self.cons_v, part.v, ref_v, 0)):
+            if has:
+                err = est - ref
+                if part.cov is not None:  # the table's column and the run's NEES summary: computed once
+                    block = _blocks(part.cov, first, ns)
+                    if part.cov_consider is not None:  # P plus the consider covariance D Σ_g Dᵀ
+                        block += _blocks(part.cov_consider, first, ns)
+                    nees[key] = metrics.nees(err, block)
+                acc.add(start, err, part.sigma[:, first:first + 3], nees_values=nees.get(key))
         if self.smoothed:
             xs = part.x_smooth
             self.spos.add(xs[:, s:s + 3], ref_p)
