@@ -99,6 +99,23 @@ def test_monte_carlo_nees_of_filter_and_smoother_is_inside_its_chi2_band():
         assert lo / seeds <= v.mean() <= hi / seeds
 
 
+def test_nees_is_the_solved_quadratic_form_and_nan_where_undefined():
+    rng = np.random.default_rng(9)
+    n = 2000
+    a = rng.normal(size=(n, 3, 3)) * np.array([1e-3, 1e-2, 1.0])[:, None]  # scales of m, cm and 1
+    P = a @ a.transpose(0, 2, 1) + 1e-9 * np.eye(3)
+    P[: n // 2] += 1e-6 * rng.normal(size=(n // 2, 3, 3))  # not symmetric: the general inverse still
+    e = rng.normal(size=(n, 3)) * 1e-3
+    want = np.einsum("ij,ij->i", e, np.linalg.solve(P, e[..., None])[..., 0])
+    got = metrics.nees(e, P)
+    np.testing.assert_allclose(got, want, rtol=1e-9)  # round-off times cond(P) (≤ 1e5 here)
+    np.testing.assert_allclose(metrics.nees(e[:1], np.diag([4.0, 1.0, 0.25])[None]),
+                               [e[0, 0] ** 2 / 4 + e[0, 1] ** 2 + 4 * e[0, 2] ** 2], rtol=1e-15)
+    e[0, 1], P[1, 2, 2], P[2] = np.nan, np.inf, 0.0  # a missing error, an infinite and a singular P
+    assert np.isnan(metrics.nees(e[:3], P[:3])).all()
+    assert np.isfinite(metrics.nees(e[3:], P[3:])).all()
+
+
 def test_nis_consistency_of_chi2_samples():
     rng = np.random.default_rng(5)
     m = np.full(20000, 3)

@@ -212,18 +212,18 @@ def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
         raise ValueError(f"nees takes errors (N, 3) and covariances (N, 3, 3), got {err.shape} and {cov.shape}")
     e = _by_column(err)
     p = np.ascontiguousarray(cov.reshape(-1, 9).T).reshape(3, 3, -1)  # p[i, j] is P_ij over the samples
-    # cofactors C_ij of P; adj(P) = Cᵀ
-    c = np.empty_like(p)
-    for i in range(3):
-        i1, i2 = (i + 1) % 3, (i + 2) % 3
-        for j in range(3):
-            j1, j2 = (j + 1) % 3, (j + 2) % 3
-            c[i, j] = p[i1, j1] * p[i2, j2] - p[i1, j2] * p[i2, j1]
-    det = p[0, 0] * c[0, 0] + p[0, 1] * c[0, 1] + p[0, 2] * c[0, 2]
-    q = np.zeros_like(det)
-    for i in range(3):
-        q += e[i] * (c[0, i] * e[0] + c[1, i] * e[1] + c[2, i] * e[2])  # e_i (adj(P) e)_i
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a non-finite P: NaN below
+        # cofactors C_ij of P; adj(P) = Cᵀ
+        c = np.empty_like(p)
+        for i in range(3):
+            i1, i2 = (i + 1) % 3, (i + 2) % 3
+            for j in range(3):
+                j1, j2 = (j + 1) % 3, (j + 2) % 3
+                c[i, j] = p[i1, j1] * p[i2, j2] - p[i1, j2] * p[i2, j1]
+        det = p[0, 0] * c[0, 0] + p[0, 1] * c[0, 1] + p[0, 2] * c[0, 2]
+        q = np.zeros_like(det)
+        for i in range(3):
+            q += e[i] * (c[0, i] * e[0] + c[1, i] * e[1] + c[2, i] * e[2])  # e_i (adj(P) e)_i
         out = q / det
     out[~((det != 0) & np.isfinite(out))] = np.nan
     return out
