@@ -1,16 +1,19 @@
 """Every MCAP cdpr writes, at 3.6 M samples: written how fast, and decoded message by message by the mcap
 library's ROS 2 decoder (what tests/test_foxglove_decodable.py checks at 3 k samples).
 
-    python benchmarks/bench_foxglove.py [--samples 3600000] [--no-decode] [--json PATH]
+    python benchmarks/bench_foxglove.py [--samples 3600000] [--no-decode] [--repeat 2] [--json PATH]
 
 The log is the circle of ``long_log.py`` at 500 Hz tiled to ``--samples`` (with truth: two messages a
-sample); estimate.mcap gets the same number of rows (one message a sample). Goal (issue 14): written at
-≥ 0.5 M samples/s; every message decoded. Decoding runs the pure-Python CDR decoder of mcap_ros2 (minutes).
+sample); estimate.mcap gets the same number of rows (one message a sample), added in the 8192-sample
+parts of a streamed estimate. Each is written with LZ4 and with zstd (level 1) chunks, alternating, best
+of ``--repeat``. Goal (issue 14): written at ≥ 0.5 M samples/s; every message decoded. Decoding runs the
+pure-Python CDR decoder of mcap_ros2 (minutes).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -40,52 +43,80 @@ def _decode_all(path: Path) -> dict[str, int]:
     return counts
 
 
-def run(samples: int = 3_600_000, decode: bool = True) -> dict:
+def _write_both(log, cols: dict, tmp: Path, compression: str) -> dict:
+    """The simulated log and estimate.mcap of the same samples, with chunks in ``compression``: wall and
+    CPU seconds (CPU: this process, the SDK's compression threads included) and sizes."""
+    from cdpr_cli.ingest import mcap_writer
+    from cdpr_cli.ingest.mcap_json import write_mcap
+    from cdpr_cli.report.export import McapEstimateWriter
+
+    out: dict = {}
+    kept, mcap_writer.COMPRESSION = mcap_writer.COMPRESSION, compression
+    try:
+        for name in ("log.mcap", "estimate.mcap"):
+            path = tmp / f"{compression}-{name}"
+            t, c = time.perf_counter(), time.process_time()
+            if name == "log.mcap":
+                write_mcap(log, path)
+            else:
+                w = McapEstimateWriter(path, log.t, log.t0_ns, log.n_motors, list(cols))
+                for s in range(0, log.n_samples, 1 << 13):  # the parts of a streamed estimate
+                    w.add(s, {k: v[s: s + (1 << 13)] for k, v in cols.items()})
+                w.close({"benchmark": "bench_foxglove"})
+            out[name] = {"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - c,
+                         "mb": path.stat().st_size / 1e6}
+    finally:
+        mcap_writer.COMPRESSION = kept
+    return out
+
+
+def run(samples: int = 3_600_000, decode: bool = True, repeat: int = 2) -> dict:
     from long_log import tile
 
-    from cdpr_cli.ingest import read_log
-    from cdpr_cli.ingest.mcap_json import write_mcap
+    from cdpr_cli.ingest import mcap_writer, read_log
     from cdpr_cli.jobs import simulate as sim
-    from cdpr_cli.report.export import McapEstimateWriter, estimate_fields
+    from cdpr_cli.report.export import estimate_fields
 
-    out: dict = {"samples": samples}
+    out: dict = {"samples": samples, "default": mcap_writer.COMPRESSION, "load": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         sim.run(sim.SimulateConfig(output=str(tmp / "cycle.mcap"), trajectory="circle", rate=500.0, seed=1))
         log = tile(read_log(tmp / "cycle.mcap"), samples)
-        t = time.perf_counter()
-        write_mcap(log, tmp / "log.mcap")
-        out["log_write_s"] = time.perf_counter() - t
         n = log.n_motors
         cols = {"t": log.t}
         for _, width, _, columns in estimate_fields(n):
             src = np.random.default_rng(0).normal(size=(samples, max(width, 1)))
             cols.update({c: src[:, j] for j, c in enumerate(columns)})
-        t = time.perf_counter()
-        w = McapEstimateWriter(tmp / "estimate.mcap", log.t, log.t0_ns, n, list(cols))
-        for s in range(0, samples, 1 << 15):
-            w.add(s, {k: v[s: s + (1 << 15)] for k, v in cols.items()})
-        w.close({"benchmark": "bench_foxglove"})
-        out["estimate_write_s"] = time.perf_counter() - t
-        out["sizes_mb"] = {p.name: p.stat().st_size / 1e6 for p in (tmp / "log.mcap", tmp / "estimate.mcap")}
+        best: dict = {}
+        for _ in range(repeat):  # the two compressions alternating, best of ``repeat``
+            for comp in ("lz4", "zstd"):
+                for name, r in _write_both(log, cols, tmp, comp).items():
+                    b = best.setdefault(comp, {}).setdefault(name, r)
+                    best[comp][name] = {k: min(b[k], r[k]) for k in r}
+        out["write"] = best
         if decode:
             for name in ("log.mcap", "estimate.mcap"):
                 t = time.perf_counter()
-                out[f"{name} decoded"] = _decode_all(tmp / name)
+                out[f"{name} decoded"] = _decode_all(tmp / f"{out['default']}-{name}")
                 out[f"{name} decode_s"] = time.perf_counter() - t
+    out["load_end"] = os.getloadavg()[0]
     return out
 
 
 def report(res: dict) -> str:
     n = res["samples"]
-    lines = [f"MCAP writing, {n / 1e6:.1f} M samples (goal ≥ 0.5 M samples/s):",
-             f"  simulated log (motors + truth, 2 messages/sample): {res['log_write_s']:.1f} s, "
-             f"{n / res['log_write_s'] / 1e6:.2f} M samples/s, {res['sizes_mb']['log.mcap']:.0f} MB",
-             f"  estimate.mcap (1 message/sample):                   {res['estimate_write_s']:.1f} s, "
-             f"{n / res['estimate_write_s'] / 1e6:.2f} M samples/s, {res['sizes_mb']['estimate.mcap']:.0f} MB"]
+    lines = [f"MCAP writing, {n / 1e6:.1f} M samples (goal ≥ 0.5 M samples/s; cdpr writes {res['default']}; "
+             f"load {res['load']:.1f}-{res['load_end']:.1f}):",
+             f"  {'file':44}{'chunks':>7}{'wall':>9}{'CPU':>9}{'M samples/s':>13}{'size':>9}"]
+    what = {"log.mcap": "simulated log (motors + truth, 2 msg/sample)", "estimate.mcap": "estimate.mcap (1 msg/sample)"}
+    for name in ("log.mcap", "estimate.mcap"):
+        for comp, r in res["write"].items():
+            w = r[name]
+            lines.append(f"  {what[name]:44}{comp:>7}{w['wall_s']:7.1f} s{w['cpu_s']:7.1f} s"
+                         f"{n / w['wall_s'] / 1e6:13.2f}{w['mb']:6.0f} MB")
     for name in ("log.mcap", "estimate.mcap"):
         if f"{name} decoded" in res:
-            lines.append(f"  {name} decoded by mcap_ros2: {res[f'{name} decoded']} messages in "
+            lines.append(f"  {name} ({res['default']}) decoded by mcap_ros2: {res[f'{name} decoded']} messages in "
                          f"{res[f'{name} decode_s']:.0f} s")
     return "\n".join(lines)
 
@@ -94,9 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=3_600_000)
     ap.add_argument("--no-decode", action="store_true")
+    ap.add_argument("--repeat", type=int, default=2, help="best of this many writes of each")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
-    res = run(args.samples, not args.no_decode)
+    res = run(args.samples, not args.no_decode, args.repeat)
     publish(res, report(res), args.json)
     return 0
 

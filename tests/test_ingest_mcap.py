@@ -86,7 +86,7 @@ def test_round_trip_is_bit_exact(tmp_path, n, effort_kind, truth):
 
 
 def test_file_is_standard_foxglove_cdr_mcap(tmp_path):
-    """Any MCAP tool can read it: ros2msg schemas, CDR messages the library's decoder reads, CRCs and zstd on."""
+    """Any MCAP tool can read it: ros2msg schemas, CDR messages the library's decoder reads, CRCs and LZ4 on."""
     from mcap_ros2.decoder import DecoderFactory
 
     log = make_log(4, 30, truth=True)
@@ -96,7 +96,7 @@ def test_file_is_standard_foxglove_cdr_mcap(tmp_path):
         reader = make_reader(fh, validate_crcs=True, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == ""
         summary = reader.get_summary()
-        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        assert {c.compression for c in summary.chunk_indexes} == {"lz4"}
         schemas = {s.name: s for s in summary.schemas.values()}
         assert set(schemas) == {"cdpr/msg/MotorState", "cdpr/msg/Truth"}
         assert {s.encoding for s in schemas.values()} == {"ros2msg"}
@@ -261,12 +261,12 @@ def test_every_flipped_byte_is_detected(tmp_path, small_file):
 
 def test_flipped_byte_names_the_crc(tmp_path, small_file):
     bad = bytearray(small_file)
-    bad[small_file.index(b"zstd") + 40] ^= 0xFF  # inside the compressed chunk
+    bad[small_file.index(b"lz4") + 40] ^= 0xFF  # inside the compressed chunk: lz4's own checksum finds it
     path = tmp_path / "x.mcap"
     path.write_bytes(bytes(bad))
     with pytest.raises(LogFormatError) as info:
         read_mcap(path)
-    assert_error(info.value, path, "chunk CRC mismatch: the file is corrupt|zstd data cannot be decompressed",
+    assert_error(info.value, path, "chunk CRC mismatch: the file is corrupt|lz4 data cannot be decompressed",
                  "chunk 1")
 
 

@@ -49,7 +49,7 @@ def profile(head: bytes) -> str | None:
 
 
 def corrupt(exc: BaseException, path: Path, where: str | None = None) -> LogFormatError:
-    """What a failure of the mcap library (or of zstd under it) means to a user, in one line."""
+    """What a failure of the mcap library (or of zstd or lz4 under it) means to a user, in one line."""
     if isinstance(exc, LogFormatError | InputError):
         return exc
     if isinstance(exc, CRCValidationError):
@@ -70,6 +70,9 @@ def corrupt(exc: BaseException, path: Path, where: str | None = None) -> LogForm
                               hint=f"pip install {exc}")
     if isinstance(exc, zstandard.ZstdError):
         return LogFormatError(f"corrupt MCAP chunk: its zstd data cannot be decompressed ({str(exc).strip()[:80]})",
+                              path=path, where=where)
+    if isinstance(exc, RuntimeError) and str(exc).startswith("LZ4F_"):  # lz4.frame's errors: RuntimeError
+        return LogFormatError(f"corrupt MCAP chunk: its lz4 data cannot be decompressed ({str(exc).strip()[:80]})",
                               path=path, where=where)
     detail = str(exc).strip()[:100]
     return LogFormatError("corrupt MCAP file: a record cannot be parsed" + (f" ({detail})" if detail else ""),

@@ -2,7 +2,7 @@
 
 Every message is a ``ros2msg`` struct of fixed-size float64 arrays (:func:`definition`), so Foxglove and
 any ROS 2 decoder (``mcap_ros2``) read it, and a whole block of samples is encoded at once by numpy
-(:func:`encode`); the SDK's writer (Rust) chunks, compresses (zstd) and indexes. ``log_time =
+(:func:`encode`); the SDK's writer (Rust) chunks, compresses (LZ4) and indexes. ``log_time =
 publish_time`` is the sample time in ns since the epoch.
 """
 
@@ -16,7 +16,11 @@ import numpy as np
 CDR_HEADER = b"\x00\x01\x00\x00"  # CDR encapsulation: little-endian plain CDR, no options
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
-CHUNK_SIZE = 4 << 20  # bytes of messages per chunk (zstd level 1: float64 samples barely compress beyond it)
+CHUNK_SIZE = 4 << 20  # bytes of messages per chunk (1 to 16 MB write at the same speed)
+# LZ4 rather than zstd level 1: writing costs ~35 % less CPU (zstd's, in the SDK's worker thread included),
+# the file is ~7 % larger (float64 noise barely compresses); both are MCAP's standard chunk compressions,
+# read by Foxglove and the mcap library (benchmarks/bench_foxglove.py measures both side by side)
+COMPRESSION = "lz4"
 
 # one field: (name, array length or 0 for a scalar, comment with the unit)
 Field = tuple[str, int, str]
@@ -44,17 +48,20 @@ def encode(fields: Sequence[Field], columns: dict[str, np.ndarray], count: int) 
 
 class CdrMcapWriter:
     """A cdpr MCAP file written at ``path`` (the caller makes it atomic), one channel per topic; samples
-    are added a block at a time, each sample's messages in channel order."""
+    are added a block at a time, each sample's messages in channel order. ``compression``: ``lz4`` or ``zstd`` (None:
+    :data:`COMPRESSION`)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, compression: str | None = None) -> None:
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        codec, level = {"lz4": (MCAPCompression.Lz4, 0), "zstd": (MCAPCompression.Zstd, 1)}[compression or COMPRESSION]
 
         self._fg = foxglove
         self.ctx = foxglove.Context()  # a context of its own: nothing else is logged into this file
         self.writer = foxglove.open_mcap(str(path), allow_overwrite=True, context=self.ctx,
                                          writer_options=MCAPWriteOptions(
-                                             compression=MCAPCompression.Zstd, compression_level=1,
+                                             compression=codec, compression_level=level,
                                              chunk_size=CHUNK_SIZE, profile=""))
         self.channels: list[tuple[object, list[Field], int]] = []
 
