@@ -144,7 +144,9 @@ class ParquetWriter(_ArrowWriter):
 
         meta = {f"cdpr.{k}": json.dumps(v) for k, v in (comments or {}).items()}
         schema = pa.schema([(k, pa.float64()) for k in names], metadata=meta)
-        super().__init__(names, pq.ParquetWriter(str(path), schema), background)
+        # no dictionary encoding: float64 estimates hardly repeat, and trying costs 3x the CPU of the whole
+        # write (snappy, the default codec, kept: the file is smaller than with dictionaries)
+        super().__init__(names, pq.ParquetWriter(str(path), schema, use_dictionary=False), background)
 
     def _close(self) -> None:
         if self.writer.is_open:
