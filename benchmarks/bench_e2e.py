@@ -1,9 +1,10 @@
 """End to end: `cdpr estimate` on 3.6 M-sample logs, a CSV and an MCAP side by side: wall time and peak RSS.
 
-    python benchmarks/bench_e2e.py [--format csv|parquet] [--no-figures] [--no-phases] [--cdr] [--json PATH]
+    python benchmarks/bench_e2e.py [--format both|csv|parquet] [--no-figures] [--no-phases] [--cdr] [--json PATH]
 
-Goal (issue 14): each ≤ 30 s with peak RSS ≤ 1.5 GB. The logs are the tiled circle of ``long_log.py``
-(built once into ``benchmarks/.cache``):
+Goal (issue 14): each log ≤ 30 s with peak RSS ≤ 1.5 GB, judged with ``--format parquet`` (the table format
+the README advises for long logs); the ``--format csv`` (the default) run of each log is printed beside it.
+The logs are the tiled circle of ``long_log.py`` (built once into ``benchmarks/.cache``):
 
 * CSV: the circle at 500 Hz tiled to two hours, truth columns (1.6 GB), through
   ``cdpr estimate --filter ekf-p --sensors 1,3 --friction-comp coulomb --tuning experiment``;
@@ -14,12 +15,13 @@ Goal (issue 14): each ≤ 30 s with peak RSS ≤ 1.5 GB. The logs are the tiled 
 
 Each command runs as a user runs it, in its own process; its peak RSS is the child's ``ru_maxrss``. A
 second, in-process run of the MCAP case does the same work one component after another (reading,
-filter, metrics, each output file, figures) so the table shows where the CPU goes.
+filter, metrics, each output file, both table formats, figures) so the table shows where the CPU goes.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -53,24 +55,28 @@ def _cli(log: Path, options: list[str], figures: bool, table_format: str) -> dic
 def _phases(log: Path, flt: str, figures: bool) -> dict:
     """The work of each component, in seconds, measured one after another in this process (the CLI
     overlaps the filter, the CSV thread and the rest, so its wall time is less than their sum)."""
+    from cdpr_cli.ingest import read_log
     from cdpr_cli.jobs import estimate as est
     from cdpr_cli.jobs import measure, prepare, stream
     from cdpr_cli.report import decimate, export
 
     out: dict[str, float] = {}
+    t = time.perf_counter()
+    read_log(log)
+    out["  of which reading the log"] = time.perf_counter() - t
     cfg = est.EstimateConfig(log=str(log), filter=flt, sensors=(1, 2, 3, 4))
     t = time.perf_counter()
     prep = prepare.prepare(cfg)
-    out["read + checks (serial)"] = time.perf_counter() - t
+    out = {"read + checks (serial)": time.perf_counter() - t, **out}
     meas = measure.Measure(prep)
     names = None
     timers = dict.fromkeys(("filter (compiled loop)", "metrics, FK1234 baseline", "estimate.csv",
-                            "estimate.mcap", "figure rows"), 0.0)
+                            "estimate.parquet", "estimate.mcap", "figure rows"), 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         parts = stream.parts(prep, est.STREAM_CHUNK)
         dec = decimate.Decimator(prep.log.n_samples)
-        csv = mcap = None
+        csv = pq = mcap = None
         while True:
             t = time.perf_counter()
             item = next(parts, None)
@@ -84,16 +90,18 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
             if names is None:
                 names = list(cols)
                 csv = export.CsvWriter(tmp / "estimate.csv", names)
+                pq = export.ParquetWriter(tmp / "estimate.parquet", names)
                 mcap = export.McapEstimateWriter(tmp / "estimate.mcap", prep.log.t, prep.log.t0_ns, 4, names)
-            for key, fn, args in (("estimate.csv", csv.add, (cols,)),
+            for key, fn, args in (("estimate.csv", csv.add, (cols,)), ("estimate.parquet", pq.add, (cols,)),
                                   ("estimate.mcap", mcap.add, (start, cols)), ("figure rows", dec.add, (start, cols))):
                 t = time.perf_counter()
                 fn(*args)
                 timers[key] += time.perf_counter() - t
-        t = time.perf_counter()
-        csv.close()
-        mcap.close({})
-        timers["estimate.csv"] += time.perf_counter() - t
+        for key, close in (("estimate.csv", csv.close), ("estimate.parquet", pq.close),
+                           ("estimate.mcap", lambda: mcap.close({}))):
+            t = time.perf_counter()
+            close()
+            timers[key] += time.perf_counter() - t
         out.update(timers)
         t = time.perf_counter()
         meas.check()
@@ -108,32 +116,38 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
     return out
 
 
-def run(figures: bool = True, phases: bool = True, table_format: str = "csv", cdr: bool = False,
+def run(figures: bool = True, phases: bool = True, formats: tuple[str, ...] = ("parquet", "csv"), cdr: bool = False,
         scale: float = 1.0) -> dict:
     from long_log import make
 
-    res: dict = {"figures": figures, "format": table_format, "scale": scale, "cases": {}}
+    res: dict = {"figures": figures, "formats": list(formats), "scale": scale, "cases": {},
+                 "load": os.getloadavg()[0]}
     for name, (log_args, options) in CASES.items():
         if name.endswith("CDR)") and not cdr:
             continue
         log = make(**{**log_args, "hours": log_args["hours"] * scale})
         res["cases"][name] = {"log": str(log), "log_mb": log.stat().st_size / 1e6, "options": options,
-                              **_cli(log, options, figures, table_format)}
+                              "runs": {fmt: _cli(log, options, figures, fmt) for fmt in formats}}
     if phases:
         log = make(**{**CASES["mcap"][0], "hours": scale})
         res["phases_s"] = _phases(log, "ekf-p", figures)
+    res["load_end"] = os.getloadavg()[0]
     return res
 
 
 def report(res: dict) -> str:
-    lines = [f"cdpr estimate on {3.6 * res['scale']:g} M samples (--format {res['format']}"
-             f"{', figures' if res['figures'] else ''}; goal: each 30 s, 1500 MB):",
-             f"  {'log':32}{'size':>9}{'wall':>9}{'CPU':>9}{'peak RSS':>11}"]
+    judged = "parquet" if "parquet" in res["formats"] else res["formats"][0]
+    lines = [f"cdpr estimate on {3.6 * res['scale']:g} M samples ({'figures' if res['figures'] else 'no figures'}; "
+             f"load {res['load']:.1f}-{res['load_end']:.1f}); goal: each log 30 s, 1500 MB with --format {judged}:",
+             f"  {'log':24}{'size':>9}  {'--format':10}{'wall':>9}{'CPU':>9}{'peak RSS':>11}  table"]
     for name, c in res["cases"].items():
-        lines.append(f"  {name:32}{c['log_mb']:7.0f} MB{c['wall_s']:7.1f} s{c.get('cpu_s', float('nan')):7.1f} s"
-                     f"{c['peak_rss_mb']:8.0f} MB")
+        for fmt, r in c["runs"].items():
+            table = r["outputs_mb"].get(f"estimate.{fmt}", float("nan"))
+            lines.append(f"  {name:24}{c['log_mb']:7.0f} MB  {fmt:10}{r['wall_s']:7.1f} s{r['cpu_s']:7.1f} s"
+                         f"{r['peak_rss_mb']:8.0f} MB  {table:.0f} MB{'  (judged)' if fmt == judged else ''}")
     for name, c in res["cases"].items():
-        lines.append(f"  {name} outputs: " + ", ".join(f"{k} {v:.0f} MB" for k, v in c["outputs_mb"].items()))
+        r = next(iter(c["runs"].values()))
+        lines.append(f"  {name} outputs: " + ", ".join(f"{k} {v:.0f} MB" for k, v in r["outputs_mb"].items()))
     if "phases_s" in res:
         lines.append("  the MCAP case one component after another, in one process:")
     for k, v in res.get("phases_s", {}).items():
@@ -143,14 +157,15 @@ def report(res: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--format", default="csv", choices=["csv", "parquet"])
+    ap.add_argument("--format", default="both", choices=["both", "csv", "parquet"])
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-phases", action="store_true", help="skip the in-process run that splits the time")
     ap.add_argument("--cdr", action="store_true", help="also the hour as cdpr writes it now (slow to read)")
     ap.add_argument("--hours", type=float, default=1.0, help="scale: the MCAP log's hours (the CSV's are twice)")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
-    res = run(not args.no_figures, not args.no_phases, args.format, args.cdr, args.hours)
+    formats = ("parquet", "csv") if args.format == "both" else (args.format,)
+    res = run(not args.no_figures, not args.no_phases, formats, args.cdr, args.hours)
     publish(res, report(res), args.json)
     return 0
 
