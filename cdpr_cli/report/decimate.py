@@ -51,12 +51,17 @@ class Decimator:
         series += [cols[c] - cols[f"ref_{c}"] for c in ERRORS if c in cols and f"ref_{c}" in cols]
         for y in series:
             y = np.asarray(y, dtype=float)
-            yy = np.concatenate([y, np.full(nb * b - m, np.nan)]).reshape(nb, b)
+            # (a whole number of bins, the usual part, is a view; NaN-free bins, the usual series, need no masking)
+            yy = (y if nb * b == m else np.concatenate([y, np.full(nb * b - m, np.nan)])).reshape(nb, b)
             nan = np.isnan(yy)
-            picks.append(base + np.argmin(np.where(nan, np.inf, yy), axis=1))
-            picks.append(base + np.argmax(np.where(nan, -np.inf, yy), axis=1))
             has = nan.any(axis=1)
-            picks.append((base + np.argmax(nan, axis=1))[has])
+            if has.any():
+                picks.append(base + np.argmin(np.where(nan, np.inf, yy), axis=1))
+                picks.append(base + np.argmax(np.where(nan, -np.inf, yy), axis=1))
+                picks.append((base + np.argmax(nan, axis=1))[has])
+            else:
+                picks.append(base + np.argmin(yy, axis=1))
+                picks.append(base + np.argmax(yy, axis=1))
         idx = np.unique(np.concatenate(picks))
         idx = idx[idx < m]
         idx = np.union1d(idx, [m - 1])  # the last row, so the time axis ends where the log does
