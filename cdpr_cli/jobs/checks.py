@@ -1,5 +1,6 @@
 """The wiring checks run before an estimate (and shown by ``cdpr inspect --robot``): :mod:`cdpr_cli.core.wiring`
-in the user's words, and the warning for estimated tensions that stay negative."""
+in the user's words, and the warnings for estimated tensions that stay negative and for innovations that the
+sensors do not explain."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from cdpr_cli.log import Log
 
 NEGATIVE_TENSION_S = 0.5  # a cable estimated to push for longer than this (s) is worth a warning
 NEGATIVE_TENSION_SHARE = 0.05  # ... or for more than this share of the log
+NIS_WARN_FACTOR = 10.0  # a calibrated run's mean NIS this many times above its χ² band: σ is not to be trusted
 
 
 def suspicions(log: Log, robot: Robot, theta: np.ndarray) -> list[str]:
@@ -41,5 +43,24 @@ def warn_negative_tensions(log: Log, acc: wiring.NegativeTensions) -> str | None
            f"t={acc.where[i]:.6g} s (a cable cannot push): check the robot file (mass, geometry), the effort "
            f"units and signs, and the tuning" + (f"; cables {', '.join(str(k + 1) for k in bad)} too"
                                                  if len(bad) > 1 else ""))
+    warn(msg)
+    return msg
+
+
+def warn_inconsistent(log: Log, robot: Robot, nis: dict, friction_comp: str) -> str | None:
+    """Warn (and return the message) when a calibrated run's mean NIS (``metrics.nis_consistency``) lies more
+    than :data:`NIS_WARN_FACTOR` times above its χ² band: the model does not explain the angles, so its σ
+    is overconfident. Names the robot file's Coulomb friction when it is left uncompensated."""
+    mean, band = nis.get("mean"), nis.get("mean_band")
+    if mean is None or band is None or not mean > NIS_WARN_FACTOR * band[1]:
+        return None
+    friction = np.asarray(robot.coulomb_friction, dtype=float)
+    hint = ("; the robot file states Coulomb friction up to " f"{float(np.max(friction)):.3g} N m that the model "
+            "leaves out: --friction-comp coulomb subtracts it (eq 48)"
+            if friction_comp == "none" and np.any(friction > 0) else
+            "; check the robot file (friction, mass, geometry), the effort units and the tuning")
+    msg = (f"{log.source}: mean NIS {mean:.3g} is {mean / band[1]:.3g} times the top of its χ² 95 % band "
+           f"({band[0]:.3g}–{band[1]:.3g}): the angles do not fit the model, so σ and the estimate are not to be "
+           f"trusted{hint}")
     warn(msg)
     return msg

@@ -157,11 +157,14 @@ class Measure:
         if self.done != self.prep.log.n_samples:
             raise ValueError(f"the filter stopped at sample {self.done} of {self.prep.log.n_samples}")
         check_innovations(self.prep.log, self, self.prep.nis_limit)
-        from cdpr_cli.jobs.checks import warn_negative_tensions
+        from cdpr_cli.jobs.checks import warn_inconsistent, warn_negative_tensions
 
-        msg = warn_negative_tensions(self.prep.log, self.negative)
-        if msg is not None:
-            self.prep.warnings.append(msg)
+        prep = self.prep
+        msgs = [warn_negative_tensions(prep.log, self.negative)]
+        if prep.calibrated:  # only a tuning from the sensors makes the NIS a test (the paper's R is not theirs)
+            msgs.append(warn_inconsistent(prep.log, prep.model_robot, metrics.nis_consistency(self.nis, self.n_obs),
+                                          prep.cfg.friction_comp))
+        prep.warnings.extend(m for m in msgs if m is not None)
 
     @property
     def t(self) -> np.ndarray:
