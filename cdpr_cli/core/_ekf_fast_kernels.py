@@ -11,7 +11,7 @@ Scalar loops over preallocated work arrays, so a filter step allocates nothing:
 * the tensions of ``ekf._tension`` (ideal-constraint multipliers, a least-squares solve);
 * the covariance prediction of eq 37 by blocks for the paper's A_d (eq 35), dense for the exact one;
 * the correction of eqs 36, 38–40 with H a selector and the Joseph form;
-* the constraint pseudo-measurements of ``ekf.constrain`` (dense H, Joseph form);
+* the constraint pseudo-measurements of ``ekf.constrain``, one scalar update per row of H_c over its non-zeros;
 * the Rauch–Tung–Striebel backward step of ``ekf.rts_step``.
 
 :func:`run_chunk` is one sample step after another of :func:`_predict`, :func:`_correct` and
@@ -62,8 +62,8 @@ PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq")
 """Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step."""
 CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
 """H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
-ConstraintWork = namedtuple("ConstraintWork", "g H PHt S piv Kt IKH T Pq3 pqm ph")
-"""g(x), H_c, P H_cᵀ, S and its pivots, Kᵀ, I − K H_c, a product and Φ_q, Φ of ``ekf.constrain``."""
+ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u x0 Pq3 pqm ph")
+"""g(x), H_c's rows as columns and values of their non-zeros, P h, the prior and Φ_q, Φ of ``ekf.constrain``."""
 ConsiderWork = namedtuple("ConsiderWork", "ws xx XN Avv Avq Ag Dn hg T")
 """A transition's work, its state, A_vv, the stiffness, ∂q̈/∂g, the new D, ∂[Φ; Φ_q q̇]/∂g and a product, of
 the consider sensitivity (:mod:`cdpr_cli.core.consider`)."""
@@ -112,9 +112,9 @@ def constraint_work(n):
     """Work arrays of :func:`_constrain`."""
     s = 3 + n
     ns, m = 2 * s, 2 * n
-    return ConstraintWork(np.empty(m), np.zeros((m, ns)), np.empty((ns, m)), np.empty((m, m)),
-                          np.empty(m, dtype=np.int64), np.empty((m, ns)), np.empty((ns, ns)), np.empty((ns, ns)),
-                          np.empty((n, 3)), np.empty(n), np.empty(n))
+    return ConstraintWork(np.empty(m), np.zeros((m, 8), dtype=np.int64), np.zeros((m, 8)),
+                          np.zeros(m, dtype=np.int64), np.empty(ns), np.empty(ns), np.empty((n, 3)), np.empty(n),
+                          np.empty(n))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -638,71 +638,64 @@ def _stiffness(mdl, form, ws, Avq):
 
 @_inline
 def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
-    """ekf.constrain: Φ(q) = 0 and Φ_q q̇ = 0 as pseudo-measurements, dense H_c, Joseph form."""
+    """ekf.constrain: Φ(q) = 0 and Φ_q q̇ = 0 as 2n scalar pseudo-measurements (ekf.sequential_update).
+
+    H_c = [[0, Φ_q], [Φ_q, Φ̇_q]] and g = [Φ; Φ_q q̇] at the prior x₀; row b of H_c has ``nnz[b]`` non-zeros
+    (4 in Φ's rows, 8 in Φ_q q̇'s), at columns ``hc[b]`` with values ``hv[b]``, so u = P h is a sum of as
+    many rows of P (P symmetric) and each update is P ← P − u uᵀ/s, both triangles at once.
+    """
     a, r, l0 = mdl.a, mdl.r, mdl.l0
-    g, H, PHt, S, piv, Kt, IKH, T = kw.g, kw.H, kw.PHt, kw.S, kw.piv, kw.Kt, kw.IKH, kw.T
+    g, hc, hv, nnz, u, x0 = kw.g, kw.hc, kw.hv, kw.nnz, kw.u, kw.x0
+    Pq3, pqm = kw.Pq3, kw.pqm
     n = a.shape[0]
     s = 3 + n
     ns = 2 * s
-    m = 2 * n
-    _geometry(x, s, a, r, l0, kw.Pq3, kw.pqm, kw.ph)
-    for i in range(n):  # H_c = [[0, Φ_q], [Φ_q, Φ̇_q]]; g = [Φ; Φ_q q̇]
-        for j in range(ns):
-            H[i, j] = 0.0
-            H[n + i, j] = 0.0
+    _geometry(x, s, a, r, l0, Pq3, pqm, kw.ph)
+    for i in range(n):  # g = [Φ; Φ_q q̇] and the rows of H_c at x₀
+        b = n + i
         for j in range(3):
-            H[i, s + j] = kw.Pq3[i, j]
-            H[n + i, j] = kw.Pq3[i, j]
-            H[n + i, s + j] = 2.0 * x[j]
-        H[i, s + 3 + i] = kw.pqm[i]
-        H[n + i, 3 + i] = kw.pqm[i]
-        H[n + i, s + 3 + i] = -2.0 * r[i] ** 2 * x[3 + i]
+            hc[i, j] = s + j
+            hv[i, j] = Pq3[i, j]
+            hc[b, j] = j
+            hv[b, j] = Pq3[i, j]
+            hc[b, 4 + j] = s + j
+            hv[b, 4 + j] = 2.0 * x[j]
+        hc[i, 3] = s + 3 + i
+        hv[i, 3] = pqm[i]
+        hc[b, 3] = 3 + i
+        hv[b, 3] = pqm[i]
+        hc[b, 7] = s + 3 + i
+        hv[b, 7] = -2.0 * r[i] ** 2 * x[3 + i]
+        nnz[i] = 4
+        nnz[b] = 8
         g[i] = kw.ph[i]
-        acc = 0.0
-        for j in range(s):
-            acc += H[n + i, j] * x[j]
-        g[n + i] = acc
-    for i in range(ns):  # P H_cᵀ
-        for b in range(m):
-            acc = 0.0
-            for j in range(ns):
-                acc += P[i, j] * H[b, j]
-            PHt[i, b] = acc
-    for b in range(m):
-        for c in range(m):
-            acc = 0.0
-            for j in range(ns):
-                acc += H[b, j] * PHt[j, c]
-            S[b, c] = acc
-        S[b, b] += rc_phi if b < n else rc_phid
+        g[b] = _sparse_times(Pq3, pqm, x, i)
+    for j in range(ns):
+        x0[j] = x[j]
+    for b in range(2 * n):
+        rb = rc_phi if b < n else rc_phid
         for j in range(ns):
-            Kt[b, j] = PHt[j, b]
-    _lu(S, piv, m)
-    _lu_solve(S, piv, m, Kt, ns)  # Kᵀ = S⁻¹ H_c P
-    for j in range(ns):  # x ← x + K (0 − g)
-        acc = 0.0
-        for b in range(m):
-            acc += Kt[b, j] * g[b]
-        x[j] = x[j] - acc
-    for i in range(ns):  # I − K H_c
+            u[j] = 0.0
+        v = -g[b]  # innovation of the estimate so far: −g_b − h_b (x − x₀)
+        for e in range(nnz[b]):
+            c = hc[b, e]
+            he = hv[b, e]
+            v -= he * (x[c] - x0[c])
+            for j in range(ns):
+                u[j] += he * P[c, j]
+        sb = rb
+        for e in range(nnz[b]):
+            sb += hv[b, e] * u[hc[b, e]]
+        gain = v / sb
+        inv = 1.0 / sb
         for j in range(ns):
-            acc = 0.0
-            for b in range(m):
-                acc += Kt[b, i] * H[b, j]
-            IKH[i, j] = (1.0 if i == j else 0.0) - acc
-    _matmul(IKH, P, T)  # T = (I − K H_c) P
-    for i in range(ns):  # P = T (I − K H_c)ᵀ + K R Kᵀ, upper triangle, mirrored
-        for j in range(i, ns):
-            acc = 0.0
-            for k in range(ns):
-                acc += T[i, k] * IKH[j, k]
-            kk = 0.0
-            for b in range(m):
-                kk += (Kt[b, i] * (rc_phi if b < n else rc_phid)) * Kt[b, j]
-            P[i, j] = acc + kk
-    for i in range(ns):
-        for j in range(i + 1, ns):
-            P[j, i] = P[i, j]
+            x[j] = x[j] + u[j] * gain
+        for i in range(ns):
+            ui = u[i] * inv
+            for j in range(i, ns):
+                pij = P[i, j] - ui * u[j]
+                P[i, j] = pij
+                P[j, i] = pij
 
 
 # ---------------------------------------------------------------------------------------------------

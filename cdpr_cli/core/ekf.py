@@ -452,16 +452,63 @@ def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.nda
     return np.concatenate([phi(robot, q), Pq @ qd]), H
 
 
+def scalar_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, nu: float,
+                  r: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Eqs 38–40 for one scalar measurement: u = P h, s = hᵀu + r, x ← x + u ν/s, P ← P − u uᵀ/s.
+
+    For a scalar the Joseph form (I − k hᵀ) P (I − k hᵀ)ᵀ + r k kᵀ with k = u/s is P − u uᵀ/s
+    algebraically; written so, P's entries keep their own scale (no ‖I − KH‖² of round-off) and P stays
+    exactly symmetric. Returns x, P and s.
+
+    Parameters
+    ----------
+    x, P : the estimate and its covariance.
+    h : the measurement's row of H (2s,).
+    nu : its innovation.
+    r : its variance.
+    """
+    u = P @ h
+    s = float(h @ u) + r
+    return x + u * (nu / s), P - np.outer(u, u) * (1.0 / s), s
+
+
+def sequential_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray) -> Correction:
+    """:func:`kalman_update` as m scalar updates (R diagonal: Bar-Shalom et al. 2001, §3.4, sequential
+    processing), the same posterior in exact arithmetic, no m × m solve.
+
+    H and ν are the batch's, linearised once at the prior x₀: update j takes the innovation
+    ν_j − h_j (x − x₀) of the estimate so far. The NIS is Σ ν_j²/s_j and log det S = Σ log s_j (S's LDLᵀ
+    factors in that order).
+
+    Parameters
+    ----------
+    x, P : the prior.
+    H : the measurements' Jacobian (m, 2s).
+    nu : the batch innovation z − h(x₀) (m,).
+    R : the variances (m,).
+    """
+    x0 = x
+    nis = 0.0
+    log_det = 0.0
+    for j in range(nu.size):
+        v = float(nu[j] - H[j] @ (x - x0))
+        x, P, s = scalar_update(x, P, H[j], v, float(R[j]))
+        nis += v * v / s
+        log_det += float(np.log(s)) if s > 0 else float("nan")
+    return Correction(x, P, nis, int(nu.size), log_det)
+
+
 def constrain(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray) -> Correction:
     """Φ(q) = 0 and Φ_q q̇ = 0 as pseudo-measurements z = 0 of variance ``cfg.tuning.constraints``.
 
     Simon (IET CTA 2010) eq 21: the tight-measurement form of the projection; x moves onto the
-    manifold and P loses its variance across it. Returns x, P and the constraints' NIS (not a sensor's).
+    manifold and P loses its variance across it. The 2n rows are applied one at a time
+    (:func:`sequential_update`; Φ's first, then Φ_q q̇'s). Returns x, P and the constraints' NIS (not a sensor's).
     """
     c = cfg.tuning.constraints
     g, H = constraint_residual(robot, x)
     R = np.concatenate([np.full(robot.n, c.phi), np.full(robot.n, c.phi_dot)])
-    return kalman_update(x, P, H, -g, R)
+    return sequential_update(x, P, H, -g, R)
 
 
 def posterior_sigma(P: np.ndarray, D: np.ndarray | None, sigma_g: np.ndarray | None) -> np.ndarray:
