@@ -3,8 +3,9 @@
 Scalar loops over preallocated work arrays, so a filter step allocates nothing:
 
 * the constraint geometry Φ, Φ_q, Φ̇_q of :mod:`cdpr_cli.core.model` over Φ_q's non-zero pattern;
-* the three formulations of :mod:`cdpr_cli.core.formulations`, term for term: the penalty system of
-  eq 10 by an LU solve with partial pivoting; Udwadia–Kalaba's B⁺ of eq 18 (pinv) and the
+* the three formulations of :mod:`cdpr_cli.core.formulations`, term for term, each as q̈ = M⁻¹f + M^{−½} W b
+  with its own W (s × n): the penalty's W = Bᵀ(I/α + BBᵀ)⁻¹ of eq 10 (push-through form, an n × n LU
+  solve with partial pivoting); Udwadia–Kalaba's B⁺ of eq 18 (pinv) and the
   Udwadia–Kalaba–Phohomsiri N Bᵀ, N = (BᵀB + VVᵀ)⁻¹ of eq 20 from a one-sided (Hestenes) Jacobi SVD of
   B = Φ_q M^{−½}, VVᵀ being the projector onto null(B) built from the SVD's row-space vectors
   (VVᵀ = I − U_r U_rᵀ for any orthonormal null basis V), then an LU solve for N Bᵀ;
@@ -49,13 +50,14 @@ _inline = njit(cache=True, error_model="numpy", nogil=True, inline="always")
 Model = namedtuple("Model", "a r l0 mdiag w visc mass grav coul kt")
 """The robot: exit points, winch radii, l0, diag M, M^{-½}, viscous c, mass, g, Coulomb levels, effort → torque."""
 Form = namedtuple("Form", "kind c1 c2 c3")
-"""A formulation: ``Filter.kernel`` and its coefficients (penalty α, 2ξω, αω²; UK/UKP 2χ, φ², –)."""
+"""A formulation: ``Filter.kernel`` and its coefficients (penalty 2ξω, ω², α; UK/UKP 2χ, φ², –)."""
 Options = namedtuple("Options", "exact stiff fric eps open_loop clock_id timed constrained rc_phi rc_phid")
 """Exact Jacobian, eq 35 + constraint stiffness (ekf.constraint_stiffness), Coulomb compensation and
 its ε, open loop, clock, timing, constraint pseudo-measurements and their variances."""
-TransitionWork = namedtuple("TransitionWork", "Pq3 pqm ph D3 dm f qdd Ms kb Cb Rh piv G Vn sig Bp qf bb")
-"""Φ_q (Pq3, pqm), Φ, D = Φ̇_q + cΦ_q (D3, dm), f, q̈, M̄ or N and its pivots, k̄, C̄, the solve's right side,
-the SVD of Bᵀ (G, Vn, sig), B⁺ (Bp), M⁻¹f (qf) and b (bb) of one transition."""
+TransitionWork = namedtuple("TransitionWork", "Pq3 pqm ph D3 dm f qdd Ms piv G Vn sig Bp qf bb")
+"""Φ_q (Pq3, pqm), Φ, D = Φ̇_q + cΦ_q (D3, dm), f, q̈, N (UKP) or the penalty's (I/α + BBᵀ)⁻¹B and the
+pivots, the SVD of Bᵀ (G, Vn, sig; Vn holds I/α + BBᵀ for the penalty), W (Bp), M⁻¹f (qf) and b (bb) of one
+transition."""
 TensionWork = namedtuple("TensionWork", "Pq3 pqm ph f Gt Vt sig rhs Gl piv Ginv lam")
 """Φ_q, Φ, f, G = Φ_q M⁻¹ Φ_qᵀ and its SVD, the right side, G's LU and inverse, λ of :func:`_tension`."""
 PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq")
@@ -74,9 +76,8 @@ def transition_work(n):
     """Work arrays of :func:`_transition` for n cables."""
     s = 3 + n
     return TransitionWork(np.empty((n, 3)), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty(n), np.empty(s),
-                          np.empty(s), np.empty((s, s)), np.empty(s), np.empty((s, s)), np.empty((s, 1 + s)),
-                          np.empty(s, dtype=np.int64), np.empty((s, n)), np.empty((n, n)), np.empty(n),
-                          np.empty((s, n)), np.empty(s), np.empty(n))
+                          np.empty(s), np.empty((s, s)), np.empty(s, dtype=np.int64), np.empty((s, n)),
+                          np.empty((n, n)), np.empty(n), np.empty((s, n)), np.empty(s), np.empty(n))
 
 
 @njit(cache=True)
@@ -123,7 +124,7 @@ def constraint_work(n):
 # x = [q̇; q] is indexed in place (q̇_j = x[j], q_j = x[s + j]); no array views in the hot code.
 # Φ_q row i = [Pq3[i] (3 entries), 0…, pqm[i] at column 3+i, …0]; Φ̇_q, D = Φ̇_q + 2χΦ_q (D3, dm)
 # and B = Φ_q M^{-½} share the pattern, so products with them run over the non-zero entries only
-# (the zeros a dense product adds are exact). The q-dependent parts (Φ, Φ_q, the LU factors of M̄,
+# (the zeros a dense product adds are exact). The q-dependent parts (Φ, Φ_q and W: the penalty's,
 # B⁺ or N Bᵀ) are computed when ``q_cached`` is false and reused otherwise: the velocity columns of
 # the exact Jacobian change q̇ only, so they get the same numbers computed once.
 #
@@ -173,44 +174,29 @@ def _sparse_times(X3, xm, v, i):
 
 
 @_inline
-def _penalty_q(Pq3, pqm, ph, mdiag, alpha, c_k, Ms, piv, kb):
-    """M̄ = M + αΦ_qᵀΦ_q (LU-factored in Ms) and k̄ = αω²Φ_qᵀΦ of eq 10."""
+def _penalty_q(Pq3, pqm, w, alpha, Gl, piv, Z, Bp):
+    """Eq 10's M̄⁻¹ α Φ_qᵀ = M^{−½} W by the push-through identity, W = Bᵀ(I/α + BBᵀ)⁻¹ (s × n) into Bp,
+    B = Φ_q M^{−½}: an n × n solve (Gl, its pivots, Z for Bᵀ's rows) instead of M̄'s (cond ≈ 4.5e10)."""
     n = Pq3.shape[0]
     s = 3 + n
-    _sparse_t_times(Pq3, pqm, Pq3, pqm, alpha, Ms)
-    for j in range(s):
-        Ms[j, j] = mdiag[j] + Ms[j, j]
-    for j in range(3):
-        acc = 0.0
-        for i in range(n):
-            acc += Pq3[i, j] * ph[i]
-        kb[j] = c_k * acc
     for i in range(n):
-        kb[3 + i] = c_k * (pqm[i] * ph[i])
-    _lu(Ms, piv, s)
-
-
-@_inline
-def _penalty_qd(x, f, D3, dm, Pq3, pqm, alpha, need_avv, Ms, piv, kb, Cb, Rh, qdd, Avv):
-    """Eq 10: M̄ q̈ = f − k̄ − C̄ q̇ with C̄ = αΦ_qᵀ(Φ̇_q + 2ξωΦ_q); A_vv = −M̄⁻¹C̄."""
-    n = Pq3.shape[0]
-    s = 3 + n
-    _sparse_t_times(Pq3, pqm, D3, dm, alpha, Cb)
-    for j in range(s):
-        acc = 0.0
-        for k in range(s):
-            acc += Cb[j, k] * x[k]
-        Rh[j, 0] = (f[j] - kb[j]) - acc
-        if need_avv:
-            for k in range(s):
-                Rh[j, 1 + k] = Cb[j, k]
-    _lu_solve(Ms, piv, s, Rh, 1 + s if need_avv else 1)
-    for j in range(s):
-        qdd[j] = Rh[j, 0]
-    if need_avv:
+        for l in range(n):
+            acc = 0.0
+            for j in range(3):
+                acc += (Pq3[i, j] * w[j]) * (Pq3[l, j] * w[j])
+            Gl[i, l] = acc
+        bm = pqm[i] * w[3 + i]
+        Gl[i, i] = (bm * bm + Gl[i, i]) + 1.0 / alpha
         for j in range(s):
-            for k in range(s):
-                Avv[j, k] = -Rh[j, 1 + k]
+            Z[i, j] = 0.0
+        for j in range(3):
+            Z[i, j] = Pq3[i, j] * w[j]
+        Z[i, 3 + i] = bm
+    _lu(Gl, piv, n)
+    _lu_solve(Gl, piv, n, Z, s)  # Z = (I/α + BBᵀ)⁻¹ B, so W = Zᵀ
+    for j in range(s):
+        for i in range(n):
+            Bp[j, i] = Z[i, j]
 
 
 @_inline
@@ -375,28 +361,24 @@ def _transition(x, tau, dt, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
 
     ``q_cached``: x's q equals that of the previous call, whose q-dependent parts are reused.
     """
-    a, r, l0, mdiag, w, visc, mass, grav = mdl.a, mdl.r, mdl.l0, mdl.mdiag, mdl.w, mdl.visc, mdl.mass, mdl.grav
+    a, r, l0, w, visc, mass, grav = mdl.a, mdl.r, mdl.l0, mdl.w, mdl.visc, mdl.mass, mdl.grav
     kind, c1, c2, c3 = form.kind, form.c1, form.c2, form.c3
     Pq3, pqm, ph, D3, dm, f, qdd, Ms = ws.Pq3, ws.pqm, ws.ph, ws.D3, ws.dm, ws.f, ws.qdd, ws.Ms
-    kb, Cb, Rh, piv, G, Vn, sig, Bp, qf, bb = ws.kb, ws.Cb, ws.Rh, ws.piv, ws.G, ws.Vn, ws.sig, ws.Bp, ws.qf, ws.bb
+    piv, G, Vn, sig, Bp, qf, bb = ws.piv, ws.G, ws.Vn, ws.sig, ws.Bp, ws.qf, ws.bb
     n = a.shape[0]
     s = 3 + n
     if not q_cached:
         _geometry(x, s, a, r, l0, Pq3, pqm, ph)
         if kind == 0:
-            _penalty_q(Pq3, pqm, ph, mdiag, c1, c3, Ms, piv, kb)
+            _penalty_q(Pq3, pqm, w, c3, Vn, piv, Ms, Bp)
         else:
             _uk_q(Pq3, pqm, w, kind == 2, G, Vn, sig, Bp, Ms, piv)
     _forces(x, tau, visc, mass, grav, f)
-    cd = c2 if kind == 0 else c1  # 2ξω or 2χ
-    for i in range(n):  # D = Φ̇_q + cd Φ_q, Φ̇_q row i = 2 [ṗᵀ, 0…, −r_i² θ̇_i, …0]
+    for i in range(n):  # D = Φ̇_q + c1 Φ_q (c1 = 2ξω or 2χ), Φ̇_q row i = 2 [ṗᵀ, 0…, −r_i² θ̇_i, …0]
         for k in range(3):
-            D3[i, k] = 2.0 * x[k] + cd * Pq3[i, k]
-        dm[i] = -2.0 * r[i] ** 2 * x[3 + i] + cd * pqm[i]
-    if kind == 0:
-        _penalty_qd(x, f, D3, dm, Pq3, pqm, c1, need_avv, Ms, piv, kb, Cb, Rh, qdd, Avv)
-    else:
-        _uk_qd(x, f, Pq3, pqm, ph, D3, dm, w, c2, need_avv, Bp, qf, bb, qdd, Avv)
+            D3[i, k] = 2.0 * x[k] + c1 * Pq3[i, k]
+        dm[i] = -2.0 * r[i] ** 2 * x[3 + i] + c1 * pqm[i]
+    _uk_qd(x, f, Pq3, pqm, ph, D3, dm, w, c2, need_avv, Bp, qf, bb, qdd, Avv)  # c2 = ω² or φ²
     for j in range(s):
         XN[row, j] = x[j] + dt * qdd[j]
         XN[row, s + j] = x[s + j] + dt * x[j]
@@ -614,18 +596,11 @@ def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, Qd, ws, pw, want_a):
 
 @_inline
 def _stiffness(mdl, form, ws, Avq):
-    """ekf.constraint_stiffness from the transition's q-parts: penalty −M̄⁻¹ αω² Φ_qᵀΦ_q (M̄'s LU in ws.Ms),
-    UK/UKP −φ² M^{−½} B⁺ Φ_q (B⁺ or N Bᵀ in ws.Bp)."""
+    """ekf.constraint_stiffness from the transition's q-parts: −c2 M^{−½} Bp Φ_q with Bp = W (penalty,
+    c2 = ω²), B⁺ (UK) or N Bᵀ (UKP), c2 = φ² (in ws.Bp)."""
     Pq3, pqm, Bp, w = ws.Pq3, ws.pqm, ws.Bp, mdl.w
     n = Pq3.shape[0]
     s = 3 + n
-    if form.kind == 0:
-        _sparse_t_times(Pq3, pqm, Pq3, pqm, form.c3, Avq)
-        _lu_solve(ws.Ms, ws.piv, s, Avq, s)
-        for i in range(s):
-            for j in range(s):
-                Avq[i, j] = -Avq[i, j]
-        return
     for j in range(s):
         for k in range(3):
             acc = 0.0

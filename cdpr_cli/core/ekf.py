@@ -242,17 +242,15 @@ def transition_jacobian(
 def constraint_stiffness(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
     """The dominant ∂q̈/∂q: the stabilisation's pull back onto Φ = 0 (analytic, no differences).
 
-    Penalty (eq 10): −M̄⁻¹ αω² Φ_qᵀΦ_q; Udwadia–Kalaba (eq 18) and UKP: −φ² M^{−½} B⁺ Φ_q. Eq 35 drops
-    it; the RTS smoother needs it (its gain carries errors back along A), and unlike the exact
-    Jacobian's central differences it adds no round-off (numpy and compiled smoothers agree to 1e-8).
+    Penalty (eq 10): −M̄⁻¹ αω² Φ_qᵀΦ_q = −ω² M^{−½} W Φ_q (W of :class:`~cdpr_cli.core.formulations.Penalty`);
+    Udwadia–Kalaba (eq 18) and UKP: −φ² M^{−½} B⁺ Φ_q. Eq 35 drops it; the RTS smoother needs it (its gain
+    carries errors back along A), and unlike the exact Jacobian's central differences it adds no round-off.
     """
     Pq = phi_q(robot, q)
-    if form.name == "penalty":
-        Mbar = np.diag(robot.mass_diag) + form.alpha * (Pq.T @ Pq)
-        return -np.linalg.solve(Mbar, (form.alpha * form.omega**2) * (Pq.T @ Pq))
     w = 1.0 / np.sqrt(robot.mass_diag)
     Bp = form._gen_inverse(Pq * w)
-    return -(form.phi**2) * (w[:, None] * (Bp @ Pq))
+    k = form.omega**2 if form.name == "penalty" else form.phi**2
+    return -k * (w[:, None] * (Bp @ Pq))
 
 
 def initial_state(

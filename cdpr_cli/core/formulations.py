@@ -10,7 +10,8 @@ All share one interface, :meth:`Formulation.dynamics`, returning :class:`Dynamic
 velocity block ``A_vv`` of the first-order model (eqs 23, 26, 29 with the ERRATA 4–5 signs), i.e.
 q̈ = A_vv q̇ + M_eff⁻¹ f_eq, which the paper's approximate Jacobian (eq 35) is built from.
 
-Linear solves throughout, never explicit inverses: cond(M + αΦ_qᵀΦ_q) ≈ 4.5e10 at α = 1e7.
+Linear solves throughout, never explicit inverses; the penalty's M + αΦ_qᵀΦ_q (cond ≈ 4.5e10 at α = 1e7)
+only through its well-conditioned n × n push-through form.
 """
 
 from __future__ import annotations
@@ -129,7 +130,11 @@ class Penalty:
     """Penalty formulation, eq 10: (M + αΦ_qᵀΦ_q) q̈ = f − αΦ_qᵀ[(Φ̇_q + 2ξωΦ_q) q̇ + ω²Φ].
 
     In the notation of eqs 22–24: M̄ = M + αΦ_qᵀΦ_q, C̄ = αΦ_qᵀ(Φ̇_q + 2ξωΦ_q), k̄ = αω²Φ_qᵀΦ;
-    A_vv = −M̄⁻¹C̄. As α → ∞ it tends to Udwadia–Kalaba with χ = ξω, φ = ω (ERRATA 2).
+    A_vv = −M̄⁻¹C̄. Solved through the push-through identity M̄⁻¹αΦ_qᵀ = M^{−½} W, W = Bᵀ(I/α + BBᵀ)⁻¹,
+    B = Φ_q M^{−½}: q̈ = M⁻¹f + M^{−½} W b with Udwadia–Kalaba's b (χ = ξω, φ = ω), λ = −(I/α + BBᵀ)⁻¹ b,
+    A_vv = −M^{−½} W (Φ̇_q + 2ξωΦ_q) — the same equations with an n × n system of cond(BBᵀ) in place of
+    M̄'s (≈ 4.5e10 at α = 1e7, whose round-off the filter amplified). As α → ∞, W → B⁺: Udwadia–Kalaba
+    (ERRATA 2).
     """
 
     alpha: float = 1e7
@@ -140,19 +145,26 @@ class Penalty:
     def baumgarte(self) -> tuple[float, float] | None:
         return (self.xi * self.omega, self.omega)
 
+    def _regularised(self, B: np.ndarray) -> np.ndarray:
+        """I/α + BBᵀ (n × n)."""
+        return np.eye(B.shape[0]) * (1.0 / self.alpha) + B @ B.T
+
+    def _gen_inverse(self, B: np.ndarray) -> np.ndarray:
+        """W = Bᵀ(I/α + BBᵀ)⁻¹ (s × n), the Tikhonov-regularised B⁺."""
+        return np.linalg.solve(self._regularised(B), B).T
+
     def dynamics(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
+        w = _minv_sqrt(robot)
         Pq = phi_q(robot, q)
-        Pqd = phi_q_dot(robot, qd)
-        Ph = phi(robot, q)
-        a = self.alpha
-        D = Pqd + (2.0 * self.xi * self.omega) * Pq
-        Mbar = np.diag(robot.mass_diag) + a * (Pq.T @ Pq)
-        Cbar = a * (Pq.T @ D)
-        kbar = (a * self.omega**2) * (Pq.T @ Ph)
-        sol = np.linalg.solve(Mbar, np.column_stack([f - kbar - Cbar @ qd, Cbar]))
-        qdd = sol[:, 0]
-        lam = a * (Pq @ qdd + D @ qd + self.omega**2 * Ph)
-        return Dynamics(qdd, lam, -sol[:, 1:])
+        D = phi_q_dot(robot, qd) + (2.0 * self.xi * self.omega) * Pq
+        B = Pq * w  # Φ_q M^{-1/2}
+        W = self._gen_inverse(B)  # (s, n)
+        qdd_free = f * (w * w)
+        b = -(D @ qd) - self.omega**2 * phi(robot, q) - Pq @ qdd_free
+        qdd = qdd_free + w * (W @ b)
+        lam = -np.linalg.solve(self._regularised(B), b)  # α(Φ_q q̈ + D q̇ + ω²Φ), eq 8
+        A_vv = -(w[:, None] * (W @ D))
+        return Dynamics(qdd, lam, A_vv)
 
 
 @dataclass(frozen=True)
@@ -264,7 +276,7 @@ class Filter(Enum):
         return None
 
     def coefficients(self, form: Formulation) -> tuple[float, float, float]:
-        """The kernels' (c1, c2, c3): penalty α, 2ξω, αω²; UK/UKP 2χ, φ², 0 — computed as the formulations do."""
+        """The kernels' (c1, c2, c3): penalty 2ξω, ω², α; UK/UKP 2χ, φ², 0 — computed as the formulations do."""
         if self is Filter.EKF_P:
-            return float(form.alpha), float(2.0 * form.xi * form.omega), float(form.alpha * form.omega**2)
+            return float(2.0 * form.xi * form.omega), float(form.omega**2), float(form.alpha)
         return float(2.0 * form.chi), float(form.phi**2), 0.0
