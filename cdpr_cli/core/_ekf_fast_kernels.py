@@ -537,6 +537,37 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
 
 
 @_inline
+def _scalar_update(x, P, x0, hc, hv, b, nnz, nu, rb, u):
+    """ekf.scalar_update of row b of H (``nnz`` non-zeros at columns hc[b], values hv[b]), linearised at x₀:
+    innovation v = ν − h (x − x₀), u = P h (a sum of rows of the symmetric P), s = hᵀu + r, x ← x + u v/s,
+    P ← P − u uᵀ/s (both triangles, exactly symmetric). Returns (v, s)."""
+    ns = x.shape[0]
+    for j in range(ns):
+        u[j] = 0.0
+    v = nu
+    for e in range(nnz):
+        c = hc[b, e]
+        he = hv[b, e]
+        v -= he * (x[c] - x0[c])
+        for j in range(ns):
+            u[j] += he * P[c, j]
+    sb = rb
+    for e in range(nnz):
+        sb += hv[b, e] * u[hc[b, e]]
+    gain = v / sb
+    inv = 1.0 / sb
+    for j in range(ns):
+        x[j] = x[j] + u[j] * gain
+    for i in range(ns):
+        ui = u[i] * inv
+        for j in range(i, ns):
+            pij = P[i, j] - ui * u[j]
+            P[i, j] = pij
+            P[j, i] = pij
+    return v, sb
+
+
+@_inline
 def _euler_jacobian(A, Avv, Avq, h, stiff):
     """A = [[I + h A_vv, h A_vq], [h I, I]]: eq 35, with ekf.constraint_stiffness's A_vq when ``stiff`` (else 0)."""
     s = Avv.shape[0]
@@ -648,29 +679,7 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
     for j in range(ns):
         x0[j] = x[j]
     for b in range(2 * n):
-        rb = rc_phi if b < n else rc_phid
-        for j in range(ns):
-            u[j] = 0.0
-        v = -g[b]  # innovation of the estimate so far: −g_b − h_b (x − x₀)
-        for e in range(nnz[b]):
-            c = hc[b, e]
-            he = hv[b, e]
-            v -= he * (x[c] - x0[c])
-            for j in range(ns):
-                u[j] += he * P[c, j]
-        sb = rb
-        for e in range(nnz[b]):
-            sb += hv[b, e] * u[hc[b, e]]
-        gain = v / sb
-        inv = 1.0 / sb
-        for j in range(ns):
-            x[j] = x[j] + u[j] * gain
-        for i in range(ns):
-            ui = u[i] * inv
-            for j in range(i, ns):
-                pij = P[i, j] - ui * u[j]
-                P[i, j] = pij
-                P[j, i] = pij
+        _scalar_update(x, P, x0, hc, hv, b, nnz[b], -g[b], rc_phi if b < n else rc_phid, u)
 
 
 # ---------------------------------------------------------------------------------------------------
