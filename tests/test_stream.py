@@ -286,16 +286,26 @@ def smoothed_runs():
     return {e: est.run(replace(cfg, engine=e)) for e in ("numpy", "compiled")}
 
 
+def _engines_agree(a, b):
+    # 1e-8 of max(1, |x|) (θ̇ ~ 5 rad/s) and of σ's largest; measured ≤ 8e-11 for every formulation (x, σ, filtered
+    # and smoothed). It was 3e-8 for EKF-P while eq 10 was solved with M + αΦ_qᵀΦ_q (cond 4.5e10), whose
+    # round-off the constrained filter amplified; the push-through form (formulations.Penalty) removed that.
+    np.testing.assert_allclose(b.x_smooth, a.x_smooth, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(b.x, a.x, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(b.sigma_smooth, a.sigma_smooth, rtol=0, atol=1e-8 * a.sigma_smooth.max())
+    np.testing.assert_allclose(b.sigma, a.sigma, rtol=0, atol=1e-8 * a.sigma.max())
+
+
 def test_smoother_engines_agree_on_the_line_log(smoothed_runs):
     pytest.importorskip("numba")
-    a, b = smoothed_runs["numpy"].result, smoothed_runs["compiled"].result
-    # 1e-7 of max(1, |x|) (θ̇ ~ 5 rad/s) and of σ's largest; measured 3e-8 (x) and 2e-8 (σ). Before repeated
-    # readings carried the correlated rounding variance it was within 1e-8: at rest they add (rightly) almost no
-    # information, θ̇'s variance grows under Q, and the tight Φ_q q̇ = 0 update (r_c = 1e-12) amplifies the
-    # engines' different round-off.
-    np.testing.assert_allclose(b.x_smooth, a.x_smooth, rtol=1e-7, atol=1e-7)
-    np.testing.assert_allclose(b.x, a.x, rtol=1e-7, atol=1e-7)
-    np.testing.assert_allclose(b.sigma_smooth, a.sigma_smooth, rtol=0, atol=1e-7 * a.sigma_smooth.max())
+    _engines_agree(smoothed_runs["numpy"].result, smoothed_runs["compiled"].result)
+
+
+@pytest.mark.parametrize("flt", ["ekf-uk", "ekf-ukp"])
+def test_smoother_engines_agree_for_the_uk_formulations(flt):
+    pytest.importorskip("numba")
+    cfg = est.EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), sensors=(1, 2, 3), smoother="rts", filter=flt)
+    _engines_agree(*(est.run(replace(cfg, engine=e)).result for e in ("numpy", "compiled")))
 
 
 def test_streamed_smoother_equals_the_in_memory_one_and_leaves_no_spill(smoothed_runs, tmp_path, monkeypatch):
