@@ -455,8 +455,10 @@ def scalar_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, nu: float,
     """Eqs 38–40 for one scalar measurement: u = P h, s = hᵀu + r, x ← x + u ν/s, P ← P − u uᵀ/s.
 
     For a scalar the Joseph form (I − k hᵀ) P (I − k hᵀ)ᵀ + r k kᵀ with k = u/s is P − u uᵀ/s
-    algebraically; written so, P's entries keep their own scale (no ‖I − KH‖² of round-off) and P stays
-    exactly symmetric. Returns x, P and s.
+    algebraically; written so, P's entries keep their own scale and P stays exactly symmetric (the upper
+    triangle mirrored). u and s are summed over h's non-zeros in column order, as the compiled kernel
+    does: the pseudo-measurements' tiny r (1e-14 against H P Hᵀ ≈ 1e-4 from a wide P0) turn any other
+    order's round-off into 1e-8 of σ. Returns x, P and s.
 
     Parameters
     ----------
@@ -465,9 +467,16 @@ def scalar_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, nu: float,
     nu : its innovation.
     r : its variance.
     """
-    u = P @ h
-    s = float(h @ u) + r
-    return x + u * (nu / s), P - np.outer(u, u) * (1.0 / s), s
+    cols = np.flatnonzero(h)
+    u = np.zeros_like(x)
+    for c in cols:  # P h as a sum of rows of the symmetric P
+        u += h[c] * P[c]
+    s = float(r)
+    for c in cols:
+        s += float(h[c] * u[c])
+    P = P - np.outer(u * (1.0 / s), u)
+    P = np.triu(P) + np.triu(P, 1).T
+    return x + u * (nu / s), P, s
 
 
 def sequential_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray) -> Correction:
@@ -489,7 +498,9 @@ def sequential_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarra
     nis = 0.0
     log_det = 0.0
     for j in range(nu.size):
-        v = float(nu[j] - H[j] @ (x - x0))
+        v = float(nu[j])
+        for c in np.flatnonzero(H[j]):  # − h_j (x − x₀), term by term as the compiled kernel
+            v -= float(H[j, c] * (x[c] - x0[c]))
         x, P, s = scalar_update(x, P, H[j], v, float(R[j]))
         nis += v * v / s
         log_det += float(np.log(s)) if s > 0 else float("nan")
