@@ -509,6 +509,9 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
             K[j, a] = Kt[a, j]
             acc += Kt[a, j] * nu[a]
         x[j] = x[j] + acc
+    r0 = rs[0]
+    for a in range(m):  # R/r0, once (rs is not needed after)
+        rs[a] = rs[a] / r0
     for i in range(ns):
         for a in range(m):  # G[i, idx] (read before row i of P is overwritten)
             acc = 0.0
@@ -522,8 +525,8 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
             for a in range(m):
                 g += K[i, a] * PH[j, a]
                 gk += Gi[a] * K[j, a]
-                kk += K[i, a] * (K[j, a] * (rs[a] / rs[0]))  # K R Kᵀ = r0 K (R/r0) Kᵀ, as ekf.correct
-            P[i, j] = ((P[i, j] - g) - gk) + rs[0] * kk
+                kk += K[i, a] * (K[j, a] * rs[a])  # K R Kᵀ = r0 K (R/r0) Kᵀ, as ekf.correct
+            P[i, j] = ((P[i, j] - g) - gk) + r0 * kk
     for i in range(ns):
         for j in range(i + 1, ns):
             P[j, i] = P[i, j]
@@ -540,7 +543,7 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
 def _scalar_update(x, P, x0, hc, hv, b, nnz, nu, rb, u):
     """ekf.scalar_update of row b of H (``nnz`` non-zeros at columns hc[b], values hv[b]), linearised at x₀:
     innovation v = ν − h (x − x₀), u = P h (a sum of rows of the symmetric P), s = hᵀu + r, x ← x + u v/s,
-    P ← P − u uᵀ/s (both triangles, exactly symmetric). Returns (v, s)."""
+    P ← P − u uᵀ/s (exactly symmetric). Returns (v, s)."""
     ns = x.shape[0]
     for j in range(ns):
         u[j] = 0.0
@@ -558,12 +561,10 @@ def _scalar_update(x, P, x0, hc, hv, b, nnz, nu, rb, u):
     inv = 1.0 / sb
     for j in range(ns):
         x[j] = x[j] + u[j] * gain
-    for i in range(ns):
-        ui = u[i] * inv
-        for j in range(i, ns):
-            pij = P[i, j] - ui * u[j]
-            P[i, j] = pij
-            P[j, i] = pij
+    for i in range(ns):  # (u_i u_j) s⁻¹: the same number at (i, j) and (j, i), rows contiguous
+        ui = u[i]
+        for j in range(ns):
+            P[i, j] = P[i, j] - (ui * u[j]) * inv
     return v, sb
 
 

@@ -455,10 +455,10 @@ def scalar_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, nu: float,
     """Eqs 38–40 for one scalar measurement: u = P h, s = hᵀu + r, x ← x + u ν/s, P ← P − u uᵀ/s.
 
     For a scalar the Joseph form (I − k hᵀ) P (I − k hᵀ)ᵀ + r k kᵀ with k = u/s is P − u uᵀ/s
-    algebraically; written so, P's entries keep their own scale and P stays exactly symmetric (the upper
-    triangle mirrored). u and s are summed over h's non-zeros in column order, as the compiled kernel
-    does: the pseudo-measurements' tiny r (1e-14 against H P Hᵀ ≈ 1e-4 from a wide P0) turn any other
-    order's round-off into 1e-8 of σ. Returns x, P and s.
+    algebraically; written so, P's entries keep their own scale and P stays exactly symmetric. u and s
+    are summed over h's non-zeros in column order, as the compiled kernel does: the pseudo-measurements'
+    tiny r (1e-14 against H P Hᵀ ≈ 1e-4 from a wide P0) turn any other order's round-off into 1e-8 of σ.
+    Returns x, P and s.
 
     Parameters
     ----------
@@ -474,8 +474,7 @@ def scalar_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, nu: float,
     s = float(r)
     for c in cols:
         s += float(h[c] * u[c])
-    P = P - np.outer(u * (1.0 / s), u)
-    P = np.triu(P) + np.triu(P, 1).T
+    P = P - np.outer(u, u) * (1.0 / s)  # u_i u_j = u_j u_i: exactly symmetric
     return x + u * (nu / s), P, s
 
 
