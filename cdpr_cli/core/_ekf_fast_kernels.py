@@ -219,12 +219,18 @@ def _uk_q(Pq3, pqm, w, ukp, G, Vn, sig, Bp, Ms, piv):
         smax = max(smax, sig[k])
     if not ukp:  # pinv: B⁺ = U Σ⁺ Vnᵀ with σ ≤ 1e-15 σ_max dropped
         cut = 1e-15 * smax
+        for k in range(n):  # Vn Σ⁺ in place (Vn and σ are not needed after), σ_k⁻¹ once
+            keep = sig[k] > cut
+            isk = 1.0 / sig[k] if keep else 0.0
+            sig[k] = 1.0 if keep else 0.0
+            for i in range(n):
+                Vn[i, k] = isk * Vn[i, k]
         for j in range(s):
             for i in range(n):
                 acc = 0.0
                 for k in range(n):
-                    if sig[k] > cut:
-                        acc += G[j, k] * ((1.0 / sig[k]) * Vn[i, k])
+                    if sig[k] != 0.0:
+                        acc += G[j, k] * Vn[i, k]
                 Bp[j, i] = acc
         return
     # UKP: N = (BᵀB + VVᵀ)⁻¹ with VVᵀ = I − U_r U_rᵀ the projector onto null(B) (rank as the reference's)
