@@ -201,6 +201,35 @@ def test_tension_of_a_rank_deficient_constraint_jacobian_is_the_minimum_norm_one
     np.testing.assert_allclose(ten[0], ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
 
 
+@pytest.mark.parametrize("form", FORMS, ids=lambda f: f.name)
+@pytest.mark.parametrize("where", ["inside", "on-an-exit-point"])
+def test_generalised_inverse_is_the_formulations_own(paper_robot, form, where):
+    """W of each formulation (penalty Bᵀ(I/α + BBᵀ)⁻¹, UK pinv, UKP N Bᵀ) as the kernels build it: from BBᵀ's
+    solve when B is well conditioned, from the SVD path when a zero-length cable zeroes a row of Φ_q."""
+    from cdpr_cli.core.formulations import Filter
+    from cdpr_cli.core.model import phi_q
+
+    r = paper_robot
+    K = ekf_fast.kernels()
+    n, s = r.n, r.s
+    x = np.zeros(2 * s)
+    p = np.array([0.7, 1.0, 0.9]) if where == "inside" else r.exit_points[0]
+    x[s : s + 3] = p
+    x[s + 3 :] = (np.linalg.norm(p - r.exit_points, axis=1) - r.l0) / r.winch_radius
+    ws = K.transition_work(n)
+    K._geometry(x, s, r.exit_points, r.winch_radius, r.l0, ws.Pq3, ws.pqm, ws.ph)
+    w = 1.0 / np.sqrt(r.mass_diag)
+    c1, c2, c3 = Filter.of(form).coefficients(form)
+    if form.name == "penalty":
+        K._damped_pinv(ws.Pq3, ws.pqm, w, 1.0 / c3, ws.Vn, ws.piv, ws.Ms, ws.Bp)
+    else:
+        K._uk_q(ws.Pq3, ws.pqm, w, form.name == "ukp", ws.G, ws.Vn, ws.sig, ws.Bp, ws.Ms, ws.piv)
+    ref = form._gen_inverse(phi_q(r, x[s:]) * w)
+    if where != "inside":  # Φ_q's zero row: BBᵀ singular; pinv's column for it vanishes
+        assert np.abs(ref[:, 0]).max() <= 1e-12 * np.abs(ref).max()
+    np.testing.assert_allclose(ws.Bp, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+
+
 def test_importing_needs_no_numba_and_a_missing_numba_is_a_clear_error():
     code = (
         "import sys\n"

@@ -4,11 +4,11 @@ Scalar loops over preallocated work arrays, so a filter step allocates nothing:
 
 * the constraint geometry Φ, Φ_q, Φ̇_q of :mod:`cdpr_cli.core.model` over Φ_q's non-zero pattern;
 * the three formulations of :mod:`cdpr_cli.core.formulations`, term for term, each as q̈ = M⁻¹f + M^{−½} W b
-  with its own W (s × n): the penalty's W = Bᵀ(I/α + BBᵀ)⁻¹ of eq 10 (push-through form, an n × n LU
-  solve with partial pivoting); Udwadia–Kalaba's B⁺ of eq 18 (pinv) and the
-  Udwadia–Kalaba–Phohomsiri N Bᵀ, N = (BᵀB + VVᵀ)⁻¹ of eq 20 from a one-sided (Hestenes) Jacobi SVD of
-  B = Φ_q M^{−½}, VVᵀ being the projector onto null(B) built from the SVD's row-space vectors
-  (VVᵀ = I − U_r U_rᵀ for any orthonormal null basis V), then an LU solve for N Bᵀ;
+  with its own W (s × n), B = Φ_q M^{−½}: the penalty's W = Bᵀ(I/α + BBᵀ)⁻¹ of eq 10 (push-through form),
+  Udwadia–Kalaba's B⁺ of eq 18 (numpy's pinv) and the Udwadia–Kalaba–Phohomsiri N Bᵀ,
+  N = (BᵀB + VVᵀ)⁻¹ of eq 20, VVᵀ the projector onto null(B). B⁺ = Bᵀ(BBᵀ)⁻¹ and VVᵀ = I − B⁺B come
+  from an n × n LU solve while B is well conditioned (pinv then drops nothing), else from a one-sided
+  (Hestenes) Jacobi SVD of Bᵀ with pinv's and null's cut-offs; N Bᵀ by an s × s LU solve;
 * the tensions of ``ekf._tension`` (ideal-constraint multipliers, a least-squares solve);
 * the covariance prediction of eq 37 by blocks for the paper's A_d (eq 35), dense for the exact one;
 * the correction of eqs 36, 38–40 with H a selector and the Joseph form;
@@ -174,11 +174,16 @@ def _sparse_times(X3, xm, v, i):
 
 
 @_inline
-def _penalty_q(Pq3, pqm, w, alpha, Gl, piv, Z, Bp):
-    """Eq 10's M̄⁻¹ α Φ_qᵀ = M^{−½} W by the push-through identity, W = Bᵀ(I/α + BBᵀ)⁻¹ (s × n) into Bp,
-    B = Φ_q M^{−½}: an n × n solve (Gl, its pivots, Z for Bᵀ's rows) instead of M̄'s (cond ≈ 4.5e10)."""
+def _damped_pinv(Pq3, pqm, w, lam, Gl, piv, Z, Bp):
+    """Bᵀ(λI + BBᵀ)⁻¹ (s × n) into Bp, B = Φ_q M^{−½}, by an n × n LU solve (Gl, its pivots, Z for Bᵀ's rows).
+
+    λ = 1/α: eq 10's M̄⁻¹ α Φ_qᵀ = M^{−½} W by the push-through identity (instead of M̄'s solve, cond ≈ 4.5e10);
+    λ = 0: B⁺ when B has full row rank. Returns tr(BBᵀ) ‖Z‖²_F, Z = (λI + BBᵀ)⁻¹B, an upper bound of
+    κ_F(BBᵀ) ≥ κ₂(B)² for λ = 0 (tr ≥ ‖·‖_F for a positive semi-definite matrix, ZZᵀ = (BBᵀ)⁻¹); NaN if singular.
+    """
     n = Pq3.shape[0]
     s = 3 + n
+    tr = 0.0
     for i in range(n):
         for l in range(n):
             acc = 0.0
@@ -186,24 +191,48 @@ def _penalty_q(Pq3, pqm, w, alpha, Gl, piv, Z, Bp):
                 acc += (Pq3[i, j] * w[j]) * (Pq3[l, j] * w[j])
             Gl[i, l] = acc
         bm = pqm[i] * w[3 + i]
-        Gl[i, i] = (bm * bm + Gl[i, i]) + 1.0 / alpha
+        Gl[i, i] = bm * bm + Gl[i, i]
+        tr += Gl[i, i]
+        Gl[i, i] = Gl[i, i] + lam
         for j in range(s):
             Z[i, j] = 0.0
         for j in range(3):
             Z[i, j] = Pq3[i, j] * w[j]
         Z[i, 3 + i] = bm
     _lu(Gl, piv, n)
-    _lu_solve(Gl, piv, n, Z, s)  # Z = (I/α + BBᵀ)⁻¹ B, so W = Zᵀ
+    _lu_solve(Gl, piv, n, Z, s)  # Z = (λI + BBᵀ)⁻¹ B, so the result is Zᵀ
+    zz = 0.0
     for j in range(s):
         for i in range(n):
             Bp[j, i] = Z[i, j]
+            zz += Z[i, j] * Z[i, j]
+    return tr * zz
 
 
 @_inline
 def _uk_q(Pq3, pqm, w, ukp, G, Vn, sig, Bp, Ms, piv):
-    """B⁺ of eq 18 (as numpy.linalg.pinv, from an SVD) or N Bᵀ of eq 20, B = Φ_q M^{-½}, into Bp (s × n)."""
+    """B⁺ of eq 18 (numpy.linalg.pinv's) or N Bᵀ of eq 20, B = Φ_q M^{-½}, into Bp (s × n).
+
+    pinv drops singular values σ ≤ 1e-15 σ_max (the UKP reference's rank: ≤ 7ε σ_max). When the bound of
+    :func:`_damped_pinv` puts κ₂(B) below 1e3 none is dropped, and B⁺ = Bᵀ(BBᵀ)⁻¹ (to κ₂(B)² ε ≤ 1e-10
+    relative), its row-space projector Bᵀ(BBᵀ)⁻¹B = I − VVᵀ: no SVD. Otherwise (a cable of about zero
+    length) both come from a one-sided Jacobi SVD of Bᵀ, pinv's and null's cut-offs applied.
+    """
     n = Pq3.shape[0]
     s = 3 + n
+    if _damped_pinv(Pq3, pqm, w, 0.0, Vn, piv, Ms, Bp) < 1e6:  # NaN: to the SVD
+        if not ukp:
+            return
+        for j in range(s):  # N⁻¹ = BᵀB + VVᵀ, VVᵀ = I − Bᵀ(BBᵀ)⁻¹B = I − B⁺B, over B's non-zeros
+            for l in range(3):
+                uu = 0.0
+                for i in range(n):
+                    uu += Bp[j, i] * (Pq3[i, l] * w[l])
+                Ms[j, l] = (1.0 if j == l else 0.0) - uu
+            for i in range(n):
+                Ms[j, 3 + i] = (1.0 if j == 3 + i else 0.0) - Bp[j, i] * (pqm[i] * w[3 + i])
+        _ukp_solve(Pq3, pqm, w, Bp, Ms, piv)
+        return
     for j in range(s):
         for i in range(n):
             G[j, i] = 0.0
@@ -242,6 +271,14 @@ def _uk_q(Pq3, pqm, w, ukp, G, Vn, sig, Bp, Ms, piv):
                 if sig[k] > cut:
                     uu += G[j, k] * G[l, k]
             Ms[j, l] = (1.0 if j == l else 0.0) - uu
+    _ukp_solve(Pq3, pqm, w, Bp, Ms, piv)
+
+
+@_inline
+def _ukp_solve(Pq3, pqm, w, Bp, Ms, piv):
+    """N Bᵀ into Bp: Ms (VVᵀ on entry) += BᵀB over B's non-zeros, LU-factored, solved for Bᵀ."""
+    n = Pq3.shape[0]
+    s = 3 + n
     for j in range(3):  # + BᵀB, over B's non-zero entries
         for l in range(3):
             acc = 0.0
@@ -255,6 +292,9 @@ def _uk_q(Pq3, pqm, w, ukp, G, Vn, sig, Bp, Ms, piv):
     for i in range(n):
         bm = pqm[i] * w[3 + i]
         Ms[3 + i, 3 + i] = bm * bm + Ms[3 + i, 3 + i]
+    for j in range(s):
+        for i in range(n):
+            Bp[j, i] = 0.0
     for i in range(n):  # right-hand side Bᵀ
         Bp[0, i] = Pq3[i, 0] * w[0]
         Bp[1, i] = Pq3[i, 1] * w[1]
@@ -376,7 +416,7 @@ def _transition(x, tau, dt, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
     if not q_cached:
         _geometry(x, s, a, r, l0, Pq3, pqm, ph)
         if kind == 0:
-            _penalty_q(Pq3, pqm, w, c3, Vn, piv, Ms, Bp)
+            _damped_pinv(Pq3, pqm, w, 1.0 / c3, Vn, piv, Ms, Bp)
         else:
             _uk_q(Pq3, pqm, w, kind == 2, G, Vn, sig, Bp, Ms, piv)
     _forces(x, tau, visc, mass, grav, f)

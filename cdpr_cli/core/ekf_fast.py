@@ -7,9 +7,10 @@ sub-stepped, Joseph form), same :class:`~cdpr_cli.core.ekf.EstimateResult` and t
 :class:`~cdpr_cli.core.ekf.BaumgarteUnstable` from the same :func:`~cdpr_cli.core.ekf.check_stability`
 before any compiled code runs, :class:`~cdpr_cli.core.ekf.FilterDivergence` with the time of the step
 where the compiled loop stopped. The estimates agree with the reference to round-off (a test holds
-them to 1e-8); the algorithms are the reference's (LU solves, SVD-based B⁺ and N = (BᵀB + VVᵀ)⁻¹),
-written as allocation-free loops that exploit the structure: M diagonal, A_d = [[I + ΔtA_vv, 0],
-[ΔtI, I]] applied by blocks, H a selector (see :mod:`cdpr_cli.core._ekf_fast_kernels`).
+them to 1e-8); the equations are the reference's (B⁺ and N = (BᵀB + VVᵀ)⁻¹ by LU solves, the SVD
+where B is ill-conditioned), written as allocation-free loops that exploit the structure: M diagonal,
+A_d = [[I + ΔtA_vv, 0], [ΔtI, I]] applied by blocks, H a selector, H_c's rows over their non-zeros
+(see :mod:`cdpr_cli.core._ekf_fast_kernels`).
 
 The log is processed in chunks (``chunk`` samples per compiled call, x and P carried between calls)
 so ``progress(k)`` is called between chunks. Per-step prediction and correction times (paper Fig 8)
