@@ -47,8 +47,8 @@ _jit = njit(cache=True, error_model="numpy", nogil=True)
 _inline = njit(cache=True, error_model="numpy", nogil=True, inline="always")
 
 
-Model = namedtuple("Model", "a r l0 mdiag w visc mass grav coul kt")
-"""The robot: exit points, winch radii, l0, diag M, M^{-½}, viscous c, mass, g, Coulomb levels, effort → torque."""
+Model = namedtuple("Model", "a r l0 minv w visc mass grav coul kt")
+"""The robot: exit points, winch radii, l0, diag M⁻¹, M^{-½}, viscous c, mass, g, Coulomb levels, effort → torque."""
 Form = namedtuple("Form", "kind c1 c2 c3")
 """A formulation: ``Filter.kernel`` and its coefficients (penalty 2ξω, ω², α; UK/UKP 2χ, φ², –)."""
 Options = namedtuple("Options", "exact stiff fric eps open_loop clock_id timed constrained rc_phi rc_phid")
@@ -348,7 +348,7 @@ def _tension(x, tau, mdl, tw, TEN, row):
     solution is that least-squares solution (to κ ε ≤ 2e-10 relative), otherwise the minimum-norm
     solution is taken from an SVD with lstsq's cut-off (Φ_q rank-deficient: a cable of zero length).
     """
-    a, r, l0, mdiag, visc, mass, grav = mdl.a, mdl.r, mdl.l0, mdl.mdiag, mdl.visc, mdl.mass, mdl.grav
+    a, r, l0, minv, visc, mass, grav = mdl.a, mdl.r, mdl.l0, mdl.minv, mdl.visc, mdl.mass, mdl.grav
     Pq3, pqm, ph, f, Gt, Vt, sig, rhs = tw.Pq3, tw.pqm, tw.ph, tw.f, tw.Gt, tw.Vt, tw.sig, tw.rhs
     Gl, piv, Ginv, lam = tw.Gl, tw.piv, tw.Ginv, tw.lam
     n = a.shape[0]
@@ -361,17 +361,17 @@ def _tension(x, tau, mdl, tw, TEN, row):
         for l in range(n):
             acc = 0.0
             for j in range(3):
-                acc += (Pq3[i, j] * (1.0 / mdiag[j])) * Pq3[l, j]
+                acc += (Pq3[i, j] * minv[j]) * Pq3[l, j]
             if i == l:
-                acc += (pqm[i] * (1.0 / mdiag[3 + i])) * pqm[i]
+                acc += (pqm[i] * minv[3 + i]) * pqm[i]
             Gt[i, l] = acc
             Gl[i, l] = acc
             Ginv[i, l] = 1.0 if i == l else 0.0
             gnorm += acc * acc
         mf = 0.0
         for j in range(3):
-            mf += Pq3[i, j] * ((1.0 / mdiag[j]) * f[j])
-        mf += pqm[i] * ((1.0 / mdiag[3 + i]) * f[3 + i])
+            mf += Pq3[i, j] * (minv[j] * f[j])
+        mf += pqm[i] * (minv[3 + i] * f[3 + i])
         rhs[i] = mf + (pdq + (-2.0 * r[i] ** 2 * x[3 + i]) * x[3 + i])
         lam[i, 0] = rhs[i]
     _lu(Gl, piv, n)

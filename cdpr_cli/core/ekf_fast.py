@@ -114,7 +114,7 @@ def _f64(a: np.ndarray) -> np.ndarray:
 
 def _model(K: ModuleType, robot: Robot, effort_kind: str):  # noqa: ANN202 - a kernels.Model
     kt = robot.torque_constant if effort_kind == "current" else np.ones(robot.n)
-    return K.Model(_f64(robot.exit_points), _f64(robot.winch_radius), _f64(robot.l0), _f64(robot.mass_diag),
+    return K.Model(_f64(robot.exit_points), _f64(robot.winch_radius), _f64(robot.l0), _f64(1.0 / robot.mass_diag),
                    _f64(1.0 / np.sqrt(robot.mass_diag)), _f64(robot.viscous_friction), float(robot.mass),
                    float(robot.gravity), _f64(robot.coulomb_friction), _f64(kt))
 
