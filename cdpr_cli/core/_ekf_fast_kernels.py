@@ -64,8 +64,9 @@ PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq")
 """Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step."""
 CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
 """H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
-ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u x0 Pq3 pqm ph")
-"""g(x), H_c's rows as columns and values of their non-zeros, P h, the prior and Φ_q, Φ of ``ekf.constrain``."""
+ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u x0 Pq3 pqm ph H Kt")
+"""g(x), H_c's rows as columns and values of their non-zeros, P h, the prior and Φ_q, Φ of ``ekf.constrain``;
+for a consider sensitivity H_c dense and Kᵀ, the batch gain the scalar updates add up to."""
 ConsiderWork = namedtuple("ConsiderWork", "ws xx XN Avv Avq Ag Dn hg T")
 """A transition's work, its state, A_vv, the stiffness, ∂q̈/∂g, the new D, ∂[Φ; Φ_q q̇]/∂g and a product, of
 the consider sensitivity (:mod:`cdpr_cli.core.consider`)."""
@@ -115,7 +116,7 @@ def constraint_work(n):
     ns, m = 2 * s, 2 * n
     return ConstraintWork(np.empty(m), np.zeros((m, 8), dtype=np.int64), np.zeros((m, 8)),
                           np.zeros(m, dtype=np.int64), np.empty(ns), np.empty(ns), np.empty((n, 3)), np.empty(n),
-                          np.empty(n))
+                          np.empty(n), np.zeros((m, ns)), np.zeros((m, ns)))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -690,7 +691,7 @@ def _stiffness(mdl, form, ws, Avq):
 
 
 @_inline
-def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
+def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
     """ekf.constrain: Φ(q) = 0 and Φ_q q̇ = 0 as 2n scalar pseudo-measurements (ekf.sequential_update).
 
     H_c = [[0, Φ_q], [Φ_q, Φ̇_q]] and g = [Φ; Φ_q q̇] at the prior x₀; row b of H_c has ``nnz[b]`` non-zeros
@@ -725,8 +726,24 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw):
         g[b] = _sparse_times(Pq3, pqm, x, i)
     for j in range(ns):
         x0[j] = x[j]
+    H, Kt = kw.H, kw.Kt
+    if gain:  # for the consider sensitivity (consider.constrain_sensitivity): H_c dense, Kᵀ from zero
+        for b in range(2 * n):
+            for j in range(ns):
+                H[b, j] = 0.0
+                Kt[b, j] = 0.0
+            for e in range(nnz[b]):
+                H[b, hc[b, e]] = hv[b, e]
     for b in range(2 * n):
-        _scalar_update(x, P, x0, hc, hv, b, nnz[b], -g[b], rc_phi if b < n else rc_phid, u)
+        _, sb = _scalar_update(x, P, x0, hc, hv, b, nnz[b], -g[b], rc_phi if b < n else rc_phid, u)
+        if gain:  # x − x₀ = K ν: update b adds (u/s)(ν_b − h_b K ν), ekf.sequential_update's gain
+            for a in range(2 * n):
+                c = 1.0 if a == b else 0.0
+                for e in range(nnz[b]):
+                    c -= hv[b, e] * Kt[a, hc[b, e]]
+                c = c / sb
+                for j in range(ns):
+                    Kt[a, j] += c * u[j]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -742,7 +759,8 @@ def _phi_g(Pq3, pqm, r, i, col, n):
 
 @_inline
 def _accel_g(mdl, form, ws, Ag):
-    """consider.accel_g from the transition's q-parts: penalty −M̄⁻¹ αω² Φ_qᵀΦ_g, UK/UKP −φ² M^{−½} B⁺ Φ_g."""
+    """consider.accel_g from the transition's q-parts: −c2 M^{−½} W Φ_g (penalty −M̄⁻¹ αω² Φ_qᵀΦ_g = −ω² M^{−½} W Φ_g,
+    UK/UKP −φ² M^{−½} B⁺ Φ_g), W in ws.Bp."""
     Pq3, pqm, r, w = ws.Pq3, ws.pqm, mdl.r, mdl.w
     n = Pq3.shape[0]
     s = 3 + n
@@ -751,16 +769,7 @@ def _accel_g(mdl, form, ws, Ag):
         for c in range(ng):
             i = c // 3 if c < 3 * n else c - 3 * n  # the cable of parameter c
             pg = _phi_g(Pq3, pqm, r, i, c, n)
-            if form.kind == 0:
-                pq = Pq3[i, j] if j < 3 else (pqm[i] if j == 3 + i else 0.0)
-                Ag[j, c] = form.c3 * (pq * pg)
-            else:
-                Ag[j, c] = -(form.c2 * (w[j] * (ws.Bp[j, i] * pg)))
-    if form.kind == 0:
-        _lu_solve(ws.Ms, ws.piv, s, Ag, ng)
-        for j in range(s):
-            for c in range(ng):
-                Ag[j, c] = -Ag[j, c]
+            Ag[j, c] = -(form.c2 * (w[j] * (ws.Bp[j, i] * pg)))
 
 
 @_inline
@@ -985,7 +994,7 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
             if opts.constrained:
                 if consider:
                     _consider_constraint_g(x, mdl, cs.hg)
-                _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw)
+                _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw, consider)
                 if consider:
                     _consider_constrain(D, kw, cs.hg, cs.T)
         if opts.timed:
@@ -1014,7 +1023,7 @@ def constrain_state(x, P, mdl, opts, D):
     cs = consider_work(n)
     if D.shape[1] > 0:
         _consider_constraint_g(x, mdl, cs.hg)
-    _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw)
+    _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw, D.shape[1] > 0)
     if D.shape[1] > 0:
         _consider_constrain(D, kw, cs.hg, cs.T)
 

@@ -55,12 +55,10 @@ def accel_g(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
     (eq 18) and UKP −φ² M^{−½} B⁺ Φ_g."""
     Pq = phi_q(robot, q)
     Pg = phi_g(robot, q)
-    if form.name == "penalty":
-        Mbar = np.diag(robot.mass_diag) + form.alpha * (Pq.T @ Pq)
-        return -np.linalg.solve(Mbar, (form.alpha * form.omega**2) * (Pq.T @ Pg))
     w = 1.0 / np.sqrt(robot.mass_diag)
-    Bp = form._gen_inverse(Pq * w)
-    return -(form.phi**2) * (w[:, None] * (Bp @ Pg))
+    Bp = form._gen_inverse(Pq * w)  # the penalty's W: −M̄⁻¹ αω² Φ_qᵀΦ_g = −ω² M^{−½} W Φ_g (formulations.Penalty)
+    k = form.omega**2 if form.name == "penalty" else form.phi**2
+    return -k * (w[:, None] * (Bp @ Pg))
 
 
 def initial_sensitivity(robot: Robot, x0: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:

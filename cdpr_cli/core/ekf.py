@@ -451,14 +451,14 @@ def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def scalar_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, nu: float,
-                  r: float) -> tuple[np.ndarray, np.ndarray, float]:
+                  r: float) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """Eqs 38–40 for one scalar measurement: u = P h, s = hᵀu + r, x ← x + u ν/s, P ← P − u uᵀ/s.
 
     For a scalar the Joseph form (I − k hᵀ) P (I − k hᵀ)ᵀ + r k kᵀ with k = u/s is P − u uᵀ/s
     algebraically; written so, P's entries keep their own scale and P stays exactly symmetric. u and s
     are summed over h's non-zeros in column order, as the compiled kernel does: the pseudo-measurements'
     tiny r (1e-14 against H P Hᵀ ≈ 1e-4 from a wide P0) turn any other order's round-off into 1e-8 of σ.
-    Returns x, P and s.
+    Returns x, P, s and u.
 
     Parameters
     ----------
@@ -475,7 +475,7 @@ def scalar_update(x: np.ndarray, P: np.ndarray, h: np.ndarray, nu: float,
     for c in cols:
         s += float(h[c] * u[c])
     P = P - np.outer(u, u) * (1.0 / s)  # u_i u_j = u_j u_i: exactly symmetric
-    return x + u * (nu / s), P, s
+    return x + u * (nu / s), P, s, u
 
 
 def sequential_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray) -> Correction:
@@ -496,14 +496,20 @@ def sequential_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarra
     x0 = x
     nis = 0.0
     log_det = 0.0
+    K = np.zeros((x.size, nu.size))  # x − x₀ = K ν: the batch gain (for the consider sensitivity)
     for j in range(nu.size):
         v = float(nu[j])
-        for c in np.flatnonzero(H[j]):  # − h_j (x − x₀), term by term as the compiled kernel
+        cols = np.flatnonzero(H[j])
+        for c in cols:  # − h_j (x − x₀), term by term as the compiled kernel
             v -= float(H[j, c] * (x[c] - x0[c]))
-        x, P, s = scalar_update(x, P, H[j], v, float(R[j]))
+        x, P, s, u = scalar_update(x, P, H[j], v, float(R[j]))
+        c_j = np.eye(nu.size)[j]  # update j adds (u/s)(ν_j − h_j K ν)
+        for c in cols:
+            c_j = c_j - H[j, c] * K[c]
+        K = K + np.outer(u, c_j / s)
         nis += v * v / s
         log_det += float(np.log(s)) if s > 0 else float("nan")
-    return Correction(x, P, nis, int(nu.size), log_det)
+    return Correction(x, P, nis, int(nu.size), log_det, K)
 
 
 def constrain(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray) -> Correction:
