@@ -61,7 +61,8 @@ def _extract(rev: str, where: Path) -> str:
     """``cdpr_cli/`` (and the ``schemas/`` it links to) of commit ``rev`` into ``where``; the commit's hash."""
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", rev], capture_output=True, text=True,
                          check=True).stdout.strip()
-    tar = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "cdpr_cli", "schemas"], capture_output=True, check=True).stdout
+    tar = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "cdpr_cli", "schemas"], capture_output=True,
+                         check=True).stdout
     with tarfile.open(fileobj=BytesIO(tar)) as tf:
         if hasattr(tarfile, "data_filter"):  # Python ≥ 3.10.12 / 3.11.4
             tf.extractall(where, filter="data")
