@@ -60,7 +60,7 @@ def warn_inconsistent(log: Log, robot: Robot, nis: dict, friction_comp: str) -> 
             if friction_comp == "none" and np.any(friction > 0) else
             "; check the robot file (friction, mass, geometry), the effort units and the tuning")
     msg = (f"{log.source}: mean NIS {mean:.3g} is {mean / band[1]:.3g} times the top of its χ² 95 % band "
-           f"({band[0]:.3g}–{band[1]:.3g}): the angles do not fit the model, so σ and the estimate are not to be "
+           f"({band[0]:.4g}–{band[1]:.4g}): the angles do not fit the model, so σ and the estimate are not to be "
            f"trusted{hint}")
     warn(msg)
     return msg
