@@ -3,7 +3,7 @@ part's table rows (:class:`Measure`)."""
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -162,9 +162,14 @@ class Measure:
         prep = self.prep
         msgs = [warn_negative_tensions(prep.log, self.negative)]
         if prep.calibrated:  # only a tuning from the sensors makes the NIS a test (the paper's R is not theirs)
-            msgs.append(warn_inconsistent(prep.log, prep.model_robot, metrics.nis_consistency(self.nis, self.n_obs),
+            msgs.append(warn_inconsistent(prep.log, prep.model_robot, self.nis_summary,
                                           prep.cfg.friction_comp))
         prep.warnings.extend(m for m in msgs if m is not None)
+
+    @cached_property
+    def nis_summary(self) -> dict:
+        """:func:`metrics.nis_consistency` of the whole run, once for the warning and metrics.json."""
+        return metrics.nis_consistency(self.nis, self.n_obs)
 
     @property
     def t(self) -> np.ndarray:
@@ -205,7 +210,7 @@ def _metrics(prep: Prepared, meas: Measure) -> dict:
                    "engine": "compiled" if meas.engine == "numba" else "numpy"},
         "constraint_violation": {"max": cv_max, "rms": cv_rms},
         "nis_mean": float(np.mean(nis)) if nis.size else None,
-        "nis": metrics.nis_consistency(meas.nis, meas.n_obs),
+        "nis": meas.nis_summary,
         "tuning_notes": list(prep.fcfg.tuning.notes),
         "smoother": cfg.smoother,
         "nis_dof": float(np.mean(obs_counts)) if obs_counts.size else 0.0,
