@@ -75,11 +75,11 @@ def run_filterpy(
     TEN = np.full((N, n), np.nan)
     X[0], SIG[0] = ekf.x, np.sqrt(np.diag(ekf.P))
     for k in range(1, N):
-        tau = input_torques(robot, effort[k - 1], effort_kind, ekf.x[3:s], cfg)
+        tau = input_torques(robot, effort[k - 1], effort_kind, ekf.x[3:s], cfg, ekf.x[s + 3:])
         TEN[k - 1] = _tension(robot, ekf.x, tau)
         ekf.step(tau, float(dts[k - 1]), None if cfg.open_loop else theta_meas[k, obs])
         X[k], SIG[k] = ekf.x, np.sqrt(np.diag(ekf.P))
-    TEN[N - 1] = _tension(robot, ekf.x, input_torques(robot, effort[N - 1], effort_kind, ekf.x[3:s], cfg))
+    TEN[N - 1] = _tension(robot, ekf.x, input_torques(robot, effort[N - 1], effort_kind, ekf.x[3:s], cfg, ekf.x[s + 3:]))
     nan = np.full(N, np.nan)
     return EstimateResult(t=t, x=X, sigma=SIG, tension=TEN, nis=nan, n_obs=np.zeros(N, dtype=int), predict_s=nan,
                           correct_s=nan, gaps=np.zeros(N, dtype=bool), n=n, meta={"engine": "filterpy"})

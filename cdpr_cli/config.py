@@ -220,6 +220,7 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Rob
         angle_sign=[float(c.get("angle_sign", 1)) for c in cables],
         angle_offset=[float(c.get("angle_offset", 0.0)) for c in cables],
         calibration=_calibration(doc, path),
+        **_cogging(doc, n, path),
     )
 
 
@@ -237,6 +238,34 @@ def _calibration(doc: dict[str, Any], path: str | Path) -> Calibration | None:
             raise ConfigError(f"{v:g} m is not a plausible calibration 1σ (expected 0 to {CALIBRATION_MAX_M:g} m)",
                               path=path, where=f"calibration.{key}", hint="SI units: 1 mm is 0.001")
     return Calibration(exit_point=float(c.get("exit_point", 0.0)), l0=float(c.get("l0", 0.0)))
+
+
+COGGING_MAX_PERIODS = 100_000  # as `cdpr simulate --cogging-periods`
+
+
+def _cogging(doc: dict[str, Any], n: int, path: str | Path) -> dict[str, np.ndarray]:
+    """The optional ``[cogging]`` table: the Coulomb level's ripple ρ, periods N and phase φ per cable."""
+    c = doc.get("cogging")
+    if c is None:
+        return {}
+    out = {}
+    for key, field_, default in (("ripple", "coulomb_ripple", None), ("periods", "cogging_periods", None),
+                                 ("phase", "cogging_phase", 0.0)):
+        v = np.asarray(c.get(key, default), dtype=float)
+        if v.ndim == 1 and v.size != n:
+            raise ConfigError(f"{v.size} values for {n} cables", path=path, where=f"cogging.{key}",
+                              hint="one number for every cable, or one per cable")
+        v = np.broadcast_to(v, (n,))
+        for i, x in enumerate(v, start=1):
+            bad = {"ripple": not 0.0 <= x < 1.0,
+                   "periods": not (x == round(x) and 1 <= x <= COGGING_MAX_PERIODS)}.get(key, False)
+            if bad:
+                what = ("must be in [0, 1) (a fraction of the Coulomb level)" if key == "ripple" else
+                        f"must be a whole number of periods per revolution from 1 to {COGGING_MAX_PERIODS}")
+                where = f"cogging.{key}" + (f"[{i}]" if np.ndim(c.get(key)) else "")
+                raise ConfigError(f"{what}, got {x:g}", path=path, where=where)
+        out[field_] = v.copy()
+    return out
 
 
 def robot_to_toml(robot: Robot) -> str:
@@ -277,6 +306,9 @@ def robot_to_toml(robot: Robot) -> str:
             out.append(f"angle_sign = {int(robot.angle_sign[i])}")
         if robot.angle_offset[i] != 0:
             out.append(f"angle_offset = {num(robot.angle_offset[i])}")
+    if np.any(robot.coulomb_ripple != 0):
+        out += ["", "[cogging]", f"ripple = {vec(robot.coulomb_ripple)}", f"periods = {vec(robot.cogging_periods)}",
+                f"phase = {vec(robot.cogging_phase)}"]
     if robot.calibration is not None:
         out += ["", "[calibration]", f"exit_point = {num(robot.calibration.exit_point)}",
                 f"l0 = {num(robot.calibration.l0)}"]

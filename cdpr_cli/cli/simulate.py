@@ -27,10 +27,11 @@ from cdpr_cli.jobs.simulate import SENSORS, TRAJECTORIES, SimulateConfig, run
               help="Sample and control rate (the paper's experiments: 500).")
 @click.option("--friction/--no-friction", default=True, show_default=True,
               help="Coulomb friction with cogging ripple in the motors (paper §5.4) and its nominal compensation.")
-@click.option("--friction-ripple", type=float, default=1.0 / 6.0, show_default="1/6",
+@click.option("--friction-ripple", type=float, default=None, show_default="the robot file's [cogging], else 1/6",
               help="Relative ripple of the Coulomb level with the motor angle (1/6: 0.15–0.21 N m around 0.18).")
-@click.option("--cogging-periods", type=int, default=48, show_default=True, metavar="N",
-              help="Ripple periods per winch revolution: the motor's 48 cogging periods times its gear ratio.")
+@click.option("--cogging-periods", type=int, default=None, show_default="the robot file's [cogging], else 48",
+              metavar="N", help="Ripple periods per winch revolution: the motor's 48 cogging periods times its gear "
+              "ratio.")
 @click.option("--current-noise", type=float, default=0.01, show_default=True, metavar="A",
               help="Gaussian noise on the logged motor currents, 1σ.")
 @click.option("--torque-noise", type=float, default=0.003, show_default=True, metavar="NM",
@@ -48,8 +49,8 @@ from cdpr_cli.jobs.simulate import SENSORS, TRAJECTORIES, SimulateConfig, run
               help="Log to write (.mcap or .csv), atomically.")
 @quiet_option
 def simulate(trajectory: str, waypoints: str | None, robot_path: str | None, sensor: str, ppr: int,
-             resolver_bits: int, resolver_noise: float, rate: float, friction: bool, friction_ripple: float,
-             cogging_periods: int, current_noise: float,
+             resolver_bits: int, resolver_noise: float, rate: float, friction: bool, friction_ripple: float | None,
+             cogging_periods: int | None, current_noise: float,
              torque_noise: float, calibration_error: float, duration: float | None, min_tension: float, seed: int,
              calibration_seed: int | None, output: str, quiet: bool) -> None:
     """Simulate the robot following a trajectory under feed-forward + PD control; write a log with truth.

@@ -48,7 +48,8 @@ _inline = njit(cache=True, error_model="numpy", nogil=True, inline="always")
 
 
 Model = namedtuple("Model", "a r l0 minv w visc mass grav coul kt")
-"""The robot: exit points, winch radii, l0, diag M⁻¹, M^{-½}, viscous c, mass, g, Coulomb levels, effort → torque."""
+"""The robot: exit points, winch radii, l0, diag M⁻¹, M^{-½}, viscous c, mass, g, the Coulomb law (4, n: rows F̄_C,
+ripple ρ, periods N, phase φ of Robot.coulomb_level), effort → torque."""
 Form = namedtuple("Form", "kind c1 c2 c3")
 """A formulation: ``Filter.kernel`` and its coefficients (penalty 2ξω, ω², α; UK/UKP 2χ, φ², –)."""
 Options = namedtuple("Options", "exact stiff fric eps open_loop clock_id timed constrained rc_phi rc_phid")
@@ -901,11 +902,15 @@ def _triangle(P, v, row, pack):
 def _input(tau_in, k, x, fric, coul, eps, tau, kt):
     """ekf.input_torques of sample k: the logged effort times ``kt`` (the torque constants for currents,
     ones for torques; the product numpy's conversion would give), minus the estimated Coulomb
-    friction (eq 48)."""
-    for i in range(tau.shape[0]):
+    friction (eq 48), its level rippling with the estimated angle where ``coul[1]`` states a ripple."""
+    n = tau.shape[0]
+    for i in range(n):
         tau[i] = kt[i] * tau_in[k, i]
         if fric:
-            tau[i] = tau[i] - coul[i] * math.tanh(x[3 + i] / eps)
+            level = coul[0, i]
+            if coul[1, i] != 0.0:  # F̄_C (1 + ρ sin(N θ̂ + φ)), θ̂ = x[s + 3 + i], s = 3 + n
+                level = level * (1.0 + coul[1, i] * math.sin(coul[2, i] * x[6 + n + i] + coul[3, i]))
+            tau[i] = tau[i] - level * math.tanh(x[3 + i] / eps)
 
 
 @_inline

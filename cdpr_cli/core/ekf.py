@@ -183,15 +183,23 @@ def check_stability(formulation: Formulation, dt_max: float) -> None:
 
 
 def input_torques(
-    robot: Robot, effort: np.ndarray, effort_kind: str, omega_hat: np.ndarray, cfg: FilterConfig
+    robot: Robot, effort: np.ndarray, effort_kind: str, omega_hat: np.ndarray, cfg: FilterConfig,
+    theta_hat: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Motor torques fed to the model: k_t i (or τ) minus the estimated Coulomb friction (eq 48)."""
+    """Motor torques fed to the model: k_t i (or τ) minus the estimated Coulomb friction (eq 48), whose level
+    ripples with the estimated angle θ̂ when the robot file states a cogging ripple (:meth:`Robot.coulomb_level`)."""
     if effort_kind == "current":
         tau = robot.torque_constant * effort
     else:
         tau = effort
     if cfg.friction_comp == "coulomb":
-        tau = tau - robot.coulomb_friction * np.tanh(omega_hat / cfg.friction_eps)
+        if robot.has_ripple:
+            if theta_hat is None:
+                raise ValueError("the robot states a cogging ripple: the compensation needs the estimated angles")
+            level = robot.coulomb_level(theta_hat)
+        else:
+            level = robot.coulomb_friction
+        tau = tau - level * np.tanh(omega_hat / cfg.friction_eps)
     return tau
 
 
@@ -680,7 +688,7 @@ def run_filter(
 
     for k in range(1, N):
         t0 = perf()
-        tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg)
+        tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg, x[s + 3:])
         TEN[k - 1] = _tension(robot, x, tau)  # at the posterior of k−1 under its own input
         m_sub, dt = steps.substeps(k - 1)
         GAPS[k] = bool(steps.is_gap[k - 1])
@@ -710,7 +718,7 @@ def run_filter(
             COVC[k] = pack_upper(consider.consider_cov(D, sig_g))
         if progress is not None and k % step_report == 0:
             progress(step_report)
-    TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg))
+    TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg, x[s + 3:]))
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
@@ -752,7 +760,7 @@ def rts_smooth(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str
     s = robot.s
     for k in range(N - 2, -1, -1):
         x_f, P_f = res.x[k], unpack_upper(res.cov[k], ns)
-        tau = input_torques(robot, effort[k], effort_kind, x_f[3:s], cfg)
+        tau = input_torques(robot, effort[k], effort_kind, x_f[3:s], cfg, x_f[s + 3:])
         m_sub, dt = steps.substeps(k)
         x_s, P_s = rts_step(x_f, P_f, predict(robot, cfg, x_f, P_f, tau, dt, m_sub), x_s, P_s)
         XS[k], SS[k] = x_s, np.sqrt(np.maximum(np.diag(P_s), 0.0))

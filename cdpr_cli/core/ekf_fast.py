@@ -112,11 +112,18 @@ def _f64(a: np.ndarray) -> np.ndarray:
     return np.array(a, dtype=np.float64, order="C", copy=True)
 
 
+def _coulomb_law(robot: Robot) -> np.ndarray:
+    """The kernels' Coulomb law (4, n): F̄_C, and ρ, N, φ of its cogging ripple (ρ all 0 when the robot states
+    none, or has no Coulomb friction: ekf.input_torques then takes the constant level)."""
+    rip = robot.coulomb_ripple if robot.has_ripple else np.zeros(robot.n)
+    return _f64(np.vstack([robot.coulomb_friction, rip, robot.cogging_periods, robot.cogging_phase]))
+
+
 def _model(K: ModuleType, robot: Robot, effort_kind: str):  # noqa: ANN202 - a kernels.Model
     kt = robot.torque_constant if effort_kind == "current" else np.ones(robot.n)
     return K.Model(_f64(robot.exit_points), _f64(robot.winch_radius), _f64(robot.l0), _f64(1.0 / robot.mass_diag),
                    _f64(1.0 / np.sqrt(robot.mass_diag)), _f64(robot.viscous_friction), float(robot.mass),
-                   float(robot.gravity), _f64(robot.coulomb_friction), _f64(kt))
+                   float(robot.gravity), _coulomb_law(robot), _f64(kt))
 
 
 def _options(K: ModuleType, cfg: FilterConfig, timed: bool):  # noqa: ANN202 - a kernels.Options

@@ -47,6 +47,11 @@ class Robot:
     angle_sign: np.ndarray | None = None  # (n,) +-1: logged angle = sign * theta + offset
     angle_offset: np.ndarray | None = None  # (n,) rad
     calibration: Calibration | None = None  # stated geometry uncertainty (None: the geometry is taken as exact)
+    # the Coulomb level's cogging ripple F_C,i (1 + ρ_i sin(N_i θ_i + φ_i)) (the robot's ``[cogging]`` table):
+    # relative amplitude ρ (n,), periods per revolution of θ N (n,), phase φ (n,) rad; ρ = 0: no ripple stated
+    coulomb_ripple: np.ndarray | None = None
+    cogging_periods: np.ndarray | None = None
+    cogging_phase: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.exit_points)
@@ -60,6 +65,9 @@ class Robot:
         set_(self, "viscous_friction", _frozen(zeros if self.viscous_friction is None else self.viscous_friction))
         set_(self, "angle_sign", _frozen(np.ones(n) if self.angle_sign is None else self.angle_sign))
         set_(self, "angle_offset", _frozen(zeros if self.angle_offset is None else self.angle_offset))
+        for key in ("coulomb_ripple", "cogging_periods", "cogging_phase"):
+            v = getattr(self, key)
+            set_(self, key, _frozen(zeros if v is None else np.broadcast_to(v, (n,))))
         if self.torque_constant is not None:
             set_(self, "torque_constant", _frozen(np.broadcast_to(self.torque_constant, (n,))))
         if not self.motor_names:
@@ -79,6 +87,17 @@ class Robot:
     def mass_diag(self) -> np.ndarray:
         """Diagonal of the constant mass matrix M (eq 41)."""
         return np.concatenate([np.full(3, self.mass), self.motor_inertia])
+
+    @property
+    def has_ripple(self) -> bool:
+        """True when the robot file states a cogging ripple of the Coulomb level on some motor."""
+        return bool(np.any(self.coulomb_ripple != 0) and np.any(self.coulomb_friction != 0))
+
+    def coulomb_level(self, theta: np.ndarray) -> np.ndarray:
+        """F_C(θ) = F̄_C (1 + ρ sin(N θ + φ)) at motor angles ``theta`` (..., n): the ripple of the
+        Coulomb level with the motor's cogging (paper §5.4: 0.15–0.21 N m around 0.18)."""
+        return self.coulomb_friction * (1.0 + self.coulomb_ripple * np.sin(self.cogging_periods * theta
+                                                                            + self.cogging_phase))
 
     def geometry_sigma(self) -> np.ndarray | None:
         """1σ of the geometry parameters g = [a_1x, a_1y, a_1z, …, a_nz, l0_1 … l0_n] (4n,), or None when the

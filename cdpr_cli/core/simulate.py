@@ -49,17 +49,19 @@ State = tuple[float, float, float, float, float, float]  # (x, y, z, ẋ, ẏ, �
 
 @dataclass(frozen=True, eq=False)
 class MotorFriction:
-    """Friction torque of the true motors: τ_fr = c θ̇ + F̄_C (1 + ripple·sin(cogging·θ)) tanh(θ̇/epsilon).
+    """Friction torque of the true motors: τ_fr = c θ̇ + F̄_C (1 + ripple·sin(cogging·θ + phase)) tanh(θ̇/epsilon).
 
     ``coulomb`` (n,) is the average Coulomb level F̄_C, ``viscous`` (n,) the coefficient c (N m s/rad);
-    ``coulomb`` all zero disables the Coulomb part (the viscous part is the robot model's own).
+    ``coulomb`` all zero disables the Coulomb part (the viscous part is the robot model's own). ``ripple``,
+    ``cogging`` and ``phase`` are one value for every motor or one per motor (a robot file's ``[cogging]``).
     """
 
     coulomb: np.ndarray
     viscous: np.ndarray
-    ripple: float = 1.0 / 6.0
-    cogging: int = 48
+    ripple: float | np.ndarray = 1.0 / 6.0
+    cogging: int | np.ndarray = 48
     epsilon: float = 0.01
+    phase: float | np.ndarray = 0.0
 
     @classmethod
     def of(cls, robot: Robot, coulomb: bool = True, **kw: float) -> MotorFriction:
@@ -72,7 +74,7 @@ class MotorFriction:
 
     def torque(self, theta: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """τ_fr(θ, θ̇), vectorised; subtracted from the motor torque in f_θ."""
-        level = self.coulomb * (1.0 + self.ripple * np.sin(self.cogging * theta))
+        level = self.coulomb * (1.0 + self.ripple * np.sin(self.cogging * theta + self.phase))
         return self.viscous * omega + level * np.tanh(omega / self.epsilon)
 
 
@@ -85,10 +87,12 @@ class Plant:
         a = robot.exit_points
         r = robot.winch_radius
         # per-cable constants as Python floats for the scalar right-hand side
+        rip, ncog, phase = (np.broadcast_to(np.asarray(v, float), (robot.n,))
+                            for v in (friction.ripple, friction.cogging, friction.phase))
         self._cables = [
             (float(a[i, 0]), float(a[i, 1]), float(a[i, 2]), float(1.0 / r[i]), float(robot.motor_inertia[i]),
              float(robot.motor_inertia[i] / r[i] ** 2), float(friction.viscous[i]), float(friction.coulomb[i]),
-             float(robot.l0[i]))
+             float(robot.l0[i]), float(rip[i]), float(ncog[i]), float(phase[i]))
             for i in range(robot.n)
         ]
 
@@ -116,7 +120,7 @@ class Plant:
         """Scalar p̈(p, ṗ) at fixed torques ``tau``: the same algebra as :meth:`accelerations`, in floats."""
         cab = [(*c, float(t)) for c, t in zip(self._cables, tau, strict=True)]
         mass, mg = float(self.robot.mass), float(self.robot.mass * self.robot.gravity)
-        rip, ncog, ieps = float(self.friction.ripple), float(self.friction.cogging), 1.0 / self.friction.epsilon
+        ieps = 1.0 / self.friction.epsilon
         coulomb = self.friction.has_coulomb
         sqrt, sin, tanh = math.sqrt, math.sin, math.tanh
 
@@ -126,7 +130,7 @@ class Plant:
             m01 = m02 = m12 = 0.0
             f0 = f1 = 0.0
             f2 = -mg
-            for ax, ay, az, ir, j, w, c, fc, l0, tq in cab:
+            for ax, ay, az, ir, j, w, c, fc, l0, rip, ncog, ph, tq in cab:
                 dx, dy, dz = px - ax, py - ay, pz - az
                 l = sqrt(dx * dx + dy * dy + dz * dz)
                 il = 1.0 / l
@@ -135,7 +139,7 @@ class Plant:
                 thd = up * ir
                 ft = tq - c * thd
                 if coulomb:
-                    ft -= fc * (1.0 + rip * sin(ncog * (l - l0) * ir)) * tanh(thd * ieps)
+                    ft -= fc * (1.0 + rip * sin(ncog * (l - l0) * ir + ph)) * tanh(thd * ieps)
                 g = (ft - j * (vv - up * up) * il * ir) * ir
                 f0 += ux * g
                 f1 += uy * g
@@ -234,10 +238,11 @@ class SimulationSettings:
     min_tension: float = 5.0
     friction: bool = True
     gains: PDGains | None = None
-    friction_ripple: float = 1.0 / 6.0
-    friction_cogging: int = 48
+    friction_ripple: float | tuple[float, ...] = 1.0 / 6.0  # one for every motor or one per motor
+    friction_cogging: int | tuple[int, ...] = 48
     pd_deadband: float | None = None  # rad; None = one count of the angle sensor
     friction_epsilon: float = 0.01
+    friction_phase: float | tuple[float, ...] = 0.0  # rad, the ripple's phase at θ = 0
 
     @property
     def dt(self) -> float:
@@ -328,8 +333,9 @@ def simulate(
     z_angle = rng.standard_normal((N, n))
     z_effort = rng.standard_normal((N, n))
 
-    friction = MotorFriction.of(true_robot, settings.friction, ripple=settings.friction_ripple,
-                                cogging=settings.friction_cogging, epsilon=settings.friction_epsilon)
+    friction = MotorFriction.of(true_robot, settings.friction, ripple=np.asarray(settings.friction_ripple, float),
+                                cogging=np.asarray(settings.friction_cogging, float),
+                                epsilon=settings.friction_epsilon, phase=np.asarray(settings.friction_phase, float))
     plant = Plant(true_robot, friction)
     gains = settings.gains if settings.gains is not None else default_gains(nominal)
     dt, m = settings.dt, settings.substeps

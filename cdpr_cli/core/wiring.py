@@ -57,7 +57,8 @@ def _subset(robot: Robot, idx: list[int]) -> Robot:
                    motor_inertia=robot.motor_inertia[sel], l0=robot.l0[sel], torque_constant=kt,
                    coulomb_friction=robot.coulomb_friction[sel], viscous_friction=robot.viscous_friction[sel],
                    motor_names=tuple(robot.motor_names[i] for i in idx), angle_sign=robot.angle_sign[sel],
-                   angle_offset=robot.angle_offset[sel])
+                   angle_offset=robot.angle_offset[sel], coulomb_ripple=robot.coulomb_ripple[sel],
+                   cogging_periods=robot.cogging_periods[sel], cogging_phase=robot.cogging_phase[sel])
 
 
 def sample_rows(n_samples: int, limit: int = MAX_SAMPLES) -> np.ndarray:

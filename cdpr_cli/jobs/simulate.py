@@ -23,7 +23,7 @@ import csv
 import io
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,8 +69,10 @@ class SimulateConfig:
     seed: int = 0
     min_tension: float = 5.0  # N
     calibration_seed: int | None = None  # seed of the calibration-error draw; None = ``seed``
-    friction_ripple: float = 1.0 / 6.0  # Coulomb level varies by ±ripple (paper §5.4: 0.15–0.21 N m around 0.18)
-    cogging_periods: int = 48  # ripple periods per winch revolution (48 per motor revolution × any gear ratio)
+    # Coulomb level varies by ±ripple (paper §5.4: 0.15–0.21 N m around 0.18); None: the robot file's [cogging], else
+    # DEFAULT_RIPPLE. Ripple periods per winch revolution (48 per motor revolution × any gear ratio); None: likewise
+    friction_ripple: float | None = None
+    cogging_periods: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,10 +109,10 @@ def _check(cfg: SimulateConfig) -> None:
     if not 4 <= cfg.resolver_bits <= 32:
         raise ConfigError(f"must be between 4 and 32, got {cfg.resolver_bits}", where="--resolver-bits")
     positive(cfg.rate, "--rate", "Hz")
-    if not (np.isfinite(cfg.friction_ripple) and 0 <= cfg.friction_ripple < 1):
+    if cfg.friction_ripple is not None and not (np.isfinite(cfg.friction_ripple) and 0 <= cfg.friction_ripple < 1):
         raise ConfigError(f"must be in [0, 1) (a fraction of the Coulomb level), got {cfg.friction_ripple!r}",
                           where="--friction-ripple")
-    if not 1 <= cfg.cogging_periods <= 100_000:
+    if cfg.cogging_periods is not None and not 1 <= cfg.cogging_periods <= 100_000:
         raise ConfigError(f"must be a whole number of periods per revolution ≥ 1, got {cfg.cogging_periods}",
                           where="--cogging-periods")
     positive(cfg.min_tension, "--min-tension", "N")
@@ -218,6 +220,27 @@ def _sensors(cfg: SimulateConfig, robot: Robot):
     return angle, TorqueSensor(cfg.torque_noise)
 
 
+DEFAULT_RIPPLE = 1.0 / 6.0  # the true motors' ripple when neither the option nor the robot file states one
+DEFAULT_COGGING = 48
+
+
+def _scalar(v: np.ndarray, kind: type) -> object:
+    """One value when every motor has it, else the list (as the recorded options and settings hold it)."""
+    return kind(v[0]) if np.all(v == v[0]) else [kind(x) for x in v]
+
+
+def resolve_cogging(cfg: SimulateConfig, robot: Robot) -> tuple[SimulateConfig, object]:
+    """The true motors' ripple and periods: an option overrides, else the robot file's ``[cogging]``, else the
+    defaults; returns the config with them filled in (what the log records) and the phase (the file's, else 0)."""
+    stated = bool(np.any(robot.cogging_periods != 0))  # a [cogging] table (periods ≥ 1 when it is there)
+    rip = cfg.friction_ripple if cfg.friction_ripple is not None else (
+        _scalar(robot.coulomb_ripple, float) if stated else DEFAULT_RIPPLE)
+    cog = cfg.cogging_periods if cfg.cogging_periods is not None else (
+        _scalar(robot.cogging_periods, int) if stated else DEFAULT_COGGING)
+    phase = _scalar(robot.cogging_phase, float) if stated else 0.0
+    return replace(cfg, friction_ripple=rip, cogging_periods=cog), phase
+
+
 def settings_document(cfg: SimulateConfig, settings: SimulationSettings, robot: Robot, angle, effort,
                       traj: trajectories.Trajectory) -> dict[str, object]:
     """Every option and derived setting, JSON-ready (stored in the log's ``simulate_settings``)."""
@@ -233,7 +256,9 @@ def settings_document(cfg: SimulateConfig, settings: SimulationSettings, robot: 
                         "substeps": settings.substeps, "substep_s": settings.dt / settings.substeps,
                         "torque_hold": "zero-order hold over each sample period"},
         "friction": {"coulomb": cfg.friction, "ripple": settings.friction_ripple,
-                     "cogging_periods_per_rev": settings.friction_cogging, "epsilon_rad_s": settings.friction_epsilon},
+                     "cogging_periods_per_rev": settings.friction_cogging, "epsilon_rad_s": settings.friction_epsilon,
+                     **({"phase_rad": settings.friction_phase, "ripple_from": "robot file [cogging]"}
+                        if np.any(robot.cogging_periods != 0) else {})},
         "controller": {"kp_Nm_per_rad": gains.kp.tolist(), "kd_Nms_per_rad": gains.kd.tolist(),
                        "speed_cutoff_hz": gains.speed_cutoff_hz, "min_tension_N": settings.min_tension,
                        "deadband_rad": angle.step if settings.pd_deadband is None else settings.pd_deadband,
@@ -262,9 +287,11 @@ def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult
     check_output(cfg.output, [cfg.robot, cfg.waypoints], kind="file")
     _check(cfg)
     robot = load_robot(cfg.robot)
+    cfg, phase = resolve_cogging(cfg, robot)
     traj = build_trajectory(cfg, robot)
     settings = SimulationSettings(rate=cfg.rate, min_tension=cfg.min_tension, friction=cfg.friction,
-                                  friction_ripple=cfg.friction_ripple, friction_cogging=cfg.cogging_periods)
+                                  friction_ripple=cfg.friction_ripple, friction_cogging=cfg.cogging_periods,
+                                  friction_phase=phase)
     n_samples = sample_count(traj.duration, cfg.rate)
     if n_samples > MAX_SAMPLES:
         raise ConfigError(f"{traj.duration:g} s at {cfg.rate:g} Hz is {n_samples} samples, more than {MAX_SAMPLES}",

@@ -104,7 +104,7 @@ class NumpySmoother:
             hi = b - 1
         for k in range(hi - 1, a - 1, -1):
             xf, Pf = x_f[k - a], ekf.unpack_upper(cov_f[k - a], ns)
-            tau = ekf.input_torques(robot, log.effort[k], log.effort_kind, xf[3:robot.s], self.cfg)
+            tau = ekf.input_torques(robot, log.effort[k], log.effort_kind, xf[3:robot.s], self.cfg, xf[robot.s + 3:])
             m_sub, dt = self.steps.substeps(k)
             pred = ekf.predict(robot, self.cfg, xf, Pf, tau, dt, m_sub)
             self.next_x, self.next_P = ekf.rts_step(xf, Pf, pred, self.next_x, self.next_P)
