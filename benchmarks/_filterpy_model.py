@@ -79,7 +79,8 @@ def run_filterpy(
         TEN[k - 1] = _tension(robot, ekf.x, tau)
         ekf.step(tau, float(dts[k - 1]), None if cfg.open_loop else theta_meas[k, obs])
         X[k], SIG[k] = ekf.x, np.sqrt(np.diag(ekf.P))
-    TEN[N - 1] = _tension(robot, ekf.x, input_torques(robot, effort[N - 1], effort_kind, ekf.x[3:s], cfg, ekf.x[s + 3:]))
+    tau_last = input_torques(robot, effort[N - 1], effort_kind, ekf.x[3:s], cfg, ekf.x[s + 3:])
+    TEN[N - 1] = _tension(robot, ekf.x, tau_last)
     nan = np.full(N, np.nan)
     return EstimateResult(t=t, x=X, sigma=SIG, tension=TEN, nis=nan, n_obs=np.zeros(N, dtype=int), predict_s=nan,
                           correct_s=nan, gaps=np.zeros(N, dtype=bool), n=n, meta={"engine": "filterpy"})

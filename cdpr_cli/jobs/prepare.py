@@ -262,7 +262,8 @@ def prepare(cfg: EstimateConfig) -> Prepared:
     x0 = initial_state(robot, p0, theta[0], tuple(s0))
     obs = observability(
         model_robot, p0, np.zeros(3),
-        input_torques(model_robot, log.effort[0], log.effort_kind, np.zeros(robot.n), fcfg, x0[robot.s + 3:]), tuple(s0),
+        input_torques(model_robot, log.effort[0], log.effort_kind, np.zeros(robot.n), fcfg, x0[robot.s + 3:]),
+        tuple(s0),
         dt=float(np.median(dts)),
     )
     if obs.worst_std > OBSERVABILITY_LIMIT:
