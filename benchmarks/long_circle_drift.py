@@ -1,13 +1,15 @@
 """The long two-resolver circle's drift and its mechanism (issue 12, README "Geometry uncertainty").
 
-    python benchmarks/long_circle_drift.py [--duration 120] [--log PATH] [--json PATH]
+    python benchmarks/long_circle_drift.py [--duration 120] [--log PATH] [--robot ROBOT.toml] [--json PATH]
 
 Simulates ``cdpr simulate --trajectory circle --sensor resolver --rate 500 --duration 120`` into a temporary
 directory (or reads ``--log``) and filters it with motors {1,3}, Coulomb compensation, `sensors` and
 `experiment` tunings, EKF-P and EKF-UK, three ways: the log's input (what `cdpr estimate` does); the input
 minus the truth's own friction torque (Coulomb level, sign and cogging ripple: no torque mismatch left); the
 same without the ripple (only the cogging ripple left as mismatch). Prints position RMS, 2σ coverage and the
-error split into the free arc the two measured cables leave (⊥ u_1, u_3) and the rest.
+error split into the free arc the two measured cables leave (⊥ u_1, u_3) and the rest. ``--robot`` filters with
+another robot file, e.g. one stating the simulator's ripple in ``[cogging]`` (ripple = 1/6, periods = 48: the
+compensation then includes it at the estimated angle).
 """
 
 from __future__ import annotations
@@ -44,8 +46,9 @@ def _args(prep, variant: str):  # noqa: ANN001, ANN202
     return robot, t, theta, np.ascontiguousarray(tau - t_fr), "torque", x0, replace(cfg, friction_comp="none")
 
 
-def one(log: Path, flt: str, tuning: str, variant: str) -> dict:
-    prep = prepare(EstimateConfig(log=str(log), filter=flt, sensors=(1, 3), tuning=tuning, friction_comp="coulomb"))
+def one(log: Path, flt: str, tuning: str, variant: str, robot: str | None = None) -> dict:
+    prep = prepare(EstimateConfig(log=str(log), robot=robot, filter=flt, sensors=(1, 3), tuning=tuning,
+                                  friction_comp="coulomb"))
     try:
         res = ekf_fast.run_filter_fast(*_args(prep, variant), timed=False)
     except FilterDivergence as exc:
@@ -67,6 +70,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--log")
+    ap.add_argument("--robot", help="robot file to filter with (default: the paper's)")
     ap.add_argument("--json")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -78,7 +82,7 @@ def main() -> None:
         for tuning in ("sensors", "experiment"):
             for flt in ("ekf-p", "ekf-uk"):
                 for variant in VARIANTS:
-                    r = res[f"{tuning}/{flt}/{variant}"] = one(log, flt, tuning, variant)
+                    r = res[f"{tuning}/{flt}/{variant}"] = one(log, flt, tuning, variant, a.robot)
                     if "diverged_at_s" in r:
                         lines.append(f"{tuning:10s} {flt:6s} {variant:36s} diverged at t = {r['diverged_at_s']:.1f} s")
                         continue
