@@ -78,13 +78,14 @@ def test_compensation_is_the_stated_law_at_the_estimated_angle(tmp_path):
 
 @pytest.mark.parametrize("flt", ["ekf-p", "ekf-uk", "ekf-ukp"])
 def test_engines_agree_with_a_stated_ripple(tmp_path, flt):
-    """The compiled loop compensates the ripple as the numpy reference does: x within 1e-7, σ 1e-6.
+    """The compiled loop compensates the ripple as the numpy reference does: x within 1e-7, σ 1e-5.
 
     Not 1e-8: the same sin and order of operations in both (math.sin in place of np.sin changes nothing), but the
     ripple's ±F̄_C ρ N = 1.44 N m/rad angle stiffness on the unobserved motors amplifies the engines' 1e-10 round-off
     (x: of max(1, |x|); σ: of its column's largest)
     while motor 2's speed reverses (0.5–0.65 s): x's peak 2.9e-8 at 0.65 s, 3e-9 again by 0.76 s (without [cogging]
-    3.5e-10); σ's 2.4e-7, hence 1e-6 there."""
+    3.5e-10); σ (with the ripple's torque-bias consider term, whose sensitivity D follows x) 2.5e-6 on EKF-P
+    at 1.2 s, 4e-9 on EKF-UK/UKP, hence 1e-5 there; before the reversal (0.4 s) both agree to 1e-10."""
     path = _robot_file(tmp_path, "\n[cogging]\nripple = 0.16666666666666666\nperiods = 48\nphase = [0, 1, 2, 3]\n",
                        base=SAMPLES / "robot_calibrated.toml")
     prep = prepare(EstimateConfig(log=str(SAMPLES / "circle_resolver.mcap"), robot=str(path), filter=flt,
@@ -95,7 +96,7 @@ def test_engines_agree_with_a_stated_ripple(tmp_path, flt):
     a = ekf.run_filter(*args)
     b = ekf_fast.run_filter_fast(*args, timed=False)
     np.testing.assert_allclose(b.x, a.x, rtol=1e-7, atol=1e-7)
-    assert np.max(np.abs(b.sigma - a.sigma) / a.sigma.max(axis=0)) < 1e-6  # of each σ column's largest
+    assert np.max(np.abs(b.sigma - a.sigma) / a.sigma.max(axis=0)) < 1e-5  # of each σ column's largest
     # and the ripple matters: the same run without it differs by more than the tolerance
     c = ekf_fast.run_filter_fast(replace(robot, coulomb_ripple=np.zeros(robot.n)), *args[1:], timed=False)
     assert np.max(np.abs(c.x - b.x)) > 1e-6

@@ -102,10 +102,10 @@ def predict_work(n):
 
 
 @njit(cache=True)
-def consider_work(n):
-    """Work arrays of the consider sensitivity's kernels (:func:`_consider_predict` …)."""
+def consider_work(n, ng):
+    """Work arrays of the consider sensitivity's kernels (:func:`_consider_predict` …) for ``ng`` parameters."""
     s = 3 + n
-    ns, ng = 2 * s, 4 * n
+    ns = 2 * s
     return ConsiderWork(transition_work(n), np.empty(ns), np.empty((3, ns)), np.empty((s, s)), np.empty((s, s)),
                         np.empty((s, ng)), np.empty((ns, ng)), np.empty((2 * n, ng)), np.empty((2 * n, ng)))
 
@@ -771,6 +771,9 @@ def _accel_g(mdl, form, ws, Ag):
             i = c // 3 if c < 3 * n else c - 3 * n  # the cable of parameter c
             pg = _phi_g(Pq3, pqm, r, i, c, n)
             Ag[j, c] = -(form.c2 * (w[j] * (ws.Bp[j, i] * pg)))
+        for i in range(Ag.shape[1] - ng):  # consider.accel_tau: a stated ripple's torque biases
+            wt = w[3 + i]
+            Ag[j, ng + i] = w[j] * ((1.0 if j == 3 + i else 0.0) - ws.Bp[j, i] * (pqm[i] * wt)) * wt
 
 
 @_inline
@@ -821,7 +824,7 @@ def _consider_constraint_g(x, mdl, hg):
     n = a.shape[0]
     s = 3 + n
     for i in range(2 * n):
-        for c in range(4 * n):
+        for c in range(hg.shape[1]):  # a stated ripple's torque-bias columns stay 0
             hg[i, c] = 0.0
     for i in range(n):
         for k in range(3):
@@ -968,7 +971,7 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
     t0 = 0
     t1 = 0
     consider = sig_g.shape[0] > 0
-    cs = consider_work(n)
+    cs = consider_work(n, D.shape[1])
     # k = N is a last, partial pass: only the tension at the last sample (its posterior, its input)
     for k in range(k0, k1 + 1 if k1 == N else k1):
         if opts.timed:
@@ -1025,7 +1028,7 @@ def constrain_state(x, P, mdl, opts, D):
     consider sensitivity D when it has columns."""
     n = mdl.a.shape[0]
     kw = constraint_work(n)
-    cs = consider_work(n)
+    cs = consider_work(n, D.shape[1])
     if D.shape[1] > 0:
         _consider_constraint_g(x, mdl, cs.hg)
     _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw, D.shape[1] > 0)

@@ -36,7 +36,13 @@ def phi_g(robot: Robot, q: np.ndarray) -> np.ndarray:
     for i in range(n):
         out[i, 3 * i:3 * i + 3] = -2.0 * d[i]
     out[np.arange(n), 3 * n + np.arange(n)] = -2.0 * (robot.l0 + robot.winch_radius * q[3:])
-    return out
+    return _torque_columns(robot, out)
+
+
+def _torque_columns(robot: Robot, a: np.ndarray) -> np.ndarray:
+    """``a`` with n zero columns appended for the torque biases when the robot states a ripple (they enter only
+    through the dynamics, :func:`accel_tau`)."""
+    return np.hstack([a, np.zeros((a.shape[0], robot.n))]) if robot.has_ripple else a
 
 
 def phi_dot_g(robot: Robot, qd: np.ndarray) -> np.ndarray:
@@ -46,7 +52,7 @@ def phi_dot_g(robot: Robot, qd: np.ndarray) -> np.ndarray:
     for i in range(n):
         out[i, 3 * i:3 * i + 3] = -2.0 * qd[:3]
     out[np.arange(n), 3 * n + np.arange(n)] = -2.0 * robot.winch_radius * qd[3:]
-    return out
+    return _torque_columns(robot, out)
 
 
 def accel_g(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
@@ -54,18 +60,30 @@ def accel_g(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
     stabilisation's pull with Φ_q replaced by Φ_g — penalty (eq 10) −M̄⁻¹ αω² Φ_qᵀΦ_g, Udwadia–Kalaba
     (eq 18) and UKP −φ² M^{−½} B⁺ Φ_g."""
     Pq = phi_q(robot, q)
-    Pg = phi_g(robot, q)
+    Pg = phi_g(robot, q)[:, :4 * robot.n]
     w = 1.0 / np.sqrt(robot.mass_diag)
     Bp = form._gen_inverse(Pq * w)  # the penalty's W: −M̄⁻¹ αω² Φ_qᵀΦ_g = −ω² M^{−½} W Φ_g (formulations.Penalty)
     k = form.omega**2 if form.name == "penalty" else form.phi**2
-    return -k * (w[:, None] * (Bp @ Pg))
+    out = -k * (w[:, None] * (Bp @ Pg))
+    return np.hstack([out, accel_tau(robot, Pq, w, Bp)]) if robot.has_ripple else out
+
+
+def accel_tau(robot: Robot, Pq: np.ndarray, w: np.ndarray, Bp: np.ndarray) -> np.ndarray:
+    """∂q̈/∂τ (s × n) of a torque bias on each motor: q̈ is linear in f, ∂q̈/∂f = M^{−½} (I − W B) M^{−½} with
+    B = Φ_q M^{−½} and W as :func:`accel_g` (penalty: M̄⁻¹ = M^{−½}(I + αBᵀB)⁻¹M^{−½} = M^{−½}(I − W B)M^{−½}; UK/UKP
+    the null-space projector I − B⁺B of eq 18), on the θ rows of f; Φ_q's θ block is diagonal."""
+    n = robot.n
+    wt = w[3:]
+    e = np.zeros((3 + n, n))
+    e[3 + np.arange(n), np.arange(n)] = 1.0
+    return w[:, None] * (e - Bp * (np.diag(Pq[:, 3:]) * wt)) * wt
 
 
 def initial_sensitivity(robot: Robot, x0: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:
     """D at the initial state (2s × 4n): an unobserved motor's θ_i = (|p0 − a_i| − l0_i)/r_i from inverse
     kinematics with the stated g errs by −(u_iᵀ δa_i + δl0_i)/r_i; measured angles and p0 start at 0."""
     n, s = robot.n, robot.s
-    D = np.zeros((2 * s, 4 * n))
+    D = np.zeros((2 * s, 4 * n + (n if robot.has_ripple else 0)))  # a torque bias starts with no effect
     d = x0[s:s + 3] - robot.exit_points
     u = d / np.linalg.norm(d, axis=1)[:, None]
     for i in range(n):

@@ -669,7 +669,7 @@ def run_filter(
     TC = np.full(N, np.nan)
     GAPS = np.zeros(N, dtype=bool)
     COV = np.empty((N, ns * (ns + 1) // 2)) if record_cov else None
-    sig_g = robot.geometry_sigma()  # stated geometry uncertainty: carried as a consider covariance
+    sig_g = robot.consider_sigma()  # stated geometry uncertainty: carried as a consider covariance
     COVC = np.empty_like(COV) if (COV is not None and sig_g is not None) else None
 
     x = np.array(x0, dtype=float)

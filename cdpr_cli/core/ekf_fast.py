@@ -168,7 +168,7 @@ def run_filter_fast(
                           predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n,
                           cov=np.empty((N, ns * (ns + 1) // 2)) if record_cov else None,
                           cov_consider=(np.empty((N, ns * (ns + 1) // 2))
-                                        if record_cov and robot.geometry_sigma() is not None else None))
+                                        if record_cov and robot.consider_sigma() is not None else None))
     names = ("x", "sigma", "tension", "nis", "log_det_s", "n_obs", "predict_s", "correct_s", "gaps") + \
         (("cov",) if record_cov else ()) + (("cov_consider",) if full.cov_consider is not None else ())
     for start, part in iter_filter_fast(robot, t, theta_meas, effort, effort_kind, x0, cfg, chunk=chunk,
@@ -227,7 +227,7 @@ def iter_filter_fast(
     x = np.array(x0, dtype=float)
     P = np.diag(cfg.tuning.p0.diag(n))
     # the stated geometry uncertainty, carried as a consider covariance (cdpr_cli.core.consider); none: no columns
-    sig_g = robot.geometry_sigma()
+    sig_g = robot.consider_sigma()
     D = (np.zeros((ns, 0)) if sig_g is None else _f64(consider.initial_sensitivity(robot, x, cfg.sensors)))
     sig_g = np.zeros(0) if sig_g is None else _f64(sig_g)
     rec_c = record_cov and sig_g.size > 0

@@ -107,6 +107,23 @@ class Robot:
             return None
         return np.concatenate([np.full(3 * self.n, float(c.exit_point)), np.full(self.n, float(c.l0))])
 
+    def ripple_torque_sigma(self) -> np.ndarray | None:
+        """1σ (n,) of the torque the compensation of a stated ripple may leave on each motor: ρ F̄_C/√2 (the ripple's
+        RMS), None without a stated ripple. It is a bias, not white noise: the filter carries it as a consider
+        parameter (:mod:`cdpr_cli.core.consider`), since an unobserved motor's angle is not known to the fraction of
+        a ripple period that compensating it needs."""
+        if not self.has_ripple:
+            return None
+        return self.coulomb_friction * self.coulomb_ripple / np.sqrt(2.0)
+
+    def consider_sigma(self) -> np.ndarray | None:
+        """1σ of the consider parameters: the geometry's 4n (:meth:`geometry_sigma`, zeros when unstated), then with a
+        stated ripple one torque bias per motor (:meth:`ripple_torque_sigma`); None when neither is stated."""
+        g, t = self.geometry_sigma(), self.ripple_torque_sigma()
+        if t is None:
+            return g
+        return np.concatenate([np.zeros(4 * self.n) if g is None else g, t])
+
     def cable_lengths(self, theta: np.ndarray) -> np.ndarray:
         """Eq 3, l = l0 + r theta, for any leading shape of ``theta`` (..., n)."""
         return self.l0 + self.winch_radius * np.asarray(theta)

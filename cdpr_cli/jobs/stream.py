@@ -126,7 +126,7 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
 
     n, ns = prep.robot.n, 2 * prep.robot.s
     nc = ns * (ns + 1) // 2
-    ncc = nc if prep.record_cov and prep.model_robot.geometry_sigma() is not None else 0  # packed D Σ_g Dᵀ
+    ncc = nc if prep.record_cov and prep.model_robot.consider_sigma() is not None else 0  # packed D Σ_g Dᵀ
     width = ns + nc + n + 5 + ncc
     meta: dict = {}
     bounds: list[tuple[int, int]] = []
