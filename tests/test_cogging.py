@@ -1,7 +1,8 @@
 """The robot file's ``[cogging]`` table: the Coulomb level's ripple F̄_C (1 + ρ sin(N θ + φ)), parsed, checked,
 compensated at the estimated angle by both engines alike (≤ 1e-8) and simulated by `cdpr simulate` (issue 12).
 
-Budget: about 10 s (a 1.2 s slice of the circle sample through the numpy filter, three formulations).
+Budget: about 20 s (a 1.2 s slice of the circle sample through the numpy filter, three formulations; a 20 s circle
+simulated once, 10 s).
 """
 
 from __future__ import annotations
@@ -129,3 +130,35 @@ def test_simulated_friction_is_the_stated_law(tmp_path):
     th, om = np.array([0.3, -1.0, 2.0, 0.0]), np.array([1.0, 1.0, -1.0, 1.0])
     np.testing.assert_allclose(fr.torque(th, om) - robot.viscous_friction * om,
                                robot.coulomb_level(th) * np.tanh(om / 0.01), rtol=1e-14)
+
+
+@pytest.fixture(scope="module")
+def slow_circle(tmp_path_factory):
+    """A 20 s circle (issue 12's long-log case, shortened) with two resolvers, simulated from a robot file stating
+    the simulator's own ripple, and that file."""
+    d = tmp_path_factory.mktemp("slow_circle")
+    robot = _robot_file(d)
+    log = d / "circle.mcap"
+    sim.run(sim.SimulateConfig(output=str(log), trajectory="circle", sensor="resolver", rate=500.0, duration=20.0,
+                               robot=str(robot)))
+    return log, robot
+
+
+@pytest.mark.parametrize("flt", ["ekf-p", "ekf-uk", "ekf-ukp"])
+def test_stated_ripple_makes_sigma_cover_the_free_arc_drift(slow_circle, flt):
+    """With [cogging] the ripple's residual torque is a consider term: σ covers the drift along the free arc that the
+    unobserved motors' ripple drives, which σ from P alone misses. Measured 2σ coverage (x, y, z) with / without
+    the table: EKF-P 0.98 / 0.16, EKF-UK and UKP 0.46 / 0.05; on the 120 s circle (benchmarks/long_circle_drift.py)
+    0.84 / 0.05 and 0.75 / 0.04. The RMS is not improved (11–15 mm here, 19–30 mm at 120 s: issue 12's RMS goal is
+    not met)."""
+    log, robot = slow_circle
+    cov = {}
+    for name, path in (("stated", str(robot)), ("plain", None)):
+        prep = prepare(EstimateConfig(log=str(log), robot=path, filter=flt, sensors=(1, 3), friction_comp="coulomb"))
+        res = ekf_fast.run_filter_fast(*prep.filter_args(), timed=False)
+        s = prep.robot.s
+        err = res.p - prep.log.truth.p
+        cov[name] = np.mean(np.abs(err) < 2 * res.sigma[:, s:s + 3], axis=0)
+    assert np.all(cov["stated"] >= 3 * cov["plain"]), cov
+    if flt == "ekf-p":
+        assert np.all(cov["stated"] >= 0.7), cov
