@@ -162,3 +162,24 @@ def test_stated_ripple_makes_sigma_cover_the_free_arc_drift(slow_circle, flt):
     assert np.all(cov["stated"] >= 3 * cov["plain"]), cov
     if flt == "ekf-p":
         assert np.all(cov["stated"] >= 0.7), cov
+
+
+@pytest.mark.parametrize("flt", ["ekf-p", "ekf-uk", "ekf-ukp"])
+def test_torque_bias_sensitivity_is_the_dynamics_own(tmp_path, flt):
+    """consider.accel_tau equals ∂q̈/∂τ of each formulation's dynamics (q̈ is linear in f: a unit difference is exact
+    up to round-off; measured 4e-15 of the largest entry), off the constraint manifold too."""
+    from cdpr_cli.core import consider
+    from cdpr_cli.core.formulations import Filter
+    from cdpr_cli.core.model import consistent_state, generalized_forces, phi_q
+
+    r = load_robot(_robot_file(tmp_path))
+    q, qd = consistent_state(r, np.array([0.9, 0.8, 1.0]), np.array([0.3, -0.2, 0.1]))
+    q = q + 1e-4
+    tau = np.array([1.0, 1.2, 0.8, 1.1])
+    form = Filter.from_cli(flt).formulation()
+    base = form.dynamics(r, q, qd, generalized_forces(r, qd, tau)).qdd
+    fd = np.column_stack([form.dynamics(r, q, qd, generalized_forces(r, qd, tau + e)).qdd - base for e in np.eye(4)])
+    Pq, w = phi_q(r, q), 1.0 / np.sqrt(r.mass_diag)
+    an = consider.accel_tau(r, Pq, w, form._gen_inverse(Pq * w))
+    assert np.max(np.abs(an - fd)) <= 1e-12 * np.max(np.abs(fd))
+    assert np.array_equal(consider.accel_g(r, form, q)[:, 4 * r.n:], an)
