@@ -227,7 +227,8 @@ def test_ahead_hands_the_producers_error_to_the_consumer_and_stops_early():
     for k in stream.ahead(endless()):
         if k == 3:
             break
-    assert threading.active_count() == before and len(produced) <= 6  # the producer stopped too
+    # the producer stopped too: 4 taken, AHEAD queued, one waiting to be put, one made before the stop was seen
+    assert threading.active_count() == before and len(produced) <= 4 + stream.AHEAD + 2
 
 
 def test_background_csv_writer_writes_the_same_bytes_and_raises_its_error(tmp_path):

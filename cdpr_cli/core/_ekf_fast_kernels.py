@@ -902,6 +902,16 @@ def _triangle(P, v, row, pack):
 
 
 @_inline
+def _substeps(gap, dts, dtn, i):
+    """ekf.Steps.substeps of step i: (number of sub-steps, their length), a gap sub-stepped at ``dtn``."""
+    dt = dts[i]
+    if gap[i]:
+        m = int(math.ceil(dt / dtn))
+        return m, dt / m
+    return 1, dt
+
+
+@_inline
 def _input(tau_in, k, x, fric, coul, eps, tau, kt):
     """ekf.input_torques of sample k: the logged effort times ``kt`` (the torque constants for currents,
     ones for torques; the product numpy's conversion would give), minus the estimated Coulomb
@@ -942,15 +952,20 @@ def _check(x, P, centre, s):
 
 
 @_jit
-def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag, qstep, centre,
+def run_chunk(k0, k1, N, base, gap, dts, dtn, tau_in, theta, obs, mdl, form, opts, Qd, rdiag, qstep, centre,
               x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, D, sig_g, COVC):
     """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
     place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
     so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0);
-    step k−1 → k is entry k − 1 − ``base`` of ``gap``, ``nsub`` and ``hsub`` (the chunk's steps only).
+    step k−1 → k is entry k − 1 − ``base`` of ``gap`` and ``dts`` (the chunk's steps only; ``dtn`` the
+    nominal period a gap is sub-stepped at, ekf.Steps).
 
-    ``mdl`` a :class:`Model`, ``form`` a :class:`Form`, ``opts`` :class:`Options`; TP, TC receive clock
-    ticks; NIS and LDS the NIS and log det S of each correction; COV (rows × 2s(2s+1)/2, or no rows) the
+    Every row k0 − ``base`` … k1 − 1 − ``base`` of the outputs is written (NaN where a step has no value), so
+    the caller allocates them empty, and GAPS, NOBS zeroed: the calling thread needs the GIL for nothing
+    but allocating and the call itself (the filter streams beside the writers, which hold it).
+    ``mdl`` a :class:`Model`, ``form`` a :class:`Form`, ``opts`` :class:`Options`; TP, TC receive the
+    prediction and correction times in s (NaN untimed); NIS and LDS the NIS and log det S of each correction
+    (NaN without one); COV (rows × 2s(2s+1)/2, or no rows) the
     packed posterior P of each sample when it has rows. D (2s × 4n, or no columns) the consider sensitivity,
     carried in place, with the geometry's 1σ ``sig_g``: SIG then includes D Σ_g Dᵀ, packed into COVC when it has rows.
     Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the workspace, at step k.
@@ -981,18 +996,19 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
         _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break
+        m_sub, h = _substeps(gap, dts, dtn, k - 1 - base)
         if consider:
-            _consider_predict(x, D, tau, hsub[k - 1 - base], nsub[k - 1 - base], mdl, form, cs)
-        _predict(x, P, tau, hsub[k - 1 - base], nsub[k - 1 - base], opts.exact, opts.stiff, mdl, form, Qd, ws, pw,
-                 k < 0)
+            _consider_predict(x, D, tau, h, m_sub, mdl, form, cs)
+        _predict(x, P, tau, h, m_sub, opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k < 0)
         if gap[k - 1 - base]:
             GAPS[k - base] = True
         if opts.timed:
             t1 = _ticks(opts.clock_id)
         # ---- correction ----
+        NIS[k - base] = np.nan
+        LDS[k - base] = np.nan
         if not opts.open_loop:
-            mk, nis, lds = _correct(x, P, theta, k, obs, s, rdiag, qstep, hsub[k - 1 - base] * nsub[k - 1 - base],
-                                    cw)
+            mk, nis, lds = _correct(x, P, theta, k, obs, s, rdiag, qstep, h * m_sub, cw)
             if mk:
                 NIS[k - base] = nis
                 LDS[k - base] = lds
@@ -1007,8 +1023,11 @@ def run_chunk(k0, k1, N, base, gap, nsub, hsub, tau_in, theta, obs, mdl, form, o
                     _consider_constrain(D, kw, cs.hg, cs.T)
         if opts.timed:
             t2 = _ticks(opts.clock_id)
-            TP[k - base] = t1 - t0
-            TC[k - base] = t2 - t1
+            TP[k - base] = (t1 - t0) * TICK_S
+            TC[k - base] = (t2 - t1) * TICK_S
+        else:
+            TP[k - base] = np.nan
+            TC[k - base] = np.nan
         status = _check(x, P, centre, s)
         if status:
             return status, k

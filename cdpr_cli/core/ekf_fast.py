@@ -242,10 +242,10 @@ def iter_filter_fast(
     while True:
         k1 = min(N, k0 + step)
         rows = k1 - k0 + 1  # samples k0 − 1 … k1 − 1
-        X, SIG = np.empty((rows, ns)), np.empty((rows, ns))
-        TEN = np.full((rows, n), np.nan)
-        NIS, LDS = np.full(rows, np.nan), np.full(rows, np.nan)
-        TP, TC = np.full(rows, np.nan), np.full(rows, np.nan)
+        # empty (zeroed: NOBS, GAPS), every row filled by the kernel: no numpy loop here, which would hand the
+        # GIL to a writer and wait for it back (benchmarks/bench_stream.py)
+        X, SIG, TEN = np.empty((rows, ns)), np.empty((rows, ns)), np.empty((rows, n))
+        NIS, LDS, TP, TC = np.empty(rows), np.empty(rows), np.empty(rows), np.empty(rows)
         NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
         COV = np.empty((rows if record_cov else 0, nc))
         COVC = np.empty((rows if rec_c else 0, nc))
@@ -254,21 +254,21 @@ def iter_filter_fast(
             COV[0] = carry[8]
         if rec_c:
             COVC[0] = carry[9]
-        # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1); per chunk, so an hour-long log needs no such arrays whole
-        gap, nsub, hsub = _substeps(steps, k0 - 1, k1 - 1)
-        status, k = K.run_chunk(k0, k1, N, k0 - 1, gap, nsub, hsub, tau_in, theta, obs, mdl, form, opts, Qd, rdiag,
-                                qstep, centre, x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, D, sig_g, COVC)
+        # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1), sub-stepped in the kernel
+        gap, dts = steps.is_gap[k0 - 1:k1 - 1], steps.dts[k0 - 1:k1 - 1]
+        status, k = K.run_chunk(k0, k1, N, k0 - 1, gap, dts, float(steps.dt_nominal), tau_in, theta, obs, mdl, form,
+                                opts, Qd, rdiag, qstep, centre, x, P, X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, D,
+                                sig_g, COVC)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
-        TP[1:] *= K.TICK_S  # clock ticks → s
-        TC[1:] *= K.TICK_S
         last = k1 >= N
         m = rows if last else rows - 1  # the newest sample waits for its tension (the next step's)
         if not last:
             carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m], LDS[m],
                      COV[m].copy() if record_cov else None, COVC[m].copy() if rec_c else None)
         yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m], nis=NIS[:m],
-                                     log_det_s=LDS[:m], n_obs=NOBS[:m].astype(int), predict_s=TP[:m], correct_s=TC[:m],
+                                     log_det_s=LDS[:m], n_obs=NOBS[:m].astype(int, copy=False), predict_s=TP[:m],
+                                     correct_s=TC[:m],
                                      gaps=GAPS[:m], n=n, meta=dict(meta), cov=COV[:m] if record_cov else None,
                                      cov_consider=COVC[:m] if rec_c else None)
         if last:

@@ -173,9 +173,12 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
 
 _END = object()
 _JOIN_GRACE = 0.25  # s: the longest a stopped stream waits for its producer thread
+# parts the filter may finish ahead of the consumer: with one, the filter (the longer of the two) stalls each
+# time a writer takes longer than usual over one part (an MCAP chunk compressed, a Parquet row group closed)
+AHEAD = 2
 
 
-def ahead(items: Iterator, depth: int = 1, stop: threading.Event | None = None) -> Iterator:
+def ahead(items: Iterator, depth: int = AHEAD, stop: threading.Event | None = None) -> Iterator:
     """``items`` produced in a background thread, up to ``depth`` ahead of the consumer; an exception
     in the producer is raised in the consumer, and a consumer that stops early stops the producer
     (sets ``stop``, which the producer may watch inside a long item)."""
