@@ -173,9 +173,10 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
 
 _END = object()
 _JOIN_GRACE = 0.25  # s: the longest a stopped stream waits for its producer thread
-# parts the filter may finish ahead of the consumer: with one, the filter (the longer of the two) stalls each
-# time a writer takes longer than usual over one part (an MCAP chunk compressed, a Parquet row group closed)
-AHEAD = 2
+# parts the filter may finish ahead of the consumer. Two cut the filter's waits for room in the queue by 0.2 s
+# on the MCAP hour (0.7 -> 0.5 s, benchmarks/bench_stream.py) and cost 10 MB of peak RSS (CSV hour 1454 -> 1464
+# MiB), which the 1.5 GB goal has not to spare
+AHEAD = 1
 
 
 def ahead(items: Iterator, depth: int = AHEAD, stop: threading.Event | None = None) -> Iterator:
