@@ -8,6 +8,7 @@ publish_time`` is the sample time in ns since the epoch.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -38,12 +39,36 @@ def dtype(fields: Sequence[Field]) -> np.dtype:
 
 
 def encode(fields: Sequence[Field], columns: dict[str, np.ndarray], count: int) -> bytes:
-    """``count`` messages of ``fields`` back to back, from ``columns`` (each (count,) or (count, width))."""
-    rec = np.empty(count, dtype(fields))
-    rec["cdr"] = np.void(CDR_HEADER)
-    for name, _, _ in fields:
-        rec[name] = columns[name]
-    return rec.tobytes()
+    """``count`` messages of ``fields`` back to back, from ``columns`` (each (count,) or (count, width), or a
+    list of ``width`` (count,) columns)."""
+    return encode_rows(fields, columns, count).tobytes()
+
+
+def encode_rows(fields: Sequence[Field], columns: dict[str, np.ndarray], count: int) -> np.ndarray:
+    """The same messages as a (count, message size) uint8 array: the values gathered into one float64
+    matrix, then copied behind the headers (two block copies; a structured array's field-by-field
+    assignment costs ~10 times more)."""
+    values = np.empty((count, sum(max(w, 1) for _, w, _ in fields)))
+    at = 0
+    for name, w, _ in fields:
+        col = columns[name]
+        if isinstance(col, list | tuple):  # the field's columns one by one (no column_stack copy first)
+            for j, c in enumerate(col):
+                values[:, at + j] = c
+        else:
+            values[:, at: at + max(w, 1)] = np.reshape(col, (count, max(w, 1)))
+        at += max(w, 1)
+    rows = np.empty((count, len(CDR_HEADER) + values.shape[1] * 8), np.uint8)
+    rows[:, : len(CDR_HEADER)] = np.frombuffer(CDR_HEADER, np.uint8)
+    rows[:, len(CDR_HEADER):] = values.view(np.uint8)
+    return rows
+
+
+def messages(fields: Sequence[Field], columns: dict[str, np.ndarray], count: int) -> list[bytes]:
+    """The ``count`` messages as one ``bytes`` each (numpy's ``tolist`` of a void view: half the cost of
+    slicing one buffer message by message)."""
+    rows = encode_rows(fields, columns, count)
+    return rows.view(f"V{rows.shape[1]}")[:, 0].tolist()
 
 
 class CdrMcapWriter:
@@ -72,24 +97,19 @@ class CdrMcapWriter:
                         schema=fg.Schema(name=schema, encoding=SCHEMA_ENCODING,
                                          data=definition(fields).encode("utf-8")))
         self.channels.append((ch, list(fields), dtype(fields).itemsize))
+        self._log = type(ch.base).log  # BaseChannel.log unbound, (channel, bytes, log_time): for map
         return len(self.channels) - 1
 
     def add(self, stamps: np.ndarray, blocks: Sequence[dict[str, np.ndarray]]) -> None:
         """One message per sample and channel: ``blocks[k]`` holds channel ``k``'s columns for ``stamps``."""
-        count = len(stamps)
-        times = np.asarray(stamps, dtype=np.uint64).tolist()
-        # Channel.log checks the message's type on every call, then calls its BaseChannel's log with
-        # (bytes, log_time, sink_id): called directly here, a third of the writing time is saved
-        encoded = [(ch.base.log, encode(fields, cols, count), size)
-                   for (ch, fields, size), cols in zip(self.channels, blocks, strict=True)]
-        if len(encoded) == 1:  # the common case, one call per message
-            (log, buf, size), = encoded
-            for i, ns in enumerate(times):
-                log(buf[i * size: (i + 1) * size], ns, None)
-            return
-        for i, ns in enumerate(times):
-            for log, buf, size in encoded:
-                log(buf[i * size: (i + 1) * size], ns, None)
+        count, k = len(stamps), len(self.channels)
+        msgs: list[bytes] = [b""] * (count * k)  # sample by sample, each sample's messages in channel order
+        for c, ((_, fields, _), cols) in enumerate(zip(self.channels, blocks, strict=True)):
+            msgs[c::k] = messages(fields, cols, count)
+        times = np.repeat(np.asarray(stamps, dtype=np.uint64), k).tolist()
+        # BaseChannel.log(bytes, log_time) called by map's C loop, without Channel.log's per-call type check: the
+        # SDK's own call (~0.9 us) is then most of the cost of a message
+        deque(map(self._log, [ch.base for ch, _, _ in self.channels] * count, msgs, times), maxlen=0)
 
     def close(self, metadata: dict[str, str] | None = None) -> None:
         """Write the ``cdpr`` metadata record and finish the file (summary, indexes, footer)."""

@@ -226,8 +226,7 @@ class McapEstimateWriter:
 
     def add(self, start: int, cols: dict[str, np.ndarray]) -> None:
         m = len(cols["t"])
-        block = {name: (np.column_stack([cols[c] for c in columns]) if w else cols[columns[0]])
-                 for name, w, _, columns in self.spec}
+        block = {name: ([cols[c] for c in columns] if w else cols[columns[0]]) for name, w, _, columns in self.spec}
         self.w.add(self.stamps[start: start + m], [block])
 
     def close(self, metadata: dict) -> None:
