@@ -1,19 +1,25 @@
 """Every MCAP cdpr writes, at 3.6 M samples: written how fast, and decoded message by message by the mcap
 library's ROS 2 decoder (what tests/test_foxglove_decodable.py checks at 3 k samples).
 
-    python benchmarks/bench_foxglove.py [--samples 3600000] [--no-decode] [--repeat 2] [--json PATH]
+    python benchmarks/bench_foxglove.py [--samples 3600000] [--no-decode] [--repeat 2] [--against DIR] [--json PATH]
 
 The log is the circle of ``long_log.py`` at 500 Hz tiled to ``--samples`` (with truth: two messages a
 sample); estimate.mcap gets the same number of rows (one message a sample), added in the 8192-sample
 parts of a streamed estimate. Each is written with LZ4 and with zstd (level 1) chunks, alternating, best
 of ``--repeat``. Goal (issue 14): written at ≥ 0.5 M samples/s; every message decoded. Decoding runs the
 pure-Python CDR decoder of mcap_ros2 (minutes).
+
+``--against DIR`` (another checkout, e.g. ``/work/main``) writes the same files with that checkout's cdpr
+too, in a child process of its own beside this checkout's, the two alternating write by write: the
+ratios of their times hold under load where the absolute times do not.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -70,50 +76,114 @@ def _write_both(log, cols: dict, tmp: Path, compression: str) -> dict:
     return out
 
 
-def run(samples: int = 3_600_000, decode: bool = True, repeat: int = 2) -> dict:
+_CHILD = r"""
+import json, sys, tempfile
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+sys.path.insert(0, sys.argv[2])
+import bench_foxglove as b
+log, cols = b.make_log(int(sys.argv[3]), Path(tempfile.mkdtemp()))
+print("ready", flush=True)
+with tempfile.TemporaryDirectory() as tmp:
+    for line in sys.stdin:
+        print(json.dumps(b._write_both(log, cols, Path(tmp), line.strip())), flush=True)
+"""
+
+
+def make_log(samples: int, tmp: Path):  # noqa: ANN201 - (Log, estimate columns)
+    """The tiled circle log of ``samples`` samples (with truth) and random estimate.mcap columns for it."""
     from long_log import tile
 
-    from cdpr_cli.ingest import mcap_writer, read_log
+    from cdpr_cli.ingest import read_log
     from cdpr_cli.jobs import simulate as sim
     from cdpr_cli.report.export import estimate_fields
 
-    out: dict = {"samples": samples, "default": mcap_writer.COMPRESSION, "load": os.getloadavg()[0]}
+    sim.run(sim.SimulateConfig(output=str(tmp / "cycle.mcap"), trajectory="circle", rate=500.0, seed=1))
+    log = tile(read_log(tmp / "cycle.mcap"), samples)
+    cols = {"t": log.t}
+    for _, width, _, columns in estimate_fields(log.n_motors):
+        src = np.random.default_rng(0).normal(size=(samples, max(width, 1)))
+        cols.update({c: src[:, j] for j, c in enumerate(columns)})
+    return log, cols
+
+
+class _Child:
+    """A python running :data:`_CHILD` on the cdpr of checkout ``root``: one line in (a compression), the
+    timings of writing both files out."""
+
+    def __init__(self, root: Path, samples: int) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(root), str(HERE), str(samples)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=root)
+        if self.proc.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"the writer child of {root} did not start")
+
+    def write(self, compression: str) -> dict:
+        self.proc.stdin.write(compression + "\n")
+        self.proc.stdin.flush()
+        return json.loads(self.proc.stdout.readline())
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def run(samples: int = 3_600_000, decode: bool = True, repeat: int = 2, against: Path | None = None) -> dict:
+    from cdpr_cli.ingest import mcap_writer
+
+    out: dict = {"samples": samples, "default": mcap_writer.COMPRESSION, "load": os.getloadavg()[0],
+                 "loadavg": Path("/proc/loadavg").read_text().strip()}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        sim.run(sim.SimulateConfig(output=str(tmp / "cycle.mcap"), trajectory="circle", rate=500.0, seed=1))
-        log = tile(read_log(tmp / "cycle.mcap"), samples)
-        n = log.n_motors
-        cols = {"t": log.t}
-        for _, width, _, columns in estimate_fields(n):
-            src = np.random.default_rng(0).normal(size=(samples, max(width, 1)))
-            cols.update({c: src[:, j] for j, c in enumerate(columns)})
+        log, cols = make_log(samples, tmp)
+        sides = {"this": None}
+        if against is not None:
+            out["against"] = str(against)
+            sides["against"] = _Child(against, samples)
+            sides["this"] = _Child(HERE.parent, samples)
         best: dict = {}
-        for _ in range(repeat):  # the two compressions alternating, best of ``repeat``
-            for comp in ("lz4", "zstd"):
-                for name, r in _write_both(log, cols, tmp, comp).items():
-                    b = best.setdefault(comp, {}).setdefault(name, r)
-                    best[comp][name] = {k: min(b[k], r[k]) for k in r}
-        out["write"] = best
+        try:
+            for _ in range(repeat):  # the compressions (and the checkouts) alternating, best of ``repeat``
+                for comp in ("lz4", "zstd"):
+                    for side, child in sides.items():
+                        res = _write_both(log, cols, tmp, comp) if child is None else child.write(comp)
+                        for name, r in res.items():
+                            b = best.setdefault(side, {}).setdefault(comp, {}).setdefault(name, r)
+                            best[side][comp][name] = {k: min(b[k], r[k]) for k in r}
+        finally:
+            for child in sides.values():
+                if child is not None:
+                    child.close()
+        out["write"] = best["this"]
+        if against is not None:
+            out["write_against"] = best["against"]
+            if decode:  # the files this checkout writes, for the decoding below
+                _write_both(log, cols, tmp, out["default"])
         if decode:
             for name in ("log.mcap", "estimate.mcap"):
                 t = time.perf_counter()
                 out[f"{name} decoded"] = _decode_all(tmp / f"{out['default']}-{name}")
                 out[f"{name} decode_s"] = time.perf_counter() - t
     out["load_end"] = os.getloadavg()[0]
+    out["loadavg_end"] = Path("/proc/loadavg").read_text().strip()
     return out
 
 
 def report(res: dict) -> str:
     n = res["samples"]
     lines = [f"MCAP writing, {n / 1e6:.1f} M samples (goal ≥ 0.5 M samples/s; cdpr writes {res['default']}; "
-             f"load {res['load']:.1f}-{res['load_end']:.1f}):",
-             f"  {'file':44}{'chunks':>7}{'wall':>9}{'CPU':>9}{'M samples/s':>13}{'size':>9}"]
+             f"/proc/loadavg {res['loadavg']} .. {res['loadavg_end']}):",
+             f"  {'file':44}{'chunks':>7}{'wall':>9}{'CPU':>9}{'M samples/s':>13}{'of CPU':>8}{'size':>9}"
+             + (f"{'CPU vs ' + Path(res['against']).name:>16}" if "against" in res else "")]
     what = {"log.mcap": "simulated log (motors + truth, 2 msg/sample)", "estimate.mcap": "estimate.mcap (1 msg/sample)"}
     for name in ("log.mcap", "estimate.mcap"):
         for comp, r in res["write"].items():
             w = r[name]
-            lines.append(f"  {what[name]:44}{comp:>7}{w['wall_s']:7.1f} s{w['cpu_s']:7.1f} s"
-                         f"{n / w['wall_s'] / 1e6:13.2f}{w['mb']:6.0f} MB")
+            line = (f"  {what[name]:44}{comp:>7}{w['wall_s']:7.1f} s{w['cpu_s']:7.1f} s"
+                    f"{n / w['wall_s'] / 1e6:13.2f}{n / w['cpu_s'] / 1e6:8.2f}{w['mb']:6.0f} MB")
+            if "against" in res:
+                o = res["write_against"][comp][name]
+                line += f"{w['cpu_s'] / o['cpu_s']:9.2f} (old {n / o['cpu_s'] / 1e6:.2f} M/s)"
+            lines.append(line)
     for name in ("log.mcap", "estimate.mcap"):
         if f"{name} decoded" in res:
             lines.append(f"  {name} ({res['default']}) decoded by mcap_ros2: {res[f'{name} decoded']} messages in "
@@ -126,9 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=3_600_000)
     ap.add_argument("--no-decode", action="store_true")
     ap.add_argument("--repeat", type=int, default=2, help="best of this many writes of each")
+    ap.add_argument("--against", metavar="DIR", type=Path, help="another checkout, timed side by side")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
-    res = run(args.samples, not args.no_decode, args.repeat)
+    res = run(args.samples, not args.no_decode, args.repeat, args.against)
     publish(res, report(res), args.json)
     return 0
 

@@ -80,7 +80,8 @@ class CdrMcapWriter:
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-        codec, level = {"lz4": (MCAPCompression.Lz4, 0), "zstd": (MCAPCompression.Zstd, 1)}[compression or COMPRESSION]
+        codec, level = {"lz4": (MCAPCompression.Lz4, 0), "zstd": (MCAPCompression.Zstd, 1),
+                        "none": (None, 0)}[compression or COMPRESSION]
 
         self._fg = foxglove
         self.ctx = foxglove.Context()  # a context of its own: nothing else is logged into this file

@@ -11,7 +11,7 @@ The arithmetic is in :mod:`cdpr_cli.core.timeline`; here are the policy and the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,7 +29,7 @@ class Regularised:
     """A log with a strictly increasing time axis, what was done to get it, and its statistics."""
 
     log: Log
-    order: Order  # applied to the log as read (file order)
+    order: Order  # applied to the log as read (file order); its keep is empty when nothing was reordered
     axis: TimeAxis
     warnings: tuple[str, ...]
 
@@ -76,6 +76,8 @@ def regularise(log: Log, *, strict: bool = False, gap_factor: float = DEFAULT_GA
     if emit:
         for m in msgs:
             warn(m)
+    if od.is_identity:  # (keep is then every index: 29 MB for an hour at 1 kHz, held for nothing)
+        od = replace(od, keep=np.empty(0, dtype=od.keep.dtype))
     return Regularised(out, od, axis, tuple(msgs))
 
 

@@ -160,19 +160,29 @@ def _num(x: float) -> float | None:
     return None if x != x else float(x)
 
 
-def _stamps(t: np.ndarray, t0_ns: int, path: Path) -> tuple[np.ndarray, int]:
-    """MCAP log times of samples ``t``, shifted into MCAP's range if needed, and that shift (ns)."""
-    stamps = t0_ns + np.round(np.asarray(t) * 1e9).astype(np.int64)
+def _part_stamps(t: np.ndarray, t0_ns: int, shift: int) -> np.ndarray:
+    """MCAP log times (ns) of samples ``t`` with the channel's ``shift`` (:func:`_stamp_shift`)."""
+    return t0_ns + np.round(np.asarray(t) * 1e9).astype(np.int64) + shift
+
+
+def _stamp_shift(t: np.ndarray, t0_ns: int, path: Path) -> int:
+    """The shift (ns) that puts the MCAP log times of samples ``t`` into MCAP's range (0 when they are).
+
+    From the first and last time alone (rounding is monotonic): no array of every sample's stamp."""
+    t = np.asarray(t)
+    if not t.size:
+        return 0
+    lo, hi = (int(_part_stamps(np.array([x]), t0_ns, 0)[0]) for x in (t.min(), t.max()))
     shift = 0
-    if stamps.size and not (stamps.min() >= 0 and stamps.max() < _MAX_NS):
+    if not (lo >= 0 and hi < _MAX_NS):
         # MCAP times are unsigned ns (Foxglove's sec a uint32): a CSV log may have negative relative times
         # and no epoch. Shift the channel so its first sample is at 0 and record the shift, rather than fail.
-        shift = -int(stamps.min())
-        if stamps.max() + shift >= _MAX_NS:
+        shift = -lo
+        if hi + shift >= _MAX_NS:
             from cdpr_cli.errors import InputError
 
             raise InputError("the log spans more than 2**32 s, more than MCAP times can hold", path=path)
-    return stamps + shift, shift
+    return shift
 
 
 def estimate_fields(n: int, names: list[str] | None = None) -> list[tuple[str, int, str, list[str]]]:
@@ -218,7 +228,7 @@ class McapEstimateWriter:
     def __init__(self, path: Path, t: np.ndarray, t0_ns: int, n: int, names: list[str]) -> None:
         from cdpr_cli.ingest.mcap_writer import CdrMcapWriter
 
-        self.stamps, self.shift = _stamps(t, t0_ns, path)
+        self.t, self.t0_ns, self.shift = t, t0_ns, _stamp_shift(t, t0_ns, path)
         self.spec = estimate_fields(n, names)
         self.fields = [(name, w, comment) for name, w, comment, _ in self.spec]
         self.w = CdrMcapWriter(path)
@@ -227,7 +237,7 @@ class McapEstimateWriter:
     def add(self, start: int, cols: dict[str, np.ndarray]) -> None:
         m = len(cols["t"])
         block = {name: ([cols[c] for c in columns] if w else cols[columns[0]]) for name, w, _, columns in self.spec}
-        self.w.add(self.stamps[start: start + m], [block])
+        self.w.add(_part_stamps(self.t[start: start + m], self.t0_ns, self.shift), [block])
 
     def close(self, metadata: dict) -> None:
         if self.shift:
