@@ -391,6 +391,7 @@ class _RowGuard(io.RawIOBase):
         self.limit = max_row_bytes(width)
         self.line, self.run = first_line, 0  # the current line's number, and its bytes so far
         self.error: LogFormatError | None = None
+        self._mask = np.empty(0, dtype=bool)
 
     def readable(self) -> bool:
         return True
@@ -401,6 +402,8 @@ class _RowGuard(io.RawIOBase):
 
     def read(self, size: int = -1) -> bytes:
         data = self.fh.read(size)
+        if self._short_lines(data):
+            return data
         nl = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 10)
         if nl.size:
             lens = np.diff(nl, prepend=-1) - 1
@@ -414,6 +417,26 @@ class _RowGuard(io.RawIOBase):
         if self.run > self.limit:
             self._fail(self.run, self.line, at_least=bool(data))
         return data
+
+    def _short_lines(self, data: bytes) -> bool:
+        """The quick test of a block (the exact one below costs ~10 times more): when every window of half the
+        limit holds a newline, no line of the block is longer than the limit; the count, first and last
+        newline carry the line number and the run on. False (nothing counted yet): the exact test decides."""
+        half = self.limit // 2
+        whole = len(data) // half * half
+        first = data.find(b"\n")
+        if first < 0 or self.run + first > self.limit:
+            return False
+        if self._mask.size < whole:  # (one buffer for every block: a fresh 4 MB temporary costs its page faults)
+            self._mask = np.empty(whole, dtype=bool)
+        mask = np.equal(np.frombuffer(data, np.uint8, whole), 10, out=self._mask[:whole])
+        if not mask.reshape(-1, half).any(axis=1).all():
+            return False
+        self.line += int(np.count_nonzero(mask)) + data.count(b"\n", whole)
+        self.run = len(data) - data.rfind(b"\n") - 1
+        if self.run > self.limit:  # the last line runs on past the block's end
+            self._fail(self.run, self.line, at_least=True)
+        return True
 
     def readinto(self, buf) -> int:  # noqa: ANN001 - a writable buffer
         data = self.read(len(buf))
