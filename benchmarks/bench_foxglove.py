@@ -5,8 +5,8 @@ library's ROS 2 decoder (what tests/test_foxglove_decodable.py checks at 3 k sam
 
 The log is the circle of ``long_log.py`` at 500 Hz tiled to ``--samples`` (with truth: two messages a
 sample); estimate.mcap gets the same number of rows (one message a sample), added in the 8192-sample
-parts of a streamed estimate. Each is written with LZ4 and with zstd (level 1) chunks, alternating, best
-of ``--repeat``. Goal (issue 14): written at ≥ 0.5 M samples/s; every message decoded. Decoding runs the
+parts of a streamed estimate. Each is written with LZ4, zstd (level 1) and uncompressed chunks, alternating,
+best of ``--repeat``. Goal (issue 14): written at ≥ 0.5 M samples/s; every message decoded. Decoding runs the
 pure-Python CDR decoder of mcap_ros2 (minutes).
 
 ``--against DIR`` (another checkout, e.g. ``/work/main``) writes the same files with that checkout's cdpr
@@ -86,7 +86,10 @@ log, cols = b.make_log(int(sys.argv[3]), Path(tempfile.mkdtemp()))
 print("ready", flush=True)
 with tempfile.TemporaryDirectory() as tmp:
     for line in sys.stdin:
-        print(json.dumps(b._write_both(log, cols, Path(tmp), line.strip())), flush=True)
+        try:
+            print(json.dumps(b._write_both(log, cols, Path(tmp), line.strip())), flush=True)
+        except KeyError:  # a compression that checkout's writer does not know
+            print("null", flush=True)
 """
 
 
@@ -127,14 +130,15 @@ class _Child:
         self.proc.wait()
 
 
-def run(samples: int = 3_600_000, decode: bool = True, repeat: int = 2, against: Path | None = None) -> dict:
+def run(samples: int = 3_600_000, decode: bool = True, repeat: int = 2, against: Path | None = None,
+        compressions: tuple[str, ...] = ("lz4", "zstd", "none")) -> dict:
     from cdpr_cli.ingest import mcap_writer
 
     out: dict = {"samples": samples, "default": mcap_writer.COMPRESSION, "load": os.getloadavg()[0],
                  "loadavg": Path("/proc/loadavg").read_text().strip()}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        log, cols = make_log(samples, tmp)
+        log, cols = make_log(samples, tmp) if decode or against is None else (None, None)
         sides = {"this": None}
         if against is not None:
             out["against"] = str(against)
@@ -143,10 +147,10 @@ def run(samples: int = 3_600_000, decode: bool = True, repeat: int = 2, against:
         best: dict = {}
         try:
             for _ in range(repeat):  # the compressions (and the checkouts) alternating, best of ``repeat``
-                for comp in ("lz4", "zstd"):
+                for comp in compressions:
                     for side, child in sides.items():
                         res = _write_both(log, cols, tmp, comp) if child is None else child.write(comp)
-                        for name, r in res.items():
+                        for name, r in (res or {}).items():
                             b = best.setdefault(side, {}).setdefault(comp, {}).setdefault(name, r)
                             best[side][comp][name] = {k: min(b[k], r[k]) for k in r}
         finally:
@@ -180,8 +184,7 @@ def report(res: dict) -> str:
             w = r[name]
             line = (f"  {what[name]:44}{comp:>7}{w['wall_s']:7.1f} s{w['cpu_s']:7.1f} s"
                     f"{n / w['wall_s'] / 1e6:13.2f}{n / w['cpu_s'] / 1e6:8.2f}{w['mb']:6.0f} MB")
-            if "against" in res:
-                o = res["write_against"][comp][name]
+            if (o := res.get("write_against", {}).get(comp, {}).get(name)) is not None:
                 line += f"{w['cpu_s'] / o['cpu_s']:9.2f} (old {n / o['cpu_s'] / 1e6:.2f} M/s)"
             lines.append(line)
     for name in ("log.mcap", "estimate.mcap"):
@@ -197,9 +200,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-decode", action="store_true")
     ap.add_argument("--repeat", type=int, default=2, help="best of this many writes of each")
     ap.add_argument("--against", metavar="DIR", type=Path, help="another checkout, timed side by side")
+    ap.add_argument("--compressions", default="lz4,zstd,none", help="chunk compressions to time (comma list)")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
-    res = run(args.samples, not args.no_decode, args.repeat, args.against)
+    res = run(args.samples, not args.no_decode, args.repeat, args.against, tuple(args.compressions.split(",")))
     publish(res, report(res), args.json)
     return 0
 
