@@ -400,47 +400,58 @@ class _RowGuard(io.RawIOBase):
         self.fh.close()
         super().close()
 
-    def read(self, size: int = -1) -> bytes:
-        data = self.fh.read(size)
-        if self._short_lines(data):
+    def read(self, size: int = -1):  # noqa: ANN201 - a pyarrow.Buffer (bytes when asked for everything)
+        """The next block, in a buffer of pyarrow's pool (bytes read by pyarrow's threads would stay in their
+        malloc arenas after the read: ~60 MB more at the 2 h log's peak), checked before pyarrow parses it."""
+        if size is None or size < 0:
+            data = self.fh.read()
+        else:
+            import pyarrow as pa
+
+            data = pa.allocate_buffer(size, resizable=True)
+            data.resize(self.fh.readinto(data))
+        a = np.frombuffer(data, dtype=np.uint8)
+        if self._mask.size < a.size:  # (one buffer for every block: a fresh 4 MB temporary costs its page faults)
+            self._mask = np.empty(a.size, dtype=bool)
+        mask = np.equal(a, 10, out=self._mask[: a.size])
+        if self._short_lines(mask):
             return data
-        nl = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 10)
+        nl = np.flatnonzero(mask)
         if nl.size:
             lens = np.diff(nl, prepend=-1) - 1
             lens[0] += self.run
             k = int(np.argmax(lens))
             if lens[k] > self.limit:
                 self._fail(int(lens[k]), self.line + k, at_least=False)
-            self.line, self.run = self.line + nl.size, len(data) - int(nl[-1]) - 1
+            self.line, self.run = self.line + nl.size, a.size - int(nl[-1]) - 1
         else:
-            self.run += len(data)
+            self.run += a.size
         if self.run > self.limit:
-            self._fail(self.run, self.line, at_least=bool(data))
+            self._fail(self.run, self.line, at_least=bool(a.size))
         return data
 
-    def _short_lines(self, data: bytes) -> bool:
-        """The quick test of a block (the exact one below costs ~10 times more): when every window of half the
-        limit holds a newline, no line of the block is longer than the limit; the count, first and last
-        newline carry the line number and the run on. False (nothing counted yet): the exact test decides."""
+    def _short_lines(self, mask: np.ndarray) -> bool:
+        """The quick test of a block's newline ``mask`` (the exact one below costs ~5 times more): when every
+        window of half the limit holds a newline, no line of the block is longer than the limit; the count,
+        first and last newline carry the line number and the run on. False (nothing counted yet): the
+        exact test decides."""
         half = self.limit // 2
-        whole = len(data) // half * half
-        first = data.find(b"\n")
-        if first < 0 or self.run + first > self.limit:
+        whole = mask.size // half * half
+        first = int(mask.argmax()) if mask.size else 0
+        if not mask.size or not mask[first] or self.run + first > self.limit:
             return False
-        if self._mask.size < whole:  # (one buffer for every block: a fresh 4 MB temporary costs its page faults)
-            self._mask = np.empty(whole, dtype=bool)
-        mask = np.equal(np.frombuffer(data, np.uint8, whole), 10, out=self._mask[:whole])
-        if not mask.reshape(-1, half).any(axis=1).all():
+        if not mask[:whole].reshape(-1, half).any(axis=1).all():
             return False
-        self.line += int(np.count_nonzero(mask)) + data.count(b"\n", whole)
-        self.run = len(data) - data.rfind(b"\n") - 1
+        self.line += int(np.count_nonzero(mask))
+        self.run = int(mask[::-1].argmax())  # bytes after the last newline
         if self.run > self.limit:  # the last line runs on past the block's end
             self._fail(self.run, self.line, at_least=True)
         return True
 
     def readinto(self, buf) -> int:  # noqa: ANN001 - a writable buffer
-        data = self.read(len(buf))
-        buf[: len(data)] = data
+        out = memoryview(buf).cast("B")
+        data = memoryview(self.read(len(out))).cast("B")
+        out[: len(data)] = data
         return len(data)
 
     def _fail(self, size: int, line: int, *, at_least: bool) -> None:
