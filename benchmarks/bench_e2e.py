@@ -1,6 +1,7 @@
 """End to end: `cdpr estimate` on 3.6 M-sample logs, a CSV and an MCAP side by side: wall time and peak RSS.
 
-    python benchmarks/bench_e2e.py [--format both|csv|parquet] [--no-figures] [--no-phases] [--cdr] [--json PATH]
+    python benchmarks/bench_e2e.py [--format both|csv|parquet] [--no-figures] [--no-phases] [--cdr]
+                                   [--yardstick [REV]] [--rounds N] [--json PATH]
 
 Goal (issue 14): each log ≤ 30 s with peak RSS ≤ 1.5 GB, judged with ``--format parquet`` (the table format
 the README advises for long logs); the ``--format csv`` (the default) run of each log is printed beside it.
@@ -13,6 +14,12 @@ The logs are the tiled circle of ``long_log.py`` (built once into ``benchmarks/.
 * with ``--cdr`` also that hour as cdpr writes it now (one CDR message per sample, read by the mcap
   library's Python record reader).
 
+The 30 s were set on the machine where the tree issue 14 was filed against (``YARDSTICK``) ran the batched
+MCAP hour in 30.2 s. ``--yardstick`` runs that tree's own command on the same log (extracted by ``git
+archive``, its kernels compiled first, outside the timing) alternating with this checkout's, ``--rounds``
+times, best of each, and prints the goal in this machine's seconds (30 s × its wall here / 30.2 s) and each
+run's ratio to it, so the goal can be judged on a machine slower or faster than that one.
+
 Each command runs as a user runs it, in its own process; its peak RSS is the child's ``ru_maxrss``. A
 second, in-process run of the MCAP case does the same work one component after another (reading,
 filter, metrics, each output file, both table formats, figures) so the table shows where the CPU goes.
@@ -22,13 +29,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import measure, publish  # noqa: E402
+from _bench import extract, measure, publish  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -43,11 +51,19 @@ CASES = {  # name -> (long_log.make arguments, cdpr estimate options)
 }
 
 
-def _cli(log: Path, options: list[str], figures: bool, table_format: str) -> dict:
+YARDSTICK = "f4f4eff"  # the tree issue 14 describes: its batched MCAP hour took 30.2 s where the goal was set
+YARDSTICK_S = 30.2
+GOAL_S, GOAL_MB = 30.0, 1500.0
+
+
+def _cli(log: Path, options: list[str], figures: bool, table_format: str | None, tree: Path | None = None) -> dict:
+    """One ``cdpr estimate`` in its own process; ``tree``: another checkout's code (its own options, no --format)."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), *options, "--format", table_format,
+        cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), *options,
+               *(["--format", table_format] if table_format else []),
                "-o", str(Path(tmp) / "out"), "-q"] + ([] if figures else ["--no-figures"])
-        res = measure(cmd)
+        env = None if tree is None else dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(tree / ".numba"))
+        res = measure(cmd, env=env, cwd=tree)
         sizes = {p.name: p.stat().st_size for p in (Path(tmp) / "out").iterdir() if p.is_file()}
     return {**res, "outputs_mb": {k: v / 1e6 for k, v in sizes.items()}}
 
@@ -116,18 +132,42 @@ def _phases(log: Path, flt: str, figures: bool) -> dict:
     return out
 
 
+def _best(a: dict | None, b: dict) -> dict:
+    return b if a is None or b["wall_s"] < a["wall_s"] else a
+
+
+def _yardstick_tree(rev: str, where: Path) -> str:
+    """The yardstick's code in ``where``, its kernels compiled (on its own sample log) before any timing."""
+    sha = extract(rev, where, ("cdpr_cli", "schemas", "sample_logs/line_encoder.mcap"))
+    env = dict(os.environ, PYTHONPATH=str(where), NUMBA_CACHE_DIR=str(where / ".numba"))
+    subprocess.run([sys.executable, "-m", "cdpr_cli", "estimate", "sample_logs/line_encoder.mcap", "--sensors",
+                    "1,2,3,4", "-o", str(where / "warm"), "-q", "--no-figures"], env=env, cwd=where, check=True)
+    return sha
+
+
 def run(figures: bool = True, phases: bool = True, formats: tuple[str, ...] = ("parquet", "csv"), cdr: bool = False,
-        scale: float = 1.0) -> dict:
+        scale: float = 1.0, yardstick: str | None = None, rounds: int = 1) -> dict:
     from long_log import make
 
     res: dict = {"figures": figures, "formats": list(formats), "scale": scale, "cases": {},
-                 "load": os.getloadavg()[0]}
-    for name, (log_args, options) in CASES.items():
-        if name.endswith("CDR)") and not cdr:
-            continue
-        log = make(**{**log_args, "hours": log_args["hours"] * scale})
-        res["cases"][name] = {"log": str(log), "log_mb": log.stat().st_size / 1e6, "options": options,
-                              "runs": {fmt: _cli(log, options, figures, fmt) for fmt in formats}}
+                 "load": os.getloadavg()[0], "rounds": rounds}
+    logs = {name: make(**{**log_args, "hours": log_args["hours"] * scale})
+            for name, (log_args, _) in CASES.items() if cdr or not name.endswith("CDR)")}
+    for name, log in logs.items():
+        res["cases"][name] = {"log": str(log), "log_mb": log.stat().st_size / 1e6, "options": CASES[name][1],
+                              "runs": dict.fromkeys(formats)}
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "yardstick"
+        if yardstick:
+            res["yardstick"] = {"rev": _yardstick_tree(yardstick, tree), "run": None}
+        for _ in range(rounds):  # alternating, so a change of load slows every command alike
+            if yardstick:
+                res["yardstick"]["run"] = _best(res["yardstick"]["run"], _cli(
+                    logs["mcap"], ["--sensors", "1,2,3,4"], figures, None, tree))
+            for name, log in logs.items():
+                runs = res["cases"][name]["runs"]
+                for fmt in formats:
+                    runs[fmt] = _best(runs[fmt], _cli(log, CASES[name][1], figures, fmt))
     if phases:
         log = make(**{**CASES["mcap"][0], "hours": scale})
         res["phases_s"] = _phases(log, "ekf-p", figures)
@@ -137,14 +177,23 @@ def run(figures: bool = True, phases: bool = True, formats: tuple[str, ...] = ("
 
 def report(res: dict) -> str:
     judged = "parquet" if "parquet" in res["formats"] else res["formats"][0]
+    yard = res.get("yardstick")
+    goal = GOAL_S if yard is None else GOAL_S * yard["run"]["wall_s"] / YARDSTICK_S
+    y = {} if yard is None else yard["run"]
     lines = [f"cdpr estimate on {3.6 * res['scale']:g} M samples ({'figures' if res['figures'] else 'no figures'}; "
-             f"load {res['load']:.1f}-{res['load_end']:.1f}); goal: each log 30 s, 1500 MB with --format {judged}:",
-             f"  {'log':24}{'size':>9}  {'--format':10}{'wall':>9}{'CPU':>9}{'peak RSS':>11}  table"]
+             f"best of {res['rounds']}; load {res['load']:.1f}-{res['load_end']:.1f}); goal: each log "
+             f"{goal:.1f} s, {GOAL_MB:.0f} MB with --format {judged}"
+             + ("" if yard is None else f" (30 s where the yardstick {yard['rev'][:7]} took 30.2 s; here "
+                f"{y['wall_s']:.1f} s, {y['cpu_s']:.1f} s of CPU, {y['peak_rss_mb']:.0f} MB)")
+             + ":",
+             f"  {'log':24}{'size':>9}  {'--format':10}{'wall':>9}{'CPU':>9}{'peak RSS':>11}  table"
+             + ("" if yard is None else "  wall / goal")]
     for name, c in res["cases"].items():
         for fmt, r in c["runs"].items():
             table = r["outputs_mb"].get(f"estimate.{fmt}", float("nan"))
+            ratio = "" if yard is None else f"  {r['wall_s'] / goal:5.2f}"
             lines.append(f"  {name:24}{c['log_mb']:7.0f} MB  {fmt:10}{r['wall_s']:7.1f} s{r['cpu_s']:7.1f} s"
-                         f"{r['peak_rss_mb']:8.0f} MB  {table:.0f} MB{'  (judged)' if fmt == judged else ''}")
+                         f"{r['peak_rss_mb']:8.0f} MB  {table:.0f} MB{ratio}{'  (judged)' if fmt == judged else ''}")
     for name, c in res["cases"].items():
         r = next(iter(c["runs"].values()))
         lines.append(f"  {name} outputs: " + ", ".join(f"{k} {v:.0f} MB" for k, v in r["outputs_mb"].items()))
@@ -162,10 +211,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-phases", action="store_true", help="skip the in-process run that splits the time")
     ap.add_argument("--cdr", action="store_true", help="also the hour as cdpr writes it now (slow to read)")
     ap.add_argument("--hours", type=float, default=1.0, help="scale: the MCAP log's hours (the CSV's are twice)")
+    ap.add_argument("--yardstick", nargs="?", const=YARDSTICK, default=None, metavar="REV",
+                    help=f"also time the tree the 30 s goal was set on (default {YARDSTICK}) and scale the goal by it")
+    ap.add_argument("--rounds", type=int, default=1, help="alternating rounds, the best of each command kept")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
     formats = ("parquet", "csv") if args.format == "both" else (args.format,)
-    res = run(not args.no_figures, not args.no_phases, formats, args.cdr, args.hours)
+    res = run(not args.no_figures, not args.no_phases, formats, args.cdr, args.hours, args.yardstick, args.rounds)
     publish(res, report(res), args.json)
     return 0
 

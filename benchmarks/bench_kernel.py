@@ -21,15 +21,13 @@ import os
 import pickle
 import subprocess
 import sys
-import tarfile
 import tempfile
-from io import BytesIO
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import publish  # noqa: E402
+from _bench import extract, publish  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 HOUR = ROOT / "benchmarks" / ".cache" / "circle_1h_1000hz_batched.mcap"
@@ -55,20 +53,6 @@ for _ in range(2):
 np.save(sys.argv[3], res.x)
 print(json.dumps({"s": best, "steps": int(t.size - 1)}))
 """
-
-
-def _extract(rev: str, where: Path) -> str:
-    """``cdpr_cli/`` (and the ``schemas/`` it links to) of commit ``rev`` into ``where``; the commit's hash."""
-    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", rev], capture_output=True, text=True,
-                         check=True).stdout.strip()
-    tar = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "cdpr_cli", "schemas"], capture_output=True,
-                         check=True).stdout
-    with tarfile.open(fileobj=BytesIO(tar)) as tf:
-        if hasattr(tarfile, "data_filter"):  # Python ≥ 3.10.12 / 3.11.4
-            tf.extractall(where, filter="data")
-        else:
-            tf.extractall(where)  # noqa: S202 - our own repository's archive
-    return sha
 
 
 def _prepare(log: Path, flt: str, samples: int, out: Path) -> int:
@@ -97,7 +81,7 @@ def run(log: Path, samples: int, rounds: int, base: str) -> dict:
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="cdpr-bench-kernel-") as tmp:
         tmp = Path(tmp)
-        sha = _extract(base, tmp / "base")
+        sha = extract(base, tmp / "base")
         variants = {"base": (tmp / "base", tmp / "cache-base"), "this": (ROOT, tmp / "cache-this")}
         for flt in FILTERS:
             args = tmp / f"{flt}.pkl"
