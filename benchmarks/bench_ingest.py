@@ -3,7 +3,8 @@
     python benchmarks/bench_ingest.py [--samples 1000000] [--json-samples 200000] [--repeat 3] [--json PATH]
 
 Formats: cdpr MCAP as cdpr writes it now (format 1.2, one CDR message per sample, what Foxglove plots),
-the older per-sample JSON (1.0) and batched (1.1) layouts (written by tests/legacy_mcap.py), and CSV;
+the older per-sample JSON (1.0) and batched (1.1) layouts (written by tests/legacy_mcap.py), and CSV (as
+read: a file's two halves parsed at once in two threads; and in one pass, as a file of under 64 MB is);
 each with and without ground truth. The per-sample MCAP files have ``--json-samples`` samples (their
 reading goes message by message through the mcap library). The data are the tiled circle of
 ``long_log.py`` (real motion and noise, so compression behaves as on real logs). Every read runs in a
@@ -24,7 +25,9 @@ sys.path.insert(0, str(HERE))
 
 _CHILD = r"""
 import sys, time, json
-from cdpr_cli.ingest import read_log
+from cdpr_cli.ingest import csv_log, read_log
+if sys.argv[2] == "one pass":
+    csv_log._HALVES_MIN = 1 << 62
 best = float("inf")
 for _ in range(int(sys.argv[3])):
     t = time.perf_counter()
@@ -62,12 +65,12 @@ def _files(tmp: Path, samples: int, json_samples: int) -> list[tuple[str, bool, 
         out += [("mcap, batched (1.1)", truth, tmp / f"batched_{tag}.mcap"),
                 ("mcap, per-sample JSON (1.0)", truth, tmp / f"samples_{tag}.mcap"),
                 ("mcap, per-sample CDR (1.2)", truth, tmp / f"cdr_{tag}.mcap"),
-                ("csv", truth, tmp / f"{tag}.csv")]
+                ("csv", truth, tmp / f"{tag}.csv"), ("csv, one pass", truth, tmp / f"{tag}.csv")]
     return out
 
 
-def _read(path: Path, repeat: int) -> dict:
-    res = subprocess.run([sys.executable, "-c", _CHILD, str(path), "", str(repeat)], capture_output=True,
+def _read(path: Path, repeat: int, mode: str) -> dict:
+    res = subprocess.run([sys.executable, "-c", _CHILD, str(path), mode, str(repeat)], capture_output=True,
                          text=True, check=True)
     return json.loads(res.stdout)
 
@@ -77,7 +80,7 @@ def run(samples: int = 1_000_000, json_samples: int = 200_000, repeat: int = 3) 
     with tempfile.TemporaryDirectory() as tmp:
         for fmt, truth, path in _files(Path(tmp), samples, json_samples):
             row = {"format": fmt, "truth": truth, "bytes": path.stat().st_size}
-            r = _read(path, repeat)
+            r = _read(path, repeat, "one pass" if fmt.endswith("one pass") else "")
             row["samples"] = r["samples"]
             row["samples_per_s"] = r["samples"] / r["seconds"]
             rows.append(row)

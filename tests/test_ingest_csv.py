@@ -12,13 +12,23 @@ from hypothesis import strategies as st
 from test_ingest_common import T0_NS, TRICKY_TOML, assert_error, assert_same_log, make_log
 
 from cdpr_cli.errors import InputError, LogFormatError
-from cdpr_cli.ingest import read_log, write_log
+from cdpr_cli.ingest import csv_log, read_log, write_log
 from cdpr_cli.ingest.csv_log import columns, read_csv, write_csv
 from cdpr_cli.log import Log, Truth
 from cdpr_cli.schemas_util import load_schema
 
 FAST = settings(derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 HEADER = "t,theta_1,theta_2,current_1,current_2"
+
+
+@pytest.fixture(autouse=True, scope="module", params=["one pass", "two halves"])
+def reader(request):
+    """Every test here twice: the rows read in one pass, and again split into two halves parsed at once (the
+    path of files over csv_log._HALVES_MIN bytes), which must give the same arrays and the same errors."""
+    with pytest.MonkeyPatch.context() as mp:
+        if request.param == "two halves":
+            mp.setattr(csv_log, "_HALVES_MIN", 1)
+        yield request.param
 
 
 def csv_file(tmp_path, text: str, name: str = "log.csv"):
@@ -302,3 +312,62 @@ def test_a_row_longer_than_a_parse_block_is_refused_as_it_is_read(tmp_path):
     msg = str(err.value)
     assert msg.startswith(f"{path}: line {header_line + 1001}: line is at least "), msg
     assert f"bytes, more than the {max_row_bytes(width)} a row of {width} columns may be" in msg and "\n" not in msg
+
+
+# ------------------------------------------------------------------------------------------ two halves at once
+def _spy_halves(monkeypatch) -> list:
+    """The results of csv_log._read_halves during the test (None: it gave up, the one-pass read followed)."""
+    seen: list = []
+    real = csv_log._read_halves
+
+    def spy(*args):
+        seen.append(real(*args))
+        return seen[-1]
+
+    monkeypatch.setattr(csv_log, "_HALVES_MIN", 1)
+    monkeypatch.setattr(csv_log, "_read_halves", spy)
+    return seen
+
+
+def test_two_halves_give_the_one_pass_arrays(tmp_path, monkeypatch):
+    log = make_log(n=4, N=5000, truth=True, seed=3)
+    path = tmp_path / "log.csv"
+    write_csv(log, path)
+    one = read_csv(path)
+    seen = _spy_halves(monkeypatch)
+    two = read_csv(path)
+    assert len(seen) == 1 and seen[0] is not None  # the halves were read, not the one-pass fallback
+    assert_same_log(two, one)
+
+
+@pytest.mark.parametrize("damage, where, what, fallback", [  # fallback: pyarrow refuses the half, one pass follows
+    (lambda rows: rows[:-2] + [rows[-2].replace(",", ",x", 1)] + rows[-1:], "line 410, column theta_1",
+     "is not a number", True),
+    (lambda rows: rows[:-3] + [""] + rows[-3:], "line 409", "empty line inside the data", False),
+])
+def test_a_bad_row_in_the_second_half_is_reported_as_in_one_pass(tmp_path, monkeypatch, damage, where, what,
+                                                                  fallback):
+    log = make_log(n=2, N=400, seed=4)
+    path = tmp_path / "log.csv"
+    write_csv(log, path)
+    text = path.read_text(encoding="utf-8")
+    head, _, body = text.partition("\nt,")
+    rows = ("t," + body).split("\n")
+    path.write_text(head + "\n" + "\n".join(damage(rows)), encoding="utf-8", newline="")
+    one = read_error(path)
+    seen = _spy_halves(monkeypatch)
+    two = read_error(path)
+    assert len(seen) == 1 and (seen[0] is None) == fallback and str(two) == str(one)
+    assert what in str(two) and where in str(two)
+
+
+def test_a_lone_carriage_return_falls_back_to_one_pass(tmp_path, monkeypatch):
+    """pyarrow ends a line at a lone CR too: the first half then has more rows than newlines, so the second
+    half's place is wrong, and the halves are dropped for the one-pass read."""
+    path = csv_file(tmp_path, HEADER + "\n" + "0.0,1,2,3,4\r0.5,1,2,3,4\n" + "".join(
+        f"{k},1,2,3,4\n" for k in range(1, 40)))
+    one = read_csv(path)
+    seen = _spy_halves(monkeypatch)
+    two = read_csv(path)
+    assert seen == [None]
+    assert_same_log(two, one)

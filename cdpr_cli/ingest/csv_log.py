@@ -386,8 +386,9 @@ class _RowGuard(io.RawIOBase):
     be (:func:`cdpr_cli.limits.max_row_bytes`): refused before any parser holds it (pyarrow 15 crashed on a
     250 MB row; newer ones make the search for the bad row read the whole file). ``error`` is the refusal."""
 
-    def __init__(self, fh: IO[bytes], width: int, first_line: int, path: Path) -> None:
+    def __init__(self, fh: IO[bytes], width: int, first_line: int, path: Path, end: int | None = None) -> None:
         self.fh, self.width, self.path = fh, width, path
+        self.left = end - fh.tell() if end is not None else None  # bytes to read (None: to the end of the file)
         self.limit = max_row_bytes(width)
         self.line, self.run = first_line, 0  # the current line's number, and its bytes so far
         self.error: LogFormatError | None = None
@@ -403,6 +404,8 @@ class _RowGuard(io.RawIOBase):
     def read(self, size: int = -1):  # noqa: ANN201 - a pyarrow.Buffer (bytes when asked for everything)
         """The next block, in a buffer of pyarrow's pool (bytes read by pyarrow's threads would stay in their
         malloc arenas after the read: ~60 MB more at the 2 h log's peak), checked before pyarrow parses it."""
+        if self.left is not None:
+            size = self.left if size is None or size < 0 else min(size, self.left)
         if size is None or size < 0:
             data = self.fh.read()
         else:
@@ -411,6 +414,8 @@ class _RowGuard(io.RawIOBase):
             data = pa.allocate_buffer(size, resizable=True)
             data.resize(self.fh.readinto(data))
         a = np.frombuffer(data, dtype=np.uint8)
+        if self.left is not None:
+            self.left -= a.size
         if self._mask.size < a.size:  # (one buffer for every block: a fresh 4 MB temporary costs its page faults)
             self._mask = np.empty(a.size, dtype=bool)
         mask = np.equal(a, 10, out=self._mask[: a.size])
@@ -459,14 +464,14 @@ class _RowGuard(io.RawIOBase):
         raise self.error
 
 
-def _arrow_batches(src: IO[bytes], names: list[str]):  # noqa: ANN202 - a pyarrow.csv.CSVStreamingReader
+def _arrow_batches(src: IO[bytes], names: list[str], threads: bool = True):  # noqa: ANN202 - a CSVStreamingReader
     """The rows of ``src`` from its position on, parsed block by block by pyarrow's CSV reader (into float64
     columns; empty, ``nan`` and ``NaN`` cells are null, every line a row so that rows keep their line numbers)."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
     return pacsv.open_csv(
-        src, read_options=pacsv.ReadOptions(column_names=names, block_size=_BLOCK),
+        src, read_options=pacsv.ReadOptions(column_names=names, block_size=_BLOCK, use_threads=threads),
         parse_options=pacsv.ParseOptions(quote_char=False, ignore_empty_lines=False),
         convert_options=pacsv.ConvertOptions(column_types=dict.fromkeys(names, pa.float64()),
                                              null_values=list(_NA), strings_can_be_null=False))
@@ -482,23 +487,116 @@ class _Blocks:
         self.where = {c: (g, j) for g, names in groups.items() for j, c in enumerate(names)}
         self.index = {c: i for i, c in enumerate(cols)}
 
+    def allocate(self, cap: int) -> None:
+        self.arrays = {g: np.empty((cap, len(names))) for g, names in self.groups.items()}
+
     def add(self, batch, remaining: int) -> None:  # noqa: ANN001 - a pyarrow.RecordBatch
         m = batch.num_rows
         if not self.arrays:  # the first batch: ~_BLOCK bytes of text (or the whole file)
-            cap = m if remaining <= 0 else m + int(remaining * m / _BLOCK * 1.25) + 16
-            self.arrays = {g: np.empty((cap, len(names))) for g, names in self.groups.items()}
+            self.allocate(m if remaining <= 0 else m + int(remaining * m / _BLOCK * 1.25) + 16)
         cap = next(iter(self.arrays.values())).shape[0]
         if self.rows + m > cap:
             for a in self.arrays.values():
                 a.resize((max(self.rows + m, cap * 3 // 2), a.shape[1]), refcheck=False)
-        for c, (g, j) in self.where.items():
-            self.arrays[g][self.rows: self.rows + m, j] = batch.column(self.index[c]).to_numpy(zero_copy_only=False)
+        self.put(batch, self.rows)
         self.rows += m
+
+    def put(self, batch, row: int) -> bool:  # noqa: ANN001 - a pyarrow.RecordBatch
+        """The batch's rows at ``row`` on; False (nothing written) when they do not fit."""
+        m = batch.num_rows
+        if row + m > next(iter(self.arrays.values())).shape[0]:
+            return False
+        for c, (g, j) in self.where.items():
+            self.arrays[g][row: row + m, j] = batch.column(self.index[c]).to_numpy(zero_copy_only=False)
+        return True
 
     def done(self, rows: int) -> dict[str, np.ndarray]:
         for a in self.arrays.values():
             a.resize((rows, a.shape[1]), refcheck=False)  # realloc: the unused tail is given back
         return self.arrays
+
+
+def _valid_rows(batch) -> np.ndarray:  # noqa: ANN001 - a pyarrow.RecordBatch
+    """The batch's rows with any cell (a blank line is a row of nulls)."""
+    if not sum(c.null_count for c in batch.columns):
+        return np.ones(batch.num_rows, dtype=bool)
+    mask = np.zeros(batch.num_rows, dtype=bool)
+    for c in batch.columns:
+        mask |= c.is_valid().to_numpy(zero_copy_only=False)
+    return mask
+
+
+_HALVES_MIN = 64 << 20  # bytes of rows from which two threads parse the file's two halves at once
+
+
+def _newlines(path: Path, a: int, b: int) -> int:
+    """The number of newlines in bytes a … b − 1 of the file."""
+    buf, mask, n = np.empty(_BLOCK, dtype=np.uint8), np.empty(_BLOCK, dtype=bool), 0
+    with open(path, "rb", buffering=0) as fh:
+        fh.seek(a)
+        while a < b and (k := fh.readinto(memoryview(buf)[: min(_BLOCK, b - a)])):
+            n += int(np.count_nonzero(np.equal(buf[:k], 10, out=mask[:k])))
+            a += k
+    return n
+
+
+def _split(path: Path, start: int, end: int, width: int) -> int | None:
+    """The offset just after the first newline past the middle of the rows (bytes start … end − 1), or None
+    when they are too short to be worth two threads, one core is all there is, or no line ends there."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if end - start < _HALVES_MIN or cores < 2:
+        return None
+    with open(path, "rb") as fh:
+        fh.seek((start + end) // 2)
+        line = fh.readline(max_row_bytes(width) + 1)
+        mid = fh.tell()
+    return mid if line.endswith(b"\n") and mid < end else None
+
+
+def _read_halves(path: Path, start: int, end: int, cols: list[str], blocks: _Blocks) -> list[np.ndarray] | None:
+    """The rows (bytes start … end − 1) parsed by two pyarrow readers at once, one a thread, into ``blocks``:
+    the second half's rows land after the first's, whose newlines a count in the second thread gives first.
+    Returns the per-batch masks of :func:`_valid_rows`, or None when this plan fails for any reason (a bad
+    row, a line pyarrow splits, rows longer than the first block's) — nothing is kept then, and the caller
+    reads the file in one pass, which finds and reports whatever it was. (pyarrow's streaming reader parses
+    on one core; its table reader on all, but holds the whole table beside the log's arrays.)"""
+    import threading
+
+    mid = _split(path, start, end, len(cols))
+    if mid is None:
+        return None
+    with open(path, "rb", buffering=0) as fh:  # the capacity, from the first block's rows a byte
+        fh.seek(start)
+        head = fh.read(_BLOCK)
+    per_byte = head.count(b"\n") / max(len(head), 1)
+    blocks.allocate(int((end - start) * per_byte * 1.25) + 16)
+    out: list = [None, None]  # per half: (rows, masks), or None when it failed
+
+    def half(i: int, a: int, b: int) -> None:
+        try:
+            first = row = 0 if i == 0 else _newlines(path, start, mid)  # one row a line (ignore_empty_lines=False)
+            masks: list[np.ndarray] = []
+            fh = open(path, "rb")  # noqa: SIM115 - closed by the guard
+            fh.seek(a)
+            with _RowGuard(fh, len(cols), 0, path, end=b) as src:
+                for batch in _arrow_batches(src, cols, threads=False):
+                    if not blocks.put(batch, row):
+                        return
+                    row += batch.num_rows
+                    masks.append(_valid_rows(batch))
+            out[i] = (first, row, masks)
+        except Exception:  # noqa: BLE001 - any failure: the one-pass read finds and reports it
+            return
+
+    second = threading.Thread(target=half, args=(1, mid, end), name="cdpr-csv", daemon=True)
+    second.start()
+    half(0, start, mid)
+    second.join()
+    if out[0] is None or out[1] is None or out[0][1] != out[1][0]:  # (a lone CR is a line end to pyarrow)
+        blocks.arrays = {}
+        return None
+    blocks.rows = out[1][1]
+    return out[0][2] + out[1][2]
 
 
 def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
@@ -553,16 +651,15 @@ def read_csv(path: str | Path, options: ReadOptions | None = None) -> Log:
             fh.seek(offset + bom)
             size = os.fstat(fh.fileno()).st_size
             src = _RowGuard(fh, len(cols), first, path)
-        with src:
-            for batch in _arrow_batches(src, cols):
-                blocks.add(batch, size - fh.tell())
-                if sum(c.null_count for c in batch.columns):
-                    mask = np.zeros(batch.num_rows, dtype=bool)
-                    for c in batch.columns:
-                        mask |= c.is_valid().to_numpy(zero_copy_only=False)
-                    valid.append(mask)
-                else:
-                    valid.append(np.ones(batch.num_rows, dtype=bool))
+        halves = None if whole else _read_halves(path, offset + bom, size, cols, blocks)
+        if halves is not None:
+            src.close()
+            valid = halves
+        else:
+            with src:
+                for batch in _arrow_batches(src, cols):
+                    blocks.add(batch, size - fh.tell())
+                    valid.append(_valid_rows(batch))
     except LogFormatError:
         raise
     except (pa.ArrowInvalid, ValueError) as exc:
