@@ -6,10 +6,12 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
+from cdpr_cli.errors import InputError
 
 DATA = Path(__file__).resolve().parent / "data" / "report"
 RUNS = ("ekf_p", "ekf_uk_dm_open")
@@ -134,3 +136,29 @@ def test_no_runs_and_bad_format(runs, monkeypatch):
     _one_error_line(_invoke(runs, monkeypatch), "no run to report")
     res = _invoke(runs, monkeypatch, *RUNS, "--format", "xlsx")
     assert res.exit_code == 2 and res.stdout == ""
+
+
+def test_a_run_with_estimate_parquet_reports_as_its_csv(runs, monkeypatch):
+    """`cdpr estimate --format parquet` (the default for long logs) writes estimate.parquet instead of the CSV:
+    `cdpr report --figures` reads it, with the same tables and figure data."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from cdpr_cli.report.runs import load_estimate_table, table_file
+
+    csv = load_estimate_table(runs / "ekf_p" / "estimate.csv")
+    res = _invoke(runs, monkeypatch, *RUNS, "-o", "csv.md", "--figures", "figs_csv")
+    assert res.exit_code == 0, res.output
+    pq.write_table(pa.table(csv), runs / "ekf_p" / "estimate.parquet")
+    (runs / "ekf_p" / "estimate.csv").unlink()
+    assert table_file(runs / "ekf_p").name == "estimate.parquet"
+    got = load_estimate_table(runs / "ekf_p" / "estimate.parquet")
+    assert list(got) == list(csv)
+    for name in csv:
+        np.testing.assert_array_equal(got[name], csv[name], err_msg=name)
+    res = _invoke(runs, monkeypatch, *RUNS, "-o", "pq.md", "--figures", "figs_pq")
+    assert res.exit_code == 0, res.output
+    assert (runs / "pq.md").read_text() == (runs / "csv.md").read_text()
+    assert sorted(p.name for p in (runs / "figs_pq").iterdir()) == sorted(p.name for p in (runs / "figs_csv").iterdir())
+    with pytest.raises(InputError, match="estimate.parquet: column 'nope' is missing"):
+        load_estimate_table(runs / "ekf_p" / "estimate.parquet", ["t", "nope"])

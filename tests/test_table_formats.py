@@ -58,3 +58,22 @@ def test_unknown_table_format_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="unknown table format 'xlsx'"):
         run_to_dir(cfg, tmp_path / "x", figures=False, table_format="xlsx")
     assert not (tmp_path / "x").exists()
+
+
+def test_auto_writes_the_csv_for_a_short_log_and_parquet_for_a_long_one(tmp_path, monkeypatch):
+    """``--format auto`` (the default): estimate.csv below estimate.LONG_LOG samples, estimate.parquet from
+    there on; the summary line names the file written."""
+    from cdpr_cli.jobs import estimate
+
+    args = ["estimate", str(SAMPLES / "line_encoder.mcap"), "--sensors", "1,2,3", "--no-figures"]
+    res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "short")])
+    assert res.exit_code == 0, res.output
+    assert "wrote " in res.stdout and "(estimate.csv, estimate.mcap" in res.stdout
+    assert (tmp_path / "short" / "estimate.csv").is_file()
+    monkeypatch.setattr(estimate, "LONG_LOG", 3001)  # the sample log's length: long from here on
+    res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "long")])
+    assert res.exit_code == 0, res.output
+    assert "(estimate.parquet, estimate.mcap" in res.stdout
+    assert sorted(p.name for p in (tmp_path / "long").iterdir()) == ["estimate.mcap", "estimate.parquet",
+                                                                      "metrics.json"]
+    assert estimate.table_format_for("auto", 3000) == "csv" and estimate.table_format_for("csv", 10**9) == "csv"

@@ -168,9 +168,9 @@ def consistency_lines(m: dict) -> list[str]:
               help="Low-pass cut-off (Hz) of the FK velocity baseline.")
 @click.option("-o", "--out", "outdir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-@click.option("--format", "table_format", type=click.Choice(TABLE_FORMATS), default="csv", show_default=True,
-              help="The per-sample table: estimate.csv, or estimate.parquet (columnar, smaller, faster to write "
-                   "and read for long logs).")
+@click.option("--format", "table_format", type=click.Choice(TABLE_FORMATS), default="auto", show_default=True,
+              help="The per-sample table: estimate.csv, or estimate.parquet (columnar: a third of the size, a fifth "
+                   "of the writing); auto = csv for a log under 1 M samples, parquet from there on.")
 @click.option("--no-checks", is_flag=True,
               help="Estimate even when the wiring checks suspect the log (a flipped sign, swapped motors, ...).")
 @click.option("--force", is_flag=True,
@@ -215,7 +215,7 @@ def estimate_cmd(logs, robot_path, filter_, sensors, tuning, smoother, band, jac
         run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar, table_format=table_format, force=force)
     if not quiet:
         click.echo(summary(run))
-        click.echo(f"wrote {outdir}/ (estimate.{table_format}, estimate.mcap, metrics.json"
+        click.echo(f"wrote {outdir}/ ({run.table_file}, estimate.mcap, metrics.json"
                    + (", estimate.tum" if cfg.export_tum else "")
                    + (", estimate_at_reference.tum" if reference is not None else "")
                    + ("" if no_figures else ", figures/") + ")")
@@ -228,7 +228,7 @@ class _BatchFailed(CdprError):
 
 
 def _estimate_many(cfg: EstimateConfig, paths: list[str], outdir: str, jobs: int, figures: bool,
-                   quiet: bool, table_format: str = "csv", scheduler: str | None = None, force: bool = False) -> None:
+                   quiet: bool, table_format: str = "auto", scheduler: str | None = None, force: bool = False) -> None:
     with ClickProgress(quiet) as bar:
         bar.start(len(paths), f"{cfg.filter} on {len(paths)} logs")
         items = run_many(cfg, paths, outdir, jobs=jobs, figures=figures, summarise=None if quiet else summary,

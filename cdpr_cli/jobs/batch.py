@@ -129,7 +129,7 @@ def _stop(pool: ProcessPoolExecutor, grace: float = 0.8) -> None:
 
 
 def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: ANN001
-         table_format: str = "csv", force: bool = False) -> BatchItem:
+         table_format: str = "auto", force: bool = False) -> BatchItem:
     """Estimate one log and write its outputs; every CdprError becomes the item's error line."""
     from cdpr_cli.jobs.estimate import run_to_dir
 
@@ -145,7 +145,7 @@ def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: A
 
 def run_many(cfg, logs: Sequence[str], out: str, *, jobs: int = 1, figures: bool = True,  # noqa: ANN001
              summarise: Callable | None = None, on_done: Callable[[BatchItem], None] | None = None,
-             table_format: str = "csv", scheduler: str | None = None, force: bool = False) -> list[BatchItem]:
+             table_format: str = "auto", scheduler: str | None = None, force: bool = False) -> list[BatchItem]:
     """Estimate every log with ``cfg`` (an EstimateConfig whose ``log`` is replaced), ``jobs`` at a time.
 
     ``jobs`` ≤ 0 means one per CPU. Returns the items in the order of ``logs``; ``on_done`` is called
@@ -227,7 +227,7 @@ def _run_all(cfgs: list, logs: Sequence[str], dirs: list[str], jobs: int, figure
 
 def _run_on_cluster(cfgs: list, dirs: list[str], out: str, jobs: int, scheduler: str, figures: bool,
                     summarise: Callable | None, on_done: Callable[[BatchItem], None] | None,
-                    table_format: str = "csv", force: bool = False) -> list[BatchItem]:
+                    table_format: str = "auto", force: bool = False) -> list[BatchItem]:
     from cdpr_cli.jobs.engine import Engine, ledger_dir, run_tasks
 
     items: list[BatchItem | None] = [None] * len(cfgs)

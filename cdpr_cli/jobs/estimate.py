@@ -20,6 +20,7 @@ import numpy as np
 
 from cdpr_cli.core.ekf import EstimateResult
 from cdpr_cli.core.robot import Robot
+from cdpr_cli.errors import ConfigError
 from cdpr_cli.ingest import ReadOptions
 from cdpr_cli.jobs import measure as _measure
 from cdpr_cli.jobs import stream
@@ -38,7 +39,8 @@ from cdpr_cli.jobs.reference_eval import ReferenceConfig
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 
-TABLE_FORMATS = ("csv", "parquet")  # estimate.csv (the default) or estimate.parquet
+TABLE_FORMATS = ("auto", "csv", "parquet")  # auto: estimate.csv for a log under LONG_LOG samples, else .parquet
+LONG_LOG = 1_000_000  # samples (17 min at 1 kHz): from here on the CSV passes 0.9 GB, the Parquet file ~0.4 GB
 STREAM_CHUNK = 1 << 13  # samples per streamed part (a power of two, as the figure bins): ~25 MB of a part in flight
 
 
@@ -85,6 +87,7 @@ class EstimateRun:
     table: dict[str, np.ndarray] | None  # a streamed run's: the figure rows only
     band: dict | None = None
     warnings: list[str] = field(default_factory=list)
+    table_file: str | None = None  # a streamed run's: estimate.csv or estimate.parquet
 
     @property
     def label(self) -> str:
@@ -141,11 +144,26 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     return EstimateRun(cfg, prep.robot, prep.log, res, meas.metrics(), table, prep.band, prep.warnings)
 
 
+def table_format_for(table_format: str, n_samples: int) -> str:
+    """The table a run writes: ``table_format``, where ``auto`` is csv below :data:`LONG_LOG` samples, else parquet.
+
+    Parameters
+    ----------
+    table_format : ``auto``, ``csv`` or ``parquet`` (`cdpr estimate --format`).
+    n_samples : the log's samples.
+    """
+    if table_format not in TABLE_FORMATS:
+        raise ConfigError(f"unknown table format {table_format!r}", where="--format", hint=", ".join(TABLE_FORMATS))
+    if table_format == "auto":
+        return "csv" if n_samples < LONG_LOG else "parquet"
+    return table_format
+
+
 def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
-               progress: Progress | None = None, table_format: str = "csv",
+               progress: Progress | None = None, table_format: str = "auto",
                force: bool = False) -> EstimateRun:
-    """Run one estimate and write OUTDIR as it goes (estimate.csv or, ``table_format="parquet"``,
-    estimate.parquet; estimate.mcap, metrics.json, figures).
+    """Run one estimate and write OUTDIR as it goes (estimate.csv or estimate.parquet: ``table_format``,
+    :func:`table_format_for`; estimate.mcap, metrics.json, figures).
 
     The filter runs in a background thread (the compiled loop releases the GIL) one part ahead of the
     writers, so on two cores formatting and writing the outputs costs little more than the filter
@@ -160,10 +178,12 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     from cdpr_cli.jobs.outputs import check_estimate_outdir
     from cdpr_cli.report import decimate, export
 
+    table_format_for(table_format, 0)  # an unknown format: refused before anything is read
     check_estimate_outdir(outdir, cfg, force=force)
     progress = progress or NoProgress()
     prep = prepare(cfg)
     log = prep.log
+    table_format = table_format_for(table_format, log.n_samples)
     passes = 3 if cfg.smoother == "rts" else 1  # filter, backward pass, output
     progress.start(log.n_samples * passes, f"{cfg.filter} {Path(cfg.log).name}")
     meta = {"filter": cfg.filter, "sensors": list(prep.sensors), "log": str(log.source or cfg.log),
@@ -203,7 +223,7 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
 
             write_reference_figure(extra, m["reference_eval"], Path(tmp) / "figures", run.label)
     table = writer[0].decimator.table() if writer[0].decimator is not None else None
-    return replace(run, table=table)
+    return replace(run, table=table, table_file=writer[0].table_name)
 
 
 def _write_trajectory_files(tmp: Path, meas: _measure.Measure, t0_ns: int):  # noqa: ANN202 - Pairs or None

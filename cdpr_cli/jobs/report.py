@@ -27,6 +27,7 @@ from cdpr_cli.report.runs import (
     load_estimate_table,
     load_run,
     log_key,
+    table_file,
 )
 from cdpr_cli.schemas_util import validate
 
@@ -140,7 +141,7 @@ def _save(text: str, doc: Any, rendered: dict[str, Any], fig_path: Path | None, 
 
 
 def evaluate_run(run: Run, ref: ReferenceConfig) -> Run:
-    """``run`` with its ``reference_eval`` (re)computed from its estimate.csv against ``ref`` (the log's
+    """``run`` with its ``reference_eval`` (re)computed from its estimate.csv or .parquet against ``ref`` (the log's
     clock origin from metrics.json's ``t0_ns``; 0, a relative clock, for runs that predate it)."""
     from dataclasses import replace
 
@@ -150,7 +151,7 @@ def evaluate_run(run: Run, ref: ReferenceConfig) -> Run:
 
     if run.path is None:
         raise InputError("--reference needs run directories (their estimate.csv)", path=run.name)
-    cols = load_estimate_table(run.path / "estimate.csv", ("t", "x", "y", "z", "vx", "vy", "vz"))
+    cols = load_estimate_table(table_file(run.path), ("t", "x", "y", "z", "vx", "vy", "vz"))
     t = cols["t"]
     traj = Trajectory()
     traj.add(t, np.column_stack([cols[a] for a in "xyz"]), np.column_stack([cols[f"v{a}"] for a in "xyz"]))

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 
 METRICS_FILE = "metrics.json"
 TABLE_FILE = "estimate.csv"
+TABLE_FILES = (TABLE_FILE, "estimate.parquet")  # `cdpr estimate --format`: one of them in a run directory
 AXES = ("x", "y", "z")
 #: columns of estimate.csv that the overlay figures of `cdpr report` need
 ERROR_COLUMNS = ("t", *AXES, *(f"v{a}" for a in AXES), *(f"ref_{a}" for a in AXES),
@@ -54,12 +55,18 @@ class Run:
         return float(self.metrics.get("mass_scale", 1.0)) != 1.0 or bool(self.metrics.get("open_loop", False))
 
     def with_table(self, columns: Sequence[str] | None = None) -> Run:
-        """This run with its table loaded from ``path/estimate.csv`` (no-op when it has one)."""
+        """This run with its table loaded from ``path/estimate.csv`` or ``estimate.parquet`` (no-op when it has one)."""
         if self.table is not None:
             return self
         if self.path is None:
             raise InputError("run has no per-sample table (needed for figures)", path=self.name)
-        return replace(self, table=load_estimate_table(self.path / TABLE_FILE, columns))
+        return replace(self, table=load_estimate_table(table_file(self.path), columns))
+
+
+def table_file(run_dir: Path) -> Path:
+    """A run directory's per-sample table: its estimate.csv, else its estimate.parquet (``--format``), else the
+    estimate.csv that :func:`load_estimate_table` reports missing."""
+    return next((run_dir / n for n in TABLE_FILES if (run_dir / n).is_file()), run_dir / TABLE_FILE)
 
 
 def load_metrics(path: str | Path) -> dict[str, Any]:
@@ -111,7 +118,9 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None) 
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"no {TABLE_FILE} in the run directory (needed for figures)", path=path)
+        raise InputError(f"no {path.name} in the run directory (needed for figures)", path=path)
+    if path.suffix == ".parquet":
+        return _load_parquet_table(path, columns)
     import pandas as pd
 
     from cdpr_cli.ingest.csv_log import exact_float_kw
@@ -130,6 +139,26 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None) 
     if df.shape[0] == 0:
         raise InputError("has no data rows", path=path)
     return {c: df[c].to_numpy() for c in df.columns}
+
+
+def _load_parquet_table(path: Path, columns: Sequence[str] | None) -> dict[str, np.ndarray]:
+    """Columns of an ``estimate.parquet`` as float arrays (nulls as NaN), as :func:`load_estimate_table`."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        names = pq.read_schema(path).names
+        missing = [c for c in (columns or ()) if c not in names]
+        if missing:
+            raise InputError(f"column {missing[0]!r} is missing", path=path)
+        table = pq.read_table(path, columns=list(columns) if columns else None)
+        out = {c: table.column(c).cast(pa.float64()).to_numpy(zero_copy_only=False) for c in table.column_names}
+    except (pa.ArrowException, OSError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"not a readable estimate table ({msg})", path=path) from None
+    if table.num_rows == 0:
+        raise InputError("has no data rows", path=path)
+    return out
 
 
 def table_columns(table: Table | pd.DataFrame) -> dict[str, np.ndarray]:
