@@ -1,10 +1,11 @@
 """End to end: `cdpr estimate` on 3.6 M-sample logs, a CSV and an MCAP side by side: wall time and peak RSS.
 
-    python benchmarks/bench_e2e.py [--format both|csv|parquet] [--no-figures] [--no-phases] [--cdr]
+    python benchmarks/bench_e2e.py [--format both|auto|csv|parquet] [--no-figures] [--no-phases] [--cdr]
                                    [--yardstick [REV]] [--rounds N] [--json PATH]
 
-Goal (issue 14): each log ≤ 30 s with peak RSS ≤ 1.5 GB, judged with ``--format parquet`` (the table format
-the README advises for long logs); the ``--format csv`` (the default) run of each log is printed beside it.
+Goal (issue 14): each log ≤ 30 s with peak RSS ≤ 1.5 GB, judged on the command as a user types it (no
+``--format``: the default ``auto`` writes estimate.parquet for a log this long); each log's ``--format csv``
+run is printed beside it (``both``, the default, runs the two).
 The logs are the tiled circle of ``long_log.py`` (built once into ``benchmarks/.cache``):
 
 * CSV: the circle at 500 Hz tiled to two hours, truth columns (1.6 GB), through
@@ -60,7 +61,7 @@ def _cli(log: Path, options: list[str], figures: bool, table_format: str | None,
     """One ``cdpr estimate`` in its own process; ``tree``: another checkout's code (its own options, no --format)."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "cdpr_cli", "estimate", str(log), *options,
-               *(["--format", table_format] if table_format else []),
+               *(["--format", table_format] if table_format and table_format != "auto" else []),
                "-o", str(Path(tmp) / "out"), "-q"] + ([] if figures else ["--no-figures"])
         env = None if tree is None else dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(tree / ".numba"))
         res = measure(cmd, env=env, cwd=tree)
@@ -145,7 +146,7 @@ def _yardstick_tree(rev: str, where: Path) -> str:
     return sha
 
 
-def run(figures: bool = True, phases: bool = True, formats: tuple[str, ...] = ("parquet", "csv"), cdr: bool = False,
+def run(figures: bool = True, phases: bool = True, formats: tuple[str, ...] = ("auto", "csv"), cdr: bool = False,
         scale: float = 1.0, yardstick: str | None = None, rounds: int = 1) -> dict:
     from long_log import make
 
@@ -176,7 +177,7 @@ def run(figures: bool = True, phases: bool = True, formats: tuple[str, ...] = ("
 
 
 def report(res: dict) -> str:
-    judged = "parquet" if "parquet" in res["formats"] else res["formats"][0]
+    judged = "auto" if "auto" in res["formats"] else res["formats"][0]
     yard = res.get("yardstick")
     goal = GOAL_S if yard is None else GOAL_S * yard["run"]["wall_s"] / YARDSTICK_S
     y = {} if yard is None else yard["run"]
@@ -190,7 +191,8 @@ def report(res: dict) -> str:
              + ("" if yard is None else "  wall / goal")]
     for name, c in res["cases"].items():
         for fmt, r in c["runs"].items():
-            table = r["outputs_mb"].get(f"estimate.{fmt}", float("nan"))
+            table = next((v for k, v in r["outputs_mb"].items() if k in ("estimate.csv", "estimate.parquet")),
+                         float("nan"))
             ratio = "" if yard is None else f"  {r['wall_s'] / goal:5.2f}"
             lines.append(f"  {name:24}{c['log_mb']:7.0f} MB  {fmt:10}{r['wall_s']:7.1f} s{r['cpu_s']:7.1f} s"
                          f"{r['peak_rss_mb']:8.0f} MB  {table:.0f} MB{ratio}{'  (judged)' if fmt == judged else ''}")
@@ -206,7 +208,7 @@ def report(res: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--format", default="both", choices=["both", "csv", "parquet"])
+    ap.add_argument("--format", default="both", choices=["both", "auto", "csv", "parquet"])
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-phases", action="store_true", help="skip the in-process run that splits the time")
     ap.add_argument("--cdr", action="store_true", help="also the hour as cdpr writes it now (slow to read)")
@@ -216,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=1, help="alternating rounds, the best of each command kept")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
-    formats = ("parquet", "csv") if args.format == "both" else (args.format,)
+    formats = ("auto", "csv") if args.format == "both" else (args.format,)
     res = run(not args.no_figures, not args.no_phases, formats, args.cdr, args.hours, args.yardstick, args.rounds)
     publish(res, report(res), args.json)
     return 0
