@@ -258,3 +258,26 @@ def test_a_fresh_reading_carries_the_crossing_of_its_cell_boundary():
     nu, r = ekf.fresh_reading(np.zeros(1), np.array([r0 + 4e-6]), np.array([step]), np.array([r0]),
                               np.array([step]), np.array([0.5 * step / 1e-3]), 1e-3)
     np.testing.assert_allclose(r, [4e-6 + 0.25 * r0], rtol=1e-12)
+
+
+def test_smoother_through_a_gap_numpy_equals_compiled(paper_robot):
+    """A 50-sample hole in the log (a gap, predicted through in sub-steps by both passes), across a block
+    boundary of the compiled backward pass: the two smoothers agree to 1e-8."""
+    pytest.importorskip("numba")
+    from cdpr_cli.core import ekf_fast
+
+    r = paper_robot
+    t, theta, effort, p0 = _moving(r, 360)
+    keep = np.r_[0:100, 150:360]
+    t, theta, effort = t[keep], theta[keep], effort[keep]
+    cfg = FilterConfig(formulation=Penalty(), tuning=SENSORS_LIKE, sensors=(0, 1, 2))
+    x0 = ekf.initial_state(r, p0, theta[0], cfg.sensors)
+    ref = ekf.run_filter(r, t, theta, effort, "torque", x0, cfg, record_cov=True)
+    assert ref.gaps.sum() == 1 and ref.gaps[100]
+    fast = ekf_fast.run_filter_fast(r, t, theta, effort, "torque", x0, cfg, record_cov=True, chunk=97)
+    sm_ref = ekf.rts_smooth(r, t, effort, "torque", cfg, ref)
+    sm_fast = ekf_fast.rts_smooth_fast(r, t, effort, "torque", cfg, fast, chunk=61)  # blocks 249…188, …, 66…5
+    np.testing.assert_allclose(sm_fast.x_smooth, sm_ref.x_smooth, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(sm_fast.sigma_smooth, sm_ref.sigma_smooth, rtol=0, atol=1e-8 * sm_ref.sigma_smooth.max())
+    # the hole is where the smoother helps most: its σ there is below the filter's, which only predicted
+    assert sm_ref.sigma_smooth[99, r.s] < ref.sigma[99, r.s] and sm_ref.sigma_smooth[100, r.s] < ref.sigma[100, r.s]

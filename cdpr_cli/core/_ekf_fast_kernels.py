@@ -1062,11 +1062,12 @@ def consider_out(P, D, sig_g, SIG, COVC, record):
 
 
 @_jit
-def smooth_chunk(k_hi, k_lo, base, nsub, hsub, tau_in, mdl, form, opts, Qd, Xf, COVf, xs, Ps, XS, SS):
+def smooth_chunk(k_hi, k_lo, base, gap, dts, dtn, tau_in, mdl, form, opts, Qd, Xf, COVf, xs, Ps, XS, SS):
     """Backward RTS steps k = k_hi − 1 … k_lo of ekf.rts_smooth, carrying the smoothed (xs, Ps) of sample
     k + 1 in place. Sample k is row k − ``base`` of Xf, COVf (filtered posteriors) and of XS, SS (smoothed
-    state and σ); step k → k + 1 is entry k − ``base`` of ``nsub``, ``hsub``. Each step's prediction is
-    computed again from the filtered posterior (the same bits as the forward pass)."""
+    state and σ); step k → k + 1 is entry k − ``base`` of ``gap`` and ``dts``, sub-stepped as in
+    :func:`run_chunk`. Each step's prediction is computed again from the filtered posterior (the same bits
+    as the forward pass)."""
     n = tau_in.shape[1]
     s = 3 + n
     ns = 2 * s
@@ -1089,7 +1090,8 @@ def smooth_chunk(k_hi, k_lo, base, nsub, hsub, tau_in, mdl, form, opts, Qd, Xf, 
         _triangle(Pf, COVf, row, False)
         _triangle(Pp, COVf, row, False)
         _input(tau_in, k, xf, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
-        _predict(xp, Pp, tau, hsub[row], nsub[row], opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k >= 0)
+        m_sub, h = _substeps(gap, dts, dtn, row)
+        _predict(xp, Pp, tau, h, m_sub, opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k >= 0)
         _matmul(pw.Astep, Pf, Ct)  # Cᵀ = P⁻⁻¹ (A P_f)
         for i in range(ns):
             for j in range(ns):

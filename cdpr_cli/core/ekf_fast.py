@@ -133,13 +133,6 @@ def _options(K: ModuleType, cfg: FilterConfig, timed: bool):  # noqa: ANN202 - a
                      float(c.phi) if c else 0.0, float(c.phi_dot) if c else 0.0)
 
 
-def _substeps(steps, a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(gap, sub-step count, sub-step length) of steps a … b − 1 (a gap sub-stepped at the nominal period)."""
-    gap, step_dt = steps.is_gap[a:b], steps.dts[a:b]
-    nsub = np.where(gap, np.ceil(step_dt / steps.dt_nominal), 1.0).astype(np.int64)  # no steps when N < 2
-    return gap, nsub, step_dt / nsub
-
-
 def run_filter_fast(
     robot: Robot,
     t: np.ndarray,
@@ -320,12 +313,10 @@ class Smoother:
             self.Ps = P
             XS[-1], SS[-1] = self.xs, np.sqrt(np.maximum(np.diag(P), 0.0))
             hi = b - 1
-        # steps a … hi − 1 (step k → k + 1 for sample k)
-        _, nsub, hsub = _substeps(self.steps, a, hi)
-        nsub = np.concatenate([nsub, np.ones(b - a - nsub.size, dtype=np.int64)])
-        hsub = np.concatenate([hsub, np.zeros(b - a - hsub.size)])
-        self.K.smooth_chunk(hi, a, a, nsub, hsub, self.tau_in, self.mdl, self.form, self.opts, self.Qd, x_f, cov_f,
-                            self.xs, self.Ps, XS, SS)
+        # steps a … hi − 1 (step k → k + 1 for sample k), sub-stepped in the kernel
+        gap, dts = self.steps.is_gap[a:hi], self.steps.dts[a:hi]
+        self.K.smooth_chunk(hi, a, a, gap, dts, float(self.steps.dt_nominal), self.tau_in, self.mdl, self.form,
+                            self.opts, self.Qd, x_f, cov_f, self.xs, self.Ps, XS, SS)
         self.next = a
         return XS, SS
 
