@@ -27,6 +27,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from cdpr_cli.errors import CdprError, ConfigError, InputError
+from cdpr_cli.jobs.engine import join_manager
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,7 @@ def _one_in_worker(cfg, outdir: str, figures: bool, summarise: Callable | None, 
 def _stop(pool: ProcessPoolExecutor, grace: float = 0.8) -> None:
     """Cancel the logs not started, stop the running ones (SIGTERM: each cleans up), within ``grace`` s."""
     procs = list((pool._processes or {}).values())  # (shutdown forgets them)
+    manager = getattr(pool, "_executor_manager_thread", None)  # (and it)
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         if p.is_alive():
@@ -126,6 +128,7 @@ def _stop(pool: ProcessPoolExecutor, grace: float = 0.8) -> None:
         if p.is_alive():
             p.kill()
             p.join(0.5)  # reaped: a zombie would still look alive to the sweep of its leftovers
+    join_manager(manager)
 
 
 def _one(cfg, outdir: str, figures: bool, summarise: Callable | None,  # noqa: ANN001

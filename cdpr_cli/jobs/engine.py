@@ -22,6 +22,7 @@ import os
 import shutil
 import signal
 import sys
+import threading
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -249,10 +250,21 @@ def _run_pool(fn: Callable, args: Sequence[tuple], workers: int, on_done: Callab
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
     """Stop a pool now: queued tasks cancelled, a running one terminated (not left to finish)."""
+    manager = getattr(pool, "_executor_manager_thread", None)  # (shutdown forgets it)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in list(getattr(pool, "_processes", {}).values()):
         with contextlib.suppress(Exception):
             proc.terminate()
+    join_manager(manager)
+
+
+def join_manager(manager: threading.Thread | None, timeout: float = 2.0) -> None:
+    """Wait for a stopped pool's manager thread (concurrent.futures') to end: its last references to the pool's
+    queues go with it, so their semaphores are unlinked in it, and an interrupted cdpr exits at once
+    (``os._exit``) — between the unlink and its unregistering, multiprocessing's resource tracker warns of a
+    leak under the one-line Ctrl-C message."""
+    if manager is not None and manager is not threading.current_thread():
+        manager.join(timeout)
 
 
 def _quiet_dask_logs() -> contextlib.AbstractContextManager:
