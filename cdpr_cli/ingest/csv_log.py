@@ -570,7 +570,7 @@ def _read_halves(path: Path, start: int, end: int, cols: list[str], blocks: _Blo
         head = fh.read(_BLOCK)
     per_byte = head.count(b"\n") / max(len(head), 1)
     blocks.allocate(int((end - start) * per_byte * 1.25) + 16)
-    out: list = [None, None]  # per half: (rows, masks), or None when it failed
+    out: list = [None, None]  # per half: (its first row, the row after its last, its masks), None if it failed
 
     def half(i: int, a: int, b: int) -> None:
         try:
