@@ -118,7 +118,7 @@ def build_report(runs: Sequence[RunLike], fmt: str = "md", figures_dir: str | Pa
     if fig_path is not None:
         from cdpr_cli.report import figures  # matplotlib only when figures are asked for
 
-        # a run directory must have its estimate.csv; an in-memory run without a table is left
+        # a run directory must have its estimate.csv or .parquet; an in-memory run without a table is left
         # out of the error-over-time overlay only
         loaded = [r.with_table(ERROR_COLUMNS) if r.path is not None else r for r in runs]
         rendered = figures.report_figures(labels, [r.metrics for r in loaded], [r.table for r in loaded])
@@ -150,7 +150,7 @@ def evaluate_run(run: Run, ref: ReferenceConfig) -> Run:
     from cdpr_cli.jobs.reference_eval import ReferenceEvaluation, Trajectory
 
     if run.path is None:
-        raise InputError("--reference needs run directories (their estimate.csv)", path=run.name)
+        raise InputError("--reference needs run directories (their estimate.csv or .parquet)", path=run.name)
     cols = load_estimate_table(table_file(run.path), ("t", "x", "y", "z", "vx", "vy", "vz"))
     t = cols["t"]
     traj = Trajectory()

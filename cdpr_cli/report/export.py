@@ -10,7 +10,7 @@ import numpy as np
 from cdpr_cli.atomic import atomic_dir
 
 _MAX_NS = 2**32 * 10**9  # MCAP/Foxglove time range: [0, 2**32 s)
-TABLE_FORMATS = ("csv", "parquet")  # estimate.csv (the default) or estimate.parquet
+TABLE_FORMATS = ("csv", "parquet")  # the table writers (jobs.estimate.table_format_for chooses one)
 
 
 def _arrow_table(names: list[str], cols: dict[str, np.ndarray]):  # noqa: ANN202 - a pyarrow.Table
