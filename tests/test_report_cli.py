@@ -139,7 +139,7 @@ def test_no_runs_and_bad_format(runs, monkeypatch):
 
 
 def test_a_run_with_estimate_parquet_reports_as_its_csv(runs, monkeypatch):
-    """`cdpr estimate --format parquet` (the default for long logs) writes estimate.parquet instead of the CSV:
+    """`cdpr estimate` writes estimate.parquet instead of the CSV for a long log (`--format auto`) or when asked:
     `cdpr report --figures` reads it, with the same tables and figure data."""
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -565,11 +565,8 @@ def _read_halves(path: Path, start: int, end: int, cols: list[str], blocks: _Blo
     mid = _split(path, start, end, len(cols))
     if mid is None:
         return None
-    with open(path, "rb", buffering=0) as fh:  # the capacity, from the first block's rows a byte
-        fh.seek(start)
-        head = fh.read(_BLOCK)
-    per_byte = head.count(b"\n") / max(len(head), 1)
-    blocks.allocate(int((end - start) * per_byte * 1.25) + 16)
+    head = min(end, start + _BLOCK)  # the capacity, from the first block's rows a byte
+    blocks.allocate(int((end - start) * _newlines(path, start, head) / (head - start) * 1.25) + 16)
     out: list = [None, None]  # per half: (its first row, the row after its last, its masks), None if it failed
 
     def half(i: int, a: int, b: int) -> None:

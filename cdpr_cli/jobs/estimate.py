@@ -40,7 +40,7 @@ from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 
 TABLE_FORMATS = ("auto", "csv", "parquet")  # auto: estimate.csv for a log under LONG_LOG samples, else .parquet
-LONG_LOG = 1_000_000  # samples (17 min at 1 kHz): from here on the CSV passes 0.9 GB, the Parquet file ~0.4 GB
+LONG_LOG = 1_000_000  # samples (17 min at 1 kHz): a CSV of ~0.9 GB, Parquet ~0.4 (3.4 and 1.3 GB at 3.6 M)
 STREAM_CHUNK = 1 << 13  # samples per streamed part (a power of two, as the figure bins): ~25 MB of a part in flight
 
 
