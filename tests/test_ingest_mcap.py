@@ -481,3 +481,65 @@ def test_lz4_chunks_from_other_writers(tmp_path):
     path = craft(tmp_path / "lz4.mcap", compression=CompressionType.LZ4)
     log = read_mcap(path)
     assert log.n_samples == 5 and np.array_equal(log.effort[0], [1.0, 2.0, 3.0])
+
+
+def _chunked(path, n_chunks: int):
+    """A file of at least ``n_chunks`` zstd chunks of JSON messages, log times T0_NS + i (mcap's own writer)."""
+    msg = motor_msg(T0_NS)
+    with open(path, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=4 * len(msg))
+        w.start()
+        cid = w.register_channel("/cdpr/motors", "json", w.register_schema("cdpr.MotorState", "jsonschema", b"{}"))
+        for i in range(5 * n_chunks):
+            w.add_message(cid, T0_NS + i, motor_msg(T0_NS + i), T0_NS + i)
+        w.finish()
+    return path
+
+
+def _damage_chunk(path, k: int) -> None:
+    """Flip a byte inside chunk ``k``'s compressed data (1-based), found through the library's chunk index."""
+    with open(path, "rb") as fh:
+        index = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)[k - 1]
+    data = bytearray(path.read_bytes())
+    data[index.chunk_start_offset + index.chunk_length - 8] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_read_ahead_raises_a_damaged_chunk_after_the_records_before_it(tmp_path):
+    """The next chunk is opened in a thread while this one's records are taken: its error still comes in
+    file order, after every record of the chunks before it, naming it."""
+    from mcap.records import Message
+
+    from cdpr_cli.ingest import mcap_reader
+
+    path = _chunked(tmp_path / "x.mcap", 5)
+    with open(path, "rb") as fh:
+        n_chunks = len(make_reader(fh).get_summary().chunk_indexes)
+        per_chunk = [c.message_end_time - c.message_start_time + 1
+                     for c in sorted(make_reader(fh).get_summary().chunk_indexes,
+                                     key=lambda c: c.chunk_start_offset)]
+    assert n_chunks >= 4
+    _damage_chunk(path, 3)
+    seen = 0
+    with open(path, "rb") as fh, pytest.raises(LogFormatError) as info:
+        for rec in mcap_reader.records(fh, path):
+            seen += isinstance(rec, Message)
+    assert seen == sum(per_chunk[:2])
+    assert_error(info.value, path, "chunk CRC mismatch|zstd data cannot be decompressed", "chunk 3 ")
+
+
+def test_read_ahead_thread_ends_with_the_reader(tmp_path):
+    import threading
+
+    from cdpr_cli.ingest import mcap_reader
+
+    path = _chunked(tmp_path / "x.mcap", 6)
+    with open(path, "rb") as fh:
+        gen = mcap_reader.records(fh, path)
+        next(gen)
+        assert any(t.name.startswith("cdpr-mcap-chunk") for t in threading.enumerate())
+        gen.close()
+    assert not any(t.name.startswith("cdpr-mcap-chunk") for t in threading.enumerate())
+    with open(path, "rb") as fh:
+        assert sum(1 for _ in mcap_reader.records(fh, path)) > 6 * 5
+    assert not any(t.name.startswith("cdpr-mcap-chunk") for t in threading.enumerate())

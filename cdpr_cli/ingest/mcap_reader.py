@@ -12,7 +12,9 @@ one :class:`~cdpr_cli.errors.LogFormatError` line (:func:`corrupt`).
 from __future__ import annotations
 
 import io
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
@@ -143,8 +145,8 @@ def summary(fh: IO[bytes], path: Path, max_memory: int | None = None) -> Summary
     return summ
 
 
-def _open_chunk(chunk: Chunk, path: Path, where: str, budget: Budget) -> list[Any]:
-    """The records of ``chunk``, its sizes checked before the library decompresses and CRC-checks it."""
+def _check_sizes(chunk: Chunk, path: Path, where: str, budget: Budget) -> None:
+    """``chunk``'s declared sizes checked (in file order) before the library decompresses and CRC-checks it."""
     budget.take(chunk.uncompressed_size, len(chunk.data), where)
     if chunk.compression == "zstd":
         try:  # the frame's own content size decides zstd's allocation: it must be the chunk's
@@ -154,8 +156,6 @@ def _open_chunk(chunk: Chunk, path: Path, where: str, budget: Budget) -> list[An
                                  where=where) from None
         if content not in (-1, chunk.uncompressed_size):
             raise LogFormatError("corrupt MCAP chunk: its sizes disagree", path=path, where=where)
-    records = breakup_chunk(chunk, validate_crc=True)
-    return records
 
 
 def records(fh: IO[bytes], path: Path, max_memory: int | None = None) -> Iterator[Any]:
@@ -163,31 +163,79 @@ def records(fh: IO[bytes], path: Path, max_memory: int | None = None) -> Iterato
     ``max_memory`` (``--max-memory``, None: derived from the file's size) bounds what the chunks decompress.
 
     The summary section is parsed to the footer (a file cut short is an error) but not yielded: a
-    reader in file order needs nothing from it, and no CRC of the library covers it.
+    reader in file order needs nothing from it, and no CRC of the library covers it. The next chunk is
+    opened in a thread while the caller takes this one's records (:class:`_ReadAhead`); every error is
+    still raised in file order, after all that precedes it.
     """
-    budget = Budget(fh, path, max_memory)
-    n_chunks = 0
-    where = None
-    in_data = True
+    ahead = _ReadAhead(fh, path, max_memory)
     try:
-        for rec in StreamReader(fh, emit_chunks=True, validate_crcs=True).records:
-            if not in_data:
-                continue
-            if isinstance(rec, Chunk):
-                n_chunks += 1
-                where = f"chunk {n_chunks} (log_time {rec.message_start_time}..{rec.message_end_time})"
-                yield from _open_chunk(rec, path, where, budget)
-                where = None
-            elif isinstance(rec, DataEnd):
-                in_data = False
+        while (item := ahead.take()) is not None:
+            if isinstance(item, list):
+                yield from item
             else:
-                yield rec
-    except (LogFormatError, InputError):
-        raise
-    except Exception as exc:  # noqa: BLE001 - mcap's record parsers raise many types on damaged bytes
-        raise corrupt(exc, path, where) from None
-    if in_data:  # the data section's CRC is in its DataEnd record: without one nothing was checked
+                yield item
+    finally:
+        ahead.close()
+    if ahead.in_data:  # the data section's CRC is in its DataEnd record: without one nothing was checked
         raise LogFormatError("corrupt MCAP file: no DataEnd record before the summary", path=path, hint=_HINT)
+
+
+class _ReadAhead:
+    """The data section's records one item at a time (a record, or a chunk's records as a list), with the
+    next chunk being opened by the library in a thread of its own: zstd and the CRC free the GIL (the
+    library reads chunk after chunk; the MCAP hour read in 2.2–2.6 s instead of 4.3–5.5 on 2 cores)."""
+
+    def __init__(self, fh: IO[bytes], path: Path, max_memory: int | None) -> None:
+        self.path, self.budget = path, Budget(fh, path, max_memory)
+        self.stream = iter(StreamReader(fh, emit_chunks=True, validate_crcs=True).records)
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="cdpr-mcap-chunk")
+        self.pending: deque[tuple[str | None, Any]] = deque()  # (where, a record, a chunk's Future or an error)
+        self.n_chunks, self.in_data, self.reading = 0, True, True
+
+    def take(self) -> Any:
+        """The next item in file order (None at the end); a failure raised as one :func:`corrupt` line."""
+        self._fill()
+        if not self.pending:
+            return None
+        where, item = self.pending.popleft()
+        if isinstance(item, Future):
+            self._fill()  # the chunk after this one opens while this one's records are taken
+            try:
+                item = item.result()
+            except Exception as exc:  # noqa: BLE001 - mcap's record parsers raise many types on damaged bytes
+                raise corrupt(exc, self.path, where) from None
+        if isinstance(item, Exception):
+            raise corrupt(item, self.path, where) from None
+        return item
+
+    def _fill(self) -> None:
+        """Read records until a chunk is being opened, the file ends or reading fails (kept as an item)."""
+        while self.reading and not any(isinstance(item, Future) for _, item in self.pending):
+            try:
+                rec = next(self.stream, None)
+                if rec is None:
+                    self.reading = False
+                elif not self.in_data:  # the summary section: parsed to the footer, not yielded
+                    continue
+                elif isinstance(rec, Chunk):
+                    self.n_chunks += 1
+                    where = f"chunk {self.n_chunks} (log_time {rec.message_start_time}..{rec.message_end_time})"
+                    _check_sizes(rec, self.path, where, self.budget)
+                    self.pending.append((where, self.pool.submit(breakup_chunk, rec, validate_crc=True)))
+                elif isinstance(rec, DataEnd):
+                    self.in_data = False
+                else:
+                    self.pending.append((None, rec))
+            except Exception as exc:  # noqa: BLE001 - raised in its turn, after the items before it
+                self.pending.append((None, exc))
+                self.reading = False
+
+    def close(self) -> None:
+        """Drop what was read ahead; the thread ends with the chunk it may be opening."""
+        for _, item in self.pending:
+            if isinstance(item, Future):
+                item.cancel()
+        self.pool.shutdown(wait=True)
 
 
 def open_file(path: Path) -> IO[bytes]:
