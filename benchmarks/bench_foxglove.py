@@ -4,8 +4,8 @@ library's ROS 2 decoder (what tests/test_foxglove_decodable.py checks at 3 k sam
     python benchmarks/bench_foxglove.py [--samples 3600000] [--no-decode] [--repeat 2] [--against DIR] [--json PATH]
 
 The log is the circle of ``long_log.py`` at 500 Hz tiled to ``--samples`` (with truth: two messages a
-sample); estimate.mcap gets the same number of rows (one message a sample), added in the 8192-sample
-parts of a streamed estimate. Each is written with LZ4, zstd (level 1) and uncompressed chunks, alternating,
+sample); estimate.mcap gets the table of ``cdpr estimate --sensors 1,2,3,4`` on one cycle tiled the same
+way (one message a sample), added in the 8192-sample parts of a streamed estimate. Each is written with LZ4, zstd (level 1) and uncompressed chunks, alternating,
 best of ``--repeat``. Goal (issue 14): written at ≥ 0.5 M samples/s; every message decoded. Decoding runs the
 pure-Python CDR decoder of mcap_ros2 (minutes).
 
@@ -94,19 +94,25 @@ with tempfile.TemporaryDirectory() as tmp:
 
 
 def make_log(samples: int, tmp: Path):  # noqa: ANN201 - (Log, estimate columns)
-    """The tiled circle log of ``samples`` samples (with truth) and random estimate.mcap columns for it."""
+    """The tiled circle log of ``samples`` samples (with truth) and, for estimate.mcap, the table of a real
+    estimate of one cycle tiled the same way (what LZ4 makes of a real table: random columns compress
+    differently)."""
+    import pyarrow.parquet as pq
     from long_log import tile
 
     from cdpr_cli.ingest import read_log
+    from cdpr_cli.jobs import estimate as est
     from cdpr_cli.jobs import simulate as sim
-    from cdpr_cli.report.export import estimate_fields
 
     sim.run(sim.SimulateConfig(output=str(tmp / "cycle.mcap"), trajectory="circle", rate=500.0, seed=1))
-    log = tile(read_log(tmp / "cycle.mcap"), samples)
-    cols = {"t": log.t}
-    for _, width, _, columns in estimate_fields(log.n_motors):
-        src = np.random.default_rng(0).normal(size=(samples, max(width, 1)))
-        cols.update({c: src[:, j] for j, c in enumerate(columns)})
+    cycle = read_log(tmp / "cycle.mcap")
+    log = tile(cycle, samples)
+    est.run_to_dir(est.EstimateConfig(log=str(tmp / "cycle.mcap"), filter="ekf-p", sensors=(1, 2, 3, 4)),
+                   tmp / "cycle-estimate", figures=False, table_format="parquet")
+    table = pq.read_table(tmp / "cycle-estimate" / "estimate.parquet")
+    idx = np.tile(np.arange(cycle.n_samples - 1), -(-samples // (cycle.n_samples - 1)))[:samples]
+    cols = {name: table.column(name).to_numpy()[idx] for name in table.column_names}
+    cols["t"] = log.t
     return log, cols
 
 
