@@ -4,6 +4,7 @@ its initial state (:func:`prepare` → :class:`Prepared`)."""
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -244,16 +245,20 @@ def prepare(cfg: EstimateConfig) -> Prepared:
     dts = np.diff(log.t)  # strictly increasing after regularise
     form, params = make_formulation(cfg, tf)
     theta = calibrated_angles(log, robot)
-    check_cable_speeds(log, robot, theta)  # degrees read as radians would make the filter diverge obscurely
-    if cfg.checks:
-        from cdpr_cli.jobs.checks import check_wiring
-
-        check_wiring(log, robot, theta)  # a flipped sign or swapped motors: refused, not estimated confidently
-    s0 = [i - 1 for i in sensors]
-    if cfg.smoother not in SMOOTHERS:
-        raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint=", ".join(SMOOTHERS))
     model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
-    tuning = build_tuning(tf, cfg, log, model_robot, theta, _sample_period(log))
+    # the sensors tuning's medians over the whole log (numpy, which frees the GIL) are worked out in a thread
+    # beside the checks, whose errors still come first
+    with ThreadPoolExecutor(1, thread_name_prefix="cdpr-tuning") as pool:
+        tuning_job = pool.submit(build_tuning, tf, cfg, log, model_robot, theta, _sample_period(log))
+        check_cable_speeds(log, robot, theta)  # degrees read as radians would make the filter diverge obscurely
+        if cfg.checks:
+            from cdpr_cli.jobs.checks import check_wiring
+
+            check_wiring(log, robot, theta)  # a flipped sign or swapped motors: refused, not estimated confidently
+        if cfg.smoother not in SMOOTHERS:
+            raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint=", ".join(SMOOTHERS))
+        tuning = tuning_job.result()
+    s0 = [i - 1 for i in sensors]
     fcfg = FilterConfig(formulation=form, tuning=tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
                         friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
                         gap_factor=cfg.gap_factor)
