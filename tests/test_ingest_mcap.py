@@ -528,18 +528,81 @@ def test_read_ahead_raises_a_damaged_chunk_after_the_records_before_it(tmp_path)
     assert_error(info.value, path, "chunk CRC mismatch|zstd data cannot be decompressed", "chunk 3 ")
 
 
-def test_read_ahead_thread_ends_with_the_reader(tmp_path):
+def _chunk_threads() -> set:
     import threading
 
+    return {t for t in threading.enumerate() if t.name.startswith("cdpr-mcap-chunk")}
+
+
+def _threads_end(before: set, timeout: float = 30.0) -> bool:
+    """Whether the read-ahead threads started since ``before`` end (a closed reader does not wait for its
+    thread, which ends after the chunk it may be decompressing)."""
+    for t in _chunk_threads() - before:
+        t.join(timeout)
+    return not _chunk_threads() - before
+
+
+def test_read_ahead_thread_ends_with_the_reader(tmp_path):
     from cdpr_cli.ingest import mcap_reader
 
+    before = _chunk_threads()  # (another test's reader, not yet collected, may still hold its thread)
     path = _chunked(tmp_path / "x.mcap", 6)
     with open(path, "rb") as fh:
         gen = mcap_reader.records(fh, path)
         next(gen)
-        assert any(t.name.startswith("cdpr-mcap-chunk") for t in threading.enumerate())
+        assert _chunk_threads() - before
         gen.close()
-    assert not any(t.name.startswith("cdpr-mcap-chunk") for t in threading.enumerate())
+    assert _threads_end(before)
     with open(path, "rb") as fh:
         assert sum(1 for _ in mcap_reader.records(fh, path)) > 6 * 5
-    assert not any(t.name.startswith("cdpr-mcap-chunk") for t in threading.enumerate())
+    assert _threads_end(before)
+
+
+def test_read_ahead_thread_ends_when_the_log_is_refused(tmp_path):
+    """A reader that refuses a record half-way through the file (here a second /cdpr/motors channel in a
+    later chunk) leaves no thread behind it."""
+    before = _chunk_threads()
+    path = tmp_path / "x.mcap"
+    msg = motor_msg(T0_NS)
+    with open(path, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=4 * len(msg))
+        w.start()
+        sid = w.register_schema("cdpr.MotorState", "jsonschema", b"{}")
+        cid = w.register_channel("/cdpr/motors", "json", sid)
+        for i in range(40):
+            if i == 20:
+                cid = w.register_channel("/cdpr/motors", "json", sid)
+            w.add_message(cid, T0_NS + i, motor_msg(T0_NS + i), T0_NS + i)
+        w.finish()
+    with pytest.raises(LogFormatError) as info:
+        read_mcap(path)
+    assert_error(info.value, path, "two channels named /cdpr/motors")
+    assert _threads_end(before, timeout=5.0)
+
+
+def test_a_reader_dropped_unfinished_is_closed_without_waiting(tmp_path):
+    """The garbage collector closes a reader dropped half-way, and it may do so inside a thread that is
+    starting, holding threading's shutdown lock: closing must not join the read-ahead thread there
+    (which deadlocks on that lock)."""
+    import threading
+
+    from cdpr_cli.ingest import mcap_reader
+
+    lock = getattr(threading, "_shutdown_locks_lock", None)
+    if lock is None:
+        pytest.skip("this Python's threading has no _shutdown_locks_lock")
+    before = _chunk_threads()
+    path = _chunked(tmp_path / "x.mcap", 6)
+    with open(path, "rb") as fh:
+        gen = mcap_reader.records(fh, path)
+        next(gen)
+        done = threading.Event()
+
+        def collect() -> None:
+            with lock:  # where the collector may run a generator's finally
+                gen.close()
+            done.set()
+
+        threading.Thread(target=collect, daemon=True).start()
+        assert done.wait(20)
+    assert _threads_end(before)

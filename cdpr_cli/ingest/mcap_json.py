@@ -33,6 +33,7 @@ import json
 import math
 import re
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import closing
 from dataclasses import dataclass
 from itertools import chain
 from operator import itemgetter, methodcaller
@@ -230,7 +231,8 @@ def _collect(path: Path, max_memory: int | None = None) -> _Collector:
         stats = summ.statistics if summ is not None else None
         col = _Collector(path, dict(stats.channel_message_counts) if stats is not None else {})
         try:
-            col.take(mcap_reader.records(fh, path, max_memory))
+            with closing(mcap_reader.records(fh, path, max_memory)) as recs:  # (its read-ahead thread ends on
+                col.take(recs)  # an error of ours too)
             if summ is not None:  # channels declared only in the summary (a log without messages)
                 for sch in summ.schemas.values():
                     col.schemas.setdefault(sch.id, sch)

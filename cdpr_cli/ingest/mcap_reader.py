@@ -1,9 +1,10 @@
 """The one MCAP reader of cdpr's JSON/CDR layouts and of ROS 2 bags, on the ``mcap`` library's public API.
 
 Records come from :class:`mcap.stream_reader.StreamReader` (``validate_crcs``: the data section's
-and every chunk's CRC are checked by the library) in file order; every chunk is opened by the
-library's :func:`~mcap.stream_reader.breakup_chunk` only after its declared sizes passed
-:func:`check_chunk` (a decompression bomb is refused before anything is allocated). The summary
+and every chunk's CRC are checked by the library) in file order; every chunk is decompressed and
+CRC-checked by the library's :func:`~mcap.stream_reader.get_chunk_data_stream` and its records parsed by
+its :func:`~mcap.stream_reader.breakup_chunk`, only after its declared sizes passed :func:`check_chunk`
+(a decompression bomb is refused before anything is allocated). The summary
 (:meth:`mcap.reader.SeekingReader.get_summary`) is read first: it proves the file has its footer and
 lets every chunk index be checked before the first chunk is read. Every failure of the library is
 one :class:`~cdpr_cli.errors.LogFormatError` line (:func:`corrupt`).
@@ -15,6 +16,7 @@ import io
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -23,7 +25,7 @@ from mcap.data_stream import RecordBuilder
 from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
 from mcap.reader import SeekingReader
 from mcap.records import Chunk, DataEnd, Footer, Header
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk, get_chunk_data_stream
 from mcap.summary import Summary
 
 from cdpr_cli.errors import InputError, LogFormatError
@@ -145,6 +147,13 @@ def summary(fh: IO[bytes], path: Path, max_memory: int | None = None) -> Summary
     return summ
 
 
+def _decompressed(chunk: Chunk) -> Chunk:
+    """``chunk`` with its data decompressed and its CRC checked, by the library's ``get_chunk_data_stream``
+    (for :func:`~mcap.stream_reader.breakup_chunk` to parse as an uncompressed chunk)."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    return replace(chunk, compression="", data=stream.read(size), uncompressed_crc=0)
+
+
 def _check_sizes(chunk: Chunk, path: Path, where: str, budget: Budget) -> None:
     """``chunk``'s declared sizes checked (in file order) before the library decompresses and CRC-checks it."""
     budget.take(chunk.uncompressed_size, len(chunk.data), where)
@@ -182,8 +191,10 @@ def records(fh: IO[bytes], path: Path, max_memory: int | None = None) -> Iterato
 
 class _ReadAhead:
     """The data section's records one item at a time (a record, or a chunk's records as a list), with the
-    next chunk being opened by the library in a thread of its own: zstd and the CRC free the GIL (the
-    library reads chunk after chunk; the MCAP hour read in 2.2–2.6 s instead of 4.3–5.5 on 2 cores)."""
+    next chunk being decompressed and CRC-checked by the library in a thread of its own, both of which free
+    the GIL (the library reads chunk after chunk; the MCAP hour read in 2.2–2.6 s instead of 4.3–5.5 on
+    2 cores). Its records are parsed here, in the caller's thread: parsed in the other one, a chunk of small
+    messages cost ~25 % more CPU."""
 
     def __init__(self, fh: IO[bytes], path: Path, max_memory: int | None) -> None:
         self.path, self.budget = path, Budget(fh, path, max_memory)
@@ -201,7 +212,7 @@ class _ReadAhead:
         if isinstance(item, Future):
             self._fill()  # the chunk after this one opens while this one's records are taken
             try:
-                item = item.result()
+                item = breakup_chunk(item.result())
             except Exception as exc:  # noqa: BLE001 - mcap's record parsers raise many types on damaged bytes
                 raise corrupt(exc, self.path, where) from None
         if isinstance(item, Exception):
@@ -221,7 +232,7 @@ class _ReadAhead:
                     self.n_chunks += 1
                     where = f"chunk {self.n_chunks} (log_time {rec.message_start_time}..{rec.message_end_time})"
                     _check_sizes(rec, self.path, where, self.budget)
-                    self.pending.append((where, self.pool.submit(breakup_chunk, rec, validate_crc=True)))
+                    self.pending.append((where, self.pool.submit(_decompressed, rec)))
                 elif isinstance(rec, DataEnd):
                     self.in_data = False
                 else:
@@ -231,11 +242,10 @@ class _ReadAhead:
                 self.reading = False
 
     def close(self) -> None:
-        """Drop what was read ahead; the thread ends with the chunk it may be opening."""
-        for _, item in self.pending:
-            if isinstance(item, Future):
-                item.cancel()
-        self.pool.shutdown(wait=True)
+        """Drop what was read ahead; the thread ends after the chunk it may be decompressing. Nothing waits
+        for it: a reader dropped unfinished is closed by the garbage collector, which may run in a thread
+        that is starting, where joining another thread deadlocks on threading's shutdown lock."""
+        self.pool.shutdown(wait=False, cancel_futures=True)
 
 
 def open_file(path: Path) -> IO[bytes]:

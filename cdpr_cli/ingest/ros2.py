@@ -29,6 +29,7 @@ import json
 import math
 import os
 import re
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -195,21 +196,22 @@ def _collect(files: list[Path], compression: str, max_memory: int | None = None)
             mcap_reader.summary(fh, f, max_memory)
             schemas: dict[int, Schema] = {}
             channels: dict[int, Channel] = {}
-            for rec in mcap_reader.records(fh, f, max_memory):
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                    sch = schemas.get(rec.schema_id)
-                    col.topics.setdefault(rec.topic, (sch.name if sch else "", sch.encoding if sch else "",
-                                                      rec.message_encoding))
-                    if sch is not None:
-                        col.schema_of.setdefault(rec.topic, sch)
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None:
-                        raise LogFormatError(f"message on undeclared channel id {rec.channel_id}", path=f)
-                    col.messages.setdefault(ch.topic, []).append((rec.log_time, rec.data))
+            with closing(mcap_reader.records(fh, f, max_memory)) as recs:  # (its read-ahead ends on our errors too)
+                for rec in recs:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                        sch = schemas.get(rec.schema_id)
+                        col.topics.setdefault(rec.topic, (sch.name if sch else "", sch.encoding if sch else "",
+                                                          rec.message_encoding))
+                        if sch is not None:
+                            col.schema_of.setdefault(rec.topic, sch)
+                    elif isinstance(rec, Message):
+                        ch = channels.get(rec.channel_id)
+                        if ch is None:
+                            raise LogFormatError(f"message on undeclared channel id {rec.channel_id}", path=f)
+                        col.messages.setdefault(ch.topic, []).append((rec.log_time, rec.data))
     return col
 
 
