@@ -5,9 +5,10 @@ library's ROS 2 decoder (what tests/test_foxglove_decodable.py checks at 3 k sam
 
 The log is the circle of ``long_log.py`` at 500 Hz tiled to ``--samples`` (with truth: two messages a
 sample); estimate.mcap gets the table of ``cdpr estimate --sensors 1,2,3,4`` on one cycle tiled the same
-way (one message a sample), added in the 8192-sample parts of a streamed estimate. Each is written with LZ4, zstd (level 1) and uncompressed chunks, alternating,
-best of ``--repeat``. Goal (issue 14): written at ≥ 0.5 M samples/s; every message decoded. Decoding runs the
-pure-Python CDR decoder of mcap_ros2 (minutes).
+way (one message a sample), added in the 8192-sample parts of a streamed estimate. Each is written with
+LZ4, zstd (level 1) and uncompressed chunks, alternating, best of ``--repeat``. Goal (issue 14): written
+at ≥ 0.5 M samples/s; every message decoded. Decoding runs the pure-Python CDR decoder of mcap_ros2
+(minutes).
 
 ``--against DIR`` (another checkout, e.g. ``/work/main``) writes the same files with that checkout's cdpr
 too, in a child process of its own beside this checkout's, the two alternating write by write: the
