@@ -26,8 +26,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import publish  # noqa: E402
 
@@ -99,7 +97,7 @@ def make_log(samples: int, tmp: Path):  # noqa: ANN201 - (Log, estimate columns)
     estimate of one cycle tiled the same way (what LZ4 makes of a real table: random columns compress
     differently)."""
     import pyarrow.parquet as pq
-    from long_log import tile
+    from long_log import tile, tile_index
 
     from cdpr_cli.ingest import read_log
     from cdpr_cli.jobs import estimate as est
@@ -111,7 +109,7 @@ def make_log(samples: int, tmp: Path):  # noqa: ANN201 - (Log, estimate columns)
     est.run_to_dir(est.EstimateConfig(log=str(tmp / "cycle.mcap"), filter="ekf-p", sensors=(1, 2, 3, 4)),
                    tmp / "cycle-estimate", figures=False, table_format="parquet")
     table = pq.read_table(tmp / "cycle-estimate" / "estimate.parquet")
-    idx = np.tile(np.arange(cycle.n_samples - 1), -(-samples // (cycle.n_samples - 1)))[:samples]
+    idx = tile_index(cycle.n_samples, samples)
     cols = {name: table.column(name).to_numpy()[idx] for name in table.column_names}
     cols["t"] = log.t
     return log, cols

@@ -31,11 +31,15 @@ CACHE = Path(__file__).resolve().parent / ".cache"
 LAYOUTS = ("batched", "cdr", "csv")
 
 
+def tile_index(cycle_samples: int, n_samples: int) -> np.ndarray:
+    """The rows of a cycle of ``cycle_samples`` samples that :func:`tile` repeats to ``n_samples``."""
+    period = cycle_samples - 1
+    return np.tile(np.arange(period), -(-n_samples // period))[:n_samples]
+
+
 def tile(cycle: Log, n_samples: int) -> Log:
     """``cycle`` repeated (its last sample dropped each time, as it equals the next first one) to ``n_samples``."""
-    period = cycle.n_samples - 1
-    reps = -(-n_samples // period)
-    idx = np.tile(np.arange(period), reps)[:n_samples]
+    idx = tile_index(cycle.n_samples, n_samples)
     dt = float(np.median(np.diff(cycle.t)))
     t = np.arange(n_samples) * dt
     tr = cycle.truth

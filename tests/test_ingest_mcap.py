@@ -483,14 +483,17 @@ def test_lz4_chunks_from_other_writers(tmp_path):
     assert log.n_samples == 5 and np.array_equal(log.effort[0], [1.0, 2.0, 3.0])
 
 
-def _chunked(path, n_chunks: int):
-    """A file of at least ``n_chunks`` zstd chunks of JSON messages, log times T0_NS + i (mcap's own writer)."""
-    msg = motor_msg(T0_NS)
+def _chunked(path, n_chunks: int, second_channel_at: int | None = None):
+    """A file of at least ``n_chunks`` zstd chunks of JSON messages, log times T0_NS + i (mcap's own writer);
+    from message ``second_channel_at`` on, on a second /cdpr/motors channel."""
     with open(path, "wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=4 * len(msg))
+        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=4 * len(motor_msg(T0_NS)))
         w.start()
-        cid = w.register_channel("/cdpr/motors", "json", w.register_schema("cdpr.MotorState", "jsonschema", b"{}"))
+        sid = w.register_schema("cdpr.MotorState", "jsonschema", b"{}")
+        cid = w.register_channel("/cdpr/motors", "json", sid)
         for i in range(5 * n_chunks):
+            if i == second_channel_at:
+                cid = w.register_channel("/cdpr/motors", "json", sid)
             w.add_message(cid, T0_NS + i, motor_msg(T0_NS + i), T0_NS + i)
         w.finish()
     return path
@@ -514,11 +517,10 @@ def test_read_ahead_raises_a_damaged_chunk_after_the_records_before_it(tmp_path)
 
     path = _chunked(tmp_path / "x.mcap", 5)
     with open(path, "rb") as fh:
-        n_chunks = len(make_reader(fh).get_summary().chunk_indexes)
         per_chunk = [c.message_end_time - c.message_start_time + 1
                      for c in sorted(make_reader(fh).get_summary().chunk_indexes,
                                      key=lambda c: c.chunk_start_offset)]
-    assert n_chunks >= 4
+    assert len(per_chunk) >= 4
     _damage_chunk(path, 3)
     seen = 0
     with open(path, "rb") as fh, pytest.raises(LogFormatError) as info:
@@ -562,18 +564,7 @@ def test_read_ahead_thread_ends_when_the_log_is_refused(tmp_path):
     """A reader that refuses a record half-way through the file (here a second /cdpr/motors channel in a
     later chunk) leaves no thread behind it."""
     before = _chunk_threads()
-    path = tmp_path / "x.mcap"
-    msg = motor_msg(T0_NS)
-    with open(path, "wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=4 * len(msg))
-        w.start()
-        sid = w.register_schema("cdpr.MotorState", "jsonschema", b"{}")
-        cid = w.register_channel("/cdpr/motors", "json", sid)
-        for i in range(40):
-            if i == 20:
-                cid = w.register_channel("/cdpr/motors", "json", sid)
-            w.add_message(cid, T0_NS + i, motor_msg(T0_NS + i), T0_NS + i)
-        w.finish()
+    path = _chunked(tmp_path / "x.mcap", 8, second_channel_at=20)
     with pytest.raises(LogFormatError) as info:
         read_mcap(path)
     assert_error(info.value, path, "two channels named /cdpr/motors")

@@ -242,14 +242,14 @@ def prepare(cfg: EstimateConfig) -> Prepared:
         raise ConfigError(f"unknown friction compensation {cfg.friction_comp!r}", where="--friction-comp")
     if log.robot_name and log.robot_name != robot.name:
         warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, estimating with {robot.name!r}")
-    dts = np.diff(log.t)  # strictly increasing after regularise
+    dt_nominal = float(np.median(np.diff(log.t)))  # strictly increasing after regularise
     form, params = make_formulation(cfg, tf)
     theta = calibrated_angles(log, robot)
     model_robot = robot.with_mass_scale(cfg.mass_scale) if cfg.mass_scale != 1.0 else robot
     # the sensors tuning's medians over the whole log (numpy, which frees the GIL) are worked out in a thread
     # beside the checks, whose errors still come first
     with ThreadPoolExecutor(1, thread_name_prefix="cdpr-tuning") as pool:
-        tuning_job = pool.submit(build_tuning, tf, cfg, log, model_robot, theta, _sample_period(log))
+        tuning_job = pool.submit(build_tuning, tf, cfg, log, model_robot, theta, dt_nominal)
         check_cable_speeds(log, robot, theta)  # degrees read as radians would make the filter diverge obscurely
         if cfg.checks:
             from cdpr_cli.jobs.checks import check_wiring
@@ -269,7 +269,7 @@ def prepare(cfg: EstimateConfig) -> Prepared:
         model_robot, p0, np.zeros(3),
         input_torques(model_robot, log.effort[0], log.effort_kind, np.zeros(robot.n), fcfg, x0[robot.s + 3:]),
         tuple(s0),
-        dt=float(np.median(dts)),
+        dt=dt_nominal,
     )
     if obs.worst_std > OBSERVABILITY_LIMIT:
         msg = (f"motors {{{','.join(map(str, sensors))}}} leave the state practically unobservable at the start: "
