@@ -63,8 +63,9 @@ def test_scheme_names_are_cable_sets(paper_robot, ring8):
     assert K.parse_scheme(ring8, "FK{1,3,5}") == K.parse_scheme(ring8, "fk135") == (0, 2, 4)
     assert K.parse_scheme(ring8, "all") == tuple(range(8)) and K.all_cables_name(8) == "FK12345678"
     assert K.make_scheme(ring8, "all").name == "FK12345678" and K.make_scheme(ring8, "FK{5,1,3}").name == "FK135"
-    with pytest.raises(ValueError, match="use 3 cables or all 8"):
-        K.parse_scheme(ring8, "FK1357")
+    with pytest.raises(ValueError, match="use at least 3 cables"):
+        K.parse_scheme(ring8, "FK15")
+    assert K.make_scheme(ring8, "FK1357").method == "least-squares"  # a subset of more than 3: least squares
 
 
 def test_minimal_schemes_kept_by_their_condition_number(ring8):

@@ -126,8 +126,8 @@ def parse_scheme(robot: Robot, name: str) -> tuple[int, ...]:
     """The sorted 0-based cables of a scheme name (``FK124``, ``fk1,2,4``, ``FK{1,2,4}``, ``FK1-2-10``,
     ``all``).
 
-    Raises ValueError for a malformed name, an unknown cable, a repeated cable, or anything but a minimal
-    set (:func:`minimal_cables`) or all ``n`` cables.
+    Raises ValueError for a malformed name, an unknown cable, a repeated cable, or fewer cables than a minimal
+    set (:func:`minimal_cables`); more are solved by least squares.
     """
     if name.strip().lower() in ("all", "fkall"):
         return tuple(range(robot.n))
@@ -145,8 +145,8 @@ def parse_scheme(robot: Robot, name: str) -> tuple[int, ...]:
     if len(set(ones)) != len(ones):
         raise ValueError(f"scheme {name!r} repeats a cable")
     k = minimal_cables(robot)
-    if len(ones) not in (k, robot.n):
-        raise ValueError(f"scheme {name!r}: use {k} cables or all {robot.n}")
+    if len(ones) < k:  # more than k: least squares over those cables (an 8-cable robot measured at 4 of them)
+        raise ValueError(f"scheme {name!r}: use at least {k} cables (all {robot.n}: 'all')")
     return tuple(sorted(c - 1 for c in ones))
 
 
