@@ -61,18 +61,21 @@ def test_matrix_sqrt_of_a_semidefinite_covariance():
     np.testing.assert_allclose(S @ S.T, P, atol=1e-12 * np.abs(P).max())
 
 
+@pytest.mark.parametrize("disturbed", [False, True], ids=["state", "with-disturbance"])
 @pytest.mark.parametrize("form", [Penalty(omega=100.0), UdwadiaKalaba(), UdwadiaKalabaPhohomsiri()],
                          ids=lambda f: f.name)
-def test_prediction_of_a_small_covariance_is_the_exact_jacobians(paper_robot, form):
+def test_prediction_of_a_small_covariance_is_the_exact_jacobians(paper_robot, form, disturbed):
     """For a P small against the model's curvature the unscented prediction is the linearised one: the mean the
-    transition of the mean, P⁻ = A P Aᵀ + Q and Cov(x⁻, x) = A P with A the exact Jacobian (ekf, ``exact``)."""
+    transition of the mean, P⁻ = A P Aᵀ + Q and Cov(x⁻, x) = A P with A the exact Jacobian (ekf, ``exact``); with
+    disturbance torques in the state too (issue 26)."""
     from conftest import random_consistent_state
 
     rng = np.random.default_rng(4)
     q, qd = random_consistent_state(paper_robot, rng)
-    x = np.concatenate([qd, q])
+    x = np.concatenate([qd, q] + ([rng.normal(size=paper_robot.n) * 0.05] if disturbed else []))
     P = np.diag(np.full(x.size, 1e-16))  # the second-order terms ½ tr(∂²f P) below the tolerances
-    tuning = Tuning(q=Block4(0.0, 0.0, 0.0, 0.0), r=1e-8, p0=Block4(1, 1, 1, 1))
+    dist = ekf.Disturbance(sigma=(1e-7,) * paper_robot.n, tau_c=0.05) if disturbed else None
+    tuning = Tuning(q=Block4(0.0, 0.0, 0.0, 0.0), r=1e-8, p0=Block4(1, 1, 1, 1), disturbance=dist)
     cfg = FilterConfig(formulation=form, tuning=tuning, sensors=(0, 1, 2), jacobian="exact")
     tau = np.full(paper_robot.n, -0.3)
     u = ukf.predict(paper_robot, cfg, x, P, tau, 1e-3)

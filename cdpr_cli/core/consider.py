@@ -80,10 +80,11 @@ def accel_tau(robot: Robot, Pq: np.ndarray, w: np.ndarray, Bp: np.ndarray) -> np
 
 
 def initial_sensitivity(robot: Robot, x0: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:
-    """D at the initial state (2s × 4n): an unobserved motor's θ_i = (|p0 − a_i| − l0_i)/r_i from inverse
-    kinematics with the stated g errs by −(u_iᵀ δa_i + δl0_i)/r_i; measured angles and p0 start at 0."""
+    """D at the initial state (2s × 4n; a row more per disturbance torque, which starts unaffected): an unobserved
+    motor's θ_i = (|p0 − a_i| − l0_i)/r_i from inverse kinematics with the stated g errs by −(u_iᵀ δa_i + δl0_i)/r_i;
+    measured angles and p0 start at 0."""
     n, s = robot.n, robot.s
-    D = np.zeros((2 * s, 4 * n + (n if robot.has_ripple else 0)))  # a torque bias starts with no effect
+    D = np.zeros((x0.size, 4 * n + (n if robot.has_ripple else 0)))  # a torque bias starts with no effect
     d = x0[s:s + 3] - robot.exit_points
     u = d / np.linalg.norm(d, axis=1)[:, None]
     for i in range(n):

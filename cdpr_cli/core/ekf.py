@@ -65,9 +65,34 @@ class Constraints:
 
 
 @dataclass(frozen=True)
+class Disturbance:
+    """A first-order Gauss–Markov torque per motor appended to the state: ḋ = −d/τ_c + w, E[w²] = 2σ²/τ_c.
+
+    It stands for the friction, cogging and cable effects the robot file leaves out, with a memory of τ_c that
+    white process noise cannot express. Over a step h it decays by φ = exp(−h/τ_c) and gains σ²(1 − φ²) of
+    variance (the exact discretisation: its stationary variance stays σ²)."""
+
+    sigma: tuple[float, ...]  # stationary 1σ per motor (N m)
+    tau_c: float  # correlation time (s)
+
+    def decay(self, h: float) -> float:
+        """φ = exp(−h/τ_c) over a step of h seconds."""
+        return float(np.exp(-h / self.tau_c))
+
+    def variance(self) -> np.ndarray:
+        """σ² per motor (n,): the stationary variance, and P0's."""
+        return np.asarray(self.sigma, dtype=float) ** 2
+
+    def q_diag(self, h: float) -> np.ndarray:
+        """σ²(1 − φ²) per motor (n,): the variance one step of h adds."""
+        return self.variance() * (1.0 - self.decay(h) ** 2)
+
+
+@dataclass(frozen=True)
 class Tuning:
     """Noise covariances (diagonal) of the filter. ``r`` is the variance of one angle measurement (rad²),
-    or one per motor; ``constraints`` the pseudo-measurement variances (None: not applied, as the paper)."""
+    or one per motor; ``constraints`` the pseudo-measurement variances (None: not applied, as the paper);
+    ``disturbance`` the unknown torques carried as states (None: none, the paper's state)."""
 
     q: Block4
     r: float | tuple[float, ...]
@@ -80,6 +105,21 @@ class Tuning:
     quant_step: tuple[float, ...] | None = None
     # the rounding variance R holds per motor (rad²): Δ²/12 times a fitted tuning's r_scale; None: Δ²/12, at most R
     quant_var: tuple[float, ...] | None = None
+    disturbance: Disturbance | None = None
+
+    def state_size(self, s: int, n: int) -> int:
+        """Entries of the state: 2s for x = [q̇; q], n more for the disturbance torques d."""
+        return 2 * s + (n if self.disturbance is not None else 0)
+
+    def p0_diag(self, n: int) -> np.ndarray:
+        """P0's diagonal: the mechanical blocks' and, with a disturbance, its stationary variance."""
+        d = self.p0.diag(n)
+        return d if self.disturbance is None else np.concatenate([d, self.disturbance.variance()])
+
+    def q_diag(self, n: int, h: float) -> np.ndarray:
+        """The variance one (sub)step of h seconds adds: Q's blocks and the disturbance's σ²(1 − φ²)."""
+        d = self.q.diag(n)
+        return d if self.disturbance is None else np.concatenate([d, self.disturbance.q_diag(h)])
 
     def quant_var_diag(self, n: int) -> np.ndarray:
         """The rounding part of R's diagonal (n,): what :func:`fresh_reading` replaces (0 where not quantised)."""
@@ -106,6 +146,11 @@ class FilterConfig:
     friction_eps: float = 0.05  # rad/s, width of the smooth sign tanh(θ̇/ε) of eq 48's Coulomb model
     open_loop: bool = False  # prediction only (paper §4.5, ΔM rows of Table 3)
     gap_factor: float = 5.0  # Δt > gap_factor × median Δt: a gap, predicted through (sub-stepped)
+
+    @property
+    def disturbance(self) -> Disturbance | None:
+        """The tuning's disturbance torques (None: the state is [q̇; q])."""
+        return self.tuning.disturbance
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,7 +190,12 @@ class EstimateResult:
 
     @property
     def theta(self) -> np.ndarray:
-        return self.x[:, self.s + 3 :]
+        return self.x[:, self.s + 3 : 2 * self.s]
+
+    @property
+    def disturbance(self) -> np.ndarray | None:
+        """(N, n) the estimated disturbance torques d (N m), when the tuning carries them."""
+        return self.x[:, 2 * self.s :] if self.x.shape[1] > 2 * self.s else None
 
     @property
     def omega(self) -> np.ndarray:
@@ -203,26 +253,37 @@ def input_torques(
     return tau
 
 
-def transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float):
+def transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float,
+               dist: Disturbance | None = None):
     """Eq 33's forward-Euler step x → [q̇ + Δt q̈; q + Δt q̇] under held torques ``tau``, and the formulation's
-    :class:`~cdpr_cli.core.formulations.Dynamics` at x."""
+    :class:`~cdpr_cli.core.formulations.Dynamics` at x. With a disturbance the state ends in d: the motors
+    get τ + d, and d decays by φ (:class:`Disturbance`)."""
     s = robot.s
-    qd, q = x[:s], x[s:]
-    f = generalized_forces(robot, qd, tau)
+    qd, q = x[:s], x[s:2 * s]
+    f = generalized_forces(robot, qd, applied_torques(robot, x, tau))
     dyn = form.dynamics(robot, q, qd, f)
-    x_new = np.concatenate([qd + dt * dyn.qdd, q + dt * qd])
-    return x_new, dyn
+    parts = [qd + dt * dyn.qdd, q + dt * qd]
+    if dist is not None:
+        parts.append(dist.decay(dt) * x[2 * s:])
+    return np.concatenate(parts), dyn
+
+
+def applied_torques(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """The torques the motors apply at state x: the input τ, plus the disturbance d when x carries one."""
+    return tau + x[2 * robot.s:] if x.size > 2 * robot.s else tau
 
 
 def _tension(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Cable tensions T = 2 l λ at state x with the ideal-constraint multipliers (no stabilisation forces)."""
     s = robot.s
-    qd, q = x[:s], x[s:]
-    return tensions(robot, q, ideal_multipliers(robot, q, qd, generalized_forces(robot, qd, tau)))
+    qd, q = x[:s], x[s:2 * s]
+    f = generalized_forces(robot, qd, applied_torques(robot, x, tau))
+    return tensions(robot, q, ideal_multipliers(robot, q, qd, f))
 
 
 def transition_jacobian(
-    robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float, A_vv: np.ndarray, kind: Jacobian
+    robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float, A_vv: np.ndarray, kind: Jacobian,
+    dist: Disturbance | None = None,
 ) -> np.ndarray:
     """A_d of eq 35 (``paper``), the same with the constraint stabilisation's stiffness ∂q̈/∂q
     (``stiffness``, :func:`constraint_stiffness`), or the central-difference Jacobian of the discrete
@@ -230,23 +291,35 @@ def transition_jacobian(
 
     The exact one includes ∂q̈/∂q (constraint stiffness, Baumgarte terms, gravity through the
     geometry) and the velocity dependence of the friction and of Φ̇_q; the input torque is held fixed.
+    With a disturbance, A = [[A_x, Δt ∂ẋ/∂τ], [0, φ I]] (:func:`torque_gain`).
     """
     s = robot.s
-    A = np.eye(2 * s)
+    A = np.eye(x.size)
     if kind in ("paper", "stiffness"):
         A[:s, :s] += dt * A_vv
-        A[s:, :s] += dt * np.eye(s)
+        A[s:2 * s, :s] += dt * np.eye(s)
         if kind == "stiffness":
-            A[:s, s:] += dt * constraint_stiffness(robot, form, x[s:])
+            A[:s, s:2 * s] += dt * constraint_stiffness(robot, form, x[s:2 * s])
+        if dist is not None:
+            A[:s, 2 * s:] = dt * torque_gain(robot, form, x[s:2 * s])
+            A[2 * s:, 2 * s:] *= dist.decay(dt)
         return A
-    for j in range(2 * s):
+    for j in range(x.size):
         h = 1e-7 * max(1.0, abs(x[j]))
-        e = np.zeros(2 * s)
+        e = np.zeros(x.size)
         e[j] = h
-        xp, _ = transition(robot, form, x + e, tau, dt)
-        xm, _ = transition(robot, form, x - e, tau, dt)
+        xp, _ = transition(robot, form, x + e, tau, dt, dist)
+        xm, _ = transition(robot, form, x - e, tau, dt, dist)
         A[:, j] = (xp - xm) / (2 * h)
     return A
+
+
+def torque_gain(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
+    """∂q̈/∂τ (s × n): how a torque on each motor accelerates the state, M^{−½}(I − W B)M^{−½} on the motor rows of f
+    (:func:`cdpr_cli.core.consider.accel_tau`); the disturbance's column of the transition Jacobian is Δt times it."""
+    Pq = phi_q(robot, q)
+    w = 1.0 / np.sqrt(robot.mass_diag)
+    return consider.accel_tau(robot, Pq, w, form.gen_inverse(Pq * w))
 
 
 def constraint_stiffness(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
@@ -302,11 +375,11 @@ def predict(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, tau: 
     dt : sub-step length (s).
     substeps : number of sub-steps.
     """
-    Qd = cfg.tuning.q.diag(robot.n)
-    A_step = np.eye(2 * robot.s)
+    Qd = cfg.tuning.q_diag(robot.n, dt)
+    A_step = np.eye(x.size)
     for _ in range(substeps):
-        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt)
-        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, cfg.jacobian)
+        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt, cfg.disturbance)
+        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, cfg.jacobian, cfg.disturbance)
         P = A @ P @ A.T + np.diag(Qd)
         A_step = A @ A_step
         x = x_new
@@ -441,7 +514,7 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
     x = x + Kt.T @ nu
     # Joseph form: (I − KH) P (I − KH)ᵀ + K R Kᵀ
-    IKH = np.eye(2 * s)
+    IKH = np.eye(x.size)
     IKH[:, idx] -= Kt.T
     r0 = r[0]  # K R Kᵀ = r0 K (R/r0) Kᵀ: for equal variances the paper's r K Kᵀ, bit for bit
     P = IKH @ P @ IKH.T + r0 * ((Kt.T * (r / r0)) @ Kt)
@@ -458,12 +531,12 @@ def _log_det(S: np.ndarray) -> float:
 def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """g(x) = [Φ(q); Φ_q q̇] and its Jacobian H_c = [[0, Φ_q], [Φ_q, Φ̇_q]] (∂(Φ_q q̇)/∂q = Φ̇_q for eq 4)."""
     s, n = robot.s, robot.n
-    qd, q = x[:s], x[s:]
+    qd, q = x[:s], x[s:2 * s]
     Pq = phi_q(robot, q)
-    H = np.zeros((2 * n, 2 * s))
-    H[:n, s:] = Pq
+    H = np.zeros((2 * n, x.size))  # a disturbance's columns are zero: the constraints do not involve d
+    H[:n, s:2 * s] = Pq
     H[n:, :s] = Pq
-    H[n:, s:] = phi_q_dot(robot, qd)
+    H[n:, s:2 * s] = phi_q_dot(robot, qd)
     return np.concatenate([phi(robot, q), Pq @ qd]), H
 
 
@@ -563,9 +636,9 @@ def predict_consider(robot: Robot, cfg: FilterConfig, x: np.ndarray, D: np.ndarr
     """
     s = robot.s
     for _ in range(substeps):
-        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt)
-        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, "stiffness")
-        D = consider.predict_sensitivity(D, A, dt, consider.accel_g(robot, cfg.formulation, x[s:]))
+        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt, cfg.disturbance)
+        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, "stiffness", cfg.disturbance)
+        D = consider.predict_sensitivity(D, A, dt, consider.accel_g(robot, cfg.formulation, x[s:2 * s]))
         x = x_new
     return D
 
@@ -576,7 +649,7 @@ def constrain_step(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray
     if D is not None:
         s = robot.s
         _, H = constraint_residual(robot, x)
-        h_g = np.vstack([consider.phi_g(robot, x[s:]), consider.phi_dot_g(robot, x[:s])])
+        h_g = np.vstack([consider.phi_g(robot, x[s:2 * s]), consider.phi_dot_g(robot, x[:s])])
         D = consider.constrain_sensitivity(D, c.gain, H, h_g)
     return c.x, c.P, D
 
@@ -668,7 +741,7 @@ def run_filter(
     """
     N = t.shape[0]
     n, s = robot.n, robot.s
-    ns = 2 * s
+    ns = cfg.tuning.state_size(s, n)
     steps = steps_of(t, cfg)
     obs_idx = np.array(cfg.sensors, dtype=int)
     constrained = cfg.tuning.constraints is not None
@@ -686,8 +759,9 @@ def run_filter(
     sig_g = robot.consider_sigma()  # stated geometry uncertainty: carried as a consider covariance
     COVC = np.empty_like(COV) if (COV is not None and sig_g is not None) else None
 
-    x = np.array(x0, dtype=float)
-    P = np.diag(cfg.tuning.p0.diag(n))
+    x = np.zeros(ns)
+    x[:x0.size] = x0  # a disturbance starts at 0, its stationary variance in P0
+    P = np.diag(cfg.tuning.p0_diag(n))
     D = None if sig_g is None else consider.initial_sensitivity(robot, x, cfg.sensors)
     if constrained and not cfg.open_loop:
         x, P, D = constrain_step(robot, cfg, x, P, D)
@@ -702,7 +776,7 @@ def run_filter(
 
     for k in range(1, N):
         t0 = perf()
-        tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg, x[s + 3:])
+        tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg, x[s + 3:2 * s])
         TEN[k - 1] = _tension(robot, x, tau)  # at the posterior of k−1 under its own input
         m_sub, dt = steps.substeps(k - 1)
         GAPS[k] = bool(steps.is_gap[k - 1])
@@ -733,7 +807,7 @@ def run_filter(
             COVC[k] = pack_upper(consider.consider_cov(D, sig_g))
         if progress is not None and k % step_report == 0:
             progress(step_report)
-    TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg, x[s + 3:]))
+    TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg, x[s + 3:2 * s]))
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
@@ -788,7 +862,7 @@ class RtsBlocks:
             hi = b - 1
         for k in range(hi - 1, a - 1, -1):
             xf, Pf = x_f[k - a], unpack_upper(cov_f[k - a], ns)
-            tau = input_torques(robot, self.effort[k], self.effort_kind, xf[3:s], self.cfg, xf[s + 3:])
+            tau = input_torques(robot, self.effort[k], self.effort_kind, xf[3:s], self.cfg, xf[s + 3:2 * s])
             m_sub, dt = self.steps.substeps(k)
             pred = self.predictor(robot, self.cfg, xf, Pf, tau, dt, m_sub)
             self.next_x, self.next_P = rts_step(xf, Pf, pred, self.next_x, self.next_P)

@@ -55,8 +55,9 @@ def available() -> bool:
 
 
 def supports(cfg: FilterConfig) -> bool:
-    """True for the formulations the compiled loop implements (penalty, UK, UKP — not the projection model)."""
-    return getattr(cfg.formulation, "kernel", None) is not None
+    """True for the formulations the compiled loop implements (penalty, UK, UKP — not the projection model), on the
+    state [q̇; q] (disturbance torques run on numpy)."""
+    return getattr(cfg.formulation, "kernel", None) is not None and cfg.disturbance is None
 
 
 def _on_disk(dispatcher) -> bool:  # noqa: ANN001 - a numba dispatcher

@@ -49,7 +49,7 @@ def normalised_squares(prev: tuple[float, np.ndarray] | None, res: EstimateResul
     if prev is not None:
         t, x = np.r_[prev[0], t], np.vstack([prev[1][None, :], x])
     rows = slice(1, None) if prev is None else slice(None)  # the rows of res that have a step before them
-    th, om = x[:-1, s + 3:][:, obs], x[:-1, 3:s][:, obs]
+    th, om = x[:-1, s + 3:2 * s][:, obs], x[:-1, 3:s][:, obs]
     with np.errstate(invalid="ignore", over="ignore"):
         nu = y[rows][:, obs] - (th + np.diff(t)[:, None] * om)
         z = (nu * (np.asarray(winch_radius) / np.asarray(limit))) ** 2

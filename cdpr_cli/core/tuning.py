@@ -19,11 +19,11 @@ What the log does not say is inferred from it, and :attr:`SensorTuning.notes` sa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cdpr_cli.core.ekf import Block4, Constraints, Tuning
+from cdpr_cli.core.ekf import Block4, Constraints, Disturbance, Tuning
 from cdpr_cli.core.robot import Robot
 
 GRID_TOL = 1e-3  # a step is a multiple of Δ when within this fraction of Δ of one
@@ -134,6 +134,11 @@ class SensorSpec:
     constraint_phi_dot: float  # m⁴/s²
     p0: Block4
     r_scale: float = 1.0  # factor on every R the sensors give (a fitted tuning's, `cdpr tune`)
+    # the unknown torques carried as states (ekf.Disturbance): 1σ per motor, N m (0: disturbance_fraction of the
+    # robot file's Coulomb level), and their correlation time (s); no disturbance when both give 0
+    disturbance_torque: float = 0.0
+    disturbance_fraction: float = 0.0
+    disturbance_time: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -153,6 +158,8 @@ TUNABLE: dict[str, Tunable] = {
     "model_torque": Tunable("N m", 1e-5, 10.0, 1e-2),
     "model_force": Tunable("N", 1e-4, 1e3, 1e-1),
     "r_scale": Tunable("", 1e-3, 1e3, 1.0),
+    "disturbance_torque": Tunable("N m", 1e-4, 10.0, 0.05),
+    "disturbance_time": Tunable("s", 1e-3, 10.0, 0.1),
 }
 #: what `cdpr tune` fits unless told: Q's model uncertainty and R's scale. The end-effector force is left out: the
 #: cable constraints remove most of what it adds to Q, so the logs hardly determine it (on the sample line log its
@@ -190,6 +197,49 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
              f"uncertainty {spec.model_torque:g} N m per motor, {spec.model_force:g} N on the end effector")
     r_out: float | tuple[float, ...] = float(r_var[0]) if np.all(r_var == r_var[0]) else tuple(map(float, r_var))
     quant = tuple(map(float, angles.step)) if np.any(angles.step > 0) else None
+    dist = disturbance_prior(robot, spec)
+    coarse = cable_resolution(robot, angles) > DISTURBANCE_RESOLUTION_M
+    if dist is not None and coarse and spec.disturbance_torque == 0:  # a default prior, not a stated torque
+        notes += (f"no {DISTURBANCE_NOTE}: the angles resolve {cable_resolution(robot, angles) * 1e3:.3g} mm of cable, "
+                  f"coarser than {DISTURBANCE_RESOLUTION_M * 1e3:g} mm (set disturbance_torque to carry them)",)
+        dist = None
+    if dist is not None:
+        notes += (f"{DISTURBANCE_NOTE}: 1σ {min(dist.sigma):.3g}–{max(dist.sigma):.3g} N m, correlation "
+                  f"time {dist.tau_c:g} s",)
     return Tuning(q=q, r=r_out, p0=spec.p0, name=name,
                   constraints=Constraints(spec.constraint_phi, spec.constraint_phi_dot), notes=notes,
-                  quant_step=quant, quant_var=tuple(map(float, spec.r_scale * angles.step**2 / 12.0)))
+                  quant_step=quant, quant_var=tuple(map(float, spec.r_scale * angles.step**2 / 12.0)),
+                  disturbance=dist)
+
+
+DISTURBANCE_NOTE = "disturbance torques as states"
+# The default prior is carried only where the angles resolve the cables finely: on the 8-cable frame of the tests
+# (all motors, Coulomb compensation) it took position RMS from 4 to 1 µm and x's 2σ coverage from 0.38 to 0.87 with
+# 16-bit resolvers (6 µm of cable, step or noise), but from 0.07 to 0.23 mm with 600 count/rev encoders (0.38 mm a
+# step), whose rounding it cannot tell from an unknown torque (benchmarks/RESULTS.md, "Disturbance torques")
+DISTURBANCE_RESOLUTION_M = 50e-6
+
+
+def cable_resolution(robot: Robot, angles: AngleResolution) -> float:
+    """The coarsest motor's reading resolution in cable length (m): max(Δ, √12 σ) × r, a step or its noise's width."""
+    width = np.maximum(angles.step, np.sqrt(12.0) * angles.noise)
+    return float(np.max(width * robot.winch_radius))
+
+
+def without_disturbance(tuning: Tuning, why: str) -> Tuning:
+    """``tuning`` with no disturbance torques, its notes saying ``why``."""
+    notes = tuple(n for n in tuning.notes if not n.startswith(DISTURBANCE_NOTE))
+    return replace(tuning, disturbance=None, notes=(*notes, f"no {DISTURBANCE_NOTE}: {why}"))
+
+
+def disturbance_prior(robot: Robot, spec: SensorSpec) -> Disturbance | None:
+    """The disturbance torques' prior: ``disturbance_torque`` N m on every motor, else ``disturbance_fraction`` of
+    each motor's Coulomb level in the robot file (whether or not ``--friction-comp`` subtracts its model: what that
+    model misses, or the whole of it); None when that is 0 everywhere."""
+    if spec.disturbance_torque > 0:
+        sigma = np.full(robot.n, spec.disturbance_torque)
+    else:
+        sigma = spec.disturbance_fraction * np.asarray(robot.coulomb_friction, dtype=float)
+    if not np.any(sigma > 0):
+        return None
+    return Disturbance(sigma=tuple(map(float, sigma)), tau_c=float(spec.disturbance_time))

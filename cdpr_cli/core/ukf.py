@@ -114,6 +114,6 @@ def predict(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, tau: 
     X = points.points(x, P)
     Y = X
     for _ in range(substeps):
-        Y = np.stack([transition(robot, cfg.formulation, xi, tau, dt)[0] for xi in Y])
+        Y = np.stack([transition(robot, cfg.formulation, xi, tau, dt, cfg.disturbance)[0] for xi in Y])
     y, Py, C = unscented_transform(Y, X, x, points)
-    return Prediction(y, Py + substeps * np.diag(cfg.tuning.q.diag(robot.n)), None, C)
+    return Prediction(y, Py + substeps * np.diag(cfg.tuning.q_diag(robot.n, dt)), None, C)

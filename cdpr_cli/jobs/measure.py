@@ -164,7 +164,7 @@ class Measure:
                 self.scons_p.add(start, xs[:, s:s + 3] - ref_p, part.sigma_smooth[:, s:s + 3])
             if has_v:
                 self.scons_v.add(start, xs[:, :3] - ref_v, part.sigma_smooth[:, :3])
-        self.cv.add(phi(robot, part.x[:, robot.s:]))
+        self.cv.add(phi(robot, part.x[:, robot.s:2 * robot.s]))
         self.negative.add(part.t, part.tension)
         if self.inside is not None:
             self.inside.add(part.p, fk_p)
@@ -343,6 +343,14 @@ def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v) -> dict[str, np.ndarra
         cols[f"sigma_theta_{i + 1}"] = res.sigma[:, s + 3 + i]
     for i in range(n):
         cols[f"sigma_omega_{i + 1}"] = res.sigma[:, 3 + i]
+    if res.disturbance is not None:  # the torques the robot file misses (ekf.Disturbance), N m
+        for i in range(n):
+            cols[f"disturbance_{i + 1}"] = res.disturbance[:, i]
+        for i in range(n):
+            cols[f"sigma_disturbance_{i + 1}"] = res.sigma[:, 2 * s + i]
+        if res.x_smooth is not None:
+            for i in range(n):
+                cols[f"smoothed_disturbance_{i + 1}"] = res.x_smooth[:, 2 * s + i]
     cols["nis"] = res.nis
     if res.x_smooth is not None:  # the smoothed estimate next to the filtered one
         for j, a in enumerate("xyz"):

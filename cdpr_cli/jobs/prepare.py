@@ -17,6 +17,7 @@ from cdpr_cli.core.ekf import (
     BaumgarteUnstable,
     FilterConfig,
     FilterDivergence,
+    Tuning,
     calibrated_nis_limit,
     initial_state,
     input_torques,
@@ -26,6 +27,7 @@ from cdpr_cli.core.estimators import Estimator, FilterInputs
 from cdpr_cli.core.formulations import Formulation
 from cdpr_cli.core.innovations import CableExcess, allowance, first_excess, normalised_squares
 from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.tuning import without_disturbance
 from cdpr_cli.core.wiring import MIN_SAMPLES
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import read_log
@@ -237,6 +239,20 @@ def observability_block(robot: Robot, sensors: tuple[int, ...], p0: np.ndarray, 
     return {**block, "note": msg, "warned": warned}, msg
 
 
+def disturbance_where_fixed(tuning: Tuning, robot: Robot, sensors: tuple[int, ...], poses: np.ndarray) -> Tuning:
+    """The tuning's disturbance torques, kept only when the measured cables (1-based ``sensors``) fix the position
+    kinematically at ``poses``: where they leave a direction free, an unknown torque cannot be told from motion
+    along it, and carrying one made the paper's {1,3} circle worse (benchmarks/RESULTS.md, "Disturbance torques")."""
+    if tuning.disturbance is None:
+        return tuning
+    span = kinematics.kinematic_span(robot, [i - 1 for i in sensors], poses)
+    if span.full:
+        return tuning
+    names = "{" + ",".join(map(str, sensors)) + "}"
+    return without_disturbance(tuning, f"motors {names} do not fix the position kinematically, so an unknown "
+                                       "torque cannot be told from motion along the direction they leave free")
+
+
 def load_band(path: str) -> dict:
     p = Path(path)
     try:
@@ -398,11 +414,13 @@ def prepare(cfg: EstimateConfig, *, log: Log | None = None, robot: Robot | None 
             raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint=", ".join(SMOOTHERS))
         tuning = tuning_job.result()
     s0 = [i - 1 for i in sensors]
+    p0, p0_source = _initial_position(cfg, robot, robot.cable_lengths(theta[0]), sensors)
+    poses = _fk_poses(robot, theta, p0)
+    tuning = disturbance_where_fixed(tuning, robot, sensors, poses)
     fcfg = FilterConfig(formulation=form, tuning=tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
                         friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
                         gap_factor=cfg.gap_factor)
     estimator = choose_estimator(cfg, fcfg, log.n_samples)
-    p0, p0_source = _initial_position(cfg, robot, robot.cable_lengths(theta[0]), sensors)
     x0 = initial_state(robot, p0, theta[0], tuple(s0))
     why = estimator.unsuited(FilterInputs(model_robot, log.t, theta, log.effort, log.effort_kind, x0, fcfg))
     if why:
@@ -421,7 +439,7 @@ def prepare(cfg: EstimateConfig, *, log: Log | None = None, robot: Robot | None 
         warn(msg)
         warnings_out.append(msg)
     obs_block, msg = observability_block(
-        robot, sensors, p0, _fk_poses(robot, theta, p0), obs,
+        robot, sensors, p0, poses, obs,
         along=lambda: _observability_along(model_robot, log, theta, fcfg, tuple(s0), dt_nominal))
     if obs_block["warned"]:  # else a note: the summary's observability line and metrics.json's block
         warn(msg)
@@ -440,8 +458,11 @@ def sensors_config(prep: Prepared, spec) -> FilterConfig:  # noqa: ANN001 - a co
     """The prepared run's filter configuration with its ``[sensors]`` tuning built from ``spec`` instead, as
     :func:`build_tuning` builds it for `cdpr estimate` (so a fitted file gives the filter that was fitted)."""
     tf = replace(prep.tuning_file, sensors=spec)
-    return replace(prep.fcfg, tuning=build_tuning(tf, prep.cfg, prep.log, prep.model_robot, prep.theta,
-                                                  _sample_period(prep.log)))
+    tuning = build_tuning(tf, prep.cfg, prep.log, prep.model_robot, prep.theta, _sample_period(prep.log))
+    obs = prep.observability or {}
+    if obs.get("kinematic") == "partial":  # as prepare: no disturbance torques where a direction is left free
+        tuning = disturbance_where_fixed(tuning, prep.robot, prep.sensors, np.asarray([obs["pose"]]))
+    return replace(prep.fcfg, tuning=tuning)
 
 
 def cable_divergence(prep: Prepared, ex: CableExcess, then: str = "") -> DivergenceError:

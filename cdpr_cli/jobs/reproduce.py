@@ -141,7 +141,7 @@ def forward_dynamics_violation(log_path: str, filt: str) -> tuple[float, float]:
     fcfg = FilterConfig(formulation=form, tuning=load_tuning("paper").tuning, sensors=(0,), open_loop=True)
     res = run_filter(robot, log.t, log.theta, log.effort, log.effort_kind, np.concatenate([qd0, q0]), fcfg)
     s = robot.s
-    return constraint_violation(phi(robot, res.x[:, s:]))
+    return constraint_violation(phi(robot, res.x[:, s:2 * s]))
 
 
 def run(cfg: ReproduceConfig, progress: Progress | None = None) -> ReproduceResult:

@@ -67,7 +67,7 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
     """
     import tempfile
 
-    n, ns = prep.robot.n, 2 * prep.robot.s
+    n, ns = prep.robot.n, prep.fcfg.tuning.state_size(prep.robot.s, prep.robot.n)
     nc = ns * (ns + 1) // 2
     ncc = nc if prep.record_cov and prep.model_robot.consider_sigma() is not None else 0  # packed D Σ_g Dᵀ
     width = ns + nc + n + 5 + ncc

@@ -189,7 +189,8 @@ def _stamp_shift(t: np.ndarray, t0_ns: int, path: Path) -> int:
 def estimate_fields(n: int, names: list[str] | None = None) -> list[tuple[str, int, str, list[str]]]:
     """The fields of estimate.mcap's ``cdpr/msg/Estimate`` message for ``n`` motors: (name, array length or
     0 for a scalar, comment, the estimate.csv columns it holds); with the table's column ``names``, also
-    the optional ones it has (``--smoother rts``'s smoothed state and σ, the NEES against truth)."""
+    the optional ones it has (``--smoother rts``'s smoothed state and σ, the disturbance torques, the NEES against
+    truth)."""
     def axes(prefix: str) -> list[str]:
         return [f"{prefix}{a}" for a in "xyz"]
 
@@ -211,6 +212,11 @@ def estimate_fields(n: int, names: list[str] | None = None) -> list[tuple[str, i
                     ("smoothed_v", 3, "RTS-smoothed velocity, m/s", axes("smoothed_v")),
                     ("smoothed_sigma_p", 3, "RTS-smoothed position std, m", axes("smoothed_sigma_")),
                     ("smoothed_sigma_v", 3, "RTS-smoothed velocity std, m/s", axes("smoothed_sigma_v")),
+                    ("disturbance", n, "estimated disturbance torque per motor, N m", motors("disturbance")),
+                    ("sigma_disturbance", n, "disturbance torque std, N m", motors("sigma_disturbance")),
+                    ("smoothed_disturbance", n, "RTS-smoothed disturbance torque, N m", motors("smoothed_disturbance")),
+                    ("ref_disturbance", n, "the simulator's friction torque the model misses, N m",
+                     motors("ref_disturbance")),
                     ("nees_p", 0, "position NEES against the truth (3 dof)", ["nees_p"]),
                     ("nees_v", 0, "velocity NEES against the truth (3 dof)", ["nees_v"]))
         if names is not None and all(c in names for c in f[3])]

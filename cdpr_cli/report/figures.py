@@ -421,30 +421,41 @@ def plot_motors(axes: Sequence[Axes], cols: Mapping[str, np.ndarray]) -> None:
 def plot_tensions(ax: Axes, cols: Mapping[str, np.ndarray]) -> None:
     """Estimated cable tensions T_i = 2 l_i λ_i of all cables (N), with their ±2σ (``sigma_tension_i``) and
     the truth (``ref_tension_i``) when the table has them."""
+    _plot_per_motor(ax, cols, "tension", "tension [N]", "cable")
+
+
+def plot_disturbance(ax: Axes, cols: Mapping[str, np.ndarray]) -> None:
+    """Estimated disturbance torques d_i (N m, ``disturbance_i``: what the robot file's friction model misses) with
+    their ±2σ and the simulator's truth (``ref_disturbance_i``) when the table has it."""
+    _plot_per_motor(ax, cols, "disturbance", "disturbance torque [N m]", "motor")
+
+
+def _plot_per_motor(ax: Axes, cols: Mapping[str, np.ndarray], key: str, ylabel: str, noun: str) -> None:
+    """``key_i`` of every motor or cable, its ±2σ (``sigma_key_i``) and its truth (``ref_key_i``) when present."""
     t = cols["t"]
     n = 0
     sigmas = []
-    while f"tension_{n + 1}" in cols:
+    while f"{key}_{n + 1}" in cols:
         i, colour = n + 1, MOTOR_COLOURS[n % len(MOTOR_COLOURS)]
-        if f"sigma_tension_{i}" in cols:
-            sig, mid = np.asarray(cols[f"sigma_tension_{i}"]), np.asarray(cols[f"tension_{i}"])
+        if f"sigma_{key}_{i}" in cols:
+            sig, mid = np.asarray(cols[f"sigma_{key}_{i}"]), np.asarray(cols[f"{key}_{i}"])
             idx = minmax_indices(mid)
             ax.fill_between(t[idx], (mid - 2 * sig)[idx], (mid + 2 * sig)[idx], color=colour, alpha=0.15, lw=0,
                             label="±2σ (filter)" if n == 0 else "_sigma")
             sigmas.append(sig)
-        if f"ref_tension_{i}" in cols:
-            plot_series(ax, t, cols[f"ref_tension_{i}"], color=colour, lw=0.9, ls=":",
+        if f"ref_{key}_{i}" in cols:
+            plot_series(ax, t, cols[f"ref_{key}_{i}"], color=colour, lw=0.9, ls=":",
                         label="truth (dotted)" if n == 0 else "_truth")
-        plot_series(ax, t, cols[f"tension_{i}"], color=colour, lw=1.0, label=f"cable {i}")
+        plot_series(ax, t, cols[f"{key}_{i}"], color=colour, lw=1.0, label=f"{noun} {i}")
         n += 1
     t_fit = settle_time(t, sigmas) if sigmas else None
     if t_fit is not None:
-        fit = [np.asarray(cols[f"{p}tension_{i + 1}"]) for i in range(n) for p in ("", "ref_")
-               if f"{p}tension_{i + 1}" in cols]
-        fit += [np.asarray(cols[f"tension_{i + 1}"]) + k * 2 * s for i, s in enumerate(sigmas) for k in (-1, 1)]
+        fit = [np.asarray(cols[f"{p}{key}_{i + 1}"]) for i in range(n) for p in ("", "ref_")
+               if f"{p}{key}_{i + 1}" in cols]
+        fit += [np.asarray(cols[f"{key}_{i + 1}"]) + k * 2 * s for i, s in enumerate(sigmas) for k in (-1, 1)]
         fit_ylim(ax, t, fit, t_fit)
         mark_transient([ax], float(t[0]), t_fit)
-    _style(ax, "tension [N]", xlabel=True)
+    _style(ax, ylabel, xlabel=True)
     _legend(ax, ncol=min(max(n, 1), 4))
 
 
@@ -487,7 +498,8 @@ def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str,
     """The per-run figures of ``cdpr estimate``, by file stem.
 
     ``positions`` (3 axes), ``velocities`` (3), ``errors`` (6: position left, velocity right),
-    ``motors`` (2) and ``tensions`` (1) — the last two only when the table has those columns.
+    ``motors`` (2), ``tensions`` (1) and ``disturbance`` (1) — the last three only when the table has those
+    columns.
     ``filter`` picks the colour (default: from the label, ``EKF-P …`` → ekf-p). ``gaps`` — the log's
     [t_start, t_end] gap spans — are shaded on every time axis (:func:`shade_gaps`). ``metrics``
     (the run's metrics.json) gives the error legends' RMS, for a table of figure rows only.
@@ -522,6 +534,10 @@ def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str,
         fig, ax = _figure(1, 1, (9.0, 3.8), f"{label}: cable tensions")
         plot_tensions(ax[0, 0], cols)
         figs["tensions"] = fig
+    if "disturbance_1" in cols:
+        fig, ax = _figure(1, 1, (9.0, 3.8), f"{label}: disturbance torques (what the friction model misses)")
+        plot_disturbance(ax[0, 0], cols)
+        figs["disturbance"] = fig
     for fig in figs.values():
         shade_gaps(fig.axes, gaps)
         declutter(fig)
