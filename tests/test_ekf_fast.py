@@ -33,6 +33,7 @@ from cdpr_cli.core.ekf import (  # noqa: E402
     _tension,
     initial_state,
     run_filter,
+    tension_sigma,
 )
 from cdpr_cli.core.formulations import Penalty, Projection, UdwadiaKalaba, UdwadiaKalabaPhohomsiri  # noqa: E402
 from cdpr_cli.core.simulate import MotorFriction, Plant, motor_state  # noqa: E402
@@ -83,7 +84,8 @@ def _rel(a, b):
 
 def _diffs(a, b):
     return {"x": float(np.max(np.abs(a.x - b.x))), "sigma": _rel(a.sigma, b.sigma),
-            "tension": _rel(a.tension, b.tension), "nis": _rel(a.nis, b.nis),
+            "tension": _rel(a.tension, b.tension), "tension_sigma": _rel(a.tension_sigma, b.tension_sigma),
+            "nis": _rel(a.nis, b.nis),
             "log_det_s": float(np.nanmax(np.abs(a.log_det_s - b.log_det_s), initial=0.0))}  # log: absolute
 
 
@@ -107,7 +109,7 @@ def test_same_estimates_as_the_numpy_reference(paper_robot, logs, kind, form, ja
     np.testing.assert_array_equal(fast.gaps, ref.gaps)
     np.testing.assert_array_equal(np.isnan(fast.nis), np.isnan(ref.nis))
     np.testing.assert_array_equal(np.isnan(fast.log_det_s), np.isnan(ref.nis))
-    assert not np.isnan(fast.tension).any() and fast.n == ref.n
+    assert not np.isnan(fast.tension).any() and not np.isnan(fast.tension_sigma).any() and fast.n == ref.n
     assert np.isnan(fast.predict_s[0]) and np.isnan(fast.correct_s[0])
     assert np.all(fast.predict_s[1:] > 0) and np.all(fast.correct_s[1:] >= 0)
     if kind == "static":
@@ -122,7 +124,7 @@ def test_chunks_carry_the_state_exactly(paper_robot, logs):
     calls = []
     whole = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg)
     parts = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg, calls.append, chunk=37)
-    for name in ("x", "sigma", "tension", "nis", "log_det_s", "n_obs", "gaps"):
+    for name in ("x", "sigma", "tension", "tension_sigma", "nis", "log_det_s", "n_obs", "gaps"):
         np.testing.assert_array_equal(getattr(parts, name), getattr(whole, name))
     # one report per part, every sample once (each part holds the samples whose tension is known)
     assert calls[:-1] == [37] * (len(calls) - 1) and 1 <= calls[-1] <= 38 and sum(calls) == len(t)
@@ -194,11 +196,13 @@ def test_tension_of_a_rank_deficient_constraint_jacobian_is_the_minimum_norm_one
     x[s + 3 :] = (np.linalg.norm(r.exit_points[0] - r.exit_points, axis=1) - r.l0) / r.winch_radius
     tau = holding(r, np.array([0.7, 1.0, 0.9]))
     mdl = ekf_fast._model(K, r, "torque")  # as iter_filter_fast builds it (torque inputs)
-    ten = np.full((1, n), np.nan)
-    K._tension(x, tau, mdl, K.tension_work(n), ten, 0)
+    ten, tsig = np.full((1, n), np.nan), np.zeros((1, n))
+    K._tension(x, tau, np.eye(2 * s), np.zeros(0), mdl, K.tension_work(n), ten, tsig, 0)
     ref = _tension(r, x, tau)
     assert ref[0] == 0.0 and ten[0, 0] == 0.0
     np.testing.assert_allclose(ten[0], ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
+    # λ is then a least-squares solution: no derivative, in both engines
+    assert np.all(np.isnan(tsig)) and np.all(np.isnan(tension_sigma(r, x, tau, np.eye(2 * s))))
 
 
 @pytest.mark.parametrize("form", FORMS, ids=lambda f: f.name)
@@ -260,3 +264,19 @@ def test_stream_parts_tile_the_log_with_the_same_bits(paper_robot, logs, chunk):
         np.testing.assert_array_equal(np.concatenate([getattr(p, name) for _, p in parts]), getattr(whole, name))
     tp = np.concatenate([p.predict_s for _, p in parts])
     assert np.isnan(tp[0]) and np.all(np.isfinite(tp[1:])) and np.all(tp[1:] < 0.1)  # seconds, not ticks
+
+
+def test_tension_sigma_with_the_input_torque_sigma_is_the_numpy_one(paper_robot, logs):
+    """σ_T with a tuning that states the input torque's σ (the sensors' tuning does): both terms, both engines."""
+    from dataclasses import replace
+
+    r = paper_robot
+    t, theta, effort, effort_kind, p0 = logs["moving", "paper"]
+    tuning = replace(PAPER, torque_sigma=(0.01, 0.02, 0.015, 0.01))
+    cfg = FilterConfig(formulation=UdwadiaKalabaPhohomsiri(), tuning=tuning, sensors=SENSORS)
+    x0 = initial_state(r, p0, theta[0], SENSORS)
+    ref = run_filter(r, t, theta, effort, effort_kind, x0, cfg)
+    fast = ekf_fast.run_filter_fast(r, t, theta, effort, effort_kind, x0, cfg)
+    bare = run_filter(r, t, theta, effort, effort_kind, x0, replace(cfg, tuning=PAPER))
+    np.testing.assert_allclose(fast.tension_sigma, ref.tension_sigma, rtol=1e-9)
+    assert np.all(ref.tension_sigma > bare.tension_sigma)  # the input's part adds to the state's

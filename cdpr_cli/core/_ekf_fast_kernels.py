@@ -59,8 +59,9 @@ TransitionWork = namedtuple("TransitionWork", "Pq3 pqm ph D3 dm f qdd Ms piv G V
 """Φ_q (Pq3, pqm), Φ, D = Φ̇_q + cΦ_q (D3, dm), f, q̈, N (UKP) or the penalty's (I/α + BBᵀ)⁻¹B and the
 pivots, the SVD of Bᵀ (G, Vn, sig; Vn holds I/α + BBᵀ for the penalty), W (Bp), M⁻¹f (qf) and b (bb) of one
 transition."""
-TensionWork = namedtuple("TensionWork", "Pq3 pqm ph f Gt Vt sig rhs Gl piv Ginv lam")
-"""Φ_q, Φ, f, G = Φ_q M⁻¹ Φ_qᵀ and its SVD, the right side, G's LU and inverse, λ of :func:`_tension`."""
+TensionWork = namedtuple("TensionWork", "Pq3 pqm ph f Gt Vt sig rhs Gl piv Ginv lam dl B J")
+"""Φ_q, Φ, f, G = Φ_q M⁻¹ Φ_qᵀ and its SVD, the right side, G's LU and inverse, λ of :func:`_tension`; Σ_l d_l λ_l,
+db − dG λ and J = ∂T/∂x of :func:`_tension_sigma`."""
 PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq")
 """Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step."""
 CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
@@ -73,11 +74,12 @@ Steps = namedtuple("Steps", "gap dts dtn")
 """A chunk's steps: which are gaps and their Δt (the chunk's entries only), the nominal Δt a gap is sub-stepped at."""
 LogInputs = namedtuple("LogInputs", "tau_in theta obs")
 """The log: efforts (N, n; scaled to torques in the loop), angles (N, n) and the observed motors' indices."""
-Noise = namedtuple("Noise", "Qd rdiag qstep")
-"""Q's diagonal, R's diagonal per motor, and per motor the quantisation step Δ and R's rounding part (2, n)."""
-Outputs = namedtuple("Outputs", "X SIG TEN NIS LDS NOBS TP TC GAPS COV COVC")
-"""A chunk's rows: x, σ, tensions, NIS, log det S, angles used, prediction and correction times, gap flags, the
-packed P (no rows: not recorded) and the packed D Σ_g Dᵀ (no rows: none)."""
+Noise = namedtuple("Noise", "Qd rdiag qstep tsig")
+"""Q's diagonal, R's diagonal per motor, per motor the quantisation step Δ and R's rounding part (2, n), and the
+input torque's 1σ per motor for the tensions' σ (no entries: not stated)."""
+Outputs = namedtuple("Outputs", "X SIG TEN TSIG NIS LDS NOBS TP TC GAPS COV COVC")
+"""A chunk's rows: x, σ, tensions and their σ, NIS, log det S, angles used, prediction and correction times, gap
+flags, the packed P (no rows: not recorded) and the packed D Σ_g Dᵀ (no rows: none)."""
 Consider = namedtuple("Consider", "D sig_g")
 """The consider sensitivity ∂e/∂g (2s × 4n, carried in place; no columns: none) and the geometry's 1σ."""
 Filtered = namedtuple("Filtered", "X COV")
@@ -101,7 +103,7 @@ def tension_work(n):
     s = 3 + n
     return TensionWork(np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(s), np.empty((n, n)), np.empty((n, n)),
                        np.empty(n), np.empty(n), np.empty((n, n)), np.empty(n, dtype=np.int64), np.empty((n, n)),
-                       np.empty((n, 1)))
+                       np.empty((n, 1)), np.empty(3), np.empty((n, 2 * s)), np.empty((n, 2 * s)))
 
 
 @njit(cache=True)
@@ -357,8 +359,9 @@ def _forces(x, tau, visc, mass, grav, f):
 
 
 @_inline
-def _tension(x, tau, mdl, tw, TEN, row):
-    """TEN[row] = ekf._tension: T = 2 l λ with formulations.ideal_multipliers' λ at x under ``tau``.
+def _tension(x, tau, P, tsig, mdl, tw, TEN, TSIG, row):
+    """TEN[row] = ekf._tension: T = 2 l λ with formulations.ideal_multipliers' λ at x under ``tau``, and
+    TSIG[row] its 1σ under P and the input torque's 1σ ``tsig`` (:func:`_tension_sigma`).
 
     λ = lstsq(G, Φ_q M⁻¹ f + Φ̇_q q̇), G = Φ_q M⁻¹ Φ_qᵀ. numpy's lstsq drops singular values
     σ ≤ n ε σ_max; when κ_F(G) = ‖G‖_F ‖G⁻¹‖_F ≥ κ₂(G) is below 1e6 none is dropped and the LU
@@ -397,7 +400,8 @@ def _tension(x, tau, mdl, tw, TEN, row):
     for i in range(n):
         for l in range(n):
             inorm += Ginv[i, l] * Ginv[i, l]
-    if math.sqrt(gnorm) * math.sqrt(inorm) < 1e6:  # well conditioned (NaN goes to the SVD, as lstsq)
+    well = math.sqrt(gnorm) * math.sqrt(inorm) < 1e6  # well conditioned (NaN goes to the SVD, as lstsq)
+    if well:
         _lu_solve(Gl, piv, n, lam, 1)
     else:
         _jacobi_svd(Gt, Vt, sig)  # G = U Σ Vtᵀ with U in Gt
@@ -416,6 +420,62 @@ def _tension(x, tau, mdl, tw, TEN, row):
             lam[l, 0] = acc
     for l in range(n):
         TEN[row, l] = 2.0 * (l0[l] + r[l] * x[s + 3 + l]) * lam[l, 0]
+    _tension_sigma(x, P, tsig, mdl, tw, TSIG, row, well)
+
+
+@_inline
+def _tension_sigma(x, P, tsig, mdl, tw, TSIG, row, well):
+    """TSIG[row] = ekf.tension_sigma: σ_T_i² = J_i P J_iᵀ + Σ_m (J_τ[i, m] tsig_m)² (the second term only when
+    ``tsig`` has entries), J = ekf.tension_jacobian and J_τ = ekf.tension_torque_jacobian from the λ and G⁻¹
+    that :func:`_tension` left in ``tw`` (term for term; NaN where G took the SVD: ekf.TENSION_COND_MAX)."""
+    a, r, l0, minv, visc = mdl.a, mdl.r, mdl.l0, mdl.minv, mdl.visc
+    f, Ginv, lam, dl, B, J = tw.f, tw.Ginv, tw.lam, tw.dl, tw.B, tw.J
+    n = a.shape[0]
+    s = 3 + n
+    ns = 2 * s
+    if not well:
+        for i in range(n):
+            TSIG[row, i] = np.nan
+        return
+    lsum = 0.0
+    for i in range(n):
+        lsum += lam[i, 0]
+    for j in range(3):
+        acc = 0.0
+        for i in range(n):
+            acc += (x[s + j] - a[i, j]) * lam[i, 0]
+        dl[j] = acc
+    for i in range(n):  # B = db − dG λ, column by column of x = [ṗ; θ̇; p; θ]
+        li = l0[i] + r[i] * x[s + 3 + i]
+        mt = minv[3 + i]
+        for c in range(ns):
+            B[i, c] = 0.0
+        for j in range(3):
+            B[i, j] = 4.0 * x[j]
+            B[i, s + j] = 2.0 * minv[j] * f[j] - 4.0 * minv[j] * (dl[j] + (x[s + j] - a[i, j]) * lsum)
+        B[i, 3 + i] = 2.0 * r[i] * li * mt * visc[i] - 4.0 * r[i] ** 2 * x[3 + i]
+        B[i, s + 3 + i] = -2.0 * r[i] ** 2 * mt * f[3 + i] - 8.0 * r[i] ** 3 * li * mt * lam[i, 0]
+    for i in range(n):  # J = 2 diag(l) G⁻¹ B + 2 r_i λ_i at θ_i
+        li2 = 2.0 * (l0[i] + r[i] * x[s + 3 + i])
+        for c in range(ns):
+            acc = 0.0
+            for m in range(n):
+                acc += Ginv[i, m] * B[m, c]
+            J[i, c] = li2 * acc
+        J[i, s + 3 + i] += 2.0 * r[i] * lam[i, 0]
+    for i in range(n):  # J_i P J_iᵀ
+        var = 0.0
+        for c in range(ns):
+            acc = 0.0
+            for e in range(ns):
+                acc += P[c, e] * J[i, e]
+            var += J[i, c] * acc
+        if tsig.shape[0] > 0:
+            for m in range(n):
+                lm = l0[m] + r[m] * x[s + 3 + m]
+                jt = 2.0 * (l0[i] + r[i] * x[s + 3 + i]) * Ginv[i, m] * (-2.0 * r[m] * lm * minv[3 + m]) * tsig[m]
+                var += jt * jt
+        TSIG[row, i] = math.sqrt(max(var, 0.0))
 
 
 @_inline
@@ -988,8 +1048,8 @@ def run_chunk(k0, k1, N, base, steps, inp, mdl, form, opts, noise, centre, x, P,
     """
     gap, dts, dtn = steps.gap, steps.dts, steps.dtn
     tau_in, theta, obs = inp.tau_in, inp.theta, inp.obs
-    Qd, rdiag, qstep = noise.Qd, noise.rdiag, noise.qstep
-    X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, COVC = out
+    Qd, rdiag, qstep, tsig = noise.Qd, noise.rdiag, noise.qstep, noise.tsig
+    X, SIG, TEN, TSIG, NIS, LDS, NOBS, TP, TC, GAPS, COV, COVC = out
     D, sig_g = cons.D, cons.sig_g
     n = tau_in.shape[1]
     s = 3 + n
@@ -1014,7 +1074,7 @@ def run_chunk(k0, k1, N, base, steps, inp, mdl, form, opts, noise, centre, x, P,
             t0 = _ticks(opts.clock_id)
         # ---- prediction from k−1 (input held over the step: ZOH) ----
         _input(tau_in, k - 1, x, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
-        _tension(x, tau, mdl, tw, TEN, k - 1 - base)  # at the posterior of k−1 under its own input
+        _tension(x, tau, P, tsig, mdl, tw, TEN, TSIG, k - 1 - base)  # at the posterior of k−1 under its own input
         if k == N:
             break
         m_sub, h = _substeps(gap, dts, dtn, k - 1 - base)

@@ -80,6 +80,9 @@ class Tuning:
     quant_step: tuple[float, ...] | None = None
     # the rounding variance R holds per motor (rad²): Δ²/12 times a fitted tuning's r_scale; None: Δ²/12, at most R
     quant_var: tuple[float, ...] | None = None
+    # 1σ of the input torque per motor (N m) that the tuning states (the sensors' tuning: the effort's noise and
+    # the stated model torque, from which its Q is built): the tensions' σ includes it; None: not stated
+    torque_sigma: tuple[float, ...] | None = None
 
     def quant_var_diag(self, n: int) -> np.ndarray:
         """The rounding part of R's diagonal (n,): what :func:`fresh_reading` replaces (0 where not quantised)."""
@@ -130,6 +133,8 @@ class EstimateResult:
     # (N, 2s(2s+1)/2) packed D Σ_g Dᵀ, the stated geometry uncertainty's part of the covariance (core.consider),
     # when the robot states one and P is recorded: ``cov`` stays P (the smoother's), ``sigma`` includes it
     cov_consider: np.ndarray | None = None
+    # (N, n) 1σ of ``tension`` linearised under the filter's P (:func:`tension_sigma`); the smoother leaves both
+    tension_sigma: np.ndarray | None = None
 
     @property
     def s(self) -> int:
@@ -219,6 +224,82 @@ def _tension(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
     s = robot.s
     qd, q = x[:s], x[s:]
     return tensions(robot, q, ideal_multipliers(robot, q, qd, generalized_forces(robot, qd, tau)))
+
+
+TENSION_COND_MAX = 1e6  # κ_F(G) from which λ is a minimum-norm least-squares solution (the compiled _tension's cut)
+
+
+def tension_jacobian(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """J = ∂T/∂x (n × 2s) of :func:`_tension` at x, the input ``tau`` held (as A_d of eq 35 holds it).
+
+    T_i = 2 l_i λ_i, G λ = b with G = Φ_q M⁻¹ Φ_qᵀ (eq 42's Φ_q) and b = Φ_q M⁻¹ f + Φ̇_q q̇, so
+    dλ = G⁻¹ (db − dG λ) and dT_i = 2 l_i dλ_i + 2 r_i λ_i dθ_i. Per column of x = [ṗ; θ̇; p; θ]
+    (d_i = p − a_i, l_i = l0_i + r_i θ_i, m_j the diagonal of M⁻¹, c_i the viscous friction):
+
+    * ṗ_j: db_i = 4 ṗ_j (the 2|ṗ|² of Φ̇_q q̇), dG = 0;
+    * θ̇_i: db_i = 2 r_i l_i m_{3+i} c_i − 4 r_i² θ̇_i;
+    * p_j: db_i = 2 m_j f_j, (dG λ)_i = 4 m_j (Σ_l d_lj λ_l + d_ij Σ_l λ_l);
+    * θ_i: db_i = −2 r_i² m_{3+i} f_{3+i}, (dG λ)_i = 8 r_i³ l_i m_{3+i} λ_i.
+
+    All NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
+    length), where λ is a least-squares solution whose derivative this is not.
+    """
+    n, s = robot.n, robot.s
+    qd, q = x[:s], x[s:]
+    minv, r = 1.0 / robot.mass_diag, robot.winch_radius
+    mt = minv[3:]
+    l = robot.l0 + r * q[3:]
+    d = q[:3] - robot.exit_points
+    f = generalized_forces(robot, qd, tau)
+    Pq = phi_q(robot, q)
+    G = (Pq * minv) @ Pq.T
+    J = np.full((n, 2 * s), np.nan)
+    try:
+        Ginv = np.linalg.inv(G)
+    except np.linalg.LinAlgError:
+        return J
+    if not np.linalg.norm(G) * np.linalg.norm(Ginv) < TENSION_COND_MAX:
+        return J
+    lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
+    i = np.arange(n)
+    B = np.zeros((n, 2 * s))
+    B[:, :3] = 4.0 * qd[:3]
+    B[i, 3 + i] = 2.0 * r * l * mt * robot.viscous_friction - 4.0 * r**2 * qd[3:]
+    B[:, s:s + 3] = 2.0 * minv[:3] * f[:3] - 4.0 * minv[:3] * (d.T @ lam + d * lam.sum())
+    B[i, s + 3 + i] = -2.0 * r**2 * mt * f[3:] - 8.0 * r**3 * l * mt * lam
+    J = 2.0 * l[:, None] * (Ginv @ B)
+    J[i, s + 3 + i] += 2.0 * r * lam
+    return J
+
+
+def tension_torque_jacobian(robot: Robot, x: np.ndarray) -> np.ndarray:
+    """J_τ = ∂T/∂τ (n × n) of :func:`_tension`: τ enters b through Φ_q M⁻¹ f, f_{3+m} = τ_m − c_m θ̇_m, so
+    J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m} (notation of :func:`tension_jacobian`; NaN likewise)."""
+    s = robot.s
+    q = x[s:]
+    minv, r = 1.0 / robot.mass_diag, robot.winch_radius
+    l = robot.l0 + r * q[3:]
+    Pq = phi_q(robot, q)
+    G = (Pq * minv) @ Pq.T
+    try:
+        Ginv = np.linalg.inv(G)
+    except np.linalg.LinAlgError:
+        return np.full((robot.n, robot.n), np.nan)
+    if not np.linalg.norm(G) * np.linalg.norm(Ginv) < TENSION_COND_MAX:
+        return np.full((robot.n, robot.n), np.nan)
+    return 2.0 * l[:, None] * Ginv * (-2.0 * r * l * minv[3:])
+
+
+def tension_sigma(robot: Robot, x: np.ndarray, tau: np.ndarray, P: np.ndarray,
+                  torque_sigma: np.ndarray | None = None) -> np.ndarray:
+    """1σ of the tensions of :func:`_tension`, linearised: σ_T_i² = J_i P J_iᵀ + Σ_m (J_τ[i, m] σ_τ_m)² with
+    J = :func:`tension_jacobian` under the state covariance P and J_τ = :func:`tension_torque_jacobian` under the
+    input torque's independent 1σ ``torque_sigma`` per motor (:attr:`Tuning.torque_sigma`; None: the state's alone)."""
+    J = tension_jacobian(robot, x, tau)
+    var = np.einsum("ia,ab,ib->i", J, P, J)
+    if torque_sigma is not None:
+        var = var + ((tension_torque_jacobian(robot, x) * torque_sigma) ** 2).sum(axis=1)
+    return np.sqrt(np.maximum(var, 0.0))
 
 
 def transition_jacobian(
@@ -676,6 +757,8 @@ def run_filter(
     X = np.empty((N, ns))
     SIG = np.empty((N, ns))
     TEN = np.full((N, n), np.nan)
+    TSIG = np.full((N, n), np.nan)
+    tsig_in = None if cfg.tuning.torque_sigma is None else np.asarray(cfg.tuning.torque_sigma, dtype=float)
     NIS = np.full(N, np.nan)
     LDS = np.full(N, np.nan)
     NOBS = np.zeros(N, dtype=int)
@@ -704,6 +787,7 @@ def run_filter(
         t0 = perf()
         tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg, x[s + 3:])
         TEN[k - 1] = _tension(robot, x, tau)  # at the posterior of k−1 under its own input
+        TSIG[k - 1] = tension_sigma(robot, x, tau, P, tsig_in)
         m_sub, dt = steps.substeps(k - 1)
         GAPS[k] = bool(steps.is_gap[k - 1])
         if D is not None:
@@ -733,11 +817,13 @@ def run_filter(
             COVC[k] = pack_upper(consider.consider_cov(D, sig_g))
         if progress is not None and k % step_report == 0:
             progress(step_report)
-    TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg, x[s + 3:]))
+    tau = input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg, x[s + 3:])
+    TEN[N - 1], TSIG[N - 1] = _tension(robot, x, tau), tension_sigma(robot, x, tau, P, tsig_in)
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
-                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV, log_det_s=LDS, cov_consider=COVC)
+                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV, log_det_s=LDS, cov_consider=COVC,
+                          tension_sigma=TSIG)
 
 
 def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray, P_s: np.ndarray):

@@ -181,13 +181,15 @@ def run_filter_fast(
     N = np.shape(t)[0]
     n, ns = robot.n, 2 * robot.s
     full = EstimateResult(t=np.asarray(t, dtype=float), x=np.empty((N, ns)), sigma=np.empty((N, ns)),
-                          tension=np.empty((N, n)), nis=np.empty(N), log_det_s=np.empty(N),
+                          tension=np.empty((N, n)), tension_sigma=np.empty((N, n)), nis=np.empty(N),
+                          log_det_s=np.empty(N),
                           n_obs=np.empty(N, dtype=int),
                           predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n,
                           cov=np.empty((N, ns * (ns + 1) // 2)) if record_cov else None,
                           cov_consider=(np.empty((N, ns * (ns + 1) // 2))
                                         if record_cov and robot.consider_sigma() is not None else None))
-    names = ("x", "sigma", "tension", "nis", "log_det_s", "n_obs", "predict_s", "correct_s", "gaps") + \
+    names = ("x", "sigma", "tension", "tension_sigma", "nis", "log_det_s", "n_obs", "predict_s", "correct_s",
+             "gaps") + \
         (("cov",) if record_cov else ()) + (("cov_consider",) if full.cov_consider is not None else ())
     for start, part in iter_filter_fast(robot, t, theta_meas, effort, effort_kind, x0, cfg, chunk=chunk,
                                         timed=timed, record_cov=record_cov):
@@ -236,7 +238,9 @@ def iter_filter_fast(
     opts = _options(K, cfg, timed)
     qstep = np.stack([cfg.tuning.quant_step if cfg.tuning.quant_step is not None else np.zeros(n),
                       cfg.tuning.quant_var_diag(n)])  # Δ and R's rounding part per motor
-    noise = K.Noise(_f64(cfg.tuning.q.diag(n)), _f64(cfg.tuning.r_diag(n)), _f64(qstep))
+    ts = cfg.tuning.torque_sigma  # the input torque's stated 1σ, for the tensions' σ (none: no entries)
+    noise = K.Noise(_f64(cfg.tuning.q.diag(n)), _f64(cfg.tuning.r_diag(n)), _f64(qstep),
+                    _f64(np.zeros(0) if ts is None else ts))
     centre = _f64(robot.exit_points.mean(axis=0))
     meta = {"engine": "numba", "clock": K.CLOCK_NAME}
 
@@ -261,7 +265,7 @@ def iter_filter_fast(
         rows = k1 - k0 + 1  # samples k0 − 1 … k1 − 1
         # empty (zeroed: NOBS, GAPS), every row filled by the kernel: no numpy loop here, which would hand the
         # GIL to a writer and wait for it back (benchmarks/bench_stream.py)
-        X, SIG, TEN = np.empty((rows, ns)), np.empty((rows, ns)), np.empty((rows, n))
+        X, SIG, TEN, TSIG = np.empty((rows, ns)), np.empty((rows, ns)), np.empty((rows, n)), np.empty((rows, n))
         NIS, LDS, TP, TC = np.empty(rows), np.empty(rows), np.empty(rows), np.empty(rows)
         NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
         COV = np.empty((rows if record_cov else 0, nc))
@@ -274,8 +278,8 @@ def iter_filter_fast(
         # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1), sub-stepped in the kernel
         gap, dts = steps.is_gap[k0 - 1:k1 - 1], steps.dts[k0 - 1:k1 - 1]
         status, k = K.run_chunk(k0, k1, N, k0 - 1, K.Steps(gap, dts, float(steps.dt_nominal)), inp, mdl, form, opts,
-                                noise, centre, x, P, K.Outputs(X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, COVC),
-                                cons)
+                                noise, centre, x, P, K.Outputs(X, SIG, TEN, TSIG, NIS, LDS, NOBS, TP, TC, GAPS, COV,
+                                                                            COVC), cons)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
         last = k1 >= N
@@ -283,7 +287,8 @@ def iter_filter_fast(
         if not last:
             carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m], LDS[m],
                      COV[m].copy() if record_cov else None, COVC[m].copy() if rec_c else None)
-        yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m], nis=NIS[:m],
+        yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m],
+                                     tension_sigma=TSIG[:m], nis=NIS[:m],
                                      log_det_s=LDS[:m], n_obs=NOBS[:m].astype(int, copy=False), predict_s=TP[:m],
                                      correct_s=TC[:m],
                                      gaps=GAPS[:m], n=n, meta=dict(meta), cov=COV[:m] if record_cov else None,

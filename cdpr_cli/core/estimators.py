@@ -95,6 +95,7 @@ def cut(res: EstimateResult, a: int, b: int) -> EstimateResult:
         return None if v is None else v[a:b]
 
     return EstimateResult(t=res.t[a:b], x=res.x[a:b], sigma=res.sigma[a:b], tension=res.tension[a:b],
+                          tension_sigma=rows(res.tension_sigma),
                           nis=res.nis[a:b], log_det_s=rows(res.log_det_s), n_obs=res.n_obs[a:b],
                           predict_s=res.predict_s[a:b], correct_s=res.correct_s[a:b], gaps=res.gaps[a:b], n=res.n,
                           meta=res.meta, cov=rows(res.cov), x_smooth=rows(res.x_smooth),

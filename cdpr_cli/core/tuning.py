@@ -192,4 +192,6 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
     quant = tuple(map(float, angles.step)) if np.any(angles.step > 0) else None
     return Tuning(q=q, r=r_out, p0=spec.p0, name=name,
                   constraints=Constraints(spec.constraint_phi, spec.constraint_phi_dot), notes=notes,
-                  quant_step=quant, quant_var=tuple(map(float, spec.r_scale * angles.step**2 / 12.0)))
+                  quant_step=quant, quant_var=tuple(map(float, spec.r_scale * angles.step**2 / 12.0)),
+                  torque_sigma=tuple(map(float, np.sqrt(np.broadcast_to(torque_noise, (robot.n,)) ** 2
+                                                        + spec.model_torque**2))))

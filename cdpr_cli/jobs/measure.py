@@ -93,6 +93,7 @@ class Measure:
         self.fk_pos, self.fk_vel = metrics.ErrorAccumulator(), metrics.ErrorAccumulator()
         self.theta_err, self.omega_err = metrics.ErrorAccumulator(n), metrics.ErrorAccumulator(n)
         self.tension_err = metrics.ErrorAccumulator(n, per_column=True)
+        self.tension_inside, self.tension_n = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
         self.cv = metrics.ConstraintAccumulator()
         self.inside = None
         if prep.band is not None:
@@ -139,6 +140,11 @@ class Measure:
                                    ("tension", self.tension_err, part.tension)):
                 if getattr(tr, name) is not None:
                     acc.add(est, getattr(tr, name)[start:end])
+            if tr.tension is not None and part.tension_sigma is not None:  # ±2σ coverage, per cable
+                d, two = np.abs(part.tension - tr.tension[start:end]), 2.0 * part.tension_sigma
+                ok = np.isfinite(d) & np.isfinite(two)
+                self.tension_inside += np.count_nonzero(ok & (d <= two), axis=0)
+                self.tension_n += np.count_nonzero(ok, axis=0)
         if self.trajectory is not None:
             self.trajectory.add(part.t, part.p, part.v)
         self.pos.add(part.p, ref_p)
@@ -168,7 +174,8 @@ class Measure:
         self.negative.add(part.t, part.tension)
         if self.inside is not None:
             self.inside.add(part.p, fk_p)
-        return {**_table(part, ref_p, ref_v, fk_p, fk_v), **nees}
+        ref_t = tr.tension[start:end] if tr is not None and tr.tension is not None else None
+        return {**_table(part, ref_p, ref_v, fk_p, fk_v, ref_t), **nees}
 
     def check(self) -> None:
         """The innovations' tests over the whole run (:func:`check_innovations`, :class:`CableInnovations`)."""
@@ -292,6 +299,9 @@ def truth_metrics(tr, meas: Measure) -> dict:  # noqa: ANN001 - a Truth or None
     if tr.tension is not None:
         out["tension_error"] = {"rms": [float(v) for v in meas.tension_err.rms()],
                                 "max": [float(v) for v in meas.tension_err.max()]}
+        if meas.tension_n.any():
+            out["tension_error"]["coverage_2sigma"] = [float(a / n) if n else None for a, n in
+                                                       zip(meas.tension_inside, meas.tension_n, strict=True)]
     return out
 
 
@@ -321,7 +331,8 @@ def _json_clean(obj):
     return obj
 
 
-def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v) -> dict[str, np.ndarray]:
+def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v, ref_tension=None) -> dict[str, np.ndarray]:  # noqa: ANN001
+    """A part's table columns; ``ref_tension`` the log's true tensions (``ref_tension_i``), when it has them."""
     n = res.n
     s = 3 + n
     cols: dict[str, np.ndarray] = {"t": res.t}
@@ -343,6 +354,9 @@ def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v) -> dict[str, np.ndarra
         cols[f"sigma_theta_{i + 1}"] = res.sigma[:, s + 3 + i]
     for i in range(n):
         cols[f"sigma_omega_{i + 1}"] = res.sigma[:, 3 + i]
+    if res.tension_sigma is not None:
+        for i in range(n):
+            cols[f"sigma_tension_{i + 1}"] = res.tension_sigma[:, i]
     cols["nis"] = res.nis
     if res.x_smooth is not None:  # the smoothed estimate next to the filtered one
         for j, a in enumerate("xyz"):
@@ -359,4 +373,7 @@ def _table(res: EstimateResult, ref_p, ref_v, fk_p, fk_v) -> dict[str, np.ndarra
         vel = ref_v if name == "ref" else fk_v
         for j, a in enumerate("xyz"):
             cols[f"{name}_v{a}"] = vel[:, j]
+    if ref_tension is not None:
+        for i in range(n):
+            cols[f"ref_tension_{i + 1}"] = ref_tension[:, i]
     return cols

@@ -59,7 +59,7 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
                     stop: threading.Event | None = None) -> Iterator[tuple[int, EstimateResult]]:
     """The filter's parts with their RTS-smoothed state and σ, in order, for a log of any length.
 
-    The forward pass spills each part's posteriors (x, packed P, tension, NIS, counts, timings: ~1 kB a
+    The forward pass spills each part's posteriors (x, packed P, tension and its σ, NIS, counts, timings: ~1 kB a
     sample) to an unlinked temporary file next to the output; the backward pass reads them back a
     part at a time in reverse and spills the smoothed x and σ to a second one; the parts are then read
     forward and yielded. Memory: one part of matrices at a time; both files vanish when closed, on
@@ -70,7 +70,7 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
     n, ns = prep.robot.n, 2 * prep.robot.s
     nc = ns * (ns + 1) // 2
     ncc = nc if prep.record_cov and prep.model_robot.consider_sigma() is not None else 0  # packed D Σ_g Dᵀ
-    width = ns + nc + n + 5 + ncc
+    width = ns + nc + 2 * n + 5 + ncc
     meta: dict = {}
     bounds: list[tuple[int, int]] = []
     with tempfile.TemporaryFile(dir=where, prefix=".cdpr-spill-") as fwd, \
@@ -79,6 +79,7 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
             m = part.t.shape[0]
             rec = np.empty((m, width))
             rec[:, :ns], rec[:, ns:ns + nc], rec[:, ns + nc:ns + nc + n] = part.x, part.cov, part.tension
+            rec[:, ns + nc + n + ncc:ns + nc + 2 * n + ncc] = part.tension_sigma
             rec[:, -5], rec[:, -4], rec[:, -3], rec[:, -2] = part.nis, part.n_obs, part.predict_s, part.correct_s
             rec[:, -1] = part.gaps
             if ncc:
@@ -109,7 +110,9 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
             cc = rec[:, ns + nc + n:ns + nc + n + ncc] if ncc else None
             var = cov[:, _diagonal(ns)] + (0.0 if cc is None else cc[:, _diagonal(ns)])
             yield a, EstimateResult(t=t[a:b], x=x, sigma=np.sqrt(np.maximum(var, 0.0)), cov_consider=cc,
-                                    tension=rec[:, ns + nc:ns + nc + n], nis=rec[:, -5], n_obs=rec[:, -4].astype(int),
+                                    tension=rec[:, ns + nc:ns + nc + n],
+                                    tension_sigma=rec[:, ns + nc + n + ncc:ns + nc + 2 * n + ncc], nis=rec[:, -5],
+                                    n_obs=rec[:, -4].astype(int),
                                     predict_s=rec[:, -3], correct_s=rec[:, -2], gaps=rec[:, -1].astype(bool), n=n,
                                     meta=meta, cov=cov, x_smooth=smo[:, :ns], sigma_smooth=smo[:, ns:])
 

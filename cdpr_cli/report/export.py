@@ -189,7 +189,8 @@ def _stamp_shift(t: np.ndarray, t0_ns: int, path: Path) -> int:
 def estimate_fields(n: int, names: list[str] | None = None) -> list[tuple[str, int, str, list[str]]]:
     """The fields of estimate.mcap's ``cdpr/msg/Estimate`` message for ``n`` motors: (name, array length or
     0 for a scalar, comment, the estimate.csv columns it holds); with the table's column ``names``, also
-    the optional ones it has (``--smoother rts``'s smoothed state and σ, the NEES against truth)."""
+    the optional ones it has (the tensions' σ and truth, ``--smoother rts``'s smoothed state and σ, the NEES
+    against truth)."""
     def axes(prefix: str) -> list[str]:
         return [f"{prefix}{a}" for a in "xyz"]
 
@@ -207,7 +208,9 @@ def estimate_fields(n: int, names: list[str] | None = None) -> list[tuple[str, i
             ("reference_v", 3, "reference velocity, m/s", axes("ref_v")),
             ("fk_p", 3, "FK1234 position, m (NaN: infeasible)", axes("fk_")),
             ("fk_v", 3, "FK1234 velocity, m/s", axes("fk_v"))] + [
-        f for f in (("smoothed_p", 3, "RTS-smoothed position, m", axes("smoothed_")),
+        f for f in (("sigma_tension", n, "cable tension std (linearised), N", motors("sigma_tension")),
+                    ("reference_tension", n, "true cable tension, N", motors("ref_tension")),
+                    ("smoothed_p", 3, "RTS-smoothed position, m", axes("smoothed_")),
                     ("smoothed_v", 3, "RTS-smoothed velocity, m/s", axes("smoothed_v")),
                     ("smoothed_sigma_p", 3, "RTS-smoothed position std, m", axes("smoothed_sigma_")),
                     ("smoothed_sigma_v", 3, "RTS-smoothed velocity std, m/s", axes("smoothed_sigma_v")),
