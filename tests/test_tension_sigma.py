@@ -1,4 +1,4 @@
-"""The tensions' σ (cdpr_cli/core/ekf.py ``tension_jacobian``, ``tension_sigma``): J = ∂T/∂x against central
+"""The tensions' σ (cdpr_cli/core/ekf.py ``tension_jacobians``, ``tension_sigma``): J = ∂T/∂x against central
 differences, the tension of a robot at rest against the structure-matrix statics, σ_T against a Monte Carlo
 of T(x) over N(x, P), and on simulated logs the table's ``sigma_tension_i`` and ``ref_tension_i`` (the
 simulator's true tensions) with the error inside ±2σ as often as a Gaussian's."""
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from test_ekf import holding
 
-from cdpr_cli.core.ekf import _tension, tension_jacobian, tension_sigma, tension_torque_jacobian
+from cdpr_cli.core.ekf import _tension, tension_jacobians, tension_sigma
 from cdpr_cli.core.model import consistent_state
 
 TUNINGS = Path(__file__).resolve().parents[1] / "cdpr_cli" / "tunings"
@@ -41,9 +41,8 @@ def test_jacobian_is_the_central_difference_one(paper_robot):
     r = paper_robot
     rng = np.random.default_rng(3)
     x, tau = _moving_state(r, rng), rng.normal(0.5, 0.2, r.n)
-    J = tension_jacobian(r, x, tau)
+    J, Jt = tension_jacobians(r, x, tau)
     np.testing.assert_allclose(J, _central(lambda y: _tension(r, y, tau), x), rtol=0, atol=1e-7 * np.abs(J).max())
-    Jt = tension_torque_jacobian(r, x)
     Jt_num = np.column_stack([(_tension(r, x, tau + e) - _tension(r, x, tau - e)) / 2e-6 for e in 1e-6 * np.eye(r.n)])
     np.testing.assert_allclose(Jt, Jt_num, rtol=0, atol=1e-7 * np.abs(Jt).max())
 

@@ -426,7 +426,7 @@ def _tension(x, tau, P, tsig, mdl, tw, TEN, TSIG, row):
 @_inline
 def _tension_sigma(x, P, tsig, mdl, tw, TSIG, row, well):
     """TSIG[row] = ekf.tension_sigma: σ_T_i² = J_i P J_iᵀ + Σ_m (J_τ[i, m] tsig_m)² (the second term only when
-    ``tsig`` has entries), J = ekf.tension_jacobian and J_τ = ekf.tension_torque_jacobian from the λ and G⁻¹
+    ``tsig`` has entries), J = ekf.tension_jacobians' J and J_τ from the λ and G⁻¹
     that :func:`_tension` left in ``tw`` (term for term; NaN where G took the SVD: ekf.TENSION_COND_MAX)."""
     a, r, l0, minv, visc = mdl.a, mdl.r, mdl.l0, mdl.minv, mdl.visc
     f, Ginv, lam, dl, B, J = tw.f, tw.Ginv, tw.lam, tw.dl, tw.B, tw.J

@@ -229,20 +229,22 @@ def _tension(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
 TENSION_COND_MAX = 1e6  # κ_F(G) from which λ is a minimum-norm least-squares solution (the compiled _tension's cut)
 
 
-def tension_jacobian(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """J = ∂T/∂x (n × 2s) of :func:`_tension` at x, the input ``tau`` held (as A_d of eq 35 holds it).
+def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """J = ∂T/∂x (n × 2s) and J_τ = ∂T/∂τ (n × n) of :func:`_tension` at x under the input ``tau``.
 
     T_i = 2 l_i λ_i, G λ = b with G = Φ_q M⁻¹ Φ_qᵀ (eq 42's Φ_q) and b = Φ_q M⁻¹ f + Φ̇_q q̇, so
     dλ = G⁻¹ (db − dG λ) and dT_i = 2 l_i dλ_i + 2 r_i λ_i dθ_i. Per column of x = [ṗ; θ̇; p; θ]
-    (d_i = p − a_i, l_i = l0_i + r_i θ_i, m_j the diagonal of M⁻¹, c_i the viscous friction):
+    (d_i = p − a_i, l_i = l0_i + r_i θ_i, m_j the diagonal of M⁻¹, c_i the viscous friction), the input held
+    (as A_d of eq 35 holds it):
 
     * ṗ_j: db_i = 4 ṗ_j (the 2|ṗ|² of Φ̇_q q̇), dG = 0;
     * θ̇_i: db_i = 2 r_i l_i m_{3+i} c_i − 4 r_i² θ̇_i;
     * p_j: db_i = 2 m_j f_j, (dG λ)_i = 4 m_j (Σ_l d_lj λ_l + d_ij Σ_l λ_l);
-    * θ_i: db_i = −2 r_i² m_{3+i} f_{3+i}, (dG λ)_i = 8 r_i³ l_i m_{3+i} λ_i.
+    * θ_i: db_i = −2 r_i² m_{3+i} f_{3+i}, (dG λ)_i = 8 r_i³ l_i m_{3+i} λ_i;
 
-    All NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
-    length), where λ is a least-squares solution whose derivative this is not.
+    and τ_m enters b through f_{3+m} = τ_m − c_m θ̇_m: J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m}.
+    Both NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
+    length), where λ is a least-squares solution whose derivative these are not.
     """
     n, s = robot.n, robot.s
     qd, q = x[:s], x[s:]
@@ -253,13 +255,13 @@ def tension_jacobian(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray
     f = generalized_forces(robot, qd, tau)
     Pq = phi_q(robot, q)
     G = (Pq * minv) @ Pq.T
-    J = np.full((n, 2 * s), np.nan)
+    nan = np.full((n, 2 * s), np.nan), np.full((n, n), np.nan)
     try:
         Ginv = np.linalg.inv(G)
     except np.linalg.LinAlgError:
-        return J
-    if not np.linalg.norm(G) * np.linalg.norm(Ginv) < TENSION_COND_MAX:
-        return J
+        return nan
+    if not np.sqrt(np.sum(G * G) * np.sum(Ginv * Ginv)) < TENSION_COND_MAX:
+        return nan
     lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
     i = np.arange(n)
     B = np.zeros((n, 2 * s))
@@ -267,38 +269,21 @@ def tension_jacobian(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray
     B[i, 3 + i] = 2.0 * r * l * mt * robot.viscous_friction - 4.0 * r**2 * qd[3:]
     B[:, s:s + 3] = 2.0 * minv[:3] * f[:3] - 4.0 * minv[:3] * (d.T @ lam + d * lam.sum())
     B[i, s + 3 + i] = -2.0 * r**2 * mt * f[3:] - 8.0 * r**3 * l * mt * lam
-    J = 2.0 * l[:, None] * (Ginv @ B)
+    GL = 2.0 * l[:, None] * Ginv
+    J = GL @ B
     J[i, s + 3 + i] += 2.0 * r * lam
-    return J
-
-
-def tension_torque_jacobian(robot: Robot, x: np.ndarray) -> np.ndarray:
-    """J_τ = ∂T/∂τ (n × n) of :func:`_tension`: τ enters b through Φ_q M⁻¹ f, f_{3+m} = τ_m − c_m θ̇_m, so
-    J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m} (notation of :func:`tension_jacobian`; NaN likewise)."""
-    s = robot.s
-    q = x[s:]
-    minv, r = 1.0 / robot.mass_diag, robot.winch_radius
-    l = robot.l0 + r * q[3:]
-    Pq = phi_q(robot, q)
-    G = (Pq * minv) @ Pq.T
-    try:
-        Ginv = np.linalg.inv(G)
-    except np.linalg.LinAlgError:
-        return np.full((robot.n, robot.n), np.nan)
-    if not np.linalg.norm(G) * np.linalg.norm(Ginv) < TENSION_COND_MAX:
-        return np.full((robot.n, robot.n), np.nan)
-    return 2.0 * l[:, None] * Ginv * (-2.0 * r * l * minv[3:])
+    return J, GL * (-2.0 * r * l * mt)
 
 
 def tension_sigma(robot: Robot, x: np.ndarray, tau: np.ndarray, P: np.ndarray,
                   torque_sigma: np.ndarray | None = None) -> np.ndarray:
     """1σ of the tensions of :func:`_tension`, linearised: σ_T_i² = J_i P J_iᵀ + Σ_m (J_τ[i, m] σ_τ_m)² with
-    J = :func:`tension_jacobian` under the state covariance P and J_τ = :func:`tension_torque_jacobian` under the
-    input torque's independent 1σ ``torque_sigma`` per motor (:attr:`Tuning.torque_sigma`; None: the state's alone)."""
-    J = tension_jacobian(robot, x, tau)
-    var = np.einsum("ia,ab,ib->i", J, P, J)
+    J, J_τ of :func:`tension_jacobians`, P the state's covariance and ``torque_sigma`` the input torque's
+    independent 1σ per motor (:attr:`Tuning.torque_sigma`; None: the state's part alone)."""
+    J, Jt = tension_jacobians(robot, x, tau)
+    var = np.sum((J @ P) * J, axis=1)
     if torque_sigma is not None:
-        var = var + ((tension_torque_jacobian(robot, x) * torque_sigma) ** 2).sum(axis=1)
+        var = var + np.sum((Jt * torque_sigma) ** 2, axis=1)
     return np.sqrt(np.maximum(var, 0.0))
 
 
