@@ -185,6 +185,30 @@ def test_the_pose_encoder_gives_mcap_ros2s_bytes(frame_id):
         assert msg == expect
 
 
+def test_the_patched_messages_are_the_sdks_own_bytes():
+    """PatchedMessages (a layout encoded by the SDK once, each frame's stamp and doubles written in) gives the
+    SDK's encode() of every frame: stamps whose varints take 0 (a zero field, left out) to 5 bytes, values with
+    exact zeros (left out: those frames are the SDK's), NaN and infinities, the cables' scene and its ellipsoid."""
+    import foxglove
+
+    scene = fs.FoxgloveScene(foxglove.Context(), np.array([[0.0, 0.0, 2.0], [2.0, 0.0, 2.0], [2.0, 2.0, 2.0]]),
+                             ["a", "b", "c"], 0.0)
+    rng = np.random.default_rng(4)
+    stamps = np.concatenate([[0, 1, 127, 128, 10**9, 10**9 + 1, 2**31 * 10**9 + 5, (2**32 - 1) * 10**9 + 999_999_999],
+                             1_798_113_600_250_000_000 + 20_000_000 * np.arange(300)]).astype(np.int64)
+    values = rng.normal(size=(stamps.size, 10))
+    values[3, 1] = 0.0
+    values[4, 7] = -0.0
+    values[5, 0], values[6, 2], values[7, 9] = np.nan, np.inf, -np.inf
+    for enc, build, width in ((scene._tf_msgs, scene._transform, 3), (scene._scene_msgs[3], scene._robot, 3),
+                              (scene._scene_msgs[10], scene._robot, 10)):
+        got = enc.encode(stamps, values[:, :width])
+        for ns, v, msg in zip(stamps.tolist(), values[:, :width].tolist(), got, strict=True):
+            assert msg == build(fm.Timestamp(sec=ns // 10**9, nsec=ns % 10**9), v).encode()
+        # every layout patched but the empty stamp's (t = 0: two bytes, too short to find)
+        assert [k for k, lay in enc.layouts.items() if lay is None] == [(0, 0)] and len(enc.layouts) >= 6
+
+
 def test_display_clock_takes_the_first_sample_of_each_interval_across_parts():
     t = np.array([0.0, 0.004, 0.019, 0.02, 0.021, 0.05, 0.0601, 0.06, 0.5])  # (not sorted at 0.06: no matter)
     c = fs.DisplayClock(0.0, 50.0)

@@ -11,15 +11,21 @@ first sample of each 1/DISPLAY_HZ interval of the log's time, every sample of a 
   cable names and the end effector (a sphere locked to its frame: the transforms move it); per display
   frame the cables (exit point → end effector) and the 2σ position ellipsoid (:func:`ellipsoids`).
 
-The foxglove.* messages are the SDK's own schema types (protobuf, Foxglove's published schemas), encoded
-by the SDK. The pose messages are encoded a block at a time by numpy (:func:`encode_poses`), the
-bytes mcap_ros2's CDR encoder gives for each (tests/test_foxglove_scene.py checks it bit for bit): that
-encoder builds one message in ~15-30 µs of Python, more than the whole cost of a display frame here.
+The foxglove.* messages are the SDK's own schema types (protobuf, Foxglove's published schemas), in the bytes
+the SDK's encoder gives: each layout of a message (the lengths of its stamp's varints) is encoded by the SDK
+once and the frames' numbers are then written into copies of those bytes a block at a time
+(:class:`PatchedMessages`; a frame with a double the encoder would leave out, an exact 0.0, is the SDK's own
+encoding). The pose messages are encoded a block at a time by numpy (:func:`encode_poses`), the bytes
+mcap_ros2's CDR encoder gives for each (tests/test_foxglove_scene.py checks both bit for bit): that encoder
+builds one message in ~15-30 µs of Python, more than the whole cost of a display frame here.
 """
 
 from __future__ import annotations
 
 import json
+import struct
+from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +75,125 @@ def encode_poses(stamps_ns: np.ndarray, p: np.ndarray, frame_id: str = WORLD) ->
     rows["frame_id"] = np.void(frame_id.encode("utf-8") + b"\0")
     rows["pose"][:, :3], rows["pose"][:, 6] = p, 1.0
     return rows.view(f"V{dt.itemsize}").tolist()
+
+
+def varint_lengths(v: np.ndarray) -> np.ndarray:
+    """Bytes of protobuf's varint of each non-negative ``v`` (int64), 0 for 0 (proto3 leaves a zero field out)."""
+    v = np.asarray(v, dtype=np.int64)
+    n = (v != 0).astype(np.int64)
+    for j in range(1, 10):
+        n += v >= (1 << (7 * j)) if 7 * j < 63 else 0
+    return n
+
+
+def _varint(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, v = v & 0x7F, v >> 7
+        out.append(b | (0x80 if v else 0))
+        if not v:
+            return bytes(out)
+
+
+def _timestamp_field(sec: int, nsec: int) -> bytes:
+    """Field 1 (a google.protobuf.Timestamp, as foxglove's messages hold their stamp) as protobuf encodes it."""
+    body = (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nsec) if nsec else b"")
+    return b"\x0a" + _varint(len(body)) + body
+
+
+# the doubles a layout is encoded with, to find where each frame's numbers go: far from any number drawn
+_SENTINELS = [float.fromhex(f"0x1.{j + 1:x}a5c3e9f0b7d1p-913") for j in range(32)]
+
+
+class PatchedMessages:
+    """Protobuf messages of one kind, as the SDK encodes them, a block of frames at a time.
+
+    ``build(timestamp, values)`` makes the SDK message of a frame (a foxglove Timestamp, ``width`` floats) whose
+    only varying parts are its stamp (field 1) and those doubles. Protobuf writes a double as a tag and 8 bytes
+    (left out when 0.0) and the stamp's seconds and nanoseconds as varints, so the frames whose stamps' varints
+    have the same lengths have one layout: it is encoded by the SDK once, with sentinel doubles that show where
+    each value goes (and checked against the SDK's own bytes of a real frame), then copied for each frame and
+    the frame's stamp and values written in. Frames with a 0.0 among their values, or a layout that cannot be
+    found so, are encoded by the SDK frame by frame.
+    """
+
+    def __init__(self, build: Callable, width: int) -> None:
+        from foxglove.messages import Timestamp
+
+        self.build, self.width, self.Timestamp = build, width, Timestamp
+        self.layouts: dict[tuple[int, int], tuple | None] = {}
+
+    def _sdk(self, sec: int, nsec: int, values: list[float]) -> bytes:
+        return self.build(self.Timestamp(sec=sec, nsec=nsec), values).encode()
+
+    def _layout(self, sec: int, nsec: int, values: list[float]):  # noqa: ANN202 - (template, stamp at, doubles at)
+        """The layout of frames stamped like (``sec``, ``nsec``): its bytes, where the stamp's varints start and
+        where each value goes (a value may appear more than once); None when not found unambiguously."""
+        sent = _SENTINELS[: self.width]
+        tmpl = self._sdk(sec, nsec, sent)
+        stamp = _timestamp_field(sec, nsec)
+        if len(stamp) < 4 or tmpl.count(stamp) != 1:
+            return None
+        at = []
+        for v in sent:
+            pat = struct.pack("<d", v)
+            hits, i = [], tmpl.find(pat)
+            while i >= 0:
+                hits.append(i)
+                i = tmpl.find(pat, i + 1)
+            if not hits:
+                return None
+            at.append(hits)
+        lay = (np.frombuffer(tmpl, dtype=np.uint8).copy(), tmpl.index(stamp) + 2, at)
+        real = self._sdk(sec, nsec, values)
+        if self._fill(lay, np.array([sec]), np.array([nsec]), np.array([values], dtype=float))[0] != real:
+            return None
+        return lay
+
+    @staticmethod
+    def _fill(lay, sec: np.ndarray, nsec: np.ndarray, values: np.ndarray) -> list[bytes]:  # noqa: ANN001
+        tmpl, at, where = lay
+        g, L = values.shape[0], tmpl.size
+        buf = np.empty((g, L), dtype=np.uint8)
+        buf[:] = tmpl
+        for v in (sec, nsec):
+            n = int(varint_lengths(v[:1])[0])
+            if n:
+                at += 1  # the field's tag
+                for b in range(n):
+                    buf[:, at + b] = ((v >> (7 * b)) & 0x7F) | (0x80 if b < n - 1 else 0)
+                at += n
+        for j, hits in enumerate(where):
+            for o in hits:
+                np.ndarray((g,), dtype="<f8", buffer=buf, offset=o, strides=(L,))[:] = values[:, j]
+        return buf.view(f"V{L}").ravel().tolist()
+
+    def encode(self, stamps_ns: np.ndarray, values: np.ndarray) -> list[bytes]:
+        """The message of each frame: stamps (ns since the epoch, (k,)) and values (k, ``width``)."""
+        stamps = np.asarray(stamps_ns, dtype=np.int64)
+        values = np.asarray(values, dtype=float)
+        sec, nsec = stamps // 1_000_000_000, stamps % 1_000_000_000
+        out: list = [None] * stamps.size
+        patched = (values != 0.0).all(axis=1)
+        key = varint_lengths(sec) * 16 + varint_lengths(nsec)
+        for kv in np.unique(key[patched]).tolist():
+            idx = np.flatnonzero(patched & (key == kv))
+            i0 = int(idx[0])
+            lk = (kv >> 4, kv & 15)
+            if lk not in self.layouts:
+                self.layouts[lk] = self._layout(int(sec[i0]), int(nsec[i0]), values[i0].tolist())
+            lay = self.layouts[lk]
+            if lay is None:
+                patched[idx] = False
+                continue
+            msgs = self._fill(lay, sec[idx], nsec[idx], values[idx])
+            if idx.size == stamps.size:
+                return msgs
+            for i, m in zip(idx.tolist(), msgs, strict=True):
+                out[i] = m
+        for i in np.flatnonzero(~patched).tolist():
+            out[i] = self._sdk(int(sec[i]), int(nsec[i]), values[i].tolist())
+        return out
 
 
 def ellipsoids(cov: np.ndarray, k: float = SIGMA_K) -> tuple[np.ndarray, np.ndarray]:
@@ -150,6 +275,33 @@ class FoxgloveScene:
         self._ee_colour = fm.Color(r=0.2, g=0.45, b=1.0, a=1.0)
         self._ell_colour = fm.Color(r=1.0, g=0.25, b=0.2, a=0.35)
         self._ee_size = fm.Vector3(x=0.03, y=0.03, z=0.03)
+        self._tf_msgs = PatchedMessages(self._transform, 3)
+        self._scene_msgs = {3: PatchedMessages(self._robot, 3), 10: PatchedMessages(self._robot, 10)}
+
+    def _transform(self, ts, v: list[float]):  # noqa: ANN001, ANN202 - a Timestamp; a FrameTransform
+        """The frame's transform world → end effector: the estimated position ``v`` (x, y, z)."""
+        fm = self.fm
+        return fm.FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=END_EFFECTOR,
+                                 translation=fm.Vector3(x=v[0], y=v[1], z=v[2]), rotation=self._ident)
+
+    def _robot(self, ts, v: list[float]):  # noqa: ANN001, ANN202 - a Timestamp; a SceneUpdate
+        """The frame's scene entity ``robot``: the cables (LINE_LIST: exit point c → the end effector, point n) to
+        the position v[:3], and, when ``v`` goes on (qx, qy, qz, qw, then the diameters SpherePrimitive.size
+        holds), the ellipsoid about it."""
+        fm = self.fm
+        x, y, z = v[:3]
+        n = len(self._exit_pts)
+        cables = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.006,
+                                  points=[*self._exit_pts, fm.Point3(x=x, y=y, z=z)],
+                                  indices=[i for c in range(n) for i in (c, n)], color=self._cable_colour)
+        spheres = []
+        if len(v) > 3:
+            qx, qy, qz, qw, a, b, c = v[3:]
+            spheres = [fm.SpherePrimitive(pose=fm.Pose(position=fm.Vector3(x=x, y=y, z=z),
+                                                       orientation=fm.Quaternion(x=qx, y=qy, z=qz, w=qw)),
+                                          size=fm.Vector3(x=a, y=b, z=c), color=self._ell_colour)]
+        return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=ts, frame_id=WORLD, id="robot", lines=[cables],
+                                                       spheres=spheres)])
 
     def _stamp(self, ns: int):  # noqa: ANN202 - a foxglove Timestamp
         return self.fm.Timestamp(sec=ns // 10**9, nsec=ns % 10**9)
@@ -183,43 +335,40 @@ class FoxgloveScene:
         rows = self.clock.pick(t)
         if not rows.size:
             return
-        fm = self.fm
         stamps = np.asarray(stamps_ns, dtype=np.int64)[rows]
         pos = np.column_stack([np.asarray(c, dtype=float)[rows] for c in xyz])
         if not self.static_done:
             self._static(int(stamps[0]))
             self.static_done = True
-        shapes = [None] * len(rows)  # per frame: (qx, qy, qz, qw, and the diameters SpherePrimitive.size holds)
+        drawn = np.zeros(len(rows), dtype=bool)  # the frames with an ellipsoid
+        scene: list = [None] * len(rows)
         if pos_cov is not None:
             cov = np.asarray(pos_cov(rows), dtype=float)
             ok = np.flatnonzero(np.isfinite(cov).all(axis=(1, 2)))
             if ok.size:
+                drawn[ok] = True
                 quats, radii = ellipsoids(cov[ok])
-                for i, shape in zip(ok.tolist(), np.hstack([quats, 2.0 * radii]).tolist(), strict=True):
-                    shapes[i] = shape
-        log_pose, log_tf, log_scene = self.pose.base.log, self.tf.base.log, self.scene.base.log
-        Vector3, Point3, Quaternion, Sphere = fm.Vector3, fm.Point3, fm.Quaternion, fm.SpherePrimitive
-        exits, ident, n = self._exit_pts, self._ident, len(self._exit_pts)
-        indices = [i for c in range(n) for i in (c, n)]  # LINE_LIST: exit point c → the end effector (point n)
-        for ns, msg, (x, y, z), shape in zip(stamps.tolist(), encode_poses(stamps, pos), pos.tolist(), shapes,
-                                             strict=True):
-            log_pose(msg, ns)
-            ts = fm.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
-            log_tf(fm.FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=END_EFFECTOR,
-                                     translation=Vector3(x=x, y=y, z=z), rotation=ident).encode(), ns)
-            cables = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.006,
-                                      points=[*exits, Point3(x=x, y=y, z=z)], indices=indices,
-                                      color=self._cable_colour)
-            spheres = []
-            if shape is not None:
-                qx, qy, qz, qw, a, b, c = shape
-                spheres = [Sphere(pose=fm.Pose(position=Vector3(x=x, y=y, z=z),
-                                               orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
-                                  size=Vector3(x=a, y=b, z=c), color=self._ell_colour)]
-            log_scene(fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=ts, frame_id=WORLD, id="robot",
-                                                              lines=[cables], spheres=spheres)]).encode(), ns)
+                msgs = self._scene_msgs[10].encode(stamps[ok], np.hstack([pos[ok], quats, 2.0 * radii]))
+                if ok.size == len(rows):
+                    scene = msgs
+                else:
+                    for i, m in zip(ok.tolist(), msgs, strict=True):
+                        scene[i] = m
+        bare = np.flatnonzero(~drawn)
+        if bare.size:
+            msgs = self._scene_msgs[3].encode(stamps[bare], pos[bare])
+            if bare.size == len(rows):
+                scene = msgs
+            else:
+                for i, m in zip(bare.tolist(), msgs, strict=True):
+                    scene[i] = m
+        ns = stamps.tolist()
+        # each channel's messages through the SDK's log in one map (no Python frame a message)
+        deque(map(self.pose.base.log, encode_poses(stamps, pos), ns), maxlen=0)
+        deque(map(self.tf.base.log, self._tf_msgs.encode(stamps, pos), ns), maxlen=0)
+        deque(map(self.scene.base.log, scene, ns), maxlen=0)
         self.frames += len(rows)
-        self.ellipsoid_frames += sum(s is not None for s in shapes)
+        self.ellipsoid_frames += int(np.count_nonzero(drawn))
 
     def close(self) -> None:
         for ch in (self.pose, self.tf, self.scene):
