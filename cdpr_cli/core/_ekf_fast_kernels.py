@@ -445,31 +445,37 @@ def _tension_sigma(x, P, tsig, mdl, tw, TSIG, row, well):
         for i in range(n):
             acc += (x[s + j] - a[i, j]) * lam[i, 0]
         dl[j] = acc
-    for i in range(n):  # B = db − dG λ, column by column of x = [ṗ; θ̇; p; θ]
+    # B = db − dG λ over its non-zeros (column by column of x = [ṗ; θ̇; p; θ]): the ṗ columns are 4 ṗ_j in every
+    # row, the θ̇ and θ ones diagonal (B[i, 3 + i], B[i, s + 3 + i]), the p ones full (B[i, s + j])
+    for i in range(n):
         li = l0[i] + r[i] * x[s + 3 + i]
         mt = minv[3 + i]
-        for c in range(ns):
-            B[i, c] = 0.0
         for j in range(3):
-            B[i, j] = 4.0 * x[j]
             B[i, s + j] = 2.0 * minv[j] * f[j] - 4.0 * minv[j] * (dl[j] + (x[s + j] - a[i, j]) * lsum)
         B[i, 3 + i] = 2.0 * r[i] * li * mt * visc[i] - 4.0 * r[i] ** 2 * x[3 + i]
         B[i, s + 3 + i] = -2.0 * r[i] ** 2 * mt * f[3 + i] - 8.0 * r[i] ** 3 * li * mt * lam[i, 0]
     for i in range(n):  # J = 2 diag(l) G⁻¹ B + 2 r_i λ_i at θ_i
         li2 = 2.0 * (l0[i] + r[i] * x[s + 3 + i])
-        for c in range(ns):
+        gsum = 0.0
+        for m in range(n):
+            gsum += Ginv[i, m]
+            J[i, 3 + m] = li2 * (Ginv[i, m] * B[m, 3 + m])
+            J[i, s + 3 + m] = li2 * (Ginv[i, m] * B[m, s + 3 + m])
+        for j in range(3):
+            J[i, j] = li2 * (gsum * (4.0 * x[j]))
             acc = 0.0
             for m in range(n):
-                acc += Ginv[i, m] * B[m, c]
-            J[i, c] = li2 * acc
+                acc += Ginv[i, m] * B[m, s + j]
+            J[i, s + j] = li2 * acc
         J[i, s + 3 + i] += 2.0 * r[i] * lam[i, 0]
-    for i in range(n):  # J_i P J_iᵀ
+    for i in range(n):  # J_i P J_iᵀ over P's upper triangle (P symmetric)
         var = 0.0
         for c in range(ns):
-            acc = 0.0
-            for e in range(ns):
+            acc = 0.5 * P[c, c] * J[i, c]
+            for e in range(c + 1, ns):
                 acc += P[c, e] * J[i, e]
             var += J[i, c] * acc
+        var *= 2.0
         if tsig.shape[0] > 0:
             for m in range(n):
                 lm = l0[m] + r[m] * x[s + 3 + m]
