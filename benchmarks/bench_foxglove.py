@@ -91,6 +91,8 @@ def _write_both(log, cols: dict, tmp: Path, compression: str, scene: tuple | Non
                 w.close({"benchmark": "bench_foxglove"})
             out[name] = {"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - c,
                          "mb": path.stat().st_size / 1e6}
+            if name == "estimate.mcap":  # what the SDK's floor is measured on
+                out[name] |= {"frames": w.scene.frames, "cables": int(log.n_motors)}
     finally:
         mcap_writer.COMPRESSION = kept
     return out
@@ -214,25 +216,27 @@ def run(samples: int = 3_600_000, decode: bool = True, repeat: int = 2, against:
             sides["against"] = _Child(against, samples)
             sides["this"] = _Child(HERE.parent, samples)
         best: dict = {}
+        floors: list[float] = []
         try:
-            for _ in range(repeat):  # the compressions (and the checkouts) alternating, best of ``repeat``
-                for comp in compressions:
+            for _ in range(repeat):  # the compressions (and the checkouts, and the SDK's floor) alternating, best of
+                for comp in compressions:  # ``repeat``
                     for side, child in sides.items():
                         res = _write_both(log, cols, tmp, comp, scene) if child is None else child.write(comp)
                         for name, r in (res or {}).items():
                             b = best.setdefault(side, {}).setdefault(comp, {}).setdefault(name, r)
                             best[side][comp][name] = {k: min(b[k], r[k]) for k in r}
+                    drawn = best["this"][comp].get("estimate.mcap")
+                    if drawn is not None:  # the same frames through the SDK alone, in this process
+                        floors.append(_display_floor(drawn["frames"], drawn["cables"], tmp))
         finally:
             for child in sides.values():
                 if child is not None:
                     child.close()
         out["write"] = best["this"]
-        if scene is not None:
-            from cdpr_cli.report.foxglove_scene import DisplayClock
-
-            out["display_frames"] = int(DisplayClock(float(log.t[0])).pick(log.t).size)
-            out["display_floor_cpu_s"] = min(_display_floor(out["display_frames"], log.n_motors, tmp)
-                                             for _ in range(repeat))
+        if floors:
+            out["display_frames"] = next(r["estimate.mcap"]["frames"] for r in best["this"].values()
+                                         if "estimate.mcap" in r)
+            out["display_floor_cpu_s"] = min(floors)
         if against is not None:
             out["write_against"] = best["against"]
             if decode:  # the files this checkout writes, for the decoding below
@@ -269,13 +273,15 @@ def report(res: dict) -> str:
                 line += f"{w['cpu_s'] / o['cpu_s']:9.2f} (old {n / o['cpu_s'] / 1e6:.2f} M/s)"
             lines.append(line)
     if "display_frames" in res:
-        f = res["display_frames"]
-        for comp, r in res["write"].items():
-            if "estimate.mcap" in r:
-                extra = r["estimate.mcap"]["cpu_s"] - r["estimate-only.mcap"]["cpu_s"]
-                lines.append(f"  display topics ({comp}): {f} frames, {extra:.1f} s of CPU ({extra / f * 1e6:.1f} µs a "
-                             f"frame); the SDK alone building, encoding and logging the same messages: "
-                             f"{res['display_floor_cpu_s']:.1f} s ({res['display_floor_cpu_s'] / f * 1e6:.1f} µs)")
+        f, floor = res["display_frames"], res["display_floor_cpu_s"]
+        for side, key in (("this checkout", "write"), (Path(res.get("against", "")).name, "write_against")):
+            for comp, r in res.get(key, {}).items():
+                if "estimate.mcap" in r and "estimate-only.mcap" in r:
+                    extra = r["estimate.mcap"]["cpu_s"] - r["estimate-only.mcap"]["cpu_s"]
+                    lines.append(f"  display topics, {side} ({comp}): {f} frames, {extra:.2f} s of CPU "
+                                 f"({extra / f * 1e6:.1f} µs a frame, {extra / floor:.2f}× the SDK's)")
+        lines.append(f"  the SDK alone building, encoding and logging the same messages: {floor:.2f} s "
+                     f"({floor / f * 1e6:.1f} µs a frame)")
     for name in ("log.mcap", "estimate.mcap"):
         if f"{name} decoded" in res:
             lines.append(f"  {name} ({res['default']}) decoded by mcap_ros2 / mcap_protobuf: "
