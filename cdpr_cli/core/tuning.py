@@ -209,7 +209,9 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
     return Tuning(q=q, r=r_out, p0=spec.p0, name=name,
                   constraints=Constraints(spec.constraint_phi, spec.constraint_phi_dot), notes=notes,
                   quant_step=quant, quant_var=tuple(map(float, spec.r_scale * angles.step**2 / 12.0)),
-                  disturbance=dist)
+                  disturbance=dist,
+                  torque_sigma=tuple(map(float, np.sqrt(np.broadcast_to(torque_noise, (robot.n,)) ** 2
+                                                        + spec.model_torque**2))))
 
 
 DISTURBANCE_NOTE = "disturbance torques as states"
