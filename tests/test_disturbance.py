@@ -143,7 +143,7 @@ def test_where_the_default_prior_is_not_carried(tmp_path):
     assert any("the angles resolve 0.377 mm of cable" in n for n in prep.fcfg.tuning.notes)
     # a stated disturbance torque is carried on any sensor
     text = (Path(cdpr.__file__).parents[1] / "cdpr_cli" / "tunings" / "sensors.toml").read_text()
-    (tmp_path / "t.toml").write_text(text.replace("disturbance_fraction = 0.5", "disturbance_torque = 0.02"))
+    (tmp_path / "t.toml").write_text(text.replace("disturbance_fraction = 1.0", "disturbance_torque = 0.02"))
     dist = _prepared(LINE, (1, 2, 3, 4), "none", str(tmp_path / "t.toml")).fcfg.disturbance
     assert dist is not None and dist.sigma == (0.02,) * 4
 
@@ -157,7 +157,8 @@ def test_the_estimate_writes_the_disturbance(tmp_path):
                         smoother="rts")
     assert est.metrics["timing"]["engine"] == "numpy"  # the compiled kernels carry no disturbance yet
     for i in range(1, 5):
-        for col in (f"disturbance_{i}", f"sigma_disturbance_{i}", f"smoothed_disturbance_{i}"):
+        for col in (f"disturbance_{i}", f"sigma_disturbance_{i}", f"smoothed_disturbance_{i}",
+                    f"ref_disturbance_{i}"):
             assert np.all(np.isfinite(est.table[col])), col
     assert est.table["sigma_disturbance_1"].iloc[0] == pytest.approx(0.18, rel=1e-12)  # the prior's 1σ
     assert json.dumps(est.metrics)  # strict JSON
@@ -231,3 +232,13 @@ def test_the_smoothed_velocity_of_an_eight_cable_robot_is_honest(ring8):
     run, _ = ring8
     c = run()["smoothed"]["consistency"]["velocity"]["coverage_2sigma"]
     assert all(0.7 <= c[a] <= 0.999 for a in "xyz"), c
+
+
+def test_with_every_motor_the_disturbance_is_the_friction_the_model_misses():
+    """circle_resolver.mcap, all four motors, the default tuning (no compensation): d against the simulated motors'
+    Coulomb friction with its cogging ripple (``ref_disturbance_i``), ≤ 25 % of that torque's RMS (issue 26)."""
+    m = cdpr.estimate(read_log(CIRCLE), robot=ROBOT, filter="ekf-uk", sensors=(1, 2, 3, 4)).metrics
+    e = m["disturbance_error"]
+    assert all(0.1 < t < 0.25 for t in e["truth_rms"]), e  # the Coulomb level 0.18 N m, switching with the motion
+    assert all(r <= 0.25 for r in e["relative"]), e  # measured 0.18-0.21
+    assert all(0.7 <= c <= 1.0 for c in e["coverage_2sigma"]), e

@@ -9,7 +9,7 @@ import numpy as np
 
 from cdpr_cli import __version__
 from cdpr_cli.core import innovations, kinematics, metrics, packed
-from cdpr_cli.core.ekf import CABLE_MISMATCH_M, EstimateResult, nis_divergence
+from cdpr_cli.core.ekf import CABLE_MISMATCH_M, EstimateResult, input_torques, nis_divergence
 from cdpr_cli.core.model import phi
 from cdpr_cli.core.wiring import NegativeTensions
 from cdpr_cli.errors import DivergenceError
@@ -105,6 +105,7 @@ class Measure:
             cfg.reference, prep.log.t0_ns, prep.log.t, cfg.fk_cutoff_hz)
         self.trajectory = Trajectory() if cfg.reference is not None or cfg.export_tum else None
         self.negative = NegativeTensions(n)
+        self.missed = MissedFriction.of(prep)
         self.cable = CableInnovations(prep)
         self.smoothed = prep.smoothed
         self.cons_p, self.cons_v = metrics.ConsistencyAccumulator(N), metrics.ConsistencyAccumulator(N)
@@ -175,7 +176,11 @@ class Measure:
         if self.inside is not None:
             self.inside.add(part.p, fk_p)
         ref_t = tr.tension[start:end] if tr is not None and tr.tension is not None else None
-        return {**_table(part, ref_p, ref_v, fk_p, fk_v, ref_t), **nees}
+        cols = _table(part, ref_p, ref_v, fk_p, fk_v, ref_t)
+        if self.missed is not None:
+            for i, col in enumerate(self.missed.add(start, part).T):
+                cols[f"ref_disturbance_{i + 1}"] = col
+        return {**cols, **nees}
 
     def check(self) -> None:
         """The innovations' tests over the whole run (:func:`check_innovations`, :class:`CableInnovations`)."""
@@ -302,7 +307,66 @@ def truth_metrics(tr, meas: Measure) -> dict:  # noqa: ANN001 - a Truth or None
         if meas.tension_n.any():
             out["tension_error"]["coverage_2sigma"] = [float(a / n) if n else None for a, n in
                                                        zip(meas.tension_inside, meas.tension_n, strict=True)]
+    if meas.missed is not None:
+        out["disturbance_error"] = meas.missed.metrics()
     return out
+
+
+class MissedFriction:
+    """The truth of the disturbance torques on a cdpr simulation with friction: the torque the filter's model misses,
+    −F_C(θ, θ̇) of the simulated motors (Coulomb level with its cogging ripple, from the log's own simulation
+    settings and true robot) plus the Coulomb compensation the filter subtracted at its estimate (eq 48)."""
+
+    def __init__(self, prep: Prepared, friction) -> None:  # noqa: ANN001 - a core.simulate.MotorFriction
+        self.prep, self.friction = prep, friction
+        self.err = metrics.ErrorAccumulator(prep.robot.n, per_column=True)
+        self.ref = metrics.ErrorAccumulator(prep.robot.n, per_column=True)
+        self.inside = np.zeros(prep.robot.n, dtype=np.int64)
+        self.count = 0
+
+    @classmethod
+    def of(cls, prep: Prepared) -> MissedFriction | None:
+        """The log's missed friction, or None: no disturbance estimated, or not a cdpr simulation with friction."""
+        import json
+
+        from cdpr_cli.config import loads_toml, robot_from_dict
+        from cdpr_cli.core.simulate import MotorFriction
+
+        log = prep.log
+        if prep.fcfg.disturbance is None or log.truth is None or log.truth.theta is None or log.truth.omega is None:
+            return None
+        try:
+            fr = json.loads(log.metadata.get("simulate_settings", "") or "{}").get("friction") or {}
+            true_robot = robot_from_dict(loads_toml(log.metadata["true_robot_toml"]))
+        except (KeyError, ValueError, TypeError, AttributeError):
+            return None
+        if not fr.get("coulomb"):
+            return None
+        law = MotorFriction.of(true_robot, True, ripple=fr["ripple"], cogging=fr["cogging_periods_per_rev"],
+                               epsilon=fr["epsilon_rad_s"])
+        return cls(prep, law)
+
+    def add(self, start: int, part: EstimateResult) -> np.ndarray:
+        """The truth of rows ``start …`` (m, n), N m, accumulating the filtered d's error and ±2σ coverage."""
+        prep, tr = self.prep, self.prep.log.truth
+        end = start + part.t.shape[0]
+        th, om = tr.theta[start:end], tr.omega[start:end]
+        missed = -(self.friction.torque(th, om) - self.friction.viscous * om)
+        comp = -input_torques(prep.model_robot, np.zeros_like(th), "torque", part.omega, prep.fcfg, part.theta)
+        ref = missed + comp
+        self.err.add(part.disturbance, ref)
+        self.ref.add(ref, np.zeros_like(ref))
+        self.inside += np.count_nonzero(np.abs(part.disturbance - ref) <= 2.0 * part.sigma[:, 2 * prep.robot.s:],
+                                        axis=0)
+        self.count += ref.shape[0]
+        return ref
+
+    def metrics(self) -> dict:
+        """metrics.json's ``disturbance_error``."""
+        rms, ref = self.err.rms(), self.ref.rms()
+        return {"rms": [float(v) for v in rms], "truth_rms": [float(v) for v in ref],
+                "relative": [float(a / b) if b > 0 else None for a, b in zip(rms, ref, strict=True)],
+                "coverage_2sigma": [float(v / self.count) if self.count else None for v in self.inside]}
 
 
 MAX_LISTED_GAPS = 100  # metrics.json stays small on a log with thousands of dropouts; n_gaps counts them all
