@@ -3,9 +3,10 @@ paper's robot, an 8-cable suspended robot and the 8-cable frame of the tests, ag
 
 Each case runs the `sensors` tuning twice through the Python API (the CLI's numbers): as shipped, and with the
 disturbance off (``disturbance_fraction = 0``) or forced on (``disturbance_torque``) where the default does not
-carry it. Prints position/velocity RMS, 2σ coverage, NEES and the verdict; with all motors of a cdpr simulation,
-also how far the smoothed disturbance is from the simulator's friction torque. ``--long`` adds the 120 s
-two-resolver circle of issue 26 ({1,3}, numpy: a few minutes a run). Results: benchmarks/RESULTS.md.
+carry it. Prints position/velocity RMS, 2σ coverage, NEES and the verdict, and on a cdpr simulation with friction
+how far the filtered disturbance is from the friction torque the model misses (metrics.json's disturbance_error).
+``--long`` adds the 120 s two-resolver circle of issue 26 ({1,3}: a few minutes a run on numpy). Results:
+benchmarks/RESULTS.md.
 
     PYTHONPATH=. python benchmarks/disturbance_cases.py [--long] [--json out.json]
 """
@@ -20,8 +21,6 @@ from pathlib import Path
 import numpy as np
 
 import cdpr
-from cdpr_cli.config import load_robot
-from cdpr_cli.core.simulate import MotorFriction
 from cdpr_cli.jobs import simulate as simulate_job
 from cdpr_cli.jobs.simulate import SimulateConfig
 
@@ -57,33 +56,6 @@ def _simulate(tmp: Path, name: str, **kw: object) -> Path:
     return out
 
 
-def friction_gap(log, table, comp: str) -> list[float] | None:  # noqa: ANN001
-    """RMS of (smoothed d − the friction the model misses) over that torque's RMS, per motor, after the first
-    tenth; None for a log that is not a cdpr simulation with friction."""
-    import os
-
-    settings = json.loads(log.metadata.get("simulate_settings", "{}") or "{}").get("friction")
-    if not settings or not settings.get("coulomb") or "smoothed_disturbance_1" not in table:
-        return None
-    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as fh:
-        fh.write(log.metadata["true_robot_toml"])
-    robot = load_robot(fh.name)
-    os.unlink(fh.name)
-    fr = MotorFriction.of(robot, True, ripple=settings["ripple"], cogging=settings["cogging_periods_per_rev"],
-                          epsilon=settings["epsilon_rad_s"])
-    th, om = log.truth.theta, log.truth.omega
-    missed = -(fr.torque(th, om) - fr.viscous * om)
-    out = []
-    for i in range(robot.n):
-        target = missed[:, i]
-        if comp == "coulomb":
-            target = target + robot.coulomb_friction[i] * np.tanh(table[f"omega_{i + 1}"].to_numpy() / 0.05)
-        k = slice(len(target) // 10, None)
-        d = table[f"smoothed_disturbance_{i + 1}"].to_numpy()
-        out.append(float(np.sqrt(np.mean((d[k] - target[k]) ** 2)) / np.sqrt(np.mean(target[k] ** 2))))
-    return out
-
-
 def row(name: str, log_path: Path, robot: str, sensors: tuple[int, ...], comp: str, tuning: str) -> dict:
     log = cdpr.read_log(log_path)
     est = cdpr.estimate(log, robot=robot, filter="ekf-uk", sensors=sensors, tuning=tuning, friction_comp=comp,
@@ -99,8 +71,8 @@ def row(name: str, log_path: Path, robot: str, sensors: tuple[int, ...], comp: s
            "nees": [c["position"]["nees"]["mean"], c["velocity"]["nees"]["mean"]],
            "smoothed_vel_cov": [m["smoothed"]["consistency"]["velocity"]["coverage_2sigma"][a] for a in "xyz"],
            "verdict": m["verdict"]["text"]}
-    if len(sensors) == log.n_motors:
-        out["friction_gap"] = friction_gap(log, est.table, comp)
+    if "disturbance_error" in m:  # the filtered d against the friction the model misses (jobs/measure.py)
+        out["friction_gap"] = m["disturbance_error"]["relative"]
     return out
 
 
