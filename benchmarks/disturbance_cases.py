@@ -18,8 +18,6 @@ import json
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 import cdpr
 from cdpr_cli.jobs import simulate as simulate_job
 from cdpr_cli.jobs.simulate import SimulateConfig
@@ -32,22 +30,6 @@ def _tuning(tmp: Path, name: str, old: str, new: str) -> str:
     path = tmp / f"{name}.toml"
     path.write_text(SENSORS.replace(old, new))
     return str(path)
-
-
-def _ring8(tmp: Path) -> Path:
-    from cdpr_cli.config import robot_to_toml
-    from cdpr_cli.core.robot import Robot
-
-    ang = np.deg2rad(45 + 90 * np.arange(4))
-    ring = np.column_stack([1.5 * np.cos(ang), 1.5 * np.sin(ang)])
-    a = np.vstack([np.r_[ring[k], h] for h in (2.5, 3.0) for k in range(4)])
-    home = np.array([0.0, 0.0, 1.0])
-    robot = Robot(name="ring8", mass=10.0, exit_points=a, winch_radius=[0.036] * 8, motor_inertia=[5.12e-4] * 8,
-                  l0=np.linalg.norm(a - home, axis=1), home=home, viscous_friction=[1e-3] * 8,
-                  torque_constant=[0.3] * 8, coulomb_friction=[0.18] * 8)
-    path = tmp / "ring8.toml"
-    path.write_text(robot_to_toml(robot))
-    return path
 
 
 def _simulate(tmp: Path, name: str, **kw: object) -> Path:
@@ -98,8 +80,7 @@ def main() -> None:
         tmp = Path(d)
         off = _tuning(tmp, "off", "disturbance_fraction = 1.0", "disturbance_fraction = 0.0")
         forced = _tuning(tmp, "forced", "disturbance_fraction = 1.0", "disturbance_torque = 0.18")
-        ring8 = _ring8(tmp)
-        box8 = ROOT / "tests" / "data" / "robots" / "box8.toml"
+        ring8, box8 = (ROOT / "tests" / "data" / "robots" / f"{name}.toml" for name in ("ring8", "box8"))
         paper = str(ROOT / "sample_logs" / "robot.toml")
         cases = [
             ("ring8, resolvers, all 8, 8 s", _simulate(tmp, "ring8", robot=str(ring8), trajectory="circle",

@@ -25,6 +25,7 @@ from cdpr_cli.jobs.prepare import prepare
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
 LINE, CIRCLE, ROBOT = (str(SAMPLES / f) for f in ("line_encoder.mcap", "circle_resolver.mcap", "robot.toml"))
+RING8 = Path(__file__).resolve().parent / "data" / "robots" / "ring8.toml"
 BIAS = 0.05  # N m on motor 2 that the logged effort does not show
 FORMS = [Penalty(), UdwadiaKalaba(chi=500.0, phi=500.0), UdwadiaKalabaPhohomsiri(chi=500.0, phi=500.0)]
 
@@ -164,23 +165,6 @@ def test_the_estimate_writes_the_disturbance(tmp_path):
     assert json.dumps(est.metrics)  # strict JSON
 
 
-def _ring8_file(tmp: Path) -> Path:
-    """8 exit points on two rings of 1.5 m at 2.5 m and 3.0 m over the workspace, the paper's motors and friction."""
-    from cdpr_cli.config import robot_to_toml
-    from cdpr_cli.core.robot import Robot
-
-    ang = np.deg2rad(45 + 90 * np.arange(4))
-    ring = np.column_stack([1.5 * np.cos(ang), 1.5 * np.sin(ang)])
-    a = np.vstack([np.r_[ring[k], h] for h in (2.5, 3.0) for k in range(4)])
-    home = np.array([0.0, 0.0, 1.0])
-    robot = Robot(name="ring8", mass=10.0, exit_points=a, winch_radius=[0.036] * 8, motor_inertia=[5.12e-4] * 8,
-                  l0=np.linalg.norm(a - home, axis=1), home=home, viscous_friction=[1e-3] * 8,
-                  torque_constant=[0.3] * 8, coulomb_friction=[0.18] * 8)
-    path = tmp / "ring8.toml"
-    path.write_text(robot_to_toml(robot))
-    return path
-
-
 @pytest.fixture(scope="module")
 def ring8(tmp_path_factory):
     """The 8-cable suspended robot on a 5 s circle with friction and cogging, 16-bit resolvers, all motors (a shorter
@@ -190,7 +174,7 @@ def ring8(tmp_path_factory):
     from cdpr_cli.jobs.simulate import SimulateConfig
 
     tmp = tmp_path_factory.mktemp("ring8")
-    robot = _ring8_file(tmp)
+    robot = RING8
     simulate_job.run(SimulateConfig(output=str(tmp / "circle.mcap"), robot=str(robot), trajectory="circle",
                                     sensor="resolver", rate=500.0, duration=5.0, seed=5))
     log = read_log(tmp / "circle.mcap")
