@@ -11,6 +11,9 @@ Scalar loops over preallocated work arrays, so a filter step allocates nothing:
   (Hestenes) Jacobi SVD of Bᵀ with pinv's and null's cut-offs; N Bᵀ by an s × s LU solve;
 * the tensions of ``ekf._tension`` (ideal-constraint multipliers, a least-squares solve);
 * the covariance prediction of eq 37 by blocks for the paper's A_d (eq 35), dense for the exact one;
+* the disturbance torques d of ``ekf.Disturbance`` (x = [q̇; q; d] when the tuning carries them): the motors get
+  τ + d, d decays by a = exp(−h/τ_c), A gains the column block h ∂q̈/∂d = h M^{−½}(I − W B)M^{−½} (the formulation's
+  own W) and the diagonal a I, Q the variance σ²(1 − a²); without them the same loops run with empty d ranges;
 * the correction of eqs 36, 38–40 with H a selector and the Joseph form;
 * the constraint pseudo-measurements of ``ekf.constrain``, one scalar update per row of H_c over its non-zeros;
 * the Rauch–Tung–Striebel backward step of ``ekf.rts_step``.
@@ -61,20 +64,27 @@ pivots, the SVD of Bᵀ (G, Vn, sig; Vn holds I/α + BBᵀ for the penalty), W (
 transition."""
 TensionWork = namedtuple("TensionWork", "Pq3 pqm ph f Gt Vt sig rhs Gl piv Ginv lam")
 """Φ_q, Φ, f, G = Φ_q M⁻¹ Φ_qᵀ and its SVD, the right side, G's LU and inverse, λ of :func:`_tension`."""
-PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq")
-"""Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step."""
+PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq Gd Qa")
+"""Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step, the
+disturbance's input block h ∂q̈/∂d (s × nd) and Q's diagonal with the disturbance's part (2s + nd)."""
 CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
 """H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
 ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u x0 Pq3 pqm ph H Kt")
 """g(x), H_c's rows as columns and values of their non-zeros, P h, the prior and Φ_q, Φ of ``ekf.constrain``;
 for a consider sensitivity H_c dense and Kᵀ, the batch gain the scalar updates add up to."""
-ConsiderWork = namedtuple("ConsiderWork", "ws xx XN Avv Avq Ag Dn hg T")
+ConsiderWork = namedtuple("ConsiderWork", "ws xx XN Avv Avq Ag Dn hg T Gd")
+"""A transition's work, its state, A_vv, the stiffness, ∂q̈/∂g, the new D, ∂[Φ; Φ_q q̇]/∂g, a product and the
+disturbance's input block, of the consider sensitivity (:mod:`cdpr_cli.core.consider`)."""
 Steps = namedtuple("Steps", "gap dts dtn")
 """A chunk's steps: which are gaps and their Δt (the chunk's entries only), the nominal Δt a gap is sub-stepped at."""
 LogInputs = namedtuple("LogInputs", "tau_in theta obs")
 """The log: efforts (N, n; scaled to torques in the loop), angles (N, n) and the observed motors' indices."""
-Noise = namedtuple("Noise", "Qd rdiag qstep")
-"""Q's diagonal, R's diagonal per motor, and per motor the quantisation step Δ and R's rounding part (2, n)."""
+Process = namedtuple("Process", "Qd dvar tau_c")
+"""The process noise: Q's diagonal (2s) and the disturbance states' (ekf.Disturbance): their stationary variances
+σ² (nd = n entries, or none: no disturbance states) and correlation time τ_c (s; unused without them)."""
+Noise = namedtuple("Noise", "proc rdiag qstep")
+"""The :class:`Process` noise, R's diagonal per motor, and per motor the quantisation step Δ and R's rounding part
+(2, n)."""
 Outputs = namedtuple("Outputs", "X SIG TEN NIS LDS NOBS TP TC GAPS COV COVC")
 """A chunk's rows: x, σ, tensions, NIS, log det S, angles used, prediction and correction times, gap flags, the
 packed P (no rows: not recorded) and the packed D Σ_g Dᵀ (no rows: none)."""
@@ -82,8 +92,6 @@ Consider = namedtuple("Consider", "D sig_g")
 """The consider sensitivity ∂e/∂g (2s × 4n, carried in place; no columns: none) and the geometry's 1σ."""
 Filtered = namedtuple("Filtered", "X COV")
 """The filtered x and packed P of a block of samples (the smoother's input)."""
-"""A transition's work, its state, A_vv, the stiffness, ∂q̈/∂g, the new D, ∂[Φ; Φ_q q̇]/∂g and a product, of
-the consider sensitivity (:mod:`cdpr_cli.core.consider`)."""
 
 
 @njit(cache=True)
@@ -105,38 +113,40 @@ def tension_work(n):
 
 
 @njit(cache=True)
-def predict_work(n):
-    """Work arrays of :func:`_predict`."""
+def predict_work(n, nd):
+    """Work arrays of :func:`_predict` for a state of 2s + nd entries (nd disturbance states)."""
     s = 3 + n
-    ns = 2 * s
-    return PredictWork(np.empty((3, ns)), np.empty(ns), np.empty((s, s)), np.empty((ns, ns)), np.empty((s, ns)),
-                       np.empty((s, s)), np.empty((ns, ns)), np.empty((ns, ns)), np.empty((ns, ns)),
-                       np.empty((ns, ns)), np.empty((s, s)))
+    ne = 2 * s + nd
+    return PredictWork(np.empty((3, ne)), np.empty(ne), np.empty((s, s)), np.empty((ne, ne)), np.empty((s, ne)),
+                       np.empty((s, s)), np.empty((ne, ne)), np.empty((ne, ne)), np.empty((ne, ne)),
+                       np.empty((ne, ne)), np.empty((s, s)), np.empty((s, nd)), np.empty(ne))
 
 
 @njit(cache=True)
-def consider_work(n, ng):
+def consider_work(n, ng, nd):
     """Work arrays of the consider sensitivity's kernels (:func:`_consider_predict` …) for ``ng`` parameters."""
     s = 3 + n
-    ns = 2 * s
-    return ConsiderWork(transition_work(n), np.empty(ns), np.empty((3, ns)), np.empty((s, s)), np.empty((s, s)),
-                        np.empty((s, ng)), np.empty((ns, ng)), np.empty((2 * n, ng)), np.empty((2 * n, ng)))
+    ne = 2 * s + nd
+    return ConsiderWork(transition_work(n), np.empty(ne), np.empty((3, ne)), np.empty((s, s)), np.empty((s, s)),
+                        np.empty((s, ng)), np.empty((ne, ng)), np.empty((2 * n, ng)), np.empty((2 * n, ng)),
+                        np.empty((s, nd)))
 
 
 @njit(cache=True)
-def constraint_work(n):
+def constraint_work(n, nd):
     """Work arrays of :func:`_constrain`."""
     s = 3 + n
-    ns, m = 2 * s, 2 * n
+    ne, m = 2 * s + nd, 2 * n
     return ConstraintWork(np.empty(m), np.zeros((m, 8), dtype=np.int64), np.zeros((m, 8)),
-                          np.zeros(m, dtype=np.int64), np.empty(ns), np.empty(ns), np.empty((n, 3)), np.empty(n),
-                          np.empty(n), np.zeros((m, ns)), np.zeros((m, ns)))
+                          np.zeros(m, dtype=np.int64), np.empty(ne), np.empty(ne), np.empty((n, 3)), np.empty(n),
+                          np.empty(n), np.zeros((m, ne)), np.zeros((m, ne)))
 
 
 # ---------------------------------------------------------------------------------------------------
 # model (cdpr_cli.core.model) and formulations (cdpr_cli.core.formulations)
 #
-# x = [q̇; q] is indexed in place (q̇_j = x[j], q_j = x[s + j]); no array views in the hot code.
+# x = [q̇; q] (or [q̇; q; d] with the disturbance torques d, ekf.Disturbance) is indexed in place (q̇_j = x[j],
+# q_j = x[s + j], d_i = x[2s + i]); no array views in the hot code.
 # Φ_q row i = [Pq3[i] (3 entries), 0…, pqm[i] at column 3+i, …0]; Φ̇_q, D = Φ̇_q + 2χΦ_q (D3, dm)
 # and B = Φ_q M^{-½} share the pattern, so products with them run over the non-zero entries only
 # (the zeros a dense product adds are exact). The q-dependent parts (Φ, Φ_q and W: the penalty's,
@@ -348,12 +358,18 @@ def _uk_qd(x, ws, w, phi2, need_avv, Avv):
 
 @_inline
 def _forces(x, tau, visc, mass, grav, f):
-    """model.generalized_forces: f = [0, 0, −m g, τ_i − c_i θ̇_i]."""
+    """model.generalized_forces: f = [0, 0, −m g, τ_i − c_i θ̇_i], τ + d when x carries disturbance torques d."""
+    n = tau.shape[0]
+    ns = 6 + 2 * n
     f[0] = 0.0
     f[1] = 0.0
     f[2] = -mass * grav
-    for i in range(tau.shape[0]):
-        f[3 + i] = tau[i] - visc[i] * x[3 + i]
+    if x.shape[0] > ns:
+        for i in range(n):
+            f[3 + i] = (tau[i] + x[ns + i]) - visc[i] * x[3 + i]
+    else:
+        for i in range(n):
+            f[3 + i] = tau[i] - visc[i] * x[3 + i]
 
 
 @_inline
@@ -419,8 +435,9 @@ def _tension(x, tau, mdl, tw, TEN, row):
 
 
 @_inline
-def _transition(x, tau, dt, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
-    """XN[row] = [q̇ + Δt q̈; q + Δt q̇] (eqs 33–34) and A_vv at x under the motor torques ``tau``.
+def _transition(x, tau, dt, decay, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
+    """XN[row] = [q̇ + Δt q̈; q + Δt q̇] (eqs 33–34) and A_vv at x under the motor torques ``tau`` (+ d), and
+    d ← ``decay`` d when x carries disturbance torques d (ekf.Disturbance).
 
     ``q_cached``: x's q equals that of the previous call, whose q-dependent parts are reused.
     """
@@ -445,47 +462,66 @@ def _transition(x, tau, dt, need_avv, q_cached, mdl, form, ws, XN, row, Avv):
     for j in range(s):
         XN[row, j] = x[j] + dt * qdd[j]
         XN[row, s + j] = x[s + j] + dt * x[j]
+    for i in range(2 * s, x.shape[0]):
+        XN[row, i] = decay * x[i]
 
 
 # ---------------------------------------------------------------------------------------------------
 # covariance algebra (inner loops run along contiguous rows; every sum keeps its term order)
 # ---------------------------------------------------------------------------------------------------
 @_inline
-def _predict_cov_paper(P, Avv, dt, Qd, Ft, T1):
-    """P ← A P Aᵀ + Q for A = [[F, 0], [Δt I, I]], F = I + Δt A_vv (eq 35), by s × s blocks.
+def _predict_cov_paper(P, Avv, Gd, decay, dt, Qd, Ft, T1):
+    """P ← A P Aᵀ + Q for A = [[F, 0], [Δt I, I]], F = I + Δt A_vv (eq 35), by s × s blocks; with nd disturbance
+    states (P of 2s + nd rows) A = [[F, 0, G_d], [Δt I, I, 0], [0, 0, a I]], G_d = h ∂q̈/∂d, a = ``decay``.
 
-    With T1 = F [Pvv Pvq] (the top block row of A P) and T2 = Δt [Pvv Pvq] + [Pqv Pqq] (the bottom one),
-    A P Aᵀ = [[T1_v Fᵀ, Δt T1_v + T1_q], [·, Δt T2_v + T2_q]]; the result is symmetric, so only its
-    upper triangle is computed (T2 entry by entry) and mirrored.
+    With T1 = F [Pvv Pvq Pvd] + G_d [Pdv Pdq Pdd] (the top block row of A P), T2 = Δt [Pv·] + [Pq·] (the middle
+    one) and a [Pd·] (the bottom one), A P Aᵀ = [[T1_v Fᵀ + T1_d G_dᵀ, Δt T1_v + T1_q, a T1_d], [·, Δt T2_v + T2_q,
+    a T2_d], [·, ·, a² Pdd]]; the result is symmetric, so only its upper triangle is computed (T2 entry by entry)
+    and mirrored. Without disturbance states the d terms are empty loops.
     """
     s = Avv.shape[0]
     ns = 2 * s
+    ne = P.shape[0]
+    nd = ne - ns
     for i in range(s):
         for j in range(s):
             Ft[j, i] = (1.0 if i == j else 0.0) + dt * Avv[i, j]
     for i in range(s):
-        for j in range(ns):
+        for j in range(ne):
             T1[i, j] = 0.0
         for k in range(s):
             fik = Ft[k, i]
-            for j in range(ns):
+            for j in range(ne):
                 T1[i, j] += fik * P[k, j]
-    for i in range(s):  # qq block first: it reads the old P
+        for k in range(nd):
+            gik = Gd[i, k]
+            for j in range(ne):
+                T1[i, j] += gik * P[ns + k, j]
+    for i in range(s):  # qq and qd blocks first: they read the old P
         for j in range(i, s):
             t2_v = dt * P[i, j] + P[s + i, j]
             t2_q = dt * P[i, s + j] + P[s + i, s + j]
             P[s + i, s + j] = t2_v * dt + t2_q
+        for j in range(nd):
+            P[s + i, ns + j] = decay * (dt * P[i, ns + j] + P[s + i, ns + j])
+    for i in range(nd):
+        for j in range(i, nd):
+            P[ns + i, ns + j] = decay * (decay * P[ns + i, ns + j])
     for i in range(s):
         for j in range(s):
             P[i, s + j] = T1[i, j] * dt + T1[i, s + j]
+        for j in range(nd):
+            P[i, ns + j] = decay * T1[i, ns + j]
         for j in range(i, s):
             acc = 0.0
             for k in range(s):
                 acc += T1[i, k] * Ft[k, j]
+            for k in range(nd):
+                acc += T1[i, ns + k] * Gd[j, k]
             P[i, j] = acc
-    for i in range(ns):
+    for i in range(ne):
         P[i, i] += Qd[i]
-        for j in range(i + 1, ns):
+        for j in range(i + 1, ne):
             P[j, i] = P[i, j]
 
 
@@ -632,11 +668,13 @@ def _scalar_update(x, P, x0, hc, hv, b, nnz, nu, rb, u):
 
 
 @_inline
-def _euler_jacobian(A, Avv, Avq, h, stiff):
-    """A = [[I + h A_vv, h A_vq], [h I, I]]: eq 35, with ekf.constraint_stiffness's A_vq when ``stiff`` (else 0)."""
+def _euler_jacobian(A, Avv, Avq, Gd, decay, h, stiff):
+    """A = [[I + h A_vv, h A_vq], [h I, I]]: eq 35, with ekf.constraint_stiffness's A_vq when ``stiff`` (else 0);
+    with disturbance states (A of 2s + nd rows) A = [[·, ·, G_d], [·, ·, 0], [0, 0, a I]] (G_d = h ∂q̈/∂d)."""
     s = Avv.shape[0]
-    for i in range(2 * s):
-        for j in range(2 * s):
+    ne = A.shape[0]
+    for i in range(ne):
+        for j in range(ne):
             A[i, j] = 1.0 if i == j else 0.0
     for i in range(s):
         for j in range(s):
@@ -644,19 +682,60 @@ def _euler_jacobian(A, Avv, Avq, h, stiff):
             if stiff:
                 A[i, s + j] = h * Avq[i, j]
         A[s + i, i] = h
+        for k in range(ne - 2 * s):
+            A[i, 2 * s + k] = Gd[i, k]
+    for i in range(2 * s, ne):
+        A[i, i] = decay
 
 
 @_inline
-def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, Qd, ws, pw, want_a):
+def _dqdd_dtau(w, Bp, pqm, j, i):
+    """∂q̈_j/∂τ_i = (M^{−½} (I − W B) M^{−½})_{j, 3+i} (consider.accel_tau: q̈ is linear in f; B = Φ_q M^{−½} has
+    one entry pqm_i w_{3+i} in column 3 + i), W = Bp the formulation's generalised inverse."""
+    wt = w[3 + i]
+    return w[j] * ((1.0 if j == 3 + i else 0.0) - Bp[j, i] * (pqm[i] * wt)) * wt
+
+
+@_inline
+def _disturbance_input(mdl, ws, h, Gd):
+    """G_d = h ∂q̈/∂d (s × nd), the disturbance torques' column block of A (nd = 0: nothing), from the transition's
+    q-parts (ws.Bp, ws.pqm)."""
+    s = Gd.shape[0]
+    for j in range(s):
+        for i in range(Gd.shape[1]):
+            Gd[j, i] = h * _dqdd_dtau(mdl.w, ws.Bp, ws.pqm, j, i)
+
+
+@_inline
+def _process_noise(proc, h, Qa):
+    """Q's diagonal over a (sub)step of length h into Qa: Q, then the disturbance's σ² (1 − a²), a = exp(−h/τ_c)
+    (ekf.Disturbance); returns a (1.0 without disturbance states)."""
+    Qd, dvar = proc.Qd, proc.dvar
+    ns = Qd.shape[0]
+    for i in range(ns):
+        Qa[i] = Qd[i]
+    if dvar.shape[0] == 0:
+        return 1.0
+    a = math.exp(-h / proc.tau_c)
+    for i in range(dvar.shape[0]):
+        Qa[ns + i] = dvar[i] * (1.0 - a * a)
+    return a
+
+
+@_inline
+def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, proc, ws, pw, want_a):
     """ekf.predict: ``nsub`` sub-steps of length h of eqs 33–35 and 37 from (x, P) in place, input ``tau``
-    held; with ``want_a`` the step's A (the product over its sub-steps) in ``pw.Astep``."""
-    ns = x.shape[0]
-    s = ns // 2
+    held; with ``want_a`` the step's A (the product over its sub-steps) in ``pw.Astep``. x of 2s + nd entries
+    carries nd disturbance torques (``proc``: :class:`Process`), A then their blocks (:func:`_euler_jacobian`;
+    the exact one differences them too)."""
+    ne = x.shape[0]
+    s = (ne - proc.dvar.shape[0]) // 2
     false = nsub < 0  # a run-time False: a literal False would compile a second specialisation of callees
-    XN, xx, Avv, A, Astep, Atmp = pw.XN, pw.xx, pw.Avv, pw.A, pw.Astep, pw.Atmp
-    n_eval = 1 + 2 * ns if exact else 1  # transitions per (sub)step: x, then x ± h e_c for the exact A_d
+    XN, xx, Avv, A, Astep, Atmp, Gd, Qa = pw.XN, pw.xx, pw.Avv, pw.A, pw.Astep, pw.Atmp, pw.Gd, pw.Qa
+    a = _process_noise(proc, h, Qa)
+    n_eval = 1 + 2 * ne if exact else 1  # transitions per (sub)step: x, then x ± h e_c for the exact A_d
     for _j in range(nsub):
-        for i in range(ns):
+        for i in range(ne):
             xx[i] = x[i]
         for e in range(n_eval):
             c = (e - 1) // 2  # the column of A_d this evaluation belongs to (e ≥ 1)
@@ -665,27 +744,30 @@ def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, Qd, ws, pw, want_a):
             if e:
                 xx[c] = x[c] + hc if row == 1 else x[c] - hc
             # velocity columns (c < s) change q̇ only: they reuse the q-parts of the evaluation at x
-            _transition(xx, tau, h, (not exact) if e == 0 else false, e > 0 and c < s, mdl, form, ws, XN, row, Avv)
+            _transition(xx, tau, h, a, (not exact) if e == 0 else false, e > 0 and c < s, mdl, form, ws, XN, row,
+                        Avv)
             if row == 2:  # central difference of the discrete transition
                 xx[c] = x[c]
-                for i in range(ns):
+                for i in range(ne):
                     A[i, c] = (XN[1, i] - XN[2, i]) / (2 * hc)
+        if not exact:
+            _disturbance_input(mdl, ws, h, Gd)
         if stiff:
             _stiffness(mdl, form, ws, pw.Avq)
-            _euler_jacobian(A, Avv, pw.Avq, h, True)
+            _euler_jacobian(A, Avv, pw.Avq, Gd, a, h, True)
         if exact or stiff:
-            _predict_cov_dense(P, A, Qd, pw.At, pw.T)
+            _predict_cov_dense(P, A, Qa, pw.At, pw.T)
         else:
-            _predict_cov_paper(P, Avv, h, Qd, pw.Ft, pw.T1)
+            _predict_cov_paper(P, Avv, Gd, a, h, Qa, pw.Ft, pw.T1)
         if want_a:
             if not (exact or stiff):
-                _euler_jacobian(A, Avv, pw.Avq, h, False)
+                _euler_jacobian(A, Avv, pw.Avq, Gd, a, h, False)
             if _j == 0:
                 Astep[:] = A
             else:
                 _matmul(A, Astep, Atmp)
                 Astep[:] = Atmp
-        for i in range(ns):
+        for i in range(ne):
             x[i] = XN[0, i]
 
 
@@ -719,7 +801,7 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
     Pq3, pqm = kw.Pq3, kw.pqm
     n = a.shape[0]
     s = 3 + n
-    ns = 2 * s
+    ne = x.shape[0]  # 2s, or 2s + nd with disturbance states (H_c's columns for them are 0)
     _geometry(x, s, a, r, l0, Pq3, pqm, kw.ph)
     for i in range(n):  # g = [Φ; Φ_q q̇] and the rows of H_c at x₀
         b = n + i
@@ -740,12 +822,12 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
         nnz[b] = 8
         g[i] = kw.ph[i]
         g[b] = _sparse_times(Pq3, pqm, x, i)
-    for j in range(ns):
+    for j in range(ne):
         x0[j] = x[j]
     H, Kt = kw.H, kw.Kt
     if gain:  # for the consider sensitivity (consider.constrain_sensitivity): H_c dense, Kᵀ from zero
         for b in range(2 * n):
-            for j in range(ns):
+            for j in range(ne):
                 H[b, j] = 0.0
                 Kt[b, j] = 0.0
             for e in range(nnz[b]):
@@ -758,7 +840,7 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
                 for e in range(nnz[b]):
                     c -= hv[b, e] * Kt[a, hc[b, e]]
                 c = c / sb
-                for j in range(ns):
+                for j in range(ne):
                     Kt[a, j] += c * u[j]
 
 
@@ -787,31 +869,40 @@ def _accel_g(mdl, form, ws, Ag):
             pg = _phi_g(Pq3, pqm, r, i, c, n)
             Ag[j, c] = -(form.c2 * (w[j] * (ws.Bp[j, i] * pg)))
         for i in range(Ag.shape[1] - ng):  # consider.accel_tau: a stated ripple's torque biases
-            wt = w[3 + i]
-            Ag[j, ng + i] = w[j] * ((1.0 if j == 3 + i else 0.0) - ws.Bp[j, i] * (pqm[i] * wt)) * wt
+            Ag[j, ng + i] = _dqdd_dtau(w, ws.Bp, pqm, j, i)
 
 
 @_inline
-def _consider_predict(x, D, tau, h, nsub, mdl, form, cs):
+def _consider_predict(x, D, tau, h, nsub, mdl, form, proc, cs):
     """ekf.predict_consider: D ← A D + [h ∂q̈/∂g; 0] over ``nsub`` sub-steps from the posterior x (not changed),
-    A = eq 35's with the constraint stiffness."""
-    ns, ng = D.shape[0], D.shape[1]
+    A = eq 35's with the constraint stiffness, and the disturbance states' blocks when x carries them."""
+    ne, ng = D.shape[0], D.shape[1]
+    nd = proc.dvar.shape[0]
+    ns = ne - nd
     s = ns // 2
-    ws, xx, XN, Avv, Avq, Ag, Dn = cs.ws, cs.xx, cs.XN, cs.Avv, cs.Avq, cs.Ag, cs.Dn
-    for i in range(ns):
+    ws, xx, XN, Avv, Avq, Ag, Dn, Gd = cs.ws, cs.xx, cs.XN, cs.Avv, cs.Avq, cs.Ag, cs.Dn, cs.Gd
+    a = 1.0 if nd == 0 else math.exp(-h / proc.tau_c)  # _process_noise's decay
+    for i in range(ne):
         xx[i] = x[i]
     for _j in range(nsub):
-        _transition(xx, tau, h, True, False, mdl, form, ws, XN, 0, Avv)
+        _transition(xx, tau, h, a, True, False, mdl, form, ws, XN, 0, Avv)
         _stiffness(mdl, form, ws, Avq)
         _accel_g(mdl, form, ws, Ag)
+        _disturbance_input(mdl, ws, h, Gd)
         for i in range(s):
             for c in range(ng):
                 acc = 0.0
                 for j in range(s):
                     acc += Avv[i, j] * D[j, c] + Avq[i, j] * D[s + j, c]
-                Dn[i, c] = D[i, c] + h * (acc + Ag[i, c])
+                gd = 0.0
+                for k in range(nd):
+                    gd += Gd[i, k] * D[ns + k, c]
+                Dn[i, c] = (D[i, c] + h * (acc + Ag[i, c])) + gd
                 Dn[s + i, c] = D[s + i, c] + h * D[i, c]
-        for i in range(ns):
+        for i in range(nd):
+            for c in range(ng):
+                Dn[ns + i, c] = a * D[ns + i, c]
+        for i in range(ne):
             xx[i] = XN[0, i]
             for c in range(ng):
                 D[i, c] = Dn[i, c]
@@ -969,7 +1060,8 @@ def _check(x, P, centre, s):
 @_jit
 def run_chunk(k0, k1, N, base, steps, inp, mdl, form, opts, noise, centre, x, P, out, cons):
     """Filter steps k0 ≤ k < k1 (k ≥ 1) of ekf.run_filter over a log of N samples, carrying x and P in
-    place; the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
+    place (x of 2s + nd entries, P of as many rows: nd disturbance torques when ``noise.proc`` states them,
+    ekf.Disturbance); the last-sample tension when k1 = N. Sample k is row k − ``base`` of the outputs (X … GAPS),
     so a chunk's outputs need only its own rows (base = k0 − 1: the tension of sample k0 − 1 lands in row 0);
     step k−1 → k is entry k − 1 − ``base`` of ``gap`` and ``dts`` (the chunk's steps only; ``dtn`` the
     nominal period a gap is sub-stepped at, ekf.Steps).
@@ -982,32 +1074,33 @@ def run_chunk(k0, k1, N, base, steps, inp, mdl, form, opts, noise, centre, x, P,
     :class:`Consider` (D, sig_g below); ``centre`` the workspace's, for the divergence check. TP, TC receive the
     prediction and correction times in s (NaN untimed); NIS and LDS the NIS and log det S of each correction
     (NaN without one); COV (rows × 2s(2s+1)/2, or no rows) the
-    packed posterior P of each sample when it has rows. D (2s × 4n, or no columns) the consider sensitivity,
+    packed posterior P of each sample when it has rows. D (2s + nd × 4n, or no columns) the consider sensitivity,
     carried in place, with the geometry's 1σ ``sig_g``: SIG then includes D Σ_g Dᵀ, packed into COVC when it has rows.
     Returns (status, k): 0 = fine, 1 = not finite, 2 = negative variance, 3 = left the workspace, at step k.
     """
     gap, dts, dtn = steps.gap, steps.dts, steps.dtn
     tau_in, theta, obs = inp.tau_in, inp.theta, inp.obs
-    Qd, rdiag, qstep = noise.Qd, noise.rdiag, noise.qstep
+    proc, rdiag, qstep = noise.proc, noise.rdiag, noise.qstep
     X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, COVC = out
     D, sig_g = cons.D, cons.sig_g
     n = tau_in.shape[1]
     s = 3 + n
-    ns = 2 * s
+    nd = proc.dvar.shape[0]
+    ne = 2 * s + nd
     record = COV.shape[0] > 0
     ws = transition_work(n)
-    pw = predict_work(n)
-    kw = constraint_work(n)
+    pw = predict_work(n, nd)
+    kw = constraint_work(n, nd)
     tw = tension_work(n)
     m0 = obs.shape[0]
     cw = CorrectionWork(np.empty(m0, dtype=np.int64), np.empty(m0), np.empty((m0, m0)), np.empty(m0, dtype=np.int64),
-                        np.empty((m0, ns)), np.empty((ns, m0)), np.empty((ns, m0)), np.empty(m0),
+                        np.empty((m0, ne)), np.empty((ne, m0)), np.empty((ne, m0)), np.empty(m0),
                         np.empty((max(m0, 1), 1)), np.empty(m0))
     tau = np.empty(n)
     t0 = 0
     t1 = 0
     consider = sig_g.shape[0] > 0
-    cs = consider_work(n, D.shape[1])
+    cs = consider_work(n, D.shape[1], nd)
     # k = N is a last, partial pass: only the tension at the last sample (its posterior, its input)
     for k in range(k0, k1 + 1 if k1 == N else k1):
         if opts.timed:
@@ -1019,8 +1112,8 @@ def run_chunk(k0, k1, N, base, steps, inp, mdl, form, opts, noise, centre, x, P,
             break
         m_sub, h = _substeps(gap, dts, dtn, k - 1 - base)
         if consider:
-            _consider_predict(x, D, tau, h, m_sub, mdl, form, cs)
-        _predict(x, P, tau, h, m_sub, opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k < 0)
+            _consider_predict(x, D, tau, h, m_sub, mdl, form, proc, cs)
+        _predict(x, P, tau, h, m_sub, opts.exact, opts.stiff, mdl, form, proc, ws, pw, k < 0)
         if gap[k - 1 - base]:
             GAPS[k - base] = True
         if opts.timed:
@@ -1052,7 +1145,7 @@ def run_chunk(k0, k1, N, base, steps, inp, mdl, form, opts, noise, centre, x, P,
         status = _check(x, P, centre, s)
         if status:
             return status, k
-        for i in range(ns):
+        for i in range(ne):
             X[k - base, i] = x[i]
             SIG[k - base, i] = math.sqrt(max(P[i, i], 0.0))
         if consider:
@@ -1067,8 +1160,9 @@ def constrain_state(x, P, mdl, opts, D):
     """The initial state's constraint update (ekf.run_filter does it before the first step), with the
     consider sensitivity D when it has columns."""
     n = mdl.a.shape[0]
-    kw = constraint_work(n)
-    cs = consider_work(n, D.shape[1])
+    nd = x.shape[0] - 2 * (3 + n)
+    kw = constraint_work(n, nd)
+    cs = consider_work(n, D.shape[1], nd)
     if D.shape[1] > 0:
         _consider_constraint_g(x, mdl, cs.hg)
     _constrain(x, P, mdl, opts.rc_phi, opts.rc_phid, kw, D.shape[1] > 0)
@@ -1083,19 +1177,19 @@ def consider_out(P, D, sig_g, SIG, COVC, record):
 
 
 @_jit
-def smooth_chunk(k_hi, k_lo, base, steps, tau_in, mdl, form, opts, Qd, filt, xs, Ps, XS, SS):
+def smooth_chunk(k_hi, k_lo, base, steps, tau_in, mdl, form, opts, proc, filt, xs, Ps, XS, SS):
     """Backward RTS steps k = k_hi − 1 … k_lo of ekf.rts_smooth, carrying the smoothed (xs, Ps) of sample
     k + 1 in place. Sample k is row k − ``base`` of ``filt`` (:class:`Filtered`: the filtered posteriors) and of
     XS, SS (smoothed state and σ); step k → k + 1 is entry k − ``base`` of ``steps``' gap and dts, sub-stepped as
     in :func:`run_chunk`. Each step's prediction is computed again from the filtered posterior (the same bits
-    as the forward pass)."""
+    as the forward pass). ``proc`` the :class:`Process` noise; x has 2s + nd entries with nd disturbance states."""
     gap, dts, dtn = steps.gap, steps.dts, steps.dtn
     Xf, COVf = filt.X, filt.COV
     n = tau_in.shape[1]
-    s = 3 + n
-    ns = 2 * s
+    nd = proc.dvar.shape[0]
+    ns = 2 * (3 + n) + nd  # the state's entries
     ws = transition_work(n)
-    pw = predict_work(n)
+    pw = predict_work(n, nd)
     tau = np.empty(n)
     xf = np.empty(ns)
     Pf = np.empty((ns, ns))
@@ -1114,8 +1208,13 @@ def smooth_chunk(k_hi, k_lo, base, steps, tau_in, mdl, form, opts, Qd, filt, xs,
         _triangle(Pp, COVf, row, False)
         _input(tau_in, k, xf, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
         m_sub, h = _substeps(gap, dts, dtn, row)
-        _predict(xp, Pp, tau, h, m_sub, opts.exact, opts.stiff, mdl, form, Qd, ws, pw, k >= 0)
-        _matmul(pw.Astep, Pf, Ct)  # Cᵀ = P⁻⁻¹ (A P_f)
+        _predict(xp, Pp, tau, h, m_sub, opts.exact, opts.stiff, mdl, form, proc, ws, pw, k >= 0)
+        if m_sub == 1 and (opts.exact or opts.stiff):  # A P_f is the dense prediction's T, the same sums
+            for i in range(ns):
+                for j in range(ns):
+                    Ct[i, j] = pw.T[i, j]
+        else:
+            _matmul(pw.Astep, Pf, Ct)  # Cᵀ = P⁻⁻¹ (A P_f)
         for i in range(ns):
             for j in range(ns):
                 D[i, j] = Pp[i, j]

@@ -2,15 +2,18 @@
 step for step, about two orders of magnitude faster.
 
 Same inputs, same :class:`~cdpr_cli.core.ekf.FilterConfig` (EKF-P / EKF-UK / EKF-UKP with their
-parameters, ``jacobian`` paper|exact, Coulomb compensation, open loop, masked NaN angles, gaps
-sub-stepped, Joseph form), same :class:`~cdpr_cli.core.ekf.EstimateResult` and the same exceptions:
+parameters, ``jacobian`` paper|stiffness|exact, Coulomb compensation, open loop, masked NaN angles, gaps
+sub-stepped, Joseph form, the disturbance torques of :class:`~cdpr_cli.core.ekf.Disturbance` as states), same
+:class:`~cdpr_cli.core.ekf.EstimateResult` and the same exceptions:
 :class:`~cdpr_cli.core.ekf.BaumgarteUnstable` from the same :func:`~cdpr_cli.core.ekf.check_stability`
 before any compiled code runs, :class:`~cdpr_cli.core.ekf.FilterDivergence` with the time of the step
 where the compiled loop stopped. The estimates agree with the reference to round-off (a test holds
 them to 1e-8); the equations are the reference's (B⁺ and N = (BᵀB + VVᵀ)⁻¹ by LU solves, the SVD
 where B is ill-conditioned), written as allocation-free loops that exploit the structure: M diagonal,
-A_d = [[I + ΔtA_vv, 0], [ΔtI, I]] applied by blocks, H a selector, H_c's rows over their non-zeros
-(see :mod:`cdpr_cli.core._ekf_fast_kernels`).
+A_d = [[I + ΔtA_vv, 0], [ΔtI, I]] applied by blocks (with the disturbance's column block Δt ∂q̈/∂d and its
+decay), H a selector, H_c's rows over their non-zeros (see :mod:`cdpr_cli.core._ekf_fast_kernels`). With or
+without disturbance states the kernels take the same argument types (only array lengths change), so one numba
+build serves both.
 
 The log is processed in chunks (``chunk`` samples per compiled call, x and P carried between calls)
 so ``progress(k)`` is called between chunks. Per-step prediction and correction times (paper Fig 8)
@@ -55,7 +58,8 @@ def available() -> bool:
 
 
 def supports(cfg: FilterConfig) -> bool:
-    """True for the formulations the compiled loop implements (penalty, UK, UKP — not the projection model)."""
+    """True for the formulations the compiled loop implements (penalty, UK, UKP — not the projection model), with
+    or without disturbance states (:class:`~cdpr_cli.core.ekf.Disturbance`)."""
     return getattr(cfg.formulation, "kernel", None) is not None
 
 
@@ -151,6 +155,19 @@ def _model(K: ModuleType, robot: Robot, effort_kind: str):  # noqa: ANN202 - a k
                    float(robot.gravity), _coulomb_law(robot), _f64(kt))
 
 
+def _n_dist(cfg: FilterConfig, n: int) -> int:
+    """The number of disturbance states (n with a :class:`~cdpr_cli.core.ekf.Disturbance`, else 0)."""
+    return 0 if getattr(cfg, "disturbance", None) is None else n  # TODO-merge
+
+
+def _process(K: ModuleType, cfg: FilterConfig, n: int):  # noqa: ANN202 - a kernels.Process
+    """Q's diagonal and the disturbance's σ² per motor and τ_c (no entries and an unused 1.0 without one: the
+    same argument types either way, so one build serves both)."""
+    dist = getattr(cfg, "disturbance", None)  # TODO-merge
+    dvar = np.zeros(0) if dist is None else np.asarray(dist.sigma, dtype=float) ** 2
+    return K.Process(_f64(cfg.tuning.q.diag(n)), _f64(dvar), 1.0 if dist is None else float(dist.tau_c))
+
+
 def _options(K: ModuleType, cfg: FilterConfig, timed: bool):  # noqa: ANN202 - a kernels.Options
     c = cfg.tuning.constraints
     return K.Options(cfg.jacobian == "exact", cfg.jacobian == "stiffness", cfg.friction_comp == "coulomb",
@@ -179,7 +196,8 @@ def run_filter_fast(
     benchmark uses to measure the clock's overhead.
     """
     N = np.shape(t)[0]
-    n, ns = robot.n, 2 * robot.s
+    n = robot.n
+    ns = 2 * robot.s + _n_dist(cfg, n)
     full = EstimateResult(t=np.asarray(t, dtype=float), x=np.empty((N, ns)), sigma=np.empty((N, ns)),
                           tension=np.empty((N, n)), nis=np.empty(N), log_det_s=np.empty(N),
                           n_obs=np.empty(N, dtype=int),
@@ -227,7 +245,8 @@ def iter_filter_fast(
     t = np.asarray(t, dtype=float)
     N = t.shape[0]
     n, s = robot.n, robot.s
-    ns = 2 * s
+    nd = _n_dist(cfg, n)
+    ns = 2 * s + nd  # x = [q̇; q] or [q̇; q; d]
     nc = ns * (ns + 1) // 2
     steps = steps_of(t, cfg)
     # the efforts are scaled to torques in the kernel: no converted copy of an hour-long log
@@ -236,15 +255,16 @@ def iter_filter_fast(
     opts = _options(K, cfg, timed)
     qstep = np.stack([cfg.tuning.quant_step if cfg.tuning.quant_step is not None else np.zeros(n),
                       cfg.tuning.quant_var_diag(n)])  # Δ and R's rounding part per motor
-    noise = K.Noise(_f64(cfg.tuning.q.diag(n)), _f64(cfg.tuning.r_diag(n)), _f64(qstep))
+    noise = K.Noise(_process(K, cfg, n), _f64(cfg.tuning.r_diag(n)), _f64(qstep))
     centre = _f64(robot.exit_points.mean(axis=0))
     meta = {"engine": "numba", "clock": K.CLOCK_NAME}
 
-    x = np.array(x0, dtype=float)
-    P = np.diag(cfg.tuning.p0.diag(n))
+    x = np.concatenate([np.asarray(x0, dtype=float), np.zeros(ns - np.size(x0))])  # d starts at 0
+    P = np.diag(np.concatenate([cfg.tuning.p0.diag(n), np.asarray(noise.proc.dvar)]))
     # the stated geometry uncertainty, carried as a consider covariance (cdpr_cli.core.consider); none: no columns
     sig_g = robot.consider_sigma()
-    D = (np.zeros((ns, 0)) if sig_g is None else _f64(consider.initial_sensitivity(robot, x, cfg.sensors)))
+    D = (np.zeros((ns, 0)) if sig_g is None else  # the disturbance states start with no sensitivity
+         _f64(np.pad(D0 := consider.initial_sensitivity(robot, x, cfg.sensors), ((0, ns - D0.shape[0]), (0, 0)))))
     sig_g = np.zeros(0) if sig_g is None else _f64(sig_g)
     rec_c = record_cov and sig_g.size > 0
     cons = K.Consider(D, sig_g)
@@ -314,14 +334,15 @@ class Smoother:
         self.tau_in = _c64(effort)
         self.mdl = _model(K, robot, effort_kind)
         self.opts = _options(K, smoother_config(cfg), False)  # see ekf.rts_smooth
-        self.Qd = _f64(cfg.tuning.q.diag(robot.n))
-        self.ns = 2 * robot.s
+        self.proc = _process(K, cfg, robot.n)
+        self.ns = 2 * robot.s + _n_dist(cfg, robot.n)
         self.xs: np.ndarray | None = None
         self.Ps: np.ndarray | None = None
         self.next = self.N
 
     def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smoothed (x, σ) of samples a … b − 1 from their filtered x (b − a, 2s) and packed P."""
+        """Smoothed (x, σ) of samples a … b − 1 from their filtered x (b − a, 2s, or 2s + n with disturbance
+        states) and packed P."""
         if b != self.next:
             raise ValueError(f"smoother block ends at sample {b}, expected {self.next}")
         ns = self.ns
@@ -340,7 +361,7 @@ class Smoother:
         # steps a … hi − 1 (step k → k + 1 for sample k), sub-stepped in the kernel
         gap, dts = self.steps.is_gap[a:hi], self.steps.dts[a:hi]
         self.K.smooth_chunk(hi, a, a, self.K.Steps(gap, dts, float(self.steps.dt_nominal)), self.tau_in, self.mdl,
-                            self.form, self.opts, self.Qd, self.K.Filtered(x_f, cov_f), self.xs, self.Ps, XS, SS)
+                            self.form, self.opts, self.proc, self.K.Filtered(x_f, cov_f), self.xs, self.Ps, XS, SS)
         self.next = a
         return XS, SS
 
