@@ -10,7 +10,8 @@ Scalar loops over preallocated work arrays, so a filter step allocates nothing:
   from an n × n LU solve while B is well conditioned (pinv then drops nothing), else from a one-sided
   (Hestenes) Jacobi SVD of Bᵀ with pinv's and null's cut-offs; N Bᵀ by an s × s LU solve;
 * the tensions of ``ekf._tension`` (ideal-constraint multipliers, a least-squares solve);
-* the covariance prediction of eq 37 by blocks for the paper's A_d (eq 35), dense for the exact one;
+* the covariance prediction of eq 37 by blocks for the paper's A_d (eq 35) and the stiffness one, dense for the
+  exact one;
 * the disturbance torques d of ``ekf.Disturbance`` (x = [q̇; q; d] when the tuning carries them): the motors get
   τ + d, d decays by a = exp(−h/τ_c), A gains the column block h ∂q̈/∂d = h M^{−½}(I − W B)M^{−½} (the formulation's
   own W) and the diagonal a I, Q the variance σ²(1 − a²); without them the same loops run with empty d ranges;
@@ -64,9 +65,9 @@ pivots, the SVD of Bᵀ (G, Vn, sig; Vn holds I/α + BBᵀ for the penalty), W (
 transition."""
 TensionWork = namedtuple("TensionWork", "Pq3 pqm ph f Gt Vt sig rhs Gl piv Ginv lam")
 """Φ_q, Φ, f, G = Φ_q M⁻¹ Φ_qᵀ and its SVD, the right side, G's LU and inverse, λ of :func:`_tension`."""
-PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq Gd Qa")
+PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq Gd Qa Fq")
 """Transitions at x, x ± h e_c (XN), the perturbed state, A_vv, A_d, block products, A over the step, the
-disturbance's input block h ∂q̈/∂d (s × nd) and Q's diagonal with the disturbance's part (2s + nd)."""
+disturbance's input block h ∂q̈/∂d (s × nd), Q's diagonal with the disturbance's part (2s + nd) and (h A_vq)ᵀ."""
 CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
 """H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
 ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u x0 Pq3 pqm ph H Kt")
@@ -119,7 +120,7 @@ def predict_work(n, nd):
     ne = 2 * s + nd
     return PredictWork(np.empty((3, ne)), np.empty(ne), np.empty((s, s)), np.empty((ne, ne)), np.empty((s, ne)),
                        np.empty((s, s)), np.empty((ne, ne)), np.empty((ne, ne)), np.empty((ne, ne)),
-                       np.empty((ne, ne)), np.empty((s, s)), np.empty((s, nd)), np.empty(ne))
+                       np.empty((ne, ne)), np.empty((s, s)), np.empty((s, nd)), np.empty(ne), np.empty((s, s)))
 
 
 @njit(cache=True)
@@ -470,14 +471,15 @@ def _transition(x, tau, dt, decay, need_avv, q_cached, mdl, form, ws, XN, row, A
 # covariance algebra (inner loops run along contiguous rows; every sum keeps its term order)
 # ---------------------------------------------------------------------------------------------------
 @_inline
-def _predict_cov_paper(P, Avv, Gd, decay, dt, Qd, Ft, T1):
-    """P ← A P Aᵀ + Q for A = [[F, 0], [Δt I, I]], F = I + Δt A_vv (eq 35), by s × s blocks; with nd disturbance
-    states (P of 2s + nd rows) A = [[F, 0, G_d], [Δt I, I, 0], [0, 0, a I]], G_d = h ∂q̈/∂d, a = ``decay``.
+def _predict_cov_blocks(P, Avv, Avq, stiff, Gd, decay, dt, Qd, Ft, Fq, T1):
+    """P ← A P Aᵀ + Q for A = [[F, 0], [Δt I, I]], F = I + Δt A_vv (eq 35), by s × s blocks, with Δt A_vq (the
+    constraint stiffness) in the top right block when ``stiff``; with nd disturbance states (P of 2s + nd rows)
+    A = [[F, Δt A_vq, G_d], [Δt I, I, 0], [0, 0, a I]], G_d = h ∂q̈/∂d, a = ``decay``.
 
-    With T1 = F [Pvv Pvq Pvd] + G_d [Pdv Pdq Pdd] (the top block row of A P), T2 = Δt [Pv·] + [Pq·] (the middle
-    one) and a [Pd·] (the bottom one), A P Aᵀ = [[T1_v Fᵀ + T1_d G_dᵀ, Δt T1_v + T1_q, a T1_d], [·, Δt T2_v + T2_q,
-    a T2_d], [·, ·, a² Pdd]]; the result is symmetric, so only its upper triangle is computed (T2 entry by entry)
-    and mirrored. Without disturbance states the d terms are empty loops.
+    With T1 = F [Pvv Pvq Pvd] + Δt A_vq [Pq·] + G_d [Pd·] (the top block row of A P), T2 = Δt [Pv·] + [Pq·] (the
+    middle one) and a [Pd·] (the bottom one), A P Aᵀ = [[T1_v Fᵀ + Δt T1_q A_vqᵀ + T1_d G_dᵀ, Δt T1_v + T1_q, a T1_d],
+    [·, Δt T2_v + T2_q, a T2_d], [·, ·, a² Pdd]]; the result is symmetric, so only its upper triangle is computed
+    (T2 entry by entry) and mirrored. Without disturbance states the d terms are empty loops.
     """
     s = Avv.shape[0]
     ns = 2 * s
@@ -486,6 +488,8 @@ def _predict_cov_paper(P, Avv, Gd, decay, dt, Qd, Ft, T1):
     for i in range(s):
         for j in range(s):
             Ft[j, i] = (1.0 if i == j else 0.0) + dt * Avv[i, j]
+            if stiff:
+                Fq[j, i] = dt * Avq[i, j]
     for i in range(s):
         for j in range(ne):
             T1[i, j] = 0.0
@@ -493,6 +497,11 @@ def _predict_cov_paper(P, Avv, Gd, decay, dt, Qd, Ft, T1):
             fik = Ft[k, i]
             for j in range(ne):
                 T1[i, j] += fik * P[k, j]
+        if stiff:
+            for k in range(s):
+                qik = Fq[k, i]
+                for j in range(ne):
+                    T1[i, j] += qik * P[s + k, j]
         for k in range(nd):
             gik = Gd[i, k]
             for j in range(ne):
@@ -516,6 +525,9 @@ def _predict_cov_paper(P, Avv, Gd, decay, dt, Qd, Ft, T1):
             acc = 0.0
             for k in range(s):
                 acc += T1[i, k] * Ft[k, j]
+            if stiff:
+                for k in range(s):
+                    acc += T1[i, s + k] * Fq[k, j]
             for k in range(nd):
                 acc += T1[i, ns + k] * Gd[j, k]
             P[i, j] = acc
@@ -750,18 +762,16 @@ def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, proc, ws, pw, want_a):
                 xx[c] = x[c]
                 for i in range(ne):
                     A[i, c] = (XN[1, i] - XN[2, i]) / (2 * hc)
-        if not exact:
-            _disturbance_input(mdl, ws, h, Gd)
-        if stiff:
-            _stiffness(mdl, form, ws, pw.Avq)
-            _euler_jacobian(A, Avv, pw.Avq, Gd, a, h, True)
-        if exact or stiff:
+        if exact:
             _predict_cov_dense(P, A, Qa, pw.At, pw.T)
         else:
-            _predict_cov_paper(P, Avv, Gd, a, h, Qa, pw.Ft, pw.T1)
+            _disturbance_input(mdl, ws, h, Gd)
+            if stiff:
+                _stiffness(mdl, form, ws, pw.Avq)
+            _predict_cov_blocks(P, Avv, pw.Avq, stiff, Gd, a, h, Qa, pw.Ft, pw.Fq, pw.T1)
         if want_a:
-            if not (exact or stiff):
-                _euler_jacobian(A, Avv, pw.Avq, Gd, a, h, False)
+            if not exact:
+                _euler_jacobian(A, Avv, pw.Avq, Gd, a, h, stiff)
             if _j == 0:
                 Astep[:] = A
             else:
@@ -769,6 +779,27 @@ def _predict(x, P, tau, h, nsub, exact, stiff, mdl, form, proc, ws, pw, want_a):
                 Astep[:] = Atmp
         for i in range(ne):
             x[i] = XN[0, i]
+
+
+@_inline
+def _a_times_p(pw, P, h, exact, out):
+    """out = A P for the A of a one-sub-step :func:`_predict` from P: the dense prediction's T (exact), else
+    [T1; h P_v + P_q; a P_d] (:func:`_predict_cov_blocks`' T1, a = A's d diagonal)."""
+    ne = P.shape[0]
+    s = pw.T1.shape[0]
+    if exact:
+        for i in range(ne):
+            for j in range(ne):
+                out[i, j] = pw.T[i, j]
+        return
+    for i in range(s):
+        for j in range(ne):
+            out[i, j] = pw.T1[i, j]
+            out[s + i, j] = h * P[i, j] + P[s + i, j]
+    for i in range(2 * s, ne):
+        a = pw.A[i, i]
+        for j in range(ne):
+            out[i, j] = a * P[i, j]
 
 
 @_inline
@@ -1209,10 +1240,8 @@ def smooth_chunk(k_hi, k_lo, base, steps, tau_in, mdl, form, opts, proc, filt, x
         _input(tau_in, k, xf, opts.fric, mdl.coul, opts.eps, tau, mdl.kt)
         m_sub, h = _substeps(gap, dts, dtn, row)
         _predict(xp, Pp, tau, h, m_sub, opts.exact, opts.stiff, mdl, form, proc, ws, pw, k >= 0)
-        if m_sub == 1 and (opts.exact or opts.stiff):  # A P_f is the dense prediction's T, the same sums
-            for i in range(ns):
-                for j in range(ns):
-                    Ct[i, j] = pw.T[i, j]
+        if m_sub == 1:  # A P_f, computed by the prediction: the dense one's T, or the blocks' T1 and its cheap rows
+            _a_times_p(pw, Pf, h, opts.exact, Ct)
         else:
             _matmul(pw.Astep, Pf, Ct)  # Cᵀ = P⁻⁻¹ (A P_f)
         for i in range(ns):
