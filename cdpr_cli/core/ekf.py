@@ -65,9 +65,34 @@ class Constraints:
 
 
 @dataclass(frozen=True)
+class Disturbance:
+    """A first-order Gauss–Markov torque per motor appended to the state: ḋ = −d/τ_c + w, E[w²] = 2σ²/τ_c.
+
+    It stands for the friction, cogging and cable effects the robot file leaves out, with a memory of τ_c that
+    white process noise cannot express. Over a step h it decays by φ = exp(−h/τ_c) and gains σ²(1 − φ²) of
+    variance (the exact discretisation: its stationary variance stays σ²)."""
+
+    sigma: tuple[float, ...]  # stationary 1σ per motor (N m)
+    tau_c: float  # correlation time (s)
+
+    def decay(self, h: float) -> float:
+        """φ = exp(−h/τ_c) over a step of h seconds."""
+        return float(np.exp(-h / self.tau_c))
+
+    def variance(self) -> np.ndarray:
+        """σ² per motor (n,): the stationary variance, and P0's."""
+        return np.asarray(self.sigma, dtype=float) ** 2
+
+    def q_diag(self, h: float) -> np.ndarray:
+        """σ²(1 − φ²) per motor (n,): the variance one step of h adds."""
+        return self.variance() * (1.0 - self.decay(h) ** 2)
+
+
+@dataclass(frozen=True)
 class Tuning:
     """Noise covariances (diagonal) of the filter. ``r`` is the variance of one angle measurement (rad²),
-    or one per motor; ``constraints`` the pseudo-measurement variances (None: not applied, as the paper)."""
+    or one per motor; ``constraints`` the pseudo-measurement variances (None: not applied, as the paper);
+    ``disturbance`` the unknown torques carried as states (None: none, the paper's state)."""
 
     q: Block4
     r: float | tuple[float, ...]
@@ -80,6 +105,24 @@ class Tuning:
     quant_step: tuple[float, ...] | None = None
     # the rounding variance R holds per motor (rad²): Δ²/12 times a fitted tuning's r_scale; None: Δ²/12, at most R
     quant_var: tuple[float, ...] | None = None
+    disturbance: Disturbance | None = None
+
+    def state_size(self, s: int, n: int) -> int:
+        """Entries of the state: 2s for x = [q̇; q], n more for the disturbance torques d."""
+        return 2 * s + (n if self.disturbance is not None else 0)
+
+    def p0_diag(self, n: int) -> np.ndarray:
+        """P0's diagonal: the mechanical blocks' and, with a disturbance, its stationary variance."""
+        d = self.p0.diag(n)
+        return d if self.disturbance is None else np.concatenate([d, self.disturbance.variance()])
+
+    def q_diag(self, n: int, h: float) -> np.ndarray:
+        """The variance one (sub)step of h seconds adds: Q's blocks and the disturbance's σ²(1 − φ²)."""
+        d = self.q.diag(n)
+        return d if self.disturbance is None else np.concatenate([d, self.disturbance.q_diag(h)])
+    # 1σ of the input torque per motor (N m) that the tuning states (the sensors' tuning: the effort's noise and
+    # the stated model torque, from which its Q is built): the tensions' σ includes it; None: not stated
+    torque_sigma: tuple[float, ...] | None = None
 
     def quant_var_diag(self, n: int) -> np.ndarray:
         """The rounding part of R's diagonal (n,): what :func:`fresh_reading` replaces (0 where not quantised)."""
@@ -107,6 +150,11 @@ class FilterConfig:
     open_loop: bool = False  # prediction only (paper §4.5, ΔM rows of Table 3)
     gap_factor: float = 5.0  # Δt > gap_factor × median Δt: a gap, predicted through (sub-stepped)
 
+    @property
+    def disturbance(self) -> Disturbance | None:
+        """The tuning's disturbance torques (None: the state is [q̇; q])."""
+        return self.tuning.disturbance
+
 
 @dataclass(frozen=True, eq=False)
 class EstimateResult:
@@ -130,6 +178,8 @@ class EstimateResult:
     # (N, 2s(2s+1)/2) packed D Σ_g Dᵀ, the stated geometry uncertainty's part of the covariance (core.consider),
     # when the robot states one and P is recorded: ``cov`` stays P (the smoother's), ``sigma`` includes it
     cov_consider: np.ndarray | None = None
+    # (N, n) 1σ of ``tension`` linearised under the filter's P (:func:`tension_sigma`); the smoother leaves both
+    tension_sigma: np.ndarray | None = None
 
     @property
     def s(self) -> int:
@@ -145,7 +195,12 @@ class EstimateResult:
 
     @property
     def theta(self) -> np.ndarray:
-        return self.x[:, self.s + 3 :]
+        return self.x[:, self.s + 3 : 2 * self.s]
+
+    @property
+    def disturbance(self) -> np.ndarray | None:
+        """(N, n) the estimated disturbance torques d (N m), when the tuning carries them."""
+        return self.x[:, 2 * self.s :] if self.x.shape[1] > 2 * self.s else None
 
     @property
     def omega(self) -> np.ndarray:
@@ -203,26 +258,101 @@ def input_torques(
     return tau
 
 
-def transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float):
+def transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float,
+               dist: Disturbance | None = None):
     """Eq 33's forward-Euler step x → [q̇ + Δt q̈; q + Δt q̇] under held torques ``tau``, and the formulation's
-    :class:`~cdpr_cli.core.formulations.Dynamics` at x."""
+    :class:`~cdpr_cli.core.formulations.Dynamics` at x. With a disturbance the state ends in d: the motors
+    get τ + d, and d decays by φ (:class:`Disturbance`)."""
     s = robot.s
-    qd, q = x[:s], x[s:]
-    f = generalized_forces(robot, qd, tau)
+    qd, q = x[:s], x[s:2 * s]
+    f = generalized_forces(robot, qd, applied_torques(robot, x, tau))
     dyn = form.dynamics(robot, q, qd, f)
-    x_new = np.concatenate([qd + dt * dyn.qdd, q + dt * qd])
-    return x_new, dyn
+    parts = [qd + dt * dyn.qdd, q + dt * qd]
+    if dist is not None:
+        parts.append(dist.decay(dt) * x[2 * s:])
+    return np.concatenate(parts), dyn
+
+
+def applied_torques(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """The torques the motors apply at state x: the input τ, plus the disturbance d when x carries one."""
+    return tau + x[2 * robot.s:] if x.size > 2 * robot.s else tau
 
 
 def _tension(robot: Robot, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Cable tensions T = 2 l λ at state x with the ideal-constraint multipliers (no stabilisation forces)."""
     s = robot.s
-    qd, q = x[:s], x[s:]
-    return tensions(robot, q, ideal_multipliers(robot, q, qd, generalized_forces(robot, qd, tau)))
+    qd, q = x[:s], x[s:2 * s]
+    f = generalized_forces(robot, qd, applied_torques(robot, x, tau))
+    return tensions(robot, q, ideal_multipliers(robot, q, qd, f))
+
+
+TENSION_COND_MAX = 1e6  # κ_F(G) from which λ is a minimum-norm least-squares solution (the compiled _tension's cut)
+
+
+def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """J = ∂T/∂x (n × 2s) and J_τ = ∂T/∂τ (n × n) of :func:`_tension` at x under the input ``tau``.
+
+    T_i = 2 l_i λ_i, G λ = b with G = Φ_q M⁻¹ Φ_qᵀ (eq 42's Φ_q) and b = Φ_q M⁻¹ f + Φ̇_q q̇, so
+    dλ = G⁻¹ (db − dG λ) and dT_i = 2 l_i dλ_i + 2 r_i λ_i dθ_i. Per column of x = [ṗ; θ̇; p; θ]
+    (d_i = p − a_i, l_i = l0_i + r_i θ_i, m_j the diagonal of M⁻¹, c_i the viscous friction), the input held
+    (as A_d of eq 35 holds it):
+
+    * ṗ_j: db_i = 4 ṗ_j (the 2|ṗ|² of Φ̇_q q̇), dG = 0;
+    * θ̇_i: db_i = 2 r_i l_i m_{3+i} c_i − 4 r_i² θ̇_i;
+    * p_j: db_i = 2 m_j f_j, (dG λ)_i = 4 m_j (Σ_l d_lj λ_l + d_ij Σ_l λ_l);
+    * θ_i: db_i = −2 r_i² m_{3+i} f_{3+i}, (dG λ)_i = 8 r_i³ l_i m_{3+i} λ_i;
+
+    and τ_m enters b through f_{3+m} = τ_m − c_m θ̇_m: J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m}.
+    Both NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
+    length), where λ is a least-squares solution whose derivative these are not.
+    """
+    n, s = robot.n, robot.s
+    qd, q = x[:s], x[s:2 * s]
+    minv, r = 1.0 / robot.mass_diag, robot.winch_radius
+    mt = minv[3:]
+    l = robot.l0 + r * q[3:]
+    d = q[:3] - robot.exit_points
+    f = generalized_forces(robot, qd, applied_torques(robot, x, tau))
+    Pq = phi_q(robot, q)
+    G = (Pq * minv) @ Pq.T
+    nan = np.full((n, 2 * s), np.nan), np.full((n, n), np.nan)
+    try:
+        Ginv = np.linalg.inv(G)
+    except np.linalg.LinAlgError:
+        return nan
+    if not np.sqrt(np.sum(G * G) * np.sum(Ginv * Ginv)) < TENSION_COND_MAX:
+        return nan
+    lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
+    i = np.arange(n)
+    B = np.zeros((n, 2 * s))
+    B[:, :3] = 4.0 * qd[:3]
+    B[i, 3 + i] = 2.0 * r * l * mt * robot.viscous_friction - 4.0 * r**2 * qd[3:]
+    B[:, s:s + 3] = 2.0 * minv[:3] * f[:3] - 4.0 * minv[:3] * (d.T @ lam + d * lam.sum())
+    B[i, s + 3 + i] = -2.0 * r**2 * mt * f[3:] - 8.0 * r**3 * l * mt * lam
+    GL = 2.0 * l[:, None] * Ginv
+    J = GL @ B
+    J[i, s + 3 + i] += 2.0 * r * lam
+    return J, GL * (-2.0 * r * l * mt)
+
+
+def tension_sigma(robot: Robot, x: np.ndarray, tau: np.ndarray, P: np.ndarray,
+                  torque_sigma: np.ndarray | None = None) -> np.ndarray:
+    """1σ of the tensions of :func:`_tension`, linearised: σ_T_i² = J_i P J_iᵀ + Σ_m (J_τ[i, m] σ_τ_m)² with
+    J, J_τ of :func:`tension_jacobians`, P the state's covariance and ``torque_sigma`` the input torque's
+    independent 1σ per motor (:attr:`Tuning.torque_sigma`; None: the state's part alone). A disturbance d in the
+    state enters as a torque: its columns of J are J_τ."""
+    J, Jt = tension_jacobians(robot, x, tau)
+    if P.shape[0] > J.shape[1]:
+        J = np.hstack([J, Jt])
+    var = np.sum((J @ P) * J, axis=1)
+    if torque_sigma is not None:
+        var = var + np.sum((Jt * torque_sigma) ** 2, axis=1)
+    return np.sqrt(np.maximum(var, 0.0))
 
 
 def transition_jacobian(
-    robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float, A_vv: np.ndarray, kind: Jacobian
+    robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float, A_vv: np.ndarray, kind: Jacobian,
+    dist: Disturbance | None = None,
 ) -> np.ndarray:
     """A_d of eq 35 (``paper``), the same with the constraint stabilisation's stiffness ∂q̈/∂q
     (``stiffness``, :func:`constraint_stiffness`), or the central-difference Jacobian of the discrete
@@ -230,23 +360,35 @@ def transition_jacobian(
 
     The exact one includes ∂q̈/∂q (constraint stiffness, Baumgarte terms, gravity through the
     geometry) and the velocity dependence of the friction and of Φ̇_q; the input torque is held fixed.
+    With a disturbance, A = [[A_x, Δt ∂ẋ/∂τ], [0, φ I]] (:func:`torque_gain`).
     """
     s = robot.s
-    A = np.eye(2 * s)
+    A = np.eye(x.size)
     if kind in ("paper", "stiffness"):
         A[:s, :s] += dt * A_vv
-        A[s:, :s] += dt * np.eye(s)
+        A[s:2 * s, :s] += dt * np.eye(s)
         if kind == "stiffness":
-            A[:s, s:] += dt * constraint_stiffness(robot, form, x[s:])
+            A[:s, s:2 * s] += dt * constraint_stiffness(robot, form, x[s:2 * s])
+        if dist is not None:
+            A[:s, 2 * s:] = dt * torque_gain(robot, form, x[s:2 * s])
+            A[2 * s:, 2 * s:] *= dist.decay(dt)
         return A
-    for j in range(2 * s):
+    for j in range(x.size):
         h = 1e-7 * max(1.0, abs(x[j]))
-        e = np.zeros(2 * s)
+        e = np.zeros(x.size)
         e[j] = h
-        xp, _ = transition(robot, form, x + e, tau, dt)
-        xm, _ = transition(robot, form, x - e, tau, dt)
+        xp, _ = transition(robot, form, x + e, tau, dt, dist)
+        xm, _ = transition(robot, form, x - e, tau, dt, dist)
         A[:, j] = (xp - xm) / (2 * h)
     return A
+
+
+def torque_gain(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
+    """∂q̈/∂τ (s × n): how a torque on each motor accelerates the state, M^{−½}(I − W B)M^{−½} on the motor rows of f
+    (:func:`cdpr_cli.core.consider.accel_tau`); the disturbance's column of the transition Jacobian is Δt times it."""
+    Pq = phi_q(robot, q)
+    w = 1.0 / np.sqrt(robot.mass_diag)
+    return consider.accel_tau(robot, Pq, w, form.gen_inverse(Pq * w))
 
 
 def constraint_stiffness(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
@@ -302,11 +444,11 @@ def predict(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, tau: 
     dt : sub-step length (s).
     substeps : number of sub-steps.
     """
-    Qd = cfg.tuning.q.diag(robot.n)
-    A_step = np.eye(2 * robot.s)
+    Qd = cfg.tuning.q_diag(robot.n, dt)
+    A_step = np.eye(x.size)
     for _ in range(substeps):
-        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt)
-        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, cfg.jacobian)
+        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt, cfg.disturbance)
+        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, cfg.jacobian, cfg.disturbance)
         P = A @ P @ A.T + np.diag(Qd)
         A_step = A @ A_step
         x = x_new
@@ -441,7 +583,7 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
     x = x + Kt.T @ nu
     # Joseph form: (I − KH) P (I − KH)ᵀ + K R Kᵀ
-    IKH = np.eye(2 * s)
+    IKH = np.eye(x.size)
     IKH[:, idx] -= Kt.T
     r0 = r[0]  # K R Kᵀ = r0 K (R/r0) Kᵀ: for equal variances the paper's r K Kᵀ, bit for bit
     P = IKH @ P @ IKH.T + r0 * ((Kt.T * (r / r0)) @ Kt)
@@ -458,12 +600,12 @@ def _log_det(S: np.ndarray) -> float:
 def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """g(x) = [Φ(q); Φ_q q̇] and its Jacobian H_c = [[0, Φ_q], [Φ_q, Φ̇_q]] (∂(Φ_q q̇)/∂q = Φ̇_q for eq 4)."""
     s, n = robot.s, robot.n
-    qd, q = x[:s], x[s:]
+    qd, q = x[:s], x[s:2 * s]
     Pq = phi_q(robot, q)
-    H = np.zeros((2 * n, 2 * s))
-    H[:n, s:] = Pq
+    H = np.zeros((2 * n, x.size))  # a disturbance's columns are zero: the constraints do not involve d
+    H[:n, s:2 * s] = Pq
     H[n:, :s] = Pq
-    H[n:, s:] = phi_q_dot(robot, qd)
+    H[n:, s:2 * s] = phi_q_dot(robot, qd)
     return np.concatenate([phi(robot, q), Pq @ qd]), H
 
 
@@ -563,9 +705,9 @@ def predict_consider(robot: Robot, cfg: FilterConfig, x: np.ndarray, D: np.ndarr
     """
     s = robot.s
     for _ in range(substeps):
-        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt)
-        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, "stiffness")
-        D = consider.predict_sensitivity(D, A, dt, consider.accel_g(robot, cfg.formulation, x[s:]))
+        x_new, dyn = transition(robot, cfg.formulation, x, tau, dt, cfg.disturbance)
+        A = transition_jacobian(robot, cfg.formulation, x, tau, dt, dyn.A_vv, "stiffness", cfg.disturbance)
+        D = consider.predict_sensitivity(D, A, dt, consider.accel_g(robot, cfg.formulation, x[s:2 * s]))
         x = x_new
     return D
 
@@ -576,7 +718,7 @@ def constrain_step(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray
     if D is not None:
         s = robot.s
         _, H = constraint_residual(robot, x)
-        h_g = np.vstack([consider.phi_g(robot, x[s:]), consider.phi_dot_g(robot, x[:s])])
+        h_g = np.vstack([consider.phi_g(robot, x[s:2 * s]), consider.phi_dot_g(robot, x[:s])])
         D = consider.constrain_sensitivity(D, c.gain, H, h_g)
     return c.x, c.P, D
 
@@ -668,7 +810,7 @@ def run_filter(
     """
     N = t.shape[0]
     n, s = robot.n, robot.s
-    ns = 2 * s
+    ns = cfg.tuning.state_size(s, n)
     steps = steps_of(t, cfg)
     obs_idx = np.array(cfg.sensors, dtype=int)
     constrained = cfg.tuning.constraints is not None
@@ -676,6 +818,8 @@ def run_filter(
     X = np.empty((N, ns))
     SIG = np.empty((N, ns))
     TEN = np.full((N, n), np.nan)
+    TSIG = np.full((N, n), np.nan)
+    tsig_in = None if cfg.tuning.torque_sigma is None else np.asarray(cfg.tuning.torque_sigma, dtype=float)
     NIS = np.full(N, np.nan)
     LDS = np.full(N, np.nan)
     NOBS = np.zeros(N, dtype=int)
@@ -686,8 +830,9 @@ def run_filter(
     sig_g = robot.consider_sigma()  # stated geometry uncertainty: carried as a consider covariance
     COVC = np.empty_like(COV) if (COV is not None and sig_g is not None) else None
 
-    x = np.array(x0, dtype=float)
-    P = np.diag(cfg.tuning.p0.diag(n))
+    x = np.zeros(ns)
+    x[:x0.size] = x0  # a disturbance starts at 0, its stationary variance in P0
+    P = np.diag(cfg.tuning.p0_diag(n))
     D = None if sig_g is None else consider.initial_sensitivity(robot, x, cfg.sensors)
     if constrained and not cfg.open_loop:
         x, P, D = constrain_step(robot, cfg, x, P, D)
@@ -702,8 +847,9 @@ def run_filter(
 
     for k in range(1, N):
         t0 = perf()
-        tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg, x[s + 3:])
+        tau = input_torques(robot, effort[k - 1], effort_kind, x[3:s], cfg, x[s + 3:2 * s])
         TEN[k - 1] = _tension(robot, x, tau)  # at the posterior of k−1 under its own input
+        TSIG[k - 1] = tension_sigma(robot, x, tau, P, tsig_in)
         m_sub, dt = steps.substeps(k - 1)
         GAPS[k] = bool(steps.is_gap[k - 1])
         if D is not None:
@@ -733,11 +879,13 @@ def run_filter(
             COVC[k] = pack_upper(consider.consider_cov(D, sig_g))
         if progress is not None and k % step_report == 0:
             progress(step_report)
-    TEN[N - 1] = _tension(robot, x, input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg, x[s + 3:]))
+    tau = input_torques(robot, effort[N - 1], effort_kind, x[3:s], cfg, x[s + 3:2 * s])
+    TEN[N - 1], TSIG[N - 1] = _tension(robot, x, tau), tension_sigma(robot, x, tau, P, tsig_in)
     if progress is not None:
         progress((N - 1) % step_report)
     return EstimateResult(t=np.asarray(t, dtype=float), x=X, sigma=SIG, tension=TEN, nis=NIS, n_obs=NOBS,
-                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV, log_det_s=LDS, cov_consider=COVC)
+                          predict_s=TP, correct_s=TC, gaps=GAPS, n=n, cov=COV, log_det_s=LDS, cov_consider=COVC,
+                          tension_sigma=TSIG)
 
 
 def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray, P_s: np.ndarray):
@@ -788,7 +936,7 @@ class RtsBlocks:
             hi = b - 1
         for k in range(hi - 1, a - 1, -1):
             xf, Pf = x_f[k - a], unpack_upper(cov_f[k - a], ns)
-            tau = input_torques(robot, self.effort[k], self.effort_kind, xf[3:s], self.cfg, xf[s + 3:])
+            tau = input_torques(robot, self.effort[k], self.effort_kind, xf[3:s], self.cfg, xf[s + 3:2 * s])
             m_sub, dt = self.steps.substeps(k)
             pred = self.predictor(robot, self.cfg, xf, Pf, tau, dt, m_sub)
             self.next_x, self.next_P = rts_step(xf, Pf, pred, self.next_x, self.next_P)

@@ -155,16 +155,11 @@ def _model(K: ModuleType, robot: Robot, effort_kind: str):  # noqa: ANN202 - a k
                    float(robot.gravity), _coulomb_law(robot), _f64(kt))
 
 
-def _n_dist(cfg: FilterConfig, n: int) -> int:
-    """The number of disturbance states (n with a :class:`~cdpr_cli.core.ekf.Disturbance`, else 0)."""
-    return 0 if getattr(cfg, "disturbance", None) is None else n  # TODO-merge
-
-
 def _process(K: ModuleType, cfg: FilterConfig, n: int):  # noqa: ANN202 - a kernels.Process
     """Q's diagonal and the disturbance's σ² per motor and τ_c (no entries and an unused 1.0 without one: the
     same argument types either way, so one build serves both)."""
-    dist = getattr(cfg, "disturbance", None)  # TODO-merge
-    dvar = np.zeros(0) if dist is None else np.asarray(dist.sigma, dtype=float) ** 2
+    dist = cfg.disturbance
+    dvar = np.zeros(0) if dist is None else dist.variance()
     return K.Process(_f64(cfg.tuning.q.diag(n)), _f64(dvar), 1.0 if dist is None else float(dist.tau_c))
 
 
@@ -197,15 +192,17 @@ def run_filter_fast(
     """
     N = np.shape(t)[0]
     n = robot.n
-    ns = 2 * robot.s + _n_dist(cfg, n)
+    ns = cfg.tuning.state_size(robot.s, n)
     full = EstimateResult(t=np.asarray(t, dtype=float), x=np.empty((N, ns)), sigma=np.empty((N, ns)),
-                          tension=np.empty((N, n)), nis=np.empty(N), log_det_s=np.empty(N),
+                          tension=np.empty((N, n)), tension_sigma=np.empty((N, n)), nis=np.empty(N),
+                          log_det_s=np.empty(N),
                           n_obs=np.empty(N, dtype=int),
                           predict_s=np.empty(N), correct_s=np.empty(N), gaps=np.empty(N, dtype=bool), n=n,
                           cov=np.empty((N, ns * (ns + 1) // 2)) if record_cov else None,
                           cov_consider=(np.empty((N, ns * (ns + 1) // 2))
                                         if record_cov and robot.consider_sigma() is not None else None))
-    names = ("x", "sigma", "tension", "nis", "log_det_s", "n_obs", "predict_s", "correct_s", "gaps") + \
+    names = ("x", "sigma", "tension", "tension_sigma", "nis", "log_det_s", "n_obs", "predict_s", "correct_s",
+             "gaps") + \
         (("cov",) if record_cov else ()) + (("cov_consider",) if full.cov_consider is not None else ())
     for start, part in iter_filter_fast(robot, t, theta_meas, effort, effort_kind, x0, cfg, chunk=chunk,
                                         timed=timed, record_cov=record_cov):
@@ -245,8 +242,7 @@ def iter_filter_fast(
     t = np.asarray(t, dtype=float)
     N = t.shape[0]
     n, s = robot.n, robot.s
-    nd = _n_dist(cfg, n)
-    ns = 2 * s + nd  # x = [q̇; q] or [q̇; q; d]
+    ns = cfg.tuning.state_size(s, n)  # x = [q̇; q] or [q̇; q; d]
     nc = ns * (ns + 1) // 2
     steps = steps_of(t, cfg)
     # the efforts are scaled to torques in the kernel: no converted copy of an hour-long log
@@ -255,16 +251,17 @@ def iter_filter_fast(
     opts = _options(K, cfg, timed)
     qstep = np.stack([cfg.tuning.quant_step if cfg.tuning.quant_step is not None else np.zeros(n),
                       cfg.tuning.quant_var_diag(n)])  # Δ and R's rounding part per motor
-    noise = K.Noise(_process(K, cfg, n), _f64(cfg.tuning.r_diag(n)), _f64(qstep))
+    ts = cfg.tuning.torque_sigma  # the input torque's stated 1σ, for the tensions' σ (none: no entries)
+    noise = K.Noise(_process(K, cfg, n), _f64(cfg.tuning.r_diag(n)), _f64(qstep),
+                    _f64(np.zeros(0) if ts is None else ts))
     centre = _f64(robot.exit_points.mean(axis=0))
     meta = {"engine": "numba", "clock": K.CLOCK_NAME}
 
-    x = np.concatenate([np.asarray(x0, dtype=float), np.zeros(ns - np.size(x0))])  # d starts at 0
-    P = np.diag(np.concatenate([cfg.tuning.p0.diag(n), np.asarray(noise.proc.dvar)]))
+    x = np.concatenate([np.asarray(x0, dtype=float), np.zeros(ns - np.size(x0))])  # d starts at 0 (ekf.run_filter)
+    P = np.diag(cfg.tuning.p0_diag(n))
     # the stated geometry uncertainty, carried as a consider covariance (cdpr_cli.core.consider); none: no columns
     sig_g = robot.consider_sigma()
-    D = (np.zeros((ns, 0)) if sig_g is None else  # the disturbance states start with no sensitivity
-         _f64(np.pad(D0 := consider.initial_sensitivity(robot, x, cfg.sensors), ((0, ns - D0.shape[0]), (0, 0)))))
+    D = np.zeros((ns, 0)) if sig_g is None else _f64(consider.initial_sensitivity(robot, x, cfg.sensors))
     sig_g = np.zeros(0) if sig_g is None else _f64(sig_g)
     rec_c = record_cov and sig_g.size > 0
     cons = K.Consider(D, sig_g)
@@ -281,7 +278,7 @@ def iter_filter_fast(
         rows = k1 - k0 + 1  # samples k0 − 1 … k1 − 1
         # empty (zeroed: NOBS, GAPS), every row filled by the kernel: no numpy loop here, which would hand the
         # GIL to a writer and wait for it back (benchmarks/bench_stream.py)
-        X, SIG, TEN = np.empty((rows, ns)), np.empty((rows, ns)), np.empty((rows, n))
+        X, SIG, TEN, TSIG = np.empty((rows, ns)), np.empty((rows, ns)), np.empty((rows, n)), np.empty((rows, n))
         NIS, LDS, TP, TC = np.empty(rows), np.empty(rows), np.empty(rows), np.empty(rows)
         NOBS, GAPS = np.zeros(rows, dtype=np.int64), np.zeros(rows, dtype=bool)
         COV = np.empty((rows if record_cov else 0, nc))
@@ -294,8 +291,8 @@ def iter_filter_fast(
         # the chunk's steps (k0 − 1 → k0 … k1 − 2 → k1 − 1), sub-stepped in the kernel
         gap, dts = steps.is_gap[k0 - 1:k1 - 1], steps.dts[k0 - 1:k1 - 1]
         status, k = K.run_chunk(k0, k1, N, k0 - 1, K.Steps(gap, dts, float(steps.dt_nominal)), inp, mdl, form, opts,
-                                noise, centre, x, P, K.Outputs(X, SIG, TEN, NIS, LDS, NOBS, TP, TC, GAPS, COV, COVC),
-                                cons)
+                                noise, centre, x, P, K.Outputs(X, SIG, TEN, TSIG, NIS, LDS, NOBS, TP, TC, GAPS, COV,
+                                                                            COVC), cons)
         if status:
             raise FilterDivergence(_DIVERGED[status], float(t[k]))
         last = k1 >= N
@@ -303,7 +300,8 @@ def iter_filter_fast(
         if not last:
             carry = (X[m].copy(), SIG[m].copy(), NIS[m], NOBS[m], GAPS[m], TP[m], TC[m], LDS[m],
                      COV[m].copy() if record_cov else None, COVC[m].copy() if rec_c else None)
-        yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m], nis=NIS[:m],
+        yield k0 - 1, EstimateResult(t=t[k0 - 1: k0 - 1 + m], x=X[:m], sigma=SIG[:m], tension=TEN[:m],
+                                     tension_sigma=TSIG[:m], nis=NIS[:m],
                                      log_det_s=LDS[:m], n_obs=NOBS[:m].astype(int, copy=False), predict_s=TP[:m],
                                      correct_s=TC[:m],
                                      gaps=GAPS[:m], n=n, meta=dict(meta), cov=COV[:m] if record_cov else None,
@@ -335,7 +333,7 @@ class Smoother:
         self.mdl = _model(K, robot, effort_kind)
         self.opts = _options(K, smoother_config(cfg), False)  # see ekf.rts_smooth
         self.proc = _process(K, cfg, robot.n)
-        self.ns = 2 * robot.s + _n_dist(cfg, robot.n)
+        self.ns = cfg.tuning.state_size(robot.s, robot.n)
         self.xs: np.ndarray | None = None
         self.Ps: np.ndarray | None = None
         self.next = self.N
