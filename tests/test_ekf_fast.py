@@ -197,7 +197,7 @@ def test_tension_of_a_rank_deficient_constraint_jacobian_is_the_minimum_norm_one
     tau = holding(r, np.array([0.7, 1.0, 0.9]))
     mdl = ekf_fast._model(K, r, "torque")  # as iter_filter_fast builds it (torque inputs)
     ten, tsig = np.full((1, n), np.nan), np.zeros((1, n))
-    K._tension(x, tau, np.eye(2 * s), np.zeros(0), mdl, K.tension_work(n), ten, tsig, 0)
+    K._tension(x, tau, np.eye(2 * s), np.zeros(0), mdl, K.tension_work(n, 0), ten, tsig, 0)
     ref = _tension(r, x, tau)
     assert ref[0] == 0.0 and ten[0, 0] == 0.0
     np.testing.assert_allclose(ten[0], ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
