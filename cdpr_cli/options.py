@@ -15,6 +15,7 @@ the choices here are what the command line and a sweep spec accept.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Literal, get_args
@@ -23,6 +24,9 @@ from cdpr_cli.core import estimators
 from cdpr_cli.core.ekf import FrictionComp
 from cdpr_cli.core.timeline import DEFAULT_GAP_FACTOR
 from cdpr_cli.ingest.options import EFFORT_KINDS
+
+#: alpha, xi, omega, chi, phi: no sample period is stable beyond (chi dt < 2); the tunings' alpha is 1e7
+MAX_GAIN = 1e12
 
 #: the ``--help`` headings, in the order they are shown: key -> (title, what the group holds)
 GROUPS: dict[str, tuple[str, str]] = {
@@ -79,8 +83,9 @@ class Option:
     show_default: bool | str = False
     envvar: str | None = None
     required: bool = False
-    minimum: int | None = None  # kind "int": the smallest value
-    maximum: int | None = None  # kind "int": the largest value
+    minimum: float | None = None  # kinds "int" and "float": the smallest value
+    maximum: float | None = None  # kinds "int" and "float": the largest value
+    above: bool = False  # kind "float": the value must be above ``minimum`` (not equal to it)
     negated: bool = False
     sweep: bool = True  # a sweep spec may set it (when it has a target)
 
@@ -89,6 +94,10 @@ class Option:
             raise ValueError(f"option {self.key}: unknown group {self.group!r}")
         if self.kind == "choice" and self.choices is None:
             raise ValueError(f"option {self.key}: a choice needs its choices")
+
+    def out_of_range(self, value: float) -> str | None:
+        """What is wrong with ``value`` for this option (not finite, or outside its bounds); None when fine."""
+        return out_of_range(value, self.minimum, self.maximum, above=self.above)
 
     @property
     def param(self) -> str:
@@ -99,6 +108,26 @@ class Option:
     def flag(self) -> str:
         """The long flag, as error messages name the option (``--friction-comp``)."""
         return next(f for f in self.flags if f.startswith("--"))
+
+
+def out_of_range(value: float, minimum: float | None = None, maximum: float | None = None, *,
+                 above: bool = False) -> str | None:
+    """Why ``value`` is not a finite number within [``minimum``, ``maximum``] (``above``: over ``minimum``, not
+    equal to it), in words naming the allowed range; None when it is. Each numeric option's bounds are what the
+    quantity can physically be, generously: past them a value overflows, allocates without bound or is a slip
+    (1e300 counts per revolution, a gap factor no log reaches)."""
+    if minimum is None and maximum is None:
+        allowed = "a finite number"
+    elif maximum is None:
+        allowed = f"a number {'above' if above else 'of at least'} {minimum:g}"
+    elif minimum is None:
+        allowed = f"a number of at most {maximum:g}"
+    else:
+        allowed = f"a number {'above' if above else 'from'} {minimum:g} {'and at most' if above else 'to'} {maximum:g}"
+    x = float(value)
+    ok = math.isfinite(x) and (minimum is None or (x > minimum if above else x >= minimum)) and (
+        maximum is None or x <= maximum)
+    return None if ok else f"must be {allowed}, got {value:g}"
 
 
 def _choice(key: str, group: str, choices: Callable[[], tuple[str, ...]], default: str, help: str,
@@ -148,7 +177,7 @@ ESTIMATE: tuple[Option, ...] = (
            target="strict"),
     _number("gap_factor", "input",
             "A step longer than F nominal periods is a gap: predicted through, flagged in the outputs.",
-            DEFAULT_GAP_FACTOR, metavar="F"),
+            DEFAULT_GAP_FACTOR, metavar="F", minimum=1, above=True, maximum=1e6),
     Option("checks", ("--no-checks",), "input",
            "Estimate even when the wiring checks suspect the log (a flipped sign, swapped motors, ...).", "flag",
            False, dest="no_checks", target="checks", negated=True),
@@ -156,14 +185,15 @@ ESTIMATE: tuple[Option, ...] = (
     Option("robot", ("--robot",), "model",
            "Robot description (TOML, schemas/robot.schema.json). Default: the paper's prototype.", "file",
            dest="robot_path", target="robot"),
-    _number("mass_scale", "model", "Scale m and J of the filter model (paper §4.5: 1.2).", 1.0),
+    _number("mass_scale", "model", "Scale m and J of the filter model (paper §4.5: 1.2).", 1.0, minimum=0.01,
+            maximum=100),
     _choice("friction_comp", "model", fixed(*get_args(FrictionComp)), "none",
             "Subtract the robot file's Coulomb friction from the input torque (eq 48)."),
-    _number("alpha", "model", "Penalty factor α (default from the tuning)."),
-    _number("xi", "model", "Penalty damping ξ."),
-    _number("omega", "model", "Penalty natural frequency ω (rad/s)."),
-    _number("chi", "model", "Baumgarte χ (EKF-UK/UKP)."),
-    _number("phi", "model", "Baumgarte φ (EKF-UK/UKP)."),
+    _number("alpha", "model", "Penalty factor α (default from the tuning).", minimum=0, above=True, maximum=MAX_GAIN),
+    _number("xi", "model", "Penalty damping ξ.", minimum=0, maximum=MAX_GAIN),
+    _number("omega", "model", "Penalty natural frequency ω (rad/s).", minimum=0, maximum=MAX_GAIN),
+    _number("chi", "model", "Baumgarte χ (EKF-UK/UKP).", minimum=0, maximum=MAX_GAIN),
+    _number("phi", "model", "Baumgarte φ (EKF-UK/UKP).", minimum=0, maximum=MAX_GAIN),
     # the filter
     _choice("filter", "filter", filter_choices, "ekf-p",
             "Estimator (ekf: extended, ukf: unscented Kalman filter) on a DAE→ODE formulation of the model: "
@@ -188,7 +218,7 @@ ESTIMATE: tuple[Option, ...] = (
            "band.json from `cdpr fk-band`: report the fraction of the estimate inside FK1234 ± kσ.", "file",
            target="band"),
     _number("fk_cutoff", "reference", "Low-pass cut-off (Hz) of the FK velocity baseline.", 15.0,
-            target="fk_cutoff_hz"),
+            target="fk_cutoff_hz", minimum=0.01, maximum=1e5),
     # how it runs
     _choice("engine", "execution", engine_choices, "auto",
             "Filter loop: compiled (numba, same estimates to 1e-8; the EKFs) or the numpy reference; auto = "

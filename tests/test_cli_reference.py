@@ -281,7 +281,7 @@ def test_a_frame_so_different_that_align_is_needed(sim, tmp_path):
     (["--align"], ["--align", "only applies with --reference"]),
     (["--reference", "{ref}", "--correct-scale"], ["--correct-scale", "only applies with --align"]),
     (["--reference", "{ref}", "--reference-topic", "/x"], ["--reference-topic", "only applies to a ROS 2 bag"]),
-    (["--reference", "{ref}", "--t-max-diff", "0"], ["--t-max-diff", "positive"]),
+    (["--reference", "{ref}", "--t-max-diff", "0"], ["--t-max-diff", "above 0"]),
     (["--reference", "{missing}"], ["nope.csv", "no such file"]),
     (["--reference", "{ref}", "--reference-columns", "t=time"], ["column 'time' (mapped to t) is not in the header"]),
 ])

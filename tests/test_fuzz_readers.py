@@ -12,6 +12,8 @@ from a library) is a bug.
 from __future__ import annotations
 
 import json
+import math
+import re
 import warnings
 from pathlib import Path
 
@@ -296,7 +298,7 @@ def test_mapped_csv_any_units_and_magnitudes(tmp_path, data):
     rows = data.draw(st.lists(st.tuples(_CELL, _CELL, _CELL), min_size=1, max_size=4))
     unit = data.draw(st.sampled_from(sorted(TIME_UNITS)))
     angle = data.draw(st.sampled_from(["rad", "deg", "counts"]))
-    cpr = (data.draw(st.sampled_from([1e-300, 1.0, 600.0, 1e300])),) if angle == "counts" else None
+    cpr = (data.draw(st.sampled_from([1.0, 600.0, float(1 << 32)])),) if angle == "counts" else None
     path = tmp_path / "u.csv"
     path.write_text("time,a,i\n" + "".join(f"{t},{a},{i}\n" for t, a, i in rows), encoding="utf-8")
     options = ReadOptions(columns=(("t", "time"), ("theta_1", "a"), ("current_1", "i")), time_unit=unit,
@@ -304,9 +306,12 @@ def test_mapped_csv_any_units_and_magnitudes(tmp_path, data):
     read_only_cdpr_errors(path, None, options)
 
 
-def test_counts_per_rev_too_small_to_convert():
-    with pytest.raises(CdprError, match=r"^--counts-per-rev: 1e-320 counts per revolution is too small"):
-        ReadOptions(angle_unit="counts", counts_per_rev=(1e-320,))
+@pytest.mark.parametrize("cpr", [1e-320, 0.5, 0.0, -600.0, 1e300, 2.0**32 + 1, math.nan, math.inf])
+def test_counts_per_rev_out_of_its_range_is_refused_with_the_range(cpr):
+    """1e-320 made 2π/c infinite; 1e300 made every angle 0 and an estimate of nothing (exit 0)."""
+    expect = f"--counts-per-rev: must be numbers from 1 to 4.29497e+09 (counts per motor revolution), got {cpr:g}"
+    with pytest.raises(CdprError, match=f"^{re.escape(expect)}$"):
+        ReadOptions(angle_unit="counts", counts_per_rev=(600.0, cpr))
 
 
 @pytest.mark.parametrize(("unit", "cells", "angle", "expect"), [
@@ -320,7 +325,7 @@ def test_mapped_csv_out_of_range_times_and_angles(tmp_path, unit, cells, angle, 
     path = tmp_path / "r.csv"
     path.write_text("time,a,i\n" + "".join(f"{t},1e308,0\n" for t in cells), encoding="utf-8")
     options = ReadOptions(columns=(("t", "time"), ("theta_1", "a"), ("current_1", "i")), time_unit=unit,
-                          angle_unit=angle, counts_per_rev=(1e-300,) if angle == "counts" else None)
+                          angle_unit=angle, counts_per_rev=(1.0,) if angle == "counts" else None)
     with pytest.raises(CdprError, match=expect):
         read_log(path, options=options)
 

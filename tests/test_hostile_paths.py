@@ -413,9 +413,9 @@ def test_sync_window_is_bounded_before_allocating(truth_reference):
 
 BOUNDED = {  # an option's value that overflowed, allocated or ran away (exit 70 or worse): the one line instead
     "estimate --omega 1e300": (["estimate", LOG, "--omega", "1e300"],
-                               "--omega: omega = 1e+300 is out of range (at most 1e+12)"),
+                               "Invalid value for '--omega': must be a number from 0 to 1e+12, got 1e+300"),
     "estimate --chi 1e300": (["estimate", LOG, "--filter", "ekf-uk", "--chi", "1e300"],
-                             "--chi: chi = 1e+300 is out of range (at most 1e+12)"),
+                             "Invalid value for '--chi': must be a number from 0 to 1e+12, got 1e+300"),
     "simulate --resolver-noise 1e300": (["simulate", "--sensor", "resolver", "--resolver-noise", "1e300"],
                                         "--resolver-noise: 1e+300 rad is not a resolver's noise (at most 1 rad)"),
     "simulate --rate 1e-300": (["simulate", "--rate", "1e-300"],

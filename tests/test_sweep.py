@@ -51,6 +51,9 @@ def error_line(res) -> str:
     ('logs = ["{d}/nothing*.mcap"]\n', "logs[1]", "no file matches"),
     ('logs = ["{d}/log1.mcap"]\n[grid]\nfilter = ["ekf-p", "ekf-x"]\n', "grid.filter[2]", "expected one of"),
     ('logs = ["{d}/log1.mcap"]\n[grid]\nalpha = [1e7, "big"]\n', "grid.alpha[2]", "finite number"),
+    ('logs = ["{d}/log1.mcap"]\n[grid]\nmass_scale = [1.2, 1e300]\n', "grid.mass_scale[2]",
+     "must be a number from 0.01 to 100, got 1e+300"),
+    ('logs = ["{d}/log1.mcap"]\ngap_factor = 1e300\n', "gap_factor", "must be a number above 1 and at most 1e+06"),
     ('logs = ["{d}/log1.mcap"]\nfilter = "ekf-p"\n[grid]\nfilter = ["ekf-uk"]\n', "filter", "both"),
     ('[grid]\nfilter = ["ekf-p"]\n', "logs", "'logs' is missing"),
     ('logs = ["{d}/log1.mcap"]\n[grid]\ntuning = [{{R = {{theta = 1e-3}}}}]\n', "grid.tuning[1]", "is missing"),
@@ -214,7 +217,7 @@ def test_a_huge_grid_is_refused_before_a_cell_is_listed(tmp_path, logs, monkeypa
     from cdpr_cli.jobs import sweep
 
     monkeypatch.setattr(sweep, "cells", lambda spec: pytest.fail("the cells were listed"))
-    grid = "\n".join(f"{k} = [{', '.join(str(1.0 + i / 64) for i in range(32))}]" for k in FLOATS)
+    grid = "\n".join(f"{k} = [{', '.join(str(1.0 + (i + 1) / 64) for i in range(32))}]" for k in FLOATS)
     spec = write_spec(tmp_path / "spec.toml", spec_text(logs[:1], grid))
     line = error_line(invoke("sweep", spec, "-o", tmp_path / "out"))
     sizes = " x ".join(f"32 {k}" for k in FLOATS)

@@ -14,7 +14,7 @@ import click
 from click_option_group import OptionGroup
 
 from cdpr_cli.jobs.estimate import EstimateConfig
-from cdpr_cli.options import ESTIMATE, GROUPS, Option, pick
+from cdpr_cli.options import ESTIMATE, GROUPS, Option, out_of_range, pick
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -46,6 +46,23 @@ def _xyz(ctx, param, value: str | None):  # noqa: ANN001, ANN202 - click callbac
     return out
 
 
+class Bounded(click.ParamType):
+    """A float within bounds (:func:`~cdpr_cli.options.out_of_range`): nan, inf and a value outside them are
+    refused as the command line is parsed, with one line naming the option and its range, before any file is
+    read or anything allocated."""
+
+    name = "float"
+
+    def __init__(self, minimum: float | None = None, maximum: float | None = None, *, above: bool = False) -> None:
+        self.minimum, self.maximum, self.above = minimum, maximum, above
+
+    def convert(self, value, param, ctx):  # noqa: ANN001, ANN201 - click's signature
+        x = click.FLOAT.convert(value, param, ctx)
+        if problem := out_of_range(x, self.minimum, self.maximum, above=self.above):
+            self.fail(problem, param, ctx)
+        return x
+
+
 def click_attrs(opt: Option, help: str | None = None) -> dict[str, Any]:
     """The keyword arguments of ``click.option`` for a declared option (its kind's click form)."""
     attrs: dict[str, Any] = {"help": opt.help if help is None else help}
@@ -58,7 +75,7 @@ def click_attrs(opt: Option, help: str | None = None) -> dict[str, Any]:
     if opt.kind == "choice":
         attrs["type"] = click.Choice(opt.choices())
     elif opt.kind == "float":
-        attrs["type"] = float
+        attrs["type"] = Bounded(opt.minimum, opt.maximum, above=opt.above)
     elif opt.kind == "int":
         attrs["type"] = click.IntRange(min=opt.minimum, max=opt.maximum)
     elif opt.kind == "file":

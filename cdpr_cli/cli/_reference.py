@@ -12,6 +12,9 @@ from cdpr_cli.ingest.reference import LENGTH_UNITS, ReferenceOptions
 from cdpr_cli.jobs.reference_eval import SYNC_MODES, ReferenceConfig
 from cdpr_cli.options import Option, fixed
 
+MAX_SECONDS = 1e10  # s, ~317 years: an offset between two clocks, one of them epoch time, is within it
+MAX_SPAN = 1e6  # s, ~11 days: a --t-max-diff or --delta longer than any log is a slip
+
 #: ``--reference FILE`` and its clock, frame and metric options (not sweep options: a sweep has no reference)
 REFERENCE: tuple[Option, ...] = (
     Option("reference", ("--reference",), "reference",
@@ -28,12 +31,12 @@ REFERENCE: tuple[Option, ...] = (
            "CSV/TUM reference: unit of its positions.", "choice", "m", fixed(*LENGTH_UNITS), show_default=True),
     Option("t_offset", ("--t-offset",), "reference",
            "How far the reference's clock runs ahead of the log's (reference stamp − log time).", "float", 0.0,
-           metavar="SECONDS", show_default=True),
+           metavar="SECONDS", show_default=True, minimum=-MAX_SECONDS, maximum=MAX_SECONDS),
     Option("sync", ("--sync",), "reference",
            "auto: estimate the clock offset (speed cross-correlation, refined to a fraction of a sample); printed "
            "and stored in metrics.json.", "choice", "none", fixed(*SYNC_MODES), show_default=True),
     Option("sync_window", ("--sync-window",), "reference", "--sync auto searches offsets within this of --t-offset.",
-           "float", 1.0, metavar="SECONDS", show_default=True),
+           "float", 1.0, metavar="SECONDS", show_default=True, minimum=0, above=True, maximum=MAX_SECONDS),
     Option("align", ("--align",), "reference",
            "Fit the rigid transform from the robot's frame to the reference's (Umeyama SE(3), as evo's --align) "
            "before measuring; stored in metrics.json.", "flag", False),
@@ -42,9 +45,9 @@ REFERENCE: tuple[Option, ...] = (
     Option("t_max_diff", ("--t-max-diff",), "reference",
            "A reference sample is evaluated when an estimate sample is this close (evo's --t_max_diff), the "
            "estimate interpolated at its stamp; the others are counted unmatched.", "float", 0.01,
-           metavar="SECONDS", show_default=True),
+           metavar="SECONDS", show_default=True, minimum=0, above=True, maximum=MAX_SPAN),
     Option("delta", ("--delta",), "reference", "RPE: the time between the pairs of reference samples compared.",
-           "float", 1.0, metavar="SECONDS", show_default=True),
+           "float", 1.0, metavar="SECONDS", show_default=True, minimum=0, above=True, maximum=MAX_SPAN),
 )
 _DEFAULTS = {o.param: o.default for o in REFERENCE[1:]}
 

@@ -11,6 +11,7 @@ import click
 
 from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import progress, quiet_option, read_options, robot_option
+from cdpr_cli.cli._options import Bounded
 from cdpr_cli.cli._reference import reference_options
 from cdpr_cli.errors import CdprWarning
 from cdpr_cli.ingest.options import ReadOptions
@@ -48,7 +49,7 @@ _SPLIT = re.compile(r",(?![^{(]*[})])")  # commas between schemes, not those ins
 @cli.command("fk-band")
 @click.argument("log", type=click.Path())
 @robot_option
-@click.option("--k", "k", type=float, default=2.0, show_default=True,
+@click.option("--k", "k", type=Bounded(0, 100, above=True), default=2.0, show_default=True,
               help="Band half-width in units of σ (2 ≈ 95 %, paper §5.2).")
 @click.option("-o", "--output", "out", type=click.Path(dir_okay=False), required=True,
               help="Write the band here (JSON, schemas/band.schema.json), atomically.")

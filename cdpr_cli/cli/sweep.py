@@ -32,7 +32,7 @@ OWN = (
            "flag", False),
     Option("max_cells", ("--max-cells",), "execution",
            "Refuse a grid of more cells than this (counted from the spec before any runs).", "int", job.MAX_CELLS,
-           minimum=1, show_default=True),
+           minimum=1, maximum=job.MOST_CELLS, show_default=True),
 )
 JOBS_HELP = ("Cells at once, in worker processes (0 = one per CPU); with --scheduler local, the cluster's workers "
              "(default one per CPU).")

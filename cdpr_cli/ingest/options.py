@@ -17,6 +17,7 @@ from cdpr_cli.errors import ConfigError
 from cdpr_cli.limits import MIN_MEMORY
 
 ANGLE_UNITS = ("rad", "deg", "counts")
+MAX_COUNTS_PER_REV = float(1 << 32)  # a 32-bit count per turn; more is a slip (1e300 turns every angle into 0)
 # time unit -> (seconds per tick, absolute since the Unix epoch?)
 TIME_UNITS: dict[str, tuple[float, bool]] = {
     "s": (1.0, False), "ms": (1e-3, False), "us": (1e-6, False), "ns": (1e-9, False),
@@ -81,12 +82,9 @@ class ReadOptions:
         if self.counts_per_rev is not None:
             if self.angle_unit != "counts":
                 raise ConfigError("only applies with --angle-unit counts", where="--counts-per-rev")
-            if not all(math.isfinite(c) and c > 0 for c in self.counts_per_rev):
-                raise ConfigError(f"must be positive numbers, got {list(self.counts_per_rev)}",
-                                  where="--counts-per-rev")
-            if not all(math.isfinite(2 * math.pi / c) for c in self.counts_per_rev):  # 1e-320: 2π/c = inf
-                raise ConfigError(f"{min(self.counts_per_rev)!r} counts per revolution is too small to convert "
-                                  "angles", where="--counts-per-rev")
+            if bad := [c for c in self.counts_per_rev if not (math.isfinite(c) and 1 <= c <= MAX_COUNTS_PER_REV)]:
+                raise ConfigError(f"must be numbers from 1 to {MAX_COUNTS_PER_REV:g} (counts per motor revolution), "
+                                  f"got {bad[0]:g}", where="--counts-per-rev")
         if self.joints is not None:
             if not self.joints or len(set(self.joints)) != len(self.joints):
                 raise ConfigError(f"needs distinct joint names, got {list(self.joints)}", where="--joints")

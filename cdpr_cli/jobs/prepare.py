@@ -35,6 +35,7 @@ from cdpr_cli.inputs import read_json_text
 from cdpr_cli.interrupts import phase
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.log import Log
+from cdpr_cli.options import MAX_GAIN
 from cdpr_cli.schemas_util import validate
 
 FILTERS = tuple(estimators.FILTERS)
@@ -42,7 +43,6 @@ ENGINES = estimators.ENGINES
 OBSERVABILITY_LIMIT = 0.01  # m or m/s: worst-direction std above this → warn
 INITIAL_REACH_M = 100.0  # --initial farther than this from every exit point is no pose of the robot
 SMOOTHERS = tuple(estimators.SMOOTHERS)
-MAX_GAIN = 1e12  # alpha, xi, omega, chi, phi: no sample period is stable beyond (chi dt < 2), alpha is ~1e7
 
 
 def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, float]]:

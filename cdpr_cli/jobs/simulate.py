@@ -56,6 +56,8 @@ OUTPUT_EXTENSIONS = (".mcap", ".csv")
 MAX_SAMPLES = 20_000_000  # a guard against typos such as --rate 1e9
 MIN_SAMPLES = 10  # fewer is no log to estimate from (a typo such as --rate 1e-3)
 MAX_RESOLVER_NOISE = 1.0  # rad, 1σ: more is no angle sensor (and the controller it feeds runs away)
+MAX_CURRENT_NOISE = 100.0  # A, 1σ: ten thousand times the default, beyond any motor's current
+MAX_TORQUE_NOISE = 100.0  # N m, 1σ: likewise
 
 
 @dataclass(frozen=True)
@@ -133,6 +135,10 @@ def _check(cfg: SimulateConfig) -> None:
     if cfg.resolver_noise > MAX_RESOLVER_NOISE:
         raise ConfigError(f"{cfg.resolver_noise:g} rad is not a resolver's noise (at most {MAX_RESOLVER_NOISE:g} rad)",
                           where="--resolver-noise", hint="give the 1σ noise in rad, e.g. 5e-5")
+    for value, where, unit, most in ((cfg.current_noise, "--current-noise", "A", MAX_CURRENT_NOISE),
+                                     (cfg.torque_noise, "--torque-noise", "N m", MAX_TORQUE_NOISE)):
+        if value > most:  # (1e300: a log of nothing but noise, written with exit 0)
+            raise ConfigError(f"must be a 1σ noise from 0 to {most:g} {unit}, got {value:g}", where=where)
     if cfg.calibration_error_mm > 100:
         raise ConfigError(f"{cfg.calibration_error_mm} mm is not a calibration error", where="--calibration-error",
                           hint="give the standard deviation per coordinate in mm, e.g. 1")

@@ -219,10 +219,22 @@ _CONVERTERS: dict[str, Callable[[Any, str, Path], Value]] = {
 }
 
 
+def _bounded(opt: Option) -> Callable[[Any, str, Path], Value]:
+    """A number within the option's bounds, as the command line takes it (refused at the spec, not per cell)."""
+    def conv(v: Any, where: str, spec: Path) -> Value:
+        out = _float(v, where, spec)
+        if problem := opt.out_of_range(out.config):
+            raise ConfigError(problem, path=spec, where=where)
+        return out
+    return conv
+
+
 def _converter(opt: Option) -> Callable[[Any, str, Path], Value] | None:
     """A spec value's converter for a declared option (None for the tuning: see _tuning)."""
     if opt.kind == "tuning":
         return None
+    if opt.kind == "float" and (opt.minimum is not None or opt.maximum is not None):
+        return _bounded(opt)
     if opt.kind == "file":
         return _path_option(opt.key)
     if opt.choices is not None:
@@ -568,6 +580,7 @@ def _clean(v: Any) -> Any:
 # --------------------------------------------------------------------------------------------- sweep
 
 MAX_CELLS = 10_000  # --max-cells: a grid larger is refused before its cells are listed
+MOST_CELLS = 1_000_000  # --max-cells at most: a cell's bookkeeping is ~1 kB, a million of them ~1 GB
 
 
 @dataclass(frozen=True)
