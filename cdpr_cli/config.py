@@ -58,7 +58,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     try:
         data = read_input(p, MAX_TOML_BYTES, what="a cdpr TOML file may be", error=ConfigError,
-                          hint=f"a robot has at most {MAX_CABLES} cables")
+                          hint=f"a robot of {MAX_CABLES} cables, a tuning or a sweep spec is a few hundred kB at most: "
+                               "is it the right file?")
         doc = tomllib.loads(data.decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError("no such file", path=p) from None

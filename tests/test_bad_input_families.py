@@ -143,8 +143,8 @@ def make(case: str, d: Path) -> tuple[list[str], str]:
         robot.write_text(h + cables[0] * 100_000)
         size = robot.stat().st_size
         return ["estimate", str(log), "--robot", str(robot), "-o", str(out)], (
-            f"{robot}: {size} bytes, more than the 1048576 a cdpr TOML file may be (hint: a robot has at most 256 "
-            "cables)")
+            f"{robot}: {size} bytes, more than the 1048576 a cdpr TOML file may be (hint: a robot of 256 cables, a "
+            "tuning or a sweep spec is a few hundred kB at most: is it the right file?)")
     if case == "deep TOML robot":
         robot.write_text(ROBOT + "x = " + _deep(5000) + "\n")
         return ["estimate", str(log), "--robot", str(robot), "-o", str(out)], (

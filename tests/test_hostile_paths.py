@@ -322,6 +322,7 @@ def test_a_sparse_10_gib_file_as_any_input_is_refused_in_bounded_memory(tmp_path
     assert results["ref.tum"]["stderr"].strip() == (
         f"cdpr: error: {x['ref.tum']}: {10 * GIB} bytes, more than the {GIB // 3} a text reference may be with a "
         f"{GIB}-byte memory budget (hint: --max-memory SIZE (or $CDPR_MAX_MEMORY) raises the limit for a real log)")
+    assert "a tuning or a sweep spec is a few hundred kB at most" in results["spec.toml"]["stderr"]  # (not "a robot")
     assert peak <= 1.5e9, f"peak RSS {peak / 1e6:.0f} MB"
     assert not any(o.iterdir())
 
