@@ -17,9 +17,10 @@ Three things make that hold whatever the moment:
   end the process at once (its outputs are complete; nothing is left to clean).
 
 :func:`phase` is a test hook at the boundaries of a run's phases (startup, reading, filtering, writing,
-teardown; a sweep's listing, journal, results): with ``CDPR_TEST_SIGNAL=SIGTERM@writing`` the process that
-reaches that phase sends the signal to the cdpr process (``@group``: to its process group, as a terminal's
-Ctrl-C) and waits there for it, so a test interrupts each phase deterministically rather than after a sleep.
+teardown, exit: the interpreter's exit steps done; a sweep's listing, journal, results): with
+``CDPR_TEST_SIGNAL=SIGTERM@writing`` the process that reaches that phase sends the signal to the cdpr process
+(``@group``: to its process group, as a terminal's Ctrl-C) and waits there for it, so a test interrupts each
+phase deterministically rather than after a sleep.
 ``CDPR_TEST_BARRIER=FILE``: only the first process to create FILE sends it (a batch's workers all reach
 ``writing``), and the file tells the test the phase was reached.
 """

@@ -64,7 +64,8 @@ def assert_interrupted(res: subprocess.CompletedProcess, tmp_path: Path, name: s
 
 
 ESTIMATE_PHASES = [("startup", "SIGINT"), ("startup", "SIGTERM"), ("reading", "SIGINT"), ("filtering", "SIGTERM"),
-                   ("writing", "SIGINT"), ("writing", "SIGTERM"), ("teardown", "SIGINT"), ("teardown", "SIGTERM")]
+                   ("writing", "SIGINT"), ("writing", "SIGTERM"), ("teardown", "SIGINT"), ("teardown", "SIGTERM"),
+                   ("exit", "SIGTERM")]
 
 
 @pytest.mark.parametrize(("phase", "name"), ESTIMATE_PHASES)
@@ -73,7 +74,7 @@ def test_a_signal_at_any_phase_of_an_estimate_leaves_nothing(tmp_path, logs, pha
     res = cdpr(tmp_path, "estimate", logs[0], "--engine", "numpy", "--no-figures", "-o", out, "-q",
                at=f"{name}@{phase}")
     assert_interrupted(res, tmp_path, name)
-    if phase == "teardown":  # after the run: its outputs are whole
+    if phase in ("teardown", "exit"):  # after the run: its outputs are whole
         assert sorted(p.name for p in out.iterdir()) == ["estimate.csv", "estimate.layout.json", "estimate.mcap",
                                                          "metrics.json"]
     else:
@@ -125,9 +126,23 @@ def test_sigterm_on_a_parallel_sweep_stops_its_workers_and_leaves_nothing(tmp_pa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["barrier", "spec.toml"]
 
 
-def test_a_signal_while_a_sweep_lists_its_cells_leaves_nothing(tmp_path, logs):
+def test_a_signal_as_a_parallel_sweep_exits_is_still_its_line_and_code(tmp_path, logs):
+    """SIGTERM once `sweep -j 2` is done, as the process exits: the interpreter's finalisation put the default
+    handler back, and a signal there (seconds after a pool, on a loaded machine) killed cdpr with no line
+    (-15); the exit steps now run under cdpr's handler, and the finished sweep stays whole."""
     spec = _spec(tmp_path, logs)
-    res = cdpr(tmp_path, "sweep", spec, "-o", tmp_path / "sweep", at="SIGTERM@listing")
+    out = tmp_path / "sweep"
+    res = cdpr(tmp_path, "sweep", spec, "-o", out, "-j", "2", "-q", at="SIGTERM@exit")
+    assert_interrupted(res, tmp_path, "SIGTERM")
+    assert len(pd.read_parquet(out / "results.parquet")) == 4
+
+
+@pytest.mark.parametrize("at", ["listing", "prepared"])
+def test_a_signal_while_a_sweep_lists_its_cells_leaves_nothing(tmp_path, logs, at):
+    """As it lists its cells, or once they are listed and the kernels built, before the first cell: the directory
+    it made is gone (after the listing, it was left empty)."""
+    spec = _spec(tmp_path, logs)
+    res = cdpr(tmp_path, "sweep", spec, "-o", tmp_path / "sweep", at=f"SIGTERM@{at}")
     assert_interrupted(res, tmp_path, "SIGTERM", f"cdpr: error: {tmp_path / 'sweep'}: interrupted before a cell")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["barrier", "spec.toml"]
 

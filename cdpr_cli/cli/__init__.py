@@ -7,10 +7,12 @@ function that returns a result object; nothing below the CLI sees click. Errors 
 
 from __future__ import annotations
 
+import atexit
 import errno
 import importlib
 import os
 import sys
+import threading
 import warnings
 
 import click
@@ -195,7 +197,7 @@ def _exit(code: int | str | None) -> None:
     if interrupts.pending():  # raised where Python swallowed it (a finaliser): the run still ends with it
         code = _interrupted(KeyboardInterrupt()).exit_code
     if not _INTERRUPTED:
-        sys.exit(code)
+        _finish(code)
     # cleaned up and said: skip the interpreter's teardown (numba/LLVM's, with a compile or a filter part still
     # running in a daemon thread, takes 1-2 s more, and seconds on a loaded machine). After a batch's worker
     # pool, only multiprocessing's own exit step runs first: it unlinks the pool's semaphores (else its
@@ -204,6 +206,31 @@ def _exit(code: int | str | None) -> None:
         from multiprocessing import util
 
         util._exit_function()
-    sys.stdout.flush()
-    sys.stderr.flush()
+    _flush()
     os._exit(code if isinstance(code, int) else 1)
+
+
+def _finish(code: int | str | None) -> None:
+    """The interpreter's own exit steps, with cdpr's signal handlers still in place: the threads joined and the
+    exit functions run, then the process ends. The interpreter's finalisation is skipped: it puts the default
+    handlers back first, so a SIGTERM during it (seconds after a sweep's pool, on a loaded machine) killed the
+    process with no line (-15, not 143)."""
+    if isinstance(code, str):  # (as sys.exit prints a message)
+        sys.stderr.write(code + "\n")
+    status = 0 if code is None else code if isinstance(code, int) else 1
+    try:
+        threading._shutdown()  # non-daemon threads joined, as at the interpreter's exit
+    except AttributeError:  # pragma: no cover - an interpreter without it: its own way
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    interrupts.phase("exit")
+    _flush()
+    os._exit(status)
+
+
+def _flush() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can be said there
+            pass

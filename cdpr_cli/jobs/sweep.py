@@ -683,17 +683,21 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
             made = _prepare_outdir(outdir)
         spec = load_spec(spec_path, inline_dir=outdir / "tunings")
         grid = cells(spec)
-    except BaseException:
+        if len({c.hash for c in grid}) < len(grid):  # the same bytes under two names: one row each, one run
+            warn(f"{spec_path}: some logs have identical content; each is estimated once")
+        todo = [c for c in grid if c.hash not in done or (config.retry_failed and done[c.hash]["status"] == "failed")]
+        todo = list({c.hash: c for c in todo}.values())
+        if config.engine.scheduler in (None, LOCAL):
+            build_kernels_once([c.config for c in todo], on_note or (lambda text: None))
+        if on_start:
+            on_start(len(todo), len(grid))
+        if todo:  # the table an interrupt writes does not wait for these imports (a second or two on a busy machine)
+            import pandas  # noqa: F401
+            import pyarrow.parquet  # noqa: F401
+        phase("prepared")  # (a test hook: a signal from the listing to the first cell leaves no directory)
+    except BaseException:  # a signal up to the first cell (the kernels' build, the imports): nothing left
         _undo(outdir, made, journal)
         raise
-    if len({c.hash for c in grid}) < len(grid):  # the same bytes under two names: one row each, one run
-        warn(f"{spec_path}: some logs have identical content; each is estimated once")
-    todo = [c for c in grid if c.hash not in done or (config.retry_failed and done[c.hash]["status"] == "failed")]
-    todo = list({c.hash: c for c in todo}.values())
-    if config.engine.scheduler in (None, LOCAL):
-        build_kernels_once([c.config for c in todo], on_note or (lambda text: None))
-    if on_start:
-        on_start(len(todo), len(grid))
 
     def finished(i: int, outcome: Outcome) -> None:
         cell = todo[i]
@@ -710,9 +714,6 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
                 on_cell(cell, rec)
         phase("journal")  # (a test hook: cdpr_cli.interrupts)
 
-    if todo:  # the table an interrupt writes does not wait for these imports (a second or two on a busy machine)
-        import pandas  # noqa: F401
-        import pyarrow.parquet  # noqa: F401
     try:
         with ledger_dir(outdir) as ledger:
             run_tasks(run_cell, [(c.config,) for c in todo], config.engine, on_done=finished, ledger=ledger,
