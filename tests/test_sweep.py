@@ -275,10 +275,12 @@ def test_an_output_its_own_logs_glob_would_list_is_refused(tmp_path, logs, patte
     (tmp_path / "sweep-log.mcap").touch()
     spec = write_spec(tmp_path / "spec.toml", f'logs = ["{pattern}"]\n[grid]\nfilter = ["ekf-p"]\n')
     before = sorted(p.name for p in tmp_path.iterdir())
+    stamp = tmp_path.stat().st_mtime_ns
     line = error_line(invoke("sweep", spec, "-o", tmp_path / out))
     assert line.startswith(f"cdpr: error: {tmp_path / out}: -o: the output ")
     assert f"would be listed by logs[1] ({tmp_path / pattern}): the next run would estimate the sweep's own " in line
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert tmp_path.stat().st_mtime_ns == stamp  # not even a probe file made and removed in the logs' directory
 
 
 def test_a_log_that_is_not_a_file_is_refused_naming_it(tmp_path, logs):

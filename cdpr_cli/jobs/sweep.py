@@ -633,7 +633,6 @@ def check_outdir(spec: Spec, outdir: Path) -> None:
     (itself or a file the sweep writes there): the next run would estimate the sweep's own outputs."""
     inputs = [*spec.logs, *(v.config for a in (*spec.fixed, *spec.grid) if a.target in ("robot", "band", "tuning")
                             for v in a.values if isinstance(v.config, str) and os.path.exists(v.config))]
-    check_output(outdir, inputs, kind="dir")
     names = (JOURNAL, META, RESULTS_CSV, RESULTS_PARQUET, os.path.join("tunings", "inline.toml"))
     for base in dict.fromkeys((os.path.abspath(outdir), os.path.realpath(outdir))):
         for k, pattern in enumerate(spec.patterns):
@@ -643,6 +642,7 @@ def check_outdir(spec: Spec, outdir: Path) -> None:
                 raise ConfigError(f"the output {what} would be listed by logs[{k + 1}] ({pattern}): the next run "
                                   "would estimate the sweep's own outputs", path=outdir, where="-o",
                                   hint="write the sweep outside its logs' globs")
+    check_output(outdir, inputs, kind="dir")  # last: its write probe is refused in the logs' directory by then
 
 
 def _prepare_outdir(outdir: Path) -> list[Path]:
