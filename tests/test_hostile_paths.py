@@ -322,6 +322,7 @@ def test_a_sparse_10_gib_file_as_any_input_is_refused_in_bounded_memory(tmp_path
     assert results["ref.tum"]["stderr"].strip() == (
         f"cdpr: error: {x['ref.tum']}: {10 * GIB} bytes, more than the {GIB // 3} a text reference may be with a "
         f"{GIB}-byte memory budget (hint: --max-memory SIZE (or $CDPR_MAX_MEMORY) raises the limit for a real log)")
+    assert "a tuning or a sweep spec is a few hundred kB at most" in results["spec.toml"]["stderr"]  # (not "a robot")
     assert peak <= 1.5e9, f"peak RSS {peak / 1e6:.0f} MB"
     assert not any(o.iterdir())
 
@@ -413,9 +414,9 @@ def test_sync_window_is_bounded_before_allocating(truth_reference):
 
 BOUNDED = {  # an option's value that overflowed, allocated or ran away (exit 70 or worse): the one line instead
     "estimate --omega 1e300": (["estimate", LOG, "--omega", "1e300"],
-                               "--omega: omega = 1e+300 is out of range (at most 1e+12)"),
+                               "Invalid value for '--omega': must be a number from 0 to 1e+12, got 1e+300"),
     "estimate --chi 1e300": (["estimate", LOG, "--filter", "ekf-uk", "--chi", "1e300"],
-                             "--chi: chi = 1e+300 is out of range (at most 1e+12)"),
+                             "Invalid value for '--chi': must be a number from 0 to 1e+12, got 1e+300"),
     "simulate --resolver-noise 1e300": (["simulate", "--sensor", "resolver", "--resolver-noise", "1e300"],
                                         "--resolver-noise: 1e+300 rad is not a resolver's noise (at most 1 rad)"),
     "simulate --rate 1e-300": (["simulate", "--rate", "1e-300"],

@@ -219,10 +219,22 @@ _CONVERTERS: dict[str, Callable[[Any, str, Path], Value]] = {
 }
 
 
+def _bounded(opt: Option) -> Callable[[Any, str, Path], Value]:
+    """A number within the option's bounds, as the command line takes it (refused at the spec, not per cell)."""
+    def conv(v: Any, where: str, spec: Path) -> Value:
+        out = _float(v, where, spec)
+        if problem := opt.out_of_range(out.config):
+            raise ConfigError(problem, path=spec, where=where)
+        return out
+    return conv
+
+
 def _converter(opt: Option) -> Callable[[Any, str, Path], Value] | None:
     """A spec value's converter for a declared option (None for the tuning: see _tuning)."""
     if opt.kind == "tuning":
         return None
+    if opt.kind == "float" and (opt.minimum is not None or opt.maximum is not None):
+        return _bounded(opt)
     if opt.kind == "file":
         return _path_option(opt.key)
     if opt.choices is not None:
@@ -568,6 +580,7 @@ def _clean(v: Any) -> Any:
 # --------------------------------------------------------------------------------------------- sweep
 
 MAX_CELLS = 10_000  # --max-cells: a grid larger is refused before its cells are listed
+MOST_CELLS = 1_000_000  # --max-cells at most: a cell's bookkeeping is ~1 kB, a million of them ~1 GB
 
 
 @dataclass(frozen=True)
@@ -620,7 +633,6 @@ def check_outdir(spec: Spec, outdir: Path) -> None:
     (itself or a file the sweep writes there): the next run would estimate the sweep's own outputs."""
     inputs = [*spec.logs, *(v.config for a in (*spec.fixed, *spec.grid) if a.target in ("robot", "band", "tuning")
                             for v in a.values if isinstance(v.config, str) and os.path.exists(v.config))]
-    check_output(outdir, inputs, kind="dir")
     names = (JOURNAL, META, RESULTS_CSV, RESULTS_PARQUET, os.path.join("tunings", "inline.toml"))
     for base in dict.fromkeys((os.path.abspath(outdir), os.path.realpath(outdir))):
         for k, pattern in enumerate(spec.patterns):
@@ -630,6 +642,7 @@ def check_outdir(spec: Spec, outdir: Path) -> None:
                 raise ConfigError(f"the output {what} would be listed by logs[{k + 1}] ({pattern}): the next run "
                                   "would estimate the sweep's own outputs", path=outdir, where="-o",
                                   hint="write the sweep outside its logs' globs")
+    check_output(outdir, inputs, kind="dir")  # last: its write probe is refused in the logs' directory by then
 
 
 def _prepare_outdir(outdir: Path) -> list[Path]:
@@ -670,17 +683,21 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
             made = _prepare_outdir(outdir)
         spec = load_spec(spec_path, inline_dir=outdir / "tunings")
         grid = cells(spec)
-    except BaseException:
+        if len({c.hash for c in grid}) < len(grid):  # the same bytes under two names: one row each, one run
+            warn(f"{spec_path}: some logs have identical content; each is estimated once")
+        todo = [c for c in grid if c.hash not in done or (config.retry_failed and done[c.hash]["status"] == "failed")]
+        todo = list({c.hash: c for c in todo}.values())
+        if config.engine.scheduler in (None, LOCAL):
+            build_kernels_once([c.config for c in todo], on_note or (lambda text: None))
+        if on_start:
+            on_start(len(todo), len(grid))
+        if todo:  # the table an interrupt writes does not wait for these imports (a second or two on a busy machine)
+            import pandas  # noqa: F401
+            import pyarrow.parquet  # noqa: F401
+        phase("prepared")  # (a test hook: a signal from the listing to the first cell leaves no directory)
+    except BaseException:  # a signal up to the first cell (the kernels' build, the imports): nothing left
         _undo(outdir, made, journal)
         raise
-    if len({c.hash for c in grid}) < len(grid):  # the same bytes under two names: one row each, one run
-        warn(f"{spec_path}: some logs have identical content; each is estimated once")
-    todo = [c for c in grid if c.hash not in done or (config.retry_failed and done[c.hash]["status"] == "failed")]
-    todo = list({c.hash: c for c in todo}.values())
-    if config.engine.scheduler in (None, LOCAL):
-        build_kernels_once([c.config for c in todo], on_note or (lambda text: None))
-    if on_start:
-        on_start(len(todo), len(grid))
 
     def finished(i: int, outcome: Outcome) -> None:
         cell = todo[i]
@@ -697,9 +714,6 @@ def run(config: SweepConfig, on_start: Callable[[int, int], None] | None = None,
                 on_cell(cell, rec)
         phase("journal")  # (a test hook: cdpr_cli.interrupts)
 
-    if todo:  # the table an interrupt writes does not wait for these imports (a second or two on a busy machine)
-        import pandas  # noqa: F401
-        import pyarrow.parquet  # noqa: F401
     try:
         with ledger_dir(outdir) as ledger:
             run_tasks(run_cell, [(c.config,) for c in todo], config.engine, on_done=finished, ledger=ledger,
