@@ -152,9 +152,14 @@ def test_tune_fits_the_ukf_as_it_fits_the_ekf(tmp_path):
                                    "--resolver-noise", "1e-4", "--no-friction", "--seed", "5", "--rate", "100",
                                    "-q", "-o", str(log)], catch_exceptions=False)
     assert res.exit_code == 0, res.output  # 301 samples: the numpy UKF's 2s + 1 transitions a step stay cheap
+    # the log has no friction: R alone is fitted, on the state without disturbance torques (which would follow
+    # what R is fitted to, test_tune's fits them together)
+    sensors = (Path(__file__).resolve().parents[1] / "cdpr_cli" / "tunings" / "sensors.toml").read_text()
+    tuning = tmp_path / "no-disturbance.toml"
+    tuning.write_text(sensors.replace("disturbance_fraction = 1.0", "disturbance_fraction = 0.0"))
     fits = {}
     for name in ("ukf-p", "ekf-p"):
-        est = EstimateConfig(log=str(log), filter=name, sensors=(1, 2, 3))
+        est = EstimateConfig(log=str(log), filter=name, sensors=(1, 2, 3), tuning=str(tuning))
         r = tune.run(tune.TuneConfig(logs=(str(log),), out=str(tmp_path / f"{name}.toml"), estimate=est,
                                      fit=("r_scale",)))
         se = dict(zip(r.fit.names, r.fit.log_se, strict=True))["r_scale"]

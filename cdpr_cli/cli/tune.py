@@ -76,7 +76,8 @@ OWN = (
     Option("out", ("-o", "--out"), "outputs",
            "The fitted tuning (TOML; `cdpr estimate --tuning` takes it), written atomically.", "file", required=True),
     Option("fit", ("--fit",), "fit",
-           f"Parameters to fit, of {', '.join(TUNABLE)}. Default: {','.join(TUNED_BY_DEFAULT)}.", metavar="NAME,..."),
+           f"Parameters to fit, of {', '.join(TUNABLE)}. Default: {','.join(TUNED_BY_DEFAULT)}, and "
+           "disturbance_torque where the tuning carries disturbance torques.", metavar="NAME,..."),
     Option("max_iterations", ("--max-iterations",), "fit", "Optimiser iterations at most.", "int",
            job.MAX_ITERATIONS, minimum=1, maximum=10_000, show_default=True),
     Option("json", ("--json",), "outputs", "Print the summary as one JSON object.", "flag", False, dest="as_json"),

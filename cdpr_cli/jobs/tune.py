@@ -209,8 +209,12 @@ class _TaskFailed(CdprError):
     """A log that cannot be filtered (its own one-line error), or a task whose worker died."""
 
 
-def _parameters(cfg: TuneConfig, spec) -> list[Parameter]:  # noqa: ANN001 - a SensorSpec
+def _parameters(cfg: TuneConfig, spec, disturbance: float = 0.0) -> list[Parameter]:  # noqa: ANN001 - a SensorSpec
+    """The parameters to fit and their starts; ``disturbance``: the largest 1σ of the disturbance torques the
+    tuning carries on the logs (0: none), which the default set then fits too, from there."""
     names = TUNED_BY_DEFAULT if cfg.fit is None else cfg.fit
+    if cfg.fit is None and disturbance > 0:  # d can follow what R would: their σ is fitted with R, or R collapses
+        names = (*names, "disturbance_torque")
     if not names:
         raise ConfigError("no parameter to fit", where="--fit", hint=", ".join(TUNABLE))
     bad = [n for n in names if n not in TUNABLE]
@@ -222,9 +226,21 @@ def _parameters(cfg: TuneConfig, spec) -> list[Parameter]:  # noqa: ANN001 - a S
     for n in names:
         t = TUNABLE[n]
         v = float(getattr(spec, n))
-        start = v if v > 0 else t.start_if_zero
+        start = v if v > 0 else (disturbance if n == "disturbance_torque" and disturbance > 0 else t.start_if_zero)
         out.append(Parameter(n, float(np.clip(start, t.lower, t.upper)), t.lower, t.upper))
     return out
+
+
+def _carried_disturbance(cfg: EstimateConfig) -> float:
+    """The largest 1σ (N m) of the disturbance torques the tuning carries on ``cfg``'s log, 0 for none (or for a log
+    that cannot be prepared: the fit's own task says why); its warnings are the fit's to show, once."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CdprWarning)
+        try:
+            dist = prepare(cfg).fcfg.disturbance
+        except CdprError:
+            return 0.0
+    return 0.0 if dist is None else float(max(dist.sigma))
 
 
 def _base(cfg: TuneConfig):  # noqa: ANN202 - (TuningFile, its TOML document)
@@ -321,8 +337,8 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
     if not parent.is_dir():  # found now, not after the fit
         raise InputError("output directory does not exist", path=parent, where="-o")
     tf, doc = _base(cfg)
-    params = _parameters(cfg, tf.sensors)
     configs = [replace(cfg.estimate, log=p, smoother="none", reference=None, band=None) for p in logs]
+    params = _parameters(cfg, tf.sensors, _carried_disturbance(configs[0]) if cfg.fit is None else 0.0)
     if cfg.engine.scheduler in (None, LOCAL):
         build_kernels_once(configs, on_note or (lambda text: None), runs=len(configs) * (cfg.max_iterations + 2))
     if on_start is not None:
