@@ -44,9 +44,11 @@ def single(tmp_path_factory):
 def test_two_logs_in_two_processes_give_the_single_run_numbers(tmp_path, single):
     copy = tmp_path / "copy.mcap"
     shutil.copyfile(LINE, copy)
-    # a real process: the workers are spawned, their warnings and errors come back through the parent
+    # a real process: the workers are spawned, their warnings and errors come back through the parent. The timeout
+    # only guards against a hang: with an empty numba cache the batch first builds the kernels, which took over
+    # 300 s at load 9 (a test of the machine, not of cdpr)
     res = subprocess.run([sys.executable, "-m", "cdpr_cli", "estimate", str(LINE), str(copy), *ARGS, "--jobs", "2",
-                          "-o", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+                          "-o", str(tmp_path / "out")], capture_output=True, text=True, timeout=1800)
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
     for name in ("line_encoder", "copy"):

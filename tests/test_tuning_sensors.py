@@ -57,7 +57,12 @@ def test_sensors_tuning_values(paper_robot):
     a = np.hypot(3e-3, spec.model_torque) / J_eff
     assert tun.q.thetad == pytest.approx((1e-3 * a) ** 2)
     assert tun.q.pd == pytest.approx((1e-3 * paper_robot.winch_radius[0] * a) ** 2)
-    assert tun.constraints is not None and len(tun.notes) == 2
+    assert tun.constraints is not None and len(tun.notes) == 3
+    # a 600-count encoder resolves 0.38 mm of cable: the default disturbance prior is not carried, and it says so
+    assert tun.disturbance is None and "the angles resolve 0.377 mm of cable" in tun.notes[2]
+    fine = T.AngleResolution(np.full(4, 2 * np.pi / 2**16), np.zeros(4), "test")  # 16 bits: 3.5 µm
+    dist = T.sensors_tuning(paper_robot, 1e-3, fine, np.full(4, 3e-3), "test", spec).disturbance
+    assert dist is not None and dist.sigma == tuple(paper_robot.coulomb_friction) and dist.tau_c == 0.1
 
 
 def test_tuning_files(tmp_path):
