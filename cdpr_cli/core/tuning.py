@@ -204,8 +204,9 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
                   f"coarser than {DISTURBANCE_RESOLUTION_M * 1e3:g} mm (set disturbance_torque to carry them)",)
         dist = None
     if dist is not None:
-        notes += (f"{DISTURBANCE_NOTE}: 1σ {min(dist.sigma):.3g}–{max(dist.sigma):.3g} N m, correlation "
-                  f"time {dist.tau_c:g} s",)
+        lo, hi = min(dist.sigma), max(dist.sigma)
+        level = f"{lo:.3g}" if f"{lo:.3g}" == f"{hi:.3g}" else f"{lo:.3g}–{hi:.3g}"
+        notes += (f"{DISTURBANCE_NOTE}: 1σ {level} N m per motor, correlation time {dist.tau_c:g} s",)
     return Tuning(q=q, r=r_out, p0=spec.p0, name=name,
                   constraints=Constraints(spec.constraint_phi, spec.constraint_phi_dot), notes=notes,
                   quant_step=quant, quant_var=tuple(map(float, spec.r_scale * angles.step**2 / 12.0)),
