@@ -295,7 +295,7 @@ def test_a_sparse_10_gib_file_as_any_input_is_refused_in_bounded_memory(tmp_path
     line naming it, and the process that ran them all peaks under 1.5 GB."""
     heads = {"log.csv": b"t,theta_1,current_1\n", "log.mcap": b"\x89MCAP0\r\n", "ref.csv": b"t,x,y,z\n",
              "ref.tum": b"0 0 0 0 0 0 0 1\n", "robot.toml": b"[robot]\n", "band.json": b"{", "spec.toml": b"logs = [",
-             "way.csv": b"x,y,z,duration\n"}
+             "way.csv": b"x,y,z,duration\n", "zeros.csv": b""}
     for name, head in heads.items():
         (tmp_path / name).write_bytes(head)
         os.truncate(tmp_path / name, 10 * GIB)
@@ -312,6 +312,7 @@ def test_a_sparse_10_gib_file_as_any_input_is_refused_in_bounded_memory(tmp_path
         "band.json": ["estimate", str(LOG), "--band", x["band.json"], "-o", str(o / "e")],
         "spec.toml": ["sweep", x["spec.toml"], "-o", str(o / "s")],
         "way.csv": ["simulate", "--trajectory", "waypoints", "--waypoints", x["way.csv"], "-o", str(o / "s.mcap")],
+        "zeros.csv": ["estimate", x["zeros.csv"], "-o", str(o / "e")],
     }
     results, peak = _run_cases({k: [*v, "-q"] for k, v in cases.items()}, tmp_path)
     for name in cases:
@@ -323,6 +324,8 @@ def test_a_sparse_10_gib_file_as_any_input_is_refused_in_bounded_memory(tmp_path
         f"cdpr: error: {x['ref.tum']}: {10 * GIB} bytes, more than the {GIB // 3} a text reference may be with a "
         f"{GIB}-byte memory budget (hint: --max-memory SIZE (or $CDPR_MAX_MEMORY) raises the limit for a real log)")
     assert "a tuning or a sweep spec is a few hundred kB at most" in results["spec.toml"]["stderr"]  # (not "a robot")
+    # no newline in 10 GiB: told as longer than the 32 MiB a line is measured to, not read to its end (37 s)
+    assert "line 1: header line is over 33554432 bytes" in results["zeros.csv"]["stderr"], results["zeros.csv"]
     assert peak <= 1.5e9, f"peak RSS {peak / 1e6:.0f} MB"
     assert not any(o.iterdir())
 

@@ -131,14 +131,31 @@ def truth_fields(cols, n: int) -> tuple[str, ...]:
     return tuple(f for f in TRUTH_FIELDS if have & set(truth_columns(f, n)))
 
 
-def _lines(data: bytes) -> Iterator[tuple[int, int, int]]:
-    """(line number from 1, start offset, end offset without the newline) of each line of ``data``."""
+# how far a comment or header line is measured: twice the longest comment, so a line past a limit is told with its
+# length, and a multi-GiB file with no newline is not read to its end to say so (a sparse 10 GiB CSV took 37 s)
+PREAMBLE_SCAN = 2 * MAX_COMMENT_BYTES
+
+def _lines(data: bytes, limit: int | None = None) -> Iterator[tuple[int, int, int]]:
+    """(line number from 1, start offset, end offset without the newline) of each line of ``data``; with ``limit``, a
+    line is looked for no further than that many bytes, and one longer ends the lines there (its end ``start +
+    limit``: a 10 GiB file without a newline is not read to its end to say so)."""
     pos, number = 0, 1
     while pos < len(data):
-        end = data.find(b"\n", pos)
-        end = len(data) if end < 0 else end
-        yield number, pos, end
+        stop = len(data) if limit is None else min(len(data), pos + limit)
+        end = data.find(b"\n", pos, stop)
+        if end < 0:
+            yield number, pos, stop
+            if stop < len(data):
+                return
+            end = stop
+        else:
+            yield number, pos, end
         pos, number = end + 1, number + 1
+
+
+def _length(a: int, b: int) -> str:
+    """A preamble line's length in words: its bytes, or more than :data:`PREAMBLE_SCAN` when it was cut there."""
+    return f"over {PREAMBLE_SCAN}" if b - a >= PREAMBLE_SCAN else f"{b - a}"
 
 
 def _header_line(text: str) -> list[str]:
@@ -197,17 +214,17 @@ class CsvReader:
 def _preamble(data: bytes, path: Path) -> tuple[dict[str, tuple[int, object, str]], int, int]:
     """Parse the comment lines; returns ({key: (line, decoded, raw)}, header line number, header offset)."""
     meta: dict[str, tuple[int, object, str]] = {}
-    for number, a, b in _lines(data):
+    for number, a, b in _lines(data, PREAMBLE_SCAN):
         head = data[a:min(b, a + 64)].lstrip()  # (not the whole line: it may be 500 MB)
         if head and not head.startswith(b"#"):
             if b - a > MAX_HEADER_BYTES:
-                raise LogFormatError(f"header line is {b - a} bytes, more than the {MAX_HEADER_BYTES} a header may be",
-                                     path=path, where=f"line {number}",
+                raise LogFormatError(f"header line is {_length(a, b)} bytes, more than the {MAX_HEADER_BYTES} a header "
+                                     "may be", path=path, where=f"line {number}",
                                      hint=f"a log has at most {MAX_CABLES} motors; is this a CSV log?")
             return meta, number, a
         if b - a > MAX_COMMENT_BYTES:
-            raise LogFormatError(f"comment line is {b - a} bytes, more than the {MAX_COMMENT_BYTES} a comment may be",
-                                 path=path, where=f"line {number}")
+            raise LogFormatError(f"comment line is {_length(a, b)} bytes, more than the {MAX_COMMENT_BYTES} a comment "
+                                 "may be", path=path, where=f"line {number}")
         raw = data[a:b].rstrip(b"\r")
         try:
             text = raw.decode("utf-8")
@@ -362,15 +379,15 @@ def _file_bytes(path: Path, limit: int | None = None, what: str = "bytes a CSV l
     return data
 
 
-def _rest_of_line(fh: IO[bytes]) -> int:
-    """Bytes up to and including the next newline (or the end), read in blocks and not kept."""
+def _rest_of_line(fh: IO[bytes], limit: int) -> int | None:
+    """Bytes up to and including the next newline (or the end), read in blocks and not kept; None past ``limit``."""
     n = 0
-    while block := fh.read(1 << 24):
+    while n <= limit and (block := fh.read(1 << 24)):
         i = block.find(b"\n")
         if i >= 0:
             return n + i + 1
         n += len(block)
-    return n
+    return n if n <= limit else None
 
 
 def _head(path: Path) -> tuple[bytes, int]:
@@ -384,8 +401,9 @@ def _head(path: Path) -> tuple[bytes, int]:
                 lines.append(line)
                 stripped = line.removeprefix(_BOM) if len(lines) == 1 else line
                 if len(line) > MAX_COMMENT_BYTES and not line.endswith(b"\n"):
-                    size = len(line) + _rest_of_line(fh)
-                    size -= 1 + (len(line) - len(stripped))  # without its newline and a BOM, as _preamble counts
+                    rest = _rest_of_line(fh, PREAMBLE_SCAN)
+                    # without its newline and a BOM, as _preamble counts; a longer one as _length words it
+                    size = f"over {PREAMBLE_SCAN}" if rest is None else len(stripped) + rest - 1
                     if stripped.lstrip().startswith(b"#"):
                         raise LogFormatError(f"comment line is {size} bytes, more than the {MAX_COMMENT_BYTES} a "
                                              "comment may be", path=path, where=f"line {len(lines)}")
