@@ -349,3 +349,22 @@ def test_the_checks_catch_what_a_reviewer_would():
     found = " | ".join(problems(fig))
     for needle in ("points outside", "'time' has no unit", "1.70e-5 m on an axis in mm", "overlap", "hides the bar"):
         assert needle in found, found
+
+
+def test_the_disturbance_figure_shows_sigma_and_truth_and_a_reviewer_accepts_it(runs):
+    _, metrics, cols = runs[0]
+    cols = dict(cols)
+    n = 4
+    t = cols["t"]
+    for i in range(1, n + 1):
+        truth = 0.18 * np.tanh(np.sin(2 * np.pi * (t + i / 4)) / 0.05)  # a Coulomb torque switching with the motion
+        cols[f"ref_disturbance_{i}"] = truth
+        cols[f"disturbance_{i}"] = truth + 0.02 * np.sin(7 * t + i)
+        cols[f"sigma_disturbance_{i}"] = np.full(t.size, 0.03)
+    fig = figures.estimate_figures(cols, "EKF-UK", metrics=metrics)["disturbance"]
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "±2σ (filter)" in labels and "truth (dotted)" in labels and "motor 1" in labels
+    assert "N m" in ax.get_ylabel()
+    fig.canvas.draw()
+    assert problems(fig) == []
