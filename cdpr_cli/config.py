@@ -386,7 +386,7 @@ def load_tuning(name_or_path: str | Path = "paper") -> TuningFile:
                           r_scale=float(doc["sensors"].get("r_scale", 1.0)),
                           disturbance_torque=float(doc["sensors"].get("disturbance_torque", 0.0)),
                           disturbance_fraction=float(doc["sensors"].get("disturbance_fraction", 0.0)),
-                          disturbance_time=float(doc["sensors"].get("disturbance_time", 1.0)),
+                          disturbance_time=float(doc["sensors"].get("disturbance_time", 0.1)),
                           constraint_phi=constraints.phi, constraint_phi_dot=constraints.phi_dot, p0=block("P0"))
     else:
         tuning = Tuning(q=block("Q"), r=float(doc["R"]["theta"]), p0=block("P0"), name=name, constraints=constraints)

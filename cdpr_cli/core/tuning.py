@@ -138,7 +138,7 @@ class SensorSpec:
     # robot file's Coulomb level), and their correlation time (s); no disturbance when both give 0
     disturbance_torque: float = 0.0
     disturbance_fraction: float = 0.0
-    disturbance_time: float = 1.0
+    disturbance_time: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -198,10 +198,10 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
     r_out: float | tuple[float, ...] = float(r_var[0]) if np.all(r_var == r_var[0]) else tuple(map(float, r_var))
     quant = tuple(map(float, angles.step)) if np.any(angles.step > 0) else None
     dist = disturbance_prior(robot, spec)
-    coarse = cable_resolution(robot, angles) > DISTURBANCE_RESOLUTION_M
-    if dist is not None and coarse and spec.disturbance_torque == 0:  # a default prior, not a stated torque
-        notes += (f"no {DISTURBANCE_NOTE}: the angles resolve {cable_resolution(robot, angles) * 1e3:.3g} mm of cable, "
-                  f"coarser than {DISTURBANCE_RESOLUTION_M * 1e3:g} mm (set disturbance_torque to carry them)",)
+    resolution = cable_resolution(robot, angles)
+    if dist is not None and resolution > DISTURBANCE_RESOLUTION_M and spec.disturbance_torque == 0:  # a default prior
+        notes += (f"no {DISTURBANCE_NOTE}: the angles resolve {resolution * 1e3:.3g} mm of cable, coarser than "
+                  f"{DISTURBANCE_RESOLUTION_M * 1e3:g} mm (set disturbance_torque to carry them)",)
         dist = None
     if dist is not None:
         lo, hi = min(dist.sigma), max(dist.sigma)
@@ -218,7 +218,7 @@ def sensors_tuning(robot: Robot, dt: float, angles: AngleResolution, torque_nois
 DISTURBANCE_NOTE = "disturbance torques as states"
 # The default prior is carried only where the angles resolve the cables finely: on the 8-cable frame of the tests
 # (all motors, Coulomb compensation) it took position RMS from 4 to 1 µm and x's 2σ coverage from 0.38 to 0.87 with
-# 16-bit resolvers (6 µm of cable, step or noise), but from 0.07 to 0.23 mm with 600 count/rev encoders (0.38 mm a
+# 16-bit resolvers (6 µm of cable, step or noise), but x's from 0.05 to 0.22 mm with 600 count/rev encoders (0.38 mm a
 # step), whose rounding it cannot tell from an unknown torque (benchmarks/RESULTS.md, "Disturbance torques")
 DISTURBANCE_RESOLUTION_M = 50e-6
 
