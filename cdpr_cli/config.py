@@ -161,8 +161,12 @@ def _check_geometry(exit_points: np.ndarray, home: np.ndarray, gravity: float, h
                           hint="check the exit points' and home's x, y")
 
 
-def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Robot:
-    """Build a Robot from an already schema-valid dict, with the geometric checks the schema cannot do."""
+def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>", point_mass_checks: bool = True) -> Robot:
+    """Build a Robot from an already schema-valid dict, with the geometric checks the schema cannot do.
+
+    A rigid-platform file (``[platform]``) is refused: only :func:`cdpr_cli.rigid_config.load_any_robot` reads one.
+    ``point_mass_checks`` False skips the checks that hold for a point mass only (the rigid loader's cable part)."""
+    _refuse_platform(doc, path)
     cables = doc["cable"]
     n = len(cables)
     exit_points = np.array([c["exit_point"] for c in cables], dtype=float)
@@ -188,7 +192,8 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Rob
             + (f" (they leave a line by {sv[1] / sv[0]:.2g} of their span)" if sv[1] > 0 else ""),
             path=path, where="cable[*].exit_point", hint="at least three exit points must span a plane",
         )
-    _check_geometry(exit_points, home, float(doc["robot"].get("gravity", 9.81)), "home" in doc["robot"], path)
+    if point_mass_checks:
+        _check_geometry(exit_points, home, float(doc["robot"].get("gravity", 9.81)), "home" in doc["robot"], path)
     l0 = []
     for i, c in enumerate(cables, start=1):
         if "l0" in c:
@@ -225,6 +230,20 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Rob
         calibration=_calibration(doc, path),
         **_cogging(doc, n, path),
     )
+
+
+def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
+    """One line for a rigid-platform file where a point-mass robot is read (the filters do not carry orientation yet),
+    and for attachment points without a platform."""
+    if "platform" in doc:
+        kind = doc["platform"].get("kind", "rigid") if isinstance(doc["platform"], dict) else "rigid"
+        raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
+                          "only (the filters do not carry orientation yet)", path=path, where="platform",
+                          hint="`cdpr simulate` runs rigid platforms; estimate them once orientation is supported")
+    for i, c in enumerate(doc.get("cable", []), start=1):
+        if isinstance(c, dict) and "attachment" in c:
+            raise ConfigError("an attachment point needs a rigid platform ([platform]); a point-mass end-effector "
+                              "([end_effector]) has none", path=path, where=f"cable[{i}].attachment")
 
 
 CALIBRATION_MAX_M = 0.1  # a stated 1σ above 10 cm is a unit slip (mm for m), not a calibration

@@ -75,7 +75,7 @@ def test_matplotlib_only_in_report_layer():
 # The floors, top down: a module may import its own floor's and lower floors' modules, never a higher one's.
 FLOORS = {"__main__": 7, "cli": 6, "jobs": 5, "report": 4, "ingest": 3, "config": 3, "options": 3, "core": 2,
           "atomic": 2, "schemas_util": 2, "progress": 1, "log": 1, "errors": 1, "limits": 1, "inputs": 1,
-          "interrupts": 1}
+          "interrupts": 1, "rigid_config": 3}
 
 
 def _module_name(path: Path) -> str:

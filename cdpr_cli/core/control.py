@@ -126,12 +126,12 @@ def _distribute_ldp(Ut: np.ndarray, b: np.ndarray, t_min: float) -> tuple[np.nda
     """
     from scipy.optimize import linprog, nnls  # here, not at import: only the controller needs scipy.optimize
 
-    n = Ut.shape[1]
-    N = np.linalg.svd(Ut.T, full_matrices=True)[0][:, 3:]
+    dof, n = Ut.shape  # 3 for a point mass; the platform's DOF for a rigid one
+    N = np.linalg.svd(Ut.T, full_matrices=True)[0][:, dof:]
     Tp = _particular(Ut.T[None], b[None])[0]
     h = t_min - Tp
     E = np.vstack([N.T, h[None]])
-    f = np.zeros(n - 2)
+    f = np.zeros(n - dof + 1)
     f[-1] = 1.0
     u, _ = nnls(E, f, maxiter=50 * n)
     r = E @ u - f
@@ -141,8 +141,8 @@ def _distribute_ldp(Ut: np.ndarray, b: np.ndarray, t_min: float) -> tuple[np.nda
         if T.min() >= t_min - 1e-9 * scale:
             return T, True
     # infeasible: maximise s subject to T_p + N λ ≥ s (variables λ, s; the last one maximised)
-    res = linprog(np.r_[np.zeros(n - 3), -1.0], A_ub=np.hstack([-N, np.ones((n, 1))]), b_ub=Tp,
-                  bounds=[(None, None)] * (n - 2), method="highs")
+    res = linprog(np.r_[np.zeros(n - dof), -1.0], A_ub=np.hstack([-N, np.ones((n, 1))]), b_ub=Tp,
+                  bounds=[(None, None)] * (n - dof + 1), method="highs")
     T = Tp + N @ res.x[:-1] if res.status == 0 else Tp
     return T, bool(T.min() >= t_min - 1e-9 * scale)
 
@@ -153,13 +153,15 @@ def distribute_tensions(U: np.ndarray, b: np.ndarray, t_min: float) -> tuple[np.
     ``U`` (N, n, 3) holds the unit vectors u_i = (p − a_i)/l_i, ``b`` (N, 3) the wrench of
     :func:`required_wrench`; the exit points may lie anywhere (suspended or fully constrained robots).
     n = 3: the unique solution; n = 4: closed form; n ≥ 5: :func:`_distribute_ldp` per sample.
+    A rigid platform passes its cable Jacobian (N, n, dof) as ``U`` and its wrench (N, dof) as ``b``:
+    n = dof is the unique solution, n = 4 on 3 DOF the closed form, any other n the least-distance program.
     Where infeasible the returned tensions are a best effort (the caller refuses the trajectory).
     """
-    N, n, _ = U.shape
-    if n == 3:
+    N, n, dof = U.shape
+    if n == dof:
         T = np.linalg.solve(np.swapaxes(U, 1, 2), b[..., None])[..., 0]
         return T, T.min(axis=1) >= t_min - 1e-9
-    if n == 4:
+    if n == 4 and dof == 3:
         return _distribute_4(U, b, t_min)
     T = np.empty((N, n))
     ok = np.empty(N, dtype=bool)
