@@ -17,16 +17,13 @@ import numpy as np
 from cdpr_cli.config import COINCIDENT_M, FLAT_RATIO, PAPER_ROBOT, PLAUSIBLE, read_toml, robot_from_dict
 from cdpr_cli.core.control import distribute_tensions
 from cdpr_cli.core.rigid import RigidPlatform, RigidRobot
-from cdpr_cli.core.rigid_simulate import PlatformFrame, cable_motion, platform_terms
+from cdpr_cli.core.rigid_simulate import SPAN_RCOND, TWIST_NAMES, PlatformFrame, cable_motion, platform_terms
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.limits import MAX_CABLES
 from cdpr_cli.schemas_util import validate
 
 INERTIA_RANGE = (1e-9, 1e5)  # kg m²: outside it is a unit slip (g mm², t m²)
-SPAN_RCOND = 1e-6  # singular values of the home structure matrix below this fraction of the largest: a lost DOF
-_TWIST = {"planar": ("x", "y", "rotation about z"),
-          "spatial": ("x", "y", "z", "rotation about x", "rotation about y", "rotation about z")}
 
 
 def load_any_robot(path: str | Path | None = None) -> Robot | RigidRobot:
@@ -119,7 +116,7 @@ def _check_home(robot: RigidRobot, path: str | Path) -> None:
         k = int(np.argmax(np.abs(vt[-1])))
         rank = int(np.sum(sv >= SPAN_RCOND * sv[0]))
         what = (f"at home the cables cannot span the platform's {robot.dof} degrees of freedom: the cable lengths "
-                f"do not change along {_TWIST[robot.kind][k]} (structure matrix rank {rank})")
+                f"do not change along {TWIST_NAMES[robot.kind][k]} (structure matrix rank {rank})")
         raise ConfigError(what, path=path, where="cable[*]", hint="add cables or move exit or attachment points")
     _, _, wg = platform_terms(fr, R, zero)
     T, ok = distribute_tensions(Jc, wg[None], 0.0)

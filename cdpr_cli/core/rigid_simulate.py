@@ -43,6 +43,9 @@ from cdpr_cli.core.simulate import MotorFriction, SimulationSettings, sample_tim
 from cdpr_cli.errors import ConfigError, DivergenceError
 
 PLANAR_DOF = np.array([0, 1, 5])  # of the twist [v; ω]: v_x, v_y, ω_z
+TWIST_NAMES = {"planar": ("x", "y", "rotation about z"),
+               "spatial": ("x", "y", "z", "rotation about x", "rotation about y", "rotation about z")}
+SPAN_RCOND = 1e-6  # singular values of the structure matrix below this fraction of the largest: a lost DOF
 SPATIAL_DOF = np.arange(6)
 _EZ, _EX = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
 
@@ -308,6 +311,15 @@ def plan(robot: rg.RigidRobot, trajectory: PoseTrajectory, t: np.ndarray, *, t_m
     Mp, C, wg = platform_terms(fr, R, w)
     xdd = np.concatenate([rdd, wd], axis=1)[:, fr.dof]
     wrench = wg - C - np.einsum("kab,kb->ka", Mp, xdd)
+    _, sv, vt = np.linalg.svd(Jc)
+    lost = sv[:, -1] < SPAN_RCOND * sv[:, 0]
+    if np.any(lost):
+        k = int(np.flatnonzero(lost)[0])
+        raise ConfigError(
+            f"the {trajectory.name} trajectory passes a singular pose: at {_describe_pose(robot, p[k], R[k])}, the "
+            f"cable lengths do not change along {TWIST_NAMES[robot.kind][int(np.argmax(np.abs(vt[k, -1])))]}, so the "
+            "cables cannot hold the platform", where=f"t = {t[k]:.4f} s",
+            hint="keep the rotation smaller or the pose further from the workspace border")
     T, ok = distribute_tensions(Jc, wrench, t_min)
     if not np.all(ok):
         k = int(np.flatnonzero(~ok)[0])
