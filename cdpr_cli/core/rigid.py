@@ -47,7 +47,7 @@ KINDS = ("planar", "spatial")
 
 def skew(v: np.ndarray) -> np.ndarray:
     """ṽ, the cross-product matrix (3 × 3): ṽ w = v × w."""
-    x, y, z = v
+    x, y, z = (float(c) for c in v)  # Python floats: a nested list of numpy scalars builds 10x slower
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
@@ -64,8 +64,12 @@ def e_matrix(e: np.ndarray) -> np.ndarray:
 
 
 def rotation(e: np.ndarray) -> np.ndarray:
-    """A(e) = E Gᵀ (3 × 3), the platform-to-world rotation of unit Euler parameters e (scalar first)."""
-    return e_matrix(e) @ g_matrix(e).T
+    """A(e) = E Gᵀ = (e0² − εᵀε) I + 2 εεᵀ + 2 e0 ε̃ (3 × 3), the platform-to-world rotation of unit Euler
+    parameters e (scalar first)."""
+    e0, eps = float(e[0]), e[1:]
+    A = 2.0 * np.outer(eps, eps) + 2.0 * e0 * skew(eps)
+    A[np.diag_indices(3)] += e0 * e0 - eps @ eps
+    return A
 
 
 def quaternion_of(R: np.ndarray) -> np.ndarray:

@@ -247,7 +247,8 @@ class RigidPlant:
 
     def derivative(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         vd, wd, _, _ = self.accelerations(x, tau)
-        return np.concatenate([x[7:10], 0.5 * rg.e_matrix(x[3:7]).T @ x[10:], vd, wd])
+        e0, eps, w = x[3], x[4:7], x[10:]  # ė = ½ Eᵀ ω = ½ [−ε·ω; e0 ω − ε × ω]
+        return np.concatenate([x[7:10], [-0.5 * (eps @ w)], 0.5 * (e0 * w - _cross(eps, w)), vd, wd])
 
     def step(self, x: np.ndarray, tau: np.ndarray, h: float, substeps: int) -> np.ndarray:
         """``substeps`` classic RK4 steps of ``h`` s with the torques held; e renormalised after each."""
