@@ -1,0 +1,107 @@
+"""Forward kinematics of rigid platforms (issue 25 item 4), against poses whose lengths are known in closed form."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdpr_cli.core import rigid as rg
+from cdpr_cli.core import rigid_kinematics as rk
+from cdpr_cli.rigid_config import load_any_robot
+
+ROBOTS = Path(__file__).parent / "data" / "robots"
+SPATIAL, PLANAR = ROBOTS / "spatial8.toml", ROBOTS / "planar4.toml"
+
+
+def _motion(robot: rg.RigidRobot, n: int = 4000, seconds: float = 8.0):
+    """A pose trajectory about home: a 0.3–0.4 m Lissajous path turning by up to 0.3 rad (0.2 rad in the plane)."""
+    t = np.linspace(0.0, seconds, n)
+    p0, _ = rk._initial(robot)
+    if robot.kind == "spatial":
+        p = p0 + np.column_stack([0.4 * np.cos(t), 0.3 * np.sin(t), 0.2 * np.sin(0.5 * t)])
+        w = np.column_stack([0.2 * np.sin(t), 0.15 * np.cos(0.7 * t), 0.3 * np.sin(0.3 * t)])
+        return p, rk.quat_exp(w)
+    return p0 + np.column_stack([0.3 * np.cos(t), 0.2 * np.sin(t)]), (0.2 * np.sin(t))[:, None]
+
+
+@pytest.fixture(scope="module", params=[SPATIAL, PLANAR], ids=["spatial8", "planar4"])
+def robot(request):
+    return load_any_robot(request.param)
+
+
+def test_exact_lengths_give_the_pose_back_along_a_log(robot):
+    p, e = _motion(robot)
+    sol = rk.solve(robot, rk.lengths(robot, p, e))
+    assert not sol.flagged.any()
+    assert np.max(np.abs(sol.position - p)) < 1e-9
+    assert np.max(np.abs(rk.rotation_error(robot, sol.rotation, e))) < 1e-9
+    for cables in rk.choose_schemes(robot).kept[1:5]:  # minimal schemes too: warm starts stay on the log's branch
+        s = rk.solve(robot, rk.lengths(robot, p[::20], e[::20]), cables)
+        assert not s.flagged.any() and np.max(np.abs(s.position - p[::20])) < 1e-9, s.name
+
+
+def test_the_length_jacobian_is_the_derivative_of_the_lengths(robot):
+    p, e = _motion(robot, n=7)
+    p, e = p[3], e[3]
+    J = rk.length_jacobian(robot, p, e)
+    h = 1e-6
+    for j in range(robot.dof):
+        step = np.zeros(robot.dof)
+        step[j] = h
+        plus = rk.lengths(robot, *rk._retract(robot, p, e, step))
+        minus = rk.lengths(robot, *rk._retract(robot, p, e, -step))
+        np.testing.assert_allclose((plus - minus) / (2 * h), J[:, j], rtol=0, atol=1e-8)
+
+
+def test_rotation_helpers_agree_with_the_model():
+    rng = np.random.default_rng(3)
+    w = rng.normal(size=(50, 3))
+    e = rk.quat_exp(w)
+    np.testing.assert_allclose(np.linalg.norm(e, axis=1), 1.0, atol=1e-15)
+    for k in range(5):
+        np.testing.assert_allclose(rk.quat_to_matrix(e[k]), rg.rotation(e[k]), atol=1e-14)
+    short = w * np.where(np.linalg.norm(w, axis=1) > np.pi, 0.0, 1.0)[:, None]  # log is the shorter way round
+    np.testing.assert_allclose(rk.quat_log(rk.quat_exp(short)), short, atol=1e-12)
+    np.testing.assert_allclose(rk.quat_to_matrix(rk.quat_multiply(e[0], e[1])),
+                               rk.quat_to_matrix(e[0]) @ rk.quat_to_matrix(e[1]), atol=1e-14)
+
+
+def test_the_band_is_the_size_of_the_all_cable_error(robot):
+    """Issue 25: the band per position *and rotation* axis within 5× of the all-cable FK's actual RMS error (and
+    not below a fifth of it), 0.1 mm (1σ) of noise on every length; the all-cable solution beats the minimal ones."""
+    p, e = _motion(robot, n=1500)
+    rng = np.random.default_rng(7)
+    l = rk.lengths(robot, p, e) + rng.normal(0.0, 1e-4, (p.shape[0], robot.n))
+    schemes = rk.choose_schemes(robot)
+    sols = [rk.solve(robot, l, c) for c in schemes.kept]
+    band = rk.pose_band(robot, sols)
+    assert band.schemes[0] == schemes.names[0] and band.used.mean() > 0.99
+    allc = sols[0]
+    rms_p = np.sqrt(np.mean((allc.position - p) ** 2, axis=0))
+    rms_r = np.sqrt(np.mean(rk.rotation_error(robot, allc.rotation, e) ** 2, axis=0))
+    for sigma, rms in ((band.sigma_position, rms_p), (band.sigma_rotation, rms_r)):
+        assert np.all(sigma <= 5 * rms) and np.all(sigma >= rms / 5), (sigma, rms)
+    minimal = [np.sqrt(np.mean((s.position[~s.flagged] - p[~s.flagged]) ** 2)) for s in sols[1:]]
+    assert np.sqrt(np.mean(rms_p**2)) < np.median(minimal)
+
+
+def test_ill_conditioned_subsets_are_skipped_and_named():
+    robot = load_any_robot(SPATIAL)
+    ch = rk.choose_schemes(robot)
+    assert ch.names[0] == "FK12345678" and len(ch.kept) + len(ch.skipped) == 1 + 28
+    assert ch.skipped and all(k > rk.MAX_CONDITION for _, k in ch.skipped)
+    assert all(ch.condition[n] <= rk.MAX_CONDITION for n in ch.names[1:])
+    with pytest.raises(ValueError, match="5 cables cannot fix the 6 degrees of freedom"):
+        rk.solve(robot, np.ones((2, 8)), (0, 1, 2, 3, 4))
+
+
+def test_a_missing_length_is_flagged_not_solved():
+    robot = load_any_robot(PLANAR)
+    p, e = _motion(robot, n=300)
+    l = rk.lengths(robot, p, e)
+    l[100, 2] = np.nan
+    sol = rk.solve(robot, l)
+    assert sol.flagged[100] and np.count_nonzero(sol.flagged) == 1
+    assert np.max(np.abs(sol.position[~sol.flagged] - p[~sol.flagged])) < 1e-9
