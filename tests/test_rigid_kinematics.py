@@ -105,3 +105,19 @@ def test_a_missing_length_is_flagged_not_solved():
     sol = rk.solve(robot, l)
     assert sol.flagged[100] and np.count_nonzero(sol.flagged) == 1
     assert np.max(np.abs(sol.position[~sol.flagged] - p[~sol.flagged])) < 1e-9
+
+
+def test_the_measured_cables_span_is_told_direction_by_direction():
+    """All eight cables fix the spatial frame's pose; five leave one direction free, named; the planar robot's
+    three of four fix its three DOF."""
+    robot = load_any_robot(SPATIAL)
+    p, e = _motion(robot, n=50)
+    assert rk.kinematic_span(robot, tuple(range(8)), p, e).full
+    span = rk.kinematic_span(robot, (0, 1, 2, 3, 4), p, e)
+    assert span.directions.shape == (1, 6) and span.condition == np.inf
+    J = rk.scaled_jacobian(robot, p[span.pose], e[span.pose])[[0, 1, 2, 3, 4]]
+    np.testing.assert_allclose(J @ span.directions[0], 0.0, atol=1e-12)  # the free direction moves no cable
+    assert rk.describe_direction(robot, span.directions[0]).startswith("position [")
+    planar = load_any_robot(PLANAR)
+    pp, ep = _motion(planar, n=50)
+    assert rk.kinematic_span(planar, (0, 1, 2), pp, ep).full

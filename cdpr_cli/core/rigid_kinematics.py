@@ -327,3 +327,42 @@ def condition_of(robot: rg.RigidRobot, solution: PoseSolution, max_samples: int 
     rows = ok[:: max(1, -(-ok.size // max_samples))]
     J = scaled_jacobian(robot, solution.position[rows], solution.rotation[rows])[:, list(solution.cables)]
     return max(condition_number(j) for j in J)
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSpan:
+    """What the measured cables fix kinematically on a rigid platform: ``directions`` (k, dof) unit directions of
+    (δp, L δφ) (L the platform's :func:`size`) they do not fix (k = 0: all), ``condition`` κ of their scaled rows at
+    the worst pose (inf with fewer cables than degrees of freedom), that pose's index."""
+
+    directions: np.ndarray
+    condition: float
+    pose: int
+
+    @property
+    def full(self) -> bool:
+        return self.directions.shape[0] == 0
+
+
+def kinematic_span(robot: rg.RigidRobot, cables: tuple[int, ...], position: np.ndarray, rot: np.ndarray,
+                   max_condition: float = MAX_CONDITION) -> PoseSpan:
+    """The pose directions the (0-based) ``cables`` do not fix at the worst of the poses (m, ·): the right singular
+    vectors of their scaled Jacobian rows below σ_max/``max_condition``, and its null space with fewer cables
+    than degrees of freedom (the point-mass :func:`cdpr_cli.core.kinematics.kinematic_span` on a platform)."""
+    from cdpr_cli.core.kinematics import _canonical_sign
+
+    J = scaled_jacobian(robot, np.atleast_2d(position), np.atleast_2d(rot))[:, list(cables)]
+    conds = [condition_number(j) if len(cables) >= robot.dof else math.inf for j in J]
+    k = int(np.argmax(conds)) if max(conds) > max_condition else 0
+    _, sv, vt = np.linalg.svd(J[k])
+    weak = [j for j in range(vt.shape[0]) if j >= sv.size or sv[j] < sv[0] / max_condition]
+    dirs = np.array([_canonical_sign(vt[j]) for j in weak]).reshape(-1, robot.dof)
+    return PoseSpan(dirs, float(conds[k]), k)
+
+
+def describe_direction(robot: rg.RigidRobot, v: np.ndarray) -> str:
+    """A direction of :func:`kinematic_span` in words: its position part (m) and rotation part (rad), e.g.
+    ``"position [0.71, 0, 0.71], rotation [0, 0, 0]"``."""
+    dim = robot.platform.dim
+    fmt = lambda a: "[" + ", ".join(f"{x:.2g}" if abs(x) > 5e-3 else "0" for x in a) + "]"  # noqa: E731
+    return f"position {fmt(v[:dim])}, rotation {fmt(v[dim:])}"
