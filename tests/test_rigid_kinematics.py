@@ -36,7 +36,7 @@ def test_exact_lengths_give_the_pose_back_along_a_log(robot):
     sol = rk.solve(robot, rk.lengths(robot, p, e))
     assert not sol.flagged.any()
     assert np.max(np.abs(sol.position - p)) < 1e-9
-    assert np.max(np.abs(rk.rotation_error(robot, sol.rotation, e))) < 1e-9
+    assert np.max(np.abs(rk.rotation_error(sol.rotation, e))) < 1e-9
     for cables in rk.choose_schemes(robot).kept[1:5]:  # minimal schemes too: warm starts stay on the log's branch
         s = rk.solve(robot, rk.lengths(robot, p[::20], e[::20]), cables)
         assert not s.flagged.any() and np.max(np.abs(s.position - p[::20])) < 1e-9, s.name
@@ -75,12 +75,13 @@ def test_the_band_is_the_size_of_the_all_cable_error(robot):
     rng = np.random.default_rng(7)
     l = rk.lengths(robot, p, e) + rng.normal(0.0, 1e-4, (p.shape[0], robot.n))
     schemes = rk.choose_schemes(robot)
-    sols = [rk.solve(robot, l, c) for c in schemes.kept]
+    first = rk.solve(robot, l, schemes.kept[0])
+    sols = [first] + [rk.solve(robot, l, c, near=first) for c in schemes.kept[1:]]
     band = rk.pose_band(robot, sols)
     assert band.schemes[0] == schemes.names[0] and band.used.mean() > 0.99
     allc = sols[0]
     rms_p = np.sqrt(np.mean((allc.position - p) ** 2, axis=0))
-    rms_r = np.sqrt(np.mean(rk.rotation_error(robot, allc.rotation, e) ** 2, axis=0))
+    rms_r = np.sqrt(np.mean(rk.rotation_error(allc.rotation, e) ** 2, axis=0))
     for sigma, rms in ((band.sigma_position, rms_p), (band.sigma_rotation, rms_r)):
         assert np.all(sigma <= 5 * rms) and np.all(sigma >= rms / 5), (sigma, rms)
     minimal = [np.sqrt(np.mean((s.position[~s.flagged] - p[~s.flagged]) ** 2)) for s in sols[1:]]
@@ -121,3 +122,45 @@ def test_the_measured_cables_span_is_told_direction_by_direction():
     planar = load_any_robot(PLANAR)
     pp, ep = _motion(planar, n=50)
     assert rk.kinematic_span(planar, (0, 1, 2), pp, ep).full
+
+
+@pytest.mark.parametrize("path", [SPATIAL, PLANAR], ids=["spatial8", "planar4"])
+def test_fk_band_of_a_rigid_platform_end_to_end(path, tmp_path):
+    """`cdpr fk-band` on a rigid platform's encoder log: σ per position and rotation axis on stdout and in a
+    band.json that validates, within 5× of the all-cable FK's error against the truth; the figure is written."""
+    import json
+
+    import jsonschema
+    from click.testing import CliRunner
+
+    from cdpr_cli.cli import cli
+    from cdpr_cli.ingest import write_log
+    from cdpr_cli.log import Log
+    from cdpr_cli.schemas_util import load_schema
+
+    robot = load_any_robot(path)
+    p, e = _motion(robot, n=1000, seconds=4.0)
+    t = np.linspace(0.0, 4.0, p.shape[0])
+    cab = robot.cables
+    theta = (rk.lengths(robot, p, e) - cab.l0) / cab.winch_radius
+    step = 2 * np.pi / 4096  # a 1024-line encoder, 4x decoding: 55 µm of cable
+    logged = step * np.round(theta / step)
+    write_log(Log(t=t, theta=logged, effort=np.zeros_like(logged), motor_names=cab.motor_names,
+                  robot_name=robot.name), tmp_path / "log.mcap")
+    out = tmp_path / "band.json"
+    res = CliRunner().invoke(cli, ["fk-band", str(tmp_path / "log.mcap"), "--robot", str(path), "-o", str(out),
+                                   "--plot", str(tmp_path / "fig")], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    jsonschema.validate(doc, load_schema("band"))
+    axes = ("x", "y", "z") if robot.kind == "spatial" else ("x", "y")
+    rot_axes = ("rx", "ry", "rz") if robot.kind == "spatial" else ("phi",)
+    assert doc["platform"] == robot.kind and tuple(doc["sigma"]) == axes and tuple(doc["sigma_rotation"]) == rot_axes
+    assert [ln.split()[0] for ln in res.stdout.splitlines()] == [f"sigma_{a}" for a in axes + rot_axes]
+    assert (tmp_path / "fig" / "fk_band.png").stat().st_size > 10_000
+    sol = rk.solve(robot, cab.cable_lengths(logged))
+    rms_p = np.sqrt(np.mean((sol.position - p) ** 2, axis=0))
+    rms_r = np.sqrt(np.mean(rk.rotation_error(sol.rotation, e) ** 2, axis=0))
+    for sig, rms in ((np.array([doc["sigma"][a] for a in axes]), rms_p),
+                     (np.array([doc["sigma_rotation"][a] for a in rot_axes]), rms_r)):
+        assert np.all(sig <= 5 * rms) and np.all(sig >= rms / 5), (sig, rms)

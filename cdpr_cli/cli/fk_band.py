@@ -87,6 +87,8 @@ def fk_band(log: str, robot_path: str | None, k: float, out: str, plot_dir: str 
     if not quiet:
         for axis, mm in result.sigma_mm.items():
             click.echo(f"sigma_{axis} {mm:.4f} mm")
+        for axis, mrad in result.sigma_rotation_mrad.items():
+            click.echo(f"sigma_{axis} {mrad:.4f} mrad")
         if "reference_eval" in result.document:
             from cdpr_cli.report.summary import reference_summary
 

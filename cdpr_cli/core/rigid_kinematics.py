@@ -172,9 +172,10 @@ def _initial(robot: rg.RigidRobot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def solve(robot: rg.RigidRobot, l: np.ndarray, cables: tuple[int, ...] | None = None,
-          start: tuple[np.ndarray, np.ndarray] | None = None) -> PoseSolution:
+          start: tuple[np.ndarray, np.ndarray] | None = None, near: PoseSolution | None = None) -> PoseSolution:
     """The poses whose cable lengths best match ``l`` (N, n) over ``cables`` (0-based; all by default), warm
-    started along the log from ``start`` (the robot's home, level, by default)."""
+    started along the log from ``start`` (the robot's home, level, by default), or each sample from ``near``'s
+    pose of it (another scheme's solution of the same lengths: the minimal schemes from the all-cable one)."""
     l = np.atleast_2d(np.asarray(l, dtype=float))
     N = l.shape[0]
     sel = np.arange(robot.n) if cables is None else np.asarray(cables, dtype=int)
@@ -185,9 +186,20 @@ def solve(robot: rg.RigidRobot, l: np.ndarray, cables: tuple[int, ...] | None = 
     P, E = np.full((N, robot.platform.dim), np.nan), np.full((N, k_rot), np.nan)
     ok = np.zeros(N, dtype=bool)
     missing = ~np.isfinite(l[:, sel]).all(axis=1)
-    # 1. the coarse samples, one after another, each from the one before
+    if near is not None:  # every sample at once from the other scheme's pose of it
+        good = ~near.flagged & ~missing
+        for a in range(0, N, _CHUNK):
+            idx = np.arange(a, min(N, a + _CHUNK))
+            idx = idx[good[idx]]
+            if idx.size:
+                p, e, c = _gauss_newton(robot, l[idx], sel, near.position[idx], near.rotation[idx])
+                P[idx[c]], E[idx[c]], ok[idx[c]] = p[c], e[c], True
+    # 1. the coarse samples not solved yet, one after another, each from the one before
     prev = (p0[None], e0[None])
     for k in coarse_samples(l[:, sel]):
+        if ok[k]:
+            prev = (P[k:k + 1], E[k:k + 1])
+            continue
         if missing[k]:
             continue
         p, e, c = _gauss_newton(robot, l[k:k + 1], sel, *prev)
@@ -270,21 +282,26 @@ def scaled_jacobian(robot: rg.RigidRobot, position: np.ndarray, rot: np.ndarray)
 
 def choose_schemes(robot: rg.RigidRobot, position: np.ndarray | None = None, rot: np.ndarray | None = None,
                    max_condition: float = MAX_CONDITION) -> RigidSchemes:
-    """All cables and every DOF-cable subset with κ ≤ ``max_condition`` at the pose (home, level by default)."""
+    """All cables and every DOF-cable subset whose scaled Jacobian has κ ≤ ``max_condition`` at every one of the
+    poses (m, ·) (home, level, by default): a subset that nears a singularity anywhere along a log is skipped,
+    with its worst κ."""
     p0, e0 = _initial(robot)
-    J = scaled_jacobian(robot, p0 if position is None else position, e0 if rot is None else rot)
+    P = np.atleast_2d(p0 if position is None else position)
+    E = np.atleast_2d(e0 if rot is None else rot)
+    J = scaled_jacobian(robot, P, E)  # (m, n, dof)
     kept: list[tuple[int, ...]] = [tuple(range(robot.n))] if robot.n > robot.dof else []
     skipped, cond = [], {}
     for c in itertools.combinations(range(robot.n), robot.dof):
-        k = condition_number(J[list(c)])
+        k = max(condition_number(j) for j in J[:, list(c)])
         cond[scheme_name(c)] = k
         (kept.append(c) if k <= max_condition else skipped.append((scheme_name(c), k)))
     return RigidSchemes(tuple(kept), tuple(skipped), cond, float(max_condition))
 
 
-def rotation_error(robot: rg.RigidRobot, rot: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """The rotation taking ``ref`` to ``rot`` (world frame): a rotation vector (..., 3), or Δφ (..., 1)."""
-    if robot.kind == "spatial":
+def rotation_error(rot: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The rotation taking ``ref`` to ``rot`` (world frame): a rotation vector (..., 3) between Euler parameters
+    (..., 4), or Δφ wrapped to (−π, π] between planar angles (..., 1)."""
+    if rot.shape[-1] == 4:
         conj = ref * np.array([1.0, -1.0, -1.0, -1.0])
         return quat_log(quat_multiply(rot, conj))
     return np.angle(np.exp(1j * (rot - ref)))
@@ -313,7 +330,7 @@ def pose_band(robot: rg.RigidRobot, solutions: list[PoseSolution], reference: in
     if not used.any():
         raise ValueError("every sample is flagged by at least one scheme: σ is undefined")
     pos = np.stack([s.position for s in solutions])
-    rot = np.stack([rotation_error(robot, s.rotation, ref.rotation) for s in solutions])
+    rot = np.stack([rotation_error(s.rotation, ref.rotation) for s in solutions])
     sp, sr = pos.std(axis=0), rot.std(axis=0)
     return PoseBand(np.mean(sp, axis=0, where=used[:, None]), np.mean(sr, axis=0, where=used[:, None]), sp, sr,
                     tuple(s.name for s in solutions), ref.name, used)

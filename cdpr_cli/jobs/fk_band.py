@@ -19,8 +19,9 @@ import numpy as np
 
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_file, check_output
-from cdpr_cli.config import load_robot
 from cdpr_cli.core import kinematics as K
+from cdpr_cli.core import rigid_kinematics as RK
+from cdpr_cli.core.rigid import RigidRobot
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
@@ -28,6 +29,7 @@ from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
 from cdpr_cli.jobs.reference_eval import ReferenceConfig
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
+from cdpr_cli.rigid_config import load_any_robot
 from cdpr_cli.schemas_util import validate
 
 FIGURE_NAME = "fk_band.png"
@@ -55,16 +57,22 @@ class FKBandRun:
     """The result of one run: the schemes, the band, the band.json document and the files written."""
 
     config: FKBandConfig
-    robot: Robot
+    robot: Robot | RigidRobot
     log: Log
-    fk: K.FKSet
-    band: K.SigmaBand
+    fk: K.FKSet | list[RK.PoseSolution]
+    band: K.SigmaBand | RK.PoseBand
     document: dict
     written: tuple[Path, ...]
 
     @property
     def sigma_mm(self) -> dict[str, float]:
-        return {a: float(s) * 1e3 for a, s in zip("xyz", self.band.sigma, strict=True)}
+        """σ per position axis, mm."""
+        return {a: float(s) * 1e3 for a, s in self.document["sigma"].items()}
+
+    @property
+    def sigma_rotation_mrad(self) -> dict[str, float]:
+        """σ per rotation axis of a rigid platform, mrad (empty for a point mass)."""
+        return {a: float(s) * 1e3 for a, s in self.document.get("sigma_rotation", {}).items()}
 
 
 def _schemes(cfg: FKBandConfig, robot: Robot, choice: K.SchemeChoice | None = None) -> tuple[str, ...]:
@@ -226,24 +234,11 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
             raise InputError("is a directory, expected a file name for band.json", path=out, where="-o")
         if not _parent(out).is_dir():
             raise InputError("output directory does not exist", path=_parent(out), where="-o")
-    robot = load_robot(cfg.robot)
+    robot = load_any_robot(cfg.robot)
+    if isinstance(robot, RigidRobot):
+        return _run_rigid(cfg, robot, out, plot_dir, progress)
     schemes = _schemes(cfg, robot) if cfg.schemes is not None else ()  # --schemes checked before any work
-    # the robot's motor names are the soft default for a ROS 2 bag's joint order
-    log = read_log(cfg.log, options=replace(cfg.read_options, robot_joints=robot.motor_names))
-    if log.n_samples == 0:
-        raise InputError("log has no samples", path=log.source)
-    log = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor).log
-    if log.robot_name and log.robot_name != robot.name:
-        warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, computing FK with {robot.name!r}")
-    dead = [i for i in range(min(robot.n, log.n_motors)) if not np.any(np.isfinite(log.theta[:, i]))]
-    if dead:  # every scheme needs this cable: say so, rather than flag every sample as bad geometry
-        i = dead[0]
-        raise InputError(f"motor {i + 1} ({log.motor_names[i]}) has no finite angle; the forward kinematics "
-                         "schemes need every motor of the robot", path=log.source,
-                         hint="fk-band needs a log with all motors recorded")
-    theta = calibrated_angles(log, robot)
-    check_cable_speeds(log, robot, theta)  # degrees read as radians: no FK error would say so
-    l = cable_lengths(log, robot, theta)
+    log, l = _read_lengths(cfg, robot)
     choice = K.choose_schemes(robot, K.representative_pose(robot, l))  # judged at the log's median pose
     if cfg.schemes is None:  # the well-conditioned ones
         schemes = _schemes(cfg, robot, choice)
@@ -279,6 +274,11 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
             f"{len(choice.skipped)} of {len(choice.condition)} minimal schemes left out: Jacobian condition number "
             f"above {choice.max_condition:g} (band.json's conditioning)")
         png = figure_png(fk_band_figure(log.t, fk, band, title=f"{Path(cfg.log).name} ({robot.name})", note=note))
+    return FKBandRun(cfg, robot, log, fk, band, doc, _write(doc, png, out, plot_dir))
+
+
+def _write(doc: dict, png: bytes | None, out: Path | None, plot_dir: Path | None) -> tuple[Path, ...]:
+    """band.json and the figure, each atomically, once everything has been computed."""
     written: list[Path] = []
     if out is not None:
         with atomic_file(out, "w") as fh:
@@ -289,4 +289,122 @@ def run(cfg: FKBandConfig, progress: Progress | None = None) -> FKBandRun:
         with atomic_file(plot_dir / FIGURE_NAME, "wb") as fh:
             fh.write(png)
         written.append(plot_dir / FIGURE_NAME)
-    return FKBandRun(cfg, robot, log, fk, band, doc, tuple(written))
+    return tuple(written)
+
+
+def _read_lengths(cfg: FKBandConfig, robot: Robot) -> tuple[Log, np.ndarray]:
+    """The log (regularised) and its cable lengths (eq 3), with the checks every scheme needs."""
+    # the robot's motor names are the soft default for a ROS 2 bag's joint order
+    log = read_log(cfg.log, options=replace(cfg.read_options, robot_joints=robot.motor_names))
+    if log.n_samples == 0:
+        raise InputError("log has no samples", path=log.source)
+    log = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor).log
+    if log.robot_name and log.robot_name != robot.name:
+        warn(f"{log.source}: log was recorded for robot {log.robot_name!r}, computing FK with {robot.name!r}")
+    dead = [i for i in range(min(robot.n, log.n_motors)) if not np.any(np.isfinite(log.theta[:, i]))]
+    if dead:  # every scheme needs this cable: say so, rather than flag every sample as bad geometry
+        i = dead[0]
+        raise InputError(f"motor {i + 1} ({log.motor_names[i]}) has no finite angle; the forward kinematics "
+                         "schemes need every motor of the robot", path=log.source,
+                         hint="fk-band needs a log with all motors recorded")
+    theta = calibrated_angles(log, robot)
+    check_cable_speeds(log, robot, theta)  # degrees read as radians: no FK error would say so
+    return log, cable_lengths(log, robot, theta)
+
+
+POSITION_AXES = {"spatial": ("x", "y", "z"), "planar": ("x", "y")}
+ROTATION_AXES = {"spatial": ("rx", "ry", "rz"), "planar": ("phi",)}
+
+
+def _rigid_schemes(cfg: FKBandConfig, robot: RigidRobot, choice: RK.RigidSchemes) -> tuple[tuple[int, ...], ...]:
+    """The cable sets of --schemes (at least DOF cables each), else the well-conditioned ones of ``choice``."""
+    if cfg.schemes is None:
+        sets = choice.kept
+    else:
+        sets = []
+        for name in cfg.schemes:
+            try:
+                sets.append(K.parse_scheme(robot, name))
+            except ValueError as exc:
+                raise ConfigError(str(exc), where="--schemes") from None
+        if len(set(sets)) != len(sets):
+            raise ConfigError("a scheme is listed twice", where="--schemes")
+    if len(sets) < 2:
+        raise ConfigError(f"the σ band needs at least two schemes; robot {robot.name!r} has "
+                          f"{len(choice.kept)} well-conditioned ones", where="--schemes")
+    return tuple(sets)
+
+
+def _rigid_poses(robot: RigidRobot, l: np.ndarray, max_samples: int = 101) -> tuple[np.ndarray, np.ndarray]:
+    """The poses the schemes are judged at: the all-cable solutions of up to ``max_samples`` evenly spaced rows
+    (home, level, when none solves)."""
+    sol = RK.solve(robot, l[:: max(1, -(-l.shape[0] // max_samples))])
+    ok = ~sol.flagged
+    if not ok.any():
+        return RK._initial(robot)
+    return sol.position[ok], sol.rotation[ok]
+
+
+def _run_rigid(cfg: FKBandConfig, robot: RigidRobot, out: Path | None, plot_dir: Path | None,
+               progress: Progress) -> FKBandRun:
+    """`cdpr fk-band` on a rigid platform: the pose schemes of :mod:`cdpr_cli.core.rigid_kinematics`, the band
+    per position and rotation axis."""
+    if cfg.reference is not None:
+        raise ConfigError("a tracker reference is compared with point-mass positions only; a rigid platform's "
+                          "pose against a reference is not built yet", where="--reference")
+    log, l = _read_lengths(cfg, robot.cables)
+    if log.n_motors != robot.n:
+        raise InputError(f"log has {log.n_motors} motors but robot {robot.name!r} has {robot.n} cables",
+                         path=log.source, hint="pass the robot file of this log with --robot")
+    poses = _rigid_poses(robot, l)
+    choice = RK.choose_schemes(robot, *poses)
+    sets = _rigid_schemes(cfg, robot, choice)
+    if cfg.schemes is None and choice.skipped:
+        names = ", ".join(f"{name} ({k:.3g})" for name, k in choice.skipped)
+        warn(f"fk-band: {len(choice.skipped)} of {len(choice.condition)} minimal schemes left out of the band, their "
+             f"scaled Jacobian having a condition number above {choice.max_condition:g} somewhere along the log: "
+             f"{names}")
+    progress.start(log.n_samples * len(sets), "forward kinematics")
+    sols: list[RK.PoseSolution] = []
+    for cables in sets:  # the first (all cables, by default) along the log; the others from its poses
+        sols.append(RK.solve(robot, l, cables, near=sols[0] if sols else None))
+        progress.advance(log.n_samples)
+    flagged = np.any([s.flagged for s in sols], axis=0)
+    if flagged.all():
+        raise InputError(f"every one of the {log.n_samples} samples is flagged by some FK scheme (no pose fits "
+                         "the lengths)", path=log.source,
+                         hint="check the robot file (l0, winch_radius, exit and attachment points) and the angle "
+                              "units of the log")
+    if flagged.any():
+        k = int(np.argmax(flagged))
+        per = ", ".join(f"{s.name} {int(s.flagged.sum())}" for s in sols if s.flagged.any())
+        warn(f"{log.source}: {int(flagged.sum())} of {log.n_samples} samples flagged (no pose fits the lengths or "
+             f"a missing angle), first at t={log.t[k]:.6g} s; left out of σ (per scheme: {per})")
+    band = RK.pose_band(robot, sols)
+    pa, ra = POSITION_AXES[robot.kind], ROTATION_AXES[robot.kind]
+    doc = {
+        "format": "cdpr.band/1", "cdpr_version": __version__, "platform": robot.kind,
+        "sigma": {a: float(v) for a, v in zip(pa, band.sigma_position, strict=True)},
+        "sigma_rotation": {a: float(v) for a, v in zip(ra, band.sigma_rotation, strict=True)},
+        "k": float(cfg.k), "schemes": list(band.schemes), "reference": band.reference,
+        "n_samples": int(log.n_samples), "n_used": int(band.used.sum()), "n_flagged": int(flagged.sum()),
+        "flagged": {s.name: int(s.flagged.sum()) for s in sols},
+        "first_flagged_t": float(log.t[int(np.argmax(flagged))]) if flagged.any() else None,
+        "log": str(cfg.log), "robot": robot.name, "robot_file": None if cfg.robot is None else str(cfg.robot),
+    }
+    if cfg.schemes is None and choice.skipped:
+        num = lambda k: float(k) if math.isfinite(k) else None  # noqa: E731
+        mid = np.atleast_2d(poses[0]).shape[0] // 2  # the schemes' κ are their worst over the log's poses
+        doc["conditioning"] = {"pose": [float(v) for v in np.atleast_2d(poses[0])[mid]],
+                               "orientation": [float(v) for v in np.atleast_2d(poses[1])[mid]],
+                               "max_condition": choice.max_condition,
+                               "condition": {name: num(k) for name, k in choice.condition.items()},
+                               "skipped": [{"scheme": name, "condition": num(k)} for name, k in choice.skipped]}
+    validate(doc, "band", path=cfg.out or "band.json", error=InputError)
+    png = None
+    if plot_dir is not None:
+        from cdpr_cli.report.figures_fk import figure_png, pose_band_figure  # matplotlib only when drawing
+
+        png = figure_png(pose_band_figure(log.t, sols, band, cfg.k, pa, ra,
+                                          title=f"{Path(cfg.log).name} ({robot.name})"))
+    return FKBandRun(cfg, robot, log, sols, band, doc, _write(doc, png, out, plot_dir))

@@ -123,6 +123,53 @@ def fk_band_figure(t: np.ndarray, fk: FKSet, band: SigmaBand, title: str | None 
     return fig
 
 
+def plot_pose_deviations(axes: Sequence[Axes], t: np.ndarray, solutions: Sequence, band, k: float,
+                         labels: Sequence[tuple[str, str, float]], max_points: int = MAX_POINTS) -> None:
+    """A rigid platform's schemes minus the reference and the shaded ±kσ, one Axes per pose axis: ``labels`` gives
+    each axis's name, unit and scale from SI (position axes first, then the rotation vector's)."""
+    from cdpr_cli.core.rigid_kinematics import rotation_error
+
+    t = np.asarray(t, dtype=float)
+    sl = _every(t.size, max_points)
+    ref = solutions[0]
+    dim = ref.position.shape[1]
+    sigma = np.concatenate([band.sigma_position, band.sigma_rotation])
+    flagged = np.any([s.flagged for s in solutions], axis=0)
+    for c, ax in enumerate(axes):
+        name, unit, scale = labels[c]
+        for s in solutions[1:]:
+            if c < dim:
+                d = s.position[sl, c] - ref.position[sl, c]
+            else:
+                d = rotation_error(s.rotation[sl], ref.rotation[sl])[:, c - dim]
+            ax.plot(t[sl], d * scale, lw=0.5, alpha=0.7, label=f"{s.name} − {ref.name}")
+        half = k * sigma[c] * scale
+        ax.axhspan(-half, half, color="0.35", alpha=0.35, lw=0, zorder=3, label=f"± {k:g}σ")
+        ax.axhline(0.0, color="k", lw=1.0, zorder=4, label=ref.name)
+        _mark_flagged(ax, t, flagged, False)
+        ax.text(0.01, 0.97, f"± {k:g}σ {name} = ± {half:.3g} {unit}", transform=ax.transAxes, va="top",
+                fontsize="small", bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+        ax.set_ylabel(f"Δ{name} [{unit}]")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].set_title(f"deviation from {ref.name}")
+
+
+def pose_band_figure(t: np.ndarray, solutions: Sequence, band, k: float, position_axes: Sequence[str],
+                     rotation_axes: Sequence[str], title: str | None = None) -> Figure:
+    """A rigid platform's band: one row per position axis (mm) and rotation axis (mrad)."""
+    labels = [(a, "mm", 1e3) for a in position_axes] + [(a, "mrad", 1e3) for a in rotation_axes]
+    fig = Figure(figsize=(10, 1.9 * len(labels) + 1), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(labels), 1, sharex=True, squeeze=False)[:, 0]
+    plot_pose_deviations(axes, t, solutions, band, k, labels)
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="x-small")
+    sig = ", ".join(f"σ{a} = {v * s:.3g} {u}" for (a, u, s), v in
+                    zip(labels, np.concatenate([band.sigma_position, band.sigma_rotation]), strict=True))
+    fig.suptitle(f"{title + ': ' if title else ''}{sig}", fontsize="medium")
+    return fig
+
+
 def figure_png(fig: Figure, dpi: int = 110) -> bytes:
     """Render ``fig`` to PNG bytes (Agg)."""
     buf = io.BytesIO()
