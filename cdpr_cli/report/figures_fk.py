@@ -137,12 +137,13 @@ def plot_pose_deviations(axes: Sequence[Axes], t: np.ndarray, solutions: Sequenc
     flagged = np.any([s.flagged for s in solutions], axis=0)
     for c, ax in enumerate(axes):
         name, unit, scale = labels[c]
-        for s in solutions[1:]:
+        for j, s in enumerate(solutions[1:]):  # one legend entry for them all: a rigid platform has dozens
             if c < dim:
                 d = s.position[sl, c] - ref.position[sl, c]
             else:
                 d = rotation_error(s.rotation[sl], ref.rotation[sl])[:, c - dim]
-            ax.plot(t[sl], d * scale, lw=0.5, alpha=0.7, label=f"{s.name} − {ref.name}")
+            ax.plot(t[sl], d * scale, lw=0.5, alpha=0.7,
+                    label=f"each of {len(solutions) - 1} schemes − {ref.name}" if j == 0 else "_nolegend_")
         half = k * sigma[c] * scale
         ax.axhspan(-half, half, color="0.35", alpha=0.35, lw=0, zorder=3, label=f"± {k:g}σ")
         ax.axhline(0.0, color="k", lw=1.0, zorder=4, label=ref.name)
