@@ -34,6 +34,8 @@ def _ro(a: np.ndarray | None, ndim: int) -> np.ndarray | None:
 
 
 TRUTH_FIELDS = ("p", "v", "theta", "omega", "tension")
+# a rigid platform's truth besides TRUTH_FIELDS (p, v are then its frame origin's): a point mass has none
+ORIENTATION_FIELDS = ("quaternion", "angular_velocity")
 # the log columns of each truth field (CSV names; ``_i`` = one per motor)
 TRUTH_COLUMNS = {"p": "true_x/y/z", "v": "true_vx/vy/vz", "theta": "true_theta_i", "omega": "true_omega_i",
                  "tension": "true_tension_i"}
@@ -52,9 +54,11 @@ class Truth:
     theta: np.ndarray | None = None  # (N, n) motor angles, rad
     omega: np.ndarray | None = None  # (N, n) motor speeds, rad/s
     tension: np.ndarray | None = None  # (N, n) cable tensions, N
+    quaternion: np.ndarray | None = None  # (N, 4) rigid platform: orientation (qw, qx, qy, qz), unit, world frame
+    angular_velocity: np.ndarray | None = None  # (N, 3) rigid platform: angular velocity, world frame, rad/s
 
     def __post_init__(self) -> None:
-        for key in TRUTH_FIELDS:
+        for key in TRUTH_FIELDS + ORIENTATION_FIELDS:
             object.__setattr__(self, key, _ro(getattr(self, key), 2))
         if not self.present:
             raise ValueError("a Truth needs at least one field")
@@ -72,7 +76,8 @@ class Truth:
         return not self.missing
 
     def slice(self, sl: slice | np.ndarray) -> Truth:
-        return Truth(**{k: getattr(self, k)[sl] for k in self.present})
+        keys = self.present + tuple(k for k in ORIENTATION_FIELDS if getattr(self, k) is not None)
+        return Truth(**{k: getattr(self, k)[sl] for k in keys})
 
 
 @dataclass(frozen=True, eq=False)

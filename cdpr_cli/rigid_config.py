@@ -9,18 +9,20 @@ at which the cables cannot span the platform's DOF or hold it at rest with taut 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cdpr_cli.config import COINCIDENT_M, FLAT_RATIO, PAPER_ROBOT, PLAUSIBLE, read_toml, robot_from_dict
+from cdpr_cli.config import COINCIDENT_M, FLAT_RATIO, PAPER_ROBOT, PLAUSIBLE, read_toml, robot_from_dict, robot_to_toml
 from cdpr_cli.core.control import distribute_tensions
 from cdpr_cli.core.rigid import RigidPlatform, RigidRobot
 from cdpr_cli.core.rigid_simulate import SPAN_RCOND, TWIST_NAMES, PlatformFrame, cable_motion, platform_terms
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.limits import MAX_CABLES
+from cdpr_cli.log import Log
 from cdpr_cli.schemas_util import validate
 
 INERTIA_RANGE = (1e-9, 1e5)  # kg m²: outside it is a unit slip (g mm², t m²)
@@ -175,3 +177,37 @@ def rigid_robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") 
     robot = RigidRobot(cab, RigidPlatform(kind, mass, inertia, com, attach))
     _check_home(robot, path)
     return robot
+
+
+def rigid_robot_to_toml(robot: RigidRobot) -> str:
+    """Serialise a RigidRobot to the robot-file format (:func:`cdpr_cli.config.robot_to_toml` of its cables, with a
+    ``[platform]`` table in place of ``[end_effector]`` and each cable's ``attachment``)."""
+
+    def vec(v: np.ndarray) -> str:
+        return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+
+    p = robot.platform
+    head, found, rest = robot_to_toml(robot.cables).partition("[end_effector]\n")
+    if not found:  # pragma: no cover - robot_to_toml always writes it
+        raise ValueError("robot_to_toml wrote no [end_effector]")
+    rest = rest.partition("\n")[2]  # the mass line: the platform's table carries it
+    inertia = repr(float(p.inertia[0, 0])) if robot.kind == "planar" else "[" + ", ".join(map(vec, p.inertia)) + "]"
+    out = [head + "[platform]", f'kind = "{robot.kind}"', f"mass = {float(p.mass)!r}", f"inertia = {inertia}",
+           f"centre_of_mass = {vec(p.centre_of_mass)}"]
+    cable = iter(p.attachments)
+    for line in rest.split("\n"):
+        out.append(line)
+        if line.startswith("exit_point = "):
+            out.append(f"attachment = {vec(next(cable))}")
+    return "\n".join(out)
+
+
+def refuse_rigid_log(log: Log) -> None:
+    """One line for a log simulated on a rigid platform (its embedded ``nominal_robot_toml`` has a ``[platform]``)
+    where a point-mass estimate would read it: its p is a platform origin's and its orientation unseen."""
+    text = log.metadata.get("nominal_robot_toml", "")
+    m = re.search(r'^\[platform\]\s*\nkind = "(\w+)"', text, re.M)
+    if m:
+        raise ConfigError(f"the log was simulated on a {m.group(1)} rigid platform ([platform] in its "
+                          "nominal_robot_toml): estimation handles point-mass robots only (the filters do not carry "
+                          "orientation yet)", path=log.source or None)

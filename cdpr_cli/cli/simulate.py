@@ -85,4 +85,6 @@ def simulate(trajectory: str, waypoints: str | None, robot_path: str | None, sen
                f"{s['min_tension_t_s']:.4f} s)")
     click.echo(f"tracking_error_rms_mm: {1e3 * s['tracking_rms_m']:.4g}")
     click.echo(f"tracking_error_max_mm: {1e3 * s['tracking_max_m']:.4g}")
+    if "orientation_tracking_max_deg" in s:  # a rigid platform
+        click.echo(f"orientation_error_max_deg: {s['orientation_tracking_max_deg']:.4g}")
     click.echo(f"simulation_wall_s: {s['simulation_wall_s']:.3g}")

@@ -225,21 +225,40 @@ class RigidPlant:
     def __init__(self, robot: rg.RigidRobot, friction: MotorFriction) -> None:
         self.robot = robot
         self.friction = friction
-        self.frame = PlatformFrame.of(robot)
+        self.frame = fr = PlatformFrame.of(robot)
+        self.spatial = robot.kind == "spatial"
+        self._w = fr.jm / fr.rho**2  # J/ρ²
+        self._wg = platform_terms(fr, np.eye(3)[None], np.zeros((1, 3)))[2]
+        self._mp = platform_terms(fr, np.eye(3)[None], np.zeros((1, 3)))[0][0]  # the planar M_p (constant)
 
     def accelerations(self, x: np.ndarray, tau: np.ndarray):
-        """(v̇, ω̇) (3, 3), θ̈ (n,), T (n,) at the state x under torques ``tau``."""
+        """(v̇, ω̇) (3, 3), θ̈ (n,), T (n,) at the state x under torques ``tau``: the algebra of :func:`cable_motion`
+        and :func:`platform_terms` (the module docstring) written for one state, which the integrator calls 4 times
+        per substep."""
         fr = self.frame
-        r, e, v, w = x[None, :3], x[3:7], x[None, 7:10], x[None, 10:]
-        R = rg.rotation(e)[None]
-        l, ld, _, Jc, h = cable_motion(fr, r, v, R, w)
-        Jc, h, l, ld = Jc[0], h[0], l[0], ld[0]
-        theta, thd = (l - fr.l0) / fr.rho, ld / fr.rho
-        f_th = tau - self.friction.torque(theta, thd)
-        Mp, C, wg = platform_terms(fr, R, w)
-        W = fr.jm / fr.rho**2
-        Mbar = Mp[0] + Jc.T @ (W[:, None] * Jc)
-        xdd = np.linalg.solve(Mbar, wg - C[0] - Jc.T @ (W * h - f_th / fr.rho))
+        r, v, w = x[:3], x[7:10], x[10:]
+        R = rg.rotation(x[3:7])
+        s_ = fr.lever @ R.T
+        d = r + s_ - fr.exits
+        l = np.sqrt((d * d).sum(axis=1))
+        u = d / l[:, None]
+        ws = _cross(w, s_)
+        pd = v + ws
+        ld = (u * pd).sum(axis=1)
+        h = (u * _cross(w, ws)).sum(axis=1) + ((pd * pd).sum(axis=1) - ld * ld) / l
+        Jc = np.concatenate([u, _cross(s_, u)], axis=1)
+        f_th = tau - self.friction.torque((l - fr.l0) / fr.rho, ld / fr.rho)
+        rhs = self._wg - (Jc.T @ (self._w * h - f_th / fr.rho))[fr.dof]
+        if self.spatial:
+            Jw = R @ fr.inertia @ R.T
+            Mp = np.zeros((6, 6))
+            Mp[[0, 1, 2], [0, 1, 2]] = fr.mass
+            Mp[3:, 3:] = Jw
+            rhs[3:] -= _cross(w, Jw @ w)
+        else:
+            Jc = Jc[:, fr.dof]
+            Mp = self._mp
+        xdd = np.linalg.solve(Mp + Jc.T @ (self._w[:, None] * Jc), rhs)
         thdd = (Jc @ xdd + h) / fr.rho
         full = np.zeros(6)
         full[fr.dof] = xdd

@@ -79,6 +79,11 @@ _SCHEMA_FILES = {MOTOR_SCHEMA: "mcap_motor_state", TRUTH_SCHEMA: "mcap_truth",
                  MOTOR_BATCH_SCHEMA: "mcap_motor_batch", TRUTH_BATCH_SCHEMA: "mcap_truth_batch"}
 CDR_MOTOR_SCHEMA = "cdpr/msg/MotorState"
 CDR_TRUTH_SCHEMA = "cdpr/msg/Truth"
+# a rigid platform's orientation truth, beside /cdpr/truth (whose p, v are then the platform frame origin's)
+PLATFORM_TRUTH_TOPIC = "/cdpr/platform_truth"
+CDR_PLATFORM_TRUTH_SCHEMA = "cdpr/msg/PlatformTruth"
+PLATFORM_TRUTH_FIELDS = [(f"q{c}", 0, f"orientation quaternion {c} (unit, platform to world)") for c in "wxyz"] + [
+    (f"w{c}", 0, f"angular velocity {c}, world frame, rad/s") for c in "xyz"]
 
 
 @dataclass(frozen=True)
@@ -771,6 +776,17 @@ def _fields(log: Log) -> tuple[list, dict[str, np.ndarray], list | None, dict[st
         "p": tr.p, "v": tr.v, "theta": tr.theta, "omega": tr.omega, "tension": tr.tension}
 
 
+def _platform_columns(log: Log) -> dict[str, np.ndarray] | None:
+    """The columns of :data:`PLATFORM_TRUTH_FIELDS` (qw … qz, wx … wz) of a rigid platform's truth, else None."""
+    tr = log.truth
+    if tr is None or tr.quaternion is None:
+        return None
+    if tr.angular_velocity is None:
+        raise ValueError("a platform truth needs its angular velocity with its quaternion")
+    return {**{f"q{c}": tr.quaternion[:, j] for j, c in enumerate("wxyz")},
+            **{f"w{c}": tr.angular_velocity[:, j] for j, c in enumerate("xyz")}}
+
+
 WRITE_BLOCK = 1 << 16  # samples encoded at a time
 
 
@@ -795,10 +811,15 @@ def write_mcap(log: Log, path: str | Path) -> None:
         w.channel(MOTORS_TOPIC, CDR_MOTOR_SCHEMA, motors)
         if truth is not None:
             w.channel(TRUTH_TOPIC, CDR_TRUTH_SCHEMA, truth)
+        pcols = _platform_columns(log)
+        if pcols is not None:
+            w.channel(PLATFORM_TRUTH_TOPIC, CDR_PLATFORM_TRUTH_SCHEMA, PLATFORM_TRUTH_FIELDS)
         for s in range(0, ns.size, WRITE_BLOCK):
             part = slice(s, s + WRITE_BLOCK)
             blocks = [{k: v[part] for k, v in mcols.items()}]
             if tcols is not None:
                 blocks.append({k: v[part] for k, v in tcols.items()})
+            if pcols is not None:
+                blocks.append({k: v[part] for k, v in pcols.items()})
             w.add(ns[part], blocks)
         w.close(meta)

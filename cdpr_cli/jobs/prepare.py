@@ -38,6 +38,7 @@ from cdpr_cli.interrupts import phase
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.log import Log
 from cdpr_cli.options import MAX_GAIN
+from cdpr_cli.rigid_config import refuse_rigid_log
 from cdpr_cli.schemas_util import validate
 
 FILTERS = tuple(estimators.FILTERS)
@@ -386,6 +387,7 @@ def prepare(cfg: EstimateConfig, *, log: Log | None = None, robot: Robot | None 
         log = read_log(cfg.log, options=replace(cfg.read_options, robot_joints=robot.motor_names))
     else:
         log = match_names(log, robot.motor_names, "log")  # by name, as read_log matches a file's
+    refuse_rigid_log(log)
     reg = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor, warn_gaps=True)
     log = reg.log
     warnings_out: list[str] = list(reg.warnings)

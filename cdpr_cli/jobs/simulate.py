@@ -30,8 +30,8 @@ import numpy as np
 
 from cdpr_cli import __version__
 from cdpr_cli.atomic import check_output
-from cdpr_cli.config import load_robot, read_toml, robot_to_toml
-from cdpr_cli.core import trajectories
+from cdpr_cli.config import read_toml, robot_to_toml
+from cdpr_cli.core import rigid_simulate, trajectories
 from cdpr_cli.core.control import (
     COULOMB_FF_EPSILON,
     COULOMB_GUARD_SPEED,
@@ -39,6 +39,7 @@ from cdpr_cli.core.control import (
     default_gains,
     workspace_room,
 )
+from cdpr_cli.core.rigid import RigidRobot
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.core.sensors import CurrentSensor, Encoder, Resolver, TorqueSensor
 from cdpr_cli.core.simulate import Simulation, SimulationSettings, perturb_geometry, sample_count, simulate
@@ -48,6 +49,7 @@ from cdpr_cli.inputs import read_input
 from cdpr_cli.limits import MAX_TOML_BYTES
 from cdpr_cli.log import Log, Truth
 from cdpr_cli.progress import NoProgress, Progress
+from cdpr_cli.rigid_config import load_any_robot, rigid_robot_to_toml
 from cdpr_cli.schemas_util import validate
 
 TRAJECTORIES = ("line", "circle", "spiral", "waypoints")
@@ -93,7 +95,7 @@ class SimulateResult:
 
     config: SimulateConfig
     log: Log
-    simulation: Simulation
+    simulation: Simulation | rigid_simulate.RigidSimulation
     summary: dict[str, object]
 
 
@@ -321,38 +323,52 @@ def to_log(sim: Simulation, nominal: Robot, metadata: dict[str, str]) -> Log:
     )
 
 
+def _sample_count(duration: float, rate: float) -> int:
+    """The samples of ``duration`` s at ``rate`` Hz, refused beyond MAX_SAMPLES or below MIN_SAMPLES."""
+    n_samples = sample_count(duration, rate)
+    if n_samples > MAX_SAMPLES:
+        raise ConfigError(f"{duration:g} s at {rate:g} Hz is {n_samples} samples, more than {MAX_SAMPLES}",
+                          where="--rate", hint="lower --rate or --duration")
+    if n_samples < MIN_SAMPLES:  # (--rate 1e-300 wrote a log of one sample)
+        raise ConfigError(f"{duration:g} s at {rate:g} Hz is {n_samples} sample(s), fewer than {MIN_SAMPLES}",
+                          where="--rate", hint="raise --rate or --duration")
+    return n_samples
+
+
+def _advance(progress: Progress, n_samples: int, name: str):  # noqa: ANN202 - the simulator's progress callback
+    """The simulator's ``progress(k)``: the bar starts once the plan is accepted (no bar before an error)."""
+    started = []
+
+    def advance(k: int) -> None:
+        if not started:
+            started.append(True)
+            progress.start(n_samples, f"simulating {name}")
+        progress.advance(k)
+
+    return advance
+
+
 def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult:
     """Simulate, write ``cfg.output`` atomically, and summarise (see the module docstring)."""
     progress = progress or NoProgress()
     check_output(cfg.output, [cfg.robot, cfg.waypoints], kind="file")
     _check(cfg)
-    robot = load_robot(cfg.robot)
+    robot = load_any_robot(cfg.robot)
+    if isinstance(robot, RigidRobot):
+        return run_rigid(cfg, robot, progress)
     cfg, phase = resolve_cogging(cfg, robot)
     traj = build_trajectory(cfg, robot)
     settings = SimulationSettings(rate=cfg.rate, min_tension=cfg.min_tension, friction=cfg.friction,
                                   friction_ripple=cfg.friction_ripple, friction_cogging=cfg.cogging_periods,
                                   friction_phase=phase)
-    n_samples = sample_count(traj.duration, cfg.rate)
-    if n_samples > MAX_SAMPLES:
-        raise ConfigError(f"{traj.duration:g} s at {cfg.rate:g} Hz is {n_samples} samples, more than {MAX_SAMPLES}",
-                          where="--rate", hint="lower --rate or --duration")
-    if n_samples < MIN_SAMPLES:  # (--rate 1e-300 wrote a log of one sample)
-        raise ConfigError(f"{traj.duration:g} s at {cfg.rate:g} Hz is {n_samples} sample(s), fewer than {MIN_SAMPLES}",
-                          where="--rate", hint="raise --rate or --duration")
+    n_samples = _sample_count(traj.duration, cfg.rate)
     rng = np.random.default_rng(cfg.seed)
     true_robot = perturb_geometry(robot, cfg.calibration_error_mm / 1000.0, rng)
     if cfg.calibration_seed is not None:  # several logs of one true robot, each with its own noise
         true_robot = perturb_geometry(robot, cfg.calibration_error_mm / 1000.0,
                                       np.random.default_rng(cfg.calibration_seed))
     angle, effort = _sensors(cfg, robot)
-    started = []
-
-    def advance(k: int) -> None:  # the bar starts once the plan is accepted (no bar before an error)
-        if not started:
-            started.append(True)
-            progress.start(n_samples, f"simulating {traj.name}")
-        progress.advance(k)
-
+    advance = _advance(progress, n_samples, traj.name)
     t0 = time.perf_counter()
     try:
         sim = simulate(robot, traj, angle, effort, rng, settings, true_robot=true_robot, progress=advance)
@@ -394,4 +410,93 @@ def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult
     scale = trajectory_scale(robot) if cfg.trajectory in SCALED else 1.0
     if scale != 1.0:  # only then: the paper robot's summary is unchanged
         summary["trajectory_scale"] = scale
+    return SimulateResult(config=cfg, log=log, simulation=sim, summary=summary)
+
+
+# ---- rigid platforms ---------------------------------------------------------------------------------------------
+
+RIGID_TRAJECTORIES = ("line", "circle")
+RIGID_CIRCLE_RADIUS = 0.2  # m
+RIGID_TILT_DEG = 10.0  # the spatial platform's tilt along the circle
+RIGID_LINE_HALF = (0.2, 0.15, 0.1)  # m: the line runs from home − this to home + this (z = 0 on a planar robot)
+RIGID_ROTATION_DEG = 15.0  # the platform's turn about z along the line
+# s: the truth's RK4 substep without Coulomb friction, whose smooth sign is what needs 0.1 ms (core.simulate);
+# the rigid cables and the PD loop are not stiff
+RIGID_SMOOTH_SUBSTEP = 1e-3
+
+
+def build_rigid_trajectory(cfg: SimulateConfig, robot: RigidRobot) -> rigid_simulate.PoseTrajectory:
+    """``circle``: :func:`~cdpr_cli.core.rigid_simulate.tilted_circle` of 0.2 m about home, tilted 10° (a planar
+    platform: no tilt); ``line``: :func:`~cdpr_cli.core.rigid_simulate.rotating_line` through home turning 15°."""
+    home = np.asarray(robot.cables.home, float)
+    kw = {} if cfg.duration is None else {"duration": cfg.duration}
+    planar = robot.kind == "planar"
+    if cfg.trajectory == "circle":
+        return rigid_simulate.tilted_circle(home, radius=RIGID_CIRCLE_RADIUS,
+                                            tilt=0.0 if planar else np.radians(RIGID_TILT_DEG), **kw)
+    half = np.array(RIGID_LINE_HALF) * ([1.0, 1.0, 0.0] if planar else 1.0)
+    return rigid_simulate.rotating_line(home - half, home + half, rotation=np.radians(RIGID_ROTATION_DEG), **kw)
+
+
+def _check_rigid(cfg: SimulateConfig, robot: RigidRobot) -> None:
+    """What the rigid-platform simulator does not model yet, refused in one line."""
+    kind = f"a {robot.kind} rigid platform"
+    if cfg.trajectory not in RIGID_TRAJECTORIES:
+        raise ConfigError(f"{cfg.trajectory!r} is not available for {kind} yet", where="--trajectory",
+                          hint=f"use {' or '.join(RIGID_TRAJECTORIES)} (with orientation)")
+    if cfg.calibration_error_mm or cfg.calibration_seed is not None:
+        raise ConfigError(f"a calibration error is not simulated for {kind} yet", where="--calibration-error")
+    if Path(cfg.output).suffix.lower() != ".mcap":
+        raise ConfigError(f"the CSV layout does not carry the orientation truth of {kind} yet", where="--output",
+                          hint="write a .mcap log")
+
+
+def run_rigid(cfg: SimulateConfig, robot: RigidRobot, progress: Progress) -> SimulateResult:
+    """`cdpr simulate` on a rigid-platform robot file: :func:`~cdpr_cli.core.rigid_simulate.simulate_rigid`, an MCAP log
+    whose truth holds the platform frame origin's p, v and (channel /cdpr/platform_truth) its orientation and
+    angular velocity; the summary of :func:`run` plus the orientation tracking."""
+    _check_rigid(cfg, robot)
+    cfg, phase = resolve_cogging(cfg, robot.cables)
+    traj = build_rigid_trajectory(cfg, robot)
+    settings = SimulationSettings(rate=cfg.rate, min_tension=cfg.min_tension, friction=cfg.friction,
+                                  friction_ripple=cfg.friction_ripple, friction_cogging=cfg.cogging_periods,
+                                  friction_phase=phase,
+                                  max_substep=SimulationSettings.max_substep if cfg.friction else RIGID_SMOOTH_SUBSTEP)
+    n_samples = _sample_count(traj.duration, cfg.rate)
+    angle, effort = _sensors(cfg, robot.cables)
+    t0 = time.perf_counter()
+    sim = rigid_simulate.simulate_rigid(robot, traj, angle, effort, np.random.default_rng(cfg.seed), settings,
+                                        progress=_advance(progress, n_samples, traj.name))
+    wall = time.perf_counter() - t0
+    doc = settings_document(cfg, settings, robot.cables, angle, effort, traj.position)
+    doc["trajectory"]["name"] = traj.name
+    doc["trajectory"]["orientation"] = {"angles": "R = Rz(psi) Rx(beta) Rz(gamma - psi), rad",
+                                        "segments": [asdict(s) for s in traj.angles.segments]}
+    doc["integration"]["method"] = ("RK4 on (r, e, v, omega) of the centre of mass, minimal-coordinate rigid-platform "
+                                    "model, e renormalised every step")
+    toml = rigid_robot_to_toml(robot)
+    nominal = robot.cables
+    log = Log(
+        t=sim.t, theta=nominal.angle_sign * sim.theta_measured + nominal.angle_offset, effort=sim.effort,
+        effort_kind=sim.effort_kind,  # type: ignore[arg-type]
+        t0_ns=0, truth=Truth(p=sim.position, v=sim.velocity, theta=sim.theta, omega=sim.omega, tension=sim.tension,
+                             quaternion=sim.quaternion, angular_velocity=sim.angular_velocity),
+        motor_names=nominal.motor_names, robot_name=nominal.name, source="cdpr simulate",
+        metadata={"generator": f"cdpr {__version__} simulate", "true_robot_toml": toml, "nominal_robot_toml": toml,
+                  "simulate_settings": json.dumps(doc, sort_keys=True)},
+    )
+    write_log(log, cfg.output)
+    t_low, t_at, i_low = sim.min_tension()
+    err = np.linalg.norm(sim.position - sim.position_desired, axis=1)
+    cos_half = np.minimum(np.abs(np.einsum("ij,ij->i", sim.quaternion, sim.quaternion_desired)), 1.0)
+    summary: dict[str, object] = {
+        "output": str(cfg.output), "trajectory": traj.name, "platform": robot.kind, "samples": log.n_samples,
+        "duration_s": log.duration, "rate_hz": cfg.rate, "motors": robot.n, "sensor": cfg.sensor,
+        "effort": sim.effort_kind, "substeps": sim.substeps, "max_abs_phi_m2": float(np.abs(sim.phi).max()),
+        "max_abs_norm_error": float(np.abs(sim.norm_error).max()), "min_tension_N": t_low,
+        "min_tension_cable": i_low + 1, "min_tension_t_s": t_at, "tracking_rms_m": float(np.sqrt(np.mean(err**2))),
+        "tracking_max_m": float(err.max()),
+        "orientation_tracking_max_deg": float(np.degrees(2.0 * np.arccos(cos_half)).max()),
+        "seed": cfg.seed, "simulation_wall_s": wall,
+    }
     return SimulateResult(config=cfg, log=log, simulation=sim, summary=summary)
