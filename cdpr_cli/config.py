@@ -84,12 +84,17 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 def load_robot(path: str | Path | None = None) -> Robot:
     """Load and check a robot description; ``None`` loads the paper's prototype."""
     p = PAPER_ROBOT if path is None else Path(path)
+    return robot_from_dict(read_robot_doc(p), path=p)
+
+
+def read_robot_doc(p: Path) -> dict[str, Any]:
+    """A robot file parsed and checked against its schema (any platform kind)."""
     doc = read_toml(p)
     cables = doc.get("cable")
     if isinstance(cables, list) and len(cables) > MAX_CABLES:  # before the schema: it would take minutes
         raise ConfigError(f"{len(cables)} cables, more than the {MAX_CABLES} cdpr models", path=p, where="cable")
     validate(doc, "robot", path=p, index_base=1)
-    return robot_from_dict(doc, path=p)
+    return doc
 
 
 FLAT_RATIO = 0.01  # a spread below 1 % of the span is a line or a plane: the position across it is undetermined

@@ -15,15 +15,21 @@ from typing import Any
 
 import numpy as np
 
-from cdpr_cli.config import COINCIDENT_M, FLAT_RATIO, PAPER_ROBOT, PLAUSIBLE, read_toml, robot_from_dict, robot_to_toml
+from cdpr_cli.config import (
+    COINCIDENT_M,
+    FLAT_RATIO,
+    PAPER_ROBOT,
+    PLAUSIBLE,
+    read_robot_doc,
+    robot_from_dict,
+    robot_to_toml,
+)
 from cdpr_cli.core.control import distribute_tensions
 from cdpr_cli.core.rigid import RigidPlatform, RigidRobot
 from cdpr_cli.core.rigid_simulate import SPAN_RCOND, TWIST_NAMES, PlatformFrame, cable_motion, platform_terms
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError
-from cdpr_cli.limits import MAX_CABLES
 from cdpr_cli.log import Log
-from cdpr_cli.schemas_util import validate
 
 INERTIA_RANGE = (1e-9, 1e5)  # kg m²: outside it is a unit slip (g mm², t m²)
 
@@ -31,11 +37,7 @@ INERTIA_RANGE = (1e-9, 1e5)  # kg m²: outside it is a unit slip (g mm², t m²)
 def load_any_robot(path: str | Path | None = None) -> Robot | RigidRobot:
     """Load a robot file of any platform kind: a :class:`Robot` (point mass) or a :class:`RigidRobot`."""
     p = PAPER_ROBOT if path is None else Path(path)
-    doc = read_toml(p)
-    cables = doc.get("cable")
-    if isinstance(cables, list) and len(cables) > MAX_CABLES:
-        raise ConfigError(f"{len(cables)} cables, more than the {MAX_CABLES} cdpr models", path=p, where="cable")
-    validate(doc, "robot", path=p, index_base=1)
+    doc = read_robot_doc(p)
     return rigid_robot_from_dict(doc, path=p) if "platform" in doc else robot_from_dict(doc, path=p)
 
 

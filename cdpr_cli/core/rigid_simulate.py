@@ -114,10 +114,10 @@ def _aligned(position: tr.Trajectory, stops: list[tuple[float, float, float]]) -
 
 def tilted_circle(home, radius: float = 0.2, tilt: float = math.radians(10.0), duration: float = 4.0,
                   approach: float = tr.DEFAULT_APPROACH, rest: float = tr.DEFAULT_REST) -> PoseTrajectory:
-    """:func:`cdpr_cli.core.trajectories.circle` about home with the platform tilted by ``tilt`` rad toward the
-    circle's centre... more precisely about the horizontal axis at the circle's phase ψ (R = Rz(ψ) Rx(β) Rz(−ψ)):
-    the tilt builds up along the approach, follows the circle (the platform wobbles, it does not spin) and is
-    undone on the way back. Defaults: 0.2 m, 10°, 4 s."""
+    """:func:`cdpr_cli.core.trajectories.circle` about home with the platform tilted by ``tilt`` rad about the
+    horizontal axis at the circle's phase ψ (R = Rz(ψ) Rx(β) Rz(−ψ)): the tilt builds up along the approach, turns
+    with the circle (the platform wobbles, it does not spin) and is undone on the way back. Defaults: 0.2 m, 10°,
+    4 s."""
     pos = tr.circle(home, radius=radius, duration=duration, approach=approach, rest=rest)
     b, two_pi = float(tilt), 2.0 * math.pi
     stops = [(0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, b, 0.0), (two_pi, b, 0.0), (two_pi, 0.0, 0.0), (two_pi, 0.0, 0.0)]
