@@ -351,3 +351,33 @@ def test_attachment_without_a_platform_is_refused(tmp_path):
                     'exit_point = [0.0, 0.0, 2.5]\nattachment = [0.1, 0.0, 0.0]')
     with pytest.raises(ConfigError, match=r"cable\[1\].attachment: an attachment point needs a rigid platform"):
         load_any_robot(path)
+
+
+def _suspended_toml() -> str:
+    """A suspended spatial robot (CoGiRo-like): two exit points atop each of four posts of a 4 × 3 × 2.5 m frame, the
+    cables crossing to the top corners of a 0.3 m platform."""
+    home, h = np.array([2.0, 1.5, 1.0]), 0.15
+    lines = ['[robot]', 'name = "suspended8"', 'home = [2.0, 1.5, 1.0]', '', '[platform]', 'kind = "spatial"',
+             'mass = 3.0', 'inertia = [0.04, 0.045, 0.05]', 'centre_of_mass = [0.0, 0.0, -0.05]']
+    for k, post in enumerate(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])):
+        d = np.sign(home[:2] - post)
+        for j, e in enumerate(([post[0] + 0.2 * d[0], post[1], 2.5], [post[0], post[1] + 0.2 * d[1], 2.5])):
+            c = np.sign(np.array(e[:2]) - home[:2]) * h
+            a = [-c[0], c[1], h] if j == 0 else [c[0], -c[1], h]
+            lines += ['', '[[cable]]', f'name = "m{2 * k + j + 1}"', f"exit_point = {[float(x) for x in e]}",
+                      f"attachment = {[float(x) for x in a]}", "winch_radius = 0.036", "motor_inertia = 5.12e-4"]
+    return "\n".join(lines) + "\n"
+
+
+def test_a_suspended_spatial_platform_is_simulated(tmp_path):
+    path = tmp_path / "suspended8.toml"
+    path.write_text(_suspended_toml(), encoding="utf-8")
+    robot = load_any_robot(path)
+    assert np.all(robot.cables.exit_points[:, 2] == 2.5)  # every cable pulls up: gravity keeps them taut
+    traj = rs.tilted_circle(robot.cables.home, radius=0.2, tilt=math.radians(3), duration=3.0, approach=1.0,
+                            rest=0.1)
+    # the platform's 3 kg share out to a few newtons a cable: a lower floor than the fully constrained frame's
+    sim = rs.simulate_rigid(robot, traj, Resolver(), TorqueSensor(), np.random.default_rng(2),
+                            replace(FAST, min_tension=1.0))
+    assert np.linalg.norm(sim.position - sim.position_desired, axis=1).max() < 1e-3
+    assert sim.min_tension()[0] > 0.0 and np.abs(sim.phi).max() < 1e-12
