@@ -210,7 +210,8 @@ def test_without_the_disturbance_the_same_run_is_called_over_confident(ring8):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 26 asks the smoother's coverage in [0.7, 0.999] per axis; its velocity "
-                   "x and y measure about 0.6 and 0.8 on this robot (the filter's 0.95-0.99)")
+                   "x and y measure about 0.4-0.6 and 0.65-0.8 on this robot: the state's velocity is half a step "
+                   "ahead of the sample (docs/tuning-and-consistency.md)")
 def test_the_smoothed_velocity_of_an_eight_cable_robot_is_honest(ring8):
     run, _ = ring8
     c = run()["smoothed"]["consistency"]["velocity"]["coverage_2sigma"]
