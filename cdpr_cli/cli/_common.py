@@ -35,6 +35,8 @@ def invocation(ctx: click.Context) -> str:
         value = ctx.params.get(p.name)
         if isinstance(p, click.Argument):
             args += [str(v) for v in (value if isinstance(value, tuple | list) else [value]) if v is not None]
+        elif isinstance(p, click.Option) and p.is_flag and not p.secondary_opts and not value:
+            continue  # a flag not given (click may hold its default as None, its value as False)
         elif value is not None and value != p.default and p.opts:
             flag = max(p.opts, key=len)
             words += [flag] if p.is_flag else [flag, str(value)]

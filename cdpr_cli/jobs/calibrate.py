@@ -35,6 +35,7 @@ from cdpr_cli.core.tuning import angle_resolution
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
+from cdpr_cli.jobs import calibrate_homing as homing
 from cdpr_cli.jobs.fk_band import logged_angles
 from cdpr_cli.jobs.reference_eval import ReferenceConfig, ReferenceEvaluation, Trajectory
 
@@ -61,6 +62,7 @@ class CalibrateConfig:
     strict: bool = False
     gap_factor: float = 5.0
     command: str = ""  # the command line, for the output's header
+    homing: tuple[float, float] | str | None = None  # the homing window (s from the log's start) or "auto"
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,16 +232,26 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
         raise ConfigError(f"{len(cfg.logs)} logs with one --reference", where="--reference",
                           hint="calibrate against a tracker one log at a time (the reference is on its clock)")
     robot = load_robot(cfg.robot)
-    logs, data = _read(cfg, robot)
     frame = "none" if cfg.reference is None else ("fit" if cfg.reference.align else "robot")
     groups, gauge, notes = cal.resolve_fit(cfg.fit, frame, robot.n)
+    if cfg.homing is not None:
+        homing.check(robot, groups, len(cfg.logs), cfg.reference)
+    logs, data = _read(cfg, robot)
+    home_at = None
+    if cfg.homing is not None:  # initial-pose self-calibration: the window's samples, its first always solved for
+        idx = homing.window(data.t, data.lengths, cfg.homing, data.sources[0])
+        data = replace(data, phi=data.phi[idx], t=data.t[idx], part=data.part[idx], lengths=data.lengths[idx])
     if frame == "none" and robot.n <= 3:
         raise ConfigError(f"self-calibration needs more measured cables than the 3 coordinates of the position; "
                           f"robot {robot.name!r} has {robot.n}", where="--fit",
                           hint="give a tracker's measurement of the same motion with --reference")
-    fit = cal.Fit(groups, gauge, notes, _priors(robot), data.sigma_length)
+    fit = cal.Fit(groups, gauge, notes, _priors(robot) | (homing.priors(robot) if cfg.homing else {}),
+                  data.sigma_length)
     if cfg.reference is None:
         chosen = farthest_points(data.lengths, cfg.samples)
+        if cfg.homing is not None:
+            chosen = np.union1d(chosen, [0])
+            home_at = 0
         phi = data.phi[chosen]
         p0 = K.forward_kinematics(robot, data.lengths[chosen]).p
         bad = ~np.isfinite(p0).all(axis=1)
@@ -254,7 +266,11 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
         problem = cal.Problem(phi=phi_r[chosen], p0=ref[chosen] @ R0.T + t0, ref=ref[chosen], frame=frame,
                               R0=R0, t0=t0)
         _check_informative(problem, _geometry(robot), fit, ", ".join(data.sources))
-    sol = cal.solve(_geometry(robot), problem, fit)
+    start = _geometry(robot)
+    if cfg.homing is not None:  # the offsets may be metres of cable off: a first guess of where the robot started
+        start, p0 = homing.initial_guess(robot, start, problem.phi, groups)
+        problem = replace(problem, p0=p0)
+    sol = cal.solve(start, problem, fit)
     # the nominal geometry's residuals, its poses (and frame) fitted with the calibration's σ
     before = cal.solve(_geometry(robot), problem, cal.Fit((), (), (), fit.prior, sol.sigma_length, sol.sigma_ref),
                        rounds=0)
@@ -269,6 +285,9 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
              "before its tolerances; the residuals and σ are those of where it stopped")
     calibrated = _calibrated_robot(robot, sol)
     doc = _document(cfg, robot, sol, before, ref_info, data)
+    if home_at is not None:
+        doc["homing"] = homing.report(sol, home_at, float(data.t[0]), (float(data.t[0] - logs[0].t[0]),
+                                                                      float(data.t[-1] - logs[0].t[0])))
     text = _toml(cfg, robot, calibrated, sol, doc)
     robot_from_dict(loads_toml(text), path=out)  # what we write is a robot file cdpr reads
     png = None
@@ -379,7 +398,9 @@ def _calibrated_robot(robot: Robot, sol: cal.Solution) -> Robot:
     l0 = float(np.sqrt(np.mean(sig["l0"] ** 2))) if "l0" in sig else 0.0
     if "exit_points" not in sig and robot.calibration is not None:
         ep = robot.calibration.exit_point
-    if "l0" not in sig and robot.calibration is not None:
+    if "l0" not in sig and "angle_offset" in sig:  # an offset's σ is a length's: r σ_o
+        l0 = float(np.sqrt(np.mean((g.winch_radius * sig["angle_offset"]) ** 2)))
+    elif "l0" not in sig and robot.calibration is not None:
         l0 = robot.calibration.l0
     return replace(robot, exit_points=g.exit_points, l0=g.l0, winch_radius=g.winch_radius,
                    angle_offset=g.angle_offset, calibration=Calibration(exit_point=min(ep, 0.1), l0=min(l0, 0.1)))
