@@ -65,7 +65,7 @@ def planned(tmp_path_factory):
 def test_planned_waypoints_simulated_and_calibrated_identify_what_the_plan_said(planned, tmp_path):
     """The acceptance test: the plan (10 poses, exit points and l0 of the paper robot) runs in `cdpr simulate` as
     it is; calibrating its log (1 mm geometry error, 10 samples) identifies the 8 combinations the plan calls
-    identifiable with σ within a factor 2 of the plan's (measured 0.6-1.0: the resolvers give 1.5 µm, the plan
+    identifiable with σ within a factor 2 of the plan's (measured 0.62-0.82: the resolvers give 1.4 µm, the plan
     was told 2), and the two in-plane twists of four coplanar exit points are named as never identifiable."""
     out, doc, res = planned
     assert "identifiable from poses in the workspace" in res.output and "written:" in res.output
@@ -92,7 +92,7 @@ def test_planned_waypoints_simulated_and_calibrated_identify_what_the_plan_said(
 def test_planned_poses_beat_a_circle_of_the_same_length(groups):
     """K = 10 planned poses against K poses of the paper's circle (the same duration, chosen as calibrate chooses
     samples): the plan's worst σ of the identifiable combinations is the smaller, by far (measured: exit points and
-    l0 0.03 mm against 10 mm, the prior's, the circle leaving heights unseen; offsets 7 µm against 73 µm)."""
+    l0 0.034 mm against 10 mm, the prior's, the circle leaving heights unseen; offsets 8 µm against 0.10 mm)."""
     r = load_robot(NOMINAL)
     geo = _geometry(r)
     g, gauge, notes = cal.resolve_fit(groups, "none", r.n)
@@ -191,7 +191,7 @@ def test_homing_recovers_the_offsets_and_the_start_pose(homed):
 
 def test_estimate_with_the_homed_file_is_as_good_as_with_the_true_offsets(homed):
     """All four resolvers: the homed file's position RMS within 2σ of the start pose of the true offsets' (measured
-    1.9/2.1/5.8 µm against 1.7/1.5/3.1 µm); the nominal file (offsets 0: started at home) diverges."""
+    2.9/2.2/4.9 µm against 1.7/1.5/3.2 µm); the nominal file (offsets 0: started at home) diverges."""
     from cdpr_cli.jobs.estimate import EstimateConfig
     from cdpr_cli.jobs.estimate import run as estimate
 
