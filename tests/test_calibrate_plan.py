@@ -28,6 +28,7 @@ from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.calibrate import _geometry, _priors, farthest_points
 from cdpr_cli.jobs.calibrate_homing import first_motion, parse_homing
 from cdpr_cli.jobs.simulate import read_waypoints
+from cdpr_cli.schemas_util import validate
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -74,6 +75,7 @@ def test_planned_waypoints_simulated_and_calibrated_identify_what_the_plan_said(
     assert len(pts) == 10 and np.allclose(start, load_robot(NOMINAL).home)
     pl = doc["plan"]
     assert doc["n_identifiable"] == 8 and pl["n_identified"] == 8
+    validate(doc, "calibration_plan", path=out.with_suffix(".metrics.json"))
     log = simulate(tmp_path, out, "planned.mcap", NOMINAL, "--calibration-error", "1")
     with pytest.warns(UserWarning, match="2 of 10 parameter combinations are not identified"):
         from cdpr_cli.jobs.calibrate import CalibrateConfig, run
@@ -132,6 +134,7 @@ def test_an_informative_log_passes_and_an_uninformative_one_is_refused_with_pose
     _, pts, _, _, _ = read_waypoints(out, np.zeros(3))
     doc = json.loads(out.with_suffix(".metrics.json").read_text())
     assert len(pts) == 5 and not doc["log"]["informative"] and doc["plan"]["worst_sigma_units"] < 1.0
+    validate(doc, "calibration_plan", path=out.with_suffix(".metrics.json"))
 
 
 def test_plan_refuses_what_it_cannot_plan(tmp_path, paper_robot):
@@ -185,6 +188,7 @@ def test_homing_recovers_the_offsets_and_the_start_pose(homed):
     h = doc["homing"]
     err = np.abs(np.array(h["start_pose"]) - POWER_ON)
     assert np.all(err <= 2 * np.array(h["start_pose_sigma"])) and err.max() < 5e-4, (err, h["start_pose_sigma"])
+    validate(doc, "calibration", path="homed.metrics.json")
     robot = load_robot(tmp / "homed.toml")
     assert np.allclose(robot.angle_offset, [doc["parameters"][f"offset{i + 1}"]["fitted"] for i in range(4)])
 

@@ -53,6 +53,10 @@ def calibrate(logs: tuple[str, ...], robot_path: str | None, out: str, fit: str,
     positions too; --align when it is in another frame (its rotation and translation are fitted). Prints the
     identified and unidentified parameter combinations, every fitted value with its 1σ and the residuals per
     cable before and after; refuses a log that identifies nothing (the robot at rest).
+
+    --homing: initial-pose self-calibration, the angle offsets lost at power-on and the start pose, from a homing
+    window. --plan: no calibration; poses to record (a waypoint file for `cdpr simulate`) chosen for the --fit
+    groups with their expected 1σ, or, with LOG, whether it is informative enough (exit 2 with the poses to add).
     """
     command = invocation(click.get_current_context())
     if not calibrate_plan.MIN_POSES <= poses <= calibrate_plan.MAX_POSES:
