@@ -52,6 +52,15 @@ def simulate(tmp: Path, waypoints: Path, out: str, robot: Path = NOMINAL, *extra
     return log
 
 
+def write_three_cable_robot(paper, path: Path) -> None:
+    """The paper robot with its first three cables only: no more cables than the position's coordinates."""
+    three = replace(paper, name="three", exit_points=paper.exit_points[:3], winch_radius=[0.036] * 3,
+                    motor_inertia=[5e-4] * 3, l0=paper.l0[:3], motor_names=(), torque_constant=None,
+                    coulomb_friction=None, viscous_friction=None, angle_sign=None, angle_offset=None,
+                    coulomb_ripple=None, cogging_periods=None, cogging_phase=None)
+    path.write_text(robot_to_toml(three))
+
+
 # ----------------------------------------------------------------------------------------------- --plan
 
 @pytest.fixture(scope="module")
@@ -138,11 +147,7 @@ def test_an_informative_log_passes_and_an_uninformative_one_is_refused_with_pose
 
 
 def test_plan_refuses_what_it_cannot_plan(tmp_path, paper_robot):
-    three = replace(paper_robot, name="three", exit_points=paper_robot.exit_points[:3], winch_radius=[0.036] * 3,
-                    motor_inertia=[5e-4] * 3, l0=paper_robot.l0[:3], motor_names=(), torque_constant=None,
-                    coulomb_friction=None, viscous_friction=None, angle_sign=None, angle_offset=None,
-                    coulomb_ripple=None, cogging_periods=None, cogging_phase=None)
-    (tmp_path / "three.toml").write_text(robot_to_toml(three))
+    write_three_cable_robot(paper_robot, tmp_path / "three.toml")
     for args, expect in ((["--robot", tmp_path / "three.toml"], "has 3: no poses make its geometry"),
                          (["--robot", NOMINAL, "--poses", "2"], "--poses: must be 3 to 500"),
                          (["--robot", NOMINAL, "--homing", "0:1"], "--homing: is not a planning option")):
@@ -209,11 +214,7 @@ def test_estimate_with_the_homed_file_is_as_good_as_with_the_true_offsets(homed)
 
 
 def test_homing_refusals_are_one_line(tmp_path, paper_robot):
-    three = replace(paper_robot, name="three", exit_points=paper_robot.exit_points[:3], winch_radius=[0.036] * 3,
-                    motor_inertia=[5e-4] * 3, l0=paper_robot.l0[:3], motor_names=(), torque_constant=None,
-                    coulomb_friction=None, viscous_friction=None, angle_sign=None, angle_offset=None,
-                    coulomb_ripple=None, cogging_periods=None, cogging_phase=None)
-    (tmp_path / "three.toml").write_text(robot_to_toml(three))
+    write_three_cable_robot(paper_robot, tmp_path / "three.toml")
     cal_log = SAMPLES / "calibration.mcap"
     cases = ((["--robot", tmp_path / "three.toml", "--homing", "auto"],
               "initial-pose self-calibration needs more measured cables"),

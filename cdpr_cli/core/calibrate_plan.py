@@ -55,7 +55,8 @@ def candidate_poses(robot: Robot, per_axis: int = GRID_PER_AXIS, t_min: float = 
         grid = grid[dist.max(axis=1) < -MARGIN_FRACTION * span]
     d = grid[:, None, :] - robot.exit_points[None]
     length = np.linalg.norm(d, axis=2)
-    grid, d, length = grid[length.min(axis=1) > 0], d[length.min(axis=1) > 0], length[length.min(axis=1) > 0]
+    away = length.min(axis=1) > 0
+    grid, d, length = grid[away], d[away], length[away]
     if not grid.size:
         return grid
     U = d / length[..., None]
@@ -84,11 +85,11 @@ def pose_rows(layout: cal.Layout, x: np.ndarray, sigma_length: float, sigma_ref:
 class Target:
     """The combinations (columns of ``basis``, P × q, orthonormal, in units) that poses in the workspace can
     identify: the eigenvectors of the information of K poses at the candidates' average with 1σ ≤
-    :data:`cdpr_cli.core.calibrate.IDENTIFIED_SIGMA`; ``best_sigma`` (P,) the 1σ of every eigen-combination so."""
+    :data:`cdpr_cli.core.calibrate.IDENTIFIED_SIGMA`; ``best_sigma`` (P,) the 1σ of every eigen-combination so
+    (descending information)."""
 
     basis: np.ndarray
     best_sigma: np.ndarray
-    vectors: np.ndarray
 
 
 def target(Z: np.ndarray, K: int) -> Target:
@@ -98,7 +99,7 @@ def target(Z: np.ndarray, K: int) -> Target:
     order = np.argsort(ev)[::-1]
     ev, V = np.clip(ev[order], 0.0, None), V[:, order]
     sigma = np.where(ev > 0, 1.0 / np.sqrt(np.where(ev > 0, ev, 1.0)), np.inf)
-    return Target(V[:, sigma <= cal.IDENTIFIED_SIGMA], sigma, V)
+    return Target(V[:, sigma <= cal.IDENTIFIED_SIGMA], sigma)
 
 
 def greedy_d_optimal(Z: np.ndarray, k: int, prior: np.ndarray, basis: np.ndarray,

@@ -178,9 +178,10 @@ def run(cfg: PlanConfig, progress: Progress | None = None) -> PlanRun:
         poses = np.round(cands[picked], 4)
         F = np.einsum("kmp,kmq->pq", Z_c[picked], Z_c[picked]) + (0.0 if base is None else base)
         durations, slow = _feasible_durations(robot, poses)
-        plan_layout = cal.Layout(geo, cal.Problem(phi=plan.angles_at(geo, poses) if base is None else
-                                                  np.vstack([log_phi, plan.angles_at(geo, poses)]),
-                                                  p0=poses if base is None else np.vstack([log_p, poses])), fit)
+        phi_plan, p_plan = plan.angles_at(geo, poses), poses  # with a log: its samples and the poses to add
+        if base is not None:
+            phi_plan, p_plan = np.vstack([log_phi, phi_plan]), np.vstack([log_p, p_plan])
+        plan_layout = cal.Layout(geo, cal.Problem(phi=phi_plan, p0=p_plan), fit)
         idf = cal.identifiability(plan_layout, plan_layout.x0(), sigma, fit.sigma_ref)
         doc["plan"] = {"poses": int(len(poses)), "worst_sigma_units": plan.worst_sigma(F, prior, tgt.basis),
                        "n_identified": idf.n_identified, "combinations": combinations(plan_layout, idf),
