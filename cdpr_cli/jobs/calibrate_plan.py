@@ -111,6 +111,8 @@ def run(cfg: PlanConfig, progress: Progress | None = None) -> PlanRun:
     progress = progress or NoProgress()
     _check(cfg)
     out = Path(cfg.out)
+    if out.suffix.lower() != ".toml":  # simulate reads a .csv waypoint file as CSV
+        raise ConfigError(f"the plan is a TOML waypoint file; {out.name!r} does not end in .toml", where="-o")
     metrics_path = side_paths(out)[0]
     for p in (out, metrics_path):
         check_output(p, [*cfg.logs, cfg.robot], kind="file", option="-o")
