@@ -195,6 +195,7 @@ def test_homing_recovers_the_offsets_and_the_start_pose(homed):
     err = np.abs(np.array(h["start_pose"]) - POWER_ON)
     assert np.all(err <= 2 * np.array(h["start_pose_sigma"])) and err.max() < 5e-4, (err, h["start_pose_sigma"])
     validate(doc, "calibration", path="homed.metrics.json")
+    assert "# homing window 0 to " in (tmp / "homed.toml").read_text()
     robot = load_robot(tmp / "homed.toml")
     assert np.allclose(robot.angle_offset, [doc["parameters"][f"offset{i + 1}"]["fitted"] for i in range(4)])
 

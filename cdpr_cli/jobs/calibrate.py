@@ -417,6 +417,11 @@ def _toml(cfg: CalibrateConfig, nominal: Robot, robot: Robot, sol: cal.Solution,
              f"(1σ ≤ {cal.IDENTIFIED_SIGMA * cal.UNIT_M * 1e3:g} mm); see {side_paths(Path(cfg.out))[0].name}"]
     for note in doc["notes"]:
         lines.append(f"# {note}")
+    if "homing" in doc:
+        h = doc["homing"]
+        lines.append(f"# homing window {h['window_s'][0]:g} to {h['window_s'][1]:g} s; start pose (m, ± 1σ mm): "
+                     + ", ".join(f"{p:.6f} ± {s * 1e3:.3g}" for p, s in zip(h["start_pose"], h["start_pose_sigma"],
+                                                                              strict=True)))
     lines.append("# [calibration] is the RMS over coordinates of the fitted values' remaining 1σ (data and prior)")
     lines.append("# fitted value ± 1σ (mm):")
     for name, p in doc["parameters"].items():
