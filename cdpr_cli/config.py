@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from cdpr_cli.core.ekf import Block4, Constraints, Tuning
+from cdpr_cli.core.pulleys import Pulleys, pulley_state
 from cdpr_cli.core.robot import Calibration, Robot
 from cdpr_cli.core.tuning import SensorSpec
 from cdpr_cli.errors import ConfigError
@@ -105,6 +106,7 @@ PLAUSIBLE: dict[str, tuple[float, float, str]] = {
     "robot.gravity": (0.0, 100.0, "m/s²"),
     "exit_point": (-1e4, 1e4, "m"),
     "robot.home": (-1e4, 1e4, "m"),
+    "pulley.radius": (1e-4, 10.0, "m"),
 }
 
 
@@ -127,6 +129,8 @@ def _check_values(doc: dict[str, Any], path: str | Path) -> None:
                     "viscous_friction", "l0"):
             if key in c:
                 check(key, f"cable[{i}].{key}", c[key])
+        if "pulley" in c:
+            check("pulley.radius", f"cable[{i}].pulley.radius", c["pulley"]["radius"])
 
 
 def _check_geometry(exit_points: np.ndarray, home: np.ndarray, gravity: float, home_given: bool,
@@ -189,12 +193,14 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Rob
             path=path, where="cable[*].exit_point", hint="at least three exit points must span a plane",
         )
     _check_geometry(exit_points, home, float(doc["robot"].get("gravity", 9.81)), "home" in doc["robot"], path)
+    pulleys = _pulleys(cables, exit_points, home, path)
+    home_lengths = None if pulleys is None else pulley_state(exit_points, pulleys, home).l
     l0 = []
     for i, c in enumerate(cables, start=1):
         if "l0" in c:
             l0.append(float(c["l0"]))
         else:
-            d = float(np.linalg.norm(home - exit_points[i - 1]))
+            d = float(np.linalg.norm(home - exit_points[i - 1]) if home_lengths is None else home_lengths[i - 1])
             if d <= 0:
                 raise ConfigError("home coincides with the exit point; give l0", path=path,
                                   where=f"cable[{i}].l0")
@@ -224,7 +230,39 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") -> Rob
         angle_offset=[float(c.get("angle_offset", 0.0)) for c in cables],
         calibration=_calibration(doc, path),
         **_cogging(doc, n, path),
+        pulleys=pulleys,
     )
+
+
+def _pulleys(cables: list[dict[str, Any]], exit_points: np.ndarray, home: np.ndarray,
+             path: str | Path) -> Pulleys | None:
+    """The cables' optional ``pulley`` tables (radius m, swivel axis towards the winch) as :class:`Pulleys`, None when
+    no cable has one; a cable without one gets radius 0 (a fixed exit point). Refused: a zero axis, and a home pose
+    the pulley model cannot place — on a pulley's swivel axis (no swivel angle) or inside its circle."""
+    if not any("pulley" in c for c in cables):
+        return None
+    radius, axis = np.zeros(len(cables)), np.tile([0.0, 0.0, 1.0], (len(cables), 1))
+    for i, c in enumerate(cables, start=1):
+        if "pulley" not in c:
+            continue
+        k = np.asarray(c["pulley"]["axis"], dtype=float)
+        norm = float(np.linalg.norm(k))
+        if not norm > 1e-9 * max(1.0, float(np.abs(k).max())):
+            raise ConfigError("the pulley's swivel axis is zero", path=path, where=f"cable[{i}].pulley.axis",
+                              hint="give the direction from the exit point towards the winch, e.g. [0, 0, 1]")
+        radius[i - 1], axis[i - 1] = float(c["pulley"]["radius"]), k / norm
+    pulleys = Pulleys(radius, axis)
+    st = pulley_state(exit_points, pulleys, home)
+    for i in np.flatnonzero(radius > 0):
+        where = f"cable[{i + 1}].pulley"
+        if st.h[i] <= 1e-6 * max(1.0, float(np.linalg.norm(home - exit_points[i]))):
+            raise ConfigError("the home pose lies on the pulley's swivel axis: its swivel angle is undefined there",
+                              path=path, where=where, hint="check the axis (it points from the exit point towards "
+                              "the winch) and robot.home")
+        if not st.free[i] > 0.0:
+            raise ConfigError(f"the home pose lies within the pulley's {radius[i]:g} m radius: no cable can leave the "
+                              "pulley towards it", path=path, where=where, hint="check the radius' unit (m)")
+    return pulleys
 
 
 CALIBRATION_MAX_M = 0.1  # a stated 1σ above 10 cm is a unit slip (mm for m), not a calibration
@@ -309,6 +347,8 @@ def robot_to_toml(robot: Robot) -> str:
             out.append(f"angle_sign = {int(robot.angle_sign[i])}")
         if robot.angle_offset[i] != 0:
             out.append(f"angle_offset = {num(robot.angle_offset[i])}")
+        if robot.pulleys is not None and robot.pulleys.radius[i] > 0:
+            out.append(f"pulley = {{ radius = {num(robot.pulleys.radius[i])}, axis = {vec(robot.pulleys.axis[i])} }}")
     if np.any(robot.coulomb_ripple != 0):
         out += ["", "[cogging]", f"ripple = {vec(robot.coulomb_ripple)}", f"periods = {vec(robot.cogging_periods)}",
                 f"phase = {vec(robot.cogging_phase)}"]

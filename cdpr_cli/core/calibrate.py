@@ -37,26 +37,42 @@ import numpy as np
 from scipy import sparse
 from scipy.optimize import least_squares
 
-GROUPS = ("exit_points", "l0", "winch_radius", "angle_offset")
+from cdpr_cli.core.pulleys import Pulleys, pulley_state
+
+GROUPS = ("exit_points", "l0", "winch_radius", "angle_offset", "pulley_radius")
 FRAMES = ("none", "robot", "fit")  # no reference / a reference in the robot's frame / in another frame
 UNIT_M = 1e-3  # a parameter's unit: the change that moves a cable length by about this much
 RANK_RTOL = 1e-6  # numerical rank: singular values above this fraction of the largest (s² carries ~1e-16)
 PIN_SIGMA = 1e-3  # units: how tightly an unidentified combination is held at its nominal value
 IDENTIFIED_SIGMA = 1.0  # a combination is identified when its 1σ is at most this many units (1 mm)
 #: prior 1σ when the nominal file states none: a tape measure's 10 mm, 0.1 rad; winch radii: a fraction (1 %)
-PRIOR_DEFAULT = {"exit_points": 0.01, "l0": 0.01, "winch_radius": 0.01, "angle_offset": 0.1}
+PRIOR_DEFAULT = {"exit_points": 0.01, "l0": 0.01, "winch_radius": 0.01, "angle_offset": 0.1, "pulley_radius": 0.01}
 
 
 @dataclass(frozen=True, eq=False)
 class Geometry:
     """The parameters cdpr calibrates, per cable: exit points (n, 3) m, l0 (n,) m, winch radii (n,) m,
-    angle offsets (n,) rad; ``angle_sign`` (n,) ±1 is a fact of the wiring, never fitted."""
+    angle offsets (n,) rad; ``angle_sign`` (n,) ±1 is a fact of the wiring, never fitted; with pulleys their radii
+    (n,) m (0: a fixed exit point) and swivel axes (n, 3), never fitted."""
 
     exit_points: np.ndarray
     l0: np.ndarray
     winch_radius: np.ndarray
     angle_offset: np.ndarray
     angle_sign: np.ndarray
+    pulley_radius: np.ndarray | None = None
+    pulley_axis: np.ndarray | None = None
+
+    def geometric(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The cables' geometric lengths (K, n) at positions ``p`` (K, 3), their gradients u = ∂l/∂p (K, n, 3)
+        (∂l/∂a = −u) and, with pulleys, ∂l/∂ρ (K, n): |p − a| without pulleys, the pulley model's length with
+        (:mod:`cdpr_cli.core.pulleys`)."""
+        if self.pulley_radius is None:
+            diff = p[:, None, :] - self.exit_points[None]
+            d = np.linalg.norm(diff, axis=2)
+            return d, diff / d[..., None], None
+        st = pulley_state(self.exit_points, Pulleys(self.pulley_radius, self.pulley_axis), p)
+        return st.l, st.u, st.dl_dradius
 
     @property
     def n(self) -> int:
@@ -174,7 +190,7 @@ class Layout:
         self.nominal, self.problem, self.fit = nominal, problem, fit
         n, K = nominal.n, problem.K
         self.N = gauge_basis(nominal.exit_points, fit.gauge) if "exit_points" in fit.groups else np.zeros((3 * n, 0))
-        sizes = {"exit_points": self.N.shape[1], "l0": n, "winch_radius": n, "angle_offset": n}
+        sizes = {"exit_points": self.N.shape[1], "l0": n, "winch_radius": n, "angle_offset": n, "pulley_radius": n}
         self.slices: dict[str, slice] = {}
         at = 3 * K
         for g in fit.groups:
@@ -215,7 +231,7 @@ class Layout:
         vals = {g: getattr(nom, g) for g in GROUPS}
         for g, sl in self.slices.items():
             vals[g] = (nom.exit_points + (self.N @ x[sl]).reshape(-1, 3)) if g == "exit_points" else x[sl]
-        return Geometry(**vals, angle_sign=nom.angle_sign)
+        return Geometry(**vals, angle_sign=nom.angle_sign, pulley_axis=nom.pulley_axis)
 
     def positions(self, x: np.ndarray) -> np.ndarray:
         return x[:3 * self.problem.K].reshape(-1, 3)
@@ -239,7 +255,7 @@ class Layout:
     def residuals(self, x: np.ndarray, sigma_length: float, sigma_ref: float, prior: bool = True) -> np.ndarray:
         g = self.geometry(x)
         p = self.positions(x)
-        d = np.linalg.norm(p[:, None, :] - g.exit_points[None], axis=2)  # (K, n)
+        d = g.geometric(p)[0]  # (K, n)
         parts = [((g.lengths(self.problem.phi) - d) / sigma_length).ravel()]
         if self.problem.ref is not None:
             R, t = self.transform(x)
@@ -264,8 +280,7 @@ class Layout:
         pr, K, n = self.problem, self.problem.K, self.nominal.n
         g = self.geometry(x)
         p = self.positions(x)
-        diff = p[:, None, :] - g.exit_points[None]  # (K, n, 3)
-        u = diff / np.linalg.norm(diff, axis=2)[..., None]
+        _, u, dl_drho = g.geometric(p)  # (K, n, 3), ∂l/∂p
         rows, cols, vals = [], [], []
         r_idx = np.arange(K * n).reshape(K, n)
         # ∂e/∂p_k = −u_ki
@@ -285,6 +300,8 @@ class Layout:
                 d = np.ones((K, n))
             elif grp == "winch_radius":
                 d = (pr.phi - g.angle_offset) / g.angle_sign
+            elif grp == "pulley_radius":  # e = l_model − l_geometric(ρ)
+                d = -dl_drho
             else:  # angle_offset
                 d = np.broadcast_to(-g.winch_radius / g.angle_sign, (K, n))
             rows.append(r_idx.ravel())
@@ -450,7 +467,7 @@ def _components(layout: Layout) -> list[tuple[str, int, np.ndarray]]:
             for c in range(3 * n):
                 out.append((f"a{c // 3 + 1}.{'xyz'[c % 3]}", i0, layout.N[c]))
         else:
-            short = {"l0": "l0", "winch_radius": "r", "angle_offset": "offset"}[g]
+            short = {"l0": "l0", "winch_radius": "r", "angle_offset": "offset", "pulley_radius": "rho"}[g]
             for i in range(n):
                 e = np.zeros(sl.stop - sl.start)
                 e[i] = 1.0
@@ -545,6 +562,6 @@ def solve(nominal: Geometry, problem: Problem, fit: Fit, *, max_nfev: int = 200,
     g = layout.geometry(x)
     p = layout.positions(x)
     R, t = layout.transform(x)
-    e_len = g.lengths(problem.phi) - np.linalg.norm(p[:, None, :] - g.exit_points[None], axis=2)
+    e_len = g.lengths(problem.phi) - g.geometric(p)[0]
     e_ref = None if problem.ref is None else p - (problem.ref @ R.T + t)
     return Solution(layout, x, g, p, R, t, sl, sr, ident, cost, nfev, e_len, e_ref, converged)

@@ -24,15 +24,20 @@ from __future__ import annotations
 import numpy as np
 
 from cdpr_cli.core.formulations import Formulation
-from cdpr_cli.core.model import phi_q
+from cdpr_cli.core.model import cable_geometry, phi_q, pulley_geometry
 from cdpr_cli.core.robot import Robot
 
 
 def phi_g(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """∂Φ/∂g of eq 4 (n × 4n): ∂Φ_i/∂a_ik = −2 (p_k − a_ik), ∂Φ_i/∂l0_i = −2 (l0_i + r_i θ_i)."""
+    """∂Φ/∂g of eq 4 (n × 4n): ∂Φ_i/∂a_ik = −2 (p_k − a_ik), ∂Φ_i/∂l0_i = −2 (l0_i + r_i θ_i); with pulleys
+    p − a_i is l_i u_i (the length depends on p − a_i only)."""
     n = robot.n
     out = np.zeros((n, 4 * n))
-    d = q[:3] - robot.exit_points
+    if robot.pulleys is not None:
+        lg, u = cable_geometry(robot, q[:3])
+        d = lg[:, None] * u
+    else:
+        d = q[:3] - robot.exit_points
     for i in range(n):
         out[i, 3 * i:3 * i + 3] = -2.0 * d[i]
     out[np.arange(n), 3 * n + np.arange(n)] = -2.0 * (robot.l0 + robot.winch_radius * q[3:])
@@ -45,12 +50,18 @@ def _torque_columns(robot: Robot, a: np.ndarray) -> np.ndarray:
     return np.hstack([a, np.zeros((a.shape[0], robot.n))]) if robot.has_ripple else a
 
 
-def phi_dot_g(robot: Robot, qd: np.ndarray) -> np.ndarray:
-    """∂(Φ_q q̇)/∂g (n × 4n): ∂/∂a_ik = −2 ṗ_k, ∂/∂l0_i = −2 r_i θ̇_i."""
+def phi_dot_g(robot: Robot, qd: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
+    """∂(Φ_q q̇)/∂g (n × 4n): ∂/∂a_ik = −2 ṗ_k, ∂/∂l0_i = −2 r_i θ̇_i; with pulleys (position ``q`` needed)
+    ∂/∂a_i = −2 (u_i (u_i·ṗ) + l_i ∇²l_i ṗ)."""
     n = robot.n
     out = np.zeros((n, 4 * n))
+    if robot.pulleys is not None:
+        st = pulley_geometry(robot, q[:3])
+        rows = st.u * (st.u @ qd[:3])[:, None] + st.l[:, None] * st.hessian_dot(qd[:3])
+    else:
+        rows = np.broadcast_to(qd[:3], (n, 3))
     for i in range(n):
-        out[i, 3 * i:3 * i + 3] = -2.0 * qd[:3]
+        out[i, 3 * i:3 * i + 3] = -2.0 * rows[i]
     out[np.arange(n), 3 * n + np.arange(n)] = -2.0 * robot.winch_radius * qd[3:]
     return _torque_columns(robot, out)
 
@@ -85,8 +96,11 @@ def initial_sensitivity(robot: Robot, x0: np.ndarray, sensors: tuple[int, ...]) 
     measured angles and p0 start at 0."""
     n, s = robot.n, robot.s
     D = np.zeros((x0.size, 4 * n + (n if robot.has_ripple else 0)))  # a torque bias starts with no effect
-    d = x0[s:s + 3] - robot.exit_points
-    u = d / np.linalg.norm(d, axis=1)[:, None]
+    if robot.pulleys is not None:
+        u = cable_geometry(robot, x0[s:s + 3])[1]
+    else:
+        d = x0[s:s + 3] - robot.exit_points
+        u = d / np.linalg.norm(d, axis=1)[:, None]
     for i in range(n):
         if i in sensors:
             continue

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cdpr_cli.core.model import length_curvature
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.errors import ConfigError
 
@@ -53,7 +54,13 @@ def motor_motion(robot: Robot, p: np.ndarray, pd: np.ndarray, pdd: np.ndarray):
     """Motor angles, speeds and accelerations (each (N, n)) of an end-effector motion (inverse kinematics).
 
     θ = (l − l0)/r (eqs 2–3), θ̇ = u·ṗ/r, θ̈ = (u·p̈ + (|ṗ|² − (u·ṗ)²)/l)/r. Also returns U (N, n, 3), l (N, n).
+    With pulleys l, u are the pulley model's and the second-order term ṗᵀ∇²l ṗ.
     """
+    if robot.pulleys is not None:
+        l, U, curv = length_curvature(robot, p, pd)
+        r = robot.winch_radius
+        thetad = np.einsum("kij,kj->ki", U, pd) / r
+        return (l - robot.l0) / r, thetad, (np.einsum("kij,kj->ki", U, pdd) + curv) / r, U, l
     d = p[:, None, :] - robot.exit_points
     l = np.linalg.norm(d, axis=-1)
     U = d / l[..., None]

@@ -304,7 +304,8 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
 
     and τ_m enters b through f_{3+m} = τ_m − c_m θ̇_m: J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m}.
     Both NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
-    length), where λ is a least-squares solution whose derivative these are not.
+    length), where λ is a least-squares solution whose derivative these are not. With pulleys (whose Φ_q has
+    second derivatives the list above does not hold) both by central differences of :func:`_tension`.
     """
     n, s = robot.n, robot.s
     qd, q = x[:s], x[s:2 * s]
@@ -322,6 +323,9 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
         return nan
     if not np.sqrt(np.sum(G * G) * np.sum(Ginv * Ginv)) < TENSION_COND_MAX:
         return nan
+    if robot.pulleys is not None:
+        return _central_differences(lambda v: _tension(robot, np.concatenate([v, x[2 * s:]]), tau), x[:2 * s]), \
+            _central_differences(lambda v: _tension(robot, x, v), np.asarray(tau, dtype=float))
     lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
     i = np.arange(n)
     B = np.zeros((n, 2 * s))
@@ -333,6 +337,17 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
     J = GL @ B
     J[i, s + 3 + i] += 2.0 * r * lam
     return J, GL * (-2.0 * r * l * mt)
+
+
+def _central_differences(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
+    """∂fun/∂x by central differences, steps 1e-6 · max(1, |x_j|)."""
+    cols = []
+    for j in range(x.size):
+        h = 1e-6 * max(1.0, abs(float(x[j])))
+        e = np.zeros(x.size)
+        e[j] = h
+        cols.append((fun(x + e) - fun(x - e)) / (2.0 * h))
+    return np.column_stack(cols)
 
 
 def tension_sigma(robot: Robot, x: np.ndarray, tau: np.ndarray, P: np.ndarray,
@@ -605,7 +620,7 @@ def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.nda
     H = np.zeros((2 * n, x.size))  # a disturbance's columns are zero: the constraints do not involve d
     H[:n, s:2 * s] = Pq
     H[n:, :s] = Pq
-    H[n:, s:2 * s] = phi_q_dot(robot, qd)
+    H[n:, s:2 * s] = phi_q_dot(robot, qd, q)
     return np.concatenate([phi(robot, q), Pq @ qd]), H
 
 
@@ -718,7 +733,7 @@ def constrain_step(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray
     if D is not None:
         s = robot.s
         _, H = constraint_residual(robot, x)
-        h_g = np.vstack([consider.phi_g(robot, x[s:2 * s]), consider.phi_dot_g(robot, x[:s])])
+        h_g = np.vstack([consider.phi_g(robot, x[s:2 * s]), consider.phi_dot_g(robot, x[:s], x[s:2 * s])])
         D = consider.constrain_sensitivity(D, c.gain, H, h_g)
     return c.x, c.P, D
 

@@ -108,8 +108,8 @@ class Estimator:
     algorithm: ClassVar[str]
     engine: ClassVar[str]  # "numpy" or "compiled" (metrics.json's ``engine``)
 
-    def supports(self, cfg: FilterConfig) -> bool:
-        """Whether this estimator runs ``cfg``'s formulation."""
+    def supports(self, cfg: FilterConfig, robot: Robot | None = None) -> bool:
+        """Whether this estimator runs ``cfg``'s formulation (on ``robot``'s model, when given)."""
         return True
 
     def needs_build(self, smoothed: bool) -> bool:
@@ -161,8 +161,11 @@ class EkfCompiled(Estimator):
 
     algorithm, engine = "ekf", "compiled"
 
-    def supports(self, cfg: FilterConfig) -> bool:
-        return ekf_fast.supports(cfg)
+    def supports(self, cfg: FilterConfig, robot: Robot | None = None) -> bool:
+        return ekf_fast.supports(cfg) and (robot is None or compiled_unsuited(robot) is None)
+
+    def unsuited(self, inputs: FilterInputs) -> str | None:
+        return compiled_unsuited(inputs.robot)
 
     def needs_build(self, smoothed: bool) -> bool:
         return not ekf_fast.compiled_for(smoothed)
@@ -196,6 +199,14 @@ class UkfNumpy(EkfNumpy):
         return None
 
 
+def compiled_unsuited(robot: Robot) -> str | None:
+    """Why the compiled kernels cannot model ``robot`` (they hard-code fixed exit points, eq 4), or None."""
+    if robot.pulleys is not None:
+        return (f"robot {robot.name!r} has pulleys, whose exit points move with the cable; the compiled engine "
+                "models fixed exit points only")
+    return None
+
+
 ALGORITHMS: dict[str, dict[str, type[Estimator]]] = {
     "ekf": {"numpy": EkfNumpy, "compiled": EkfCompiled},
     "ukf": {"numpy": UkfNumpy},
@@ -213,24 +224,29 @@ def may_compile(kind: FilterKind, engine: str) -> bool:
     return engine in ("auto", "compiled") and "compiled" in ALGORITHMS[kind.algorithm]
 
 
-def choose(kind: FilterKind, engine: str, cfg: FilterConfig, *, steps: int = 0, smoothed: bool = False) -> Estimator:
+def choose(kind: FilterKind, engine: str, cfg: FilterConfig, *, steps: int = 0, smoothed: bool = False,
+           robot: Robot | None = None) -> Estimator:
     """The estimator that runs ``kind`` on ``engine`` for a log of ``steps`` filter steps (``smoothed``: with the
     backward pass, twice as many). ``auto`` takes the compiled one where the algorithm has one, it supports the
     formulation and numba is installed — unless its kernels still have to be built for this machine and the log
     is short enough for numpy to finish first (:data:`BUILD_BREAK_EVEN_STEPS`); else numpy. ValueError for an
-    unknown engine or one the algorithm lacks; ImportError for ``compiled`` without numba."""
+    unknown engine, one the algorithm lacks or ``compiled`` for a ``robot`` it cannot model
+    (:func:`compiled_unsuited`); ImportError for ``compiled`` without numba."""
     engines = ALGORITHMS[kind.algorithm]
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r} ({', '.join(ENGINES)})")
     if engine == "auto":
         compiled = engines.get("compiled")
-        if compiled is not None and ekf_fast.available() and compiled().supports(cfg):
+        if compiled is not None and ekf_fast.available() and compiled().supports(cfg, robot):
             worth = steps * (2 if smoothed else 1) >= BUILD_BREAK_EVEN_STEPS
             if worth or not compiled().needs_build(smoothed):
                 return compiled()
         return engines["numpy"]()
     if engine not in engines:
         raise ValueError(f"{kind.name} has no {engine} engine ({', '.join(engines)})")
+    why = compiled_unsuited(robot) if engine == "compiled" and robot is not None else None
+    if why:
+        raise ValueError(f"{why}: use --engine numpy (or auto)")
     if engine == "compiled" and not ekf_fast.available():
         raise ImportError("the compiled filter needs numba, which is not installed")
     return engines[engine]()

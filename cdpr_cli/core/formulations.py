@@ -21,7 +21,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from cdpr_cli.core.model import phi, phi_q, phi_q_dot
+from cdpr_cli.core.model import length_curvature, phi, phi_q, phi_q_dot
 from cdpr_cli.core.robot import Robot
 
 
@@ -89,7 +89,8 @@ class Projection:
     q̇ = T ż with T = [I₃; diag(1/r) U], U_i = u_iᵀ = (p − a_i)ᵀ/l_i; the θ rows of Ṫż are
     (|ṗ|² − (u_i·ṗ)²)/(l_i r_i). Only p and ṗ of the state are used: θ, θ̇ follow from them, so
     the returned q̈ is exactly consistent. λ comes from the motor rows of M q̈ + Φ_qᵀλ = f with the
-    geometric cable length: λ_i = (J_i θ̈_i − f_θ,i)/(2 r_i l_i).
+    geometric cable length: λ_i = (J_i θ̈_i − f_θ,i)/(2 r_i l_i). With pulleys U_i is the free segment's direction
+    and the θ rows of Ṫż are ṗᵀ∇²l_i ṗ / r_i (:func:`cdpr_cli.core.model.length_curvature`).
     """
 
     name: ClassVar[str] = "projection"
@@ -102,11 +103,15 @@ class Projection:
     def accelerations(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray):
         p, pd = q[:3], qd[:3]
         r, J = robot.winch_radius, robot.motor_inertia
-        d = p - robot.exit_points
-        l = np.sqrt(np.einsum("ij,ij->i", d, d))
-        U = d / l[:, None]
-        Up = U @ pd
-        tdz = (pd @ pd - Up * Up) / (l * r)  # θ rows of Ṫ ż
+        if robot.pulleys is not None:
+            l, U, curv = length_curvature(robot, p, pd)
+            tdz = curv / r
+        else:
+            d = p - robot.exit_points
+            l = np.sqrt(np.einsum("ij,ij->i", d, d))
+            U = d / l[:, None]
+            Up = U @ pd
+            tdz = (pd @ pd - Up * Up) / (l * r)  # θ rows of Ṫ ż
         Mbar = robot.mass * np.eye(3) + (U.T * (J / r**2)) @ U
         fbar = f[:3] + U.T @ ((f[3:] - J * tdz) / r)
         pdd = np.linalg.solve(Mbar, fbar)
@@ -172,7 +177,7 @@ class Penalty:
     def dynamics(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
         w = _minv_sqrt(robot)
         Pq = phi_q(robot, q)
-        D = phi_q_dot(robot, qd) + (2.0 * self.xi * self.omega) * Pq
+        D = phi_q_dot(robot, qd, q) + (2.0 * self.xi * self.omega) * Pq
         B = Pq * w  # Φ_q M^{-1/2}
         W = self.gen_inverse(B)  # (s, n)
         qdd_free = f * (w * w)
@@ -218,7 +223,7 @@ class UdwadiaKalaba:
     def dynamics(self, robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
         w = _minv_sqrt(robot)
         Pq = phi_q(robot, q)
-        D = phi_q_dot(robot, qd) + (2.0 * self.chi) * Pq
+        D = phi_q_dot(robot, qd, q) + (2.0 * self.chi) * Pq
         B = Pq * w  # Φ_q M^{-1/2}
         Bp = self.gen_inverse(B)  # (s, n)
         qdd_free = f * (w * w)
@@ -261,7 +266,7 @@ def ideal_multipliers(robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray
     minv = 1.0 / robot.mass_diag
     Pq = phi_q(robot, q)
     G = (Pq * minv) @ Pq.T
-    rhs = Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd
+    rhs = Pq @ (minv * f) + phi_q_dot(robot, qd, q) @ qd
     return np.linalg.lstsq(G, rhs, rcond=None)[0]
 
 

@@ -27,6 +27,10 @@ Flags, never silent NaNs: a sample whose spheres do not intersect (negative disc
 is set; a sample whose geometry amplifies length errors by more than :data:`MAX_AMPLIFICATION`
 (end-effector in the plane of the exit points) is ``degenerate``; a sample with a non-finite length
 (a missing angle) is ``missing`` and its position is NaN. :attr:`FKSolution.flagged` is their union.
+
+With pulleys (:attr:`Robot.pulleys`) every scheme's closed-form point is the start of a Gauss–Newton solve of the
+pulley model's lengths (:mod:`cdpr_cli.core.pulleys`; Jacobian rows the free segments' directions) over the
+scheme's cables; the flags are the closed form's.
 """
 
 from __future__ import annotations
@@ -35,12 +39,13 @@ import itertools
 import math
 import re
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 
-from cdpr_cli.core.model import inverse_kinematics
+from cdpr_cli.core.model import cable_geometry, inverse_kinematics
+from cdpr_cli.core.pulleys import Pulleys, pulley_state
 from cdpr_cli.core.robot import Robot
 
 __all__ = [
@@ -92,6 +97,10 @@ def cable_rates(robot: Robot, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray,
     """
     p = np.asarray(p, dtype=float)
     v = np.asarray(v, dtype=float)
+    if robot.pulleys is not None:
+        u = cable_geometry(robot, p)[1]
+        ldot = np.einsum("...ij,...j->...i", u, v)
+        return ldot, ldot / robot.winch_radius
     d = p[..., None, :] - robot.exit_points
     ldot = np.einsum("...ij,...j->...i", d, v) / np.linalg.norm(d, axis=-1)
     return ldot, ldot / robot.winch_radius
@@ -172,7 +181,10 @@ def available_schemes(robot: Robot) -> tuple[str, ...]:
 
 def length_jacobian(robot: Robot, p: np.ndarray) -> np.ndarray:
     """∂l/∂p at the position ``p`` (3,): the (n, 3) matrix of the cables' unit directions u_i = (p − a_i)/l_i
-    (the derivative of eq 2). Forward kinematics inverts it and observability asks whether it has full rank."""
+    (the derivative of eq 2; with pulleys the free segments' directions). Forward kinematics inverts it and
+    observability asks whether it has full rank."""
+    if robot.pulleys is not None:
+        return cable_geometry(robot, np.asarray(p, dtype=float))[1]
     d = np.asarray(p, dtype=float) - robot.exit_points
     return d / np.linalg.norm(d, axis=1)[:, None]
 
@@ -377,6 +389,7 @@ class FKScheme:
     origin: np.ndarray  # (3,)
     frame: np.ndarray  # (3, 3)
     coef: tuple[float, ...]  # method-specific constants
+    pulleys: Pulleys | None = None  # the scheme's cables' pulleys: the closed form then starts a Gauss–Newton solve
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_affine", np.vstack([self.frame, self.origin]))  # (4, 3): [u, 1] @ affine
@@ -549,6 +562,8 @@ def _solve_all(schemes: Sequence[FKScheme], l: np.ndarray,
             l2T = lT * lT
             for k, sch in enumerate(schemes):
                 sch._kernel(lT, l2T, p[k][a:b], infeasible[k][a:b], degenerate[k][a:b])
+                if sch.pulleys is not None:
+                    _refine_pulleys(sch, l[a:b], p[k][a:b])
             if progress is not None:
                 progress(b - a)
     out = []
@@ -560,6 +575,25 @@ def _solve_all(schemes: Sequence[FKScheme], l: np.ndarray,
             degenerate[k] &= ~missing
         out.append(FKSolution(sch.name, p[k], infeasible[k], degenerate[k], missing))
     return out
+
+
+def _refine_pulleys(sch: FKScheme, l: np.ndarray, p: np.ndarray) -> None:
+    """Gauss–Newton on the pulley model's lengths of ``sch``'s cables from the closed-form points ``p`` (m, 3), in
+    place: p ← p − (UᵀU)⁻¹Uᵀ(l(p) − l), U the free segments' directions; rows that are not finite are left."""
+    lm = l[:, list(sch.cables)]
+    idx = np.flatnonzero(np.isfinite(lm).all(axis=1) & np.isfinite(p).all(axis=1))
+    for _ in range(_GN_MAX_ITER):
+        if idx.size == 0:
+            return
+        st = pulley_state(sch.exit_points, sch.pulleys, p[idx])
+        res = st.l - lm[idx]
+        G = np.einsum("kia,kib->kab", st.u, st.u)
+        g = np.einsum("kia,ki->ka", st.u, res)
+        ok = np.linalg.det(G) > 1e-12
+        step = np.zeros_like(g)
+        step[ok] = np.linalg.solve(G[ok], g[ok][..., None])[..., 0]
+        p[idx] -= step
+        idx = idx[ok & (np.abs(step).max(axis=1) > _GN_TOL)]
 
 
 def _paper_rectangle(a: np.ndarray) -> bool:
@@ -582,6 +616,9 @@ def make_scheme(robot: Robot, name: str) -> FKScheme:
     a = robot.exit_points[list(cables)]
     canonical = scheme_name(cables)
     home = robot.home
+    if robot.pulleys is not None:
+        plain = make_scheme(replace(robot, pulleys=None), name)
+        return replace(plain, pulleys=robot.pulleys.subset(list(cables)))
     if len(cables) == 3:
         if _collinear(a):
             raise ValueError(f"scheme {canonical}: the exit points of cables "

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from cdpr_cli.core.pulleys import Pulleys
+
 
 def _frozen(a: object, dtype: type = float) -> np.ndarray:
     arr = np.array(a, dtype=dtype)  # always a private copy
@@ -32,7 +34,9 @@ class Robot:
 
     Generalised coordinates (paper §4.2): ``q = [p; theta]`` with ``s = 3 + n`` entries, where ``p`` is
     the end-effector position (m) and ``theta`` the motor angles (rad). Cable ``i`` has length
-    ``l_i = l0_i + r_i theta_i`` (eq 3) and leaves the frame at ``exit_points[i]``.
+    ``l_i = l0_i + r_i theta_i`` (eq 3) and leaves the frame at ``exit_points[i]``; with ``pulleys`` (the robot
+    file's optional ``pulley`` per cable, :mod:`cdpr_cli.core.pulleys`) it leaves a swivelling pulley there instead,
+    its length the wrapped arc plus the free segment. ``pulleys`` None: every exit point is fixed (the paper's model).
     """
 
     name: str
@@ -55,6 +59,7 @@ class Robot:
     coulomb_ripple: np.ndarray | None = None
     cogging_periods: np.ndarray | None = None
     cogging_phase: np.ndarray | None = None
+    pulleys: Pulleys | None = None  # swivelling exit pulleys (None: fixed exit points, eq 2)
 
     def __post_init__(self) -> None:
         n = len(self.exit_points)
@@ -73,6 +78,8 @@ class Robot:
             set_(self, key, _frozen(zeros if v is None else np.broadcast_to(v, (n,))))
         if self.torque_constant is not None:
             set_(self, "torque_constant", _frozen(np.broadcast_to(self.torque_constant, (n,))))
+        if self.pulleys is not None and self.pulleys.n != n:
+            raise ValueError(f"{self.pulleys.n} pulleys for {n} cables")
         if not self.motor_names:
             set_(self, "motor_names", tuple(f"motor{i + 1}" for i in range(n)))
 

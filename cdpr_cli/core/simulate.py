@@ -38,7 +38,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cdpr_cli.core.control import PDController, PDGains, default_gains, feedforward, motion_projector, motor_motion
-from cdpr_cli.core.model import inverse_kinematics
+from cdpr_cli.core.model import cable_geometry, inverse_kinematics, length_curvature
+from cdpr_cli.core.pulleys import scalar_cable
 from cdpr_cli.core.robot import Robot
 from cdpr_cli.core.sensors import AngleSensor, EffortSensor
 from cdpr_cli.core.trajectories import Trajectory
@@ -101,13 +102,18 @@ class Plant:
         rb = self.robot
         p, v, tau = np.atleast_2d(p), np.atleast_2d(v), np.atleast_2d(tau)
         r, J = rb.winch_radius, rb.motor_inertia
-        d = p[:, None, :] - rb.exit_points
-        l = np.linalg.norm(d, axis=-1)
-        U = d / l[..., None]
-        up = np.einsum("kij,kj->ki", U, v)
+        if rb.pulleys is not None:
+            l, U, curv = length_curvature(rb, p, v)
+            up = np.einsum("kij,kj->ki", U, v)
+            tdz = curv / r
+        else:
+            d = p[:, None, :] - rb.exit_points
+            l = np.linalg.norm(d, axis=-1)
+            U = d / l[..., None]
+            up = np.einsum("kij,kj->ki", U, v)
+            tdz = (np.einsum("kj,kj->k", v, v)[:, None] - up * up) / (l * r)
         omega = up / r
         theta = (l - rb.l0) / r
-        tdz = (np.einsum("kj,kj->k", v, v)[:, None] - up * up) / (l * r)
         f_th = tau - self.friction.torque(theta, omega)
         Mbar = rb.mass * np.eye(3) + np.einsum("kia,kib,i->kab", U, U, J / r**2)
         fbar = np.einsum("kia,ki->ka", U, (f_th - J * tdz) / r)
@@ -118,6 +124,8 @@ class Plant:
 
     def rhs(self, tau: np.ndarray) -> Callable[..., tuple[float, float, float]]:
         """Scalar p̈(p, ṗ) at fixed torques ``tau``: the same algebra as :meth:`accelerations`, in floats."""
+        if self.robot.pulleys is not None:
+            return self._rhs_pulleys(tau)
         cab = [(*c, float(t)) for c, t in zip(self._cables, tau, strict=True)]
         mass, mg = float(self.robot.mass), float(self.robot.mass * self.robot.gravity)
         ieps = 1.0 / self.friction.epsilon
@@ -159,6 +167,47 @@ class Plant:
             c12 = m01 * m02 - m00 * m12
             c22 = m00 * m11 - m01 * m01
             idet = 1.0 / (m00 * c00 + m01 * c01 + m02 * c02)
+            return ((c00 * f0 + c01 * f1 + c02 * f2) * idet, (c01 * f0 + c11 * f1 + c12 * f2) * idet,
+                    (c02 * f0 + c12 * f1 + c22 * f2) * idet)
+
+        return acc
+
+    def _rhs_pulleys(self, tau: np.ndarray) -> Callable[..., tuple[float, float, float]]:
+        """:meth:`rhs` of a robot with pulleys: each cable's length, direction and ṗᵀ∇²l ṗ from the pulley model
+        (:func:`cdpr_cli.core.pulleys.scalar_cable`), then the same M̄ p̈ = f̄."""
+        pul = self.robot.pulleys
+        geo = [(*map(float, self.robot.exit_points[i]), *map(float, pul.axis[i]), float(pul.radius[i]),
+                tuple(map(float, pul._perp[i]))) for i in range(self.robot.n)]
+        cab = [(g, *c[3:], float(t)) for g, c, t in zip(geo, self._cables, tau, strict=True)]
+        mass, mg = float(self.robot.mass), float(self.robot.mass * self.robot.gravity)
+        ieps = 1.0 / self.friction.epsilon
+        coulomb = self.friction.has_coulomb
+        sin, tanh = math.sin, math.tanh
+
+        def acc(px: float, py: float, pz: float, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
+            M = [mass, 0.0, 0.0, mass, 0.0, mass]  # m00 m01 m02 m11 m12 m22
+            f = [0.0, 0.0, -mg]
+            for g, ir, j, w, c, fc, l0, rip, ncog, ph, tq in cab:
+                l, ux, uy, uz, curv = scalar_cable(*g, px, py, pz, vx, vy, vz)
+                thd = (ux * vx + uy * vy + uz * vz) * ir
+                ft = tq - c * thd
+                if coulomb:
+                    ft -= fc * (1.0 + rip * sin(ncog * (l - l0) * ir + ph)) * tanh(thd * ieps)
+                gg = (ft - j * curv * ir) * ir
+                f[0] += ux * gg
+                f[1] += uy * gg
+                f[2] += uz * gg
+                M[0] += w * ux * ux
+                M[1] += w * ux * uy
+                M[2] += w * ux * uz
+                M[3] += w * uy * uy
+                M[4] += w * uy * uz
+                M[5] += w * uz * uz
+            m00, m01, m02, m11, m12, m22 = M
+            c00, c01, c02 = m11 * m22 - m12 * m12, m02 * m12 - m01 * m22, m01 * m12 - m02 * m11
+            c11, c12, c22 = m00 * m22 - m02 * m02, m01 * m02 - m00 * m12, m00 * m11 - m01 * m01
+            idet = 1.0 / (m00 * c00 + m01 * c01 + m02 * c02)
+            f0, f1, f2 = f
             return ((c00 * f0 + c01 * f1 + c02 * f2) * idet, (c01 * f0 + c11 * f1 + c12 * f2) * idet,
                     (c02 * f0 + c12 * f1 + c22 * f2) * idet)
 
@@ -212,14 +261,20 @@ def perturb_geometry(robot: Robot, sigma: float, rng: np.random.Generator) -> Ro
 def motor_state(robot: Robot, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """θ, θ̇ (N, n) consistent with end-effector positions and velocities (N, 3): Φ = 0, Φ̇ = 0."""
     l, theta = inverse_kinematics(robot, p)
+    if robot.pulleys is not None:
+        return theta, np.einsum("kij,kj->ki", cable_geometry(robot, p)[1], v) / robot.winch_radius
     d = p[:, None, :] - robot.exit_points
     return theta, np.einsum("kij,kj->ki", d, v) / (l * robot.winch_radius)
 
 
 def phi_of(robot: Robot, p: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Eq 4 for many samples: Φ_i = |p − a_i|² − (l0_i + r_i θ_i)² (N, n), m²."""
-    d = p[:, None, :] - robot.exit_points
+    """Eq 4 for many samples: Φ_i = |p − a_i|² − (l0_i + r_i θ_i)² (N, n), m² (with pulleys |p − a_i| the pulley
+    model's length)."""
     l = robot.l0 + robot.winch_radius * theta
+    if robot.pulleys is not None:
+        lg = cable_geometry(robot, p)[0]
+        return lg * lg - l * l
+    d = p[:, None, :] - robot.exit_points
     return np.einsum("kij,kij->ki", d, d) - l * l
 
 
@@ -350,8 +405,11 @@ def simulate(
     chunk = max(1, N // 100)
     for k in range(N):
         states[k] = state
-        d = np.array(state[:3]) - a_true
-        th = (np.sqrt(np.einsum("ij,ij->i", d, d)) - l0_true) / r_true
+        if true_robot.pulleys is not None:
+            th = (cable_geometry(true_robot, np.array(state[:3]))[0] - l0_true) / r_true
+        else:
+            d = np.array(state[:3]) - a_true
+            th = (np.sqrt(np.einsum("ij,ij->i", d, d)) - l0_true) / r_true
         theta_m[k] = angle_sensor.measure(th, z_angle[k])
         if controller is None:
             deadband = angle_sensor.step if settings.pd_deadband is None else settings.pd_deadband

@@ -61,7 +61,8 @@ def _subset(robot: Robot, idx: list[int]) -> Robot:
                    coulomb_friction=robot.coulomb_friction[sel], viscous_friction=robot.viscous_friction[sel],
                    motor_names=tuple(robot.motor_names[i] for i in idx), angle_sign=robot.angle_sign[sel],
                    angle_offset=robot.angle_offset[sel], coulomb_ripple=robot.coulomb_ripple[sel],
-                   cogging_periods=robot.cogging_periods[sel], cogging_phase=robot.cogging_phase[sel])
+                   cogging_periods=robot.cogging_periods[sel], cogging_phase=robot.cogging_phase[sel],
+                   pulleys=None if robot.pulleys is None else robot.pulleys.subset(sel))
 
 
 def sample_rows(n_samples: int, limit: int = MAX_SAMPLES) -> np.ndarray:

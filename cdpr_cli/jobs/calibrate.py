@@ -197,7 +197,9 @@ def _check_informative(problem: cal.Problem, geometry: cal.Geometry, fit: cal.Fi
 # --------------------------------------------------------------------------------------------- the run
 
 def _geometry(robot: Robot) -> cal.Geometry:
-    return cal.Geometry(robot.exit_points, robot.l0, robot.winch_radius, robot.angle_offset, robot.angle_sign)
+    pul = robot.pulleys
+    return cal.Geometry(robot.exit_points, robot.l0, robot.winch_radius, robot.angle_offset, robot.angle_sign,
+                        None if pul is None else pul.radius, None if pul is None else pul.axis)
 
 
 def _priors(robot: Robot) -> dict:
@@ -230,6 +232,7 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
         raise ConfigError(f"{len(cfg.logs)} logs with one --reference", where="--reference",
                           hint="calibrate against a tracker one log at a time (the reference is on its clock)")
     robot = load_robot(cfg.robot)
+    _check_pulley_fit(cfg, robot)
     logs, data = _read(cfg, robot)
     frame = "none" if cfg.reference is None else ("fit" if cfg.reference.align else "robot")
     groups, gauge, notes = cal.resolve_fit(cfg.fit, frame, robot.n)
@@ -259,6 +262,7 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
     before = cal.solve(_geometry(robot), problem, cal.Fit((), (), (), fit.prior, sol.sigma_length, sol.sigma_ref),
                        rounds=0)
     _check_rank(sol, ", ".join(data.sources))
+    _check_pulley_radii(sol.geometry, ", ".join(data.sources))
     n_un = sol.ident.singular_values.size - sol.ident.n_identified
     if n_un:
         warn(f"{', '.join(data.sources)}: {n_un} of {sol.ident.singular_values.size} parameter combinations are not "
@@ -288,6 +292,27 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
             fh.write(png)
         written.append(png_path)
     return CalibrateRun(cfg, robot, calibrated, sol, before, doc, tuple(written))
+
+
+def _check_pulley_fit(cfg: CalibrateConfig, robot: Robot) -> None:
+    """``--fit pulley_radius`` needs a pulley on every cable of the robot file."""
+    if "pulley_radius" not in cfg.fit:
+        return
+    pul = robot.pulleys
+    bare = list(range(robot.n)) if pul is None else [i for i in range(robot.n) if pul.radius[i] == 0]
+    if bare:
+        raise ConfigError(f"pulley_radius: cable {bare[0] + 1} of robot {robot.name!r} has no pulley", where="--fit",
+                          hint="give every [[cable]] a pulley = { radius = ..., axis = [...] } in the robot file, "
+                               "or drop pulley_radius")
+
+
+def _check_pulley_radii(g: cal.Geometry, where: str) -> None:
+    """A fitted pulley radius must stay positive: the log then contradicts the pulley model."""
+    if g.pulley_radius is not None and not (g.pulley_radius > 0).all():
+        i = int(np.flatnonzero(~(g.pulley_radius > 0))[0])
+        raise InputError(f"the fitted pulley radius of cable {i + 1} is {g.pulley_radius[i] * 1e3:.3g} mm, not "
+                         "positive: the log contradicts the pulley model", path=where,
+                         hint="check the pulley's swivel axis (it points from the exit point towards the winch)")
 
 
 def _check_rank(sol: cal.Solution, where: str) -> None:
@@ -381,8 +406,10 @@ def _calibrated_robot(robot: Robot, sol: cal.Solution) -> Robot:
         ep = robot.calibration.exit_point
     if "l0" not in sig and robot.calibration is not None:
         l0 = robot.calibration.l0
+    pulleys = robot.pulleys if robot.pulleys is None else robot.pulleys.with_radius(g.pulley_radius)
     return replace(robot, exit_points=g.exit_points, l0=g.l0, winch_radius=g.winch_radius,
-                   angle_offset=g.angle_offset, calibration=Calibration(exit_point=min(ep, 0.1), l0=min(l0, 0.1)))
+                   angle_offset=g.angle_offset, calibration=Calibration(exit_point=min(ep, 0.1), l0=min(l0, 0.1)),
+                   pulleys=pulleys)
 
 
 def _toml(cfg: CalibrateConfig, nominal: Robot, robot: Robot, sol: cal.Solution, doc: dict) -> str:

@@ -267,12 +267,13 @@ def load_band(path: str) -> dict:
     return doc
 
 
-def choose_estimator(cfg: EstimateConfig, fcfg: FilterConfig, n_samples: int) -> Estimator:
-    """The estimator of ``cfg.filter`` on ``cfg.engine`` for a log of ``n_samples``
+def choose_estimator(cfg: EstimateConfig, fcfg: FilterConfig, n_samples: int, robot: Robot | None = None
+                     ) -> Estimator:
+    """The estimator of ``cfg.filter`` on ``cfg.engine`` for a log of ``n_samples`` of ``robot``
     (:func:`cdpr_cli.core.estimators.choose`); errors in the user's words."""
     try:
         return estimators.choose(estimators.filter_kind(cfg.filter), cfg.engine, fcfg, steps=n_samples,
-                                 smoothed=estimators.smoothed(cfg.smoother))
+                                 smoothed=estimators.smoothed(cfg.smoother), robot=robot)
     except ValueError as exc:
         raise ConfigError(str(exc), where="--engine", hint=", ".join(ENGINES)) from None
     except ImportError:
@@ -420,7 +421,7 @@ def prepare(cfg: EstimateConfig, *, log: Log | None = None, robot: Robot | None 
     fcfg = FilterConfig(formulation=form, tuning=tuning, sensors=tuple(s0), jacobian=cfg.jacobian,
                         friction_comp=cfg.friction_comp, open_loop=cfg.open_loop,
                         gap_factor=cfg.gap_factor)
-    estimator = choose_estimator(cfg, fcfg, log.n_samples)
+    estimator = choose_estimator(cfg, fcfg, log.n_samples, robot)
     x0 = initial_state(robot, p0, theta[0], tuple(s0))
     why = estimator.unsuited(FilterInputs(model_robot, log.t, theta, log.effort, log.effort_kind, x0, fcfg))
     if why:
