@@ -305,7 +305,7 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
     and τ_m enters b through f_{3+m} = τ_m − c_m θ̇_m: J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m}.
     Both NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
     length), where λ is a least-squares solution whose derivative these are not. With pulleys (whose Φ_q has
-    second derivatives the list above does not hold) both by central differences of :func:`_tension`.
+    second derivatives the list above does not hold) both by forward differences of :func:`_tension`.
     """
     n, s = robot.n, robot.s
     qd, q = x[:s], x[s:2 * s]
@@ -324,8 +324,8 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
     if not np.sqrt(np.sum(G * G) * np.sum(Ginv * Ginv)) < TENSION_COND_MAX:
         return nan
     if robot.pulleys is not None:
-        return _central_differences(lambda v: _tension(robot, np.concatenate([v, x[2 * s:]]), tau), x[:2 * s]), \
-            _central_differences(lambda v: _tension(robot, x, v), np.asarray(tau, dtype=float))
+        return _forward_differences(lambda v: _tension(robot, np.concatenate([v, x[2 * s:]]), tau), x[:2 * s]), \
+            _forward_differences(lambda v: _tension(robot, x, v), np.asarray(tau, dtype=float))
     lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
     i = np.arange(n)
     B = np.zeros((n, 2 * s))
@@ -339,14 +339,15 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
     return J, GL * (-2.0 * r * l * mt)
 
 
-def _central_differences(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
-    """∂fun/∂x by central differences, steps 1e-6 · max(1, |x_j|)."""
+def _forward_differences(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
+    """∂fun/∂x by forward differences, steps 1e-7 · max(1, |x_j|) (a σ's Jacobian: relative error ~1e-7)."""
+    base = fun(x)
     cols = []
     for j in range(x.size):
-        h = 1e-6 * max(1.0, abs(float(x[j])))
+        h = 1e-7 * max(1.0, abs(float(x[j])))
         e = np.zeros(x.size)
         e[j] = h
-        cols.append((fun(x + e) - fun(x - e)) / (2.0 * h))
+        cols.append((fun(x + e) - base) / h)
     return np.column_stack(cols)
 
 
