@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import re
+from contextlib import contextmanager
 from functools import cache
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from cdpr_cli.config import PAPER_ROBOT, load_robot, robot_from_dict, robot_to_t
 from cdpr_cli.core import model
 from cdpr_cli.core.kinematics import forward_kinematics
 from cdpr_cli.core.pulleys import Pulleys, pulley_state
-from cdpr_cli.errors import ConfigError
+from cdpr_cli.errors import CdprWarning, ConfigError
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.jobs.simulate import SimulateConfig
 from cdpr_cli.jobs.simulate import run as simulate
@@ -109,6 +110,24 @@ def test_model_jacobians_match_central_differences(tmp_path):
     np.testing.assert_allclose(model.phi_q_dot(robot, qd, q), fd, rtol=0, atol=1e-7)
 
 
+def test_tension_jacobians_match_central_differences(tmp_path):
+    """The tension σ's Jacobians (ekf.tension_jacobians) for the pulley robot: ∂T/∂x and ∂T/∂τ of _tension."""
+    from cdpr_cli.core import ekf
+
+    robot = load_robot(pulley_toml(tmp_path))
+    rng = np.random.default_rng(6)
+    q, qd = model.consistent_state(robot, robot.home + rng.normal(0, 0.1, 3), rng.normal(0, 0.3, 3))
+    x, tau = np.concatenate([qd, q]), np.full(robot.n, -0.4) + rng.normal(0, 0.05, robot.n)
+    J, Jt = ekf.tension_jacobians(robot, x, tau)
+    h = 1e-6
+    fd = np.column_stack([(ekf._tension(robot, x + h * e, tau) - ekf._tension(robot, x - h * e, tau)) / (2 * h)
+                          for e in np.eye(x.size)])
+    np.testing.assert_allclose(J, fd, rtol=0, atol=1e-6)  # measured: 9e-9 of entries up to 1.8
+    fd = np.column_stack([(ekf._tension(robot, x, tau + h * e) - ekf._tension(robot, x, tau - h * e)) / (2 * h)
+                          for e in np.eye(robot.n)])
+    np.testing.assert_allclose(Jt, fd, rtol=1e-6, atol=1e-6)
+
+
 def test_forward_kinematics_inverts_the_pulley_lengths(tmp_path):
     robot = load_robot(pulley_toml(tmp_path))
     p = robot.home + np.random.default_rng(5).uniform(-0.4, 0.4, (50, 3))
@@ -171,6 +190,19 @@ def pulley_log(tmp_path_factory):
     return _log(str(tmp_path_factory.mktemp("pulleys")))
 
 
+@contextmanager
+def _no_pulley_code():
+    """Every entry into the pulley model raises while inside."""
+    def boom(*args, **kw):
+        raise AssertionError("the pulley model was called for a robot without pulleys")
+
+    with pytest.MonkeyPatch.context() as mp:
+        for mod in ("model", "kinematics", "calibrate"):
+            mp.setattr(f"cdpr_cli.core.{mod}.pulley_state", boom)
+        mp.setattr("cdpr_cli.core.simulate.scalar_cable", boom)
+        yield
+
+
 def _position_rms(log: Path, robot: Path | None, engine: str = "numpy"):
     res = run(EstimateConfig(log=str(log), robot=None if robot is None else str(robot), filter="ekf-uk",
                              engine=engine))
@@ -185,7 +217,9 @@ def test_estimate_needs_the_pulleys_of_the_robot_and_runs_on_numpy(pulley_log):
     count = 0.036 * 2 * np.pi / 2**16
     res, with_pulleys = _position_rms(log, robot, engine="auto")
     assert res.metrics["timing"]["engine"] == "numpy"  # auto: the compiled kernels cannot model pulleys
-    _, without = _position_rms(log, None)
+    # a file without pulleys runs today's code (no pulley function is ever called), and its NIS tells it is wrong
+    with _no_pulley_code(), pytest.warns(CdprWarning, match="mean NIS .* the angles do not fit the model"):
+        _, without = _position_rms(log, None)
     assert (with_pulleys < 2 * count).all(), with_pulleys
     assert (without > 300 * count).all(), without
 
@@ -194,3 +228,38 @@ def test_compiled_engine_is_refused(pulley_log):
     log, robot = pulley_log
     with pytest.raises(ConfigError, match=r"--engine: robot 'paper-cspr' has pulleys.*use --engine numpy"):
         run(EstimateConfig(log=str(log), robot=str(robot), filter="ekf-uk", engine="compiled"))
+
+
+def test_calibrate_fits_the_pulley_radii_against_a_tracker(pulley_log, tmp_path):
+    """A nominal file with 25 mm pulleys (l0 at home from them), the log made with 30 mm: with a tracker (100 Hz,
+    0.1 mm noise, the robot's frame) ``--fit pulley_radius,l0`` recovers the radii and l0 to 0.15 mm."""
+    from cdpr_cli.ingest import read_log
+    from cdpr_cli.ingest.reference import ReferenceOptions
+    from cdpr_cli.jobs.calibrate import CalibrateConfig
+    from cdpr_cli.jobs.calibrate import run as calibrate
+    from cdpr_cli.jobs.reference_eval import ReferenceConfig
+
+    log_path, robot_path = pulley_log
+    log = read_log(log_path)
+    t = np.arange(log.t[0], log.t[-1], 0.01)
+    p = np.column_stack([np.interp(t, log.t, log.truth.p[:, c]) for c in range(3)])
+    p += np.random.default_rng(7).normal(0.0, 1e-4, p.shape)
+    tracker = tmp_path / "tracker.csv"
+    np.savetxt(tracker, np.column_stack([t, p]), delimiter=",", header="t,x,y,z", comments="", fmt="%.9f")
+    nominal = pulley_toml(tmp_path, radius=0.025, name="nominal.toml")
+    ref = ReferenceConfig(path=str(tracker), options=ReferenceOptions(), align=False)
+    res = calibrate(CalibrateConfig(logs=(str(log_path),), out=str(tmp_path / "cal.toml"), robot=str(nominal),
+                                    fit=("pulley_radius", "l0"), reference=ref, plot=False))
+    truth = load_robot(robot_path)
+    assert np.abs(res.robot.pulleys.radius - RADIUS).max() < 1.5e-4, res.robot.pulleys.radius
+    assert np.abs(res.robot.l0 - truth.l0).max() < 1.5e-4, res.robot.l0 - truth.l0
+    np.testing.assert_array_equal(load_robot(tmp_path / "cal.toml").pulleys.radius, res.robot.pulleys.radius)
+
+
+def test_calibrate_refuses_pulley_radius_without_pulleys(pulley_log, tmp_path):
+    from cdpr_cli.jobs.calibrate import CalibrateConfig
+    from cdpr_cli.jobs.calibrate import run as calibrate
+
+    with pytest.raises(ConfigError, match=r"--fit: pulley_radius: cable 1 of robot 'paper-cspr' has no pulley"):
+        calibrate(CalibrateConfig(logs=(str(pulley_log[0]),), out=str(tmp_path / "cal.toml"), fit=("pulley_radius",),
+                                  plot=False))

@@ -304,8 +304,9 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
 
     and τ_m enters b through f_{3+m} = τ_m − c_m θ̇_m: J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m}.
     Both NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
-    length), where λ is a least-squares solution whose derivative these are not. With pulleys (whose Φ_q has
-    second derivatives the list above does not hold) both by forward differences of :func:`_tension`.
+    length), where λ is a least-squares solution whose derivative these are not. With pulleys the θ, θ̇ and τ
+    columns are the same (Φ_q's θ block is), the ṗ columns db = 2 Φ̇_q's p block (the 4 ṗ above), and the p columns
+    by central differences of b − G λ at fixed λ (:func:`_pulley_position_columns`).
     """
     n, s = robot.n, robot.s
     qd, q = x[:s], x[s:2 * s]
@@ -323,15 +324,18 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
         return nan
     if not np.sqrt(np.sum(G * G) * np.sum(Ginv * Ginv)) < TENSION_COND_MAX:
         return nan
-    if robot.pulleys is not None:
-        return _forward_differences(lambda v: _tension(robot, np.concatenate([v, x[2 * s:]]), tau), x[:2 * s]), \
-            _forward_differences(lambda v: _tension(robot, x, v), np.asarray(tau, dtype=float))
-    lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
     i = np.arange(n)
     B = np.zeros((n, 2 * s))
-    B[:, :3] = 4.0 * qd[:3]
+    if robot.pulleys is not None:
+        Pqd = phi_q_dot(robot, qd, q)
+        lam = Ginv @ (Pq @ (minv * f) + Pqd @ qd)
+        B[:, :3] = 2.0 * Pqd[:, :3]  # ∂(Φ̇_q q̇)/∂ṗ = 2 Φ̇_q's p block (4 ṗ without pulleys)
+        B[:, s:s + 3] = _pulley_position_columns(robot, q, qd, f, lam, minv)
+    else:
+        lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
+        B[:, :3] = 4.0 * qd[:3]
+        B[:, s:s + 3] = 2.0 * minv[:3] * f[:3] - 4.0 * minv[:3] * (d.T @ lam + d * lam.sum())
     B[i, 3 + i] = 2.0 * r * l * mt * robot.viscous_friction - 4.0 * r**2 * qd[3:]
-    B[:, s:s + 3] = 2.0 * minv[:3] * f[:3] - 4.0 * minv[:3] * (d.T @ lam + d * lam.sum())
     B[i, s + 3 + i] = -2.0 * r**2 * mt * f[3:] - 8.0 * r**3 * l * mt * lam
     GL = 2.0 * l[:, None] * Ginv
     J = GL @ B
@@ -339,16 +343,17 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
     return J, GL * (-2.0 * r * l * mt)
 
 
-def _forward_differences(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
-    """∂fun/∂x by forward differences, steps 1e-7 · max(1, |x_j|) (a σ's Jacobian: relative error ~1e-7)."""
-    base = fun(x)
-    cols = []
-    for j in range(x.size):
-        h = 1e-7 * max(1.0, abs(float(x[j])))
-        e = np.zeros(x.size)
-        e[j] = h
-        cols.append((fun(x + e) - base) / h)
-    return np.column_stack(cols)
+def _pulley_position_columns(robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray, lam: np.ndarray,
+                             minv: np.ndarray) -> np.ndarray:
+    """∂(b − G λ)/∂p (n × 3) at fixed λ and f for a robot with pulleys, by central differences (steps 1e-6 m): the
+    p columns of :func:`tension_jacobians`, whose closed form would need the pulley length's third derivatives."""
+    def g(p: np.ndarray) -> np.ndarray:
+        qq = np.concatenate([p, q[3:]])
+        Pq = phi_q(robot, qq)
+        return Pq @ (minv * f) + phi_q_dot(robot, qd, qq) @ qd - (Pq * minv) @ (Pq.T @ lam)
+
+    h = 1e-6
+    return np.column_stack([(g(q[:3] + h * e) - g(q[:3] - h * e)) / (2.0 * h) for e in np.eye(3)])
 
 
 def tension_sigma(robot: Robot, x: np.ndarray, tau: np.ndarray, P: np.ndarray,
