@@ -28,7 +28,7 @@ Everything is vectorised: positions p (..., 3) give lengths (..., n) and directi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,6 +40,7 @@ class Pulleys:
 
     radius: np.ndarray
     axis: np.ndarray
+    perp: np.ndarray = field(init=False, repr=False)  # (n, 3) a unit vector ⟂ k: the swivel direction on the axis
 
     def __post_init__(self) -> None:
         r = np.array(self.radius, dtype=float).reshape(-1)
@@ -53,7 +54,7 @@ class Pulleys:
         perp = np.cross(k, ref)
         perp /= np.linalg.norm(perp, axis=1)[:, None]
         perp.setflags(write=False)
-        object.__setattr__(self, "_perp", perp)
+        object.__setattr__(self, "perp", perp)
 
     @property
     def n(self) -> int:
@@ -110,7 +111,7 @@ def pulley_state(exit_points: np.ndarray, pulleys: Pulleys, p: np.ndarray) -> Pu
     bp = b - w[..., None] * k
     h = np.sqrt(np.sum(bp * bp, axis=-1))
     on_axis = h == 0.0
-    e_u = np.where(on_axis[..., None], pulleys._perp, bp / np.where(on_axis, 1.0, h)[..., None])
+    e_u = np.where(on_axis[..., None], pulleys.perp, bp / np.where(on_axis, 1.0, h)[..., None])
     m_u = h - r
     free = np.sqrt(np.maximum(m_u * m_u + w * w - r * r, 0.0))
     phi = np.arctan2(w, m_u) - np.arctan2(free, r)

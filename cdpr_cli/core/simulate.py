@@ -177,7 +177,7 @@ class Plant:
         (:func:`cdpr_cli.core.pulleys.scalar_cable`), then the same M̄ p̈ = f̄."""
         pul = self.robot.pulleys
         geo = [(*map(float, self.robot.exit_points[i]), *map(float, pul.axis[i]), float(pul.radius[i]),
-                tuple(map(float, pul._perp[i]))) for i in range(self.robot.n)]
+                tuple(map(float, pul.perp[i]))) for i in range(self.robot.n)]
         cab = [(g, *c[3:], float(t)) for g, c, t in zip(geo, self._cables, tau, strict=True)]
         mass, mg = float(self.robot.mass), float(self.robot.mass * self.robot.gravity)
         ieps = 1.0 / self.friction.epsilon
