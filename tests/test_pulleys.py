@@ -128,6 +128,34 @@ def test_tension_jacobians_match_central_differences(tmp_path):
     np.testing.assert_allclose(Jt, fd, rtol=1e-6, atol=1e-6)
 
 
+def test_simulator_right_hand_side_is_the_projection_model(tmp_path):
+    """The simulator's scalar RK4 right-hand side, its vectorised accelerations and the projection formulation
+    agree for the pulley robot (Coulomb friction with ripple on); the consistent state is on Φ = 0, Φ̇ = 0 and the
+    accelerations keep it there (Φ̈ = 0)."""
+    from cdpr_cli.core.formulations import Projection
+    from cdpr_cli.core.simulate import MotorFriction, Plant
+
+    robot = load_robot(pulley_toml(tmp_path))
+    fr = MotorFriction.of(robot, True)
+    plant = Plant(robot, fr)
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        p, v = robot.home + rng.normal(0, 0.2, 3), rng.normal(0, 0.5, 3)
+        tau = rng.normal(-0.5, 0.3, robot.n)
+        q, qd = model.consistent_state(robot, p, v)
+        np.testing.assert_allclose(model.phi(robot, q), 0.0, atol=1e-13)
+        np.testing.assert_allclose(model.phi_q(robot, q) @ qd, 0.0, atol=1e-13)
+        f = model.generalized_forces(robot, qd, tau)
+        f[3:] -= fr.torque(q[3:], qd[3:]) - robot.viscous_friction * qd[3:]
+        qdd, _ = Projection().accelerations(robot, q, qd, f)
+        pdd, thdd, _ = plant.accelerations(p, v, tau)
+        np.testing.assert_allclose(pdd[0], qdd[:3], rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(thdd[0], qdd[3:], rtol=1e-11, atol=1e-9)
+        np.testing.assert_allclose(plant.rhs(tau)(*p, *v), pdd[0], rtol=1e-12, atol=1e-12)
+        # Φ̈ = 0: the accelerations keep the cable lengths on the manifold (Φ_q q̈ + Φ̇_q q̇ = 0)
+        np.testing.assert_allclose(model.phi_q(robot, q) @ qdd + model.phi_q_dot(robot, qd, q) @ qd, 0.0, atol=1e-9)
+
+
 def test_forward_kinematics_inverts_the_pulley_lengths(tmp_path):
     robot = load_robot(pulley_toml(tmp_path))
     p = robot.home + np.random.default_rng(5).uniform(-0.4, 0.4, (50, 3))
