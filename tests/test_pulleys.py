@@ -291,3 +291,20 @@ def test_calibrate_refuses_pulley_radius_without_pulleys(pulley_log, tmp_path):
     with pytest.raises(ConfigError, match=r"--fit: pulley_radius: cable 1 of robot 'paper-cspr' has no pulley"):
         calibrate(CalibrateConfig(logs=(str(pulley_log[0]),), out=str(tmp_path / "cal.toml"), fit=("pulley_radius",),
                                   plot=False))
+
+
+def test_many_runs_of_a_pulley_robot_build_no_compiled_kernels(tmp_path, monkeypatch):
+    """A batch or sweep over a pulley robot runs on numpy: the compiled kernels are not built for it up front."""
+    from cdpr_cli.core import ekf_fast
+    from cdpr_cli.jobs.estimate import build_kernels_once
+
+    built: list[bool] = []
+    monkeypatch.setattr(ekf_fast, "available", lambda: True)
+    monkeypatch.setattr(ekf_fast, "compiled_for", lambda smoother: False)
+    monkeypatch.setattr(ekf_fast, "build", lambda smoother: built.append(smoother))
+    robot = str(pulley_toml(tmp_path))
+    build_kernels_once([EstimateConfig(log="a.mcap", robot=robot), EstimateConfig(log="b.mcap", robot=robot)],
+                       lambda note: None)
+    assert built == []
+    build_kernels_once([EstimateConfig(log="a.mcap"), EstimateConfig(log="b.mcap")], lambda note: None)
+    assert built == [False]

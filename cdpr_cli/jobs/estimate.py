@@ -114,6 +114,16 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     return EstimateRun(cfg, prep.robot, prep.log, res, meas.metrics(), table, prep.band, prep.warnings)
 
 
+def _has_pulleys(robot: str | None) -> bool:
+    """Whether the robot file has pulleys, which the compiled kernels do not model (its errors are the run's)."""
+    from cdpr_cli.config import load_robot
+
+    try:
+        return load_robot(robot).pulleys is not None
+    except ConfigError:
+        return False
+
+
 def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], None], runs: int | None = None) -> None:
     """Before many runs (``runs``, default one per config: a batch, a sweep, a tune fit's filter runs), build the
     compiled kernels here, once, when a run may take them and they are not yet built for this machine: each run
@@ -121,7 +131,15 @@ def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], Non
     which then runs where it is said (``note``) instead of silently in the first worker."""
     from cdpr_cli.core import ekf_fast, estimators
 
-    wanted = [c for c in cfgs if estimators.may_compile(estimators.filter_kind(c.filter), c.engine)]
+    pulleys: dict[str | None, bool] = {}  # per robot file, read once
+
+    def fixed_exits(robot: str | None) -> bool:
+        if robot not in pulleys:
+            pulleys[robot] = _has_pulleys(robot)
+        return not pulleys[robot]
+
+    wanted = [c for c in cfgs if estimators.may_compile(estimators.filter_kind(c.filter), c.engine)
+              and fixed_exits(c.robot)]
     if (len(cfgs) if runs is None else runs) < 2 or not wanted or not ekf_fast.available():
         return
     smoothed = any(estimators.smoothed(c.smoother) for c in wanted)
