@@ -304,7 +304,9 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
 
     and τ_m enters b through f_{3+m} = τ_m − c_m θ̇_m: J_τ[i, m] = 2 l_i (G⁻¹)_{im} (−2 r_m l_m) m_{3+m}.
     Both NaN where G is too ill-conditioned for an LU solve (κ_F ≥ :data:`TENSION_COND_MAX`: a cable of zero
-    length), where λ is a least-squares solution whose derivative these are not.
+    length), where λ is a least-squares solution whose derivative these are not. With pulleys the θ, θ̇ and τ
+    columns are the same (Φ_q's θ block is), the ṗ columns db = 2 Φ̇_q's p block (the 4 ṗ above), and the p columns
+    by central differences of b − G λ at fixed λ (:func:`_pulley_position_columns`).
     """
     n, s = robot.n, robot.s
     qd, q = x[:s], x[s:2 * s]
@@ -322,17 +324,36 @@ def tension_jacobians(robot: Robot, x: np.ndarray, tau: np.ndarray) -> tuple[np.
         return nan
     if not np.sqrt(np.sum(G * G) * np.sum(Ginv * Ginv)) < TENSION_COND_MAX:
         return nan
-    lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
     i = np.arange(n)
     B = np.zeros((n, 2 * s))
-    B[:, :3] = 4.0 * qd[:3]
+    if robot.pulleys is not None:
+        Pqd = phi_q_dot(robot, qd, q)
+        lam = Ginv @ (Pq @ (minv * f) + Pqd @ qd)
+        B[:, :3] = 2.0 * Pqd[:, :3]  # ∂(Φ̇_q q̇)/∂ṗ = 2 Φ̇_q's p block (4 ṗ without pulleys)
+        B[:, s:s + 3] = _pulley_position_columns(robot, q, qd, f, lam, minv)
+    else:
+        lam = Ginv @ (Pq @ (minv * f) + phi_q_dot(robot, qd) @ qd)
+        B[:, :3] = 4.0 * qd[:3]
+        B[:, s:s + 3] = 2.0 * minv[:3] * f[:3] - 4.0 * minv[:3] * (d.T @ lam + d * lam.sum())
     B[i, 3 + i] = 2.0 * r * l * mt * robot.viscous_friction - 4.0 * r**2 * qd[3:]
-    B[:, s:s + 3] = 2.0 * minv[:3] * f[:3] - 4.0 * minv[:3] * (d.T @ lam + d * lam.sum())
     B[i, s + 3 + i] = -2.0 * r**2 * mt * f[3:] - 8.0 * r**3 * l * mt * lam
     GL = 2.0 * l[:, None] * Ginv
     J = GL @ B
     J[i, s + 3 + i] += 2.0 * r * lam
     return J, GL * (-2.0 * r * l * mt)
+
+
+def _pulley_position_columns(robot: Robot, q: np.ndarray, qd: np.ndarray, f: np.ndarray, lam: np.ndarray,
+                             minv: np.ndarray) -> np.ndarray:
+    """∂(b − G λ)/∂p (n × 3) at fixed λ and f for a robot with pulleys, by central differences (steps 1e-6 m): the
+    p columns of :func:`tension_jacobians`, whose closed form would need the pulley length's third derivatives."""
+    def g(p: np.ndarray) -> np.ndarray:
+        qq = np.concatenate([p, q[3:]])
+        Pq = phi_q(robot, qq)
+        return Pq @ (minv * f) + phi_q_dot(robot, qd, qq) @ qd - (Pq * minv) @ (Pq.T @ lam)
+
+    h = 1e-6
+    return np.column_stack([(g(q[:3] + h * e) - g(q[:3] - h * e)) / (2.0 * h) for e in np.eye(3)])
 
 
 def tension_sigma(robot: Robot, x: np.ndarray, tau: np.ndarray, P: np.ndarray,
@@ -605,7 +626,7 @@ def constraint_residual(robot: Robot, x: np.ndarray) -> tuple[np.ndarray, np.nda
     H = np.zeros((2 * n, x.size))  # a disturbance's columns are zero: the constraints do not involve d
     H[:n, s:2 * s] = Pq
     H[n:, :s] = Pq
-    H[n:, s:2 * s] = phi_q_dot(robot, qd)
+    H[n:, s:2 * s] = phi_q_dot(robot, qd, q)
     return np.concatenate([phi(robot, q), Pq @ qd]), H
 
 
@@ -718,7 +739,7 @@ def constrain_step(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray
     if D is not None:
         s = robot.s
         _, H = constraint_residual(robot, x)
-        h_g = np.vstack([consider.phi_g(robot, x[s:2 * s]), consider.phi_dot_g(robot, x[:s])])
+        h_g = np.vstack([consider.phi_g(robot, x[s:2 * s]), consider.phi_dot_g(robot, x[:s], x[s:2 * s])])
         D = consider.constrain_sensitivity(D, c.gain, H, h_g)
     return c.x, c.P, D
 
