@@ -309,6 +309,8 @@ def _variant(tmp_path, src: Path, old: str, new: str, count: int = 1) -> Path:
     (PLANAR, "exit_point = [0.0, 2.0, 0.0]", "exit_point = [0.0, 2.0, 0.5]", "cable[1].exit_point: z = 0.5 m"),
     (SPATIAL, "mass = 3.0", "mass = 3e6", "platform.mass"),
     (SPATIAL, 'kind = "spatial"', 'kind = "cubic"', "platform.kind"),
+    (SPATIAL, "attachment = [0.15, -0.15, 0.15]\n", "attachment = [0.15, -0.15, 0.15]\npulley = {radius = 0.03, "
+     "axis = [0.0, 0.0, 1.0]}\n", "cable[1].pulley: pulleys are not modelled on a rigid platform"),
 ])
 def test_bad_rigid_robot_files_are_refused_in_one_line(tmp_path, src, old, new, expect):
     with pytest.raises(ConfigError) as exc:
