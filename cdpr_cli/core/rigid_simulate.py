@@ -140,8 +140,9 @@ def rotating_line(start, end, rotation: float = math.radians(20.0), tilt: float 
 
 @dataclass(frozen=True, eq=False)
 class PlatformFrame:
-    """The robot's constants in 3-D for the vectorised algebra: levers b_i − c (n, 3), exits (n, 3), J' (3, 3),
-    gravity (3,), the DOF of the twist, and per-cable ρ, J, l0."""
+    """The robot's constants in 3-D for the vectorised algebra: levers b_i − c (n, 3), exits (n, 3), J' (3, 3;
+    planar: diag(1, 1, I_z), whose x, y entries the planar DOF never reach), gravity (3,), the DOF of the twist, and
+    per-cable ρ, J, l0."""
 
     lever: np.ndarray
     exits: np.ndarray
