@@ -148,6 +148,10 @@ def rigid_robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>") 
         raise ConfigError(f"{mass:g} {unit} is not a plausible value (expected {lo:g} to {hi:g} {unit})", path=path,
                           where="platform.mass", hint="SI units: kg")
     cables = doc["cable"]
+    with_pulley = [i for i, c in enumerate(cables, start=1) if "pulley" in c]
+    if with_pulley:
+        raise ConfigError("pulleys are not modelled on a rigid platform yet: the cable would leave a fixed exit point",
+                          path=path, where=f"cable[{with_pulley[0]}].pulley", hint="give the fixed exit points")
     missing = [i for i, c in enumerate(cables, start=1) if "attachment" not in c]
     if missing:
         raise ConfigError("a cable of a rigid platform needs its attachment point", path=path,
