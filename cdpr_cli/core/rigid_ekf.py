@@ -1,0 +1,207 @@
+"""The extended Kalman filter and RTS smoother on a rigid platform's redundant coordinates (issue 25 item 2), numpy.
+
+State x = [q̇; q] (2s), q = [r; e; θ] (spatial) or [x; y; φ; θ] (planar), r the centre of mass
+(:mod:`cdpr_cli.core.rigid`). Each step is the point-mass filter's (:mod:`cdpr_cli.core.ekf`, the ``sensors``
+tuning) on the platform's model:
+
+* prediction, eq 33's forward Euler with the formulation's q̈ (:func:`cdpr_cli.core.rigid.dynamics`) under held
+  torques, the exact Jacobian of that step (:func:`transition_jacobian`), and Q = Γ Σ_τ Γᵀ with
+  Γ = ∂x_{k+1}/∂τ = [Δt ∂q̈/∂τ; 0]: the motors' torque uncertainty through the dynamics, so it moves the platform
+  only as the cables let it;
+* correction by the measured motors' angles (H selects θ_i), Joseph form. The constraints are kept by the
+  formulation's own stabilisation, not by pseudo-measurements: the point-mass filter's tight Φ(q) = 0 rows made
+  this one diverge within 0.5 s on the planar robot (NIS 10⁴), a linearised Φ of a turning platform being too
+  crude at 1e-14 m⁴;
+* the RTS smoother on the stored predictions (Rauch, Tung & Striebel 1965).
+
+The pose of the platform frame and its σ come from :func:`pose_of_state` and its Jacobian: orientation σ in the
+tangent space (a world rotation vector, 3 dof; planar: φ).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdpr_cli.core import rigid as rg
+from cdpr_cli.core.rigid_kinematics import quat_log, quat_multiply, rotation_error
+
+
+@dataclass(frozen=True)
+class RigidTuning:
+    """The filter's noise: angle variances (n,) rad² and torque 1σ per motor held over a step (n,) N m."""
+
+    angle_var: np.ndarray
+    torque_sigma: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class RigidEstimate:
+    """Filter output, one row per sample: posterior x (N, 2s) and P (N, 2s, 2s), NIS of the angle correction;
+    with the smoother, x_smooth and P_smooth."""
+
+    t: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+    x_smooth: np.ndarray | None = None
+    P_smooth: np.ndarray | None = None
+
+
+def _forces(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    s = robot.s
+    qd, q = x[:s], x[s:2 * s]
+    return qd, q, rg.generalized_forces(robot, q, qd, tau)
+
+
+def transition(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, dt: float):
+    """Eq 33: x → [q̇ + Δt q̈; q + Δt q̇] under held torques ``tau``, and the formulation's Dynamics at x."""
+    qd, q, f = _forces(robot, x, tau)
+    dyn = rg.dynamics(form, robot, q, qd, f)
+    return np.concatenate([qd + dt * dyn.qdd, q + dt * qd]), dyn
+
+
+def torque_gain(robot: rg.RigidRobot, form, x: np.ndarray, qdd: np.ndarray, dt: float) -> np.ndarray:
+    """Γ = ∂x_{k+1}/∂τ (2s × n): Δt ∂q̈/∂τ on the velocities (q̈ is affine in the forces, so one difference a
+    motor is exact), 0 on the positions."""
+    s, n = robot.s, robot.n
+    qd, q, f = _forces(robot, x, np.zeros(n))
+    out = np.zeros((2 * s, n))
+    for i in range(n):
+        g = f.copy()
+        g[s - n + i] += 1.0
+        out[:s, i] = dt * (rg.dynamics(form, robot, q, qd, g).qdd - qdd)
+    return out
+
+
+def _joseph(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray):
+    """x⁺ = x + K r, P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ with K = P Hᵀ S⁻¹, S = H P Hᵀ + R; and r S⁻¹ r."""
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
+    IKH = np.eye(P.shape[0]) - K @ H
+    return x + K @ r, IKH @ P @ IKH.T + K @ R @ K.T, float(r @ np.linalg.solve(S, r))
+
+
+def transition_jacobian(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, dt: float,
+                        x_next: np.ndarray) -> np.ndarray:
+    """A = ∂x_{k+1}/∂x_k of :func:`transition` (``x_next`` its value at x), the input held: [[I + Δt ∂q̈/∂q̇,
+    Δt ∂q̈/∂q], [Δt I, I]] with ∂q̈/∂x by forward differences (relative step 1e-7: ~1e-7 of A, far below what the
+    covariance needs). It carries ∂q̈/∂q (the constraints' stabilisation, gravity through the geometry), through
+    which the angles inform the platform's coordinates; eq 35's A_vv alone leaves P of r and e at its prior."""
+    s = robot.s
+    A = np.zeros((x.size, x.size))
+    A[s:, :s] = dt * np.eye(s)
+    A[s:, s:] = np.eye(s)
+    for j in range(x.size):
+        h = 1e-7 * max(1.0, abs(x[j]))
+        e = np.zeros(x.size)
+        e[j] = h
+        A[:s, j] = (transition(robot, form, x + e, tau, dt)[0][:s] - x_next[:s]) / h
+    return A
+
+
+def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: np.ndarray, tau: np.ndarray,
+        sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False) -> RigidEstimate:
+    """The filter over a log: angles ``theta`` (N, n) of which the (0-based) ``sensors`` are measured, torques
+    ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``."""
+    s, n, N = robot.s, robot.n, t.shape[0]
+    ns = 2 * s
+    sel = np.asarray(sensors, dtype=int)
+    Hz = np.zeros((sel.size, ns))
+    Hz[np.arange(sel.size), s + (s - n) + sel] = 1.0
+    Rz = np.diag(np.asarray(tuning.angle_var, float)[sel])
+    St = np.diag(np.asarray(tuning.torque_sigma, float) ** 2)
+    X, PP, nis = np.empty((N, ns)), np.empty((N, ns, ns)), np.full(N, np.nan)
+    Xp, Pp, Ad = (np.empty((N, ns)), np.empty((N, ns, ns)), np.empty((N, ns, ns))) if smooth else (None, None, None)
+    x, P = np.asarray(x0, float), np.asarray(P0, float)
+    X[0], PP[0] = x, P
+    for k in range(1, N):
+        dt = float(t[k] - t[k - 1])
+        xn, dyn = transition(robot, form, x, tau[k - 1], dt)
+        A = transition_jacobian(robot, form, x, tau[k - 1], dt, xn)
+        G = torque_gain(robot, form, x, dyn.qdd, dt)
+        x, P = xn, A @ P @ A.T + G @ St @ G.T
+        if smooth:
+            Xp[k], Pp[k], Ad[k] = x, P, A
+        z = theta[k, sel]
+        ok = np.isfinite(z)
+        if ok.any():
+            x, P, nis[k] = _joseph(x, P, Hz[ok], z[ok] - x[s + (s - n) + sel[ok]], Rz[np.ix_(ok, ok)])
+        P = 0.5 * (P + P.T)
+        X[k], PP[k] = x, P
+    if not smooth:
+        return RigidEstimate(t, X, PP, nis)
+    Xs, Ps = X.copy(), PP.copy()
+    for k in range(N - 2, -1, -1):
+        # C = P_k A_{k+1}ᵀ (P⁻_{k+1})⁺: the constraints' stabilisation leaves P⁻ singular along Φ's directions
+        C = PP[k] @ Ad[k + 1].T @ np.linalg.pinv(Pp[k + 1], rcond=1e-12, hermitian=True)
+        Xs[k] = X[k] + C @ (Xs[k + 1] - Xp[k + 1])
+        Ps[k] = PP[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
+    return RigidEstimate(t, X, PP, nis, Xs, Ps)
+
+
+def pose_of_state(robot: rg.RigidRobot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(position, orientation (4,) or [φ], velocity, angular velocity) of the platform frame at state x."""
+    s = robot.s
+    pose = rg.pose_of(robot, x[s:2 * s], x[:s])
+    e = np.asarray(pose.orientation, float)
+    if robot.kind == "spatial":
+        e = e / np.linalg.norm(e)
+    return pose.position, e, pose.velocity, np.asarray(pose.angular_velocity, float).reshape(-1)
+
+
+def _tangent(robot: rg.RigidRobot, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """[p; δφ; v; ω] at x, δφ the rotation from ``ref`` to x's orientation (world rotation vector, or Δφ)."""
+    p, e, v, w = pose_of_state(robot, x)
+    if robot.kind == "spatial":
+        d = quat_log(quat_multiply(e, ref * np.array([1.0, -1.0, -1.0, -1.0])))
+    else:
+        d = e - ref
+        w = w[-1:]
+    return np.concatenate([p, d, v, w])
+
+
+def pose_sigma(robot: rg.RigidRobot, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The platform pose and twist ``[p; δφ (0 here); v; ω]`` at x and their covariance J P Jᵀ (J by central
+    differences of :func:`_tangent`): orientation uncertainty in the tangent space."""
+    ref = pose_of_state(robot, x)[1]
+    y0 = _tangent(robot, x, ref)
+    J = np.empty((y0.size, x.size))
+    for j in range(x.size):
+        h = 1e-7 * max(1.0, abs(x[j]))
+        e = np.zeros(x.size)
+        e[j] = h
+        J[:, j] = (_tangent(robot, x + e, ref) - _tangent(robot, x - e, ref)) / (2 * h)
+    return y0, J @ P @ J.T
+
+
+def at_sample_times(robot: rg.RigidRobot, form, t: np.ndarray, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """States (N, 2s) with each velocity at its sample's time: eq 33's forward Euler moves q by Δt q̇_k over the step
+    after t_k, so q̇_k is the velocity at t_k + Δt/2 (docs/tuning-and-consistency.md); v(t_k) = q̇_k − (Δt_k/2) q̈(x_k)
+    with the model's q̈ under the step's torque, the last sample taking the step before it."""
+    s = robot.s
+    dts = np.diff(t)
+    h = np.append(dts, dts[-1:]) if dts.size else np.zeros(1)
+    out = X.copy()
+    for k in range(X.shape[0]):
+        qd, q, f = _forces(robot, X[k], tau[k])
+        out[k, :s] = qd - 0.5 * h[k] * rg.dynamics(form, robot, q, qd, f).qdd
+    return out
+
+
+def pose_errors(robot: rg.RigidRobot, X: np.ndarray, P: np.ndarray, position: np.ndarray, rotation: np.ndarray,
+                velocity: np.ndarray, angular_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample, [p; δφ; v; ω] of the states X (N, 2s) less a truth, and their 1σ from P (N, 2s, 2s): δφ the rotation
+    from the true orientation (Euler parameters (N, 4), or φ (N, 1)) to the estimate's, a tangent-space vector;
+    positions and velocities (N, dim); angular velocities (N, 3) world (planar: (N, 1))."""
+    d = robot.platform.dim
+    E, S = [], []
+    for k in range(X.shape[0]):
+        y, C = pose_sigma(robot, X[k], P[k])
+        dphi = rotation_error(pose_of_state(robot, X[k])[1], rotation[k])
+        r = dphi.size
+        E.append(np.concatenate([y[:d] - position[k], dphi, y[d + r:2 * d + r] - velocity[k],
+                                 y[2 * d + r:] - angular_velocity[k]]))
+        S.append(np.sqrt(np.maximum(np.diag(C), 0.0)))
+    return np.array(E), np.array(S)
