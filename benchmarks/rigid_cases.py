@@ -1,0 +1,90 @@
+"""Rigid platforms against the simulator's truth: the EKF and RTS smoother of cdpr_cli.core.rigid_ekf beside the
+all-cable forward kinematics, per formulation, on the planar 4-cable robot (a line with a 15° turn) and the spatial
+8-cable fully constrained frame (a circle with a 10° tilt), 1024-line encoders (4x decoding) at 500 Hz.
+
+Prints, per case and axis group, the RMS error as a fraction of the all-cable FK's (position, orientation; the
+velocities in mm/s and mrad/s, at the samples' times) and the 2σ coverage, and the filter's time a step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli.core import rigid as rg
+from cdpr_cli.core import rigid_ekf as rekf
+from cdpr_cli.core import rigid_kinematics as rk
+from cdpr_cli.core import rigid_simulate as rs
+from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.sensors import Encoder, TorqueSensor
+from cdpr_cli.core.simulate import SimulationSettings
+from cdpr_cli.rigid_config import load_any_robot
+
+ROBOTS = Path(__file__).resolve().parents[1] / "tests" / "data" / "robots"
+PPR, RATE = 1024, 500.0
+
+
+def case(kind: str, form_name: str) -> dict:
+    robot = load_any_robot(ROBOTS / ("spatial8.toml" if kind == "spatial" else "planar4.toml"))
+    h = robot.cables.home
+    traj = (rs.tilted_circle(h, radius=0.2, tilt=math.radians(10), duration=1.5, approach=0.5, rest=0.1)
+            if kind == "spatial" else
+            rs.rotating_line(h - [0.2, 0.1, 0.0], h + [0.2, 0.1, 0.0], rotation=math.radians(15), duration=1.0,
+                             rest=0.1))
+    sim = rs.simulate_rigid(robot, traj, Encoder(ppr=PPR), TorqueSensor(), np.random.default_rng(0),
+                            SimulationSettings(rate=RATE, max_substep=1e-3, friction=False))
+    form = {"uk": UdwadiaKalaba(chi=RATE / 2, phi=RATE / 2), "ukp": UdwadiaKalabaPhohomsiri(chi=RATE / 2, phi=RATE / 2),
+            "p": Penalty()}[form_name]
+    n, s, d = robot.n, robot.s, robot.platform.dim
+    step = 2 * np.pi / (4 * PPR)
+    tuning = rekf.RigidTuning(angle_var=np.full(n, step**2 / 12), torque_sigma=np.full(n, 0.01))
+    fk = rk.solve(robot, robot.cables.cable_lengths(sim.theta_measured))
+    pos = np.zeros(3)
+    pos[:d] = fk.position[0]
+    q0, qd0 = rg.consistent_state(robot, rg.Pose(position=pos, orientation=fk.rotation[0]))
+    P0 = np.diag(np.r_[np.full(s, 1e-4), np.full(s, 1e-6)])
+    t0 = time.process_time()
+    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, tuple(range(n)),
+                   np.concatenate([qd0, q0]), P0, smooth=True)
+    cpu = time.process_time() - t0
+    rot = sim.quaternion if kind == "spatial" else 2.0 * np.arctan2(sim.quaternion[:, 3:4], sim.quaternion[:, :1])
+    w = sim.angular_velocity if kind == "spatial" else sim.angular_velocity[:, 2:]
+    fk_rms = np.r_[np.sqrt(np.mean((fk.position - sim.position[:, :d]) ** 2, axis=0)),
+                   np.sqrt(np.mean(rk.rotation_error(fk.rotation, rot) ** 2, axis=0))]
+    out = {"kind": kind, "form": form_name, "n": len(sim.t), "us_per_step": cpu / (len(sim.t) - 1) * 1e6}
+    for name, X, P in (("filter", est.x, est.P), ("smoother", est.x_smooth, est.P_smooth)):
+        E, S = rekf.pose_errors(robot, rekf.at_sample_times(robot, form, sim.t, X, sim.torque), P,
+                                sim.position[:, :d], rot, sim.velocity[:, :d], w)
+        rms = np.sqrt(np.mean(E**2, axis=0))
+        k = fk_rms.size
+        out[name] = {"ratio": rms[:k] / fk_rms, "twist_rms": rms[k:] * 1e3,
+                     "coverage": np.mean(np.abs(E) <= 2 * S, axis=0)}
+    out["fk_rms"] = fk_rms * 1e3
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default="planar:uk,planar:ukp,planar:p,spatial:uk,spatial:ukp",
+                    help="comma-separated kind:formulation pairs")
+    args = ap.parse_args()
+    print(f"rigid_cases, {RATE:g} Hz, {PPR}-line encoders; load {os.getloadavg()[0]:.2f}")
+    f = lambda a: " / ".join(f"{v:.2f}" for v in a)  # noqa: E731
+    for spec in args.cases.split(","):
+        kind, form = spec.split(":")
+        r = case(kind, form)
+        print(f"{kind} {form.upper()} ({r['n']} samples, {r['us_per_step']:.0f} µs a step): FK RMS (mm, mrad) "
+              f"{f(r['fk_rms'])}")
+        for name in ("filter", "smoother"):
+            x = r[name]
+            print(f"  {name:8s} RMS / FK's {f(x['ratio'])}; twist RMS (mm/s, mrad/s) {f(x['twist_rms'])}; "
+                  f"2σ coverage {f(x['coverage'])}")
+
+
+if __name__ == "__main__":
+    main()
