@@ -55,7 +55,7 @@ def case(kind: str, form_name: str) -> dict:
     rot = sim.quaternion if kind == "spatial" else 2.0 * np.arctan2(sim.quaternion[:, 3:4], sim.quaternion[:, :1])
     w = sim.angular_velocity if kind == "spatial" else sim.angular_velocity[:, 2:]
     fk_rms = np.r_[np.sqrt(np.mean((fk.position - sim.position[:, :d]) ** 2, axis=0)),
-                   np.sqrt(np.mean(rk.rotation_error(fk.rotation, rot) ** 2, axis=0))]
+                   np.sqrt(np.mean(rg.rotation_error(fk.rotation, rot) ** 2, axis=0))]
     out = {"kind": kind, "form": form_name, "n": len(sim.t), "us_per_step": cpu / (len(sim.t) - 1) * 1e6}
     for name, X, P in (("filter", est.x, est.P), ("smoother", est.x_smooth, est.P_smooth)):
         E, S = rekf.pose_errors(robot, rekf.at_sample_times(robot, form, sim.t, X, sim.torque), P,

@@ -57,7 +57,7 @@ def _run(kind: str, form_name: str, duration: float, samples: int | None = None)
         out[name] = _errors(robot, sim, rekf.at_sample_times(robot, form, sim.t, X, sim.torque), P)
     d = robot.platform.dim
     out["fk"] = (np.sqrt(np.mean((fk.position - sim.position[:, :d])[SKIP:] ** 2, axis=0)),
-                 np.sqrt(np.mean(rk.rotation_error(fk.rotation, _truth_rot(robot, sim))[SKIP:] ** 2, axis=0)))
+                 np.sqrt(np.mean(rg.rotation_error(fk.rotation, _truth_rot(robot, sim))[SKIP:] ** 2, axis=0)))
     return robot, out
 
 

@@ -22,7 +22,7 @@ def _motion(robot: rg.RigidRobot, n: int = 4000, seconds: float = 8.0):
     if robot.kind == "spatial":
         p = p0 + np.column_stack([0.4 * np.cos(t), 0.3 * np.sin(t), 0.2 * np.sin(0.5 * t)])
         w = np.column_stack([0.2 * np.sin(t), 0.15 * np.cos(0.7 * t), 0.3 * np.sin(0.3 * t)])
-        return p, rk.quat_exp(w)
+        return p, rg.quat_exp(w)
     return p0 + np.column_stack([0.3 * np.cos(t), 0.2 * np.sin(t)]), (0.2 * np.sin(t))[:, None]
 
 
@@ -36,7 +36,7 @@ def test_exact_lengths_give_the_pose_back_along_a_log(robot):
     sol = rk.solve(robot, rk.lengths(robot, p, e))
     assert not sol.flagged.any()
     assert np.max(np.abs(sol.position - p)) < 1e-9
-    assert np.max(np.abs(rk.rotation_error(sol.rotation, e))) < 1e-9
+    assert np.max(np.abs(rg.rotation_error(sol.rotation, e))) < 1e-9
     for cables in rk.choose_schemes(robot).kept[1:5]:  # minimal schemes too: warm starts stay on the log's branch
         s = rk.solve(robot, rk.lengths(robot, p[::20], e[::20]), cables)
         assert not s.flagged.any() and np.max(np.abs(s.position - p[::20])) < 1e-9, s.name
@@ -58,14 +58,14 @@ def test_the_length_jacobian_is_the_derivative_of_the_lengths(robot):
 def test_rotation_helpers_agree_with_the_model():
     rng = np.random.default_rng(3)
     w = rng.normal(size=(50, 3))
-    e = rk.quat_exp(w)
+    e = rg.quat_exp(w)
     np.testing.assert_allclose(np.linalg.norm(e, axis=1), 1.0, atol=1e-15)
     for k in range(5):
-        np.testing.assert_allclose(rk.quat_to_matrix(e[k]), rg.rotation(e[k]), atol=1e-14)
+        np.testing.assert_allclose(rg.quat_to_matrix(e[k]), rg.rotation(e[k]), atol=1e-14)
     short = w * np.where(np.linalg.norm(w, axis=1) > np.pi, 0.0, 1.0)[:, None]  # log is the shorter way round
-    np.testing.assert_allclose(rk.quat_log(rk.quat_exp(short)), short, atol=1e-12)
-    np.testing.assert_allclose(rk.quat_to_matrix(rk.quat_multiply(e[0], e[1])),
-                               rk.quat_to_matrix(e[0]) @ rk.quat_to_matrix(e[1]), atol=1e-14)
+    np.testing.assert_allclose(rg.quat_log(rg.quat_exp(short)), short, atol=1e-12)
+    np.testing.assert_allclose(rg.quat_to_matrix(rg.quat_multiply(e[0], e[1])),
+                               rg.quat_to_matrix(e[0]) @ rg.quat_to_matrix(e[1]), atol=1e-14)
 
 
 def test_the_band_is_the_size_of_the_all_cable_error(robot):
@@ -81,7 +81,7 @@ def test_the_band_is_the_size_of_the_all_cable_error(robot):
     assert band.schemes[0] == schemes.names[0] and band.used.mean() > 0.99
     allc = sols[0]
     rms_p = np.sqrt(np.mean((allc.position - p) ** 2, axis=0))
-    rms_r = np.sqrt(np.mean(rk.rotation_error(allc.rotation, e) ** 2, axis=0))
+    rms_r = np.sqrt(np.mean(rg.rotation_error(allc.rotation, e) ** 2, axis=0))
     for sigma, rms in ((band.sigma_position, rms_p), (band.sigma_rotation, rms_r)):
         assert np.all(sigma <= 5 * rms) and np.all(sigma >= rms / 5), (sigma, rms)
     minimal = [np.sqrt(np.mean((s.position[~s.flagged] - p[~s.flagged]) ** 2)) for s in sols[1:]]
@@ -160,7 +160,7 @@ def test_fk_band_of_a_rigid_platform_end_to_end(path, tmp_path):
     assert (tmp_path / "fig" / "fk_band.png").stat().st_size > 10_000
     sol = rk.solve(robot, cab.cable_lengths(logged))
     rms_p = np.sqrt(np.mean((sol.position - p) ** 2, axis=0))
-    rms_r = np.sqrt(np.mean(rk.rotation_error(sol.rotation, e) ** 2, axis=0))
+    rms_r = np.sqrt(np.mean(rg.rotation_error(sol.rotation, e) ** 2, axis=0))
     for sig, rms in ((np.array([doc["sigma"][a] for a in axes]), rms_p),
                      (np.array([doc["sigma_rotation"][a] for a in rot_axes]), rms_r)):
         assert np.all(sig <= 5 * rms) and np.all(sig >= rms / 5), (sig, rms)

@@ -104,6 +104,58 @@ def rotation_derivative(e: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------------------
+# Euler parameters, batched (forward kinematics, the filter's tangent space)
+
+
+def quat_to_matrix(e: np.ndarray) -> np.ndarray:
+    """A(e) (..., 3, 3) of unit Euler parameters e (..., 4), scalar first (:func:`cdpr_cli.core.rigid.rotation`)."""
+    e0, x, y, z = (e[..., k] for k in range(4))
+    out = np.empty(e.shape[:-1] + (3, 3))
+    out[..., 0, 0] = e0 * e0 + x * x - y * y - z * z
+    out[..., 1, 1] = e0 * e0 - x * x + y * y - z * z
+    out[..., 2, 2] = e0 * e0 - x * x - y * y + z * z
+    out[..., 0, 1], out[..., 1, 0] = 2 * (x * y - e0 * z), 2 * (x * y + e0 * z)
+    out[..., 0, 2], out[..., 2, 0] = 2 * (x * z + e0 * y), 2 * (x * z - e0 * y)
+    out[..., 1, 2], out[..., 2, 1] = 2 * (y * z - e0 * x), 2 * (y * z + e0 * x)
+    return out
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product a ⊗ b (..., 4), scalar first: A(a ⊗ b) = A(a) A(b)."""
+    a0, av = a[..., :1], a[..., 1:]
+    b0, bv = b[..., :1], b[..., 1:]
+    return np.concatenate([a0 * b0 - np.sum(av * bv, axis=-1, keepdims=True),
+                           a0 * bv + b0 * av + np.cross(av, bv)], axis=-1)
+
+
+def quat_exp(w: np.ndarray) -> np.ndarray:
+    """Unit Euler parameters of the rotation by the rotation vector w (..., 3): [cos ½|w|, sin ½|w| w/|w|]."""
+    th = np.linalg.norm(w, axis=-1, keepdims=True)
+    half = 0.5 * th
+    k = np.where(th > 1e-12, np.sin(half) / np.where(th > 1e-12, th, 1.0), 0.5 - th * th / 48.0)
+    return np.concatenate([np.cos(half), k * w], axis=-1)
+
+
+def quat_log(e: np.ndarray) -> np.ndarray:
+    """The rotation vector (..., 3) of unit Euler parameters e (the shorter way round)."""
+    e = e * np.where(e[..., :1] < 0, -1.0, 1.0)
+    v = e[..., 1:]
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    th = 2.0 * np.arctan2(s, e[..., :1])
+    return v * np.where(s > 1e-12, th / np.where(s > 1e-12, s, 1.0), 2.0)
+
+
+def rotation_error(rot: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The rotation taking ``ref`` to ``rot`` (world frame): a rotation vector (..., 3) between Euler parameters
+    (..., 4), or Δφ wrapped to (−π, π] between planar angles (..., 1)."""
+    if rot.shape[-1] == 4:
+        conj = ref * np.array([1.0, -1.0, -1.0, -1.0])
+        return quat_log(quat_multiply(rot, conj))
+    return np.angle(np.exp(1j * (rot - ref)))
+
+
+
+# ---------------------------------------------------------------------------------------------------------------
 # Platform and robot
 
 

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdpr_cli.core import rigid as rg
-from cdpr_cli.core.rigid_kinematics import quat_log, quat_multiply, rotation_error
 
 
 @dataclass(frozen=True)
@@ -155,7 +154,7 @@ def _tangent(robot: rg.RigidRobot, x: np.ndarray, ref: np.ndarray) -> np.ndarray
     """[p; δφ; v; ω] at x, δφ the rotation from ``ref`` to x's orientation (world rotation vector, or Δφ)."""
     p, e, v, w = pose_of_state(robot, x)
     if robot.kind == "spatial":
-        d = quat_log(quat_multiply(e, ref * np.array([1.0, -1.0, -1.0, -1.0])))
+        d = rg.quat_log(rg.quat_multiply(e, ref * np.array([1.0, -1.0, -1.0, -1.0])))
     else:
         d = e - ref
         w = w[-1:]
@@ -199,7 +198,7 @@ def pose_errors(robot: rg.RigidRobot, X: np.ndarray, P: np.ndarray, position: np
     E, S = [], []
     for k in range(X.shape[0]):
         y, C = pose_sigma(robot, X[k], P[k])
-        dphi = rotation_error(pose_of_state(robot, X[k])[1], rotation[k])
+        dphi = rg.rotation_error(pose_of_state(robot, X[k])[1], rotation[k])
         r = dphi.size
         E.append(np.concatenate([y[:d] - position[k], dphi, y[d + r:2 * d + r] - velocity[k],
                                  y[2 * d + r:] - angular_velocity[k]]))

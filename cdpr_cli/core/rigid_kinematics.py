@@ -38,48 +38,6 @@ _CHUNK = 1 << 15
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# rotations, batched
-
-
-def quat_to_matrix(e: np.ndarray) -> np.ndarray:
-    """A(e) (..., 3, 3) of unit Euler parameters e (..., 4), scalar first (:func:`cdpr_cli.core.rigid.rotation`)."""
-    e0, x, y, z = (e[..., k] for k in range(4))
-    out = np.empty(e.shape[:-1] + (3, 3))
-    out[..., 0, 0] = e0 * e0 + x * x - y * y - z * z
-    out[..., 1, 1] = e0 * e0 - x * x + y * y - z * z
-    out[..., 2, 2] = e0 * e0 - x * x - y * y + z * z
-    out[..., 0, 1], out[..., 1, 0] = 2 * (x * y - e0 * z), 2 * (x * y + e0 * z)
-    out[..., 0, 2], out[..., 2, 0] = 2 * (x * z + e0 * y), 2 * (x * z - e0 * y)
-    out[..., 1, 2], out[..., 2, 1] = 2 * (y * z - e0 * x), 2 * (y * z + e0 * x)
-    return out
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The Hamilton product a ⊗ b (..., 4), scalar first: A(a ⊗ b) = A(a) A(b)."""
-    a0, av = a[..., :1], a[..., 1:]
-    b0, bv = b[..., :1], b[..., 1:]
-    return np.concatenate([a0 * b0 - np.sum(av * bv, axis=-1, keepdims=True),
-                           a0 * bv + b0 * av + np.cross(av, bv)], axis=-1)
-
-
-def quat_exp(w: np.ndarray) -> np.ndarray:
-    """Unit Euler parameters of the rotation by the rotation vector w (..., 3): [cos ½|w|, sin ½|w| w/|w|]."""
-    th = np.linalg.norm(w, axis=-1, keepdims=True)
-    half = 0.5 * th
-    k = np.where(th > 1e-12, np.sin(half) / np.where(th > 1e-12, th, 1.0), 0.5 - th * th / 48.0)
-    return np.concatenate([np.cos(half), k * w], axis=-1)
-
-
-def quat_log(e: np.ndarray) -> np.ndarray:
-    """The rotation vector (..., 3) of unit Euler parameters e (the shorter way round)."""
-    e = e * np.where(e[..., :1] < 0, -1.0, 1.0)
-    v = e[..., 1:]
-    s = np.linalg.norm(v, axis=-1, keepdims=True)
-    th = 2.0 * np.arctan2(s, e[..., :1])
-    return v * np.where(s > 1e-12, th / np.where(s > 1e-12, s, 1.0), 2.0)
-
-
-# ---------------------------------------------------------------------------------------------------------------
 # lengths and their Jacobian
 
 
@@ -87,7 +45,7 @@ def _rotated(robot: rg.RigidRobot, rot: np.ndarray) -> np.ndarray:
     """R b_i (..., n, dim) for rotation coordinates ``rot`` (..., 4) or (..., 1)."""
     b = robot.platform.attachments
     if robot.kind == "spatial":
-        return np.einsum("...jk,ik->...ij", quat_to_matrix(rot), b)
+        return np.einsum("...jk,ik->...ij", rg.quat_to_matrix(rot), b)
     c, s = np.cos(rot[..., 0])[..., None], np.sin(rot[..., 0])[..., None]
     return np.stack([c * b[:, 0] - s * b[:, 1], s * b[:, 0] + c * b[:, 1]], axis=-1)
 
@@ -119,7 +77,7 @@ def _retract(robot: rg.RigidRobot, position: np.ndarray, rot: np.ndarray, step: 
     dim = robot.platform.dim
     p = position + step[..., :dim]
     if robot.kind == "spatial":
-        e = quat_multiply(quat_exp(step[..., dim:]), rot)
+        e = rg.quat_multiply(rg.quat_exp(step[..., dim:]), rot)
         return p, e / np.linalg.norm(e, axis=-1, keepdims=True)
     return p, rot + step[..., dim:]
 
@@ -298,15 +256,6 @@ def choose_schemes(robot: rg.RigidRobot, position: np.ndarray | None = None, rot
     return RigidSchemes(tuple(kept), tuple(skipped), cond, float(max_condition))
 
 
-def rotation_error(rot: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """The rotation taking ``ref`` to ``rot`` (world frame): a rotation vector (..., 3) between Euler parameters
-    (..., 4), or Δφ wrapped to (−π, π] between planar angles (..., 1)."""
-    if rot.shape[-1] == 4:
-        conj = ref * np.array([1.0, -1.0, -1.0, -1.0])
-        return quat_log(quat_multiply(rot, conj))
-    return np.angle(np.exp(1j * (rot - ref)))
-
-
 @dataclass(frozen=True, eq=False)
 class PoseBand:
     """σ of the schemes about their mean per position axis (dim,) m and per rotation axis (3,) or (1,) rad, time
@@ -330,7 +279,7 @@ def pose_band(robot: rg.RigidRobot, solutions: list[PoseSolution], reference: in
     if not used.any():
         raise ValueError("every sample is flagged by at least one scheme: σ is undefined")
     pos = np.stack([s.position for s in solutions])
-    rot = np.stack([rotation_error(s.rotation, ref.rotation) for s in solutions])
+    rot = np.stack([rg.rotation_error(s.rotation, ref.rotation) for s in solutions])
     sp, sr = pos.std(axis=0), rot.std(axis=0)
     return PoseBand(np.mean(sp, axis=0, where=used[:, None]), np.mean(sr, axis=0, where=used[:, None]), sp, sr,
                     tuple(s.name for s in solutions), ref.name, used)
