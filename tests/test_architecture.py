@@ -33,7 +33,7 @@ def _hits(mods: set[str], forbidden: tuple[str, ...]) -> list[str]:
 CORE_FILES = sorted((PKG / "core").rglob("*.py"))
 
 
-@pytest.mark.parametrize("path", CORE_FILES, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", CORE_FILES, ids=lambda p: p.relative_to(PKG / "core").as_posix())
 def test_core_imports_nothing_but_numpy_scipy_and_core(path):
     assert not _hits(_imports(path), CORE_FORBIDDEN)
     # and no file I/O builtins in the core
@@ -46,7 +46,7 @@ def test_core_really_does_not_load_forbidden_modules():
     import subprocess
     import sys
 
-    mods = [f"cdpr_cli.core.{p.stem}" for p in CORE_FILES if p.stem != "__init__"]
+    mods = [_module_name(p) for p in CORE_FILES]
     code = (
         "import sys\n"
         + "".join(f"import {m}\n" for m in mods)
