@@ -4,7 +4,7 @@ bench_ekf's table and the reference of bench_ukf's.
 filterpy does the generic dense EKF algebra (F P Fᵀ + Q, S⁻¹ by ``linalg.inv``, Joseph update); cdpr
 supplies the model through filterpy's hooks: :meth:`CdprEKF.predict_x` applies our discrete
 transition (eqs 33–34) and ``F`` is our A_d (eq 35, or the exact central-difference Jacobian), both
-from :mod:`cdpr_cli.core.ekf`'s numpy functions; H is the selector of the observed motor angles (Hx,
+from :mod:`cdpr_cli.core.estimators.ekf`'s numpy functions; H is the selector of the observed motor angles (Hx,
 HJacobian). Every angle present, no gaps (the benchmark's logs have neither).
 """
 
@@ -13,8 +13,15 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from cdpr_cli.core.ekf import EstimateResult, FilterConfig, _tension, input_torques, transition, transition_jacobian
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.estimators.ekf import (
+    EstimateResult,
+    FilterConfig,
+    _tension,
+    input_torques,
+    transition,
+    transition_jacobian,
+)
+from cdpr_cli.core.mechanics.robot import Robot
 
 
 class CdprEKF(ExtendedKalmanFilter):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.core.calibrate import rotation
+from cdpr_cli.core.calibration.identify import rotation
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs import simulate as sim
 

@@ -1,4 +1,5 @@
-"""Cost of a stated ``[calibration]`` (the consider covariance, cdpr_cli.core.consider) in the compiled filter.
+"""Cost of a stated ``[calibration]`` (the consider covariance, cdpr_cli.core.estimators.consider) in the compiled
+filter.
 
     python benchmarks/bench_consider.py [--repeat 5] [--json PATH]
 
@@ -17,7 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import best_of, publish  # noqa: E402
 
-from cdpr_cli.core import ekf_fast  # noqa: E402
+from cdpr_cli.core.estimators import ekf_fast  # noqa: E402
 from cdpr_cli.jobs.estimate import EstimateConfig  # noqa: E402
 from cdpr_cli.jobs.prepare import prepare  # noqa: E402
 

@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli.config import load_robot, load_tuning
-from cdpr_cli.core import ekf_fast
-from cdpr_cli.core.ekf import FilterConfig, initial_state, run_filter
+from cdpr_cli.core.estimators import ekf_fast
+from cdpr_cli.core.estimators.ekf import FilterConfig, initial_state, run_filter
 from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.estimate import EstimateConfig
 from cdpr_cli.jobs.prepare import _initial_position, calibrated_angles, make_formulation
@@ -133,7 +133,7 @@ import json, sys, time
 t0 = time.perf_counter()
 sys.path.insert(0, {bench!r})
 import bench_ekf as b
-from cdpr_cli.core import ekf_fast
+from cdpr_cli.core.estimators import ekf_fast
 case = b.load_case(samples=200)
 robot, t, theta, effort, kind, p0 = case
 t1 = time.perf_counter()

@@ -11,7 +11,7 @@ Measures, each in a fresh process with an empty numba cache of its own (the chec
 * the README's first command (``cdpr estimate sample_logs/line_encoder.mcap --sensors 1,2,3``) as it runs now
   (``--engine auto``: numpy while the kernels are unbuilt) and with ``--engine compiled``, wall seconds.
 
-The break-even log length build / numpy step is what :data:`cdpr_cli.core.estimators.BUILD_BREAK_EVEN_STEPS`
+The break-even log length build / numpy step is what :data:`cdpr_cli.core.estimators.registry.BUILD_BREAK_EVEN_STEPS`
 stands for: below it the numpy filter finishes before the build would.
 """
 
@@ -29,14 +29,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import best_of, publish  # noqa: E402
 
-from cdpr_cli.core.estimators import BUILD_BREAK_EVEN_STEPS, EkfNumpy  # noqa: E402
+from cdpr_cli.core.estimators.registry import BUILD_BREAK_EVEN_STEPS, EkfNumpy  # noqa: E402
 from cdpr_cli.jobs.estimate import EstimateConfig  # noqa: E402
 from cdpr_cli.jobs.prepare import prepare  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG = ROOT / "sample_logs" / "line_encoder.mcap"
 _BUILD = ("from cdpr_cli.jobs.estimate import EstimateConfig; from cdpr_cli.jobs.prepare import prepare; "
-          "from cdpr_cli.core.estimators import EkfCompiled; from dataclasses import replace; import sys; "
+          "from cdpr_cli.core.estimators.registry import EkfCompiled; from dataclasses import replace; import sys; "
           "p = prepare(EstimateConfig(log=sys.argv[1], sensors=(1, 2, 3), engine='numpy')); i = p.inputs(); "
           "i = replace(i, t=i.t[:20], theta=i.theta[:20], effort=i.effort[:20]); r = EkfCompiled().run(i, "
           "record_cov=True); sys.argv[2] == 'rts' and EkfCompiled().smooth(i, r)")

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli.config import load_robot
-from cdpr_cli.core import kinematics as K
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.mechanics.robot import Robot
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import best_of  # noqa: E402

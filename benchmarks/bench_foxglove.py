@@ -174,7 +174,7 @@ def make_log(samples: int, tmp: Path):  # noqa: ANN201 - (Log, estimate columns,
     cols = {name: table.column(name).to_numpy()[idx] for name in table.column_names}
     cols["t"] = log.t
     try:
-        from cdpr_cli.core.packed import state_blocks
+        from cdpr_cli.core.estimators.packed import state_blocks
     except ImportError:  # a checkout before the display topics
         return log, cols, None
     r = est.run(est.EstimateConfig(log=str(tmp / "cycle.mcap"), filter="ekf-p", sensors=(1, 2, 3, 4)))

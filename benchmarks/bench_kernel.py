@@ -40,7 +40,7 @@ import json, pickle, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[1])
 import cdpr_cli
-from cdpr_cli.core import ekf_fast
+from cdpr_cli.core.estimators import ekf_fast
 assert cdpr_cli.__file__.startswith(sys.argv[1]), cdpr_cli.__file__
 args = pickle.load(open(sys.argv[2], "rb"))
 robot, t, theta, effort, kind, x0, cfg = args

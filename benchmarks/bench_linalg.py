@@ -4,8 +4,8 @@
 
 On the matrices one EKF step of a 4-cable robot solves (s = 7): the penalty system M̄ (7 × 7, 8 right-hand
 sides), the tension's G (4 × 4), the correction's S (2 × 2, 15 right-hand sides) and B⁺ of B (4 × 7):
-``core._small_linalg``'s in-place LU / Jacobi SVD against numba's ``np.linalg.solve`` / ``pinv`` (LAPACK,
-which copies and allocates per call), and ``core._clock``'s clock read against numba's ``objmode`` escape
+``core.estimators._small_linalg``'s in-place LU / Jacobi SVD against numba's ``np.linalg.solve`` / ``pinv`` (LAPACK,
+which copies and allocates per call), and ``core.estimators._clock``'s clock read against numba's ``objmode`` escape
 to ``time.perf_counter``. Results, with the end-to-end cost of the library path: benchmarks/RESULTS.md.
 """
 
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit, objmode
 
-from cdpr_cli.core import _clock
-from cdpr_cli.core._small_linalg import _jacobi_svd, _lu, _lu_solve
+from cdpr_cli.core.estimators import _clock
+from cdpr_cli.core.estimators._small_linalg import _jacobi_svd, _lu, _lu_solve
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import publish  # noqa: E402

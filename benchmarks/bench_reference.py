@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.core import evaluation as ev
+from cdpr_cli.core.evaluation import reference as ev
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import best_of  # noqa: E402

@@ -40,7 +40,7 @@ root = sys.argv[1]
 sys.path.insert(0, root)
 import cdpr_cli
 assert cdpr_cli.__file__.startswith(root), cdpr_cli.__file__
-from cdpr_cli.core import _ekf_fast_kernels as K
+from cdpr_cli.core.estimators import _ekf_fast_kernels as K
 from cdpr_cli.jobs import stream
 
 def sched():

@@ -35,7 +35,7 @@ def _per_call(fn, args: list[tuple], repeat: int) -> float:  # noqa: ANN001
 
 
 def run(log: Path, repeat: int) -> dict:
-    from cdpr_cli.core import ekf
+    from cdpr_cli.core.estimators import ekf
     from cdpr_cli.jobs import estimate as est
     from cdpr_cli.jobs.prepare import prepare
 

@@ -3,7 +3,7 @@
     PYTHONPATH=. python benchmarks/bench_ukf.py [--samples 300] [--repeat 3] [--json PATH]
 
 Both filters take cdpr's discrete transition (eq 33) as the process model, the selector of the observed angles
-as the measurement, the same scaled sigma points (α, β, κ of :data:`cdpr_cli.core.ukf.SIGMA_POINTS`) and the
+as the measurement, the same scaled sigma points (α, β, κ of :data:`cdpr_cli.core.estimators.ukf.SIGMA_POINTS`) and the
 experiment tuning (§5.3), which has neither constraint pseudo-measurements nor quantised readings (cdpr's own
 additions to the update): where the models coincide the estimates must agree to 1e-6 relative (exit status 1
 if not). The time per step of each is the best of ``--repeat`` runs over the first ``--samples`` samples of the
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.core import ukf
-from cdpr_cli.core.estimators import UkfNumpy
+from cdpr_cli.core.estimators import ukf
+from cdpr_cli.core.estimators.registry import UkfNumpy
 from cdpr_cli.jobs.estimate import EstimateConfig
 from cdpr_cli.jobs.prepare import prepare
 

@@ -25,9 +25,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import publish  # noqa: E402
 
-from cdpr_cli.core import ekf_fast  # noqa: E402
-from cdpr_cli.core.ekf import FilterDivergence  # noqa: E402
-from cdpr_cli.core.simulate import MotorFriction  # noqa: E402
+from cdpr_cli.core.estimators import ekf_fast  # noqa: E402
+from cdpr_cli.core.estimators.ekf import FilterDivergence  # noqa: E402
+from cdpr_cli.core.simulation.simulate import MotorFriction  # noqa: E402
 from cdpr_cli.jobs import simulate as sim  # noqa: E402
 from cdpr_cli.jobs.estimate import EstimateConfig  # noqa: E402
 from cdpr_cli.jobs.prepare import prepare  # noqa: E402

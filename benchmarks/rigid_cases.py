@@ -1,4 +1,5 @@
-"""Rigid platforms against the simulator's truth: the EKF and RTS smoother of cdpr_cli.core.rigid_ekf beside the
+"""Rigid platforms against the simulator's truth: the EKF and RTS smoother of cdpr_cli.core.estimators.rigid_ekf beside
+the
 all-cable forward kinematics, per formulation, on the planar 4-cable robot (a line with a 15° turn) and the spatial
 8-cable fully constrained frame (a circle with a 10° tilt), 1024-line encoders (4x decoding) at 500 Hz.
 
@@ -16,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.core import rigid as rg
-from cdpr_cli.core import rigid_ekf as rekf
-from cdpr_cli.core import rigid_kinematics as rk
-from cdpr_cli.core import rigid_simulate as rs
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
-from cdpr_cli.core.sensors import Encoder, TorqueSensor
-from cdpr_cli.core.simulate import SimulationSettings
+from cdpr_cli.core.estimators import rigid_ekf as rekf
+from cdpr_cli.core.kinematics import rigid as rk
+from cdpr_cli.core.mechanics import rigid as rg
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.simulation import rigid as rs
+from cdpr_cli.core.simulation.sensors import Encoder, TorqueSensor
+from cdpr_cli.core.simulation.simulate import SimulationSettings
 from cdpr_cli.rigid_config import load_any_robot
 
 ROBOTS = Path(__file__).resolve().parents[1] / "tests" / "data" / "robots"

@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 from cdpr_cli import __version__
 from cdpr_cli.config import load_robot
-from cdpr_cli.core.estimators import FILTERS
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.estimators.registry import FILTERS
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import CdprError, ConfigError, InputError
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.jobs.estimate import EstimateConfig, run_collected

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from cdpr_cli.core.ekf import Block4, Constraints, Tuning
-from cdpr_cli.core.pulleys import Pulleys, pulley_state
-from cdpr_cli.core.robot import Calibration, Robot
-from cdpr_cli.core.tuning import SensorSpec
+from cdpr_cli.core.estimators.ekf import Block4, Constraints, Tuning
+from cdpr_cli.core.estimators.tuning import SensorSpec
+from cdpr_cli.core.mechanics.pulleys import Pulleys, pulley_state
+from cdpr_cli.core.mechanics.robot import Calibration, Robot
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.inputs import read_input
 from cdpr_cli.limits import MAX_CABLES, MAX_NESTING, MAX_TOML_BYTES, nesting_depth
@@ -252,7 +252,7 @@ def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
                           "only (the filters and logs do not carry orientation yet)", path=path, where="platform",
                           hint="the Python API simulates rigid platforms: cdpr_cli.rigid_config.load_any_robot and "
-                          "cdpr_cli.core.rigid_simulate.simulate_rigid")
+                          "cdpr_cli.core.simulation.rigid.simulate_rigid")
     for i, c in enumerate(doc.get("cable", []), start=1):
         if isinstance(c, dict) and "attachment" in c:
             raise ConfigError("an attachment point needs a rigid platform ([platform]); a point-mass end-effector "
@@ -393,7 +393,7 @@ class TuningFile:
     """A parsed tuning file: the filter's covariances and the formulation parameters.
 
     A ``[sensors]`` file has no covariances yet: ``tuning`` is None and ``sensors`` says how to build them
-    for a log (:func:`cdpr_cli.core.tuning.sensors_tuning`)."""
+    for a log (:func:`cdpr_cli.core.estimators.tuning.sensors_tuning`)."""
 
     tuning: Tuning | None
     alpha: float

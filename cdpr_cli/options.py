@@ -20,9 +20,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
-from cdpr_cli.core import estimators
-from cdpr_cli.core.ekf import FrictionComp
-from cdpr_cli.core.timeline import DEFAULT_GAP_FACTOR
+from cdpr_cli.core.checks.timeline import DEFAULT_GAP_FACTOR
+from cdpr_cli.core.estimators import registry as estimators
+from cdpr_cli.core.estimators.ekf import FrictionComp
 from cdpr_cli.ingest.options import EFFORT_KINDS
 
 #: alpha, xi, omega, chi, phi: no sample period is stable beyond (chi dt < 2); the tunings' alpha is 1e7

@@ -24,10 +24,10 @@ from cdpr_cli.config import (
     robot_from_dict,
     robot_to_toml,
 )
-from cdpr_cli.core.control import distribute_tensions
-from cdpr_cli.core.rigid import RigidPlatform, RigidRobot
-from cdpr_cli.core.rigid_simulate import SPAN_RCOND, TWIST_NAMES, PlatformFrame, cable_motion, platform_terms
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.rigid import RigidPlatform, RigidRobot
+from cdpr_cli.core.mechanics.robot import Robot
+from cdpr_cli.core.simulation.control import distribute_tensions
+from cdpr_cli.core.simulation.rigid import SPAN_RCOND, TWIST_NAMES, PlatformFrame, cable_motion, platform_terms
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.log import Log
 

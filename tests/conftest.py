@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from cdpr_cli.config import load_robot
-from cdpr_cli.core.model import consistent_state
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.model import consistent_state
+from cdpr_cli.core.mechanics.robot import Robot
 
 # pytest's own bookkeeping
 _OWN_VARIABLES = {"PYTEST_CURRENT_TEST"}

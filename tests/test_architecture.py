@@ -157,8 +157,8 @@ def test_no_import_closes_a_circle_or_points_up():
 def test_a_type_only_import_that_points_up_or_closes_a_circle_fails():
     house = _house()
     up = dict(house)
-    up["cdpr_cli.core.robot"] += "\nif TYPE_CHECKING:\n    from cdpr_cli.jobs.estimate import X\n"
-    assert upward(import_graph(up)) == ["cdpr_cli.core.robot -> cdpr_cli.jobs.estimate"]
+    up["cdpr_cli.core.mechanics.robot"] += "\nif TYPE_CHECKING:\n    from cdpr_cli.jobs.estimate import X\n"
+    assert upward(import_graph(up)) == ["cdpr_cli.core.mechanics.robot -> cdpr_cli.jobs.estimate"]
     circle = dict(house)
     circle["cdpr_cli.jobs.prepare"] += "\nif TYPE_CHECKING:\n    from cdpr_cli.jobs.estimate import EstimateRun\n"
     assert any({"cdpr_cli.jobs.estimate", "cdpr_cli.jobs.prepare"} <= set(c) for c in circles(import_graph(circle)))

@@ -25,8 +25,8 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import load_robot, robot_from_dict, robot_to_toml
-from cdpr_cli.core import calibrate as cal
-from cdpr_cli.core.evaluation import umeyama
+from cdpr_cli.core.calibration import identify as cal
+from cdpr_cli.core.evaluation.reference import umeyama
 from cdpr_cli.errors import CdprWarning, InputError
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.ingest.reference import ReferenceOptions

@@ -21,9 +21,9 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import load_robot, robot_from_dict, robot_to_toml
-from cdpr_cli.core import calibrate as cal
-from cdpr_cli.core import calibrate_plan as plan
-from cdpr_cli.core import trajectories
+from cdpr_cli.core.calibration import identify as cal
+from cdpr_cli.core.calibration import plan as plan
+from cdpr_cli.core.simulation import trajectories
 from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.calibrate import _geometry, _priors, farthest_points
 from cdpr_cli.jobs.calibrate_homing import first_motion, parse_homing

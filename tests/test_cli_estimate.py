@@ -167,7 +167,7 @@ def test_a_log_too_short_to_check_is_refused_naming_the_file_and_the_count(tmp_p
     exit 2, on every format; the shortest log accepted is exactly MIN_SAMPLES long."""
     from ros2_bags import T0_NS, write_bag_dir
 
-    from cdpr_cli.core.wiring import MIN_SAMPLES
+    from cdpr_cli.core.checks.wiring import MIN_SAMPLES
     from cdpr_cli.ingest import read_log, write_log
     from cdpr_cli.log import Log
 

@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
-from cdpr_cli.core import ekf_fast
+from cdpr_cli.core.estimators import ekf_fast
 from cdpr_cli.jobs.batch import output_dirs
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cdpr_cli.config import PAPER_ROBOT, load_robot, robot_to_toml
-from cdpr_cli.core import ekf, ekf_fast
+from cdpr_cli.core.estimators import ekf, ekf_fast
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.jobs import simulate as sim
 from cdpr_cli.jobs.estimate import EstimateConfig
@@ -123,7 +123,7 @@ def test_simulate_takes_the_ripple_from_the_robot_file_and_an_option_overrides(t
 
 def test_simulated_friction_is_the_stated_law(tmp_path):
     """The true motors' friction follows the file's per-motor ripple and phase (MotorFriction from the settings)."""
-    from cdpr_cli.core.simulate import MotorFriction
+    from cdpr_cli.core.simulation.simulate import MotorFriction
 
     robot = load_robot(_robot_file(tmp_path, "\n[cogging]\nripple = 0.1\nperiods = [40, 48, 48, 48]\nphase = 0.25\n"))
     fr = MotorFriction.of(robot, ripple=robot.coulomb_ripple, cogging=robot.cogging_periods, phase=robot.cogging_phase)
@@ -168,9 +168,9 @@ def test_stated_ripple_makes_sigma_cover_the_free_arc_drift(slow_circle, flt):
 def test_torque_bias_sensitivity_is_the_dynamics_own(tmp_path, flt):
     """consider.accel_tau equals ∂q̈/∂τ of each formulation's dynamics (q̈ is linear in f: a unit difference is exact
     up to round-off; measured 4e-15 of the largest entry), off the constraint manifold too."""
-    from cdpr_cli.core import consider
-    from cdpr_cli.core.estimators import filter_kind
-    from cdpr_cli.core.model import consistent_state, generalized_forces, phi_q
+    from cdpr_cli.core.estimators import consider
+    from cdpr_cli.core.estimators.registry import filter_kind
+    from cdpr_cli.core.mechanics.model import consistent_state, generalized_forces, phi_q
 
     r = load_robot(_robot_file(tmp_path))
     q, qd = consistent_state(r, np.array([0.9, 0.8, 1.0]), np.array([0.3, -0.2, 0.1]))

@@ -1,4 +1,4 @@
-"""The stated geometry uncertainty as a consider covariance (cdpr_cli.core.consider, issue 12).
+"""The stated geometry uncertainty as a consider covariance (cdpr_cli.core.estimators.consider, issue 12).
 
 * closed-form Jacobians ∂Φ/∂g, ∂(Φ_q q̇)/∂g against central differences of the model itself;
 * ∂q̈/∂g against central differences of each formulation's pull onto a shifted manifold (the part the
@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_cli.core import consider, ekf
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
-from cdpr_cli.core.model import consistent_state, phi, phi_q
-from cdpr_cli.core.robot import Calibration, Robot
+from cdpr_cli.core.estimators import consider, ekf
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.mechanics.model import consistent_state, phi, phi_q
+from cdpr_cli.core.mechanics.robot import Calibration, Robot
 
 FORMS = [Penalty(), UdwadiaKalaba(chi=500.0, phi=500.0), UdwadiaKalabaPhohomsiri(chi=500.0, phi=500.0)]
 
@@ -85,7 +85,7 @@ def _moving_log(robot: Robot, N: int = 400):
     """The simulator's plant under torques wobbling around a static balance, 500 Hz, angles with 1e-4 rad noise."""
     from test_ekf import holding
 
-    from cdpr_cli.core.simulate import MotorFriction, Plant, motor_state
+    from cdpr_cli.core.simulation.simulate import MotorFriction, Plant, motor_state
 
     dt = 2e-3
     p0 = np.array([0.8, 0.9, 0.95])
@@ -176,7 +176,7 @@ def test_compiled_loop_carries_the_same_consider_covariance(paper_robot, form, c
     """x, σ and D Σ_g Dᵀ within 1e-8 of the reference, or ten times its own spread under a one-ulp change of x0
     (as test_ekf_fast: the penalty's cond(M̄) ≈ 4.5e10 spreads the reference itself by ~2e-8)."""
     pytest.importorskip("numba")
-    from cdpr_cli.core import ekf_fast
+    from cdpr_cli.core.estimators import ekf_fast
 
     r = replace(paper_robot, calibration=Calibration(1e-3, 2e-3))
     t, theta, tau, p0 = _moving_log(paper_robot, 300)

@@ -1,4 +1,5 @@
-"""Unknown torques as states (issue 26, core/ekf.Disturbance): the Gauss–Markov discretisation and the transition
+"""Unknown torques as states (issue 26, core/estimators/ekf.Disturbance): the Gauss–Markov discretisation and the
+transition
 Jacobian against closed forms and differences (the unscented prediction's: tests/test_ukf.py); a torque bias the
 robot file misses recovered by the EKF and the smoother, with its σ; the sensors tuning's default prior and where it
 is not carried."""
@@ -15,10 +16,10 @@ import pytest
 
 import cdpr
 from cdpr_cli.config import load_robot
-from cdpr_cli.core import ekf
-from cdpr_cli.core.ekf import Disturbance
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
-from cdpr_cli.core.model import inverse_kinematics
+from cdpr_cli.core.estimators import ekf
+from cdpr_cli.core.estimators.ekf import Disturbance
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.mechanics.model import inverse_kinematics
 from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.jobs.prepare import prepare

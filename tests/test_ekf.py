@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cdpr_cli.core import model
-from cdpr_cli.core.ekf import (
+from cdpr_cli.core.estimators.ekf import (
     BaumgarteUnstable,
     Block4,
     FilterConfig,
@@ -18,7 +17,8 @@ from cdpr_cli.core.ekf import (
     transition,
     transition_jacobian,
 )
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.mechanics import model
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 
 PAPER = Tuning(q=Block4(0.1, 0.1, 0.1, 0.1), r=1e-3, p0=Block4(0.2, 0.2, 0.2, 0.2), name="paper")
 FORMS = [Penalty(), UdwadiaKalaba(), UdwadiaKalabaPhohomsiri()]

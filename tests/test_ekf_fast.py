@@ -1,4 +1,5 @@
-"""The compiled EKF (cdpr_cli.core.ekf_fast) against the numpy reference (cdpr_cli.core.ekf.run_filter).
+"""The compiled EKF (cdpr_cli.core.estimators.ekf_fast) against the numpy reference
+(cdpr_cli.core.estimators.ekf.run_filter).
 
 Every field of EstimateResult is compared over the three formulations × {paper, exact} Jacobian ×
 {no, Coulomb} friction compensation × {closed, open} loop, on a resting log (noise, masked angles, a
@@ -25,8 +26,8 @@ pytest.importorskip("numba")
 
 from test_ekf import PAPER, holding, static_log  # noqa: E402
 
-from cdpr_cli.core import ekf_fast  # noqa: E402
-from cdpr_cli.core.ekf import (  # noqa: E402
+from cdpr_cli.core.estimators import ekf_fast  # noqa: E402
+from cdpr_cli.core.estimators.ekf import (  # noqa: E402
     BaumgarteUnstable,
     FilterConfig,
     FilterDivergence,
@@ -35,8 +36,8 @@ from cdpr_cli.core.ekf import (  # noqa: E402
     run_filter,
     tension_sigma,
 )
-from cdpr_cli.core.formulations import Penalty, Projection, UdwadiaKalaba, UdwadiaKalabaPhohomsiri  # noqa: E402
-from cdpr_cli.core.simulate import MotorFriction, Plant, motor_state  # noqa: E402
+from cdpr_cli.core.mechanics.formulations import Penalty, Projection, UdwadiaKalaba, UdwadiaKalabaPhohomsiri  # noqa: E402
+from cdpr_cli.core.simulation.simulate import MotorFriction, Plant, motor_state  # noqa: E402
 
 SENSORS = (0, 1, 3)
 FORMS = [Penalty(), UdwadiaKalaba(), UdwadiaKalabaPhohomsiri()]
@@ -210,7 +211,7 @@ def test_tension_of_a_rank_deficient_constraint_jacobian_is_the_minimum_norm_one
 def test_generalised_inverse_is_the_formulations_own(paper_robot, form, where):
     """W of each formulation (penalty Bᵀ(I/α + BBᵀ)⁻¹, UK pinv, UKP N Bᵀ) as the kernels build it: from BBᵀ's
     solve when B is well conditioned, from the SVD path when a zero-length cable zeroes a row of Φ_q."""
-    from cdpr_cli.core.model import phi_q
+    from cdpr_cli.core.mechanics.model import phi_q
 
     r = paper_robot
     K = ekf_fast.kernels()
@@ -236,7 +237,7 @@ def test_generalised_inverse_is_the_formulations_own(paper_robot, form, where):
 def test_importing_needs_no_numba_and_a_missing_numba_is_a_clear_error():
     code = (
         "import sys\n"
-        "import cdpr_cli.core.ekf_fast as f\n"
+        "import cdpr_cli.core.estimators.ekf_fast as f\n"
         "assert 'numba' not in sys.modules\n"
         "sys.modules['numba'] = None\n"
         "try:\n"

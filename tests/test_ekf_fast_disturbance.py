@@ -19,11 +19,11 @@ pytest.importorskip("numba")
 
 from test_ekf import holding  # noqa: E402
 
-from cdpr_cli.core import ekf, ekf_fast  # noqa: E402
-from cdpr_cli.core.ekf import Block4, Constraints, Disturbance, FilterConfig, Tuning  # noqa: E402
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri  # noqa: E402
-from cdpr_cli.core.robot import Calibration  # noqa: E402
-from cdpr_cli.core.simulate import MotorFriction, Plant, motor_state  # noqa: E402
+from cdpr_cli.core.estimators import ekf, ekf_fast  # noqa: E402
+from cdpr_cli.core.estimators.ekf import Block4, Constraints, Disturbance, FilterConfig, Tuning  # noqa: E402
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri  # noqa: E402
+from cdpr_cli.core.mechanics.robot import Calibration  # noqa: E402
+from cdpr_cli.core.simulation.simulate import MotorFriction, Plant, motor_state  # noqa: E402
 
 FORMS = [Penalty(), UdwadiaKalaba(chi=500, phi=500), UdwadiaKalabaPhohomsiri(chi=500, phi=500)]
 SENSORS = (0, 1, 2)
@@ -112,7 +112,8 @@ def test_exact_jacobian_with_disturbance_agrees_to_the_references_own_spread(pap
 
 
 def test_consider_covariance_with_disturbance_numpy_equals_compiled(paper_robot, log):
-    """A stated geometry uncertainty (core.consider) with the disturbance states: the sensitivity D has a row per
+    """A stated geometry uncertainty (core.estimators.consider) with the disturbance states: the sensitivity D has a row
+    per
     disturbance torque, propagated by the augmented A; x, σ (P + D Σ_g Dᵀ) and D Σ_g Dᵀ to 1e-8."""
     r = replace(paper_robot, calibration=Calibration(1e-3, 2e-3))
     t, theta, effort, p0 = log

@@ -1,4 +1,4 @@
-"""The estimator objects and their registry (core/estimators.py): one choice of filter, engine and smoother,
+"""The estimator objects and their registry (core/estimators/registry.py): one choice of filter, engine and smoother,
 made once; no filter, engine or smoother name compared anywhere else (issue 29)."""
 
 from __future__ import annotations
@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_cli.core import ekf_fast, estimators
-from cdpr_cli.core.ekf import Block4, FilterConfig, Tuning
-from cdpr_cli.core.estimators import FILTERS, EkfCompiled, EkfNumpy, UkfNumpy, choose, filter_kind
-from cdpr_cli.core.formulations import Penalty, Projection, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.estimators import ekf_fast
+from cdpr_cli.core.estimators import registry as estimators
+from cdpr_cli.core.estimators.ekf import Block4, FilterConfig, Tuning
+from cdpr_cli.core.estimators.registry import FILTERS, EkfCompiled, EkfNumpy, UkfNumpy, choose, filter_kind
+from cdpr_cli.core.mechanics.formulations import Penalty, Projection, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 
 PACKAGE = Path(__file__).resolve().parents[1] / "cdpr_cli"
 TUNING = Tuning(q=Block4(1e-10, 1e-5, 1e-10, 1e-5), r=1e-8, p0=Block4(1e-6, 1e-6, 1e-6, 1e-6))
@@ -109,7 +110,7 @@ _COMPARED = re.compile(
 def test_no_filter_engine_or_smoother_name_is_compared_outside_the_registry():
     hits = []
     for path in sorted(PACKAGE.rglob("*.py")):
-        if path.name == "estimators.py":
+        if path.name == "registry.py":
             continue
         for no, text in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
             if _COMPARED.search(text.split("#", 1)[0]):
@@ -128,8 +129,8 @@ def test_numpy_and_compiled_estimators_agree(paper_robot):
     """The same FilterInputs through both engines' objects: the numbers to 1e-8 (the kernels' promise)."""
     from conftest import random_consistent_state
 
-    from cdpr_cli.core.ekf import initial_state
-    from cdpr_cli.core.estimators import FilterInputs
+    from cdpr_cli.core.estimators.ekf import initial_state
+    from cdpr_cli.core.estimators.registry import FilterInputs
 
     rng = np.random.default_rng(7)
     q, _ = random_consistent_state(paper_robot, rng)

@@ -1,4 +1,4 @@
-"""cdpr_cli.core.evaluation against closed forms and against evo's own functions (the same numbers)."""
+"""cdpr_cli.core.evaluation.reference against closed forms and against evo's own functions (the same numbers)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cdpr_cli.core import evaluation as ev
+from cdpr_cli.core.evaluation import reference as ev
 
 EVO_MISSING = "evo is in the test extra (pip install -e '.[test]') on Python >= 3.11, which evo needs"
 

@@ -279,7 +279,7 @@ def test_the_error_axes_fit_the_error_not_the_initial_covariance(all_figures, ru
 
 
 def test_nis_axis_starts_one_decade_below_the_chi2_bound(all_figures, runs):
-    from cdpr_cli.core.metrics import chi2_band
+    from cdpr_cli.core.evaluation.metrics import chi2_band
 
     _, metrics, _ = runs[0]
     ax = all_figures["estimate0/consistency"].axes[0]

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import load_robot, robot_to_toml
-from cdpr_cli.core import kinematics as K
+from cdpr_cli.core.kinematics import fk as K
 from cdpr_cli.ingest import write_log
 from cdpr_cli.jobs.fk_band import FKBandConfig, run
 from cdpr_cli.log import Log

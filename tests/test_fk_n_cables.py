@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from cdpr_cli.config import robot_to_toml
-from cdpr_cli.core import kinematics as K
-from cdpr_cli.core.ekf import observability
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.estimators.ekf import observability
+from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs.fk_band import FKBandConfig, run
@@ -127,7 +127,7 @@ def _block(robot: Robot, sensors: tuple[int, ...], tau: np.ndarray = SIM_TORQUES
 
 def _symmetric(robot: Robot, p: np.ndarray) -> np.ndarray:
     """The holding torques −r T at rest at ``p`` with the minimum-norm tensions T (no asymmetry at all)."""
-    from cdpr_cli.core import control
+    from cdpr_cli.core.simulation import control
 
     T, ok = control.distribute_tensions(K.length_jacobian(robot, p)[None],
                                         control.required_wrench(robot, np.zeros((1, 3))), 1.0)

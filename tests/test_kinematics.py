@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdpr_cli.core import kinematics as K
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.mechanics.robot import Robot
 
 TRUTH_TOL = 1e-9  # m
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import random_consistent_state
 
-from cdpr_cli.core import model
-from cdpr_cli.core.formulations import (
+from cdpr_cli.core.mechanics import model
+from cdpr_cli.core.mechanics.formulations import (
     Penalty,
     Projection,
     UdwadiaKalaba,

@@ -13,7 +13,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import load_robot
-from cdpr_cli.core import wiring
+from cdpr_cli.core.checks import wiring
 from cdpr_cli.errors import CdprWarning
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs.checks import NIS_WARN_FACTOR, SWAP_NIS_FACTOR, warn_inconsistent

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from scipy.stats import chi2
 
 from cdpr_cli.cli import cli
-from cdpr_cli.core.ekf import (
+from cdpr_cli.core.estimators.ekf import (
     CABLE_MISMATCH_M,
     NIS_FACTOR,
     NIS_FALSE_ALARM,
@@ -133,7 +133,7 @@ def test_sample_logs_stay_far_below_the_threshold(log, kw, margin):
 
 @pytest.mark.parametrize("block", [1, 7, 1000, 1 << 18])
 def test_the_first_excess_does_not_depend_on_the_block_of_windows_tested(monkeypatch, block):
-    import cdpr_cli.core.ekf as ekf
+    import cdpr_cli.core.estimators.ekf as ekf
 
     t, nis, n_obs = _consistent(N=3000)
     nis[1700:1720] = 1e12  # a burst the model cannot explain

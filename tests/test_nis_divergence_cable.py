@@ -1,4 +1,5 @@
-"""The innovations in cable length under every tuning (cdpr_cli/core/innovations.py; issue 26 item 3): read back
+"""The innovations in cable length under every tuning (cdpr_cli/core/evaluation/innovations.py; issue 26 item 3): read
+back
 from the posteriors exactly, refused at their first sustained excess of what the sensors allow, with the time,
 and, when the filter later leaves the workspace, at that earlier time."""
 
@@ -11,8 +12,8 @@ import pytest
 from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
-from cdpr_cli.core import innovations
-from cdpr_cli.core.ekf import CABLE_MISMATCH_M, EstimateResult, FilterDivergence
+from cdpr_cli.core.estimators.ekf import CABLE_MISMATCH_M, EstimateResult, FilterDivergence
+from cdpr_cli.core.evaluation import innovations
 from cdpr_cli.errors import DivergenceError
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.jobs.prepare import FilterErrors, Prepared, prepare
@@ -49,7 +50,7 @@ def test_innovations_are_read_back_exactly_whole_and_in_parts():
     z, c = innovations.normalised_squares(None, res, y, obs, r, L)
     assert c[0] == 0 and np.all(c[1:] == 2)
     assert z[1:] == pytest.approx(np.sum((nu[1:] * r / L) ** 2, axis=1), rel=1e-9)
-    from cdpr_cli.core.estimators import cut
+    from cdpr_cli.core.estimators.registry import cut
 
     zp, cp, prev = [], [], None
     for a in range(0, res.t.size, 700):  # as Measure gets them from a streamed run

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from cdpr_cli.config import PAPER_ROBOT, load_robot, robot_from_dict, robot_to_toml
-from cdpr_cli.core import model
-from cdpr_cli.core.kinematics import forward_kinematics
-from cdpr_cli.core.pulleys import Pulleys, pulley_state
+from cdpr_cli.core.kinematics.fk import forward_kinematics
+from cdpr_cli.core.mechanics import model
+from cdpr_cli.core.mechanics.pulleys import Pulleys, pulley_state
 from cdpr_cli.errors import CdprWarning, ConfigError
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.jobs.simulate import SimulateConfig
@@ -112,7 +112,7 @@ def test_model_jacobians_match_central_differences(tmp_path):
 
 def test_tension_jacobians_match_central_differences(tmp_path):
     """The tension σ's Jacobians (ekf.tension_jacobians) for the pulley robot: ∂T/∂x and ∂T/∂τ of _tension."""
-    from cdpr_cli.core import ekf
+    from cdpr_cli.core.estimators import ekf
 
     robot = load_robot(pulley_toml(tmp_path))
     rng = np.random.default_rng(6)
@@ -132,8 +132,8 @@ def test_simulator_right_hand_side_is_the_projection_model(tmp_path):
     """The simulator's scalar RK4 right-hand side, its vectorised accelerations and the projection formulation
     agree for the pulley robot (Coulomb friction with ripple on); the consistent state is on Φ = 0, Φ̇ = 0 and the
     accelerations keep it there (Φ̈ = 0)."""
-    from cdpr_cli.core.formulations import Projection
-    from cdpr_cli.core.simulate import MotorFriction, Plant
+    from cdpr_cli.core.mechanics.formulations import Projection
+    from cdpr_cli.core.simulation.simulate import MotorFriction, Plant
 
     robot = load_robot(pulley_toml(tmp_path))
     fr = MotorFriction.of(robot, True)
@@ -225,9 +225,9 @@ def _no_pulley_code():
         raise AssertionError("the pulley model was called for a robot without pulleys")
 
     with pytest.MonkeyPatch.context() as mp:
-        for mod in ("model", "kinematics", "calibrate"):
+        for mod in ("mechanics.model", "kinematics.fk", "calibration.identify"):
             mp.setattr(f"cdpr_cli.core.{mod}.pulley_state", boom)
-        mp.setattr("cdpr_cli.core.simulate.scalar_cable", boom)
+        mp.setattr("cdpr_cli.core.simulation.simulate.scalar_cable", boom)
         yield
 
 
@@ -295,7 +295,7 @@ def test_calibrate_refuses_pulley_radius_without_pulleys(pulley_log, tmp_path):
 
 def test_many_runs_of_a_pulley_robot_build_no_compiled_kernels(tmp_path, monkeypatch):
     """A batch or sweep over a pulley robot runs on numpy: the compiled kernels are not built for it up front."""
-    from cdpr_cli.core import ekf_fast
+    from cdpr_cli.core.estimators import ekf_fast
     from cdpr_cli.jobs.estimate import build_kernels_once
 
     built: list[bool] = []

@@ -14,12 +14,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cdpr_cli.config import load_robot
-from cdpr_cli.core import rigid as rg
-from cdpr_cli.core import rigid_simulate as rs
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
-from cdpr_cli.core.robot import Robot
-from cdpr_cli.core.sensors import Resolver, TorqueSensor
-from cdpr_cli.core.simulate import MotorFriction, SimulationSettings
+from cdpr_cli.core.mechanics import rigid as rg
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.mechanics.robot import Robot
+from cdpr_cli.core.simulation import rigid as rs
+from cdpr_cli.core.simulation.sensors import Resolver, TorqueSensor
+from cdpr_cli.core.simulation.simulate import MotorFriction, SimulationSettings
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.rigid_config import load_any_robot
 

@@ -13,7 +13,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import loads_toml
-from cdpr_cli.core.rigid import RigidRobot
+from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.simulate import SimulateConfig, run
 from cdpr_cli.rigid_config import load_any_robot, rigid_robot_from_dict, rigid_robot_to_toml

@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_cli.core import rigid as rg
-from cdpr_cli.core import rigid_ekf as rekf
-from cdpr_cli.core import rigid_kinematics as rk
-from cdpr_cli.core import rigid_simulate as rs
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
-from cdpr_cli.core.sensors import Encoder, TorqueSensor
-from cdpr_cli.core.simulate import SimulationSettings
+from cdpr_cli.core.estimators import rigid_ekf as rekf
+from cdpr_cli.core.kinematics import rigid as rk
+from cdpr_cli.core.mechanics import rigid as rg
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.simulation import rigid as rs
+from cdpr_cli.core.simulation.sensors import Encoder, TorqueSensor
+from cdpr_cli.core.simulation.simulate import SimulationSettings
 from cdpr_cli.rigid_config import load_any_robot
 
 ROBOTS = Path(__file__).parent / "data" / "robots"

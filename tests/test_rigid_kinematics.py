@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_cli.core import rigid as rg
-from cdpr_cli.core import rigid_kinematics as rk
+from cdpr_cli.core.kinematics import rigid as rk
+from cdpr_cli.core.mechanics import rigid as rg
 from cdpr_cli.rigid_config import load_any_robot
 
 ROBOTS = Path(__file__).parent / "data" / "robots"

@@ -13,12 +13,12 @@ from conftest import random_consistent_state
 from scipy.integrate import solve_ivp
 from scipy.optimize import minimize
 
-from cdpr_cli.core import control, trajectories
-from cdpr_cli.core.formulations import Projection
-from cdpr_cli.core.model import consistent_state, generalized_forces, phi
-from cdpr_cli.core.robot import Robot
-from cdpr_cli.core.sensors import CurrentSensor, Encoder, Resolver, TorqueSensor
-from cdpr_cli.core.simulate import (
+from cdpr_cli.core.mechanics.formulations import Projection
+from cdpr_cli.core.mechanics.model import consistent_state, generalized_forces, phi
+from cdpr_cli.core.mechanics.robot import Robot
+from cdpr_cli.core.simulation import control, trajectories
+from cdpr_cli.core.simulation.sensors import CurrentSensor, Encoder, Resolver, TorqueSensor
+from cdpr_cli.core.simulation.simulate import (
     MotorFriction,
     Plant,
     SimulationSettings,

@@ -16,8 +16,8 @@ from scipy.optimize import minimize
 
 import cdpr
 from cdpr_cli.config import load_robot
-from cdpr_cli.core import control, trajectories
-from cdpr_cli.core.simulate import sample_times
+from cdpr_cli.core.simulation import control, trajectories
+from cdpr_cli.core.simulation.simulate import sample_times
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs import simulate as simulate_job

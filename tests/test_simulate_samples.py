@@ -14,7 +14,7 @@ import pytest
 from approx import assert_close
 
 from cdpr_cli.config import load_robot, robot_from_dict, tomllib
-from cdpr_cli.core.simulate import phi_of
+from cdpr_cli.core.simulation.simulate import phi_of
 from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.simulate import SimulateConfig, run
 

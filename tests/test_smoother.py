@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from test_ekf import static_log
 
-from cdpr_cli.core import ekf, metrics
-from cdpr_cli.core.ekf import Block4, Constraints, FilterConfig, Prediction, Tuning
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.estimators import ekf
+from cdpr_cli.core.estimators.ekf import Block4, Constraints, FilterConfig, Prediction, Tuning
+from cdpr_cli.core.evaluation import metrics
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 
 # ---- a linear-Gaussian model: 1-D constant acceleration, position measured --------------------------------
 DT = 0.1
@@ -167,7 +168,7 @@ def test_constrained_filter_and_smoother_numpy_equals_compiled(paper_robot, form
     to 1e-8 even against itself (x0 moved by one ulp moves the numpy result by 3e-9, the compiled one is 6e-8
     away)."""
     pytest.importorskip("numba")
-    from cdpr_cli.core import ekf_fast
+    from cdpr_cli.core.estimators import ekf_fast
 
     r = paper_robot
     t, theta, effort, p0 = _moving(r, 300)
@@ -264,7 +265,7 @@ def test_smoother_through_a_gap_numpy_equals_compiled(paper_robot):
     """A 50-sample hole in the log (a gap, predicted through in sub-steps by both passes), across a block
     boundary of the compiled backward pass: the two smoothers agree to 1e-8."""
     pytest.importorskip("numba")
-    from cdpr_cli.core import ekf_fast
+    from cdpr_cli.core.estimators import ekf_fast
 
     r = paper_robot
     t, theta, effort, p0 = _moving(r, 360)

@@ -13,7 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdpr_cli.core import kinematics, metrics
+from cdpr_cli.core.evaluation import metrics
+from cdpr_cli.core.kinematics import fk as kinematics
 from cdpr_cli.jobs import estimate as est
 from cdpr_cli.jobs import measure, stream
 from cdpr_cli.report import decimate, export
@@ -326,7 +327,7 @@ def test_streamed_smoother_equals_the_in_memory_one_and_leaves_no_spill(smoothed
 
 
 def test_a_failing_backward_pass_leaves_nothing(tmp_path, monkeypatch):
-    from cdpr_cli.core import ekf, ekf_fast
+    from cdpr_cli.core.estimators import ekf, ekf_fast
 
     def fail(self, a, b, x_f, cov_f):  # noqa: ANN001
         raise OSError("disk gone")

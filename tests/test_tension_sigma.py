@@ -1,4 +1,4 @@
-"""The tensions' σ (cdpr_cli/core/ekf.py ``tension_jacobians``, ``tension_sigma``): J = ∂T/∂x against central
+"""The tensions' σ (cdpr_cli/core/estimators/ekf.py ``tension_jacobians``, ``tension_sigma``): J = ∂T/∂x against central
 differences, the tension of a robot at rest against the structure-matrix statics, σ_T against a Monte Carlo
 of T(x) over N(x, P), and on simulated logs the table's ``sigma_tension_i`` and ``ref_tension_i`` (the
 simulator's true tensions) with the error inside ±2σ as often as a Gaussian's."""
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from test_ekf import holding
 
-from cdpr_cli.core.ekf import _tension, tension_jacobians, tension_sigma
-from cdpr_cli.core.model import consistent_state
+from cdpr_cli.core.estimators.ekf import _tension, tension_jacobians, tension_sigma
+from cdpr_cli.core.mechanics.model import consistent_state
 
 TUNINGS = Path(__file__).resolve().parents[1] / "cdpr_cli" / "tunings"
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cdpr_cli.config import load_robot
-from cdpr_cli.core.timeline import analyse, gap_mask, order, typical_peak_speed
+from cdpr_cli.core.checks.timeline import analyse, gap_mask, order, typical_peak_speed
 from cdpr_cli.errors import CdprWarning, ConfigError, InputError
 from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
 from cdpr_cli.log import Log

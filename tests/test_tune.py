@@ -16,9 +16,9 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import load_tuning
-from cdpr_cli.core import ekf
-from cdpr_cli.core.ml_fit import Parameter, innovation_loglik, maximise
-from cdpr_cli.core.tuning import TUNABLE, TUNED_BY_DEFAULT, SensorSpec
+from cdpr_cli.core.estimators import ekf
+from cdpr_cli.core.estimators.ml_fit import Parameter, innovation_loglik, maximise
+from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT, SensorSpec
 from cdpr_cli.errors import CdprWarning
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs import tune
@@ -193,7 +193,8 @@ def _rms_ratio(a: dict, b: dict) -> dict[str, float]:
     return {ax: a["position_error"]["rms"][ax] / b["position_error"]["rms"][ax] for ax in AXES}
 
 
-# The likelihood is taken over fresh readings only (core/ml_fit.py: a repeat's inflated R is no density; with the
+# The likelihood is taken over fresh readings only (core/estimators/ml_fit.py: a repeat's inflated R is no density; with
+# the
 # repeats in, the fit ran to a model torque of 6.6-7.1 N m). Measured: model torque 0.0098 N m ± 46 % (all motors)
 # and 0.0084 N m ± 40 % ({1,2,3}) against the preset's stated 0.01, r_scale 1.07 and 1.04 (± 9 %); position RMS
 # 0.99 and 0.92-1.01 of the preset's. Coverage ({1,2,3}): position 0.953-0.970, velocity 0.984-0.989, in band.

@@ -1,4 +1,5 @@
-"""The sensors tuning (cdpr_cli/core/tuning.py): where R and Q come from, and the tuning files that ask for it."""
+"""The sensors tuning (cdpr_cli/core/estimators/tuning.py): where R and Q come from, and the tuning files that ask for
+it."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from cdpr_cli.config import load_tuning
-from cdpr_cli.core import tuning as T
+from cdpr_cli.core.estimators import tuning as T
 from cdpr_cli.errors import ConfigError
 
 

@@ -1,4 +1,5 @@
-"""The unscented filter (core/ukf.py): its transform against closed forms, its prediction against the EKF's exact
+"""The unscented filter (core/estimators/ukf.py): its transform against closed forms, its prediction against the EKF's
+exact
 Jacobian, and UKF-P/UK/UKP against the simulator's truth on the sample line log (issue 29: RMS ≤ 1.05× the EKF of
 the same formulation, 2σ coverage per axis in [0.7, 0.999])."""
 
@@ -11,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_cli.core import ekf, ukf
-from cdpr_cli.core.ekf import Block4, FilterConfig, Tuning
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.estimators import ekf, ukf
+from cdpr_cli.core.estimators.ekf import Block4, FilterConfig, Tuning
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 
 LINE = str(Path(__file__).resolve().parents[1] / "sample_logs" / "line_encoder.mcap")
@@ -124,7 +125,7 @@ def test_unscented_smoother_improves_on_its_filter_and_stays_honest():
 
 def test_ukf_ukp_is_ukf_uk(paper_robot):
     """N Bᵀ = B⁺ (ERRATA 6): the two formulations' unscented filters agree to round-off, as their EKFs do."""
-    from cdpr_cli.core.estimators import FilterInputs, UkfNumpy
+    from cdpr_cli.core.estimators.registry import FilterInputs, UkfNumpy
     from cdpr_cli.jobs.prepare import prepare
 
     prep = prepare(EstimateConfig(log=LINE, filter="ukf-uk", sensors=(1, 2, 3)))

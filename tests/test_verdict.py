@@ -13,8 +13,8 @@ import pytest
 from scipy.special import ndtr
 
 from cdpr_cli.config import robot_to_toml
-from cdpr_cli.core.metrics import coverage_factor, nees_factor
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.evaluation.metrics import coverage_factor, nees_factor
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.jobs.simulate import SimulateConfig
 from cdpr_cli.jobs.simulate import run as simulate
@@ -25,7 +25,7 @@ from cdpr_cli.report.verdict import HONEST, decide, sigma_verdict, smoothed_verd
 def _block(nees: float | None, cov: tuple[float, float, float], sor=(1.0, 1.0, 1.0), n: int = 8000) -> dict:
     out = {"coverage_2sigma": dict(zip("xyz", cov, strict=True)), "sigma_over_rms": dict(zip("xyz", sor, strict=True))}
     if nees is not None:
-        from cdpr_cli.core.metrics import chi2_band
+        from cdpr_cli.core.evaluation.metrics import chi2_band
 
         lo, hi = chi2_band(3.0 * n)
         out["nees"] = {"mean": nees, "dof": 3, "mean_band": [float(lo / n), float(hi / n)]}
@@ -33,7 +33,7 @@ def _block(nees: float | None, cov: tuple[float, float, float], sor=(1.0, 1.0, 1
 
 
 def _nis(mean: float, dof: float = 3.0, n: int = 8000) -> dict:
-    from cdpr_cli.core.metrics import chi2_band
+    from cdpr_cli.core.evaluation.metrics import chi2_band
 
     lo, hi = chi2_band(dof * n)
     return {"mean": mean, "dof": dof, "mean_band": [float(lo / n), float(hi / n)]}

@@ -1,4 +1,4 @@
-"""Wiring checks (cdpr_cli.core.wiring): each mistake of issue 13 on the sample logs and on a 5-cable robot,
+"""Wiring checks (cdpr_cli.core.checks.wiring): each mistake of issue 13 on the sample logs and on a 5-cable robot,
 named with the right motor, and no suspicion on any correct log."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import load_robot, robot_to_toml
-from cdpr_cli.core import wiring
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.checks import wiring
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.jobs.simulate import SimulateConfig
 from cdpr_cli.jobs.simulate import run as simulate

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import load_robot
-from cdpr_cli.core import wiring
+from cdpr_cli.core.checks import wiring
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.log import Log
 

@@ -8,7 +8,7 @@ from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import ClickProgress, invocation, quiet_option, read_options, robot_option
 from cdpr_cli.cli._options import Bounded
 from cdpr_cli.cli._reference import reference_options
-from cdpr_cli.core.calibrate import GROUPS
+from cdpr_cli.core.calibration.identify import GROUPS
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.ingest.options import ReadOptions
 from cdpr_cli.jobs import calibrate_plan

@@ -12,7 +12,7 @@ import click
 from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import default_jobs, parse_read_options
 from cdpr_cli.cli._options import estimate_config, estimate_options
-from cdpr_cli.core.tuning import TUNABLE, TUNED_BY_DEFAULT
+from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT
 from cdpr_cli.jobs import tune as job
 from cdpr_cli.jobs.engine import Engine
 from cdpr_cli.options import READ, Option

@@ -2,10 +2,10 @@
 
 :func:`regularise` sorts samples that went backwards (a warning, or an InputError with ``strict``),
 drops samples whose time repeats an earlier one (a warning; the first one is kept) and describes the
-result (:class:`~cdpr_cli.core.timeline.TimeAxis`: nominal period, jitter, gaps longer than
+result (:class:`~cdpr_cli.core.checks.timeline.TimeAxis`: nominal period, jitter, gaps longer than
 ``gap_factor`` periods). :func:`check_cable_speeds` refuses angles whose cable speed is implausible —
 degrees or encoder counts read as radians — before a filter or FK turns them into nonsense.
-The arithmetic is in :mod:`cdpr_cli.core.timeline`; here are the policy and the messages.
+The arithmetic is in :mod:`cdpr_cli.core.checks.timeline`; here are the policy and the messages.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cdpr_cli.core.robot import Robot
-from cdpr_cli.core.timeline import DEFAULT_GAP_FACTOR, Order, TimeAxis, analyse, order, typical_peak_speed
+from cdpr_cli.core.checks.timeline import DEFAULT_GAP_FACTOR, Order, TimeAxis, analyse, order, typical_peak_speed
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.log import Log
 

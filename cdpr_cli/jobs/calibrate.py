@@ -4,7 +4,7 @@
 cable order, as fk-band), choose K informative samples spread over the logs (farthest-point sampling of the
 measured cable lengths: the dwells and repeats of a motion add nothing), put a tracker's reference on the log's
 clock (``--t-offset``/``--sync auto``, as estimate), solve the identification problem
-(:mod:`cdpr_cli.core.calibrate`) and write, each atomically and only once everything has been computed:
+(:mod:`cdpr_cli.core.calibration.identify`) and write, each atomically and only once everything has been computed:
 
 * the calibrated robot TOML (fitted values, a ``[calibration]`` of the remaining 1σ, a header of how it was made);
 * ``<stem>.metrics.json`` beside it: every parameter nominal/fitted/σ/identified, the identified and unidentified
@@ -27,11 +27,11 @@ import numpy as np
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_file, check_output
 from cdpr_cli.config import load_robot, loads_toml, robot_from_dict, robot_to_toml
-from cdpr_cli.core import calibrate as cal
-from cdpr_cli.core import evaluation
-from cdpr_cli.core import kinematics as K
-from cdpr_cli.core.robot import Calibration, Robot
-from cdpr_cli.core.tuning import angle_resolution
+from cdpr_cli.core.calibration import identify as cal
+from cdpr_cli.core.estimators.tuning import angle_resolution
+from cdpr_cli.core.evaluation import reference as evaluation
+from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.mechanics.robot import Calibration, Robot
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import check_cable_speeds, regularise

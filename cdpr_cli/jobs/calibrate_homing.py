@@ -20,10 +20,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
-from cdpr_cli.core import calibrate as cal
-from cdpr_cli.core import kinematics as K
-from cdpr_cli.core.calibrate_plan import candidate_poses
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.calibration import identify as cal
+from cdpr_cli.core.calibration.plan import candidate_poses
+from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError, InputError
 
 HOMING_GROUPS = ("l0", "angle_offset")
@@ -110,7 +110,7 @@ def initial_guess(robot: Robot, geometry: cal.Geometry, phi: np.ndarray, groups:
                   ) -> tuple[cal.Geometry, np.ndarray]:
     """A first geometry and poses for the solver: the offsets can be metres of cable off, and from the nominal
     ones the solve may settle on poses mirrored through the exit points. Each start pose s of a coarse grid of the
-    workspace (:func:`cdpr_cli.core.calibrate_plan.candidate_poses`) puts the first sample at s (every length
+    workspace (:func:`cdpr_cli.core.calibration.plan.candidate_poses`) puts the first sample at s (every length
     shifted by c = ‖s − a‖ − l(φ_0)); the s whose shifted lengths the all-cable FK fits best (RMS of
     ‖p − a‖ − l) gives the shifts, taken into l0 or (l0 held) the offsets: o − s_i c_i / r_i."""
     starts = candidate_poses(robot, per_axis=START_GRID)

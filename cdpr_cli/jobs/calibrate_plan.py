@@ -1,7 +1,7 @@
 """`cdpr calibrate --plan`: which poses to record for a calibration, or whether a recorded log is informative enough.
 
 ``run(config, progress) -> PlanRun``. Without a log: candidate poses in the robot's workspace
-(:func:`cdpr_cli.core.calibrate_plan.candidate_poses`), K of them chosen by a greedy D-optimal design of the
+(:func:`cdpr_cli.core.calibration.plan.candidate_poses`), K of them chosen by a greedy D-optimal design of the
 reduced information of the requested ``--fit`` groups (after the gauge, as calibrate identifies them), ordered
 into a short path and written as a waypoint file (schemas/waypoints.schema.json) that
 ``cdpr simulate --trajectory waypoints --waypoints FILE`` runs as it is: segment times such that the 5th-degree
@@ -26,12 +26,12 @@ import numpy as np
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_file, check_output
 from cdpr_cli.config import load_robot, loads_toml
-from cdpr_cli.core import calibrate as cal
-from cdpr_cli.core import calibrate_plan as plan
-from cdpr_cli.core import kinematics as K
-from cdpr_cli.core import trajectories
-from cdpr_cli.core.control import feedforward
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.calibration import identify as cal
+from cdpr_cli.core.calibration import plan as plan
+from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.mechanics.robot import Robot
+from cdpr_cli.core.simulation import trajectories
+from cdpr_cli.core.simulation.control import feedforward
 from cdpr_cli.errors import ConfigError, InputError
 from cdpr_cli.ingest import ReadOptions
 from cdpr_cli.jobs.calibrate import (

@@ -1,4 +1,4 @@
-"""The wiring checks run before an estimate (and shown by ``cdpr inspect --robot``): :mod:`cdpr_cli.core.wiring`
+"""The wiring checks run before an estimate (and shown by ``cdpr inspect --robot``): :mod:`cdpr_cli.core.checks.wiring`
 in the user's words, and the warnings for estimated tensions that stay negative and for innovations that the
 sensors do not explain."""
 
@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdpr_cli.core import wiring
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.checks import wiring
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError, warn
 from cdpr_cli.log import Log
 
@@ -63,7 +63,7 @@ def warn_inconsistent(log: Log, robot: Robot, nis: dict, friction_comp: str) -> 
     """Warn (and return the message) when a calibrated run's mean NIS (``metrics.nis_consistency``) lies more
     than :data:`NIS_WARN_FACTOR` times above its χ² band — the model does not explain the angles, so its σ is
     overconfident — or more than :data:`SWAP_NIS_FACTOR` times with motors the frame's symmetry lets be
-    exchanged unseen (:func:`~cdpr_cli.core.wiring.symmetric_swaps`). The cause named is one the log supports
+    exchanged unseen (:func:`~cdpr_cli.core.checks.wiring.symmetric_swaps`). The cause named is one the log supports
     (:func:`cause`)."""
     mean, band = nis.get("mean"), nis.get("mean_band")
     if mean is None or band is None or not mean > SWAP_NIS_FACTOR * band[1]:
@@ -82,7 +82,7 @@ def warn_inconsistent(log: Log, robot: Robot, nis: dict, friction_comp: str) -> 
 
 def cause(log: Log, robot: Robot, theta: np.ndarray, friction_comp: str) -> str:
     """What to check when the innovations do not fit, as far as the log tells
-    (:func:`~cdpr_cli.core.wiring.friction_seen`): the robot file's Coulomb friction left uncompensated only when
+    (:func:`~cdpr_cli.core.checks.wiring.friction_seen`): the robot file's Coulomb friction left uncompensated only when
     the efforts show it, compensated friction the efforts do not show, else the geometry and the tuning."""
     seen = wiring.friction_seen(robot, log.t, theta, log.effort, log.effort_kind)
     top = float(np.max(robot.coulomb_friction)) if robot.n else 0.0

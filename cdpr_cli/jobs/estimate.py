@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.core import packed
-from cdpr_cli.core.ekf import EstimateResult
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.estimators import packed
+from cdpr_cli.core.estimators.ekf import EstimateResult
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.jobs import measure as _measure
 from cdpr_cli.jobs import stream
@@ -127,9 +127,10 @@ def _has_pulleys(robot: str | None) -> bool:
 def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], None], runs: int | None = None) -> None:
     """Before many runs (``runs``, default one per config: a batch, a sweep, a tune fit's filter runs), build the
     compiled kernels here, once, when a run may take them and they are not yet built for this machine: each run
-    alone is short enough for numpy (:func:`cdpr_cli.core.estimators.choose`), but together they repay a build,
+    alone is short enough for numpy (:func:`cdpr_cli.core.estimators.registry.choose`), but together they repay a build,
     which then runs where it is said (``note``) instead of silently in the first worker."""
-    from cdpr_cli.core import ekf_fast, estimators
+    from cdpr_cli.core.estimators import ekf_fast
+    from cdpr_cli.core.estimators import registry as estimators
 
     pulleys: dict[str | None, bool] = {}  # per robot file, read once
 

@@ -19,10 +19,10 @@ import numpy as np
 
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_file, check_output
-from cdpr_cli.core import kinematics as K
-from cdpr_cli.core import rigid_kinematics as RK
-from cdpr_cli.core.rigid import RigidRobot
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.kinematics import rigid as RK
+from cdpr_cli.core.mechanics.rigid import RigidRobot
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
 from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
@@ -179,7 +179,7 @@ def fk_reference_eval(ref_cfg: ReferenceConfig, log: Log, fk: K.FKSet, cutoff_hz
     """The FK schemes against a measured reference (``--reference``): the reference scheme's full block
     (clock offset, alignment, APE/RPE, as `cdpr estimate --reference`) and every scheme's APE with the
     same offset and alignment."""
-    from cdpr_cli.core import evaluation
+    from cdpr_cli.core.evaluation import reference as evaluation
     from cdpr_cli.jobs.reference_eval import ReferenceEvaluation, Trajectory
 
     ev = ReferenceEvaluation(ref_cfg, log.t0_ns, log.t, cutoff_hz)
@@ -347,7 +347,7 @@ def _rigid_poses(robot: RigidRobot, l: np.ndarray, max_samples: int = 101) -> tu
 
 def _run_rigid(cfg: FKBandConfig, robot: RigidRobot, out: Path | None, plot_dir: Path | None,
                progress: Progress) -> FKBandRun:
-    """`cdpr fk-band` on a rigid platform: the pose schemes of :mod:`cdpr_cli.core.rigid_kinematics`, the band
+    """`cdpr fk-band` on a rigid platform: the pose schemes of :mod:`cdpr_cli.core.kinematics.rigid`, the band
     per position and rotation axis."""
     if cfg.reference is not None:
         raise ConfigError("a tracker reference is compared with point-mass positions only; a rigid platform's "

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from cdpr_cli.config import load_robot
-from cdpr_cli.core.timeline import typical_peak_speed
+from cdpr_cli.core.checks.timeline import typical_peak_speed
 from cdpr_cli.ingest import ReadOptions, describe_log, detected_by, read_log
 from cdpr_cli.ingest.timeline import DEFAULT_GAP_FACTOR, MAX_CABLE_SPEED, regularise
 from cdpr_cli.jobs.checks import suspicions

@@ -8,10 +8,12 @@ from functools import cached_property
 import numpy as np
 
 from cdpr_cli import __version__
-from cdpr_cli.core import innovations, kinematics, metrics, packed
-from cdpr_cli.core.ekf import CABLE_MISMATCH_M, EstimateResult, input_torques, nis_divergence
-from cdpr_cli.core.model import phi
-from cdpr_cli.core.wiring import NegativeTensions
+from cdpr_cli.core.checks.wiring import NegativeTensions
+from cdpr_cli.core.estimators import packed
+from cdpr_cli.core.estimators.ekf import CABLE_MISMATCH_M, EstimateResult, input_torques, nis_divergence
+from cdpr_cli.core.evaluation import innovations, metrics
+from cdpr_cli.core.kinematics import fk as kinematics
+from cdpr_cli.core.mechanics.model import phi
 from cdpr_cli.errors import DivergenceError
 from cdpr_cli.ingest.timeline import Regularised
 from cdpr_cli.interrupts import phase
@@ -22,9 +24,10 @@ from cdpr_cli.report.verdict import sigma_verdict, smoothed_verdict
 
 
 def check_innovations(log: Log, res: EstimateResult, per_angle_limit: float = float("inf")) -> None:
-    """Refuse a run whose innovations left every plausible χ² bound (:func:`cdpr_cli.core.ekf.nis_divergence`),
-    or under a calibrated tuning stayed more than :data:`~cdpr_cli.core.ekf.CABLE_MISMATCH_M` of cable length
-    from the model (``per_angle_limit``: :func:`~cdpr_cli.core.ekf.calibrated_nis_limit`).
+    """Refuse a run whose innovations left every plausible χ² bound
+    (:func:`cdpr_cli.core.estimators.ekf.nis_divergence`),
+    or under a calibrated tuning stayed more than :data:`~cdpr_cli.core.estimators.ekf.CABLE_MISMATCH_M` of cable length
+    from the model (``per_angle_limit``: :func:`~cdpr_cli.core.estimators.ekf.calibrated_nis_limit`).
 
     Post hoc on the recorded NIS, so the numpy and the compiled loop are held to the same test; the
     estimate past that point would follow angles that the model cannot explain, which is no estimate.
@@ -51,7 +54,8 @@ def check_innovations(log: Log, res: EstimateResult, per_angle_limit: float = fl
 
 
 class CableInnovations:
-    """The innovations of a run in cable length against what its sensors allow (:mod:`cdpr_cli.core.innovations`),
+    """The innovations of a run in cable length against what its sensors allow
+    (:mod:`cdpr_cli.core.evaluation.innovations`),
     accumulated part by part, under every tuning; :meth:`excess` is their first sustained excess."""
 
     def __init__(self, prep: Prepared) -> None:
@@ -317,7 +321,7 @@ class MissedFriction:
     −F_C(θ, θ̇) of the simulated motors (Coulomb level with its cogging ripple, from the log's own simulation
     settings and true robot) plus the Coulomb compensation the filter subtracted at its estimate (eq 48)."""
 
-    def __init__(self, prep: Prepared, friction) -> None:  # noqa: ANN001 - a core.simulate.MotorFriction
+    def __init__(self, prep: Prepared, friction) -> None:  # noqa: ANN001 - a core.simulation.simulate.MotorFriction
         self.prep, self.friction = prep, friction
         self.err = metrics.ErrorAccumulator(prep.robot.n, per_column=True)
         self.ref = metrics.ErrorAccumulator(prep.robot.n, per_column=True)
@@ -330,7 +334,7 @@ class MissedFriction:
         import json
 
         from cdpr_cli.config import loads_toml, robot_from_dict
-        from cdpr_cli.core.simulate import MotorFriction
+        from cdpr_cli.core.simulation.simulate import MotorFriction
 
         log = prep.log
         if prep.fcfg.disturbance is None or log.truth is None or log.truth.theta is None or log.truth.omega is None:

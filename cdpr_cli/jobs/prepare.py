@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli.config import load_robot, load_tuning
-from cdpr_cli.core import estimators, kinematics
-from cdpr_cli.core.ekf import (
+from cdpr_cli.core.checks.wiring import MIN_SAMPLES
+from cdpr_cli.core.estimators import registry as estimators
+from cdpr_cli.core.estimators.ekf import (
     BaumgarteUnstable,
     FilterConfig,
     FilterDivergence,
@@ -23,12 +24,12 @@ from cdpr_cli.core.ekf import (
     input_torques,
     observability,
 )
-from cdpr_cli.core.estimators import Estimator, FilterInputs
-from cdpr_cli.core.formulations import Formulation
-from cdpr_cli.core.innovations import CableExcess, allowance, first_excess, normalised_squares
-from cdpr_cli.core.robot import Robot
-from cdpr_cli.core.tuning import without_disturbance
-from cdpr_cli.core.wiring import MIN_SAMPLES
+from cdpr_cli.core.estimators.registry import Estimator, FilterInputs
+from cdpr_cli.core.estimators.tuning import without_disturbance
+from cdpr_cli.core.evaluation.innovations import CableExcess, allowance, first_excess, normalised_squares
+from cdpr_cli.core.kinematics import fk as kinematics
+from cdpr_cli.core.mechanics.formulations import Formulation
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import read_log
 from cdpr_cli.ingest.names import match_names
@@ -161,7 +162,8 @@ ALONG_SAMPLES = 4  # later log samples the Gramian is tried at when the start le
 
 def _observability_along(robot: Robot, log: Log, theta: np.ndarray, fcfg: FilterConfig, s0: tuple[int, ...],
                          dt: float) -> list[tuple[float, object]]:
-    """(t, :func:`~cdpr_cli.core.ekf.observability`) at up to :data:`ALONG_SAMPLES` evenly spaced later samples
+    """(t, :func:`~cdpr_cli.core.estimators.ekf.observability`) at up to :data:`ALONG_SAMPLES` evenly spaced later
+    samples
     whose all-cable FK is defined, at the FK pose and velocity (central differences) with the logged torques:
     a pose of symmetry at rest (the start of a run, often) can hide what the motion then reveals."""
     n = log.n_samples
@@ -182,9 +184,9 @@ def _observability_along(robot: Robot, log: Log, theta: np.ndarray, fcfg: Filter
 
 def observability_block(robot: Robot, sensors: tuple[int, ...], p0: np.ndarray, poses: np.ndarray, obs,
                         along: Callable[[], Sequence[tuple[float, object]]] = tuple,
-                        ) -> tuple[dict, str | None]:  # noqa: ANN001 - a core.ekf.Observability
+                        ) -> tuple[dict, str | None]:  # noqa: ANN001 - a core.estimators.ekf.Observability
     """What the measured cables (1-based ``sensors``) fix, before filtering: the directions their unit
-    vectors do not span kinematically at ``poses`` (:func:`~cdpr_cli.core.kinematics.kinematic_span`) and each
+    vectors do not span kinematically at ``poses`` (:func:`~cdpr_cli.core.kinematics.fk.kinematic_span`) and each
     one's σ through the dynamics after the Gramian's window at the start (``obs``). Returns metrics.json's
     block and its line (None when the cables fix every direction), a warning (``block["warned"]``) when some
     direction's σ exceeds :data:`OBSERVABILITY_LIMIT`, else a note. A direction the dynamics do not
@@ -271,7 +273,7 @@ def load_band(path: str) -> dict:
 def choose_estimator(cfg: EstimateConfig, fcfg: FilterConfig, n_samples: int, robot: Robot | None = None
                      ) -> Estimator:
     """The estimator of ``cfg.filter`` on ``cfg.engine`` for a log of ``n_samples`` of ``robot``
-    (:func:`cdpr_cli.core.estimators.choose`); errors in the user's words."""
+    (:func:`cdpr_cli.core.estimators.registry.choose`); errors in the user's words."""
     try:
         return estimators.choose(estimators.filter_kind(cfg.filter), cfg.engine, fcfg, steps=n_samples,
                                  smoothed=estimators.smoothed(cfg.smoother), robot=robot)
@@ -324,7 +326,7 @@ class Prepared:
 
     @property
     def nis_limit(self) -> float:
-        """The calibrated NIS limit per angle (:func:`~cdpr_cli.core.ekf.calibrated_nis_limit`) when R is the
+        """The calibrated NIS limit per angle (:func:`~cdpr_cli.core.estimators.ekf.calibrated_nis_limit`) when R is the
         sensors' own (a ``[sensors]`` tuning) and at least three angles pin the position by kinematics, else
         inf: a hand-set R gives the NIS no physical scale, and with one or two angles the state converges
         through the dynamics, for seconds (line_encoder with motors {1,2}: 7e4 per angle over its first 0.5 s)."""
@@ -335,9 +337,10 @@ class Prepared:
 
     def cable_allowance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(observed motors, their winch radii r_i, the cable-length innovation L_i their sensors allow): the
-        resolution and noise of the log's own sensors (:func:`cdpr_cli.core.tuning.angle_resolution`), whatever
-        the tuning (:func:`cdpr_cli.core.innovations.allowance`)."""
-        from cdpr_cli.core.tuning import angle_resolution
+        resolution and noise of the log's own sensors (:func:`cdpr_cli.core.estimators.tuning.angle_resolution`),
+        whatever
+        the tuning (:func:`cdpr_cli.core.evaluation.innovations.allowance`)."""
+        from cdpr_cli.core.estimators.tuning import angle_resolution
 
         obs = np.array(self.fcfg.sensors, dtype=int)
         ang = angle_resolution(self.theta, self.log.metadata, self.cfg.read_options.counts_per_rev)
@@ -367,8 +370,8 @@ class Prepared:
 
 def build_tuning(tf, cfg: EstimateConfig, log: Log, robot: Robot, theta: np.ndarray, dt: float):  # noqa: ANN001, ANN201
     """The tuning file's covariances, or for a ``[sensors]`` file (the default preset) those of this log's
-    sensors (:func:`cdpr_cli.core.tuning.sensors_tuning`), with notes on where each value came from."""
-    from cdpr_cli.core import tuning as sensor_tuning
+    sensors (:func:`cdpr_cli.core.estimators.tuning.sensors_tuning`), with notes on where each value came from."""
+    from cdpr_cli.core.estimators import tuning as sensor_tuning
 
     if tf.sensors is None:
         return tf.tuning
@@ -457,7 +460,7 @@ def _sample_period(log: Log) -> float:
     return float(np.median(np.diff(log.t)))
 
 
-def sensors_config(prep: Prepared, spec) -> FilterConfig:  # noqa: ANN001 - a core.tuning.SensorSpec
+def sensors_config(prep: Prepared, spec) -> FilterConfig:  # noqa: ANN001 - a core.estimators.tuning.SensorSpec
     """The prepared run's filter configuration with its ``[sensors]`` tuning built from ``spec`` instead, as
     :func:`build_tuning` builds it for `cdpr estimate` (so a fitted file gives the filter that was fitted)."""
     tf = replace(prep.tuning_file, sensors=spec)

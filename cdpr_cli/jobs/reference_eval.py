@@ -1,6 +1,6 @@
 """An estimate measured against a reference trajectory of its own rate, clock and frame (``--reference``).
 
-The job's side of :mod:`cdpr_cli.core.evaluation`: read the reference (:mod:`cdpr_cli.ingest.reference`),
+The job's side of :mod:`cdpr_cli.core.evaluation.reference`: read the reference (:mod:`cdpr_cli.ingest.reference`),
 collect the estimate as the filter streams it, then put the reference on the log's clock (``--t-offset``
 or ``--sync auto``), associate, align (``--align``, Umeyama as evo), and measure: evo's APE and RPE
 statistics, per-axis RMS/max of position and velocity. The result is the ``reference_eval`` block of
@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cdpr_cli.core import evaluation, kinematics, metrics
+from cdpr_cli.core.evaluation import metrics
+from cdpr_cli.core.evaluation import reference as evaluation
+from cdpr_cli.core.kinematics import fk as kinematics
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.ingest.reference import Reference, ReferenceOptions, read_reference
 

@@ -24,7 +24,8 @@ import numpy as np
 
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_dir, check_output
-from cdpr_cli.core import ekf_fast, estimators
+from cdpr_cli.core.estimators import ekf_fast
+from cdpr_cli.core.estimators import registry as estimators
 from cdpr_cli.jobs import estimate as est
 from cdpr_cli.jobs import fk_band
 from cdpr_cli.jobs.outputs import check_made_by_cdpr
@@ -128,9 +129,9 @@ def forward_dynamics_violation(log_path: str, filt: str) -> tuple[float, float]:
     paper reports as the models' constraint violation, as opposed to that of the filter's posterior.
     """
     from cdpr_cli.config import load_robot, load_tuning
-    from cdpr_cli.core.ekf import FilterConfig, run_filter
-    from cdpr_cli.core.metrics import constraint_violation
-    from cdpr_cli.core.model import consistent_state, phi
+    from cdpr_cli.core.estimators.ekf import FilterConfig, run_filter
+    from cdpr_cli.core.evaluation.metrics import constraint_violation
+    from cdpr_cli.core.mechanics.model import consistent_state, phi
     from cdpr_cli.ingest import read_log
 
     robot = load_robot()

@@ -2,7 +2,7 @@
 
 ``run(config) -> SimulateResult`` loads the robot file (the *nominal* robot, which the controller
 uses), draws the *true* robot when a calibration error is asked for, builds the trajectory and the
-sensor models, runs :func:`cdpr_cli.core.simulate.simulate` and writes the log with
+sensor models, runs :func:`cdpr_cli.core.simulation.simulate.simulate` and writes the log with
 :func:`cdpr_cli.ingest.write_log` (format by the output's extension).
 
 What the log holds:
@@ -31,18 +31,19 @@ import numpy as np
 from cdpr_cli import __version__
 from cdpr_cli.atomic import check_output
 from cdpr_cli.config import read_toml, robot_to_toml
-from cdpr_cli.core import rigid_simulate, trajectories
-from cdpr_cli.core.control import (
+from cdpr_cli.core.mechanics.rigid import RigidRobot
+from cdpr_cli.core.mechanics.robot import Robot
+from cdpr_cli.core.simulation import rigid as rigid_simulate
+from cdpr_cli.core.simulation import trajectories
+from cdpr_cli.core.simulation.control import (
     COULOMB_FF_EPSILON,
     COULOMB_GUARD_SPEED,
     COULOMB_GUARD_TIME,
     default_gains,
     workspace_room,
 )
-from cdpr_cli.core.rigid import RigidRobot
-from cdpr_cli.core.robot import Robot
-from cdpr_cli.core.sensors import CurrentSensor, Encoder, Resolver, TorqueSensor
-from cdpr_cli.core.simulate import Simulation, SimulationSettings, perturb_geometry, sample_count, simulate
+from cdpr_cli.core.simulation.sensors import CurrentSensor, Encoder, Resolver, TorqueSensor
+from cdpr_cli.core.simulation.simulate import Simulation, SimulationSettings, perturb_geometry, sample_count, simulate
 from cdpr_cli.errors import ConfigError, InputError
 from cdpr_cli.ingest import write_log
 from cdpr_cli.inputs import read_input
@@ -229,7 +230,7 @@ def trajectory_scale(robot: Robot) -> float:
     """How much the line, circle and spiral shrink on ``robot``: its room around home over the paper robot's, ≤ 1.
 
     The room is the distance from home to the nearest face of the statically feasible region
-    (:func:`cdpr_cli.core.control.workspace_room`). A robot with at least the paper's room (ratio ≥ 1 − 1e-6,
+    (:func:`cdpr_cli.core.simulation.control.workspace_room`). A robot with at least the paper's room (ratio ≥ 1 − 1e-6,
     the paper robot itself included) gets the paper's sizes unchanged.
     """
     ratio = workspace_room(robot, robot.home) / PAPER_ROOM
@@ -420,14 +421,15 @@ RIGID_CIRCLE_RADIUS = 0.2  # m
 RIGID_TILT_DEG = 10.0  # the spatial platform's tilt along the circle
 RIGID_LINE_HALF = (0.2, 0.15, 0.1)  # m: the line runs from home − this to home + this (z = 0 on a planar robot)
 RIGID_ROTATION_DEG = 15.0  # the platform's turn about z along the line
-# s: the truth's RK4 substep without Coulomb friction, whose smooth sign is what needs 0.1 ms (core.simulate);
+# s: the truth's RK4 substep without Coulomb friction, whose smooth sign is what needs 0.1 ms
+# (core.simulation.simulate);
 # the rigid cables and the PD loop are not stiff
 RIGID_SMOOTH_SUBSTEP = 1e-3
 
 
 def build_rigid_trajectory(cfg: SimulateConfig, robot: RigidRobot) -> rigid_simulate.PoseTrajectory:
-    """``circle``: :func:`~cdpr_cli.core.rigid_simulate.tilted_circle` of 0.2 m about home, tilted 10° (a planar
-    platform: no tilt); ``line``: :func:`~cdpr_cli.core.rigid_simulate.rotating_line` through home turning 15°."""
+    """``circle``: :func:`~cdpr_cli.core.simulation.rigid.tilted_circle` of 0.2 m about home, tilted 10° (a planar
+    platform: no tilt); ``line``: :func:`~cdpr_cli.core.simulation.rigid.rotating_line` through home turning 15°."""
     home = np.asarray(robot.cables.home, float)
     kw = {} if cfg.duration is None else {"duration": cfg.duration}
     planar = robot.kind == "planar"
@@ -452,7 +454,8 @@ def _check_rigid(cfg: SimulateConfig, robot: RigidRobot) -> None:
 
 
 def run_rigid(cfg: SimulateConfig, robot: RigidRobot, progress: Progress) -> SimulateResult:
-    """`cdpr simulate` on a rigid-platform robot file: :func:`~cdpr_cli.core.rigid_simulate.simulate_rigid`, an MCAP log
+    """`cdpr simulate` on a rigid-platform robot file: :func:`~cdpr_cli.core.simulation.rigid.simulate_rigid`, an MCAP
+    log
     whose truth holds the platform frame origin's p, v and (channel /cdpr/platform_truth) its orientation and
     angular velocity; the summary of :func:`run` plus the orientation tracking."""
     _check_rigid(cfg, robot)

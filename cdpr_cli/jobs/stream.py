@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.core.ekf import EstimateResult
+from cdpr_cli.core.estimators.ekf import EstimateResult
 from cdpr_cli.jobs.prepare import FilterErrors, Prepared
 from cdpr_cli.progress import Progress
 
@@ -48,7 +48,7 @@ def _diagonal(ns: int) -> np.ndarray:
 
 
 def with_consider(sigma: np.ndarray, cov_consider: np.ndarray | None) -> np.ndarray:
-    """A smoothed σ with the stated geometry uncertainty's part added (cdpr_cli.core.consider): the filtered
+    """A smoothed σ with the stated geometry uncertainty's part added (cdpr_cli.core.estimators.consider): the filtered
     D Σ_g Dᵀ of the same sample, since the smoother's gain uses P alone and cannot remove a geometry error."""
     if cov_consider is None:
         return sigma

@@ -1,9 +1,10 @@
 """`cdpr tune LOG... -o TUNING.toml`: the sensors tuning's parameters fitted to the logs alone (no truth).
 
-The ``[sensors]`` tuning (:mod:`cdpr_cli.core.tuning`) builds Q and R for each log from a few log-independent
-scalars (:data:`cdpr_cli.core.tuning.TUNABLE`: the stated model uncertainty, a factor on R). ``tune`` finds the
+The ``[sensors]`` tuning (:mod:`cdpr_cli.core.estimators.tuning`) builds Q and R for each log from a few log-independent
+scalars (:data:`cdpr_cli.core.estimators.tuning.TUNABLE`: the stated model uncertainty, a factor on R). ``tune`` finds
+the
 values that maximise the innovations' log-likelihood summed over every given log
-(:func:`cdpr_cli.core.ml_fit.maximise`): each trial value is the preset's own builder called with it, each
+(:func:`cdpr_cli.core.estimators.ml_fit.maximise`): each trial value is the preset's own builder called with it, each
 evaluation filters every log with the compiled loop, and the (log, trial) runs of one optimiser step are tasks
 on an :class:`~cdpr_cli.jobs.engine.Engine` (this process, ``--jobs N`` processes, or Dask), kept open for the
 whole fit. The logs' sums are added in log order, so every engine gives the same bits.
@@ -28,10 +29,10 @@ import numpy as np
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_path, check_output
 from cdpr_cli.config import TUNINGS_DIR, load_tuning, read_toml
-from cdpr_cli.core import metrics
-from cdpr_cli.core.ekf import FilterDivergence
-from cdpr_cli.core.ml_fit import Fit, Parameter, fresh_readings, innovation_loglik, maximise
-from cdpr_cli.core.tuning import TUNABLE, TUNED_BY_DEFAULT
+from cdpr_cli.core.estimators.ekf import FilterDivergence
+from cdpr_cli.core.estimators.ml_fit import Fit, Parameter, fresh_readings, innovation_loglik, maximise
+from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT
+from cdpr_cli.core.evaluation import metrics
 from cdpr_cli.errors import CdprError, CdprWarning, ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.jobs.engine import LOCAL, Engine, Session, ledger_dir
 from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once, prepare, sensors_config
@@ -79,7 +80,7 @@ class LogScore:
 
 def consistency(scores: Sequence[LogScore]) -> dict:
     """NIS mean, the 95 % band of the mean of that many χ² samples and the fraction inside their own band
-    (:func:`cdpr_cli.core.metrics.nis_consistency`, from the sums)."""
+    (:func:`cdpr_cli.core.evaluation.metrics.nis_consistency`, from the sums)."""
     n = sum(s.corrections for s in scores)
     if not n:
         return {"mean": None, "dof": None, "mean_band": None, "inside_fraction": None}
@@ -162,7 +163,7 @@ def clear_cache() -> None:
 def score_log(prep, fcfg) -> LogScore:  # noqa: ANN001 - prepare.Prepared, FilterConfig
     """Filter one prepared log with ``fcfg`` and add up ℓ and the NIS sums, a part at a time."""
     parts = prep.estimator.parts(prep.inputs(fcfg), timed=False)
-    fresh = fresh_readings(prep.theta[:, list(fcfg.sensors)])  # ℓ over these only (core/ml_fit.py)
+    fresh = fresh_readings(prep.theta[:, list(fcfg.sensors)])  # ℓ over these only (core/estimators/ml_fit.py)
     ll, n, nis_sum, dof_sum, inside, n_fresh, fresh_inside = 0.0, 0, 0.0, 0.0, 0, 0, 0
     for start, part in parts:
         use = fresh[start:start + len(part.nis)]
@@ -253,7 +254,8 @@ def _base(cfg: TuneConfig):  # noqa: ANN202 - (TuningFile, its TOML document)
 
 
 class _Trials:
-    """ℓ at trial values (:data:`cdpr_cli.core.ml_fit.Batch`): every (trial, log) pair one task on the session,
+    """ℓ at trial values (:data:`cdpr_cli.core.estimators.ml_fit.Batch`): every (trial, log) pair one task on the
+    session,
     each trial's per-log scores kept; the one-line errors of a log that cannot be filtered, and its warnings once."""
 
     def __init__(self, session: Session, configs: Sequence[EstimateConfig], ledger: str | None) -> None:

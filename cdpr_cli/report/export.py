@@ -405,7 +405,7 @@ def write_estimate(run, outdir: str | Path, *, figures: bool = True, table_forma
     t0_ns, clock = clock_origin(run.log.t0_ns, getattr(run.config, "t0_ns", None), run.log.source)
     pos_cov = None
     if res.cov is not None:
-        from cdpr_cli.core.packed import state_blocks
+        from cdpr_cli.core.estimators.packed import state_blocks
 
         def pos_cov(rows: np.ndarray) -> np.ndarray:
             return state_blocks(res, res.s, rows)

@@ -29,7 +29,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from cdpr_cli.atomic import atomic_file
-from cdpr_cli.core.estimators import FILTERS
+from cdpr_cli.core.estimators.registry import FILTERS
 from cdpr_cli.errors import InputError
 from cdpr_cli.report.runs import table_columns
 from cdpr_cli.report.tables import comparison
@@ -372,7 +372,7 @@ def plot_consistency(axes: Sequence[Axes], cols: Mapping[str, np.ndarray], dof: 
 
     The axis starts at the decade below the lower bound (:func:`nis_limits`); smaller values (a NIS of
     1e-27 is a perfect prediction, not a finding) are drawn on that floor, and the legend says so."""
-    from cdpr_cli.core.metrics import chi2_band
+    from cdpr_cli.core.evaluation.metrics import chi2_band
 
     t = cols["t"]
     series = [("nis", "NIS", dof), ("nees_p", "NEES position", 3.0), ("nees_v", "NEES velocity", 3.0)]

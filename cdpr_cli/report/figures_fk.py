@@ -14,7 +14,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from cdpr_cli.core.kinematics import FKSet, SigmaBand
+from cdpr_cli.core.kinematics.fk import FKSet, SigmaBand
 
 AXES = "xyz"
 MAX_POINTS = 20000  # samples drawn per line; longer logs are decimated evenly (flags are drawn in full)
@@ -127,7 +127,7 @@ def plot_pose_deviations(axes: Sequence[Axes], t: np.ndarray, solutions: Sequenc
                          labels: Sequence[tuple[str, str, float]], max_points: int = MAX_POINTS) -> None:
     """A rigid platform's schemes minus the reference and the shaded ±kσ, one Axes per pose axis: ``labels`` gives
     each axis's name, unit and scale from SI (position axes first, then the rotation vector's)."""
-    from cdpr_cli.core.rigid import rotation_error
+    from cdpr_cli.core.mechanics.rigid import rotation_error
 
     t = np.asarray(t, dtype=float)
     sl = _every(t.size, max_points)

@@ -4,8 +4,10 @@ The factor k is the ratio of the errors' spread to the σ the filter states (k >
 "over-confident ×k" above the honest band and "conservative ×1/k" below it), read from the metrics document:
 
 * with the truth (``consistency``), from every witness it has, the one furthest outside its band deciding:
-  the NEES, k = √(mean NEES / dof) (:func:`cdpr_cli.core.metrics.nees_factor`), and the 2σ coverage of each axis,
-  k = 2 / Φ⁻¹((1 + c) / 2) (:func:`~cdpr_cli.core.metrics.coverage_factor`); an over-confident witness wins over
+  the NEES, k = √(mean NEES / dof) (:func:`cdpr_cli.core.evaluation.metrics.nees_factor`), and the 2σ coverage of each
+  axis,
+  k = 2 / Φ⁻¹((1 + c) / 2) (:func:`~cdpr_cli.core.evaluation.metrics.coverage_factor`); an over-confident witness wins
+  over
   a conservative one (a σ too small anywhere is the one that misleads). The NIS does not overrule them: with
   repeated quantised readings it sits below χ²'s mean while σ is honest (line_encoder {1,2,3} under the sensors
   tuning: NIS mean 1.18 for 3 angles, NEES 3.01, coverage 0.96–0.99);
@@ -24,7 +26,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from cdpr_cli.core.metrics import AXES, coverage_factor, nees_factor
+from cdpr_cli.core.evaluation.metrics import AXES, coverage_factor, nees_factor
 
 HONEST = 1.5  # σ within this factor of the errors' spread reads honest
 NIS_LOW = 3.0  # the NIS alone reads conservative only below the band's lower edge divided by this

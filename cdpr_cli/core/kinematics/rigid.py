@@ -15,7 +15,7 @@ by the platform's size (so a radian and a metre of attachment motion weigh alike
 the representative pose; the others are skipped and named with their κ. The band is the schemes' per-sample
 spread (population standard deviation) about their mean, per position axis and per axis of the rotation vector
 that takes the reference scheme's rotation to each scheme's, averaged over the samples no scheme flags (paper §5.2
-for the point mass, :func:`cdpr_cli.core.kinematics.sigma_band`).
+for the point mass, :func:`cdpr_cli.core.kinematics.fk.sigma_band`).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_cli.core import rigid as rg
-from cdpr_cli.core.kinematics import MAX_CONDITION, condition_number, scheme_name
+from cdpr_cli.core.kinematics.fk import MAX_CONDITION, condition_number, scheme_name
+from cdpr_cli.core.mechanics import rigid as rg
 
 GN_MAX_ITER = 30
 GN_TOL = 1e-12  # m (and rad × the platform's size): Gauss–Newton stops when no sample's step is larger
@@ -314,8 +314,8 @@ def kinematic_span(robot: rg.RigidRobot, cables: tuple[int, ...], position: np.n
                    max_condition: float = MAX_CONDITION) -> PoseSpan:
     """The pose directions the (0-based) ``cables`` do not fix at the worst of the poses (m, ·): the right singular
     vectors of their scaled Jacobian rows below σ_max/``max_condition``, and its null space with fewer cables
-    than degrees of freedom (the point-mass :func:`cdpr_cli.core.kinematics.kinematic_span` on a platform)."""
-    from cdpr_cli.core.kinematics import _canonical_sign
+    than degrees of freedom (the point-mass :func:`cdpr_cli.core.kinematics.fk.kinematic_span` on a platform)."""
+    from cdpr_cli.core.kinematics.fk import _canonical_sign
 
     J = scaled_jacobian(robot, np.atleast_2d(position), np.atleast_2d(rot))[:, list(cables)]
     conds = [condition_number(j) if len(cables) >= robot.dof else math.inf for j in J]

@@ -1,6 +1,6 @@
 """The simulator's controller: inverse-dynamics feed-forward with a tension distribution, plus PD.
 
-Conventions as in :mod:`cdpr_cli.core.model`: cable i pulls the end-effector with force −T_i u_i
+Conventions as in :mod:`cdpr_cli.core.mechanics.model`: cable i pulls the end-effector with force −T_i u_i
 (u_i = (p − a_i)/l_i), so the point-mass equation is m p̈ = −m g e_z − Uᵀ T, and the motor equation is
 J θ̈ = τ + r T − c θ̇ − τ_C. The desired motion p_d(t) therefore needs cable tensions with
 
@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_cli.core.model import length_curvature
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.model import length_curvature
+from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError
 
 COULOMB_FF_EPSILON = 0.01  # rad/s: the feed-forward's smooth sign tanh(θ̇_d/ε) of the Coulomb compensation

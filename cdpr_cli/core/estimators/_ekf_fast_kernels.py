@@ -1,9 +1,10 @@
-"""Numba kernels of :mod:`cdpr_cli.core.ekf_fast` (imported lazily: only a compiled filter run imports numba).
+"""Numba kernels of :mod:`cdpr_cli.core.estimators.ekf_fast` (imported lazily: only a compiled filter run imports
+numba).
 
 Scalar loops over preallocated work arrays, so a filter step allocates nothing:
 
-* the constraint geometry Φ, Φ_q, Φ̇_q of :mod:`cdpr_cli.core.model` over Φ_q's non-zero pattern;
-* the three formulations of :mod:`cdpr_cli.core.formulations`, term for term, each as q̈ = M⁻¹f + M^{−½} W b
+* the constraint geometry Φ, Φ_q, Φ̇_q of :mod:`cdpr_cli.core.mechanics.model` over Φ_q's non-zero pattern;
+* the three formulations of :mod:`cdpr_cli.core.mechanics.formulations`, term for term, each as q̈ = M⁻¹f + M^{−½} W b
   with its own W (s × n), B = Φ_q M^{−½}: the penalty's W = Bᵀ(I/α + BBᵀ)⁻¹ of eq 10 (push-through form),
   Udwadia–Kalaba's B⁺ of eq 18 (numpy's pinv) and the Udwadia–Kalaba–Phohomsiri N Bᵀ,
   N = (BᵀB + VVᵀ)⁻¹ of eq 20, VVᵀ the projector onto null(B). B⁺ = Bᵀ(BBᵀ)⁻¹ and VVᵀ = I − B⁺B come
@@ -28,7 +29,8 @@ tuples cost nothing to pass; the shared LU and SVD keep short argument lists.
 state reaches the end-of-step finiteness check like in the numpy reference. No fastmath: the kernels
 round like the reference's IEEE arithmetic (the order of the terms of a sum may differ).
 
-The per-step clock is :mod:`cdpr_cli.core._clock`'s, the LU and SVD :mod:`cdpr_cli.core._small_linalg`'s.
+The per-step clock is :mod:`cdpr_cli.core.estimators._clock`'s, the LU and SVD
+:mod:`cdpr_cli.core.estimators._small_linalg`'s.
 """
 
 from __future__ import annotations
@@ -39,8 +41,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from cdpr_cli.core._clock import CLOCK_ID, CLOCK_NAME, TICK_S, _ticks  # noqa: F401 - CLOCK_ID, CLOCK_NAME, TICK_S for ekf_fast
-from cdpr_cli.core._small_linalg import _jacobi_svd, _lu, _lu_solve
+from cdpr_cli.core.estimators._clock import CLOCK_ID, CLOCK_NAME, TICK_S, _ticks  # noqa: F401 - CLOCK_ID, CLOCK_NAME, TICK_S for ekf_fast
+from cdpr_cli.core.estimators._small_linalg import _jacobi_svd, _lu, _lu_solve
 
 REPEAT_WEIGHT_MIN = 1e-12  # ekf.REPEAT_WEIGHT_MIN
 FRESH_TOL = 1e-6  # ekf.FRESH_TOL
@@ -76,7 +78,7 @@ ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u x0 Pq3 pqm ph H Kt"
 for a consider sensitivity H_c dense and Kᵀ, the batch gain the scalar updates add up to."""
 ConsiderWork = namedtuple("ConsiderWork", "ws xx XN Avv Avq Ag Dn hg T Gd")
 """A transition's work, its state, A_vv, the stiffness, ∂q̈/∂g, the new D, ∂[Φ; Φ_q q̇]/∂g, a product and the
-disturbance's input block, of the consider sensitivity (:mod:`cdpr_cli.core.consider`)."""
+disturbance's input block, of the consider sensitivity (:mod:`cdpr_cli.core.estimators.consider`)."""
 Steps = namedtuple("Steps", "gap dts dtn")
 """A chunk's steps: which are gaps and their Δt (the chunk's entries only), the nominal Δt a gap is sub-stepped at."""
 LogInputs = namedtuple("LogInputs", "tau_in theta obs")
@@ -145,7 +147,7 @@ def constraint_work(n, nd):
 
 
 # ---------------------------------------------------------------------------------------------------
-# model (cdpr_cli.core.model) and formulations (cdpr_cli.core.formulations)
+# model (cdpr_cli.core.mechanics.model) and formulations (cdpr_cli.core.mechanics.formulations)
 #
 # x = [q̇; q] (or [q̇; q; d] with the disturbance torques d, ekf.Disturbance) is indexed in place (q̇_j = x[j],
 # q_j = x[s + j], d_i = x[2s + i]); no array views in the hot code.
@@ -947,7 +949,7 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
 
 
 # ---------------------------------------------------------------------------------------------------
-# the consider sensitivity D = ∂e/∂g (cdpr_cli.core.consider), g = [a_1x … a_nz, l0_1 … l0_n]
+# the consider sensitivity D = ∂e/∂g (cdpr_cli.core.estimators.consider), g = [a_1x … a_nz, l0_1 … l0_n]
 # ---------------------------------------------------------------------------------------------------
 @_inline
 def _phi_g(Pq3, pqm, r, i, col, n):

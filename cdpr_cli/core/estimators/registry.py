@@ -6,7 +6,7 @@ chosen once (:func:`choose`), from the kind and the engine; everything downstrea
 forward pass (:meth:`Estimator.run` whole, :meth:`Estimator.parts` streamed), its backward pass
 (:meth:`Estimator.smoother`), what it supports. Stone Soup's smoother is the model: the unscented estimator
 differs from the EKF only in its time update (``predictor``), and its smoother in the gain that update's
-cross-covariance gives (:meth:`cdpr_cli.core.ekf.Prediction.cross_covariance`).
+cross-covariance gives (:meth:`cdpr_cli.core.estimators.ekf.Prediction.cross_covariance`).
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from cdpr_cli.core import ekf, ekf_fast, ukf
-from cdpr_cli.core.ekf import EstimateResult, FilterConfig
-from cdpr_cli.core.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.estimators import ekf, ekf_fast, ukf
+from cdpr_cli.core.estimators.ekf import EstimateResult, FilterConfig
+from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.mechanics.robot import Robot
 
 
 @dataclass(frozen=True)
@@ -30,7 +30,7 @@ class FilterKind:
     name: str
     label: str
     algorithm: str  # a key of ALGORITHMS
-    formulation: type  # a core.formulations class
+    formulation: type  # a core.mechanics.formulations class
 
 
 FILTERS: dict[str, FilterKind] = {k.name: k for k in (
@@ -64,7 +64,7 @@ def smoothed(name: str) -> bool:
 @dataclass(frozen=True, eq=False)
 class FilterInputs:
     """What a filter runs over: its model (mass-scaled for §4.5 studies), the log's arrays, x0 and the
-    configuration (the arguments of :func:`cdpr_cli.core.ekf.run_filter`, named)."""
+    configuration (the arguments of :func:`cdpr_cli.core.estimators.ekf.run_filter`, named)."""
 
     robot: Robot
     t: np.ndarray
@@ -80,7 +80,7 @@ class FilterInputs:
 
 
 class BlockSmoother(Protocol):
-    """A backward pass a block at a time in reverse (:class:`cdpr_cli.core.ekf.RtsBlocks`)."""
+    """A backward pass a block at a time in reverse (:class:`cdpr_cli.core.estimators.ekf.RtsBlocks`)."""
 
     def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -143,7 +143,7 @@ class Estimator:
 
 
 class EkfNumpy(Estimator):
-    """The extended Kalman filter, numpy reference (:func:`cdpr_cli.core.ekf.run_filter`)."""
+    """The extended Kalman filter, numpy reference (:func:`cdpr_cli.core.estimators.ekf.run_filter`)."""
 
     algorithm, engine = "ekf", "numpy"
     predictor: ClassVar[ekf.Predictor] = staticmethod(ekf.predict)
@@ -157,7 +157,8 @@ class EkfNumpy(Estimator):
 
 
 class EkfCompiled(Estimator):
-    """The extended Kalman filter, compiled (:mod:`cdpr_cli.core.ekf_fast`: the numpy reference's numbers to 1e-8)."""
+    """The extended Kalman filter, compiled (:mod:`cdpr_cli.core.estimators.ekf_fast`: the numpy reference's numbers to
+    1e-8)."""
 
     algorithm, engine = "ekf", "compiled"
 
@@ -183,7 +184,7 @@ class EkfCompiled(Estimator):
 
 
 class UkfNumpy(EkfNumpy):
-    """The unscented Kalman filter (:mod:`cdpr_cli.core.ukf`): the EKF with the unscented time update; its
+    """The unscented Kalman filter (:mod:`cdpr_cli.core.estimators.ukf`): the EKF with the unscented time update; its
     smoother is the unscented RTS (Särkkä 2008) through the same override."""
 
     algorithm = "ukf"

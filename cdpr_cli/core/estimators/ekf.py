@@ -15,7 +15,7 @@ State ``x = [q̇; q]`` (2s entries, s = 3 + n). One step k−1 → k with the lo
 * constraints (optional): Φ(q) = 0 and Φ_q q̇ = 0 as tight pseudo-measurements (D. Simon, IET CTA
   2010, §2.3), so that x lies on the constraint manifold and P has no variance across it.
 
-The compiled loop (:mod:`cdpr_cli.core.ekf_fast`) has one kernel per function here. The filter core
+The compiled loop (:mod:`cdpr_cli.core.estimators.ekf_fast`) has one kernel per function here. The filter core
 is pure numpy; progress is reported through an optional callback.
 """
 
@@ -28,15 +28,15 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from cdpr_cli.core import consider
-from cdpr_cli.core.formulations import (
+from cdpr_cli.core.estimators import consider
+from cdpr_cli.core.mechanics.formulations import (
     Formulation,
     euler_constraint_radius,
     ideal_multipliers,
     stability_limit_dt,
 )
-from cdpr_cli.core.model import generalized_forces, inverse_kinematics, phi, phi_q, phi_q_dot, tensions
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.model import generalized_forces, inverse_kinematics, phi, phi_q, phi_q_dot, tensions
+from cdpr_cli.core.mechanics.robot import Robot
 
 Jacobian = Literal["paper", "exact", "stiffness"]
 FrictionComp = Literal["none", "coulomb"]
@@ -175,7 +175,8 @@ class EstimateResult:
     x_smooth: np.ndarray | None = None  # (N, 2s) RTS-smoothed state, when smoothed
     sigma_smooth: np.ndarray | None = None  # (N, 2s) its 1σ
     log_det_s: np.ndarray | None = None  # (N,) log det S of each correction (NaN where none), for the likelihood
-    # (N, 2s(2s+1)/2) packed D Σ_g Dᵀ, the stated geometry uncertainty's part of the covariance (core.consider),
+    # (N, 2s(2s+1)/2) packed D Σ_g Dᵀ, the stated geometry uncertainty's part of the covariance
+    # (core.estimators.consider),
     # when the robot states one and P is recorded: ``cov`` stays P (the smoother's), ``sigma`` includes it
     cov_consider: np.ndarray | None = None
     # (N, n) 1σ of ``tension`` linearised under the filter's P (:func:`tension_sigma`); the smoother leaves both
@@ -261,7 +262,7 @@ def input_torques(
 def transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float,
                dist: Disturbance | None = None):
     """Eq 33's forward-Euler step x → [q̇ + Δt q̈; q + Δt q̇] under held torques ``tau``, and the formulation's
-    :class:`~cdpr_cli.core.formulations.Dynamics` at x. With a disturbance the state ends in d: the motors
+    :class:`~cdpr_cli.core.mechanics.formulations.Dynamics` at x. With a disturbance the state ends in d: the motors
     get τ + d, and d decays by φ (:class:`Disturbance`)."""
     s = robot.s
     qd, q = x[:s], x[s:2 * s]
@@ -406,7 +407,8 @@ def transition_jacobian(
 
 def torque_gain(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
     """∂q̈/∂τ (s × n): how a torque on each motor accelerates the state, M^{−½}(I − W B)M^{−½} on the motor rows of f
-    (:func:`cdpr_cli.core.consider.accel_tau`); the disturbance's column of the transition Jacobian is Δt times it."""
+    (:func:`cdpr_cli.core.estimators.consider.accel_tau`); the disturbance's column of the transition Jacobian is Δt
+    times it."""
     Pq = phi_q(robot, q)
     w = 1.0 / np.sqrt(robot.mass_diag)
     return consider.accel_tau(robot, Pq, w, form.gen_inverse(Pq * w))
@@ -415,7 +417,7 @@ def torque_gain(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
 def constraint_stiffness(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
     """The dominant ∂q̈/∂q: the stabilisation's pull back onto Φ = 0 (analytic, no differences).
 
-    Penalty (eq 10): −M̄⁻¹ αω² Φ_qᵀΦ_q = −ω² M^{−½} W Φ_q (W of :class:`~cdpr_cli.core.formulations.Penalty`);
+    Penalty (eq 10): −M̄⁻¹ αω² Φ_qᵀΦ_q = −ω² M^{−½} W Φ_q (W of :class:`~cdpr_cli.core.mechanics.formulations.Penalty`);
     Udwadia–Kalaba (eq 18) and UKP: −φ² M^{−½} B⁺ Φ_q. Eq 35 drops it; the RTS smoother needs it (its gain
     carries errors back along A), and unlike the exact Jacobian's central differences it adds no round-off.
     """
@@ -485,7 +487,7 @@ class Correction(NamedTuple):
     nis: float
     m: int
     log_det_s: float = float("nan")
-    gain: np.ndarray | None = None  # K (2s × m), for the consider sensitivity (cdpr_cli.core.consider)
+    gain: np.ndarray | None = None  # K (2s × m), for the consider sensitivity (cdpr_cli.core.estimators.consider)
 
 
 def kalman_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray) -> Correction:
@@ -715,7 +717,8 @@ def posterior_sigma(P: np.ndarray, D: np.ndarray | None, sigma_g: np.ndarray | N
 
 def predict_consider(robot: Robot, cfg: FilterConfig, x: np.ndarray, D: np.ndarray, tau: np.ndarray, dt: float,
                      substeps: int = 1) -> np.ndarray:
-    """The consider sensitivity over :func:`predict`'s step (:func:`cdpr_cli.core.consider.predict_sensitivity`),
+    """The consider sensitivity over :func:`predict`'s step
+    (:func:`cdpr_cli.core.estimators.consider.predict_sensitivity`),
     from the same posterior x and input, with eq 35's A plus the constraint stiffness.
 
     Parameters
@@ -827,7 +830,7 @@ def run_filter(
     :class:`FilterDivergence` (with the time) when the state or covariance stops being finite or P
     loses positive definiteness, and :class:`BaumgarteUnstable` when the Δt of the log is too long
     for the formulation's constraint stabilisation. ``predictor`` is the time update (the EKF's
-    :func:`predict`; an unscented filter passes its own, :mod:`cdpr_cli.core.ukf`).
+    :func:`predict`; an unscented filter passes its own, :mod:`cdpr_cli.core.estimators.ukf`).
     """
     N = t.shape[0]
     n, s = robot.n, robot.s
@@ -1158,8 +1161,8 @@ def observability(
     """
     from scipy.linalg import expm
 
-    from cdpr_cli.core.formulations import Projection
-    from cdpr_cli.core.model import consistent_state
+    from cdpr_cli.core.mechanics.formulations import Projection
+    from cdpr_cli.core.mechanics.model import consistent_state
 
     proj = Projection()
     idx = np.array(sensors, dtype=int)

@@ -7,7 +7,7 @@ equation reads ``J θ̈ = τ + r T`` (holding torques are negative).
 All functions take a single state: ``q`` and ``qd`` of shape (s,) with s = 3 + n.
 
 A robot with pulleys (:attr:`Robot.pulleys`) replaces the geometric length |p − a_i| of eq 4 by the pulley model's
-l_i(p) (wrapped arc plus free segment, :mod:`cdpr_cli.core.pulleys`), in the same squared form
+l_i(p) (wrapped arc plus free segment, :mod:`cdpr_cli.core.mechanics.pulleys`), in the same squared form
 Φ_i = l_i(p)² − (l0_i + r_i θ_i)²; its gradient 2 l_i u_i (u_i the free segment's direction) and the rate of that
 gradient are analytic. Without pulleys every function computes eq 4 exactly as the paper writes it.
 """
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdpr_cli.core.pulleys import PulleyState, pulley_state
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.pulleys import PulleyState, pulley_state
+from cdpr_cli.core.mechanics.robot import Robot
 
 
 def split(q: np.ndarray, robot: Robot) -> tuple[np.ndarray, np.ndarray]:

@@ -10,8 +10,10 @@ r_i ν_i it is compared with what the sensor and a plausible model allow, per ca
 
     L_i² = m² + (r_i (Δ_i + 3 σ_i))²
 
-(m = :data:`~cdpr_cli.core.ekf.CABLE_MISMATCH_M`, Δ_i the reading's quantisation step, σ_i its noise), and a run is
-refused where the mean of (r_i ν_i / L_i)² over a window of :data:`~cdpr_cli.core.ekf.NIS_WINDOW_S` exceeds 1:
+(m = :data:`~cdpr_cli.core.estimators.ekf.CABLE_MISMATCH_M`, Δ_i the reading's quantisation step, σ_i its noise), and a
+run is
+refused where the mean of (r_i ν_i / L_i)² over a window of :data:`~cdpr_cli.core.estimators.ekf.NIS_WINDOW_S` exceeds
+1:
 sustained, not one outlier sample, over windows that start after the log's first one (its samples are the
 initial transient from a guessed start).
 """
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_cli.core.ekf import CABLE_MISMATCH_M, NIS_WINDOW_S, EstimateResult, windowed_nis
+from cdpr_cli.core.estimators.ekf import CABLE_MISMATCH_M, NIS_WINDOW_S, EstimateResult, windowed_nis
 
 
 def allowance(winch_radius: np.ndarray, step: np.ndarray, noise: np.ndarray,

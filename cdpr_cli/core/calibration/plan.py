@@ -1,7 +1,7 @@
 """Choosing good data for `cdpr calibrate` (issue 28, "Choosing good data"): poses that condition the identification.
 
 The reduced information of the parameters (the poses eliminated by the Schur complement, after the gauge, whitened,
-in units: :func:`cdpr_cli.core.calibrate.reduced_information`) is a sum over the poses,
+in units: :func:`cdpr_cli.core.calibration.identify.reduced_information`) is a sum over the poses,
 
     F = Σ_k Z_kᵀ Z_k,   Z_k = B_k − A_k (A_kᵀA_k)⁻¹ A_kᵀ B_k   (m rows of pose k, P parameter columns),
 
@@ -15,8 +15,8 @@ how the parameters are scaled, which matters with exit points, radii and offsets
 non-smooth (the greedy step chases one eigenvalue at a time). The worst σ is what the plan then reports.
 
 Candidates (:func:`candidate_poses`) are a grid about the robot's home inside the region where taut cables hold
-the mass at rest (:func:`cdpr_cli.core.control.workspace_facets`, as the simulator checks) with a tension
-distribution within bounds (:func:`cdpr_cli.core.control.distribute_tensions`).
+the mass at rest (:func:`cdpr_cli.core.simulation.control.workspace_facets`, as the simulator checks) with a tension
+distribution within bounds (:func:`cdpr_cli.core.simulation.control.distribute_tensions`).
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_cli.core import calibrate as cal
-from cdpr_cli.core import control
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.calibration import identify as cal
+from cdpr_cli.core.mechanics.robot import Robot
+from cdpr_cli.core.simulation import control
 
 GRID_PER_AXIS = 11  # candidate grid points per axis of the region about home
 REGION_FRACTION = 0.8  # the region's half-width: this fraction of home's distance to the workspace's border
@@ -41,7 +41,7 @@ MIN_SEGMENT = 0.5  # s
 
 def candidate_poses(robot: Robot, per_axis: int = GRID_PER_AXIS, t_min: float = MIN_TENSION) -> np.ndarray:
     """(N, 3) grid positions in a cube about ``robot.home`` of half-width :data:`REGION_FRACTION` of home's room
-    (:func:`cdpr_cli.core.control.workspace_room`; the exit points' span when the region is unbounded), each
+    (:func:`cdpr_cli.core.simulation.control.workspace_room`; the exit points' span when the region is unbounded), each
     inside the statically feasible region with a margin and with taut cables between ``t_min`` and
     :data:`MAX_TENSION_FACTOR` m g (without gravity: ``t_min`` only)."""
     span = float(np.ptp(robot.exit_points, axis=0).max())
@@ -75,7 +75,7 @@ def angles_at(geometry: cal.Geometry, p: np.ndarray) -> np.ndarray:
 
 def pose_rows(layout: cal.Layout, x: np.ndarray, sigma_length: float, sigma_ref: float) -> np.ndarray:
     """Z (K, m, P): the whitened rows of each pose with its own position eliminated, in units; Σ_k Z_kᵀZ_k is
-    :func:`cdpr_cli.core.calibrate.reduced_information`."""
+    :func:`cdpr_cli.core.calibration.identify.reduced_information`."""
     Ak, Bk = cal._pose_blocks(layout, x, sigma_length, sigma_ref)
     _, GH = cal._schur(Ak, Bk)
     return Bk - np.einsum("kmi,kip->kmp", Ak, GH)
@@ -85,7 +85,8 @@ def pose_rows(layout: cal.Layout, x: np.ndarray, sigma_length: float, sigma_ref:
 class Target:
     """The combinations (columns of ``basis``, P × q, orthonormal, in units) that poses in the workspace can
     identify: the eigenvectors of the information of K poses at the candidates' average with 1σ ≤
-    :data:`cdpr_cli.core.calibrate.IDENTIFIED_SIGMA`; ``best_sigma`` (P,) the 1σ of every eigen-combination so
+    :data:`cdpr_cli.core.calibration.identify.IDENTIFIED_SIGMA`; ``best_sigma`` (P,) the 1σ of every eigen-combination
+    so
     (descending information)."""
 
     basis: np.ndarray

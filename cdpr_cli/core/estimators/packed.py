@@ -1,4 +1,4 @@
-"""The 3 × 3 blocks of the packed covariances an :class:`~cdpr_cli.core.ekf.EstimateResult` records (``cov``
+"""The 3 × 3 blocks of the packed covariances an :class:`~cdpr_cli.core.estimators.ekf.EstimateResult` records (``cov``
 and ``cov_consider``: the upper triangle of each sample's 2s × 2s matrix, row-major)."""
 
 from __future__ import annotations

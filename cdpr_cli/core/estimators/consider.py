@@ -2,13 +2,14 @@
 Methods for Discrete Sequential Estimation*, 1977, ch. VIII).
 
 The geometry g = [a_1x, a_1y, a_1z, …, a_nz, l0_1 … l0_n] (exit points, cable lengths at θ = 0) is not
-estimated; the robot file states its 1σ (:class:`cdpr_cli.core.robot.Calibration`). A wrong g moves the
+estimated; the robot file states its 1σ (:class:`cdpr_cli.core.mechanics.robot.Calibration`). A wrong g moves the
 constraint manifold Φ(q; g) = 0 the filter pulls its state onto, so the estimate carries a slowly varying
 error that no process noise describes. The filter keeps the sensitivity D = ∂e/∂g (2s × 4n) of its error
 e = x − x̂ to g:
 
 * prediction: D ← A D + ∂f/∂g, with A the transition Jacobian including the constraint stiffness
-  (:func:`cdpr_cli.core.ekf.constraint_stiffness`: the filter's state really is pulled back onto the manifold,
+  (:func:`cdpr_cli.core.estimators.ekf.constraint_stiffness`: the filter's state really is pulled back onto the
+  manifold,
   whatever Jacobian its P uses) and ∂f/∂g = [Δt ∂q̈/∂g; 0] the same stiffness's pull towards the shifted
   manifold (:func:`accel_g`);
 * a sensor correction (H selects angles, ∂h/∂g = 0): D ← (I − K H) D;
@@ -23,9 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdpr_cli.core.formulations import Formulation
-from cdpr_cli.core.model import cable_geometry, phi_q, pulley_geometry
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.formulations import Formulation
+from cdpr_cli.core.mechanics.model import cable_geometry, phi_q, pulley_geometry
+from cdpr_cli.core.mechanics.robot import Robot
 
 
 def phi_g(robot: Robot, q: np.ndarray) -> np.ndarray:
@@ -67,7 +68,7 @@ def phi_dot_g(robot: Robot, qd: np.ndarray, q: np.ndarray | None = None) -> np.n
 
 
 def accel_g(robot: Robot, form: Formulation, q: np.ndarray) -> np.ndarray:
-    """∂q̈/∂g (s × 4n) in the approximation of :func:`cdpr_cli.core.ekf.constraint_stiffness`: the
+    """∂q̈/∂g (s × 4n) in the approximation of :func:`cdpr_cli.core.estimators.ekf.constraint_stiffness`: the
     stabilisation's pull with Φ_q replaced by Φ_g — penalty (eq 10) −M̄⁻¹ αω² Φ_qᵀΦ_g, Udwadia–Kalaba
     (eq 18) and UKP −φ² M^{−½} B⁺ Φ_g."""
     Pq = phi_q(robot, q)

@@ -1,6 +1,6 @@
 """Rigid platforms: the redundant-coordinate model of a planar (1R2T) or spatial (6-DOF) platform on n cables.
 
-Conventions as :mod:`cdpr_cli.core.model` (ERRATA preamble): ``M q̈ + Φ_qᵀ λ = f``, ``l_i = l0_i + ρ_i θ_i``,
+Conventions as :mod:`cdpr_cli.core.mechanics.model` (ERRATA preamble): ``M q̈ + Φ_qᵀ λ = f``, ``l_i = l0_i + ρ_i θ_i``,
 tension ``T_i = 2 l_i λ_i``, motor equation ``J θ̈ = τ + ρ T − c θ̇``.
 
 Coordinates (DESIGN.md "Rigid platforms"; Nikravesh, *Computer-Aided Analysis of Mechanical Systems*, ch. 6):
@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cdpr_cli.core.formulations import Dynamics, Penalty, Projection, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
-from cdpr_cli.core.robot import Robot, _frozen
+from cdpr_cli.core.mechanics.formulations import Dynamics, Penalty, Projection, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
+from cdpr_cli.core.mechanics.robot import Robot, _frozen
 
 KINDS = ("planar", "spatial")
 
@@ -108,7 +108,8 @@ def rotation_derivative(e: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def quat_to_matrix(e: np.ndarray) -> np.ndarray:
-    """A(e) (..., 3, 3) of unit Euler parameters e (..., 4), scalar first (:func:`cdpr_cli.core.rigid.rotation`)."""
+    """A(e) (..., 3, 3) of unit Euler parameters e (..., 4), scalar first
+    (:func:`cdpr_cli.core.mechanics.rigid.rotation`)."""
     e0, x, y, z = (e[..., k] for k in range(4))
     out = np.empty(e.shape[:-1] + (3, 3))
     out[..., 0, 0] = e0 * e0 + x * x - y * y - z * z
@@ -208,7 +209,7 @@ class RigidPlatform:
 @dataclass(frozen=True, eq=False)
 class RigidRobot:
     """A cable robot with a rigid platform: the winches, motors and exit points of ``cables`` (a point-mass
-    :class:`~cdpr_cli.core.robot.Robot` whose ``mass`` is the platform's and whose ``home`` is the platform
+    :class:`~cdpr_cli.core.mechanics.robot.Robot` whose ``mass`` is the platform's and whose ``home`` is the platform
     frame origin's rest position, identity orientation) and the ``platform``. Planar: exit points' z is 0."""
 
     cables: Robot
@@ -366,7 +367,7 @@ def generalized_forces(robot: RigidRobot, q: np.ndarray, qd: np.ndarray, tau: np
     and ``torque`` (spatial: body frame, entering as 2 Gᵀ n'; planar: about z).
 
     ``tau`` is the net motor torque: Coulomb friction, when modelled, is subtracted by the caller (as
-    :func:`cdpr_cli.core.model.generalized_forces`). Cable forces need no term: Φ_qᵀλ gives them.
+    :func:`cdpr_cli.core.mechanics.model.generalized_forces`). Cable forces need no term: Φ_qᵀλ gives them.
     """
     _, rot, _ = split(robot, q)
     _, rotd, thetad = split(robot, qd)
@@ -476,7 +477,7 @@ def _penalty(form: Penalty, K: np.ndarray, M, A, Ad, Phi, qd, f) -> Dynamics:
     """Eq 10, (M + αΦ_qᵀΦ_q) q̈ = f − αΦ_qᵀ c, c = (Φ̇_q + 2ξωΦ_q) q̇ + ω²Φ, with M + αAᵀA = M̃ + AᵀΛA, M̃ = M + AᵀKA = L Lᵀ,
     Λ = α − K: push-through form with B = A L^{−T}, R = Λ⁻¹ + BBᵀ, u = R⁻¹(B g + αΛ⁻¹ c), q̈ = L^{−T}(g − Bᵀ u),
     λ = α(Φ_q q̈ + c) = α(1 − αΛ⁻¹) c + αΛ⁻¹ u, A_vv = −L^{−T} Bᵀ R⁻¹ αΛ⁻¹ (Φ̇_q + 2ξωΦ_q).
-    K = 0 is the point-mass algebra of :class:`~cdpr_cli.core.formulations.Penalty`."""
+    K = 0 is the point-mass algebra of :class:`~cdpr_cli.core.mechanics.formulations.Penalty`."""
     c1, c2, alpha = form.coefficients()
     D = Ad + c1 * A
     c = D @ qd + c2 * Phi
@@ -500,8 +501,10 @@ def ukp_weight(M: np.ndarray, A: np.ndarray) -> float:
 
 def dynamics(form, robot: RigidRobot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
     """q̈, λ (n_constraints,) and A_vv (s × s) of a rigid-platform robot under ``form``, one of
-    :class:`~cdpr_cli.core.formulations.Penalty`, :class:`~cdpr_cli.core.formulations.UdwadiaKalaba`,
-    :class:`~cdpr_cli.core.formulations.UdwadiaKalabaPhohomsiri` (the module docstring gives the augmentations)."""
+    :class:`~cdpr_cli.core.mechanics.formulations.Penalty`,
+    :class:`~cdpr_cli.core.mechanics.formulations.UdwadiaKalaba`,
+    :class:`~cdpr_cli.core.mechanics.formulations.UdwadiaKalabaPhohomsiri` (the module docstring gives the
+    augmentations)."""
     M, A, Ad, Phi = _kinematics(robot, q, qd)
     K = np.zeros(robot.n_constraints)
     if isinstance(form, UdwadiaKalabaPhohomsiri):
@@ -519,7 +522,7 @@ def dynamics(form, robot: RigidRobot, q: np.ndarray, qd: np.ndarray, f: np.ndarr
 
 def ideal_multipliers(robot: RigidRobot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> np.ndarray:
     """λ that keeps Φ̈ = 0 without stabilisation (Udwadia–Kalaba with χ = φ = 0): the cable forces, as
-    :func:`cdpr_cli.core.formulations.ideal_multipliers` for the point mass."""
+    :func:`cdpr_cli.core.mechanics.formulations.ideal_multipliers` for the point mass."""
     return dynamics(UdwadiaKalaba(chi=0.0, phi=0.0), robot, q, qd, f).lam
 
 

@@ -1,10 +1,12 @@
 """The unscented time update (Julier & Uhlmann, *Proc. IEEE* 92(3), 2004) of cdpr's filters.
 
 The state's scaled sigma points (Wan & van der Merwe 2000; filterpy's ``MerweScaledSigmaPoints``, the same
-points and weights) are pushed through the formulation's discrete transition (:func:`cdpr_cli.core.ekf.transition`,
+points and weights) are pushed through the formulation's discrete transition
+(:func:`cdpr_cli.core.estimators.ekf.transition`,
 eq 33), so the prediction carries the model's curvature that eq 35's Jacobian drops. The measurement is a
 selector of the state (ERRATA 9): its unscented update is the Kalman update exactly, so the UKF corrects, and
-applies the constraints, as the EKF does (:func:`cdpr_cli.core.ekf.correct`, :func:`~cdpr_cli.core.ekf.constrain`).
+applies the constraints, as the EKF does (:func:`cdpr_cli.core.estimators.ekf.correct`,
+:func:`~cdpr_cli.core.estimators.ekf.constrain`).
 The prediction also returns the cross-covariance Cov(x_k+1|k, x_k|k), from which the unscented RTS smoother
 (Särkkä, *IEEE TAC* 53(3), 2008, eq 15) takes its gain.
 """
@@ -15,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_cli.core.ekf import FilterConfig, Prediction, Tuning, transition
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.estimators.ekf import FilterConfig, Prediction, Tuning, transition
+from cdpr_cli.core.mechanics.robot import Robot
 
 
 @dataclass(frozen=True)
@@ -97,7 +99,7 @@ def unscented_transform(Y: np.ndarray, X: np.ndarray, x: np.ndarray, points: Sig
 def predict(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, tau: np.ndarray, dt: float,
             substeps: int = 1, points: SigmaPoints = SIGMA_POINTS) -> Prediction:
     """The unscented prediction over one sample step of ``substeps`` × ``dt``, input held (the EKF's
-    :func:`cdpr_cli.core.ekf.predict` with the sigma points for eq 37's A P Aᵀ).
+    :func:`cdpr_cli.core.estimators.ekf.predict` with the sigma points for eq 37's A P Aᵀ).
 
     P⁻ = P_y + Q per sub-step; across a gap the points are carried through every sub-step and the sub-steps'
     Q added once each, so the cross-covariance spans the whole step.

@@ -8,7 +8,7 @@ round-off at every instant. p̈ solves M̄ p̈ = f̄ with
     f̄ = −m g e_z + Σ u_i (f_θ,i − J_i ḋ_i)/r_i,   ḋ_i = (|ṗ|² − (u_i·ṗ)²)/(l_i r_i)  (the θ rows of Ṫż),
     f_θ,i = τ_i − c_i θ̇_i − τ_C,i(θ_i, θ̇_i),
 
-exactly :meth:`cdpr_cli.core.formulations.Projection.accelerations` (a test checks it), written out
+exactly :meth:`cdpr_cli.core.mechanics.formulations.Projection.accelerations` (a test checks it), written out
 in scalar floating-point arithmetic for speed: :class:`Plant` integrates it with classic RK4 at
 substeps h ≤ ``max_substep`` (0.1 ms) while the motor torques are held constant over each control
 period (zero-order hold; the control period is the sample period). Tensions T = 2 l λ with
@@ -25,7 +25,8 @@ F_C above 3ε = 0.03 rad/s, far below the speeds of the motions) yet keeps RK4 s
 5.7e3 1/s at home and 9.5e3 1/s near the corners of the workspace, so h·|λ| ≤ 0.95 < 2.78 (RK4's
 real-axis stability limit).
 
-Control and sensors: :mod:`cdpr_cli.core.control`, :mod:`cdpr_cli.core.sensors`. The controller uses
+Control and sensors: :mod:`cdpr_cli.core.simulation.control`, :mod:`cdpr_cli.core.simulation.sensors`. The controller
+uses
 the nominal robot; the truth may use a perturbed one (:func:`perturb_geometry`, calibration error).
 """
 
@@ -37,12 +38,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cdpr_cli.core.control import PDController, PDGains, default_gains, feedforward, motion_projector, motor_motion
-from cdpr_cli.core.model import cable_geometry, inverse_kinematics, length_curvature
-from cdpr_cli.core.pulleys import scalar_cable
-from cdpr_cli.core.robot import Robot
-from cdpr_cli.core.sensors import AngleSensor, EffortSensor
-from cdpr_cli.core.trajectories import Trajectory
+from cdpr_cli.core.mechanics.model import cable_geometry, inverse_kinematics, length_curvature
+from cdpr_cli.core.mechanics.pulleys import scalar_cable
+from cdpr_cli.core.mechanics.robot import Robot
+from cdpr_cli.core.simulation.control import (
+    PDController,
+    PDGains,
+    default_gains,
+    feedforward,
+    motion_projector,
+    motor_motion,
+)
+from cdpr_cli.core.simulation.sensors import AngleSensor, EffortSensor
+from cdpr_cli.core.simulation.trajectories import Trajectory
 from cdpr_cli.errors import ConfigError, DivergenceError
 
 State = tuple[float, float, float, float, float, float]  # (x, y, z, ẋ, ẏ, ż)
@@ -174,7 +182,7 @@ class Plant:
 
     def _rhs_pulleys(self, tau: np.ndarray) -> Callable[..., tuple[float, float, float]]:
         """:meth:`rhs` of a robot with pulleys: each cable's length, direction and ṗᵀ∇²l ṗ from the pulley model
-        (:func:`cdpr_cli.core.pulleys.scalar_cable`), then the same M̄ p̈ = f̄."""
+        (:func:`cdpr_cli.core.mechanics.pulleys.scalar_cable`), then the same M̄ p̈ = f̄."""
         pul = self.robot.pulleys
         geo = [(*map(float, self.robot.exit_points[i]), *map(float, pul.axis[i]), float(pul.radius[i]),
                 tuple(map(float, pul.perp[i]))) for i in range(self.robot.n)]
@@ -285,7 +293,7 @@ class SimulationSettings:
     ``rate`` Hz is both the sample rate and the control rate; the truth is integrated with
     ceil(1/(rate · max_substep)) RK4 substeps per period. ``friction`` switches the Coulomb friction
     (with ripple) of the true motors and its nominal compensation in the controller.
-    ``gains`` None = :func:`cdpr_cli.core.control.default_gains` of the nominal robot.
+    ``gains`` None = :func:`cdpr_cli.core.simulation.control.default_gains` of the nominal robot.
     """
 
     rate: float = 1000.0
@@ -371,7 +379,7 @@ def simulate(
     ``progress(k)`` is called with the number of samples done since the last call.
 
     Raises :class:`ConfigError` for a trajectory the nominal robot cannot follow (see
-    :func:`cdpr_cli.core.control.feedforward`) and :class:`DivergenceError` when a true cable goes slack.
+    :func:`cdpr_cli.core.simulation.control.feedforward`) and :class:`DivergenceError` when a true cable goes slack.
     """
     true_robot = nominal if true_robot is None else true_robot
     if true_robot.n != nominal.n:

@@ -4,7 +4,7 @@ Real logs are sampled by clocks that jitter, by loggers that repeat or reorder s
 networks that drop them. These functions only *describe* a time axis (and give the permutation that
 repairs it); what to do about it — sort with a warning, refuse with ``--strict`` — is the caller's policy.
 
-Definitions (the same as the filter's, :func:`cdpr_cli.core.ekf.run_filter`):
+Definitions (the same as the filter's, :func:`cdpr_cli.core.estimators.ekf.run_filter`):
 
 * nominal period Δt₀ = median of the steps Δt_k = t_k − t_{k−1} of the strictly increasing axis;
 * a **gap** is a step with Δt_k > gap_factor · Δt₀ (the filter predicts through it in sub-steps);

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from cdpr_cli.core.pulleys import Pulleys
+from cdpr_cli.core.mechanics.pulleys import Pulleys
 
 
 def _frozen(a: object, dtype: type = float) -> np.ndarray:
@@ -19,7 +19,7 @@ def _frozen(a: object, dtype: type = float) -> np.ndarray:
 class Calibration:
     """The stated 1σ uncertainty of the geometry a robot file gives (the robot's ``[calibration]`` table):
     of every exit-point coordinate and of every l0 (m), independent. The filter carries it as a consider
-    covariance (:mod:`cdpr_cli.core.consider`): the estimate is unchanged, its reported σ includes it."""
+    covariance (:mod:`cdpr_cli.core.estimators.consider`): the estimate is unchanged, its reported σ includes it."""
 
     exit_point: float = 0.0
     l0: float = 0.0
@@ -35,7 +35,8 @@ class Robot:
     Generalised coordinates (paper §4.2): ``q = [p; theta]`` with ``s = 3 + n`` entries, where ``p`` is
     the end-effector position (m) and ``theta`` the motor angles (rad). Cable ``i`` has length
     ``l_i = l0_i + r_i theta_i`` (eq 3) and leaves the frame at ``exit_points[i]``; with ``pulleys`` (the robot
-    file's optional ``pulley`` per cable, :mod:`cdpr_cli.core.pulleys`) it leaves a swivelling pulley there instead,
+    file's optional ``pulley`` per cable, :mod:`cdpr_cli.core.mechanics.pulleys`) it leaves a swivelling pulley there
+    instead,
     its length the wrapped arc plus the free segment. ``pulleys`` None: every exit point is fixed (the paper's model).
     """
 
@@ -111,7 +112,8 @@ class Robot:
 
     def geometry_sigma(self) -> np.ndarray | None:
         """1σ of the geometry parameters g = [a_1x, a_1y, a_1z, …, a_nz, l0_1 … l0_n] (4n,), or None when the
-        robot states no calibration uncertainty (or a zero one): the order of :mod:`cdpr_cli.core.consider`."""
+        robot states no calibration uncertainty (or a zero one): the order of
+        :mod:`cdpr_cli.core.estimators.consider`."""
         c = self.calibration
         if c is None or (c.exit_point == 0.0 and c.l0 == 0.0):
             return None
@@ -120,7 +122,8 @@ class Robot:
     def ripple_torque_sigma(self) -> np.ndarray | None:
         """1σ (n,) of the torque the compensation of a stated ripple may leave on each motor: ρ F̄_C/√2 (the ripple's
         RMS), None without a stated ripple. It is a bias, not white noise: the filter carries it as a consider
-        parameter (:mod:`cdpr_cli.core.consider`), since an unobserved motor's angle is not known to the fraction of
+        parameter (:mod:`cdpr_cli.core.estimators.consider`), since an unobserved motor's angle is not known to the
+        fraction of
         a ripple period that compensating it needs."""
         if not self.has_ripple:
             return None

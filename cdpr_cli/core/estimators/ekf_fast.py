@@ -1,17 +1,18 @@
-"""Compiled whole-loop EKF: :func:`run_filter_fast`, the numpy reference :func:`cdpr_cli.core.ekf.run_filter`
+"""Compiled whole-loop EKF: :func:`run_filter_fast`, the numpy reference :func:`cdpr_cli.core.estimators.ekf.run_filter`
 step for step, about two orders of magnitude faster.
 
-Same inputs, same :class:`~cdpr_cli.core.ekf.FilterConfig` (EKF-P / EKF-UK / EKF-UKP with their
+Same inputs, same :class:`~cdpr_cli.core.estimators.ekf.FilterConfig` (EKF-P / EKF-UK / EKF-UKP with their
 parameters, ``jacobian`` paper|stiffness|exact, Coulomb compensation, open loop, masked NaN angles, gaps
-sub-stepped, Joseph form, the disturbance torques of :class:`~cdpr_cli.core.ekf.Disturbance` as states), same
-:class:`~cdpr_cli.core.ekf.EstimateResult` and the same exceptions:
-:class:`~cdpr_cli.core.ekf.BaumgarteUnstable` from the same :func:`~cdpr_cli.core.ekf.check_stability`
-before any compiled code runs, :class:`~cdpr_cli.core.ekf.FilterDivergence` with the time of the step
+sub-stepped, Joseph form, the disturbance torques of :class:`~cdpr_cli.core.estimators.ekf.Disturbance` as states), same
+:class:`~cdpr_cli.core.estimators.ekf.EstimateResult` and the same exceptions:
+:class:`~cdpr_cli.core.estimators.ekf.BaumgarteUnstable` from the same
+:func:`~cdpr_cli.core.estimators.ekf.check_stability`
+before any compiled code runs, :class:`~cdpr_cli.core.estimators.ekf.FilterDivergence` with the time of the step
 where the compiled loop stopped. The estimates agree with the reference to round-off (a test holds
 them to 1e-8); the equations are the reference's (B⁺ and N = (BᵀB + VVᵀ)⁻¹ by LU solves, the SVD
 where B is ill-conditioned), written as allocation-free loops that exploit the structure: M diagonal,
 A_d = [[I + ΔtA_vv, 0], [ΔtI, I]] applied by blocks (with the disturbance's column block Δt ∂q̈/∂d and its
-decay), H a selector, H_c's rows over their non-zeros (see :mod:`cdpr_cli.core._ekf_fast_kernels`). With or
+decay), H a selector, H_c's rows over their non-zeros (see :mod:`cdpr_cli.core.estimators._ekf_fast_kernels`). With or
 without disturbance states the kernels take the same argument types (only array lengths change), so one numba
 build serves both.
 
@@ -33,8 +34,8 @@ from types import ModuleType
 
 import numpy as np
 
-from cdpr_cli.core import consider
-from cdpr_cli.core.ekf import (
+from cdpr_cli.core.estimators import consider
+from cdpr_cli.core.estimators.ekf import (
     EstimateResult,
     FilterConfig,
     FilterDivergence,
@@ -42,7 +43,7 @@ from cdpr_cli.core.ekf import (
     smoother_config,
     steps_of,
 )
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.robot import Robot
 
 CHUNK = 10_000  # samples per compiled call (between two progress reports)
 _DIVERGED = {
@@ -59,7 +60,7 @@ def available() -> bool:
 
 def supports(cfg: FilterConfig) -> bool:
     """True for the formulations the compiled loop implements (penalty, UK, UKP — not the projection model), with
-    or without disturbance states (:class:`~cdpr_cli.core.ekf.Disturbance`)."""
+    or without disturbance states (:class:`~cdpr_cli.core.estimators.ekf.Disturbance`)."""
     return getattr(cfg.formulation, "kernel", None) is not None
 
 
@@ -85,9 +86,9 @@ def compiled_for(smoother: bool) -> bool:
 def build(smoother: bool) -> None:
     """Build (or load) the kernels a run calls by running them once on a few samples of a robot of four cables:
     their argument types are those of every run, so the build is the one later runs find in numba's cache."""
-    from cdpr_cli.core.ekf import Block4, Constraints, Tuning
-    from cdpr_cli.core.formulations import UdwadiaKalaba
-    from cdpr_cli.core.robot import Robot
+    from cdpr_cli.core.estimators.ekf import Block4, Constraints, Tuning
+    from cdpr_cli.core.mechanics.formulations import UdwadiaKalaba
+    from cdpr_cli.core.mechanics.robot import Robot
 
     a = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 2.0], [1.0, 1.0, 2.0], [0.0, 1.0, 2.0]])
     robot = Robot(name="build", mass=1.0, exit_points=a, winch_radius=[0.03] * 4, motor_inertia=[1e-4] * 4,
@@ -109,13 +110,13 @@ def build(smoother: bool) -> None:
 def kernels() -> ModuleType:
     """The numba kernels module (compiled on first use, then loaded from numba's cache)."""
     try:
-        from cdpr_cli.core import _ekf_fast_kernels
+        from cdpr_cli.core.estimators import _ekf_fast_kernels
     except ImportError as exc:
         if exc.name not in ("numba", "llvmlite"):
             raise
         raise ImportError(
-            "the compiled EKF (cdpr_cli.core.ekf_fast) needs numba: pip install numba "
-            "(or use the numpy filter cdpr_cli.core.ekf.run_filter)"
+            "the compiled EKF (cdpr_cli.core.estimators.ekf_fast) needs numba: pip install numba "
+            "(or use the numpy filter cdpr_cli.core.estimators.ekf.run_filter)"
         ) from None
     return _ekf_fast_kernels
 
@@ -184,7 +185,7 @@ def run_filter_fast(
     timed: bool = True,
     record_cov: bool = False,
 ) -> EstimateResult:
-    """:func:`cdpr_cli.core.ekf.run_filter` (same arguments, result and exceptions), compiled.
+    """:func:`cdpr_cli.core.estimators.ekf.run_filter` (same arguments, result and exceptions), compiled.
 
     ``chunk`` is the number of samples per compiled call (progress is reported after each);
     ``timed=False`` skips the per-step clock reads (``predict_s``/``correct_s`` stay NaN), which the
@@ -259,7 +260,8 @@ def iter_filter_fast(
 
     x = np.concatenate([np.asarray(x0, dtype=float), np.zeros(ns - np.size(x0))])  # d starts at 0 (ekf.run_filter)
     P = np.diag(cfg.tuning.p0_diag(n))
-    # the stated geometry uncertainty, carried as a consider covariance (cdpr_cli.core.consider); none: no columns
+    # the stated geometry uncertainty, carried as a consider covariance (cdpr_cli.core.estimators.consider); none: no
+    # columns
     sig_g = robot.consider_sigma()
     D = np.zeros((ns, 0)) if sig_g is None else _f64(consider.initial_sensitivity(robot, x, cfg.sensors))
     sig_g = np.zeros(0) if sig_g is None else _f64(sig_g)
@@ -317,7 +319,7 @@ def _pack(P: np.ndarray) -> np.ndarray:
 
 class Smoother:
     """The compiled RTS backward pass over a log, one block of samples at a time in reverse
-    (:func:`cdpr_cli.core.ekf.rts_smooth`, same bits as its steps to round-off).
+    (:func:`cdpr_cli.core.estimators.ekf.rts_smooth`, same bits as its steps to round-off).
 
     ``block(a, b, x_f, cov_f)`` takes the filtered x and packed P of samples a … b − 1 and returns their
     smoothed (x, σ); blocks must come in reverse order, b of each the a of the one before, the first
@@ -366,7 +368,7 @@ class Smoother:
 
 def rts_smooth_fast(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig,
                     res: EstimateResult, *, chunk: int = CHUNK) -> EstimateResult:
-    """:func:`cdpr_cli.core.ekf.rts_smooth` compiled (``res`` recorded with ``record_cov``)."""
+    """:func:`cdpr_cli.core.estimators.ekf.rts_smooth` compiled (``res`` recorded with ``record_cov``)."""
     sm = Smoother(robot, t, effort, effort_kind, cfg)
     N = res.x.shape[0]
     XS, SS = np.empty_like(res.x), np.empty_like(res.x)

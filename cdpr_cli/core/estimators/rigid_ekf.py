@@ -1,10 +1,12 @@
 """The extended Kalman filter and RTS smoother on a rigid platform's redundant coordinates (issue 25 item 2), numpy.
 
 State x = [q̇; q] (2s), q = [r; e; θ] (spatial) or [x; y; φ; θ] (planar), r the centre of mass
-(:mod:`cdpr_cli.core.rigid`). Each step is the point-mass filter's (:mod:`cdpr_cli.core.ekf`, the ``sensors``
+(:mod:`cdpr_cli.core.mechanics.rigid`). Each step is the point-mass filter's (:mod:`cdpr_cli.core.estimators.ekf`, the
+``sensors``
 tuning) on the platform's model:
 
-* prediction, eq 33's forward Euler with the formulation's q̈ (:func:`cdpr_cli.core.rigid.dynamics`) under held
+* prediction, eq 33's forward Euler with the formulation's q̈ (:func:`cdpr_cli.core.mechanics.rigid.dynamics`) under
+held
   torques, the exact Jacobian of that step (:func:`transition_jacobian`), and Q = Γ Σ_τ Γᵀ with
   Γ = ∂x_{k+1}/∂τ = [Δt ∂q̈/∂τ; 0]: the motors' torque uncertainty through the dynamics, so it moves the platform
   only as the cables let it;
@@ -24,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_cli.core import rigid as rg
+from cdpr_cli.core.mechanics import rigid as rg
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ is set; a sample whose geometry amplifies length errors by more than :data:`MAX_
 (a missing angle) is ``missing`` and its position is NaN. :attr:`FKSolution.flagged` is their union.
 
 With pulleys (:attr:`Robot.pulleys`) every scheme's closed-form point is the start of a Gauss–Newton solve of the
-pulley model's lengths (:mod:`cdpr_cli.core.pulleys`; Jacobian rows the free segments' directions) over the
+pulley model's lengths (:mod:`cdpr_cli.core.mechanics.pulleys`; Jacobian rows the free segments' directions) over the
 scheme's cables; the flags are the closed form's.
 """
 
@@ -44,9 +44,9 @@ from typing import Literal
 
 import numpy as np
 
-from cdpr_cli.core.model import cable_geometry, inverse_kinematics
-from cdpr_cli.core.pulleys import Pulleys, pulley_state
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.model import cable_geometry, inverse_kinematics
+from cdpr_cli.core.mechanics.pulleys import Pulleys, pulley_state
+from cdpr_cli.core.mechanics.robot import Robot
 
 __all__ = [
     "MAX_AMPLIFICATION", "MAX_CONDITION", "Band", "FKScheme", "FKSet", "FKSolution", "KinematicSpan",

@@ -3,7 +3,8 @@
 * R_i = Δ_i²/12 + σ_i²: the variance of a reading rounded to steps of Δ_i (uniform error, Widrow &
   Kollár, *Quantization Noise*, 2008, §4) plus a resolver's own noise σ_i. The rounding error is white
   only while the angle moves by about a step or more per sample; a reading that repeats the previous
-  one carries its rounding part Δ²/12 divided by its effective weight (:func:`cdpr_cli.core.ekf.repeat_weight`),
+  one carries its rounding part Δ²/12 divided by its effective weight
+  (:func:`cdpr_cli.core.estimators.ekf.repeat_weight`),
   so a motor at rest does not shrink P by repeating one error.
 * Q: the torque noise σ_τ of the logged effort and an explicit model-uncertainty torque σ_m (friction
   level and ripple that eq 48 does not model), both held over a step, accelerate the motor and, through
@@ -11,7 +12,7 @@
   end-effector mass seen through one cable), σ_p̈ = r σ_θ̈. One step of Δt adds (Δt σ)² to the velocity
   variances and (Δt² σ / 2)² to the positions (the white-noise-acceleration model, Bar-Shalom et al.,
   *Estimation with Applications to Tracking*, §6.3.2, diagonal part).
-* The cable constraints as tight pseudo-measurements (:func:`cdpr_cli.core.ekf.constrain`) make the
+* The cable constraints as tight pseudo-measurements (:func:`cdpr_cli.core.estimators.ekf.constrain`) make the
   redundant covariance consistent, so Q need not be: the projection removes what the cables forbid.
 
 What the log does not say is inferred from it, and :attr:`SensorTuning.notes` says so.
@@ -23,8 +24,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cdpr_cli.core.ekf import Block4, Constraints, Disturbance, Tuning
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.estimators.ekf import Block4, Constraints, Disturbance, Tuning
+from cdpr_cli.core.mechanics.robot import Robot
 
 GRID_TOL = 1e-3  # a step is a multiple of Δ when within this fraction of Δ of one
 

@@ -6,14 +6,16 @@ Mehra, "Approaches to adaptive filtering", IEEE TAC 1972)
 
     ℓ(θ) = −½ Σ_k (ν_kᵀ S_k⁻¹ ν_k + log det S_k + m_k log 2π),
 
-the NIS and log det S of each correction (:attr:`cdpr_cli.core.ekf.EstimateResult.log_det_s`). For an EKF it is
+the NIS and log det S of each correction (:attr:`cdpr_cli.core.estimators.ekf.EstimateResult.log_det_s`). For an EKF it
+is
 the usual approximation (prediction error decomposition of the linearised model). :func:`maximise` finds its
 maximum over bounded log-scale parameters (L-BFGS-B, Byrd et al. 1995, with central-difference gradients whose
 points are evaluated together, so a caller can spread them over workers) and its curvature there: the
 observed information, whose inverse gives each parameter's standard error.
 
 Only fresh readings enter ℓ (:func:`fresh_readings`): a quantised angle that repeats its previous reading
-repeats its rounding error, and the filter's inflated R for it (:func:`cdpr_cli.core.ekf.repeat_weight`) is an
+repeats its rounding error, and the filter's inflated R for it (:func:`cdpr_cli.core.estimators.ekf.repeat_weight`) is
+an
 effective-sample-size approximation of that correlation, not a density. Left in, ℓ is raised by any Q
 large enough to make the predicted motion count every repeat as fresh again (the line log's fit ran to a
 model torque of 7 N m, 700 times the stated one, and twice the preset's position error).

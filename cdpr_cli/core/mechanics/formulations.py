@@ -21,8 +21,8 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from cdpr_cli.core.model import length_curvature, phi, phi_q, phi_q_dot
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.mechanics.model import length_curvature, phi, phi_q, phi_q_dot
+from cdpr_cli.core.mechanics.robot import Robot
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ class Projection:
     (|ṗ|² − (u_i·ṗ)²)/(l_i r_i). Only p and ṗ of the state are used: θ, θ̇ follow from them, so
     the returned q̈ is exactly consistent. λ comes from the motor rows of M q̈ + Φ_qᵀλ = f with the
     geometric cable length: λ_i = (J_i θ̈_i − f_θ,i)/(2 r_i l_i). With pulleys U_i is the free segment's direction
-    and the θ rows of Ṫż are ṗᵀ∇²l_i ṗ / r_i (:func:`cdpr_cli.core.model.length_curvature`).
+    and the θ rows of Ṫż are ṗᵀ∇²l_i ṗ / r_i (:func:`cdpr_cli.core.mechanics.model.length_curvature`).
     """
 
     name: ClassVar[str] = "projection"

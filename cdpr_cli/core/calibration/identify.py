@@ -37,7 +37,7 @@ import numpy as np
 from scipy import sparse
 from scipy.optimize import least_squares
 
-from cdpr_cli.core.pulleys import Pulleys, pulley_state
+from cdpr_cli.core.mechanics.pulleys import Pulleys, pulley_state
 
 GROUPS = ("exit_points", "l0", "winch_radius", "angle_offset", "pulley_radius")
 FRAMES = ("none", "robot", "fit")  # no reference / a reference in the robot's frame / in another frame
@@ -66,7 +66,7 @@ class Geometry:
     def geometric(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """The cables' geometric lengths (K, n) at positions ``p`` (K, 3), their gradients u = ∂l/∂p (K, n, 3)
         (∂l/∂a = −u) and, with pulleys, ∂l/∂ρ (K, n): |p − a| without pulleys, the pulley model's length with
-        (:mod:`cdpr_cli.core.pulleys`)."""
+        (:mod:`cdpr_cli.core.mechanics.pulleys`)."""
         if self.pulley_radius is None:
             diff = p[:, None, :] - self.exit_points[None]
             d = np.linalg.norm(diff, axis=2)

@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cdpr_cli.core.kinematics import forward_kinematics
-from cdpr_cli.core.robot import Robot
+from cdpr_cli.core.kinematics.fk import forward_kinematics
+from cdpr_cli.core.mechanics.robot import Robot
 
 MAX_SAMPLES = 2000  # the kinematic tests look at this many samples, evenly spread over the log
 RESIDUAL_FLOOR_M = 0.005  # an RMS FK residual below this is encoder noise and calibration, not wiring

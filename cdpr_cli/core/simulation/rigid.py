@@ -1,5 +1,6 @@
 """Ground-truth simulator of a rigid-platform robot: pose trajectories, inverse dynamics with a tension distribution,
-the PD loop of :mod:`cdpr_cli.core.control` and a minimal-coordinate plant, seen through :mod:`cdpr_cli.core.sensors`.
+the PD loop of :mod:`cdpr_cli.core.simulation.control` and a minimal-coordinate plant, seen through
+:mod:`cdpr_cli.core.simulation.sensors`.
 
 Truth model: the projection method in minimal coordinates (as the point-mass truth, paper §4.2), here the
 platform's centre-of-mass position r, velocity v, unit Euler parameters e and world angular velocity ω; θ, θ̇ follow
@@ -12,13 +13,14 @@ u_i = (r + s_i − a_i)/l_i and the cable Jacobian J_c (rows [u_iᵀ, (s_i × u_
     motors:    J θ̈ = f_θ + ρ T,  θ̈ = l̈/ρ,  f_θ = τ − c θ̇ − τ_C,
 
 so (M_p + J_cᵀ (J/ρ²) J_c) ẍ = w_g − C − J_cᵀ ((J/ρ²) h − f_θ/ρ), and T = (J θ̈ − f_θ)/ρ. RK4 with the torques held over
-each control period (zero-order hold), as :class:`cdpr_cli.core.simulate.Plant`.
+each control period (zero-order hold), as :class:`cdpr_cli.core.simulation.simulate.Plant`.
 
 The controller's feed-forward is the inverse dynamics of the desired pose: the wrench J_cᵀ T = w_g − C − M_p ẍ_d is
-met by tensions T ≥ t_min from :func:`cdpr_cli.core.control.distribute_tensions` (the structure matrix −J_cᵀ, its
+met by tensions T ≥ t_min from :func:`cdpr_cli.core.simulation.control.distribute_tensions` (the structure matrix −J_cᵀ,
+its
 null space, Pott et al. 2009's minimum-norm solution); a pose that needs a cable below t_min is refused with its
 time, pose and cable (outside the wrench-feasible workspace). τ_ff = J θ̈_d + c θ̇_d − ρ T_d (+ the nominal Coulomb
-compensation), plus the PD of :class:`cdpr_cli.core.control.PDController` on the measured angles.
+compensation), plus the PD of :class:`cdpr_cli.core.simulation.control.PDController` on the measured angles.
 """
 
 from __future__ import annotations
@@ -29,17 +31,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cdpr_cli.core import rigid as rg
-from cdpr_cli.core import trajectories as tr
-from cdpr_cli.core.control import (
+from cdpr_cli.core.mechanics import rigid as rg
+from cdpr_cli.core.simulation import trajectories as tr
+from cdpr_cli.core.simulation.control import (
     PDController,
     coulomb_compensation,
     default_gains,
     distribute_tensions,
     motion_projector,
 )
-from cdpr_cli.core.sensors import AngleSensor, EffortSensor
-from cdpr_cli.core.simulate import MotorFriction, SimulationSettings, sample_times
+from cdpr_cli.core.simulation.sensors import AngleSensor, EffortSensor
+from cdpr_cli.core.simulation.simulate import MotorFriction, SimulationSettings, sample_times
 from cdpr_cli.errors import ConfigError, DivergenceError
 
 PLANAR_DOF = np.array([0, 1, 5])  # of the twist [v; ω]: v_x, v_y, ω_z
@@ -71,13 +73,13 @@ def _rot(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class PoseTrajectory:
     """A desired platform motion: the platform origin's path ``position`` and an orientation path ``angles``, a
-    :class:`~cdpr_cli.core.trajectories.Trajectory` whose three coordinates are (ψ, β, γ) in rad:
+    :class:`~cdpr_cli.core.simulation.trajectories.Trajectory` whose three coordinates are (ψ, β, γ) in rad:
 
         R = Rz(ψ) Rx(β) Rz(γ − ψ),
 
     a tilt by β about the horizontal axis at azimuth ψ, then a turn by γ about z (β = 0: R = Rz(γ), the planar
     platform's φ = γ). Both paths are chains of rest-to-rest segments of the same durations (the quintic law of
-    :mod:`cdpr_cli.core.trajectories`), so the platform starts and ends every segment at rest."""
+    :mod:`cdpr_cli.core.simulation.trajectories`), so the platform starts and ends every segment at rest."""
 
     name: str
     position: tr.Trajectory
@@ -114,7 +116,8 @@ def _aligned(position: tr.Trajectory, stops: list[tuple[float, float, float]]) -
 
 def tilted_circle(home, radius: float = 0.2, tilt: float = math.radians(10.0), duration: float = 4.0,
                   approach: float = tr.DEFAULT_APPROACH, rest: float = tr.DEFAULT_REST) -> PoseTrajectory:
-    """:func:`cdpr_cli.core.trajectories.circle` about home with the platform tilted by ``tilt`` rad about the
+    """:func:`cdpr_cli.core.simulation.trajectories.circle` about home with the platform tilted by ``tilt`` rad about
+    the
     horizontal axis at the circle's phase ψ (R = Rz(ψ) Rx(β) Rz(−ψ)): the tilt builds up along the approach, turns
     with the circle (the platform wobbles, it does not spin) and is undone on the way back. Defaults: 0.2 m, 10°,
     4 s."""
@@ -126,7 +129,8 @@ def tilted_circle(home, radius: float = 0.2, tilt: float = math.radians(10.0), d
 
 def rotating_line(start, end, rotation: float = math.radians(20.0), tilt: float = 0.0, duration: float = 2.0,
                   rest: float = tr.DEFAULT_REST) -> PoseTrajectory:
-    """:func:`cdpr_cli.core.trajectories.line` from ``start`` to ``end`` while the platform turns by ``rotation`` rad
+    """:func:`cdpr_cli.core.simulation.trajectories.line` from ``start`` to ``end`` while the platform turns by
+    ``rotation`` rad
     about z (and tilts by ``tilt`` rad about x), rest to rest."""
     pos = tr.line(start, end, duration=duration, rest=rest)
     g, b = float(rotation), float(tilt)
@@ -284,7 +288,8 @@ class RigidPlant:
 
 
 def state_of(robot: rg.RigidRobot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The redundant (q, q̇) of :mod:`cdpr_cli.core.rigid` of a plant state x (θ, θ̇ by inverse kinematics)."""
+    """The redundant (q, q̇) of :mod:`cdpr_cli.core.mechanics.rigid` of a plant state x (θ, θ̇ by inverse
+    kinematics)."""
     e, w, d = x[3:7], x[10:], robot.platform.dim
     rot, w = (e, w) if robot.kind == "spatial" else (np.array([2.0 * math.atan2(e[3], e[0])]), w[2:])
     ac = rg.world_com(robot, rot)  # the plant carries the centre of mass; a Pose, the platform origin
@@ -364,7 +369,8 @@ def plan(robot: rg.RigidRobot, trajectory: PoseTrajectory, t: np.ndarray, *, t_m
 class RigidSimulation:
     """The truth and the sensor readings of a rigid-platform run, one row per sample. Pose of the platform frame's
     origin: ``position`` (N, 3), ``quaternion`` (N, 4) (qw, qx, qy, qz), ``velocity`` (N, 3),
-    ``angular_velocity`` (N, 3) world; motors as :class:`cdpr_cli.core.simulate.Simulation`. ``phi`` (N, n) is the
+    ``angular_velocity`` (N, 3) world; motors as :class:`cdpr_cli.core.simulation.simulate.Simulation`. ``phi`` (N, n)
+    is the
     cable constraints' residual (m²) and ``norm_error`` (N,) ‖e‖ − 1 of the redundant state :func:`state_of` gives."""
 
     t: np.ndarray
@@ -401,7 +407,8 @@ def simulate_rigid(
     settings: SimulationSettings = SimulationSettings(),
     progress: Callable[[int], None] | None = None,
 ) -> RigidSimulation:
-    """Run the closed loop on a rigid-platform robot, as :func:`cdpr_cli.core.simulate.simulate` on a point mass.
+    """Run the closed loop on a rigid-platform robot, as :func:`cdpr_cli.core.simulation.simulate.simulate` on a point
+    mass.
 
     At each sample the angle sensor reads the true θ(t_k), the PD of the measured angles plus the feed-forward
     planned at the period's middle gives τ_k, held while the truth is integrated to t_k+1. The robot starts at rest
