@@ -1,4 +1,5 @@
-"""Imports point one way: cli → jobs → report/ingest → core; the core is pure numpy/scipy."""
+"""Imports point one way: cli → jobs → report/ingest → core; the core is pure numpy/scipy, and its parts point
+down too: mechanics (the robot model) ← kinematics, estimators, simulation ← evaluation, checks, calibration."""
 
 from __future__ import annotations
 
@@ -162,3 +163,48 @@ def test_a_type_only_import_that_points_up_or_closes_a_circle_fails():
     circle = dict(house)
     circle["cdpr_cli.jobs.prepare"] += "\nif TYPE_CHECKING:\n    from cdpr_cli.jobs.estimate import EstimateRun\n"
     assert any({"cdpr_cli.jobs.estimate", "cdpr_cli.jobs.prepare"} <= set(c) for c in circles(import_graph(circle)))
+
+
+# ---- the core's own parts: the robot model is the ground floor ---------------------------------------------------
+# A core module imports modules of its own part or of a part on a lower floor: never a higher one's, nor a sibling's
+# on its own floor (the kinematics, the estimators and the simulator know nothing of each other).
+CORE_FLOORS = {"mechanics": 1, "kinematics": 2, "estimators": 2, "simulation": 2, "evaluation": 3, "checks": 3,
+               "calibration": 3}
+
+
+def _core_part(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[2] if len(parts) > 2 and parts[1] == "core" else None
+
+
+def core_crossings(graph: dict[str, set[str]]) -> list[str]:
+    """The core imports that point from one part to another on its own floor or a higher one."""
+    out = []
+    for mod, outs in graph.items():
+        if (part := _core_part(mod)) is None:
+            continue
+        for other in outs:
+            to = _core_part(other)
+            if to is not None and to != part and CORE_FLOORS[to] >= CORE_FLOORS[part]:
+                out.append(f"{mod} -> {other}")
+    return sorted(out)
+
+
+def test_every_core_module_is_in_a_part():
+    parts = {p.relative_to(PKG / "core").parts[0] for p in CORE_FILES if p.parent != PKG / "core"}
+    assert parts == set(CORE_FLOORS)
+    assert [p.name for p in CORE_FILES if p.parent == PKG / "core"] == ["__init__.py"]
+
+
+def test_the_core_parts_point_down():
+    assert not core_crossings(import_graph(_house()))
+
+
+def test_a_core_import_that_points_up_or_sideways_fails():
+    house = _house()
+    up = dict(house)
+    up["cdpr_cli.core.mechanics.robot"] += "\nif TYPE_CHECKING:\n    from cdpr_cli.core.estimators.ekf import Tuning\n"
+    assert core_crossings(import_graph(up)) == ["cdpr_cli.core.mechanics.robot -> cdpr_cli.core.estimators.ekf"]
+    side = dict(house)
+    side["cdpr_cli.core.kinematics.fk"] += "\nfrom cdpr_cli.core.simulation import simulate\n"
+    assert core_crossings(import_graph(side)) == ["cdpr_cli.core.kinematics.fk -> cdpr_cli.core.simulation.simulate"]
