@@ -25,9 +25,9 @@ sys.path.insert(0, str(HERE))
 
 _CHILD = r"""
 import sys, time, json
-from cdpr_cli.ingest import csv_log, read_log
+from cdpr_cli.ingest import csv_native, read_log
 if sys.argv[2] == "one pass":
-    csv_log._HALVES_MIN = 1 << 62
+    csv_native._HALVES_MIN = 1 << 62
 best = float("inf")
 for _ in range(int(sys.argv[3])):
     t = time.perf_counter()

@@ -18,7 +18,7 @@ from ros2_tracker_bags import write_robot_and_tracker
 
 from cdpr_cli.cli import cli
 from cdpr_cli.ingest import read_log
-from cdpr_cli.ingest.csv_log import exact_float_kw
+from cdpr_cli.ingest.csv_text import exact_float_kw
 
 EVO_MISSING = "evo is in the test extra (pip install -e '.[test]') on Python >= 3.11, which evo needs"
 

@@ -17,7 +17,7 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
 from mcap_ros2.decoder import DecoderFactory
 
 from cdpr_cli.ingest import read_log
-from cdpr_cli.ingest.csv_log import exact_float_kw
+from cdpr_cli.ingest.csv_text import exact_float_kw
 from cdpr_cli.jobs import simulate as sim
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.report import export

@@ -23,7 +23,7 @@ from cdpr_cli.cli import cli
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.ingest._common import parse_t0
-from cdpr_cli.ingest.csv_log import exact_float_kw
+from cdpr_cli.ingest.csv_text import exact_float_kw
 from cdpr_cli.jobs.estimate import EstimateConfig, run
 from cdpr_cli.log import Log
 from cdpr_cli.report import export

@@ -12,8 +12,10 @@ from hypothesis import strategies as st
 from test_ingest_common import T0_NS, TRICKY_TOML, assert_error, assert_same_log, make_log
 
 from cdpr_cli.errors import InputError, LogFormatError
-from cdpr_cli.ingest import csv_log, read_log, write_log
-from cdpr_cli.ingest.csv_log import columns, read_csv, write_csv
+from cdpr_cli.ingest import csv_native, read_log, write_log
+from cdpr_cli.ingest.csv_log import write_csv
+from cdpr_cli.ingest.csv_native import read_csv
+from cdpr_cli.ingest.csv_text import columns
 from cdpr_cli.log import Log, Truth
 from cdpr_cli.schemas_util import load_schema
 
@@ -24,10 +26,10 @@ HEADER = "t,theta_1,theta_2,current_1,current_2"
 @pytest.fixture(autouse=True, scope="module", params=["one pass", "two halves"])
 def reader(request):
     """Every test here twice: the rows read in one pass, and again split into two halves parsed at once (the
-    path of files over csv_log._HALVES_MIN bytes), which must give the same arrays and the same errors."""
+    path of files over csv_native._HALVES_MIN bytes), which must give the same arrays and the same errors."""
     with pytest.MonkeyPatch.context() as mp:
         if request.param == "two halves":
-            mp.setattr(csv_log, "_HALVES_MIN", 1)
+            mp.setattr(csv_native, "_HALVES_MIN", 1)
         yield request.param
 
 
@@ -316,16 +318,16 @@ def test_a_row_longer_than_a_parse_block_is_refused_as_it_is_read(tmp_path):
 
 # ------------------------------------------------------------------------------------------ two halves at once
 def _spy_halves(monkeypatch) -> list:
-    """The results of csv_log._read_halves during the test (None: it gave up, the one-pass read followed)."""
+    """The results of csv_native._read_halves during the test (None: it gave up, the one-pass read followed)."""
     seen: list = []
-    real = csv_log._read_halves
+    real = csv_native._read_halves
 
     def spy(*args):
         seen.append(real(*args))
         return seen[-1]
 
-    monkeypatch.setattr(csv_log, "_HALVES_MIN", 1)
-    monkeypatch.setattr(csv_log, "_read_halves", spy)
+    monkeypatch.setattr(csv_native, "_HALVES_MIN", 1)
+    monkeypatch.setattr(csv_native, "_read_halves", spy)
     return seen
 
 

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.ingest import read_log, write_log
-from cdpr_cli.ingest.csv_log import exact_float_kw
+from cdpr_cli.ingest.csv_text import exact_float_kw
 from cdpr_cli.schemas_util import load_schema
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"

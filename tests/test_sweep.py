@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from sweep_tasks import assert_row_equals_metrics, double_or_crash, make_logs
 
 from cdpr_cli.cli import cli
-from cdpr_cli.ingest.csv_log import exact_float_kw
+from cdpr_cli.ingest.csv_text import exact_float_kw
 from cdpr_cli.jobs.engine import MAX_CRASHES, Engine, ledger_dir, run_tasks
 
 

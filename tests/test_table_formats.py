@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from cdpr_cli.cli import cli
 from cdpr_cli.errors import ConfigError
-from cdpr_cli.ingest.csv_log import exact_float_kw
+from cdpr_cli.ingest.csv_text import exact_float_kw
 from cdpr_cli.jobs.estimate import EstimateConfig, run_to_dir
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"

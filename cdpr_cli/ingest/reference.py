@@ -233,7 +233,7 @@ def _is_float(x: str) -> bool:
 
 def read_reference_csv(path: Path, options: ReferenceOptions) -> Reference:
     """A CSV reference: ``t,x,y,z[,vx,vy,vz]`` (or mapped columns), times in ``time_unit`` (default s)."""
-    from cdpr_cli.ingest.csv_log import parse_numbers, read_header, read_rows
+    from cdpr_cli.ingest.csv_mapped import parse_numbers, read_header, read_rows
 
     head = read_header(path, options.max_memory, "a text reference")
     header, where = list(head.columns), head.where

@@ -131,7 +131,7 @@ def load_estimate_table(path: str | Path, columns: Sequence[str] | None = None,
         return _load_parquet_table(path, columns, optional)
     import pandas as pd
 
-    from cdpr_cli.ingest.csv_log import exact_float_kw
+    from cdpr_cli.ingest.csv_text import exact_float_kw
 
     try:
         # read whole, at most half the memory budget: its float64 columns take less than its text
