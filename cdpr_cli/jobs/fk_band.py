@@ -87,12 +87,16 @@ def _schemes(cfg: FKBandConfig, robot: Robot, choice: K.SchemeChoice | None = No
                 names.append(K.make_scheme(robot, s).name)
             except ValueError as exc:
                 raise ConfigError(str(exc), where="--schemes", hint=", ".join(K.available_schemes(robot))) from None
-        if len(set(names)) != len(names):
-            raise ConfigError("a scheme is listed twice", where="--schemes")
-    if len(names) < 2:
-        raise ConfigError(f"the σ band needs at least two schemes; robot {robot.name!r} offers "
-                          f"{', '.join(K.available_schemes(robot)) or 'none'}", where="--schemes")
-    return tuple(names)
+    return _band_schemes(names, robot.name, f"offers {', '.join(K.available_schemes(robot)) or 'none'}")
+
+
+def _band_schemes(schemes: list, robot: str, offers: str) -> tuple:
+    """The schemes of a band: none twice, at least two (``offers`` says what the robot has instead)."""
+    if len(set(schemes)) != len(schemes):
+        raise ConfigError("a scheme is listed twice", where="--schemes")
+    if len(schemes) < 2:
+        raise ConfigError(f"the σ band needs at least two schemes; robot {robot!r} {offers}", where="--schemes")
+    return tuple(schemes)
 
 
 def logged_angles(log: Log, robot: Robot) -> np.ndarray:
@@ -327,12 +331,7 @@ def _rigid_schemes(cfg: FKBandConfig, robot: RigidRobot, choice: RK.RigidSchemes
                 sets.append(K.parse_scheme(robot, name))
             except ValueError as exc:
                 raise ConfigError(str(exc), where="--schemes") from None
-        if len(set(sets)) != len(sets):
-            raise ConfigError("a scheme is listed twice", where="--schemes")
-    if len(sets) < 2:
-        raise ConfigError(f"the σ band needs at least two schemes; robot {robot.name!r} has "
-                          f"{len(choice.kept)} well-conditioned ones", where="--schemes")
-    return tuple(sets)
+    return _band_schemes(list(sets), robot.name, f"has {len(choice.kept)} well-conditioned ones")
 
 
 def _rigid_poses(robot: RigidRobot, l: np.ndarray, max_samples: int = 101) -> tuple[np.ndarray, np.ndarray]:
