@@ -251,8 +251,8 @@ def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
         kind = doc["platform"].get("kind", "rigid") if isinstance(doc["platform"], dict) else "rigid"
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
                           "only (the filters and logs do not carry orientation yet)", path=path, where="platform",
-                          hint="the Python API simulates rigid platforms: cdpr_cli.rigid_config.load_any_robot and "
-                          "cdpr_cli.core.simulation.rigid.simulate_rigid")
+                          hint="cdpr simulate and cdpr fk-band run rigid platforms; their filter and smoother are "
+                          "Python only so far: cdpr_cli.core.estimators.rigid_ekf (docs/your-robot.md)")
     for i, c in enumerate(doc.get("cable", []), start=1):
         if isinstance(c, dict) and "attachment" in c:
             raise ConfigError("an attachment point needs a rigid platform ([platform]); a point-mass end-effector "
