@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_cli.config import PAPER_ROBOT, load_robot, robot_from_dict, robot_to_toml
+from cdpr_cli.config import PAPER_ROBOT, load_robot, loads_toml, robot_from_dict, robot_to_toml
 from cdpr_cli.core.kinematics.fk import forward_kinematics
 from cdpr_cli.core.mechanics import model
 from cdpr_cli.core.mechanics.pulleys import Pulleys, pulley_state
@@ -170,9 +170,7 @@ def test_robot_file_round_trip_and_default_l0(tmp_path):
     robot = load_robot(pulley_toml(tmp_path))
     np.testing.assert_array_equal(robot.pulleys.radius, RADIUS)
     np.testing.assert_allclose(robot.l0, model.inverse_kinematics(robot, robot.home)[0], rtol=1e-15)
-    import tomllib
-
-    again = robot_from_dict(tomllib.loads(robot_to_toml(robot)))
+    again = robot_from_dict(loads_toml(robot_to_toml(robot)))
     np.testing.assert_array_equal(again.pulleys.radius, robot.pulleys.radius)
     np.testing.assert_array_equal(again.pulleys.axis, robot.pulleys.axis)
     assert load_robot(PAPER_ROBOT).pulleys is None
