@@ -18,7 +18,11 @@ start):
   against 1e-8 (exit status 1 if above; see :data:`TOL` for why the exact Jacobian rows are judged
   against the reference's own measured round-off spread unless ``--strict``);
 * the compiled loop's first call in a fresh process with an empty numba cache (compilation) and with
-  the cache filled (cache load), in a private ``NUMBA_CACHE_DIR`` so the checkout's cache is untouched.
+  the cache filled (cache load), in a private ``NUMBA_CACHE_DIR`` so the checkout's cache is untouched;
+* the compiled step under the ``paper`` and the ``sensors`` tuning side by side (paper Jacobian, the filter
+  arguments ``cdpr estimate --tuning T`` builds from the log), the two alternating run by run: the sensors
+  tuning adds its 2n constraint pseudo-measurements (and R's quantisation terms, the tensions' torque σ);
+  the ratio against :data:`TUNING_GOAL` (``--no-tunings`` skips it).
 
 ``run(samples, repeat, ...)`` returns the numbers (``benchmarks/run_all.py``); ``main(argv)`` prints them.
 """
@@ -40,7 +44,7 @@ from cdpr_cli.core import ekf_fast
 from cdpr_cli.core.ekf import FilterConfig, initial_state, run_filter
 from cdpr_cli.ingest import read_log
 from cdpr_cli.jobs.estimate import EstimateConfig
-from cdpr_cli.jobs.prepare import _initial_position, calibrated_angles, make_formulation
+from cdpr_cli.jobs.prepare import _initial_position, calibrated_angles, make_formulation, prepare
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import best_of, publish  # noqa: E402
@@ -52,6 +56,8 @@ SENSORS = (1, 2, 3)  # 1-based, as on the command line
 FILTERS = ("ekf-p", "ekf-uk", "ekf-ukp")
 JACOBIANS = ("paper", "exact")
 GOAL = 30.0  # issue 6: compiled ≥ 30× faster per step than filterpy
+TUNINGS = ("paper", "sensors")
+TUNING_GOAL = 1.3  # issue 29: the sensors tuning's compiled step within 1.3x the paper tuning's
 FAST_REPEAT_MIN = 20  # a compiled run of the sample log takes ~10 ms: more tries against a busy machine's noise
 
 # Agreement required of the compiled loop and of filterpy with the numpy reference: max |Δx| ≤ TOL = 1e-8 over the
@@ -128,6 +134,37 @@ def bench_row(case, name: str, jacobian: str, ref_samples: int, repeat: int, str
     return row
 
 
+def tuning_args(log_path: Path, name: str, tuning: str, samples: int | None) -> tuple:
+    """run_filter_fast's arguments of ``cdpr estimate LOG --filter NAME --tuning TUNING --sensors 1,2,3`` (the
+    first ``samples`` samples; None: all)."""
+    cfg = EstimateConfig(log=str(log_path), filter=name, sensors=SENSORS, tuning=tuning)
+    robot, t, theta, effort, kind, x0, fcfg = prepare(cfg).inputs().args()
+    m = t.size if samples is None else min(int(samples), t.size)
+    return robot, t[:m].copy(), theta[:m].copy(), effort[:m].copy(), kind, x0, fcfg
+
+
+def tuning_row(log_path: Path, name: str, samples: int | None, repeat: int) -> dict:
+    """One formulation's compiled step under each of :data:`TUNINGS` (timed and untimed), the runs alternating
+    tuning by tuning so that a busy machine's load falls on both alike; best of ``repeat`` each."""
+    args = {tun: tuning_args(log_path, name, tun, samples) for tun in TUNINGS}
+    res = {tun: ekf_fast.run_filter_fast(*a) for tun, a in args.items()}  # warm; its recorded step times
+    best = {(tun, timed): float("inf") for tun in TUNINGS for timed in (True, False)}
+    for _ in range(repeat):
+        for tun in TUNINGS:
+            for timed in (True, False):
+                dt, _ = best_of(lambda a=args[tun], tm=timed: ekf_fast.run_filter_fast(*a, timed=tm), 1)
+                best[tun, timed] = min(best[tun, timed], dt)
+    steps = args["paper"][1].size - 1
+    row = {"formulation": name.upper(), "samples": steps + 1}
+    for tun in TUNINGS:
+        row[f"{tun}_us"] = best[tun, True] / steps * 1e6
+        row[f"{tun}_untimed_us"] = best[tun, False] / steps * 1e6
+        row[f"{tun}_correct_median_us"] = float(np.median(res[tun].correct_s[1:])) * 1e6
+    row["ratio"] = row["sensors_us"] / row["paper_us"]
+    row["ratio_untimed"] = row["sensors_untimed_us"] / row["paper_untimed_us"]
+    return row
+
+
 _COLD = """
 import json, sys, time
 t0 = time.perf_counter()
@@ -173,13 +210,17 @@ def cold_warm() -> dict:
 
 
 def run(samples: int | None = None, repeat: int = 5, ref_samples: int = 500, log: str | Path = LOG,
-        cold: bool = True, strict: bool = False) -> dict:
+        cold: bool = True, strict: bool = False, tunings: bool = True) -> dict:
     """Every row of the table (and the cold/warm compile figures); ``samples=None`` is the whole log."""
     case = load_case(Path(log), samples)
     rows = [bench_row(case, name, jac, ref_samples, repeat, strict) for jac in JACOBIANS for name in FILTERS]
     out = {"log": str(log), "samples": int(case[1].size), "ref_samples": min(ref_samples, int(case[1].size)),
            "repeat": repeat, "sensors": list(SENSORS), "tolerance": TOL, "strict": strict, "goal_ratio": GOAL,
            "rows": rows, "load": os.getloadavg(), "cpus": os.cpu_count()}
+    if tunings:
+        reps = max(repeat, FAST_REPEAT_MIN)
+        out["tunings"] = [tuning_row(Path(log), name, samples, reps) for name in FILTERS]
+        out["tuning_goal_met"] = all(r["ratio"] <= TUNING_GOAL for r in out["tunings"])
     if cold:
         out["compile"] = cold_warm()
     out["ok"] = all(r["ok"] for r in rows)
@@ -216,6 +257,24 @@ def report(res: dict) -> str:
     worst = min(res["rows"], key=lambda r: r["filterpy_over_compiled"])
     lines.append(f"goal compiled >= {GOAL:g}x filterpy for every row: {'met' if res['goal_met'] else 'NOT met'} "
                  f"(lowest {worst['filterpy_over_compiled']:.1f}x, {worst['formulation']}/{worst['jacobian']})")
+    tun = res.get("tunings")
+    if tun:
+        lines.append(f"compiled step by tuning (paper Jacobian, samples {tun[0]['samples']}, the tunings alternating, "
+                     f"best of {max(res['repeat'], FAST_REPEAT_MIN)}): sensors (constraint pseudo-measurements) "
+                     "over paper")
+        lines.append(f"{'formulation':<11} {'paper':>8} {'sensors':>8} {'ratio':>6} {'untimed':>8} {'untimed':>8} "
+                     f"{'ratio':>6} {'correct':>8} {'correct':>8}")
+        lines.append(f"{'':<11} {'µs/step':>8} {'µs/step':>8} {'':>6} {'paper':>8} {'sensors':>8} {'':>6} "
+                     f"{'paper':>8} {'sensors':>8}")
+        for r in tun:
+            lines.append(f"{r['formulation']:<11} {r['paper_us']:8.2f} {r['sensors_us']:8.2f} {r['ratio']:5.2f}x "
+                         f"{r['paper_untimed_us']:8.2f} {r['sensors_untimed_us']:8.2f} {r['ratio_untimed']:5.2f}x "
+                         f"{r['paper_correct_median_us']:8.2f} {r['sensors_correct_median_us']:8.2f}")
+        high = max(tun, key=lambda r: r["ratio"])
+        lines.append(f"('correct': the median recorded correction, µs, which holds the constraint updates) goal "
+                     f"sensors <= {TUNING_GOAL:g}x paper for every formulation: "
+                     f"{'met' if res['tuning_goal_met'] else 'NOT met'} (highest {high['ratio']:.2f}x, "
+                     f"{high['formulation']})")
     paper = all(r["dev_compiled"] <= TOL and r["dev_filterpy"] <= TOL for r in res["rows"] if r["jacobian"] == "paper")
     exact = [r for r in res["rows"] if r["jacobian"] == "exact"]
     lines.append(f"estimates within {TOL:g} of numpy, paper Jacobian: {'yes' if paper else 'NO'}")
@@ -236,9 +295,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--log", default=str(LOG))
     ap.add_argument("--no-cold", action="store_true", help="skip the fresh-process compile/cache-load timing")
     ap.add_argument("--strict", action="store_true", help="hold the exact-Jacobian rows to 1e-8 too")
+    ap.add_argument("--no-tunings", action="store_true", help="skip the paper vs sensors tuning table")
     ap.add_argument("--json", metavar="PATH", help="also write the numbers as JSON")
     args = ap.parse_args(argv)
-    res = run(args.samples, args.repeat, args.ref_samples, args.log, cold=not args.no_cold, strict=args.strict)
+    res = run(args.samples, args.repeat, args.ref_samples, args.log, cold=not args.no_cold, strict=args.strict,
+              tunings=not args.no_tunings)
     publish(res, report(res), args.json)
     return 0 if res["ok"] else 1
 

@@ -71,9 +71,9 @@ PredictWork = namedtuple("PredictWork", "XN xx Avv A T1 Ft At T Astep Atmp Avq G
 disturbance's input block h ∂q̈/∂d (s × nd), Q's diagonal with the disturbance's part (2s + nd) and (h A_vq)ᵀ."""
 CorrectionWork = namedtuple("CorrectionWork", "idx nu S piv Kt K PH Gi v1 rs")
 """H as indices, ν, S and its pivots, Kᵀ, K, P Hᵀ, a row of G, a solve column and the m values of R."""
-ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u x0 Pq3 pqm ph H Kt")
-"""g(x), H_c's rows as columns and values of their non-zeros, P h, the prior and Φ_q, Φ of ``ekf.constrain``;
-for a consider sensitivity H_c dense and Kᵀ, the batch gain the scalar updates add up to."""
+ConstraintWork = namedtuple("ConstraintWork", "g hc hv nnz u w x0 Pq3 pqm ph H Kt")
+"""g(x), H_c's rows as columns and values of their non-zeros, P h of a pair of updates, the prior and Φ_q, Φ of
+``ekf.constrain``; for a consider sensitivity H_c dense and Kᵀ, the batch gain the scalar updates add up to."""
 ConsiderWork = namedtuple("ConsiderWork", "ws xx XN Avv Avq Ag Dn hg T Gd")
 """A transition's work, its state, A_vv, the stiffness, ∂q̈/∂g, the new D, ∂[Φ; Φ_q q̇]/∂g, a product and the
 disturbance's input block, of the consider sensitivity (:mod:`cdpr_cli.core.consider`)."""
@@ -140,8 +140,8 @@ def constraint_work(n, nd):
     s = 3 + n
     ne, m = 2 * s + nd, 2 * n
     return ConstraintWork(np.empty(m), np.zeros((m, 8), dtype=np.int64), np.zeros((m, 8)),
-                          np.zeros(m, dtype=np.int64), np.empty(ne), np.empty(ne), np.empty((n, 3)), np.empty(n),
-                          np.empty(n), np.zeros((m, ne)), np.zeros((m, ne)))
+                          np.zeros(m, dtype=np.int64), np.empty(ne), np.empty(ne), np.empty(ne),
+                          np.empty((n, 3)), np.empty(n), np.empty(n), np.zeros((m, ne)), np.zeros((m, ne)))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -722,10 +722,11 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
 
 
 @_inline
-def _scalar_update(x, P, x0, hc, hv, b, nnz, nu, rb, u):
-    """ekf.scalar_update of row b of H (``nnz`` non-zeros at columns hc[b], values hv[b]), linearised at x₀:
-    innovation v = ν − h (x − x₀), u = P h (a sum of rows of the symmetric P), s = hᵀu + r, x ← x + u v/s,
-    P ← P − u uᵀ/s (exactly symmetric). Returns (v, s)."""
+def _scalar_update(x, P, x0, hc, hv, b, nnz, nu, rb, u, pending, up, invp):
+    """ekf.scalar_update of row b of H (``nnz`` non-zeros at columns hc[b], values hv[b]), linearised at x₀, but
+    for P's own update (:func:`_downdate`): innovation v = ν − h (x − x₀), u = P h (a sum of rows of the symmetric
+    P), s = hᵀu + r, x ← x + u v/s. With ``pending`` P is read as P − (up upᵀ) ``invp`` entry by entry, the
+    update before it, not yet written: the bits that P would hold. Returns (v, s)."""
     ns = x.shape[0]
     for j in range(ns):
         u[j] = 0.0
@@ -734,20 +735,44 @@ def _scalar_update(x, P, x0, hc, hv, b, nnz, nu, rb, u):
         c = hc[b, e]
         he = hv[b, e]
         v -= he * (x[c] - x0[c])
-        for j in range(ns):
-            u[j] += he * P[c, j]
+        if pending:
+            uc = up[c]
+            for j in range(ns):
+                u[j] += he * (P[c, j] - (uc * up[j]) * invp)
+        else:
+            for j in range(ns):
+                u[j] += he * P[c, j]
     sb = rb
     for e in range(nnz):
         sb += hv[b, e] * u[hc[b, e]]
     gain = v / sb
-    inv = 1.0 / sb
     for j in range(ns):
         x[j] = x[j] + u[j] * gain
-    for i in range(ns):  # (u_i u_j) s⁻¹: the same number at (i, j) and (j, i), rows contiguous
-        ui = u[i]
-        for j in range(ns):
-            P[i, j] = P[i, j] - (ui * u[j]) * inv
     return v, sb
+
+
+@_inline
+def _downdate(P, u, ia, w, ib):
+    """P ← (P − u uᵀ ia) − w wᵀ ib entry by entry: two scalar updates' P ← P − u uᵀ/s in one pass, each entry
+    rounded as the two passes would (exactly symmetric: u_i u_j = u_j u_i)."""
+    ns = P.shape[0]
+    for i in range(ns):
+        ui = u[i]
+        wi = w[i]
+        for j in range(ns):
+            P[i, j] = (P[i, j] - (ui * u[j]) * ia) - (wi * w[j]) * ib
+
+
+@_inline
+def _gain_add(Kt, hc, hv, nnz, b, sb, u):
+    """ekf.sequential_update's gain: update b adds (u/s)(e_b − h_b K) to K (x − x₀ = K ν), Kᵀ in ``Kt``."""
+    for a in range(Kt.shape[0]):
+        c = 1.0 if a == b else 0.0
+        for e in range(nnz):
+            c -= hv[b, e] * Kt[a, hc[b, e]]
+        c = c / sb
+        for j in range(Kt.shape[1]):
+            Kt[a, j] += c * u[j]
 
 
 @_inline
@@ -896,7 +921,8 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
 
     H_c = [[0, Φ_q], [Φ_q, Φ̇_q]] and g = [Φ; Φ_q q̇] at the prior x₀; row b of H_c has ``nnz[b]`` non-zeros
     (4 in Φ's rows, 8 in Φ_q q̇'s), at columns ``hc[b]`` with values ``hv[b]``, so u = P h is a sum of as
-    many rows of P (P symmetric) and each update is P ← P − u uᵀ/s, both triangles at once.
+    many rows of P (P symmetric) and each update is P ← P − u uᵀ/s, both triangles at once, two updates a pass
+    over P (:func:`_downdate`; the second reads the first's P entry by entry: the same bits as one by one).
     """
     a, r, l0 = mdl.a, mdl.r, mdl.l0
     g, hc, hv, nnz, u, x0 = kw.g, kw.hc, kw.hv, kw.nnz, kw.u, kw.x0
@@ -934,16 +960,17 @@ def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
                 Kt[b, j] = 0.0
             for e in range(nnz[b]):
                 H[b, hc[b, e]] = hv[b, e]
-    for b in range(2 * n):
-        _, sb = _scalar_update(x, P, x0, hc, hv, b, nnz[b], -g[b], rc_phi if b < n else rc_phid, u)
-        if gain:  # x − x₀ = K ν: update b adds (u/s)(ν_b − h_b K ν), ekf.sequential_update's gain
-            for a in range(2 * n):
-                c = 1.0 if a == b else 0.0
-                for e in range(nnz[b]):
-                    c -= hv[b, e] * Kt[a, hc[b, e]]
-                c = c / sb
-                for j in range(ne):
-                    Kt[a, j] += c * u[j]
+    w = kw.w
+    for b in range(0, 2 * n, 2):  # 2n updates in pairs: P written once a pair, each entry's bits as in turn
+        _, sa = _scalar_update(x, P, x0, hc, hv, b, nnz[b], -g[b], rc_phi if b < n else rc_phid, u, False, u, 0.0)
+        if gain:
+            _gain_add(Kt, hc, hv, nnz[b], b, sa, u)
+        ia = 1.0 / sa
+        c = b + 1
+        _, sc = _scalar_update(x, P, x0, hc, hv, c, nnz[c], -g[c], rc_phi if c < n else rc_phid, w, True, u, ia)
+        if gain:
+            _gain_add(Kt, hc, hv, nnz[c], c, sc, w)
+        _downdate(P, u, ia, w, 1.0 / sc)
 
 
 # ---------------------------------------------------------------------------------------------------
