@@ -20,7 +20,7 @@ start):
 * the compiled loop's first call in a fresh process with an empty numba cache (compilation) and with
   the cache filled (cache load), in a private ``NUMBA_CACHE_DIR`` so the checkout's cache is untouched;
 * the compiled step under the ``paper`` and the ``sensors`` tuning side by side (paper Jacobian, the filter
-  arguments ``cdpr estimate --tuning T`` builds from the log), the two alternating run by run: the sensors
+  arguments ``cdpr estimate --tuning T`` builds from the log; CPU time), the two alternating run by run: the sensors
   tuning adds its 2n constraint pseudo-measurements (and R's quantisation terms, the tensions' torque σ);
   the ratio against :data:`TUNING_GOAL` (``--no-tunings`` skips it).
 
@@ -35,6 +35,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -144,16 +145,18 @@ def tuning_args(log_path: Path, name: str, tuning: str, samples: int | None) -> 
 
 
 def tuning_row(log_path: Path, name: str, samples: int | None, repeat: int) -> dict:
-    """One formulation's compiled step under each of :data:`TUNINGS` (timed and untimed), the runs alternating
-    tuning by tuning so that a busy machine's load falls on both alike; best of ``repeat`` each."""
+    """One formulation's compiled step under each of :data:`TUNINGS` (timed and untimed): the process's CPU time
+    of a run, the runs alternating tuning by tuning so that a busy machine's load falls on both alike; best of
+    ``repeat`` each."""
     args = {tun: tuning_args(log_path, name, tun, samples) for tun in TUNINGS}
     res = {tun: ekf_fast.run_filter_fast(*a) for tun, a in args.items()}  # warm; its recorded step times
     best = {(tun, timed): float("inf") for tun in TUNINGS for timed in (True, False)}
     for _ in range(repeat):
         for tun in TUNINGS:
             for timed in (True, False):
-                dt, _ = best_of(lambda a=args[tun], tm=timed: ekf_fast.run_filter_fast(*a, timed=tm), 1)
-                best[tun, timed] = min(best[tun, timed], dt)
+                t0 = time.process_time()  # the loop is one thread: CPU time, which a busy machine inflates less
+                ekf_fast.run_filter_fast(*args[tun], timed=timed)
+                best[tun, timed] = min(best[tun, timed], time.process_time() - t0)
     steps = args["paper"][1].size - 1
     row = {"formulation": name.upper(), "samples": steps + 1}
     for tun in TUNINGS:
@@ -260,8 +263,8 @@ def report(res: dict) -> str:
     tun = res.get("tunings")
     if tun:
         lines.append(f"compiled step by tuning (paper Jacobian, samples {tun[0]['samples']}, the tunings alternating, "
-                     f"best of {max(res['repeat'], FAST_REPEAT_MIN)}): sensors (constraint pseudo-measurements) "
-                     "over paper")
+                     f"CPU time, best of {max(res['repeat'], FAST_REPEAT_MIN)}): sensors (constraint "
+                     "pseudo-measurements) over paper")
         lines.append(f"{'formulation':<11} {'paper':>8} {'sensors':>8} {'ratio':>6} {'untimed':>8} {'untimed':>8} "
                      f"{'ratio':>6} {'correct':>8} {'correct':>8}")
         lines.append(f"{'':<11} {'µs/step':>8} {'µs/step':>8} {'':>6} {'paper':>8} {'sensors':>8} {'':>6} "

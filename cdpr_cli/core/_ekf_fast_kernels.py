@@ -23,7 +23,9 @@ Scalar loops over preallocated work arrays, so a filter step allocates nothing:
 :func:`_constrain` — ``ekf.predict``, ``ekf.correct`` and ``ekf.constrain`` — and :func:`smooth_chunk`
 the backward pass of ``ekf.rts_smooth``. Work arrays are named tuples (:class:`TransitionWork` …),
 made once per compiled call. Everything called inside the loop is inlined at numba-IR level, so the
-tuples cost nothing to pass; the shared LU and SVD keep short argument lists.
+tuples cost nothing to pass; the shared LU and SVD keep short argument lists. :func:`_constrain` is the
+exception, a compiled function of its own: its update loops come out faster so than inlined into the loop
+(benchmarks/RESULTS.md, the filter step by tuning), and it runs once a step.
 ``error_model="numpy"`` gives IEEE division (inf/NaN instead of ZeroDivisionError), so a diverging
 state reaches the end-of-step finiteness check like in the numpy reference. No fastmath: the kernels
 round like the reference's IEEE arithmetic (the order of the terms of a sum may differ).
@@ -915,7 +917,7 @@ def _stiffness(mdl, form, ws, Avq):
             Avq[j, 3 + i] = -(form.c2 * (w[j] * (Bp[j, i] * pqm[i])))
 
 
-@_inline
+@_jit
 def _constrain(x, P, mdl, rc_phi, rc_phid, kw, gain):
     """ekf.constrain: Φ(q) = 0 and Φ_q q̇ = 0 as 2n scalar pseudo-measurements (ekf.sequential_update).
 
