@@ -19,6 +19,7 @@ import numpy as np
 
 from cdpr_cli.core.estimators import rigid_ekf as rekf
 from cdpr_cli.core.kinematics import rigid as rk
+from cdpr_cli.core.kinematics.fk import fk_velocity, lowpass_first_order
 from cdpr_cli.core.mechanics import rigid as rg
 from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 from cdpr_cli.core.simulation import rigid as rs
@@ -57,16 +58,29 @@ def case(kind: str, form_name: str) -> dict:
     w = sim.angular_velocity if kind == "spatial" else sim.angular_velocity[:, 2:]
     fk_rms = np.r_[np.sqrt(np.mean((fk.position - sim.position[:, :d]) ** 2, axis=0)),
                    np.sqrt(np.mean(rg.rotation_error(fk.rotation, rot) ** 2, axis=0))]
-    out = {"kind": kind, "form": form_name, "n": len(sim.t), "us_per_step": cpu / (len(sim.t) - 1) * 1e6}
+    fk_twist = np.column_stack([fk_velocity(sim.t, fk.position), _fk_angular_velocity(sim.t, fk.rotation)])
+    twist = np.column_stack([sim.velocity[:, :d], w])
+    fk_twist_rms = np.sqrt(np.mean((fk_twist - twist) ** 2, axis=0))
+    out = {"kind": kind, "form": form_name, "n": len(sim.t), "us_per_step": cpu / (len(sim.t) - 1) * 1e6,
+           "fk_twist_rms": fk_twist_rms * 1e3}
     for name, X, P in (("filter", est.x, est.P), ("smoother", est.x_smooth, est.P_smooth)):
         E, S = rekf.pose_errors(robot, rekf.at_sample_times(robot, form, sim.t, X, sim.torque), P,
                                 sim.position[:, :d], rot, sim.velocity[:, :d], w)
         rms = np.sqrt(np.mean(E**2, axis=0))
         k = fk_rms.size
-        out[name] = {"ratio": rms[:k] / fk_rms, "twist_rms": rms[k:] * 1e3,
+        out[name] = {"ratio": rms[:k] / fk_rms, "twist_rms": rms[k:] * 1e3, "twist_ratio": rms[k:] / fk_twist_rms,
                      "coverage": np.mean(np.abs(E) <= 2 * S, axis=0)}
     out["fk_rms"] = fk_rms * 1e3
     return out
+
+
+def _fk_angular_velocity(t: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """The FK baseline's angular velocity, as :func:`fk_velocity` does the position's: backward differences of the
+    orientation (the world rotation vector from one sample to the next over Δt; Δφ/Δt in the plane), then the
+    15 Hz first-order low-pass, at rest before the first sample."""
+    raw = np.zeros((rot.shape[0], 3 if rot.shape[1] == 4 else 1))
+    raw[1:] = rg.rotation_error(rot[1:], rot[:-1]) / np.diff(t)[:, None]
+    return lowpass_first_order(t, raw)
 
 
 def main() -> None:
@@ -80,11 +94,11 @@ def main() -> None:
         kind, form = spec.split(":")
         r = case(kind, form)
         print(f"{kind} {form.upper()} ({r['n']} samples, {r['us_per_step']:.0f} µs a step): FK RMS (mm, mrad) "
-              f"{f(r['fk_rms'])}")
+              f"{f(r['fk_rms'])}; FK-derivative twist RMS (mm/s, mrad/s) {f(r['fk_twist_rms'])}")
         for name in ("filter", "smoother"):
             x = r[name]
-            print(f"  {name:8s} RMS / FK's {f(x['ratio'])}; twist RMS (mm/s, mrad/s) {f(x['twist_rms'])}; "
-                  f"2σ coverage {f(x['coverage'])}")
+            print(f"  {name:8s} RMS / FK's {f(x['ratio'])}; twist RMS (mm/s, mrad/s) {f(x['twist_rms'])}, / the FK "
+                  f"derivative's {f(x['twist_ratio'])}; 2σ coverage {f(x['coverage'])}")
 
 
 if __name__ == "__main__":
