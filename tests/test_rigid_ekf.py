@@ -86,7 +86,7 @@ def _errors(robot, sim, X, P):
 
 @pytest.mark.parametrize("form", ["uk", "ukp", pytest.param("p", marks=pytest.mark.xfail(
     strict=True, reason="issue 25 asks every formulation; the penalty one (α 1e7) on the planar platform at 500 Hz "
-    "measured position RMS 0.10 / 0.07 mm against the all-cable FK's 0.011, coverage 0.45-0.69"))])
+    "measured position RMS 0.10 / 0.05 mm against the all-cable FK's 0.011, coverage 0.45-0.75"))])
 def test_planar_platform_pose_is_estimated_with_honest_sigma(form):
     """A 1R2T platform on four cables, 1024-line encoders at 500 Hz: position and angle below the all-cable FK's
     error, velocities at their samples' times; σ covering 0.7-0.999 of the errors (the filter's velocity σ is
@@ -113,3 +113,20 @@ def test_spatial_frame_pose_and_twist_against_the_truth():
     srms, scov, _, _ = out["smoother"]
     assert np.all(srms[:d] <= 0.7 * fk_p) and np.all(srms[d:d + r] <= 0.7 * fk_r), (srms, fk_p, fk_r)
     assert np.all(cov >= 0.7) and np.all(scov >= 0.7), (cov, scov)
+
+
+def test_the_torque_gain_is_the_derivative_of_the_step():
+    """Γ = ∂x_{k+1}/∂τ against central differences of the step, at a state under non-zero torques."""
+    robot = load_any_robot(ROBOTS / "planar4.toml")
+    q, qd = rg.consistent_state(robot, rg.Pose(position=np.r_[robot.cables.home[:2] + 0.05, 0.0],
+                                               orientation=np.array([0.1]), velocity=np.array([0.1, -0.05, 0.0])))
+    x, tau, dt = np.concatenate([qd, q]), np.array([-0.6, -0.5, -0.2, -0.4]), 2e-3
+    form = UdwadiaKalaba(chi=250.0, phi=250.0)
+    G = rekf.torque_gain(robot, form, x, tau, rekf.transition(robot, form, x, tau, dt)[1].qdd, dt)
+    h = 1e-4
+    for i in range(robot.n):
+        e = np.zeros(robot.n)
+        e[i] = h
+        step = [rekf.transition(robot, form, x, tau + sgn * e, dt)[0] for sgn in (1.0, -1.0)]
+        fd = (step[0] - step[1]) / (2 * h)
+        np.testing.assert_allclose(G[:, i], fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())

@@ -63,11 +63,12 @@ def transition(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, dt: f
     return np.concatenate([qd + dt * dyn.qdd, q + dt * qd]), dyn
 
 
-def torque_gain(robot: rg.RigidRobot, form, x: np.ndarray, qdd: np.ndarray, dt: float) -> np.ndarray:
-    """Γ = ∂x_{k+1}/∂τ (2s × n): Δt ∂q̈/∂τ on the velocities (q̈ is affine in the forces, so one difference a
-    motor is exact), 0 on the positions."""
+def torque_gain(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, qdd: np.ndarray, dt: float
+                ) -> np.ndarray:
+    """Γ = ∂x_{k+1}/∂τ (2s × n): Δt ∂q̈/∂τ on the velocities, 0 on the positions; ``qdd`` is q̈ at x under ``tau``
+    (q̈ is affine in the forces, so one unit difference a motor from there is exact)."""
     s, n = robot.s, robot.n
-    qd, q, f = _forces(robot, x, np.zeros(n))
+    qd, q, f = _forces(robot, x, tau)
     out = np.zeros((2 * s, n))
     for i in range(n):
         g = f.copy()
@@ -121,7 +122,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         dt = float(t[k] - t[k - 1])
         xn, dyn = transition(robot, form, x, tau[k - 1], dt)
         A = transition_jacobian(robot, form, x, tau[k - 1], dt, xn)
-        G = torque_gain(robot, form, x, dyn.qdd, dt)
+        G = torque_gain(robot, form, x, tau[k - 1], dyn.qdd, dt)
         x, P = xn, A @ P @ A.T + G @ St @ G.T
         if smooth:
             Xp[k], Pp[k], Ad[k] = x, P, A
