@@ -18,7 +18,7 @@ SPATIAL, PLANAR = ROBOTS / "spatial8.toml", ROBOTS / "planar4.toml"
 def _motion(robot: rg.RigidRobot, n: int = 4000, seconds: float = 8.0):
     """A pose trajectory about home: a 0.3–0.4 m Lissajous path turning by up to 0.3 rad (0.2 rad in the plane)."""
     t = np.linspace(0.0, seconds, n)
-    p0, _ = rk._initial(robot)
+    p0, _ = rk.home_pose(robot)
     if robot.kind == "spatial":
         p = p0 + np.column_stack([0.4 * np.cos(t), 0.3 * np.sin(t), 0.2 * np.sin(0.5 * t)])
         w = np.column_stack([0.2 * np.sin(t), 0.15 * np.cos(0.7 * t), 0.3 * np.sin(0.3 * t)])

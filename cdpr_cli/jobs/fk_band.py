@@ -340,7 +340,7 @@ def _rigid_poses(robot: RigidRobot, l: np.ndarray, max_samples: int = 101) -> tu
     sol = RK.solve(robot, l[:: max(1, -(-l.shape[0] // max_samples))])
     ok = ~sol.flagged
     if not ok.any():
-        return RK._initial(robot)
+        return RK.home_pose(robot)
     return sol.position[ok], sol.rotation[ok]
 
 

@@ -256,7 +256,7 @@ class KinematicSpan:
         return self.directions.shape[0] == 0
 
 
-def _canonical_sign(v: np.ndarray) -> np.ndarray:
+def canonical_sign(v: np.ndarray) -> np.ndarray:
     v = np.where(np.abs(v) > 1e-12, v, 0.0)  # round-off zeros read as zeros
     nz = np.flatnonzero(np.abs(v) > 1e-9)
     return -v if nz.size and v[nz[0]] < 0 else v
@@ -276,7 +276,7 @@ def kinematic_span(robot: Robot, cables: Sequence[int], poses: np.ndarray,
     jac = length_jacobian(robot, poses[k])[sel]
     _, sv, vt = np.linalg.svd(jac)  # vt: (3, 3), rows beyond len(sv) span the null space
     weak = [j for j in range(vt.shape[0]) if j >= sv.size or sv[j] < sv[0] / max_condition]
-    dirs = np.array([_canonical_sign(vt[j]) for j in weak]).reshape(-1, 3)
+    dirs = np.array([canonical_sign(vt[j]) for j in weak]).reshape(-1, 3)
     return KinematicSpan(dirs, float(conds[k]), poses[k].copy())
 
 

@@ -124,7 +124,8 @@ class PoseSolution:
     flagged: np.ndarray  # (N,) bool: a missing length, no convergence, or a residual above FLAG_RESIDUAL
 
 
-def _initial(robot: rg.RigidRobot) -> tuple[np.ndarray, np.ndarray]:
+def home_pose(robot: rg.RigidRobot) -> tuple[np.ndarray, np.ndarray]:
+    """The robot file's home position of the platform frame, level (identity orientation): where FK starts."""
     p = np.asarray(robot.cables.home, float)[: robot.platform.dim]
     return p, (np.array([1.0, 0.0, 0.0, 0.0]) if robot.kind == "spatial" else np.zeros(1))
 
@@ -139,7 +140,7 @@ def solve(robot: rg.RigidRobot, l: np.ndarray, cables: tuple[int, ...] | None = 
     sel = np.arange(robot.n) if cables is None else np.asarray(cables, dtype=int)
     if sel.size < robot.dof:
         raise ValueError(f"{sel.size} cables cannot fix the {robot.dof} degrees of freedom of a {robot.kind} platform")
-    p0, e0 = _initial(robot) if start is None else (np.asarray(start[0], float), np.asarray(start[1], float))
+    p0, e0 = home_pose(robot) if start is None else (np.asarray(start[0], float), np.asarray(start[1], float))
     k_rot = e0.size
     P, E = np.full((N, robot.platform.dim), np.nan), np.full((N, k_rot), np.nan)
     ok = np.zeros(N, dtype=bool)
@@ -243,7 +244,7 @@ def choose_schemes(robot: rg.RigidRobot, position: np.ndarray | None = None, rot
     """All cables and every DOF-cable subset whose scaled Jacobian has κ ≤ ``max_condition`` at every one of the
     poses (m, ·) (home, level, by default): a subset that nears a singularity anywhere along a log is skipped,
     with its worst κ."""
-    p0, e0 = _initial(robot)
+    p0, e0 = home_pose(robot)
     P = np.atleast_2d(p0 if position is None else position)
     E = np.atleast_2d(e0 if rot is None else rot)
     J = scaled_jacobian(robot, P, E)  # (m, n, dof)
@@ -285,16 +286,6 @@ def pose_band(robot: rg.RigidRobot, solutions: list[PoseSolution], reference: in
                     tuple(s.name for s in solutions), ref.name, used)
 
 
-def condition_of(robot: rg.RigidRobot, solution: PoseSolution, max_samples: int = 201) -> float:
-    """The largest κ of the scheme's scaled Jacobian over up to ``max_samples`` evenly spaced solved samples."""
-    ok = np.flatnonzero(~solution.flagged)
-    if ok.size == 0:
-        return math.inf
-    rows = ok[:: max(1, -(-ok.size // max_samples))]
-    J = scaled_jacobian(robot, solution.position[rows], solution.rotation[rows])[:, list(solution.cables)]
-    return max(condition_number(j) for j in J)
-
-
 @dataclass(frozen=True, eq=False)
 class PoseSpan:
     """What the measured cables fix kinematically on a rigid platform: ``directions`` (k, dof) unit directions of
@@ -315,14 +306,14 @@ def kinematic_span(robot: rg.RigidRobot, cables: tuple[int, ...], position: np.n
     """The pose directions the (0-based) ``cables`` do not fix at the worst of the poses (m, ·): the right singular
     vectors of their scaled Jacobian rows below σ_max/``max_condition``, and its null space with fewer cables
     than degrees of freedom (the point-mass :func:`cdpr_cli.core.kinematics.fk.kinematic_span` on a platform)."""
-    from cdpr_cli.core.kinematics.fk import _canonical_sign
+    from cdpr_cli.core.kinematics.fk import canonical_sign
 
     J = scaled_jacobian(robot, np.atleast_2d(position), np.atleast_2d(rot))[:, list(cables)]
     conds = [condition_number(j) if len(cables) >= robot.dof else math.inf for j in J]
     k = int(np.argmax(conds)) if max(conds) > max_condition else 0
     _, sv, vt = np.linalg.svd(J[k])
     weak = [j for j in range(vt.shape[0]) if j >= sv.size or sv[j] < sv[0] / max_condition]
-    dirs = np.array([_canonical_sign(vt[j]) for j in weak]).reshape(-1, robot.dof)
+    dirs = np.array([canonical_sign(vt[j]) for j in weak]).reshape(-1, robot.dof)
     return PoseSpan(dirs, float(conds[k]), k)
 
 
