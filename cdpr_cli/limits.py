@@ -10,9 +10,10 @@ line instead, in bounded memory and time. The values are far above any real robo
 * :func:`max_row_bytes` — one CSV data row: :data:`ROW_BYTES_PER_COLUMN` per header column (a
   float's ``repr`` is at most 24 characters) plus :data:`ROW_BYTES_SLACK`;
 * :data:`MAX_HEADER_BYTES` — the CSV header line;
-* :data:`MAX_TOML_BYTES` — a robot, tuning, waypoints or sweep TOML file (100 000 cables took minutes to
-  parse), a bag's ``metadata.yaml``, a waypoints CSV; :data:`MAX_JSON_BYTES` — a ``--band`` JSON, a run's
-  ``metrics.json``, a sweep's ``sweep.json``; both counted as read (:func:`cdpr_cli.inputs.read_input`);
+* :data:`MAX_TOML_BYTES` — a robot, tuning, waypoints or sweep TOML file (tomllib is pure Python: a larger
+  one is refused unread), a bag's ``metadata.yaml``, a waypoints CSV; :data:`MAX_JSON_BYTES` — a ``--band``
+  JSON, a run's ``metrics.json``, a sweep's ``sweep.json``; both counted as read
+  (:func:`cdpr_cli.inputs.read_input`);
 * :data:`MAX_NESTING` — arrays/tables/objects in TOML, YAML and JSON (cdpr's own files nest 4 deep);
 * :func:`max_memory` — the most bytes a reader may decompress or hold for one log: ``--max-memory``
   (``ReadOptions.max_memory``), else the ``CDPR_MAX_MEMORY`` environment variable (refused when it is

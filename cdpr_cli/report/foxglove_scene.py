@@ -16,8 +16,9 @@ the SDK's encoder gives: each layout of a message (the lengths of its stamp's va
 once and the frames' numbers are then written into copies of those bytes a block at a time
 (:class:`PatchedMessages`; a frame with a double the encoder would leave out, an exact 0.0, is the SDK's own
 encoding). The pose messages are encoded a block at a time by numpy (:func:`encode_poses`), the bytes
-mcap_ros2's CDR encoder gives for each (tests/test_foxglove_scene.py checks both bit for bit): that encoder
-builds one message in ~15-30 µs of Python, more than the whole cost of a display frame here.
+mcap_ros2's CDR encoder gives for each (tests/test_foxglove_scene.py checks both bit for bit), because that
+encoder builds each message in Python, which costs more than a whole display frame (benchmarks/RESULTS.md,
+"MCAP writing").
 """
 
 from __future__ import annotations
@@ -260,8 +261,8 @@ class FoxgloveScene:
         self.pose = foxglove.Channel(POSE_TOPIC, message_encoding="cdr", context=ctx,
                                      schema=foxglove.Schema(name=POSE_SCHEMA, encoding="ros2msg",
                                                             data=POSE_DEFINITION.encode("utf-8")))
-        # the SDK's schema types, encoded by the SDK and logged as bytes: its typed channels' log costs ~0.6 µs
-        # more a message than encode() and the raw log together
+        # the SDK's schema types, encoded by the SDK and logged as bytes: its typed channels' log costs more a
+        # message than encode() and the raw log together (benchmarks/RESULTS.md, "MCAP writing")
         self.tf, self.scene = (foxglove.Channel(topic, message_encoding="protobuf", context=ctx,
                                                 schema=cls.get_schema())
                                for topic, cls in ((TF_TOPIC, fm.FrameTransform), (SCENE_TOPIC, fm.SceneUpdate)))
