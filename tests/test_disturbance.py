@@ -210,13 +210,17 @@ def test_without_the_disturbance_the_same_run_is_called_over_confident(ring8):
     assert f"×{v['k']:.2g}"[:3] in v["text"] or "over-confident ×" in v["text"], v["text"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 26 asks the smoother's coverage in [0.7, 0.999] per axis; its velocity "
-                   "x and y measure about 0.4-0.6 and 0.65-0.8 on this robot: the state's velocity is half a step "
-                   "ahead of the sample (docs/tuning-and-consistency.md)")
 def test_the_smoothed_velocity_of_an_eight_cable_robot_is_honest(ring8):
+    """Issue 26 asks the smoother's coverage in [0.7, 0.999] per axis. Measured 0.98 / 0.98 / 0.89 with the smoothed
+    velocity at its sample's time (ekf.SampleTimeVelocity); 0.42 / 0.65 / 0.89 as the states' own velocities, half a
+    step later (0.8 mm/s at 1.3 m/s² where σ is 0.17 mm/s). The position keeps its 0.97."""
     run, _ = ring8
-    c = run()["smoothed"]["consistency"]["velocity"]["coverage_2sigma"]
-    assert all(0.7 <= c[a] <= 0.999 for a in "xyz"), c
+    sm = run()["smoothed"]
+    for kind in ("velocity", "position"):
+        c = sm["consistency"][kind]["coverage_2sigma"]
+        assert all(0.7 <= c[a] <= 0.999 for a in "xyz"), (kind, c)
+    assert all(sm["velocity_error"]["rms"][a] < 0.3e-3 for a in "xyz"), sm["velocity_error"]["rms"]  # 0.15-0.2 mm/s
+    assert sm["verdict"]["sigma"] == "honest", sm["verdict"]["text"]
 
 
 def test_with_every_motor_the_disturbance_is_the_friction_the_model_misses():

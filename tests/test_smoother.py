@@ -45,8 +45,18 @@ def _filter_smooth(Y):
     XS, PS = XF.copy(), PF.copy()
     for k in range(N - 2, -1, -1):
         pred = Prediction(A_LIN @ XF[k], A_LIN @ PF[k] @ A_LIN.T + Q_LIN, A_LIN)
-        XS[k], PS[k] = ekf.rts_step(XF[k], PF[k], pred, XS[k + 1], PS[k + 1])
+        XS[k], PS[k] = ekf.rts_step(XF[k], PF[k], pred, XS[k + 1], PS[k + 1])[:2]
     return XF, PF, XS, PS
+
+
+def _lag_one(Y):
+    """The smoothed x, σ and diag Cov(x_k, x_k+1 | N) of every state entry (ekf.lag_one_diagonal, s = 3)."""
+    XF, PF, XS, PS = _filter_smooth(Y)
+    XC = np.zeros_like(XS)
+    for k in range(Y.size - 1):
+        pred = Prediction(A_LIN @ XF[k], A_LIN @ PF[k] @ A_LIN.T + Q_LIN, A_LIN)
+        XC[k] = ekf.lag_one_diagonal(ekf.rts_step(XF[k], PF[k], pred, XS[k + 1], PS[k + 1])[2], PS[k + 1], 3)
+    return XS, np.sqrt(np.einsum("kii->ki", PS)), XC
 
 
 def _batch_least_squares(Y):
@@ -72,15 +82,82 @@ def _batch_least_squares(Y):
     J, b = np.vstack(rows), np.concatenate(rhs)
     x = np.linalg.lstsq(J, b, rcond=None)[0].reshape(N, 3)
     cov = np.linalg.inv(J.T @ J)
-    return x, np.array([cov[3 * k: 3 * k + 3, 3 * k: 3 * k + 3] for k in range(N)])
+    return x, np.array([cov[3 * k: 3 * k + 3, 3 * k: 3 * k + 3] for k in range(N)]), cov
 
 
 def test_rts_equals_batch_least_squares_on_a_linear_gaussian_model():
     _, Y = _simulate(np.random.default_rng(3), 60)
     _, _, XS, PS = _filter_smooth(Y)
-    xb, pb = _batch_least_squares(Y)
+    xb, pb, _ = _batch_least_squares(Y)
     np.testing.assert_allclose(XS, xb, rtol=0, atol=1e-9 * max(1.0, np.abs(xb).max()))
     np.testing.assert_allclose(PS, pb, rtol=0, atol=1e-9 * max(1.0, np.abs(pb).max()))
+
+
+def test_the_lag_one_cross_covariance_and_the_sample_time_sigma_are_the_joint_gaussians():
+    """diag Cov(x_k, x_k+1 | N) = diag(C_k P_k+1|N) against the batch problem's inverse information matrix, and
+    the σ of ekf.SampleTimeVelocity's (x_k−1 + x_k)/2 (uniform clock: w = ½) against the same joint covariance."""
+    N = 40
+    _, Y = _simulate(np.random.default_rng(5), N)
+    XS, SS, XC = _lag_one(Y)
+    _, _, cov = _batch_least_squares(Y)
+    off = np.array([np.diag(cov[3 * k: 3 * k + 3, 3 * k + 3: 3 * k + 6]) for k in range(N - 1)])
+    np.testing.assert_allclose(XC[:-1], off, rtol=0, atol=1e-9 * np.abs(off).max())
+    t = DT * np.arange(N)
+    steps = ekf.Steps(np.diff(t), np.zeros(N - 1, dtype=bool), DT)
+    xm, sm = ekf.SampleTimeVelocity(t, steps, 3).part(0, XS, SS, XC)
+    var = np.einsum("kii->ki", cov.reshape(N, 3, N, 3).transpose(0, 2, 1, 3).diagonal(axis1=0, axis2=1).T)
+    want = 0.25 * (var[:-1] + var[1:] + 2 * off)
+    np.testing.assert_allclose(xm[1:], 0.5 * (XS[:-1] + XS[1:]), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(sm[1:] ** 2, want, rtol=1e-8)
+    np.testing.assert_array_equal(xm[0], XS[0])
+
+
+def _constant_acceleration(t, steps, a, q0):
+    """Eq 33's forward Euler on one axis (state [q̇, q], the velocity first as in cdpr's), input a known, q
+    measured to 1 µm: the filtered and smoothed x, σ and the lag-one cross-covariances."""
+    N = t.size
+    F = np.array([[1.0, 0.0], [0.0, 1.0]])
+    Q, R = np.diag([1e-10, 1e-14]), np.array([1e-12])
+    H = np.array([[0.0, 1.0]])
+    XF, PF = np.empty((N, 2)), np.empty((N, 2, 2))
+    preds = []
+    x, P = np.array([0.0, q0]), np.diag([1.0, 1e-6])
+    for k in range(N):
+        if k:
+            m, h = steps.substeps(k - 1)
+            A, b = F.copy(), np.zeros(2)
+            for _ in range(m):  # q += h q̇, q̇ += h a
+                Ah = np.array([[1.0, 0.0], [h, 1.0]])
+                A, b = Ah @ A, Ah @ b + np.array([h * a, 0.0])
+            preds.append(Prediction(A @ x + b, A @ P @ A.T + m * Q, A))
+            x, P = preds[-1].x, preds[-1].P
+        y = q0 + 0.5 * a * t[k] ** 2
+        x, P = ekf.kalman_update(x, P, H, np.array([y]) - H @ x, R)[:2]
+        XF[k], PF[k] = x, P
+    XS, PS, XC = XF.copy(), PF.copy(), np.zeros((N, 1))
+    for k in range(N - 2, -1, -1):
+        XS[k], PS[k], Ct = ekf.rts_step(XF[k], PF[k], preds[k], XS[k + 1], PS[k + 1])
+        XC[k] = ekf.lag_one_diagonal(Ct, PS[k + 1], 1)
+    return XS, np.sqrt(np.einsum("kii->ki", PS)), XC
+
+
+def test_the_smoothed_velocity_at_the_sample_time_is_the_truth_under_constant_acceleration():
+    """q = q0 + a t²/2 sampled at 500 Hz with a gap of 7 steps (sub-stepped): the q̇_k that eq 33's forward Euler
+    fits is the truth half a step later (a Δt/2 = 1.3 mm/s here); the sample-time velocity is a t_k (exact for a
+    constant a: the interpolation is linear in time, its error O(Δt²) ȧ)."""
+    dt, a = 2e-3, 1.3
+    dts = np.full(199, dt)
+    dts[120] = 7 * dt
+    t = np.concatenate([[0.0], np.cumsum(dts)])
+    steps = ekf.Steps(dts, dts > 5 * dt, dt)
+    XS, SS, XC = _constant_acceleration(t, steps, a, 0.4)
+    late = slice(20, None)  # the prior's velocity (1 m/s) forgotten
+    lead = steps.leads()
+    np.testing.assert_allclose(XS[late, 0] - a * t[late], a * lead[late], rtol=0, atol=1e-9)  # a h/2 ahead
+    assert np.min(a * lead[late]) > 1e-3
+    v, sv = ekf.SampleTimeVelocity(t, steps, 1).part(0, XS, SS, XC)
+    np.testing.assert_allclose(v[late, 0], a * t[late], rtol=0, atol=1e-9)
+    assert np.all(sv[late, 0] <= np.maximum(SS[late, 0], SS[19:-1, 0]) * (1 + 1e-12))
 
 
 def test_monte_carlo_nees_of_filter_and_smoother_is_inside_its_chi2_band():
@@ -197,7 +274,7 @@ def test_constrained_filter_and_smoother_numpy_equals_compiled(paper_robot, form
     np.testing.assert_allclose(sm_fast.x_smooth, sm_ref.x_smooth, rtol=0, atol=1e-8)
     np.testing.assert_allclose(sm_fast.sigma_smooth, sm_ref.sigma_smooth, rtol=0, atol=1e-8 * sm_ref.sigma_smooth.max())
     # the last sample's smoothed estimate is its filtered one; earlier ones are at least as certain
-    np.testing.assert_array_equal(sm_ref.x_smooth[-1], ref.x[-1])
+    np.testing.assert_array_equal(sm_ref.x_smooth[-1, r.s:], ref.x[-1, r.s:])  # q̇: at its time (SampleTimeVelocity)
     assert np.all(sm_ref.sigma_smooth[:, r.s:r.s + 3] <= ref.sigma[:, r.s:r.s + 3] * (1 + 1e-9))
 
 

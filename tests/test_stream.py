@@ -320,6 +320,7 @@ def test_streamed_smoother_equals_the_in_memory_one_and_leaves_no_spill(smoothed
     for j, a in enumerate("xyz"):
         np.testing.assert_array_equal(b[f"smoothed_{a}"], res.x_smooth[:, s + j])
         np.testing.assert_array_equal(b[f"smoothed_sigma_v{a}"], res.sigma_smooth[:, j])
+        np.testing.assert_array_equal(b[f"smoothed_v{a}"], res.x_smooth[:, j])  # at the sample times, across parts
         np.testing.assert_array_equal(b[a], res.x[:, s + j])  # the filtered estimate is kept
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["smoothed"]["position_error"]["rms"] == pytest.approx(whole.metrics["smoothed"]["position_error"]["rms"],

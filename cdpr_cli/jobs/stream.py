@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_cli.core.estimators.ekf import EstimateResult
+from cdpr_cli.core.estimators.ekf import EstimateResult, SampleTimeVelocity
 from cdpr_cli.jobs.prepare import FilterErrors, Prepared
 from cdpr_cli.progress import Progress
 
@@ -61,9 +61,11 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
 
     The forward pass spills each part's posteriors (x, packed P, tension and its σ, NIS, counts, timings: ~1 kB a
     sample) to an unlinked temporary file next to the output; the backward pass reads them back a
-    part at a time in reverse and spills the smoothed x and σ to a second one; the parts are then read
-    forward and yielded. Memory: one part of matrices at a time; both files vanish when closed, on
-    success or failure alike (they have no name on disk).
+    part at a time in reverse and spills the smoothed x, σ and the velocities' lag-one cross-covariances to a
+    second one; the parts are then read forward and yielded, their smoothed velocities taken to the samples'
+    times (:class:`~cdpr_cli.core.estimators.ekf.SampleTimeVelocity`, the row before each part carried).
+    Memory: one part of matrices at a time; both files vanish when closed, on success or failure alike (they have
+    no name on disk).
     """
     import tempfile
 
@@ -94,27 +96,29 @@ def smoothed_parts(prep: Prepared, chunk: int, where: Path, progress: Progress,
             f.seek(a * w * 8)
             return np.frombuffer(f.read((b - a) * w * 8), dtype=np.float64).reshape(b - a, w)
 
-        bwd.truncate(bounds[-1][1] * 2 * ns * 8 if bounds else 0)
+        s = prep.robot.s
+        ws = 2 * ns + s  # smoothed x, σ and the velocities' lag-one cross-covariances
+        bwd.truncate(bounds[-1][1] * ws * 8 if bounds else 0)
         for a, b in reversed(bounds):
             rec = read(fwd, a, b, width)
-            xs, ss = sm.block(a, b, rec[:, :ns], rec[:, ns:ns + nc])
-            ss = with_consider(ss, rec[:, ns + nc + n:ns + nc + n + ncc] if ncc else None)
-            bwd.seek(a * 2 * ns * 8)
-            bwd.write(np.hstack([xs, ss]).tobytes())
+            bwd.seek(a * ws * 8)
+            bwd.write(np.hstack(sm.block(a, b, rec[:, :ns], rec[:, ns:ns + nc])).tobytes())
             progress.advance(b - a)
         t = prep.log.t
+        at = SampleTimeVelocity(t, sm.steps, s)  # carries each part's last row to the next
         for a, b in bounds:
-            rec, smo = read(fwd, a, b, width), read(bwd, a, b, 2 * ns)
+            rec, smo = read(fwd, a, b, width), read(bwd, a, b, ws)
             x = rec[:, :ns]
             cov = rec[:, ns:ns + nc]
             cc = rec[:, ns + nc + n:ns + nc + n + ncc] if ncc else None
+            xs, ss = at.part(a, smo[:, :ns], smo[:, ns:2 * ns], smo[:, 2 * ns:])
             var = cov[:, _diagonal(ns)] + (0.0 if cc is None else cc[:, _diagonal(ns)])
             yield a, EstimateResult(t=t[a:b], x=x, sigma=np.sqrt(np.maximum(var, 0.0)), cov_consider=cc,
                                     tension=rec[:, ns + nc:ns + nc + n],
                                     tension_sigma=rec[:, ns + nc + n + ncc:ns + nc + 2 * n + ncc], nis=rec[:, -5],
                                     n_obs=rec[:, -4].astype(int),
                                     predict_s=rec[:, -3], correct_s=rec[:, -2], gaps=rec[:, -1].astype(bool), n=n,
-                                    meta=meta, cov=cov, x_smooth=smo[:, :ns], sigma_smooth=smo[:, ns:])
+                                    meta=meta, cov=cov, x_smooth=xs, sigma_smooth=with_consider(ss, cc))
 
 
 _END = object()

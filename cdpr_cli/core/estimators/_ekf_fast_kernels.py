@@ -1310,12 +1310,13 @@ def consider_out(P, D, sig_g, SIG, COVC, record):
 
 
 @_jit
-def smooth_chunk(k_hi, k_lo, base, steps, tau_in, mdl, form, opts, proc, filt, xs, Ps, XS, SS):
+def smooth_chunk(k_hi, k_lo, base, steps, tau_in, mdl, form, opts, proc, filt, xs, Ps, XS, SS, XC):
     """Backward RTS steps k = k_hi − 1 … k_lo of ekf.rts_smooth, carrying the smoothed (xs, Ps) of sample
     k + 1 in place. Sample k is row k − ``base`` of ``filt`` (:class:`Filtered`: the filtered posteriors) and of
     XS, SS (smoothed state and σ); step k → k + 1 is entry k − ``base`` of ``steps``' gap and dts, sub-stepped as
     in :func:`run_chunk`. Each step's prediction is computed again from the filtered posterior (the same bits
-    as the forward pass). ``proc`` the :class:`Process` noise; x has 2s + nd entries with nd disturbance states."""
+    as the forward pass). ``proc`` the :class:`Process` noise; x has 2s + nd entries with nd disturbance states.
+    XC (rows, s): the velocities' lag-one cross-covariances diag(C P_k+1|N) of ekf.lag_one_diagonal."""
     gap, dts, dtn = steps.gap, steps.dts, steps.dtn
     Xf, COVf = filt.X, filt.COV
     n = tau_in.shape[1]
@@ -1358,6 +1359,11 @@ def smooth_chunk(k_hi, k_lo, base, steps, tau_in, mdl, form, opts, proc, filt, x
             for j in range(ns):
                 acc += Ct[j, i] * xp[j]
             xs[i] = xf[i] + acc
+        for j in range(3 + n):  # diag(C Ps) of the velocities, Ps still the next sample's
+            acc = 0.0
+            for l in range(ns):
+                acc += Ct[l, j] * Ps[l, j]
+            XC[row, j] = acc
         for i in range(ns):
             for j in range(ns):
                 D[i, j] = Ps[i, j] - Pp[i, j]

@@ -777,6 +777,55 @@ class Steps:
             return m, dt / m
         return 1, dt
 
+    def leads(self) -> np.ndarray:
+        """(N,) how far after its sample the velocity of eq 33's state is: half the first (sub-)step out of it.
+
+        Forward Euler moves q by h q̇_k over the first step after sample k, so the q̇_k that best explains the
+        angles is the mean velocity over that step, the velocity at t_k + h/2 to O(h²). The last sample takes
+        the step before it."""
+        if not self.dts.size:
+            return np.zeros(1)
+        sub = np.where(self.is_gap, self.dts / np.ceil(self.dts / max(self.dt_nominal, 1e-300)), self.dts)
+        return 0.5 * np.append(sub, sub[-1])
+
+
+class SampleTimeVelocity:
+    """The smoothed velocities q̇ at their samples' own times rather than :meth:`Steps.leads` after them, a part
+    of rows at a time in order (the last row of a part is carried to the next).
+
+    Linear in time between consecutive smoothed states' velocities, each at its t + lead:
+    v(t_k) = (1 − w) q̇_k−1 + w q̇_k, w = (t_k − t_k−1 − lead_k−1) / (t_k + lead_k − t_k−1 − lead_k−1) (½ on a
+    uniform clock; the error is O(Δt²) q⃛ where the state's own is a Δt/2). Its variance is that of the linear
+    combination, (1 − w)² P_k−1 + w² P_k + 2 w (1 − w) Cov(q̇_k−1, q̇_k | N), the last the smoother's lag-one
+    cross-covariance C_k−1 P_k|N (Särkkä, *Bayesian Filtering and Smoothing*, §8; the ``cross`` of the
+    :class:`RtsBlocks` blocks). Row 0, the initial state, is kept; positions and the other states are unchanged.
+    """
+
+    def __init__(self, t: np.ndarray, steps: Steps, s: int) -> None:
+        self.t, self.leads, self.s = np.asarray(t, dtype=float), steps.leads(), s
+        self.last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the previous row's q̇, P_vv, cross
+
+    def part(self, start: int, x: np.ndarray, sigma: np.ndarray, cross: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows start … of the smoothed (x, σ), given their lag-one ``cross`` (rows, s): the same with q̇ and its
+        σ at the samples' times."""
+        s, m = self.s, x.shape[0]
+        if m == 0:
+            return x, sigma
+        if (self.last is None) != (start == 0):
+            raise ValueError(f"sample-time velocities: part at {start} out of order")
+        qd, var = x[:, :s], sigma[:, :s] ** 2
+        first = (qd[0], var[0], np.zeros(s)) if self.last is None else self.last
+        pq, pv, pc = (np.vstack([f[None], a[:-1]]) for f, a in zip(first, (qd, var, cross), strict=True))
+        k = np.arange(start, start + m)
+        km = np.maximum(k - 1, 0)
+        ta, tb = self.t[km] + self.leads[km], self.t[k] + self.leads[k]
+        w = np.where(k > 0, (self.t[k] - ta) / np.where(k > 0, tb - ta, 1.0), 1.0)[:, None]
+        self.last = (qd[-1].copy(), var[-1].copy(), np.asarray(cross[-1], dtype=float).copy())
+        xo, so = x.copy(), sigma.copy()
+        xo[:, :s] = pq + w * (qd - pq)
+        so[:, :s] = np.sqrt(np.maximum((1 - w) ** 2 * pv + w**2 * var + 2 * w * (1 - w) * pc, 0.0))
+        return xo, so
+
 
 def steps_of(t: np.ndarray, cfg: FilterConfig) -> Steps:
     """Check the time axis and the formulation's stability at it; the log's :class:`Steps`."""
@@ -917,11 +966,18 @@ def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray
     and 9.3 for the unscented one; the gain from :meth:`Prediction.cross_covariance`):
 
     C = Cov(x_k, x_k+1|k) (P_k+1|k)⁻¹, x_k|N = x_k|k + C (x_k+1|N − x_k+1|k), P_k|N = P_k|k + C (P_k+1|N − P_k+1|k) Cᵀ.
+    Returns (x_k|N, P_k|N, Cᵀ).
     """
     Ct = np.linalg.solve(pred.P, pred.cross_covariance(P_f))  # Cᵀ (P⁻ symmetric)
     x = x_f + Ct.T @ (x_s - pred.x)
     P = P_f + Ct.T @ (P_s - pred.P) @ Ct
-    return x, 0.5 * (P + P.T)
+    return x, 0.5 * (P + P.T), Ct
+
+
+def lag_one_diagonal(Ct: np.ndarray, P_s: np.ndarray, s: int) -> np.ndarray:
+    """The velocities' entries of diag Cov(x_k, x_k+1 | N) = diag(C P_k+1|N) (Särkkä, *Bayesian Filtering and
+    Smoothing*, §8), from the step's Cᵀ and the smoothed P of sample k + 1: :class:`SampleTimeVelocity`'s."""
+    return np.einsum("lj,lj->j", Ct[:, :s], P_s[:, :s])
 
 
 def smoother_config(cfg: FilterConfig) -> FilterConfig:
@@ -937,8 +993,10 @@ class RtsBlocks:
     (:func:`predict` with eq 35's A plus the constraint stiffness, :func:`constraint_stiffness`, whatever the
     forward pass used: the gain C = P Aᵀ (P⁻)⁻¹ carries errors back along A, and eq 35 alone (no ∂q̈/∂q)
     made the smoothed positions worse than the filtered ones on the sample line log). ``block(a, b, x_f,
-    cov_f)`` takes the filtered x and packed P of samples a … b − 1 and returns their smoothed (x, σ); the
-    first block ends at the last sample, each next one where the previous began.
+    cov_f)`` takes the filtered x and packed P of samples a … b − 1 and returns their smoothed (x, σ) and the
+    velocities' lag-one cross-covariances (:func:`lag_one_diagonal`, zero at the last sample); the first block
+    ends at the last sample, each next one where the previous began. The velocities are the states' own, each
+    :meth:`Steps.leads` after its sample (:class:`SampleTimeVelocity` takes them to the samples' times).
     """
 
     def __init__(self, robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig,
@@ -949,10 +1007,11 @@ class RtsBlocks:
         self.next_x: np.ndarray | None = None
         self.next_P: np.ndarray | None = None
 
-    def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smoothed (x, σ) of samples a … b − 1 from their filtered x (b − a, 2s) and packed P."""
+    def block(self, a: int, b: int, x_f: np.ndarray,
+              cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Smoothed (x, σ, lag-one cross) of samples a … b − 1 from their filtered x (b − a, 2s) and packed P."""
         robot, s, ns = self.robot, self.robot.s, x_f.shape[1]
-        XS, SS = np.empty_like(x_f), np.empty_like(x_f)
+        XS, SS, XC = np.empty_like(x_f), np.empty_like(x_f), np.zeros((x_f.shape[0], s))
         hi = b
         if self.next_x is None:  # the last sample: smoothed = filtered
             self.next_x, self.next_P = x_f[-1].copy(), unpack_upper(cov_f[-1], ns)
@@ -963,16 +1022,19 @@ class RtsBlocks:
             tau = input_torques(robot, self.effort[k], self.effort_kind, xf[3:s], self.cfg, xf[s + 3:2 * s])
             m_sub, dt = self.steps.substeps(k)
             pred = self.predictor(robot, self.cfg, xf, Pf, tau, dt, m_sub)
-            self.next_x, self.next_P = rts_step(xf, Pf, pred, self.next_x, self.next_P)
+            P_next = self.next_P
+            self.next_x, self.next_P, Ct = rts_step(xf, Pf, pred, self.next_x, P_next)
             XS[k - a], SS[k - a] = self.next_x, np.sqrt(np.maximum(np.diag(self.next_P), 0.0))
-        return XS, SS
+            XC[k - a] = lag_one_diagonal(Ct, P_next, s)
+        return XS, SS, XC
 
 
 def rts_smooth(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig,
                res: EstimateResult, predictor: Predictor = predict) -> EstimateResult:
     """The filtered ``res`` (run with ``record_cov``) smoothed backwards: ``x_smooth`` and ``sigma_smooth``
-    (:class:`RtsBlocks` over the whole log)."""
-    XS, SS = RtsBlocks(robot, t, effort, effort_kind, cfg, predictor).block(0, res.x.shape[0], res.x, res.cov)
+    (:class:`RtsBlocks` over the whole log), the velocities at the samples' times (:class:`SampleTimeVelocity`)."""
+    sm = RtsBlocks(robot, t, effort, effort_kind, cfg, predictor)
+    XS, SS = SampleTimeVelocity(t, sm.steps, robot.s).part(0, *sm.block(0, res.x.shape[0], res.x, res.cov))
     return replace(res, x_smooth=XS, sigma_smooth=SS)
 
 

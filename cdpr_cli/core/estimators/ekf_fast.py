@@ -39,6 +39,7 @@ from cdpr_cli.core.estimators.ekf import (
     EstimateResult,
     FilterConfig,
     FilterDivergence,
+    SampleTimeVelocity,
     posterior_sigma,
     smoother_config,
     steps_of,
@@ -322,8 +323,8 @@ class Smoother:
     (:func:`cdpr_cli.core.estimators.ekf.rts_smooth`, same bits as its steps to round-off).
 
     ``block(a, b, x_f, cov_f)`` takes the filtered x and packed P of samples a … b − 1 and returns their
-    smoothed (x, σ); blocks must come in reverse order, b of each the a of the one before, the first
-    ending at the last sample.
+    smoothed (x, σ) and the velocities' lag-one cross-covariances (as :class:`~cdpr_cli.core.estimators.ekf.RtsBlocks`);
+    blocks must come in reverse order, b of each the a of the one before, the first ending at the last sample.
     """
 
     def __init__(self, robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig) -> None:
@@ -335,18 +336,19 @@ class Smoother:
         self.mdl = _model(K, robot, effort_kind)
         self.opts = _options(K, smoother_config(cfg), False)  # see ekf.rts_smooth
         self.proc = _process(K, cfg, robot.n)
-        self.ns = cfg.tuning.state_size(robot.s, robot.n)
+        self.s, self.ns = robot.s, cfg.tuning.state_size(robot.s, robot.n)
         self.xs: np.ndarray | None = None
         self.Ps: np.ndarray | None = None
         self.next = self.N
 
-    def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smoothed (x, σ) of samples a … b − 1 from their filtered x (b − a, 2s, or 2s + n with disturbance
-        states) and packed P."""
+    def block(self, a: int, b: int, x_f: np.ndarray,
+              cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Smoothed (x, σ, lag-one cross) of samples a … b − 1 from their filtered x (b − a, 2s, or 2s + n with
+        disturbance states) and packed P."""
         if b != self.next:
             raise ValueError(f"smoother block ends at sample {b}, expected {self.next}")
         ns = self.ns
-        XS, SS = np.empty((b - a, ns)), np.empty((b - a, ns))
+        XS, SS, XC = np.empty((b - a, ns)), np.empty((b - a, ns)), np.zeros((b - a, self.s))
         x_f, cov_f = _c64(x_f), _c64(cov_f)
         hi = b
         if self.xs is None:  # the last sample: smoothed = filtered
@@ -361,9 +363,10 @@ class Smoother:
         # steps a … hi − 1 (step k → k + 1 for sample k), sub-stepped in the kernel
         gap, dts = self.steps.is_gap[a:hi], self.steps.dts[a:hi]
         self.K.smooth_chunk(hi, a, a, self.K.Steps(gap, dts, float(self.steps.dt_nominal)), self.tau_in, self.mdl,
-                            self.form, self.opts, self.proc, self.K.Filtered(x_f, cov_f), self.xs, self.Ps, XS, SS)
+                            self.form, self.opts, self.proc, self.K.Filtered(x_f, cov_f), self.xs, self.Ps, XS, SS,
+                            XC)
         self.next = a
-        return XS, SS
+        return XS, SS, XC
 
 
 def rts_smooth_fast(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind: str, cfg: FilterConfig,
@@ -371,10 +374,11 @@ def rts_smooth_fast(robot: Robot, t: np.ndarray, effort: np.ndarray, effort_kind
     """:func:`cdpr_cli.core.estimators.ekf.rts_smooth` compiled (``res`` recorded with ``record_cov``)."""
     sm = Smoother(robot, t, effort, effort_kind, cfg)
     N = res.x.shape[0]
-    XS, SS = np.empty_like(res.x), np.empty_like(res.x)
+    XS, SS, XC = np.empty_like(res.x), np.empty_like(res.x), np.empty((N, robot.s))
     b = N
     while b > 0:
         a = max(0, b - chunk)
-        XS[a:b], SS[a:b] = sm.block(a, b, res.x[a:b], res.cov[a:b])
+        XS[a:b], SS[a:b], XC[a:b] = sm.block(a, b, res.x[a:b], res.cov[a:b])
         b = a
+    XS, SS = SampleTimeVelocity(t, sm.steps, robot.s).part(0, XS, SS, XC)
     return replace(res, x_smooth=XS, sigma_smooth=SS)

@@ -80,9 +80,13 @@ class FilterInputs:
 
 
 class BlockSmoother(Protocol):
-    """A backward pass a block at a time in reverse (:class:`cdpr_cli.core.estimators.ekf.RtsBlocks`)."""
+    """A backward pass a block at a time in reverse (:class:`cdpr_cli.core.estimators.ekf.RtsBlocks`): smoothed
+    (x, σ, the velocities' lag-one cross-covariances) over the log's ``steps``."""
 
-    def block(self, a: int, b: int, x_f: np.ndarray, cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    steps: ekf.Steps
+
+    def block(self, a: int, b: int, x_f: np.ndarray,
+              cov_f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
 Progress = Callable[[int], None]
@@ -138,8 +142,11 @@ class Estimator:
         raise NotImplementedError
 
     def smooth(self, inputs: FilterInputs, res: EstimateResult) -> tuple[np.ndarray, np.ndarray]:
-        """Smoothed (x, σ) of a whole-log ``res`` recorded with ``record_cov``."""
-        return self.smoother(inputs).block(0, res.x.shape[0], res.x, res.cov)
+        """Smoothed (x, σ) of a whole-log ``res`` recorded with ``record_cov``, the velocities at the samples' times
+        (:class:`cdpr_cli.core.estimators.ekf.SampleTimeVelocity`)."""
+        sm = self.smoother(inputs)
+        at = ekf.SampleTimeVelocity(inputs.t, sm.steps, inputs.robot.s)
+        return at.part(0, *sm.block(0, res.x.shape[0], res.x, res.cov))
 
 
 class EkfNumpy(Estimator):
