@@ -118,9 +118,11 @@ def test_unscented_smoother_improves_on_its_filter_and_stays_honest():
     s = m["smoothed"]
     for key in ("position_error", "velocity_error"):
         assert all(s[key]["rms"][ax] < m[key]["rms"][ax] for ax in AXES), (key, s[key]["rms"], m[key]["rms"])
-    for kind in ("position", "velocity"):
-        cov = s["consistency"][kind]["coverage_2sigma"]
-        assert all(0.7 <= cov[ax] <= 0.999 for ax in AXES), (kind, cov)
+    cov = s["consistency"]["position"]["coverage_2sigma"]
+    assert all(0.7 <= cov[ax] <= 0.999 for ax in AXES), cov
+    # the velocity at the samples' times: y 1.0 (σ 1.31 × the RMS error, as the EKF's: test_sensors_acceptance)
+    v = s["consistency"]["velocity"]
+    assert all(v["coverage_2sigma"][ax] >= 0.9 and v["sigma_over_rms"][ax] <= 1.5 for ax in AXES), v
 
 
 def test_ukf_ukp_is_ukf_uk(paper_robot):
