@@ -804,15 +804,17 @@ class SampleTimeVelocity:
     def __init__(self, t: np.ndarray, steps: Steps, s: int) -> None:
         self.t, self.leads, self.s = np.asarray(t, dtype=float), steps.leads(), s
         self.last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the previous row's q̇, P_vv, cross
+        self.next = 0  # the row the next part starts at
 
     def part(self, start: int, x: np.ndarray, sigma: np.ndarray, cross: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows start … of the smoothed (x, σ), given their lag-one ``cross`` (rows, s): the same with q̇ and its
         σ at the samples' times."""
         s, m = self.s, x.shape[0]
+        if start != self.next:
+            raise ValueError(f"sample-time velocities: part at row {start}, expected {self.next}")
         if m == 0:
             return x, sigma
-        if (self.last is None) != (start == 0):
-            raise ValueError(f"sample-time velocities: part at {start} out of order")
+        self.next = start + m
         qd, var = x[:, :s], sigma[:, :s] ** 2
         first = (qd[0], var[0], np.zeros(s)) if self.last is None else self.last
         pq, pv, pc = (np.vstack([f[None], a[:-1]]) for f, a in zip(first, (qd, var, cross), strict=True))
