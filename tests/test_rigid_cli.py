@@ -87,7 +87,6 @@ def test_point_mass_log_has_no_platform_channel(tmp_path):
 
 @pytest.mark.parametrize("args, expect", [
     (["--trajectory", "spiral"], "--trajectory: 'spiral' is not available for a spatial rigid platform"),
-    (["--calibration-error", "1"], "--calibration-error: a calibration error is not simulated"),
     (["-o", "x.csv"], "--output: the CSV layout does not carry the orientation truth"),
 ])
 def test_rigid_simulate_refuses_what_it_does_not_model(tmp_path, args, expect):

@@ -446,8 +446,6 @@ def _check_rigid(cfg: SimulateConfig, robot: RigidRobot) -> None:
     if cfg.trajectory not in RIGID_TRAJECTORIES:
         raise ConfigError(f"{cfg.trajectory!r} is not available for {kind} yet", where="--trajectory",
                           hint=f"use {' or '.join(RIGID_TRAJECTORIES)} (with orientation)")
-    if cfg.calibration_error_mm or cfg.calibration_seed is not None:
-        raise ConfigError(f"a calibration error is not simulated for {kind} yet", where="--calibration-error")
     if Path(cfg.output).suffix.lower() != ".mcap":
         raise ConfigError(f"the CSV layout does not carry the orientation truth of {kind} yet", where="--output",
                           hint="write a .mcap log")
@@ -467,9 +465,14 @@ def run_rigid(cfg: SimulateConfig, robot: RigidRobot, progress: Progress) -> Sim
                                   max_substep=SimulationSettings.max_substep if cfg.friction else RIGID_SMOOTH_SUBSTEP)
     n_samples = _sample_count(traj.duration, cfg.rate)
     angle, effort = _sensors(cfg, robot.cables)
+    # the geometry's own stream (the noise's is the seed's alone, as without an error): --calibration-seed or
+    # the seed's second child
+    geo_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(2)[1] if cfg.calibration_seed is None
+                                    else cfg.calibration_seed)
+    true_robot = rigid_simulate.perturb_rigid_geometry(robot, cfg.calibration_error_mm / 1000.0, geo_rng)
     t0 = time.perf_counter()
     sim = rigid_simulate.simulate_rigid(robot, traj, angle, effort, np.random.default_rng(cfg.seed), settings,
-                                        progress=_advance(progress, n_samples, traj.name))
+                                        progress=_advance(progress, n_samples, traj.name), true_robot=true_robot)
     wall = time.perf_counter() - t0
     doc = settings_document(cfg, settings, robot.cables, angle, effort, traj.position)
     doc["trajectory"]["name"] = traj.name
@@ -485,7 +488,8 @@ def run_rigid(cfg: SimulateConfig, robot: RigidRobot, progress: Progress) -> Sim
         t0_ns=0, truth=Truth(p=sim.position, v=sim.velocity, theta=sim.theta, omega=sim.omega, tension=sim.tension,
                              quaternion=sim.quaternion, angular_velocity=sim.angular_velocity),
         motor_names=nominal.motor_names, robot_name=nominal.name, source="cdpr simulate",
-        metadata={"generator": f"cdpr {__version__} simulate", "true_robot_toml": toml, "nominal_robot_toml": toml,
+        metadata={"generator": f"cdpr {__version__} simulate", "true_robot_toml": rigid_robot_to_toml(true_robot),
+                  "nominal_robot_toml": toml,
                   "simulate_settings": json.dumps(doc, sort_keys=True)},
     )
     write_log(log, cfg.output)
@@ -500,6 +504,6 @@ def run_rigid(cfg: SimulateConfig, robot: RigidRobot, progress: Progress) -> Sim
         "min_tension_cable": i_low + 1, "min_tension_t_s": t_at, "tracking_rms_m": float(np.sqrt(np.mean(err**2))),
         "tracking_max_m": float(err.max()),
         "orientation_tracking_max_deg": float(np.degrees(2.0 * np.arccos(cos_half)).max()),
-        "seed": cfg.seed, "simulation_wall_s": wall,
+        "calibration_error_mm": cfg.calibration_error_mm, "seed": cfg.seed, "simulation_wall_s": wall,
     }
     return SimulateResult(config=cfg, log=log, simulation=sim, summary=summary)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from cdpr_cli.core.simulation.control import (
     motion_projector,
 )
 from cdpr_cli.core.simulation.sensors import AngleSensor, EffortSensor
-from cdpr_cli.core.simulation.simulate import MotorFriction, SimulationSettings, sample_times
+from cdpr_cli.core.simulation.simulate import MotorFriction, SimulationSettings, perturb_geometry, sample_times
 from cdpr_cli.errors import ConfigError, DivergenceError
 
 PLANAR_DOF = np.array([0, 1, 5])  # of the twist [v; ω]: v_x, v_y, ω_z
@@ -398,6 +398,21 @@ class RigidSimulation:
         return float(self.tension[k, i]), float(self.t[k]), int(i)
 
 
+def perturb_rigid_geometry(robot: rg.RigidRobot, sigma: float, rng: np.random.Generator) -> rg.RigidRobot:
+    """The 'true' rigid robot of a calibration error: exit points and l0 as
+    :func:`~cdpr_cli.core.simulation.simulate.perturb_geometry`, and the attachment points, off by N(0, σ²) per
+    coordinate (σ in m); a planar robot's exit points stay in its plane. Always draws n·3 + n + n·dim normals."""
+    cab = perturb_geometry(robot.cables, sigma, rng)
+    db = rng.standard_normal(robot.platform.attachments.shape)
+    if sigma == 0:
+        return robot
+    if robot.kind == "planar":
+        a = cab.exit_points.copy()
+        a[:, 2] = robot.cables.exit_points[:, 2]
+        cab = cab.with_geometry(a, cab.l0)
+    return rg.RigidRobot(cab, replace(robot.platform, attachments=robot.platform.attachments + sigma * db))
+
+
 def simulate_rigid(
     robot: rg.RigidRobot,
     trajectory: PoseTrajectory,
@@ -406,6 +421,7 @@ def simulate_rigid(
     rng: np.random.Generator,
     settings: SimulationSettings = SimulationSettings(),
     progress: Callable[[int], None] | None = None,
+    true_robot: rg.RigidRobot | None = None,
 ) -> RigidSimulation:
     """Run the closed loop on a rigid-platform robot, as :func:`cdpr_cli.core.simulation.simulate.simulate` on a point
     mass.
@@ -414,7 +430,8 @@ def simulate_rigid(
     planned at the period's middle gives τ_k, held while the truth is integrated to t_k+1. The robot starts at rest
     at the trajectory's first pose. ``rng`` supplies an (N, n) block of angle-noise, then of effort-noise normals.
     Raises :class:`ConfigError` outside the wrench-feasible workspace and :class:`DivergenceError` when a true
-    cable goes slack.
+    cable goes slack. ``true_robot`` (a calibration error): the plant's geometry (exit and attachment points, l0),
+    the plan and the controller keep ``robot``'s, as a real controller does with its nominal file.
     """
     t = sample_times(trajectory.duration, settings.rate)
     N, n = len(t), robot.n
@@ -427,7 +444,7 @@ def simulate_rigid(
     friction = MotorFriction.of(c, settings.friction, ripple=np.asarray(settings.friction_ripple, float),
                                 cogging=np.asarray(settings.friction_cogging, float),
                                 epsilon=settings.friction_epsilon, phase=np.asarray(settings.friction_phase, float))
-    plant = RigidPlant(robot, friction)
+    plant = RigidPlant(robot if true_robot is None else true_robot, friction)
     fr = plant.frame
     gains = settings.gains if settings.gains is not None else default_gains(c)
     dt, m = settings.dt, settings.substeps
@@ -456,7 +473,7 @@ def simulate_rigid(
             progress(chunk)
     if progress is not None and N % chunk:
         progress(N % chunk)
-    return _result(robot, plant, t, states, theta_m, torque, effort_sensor, z_effort, trajectory, m)
+    return _result(plant.robot, plant, t, states, theta_m, torque, effort_sensor, z_effort, trajectory, m)
 
 
 def _result(robot, plant, t, states, theta_m, torque, effort_sensor, z_effort, trajectory, substeps) -> RigidSimulation:
