@@ -201,9 +201,12 @@ def rigid_robot_to_toml(robot: RigidRobot) -> str:
     out = [head + "[platform]", f'kind = "{robot.kind}"', f"mass = {float(p.mass)!r}", f"inertia = {inertia}",
            f"centre_of_mass = {vec(p.centre_of_mass)}"]
     cable = iter(p.attachments)
+    table = ""
     for line in rest.split("\n"):
         out.append(line)
-        if line.startswith("exit_point = "):
+        if line.startswith("["):
+            table = line
+        elif table == "[[cable]]" and line.startswith("exit_point = "):  # not [calibration]'s exit_point
             out.append(f"attachment = {vec(next(cable))}")
     return "\n".join(out)
 

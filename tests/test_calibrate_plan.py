@@ -25,7 +25,7 @@ from cdpr_cli.core.calibration import identify as cal
 from cdpr_cli.core.calibration import plan as plan
 from cdpr_cli.core.simulation import trajectories
 from cdpr_cli.ingest import read_log
-from cdpr_cli.jobs.calibrate import _geometry, _priors, farthest_points
+from cdpr_cli.jobs.calibrate import _geometry, _priors, choose_samples, farthest_points, rest_samples
 from cdpr_cli.jobs.calibrate_homing import first_motion, parse_homing
 from cdpr_cli.jobs.simulate import read_waypoints
 from cdpr_cli.schemas_util import validate
@@ -74,12 +74,13 @@ def planned(tmp_path_factory):
 
 def test_planned_waypoints_simulated_and_calibrated_identify_what_the_plan_said(planned, tmp_path):
     """The acceptance test: the plan (10 poses, exit points and l0 of the paper robot) runs in `cdpr simulate` as
-    it is; calibrating its log (1 mm geometry error, 20 samples) identifies the 8 combinations the plan calls
-    identifiable with σ from 0.3 to 2 times the plan's for its 10 poses (measured 0.37-0.56; 20 samples, since
-    calibrate's farthest-point choice of 10 can miss a planned pose: on the oldest supported numpy/scipy, whose
-    greedy plan breaks a near-tie the other way, one combination came out at 7× its planned σ with 10), every one
-    to 80 µm of cable (measured 35-65 µm at most), and the two in-plane twists of four coplanar exit points are
-    named as never identifiable."""
+    it is; calibrating its log (1 mm geometry error, 20 samples: the log's 10 stops at the planned poses, which
+    calibrate keeps where farthest points alone could miss one inside the others' hull, and 10 farthest points)
+    identifies the 8 combinations the plan calls identifiable with σ from 0.3 to 2 times the plan's for its 10
+    poses, every one to 80 µm of cable,
+    and the two in-plane twists of four coplanar exit points are named as never identifiable. From 10 samples,
+    the 10 planned poses exactly, their 10 redundant lengths leave the length σ's estimate 2 degrees of freedom
+    for 8 combinations (measured 0.14 of the plan's σ): too few to test σ against."""
     out, doc, res = planned
     assert "identifiable from poses in the workspace" in res.output and "written:" in res.output
     assert res.stderr.startswith("cdpr: ") and "combinations" not in res.stderr  # progress on stderr only
@@ -239,3 +240,30 @@ def test_first_motion_ends_at_the_first_rest_after_moving():
     assert first_motion(t, x[:, None]) == pytest.approx(3.0, abs=0.02)  # rests 2 s at 0.1 from t = 3 s
     assert first_motion(t, np.zeros((t.size, 1))) == t[-1]
     assert parse_homing(":5") == (0.0, 5.0) and parse_homing("auto") == "auto" and parse_homing(None) is None
+
+
+def test_calibrate_keeps_the_rests_farthest_points_miss():
+    """A log holding still at the centre of a square, then running through its four corners without stopping and
+    back to the centre: farthest points alone pick the corners; calibrate's choice keeps the centre (once, though
+    the log holds there twice) and fills with corners."""
+    t = np.arange(0.0, 7.0, 0.01)
+    knots = [0, 1, 2, 3, 4, 5, 6, 7]
+    x = np.interp(t, knots, [0, 0, 1, 1, -1, -1, 0, 0])
+    y = np.interp(t, knots, [0, 0, 1, -1, -1, 1, 0, 0])
+    lengths = np.column_stack([1.0 + 0.2 * x, 1.5 - 0.2 * y, np.full(t.size, 1.2)])  # a square in lengths too
+    part = np.zeros(t.size, dtype=int)
+    rests, opening = rest_samples(t, lengths, part)
+    assert rests.size == 1 and t[rests[0]] < 1.0 and opening.tolist() == [True], t[rests]
+    corner = lambda i: np.abs(x[i]) + np.abs(y[i]) > 1.9  # noqa: E731
+    assert np.all(corner(farthest_points(lengths, 4)))
+    chosen = choose_samples(t, lengths, part, 4)
+    assert chosen.size == 4 and rests[0] in chosen and np.sum(corner(chosen)) == 3
+    two = np.concatenate([part, np.ones(t.size, dtype=int)])  # two logs: each its own rests, one pose counted once
+    both, opening = rest_samples(np.concatenate([t, t]), np.concatenate([lengths, lengths + [0.01, 0, 0]]), two)
+    assert both.size == 2 and both[1] >= t.size and opening.all()
+    # parked at 0, then holds at two other poses: with K = 2 the parked start yields to them
+    x2 = np.interp(t, [0, 1, 2, 3, 4, 5], [0, 0, 1, 1, 2, 2])
+    l2 = np.column_stack([1.0 + 0.2 * x2, 1.5 - 0.1 * x2, np.full(t.size, 1.2)])
+    rests, opening = rest_samples(t, l2, part)
+    assert opening.tolist() == [True, False, False]
+    assert np.allclose(x2[choose_samples(t, l2, part, 2)], [1, 2])

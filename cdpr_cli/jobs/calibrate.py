@@ -1,8 +1,9 @@
-"""`cdpr calibrate`: the geometry a point-mass robot really has, from its logs (and a tracker's reference).
+"""`cdpr calibrate`: the geometry a robot really has, from its logs (and, for a point mass, a tracker's reference).
 
 ``run(config) -> CalibrateRun``: read the nominal robot and the logs (the robot file's angle convention and
-cable order, as fk-band), choose K informative samples spread over the logs (farthest-point sampling of the
-measured cable lengths: the dwells and repeats of a motion add nothing), put a tracker's reference on the log's
+cable order, as fk-band), choose K informative samples spread over the logs (the logs' rests, where the robot
+holds still, first, then farthest-point sampling of the measured cable lengths: the dwells and repeats of a motion
+add nothing), put a tracker's reference on the log's
 clock (``--t-offset``/``--sync auto``, as estimate), solve the identification problem
 (:mod:`cdpr_cli.core.calibration.identify`) and write, each atomically and only once everything has been computed:
 
@@ -12,6 +13,8 @@ clock (``--t-offset``/``--sync auto``, as estimate), solve the identification pr
 * ``<stem>.png`` beside it: residuals per cable before and after.
 
 A log that does not determine the geometry (the robot at rest) is refused with the Jacobian's rank and condition.
+A rigid-platform robot file (``[platform]``) is self-calibrated from its logs alone: each sample's pose (position
+and orientation, first from the rigid FK) is solved for, and ``--fit attachment`` adds the attachment points.
 """
 
 from __future__ import annotations
@@ -26,11 +29,13 @@ import numpy as np
 
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_file, check_output
-from cdpr_cli.config import load_robot, loads_toml, robot_from_dict, robot_to_toml
+from cdpr_cli.config import loads_toml, robot_from_dict, robot_to_toml
 from cdpr_cli.core.calibration import identify as cal
 from cdpr_cli.core.estimators.tuning import angle_resolution
 from cdpr_cli.core.evaluation import reference as evaluation
 from cdpr_cli.core.kinematics import fk as K
+from cdpr_cli.core.kinematics import rigid as rk
+from cdpr_cli.core.mechanics.rigid import RigidRobot, quat_to_matrix
 from cdpr_cli.core.mechanics.robot import Calibration, Robot
 from cdpr_cli.errors import ConfigError, InputError, warn
 from cdpr_cli.ingest import ReadOptions, read_log
@@ -38,6 +43,7 @@ from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
 from cdpr_cli.jobs import calibrate_homing as homing
 from cdpr_cli.jobs.fk_band import logged_angles
 from cdpr_cli.jobs.reference_eval import ReferenceConfig, ReferenceEvaluation, Trajectory
+from cdpr_cli.rigid_config import load_any_robot, rigid_robot_from_dict, rigid_robot_to_toml
 
 DEFAULT_FIT = ("exit_points", "l0")
 DEFAULT_SAMPLES = 200
@@ -45,6 +51,8 @@ MIN_SAMPLES = 10
 MAX_SAMPLES = 2000  # the identifiability's dense steps grow as K²
 MAX_CANDIDATES = 50_000  # samples farthest-point sampling looks at (evenly thinned beyond)
 DISTINCT_M = 1e-3  # two samples whose cable lengths differ by less than this (RMS over cables) are one pose
+PARKED_M = 1e-2  # m of cable: a log's opening rest is where no cable has moved this much since its start
+REST_S = 0.1  # s: no cable moving DISTINCT_M over this long is a rest (a waypoint's stop, 5th-degree law: < 0.1 mm)
 
 
 @dataclass(frozen=True)
@@ -68,8 +76,8 @@ class CalibrateConfig:
 @dataclass(frozen=True, eq=False)
 class CalibrateRun:
     config: CalibrateConfig
-    nominal: Robot
-    robot: Robot  # the calibrated robot
+    nominal: Robot | RigidRobot
+    robot: Robot | RigidRobot  # the calibrated robot
     solution: cal.Solution
     before: cal.Solution
     document: dict
@@ -96,23 +104,72 @@ def parse_fit(text: str) -> tuple[str, ...]:
 
 # --------------------------------------------------------------------------------------------- samples
 
-def farthest_points(x: np.ndarray, k: int, max_candidates: int = MAX_CANDIDATES) -> np.ndarray:
+def farthest_points(x: np.ndarray, k: int, max_candidates: int = MAX_CANDIDATES,
+                    seed: np.ndarray | None = None) -> np.ndarray:
     """Indices of ``k`` rows of ``x`` (N, d) chosen greedily, each the farthest from those chosen so far
-    (Gonzalez 1985), starting from the row farthest from the mean: the spread of a motion, not its dwells.
-    Over ``max_candidates`` rows, every ⌈N/max_candidates⌉-th row is a candidate (12 ms apart over 10 minutes)."""
+    (Gonzalez 1985), starting from the rows ``seed`` (indices, kept) or else from the row farthest from the mean:
+    the spread of a motion, not its dwells. Over ``max_candidates`` rows, every ⌈N/max_candidates⌉-th row is a
+    candidate (12 ms apart over 10 minutes)."""
     N = x.shape[0]
     stride = max(1, -(-N // max_candidates))
     cand = np.arange(0, N, stride)
     y = x[cand]
-    k = min(k, cand.size)
-    first = int(np.argmax(np.sum((y - y.mean(axis=0)) ** 2, axis=1)))
-    chosen = [first]
-    d = np.sum((y - y[first]) ** 2, axis=1)
-    for _ in range(k - 1):
+    seed = np.zeros(0, dtype=np.int64) if seed is None else np.asarray(seed, dtype=np.int64)
+    if seed.size:
+        d = np.full(cand.size, np.inf)
+        for j in seed:
+            np.minimum(d, np.einsum("ij,ij->i", y - x[j], y - x[j]), out=d)
+        todo = min(k, cand.size + seed.size) - seed.size
+    else:
+        first = int(np.argmax(np.sum((y - y.mean(axis=0)) ** 2, axis=1)))
+        d = np.sum((y - y[first]) ** 2, axis=1)
+        seed, todo = cand[[first]], min(k, cand.size) - 1
+    chosen = []
+    for _ in range(max(todo, 0)):
         j = int(np.argmax(d))
         chosen.append(j)
         np.minimum(d, np.einsum("ij,ij->i", y - y[j], y - y[j]), out=d)
-    return cand[np.sort(chosen)]
+    return np.union1d(seed, cand[chosen])
+
+
+def rest_samples(t: np.ndarray, lengths: np.ndarray, part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The middle sample of every rest of the logs (``t``, ``lengths`` (N, n), ``part`` which log): a stretch of at
+    least :data:`REST_S` over which no cable length changes by :data:`DISTINCT_M` (from REST_S/2 before each of
+    its samples to REST_S/2 after, within one log). Rests one pose apart (:data:`DISTINCT_M` RMS, e.g. home at
+    the start and the end) count once, the first kept. Also whether each is its log's opening rest (no cable has
+    moved :data:`PARKED_M` since the log began: the robot parked before the motion)."""
+    still = np.zeros(t.size, dtype=bool)
+    parked = np.zeros(t.size, dtype=bool)
+    for k in np.unique(part):
+        idx = np.flatnonzero(part == k)
+        tk = t[idx]
+        lo = idx[np.searchsorted(tk, tk - REST_S / 2)]
+        hi = idx[np.minimum(np.searchsorted(tk, tk + REST_S / 2, side="right"), idx.size) - 1]
+        full = (tk - tk[0] >= REST_S / 2) & (tk[-1] - tk >= REST_S / 2)  # the window lies inside the log
+        still[idx] = full & (np.max(np.abs(lengths[hi] - lengths[lo]), axis=1) < DISTINCT_M)
+        moved = np.max(np.abs(lengths[idx] - lengths[idx[0]]), axis=1) > PARKED_M
+        parked[idx[:np.argmax(moved) if moved.any() else idx.size]] = True
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(np.int8), [0]])))
+    kept: list[int] = []
+    opening: list[bool] = []
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        m = (a + b - 1) // 2
+        if all(np.sqrt(np.mean((lengths[m] - lengths[j]) ** 2)) >= DISTINCT_M for j in kept):
+            kept.append(int(m))
+            opening.append(bool(parked[m]))
+    return np.array(kept, dtype=np.int64), np.array(opening, dtype=bool)
+
+
+def choose_samples(t: np.ndarray, lengths: np.ndarray, part: np.ndarray, k: int) -> np.ndarray:
+    """The K samples calibrate solves for: the logs' rests first (where the robot holds still: a planned log's
+    waypoints, which farthest-point sampling alone can miss inside the others' hull), then farthest points in
+    cable-length space from them. More rests than K: the K farthest apart of them, a log's opening rest (where the
+    robot was parked before the motion, not a pose chosen for it) only if the others are fewer than K."""
+    rests, opening = rest_samples(t, lengths, part)
+    if rests.size > k:
+        pool = rests[~opening] if np.count_nonzero(~opening) >= k else rests
+        rests = pool[farthest_points(lengths[pool], k)]
+    return farthest_points(lengths, k, seed=rests if rests.size else None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,10 +255,43 @@ def _check_informative(problem: cal.Problem, geometry: cal.Geometry, fit: cal.Fi
 
 # --------------------------------------------------------------------------------------------- the run
 
-def _geometry(robot: Robot) -> cal.Geometry:
+def _geometry(robot: Robot, rigid: RigidRobot | None = None) -> cal.Geometry:
+    """The identification's parameters of ``robot`` (the cables of ``rigid``, whose attachments they add)."""
     pul = robot.pulleys
+    if rigid is not None:
+        return cal.Geometry(rigid.exits, robot.l0, robot.winch_radius, robot.angle_offset, robot.angle_sign,
+                            attachments=rigid.platform.attachments)
     return cal.Geometry(robot.exit_points, robot.l0, robot.winch_radius, robot.angle_offset, robot.angle_sign,
                         None if pul is None else pul.radius, None if pul is None else pul.axis)
+
+
+def _check_platform(cfg: CalibrateConfig, rigid: RigidRobot | None, name: str) -> None:
+    """What calibrate does not do on a platform kind, refused in one line."""
+    if rigid is None:
+        if "attachment" in cfg.fit:
+            raise ConfigError(f"attachment: robot {name!r} is a point mass (no [platform]): it has no attachment "
+                              "points", where="--fit", hint="drop attachment, or give a rigid-platform robot file")
+        return
+    kind = f"a {rigid.kind} rigid platform"
+    if cfg.reference is not None:
+        raise ConfigError(f"a tracker's reference is not modelled for {kind} yet (its orientation is not measured)",
+                          where="--reference", hint="self-calibrate from the log alone (drop --reference)")
+    if cfg.homing is not None:
+        raise ConfigError(f"initial-pose self-calibration is not modelled for {kind} yet", where="--homing")
+
+
+def _rigid_poses(rigid: RigidRobot, lengths: np.ndarray, chosen: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+    """First poses of the chosen samples for :class:`cal.Problem`: the rigid FK of every candidate (warm started
+    along the logs, so each stays on its assembly branch), home where it fails; planar (x, y, φ); spatial the
+    position and a zero rotation vector about the FK's rotation (returned as ``rot0``)."""
+    fk = rk.solve(rigid, lengths)
+    p, rot = fk.position[chosen].copy(), fk.rotation[chosen].copy()
+    bad = ~(np.isfinite(p).all(axis=1) & np.isfinite(rot).all(axis=1))
+    p[bad], rot[bad] = rk.home_pose(rigid)
+    if rigid.kind == "planar":
+        return np.column_stack([p, rot]), None
+    return np.column_stack([p, np.zeros((p.shape[0], 3))]), quat_to_matrix(rot)
 
 
 def _priors(robot: Robot) -> dict:
@@ -233,10 +323,13 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
     if cfg.reference is not None and len(cfg.logs) != 1:
         raise ConfigError(f"{len(cfg.logs)} logs with one --reference", where="--reference",
                           hint="calibrate against a tracker one log at a time (the reference is on its clock)")
-    robot = load_robot(cfg.robot)
+    loaded = load_any_robot(cfg.robot)
+    rigid = loaded if isinstance(loaded, RigidRobot) else None
+    robot = loaded.cables if rigid is not None else loaded  # the cables, winches and motors
+    _check_platform(cfg, rigid, robot.name)
     _check_pulley_fit(cfg, robot)
     frame = "none" if cfg.reference is None else ("fit" if cfg.reference.align else "robot")
-    groups, gauge, notes = cal.resolve_fit(cfg.fit, frame, robot.n)
+    groups, gauge, notes = cal.resolve_fit(cfg.fit, frame, robot.n, "point" if rigid is None else rigid.kind)
     if cfg.homing is not None:
         homing.check(robot, groups, len(cfg.logs), cfg.reference)
     logs, data = _read(cfg, robot)
@@ -244,24 +337,33 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
     if cfg.homing is not None:  # initial-pose self-calibration: the window's samples, its first always solved for
         idx = homing.window(data.t, data.lengths, cfg.homing, data.sources[0])
         data = replace(data, phi=data.phi[idx], t=data.t[idx], part=data.part[idx], lengths=data.lengths[idx])
-    if frame == "none" and robot.n <= 3:
-        raise ConfigError(f"self-calibration needs more measured cables than the 3 coordinates of the position; "
-                          f"robot {robot.name!r} has {robot.n}", where="--fit",
-                          hint="give a tracker's measurement of the same motion with --reference")
+    dof = 3 if rigid is None else rigid.dof
+    if frame == "none" and robot.n <= dof:
+        what = "the 3 coordinates of the position" if rigid is None else f"the {dof} of the {rigid.kind} pose"
+        raise ConfigError(f"self-calibration needs more measured cables than {what}; robot {robot.name!r} has "
+                          f"{robot.n}", where="--fit",
+                          hint="give a tracker's measurement of the same motion with --reference" if rigid is None
+                          else "add cables: each sample's redundant lengths are what calibrates")
     fit = cal.Fit(groups, gauge, notes, _priors(robot) | (homing.priors(robot) if cfg.homing else {}),
                   data.sigma_length)
     if cfg.reference is None:
-        chosen = farthest_points(data.lengths, cfg.samples)
+        # the homing window: its opening pose is solved for anyway, the rest spread by farthest points
+        chosen = (choose_samples(data.t, data.lengths, data.part, cfg.samples) if cfg.homing is None else
+                  farthest_points(data.lengths, cfg.samples))
         if cfg.homing is not None:
             chosen = np.union1d(chosen, [0])
             home_at = 0
         phi = data.phi[chosen]
-        p0 = K.forward_kinematics(robot, data.lengths[chosen]).p
-        bad = ~np.isfinite(p0).all(axis=1)
-        p0[bad] = robot.home
-        problem = cal.Problem(phi=phi, p0=p0)
+        rot0 = None
+        if rigid is None:
+            p0 = K.forward_kinematics(robot, data.lengths[chosen]).p
+            bad = ~np.isfinite(p0).all(axis=1)
+            p0[bad] = robot.home
+        else:
+            p0, rot0 = _rigid_poses(rigid, data.lengths, chosen)
+        problem = cal.Problem(phi=phi, p0=p0, rot0=rot0)
         ref_info = None
-        _check_informative(problem, _geometry(robot), fit, ", ".join(data.sources))
+        _check_informative(problem, _geometry(robot, rigid), fit, ", ".join(data.sources))
     else:
         phi_r, ref, R0, t0, ref_info = _reference_samples(cfg, robot, logs[0], data)
         lengths = robot.cable_lengths((phi_r - robot.angle_offset) / robot.angle_sign)
@@ -269,14 +371,14 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
         problem = cal.Problem(phi=phi_r[chosen], p0=ref[chosen] @ R0.T + t0, ref=ref[chosen], frame=frame,
                               R0=R0, t0=t0)
         _check_informative(problem, _geometry(robot), fit, ", ".join(data.sources))
-    start = _geometry(robot)
+    start = _geometry(robot, rigid)
     if cfg.homing is not None:  # the offsets may be metres of cable off: a first guess of where the robot started
         start, p0 = homing.initial_guess(robot, start, problem.phi, groups)
         problem = replace(problem, p0=p0)
     sol = cal.solve(start, problem, fit)
     # the nominal geometry's residuals, its poses (and frame) fitted with the calibration's σ
-    before = cal.solve(_geometry(robot), problem, cal.Fit((), (), (), fit.prior, sol.sigma_length, sol.sigma_ref),
-                       rounds=0)
+    before = cal.solve(_geometry(robot, rigid), problem,
+                       cal.Fit((), (), (), fit.prior, sol.sigma_length, sol.sigma_ref), rounds=0)
     _check_rank(sol, ", ".join(data.sources))
     _check_pulley_radii(sol.geometry, ", ".join(data.sources))
     n_un = sol.ident.singular_values.size - sol.ident.n_identified
@@ -287,13 +389,14 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
     if not sol.converged:
         warn(f"{', '.join(data.sources)}: the least-squares solve stopped at its evaluation limit ({sol.nfev}) "
              "before its tolerances; the residuals and σ are those of where it stopped")
-    calibrated = _calibrated_robot(robot, sol)
+    calibrated = _calibrated_robot(loaded, sol)
     doc = _document(cfg, robot, sol, before, ref_info, data)
     if home_at is not None:
         doc["homing"] = homing.report(sol, home_at, float(data.t[0]), (float(data.t[0] - logs[0].t[0]),
                                                                       float(data.t[-1] - logs[0].t[0])))
     text = _toml(cfg, robot, calibrated, sol, doc)
-    robot_from_dict(loads_toml(text), path=out)  # what we write is a robot file cdpr reads
+    # what we write is a robot file cdpr reads
+    (robot_from_dict if rigid is None else rigid_robot_from_dict)(loads_toml(text), path=out)
     png = None
     if cfg.plot:
         from cdpr_cli.report.figures_calibrate import calibration_figure, figure_png
@@ -310,7 +413,7 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
         with atomic_file(png_path, "wb") as fh:
             fh.write(png)
         written.append(png_path)
-    return CalibrateRun(cfg, robot, calibrated, sol, before, doc, tuple(written))
+    return CalibrateRun(cfg, loaded, calibrated, sol, before, doc, tuple(written))
 
 
 def _check_pulley_fit(cfg: CalibrateConfig, robot: Robot) -> None:
@@ -353,21 +456,20 @@ def _document(cfg: CalibrateConfig, robot: Robot, sol: cal.Solution, before: cal
     lay, idf = sol.layout, sol.ident
     names, M = cal.physical_map(lay)
     sig = sol.parameter_sigma()
-    nominal, fitted = _geometry(robot), sol.geometry
+    nominal, fitted = lay.nominal, sol.geometry
     # per physical parameter: nominal, fitted, σ, identified (its direction lies in the identified combinations)
     V_un = idf.vectors[:, ~idf.identified]
     params = {}
     row = 0
     for g in lay.slices:
+        nom_g, fit_g = _group_values(nominal, g), _group_values(fitted, g)
+        sig_g = sig[g].reshape(nom_g.shape)
         for i in range(robot.n):
-            for c in range(3 if g == "exit_points" else 1):
-                name = names[row]
+            for c in range(nom_g.shape[1]):
                 m = M[row]
                 frac = float(np.sum((V_un.T @ m) ** 2) / max(float(m @ m), 1e-300)) if V_un.size else 0.0
-                nom_v = float(getattr(nominal, g)[i, c] if g == "exit_points" else getattr(nominal, g)[i])
-                fit_v = float(getattr(fitted, g)[i, c] if g == "exit_points" else getattr(fitted, g)[i])
-                s = float(sig[g][i, c] if g == "exit_points" else sig[g][i])
-                params[name] = {"nominal": nom_v, "fitted": fit_v, "sigma": s, "identified": frac < 0.01}
+                params[names[row]] = {"nominal": float(nom_g[i, c]), "fitted": float(fit_g[i, c]),
+                                      "sigma": float(sig_g[i, c]), "identified": frac < 0.01}
                 row += 1
     combos = []
     for j, s in enumerate(idf.singular_values):
@@ -384,13 +486,14 @@ def _document(cfg: CalibrateConfig, robot: Robot, sol: cal.Solution, before: cal
         "fit": list(lay.fit.groups),
         "fit_requested": list(cfg.fit),
         "gauge": list(lay.fit.gauge),
+        "platform": "point" if nominal.attachments is None else ("spatial" if nominal.dim == 3 else "planar"),
         "notes": list(lay.fit.notes),
         "frame": lay.problem.frame,
         "unit_m": cal.UNIT_M,
         "identified_sigma_units": cal.IDENTIFIED_SIGMA,
         "prior_sigma": {g: float(lay.fit.prior[g]) for g in lay.fit.groups},
         "samples": {"chosen": int(lay.problem.K), "candidates": int(data.phi.shape[0]),
-                    "method": "farthest-point sampling of the cable lengths"},
+                    "method": "the logs' rests, then farthest-point sampling of the cable lengths"},
         "sigma_length": sol.sigma_length,
         "sigma_reference": sol.sigma_ref if lay.problem.ref is not None else None,
         "rank": idf.rank, "n_parameters": int(idf.singular_values.size), "n_identified": idf.n_identified,
@@ -416,7 +519,21 @@ def _document(cfg: CalibrateConfig, robot: Robot, sol: cal.Solution, before: cal
     return doc
 
 
-def _calibrated_robot(robot: Robot, sol: cal.Solution) -> Robot:
+def _group_values(g: cal.Geometry, group: str) -> np.ndarray:
+    """A group's values as (n, c): points (n, dim), one value per cable (n, 1)."""
+    return np.asarray(g.attachments if group == "attachment" else getattr(g, group)).reshape(g.n, -1)
+
+
+def _calibrated_robot(loaded: Robot | RigidRobot, sol: cal.Solution) -> Robot | RigidRobot:
+    """The robot file's robot with the fitted values (a rigid platform's attachments too) and a
+    ``[calibration]`` of their remaining 1σ."""
+    if isinstance(loaded, RigidRobot):
+        g = sol.geometry
+        a = loaded.cables.exit_points.copy()
+        a[:, :g.dim] = g.exit_points  # a planar robot's exit points keep their z
+        cables = _calibrated_robot(loaded.cables, replace(sol, geometry=replace(g, exit_points=a)))
+        return RigidRobot(cables, replace(loaded.platform, attachments=g.attachments))
+    robot = loaded
     g = sol.geometry
     sig = sol.parameter_sigma()
     ep = float(np.sqrt(np.mean(sig["exit_points"] ** 2))) if "exit_points" in sig else 0.0
@@ -433,7 +550,7 @@ def _calibrated_robot(robot: Robot, sol: cal.Solution) -> Robot:
                    pulleys=pulleys)
 
 
-def _toml(cfg: CalibrateConfig, nominal: Robot, robot: Robot, sol: cal.Solution, doc: dict) -> str:
+def _toml(cfg: CalibrateConfig, nominal: Robot, robot: Robot | RigidRobot, sol: cal.Solution, doc: dict) -> str:
     when = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [f"# Calibrated by cdpr {__version__} on {when}:",
              f"#   {cfg.command or 'cdpr calibrate'}",
@@ -456,4 +573,5 @@ def _toml(cfg: CalibrateConfig, nominal: Robot, robot: Robot, sol: cal.Solution,
         lines.append(f"#   {name:<10} {p['fitted'] * scale:12.4f} ± {p['sigma'] * scale:.4f} {unit}"
                      + ("" if p["identified"] else "  (not identified: held near the nominal by the prior)"))
     # a file name may hold a line break: each comment stays one line
-    return "\n".join("\\n".join(line.splitlines()) or line for line in lines) + "\n\n" + robot_to_toml(robot)
+    body = rigid_robot_to_toml(robot) if isinstance(robot, RigidRobot) else robot_to_toml(robot)
+    return "\n".join("\\n".join(line.splitlines()) or line for line in lines) + "\n\n" + body

@@ -44,7 +44,7 @@ from cdpr_cli.jobs.calibrate import (
     _geometry,
     _priors,
     _read,
-    farthest_points,
+    choose_samples,
     side_paths,
 )
 from cdpr_cli.progress import NoProgress, Progress
@@ -133,7 +133,7 @@ def run(cfg: PlanConfig, progress: Progress | None = None) -> PlanRun:
     if cfg.logs:
         _, data = _read(CalibrateConfig(logs=cfg.logs, out=cfg.out, robot=cfg.robot, read_options=cfg.read_options,
                                      strict=cfg.strict, gap_factor=cfg.gap_factor), robot)
-        chosen = farthest_points(data.lengths, cfg.samples)
+        chosen = choose_samples(data.t, data.lengths, data.part, cfg.samples)
         log_phi = data.phi[chosen]
         log_p = K.forward_kinematics(robot, data.lengths[chosen]).p
         log_p[~np.isfinite(log_p).all(axis=1)] = robot.home

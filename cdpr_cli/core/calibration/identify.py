@@ -1,12 +1,16 @@
-"""Geometry from data: the exit points, l0, winch radii and angle offsets a point-mass robot really has.
+"""Geometry from data: the exit points, l0, winch radii, angle offsets (and a rigid platform's attachment points)
+a robot really has.
 
-The identification problem (DESIGN.md, "Geometry from data"). Unknowns: the positions p_k at K chosen
-samples, the fitted geometry parameters β and, with a tracker in another frame, its transform (R, t).
-Residuals, each divided by its 1σ:
+The identification problem (DESIGN.md, "Geometry from data"). Unknowns: the poses at K chosen samples (a point
+mass's positions p_k; a rigid platform's frame origin p_k and rotation R_k = exp([w_k]×) R0_k about the FK's
+R0_k, planar R(φ_k)), the fitted geometry parameters β and, with a tracker in another frame, its transform
+(R, t). Residuals, each divided by its 1σ:
 
 * every measured cable length at every chosen pose, eq 3 against eq 2:
-  ``e_ki = l0_i + r_i (φ_ki − o_i)/s_i − ‖p_k − a_i‖`` (φ the logged angle, s the angle sign, o the
-  angle offset: the robot file's convention θ = (φ − o)/s);
+  ``e_ki = l0_i + r_i (φ_ki − o_i)/s_i − ‖p_k + R_k b_i − a_i‖`` (φ the logged angle, s the angle sign, o the
+  angle offset: the robot file's convention θ = (φ − o)/s; b_i the attachment in the platform frame, 0 for a
+  point mass); its pose row is −[u_kiᵀ, (R_k b_i × u_ki)ᵀ J_l(w_k)] (planar: −[u_kiᵀ, u_ki · S R_k b_i]),
+  its attachment row −(R_kᵀ u_ki)ᵀ, u_ki the unit vector from the exit point to the attachment;
 * with a tracker, ``p_k − (R ref_k + t)``, R = exp([ω]×) R0;
 * a weak prior ``(β − β_nominal)/σ_prior`` (the nominal file's ``[calibration]`` or a tape measure's 10 mm):
   it leaves every combination the data determine alone and gives the rest the prior's σ, so each fitted
@@ -20,9 +24,11 @@ every residual unchanged, so the exit points move only orthogonally to the rigid
 points (Σδa_i = 0, Σ (a_i − ā) × δa_i = 0: the fit is Kabsch-aligned onto the nominal points). Without any
 reference and with both l0 and winch radii fitted, a common scale of everything is free too: the exit points
 then also keep the nominal's size (Σ (a_i − ā)·δa_i = 0). An angle offset and l0 of one cable enter only as
-l0 − r o/s: with both asked for, the offsets are held (:func:`resolve_fit` says so).
+l0 − r o/s: with both asked for, the offsets are held (:func:`resolve_fit` says so). With a rigid platform's
+attachments fitted, the platform frame's own choice is a gauge too (b_i → R0ᵀ(b_i − c), every pose compensating:
+6 DOF spatial, 3 planar): the attachments move only orthogonally to the rigid motions of the nominal ones.
 
-Identifiability: the poses (and their 3 columns of the Jacobian per sample) are eliminated by the Schur
+Identifiability: the poses (and their 3 or 6 columns of the Jacobian per sample) are eliminated by the Schur
 complement; the eigen-decomposition of the reduced, whitened information matrix in *units* (each parameter
 scaled to a change that moves a cable length by about 1 mm) gives the combinations the log determines with
 their σ (1/s_j units), the ones it cannot (σ above :data:`IDENTIFIED_SIGMA` units), and the covariance.
@@ -38,22 +44,26 @@ from scipy import sparse
 from scipy.optimize import least_squares
 
 from cdpr_cli.core.mechanics.pulleys import Pulleys, pulley_state
+from cdpr_cli.core.mechanics.rigid import quat_exp, quat_to_matrix
 
-GROUPS = ("exit_points", "l0", "winch_radius", "angle_offset", "pulley_radius")
+GROUPS = ("exit_points", "attachment", "l0", "winch_radius", "angle_offset", "pulley_radius")
+POINT_GROUPS = ("exit_points", "attachment")  # groups of points (n, dim), fitted in a gauge's basis
 FRAMES = ("none", "robot", "fit")  # no reference / a reference in the robot's frame / in another frame
 UNIT_M = 1e-3  # a parameter's unit: the change that moves a cable length by about this much
 RANK_RTOL = 1e-6  # numerical rank: singular values above this fraction of the largest (s² carries ~1e-16)
 PIN_SIGMA = 1e-3  # units: how tightly an unidentified combination is held at its nominal value
 IDENTIFIED_SIGMA = 1.0  # a combination is identified when its 1σ is at most this many units (1 mm)
 #: prior 1σ when the nominal file states none: a tape measure's 10 mm, 0.1 rad; winch radii: a fraction (1 %)
-PRIOR_DEFAULT = {"exit_points": 0.01, "l0": 0.01, "winch_radius": 0.01, "angle_offset": 0.1, "pulley_radius": 0.01}
+PRIOR_DEFAULT = {"exit_points": 0.01, "attachment": 0.01, "l0": 0.01, "winch_radius": 0.01, "angle_offset": 0.1,
+                 "pulley_radius": 0.01}
 
 
 @dataclass(frozen=True, eq=False)
 class Geometry:
-    """The parameters cdpr calibrates, per cable: exit points (n, 3) m, l0 (n,) m, winch radii (n,) m,
+    """The parameters cdpr calibrates, per cable: exit points (n, dim) m, l0 (n,) m, winch radii (n,) m,
     angle offsets (n,) rad; ``angle_sign`` (n,) ±1 is a fact of the wiring, never fitted; with pulleys their radii
-    (n,) m (0: a fixed exit point) and swivel axes (n, 3), never fitted."""
+    (n,) m (0: a fixed exit point) and swivel axes (n, 3), never fitted; on a rigid platform the attachment points
+    (n, dim) m in the platform frame (dim 3 spatial, 2 planar; a point mass: None, dim 3)."""
 
     exit_points: np.ndarray
     l0: np.ndarray
@@ -62,17 +72,33 @@ class Geometry:
     angle_sign: np.ndarray
     pulley_radius: np.ndarray | None = None
     pulley_axis: np.ndarray | None = None
+    attachments: np.ndarray | None = None
 
-    def geometric(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """The cables' geometric lengths (K, n) at positions ``p`` (K, 3), their gradients u = ∂l/∂p (K, n, 3)
-        (∂l/∂a = −u) and, with pulleys, ∂l/∂ρ (K, n): |p − a| without pulleys, the pulley model's length with
+    @property
+    def dim(self) -> int:
+        return int(self.exit_points.shape[1])
+
+    @property
+    def pose_dof(self) -> int:
+        """Unknowns of a pose: 3 (a point mass's position; a planar platform's x, y, φ) or 6 (spatial)."""
+        return 6 if self.attachments is not None and self.dim == 3 else 3
+
+    def geometric(self, p: np.ndarray, R: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The cables' geometric lengths (K, n) at positions ``p`` (K, dim) (a rigid platform: its frame's origin,
+        rotated by R (K, dim, dim)), their gradients u = ∂l/∂p (K, n, dim) (∂l/∂a = −u), the rotated attachments
+        s = R b (K, n, dim) (None for a point mass: ∂l/∂b = Rᵀu) and, with pulleys, ∂l/∂ρ (K, n):
+        ‖p + R b − a‖ (eq 2) without pulleys, the pulley model's length with
         (:mod:`cdpr_cli.core.mechanics.pulleys`)."""
         if self.pulley_radius is None:
+            s = None if self.attachments is None else np.einsum("kab,ib->kia", R, self.attachments)
             diff = p[:, None, :] - self.exit_points[None]
+            if s is not None:
+                diff = diff + s
             d = np.linalg.norm(diff, axis=2)
-            return d, diff / d[..., None], None
+            return d, diff / d[..., None], s, None
         st = pulley_state(self.exit_points, Pulleys(self.pulley_radius, self.pulley_axis), p)
-        return st.l, st.u, st.dl_dradius
+        return st.l, st.u, None, st.dl_dradius
 
     @property
     def n(self) -> int:
@@ -89,11 +115,14 @@ class Geometry:
 @dataclass(frozen=True, eq=False)
 class Problem:
     """The chosen samples: logged angles ``phi`` (K, n), rad (all finite); the tracker's positions ``ref``
-    (K, 3) in its own frame or None; first positions ``p0`` (K, 3) in the robot's frame; the frame mode
-    (:data:`FRAMES`) and, for ``fit``, the first transform robot ← tracker (R0, t0)."""
+    (K, 3) in its own frame or None; first poses ``p0`` (K, pose_dof) in the robot's frame (a point mass: its
+    positions; planar: x, y, φ; spatial: the position and a rotation vector about ``rot0`` (K, 3, 3), the
+    poses' first rotations); the frame mode (:data:`FRAMES`) and, for ``fit``, the first transform
+    robot ← tracker (R0, t0)."""
 
     phi: np.ndarray
     p0: np.ndarray
+    rot0: np.ndarray | None = None
     ref: np.ndarray | None = None
     frame: str = "none"
     R0: np.ndarray = field(default_factory=lambda: np.eye(3))
@@ -117,11 +146,17 @@ class Fit:
     sigma_ref: float = 1e-4
 
 
-def resolve_fit(requested: tuple[str, ...], frame: str, n: int) -> tuple[tuple[str, ...], tuple[str, ...],
-                                                                        tuple[str, ...]]:
-    """The groups actually fitted, the gauge's names and notes, from the requested groups and the frame mode.
+PLATFORM_GAUGE = "platform frame"  # the gauge's name for the platform frame's own choice (attachments fitted)
 
-    l0 and angle offset of a cable are one parameter (l0 − r o/s): with both requested, offsets are held.
+
+def resolve_fit(requested: tuple[str, ...], frame: str, n: int, kind: str = "point"
+                ) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """The groups actually fitted, the gauge's names and notes, from the requested groups, the frame mode and
+    the platform's kind (``point``, ``planar`` or ``spatial``).
+
+    l0 and angle offset of a cable are one parameter (l0 − r o/s): with both requested, offsets are held. With the
+    attachments fitted, the platform frame is a gauge of its own: b_i → R0ᵀ(b_i − c) with every pose compensating
+    (p_k → p_k + R_k c, R_k → R_k R0) leaves every length unchanged (6 DOF spatial, 3 planar).
     """
     groups = tuple(g for g in GROUPS if g in requested)
     notes: list[str] = []
@@ -131,7 +166,8 @@ def resolve_fit(requested: tuple[str, ...], frame: str, n: int) -> tuple[tuple[s
                      "l0 − r·offset/sign, one parameter (fitted as l0)")
     gauge: list[str] = []
     if "exit_points" in groups and frame != "robot":
-        gauge += ["translation x, y, z", "rotation about x, y, z"]
+        gauge += (["translation x, y", "rotation about z"] if kind == "planar" else
+                  ["translation x, y, z", "rotation about x, y, z"])
         if frame == "none" and "l0" in groups and "winch_radius" in groups:
             gauge.append("scale")
     if gauge:
@@ -140,18 +176,27 @@ def resolve_fit(requested: tuple[str, ...], frame: str, n: int) -> tuple[tuple[s
                + (" nor, with l0 and winch radii free, a common scale" if "scale" in gauge else ""))
         notes.append(f"gauge ({why}): the exit points are fitted Kabsch-aligned onto the nominal ones "
                      "(no net translation or rotation" + (" or scale" if "scale" in gauge else "") + " of them)")
+    if "attachment" in groups:
+        gauge.append(PLATFORM_GAUGE)
+        notes.append("gauge (cable lengths do not change when the platform frame moves on the platform, the poses "
+                     "compensating): the attachment points are fitted Kabsch-aligned onto the nominal ones (no net "
+                     "translation or rotation of them in the platform frame)")
     return groups, tuple(gauge), tuple(notes)
 
 
 def gauge_basis(a: np.ndarray, gauge: tuple[str, ...]) -> np.ndarray:
-    """(3n, 3n − g) orthonormal basis of the exit-point changes δa left free by the gauge: orthogonal to the
-    g infinitesimal rigid motions (and scale) of the points ``a`` (n, 3) about their centroid."""
-    n = a.shape[0]
+    """(dn, dn − g) orthonormal basis of the point changes δa left free by the gauge: orthogonal to the
+    g infinitesimal rigid motions (and, with ``scale`` in ``gauge``, scale) of the points ``a`` (n, d) about
+    their centroid (d = 3: 3 translations, 3 rotations; d = 2: 2 and the turn about z)."""
+    n, dim = a.shape
     if not gauge:
-        return np.eye(3 * n)
+        return np.eye(dim * n)
     c = a - a.mean(axis=0)
-    cols = [np.tile(e, n) for e in np.eye(3)]  # translations
-    cols += [np.cross(e, c).ravel() for e in np.eye(3)]  # rotations ω × (a_i − ā)
+    cols = [np.tile(e, n) for e in np.eye(dim)]  # translations
+    if dim == 3:
+        cols += [np.cross(e, c).ravel() for e in np.eye(3)]  # rotations ω × (a_i − ā)
+    else:
+        cols.append(np.column_stack([-c[:, 1], c[:, 0]]).ravel())
     if "scale" in gauge:
         cols.append(c.ravel())
     T = np.column_stack(cols)
@@ -174,29 +219,44 @@ def rotation(w: np.ndarray) -> np.ndarray:
 
 
 def _left_jacobian(w: np.ndarray) -> np.ndarray:
-    """J_l(ω) of SO(3): d(exp([ω]×) v)/dω = −[exp([ω]×) v]× J_l(ω)."""
-    th = float(np.linalg.norm(w))
-    W = _so3(w)
-    if th < 1e-8:
-        return np.eye(3) + 0.5 * W
-    return np.eye(3) + (1.0 - np.cos(th)) / th**2 * W + (th - np.sin(th)) / th**3 * (W @ W)
+    """J_l(ω) of SO(3): d(exp([ω]×) v)/dω = −[exp([ω]×) v]× J_l(ω); ``w`` (3,) or (K, 3)."""
+    w2 = np.atleast_2d(w)
+    th = np.linalg.norm(w2, axis=1)[:, None, None]
+    W = np.zeros((w2.shape[0], 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w2[:, 2], w2[:, 1], -w2[:, 0]
+    W = W - W.transpose(0, 2, 1)
+    small = th < 1e-8
+    safe = np.where(small, 1.0, th)
+    a = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 0.0, (safe - np.sin(safe)) / safe**3)
+    J = np.eye(3) + a * W + b * (W @ W)
+    return J if np.ndim(w) == 2 else J[0]
 
 
 class Layout:
-    """The unknown vector x = [p_1 … p_K (3K); z (exit points in the gauge's basis); l0; r; o; ω, t] and the
-    residual rows [cables (K n); tracker (3K); prior], with the physical parameter vector of each group."""
+    """The unknown vector x = [poses (m K: a point mass's or planar platform's 3, a spatial platform's 6 per
+    sample); z (exit points in the gauge's basis); z_b (attachments in the platform gauge's basis); l0; r; o;
+    ω, t] and the residual rows [cables (K n); tracker (3K); prior], with the physical parameter vector of each
+    group."""
 
     def __init__(self, nominal: Geometry, problem: Problem, fit: Fit) -> None:
         self.nominal, self.problem, self.fit = nominal, problem, fit
-        n, K = nominal.n, problem.K
-        self.N = gauge_basis(nominal.exit_points, fit.gauge) if "exit_points" in fit.groups else np.zeros((3 * n, 0))
-        sizes = {"exit_points": self.N.shape[1], "l0": n, "winch_radius": n, "angle_offset": n, "pulley_radius": n}
+        n, K, dim = nominal.n, problem.K, nominal.dim
+        self.m = nominal.pose_dof
+        if problem.ref is not None and nominal.attachments is not None:
+            raise ValueError("a tracker's reference is not modelled for a rigid platform")
+        self.P0 = self.m * K  # the pose columns come first
+        self.bases = {g: gauge_basis(getattr(nominal, "exit_points" if g == "exit_points" else "attachments"),
+                                     tuple(x for x in fit.gauge if (x == PLATFORM_GAUGE) == (g == "attachment")))
+                      for g in POINT_GROUPS if g in fit.groups}
+        self.N = self.bases.get("exit_points", np.zeros((dim * n, 0)))
+        sizes = {g: n for g in GROUPS} | {g: B.shape[1] for g, B in self.bases.items()}
         self.slices: dict[str, slice] = {}
-        at = 3 * K
+        at = self.P0
         for g in fit.groups:
             self.slices[g] = slice(at, at + sizes[g])
             at += sizes[g]
-        self.n_geometry = at - 3 * K
+        self.n_geometry = at - self.P0
         self.frame_slice = slice(at, at + 6) if problem.frame == "fit" else slice(at, at)
         at += self.frame_slice.stop - self.frame_slice.start
         self.size = at
@@ -205,8 +265,12 @@ class Layout:
         self.n_prior_rows = self.n_geometry
         # units: the change of each unknown that moves a length by about UNIT_M
         span = float(np.max(np.abs(problem.phi))) if problem.phi.size else 1.0
-        radius = float(np.max(np.linalg.norm(problem.p0 - problem.p0.mean(axis=0), axis=1))) if K else 1.0
+        pos0 = problem.p0[:, :dim]
+        radius = float(np.max(np.linalg.norm(pos0 - pos0.mean(axis=0), axis=1))) if K else 1.0
         u = np.full(self.size, UNIT_M)
+        if nominal.attachments is not None:  # a pose's rotation: a radian moves a length by the platform's size
+            reach = max(float(np.max(np.linalg.norm(nominal.attachments, axis=1))), 0.01)
+            u[:self.P0].reshape(K, self.m)[:, dim:] = UNIT_M / reach
         for g, sl in self.slices.items():
             if g == "winch_radius":
                 u[sl] = UNIT_M / max(span, 1.0)
@@ -215,26 +279,62 @@ class Layout:
         u[self.frame_slice.start:self.frame_slice.start + 3] = UNIT_M / max(radius, 0.1)
         self.units = u
         self.pin: np.ndarray | None = None  # (q, P) combinations (units) held at pin_at by PIN_SIGMA rows
-        self.pin_at = np.zeros(self.size - 3 * K)
+        self.pin_at = np.zeros(self.size - self.P0)
 
     # ------------------------------------------------------------------------------------ x <-> values
     def x0(self) -> np.ndarray:
         x = np.zeros(self.size)
-        x[:3 * self.problem.K] = self.problem.p0.ravel()
+        x[:self.P0] = self.problem.p0.ravel()
         for g, sl in self.slices.items():
-            if g != "exit_points":
+            if g not in POINT_GROUPS:
                 x[sl] = getattr(self.nominal, g)
         return x
 
     def geometry(self, x: np.ndarray) -> Geometry:
         nom = self.nominal
-        vals = {g: getattr(nom, g) for g in GROUPS}
+        vals = {g: getattr(nom, g) for g in GROUPS if g != "attachment"} | {"attachments": nom.attachments}
         for g, sl in self.slices.items():
-            vals[g] = (nom.exit_points + (self.N @ x[sl]).reshape(-1, 3)) if g == "exit_points" else x[sl]
+            if g in POINT_GROUPS:
+                key = "exit_points" if g == "exit_points" else "attachments"
+                vals[key] = getattr(nom, key) + (self.bases[g] @ x[sl]).reshape(-1, nom.dim)
+            else:
+                vals[g] = x[sl]
         return Geometry(**vals, angle_sign=nom.angle_sign, pulley_axis=nom.pulley_axis)
 
+    def poses(self, x: np.ndarray) -> np.ndarray:
+        """(K, m): the pose unknowns per sample."""
+        return x[:self.P0].reshape(-1, self.m)
+
     def positions(self, x: np.ndarray) -> np.ndarray:
-        return x[:3 * self.problem.K].reshape(-1, 3)
+        """(K, dim): the point mass's or the platform frame origin's positions."""
+        return self.poses(x)[:, :self.nominal.dim]
+
+    def rotations(self, x: np.ndarray) -> np.ndarray | None:
+        """(K, dim, dim): the platform's rotations (spatial exp([w_k]×) rot0_k, planar R(φ_k)); None for a
+        point mass."""
+        if self.nominal.attachments is None:
+            return None
+        q = self.poses(x)
+        if self.nominal.dim == 2:
+            c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+            return np.stack([np.stack([c, -s], axis=1), np.stack([s, c], axis=1)], axis=1)
+        return quat_to_matrix(quat_exp(q[:, 3:])) @ self.problem.rot0
+
+    def _lengths(self, x: np.ndarray) -> tuple[Geometry, np.ndarray, np.ndarray, np.ndarray | None,
+                                               np.ndarray | None, np.ndarray | None]:
+        """The geometry, the geometric lengths (K, n), ∂l/∂pose (K, n, m), u = ∂l/∂p (K, n, dim), ∂l/∂b (K, n, dim)
+        and ∂l/∂ρ at ``x`` (module docstring: a spatial pose's rotation row is (R b × u)ᵀ J_l(w), a planar one's
+        u · S R b, S the quarter turn; ∂l/∂b = Rᵀu)."""
+        g = self.geometry(x)
+        R = self.rotations(x)
+        d, u, s, drho = g.geometric(self.positions(x), R)
+        if s is None:
+            return g, d, u, u, None, drho
+        if g.dim == 2:
+            turn = (u[..., 1] * s[..., 0] - u[..., 0] * s[..., 1])[..., None]
+        else:
+            turn = np.einsum("kia,kab->kib", np.cross(s, u), _left_jacobian(self.poses(x)[:, 3:]))
+        return g, d, np.concatenate([u, turn], axis=2), u, np.einsum("kab,kia->kib", R, u), drho
 
     def transform(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R, t), robot ← tracker."""
@@ -255,44 +355,42 @@ class Layout:
     def residuals(self, x: np.ndarray, sigma_length: float, sigma_ref: float, prior: bool = True) -> np.ndarray:
         g = self.geometry(x)
         p = self.positions(x)
-        d = g.geometric(p)[0]  # (K, n)
+        d = g.geometric(p, self.rotations(x))[0]  # (K, n)
         parts = [((g.lengths(self.problem.phi) - d) / sigma_length).ravel()]
         if self.problem.ref is not None:
             R, t = self.transform(x)
             parts.append(((p - (self.problem.ref @ R.T + t)) / sigma_ref).ravel())
         if prior and self.n_geometry:
-            beta = x[3 * self.problem.K:3 * self.problem.K + self.n_geometry]
+            beta = x[self.P0:self.P0 + self.n_geometry]
             parts.append((beta - self._beta_nominal()) / self.prior_sigma())
         if prior and self.pin is not None:
-            parts.append(self.pin @ ((x[3 * self.problem.K:] - self.pin_at) / self.units[3 * self.problem.K:])
-                         / PIN_SIGMA)
+            parts.append(self.pin @ ((x[self.P0:] - self.pin_at) / self.units[self.P0:]) / PIN_SIGMA)
         return np.concatenate(parts)
 
     def _beta_nominal(self) -> np.ndarray:
         out = []
         for g, sl in self.slices.items():
-            out.append(np.zeros(sl.stop - sl.start) if g == "exit_points" else getattr(self.nominal, g))
+            out.append(np.zeros(sl.stop - sl.start) if g in POINT_GROUPS else getattr(self.nominal, g))
         return np.concatenate(out) if out else np.zeros(0)
 
     def jacobian(self, x: np.ndarray, sigma_length: float, sigma_ref: float, prior: bool = True) -> sparse.csr_matrix:
-        """The analytic Jacobian of :meth:`residuals`, sparse (each cable row: its pose's 3 columns, its cable's
-        parameters and the exit-point basis; each tracker row: its pose and the transform)."""
-        pr, K, n = self.problem, self.problem.K, self.nominal.n
-        g = self.geometry(x)
-        p = self.positions(x)
-        _, u, dl_drho = g.geometric(p)  # (K, n, 3), ∂l/∂p
+        """The analytic Jacobian of :meth:`residuals`, sparse (each cable row: its pose's m columns, its cable's
+        parameters and the point groups' bases; each tracker row: its pose and the transform)."""
+        pr, K, n, m = self.problem, self.problem.K, self.nominal.n, self.m
+        g, _, dpose, u, db, dl_drho = self._lengths(x)
         rows, cols, vals = [], [], []
         r_idx = np.arange(K * n).reshape(K, n)
-        # ∂e/∂p_k = −u_ki
-        rows.append(np.repeat(r_idx.ravel(), 3))
-        cols.append((3 * np.arange(K)[:, None, None] + np.arange(3)[None, None, :]).repeat(n, axis=1).ravel())
-        vals.append((-u / sigma_length).ravel())
+        # ∂e/∂pose_k = −∂l/∂pose_k
+        rows.append(np.repeat(r_idx.ravel(), m))
+        cols.append((m * np.arange(K)[:, None, None] + np.arange(m)[None, None, :]).repeat(n, axis=1).ravel())
+        vals.append((-dpose / sigma_length).ravel())
         for grp, sl in self.slices.items():
-            if grp == "exit_points":  # ∂e_ki/∂z = u_kiᵀ N[3i:3i+3]
-                m = sl.stop - sl.start
-                Ni = self.N.reshape(n, 3, m)
-                block = np.einsum("kic,icm->kim", u, Ni) / sigma_length  # (K, n, m)
-                rows.append(np.repeat(r_idx.ravel(), m))
+            if grp in POINT_GROUPS:  # ∂e_ki/∂z = u_kiᵀ N[di:di+d] (exit points), −(R_kᵀu_ki)ᵀ N_b[di:di+d]
+                w = sl.stop - sl.start
+                Ni = self.bases[grp].reshape(n, g.dim, w)
+                grad = u if grp == "exit_points" else -db
+                block = np.einsum("kic,icm->kim", grad, Ni) / sigma_length  # (K, n, w)
+                rows.append(np.repeat(r_idx.ravel(), w))
                 cols.append(np.tile(np.arange(sl.start, sl.stop), K * n))
                 vals.append(block.ravel())
                 continue
@@ -330,16 +428,16 @@ class Layout:
             at += 3 * K
         n_rows = at
         if prior and self.n_geometry:
-            c = 3 * K + np.arange(self.n_geometry)
+            c = self.P0 + np.arange(self.n_geometry)
             rows.append(at + np.arange(self.n_geometry))
             cols.append(c)
             vals.append(1.0 / self.prior_sigma())
             n_rows += self.n_geometry
         if prior and self.pin is not None:
             q, P = self.pin.shape
-            dense = self.pin / self.units[3 * K:] / PIN_SIGMA
+            dense = self.pin / self.units[self.P0:] / PIN_SIGMA
             rows.append(np.repeat(n_rows + np.arange(q), P))
-            cols.append(np.tile(3 * K + np.arange(P), q))
+            cols.append(np.tile(self.P0 + np.arange(P), q))
             vals.append(dense.ravel())
             n_rows += q
         return sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
@@ -366,11 +464,11 @@ class Identifiability:
 
 def _pose_blocks(layout: Layout, x: np.ndarray, sigma_length: float, sigma_ref: float
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """The whitened data rows of the Jacobian in units, pose by pose: A_k (K, m, 3) on the pose's own position
-    columns and B_k (K, m, P) on the parameters (m = n cable rows, + 3 tracker rows)."""
-    K, n = layout.problem.K, layout.nominal.n
+    """The whitened data rows of the Jacobian in units, pose by pose: A_k (K, m, d) on the pose's own d columns
+    and B_k (K, m, P) on the parameters (m = n cable rows, + 3 tracker rows)."""
+    K, n, d = layout.problem.K, layout.nominal.n, layout.m
     J = (layout.jacobian(x, sigma_length, sigma_ref, prior=False) @ sparse.diags(layout.units)).tocsr()
-    P0 = 3 * K
+    P0 = layout.P0
     idx = [np.arange(K * n).reshape(K, n)]
     if layout.problem.ref is not None:
         idx.append(K * n + np.arange(3 * K).reshape(K, 3))
@@ -378,8 +476,8 @@ def _pose_blocks(layout: Layout, x: np.ndarray, sigma_length: float, sigma_ref: 
     where = np.empty(J.shape[0], dtype=np.int64)  # row -> its place among its pose's rows
     where[rows.ravel()] = np.tile(np.arange(rows.shape[1]), K)
     coo = J[:, :P0].tocoo()
-    Ak = np.zeros((K, rows.shape[1], 3))  # each row's 3 position columns are its own pose's
-    np.add.at(Ak, (coo.col // 3, where[coo.row], coo.col % 3), coo.data)
+    Ak = np.zeros((K, rows.shape[1], d))  # each row's d pose columns are its own pose's
+    np.add.at(Ak, (coo.col // d, where[coo.row], coo.col % d), coo.data)
     Bk = J[:, P0:].toarray()[rows]
     return Ak, Bk
 
@@ -398,10 +496,10 @@ def reduced_information(layout: Layout, x: np.ndarray, sigma_length: float, sigm
 
 
 def _prior_information(layout: Layout) -> np.ndarray:
-    P = layout.size - 3 * layout.problem.K
+    P = layout.size - layout.P0
     out = np.zeros(P)
     if layout.n_geometry:
-        out[:layout.n_geometry] = (layout.units[3 * layout.problem.K:][:layout.n_geometry]
+        out[:layout.n_geometry] = (layout.units[layout.P0:][:layout.n_geometry]
                                    / layout.prior_sigma()) ** 2
     return out
 
@@ -439,16 +537,17 @@ class Solution:
     converged: bool = True  # the last solve met its tolerances (not its evaluation limit)
 
     def parameter_sigma(self) -> dict[str, np.ndarray]:
-        """1σ of every physical parameter per group (exit points (n, 3) via the gauge's basis), from the
-        posterior covariance (data and prior) in units."""
+        """1σ of every physical parameter per group (exit points, attachments (n, dim) via the gauges' bases),
+        from the posterior covariance (data and prior) in units."""
         lay, C = self.layout, self.ident.covariance
-        off = 3 * lay.problem.K
+        off = lay.P0
         out = {}
         for g, sl in lay.slices.items():
             i = slice(sl.start - off, sl.stop - off)
             Cu = C[i, i] * np.outer(lay.units[sl], lay.units[sl])
-            if g == "exit_points":
-                out[g] = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", lay.N, Cu, lay.N), 0, None)).reshape(-1, 3)
+            if g in POINT_GROUPS:
+                B = lay.bases[g]
+                out[g] = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", B, Cu, B), 0, None)).reshape(-1, lay.nominal.dim)
             else:
                 out[g] = np.sqrt(np.clip(np.diag(Cu), 0, None))
         if lay.problem.frame == "fit":
@@ -459,13 +558,14 @@ class Solution:
 
 def _components(layout: Layout) -> list[tuple[str, int, np.ndarray]]:
     """(name, ...) of every physical parameter with its column (units) in the reduced parameter space."""
-    n, off = layout.nominal.n, 3 * layout.problem.K
+    n, off, dim = layout.nominal.n, layout.P0, layout.nominal.dim
     out = []
     for g, sl in layout.slices.items():
         i0 = sl.start - off
-        if g == "exit_points":
-            for c in range(3 * n):
-                out.append((f"a{c // 3 + 1}.{'xyz'[c % 3]}", i0, layout.N[c]))
+        if g in POINT_GROUPS:
+            letter = "a" if g == "exit_points" else "b"
+            for c in range(dim * n):
+                out.append((f"{letter}{c // dim + 1}.{'xyz'[c % dim]}", i0, layout.bases[g][c]))
         else:
             short = {"l0": "l0", "winch_radius": "r", "angle_offset": "offset", "pulley_radius": "rho"}[g]
             for i in range(n):
@@ -485,7 +585,7 @@ def physical_map(layout: Layout) -> tuple[list[str], np.ndarray]:
     """Names of the physical parameters and the (n_phys, P) map from the reduced unknowns (units) to them
     (units): exit-point coordinates through the gauge's basis, the others one to one."""
     comps = _components(layout)
-    P = layout.size - 3 * layout.problem.K
+    P = layout.size - layout.P0
     M = np.zeros((len(comps), P))
     for r, (_, i0, e) in enumerate(comps):
         M[r, i0:i0 + e.size] = e
@@ -554,7 +654,7 @@ def solve(nominal: Geometry, problem: Problem, fit: Fit, *, max_nfev: int = 200,
     ident = identifiability(layout, x, sl, sr)
     if not ident.identified.all():  # hold what the data cannot tell at the nominal (truncated SVD): no drift there
         layout.pin = ident.vectors[:, ~ident.identified].T
-        layout.pin_at = x[3 * problem.K:].copy()
+        layout.pin_at = x[layout.P0:].copy()
         layout.pin_at[:layout.n_geometry] = layout._beta_nominal()
         x, cost, k, converged = _solve(layout, x, sl, sr, max_nfev)
         nfev += k
@@ -562,6 +662,6 @@ def solve(nominal: Geometry, problem: Problem, fit: Fit, *, max_nfev: int = 200,
     g = layout.geometry(x)
     p = layout.positions(x)
     R, t = layout.transform(x)
-    e_len = g.lengths(problem.phi) - g.geometric(p)[0]
+    e_len = g.lengths(problem.phi) - g.geometric(p, layout.rotations(x))[0]
     e_ref = None if problem.ref is None else p - (problem.ref @ R.T + t)
     return Solution(layout, x, g, p, R, t, sl, sr, ident, cost, nfev, e_len, e_ref, converged)
