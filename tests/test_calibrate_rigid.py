@@ -85,6 +85,28 @@ def _calibrated(robot: Path, samples: int = 40):
 
 # ------------------------------------------------------------------------------------------------ the core
 
+@pytest.mark.parametrize("path", [SPATIAL, PLANAR])
+def test_simulated_calibration_error_moves_exits_attachments_and_l0(path):
+    """The true rigid robot of --calibration-error: every exit point, attachment and l0 off by N(0, σ²) per
+    coordinate (planar: the exit points stay in the plane), the same draws whatever σ (the stream after them
+    does not depend on it), and σ = 0 the nominal itself."""
+    from cdpr_cli.core.simulation.rigid import perturb_rigid_geometry
+
+    robot = load_any_robot(path)
+    errs = []
+    for seed in range(40):
+        true = perturb_rigid_geometry(robot, 1e-3, np.random.default_rng(seed))
+        errs.append(np.concatenate([(true.exits - robot.exits).ravel(), true.cables.l0 - robot.cables.l0,
+                                    (true.platform.attachments - robot.platform.attachments).ravel()]))
+        np.testing.assert_array_equal(true.cables.exit_points[:, robot.platform.dim:],
+                                      robot.cables.exit_points[:, robot.platform.dim:])
+    assert 0.9e-3 < np.std(errs) < 1.1e-3
+    assert perturb_rigid_geometry(robot, 0.0, np.random.default_rng(0)) is robot
+    a, b = np.random.default_rng(1), np.random.default_rng(1)
+    perturb_rigid_geometry(robot, 0.0, a), perturb_rigid_geometry(robot, 2e-3, b)
+    assert a.standard_normal() == b.standard_normal()
+
+
 def _problem(robot: rg.RigidRobot, K: int, rng: np.random.Generator):
     d = robot.platform.dim
     pos = robot.cables.home[:d] + rng.normal(0, 0.1, (K, d))
