@@ -251,7 +251,8 @@ def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
         kind = doc["platform"].get("kind", "rigid") if isinstance(doc["platform"], dict) else "rigid"
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
                           "only (the filters and logs do not carry orientation yet)", path=path, where="platform",
-                          hint="cdpr simulate and cdpr fk-band run rigid platforms; their filter and smoother are "
+                          hint="cdpr simulate, cdpr fk-band and cdpr calibrate (not --plan) run rigid platforms; their "
+                          "filter and smoother are "
                           "Python only so far: cdpr_cli.core.estimators.rigid_ekf (docs/your-robot.md)")
     for i, c in enumerate(doc.get("cable", []), start=1):
         if isinstance(c, dict) and "attachment" in c:

@@ -34,6 +34,7 @@ from cdpr_cli.jobs.calibrate import CalibrateConfig, run
 from cdpr_cli.jobs.simulate import SimulateConfig
 from cdpr_cli.jobs.simulate import run as simulate
 from cdpr_cli.rigid_config import load_any_robot, rigid_robot_from_dict
+from cdpr_cli.schemas_util import validate
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -223,6 +224,7 @@ def test_spatial_self_calibration_identifies_what_it_says():
     assert 1e-6 < res.solution.sigma_length < 4e-6  # the resolvers' 16 bits on a 36 mm winch and their noise
     doc = res.document
     assert doc["platform"] == "spatial" and cal.PLATFORM_GAUGE in doc["gauge"] and "b8.z" in doc["parameters"]
+    validate(doc, "calibration", path="calibrated.metrics.json")
     # the calibrated robot file is a rigid robot file cdpr reads, with the fitted attachments
     written = rigid_robot_from_dict(tomllib.loads(Path(res.written[0]).read_text()))
     np.testing.assert_allclose(written.platform.attachments, res.solution.geometry.attachments, rtol=0, atol=1e-12)

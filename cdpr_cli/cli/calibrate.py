@@ -23,9 +23,10 @@ from cdpr_cli.jobs.calibrate_homing import parse_homing
               help="Write the calibrated robot TOML here (atomically), with its report beside it: for cal.toml, "
                    "cal.metrics.json and cal.png.")
 @click.option("--fit", "fit", default=",".join(DEFAULT_FIT), show_default=True, metavar="GROUP,...",
-              help=f"Parameter groups to fit: {', '.join(GROUPS)}.")
+              help=f"Parameter groups to fit: {', '.join(GROUPS)} (attachment: a rigid platform's).")
 @click.option("--samples", type=int, default=DEFAULT_SAMPLES, show_default=True, metavar="K",
-              help="Poses solved for, chosen spread over the logs (farthest-point sampling of the cable lengths).")
+              help="Poses solved for: the logs' rests (where the robot stops), then spread over the logs by "
+                   "farthest-point sampling of the cable lengths.")
 @click.option("--no-plot", is_flag=True, help="Do not write the figure (cal.png for -o cal.toml).")
 @click.option("--homing", default=None, metavar="T0:T1|auto",
               help="Initial-pose self-calibration: fit the angle offsets (--fit angle_offset, or l0) from the homing "
