@@ -261,6 +261,7 @@ def test_rigid_log_at_rest_is_refused(tmp_path):
 @pytest.mark.parametrize("robot, args, expect", [
     (SPATIAL, ["--reference", "x.csv"], "--reference: a tracker's reference is not modelled for a spatial rigid"),
     (SPATIAL, ["--homing", "auto"], "--homing: initial-pose self-calibration is not modelled for a spatial rigid"),
+    (PLANAR, ["--fit", "l0,pulley_radius"], "--fit: pulley_radius: pulleys are not modelled on a planar rigid"),
     (Path(__file__).resolve().parents[1] / "sample_logs" / "robot.toml", ["--fit", "exit_points,attachment"],
      "--fit: attachment: robot"),
 ])

@@ -278,6 +278,9 @@ def _check_platform(cfg: CalibrateConfig, rigid: RigidRobot | None, name: str) -
                           where="--reference", hint="self-calibrate from the log alone (drop --reference)")
     if cfg.homing is not None:
         raise ConfigError(f"initial-pose self-calibration is not modelled for {kind} yet", where="--homing")
+    if "pulley_radius" in cfg.fit:
+        raise ConfigError(f"pulley_radius: pulleys are not modelled on {kind} yet (its robot file has fixed exit "
+                          "points)", where="--fit", hint="drop pulley_radius")
 
 
 def _rigid_poses(rigid: RigidRobot, lengths: np.ndarray, chosen: np.ndarray
