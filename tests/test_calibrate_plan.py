@@ -83,8 +83,8 @@ def test_planned_waypoints_simulated_and_calibrated_identify_what_the_plan_said(
     out, doc, res = planned
     assert "identifiable from poses in the workspace" in res.output and "written:" in res.output
     assert res.stderr.startswith("cdpr: ") and "combinations" not in res.stderr  # progress on stderr only
-    start, pts, dur, _, _ = read_waypoints(out, np.zeros(3))
-    assert len(pts) == 10 and np.allclose(start, load_robot(NOMINAL).home)
+    w = read_waypoints(out, np.zeros(3))
+    assert len(w.points) == 10 and np.allclose(w.start, load_robot(NOMINAL).home) and w.rpy is None
     pl = doc["plan"]
     assert doc["n_identifiable"] == 8 and pl["n_identified"] == 8
     validate(doc, "calibration_plan", path=out.with_suffix(".metrics.json"))
@@ -143,7 +143,7 @@ def test_an_informative_log_passes_and_an_uninformative_one_is_refused_with_pose
     lines = res.stderr.strip().splitlines()
     assert res.exit_code == 2 and len(lines) == 1 and "not informative enough for exit_points, l0" in lines[0], lines
     assert "5 poses to add written to" in lines[0]
-    _, pts, _, _, _ = read_waypoints(out, np.zeros(3))
+    pts = read_waypoints(out, np.zeros(3)).points
     doc = json.loads(out.with_suffix(".metrics.json").read_text())
     assert len(pts) == 5 and not doc["log"]["informative"] and doc["plan"]["worst_sigma_units"] < 1.0
     validate(doc, "calibration_plan", path=out.with_suffix(".metrics.json"))

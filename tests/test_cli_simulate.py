@@ -126,9 +126,9 @@ def test_waypoints_from_toml_and_csv_agree(tmp_path):
     csv_path.write_text("# two points\nx,y,z,duration,dwell\n1.0,1.0,1.1,0.8,0.1\n0.7,0.8,1.0,0.8,0\n")
     home = load_robot().home
     a, b = read_waypoints(toml_path, home), read_waypoints(csv_path, home)
-    for x, y in zip(a[:4], b[:4], strict=True):
-        np.testing.assert_allclose(x, y)
-    assert a[4] == 0.2 and b[4] == 0.5
+    for key in ("start", "points", "durations", "dwell"):
+        np.testing.assert_allclose(getattr(a, key), getattr(b, key))
+    assert a.rest == 0.2 and b.rest == 0.5 and a.rpy is None and b.rpy is None
     out = tmp_path / "w.mcap"
     res = _invoke("--trajectory", "waypoints", "--waypoints", str(toml_path), "-q", "-o", str(out))
     assert res.exit_code == 0, res.output

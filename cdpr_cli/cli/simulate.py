@@ -15,7 +15,8 @@ from cdpr_cli.jobs.simulate import SENSORS, TRAJECTORIES, SimulateConfig, run
               "each about the robot's home (the line keeps its offsets from the paper robot's), shrunk for a frame "
               "with less room around home than the paper's; waypoints: from --waypoints.")
 @click.option("--waypoints", "waypoints", type=click.Path(dir_okay=False), default=None,
-              help="Waypoint file: TOML (schemas/waypoints.schema.json) or CSV with header x,y,z,duration[,dwell].")
+              help="Waypoint file: TOML (schemas/waypoints.schema.json) or CSV with header "
+                   "x,y,z,duration[,dwell][,roll,pitch,yaw] (a rigid platform's orientation, degrees).")
 @robot_option
 @click.option("--sensor", type=click.Choice(SENSORS), default="encoder", show_default=True,
               help="Motor angle sensor: incremental encoder (--ppr, 4x decoding) or resolver.")

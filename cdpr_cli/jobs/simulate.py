@@ -161,27 +161,55 @@ def _check(cfg: SimulateConfig) -> None:
         raise InputError("is a directory", path=out)
 
 
-def read_waypoints(path: str | Path, home: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-    """(start, points (k, 3), durations (k,), dwells (k,), rest) from a TOML or CSV waypoint file.
+@dataclass(frozen=True, eq=False)
+class Waypoints:
+    """A waypoint file's motion: ``start`` (3,), ``points`` (k, 3) m, ``durations`` and ``dwell`` (k,) s, ``rest`` s,
+    and the platform's roll–pitch–yaw ``rpy`` (k, 3) rad at each point and ``start_rpy`` (3,), None when the file
+    gives no orientation (a point mass, or a rigid platform held at its home orientation)."""
 
-    TOML: ``schemas/waypoints.schema.json``. CSV: a header line naming the columns x, y, z, duration
-    and optionally dwell (any order), one point per line, ``#`` comment lines; the start is ``home``.
+    start: np.ndarray
+    points: np.ndarray
+    durations: np.ndarray
+    dwell: np.ndarray
+    rest: float
+    rpy: np.ndarray | None = None
+    start_rpy: np.ndarray | None = None
+
+
+WAYPOINT_COLUMNS = ("x", "y", "z", "duration", "dwell", "roll", "pitch", "yaw")
+RPY = ("roll", "pitch", "yaw")
+
+
+def read_waypoints(path: str | Path, home: np.ndarray) -> Waypoints:
+    """A TOML or CSV waypoint file.
+
+    TOML: ``schemas/waypoints.schema.json``. CSV: a header line naming the columns x, y, z, duration, optionally
+    dwell, and roll, pitch, yaw (degrees, all three or none), in any order, one point per line, ``#`` comment lines;
+    the start is ``home``. Angles in degrees in both, returned in radians.
     """
     p = Path(path)
     if p.suffix.lower() == ".csv":
-        return (home, *_read_waypoints_csv(p), trajectories.DEFAULT_REST)
+        table, has_rpy = _read_waypoints_csv(p)
+        return Waypoints(np.asarray(home, float), table[:, :3], table[:, 3], table[:, 4], trajectories.DEFAULT_REST,
+                         np.radians(table[:, 5:8]) if has_rpy else None, np.zeros(3) if has_rpy else None)
     doc = read_toml(p)
     validate(doc, "waypoints", path=p, index_base=1)
     start = np.array(doc.get("start", home), float)
     pts = np.array([w["p"] for w in doc["waypoint"]], float)
     dur = np.array([w["duration"] for w in doc["waypoint"]], float)
     dwell = np.array([w.get("dwell", 0.0) for w in doc["waypoint"]], float)
+    has_rpy = "start_rpy" in doc or any("rpy" in w for w in doc["waypoint"])
+    rpy = np.radians([w.get("rpy", [0.0, 0.0, 0.0]) for w in doc["waypoint"]]) if has_rpy else None
+    start_rpy = np.radians(doc.get("start_rpy", [0.0, 0.0, 0.0])) if has_rpy else None
     if not (np.all(np.isfinite(pts)) and np.all(np.isfinite(start))):
         raise ConfigError("a coordinate is not finite", path=p, where="waypoint[*].p")
-    return start, pts, dur, dwell, float(doc.get("rest", trajectories.DEFAULT_REST))
+    if has_rpy and not (np.all(np.isfinite(rpy)) and np.all(np.isfinite(start_rpy))):
+        raise ConfigError("an angle is not finite", path=p, where="waypoint[*].rpy")
+    return Waypoints(start, pts, dur, dwell, float(doc.get("rest", trajectories.DEFAULT_REST)), rpy, start_rpy)
 
 
-def _read_waypoints_csv(p: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _read_waypoints_csv(p: Path) -> tuple[np.ndarray, bool]:
+    """The CSV's (k, 8) table in :data:`WAYPOINT_COLUMNS` order (absent columns 0) and whether it has roll–pitch–yaw."""
     try:
         text = read_input(p, MAX_TOML_BYTES, what="a waypoints file may be", error=ConfigError).decode("utf-8-sig")
     except FileNotFoundError:
@@ -190,22 +218,25 @@ def _read_waypoints_csv(p: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise ConfigError(f"cannot read: {exc}", path=p) from None
     rows = [(i, r) for i, r in enumerate(csv.reader(io.StringIO(text)), start=1)
             if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)]
+    header_hint = "header: x,y,z,duration[,dwell][,roll,pitch,yaw]"
     if not rows:
-        raise ConfigError("no header line and no waypoint", path=p, hint="header: x,y,z,duration[,dwell]")
+        raise ConfigError("no header line and no waypoint", path=p, hint=header_hint)
     line, header = rows[0]
     names = [h.strip().lower() for h in header]
-    need, allowed = ["x", "y", "z", "duration"], {"x", "y", "z", "duration", "dwell"}
-    unknown = [h for h in names if h not in allowed]
-    if unknown or any(k not in names for k in need) or len(set(names)) != len(names):
-        raise ConfigError(f"header {','.join(header)!r} is not x,y,z,duration[,dwell]", path=p, where=f"line {line}")
+    unknown = [h for h in names if h not in WAYPOINT_COLUMNS]
+    some_rpy = [k for k in RPY if k in names]
+    if (unknown or any(k not in names for k in ("x", "y", "z", "duration")) or len(set(names)) != len(names)
+            or len(some_rpy) not in (0, 3)):
+        raise ConfigError(f"header {','.join(header)!r} is not x,y,z,duration[,dwell][,roll,pitch,yaw]", path=p,
+                          where=f"line {line}")
     if len(rows) == 1:
         raise ConfigError("no waypoint after the header", path=p)
     col = {k: names.index(k) for k in names}
-    table = np.zeros((len(rows) - 1, 5))
+    table = np.zeros((len(rows) - 1, len(WAYPOINT_COLUMNS)))
     for k, (line, row) in enumerate(rows[1:]):
         if len(row) != len(names):
             raise ConfigError(f"{len(row)} values, the header has {len(names)}", path=p, where=f"line {line}")
-        for j, key in enumerate(("x", "y", "z", "duration", "dwell")):
+        for j, key in enumerate(WAYPOINT_COLUMNS):
             if key not in col:
                 continue
             cell = row[col[key]].strip()
@@ -219,7 +250,7 @@ def _read_waypoints_csv(p: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 raise ConfigError(f"{key} must be {'positive' if key == 'duration' else '≥ 0'}, got {cell}",
                                   path=p, where=f"line {line}")
             table[k, j] = value
-    return table[:, :3], table[:, 3], table[:, 4]
+    return table, bool(some_rpy)
 
 
 SCALED = ("line", "circle", "spiral")  # the trajectories sized by trajectory_scale
@@ -252,8 +283,11 @@ def build_trajectory(cfg: SimulateConfig, robot: Robot) -> trajectories.Trajecto
     if cfg.trajectory == "spiral":
         return trajectories.spiral(robot.home, radius=trajectories.SPIRAL_RADIUS * scale,
                                    rise=trajectories.SPIRAL_RISE * scale, **kw)
-    start, pts, dur, dwell, rest = read_waypoints(cfg.waypoints, robot.home)  # type: ignore[arg-type]
-    return trajectories.waypoints(start, pts, dur, dwell, rest=rest, total=cfg.duration)
+    w = read_waypoints(cfg.waypoints, robot.home)  # type: ignore[arg-type]
+    if w.rpy is not None:
+        raise ConfigError("gives an orientation (roll, pitch, yaw), which a point-mass end effector does not have",
+                          path=cfg.waypoints, hint="drop the angles, or use a rigid-platform robot file")
+    return trajectories.waypoints(w.start, w.points, w.durations, w.dwell, rest=w.rest, total=cfg.duration)
 
 
 def _sensors(cfg: SimulateConfig, robot: Robot):
@@ -416,7 +450,7 @@ def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult
 
 # ---- rigid platforms ---------------------------------------------------------------------------------------------
 
-RIGID_TRAJECTORIES = ("line", "circle")
+RIGID_TRAJECTORIES = ("line", "circle", "waypoints")
 RIGID_CIRCLE_RADIUS = 0.2  # m
 RIGID_TILT_DEG = 10.0  # the spatial platform's tilt along the circle
 RIGID_LINE_HALF = (0.2, 0.15, 0.1)  # m: the line runs from home − this to home + this (z = 0 on a planar robot)
@@ -436,9 +470,24 @@ def build_rigid_trajectory(cfg: SimulateConfig, robot: RigidRobot) -> rigid_simu
     if cfg.trajectory == "circle":
         return rigid_simulate.tilted_circle(home, radius=RIGID_CIRCLE_RADIUS,
                                             tilt=0.0 if planar else np.radians(RIGID_TILT_DEG), **kw)
+    if cfg.trajectory == "waypoints":
+        return rigid_waypoints(cfg, robot)
     half = np.array(RIGID_LINE_HALF) * ([1.0, 1.0, 0.0] if planar else 1.0)
     return rigid_simulate.rotating_line(home - half, home + half, rotation=np.radians(RIGID_ROTATION_DEG), **kw)
 
+
+def rigid_waypoints(cfg: SimulateConfig, robot: RigidRobot) -> rigid_simulate.PoseTrajectory:
+    """The waypoint file's motion of the platform origin (default start: home) and, when it gives roll–pitch–yaw, its
+    orientation (default: home's, the identity); a planar platform turns about z only."""
+    w = read_waypoints(cfg.waypoints, np.asarray(robot.cables.home, float))  # type: ignore[arg-type]
+    rpy = np.zeros_like(w.points) if w.rpy is None else w.rpy
+    start_rpy = np.zeros(3) if w.start_rpy is None else w.start_rpy
+    if robot.kind == "planar" and (np.any(rpy[:, :2] != 0) or np.any(start_rpy[:2] != 0)
+                                   or np.any(np.append(w.points[:, 2], w.start[2]) != 0)):
+        raise ConfigError("a planar platform moves in z = 0 and turns about z only: a waypoint has z, roll or pitch "
+                          "≠ 0", path=cfg.waypoints)
+    return rigid_simulate.pose_waypoints(w.start, w.points, rpy, w.durations, w.dwell, rest=w.rest,
+                                         total=cfg.duration, start_rpy=start_rpy)
 
 def _check_rigid(cfg: SimulateConfig, robot: RigidRobot) -> None:
     """What the rigid-platform simulator does not model yet, refused in one line."""

@@ -138,6 +138,48 @@ def rotating_line(start, end, rotation: float = math.radians(20.0), tilt: float 
     return PoseTrajectory("rotating-line", pos, _aligned(pos, stops))
 
 
+
+def rpy_matrix(rpy) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (rad, ROS's fixed-axis roll–pitch–yaw) for rows ``rpy`` (k, 3): (k, 3, 3)."""
+    r = np.asarray(rpy, float).reshape(-1, 3)
+    cr, sr, cp, sp, cy, sy = np.cos(r[:, 0]), np.sin(r[:, 0]), np.cos(r[:, 1]), np.sin(r[:, 1]), np.cos(r[:, 2]), \
+        np.sin(r[:, 2])
+    return np.stack([np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+                     np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+                     np.stack([-sp, cp * sr, cp * cr], -1)], -2)
+
+
+def tilt_angles(R: np.ndarray, previous: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float]:
+    """(ψ, β, γ) of :class:`PoseTrajectory` with R = Rz(ψ) Rx(β) Rz(γ − ψ): ZXZ Euler angles (β = acos R₃₃, ψ from
+    the third column, γ − ψ from the third row), ψ and γ taken within π of ``previous`` so a path between stops
+    turns the short way; at β = 0, where ψ is free, ψ stays at the previous stop's."""
+    beta = math.acos(min(1.0, max(-1.0, float(R[2, 2]))))
+    if math.sin(beta) < 1e-12:
+        psi, gamma = previous[0], math.atan2(R[1, 0], R[0, 0])
+    else:
+        psi = math.atan2(R[0, 2], -R[1, 2])
+        gamma = psi + math.atan2(R[2, 0], R[2, 1])
+    psi = previous[0] + math.remainder(psi - previous[0], 2.0 * math.pi)
+    gamma = previous[2] + math.remainder(gamma - previous[2], 2.0 * math.pi)
+    return psi, beta, gamma
+
+
+def pose_waypoints(start, points, rpy, durations, dwell=None, rest: float = tr.DEFAULT_REST,
+                   total: float | None = None, start_rpy=(0.0, 0.0, 0.0)) -> PoseTrajectory:
+    """:func:`cdpr_cli.core.simulation.trajectories.waypoints` for the platform origin, its orientation moving with it
+    from ``start_rpy`` through each waypoint's roll–pitch–yaw ``rpy`` (k, 3) rad (:func:`rpy_matrix`), linear in
+    :func:`tilt_angles` along each segment under the same rest-to-rest law: every waypoint is reached at rest, in
+    position and orientation at once."""
+    pos = tr.waypoints(start, points, durations, dwell, rest=rest, total=total)
+    dw = np.zeros(len(durations)) if dwell is None else np.asarray(dwell, float).reshape(-1)
+    stop = tilt_angles(rpy_matrix(start_rpy)[0])
+    stops = [stop, stop]
+    for k, R in enumerate(rpy_matrix(rpy)):
+        stop = tilt_angles(R, stop)
+        stops += [stop, stop] if dw[k] > 0 else [stop]
+    stops.append(stop)
+    return PoseTrajectory("waypoints", pos, _aligned(pos, stops))
+
 # ---------------------------------------------------------------------------------------------------------------
 # Geometry in 3-D (a planar robot lives in z = 0)
 
