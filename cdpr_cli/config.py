@@ -250,9 +250,9 @@ def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
     if "platform" in doc:
         kind = doc["platform"].get("kind", "rigid") if isinstance(doc["platform"], dict) else "rigid"
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
-                          "only (the filters and logs do not carry orientation yet)", path=path, where="platform",
-                          hint="cdpr simulate and cdpr fk-band run rigid platforms; their filter and smoother are "
-                          "Python only so far: cdpr_cli.core.estimators.rigid_ekf (docs/your-robot.md)")
+                          "only (its filters do not carry orientation)", path=path, where="platform",
+                          hint="cdpr estimate (into OUTDIR), cdpr simulate and cdpr fk-band run rigid platforms "
+                          "(docs/your-robot.md)")
     for i, c in enumerate(doc.get("cable", []), start=1):
         if isinstance(c, dict) and "attachment" in c:
             raise ConfigError("an attachment point needs a rigid platform ([platform]); a point-mass end-effector "

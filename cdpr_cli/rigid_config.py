@@ -215,5 +215,5 @@ def refuse_rigid_log(log: Log) -> None:
     m = re.search(r'^\[platform\]\s*\nkind = "(\w+)"', text, re.M)
     if m:
         raise ConfigError(f"the log was simulated on a {m.group(1)} rigid platform ([platform] in its "
-                          "nominal_robot_toml): estimation handles point-mass robots only (the filters do not carry "
-                          "orientation yet)", path=log.source or None)
+                          "nominal_robot_toml): a point-mass robot file's filters do not carry its orientation",
+                          path=log.source or None, hint="cdpr estimate LOG --robot the rigid robot file")

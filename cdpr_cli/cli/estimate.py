@@ -60,18 +60,37 @@ def estimate_cmd(logs, outdir, table_format, no_figures, export_tum, force, t0, 
     cfg = estimate_config(given, log=paths[0], read_options=read_options, reference=reference,
                           export_tum=export_tum or reference is not None,
                           t0_ns=None if t0 is None else parse_t0(t0))
+    cfg = _rigid_default_filter(cfg)
     jobs = default_jobs(jobs, scheduler)  # (bounded with one log too)
     if len(paths) > 1 or scheduler:
         _estimate_many(cfg, paths, outdir, jobs, not no_figures, quiet, table_format, scheduler, force)
         return
     with ClickProgress(quiet) as bar:
         run = run_to_dir(cfg, outdir, figures=not no_figures, progress=bar, table_format=table_format, force=force)
-    if not quiet:
+    if not quiet and run.metrics.get("platform"):
+        click.echo(summary(run))
+        click.echo(f"wrote {outdir}/ ({run.table_file}, estimate.mcap, metrics.json"
+                   + (", estimate.tum" if cfg.export_tum else "") + "; no figures of a rigid platform yet)")
+    elif not quiet:
         click.echo(summary(run))
         click.echo(f"wrote {outdir}/ ({run.table_file}, estimate.mcap, estimate.layout.json, metrics.json"
                    + (", estimate.tum" if cfg.export_tum else "")
                    + (", estimate_at_reference.tum" if reference is not None else "")
                    + ("" if no_figures else ", figures/") + ")")
+
+
+def _rigid_default_filter(cfg: EstimateConfig) -> EstimateConfig:
+    """A rigid-platform robot file without --filter: EKF-UK (the point-mass default, EKF-P, is refused there)."""
+    from dataclasses import replace
+
+    from click.core import ParameterSource
+
+    from cdpr_cli.jobs.estimate import rigid_robot
+    from cdpr_cli.jobs.estimate_rigid import DEFAULT_FILTER
+
+    if click.get_current_context().get_parameter_source("filter_") is not ParameterSource.DEFAULT:
+        return cfg
+    return replace(cfg, filter=DEFAULT_FILTER) if rigid_robot(cfg.robot) is not None else cfg
 
 
 class _BatchFailed(CdprError):

@@ -103,7 +103,8 @@ _CDR = {MOTORS_TOPIC: _Layout(CDR_MOTOR_SCHEMA, SchemaEncoding.ROS2, MessageEnco
 _TOPICS = {MOTORS_TOPIC: (_CDR[MOTORS_TOPIC], _JSON[MOTORS_TOPIC]),
            TRUTH_TOPIC: (_CDR[TRUTH_TOPIC], _JSON[TRUTH_TOPIC]),
            MOTORS_BATCH_TOPIC: (_Layout(MOTOR_BATCH_SCHEMA, SchemaEncoding.JSONSchema, BATCH_ENCODING),),
-           TRUTH_BATCH_TOPIC: (_Layout(TRUTH_BATCH_SCHEMA, SchemaEncoding.JSONSchema, BATCH_ENCODING),)}
+           TRUTH_BATCH_TOPIC: (_Layout(TRUTH_BATCH_SCHEMA, SchemaEncoding.JSONSchema, BATCH_ENCODING),),
+           PLATFORM_TRUTH_TOPIC: (_Layout(CDR_PLATFORM_TRUTH_SCHEMA, SchemaEncoding.ROS2, MessageEncoding.CDR),)}
 _MAX_SEC = 2**32  # Foxglove time: sec is a uint32
 
 
@@ -505,8 +506,9 @@ def _finish(topic: str, times: np.ndarray, counts: list[int] | None, fields: Seq
         arr = r.done().astype(np.float64, copy=False)  # native byte order (a copy only on big-endian)
         bad = np.isinf(arr) if f.nullable else ~np.isfinite(arr)
         if bad.any():
-            k, j = (int(x) for x in np.argwhere(bad)[0])
-            raise LogFormatError(f"{f.name}[{j}] = {float(arr[k, j])!r} is not finite", path=path,
+            at = tuple(int(x) for x in np.argwhere(bad)[0])  # (k, j), or (k,) of a scalar field
+            k, j = at[0], at[-1]
+            raise LogFormatError(f"{f.name}[{j}] = {float(arr[at])!r} is not finite", path=path,
                                  where=locate(k), hint=None if f.nullable else "only theta may be NaN")
         if f.nullable and (nan := np.isnan(arr)).any():
             arr[nan] = np.nan  # one NaN, the one the per-sample layout's null gives
@@ -597,16 +599,19 @@ class _CdrStream:
             raise LogFormatError("schema text is not UTF-8", path=path, where=where) from None
         m = re.search(r"float64\[([0-9]{1,4})\] theta ", text)
         self.n = int(m.group(1)) if m else 0
-        candidates = [cdr_fields(topic, self.n, kind) for kind in ("current", "torque")]
+        platform = topic == PLATFORM_TRUTH_TOPIC  # scalars, no motors
+        candidates = ([PLATFORM_TRUTH_FIELDS] if platform else
+                      [cdr_fields(topic, self.n, kind) for kind in ("current", "torque")])
         self.spec = next((f for f in candidates if mcap_writer.definition(f) == text), None)
-        if self.spec is None or self.n < 1:
+        if self.spec is None or (self.n < 1 and not platform):
             raise LogFormatError(f"schema {schema.name} is not cdpr's (fixed-size float64 arrays of one motor "
                                  "count)", path=path, where=where,
                                  hint="a cdpr log's schemas are written by cdpr; convert other logs to CSV")
-        self.fields = (_motor_fields(self.spec[1][0]) if topic == MOTORS_TOPIC else _TRUTH_FIELDS)
+        self.fields = (_motor_fields(self.spec[1][0]) if topic == MOTORS_TOPIC else
+                       tuple(_Array(name, 0) for name, _, _ in self.spec) if platform else _TRUTH_FIELDS)
         self.dtype = mcap_writer.dtype(self.spec)
         self.times = _Rows(capacity, None, "<u8")
-        self.rows = [_Rows(capacity, width, "<f8") for _, width, _ in self.spec]
+        self.rows = [_Rows(capacity, width or None, "<f8") for _, width, _ in self.spec]
         self.pending_t: list[int] = []
         self.pending: list[bytes] = []
         self.done = 0
@@ -641,7 +646,7 @@ class _CdrStream:
 
     def samples(self, n: int | None) -> _Samples:
         self.flush()
-        if n is not None and self.n != n:
+        if n is not None and self.n != n and self.topic != PLATFORM_TRUTH_TOPIC:
             raise LogFormatError(f"{self.n} motors in the schema but the motor samples have {n} motors",
                                  path=self.path, where=f"schema of {self.topic}")
         return _finish(self.topic, self.times.done(), None, self.fields, self.rows, self.n, self.where, self.path)
@@ -711,6 +716,22 @@ def _metadata(col: _Collector, motors: _Samples, effort_kind: str) -> dict[str, 
             "metadata": {k: v for k, v in md.items() if k not in RESERVED_KEYS}}
 
 
+def _platform_truth(col: _Collector, truth: _Samples) -> dict[str, np.ndarray]:
+    """A rigid platform's orientation truth (:data:`PLATFORM_TRUTH_TOPIC`): ``quaternion`` (N, 4) qw qx qy qz and
+    ``angular_velocity`` (N, 3), one message per truth sample, at its times; {} when the log has none."""
+    stream = col.cdr.get(PLATFORM_TRUTH_TOPIC)
+    if stream is None or not (stream.pending or stream.done):
+        return {}
+    ps = stream.samples(None)
+    if ps.times.shape != truth.times.shape or (ps.times != truth.times).any():
+        raise LogFormatError(f"{ps.times.size} {PLATFORM_TRUTH_TOPIC} messages do not match the {truth.times.size} "
+                             f"{truth.topic} {truth.unit} one for one", path=col.path,
+                             hint="one platform truth message per truth sample, at its log_time")
+    a = ps.arrays
+    return {"quaternion": frozen(np.column_stack([a[f"q{c}"] for c in "wxyz"])),
+            "angular_velocity": frozen(np.column_stack([a[f"w{c}"] for c in "xyz"]))}
+
+
 def read_mcap(path: str | Path, *, max_memory: int | None = None) -> Log:
     """Read a cdpr MCAP log (see the module docstring); every problem is a LogFormatError naming ``path``.
     ``max_memory``: ``--max-memory``, the bound of what its chunks decompress (:mod:`cdpr_cli.limits`)."""
@@ -736,7 +757,7 @@ def read_mcap(path: str | Path, *, max_memory: int | None = None) -> Log:
             i = int(np.argmax(diff))
             raise LogFormatError(f"log_time differs from the one of {motors.locate(i)}", path=path,
                                  where=tr.locate(i))
-        truth = Truth(**{k: frozen(v) for k, v in tr.arrays.items()})
+        truth = Truth(**{k: frozen(v) for k, v in tr.arrays.items()}, **_platform_truth(col, tr))
     md = _metadata(col, motors, effort_kind)
     t0 = int(times[0]) if md["t0_ns"] is None else md["t0_ns"]
     # uint64 difference, reinterpreted as int64: exact for |t| < 292 years, then one rounding to seconds.

@@ -282,7 +282,7 @@ def _metrics(prep: Prepared, meas: Measure) -> dict:
         out["band"] = {"sigma": prep.band["sigma"], "k": float(prep.band["k"]),
                        "inside_fraction": dict(zip("xyz", meas.inside.fractions(), strict=True)),
                        "source": str(cfg.band)}
-    return _json_clean(out)
+    return json_clean(out)
 
 
 def truth_metrics(tr, meas: Measure) -> dict:  # noqa: ANN001 - a Truth or None
@@ -388,12 +388,12 @@ def time_metrics(reg: Regularised) -> dict:
     }
 
 
-def _json_clean(obj):
+def json_clean(obj):
     """NaN/inf → None, so metrics.json is strict JSON."""
     if isinstance(obj, dict):
-        return {k: _json_clean(v) for k, v in obj.items()}
+        return {k: json_clean(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_json_clean(v) for v in obj]
+        return [json_clean(v) for v in obj]
     if isinstance(obj, float) and not np.isfinite(obj):
         return None
     return obj

@@ -79,7 +79,9 @@ def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
     return (log.theta - robot.angle_offset) / robot.angle_sign
 
 
-def _check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...]:
+def check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...]:
+    """The measured motors (1-based) of ``cfg`` on ``log`` of ``robot``, after the checks every estimate needs (the
+    filter's name, motors, samples, efforts, --initial, --fk-cutoff, --mass-scale); refusals in one line."""
     if cfg.filter not in FILTERS:
         raise ConfigError(f"unknown filter {cfg.filter!r}", where="--filter", hint=", ".join(FILTERS))
     if log.n_motors != robot.n:
@@ -396,7 +398,7 @@ def prepare(cfg: EstimateConfig, *, log: Log | None = None, robot: Robot | None 
     log = reg.log
     warnings_out: list[str] = list(reg.warnings)
     band = load_band(cfg.band) if cfg.band else None
-    sensors = _check_inputs(cfg, log, robot)
+    sensors = check_inputs(cfg, log, robot)
     if cfg.jacobian not in ("paper", "exact"):
         raise ConfigError(f"unknown Jacobian {cfg.jacobian!r}", where="--jacobian", hint="paper, exact")
     if cfg.friction_comp not in ("none", "coulomb"):

@@ -372,9 +372,7 @@ class EstimateWriter:
 
     def _finish(self, metrics: dict, label: str, band: dict | None, gaps: list[tuple[float, float]]) -> list[str]:
         self.mcap.close({k: json.dumps(v) for k, v in self.meta.items()})
-        with open(self.dir / "metrics.json", "w", encoding="utf-8") as fh:
-            json.dump(metrics, fh, indent=2, allow_nan=False)
-            fh.write("\n")
+        write_metrics(self.dir / "metrics.json", metrics)
         written = [self.table_name, "estimate.mcap", "metrics.json"]
         if self.robot is not None:
             from cdpr_cli.report.foxglove_scene import LAYOUT_FILE, write_layout
@@ -390,6 +388,48 @@ class EstimateWriter:
                                            metrics=metrics)
             written += [f"figures/{Path(p).name}" for p in paths]
         return written
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    """metrics.json: strict JSON (no NaN), indented, one trailing newline; ``path`` inside an atomic directory."""
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(metrics, fh, indent=2, allow_nan=False)
+        fh.write("\n")
+
+
+def write_rigid_mcap(path: Path, cols: dict[str, np.ndarray], t: np.ndarray, t0_ns: int, clock: str, meta: dict,
+                     position: np.ndarray, quaternion: np.ndarray) -> None:
+    """A rigid platform's estimate.mcap: ``/cdpr/estimate`` (schema ``cdpr/msg/RigidEstimate``, one float64 field a
+    table column, each sample) and, at the display rate, ``/cdpr/pose`` (geometry_msgs/PoseStamped: the platform
+    frame's ``position`` (N, 3) and ``quaternion`` (N, 4) qw qx qy qz); log_time = sample time as
+    :class:`McapEstimateWriter`'s. ``path`` is meant to be inside an :func:`cdpr_cli.atomic.atomic_dir`."""
+    from collections import deque
+
+    import foxglove
+
+    from cdpr_cli.ingest.mcap_writer import CdrMcapWriter
+    from cdpr_cli.report import foxglove_scene as fs
+
+    shift = _stamp_shift(t, t0_ns, path)
+    stamps = _part_stamps(t, t0_ns, shift)
+    names = [c for c in cols if c != "t"]
+    w = CdrMcapWriter(path)
+    w.channel(fs.ESTIMATE_TOPIC, "cdpr/msg/RigidEstimate", [(c, 0, "estimate.csv column " + c) for c in names])
+    pose = foxglove.Channel(fs.POSE_TOPIC, message_encoding="cdr", context=w.ctx,
+                            schema=foxglove.Schema(name=fs.POSE_SCHEMA, encoding="ros2msg",
+                                                   data=fs.POSE_DEFINITION.encode("utf-8")))
+    w.add(stamps, [{c: cols[c] for c in names}])
+    rows = fs.DisplayClock(float(t[0]), fs.DISPLAY_HZ).pick(np.asarray(t))
+    ok = rows[np.isfinite(position[rows]).all(axis=1) & np.isfinite(quaternion[rows]).all(axis=1)]
+    msgs = fs.encode_poses(stamps[ok], position[ok], q_xyzw=quaternion[ok][:, [1, 2, 3, 0]])
+    deque(map(pose.base.log, msgs, stamps[ok].tolist()), maxlen=0)
+    metadata = {**{k: json.dumps(v) for k, v in meta.items()}, "t0_ns": str(t0_ns),
+                "clock": json.dumps(_CLOCKS[clock]), "display_hz": f"{fs.DISPLAY_HZ:g}",
+                "frame_id": json.dumps(fs.WORLD)}
+    if shift:
+        metadata["log_time_offset_ns"] = str(shift)
+    w.close(metadata)
+    pose.close()
 
 
 def write_estimate(run, outdir: str | Path, *, figures: bool = True, table_format: str = "csv") -> list[Path]:

@@ -59,9 +59,10 @@ def pose_dtype(frame_id: str) -> np.dtype:
                      "offsets": [0, 4, 8, 12, 16, first], "itemsize": first + 56})
 
 
-def encode_poses(stamps_ns: np.ndarray, p: np.ndarray, frame_id: str = WORLD) -> list[bytes]:
+def encode_poses(stamps_ns: np.ndarray, p: np.ndarray, frame_id: str = WORLD,
+                 q_xyzw: np.ndarray | None = None) -> list[bytes]:
     """One PoseStamped (CDR) per row: header.stamp ``stamps_ns`` (ns since the epoch), position ``p``
-    (k, 3), identity orientation."""
+    (k, 3), orientation ``q_xyzw`` (k, 4: x y z w; None: the identity, a point mass)."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size and int(stamps.max()) // 10**9 > _INT32_MAX:
         from cdpr_cli.errors import InputError
@@ -74,6 +75,8 @@ def encode_poses(stamps_ns: np.ndarray, p: np.ndarray, frame_id: str = WORLD) ->
     rows["length"] = len(frame_id.encode("utf-8")) + 1
     rows["frame_id"] = np.void(frame_id.encode("utf-8") + b"\0")
     rows["pose"][:, :3], rows["pose"][:, 6] = p, 1.0
+    if q_xyzw is not None:
+        rows["pose"][:, 3:] = q_xyzw
     return rows.view(f"V{dt.itemsize}").tolist()
 
 

@@ -16,7 +16,10 @@ def _fmt(x: float | None) -> str:
 
 
 def estimate_summary(m: Mapping[str, Any]) -> str:
-    """A one-screen table of a run's RMS/max errors per axis, from its metrics document."""
+    """A one-screen table of a run's RMS/max errors per axis, from its metrics document (a rigid platform's:
+    :func:`rigid_summary`)."""
+    if m.get("platform"):
+        return rigid_summary(m)
     lines = [
         f"{default_label(m)} on {m['log']}: {m['n_samples']} samples, dt {m['dt'] * 1e3:.4g} ms, "
         f"reference {m['reference']}",
@@ -111,3 +114,68 @@ def verdict_lines(v: Mapping[str, Any] | None, what: str = "") -> list[str]:
     if not v:
         return []
     return [f"{what}verdict: {v['text']}"] + ([] if v["sigma"] == "honest" else [f"  try: {v['advice']}"])
+
+
+def _rows(blocks: Mapping[str, Any], rows: list[tuple[str, str, str]]) -> list[str]:
+    """``title  v1  v2  v3`` lines of (title, block, stat) from metrics ``blocks`` (a block's own axes, in order)."""
+    out = []
+    for title, key, stat in rows:
+        if key in blocks and blocks[key]:
+            vals = blocks[key][stat]
+            out.append(f"{title:30}" + "".join(f"{a + ' ' + _fmt(v):>14}" for a, v in vals.items() if v is not None))
+    return out
+
+
+RIGID_ROWS = [("position RMS [m]", "position_error", "rms"), ("position max [m]", "position_error", "max"),
+              ("orientation RMS [rad]", "orientation_error", "rms"),
+              ("orientation max [rad]", "orientation_error", "max"),
+              ("velocity RMS [m/s]", "velocity_error", "rms"),
+              ("angular velocity RMS [rad/s]", "angular_velocity_error", "rms")]
+
+
+def rigid_summary(m: Mapping[str, Any]) -> str:
+    """A rigid platform's run (metrics with ``platform``): errors per axis of position, orientation (tangent axes)
+    and the twist, the rotation angle, the FK baseline, evo's APE, NIS, NEES and 2σ coverage per block, the verdict,
+    the smoothed errors and the tuning notes."""
+    ref = "the truth" if m["reference"] == "truth" else "the all-cable FK"
+    lines = [f"{default_label(m)} on a {m['platform']} rigid platform, {m['log']}: {m['n_samples']} samples, dt "
+             f"{m['dt'] * 1e3:.4g} ms, errors against {ref}"]
+    lines += _rows(m, RIGID_ROWS)
+    o = m["orientation_error"]
+    lines.append(f"{'rotation angle [rad]':30}{'RMS ' + _fmt(o['angle_rms']):>14}{'max ' + _fmt(o['angle_max']):>14}")
+    lines += _rows(m, [("FK position RMS [m]", "fk_position_error", "rms"),
+                       ("FK orientation RMS [rad]", "fk_orientation_error", "rms")])
+    if m.get("ape"):
+        a, f = m["ape"], m.get("fk_ape") or {}
+        lines.append("APE (evo, unaligned): full transformation RMSE " + _fmt(a["full_transformation"]["rmse"])
+                     + ", rotation angle RMSE " + _fmt(a["rotation_angle_deg"]["rmse"]) + "°"
+                     + (f" (FK: {_fmt(f['full_transformation']['rmse'])}, {_fmt(f['rotation_angle_deg']['rmse'])}°)"
+                        if f else ""))
+    lines.append(f"CPU per step {_fmt(m['timing']['step_mean_s'])} s (mean); ΦᵀΦ max "
+                 f"{_fmt(m['constraint_violation']['max'])} m⁴; mean NIS {_fmt(m['nis_mean'])}")
+    nis = m.get("nis") or {}
+    if nis.get("mean") is not None:
+        lo, hi = nis["mean_band"]
+        lines.append(f"NIS mean {_fmt(nis['mean'])} (χ² 95 % band of the mean {_fmt(lo)}–{_fmt(hi)} for "
+                     f"{nis['dof']:.3g} angles)")
+    lines += _rigid_consistency(m.get("consistency") or {})
+    lines.extend(verdict_lines(m.get("verdict")))
+    sm = m.get("smoothed")
+    if sm:
+        lines += _rows(sm, [(f"smoothed {t}", k, s) for t, k, s in RIGID_ROWS if s == "rms"])
+        lines += _rigid_consistency(sm.get("consistency") or {}, "smoothed ")
+        lines.extend(verdict_lines(sm.get("verdict"), "smoothed "))
+    lines.extend(f"tuning: {note}" for note in m.get("tuning_notes", []))
+    return "\n".join(lines)
+
+
+def _rigid_consistency(c: Mapping[str, Any], what: str = "") -> list[str]:
+    out = []
+    for key, block in c.items():
+        cov = "/".join(f"{v:.2f}" for v in block["coverage_2sigma"].values() if v is not None)
+        line = f"{what}{key.replace('_', ' ')}: inside ±2σ {cov}"
+        if "nees" in block:
+            ne = block["nees"]
+            line += f", NEES mean {_fmt(ne['mean'])} (band {_fmt(ne['mean_band'][0])}–{_fmt(ne['mean_band'][1])})"
+        out.append(line)
+    return out

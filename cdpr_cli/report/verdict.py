@@ -22,12 +22,13 @@ one a user can read as stated (±2σ then holds 82–99.7 % of the errors).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from cdpr_cli.core.evaluation.metrics import AXES, coverage_factor, nees_factor
 
+POINT_MASS = ("position", "velocity")  # the consistency blocks of a point mass's metrics
 HONEST = 1.5  # σ within this factor of the errors' spread reads honest
 NIS_LOW = 3.0  # the NIS alone reads conservative only below the band's lower edge divided by this
 EXPECTED_COVERAGE = math.erf(2.0 / math.sqrt(2.0))  # 0.954: a Gaussian error inside ±2σ
@@ -68,17 +69,19 @@ def _band(mean_band: Any, dof: float, low: float = HONEST) -> tuple[float, float
     return math.sqrt(max(lo, 0.0) / dof) / low, math.sqrt(hi / dof) * HONEST
 
 
-def truth_witnesses(consistency: Mapping[str, Any], nees: bool = True) -> list[Witness]:
-    """k from each NEES and each axis's 2σ coverage of a consistency block (position, velocity)."""
+def truth_witnesses(consistency: Mapping[str, Any], nees: bool = True,
+                    quantities: Sequence[str] = POINT_MASS) -> list[Witness]:
+    """k from each NEES and each axis's 2σ coverage of a consistency block's ``quantities`` (a point mass's position
+    and velocity, x y z; a rigid platform's also orientation and angular velocity, each block's own axes)."""
     out = []
-    for q in ("position", "velocity"):
+    for q in quantities:
         c = consistency.get(q) or {}
         ne = c.get("nees") if nees else None
         if ne and ne.get("mean") is not None:
             lo, hi = _band(ne.get("mean_band"), float(ne["dof"]))
             out.append(Witness(nees_factor(ne["mean"], ne["dof"]), lo, hi, "nees",
                                f"{q} NEES mean {ne['mean']:.3g} for {ne['dof']:g} dof"))
-        for a in AXES:
+        for a in (AXES if quantities is POINT_MASS else tuple(c.get("coverage_2sigma") or ())):
             cov = (c.get("coverage_2sigma") or {}).get(a)
             if cov is None or not math.isfinite(cov):
                 continue
@@ -136,11 +139,13 @@ def decide(witnesses: list[Witness]) -> dict | None:
             "evidence": w.evidence, "text": text, "advice": ADVICE[sigma]}
 
 
-def sigma_verdict(nis: Mapping[str, Any] | None, consistency: Mapping[str, Any] | None) -> dict | None:
-    """metrics.json's ``verdict``: from the truth's NEES and coverage when the log has it, else from the NIS
-    (module docstring); with the truth, the NIS's own reading beside it (``nis_k``, ``nis_sigma``)."""
+def sigma_verdict(nis: Mapping[str, Any] | None, consistency: Mapping[str, Any] | None,
+                  quantities: Sequence[str] = POINT_MASS) -> dict | None:
+    """metrics.json's ``verdict``: from the truth's NEES and coverage (of ``quantities``, :func:`truth_witnesses`)
+    when the log has it, else from the NIS (module docstring); with the truth, the NIS's own reading beside it
+    (``nis_k``, ``nis_sigma``)."""
     nw = nis_witness(nis)
-    tw = truth_witnesses(consistency) if consistency else []
+    tw = truth_witnesses(consistency, quantities=quantities) if consistency else []
     out = decide(tw) if tw else decide([nw] if nw else [])
     if out is not None and tw and nw is not None:
         alone = decide([nw])
@@ -148,6 +153,7 @@ def sigma_verdict(nis: Mapping[str, Any] | None, consistency: Mapping[str, Any] 
     return out
 
 
-def smoothed_verdict(consistency: Mapping[str, Any] | None) -> dict | None:
-    """The smoothed estimate's verdict, from its 2σ coverage against the truth (it has no NEES)."""
-    return decide(truth_witnesses(consistency, nees=False)) if consistency else None
+def smoothed_verdict(consistency: Mapping[str, Any] | None, quantities: Sequence[str] = POINT_MASS) -> dict | None:
+    """The smoothed estimate's verdict, from its 2σ coverage against the truth (a point mass's has no NEES; a rigid
+    platform's NEES is reported beside it, not read)."""
+    return decide(truth_witnesses(consistency, nees=False, quantities=quantities)) if consistency else None

@@ -1,0 +1,427 @@
+"""`cdpr estimate` on a rigid-platform robot file (issue 25 item 6): the EKF and RTS smoother of
+:mod:`cdpr_cli.core.estimators.rigid_ekf` over one log, measured against its truth, into OUTDIR.
+
+* the filter: EKF-UK or EKF-UKP on the platform's redundant coordinates; the penalty formulation is refused
+  (it does not hold the rigid constraints at a step the filter can afford). Baumgarte gains default to half the
+  sample rate (χ = φ = 1/(2Δt), the setting benchmarks/rigid_cases.py and tests/test_rigid_ekf.py measure),
+  ``--chi``/``--phi`` override them;
+* the noise of the sensors tuning (:mod:`cdpr_cli.core.estimators.tuning`): R from the angles' quantisation
+  (Δ²/12 + noise²), the torque σ from the logged effort's noise and the stated ``model_torque``;
+* the initial pose from the all-cable forward kinematics (:mod:`cdpr_cli.core.kinematics.rigid`) at the first
+  sample, at rest, with the prior :data:`P0_QD` / :data:`P0_Q`;
+* outputs: estimate.csv or .parquet with named columns (position, quaternion qw qx qy qz — planar: phi —, velocity,
+  angular velocity, their σ, orientation σ in the tangent space per axis, the smoothed estimate, the truth and the
+  all-cable FK), estimate.mcap (every column, and the pose with its orientation as geometry_msgs/PoseStamped),
+  metrics.json (``platform``: the orientation blocks of schemas/metrics.schema.json) and, with ``--export-tum``,
+  estimate.tum with the estimate's own quaternion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from cdpr_cli import __version__
+from cdpr_cli.core.estimators import rigid_ekf as rekf
+from cdpr_cli.core.estimators import tuning as sensor_tuning
+from cdpr_cli.core.estimators.ekf import BaumgarteUnstable, check_stability
+from cdpr_cli.core.evaluation import metrics as M
+from cdpr_cli.core.evaluation import rigid_pose as RP
+from cdpr_cli.core.kinematics import rigid as rk
+from cdpr_cli.core.kinematics.fk import fk_velocity
+from cdpr_cli.core.mechanics import rigid as rg
+from cdpr_cli.core.mechanics.rigid import RigidRobot
+from cdpr_cli.errors import ConfigError, DivergenceError, InputError
+from cdpr_cli.ingest import read_log
+from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
+from cdpr_cli.jobs.estimate_config import EstimateConfig
+from cdpr_cli.jobs.measure import json_clean, time_metrics
+from cdpr_cli.jobs.prepare import calibrated_angles, check_inputs, make_formulation
+from cdpr_cli.log import Log
+from cdpr_cli.progress import NoProgress, Progress
+from cdpr_cli.report.verdict import sigma_verdict, smoothed_verdict
+
+P0_QD, P0_Q = 1e-4, 1e-6  # prior variances of q̇ (m²/s², 1/s²) and q (m², 1) about the FK start (1 cm/s, 1 mm)
+FILTERS = ("ekf-uk", "ekf-ukp")
+DEFAULT_FILTER = "ekf-uk"  # without --filter on a rigid robot file
+AXES = {"spatial": {"position": ("x", "y", "z"), "orientation": ("rx", "ry", "rz"), "velocity": ("vx", "vy", "vz"),
+                    "angular_velocity": ("wx", "wy", "wz")},
+        "planar": {"position": ("x", "y"), "orientation": ("phi",), "velocity": ("vx", "vy"),
+                   "angular_velocity": ("wz",)}}
+QUATERNION = ("qw", "qx", "qy", "qz")
+# the point-mass options the rigid filter does not take: (field, its default, option, why)
+NOT_FOR_RIGID = (
+    ("band", None, "--band", "a point-mass FK band"),
+    ("reference", None, "--reference", "a tracker reference is compared with point-mass positions only"),
+    ("initial", None, "--initial", "the rigid filter starts from the all-cable FK pose"),
+    ("jacobian", "paper", "--jacobian", "the rigid filter's Jacobian is its own (rigid_ekf.transition_jacobian)"),
+    ("friction_comp", "none", "--friction-comp", "Coulomb compensation is not modelled on a rigid platform yet"),
+    ("open_loop", False, "--open-loop", "an open-loop rigid run is not built yet"),
+    ("mass_scale", 1.0, "--mass-scale", "a scaled rigid platform is not built yet"),
+    ("smoother", "none", None, None),  # checked below: none or rts
+)
+
+
+@dataclass(frozen=True, eq=False)
+class RigidRun:
+    """What one rigid run produced: its metrics document and the table file's name."""
+
+    config: EstimateConfig
+    robot: RigidRobot
+    metrics: dict
+    table_file: str
+    warnings: list[str]
+
+
+def refuse_unsupported(cfg: EstimateConfig) -> None:
+    """One line for what the rigid filter does not do (filter, engine, point-mass options), before any reading."""
+    if cfg.filter not in FILTERS:
+        why = ("the penalty formulation (ekf-p) does not hold the rigid platform's constraints at a step the filter "
+               "can afford (benchmarks/rigid_cases.py)" if cfg.filter.endswith("-p")
+               else f"{cfg.filter} has no rigid-platform filter: only the EKF is built for rigid platforms")
+        raise ConfigError(f"{cfg.filter} on a rigid platform: {why}", where="--filter", hint=", ".join(FILTERS))
+    if cfg.engine == "compiled":
+        raise ConfigError("the rigid-platform filter has no compiled kernels (numpy only)", where="--engine",
+                          hint="auto or numpy")
+    for name, default, option, why in NOT_FOR_RIGID:
+        if option is not None and getattr(cfg, name) != default:
+            raise ConfigError(f"not available on a rigid platform: {why}", where=option)
+    if cfg.smoother not in ("none", "rts"):
+        raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint="none, rts")
+
+
+@dataclass(frozen=True, eq=False)
+class RigidPrepared:
+    """A rigid run up to its filter."""
+
+    cfg: EstimateConfig
+    robot: RigidRobot
+    log: Log
+    reg: Regularised
+    sensors: tuple[int, ...]  # 1-based
+    form: object
+    params: dict[str, float]
+    tuning: rekf.RigidTuning
+    tuning_name: str
+    notes: tuple[str, ...]
+    theta: np.ndarray
+    tau: np.ndarray
+    x0: np.ndarray
+    P0: np.ndarray
+    fk: rk.PoseSolution
+    warnings: list[str]
+
+
+def _formulation(cfg: EstimateConfig, tf, dt: float):  # noqa: ANN001, ANN202 - a TuningFile; (Formulation, params)
+    """The formulation with χ = φ = 1/(2Δt) unless given on the command line (module docstring)."""
+    half = 0.5 / dt
+    cfg = replace(cfg, chi=half if cfg.chi is None else cfg.chi, phi=half if cfg.phi is None else cfg.phi)
+    return make_formulation(cfg, tf)
+
+
+def _torques(log: Log, robot: RigidRobot) -> np.ndarray:
+    """The motor torques (N, n) the filter holds over each step: the logged effort, times k_t for currents."""
+    return robot.cables.torque_constant * log.effort if log.effort_kind == "current" else np.asarray(log.effort)
+
+
+def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
+    """Read and check the log, build the noise and the initial state."""
+    from cdpr_cli.config import load_tuning
+
+    refuse_unsupported(cfg)
+    cables = robot.cables
+    tf = load_tuning(cfg.tuning)
+    if tf.sensors is None:
+        raise ConfigError(f"tuning {tf.name!r} gives point-mass Q and R blocks; a rigid platform takes a [sensors] "
+                          "tuning (R from the angles, the torque σ from the effort)", where="--tuning",
+                          hint="the sensors tuning (the default)")
+    log = read_log(cfg.log, options=replace(cfg.read_options, robot_joints=cables.motor_names))
+    reg = regularise(log, strict=cfg.strict, gap_factor=cfg.gap_factor, warn_gaps=True)
+    log = reg.log
+    sensors = check_inputs(cfg, log, cables)
+    if reg.axis.n_gaps:
+        g = reg.axis.gaps[0]
+        raise InputError(f"the log has {reg.axis.n_gaps} gap(s) (first t={g.t_start:.6g}–{g.t_end:.6g} s); the "
+                         "rigid filter does not predict through gaps yet", path=log.source,
+                         hint="estimate the parts between the gaps, or raise --gap-factor")
+    theta = calibrated_angles(log, cables)
+    check_cable_speeds(log, cables, theta)
+    dt = float(reg.axis.dt_nominal)
+    form, params = _formulation(cfg, tf, dt)
+    try:
+        check_stability(form, float(np.max(np.diff(log.t))))
+    except BaumgarteUnstable as exc:
+        raise ConfigError(str(exc), where="--chi/--phi") from None
+    ang = sensor_tuning.angle_resolution(theta, log.metadata, cfg.read_options.counts_per_rev)
+    tn, note = sensor_tuning.effort_torque_noise(log.effort, log.effort_kind, cables, log.metadata)
+    pm = sensor_tuning.sensors_tuning(cables, dt, ang, tn, note, tf.sensors, name=tf.name)
+    tuning = rekf.RigidTuning(angle_var=pm.r_diag(robot.n), torque_sigma=np.asarray(pm.torque_sigma, float))
+    notes = (*pm.notes[:2], f"Baumgarte χ = {params['chi']:g}, φ = {params['phi']:g} 1/s"
+             + (" (half the sample rate)" if cfg.chi is None and cfg.phi is None else ""))
+    fk = rk.solve(robot, cables.cable_lengths(theta))
+    if fk.flagged[0]:
+        raise InputError("the all-cable forward kinematics finds no pose at the first sample, where the filter "
+                         "starts", path=log.source, where=f"t={log.t[0]:.6g} s",
+                         hint="check the robot file (l0, winch_radius, exit and attachment points), the angle units")
+    pos = np.zeros(3)
+    pos[: robot.platform.dim] = fk.position[0]
+    q0, qd0 = rg.consistent_state(robot, rg.Pose(position=pos, orientation=fk.rotation[0]))
+    s = robot.s
+    P0 = np.diag(np.r_[np.full(s, P0_QD), np.full(s, P0_Q)])
+    return RigidPrepared(cfg, robot, log, reg, sensors, form, params, tuning, tf.name, notes, theta,
+                         _torques(log, robot), np.concatenate([qd0, q0]), P0, fk, list(reg.warnings))
+
+
+@dataclass(frozen=True, eq=False)
+class RigidResult:
+    """The filter's (and smoother's) pose tracks, its NIS and angles corrected per sample, the constraint error."""
+
+    filt: RP.PoseTrack
+    smooth: RP.PoseTrack | None
+    nis: np.ndarray
+    n_obs: np.ndarray
+    phi_sq: np.ndarray
+    theta: np.ndarray
+    omega: np.ndarray
+
+
+def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
+    """The filter (and the RTS smoother), its states at the samples' times turned into pose tracks."""
+    robot, log = prep.robot, prep.log
+    smooth = prep.cfg.smoother == "rts"
+    est = rekf.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
+                   prep.x0, prep.P0, smooth=smooth)
+    bad = ~np.isfinite(est.x).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise DivergenceError("the rigid filter diverged (a non-finite state)", path=log.source,
+                              where=f"t={log.t[k]:.6g} s",
+                              hint="check units (rad, A or N m), --sensors and --chi/--phi")
+    progress.advance(log.n_samples)
+    tracks = []
+    for X, P in ((est.x, est.P), (est.x_smooth, est.P_smooth)) if smooth else ((est.x, est.P),):
+        tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, prep.tau), P))
+        progress.advance(log.n_samples)
+    s, n = robot.s, robot.n
+    phi = np.array([rg.phi(robot, x[s:]) for x in est.x])
+    obs = np.array([np.count_nonzero(np.isfinite(prep.theta[k, [i - 1 for i in prep.sensors]]))
+                    for k in range(log.n_samples)])
+    obs[0] = 0
+    return RigidResult(tracks[0], tracks[1] if smooth else None, est.nis, obs, np.einsum("ij,ij->i", phi, phi),
+                       est.x[:, 2 * s - n:], est.x[:, s - n:s])
+
+
+def _named(names: tuple[str, ...], a: np.ndarray, prefix: str = "") -> dict[str, np.ndarray]:
+    return {f"{prefix}{c}": a[:, j] for j, c in enumerate(names)}
+
+
+def _track_columns(robot: RigidRobot, tr: RP.PoseTrack, prefix: str = "") -> dict[str, np.ndarray]:
+    """x y z, qw qx qy qz (planar: phi), vx vy vz, wx wy wz (planar: wz) and, with a covariance, sigma_ of each
+    (the orientation's per tangent axis: sigma_rx … or sigma_phi)."""
+    ax = AXES[robot.kind]
+    rot = QUATERNION if robot.kind == "spatial" else ("phi",)
+    cols = {**_named(ax["position"], tr.position, prefix), **_named(rot, tr.orientation, prefix),
+            **_named(ax["velocity"], tr.velocity, prefix),
+            **_named(ax["angular_velocity"], tr.angular_velocity, prefix)}
+    if tr.cov is not None:
+        sig, sl = tr.sigma(), RP.block_slices(robot)
+        for b in RP.BLOCKS:
+            cols.update(_named(ax[b], sig[:, sl[b]], f"{prefix}sigma_"))
+    return cols
+
+
+def _fk_track(robot: RigidRobot, prep: RigidPrepared) -> RP.PoseTrack:
+    """The all-cable FK baseline: its poses (NaN where flagged), velocity by :func:`fk_velocity`."""
+    p = np.where(prep.fk.flagged[:, None], np.nan, prep.fk.position)
+    rot = np.where(prep.fk.flagged[:, None], np.nan, prep.fk.rotation)
+    v = fk_velocity(prep.log.t, np.where(np.isfinite(p), p, 0.0), prep.cfg.fk_cutoff_hz)
+    w = np.full((p.shape[0], 3 if robot.kind == "spatial" else 1), np.nan)
+    return RP.PoseTrack(p, rot, v, w)
+
+
+def truth_of(robot: RigidRobot, log: Log) -> RP.PoseTrack | None:
+    """The log's platform truth, when it has every part of it (p, v, quaternion, angular velocity)."""
+    tr = log.truth
+    if tr is None or any(getattr(tr, k) is None for k in ("p", "v", "quaternion", "angular_velocity")):
+        return None
+    return RP.truth_track(robot, tr.p, tr.quaternion, tr.v, tr.angular_velocity)
+
+
+def table(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | None,
+          fk: RP.PoseTrack) -> dict[str, np.ndarray]:
+    """The per-sample table (module docstring), columns by name."""
+    robot = prep.robot
+    cols = {"t": prep.log.t, **_track_columns(robot, res.filt)}
+    for i in range(robot.n):
+        cols[f"theta_{i + 1}"] = res.theta[:, i]
+    for i in range(robot.n):
+        cols[f"omega_{i + 1}"] = res.omega[:, i]
+    cols["nis"] = res.nis
+    if res.smooth is not None:
+        cols.update(_track_columns(robot, res.smooth, "smoothed_"))
+    if truth is not None:
+        cols.update(_track_columns(robot, truth, "ref_"))
+        sl = RP.block_slices(robot)
+        err = RP.errors(res.filt, truth)
+        for b, short in zip(RP.BLOCKS, ("p", "r", "v", "w"), strict=True):
+            cols[f"nees_{short}"] = RP.nees(err[:, sl[b]], res.filt.cov[:, sl[b], sl[b]])
+    cols.update(_track_columns(robot, RP.PoseTrack(fk.position, fk.orientation, fk.velocity, fk.angular_velocity),
+                               "fk_"))
+    for c in [c for c in cols if c.startswith("fk_w")]:  # the FK gives no angular velocity
+        del cols[c]
+    return cols
+
+
+def _axis_stats(names: tuple[str, ...], err: np.ndarray, pad: tuple[str, ...] = ()) -> dict:
+    """{rms, max} per named axis of errors (N, k) over the finite samples; ``pad``: axes given as None."""
+    ok = np.isfinite(err).all(axis=1)
+    e = err[ok]
+    rms = np.sqrt(np.mean(e * e, axis=0)) if e.size else np.full(err.shape[1], np.nan)
+    mx = np.max(np.abs(e), axis=0) if e.size else np.full(err.shape[1], np.nan)
+    return {"rms": {**dict(zip(names, map(float, rms), strict=True)), **dict.fromkeys(pad)},
+            "max": {**dict(zip(names, map(float, mx), strict=True)), **dict.fromkeys(pad)}}
+
+
+def _xyz_pad(robot: RigidRobot) -> tuple[str, ...]:
+    return ("z",) if robot.kind == "planar" else ()
+
+
+def error_blocks(robot: RigidRobot, err: np.ndarray, prefix: str = "") -> dict:
+    """position_error, velocity_error (x y z; planar z None), orientation_error (per tangent axis, and the rotation
+    angle |δφ| RMS and max) and angular_velocity_error of errors [p; δφ; v; ω] (N, m)."""
+    sl, ax = RP.block_slices(robot), AXES[robot.kind]
+    pad = _xyz_pad(robot)
+    ori = _axis_stats(ax["orientation"], err[:, sl["orientation"]])
+    ang = np.linalg.norm(err[:, sl["orientation"]], axis=1)
+    ang = ang[np.isfinite(ang)]
+    ori["angle_rms"] = float(np.sqrt(np.mean(ang * ang))) if ang.size else None
+    ori["angle_max"] = float(np.max(ang)) if ang.size else None
+    return {f"{prefix}position_error": _axis_stats(("x", "y", "z")[: robot.platform.dim], err[:, sl["position"]], pad),
+            f"{prefix}orientation_error": ori,
+            f"{prefix}velocity_error": _axis_stats(("x", "y", "z")[: robot.platform.dim], err[:, sl["velocity"]], pad),
+            f"{prefix}angular_velocity_error": _axis_stats(ax["angular_velocity"], err[:, sl["angular_velocity"]])}
+
+
+def consistency(robot: RigidRobot, err: np.ndarray, tr: RP.PoseTrack, with_nees: bool = True) -> dict:
+    """Per block: 2σ coverage and median σ / RMS per axis and (``with_nees``) the NEES against its χ² band, as
+    :class:`cdpr_cli.core.evaluation.metrics.ConsistencyAccumulator` gives them for a point mass."""
+    sl, ax = RP.block_slices(robot), AXES[robot.kind]
+    sig = tr.sigma()
+    out = {}
+    for b in RP.BLOCKS:
+        e, s = err[:, sl[b]], sig[:, sl[b]]
+        ok = np.isfinite(e) & np.isfinite(s)
+        n = np.maximum(ok.sum(axis=0), 1)
+        inside = np.count_nonzero(ok & (np.abs(np.where(ok, e, 0.0)) <= 2.0 * np.where(ok, s, 0.0)), axis=0) / n
+        rms = np.sqrt(np.sum(np.where(ok, e, 0.0) ** 2, axis=0) / n)
+        med = np.array([np.median(s[ok[:, j], j]) if ok[:, j].any() else np.nan for j in range(e.shape[1])])
+        names = ("x", "y", "z")[: e.shape[1]] if b in ("position", "velocity") else ax[b]
+        pad = _xyz_pad(robot) if b in ("position", "velocity") else ()
+        block = {"coverage_2sigma": {**dict(zip(names, map(float, inside), strict=True)), **dict.fromkeys(pad)},
+                 "sigma_over_rms": {**dict(zip(names, map(float, med / np.where(rms > 0, rms, np.nan)), strict=True)),
+                                    **dict.fromkeys(pad)}}
+        if with_nees:
+            v = RP.nees(e, tr.cov[:, sl[b], sl[b]])
+            v = v[np.isfinite(v)]
+            dof = e.shape[1]
+            if v.size:
+                lo, hi = M.chi2_band(float(dof))
+                tlo, thi = M.chi2_band(float(dof * v.size))
+                block["nees"] = {"mean": float(np.mean(v)), "dof": dof,
+                                 "mean_band": [float(tlo / v.size), float(thi / v.size)],
+                                 "inside_fraction": float(np.mean((v >= lo) & (v <= hi))), "probability": M.CHI2_BAND}
+        out[b] = block
+    return out
+
+
+def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | None, fk: RP.PoseTrack,
+                  cpu_s: float) -> dict:
+    """metrics.json of a rigid run (schemas/metrics.schema.json with ``platform``)."""
+    cfg, robot, log = prep.cfg, prep.robot, prep.log
+    ref = truth if truth is not None else fk
+    nis = res.nis[np.isfinite(res.nis)]
+    out = {
+        "format": "cdpr.metrics/1", "cdpr_version": __version__, "platform": robot.kind, "filter": cfg.filter,
+        "formulation": prep.params, "sensors": list(prep.sensors), "log": str(log.source or cfg.log),
+        "robot": robot.name, "robot_file": cfg.robot, "tuning": prep.tuning_name, "initial_state":
+        "all-cable FK at the first sample, at rest", "t0_ns": int(log.t0_ns), "n_samples": int(log.n_samples),
+        "duration_s": float(log.duration), "dt": float(prep.reg.axis.dt_nominal),
+        "reference": "truth" if truth is not None else "fk-all",
+    }
+    err = RP.errors(res.filt, ref)
+    out.update(error_blocks(robot, err))
+    if truth is not None:
+        fk_err = RP.errors(fk, truth)
+        fk_blocks = error_blocks(robot, fk_err, "fk_")
+        out.update({k: fk_blocks[k] for k in ("fk_position_error", "fk_orientation_error", "fk_velocity_error")})
+        out["consistency"] = consistency(robot, err, res.filt)
+        q3 = RP.quaternions(robot, res.filt.orientation)
+        ape = RP.ape(RP.positions3(res.filt.position), q3, RP.positions3(truth.position),
+                     RP.quaternions(robot, truth.orientation))
+        out["ape"] = {k: RP.stats(v) for k, v in ape.items()}
+        fk_ok = np.isfinite(fk.position).all(axis=1)
+        fk_ape = RP.ape(RP.positions3(fk.position[fk_ok]), RP.quaternions(robot, fk.orientation[fk_ok]),
+                        RP.positions3(truth.position[fk_ok]), RP.quaternions(robot, truth.orientation[fk_ok]))
+        out["fk_ape"] = {k: RP.stats(v) for k, v in fk_ape.items()}
+    out["timing"] = {"step_mean_s": cpu_s / max(log.n_samples - 1, 1), "engine": "numpy"}
+    out["constraint_violation"] = {"max": float(np.max(res.phi_sq)), "rms": float(np.sqrt(np.mean(res.phi_sq**2)))}
+    out["nis_mean"] = float(np.mean(nis)) if nis.size else None
+    out["nis"] = M.nis_consistency(res.nis, res.n_obs)
+    out["nis_dof"] = float(np.mean(res.n_obs[res.n_obs > 0])) if np.any(res.n_obs > 0) else 0.0
+    out["tuning_notes"] = list(prep.notes)
+    out["smoother"] = cfg.smoother
+    out["n_gaps"] = 0
+    out["n_masked"] = sum(int(np.count_nonzero(~np.isfinite(log.theta[1:, i - 1]))) for i in prep.sensors)
+    out["warnings"] = list(prep.warnings)
+    out["time"] = time_metrics(prep.reg)
+    out["verdict"] = sigma_verdict(out["nis"], out.get("consistency"), quantities=RP.BLOCKS)
+    if res.smooth is not None:
+        serr = RP.errors(res.smooth, ref)
+        out["smoothed"] = error_blocks(robot, serr)
+        if truth is not None:
+            out["smoothed"]["consistency"] = consistency(robot, serr, res.smooth, with_nees=True)
+            out["smoothed"]["verdict"] = smoothed_verdict(out["smoothed"]["consistency"], quantities=RP.BLOCKS)
+    return json_clean(out)
+
+
+def write_tum_of(path: Path, robot: RigidRobot, t: np.ndarray, t0_ns: int, tr: RP.PoseTrack) -> None:
+    """estimate.tum: t x y z qx qy qz qw of the filter's pose (planar: z = 0, the turn about z)."""
+    from cdpr_cli.report.tum import write_tum
+
+    write_tum(path, t + t0_ns * 1e-9, RP.positions3(tr.position), RP.quaternions(robot, tr.orientation))
+
+
+def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, progress: Progress | None = None,
+               table_format: str = "auto") -> RigidRun:
+    """`cdpr estimate` on a rigid platform into OUTDIR (atomic; module docstring). The caller has checked OUTDIR."""
+    import time
+
+    from cdpr_cli.atomic import atomic_dir
+    from cdpr_cli.jobs.outputs import table_format_for
+    from cdpr_cli.report import export
+
+    progress = progress or NoProgress()
+    prep = prepare_rigid(cfg, robot)
+    log = prep.log
+    fmt = table_format_for(table_format, log.n_samples)
+    t0_ns, clock = export.clock_origin(log.t0_ns, cfg.t0_ns, log.source or cfg.log)
+    progress.start(log.n_samples * (3 if cfg.smoother == "rts" else 2), f"{cfg.filter} {Path(cfg.log).name}")
+    cpu = time.process_time()
+    res = filter_log(prep, progress)
+    cpu = time.process_time() - cpu
+    truth, fk = truth_of(robot, log), _fk_track(robot, prep)
+    cols = table(prep, res, truth, fk)
+    m = rigid_metrics(prep, res, truth, fk, cpu)
+    meta = export.output_meta(m)
+    with atomic_dir(Path(outdir), replace=True) as tmp:
+        writer = export.TABLE_WRITERS[fmt](Path(tmp) / f"estimate.{fmt}", list(cols), comments=meta)
+        writer.add(cols)
+        writer.close()
+        export.write_rigid_mcap(Path(tmp) / "estimate.mcap", cols, log.t, t0_ns, clock, meta,
+                                RP.positions3(res.filt.position), RP.quaternions(robot, res.filt.orientation))
+        if cfg.export_tum:
+            write_tum_of(Path(tmp) / "estimate.tum", robot, log.t, log.t0_ns, res.filt)
+        export.write_metrics(Path(tmp) / "metrics.json", m)
+    return RigidRun(cfg, robot, m, f"estimate.{fmt}", prep.warnings)
