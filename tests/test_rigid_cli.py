@@ -1,5 +1,5 @@
-"""`cdpr simulate` on rigid-platform robot files (an MCAP log with the orientation truth), and `cdpr estimate`
-refusing them in one line. Budget: a few seconds (200 Hz, no Coulomb friction, short main motions)."""
+"""`cdpr simulate` on rigid-platform robot files (an MCAP log with the orientation truth, read back), and `cdpr
+estimate` refusing such a log with a point-mass robot file in one line. Budget: a few seconds (200 Hz, no Coulomb friction, short main motions)."""
 
 from __future__ import annotations
 
@@ -49,8 +49,10 @@ def test_spatial_log_carries_the_orientation_truth(spatial_run):
     np.testing.assert_array_equal(w, sim.angular_velocity)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
     assert np.degrees(2 * np.arccos(q[:, 0].min())) > 9.0  # the 10° tilt of the circle
-    log = read_log(path)  # the point-mass reader still reads the log: p, v of the platform origin
+    log = read_log(path)  # p, v of the platform origin, and the orientation truth of /cdpr/platform_truth
     np.testing.assert_array_equal(log.truth.p, sim.position)
+    np.testing.assert_array_equal(log.truth.quaternion, sim.quaternion)
+    np.testing.assert_array_equal(log.truth.angular_velocity, sim.angular_velocity)
     assert res.summary["platform"] == "spatial" and res.summary["orientation_tracking_max_deg"] < 0.5
     assert res.summary["tracking_max_m"] < 1e-3 and res.summary["max_abs_phi_m2"] < 1e-12
     robot = rigid_robot_from_dict(loads_toml(log.metadata["nominal_robot_toml"]))
@@ -99,9 +101,9 @@ def test_rigid_simulate_refuses_what_it_does_not_model(tmp_path, args, expect):
     assert res.exit_code != 0 and expect in res.output and res.output.count("\n") == 1, res.output
 
 
-def test_estimate_refuses_a_rigid_robot_file_and_a_rigid_log_in_one_line(spatial_run, tmp_path):
+def test_estimate_refuses_a_rigid_log_with_a_point_mass_robot_in_one_line(spatial_run, tmp_path):
+    """(With its rigid robot file the log is estimated: tests/test_estimate_rigid.py.)"""
     path, _ = spatial_run
-    for extra in (["--robot", str(SPATIAL)], []):
-        res = CliRunner().invoke(cli, ["estimate", str(path), "-o", str(tmp_path / "est"), *extra])
-        assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
-        assert "rigid platform" in res.output and "orientation" in res.output
+    res = CliRunner().invoke(cli, ["estimate", str(path), "-o", str(tmp_path / "est")])
+    assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
+    assert "rigid platform" in res.output and "orientation" in res.output and "--robot" in res.output

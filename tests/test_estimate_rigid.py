@@ -1,0 +1,186 @@
+"""`cdpr estimate` on rigid-platform robot files (issue 25 item 6), end to end through the CLI on short simulated logs
+(200 Hz encoders, no Coulomb friction): the pose with its orientation in estimate.csv, estimate.tum and
+estimate.mcap, metrics.json against the truth (and evo's APE of the TUM files equal to cdpr's), the refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cdpr_cli.cli import cli
+from cdpr_cli.ingest import read_log, write_log
+from cdpr_cli.jobs.simulate import SimulateConfig
+from cdpr_cli.jobs.simulate import run as simulate
+from cdpr_cli.schemas_util import validate
+
+ROBOTS = Path(__file__).resolve().parent / "data" / "robots"
+SPATIAL, PLANAR = ROBOTS / "spatial8.toml", ROBOTS / "planar4.toml"
+# samples of the main motion kept (the filter costs ~20 ms a step on the spatial frame)
+CASES = {"spatial": (SPATIAL, "circle", slice(100, 200)), "planar": (PLANAR, "line", slice(100, 250))}
+
+
+def _log(tmp: Path, kind: str) -> Path:
+    robot, traj, cut = CASES[kind]
+    full = tmp / "full.mcap"
+    simulate(SimulateConfig(output=str(full), trajectory=traj, robot=str(robot), duration=0.5 if kind == "spatial"
+                            else None, rate=200.0, friction=False))
+    out = tmp / f"{kind}.mcap"
+    write_log(read_log(full).slice(cut), out)
+    return out
+
+
+@pytest.fixture(scope="module", params=["spatial", "planar"])
+def estimated(request, tmp_path_factory):
+    kind = request.param
+    tmp = tmp_path_factory.mktemp(kind)
+    log = _log(tmp, kind)
+    out = tmp / "out"
+    res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(CASES[kind][0]), "--smoother", "rts",
+                                   "--export-tum", "-o", str(out)], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    return kind, log, out, res.output
+
+
+def _table(out: Path) -> dict[str, np.ndarray]:
+    import pyarrow.csv as pacsv
+
+    with open(out / "estimate.csv", "rb") as fh:
+        text = b"".join(line for line in fh if not line.startswith(b"#"))
+    import io
+
+    t = pacsv.read_csv(io.BytesIO(text))
+    return {k: t[k].to_numpy(zero_copy_only=False) for k in t.column_names}
+
+
+def test_columns_named_and_finite(estimated):
+    kind, _, out, output = estimated
+    cols = _table(out)
+    rot = ["qw", "qx", "qy", "qz"] if kind == "spatial" else ["phi"]
+    pos = ["x", "y", "z"] if kind == "spatial" else ["x", "y"]
+    w = ["wx", "wy", "wz"] if kind == "spatial" else ["wz"]
+    tangent = ["rx", "ry", "rz"] if kind == "spatial" else ["phi"]
+    want = (pos + rot + [f"v{a}" for a in pos] + w + [f"sigma_{a}" for a in pos + tangent] +
+            [f"sigma_v{a}" for a in pos] + [f"sigma_{a}" for a in w])
+    want += [f"smoothed_{c}" for c in want] + [f"ref_{c}" for c in pos + rot] + ["nees_p", "nees_r"]
+    assert set(want) <= set(cols), sorted(set(want) - set(cols))
+    for c in want:
+        assert np.isfinite(cols[c][1:]).all(), c  # (a NEES needs the first correction)
+    if kind == "spatial":
+        q = np.column_stack([cols[c] for c in rot])
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    assert f"on a {kind} rigid platform" in output and "orientation RMS [rad]" in output
+
+
+def test_orientation_error_small_and_coverage_sane(estimated):
+    kind, _, out, _ = estimated
+    m = json.loads((out / "metrics.json").read_text())
+    validate(m, "metrics", path="metrics.json")
+    assert m["platform"] == kind and m["reference"] == "truth" and m["filter"] == "ekf-uk"
+    o = m["orientation_error"]
+    # a 600 count/rev encoder: the all-cable FK is within 1.6 mrad RMS; the filter below it, the smoother lower still
+    assert o["angle_rms"] < 1.5e-3 and o["angle_max"] < 5e-3
+    assert o["angle_rms"] < m["fk_orientation_error"]["angle_rms"]
+    assert m["smoothed"]["orientation_error"]["angle_rms"] < o["angle_rms"]
+    for a in ("x", "y"):
+        assert m["position_error"]["rms"][a] < m["fk_position_error"]["rms"][a] < 2e-4
+    for block in ("position", "orientation", "velocity", "angular_velocity"):
+        c = m["consistency"][block]
+        assert all(0.7 <= v <= 1.0 for v in c["coverage_2sigma"].values() if v is not None), (block, c)
+        assert 0.3 < c["nees"]["mean"] / c["nees"]["dof"] < 2.0, (block, c["nees"])
+    assert m["verdict"]["sigma"] in ("honest", "conservative") and m["verdict"]["k"] > 0.3
+    # cdpr's own rotation angle: the norm of its per-axis errors
+    cols = _table(out)
+    assert m["ape"]["rotation_angle_deg"]["max"] == pytest.approx(np.degrees(o["angle_max"]), rel=1e-9)
+    assert cols["t"].size == m["n_samples"]
+
+
+def _tum(path: Path) -> np.ndarray:
+    return np.loadtxt(path, comments="#")
+
+
+def test_tum_quaternion_is_the_estimates(estimated):
+    kind, _, out, _ = estimated
+    cols, tum = _table(out), _tum(out / "estimate.tum")
+    np.testing.assert_array_equal(tum[:, 0], cols["t"])
+    if kind == "spatial":
+        np.testing.assert_array_equal(tum[:, 1:4], np.column_stack([cols["x"], cols["y"], cols["z"]]))
+        np.testing.assert_array_equal(tum[:, 4:8], np.column_stack([cols[c] for c in ("qx", "qy", "qz", "qw")]))
+    else:
+        np.testing.assert_array_equal(tum[:, 3], 0.0)
+        np.testing.assert_allclose(2 * np.arctan2(tum[:, 6], tum[:, 7]), cols["phi"], atol=1e-15)
+
+
+def test_mcap_pose_carries_the_orientation(estimated):
+    kind, _, out, _ = estimated
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(out / "estimate.mcap", "rb") as fh:
+        poses = [(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg.pose) for _, ch, _, msg in
+                 make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/cdpr/pose"])]
+    cols = _table(out)
+    assert len(poses) >= 3
+    ns, pose = poses[1]
+    k = int(np.argmin(np.abs(cols["t"] * 1e9 - ns)))
+    q = pose.orientation
+    if kind == "spatial":
+        assert [q.w, q.x, q.y, q.z] == [cols[c][k] for c in ("qw", "qx", "qy", "qz")]
+    else:
+        assert 2 * np.arctan2(q.z, q.w) == pytest.approx(cols["phi"][k], abs=1e-15)
+
+
+def test_evo_ape_equals_cdprs(estimated, tmp_path):
+    """evo's APE (full transformation, rotation angle in degrees) on cdpr's estimate.tum and the truth's TUM file
+    (written here from the log) equals metrics.json's ``ape``."""
+    pytest.importorskip("evo")
+    from evo.core import metrics as em
+    from evo.core import sync
+    from evo.tools import file_interface
+
+    from cdpr_cli.report.tum import write_tum
+
+    kind, log_path, out, _ = estimated
+    log = read_log(log_path)
+    truth = tmp_path / "truth.tum"
+    write_tum(truth, log.t, log.truth.p, log.truth.quaternion)
+    m = json.loads((out / "metrics.json").read_text())
+    ref = file_interface.read_tum_trajectory_file(str(truth))
+    est = file_interface.read_tum_trajectory_file(str(out / "estimate.tum"))
+    ref, est = sync.associate_trajectories(ref, est)
+    assert est.num_poses == m["n_samples"]
+    for rel, key in ((em.PoseRelation.full_transformation, "full_transformation"),
+                     (em.PoseRelation.rotation_angle_deg, "rotation_angle_deg")):
+        ape = em.APE(rel)
+        ape.process_data((ref, est))
+        got = ape.get_all_statistics()
+        for stat in ("rmse", "mean", "median", "std", "min", "max"):
+            assert got[stat] == pytest.approx(m["ape"][key][stat], rel=1e-6, abs=1e-12), (key, stat)
+
+
+@pytest.fixture(scope="module")
+def planar_log(tmp_path_factory):
+    return _log(tmp_path_factory.mktemp("refuse"), "planar")
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["--filter", "ekf-p"], "--filter: ekf-p on a rigid platform: the penalty formulation"),
+    (["--filter", "ukf-uk"], "--filter: ukf-uk on a rigid platform"),
+    (["--engine", "compiled"], "--engine: the rigid-platform filter has no compiled kernels"),
+    (["--open-loop"], "--open-loop: not available on a rigid platform"),
+])
+def test_estimate_refuses_in_one_line(planar_log, tmp_path, args, expect):
+    res = CliRunner().invoke(cli, ["estimate", str(planar_log), "--robot", str(PLANAR), *args,
+                                   "-o", str(tmp_path / "o")])
+    assert res.exit_code != 0 and expect in res.output and res.output.count("\n") == 1, res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_tune_refuses_a_rigid_robot_and_log_in_one_line(planar_log, tmp_path):
+    for extra in (["--robot", str(PLANAR)], []):
+        res = CliRunner().invoke(cli, ["tune", str(planar_log), *extra, "-o", str(tmp_path / "t.toml")])
+        assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
+        assert "rigid platform" in res.output
