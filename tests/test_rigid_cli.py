@@ -1,5 +1,6 @@
 """`cdpr simulate` on rigid-platform robot files (an MCAP log with the orientation truth, read back), and `cdpr
-estimate` refusing such a log with a point-mass robot file in one line. Budget: a few seconds (200 Hz, no Coulomb friction, short main motions)."""
+estimate` refusing such a log with a point-mass robot file in one line. Budget: a few seconds (200 Hz, no Coulomb
+friction, short main motions)."""
 
 from __future__ import annotations
 

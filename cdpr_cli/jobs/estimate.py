@@ -25,7 +25,6 @@ from cdpr_cli.errors import ConfigError
 from cdpr_cli.jobs import measure as _measure
 from cdpr_cli.jobs import stream
 from cdpr_cli.jobs.estimate_config import EstimateConfig  # noqa: F401 - imported from here by the CLI and tests
-from cdpr_cli.jobs.outputs import LONG_LOG, TABLE_FORMATS, table_format_for  # noqa: F401 - the CLI's, the tests'
 from cdpr_cli.jobs.prepare import (  # noqa: F401 - the job's vocabulary, imported from here by the CLI and sweep
     ENGINES,
     FILTERS,
@@ -40,6 +39,8 @@ from cdpr_cli.jobs.prepare import (  # noqa: F401 - the job's vocabulary, import
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 
+TABLE_FORMATS = ("auto", "csv", "parquet")  # auto: estimate.csv for a log under LONG_LOG samples, else .parquet
+LONG_LOG = 1_000_000  # samples (17 min at 1 kHz): a CSV of ~0.9 GB, Parquet ~0.4 (3.4 and 1.3 GB at 3.6 M)
 STREAM_CHUNK = 1 << 13  # samples per streamed part (a power of two, as the figure bins): ~25 MB of a part in flight
 
 
@@ -170,6 +171,21 @@ def build_note(prep: Prepared, progress: Progress) -> None:
                       "log (once; about a minute, then cached)")
 
 
+def table_format_for(table_format: str, n_samples: int) -> str:
+    """The table a run writes: ``table_format``, where ``auto`` is csv below :data:`LONG_LOG` samples, else parquet.
+
+    Parameters
+    ----------
+    table_format : ``auto``, ``csv`` or ``parquet`` (`cdpr estimate --format`).
+    n_samples : the log's samples.
+    """
+    if table_format not in TABLE_FORMATS:
+        raise ConfigError(f"unknown table format {table_format!r}", where="--format", hint=", ".join(TABLE_FORMATS))
+    if table_format == "auto":
+        return "csv" if n_samples < LONG_LOG else "parquet"
+    return table_format
+
+
 def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
                progress: Progress | None = None, table_format: str = "auto",
                force: bool = False) -> EstimateRun:
@@ -195,7 +211,8 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
     if rigid is not None:
         from cdpr_cli.jobs import estimate_rigid
 
-        r = estimate_rigid.run_to_dir(cfg, rigid, outdir, progress=progress, table_format=table_format)
+        r = estimate_rigid.run_to_dir(cfg, rigid, outdir, progress=progress,
+                                      table_format=lambda n: table_format_for(table_format, n))
         return EstimateRun(cfg, rigid, None, None, r.metrics, None, warnings=r.warnings, table_file=r.table_file)
     progress = progress or NoProgress()
     prep = replace(prepare(cfg), keep_cov=True)  # P for estimate.mcap's 2σ ellipsoid (~3 % of the filter's CPU)

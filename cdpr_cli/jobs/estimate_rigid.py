@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -62,6 +63,23 @@ NOT_FOR_RIGID = (
     ("mass_scale", 1.0, "--mass-scale", "a scaled rigid platform is not built yet"),
     ("smoother", "none", None, None),  # checked below: none or rts
 )
+
+
+# the verdict's advice on a rigid platform (cdpr tune does not fit one yet): the point-mass ADVICE's, in its terms
+RIGID_ADVICE = {
+    "over-confident": ("σ is too small for the errors: raise model_torque in a tuning file's [sensors] table "
+                       "(--tuning FILE; cdpr tune does not fit rigid platforms yet), or record at a higher rate (the "
+                       "model's forward Euler step); check the robot file (mass, inertia, attachments)"),
+    "conservative": ("σ is larger than the errors: lower model_torque in a tuning file's [sensors] table "
+                     "(--tuning FILE), or give the angle sensor's resolution (--counts-per-rev)"),
+}
+
+
+def _rigid_advice(verdict: dict | None) -> dict | None:
+    """The verdict with :data:`RIGID_ADVICE` in place of the point-mass advice."""
+    if verdict is None or verdict["sigma"] not in RIGID_ADVICE:
+        return verdict
+    return {**verdict, "advice": RIGID_ADVICE[verdict["sigma"]]}
 
 
 @dataclass(frozen=True, eq=False)
@@ -233,10 +251,12 @@ def _track_columns(robot: RigidRobot, tr: RP.PoseTrack, prefix: str = "") -> dic
 
 
 def _fk_track(robot: RigidRobot, prep: RigidPrepared) -> RP.PoseTrack:
-    """The all-cable FK baseline: its poses (NaN where flagged), velocity by :func:`fk_velocity`."""
-    p = np.where(prep.fk.flagged[:, None], np.nan, prep.fk.position)
-    rot = np.where(prep.fk.flagged[:, None], np.nan, prep.fk.rotation)
-    v = fk_velocity(prep.log.t, np.where(np.isfinite(p), p, 0.0), prep.cfg.fk_cutoff_hz)
+    """The all-cable FK baseline: its poses and velocity (:func:`fk_velocity` at ``--fk-cutoff``), NaN where the FK is
+    flagged (the velocity from there on: its low-pass does not forget a missing pose)."""
+    bad = prep.fk.flagged[:, None]
+    p = np.where(bad, np.nan, prep.fk.position)
+    rot = np.where(bad, np.nan, prep.fk.rotation)
+    v = fk_velocity(prep.log.t, p, prep.cfg.fk_cutoff_hz)
     w = np.full((p.shape[0], 3 if robot.kind == "spatial" else 1), np.nan)
     return RP.PoseTrack(p, rot, v, w)
 
@@ -376,13 +396,14 @@ def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | N
     out["n_masked"] = sum(int(np.count_nonzero(~np.isfinite(log.theta[1:, i - 1]))) for i in prep.sensors)
     out["warnings"] = list(prep.warnings)
     out["time"] = time_metrics(prep.reg)
-    out["verdict"] = sigma_verdict(out["nis"], out.get("consistency"), quantities=RP.BLOCKS)
+    out["verdict"] = _rigid_advice(sigma_verdict(out["nis"], out.get("consistency"), quantities=RP.BLOCKS))
     if res.smooth is not None:
         serr = RP.errors(res.smooth, ref)
         out["smoothed"] = error_blocks(robot, serr)
         if truth is not None:
             out["smoothed"]["consistency"] = consistency(robot, serr, res.smooth, with_nees=True)
-            out["smoothed"]["verdict"] = smoothed_verdict(out["smoothed"]["consistency"], quantities=RP.BLOCKS)
+            out["smoothed"]["verdict"] = _rigid_advice(smoothed_verdict(out["smoothed"]["consistency"],
+                                                                        quantities=RP.BLOCKS))
     return json_clean(out)
 
 
@@ -394,18 +415,19 @@ def write_tum_of(path: Path, robot: RigidRobot, t: np.ndarray, t0_ns: int, tr: R
 
 
 def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, progress: Progress | None = None,
-               table_format: str = "auto") -> RigidRun:
-    """`cdpr estimate` on a rigid platform into OUTDIR (atomic; module docstring). The caller has checked OUTDIR."""
+               table_format: Callable[[int], str] = lambda n: "csv") -> RigidRun:
+    """`cdpr estimate` on a rigid platform into OUTDIR (atomic; module docstring), its table in the format
+    ``table_format(n_samples)`` gives (``csv`` or ``parquet``: :func:`cdpr_cli.jobs.estimate.table_format_for`). The
+    caller has checked OUTDIR."""
     import time
 
     from cdpr_cli.atomic import atomic_dir
-    from cdpr_cli.jobs.outputs import table_format_for
     from cdpr_cli.report import export
 
     progress = progress or NoProgress()
     prep = prepare_rigid(cfg, robot)
     log = prep.log
-    fmt = table_format_for(table_format, log.n_samples)
+    fmt = table_format(log.n_samples)
     t0_ns, clock = export.clock_origin(log.t0_ns, cfg.t0_ns, log.source or cfg.log)
     progress.start(log.n_samples * (3 if cfg.smoother == "rts" else 2), f"{cfg.filter} {Path(cfg.log).name}")
     cpu = time.process_time()

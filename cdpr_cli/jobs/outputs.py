@@ -84,22 +84,3 @@ def check_estimate_outdir(outdir: str | Path, cfg, *, force: bool = False,  # no
     if not _same_log(prev, cfg.log) and not force:
         raise ConfigError(f"holds the estimate of another log ({prev})", path=p, where="-o",
                           hint="--force replaces it whole, or choose another -o")
-
-
-TABLE_FORMATS = ("auto", "csv", "parquet")  # auto: estimate.csv for a log under LONG_LOG samples, else .parquet
-LONG_LOG = 1_000_000  # samples (17 min at 1 kHz): a CSV of ~0.9 GB, Parquet ~0.4 (3.4 and 1.3 GB at 3.6 M)
-
-
-def table_format_for(table_format: str, n_samples: int) -> str:
-    """The table a run writes: ``table_format``, where ``auto`` is csv below :data:`LONG_LOG` samples, else parquet.
-
-    Parameters
-    ----------
-    table_format : ``auto``, ``csv`` or ``parquet`` (`cdpr estimate --format`).
-    n_samples : the log's samples.
-    """
-    if table_format not in TABLE_FORMATS:
-        raise ConfigError(f"unknown table format {table_format!r}", where="--format", hint=", ".join(TABLE_FORMATS))
-    if table_format == "auto":
-        return "csv" if n_samples < LONG_LOG else "parquet"
-    return table_format

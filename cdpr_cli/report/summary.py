@@ -120,7 +120,7 @@ def _rows(blocks: Mapping[str, Any], rows: list[tuple[str, str, str]]) -> list[s
     """``title  v1  v2  v3`` lines of (title, block, stat) from metrics ``blocks`` (a block's own axes, in order)."""
     out = []
     for title, key, stat in rows:
-        if key in blocks and blocks[key]:
+        if key in blocks and blocks[key] and any(v is not None for v in blocks[key][stat].values()):
             vals = blocks[key][stat]
             out.append(f"{title:30}" + "".join(f"{a + ' ' + _fmt(v):>14}" for a, v in vals.items() if v is not None))
     return out
