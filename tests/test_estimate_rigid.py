@@ -184,3 +184,25 @@ def test_tune_refuses_a_rigid_robot_and_log_in_one_line(planar_log, tmp_path):
         res = CliRunner().invoke(cli, ["tune", str(planar_log), *extra, "-o", str(tmp_path / "t.toml")])
         assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
         assert "rigid platform" in res.output
+
+
+def test_a_log_without_truth_is_measured_against_the_fk(planar_log, tmp_path):
+    """No truth: errors against the all-cable FK (``fk-all``), the verdict from the NIS; EKF-UKP, three of the four
+    motors, the Parquet table."""
+    from dataclasses import replace
+
+    import pyarrow.parquet as pq
+
+    bare = tmp_path / "bare.mcap"
+    write_log(replace(read_log(planar_log), truth=None), bare)
+    out = tmp_path / "o"
+    res = CliRunner().invoke(cli, ["estimate", str(bare), "--robot", str(PLANAR), "--filter", "ekf-ukp", "--sensors",
+                                   "1,2,3", "--format", "parquet", "-o", str(out)], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "metrics.json").read_text())
+    validate(m, "metrics", path="metrics.json")
+    assert m["reference"] == "fk-all" and m["sensors"] == [1, 2, 3] and m["verdict"]["basis"] == "nis"
+    assert "consistency" not in m and "ape" not in m
+    assert m["orientation_error"]["angle_rms"] < 3e-3  # the filter's difference from the FK: both within ~1.5 mrad
+    cols = pq.read_table(out / "estimate.parquet").column_names
+    assert {"phi", "sigma_phi", "fk_phi", "wz"} <= set(cols) and not any(c.startswith("ref_") for c in cols)
