@@ -33,12 +33,24 @@ def _log(tmp: Path, kind: str) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """``logs(kind)``: the short log of a kind, simulated once for the module."""
+    made: dict[str, Path] = {}
+
+    def get(kind: str) -> Path:
+        if kind not in made:
+            made[kind] = _log(tmp_path_factory.mktemp(kind), kind)
+        return made[kind]
+
+    return get
+
+
 @pytest.fixture(scope="module", params=["spatial", "planar"])
-def estimated(request, tmp_path_factory):
+def estimated(request, tmp_path_factory, logs):
     kind = request.param
-    tmp = tmp_path_factory.mktemp(kind)
-    log = _log(tmp, kind)
-    out = tmp / "out"
+    log = logs(kind)
+    out = tmp_path_factory.mktemp(f"{kind}-out") / "out"
     res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(CASES[kind][0]), "--smoother", "rts",
                                    "--export-tum", "-o", str(out)], catch_exceptions=False)
     assert res.exit_code == 0, res.output
@@ -65,7 +77,8 @@ def test_columns_named_and_finite(estimated):
     tangent = ["rx", "ry", "rz"] if kind == "spatial" else ["phi"]
     want = (pos + rot + [f"v{a}" for a in pos] + w + [f"sigma_{a}" for a in pos + tangent] +
             [f"sigma_v{a}" for a in pos] + [f"sigma_{a}" for a in w])
-    want += [f"smoothed_{c}" for c in want] + [f"ref_{c}" for c in pos + rot] + ["nees_p", "nees_r"]
+    want += ([f"smoothed_{c}" for c in want] + [f"ref_{c}" for c in pos + rot] + [f"fk_{c}" for c in pos + rot + w]
+             + ["nees_p", "nees_r", "nees_v", "nees_w"])
     assert set(want) <= set(cols), sorted(set(want) - set(cols))
     for c in want:
         assert np.isfinite(cols[c][1:]).all(), c  # (a NEES needs the first correction)
@@ -87,6 +100,9 @@ def test_orientation_error_small_and_coverage_sane(estimated):
     assert m["smoothed"]["orientation_error"]["angle_rms"] < o["angle_rms"]
     for a in ("x", "y"):
         assert m["position_error"]["rms"][a] < m["fk_position_error"]["rms"][a] < 2e-4
+        assert m["velocity_error"]["rms"][a] < m["fk_velocity_error"]["rms"][a]
+    for a, v in m["angular_velocity_error"]["rms"].items():  # the FK derivative lags by its low-pass
+        assert v < m["fk_angular_velocity_error"]["rms"][a]
     for block in ("position", "orientation", "velocity", "angular_velocity"):
         c = m["consistency"][block]
         assert all(0.7 <= v <= 1.0 for v in c["coverage_2sigma"].values() if v is not None), (block, c)
@@ -162,8 +178,8 @@ def test_evo_ape_equals_cdprs(estimated, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def planar_log(tmp_path_factory):
-    return _log(tmp_path_factory.mktemp("refuse"), "planar")
+def planar_log(logs):
+    return logs("planar")
 
 
 @pytest.mark.parametrize("args, expect", [
@@ -171,6 +187,7 @@ def planar_log(tmp_path_factory):
     (["--filter", "ukf-uk"], "--filter: ukf-uk on a rigid platform"),
     (["--engine", "compiled"], "--engine: the rigid-platform filter has no compiled kernels"),
     (["--open-loop"], "--open-loop: not available on a rigid platform"),
+    (["--tuning", "paper"], "--tuning: tuning 'paper' gives point-mass Q and R blocks"),
 ])
 def test_estimate_refuses_in_one_line(planar_log, tmp_path, args, expect):
     res = CliRunner().invoke(cli, ["estimate", str(planar_log), "--robot", str(PLANAR), *args,

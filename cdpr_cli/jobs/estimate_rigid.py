@@ -251,14 +251,14 @@ def _track_columns(robot: RigidRobot, tr: RP.PoseTrack, prefix: str = "") -> dic
 
 
 def _fk_track(robot: RigidRobot, prep: RigidPrepared) -> RP.PoseTrack:
-    """The all-cable FK baseline: its poses and velocity (:func:`fk_velocity` at ``--fk-cutoff``), NaN where the FK is
-    flagged (the velocity from there on: its low-pass does not forget a missing pose)."""
+    """The all-cable FK baseline: its poses, velocity and angular velocity (:func:`fk_velocity`,
+    :func:`~cdpr_cli.core.evaluation.rigid_pose.fk_angular_velocity` at ``--fk-cutoff``), NaN where the FK is flagged
+    (the twist from there on: its low-pass does not forget a missing pose)."""
     bad = prep.fk.flagged[:, None]
     p = np.where(bad, np.nan, prep.fk.position)
     rot = np.where(bad, np.nan, prep.fk.rotation)
-    v = fk_velocity(prep.log.t, p, prep.cfg.fk_cutoff_hz)
-    w = np.full((p.shape[0], 3 if robot.kind == "spatial" else 1), np.nan)
-    return RP.PoseTrack(p, rot, v, w)
+    t, fc = prep.log.t, prep.cfg.fk_cutoff_hz
+    return RP.PoseTrack(p, rot, fk_velocity(t, p, fc), RP.fk_angular_velocity(t, rot, fc))
 
 
 def truth_of(robot: RigidRobot, log: Log) -> RP.PoseTrack | None:
@@ -287,10 +287,7 @@ def table(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | None,
         err = RP.errors(res.filt, truth)
         for b, short in zip(RP.BLOCKS, ("p", "r", "v", "w"), strict=True):
             cols[f"nees_{short}"] = RP.nees(err[:, sl[b]], res.filt.cov[:, sl[b], sl[b]])
-    cols.update(_track_columns(robot, RP.PoseTrack(fk.position, fk.orientation, fk.velocity, fk.angular_velocity),
-                               "fk_"))
-    for c in [c for c in cols if c.startswith("fk_w")]:  # the FK gives no angular velocity
-        del cols[c]
+    cols.update(_track_columns(robot, fk, "fk_"))
     return cols
 
 
@@ -375,7 +372,7 @@ def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | N
     if truth is not None:
         fk_err = RP.errors(fk, truth)
         fk_blocks = error_blocks(robot, fk_err, "fk_")
-        out.update({k: fk_blocks[k] for k in ("fk_position_error", "fk_orientation_error", "fk_velocity_error")})
+        out.update(fk_blocks)
         out["consistency"] = consistency(robot, err, res.filt)
         q3 = RP.quaternions(robot, res.filt.orientation)
         ape = RP.ape(RP.positions3(res.filt.position), q3, RP.positions3(truth.position),

@@ -144,7 +144,9 @@ def rigid_summary(m: Mapping[str, Any]) -> str:
     o = m["orientation_error"]
     lines.append(f"{'rotation angle [rad]':30}{'RMS ' + _fmt(o['angle_rms']):>14}{'max ' + _fmt(o['angle_max']):>14}")
     lines += _rows(m, [("FK position RMS [m]", "fk_position_error", "rms"),
-                       ("FK orientation RMS [rad]", "fk_orientation_error", "rms")])
+                       ("FK orientation RMS [rad]", "fk_orientation_error", "rms"),
+                       ("FK velocity RMS [m/s]", "fk_velocity_error", "rms"),
+                       ("FK angular velocity RMS [rad/s]", "fk_angular_velocity_error", "rms")])
     if m.get("ape"):
         a, f = m["ape"], m.get("fk_ape") or {}
         lines.append("APE (evo, unaligned): full transformation RMSE " + _fmt(a["full_transformation"]["rmse"])

@@ -74,6 +74,17 @@ def truth_track(robot: rg.RigidRobot, position: np.ndarray, quaternion: np.ndarr
     return PoseTrack(position[:, :d], phi, velocity[:, :d], angular_velocity[:, 2:3])
 
 
+def fk_angular_velocity(t: np.ndarray, rot: np.ndarray, cutoff_hz: float = 15.0) -> np.ndarray:
+    """The FK baseline's angular velocity, as :func:`cdpr_cli.core.kinematics.fk.fk_velocity` gives the position's:
+    backward differences of the orientation (the world rotation vector from one sample to the next over Δt; Δφ/Δt
+    in the plane), then the first-order low-pass at ``cutoff_hz``, at rest before the first sample."""
+    from cdpr_cli.core.kinematics.fk import lowpass_first_order
+
+    raw = np.zeros((rot.shape[0], 3 if rot.shape[1] == 4 else 1))
+    raw[1:] = rg.rotation_error(rot[1:], rot[:-1]) / np.diff(t)[:, None]
+    return lowpass_first_order(t, raw, cutoff_hz)
+
+
 def errors(est: PoseTrack, ref: PoseTrack) -> np.ndarray:
     """[p; δφ; v; ω] of ``est`` less ``ref`` per sample (N, m); δφ the rotation from ``ref``'s orientation to
     ``est``'s (:func:`cdpr_cli.core.mechanics.rigid.rotation_error`)."""
