@@ -183,7 +183,7 @@ def planar_log(logs):
 
 
 @pytest.mark.parametrize("args, expect", [
-    (["--filter", "ekf-p"], "--filter: ekf-p on a rigid platform: the penalty formulation"),
+    (["--filter", "ekf-p"], "--filter: ekf-p on a rigid platform: the penalty formulation is not usable"),
     (["--filter", "ukf-uk"], "--filter: ukf-uk on a rigid platform"),
     (["--engine", "compiled"], "--engine: the rigid-platform filter has no compiled kernels"),
     (["--open-loop"], "--open-loop: not available on a rigid platform"),

@@ -2,7 +2,7 @@
 :mod:`cdpr_cli.core.estimators.rigid_ekf` over one log, measured against its truth, into OUTDIR.
 
 * the filter: EKF-UK or EKF-UKP on the platform's redundant coordinates; the penalty formulation is refused
-  (it does not hold the rigid constraints at a step the filter can afford). Baumgarte gains default to half the
+  (measured unusable on a rigid platform: benchmarks/RESULTS.md). Baumgarte gains default to half the
   sample rate (χ = φ = 1/(2Δt), the setting benchmarks/rigid_cases.py and tests/test_rigid_ekf.py measure),
   ``--chi``/``--phi`` override them;
 * the noise of the sensors tuning (:mod:`cdpr_cli.core.estimators.tuning`): R from the angles' quantisation
@@ -96,8 +96,9 @@ class RigidRun:
 def refuse_unsupported(cfg: EstimateConfig) -> None:
     """One line for what the rigid filter does not do (filter, engine, point-mass options), before any reading."""
     if cfg.filter not in FILTERS:
-        why = ("the penalty formulation (ekf-p) does not hold the rigid platform's constraints at a step the filter "
-               "can afford (benchmarks/rigid_cases.py)" if cfg.filter.endswith("-p")
+        penalty = ("the penalty formulation is not usable there yet (on the planar robot at 500 Hz its position error "
+                   "was 5-10 times the all-cable FK's, 2σ coverage 0.45-0.75: tests/test_rigid_ekf.py)")
+        why = (penalty if cfg.filter.endswith("-p")
                else f"{cfg.filter} has no rigid-platform filter: only the EKF is built for rigid platforms")
         raise ConfigError(f"{cfg.filter} on a rigid platform: {why}", where="--filter", hint=", ".join(FILTERS))
     if cfg.engine == "compiled":
