@@ -26,7 +26,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from cdpr_cli.core.evaluation.metrics import AXES, coverage_factor, nees_factor
+from cdpr_cli.core.evaluation.metrics import coverage_factor, nees_factor
 
 POINT_MASS = ("position", "velocity")  # the consistency blocks of a point mass's metrics
 HONEST = 1.5  # σ within this factor of the errors' spread reads honest
@@ -81,7 +81,7 @@ def truth_witnesses(consistency: Mapping[str, Any], nees: bool = True,
             lo, hi = _band(ne.get("mean_band"), float(ne["dof"]))
             out.append(Witness(nees_factor(ne["mean"], ne["dof"]), lo, hi, "nees",
                                f"{q} NEES mean {ne['mean']:.3g} for {ne['dof']:g} dof"))
-        for a in (AXES if quantities is POINT_MASS else tuple(c.get("coverage_2sigma") or ())):
+        for a in c.get("coverage_2sigma") or {}:  # a point mass's x y z; a rigid block's own axes
             cov = (c.get("coverage_2sigma") or {}).get(a)
             if cov is None or not math.isfinite(cov):
                 continue
