@@ -207,6 +207,13 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
 
     table_format_for(table_format, 0)  # an unknown format: refused before anything is read
     check_estimate_outdir(outdir, cfg, force=force)
+    rigid = rigid_robot(cfg.robot)
+    if rigid is not None:
+        from cdpr_cli.jobs import estimate_rigid
+
+        r = estimate_rigid.run_to_dir(cfg, rigid, outdir, progress=progress,
+                                      table_format=lambda n: table_format_for(table_format, n))
+        return EstimateRun(cfg, rigid, None, None, r.metrics, None, warnings=r.warnings, table_file=r.table_file)
     progress = progress or NoProgress()
     prep = replace(prepare(cfg), keep_cov=True)  # P for estimate.mcap's 2σ ellipsoid (~3 % of the filter's CPU)
     log = prep.log
@@ -253,6 +260,16 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
             write_reference_figure(extra, m["reference_eval"], Path(tmp) / "figures", run.label)
     table = writer[0].decimator.table() if writer[0].decimator is not None else None
     return replace(run, table=table, table_file=writer[0].table_name)
+
+
+def rigid_robot(path: str | None):  # noqa: ANN201 - a RigidRobot or None
+    """The robot file's rigid platform (``[platform]``), read, else None (a point mass: read by the run itself)."""
+    from cdpr_cli.config import PAPER_ROBOT, read_robot_doc
+    from cdpr_cli.rigid_config import rigid_robot_from_dict
+
+    p = PAPER_ROBOT if path is None else Path(path)
+    doc = read_robot_doc(p)
+    return rigid_robot_from_dict(doc, path=p) if "platform" in doc else None
 
 
 def _write_trajectory_files(tmp: Path, meas: _measure.Measure, t0_ns: int):  # noqa: ANN202 - Pairs or None
