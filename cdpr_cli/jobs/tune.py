@@ -232,15 +232,17 @@ def _parameters(cfg: TuneConfig, spec, disturbance: float = 0.0) -> list[Paramet
     return out
 
 
-def _carried_disturbance(cfg: EstimateConfig) -> float:
-    """The largest 1σ (N m) of the disturbance torques the tuning carries on ``cfg``'s log, 0 for none (or for a log
-    that cannot be prepared: the fit's own task says why); its warnings are the fit's to show, once."""
+def _first_prepared(cfg: EstimateConfig):  # noqa: ANN202 - prepare.Prepared
+    """The first log prepared as the fit will prepare it, so what it cannot take (a rigid platform, a bad log) is
+    refused before the compiled kernels are built and the fit starts; its warnings are the fit's to show, once."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CdprWarning)
-        try:
-            dist = prepare(cfg).fcfg.disturbance
-        except CdprError:
-            return 0.0
+        return prepare(cfg)
+
+
+def _carried_disturbance(prep) -> float:  # noqa: ANN001 - prepare.Prepared
+    """The largest 1σ (N m) of the disturbance torques the tuning carries on a prepared log, 0 for none."""
+    dist = prep.fcfg.disturbance
     return 0.0 if dist is None else float(max(dist.sigma))
 
 
@@ -340,7 +342,9 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
         raise InputError("output directory does not exist", path=parent, where="-o")
     tf, doc = _base(cfg)
     configs = [replace(cfg.estimate, log=p, smoother="none", reference=None, band=None) for p in logs]
-    params = _parameters(cfg, tf.sensors, _carried_disturbance(configs[0]) if cfg.fit is None else 0.0)
+    first = _first_prepared(configs[0])
+    params = _parameters(cfg, tf.sensors, _carried_disturbance(first) if cfg.fit is None else 0.0)
+    del first
     if cfg.engine.scheduler in (None, LOCAL):
         build_kernels_once(configs, on_note or (lambda text: None), runs=len(configs) * (cfg.max_iterations + 2))
     if on_start is not None:
