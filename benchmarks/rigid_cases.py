@@ -31,7 +31,8 @@ ROBOTS = Path(__file__).resolve().parents[1] / "tests" / "data" / "robots"
 PPR, RATE = 1024, 500.0
 
 
-def case(kind: str, form_name: str) -> dict:
+def setup(kind: str, form_name: str):
+    """(robot, simulation, formulation, tuning, x0, P0, FK solution) of one case, as :func:`case` runs it."""
     robot = load_any_robot(ROBOTS / ("spatial8.toml" if kind == "spatial" else "planar4.toml"))
     h = robot.cables.home
     traj = (rs.tilted_circle(h, radius=0.2, tilt=math.radians(10), duration=1.5, approach=0.5, rest=0.1)
@@ -40,8 +41,9 @@ def case(kind: str, form_name: str) -> dict:
                              rest=0.1))
     sim = rs.simulate_rigid(robot, traj, Encoder(ppr=PPR), TorqueSensor(), np.random.default_rng(0),
                             SimulationSettings(rate=RATE, max_substep=1e-3, friction=False))
+    # one stabilisation for all: χ = φ = ξω = ω = RATE/2 (the penalty's default ω = 10 is 25 times slower)
     form = {"uk": UdwadiaKalaba(chi=RATE / 2, phi=RATE / 2), "ukp": UdwadiaKalabaPhohomsiri(chi=RATE / 2, phi=RATE / 2),
-            "p": Penalty()}[form_name]
+            "p": Penalty(xi=1.0, omega=RATE / 2)}[form_name]
     n, s, d = robot.n, robot.s, robot.platform.dim
     step = 2 * np.pi / (4 * PPR)
     tuning = rekf.RigidTuning(angle_var=np.full(n, step**2 / 12), torque_sigma=np.full(n, 0.01))
@@ -50,9 +52,14 @@ def case(kind: str, form_name: str) -> dict:
     pos[:d] = fk.position[0]
     q0, qd0 = rg.consistent_state(robot, rg.Pose(position=pos, orientation=fk.rotation[0]))
     P0 = np.diag(np.r_[np.full(s, 1e-4), np.full(s, 1e-6)])
+    return robot, sim, form, tuning, np.concatenate([qd0, q0]), P0, fk
+
+
+def case(kind: str, form_name: str) -> dict:
+    robot, sim, form, tuning, x0, P0, fk = setup(kind, form_name)
+    n, d = robot.n, robot.platform.dim
     t0 = time.process_time()
-    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, tuple(range(n)),
-                   np.concatenate([qd0, q0]), P0, smooth=True)
+    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, tuple(range(n)), x0, P0, smooth=True)
     cpu = time.process_time() - t0
     rot = sim.quaternion if kind == "spatial" else 2.0 * np.arctan2(sim.quaternion[:, 3:4], sim.quaternion[:, :1])
     w = sim.angular_velocity if kind == "spatial" else sim.angular_velocity[:, 2:]
@@ -85,7 +92,7 @@ def _fk_angular_velocity(t: np.ndarray, rot: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default="planar:uk,planar:ukp,planar:p,spatial:uk,spatial:ukp",
+    ap.add_argument("--cases", default="planar:uk,planar:ukp,planar:p,spatial:uk,spatial:ukp,spatial:p",
                     help="comma-separated kind:formulation pairs")
     args = ap.parse_args()
     print(f"rigid_cases, {RATE:g} Hz, {PPR}-line encoders; load {os.getloadavg()[0]:.2f}")

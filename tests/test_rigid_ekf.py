@@ -40,8 +40,10 @@ def _run(kind: str, form_name: str, duration: float, samples: int | None = None)
                             SimulationSettings(rate=rate, max_substep=1e-3, friction=False))
     if samples is not None:
         sim = _first(sim, samples)
+    # every formulation with one stabilisation, χ = ξω = φ = ω = rate/2 (the penalty's default ω = 10 closes a
+    # constraint error over ~50 samples: its posteriors' cables then sat 85 µm RMS off the platform, docs/your-robot.md)
     form = {"uk": UdwadiaKalaba(chi=rate / 2, phi=rate / 2), "ukp": UdwadiaKalabaPhohomsiri(chi=rate / 2, phi=rate / 2),
-            "p": Penalty()}[form_name]
+            "p": Penalty(xi=1.0, omega=rate / 2)}[form_name]
     n, s = robot.n, robot.s
     step = 2 * np.pi / (4 * PPR)
     tuning = rekf.RigidTuning(angle_var=np.full(n, step**2 / 12), torque_sigma=np.full(n, 0.01))
@@ -84,9 +86,7 @@ def _errors(robot, sim, X, P):
     return np.sqrt(np.mean(E**2, axis=0)), np.mean(np.abs(E) <= 2 * S, axis=0), d, 3 if robot.kind == "spatial" else 1
 
 
-@pytest.mark.parametrize("form", ["uk", "ukp", pytest.param("p", marks=pytest.mark.xfail(
-    strict=True, reason="issue 25 asks every formulation; the penalty one (α 1e7) on the planar platform at 500 Hz "
-    "measured position RMS 0.10 / 0.05 mm against the all-cable FK's 0.011, coverage 0.45-0.75"))])
+@pytest.mark.parametrize("form", ["uk", "ukp", "p"])
 def test_planar_platform_pose_is_estimated_with_honest_sigma(form):
     """A 1R2T platform on four cables, 1024-line encoders at 500 Hz: position and angle below the all-cable FK's
     error, velocities at their samples' times; σ covering 0.7-0.999 of the errors (the filter's velocity σ is
@@ -115,14 +115,18 @@ def test_spatial_frame_pose_and_twist_against_the_truth():
     assert np.all(cov >= 0.7) and np.all(scov >= 0.7), (cov, scov)
 
 
-def test_the_torque_gain_is_the_derivative_of_the_step():
-    """Γ = ∂x_{k+1}/∂τ against central differences of the step, at a state under non-zero torques."""
+def _moving_planar_state():
     robot = load_any_robot(ROBOTS / "planar4.toml")
     q, qd = rg.consistent_state(robot, rg.Pose(position=np.r_[robot.cables.home[:2] + 0.05, 0.0],
                                                orientation=np.array([0.1]), velocity=np.array([0.1, -0.05, 0.0])))
-    x, tau, dt = np.concatenate([qd, q]), np.array([-0.6, -0.5, -0.2, -0.4]), 2e-3
+    return robot, np.concatenate([qd, q]), np.array([-0.6, -0.5, -0.2, -0.4]), 2e-3
+
+
+def test_the_torque_gain_is_the_derivative_of_the_step():
+    """Γ = ∂x_{k+1}/∂τ against central differences of the step, at a state under non-zero torques."""
+    robot, x, tau, dt = _moving_planar_state()
     form = UdwadiaKalaba(chi=250.0, phi=250.0)
-    G = rekf.torque_gain(robot, form, x, tau, rekf.transition(robot, form, x, tau, dt)[1].qdd, dt)
+    G = rekf.linearised_step(robot, form, x, tau, dt)[2]
     h = 1e-4
     for i in range(robot.n):
         e = np.zeros(robot.n)
@@ -130,3 +134,20 @@ def test_the_torque_gain_is_the_derivative_of_the_step():
         step = [rekf.transition(robot, form, x, tau + sgn * e, dt)[0] for sgn in (1.0, -1.0)]
         fd = (step[0] - step[1]) / (2 * h)
         np.testing.assert_allclose(G[:, i], fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("form", [UdwadiaKalaba(chi=250.0, phi=250.0), UdwadiaKalabaPhohomsiri(chi=250.0, phi=250.0),
+                                  Penalty()])
+def test_the_batched_step_is_the_step_and_its_jacobian(form):
+    """The one batched evaluation of the dynamics gives the single-state step and, column by column, A = ∂x_{k+1}/∂x_k
+    against central differences of single-state steps (step 1e-6: truncation ~1e-12, round-off ~1e-10 of A)."""
+    robot, x, tau, dt = _moving_planar_state()
+    xn, A, _ = rekf.linearised_step(robot, form, x, tau, dt)
+    np.testing.assert_allclose(xn, rekf.transition(robot, form, x, tau, dt)[0], rtol=1e-14, atol=1e-15)
+    for j in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[j]))
+        e = np.zeros(x.size)
+        e[j] = h
+        hi, lo = (rekf.transition(robot, form, x + sgn * e, tau, dt)[0] for sgn in (1.0, -1.0))
+        fd = (hi - lo) / (2 * h)
+        np.testing.assert_allclose(A[:, j], fd, rtol=1e-4, atol=1e-6 * np.abs(A).max(), err_msg=f"column {j}")

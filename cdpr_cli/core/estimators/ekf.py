@@ -449,6 +449,9 @@ class Prediction(NamedTuple):
     P: np.ndarray
     A: np.ndarray | None
     cross: np.ndarray | None = None  # Cov(x⁻, x) when A does not give it (A P)
+    # (P⁻)⁺ when P⁻ is singular (a rigid platform's constraints leave it so along Φ's gradients): the smoother's gain
+    # multiplies by it in place of solving with P⁻
+    P_pinv: np.ndarray | None = None
 
     def cross_covariance(self, P_f: np.ndarray) -> np.ndarray:
         """Cov(x_k+1|k, x_k|k): ``cross``, or A P_k|k (Särkkä 2013, eq 8.6's P Aᵀ transposed)."""
@@ -916,9 +919,11 @@ def rts_step(x_f: np.ndarray, P_f: np.ndarray, pred: Prediction, x_s: np.ndarray
     """One backward step of the Rauch–Tung–Striebel smoother (Särkkä, *Bayesian Filtering and Smoothing*, eqs 8.6
     and 9.3 for the unscented one; the gain from :meth:`Prediction.cross_covariance`):
 
-    C = Cov(x_k, x_k+1|k) (P_k+1|k)⁻¹, x_k|N = x_k|k + C (x_k+1|N − x_k+1|k), P_k|N = P_k|k + C (P_k+1|N − P_k+1|k) Cᵀ.
+    C = Cov(x_k, x_k+1|k) (P_k+1|k)⁻¹, x_k|N = x_k|k + C (x_k+1|N − x_k+1|k), P_k|N = P_k|k + C (P_k+1|N − P_k+1|k) Cᵀ;
+    with :attr:`Prediction.P_pinv`, (P_k+1|k)⁺ in place of the inverse.
     """
-    Ct = np.linalg.solve(pred.P, pred.cross_covariance(P_f))  # Cᵀ (P⁻ symmetric)
+    cross = pred.cross_covariance(P_f)
+    Ct = np.linalg.solve(pred.P, cross) if pred.P_pinv is None else pred.P_pinv @ cross  # Cᵀ (P⁻ symmetric)
     x = x_f + Ct.T @ (x_s - pred.x)
     P = P_f + Ct.T @ (P_s - pred.P) @ Ct
     return x, 0.5 * (P + P.T)

@@ -6,15 +6,15 @@ State x = [q̇; q] (2s), q = [r; e; θ] (spatial) or [x; y; φ; θ] (planar), r 
 tuning) on the platform's model:
 
 * prediction, eq 33's forward Euler with the formulation's q̈ (:func:`cdpr_cli.core.mechanics.rigid.dynamics`) under
-held
-  torques, the exact Jacobian of that step (:func:`transition_jacobian`), and Q = Γ Σ_τ Γᵀ with
-  Γ = ∂x_{k+1}/∂τ = [Δt ∂q̈/∂τ; 0]: the motors' torque uncertainty through the dynamics, so it moves the platform
-  only as the cables let it;
+  held torques, the exact Jacobian of that step and Q = Γ Σ_τ Γᵀ with Γ = ∂x_{k+1}/∂τ = [Δt ∂q̈/∂τ; 0]
+  (:func:`linearised_step`, one batched evaluation of the dynamics): the motors' torque uncertainty through the
+  dynamics, so it moves the platform only as the cables let it;
 * correction by the measured motors' angles (H selects θ_i), Joseph form. The constraints are kept by the
   formulation's own stabilisation, not by pseudo-measurements: the point-mass filter's tight Φ(q) = 0 rows made
   this one diverge within 0.5 s on the planar robot (NIS 10⁴), a linearised Φ of a turning platform being too
   crude at 1e-14 m⁴;
-* the RTS smoother on the stored predictions (Rauch, Tung & Striebel 1965).
+* the RTS smoother on the stored predictions (Rauch, Tung & Striebel 1965), the point-mass filter's step
+  (:func:`cdpr_cli.core.estimators.ekf.rts_step`) with the pseudo-inverse of P⁻.
 
 The pose of the platform frame and its σ come from :func:`pose_of_state` and its Jacobian: orientation σ in the
 tangent space (a world rotation vector, 3 dof; planar: φ).
@@ -26,7 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cdpr_cli.core.estimators import ekf
 from cdpr_cli.core.mechanics import rigid as rg
+
+JACOBIAN_STEP = 1e-7  # the differences' relative step: ~1e-7 of A, far below what the covariance needs
 
 
 @dataclass(frozen=True)
@@ -52,29 +55,44 @@ class RigidEstimate:
 
 def _forces(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = robot.s
-    qd, q = x[:s], x[s:2 * s]
+    qd, q = x[..., :s], x[..., s:2 * s]
     return qd, q, rg.generalized_forces(robot, q, qd, tau)
 
 
 def transition(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, dt: float):
-    """Eq 33: x → [q̇ + Δt q̈; q + Δt q̇] under held torques ``tau``, and the formulation's Dynamics at x."""
+    """Eq 33: x → [q̇ + Δt q̈; q + Δt q̇] under held torques ``tau``, and the formulation's Dynamics at x (states
+    (..., 2s): a batch in one call)."""
     qd, q, f = _forces(robot, x, tau)
     dyn = rg.dynamics(form, robot, q, qd, f)
-    return np.concatenate([qd + dt * dyn.qdd, q + dt * qd]), dyn
+    return np.concatenate([qd + dt * dyn.qdd, q + dt * qd], axis=-1), dyn
 
 
-def torque_gain(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, qdd: np.ndarray, dt: float
-                ) -> np.ndarray:
-    """Γ = ∂x_{k+1}/∂τ (2s × n): Δt ∂q̈/∂τ on the velocities, 0 on the positions; ``qdd`` is q̈ at x under ``tau``
-    (q̈ is affine in the forces, so one unit difference a motor from there is exact)."""
-    s, n = robot.s, robot.n
-    qd, q, f = _forces(robot, x, tau)
-    out = np.zeros((2 * s, n))
-    for i in range(n):
-        g = f.copy()
-        g[s - n + i] += 1.0
-        out[:s, i] = dt * (rg.dynamics(form, robot, q, qd, g).qdd - qdd)
-    return out
+def linearised_step(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, dt: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`transition`'s x_{k+1} at x, its Jacobian A = ∂x_{k+1}/∂x_k and Γ = ∂x_{k+1}/∂τ (2s × n), from one
+    batched evaluation of the dynamics at x, at x + h_j e_j (every coordinate j) and under f + e_i (every motor i).
+
+    A = [[I + Δt ∂q̈/∂q̇, Δt ∂q̈/∂q], [Δt I, I]] with ∂q̈/∂x by forward differences, h_j = 1e-7 max(1, |x_j|)
+    (:data:`JACOBIAN_STEP`). It carries ∂q̈/∂q (the constraints' stabilisation, gravity through the geometry),
+    through which the angles inform the platform's coordinates; eq 35's A_vv alone leaves P of r and e at its prior.
+    Γ = [Δt ∂q̈/∂τ; 0]: q̈ is affine in the forces, so one unit difference a motor is exact."""
+    s, n, ns = robot.s, robot.n, x.size
+    h = JACOBIAN_STEP * np.maximum(1.0, np.abs(x))
+    X = np.repeat(x[None], 1 + ns + n, axis=0)
+    j = np.arange(ns)
+    X[1 + j, j] += h
+    qd, q, f = _forces(robot, X, tau)
+    i = np.arange(n)
+    f[1 + ns + i, s - n + i] += 1.0
+    qdd = rg.dynamics(form, robot, q, qd, f).qdd
+    vel = qd[:1 + ns] + dt * qdd[:1 + ns]
+    A = np.zeros((ns, ns))
+    A[:s] = ((vel[1:] - vel[0]) / h[:, None]).T
+    A[s:, :s] = dt * np.eye(s)
+    A[s:, s:] = np.eye(s)
+    G = np.zeros((ns, n))
+    G[:s] = (dt * (qdd[1 + ns:] - qdd[0])).T
+    return np.concatenate([vel[0], q[0] + dt * qd[0]]), A, G
 
 
 def _joseph(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray):
@@ -85,22 +103,10 @@ def _joseph(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.nd
     return x + K @ r, IKH @ P @ IKH.T + K @ R @ K.T, float(r @ np.linalg.solve(S, r))
 
 
-def transition_jacobian(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, dt: float,
-                        x_next: np.ndarray) -> np.ndarray:
-    """A = ∂x_{k+1}/∂x_k of :func:`transition` (``x_next`` its value at x), the input held: [[I + Δt ∂q̈/∂q̇,
-    Δt ∂q̈/∂q], [Δt I, I]] with ∂q̈/∂x by forward differences (relative step 1e-7: ~1e-7 of A, far below what the
-    covariance needs). It carries ∂q̈/∂q (the constraints' stabilisation, gravity through the geometry), through
-    which the angles inform the platform's coordinates; eq 35's A_vv alone leaves P of r and e at its prior."""
-    s = robot.s
-    A = np.zeros((x.size, x.size))
-    A[s:, :s] = dt * np.eye(s)
-    A[s:, s:] = np.eye(s)
-    for j in range(x.size):
-        h = 1e-7 * max(1.0, abs(x[j]))
-        e = np.zeros(x.size)
-        e[j] = h
-        A[:s, j] = (transition(robot, form, x + e, tau, dt)[0][:s] - x_next[:s]) / h
-    return A
+def _gain_pinv(P: np.ndarray) -> np.ndarray:
+    """(P⁻)⁺ of each predicted covariance (N, 2s, 2s) for the smoother's gain: the constraints' stabilisation leaves
+    P⁻ singular along Φ's gradients."""
+    return np.linalg.pinv(P, rcond=1e-12, hermitian=True)
 
 
 def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: np.ndarray, tau: np.ndarray,
@@ -120,10 +126,8 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     X[0], PP[0] = x, P
     for k in range(1, N):
         dt = float(t[k] - t[k - 1])
-        xn, dyn = transition(robot, form, x, tau[k - 1], dt)
-        A = transition_jacobian(robot, form, x, tau[k - 1], dt, xn)
-        G = torque_gain(robot, form, x, tau[k - 1], dyn.qdd, dt)
-        x, P = xn, A @ P @ A.T + G @ St @ G.T
+        x, A, G = linearised_step(robot, form, x, tau[k - 1], dt)
+        P = A @ P @ A.T + G @ St @ G.T
         if smooth:
             Xp[k], Pp[k], Ad[k] = x, P, A
         z = theta[k, sel]
@@ -134,12 +138,11 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         X[k], PP[k] = x, P
     if not smooth:
         return RigidEstimate(t, X, PP, nis)
+    pinv = _gain_pinv(Pp[1:]) if N > 1 else Pp[1:]
     Xs, Ps = X.copy(), PP.copy()
     for k in range(N - 2, -1, -1):
-        # C = P_k A_{k+1}ᵀ (P⁻_{k+1})⁺: the constraints' stabilisation leaves P⁻ singular along Φ's directions
-        C = PP[k] @ Ad[k + 1].T @ np.linalg.pinv(Pp[k + 1], rcond=1e-12, hermitian=True)
-        Xs[k] = X[k] + C @ (Xs[k + 1] - Xp[k + 1])
-        Ps[k] = PP[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
+        pred = ekf.Prediction(Xp[k + 1], Pp[k + 1], Ad[k + 1], P_pinv=pinv[k])
+        Xs[k], Ps[k] = ekf.rts_step(X[k], PP[k], pred, Xs[k + 1], Ps[k + 1])
     return RigidEstimate(t, X, PP, nis, Xs, Ps)
 
 
@@ -186,9 +189,8 @@ def at_sample_times(robot: rg.RigidRobot, form, t: np.ndarray, X: np.ndarray, ta
     dts = np.diff(t)
     h = np.append(dts, dts[-1:]) if dts.size else np.zeros(1)
     out = X.copy()
-    for k in range(X.shape[0]):
-        qd, q, f = _forces(robot, X[k], tau[k])
-        out[k, :s] = qd - 0.5 * h[k] * rg.dynamics(form, robot, q, qd, f).qdd
+    qd, q, f = _forces(robot, X, tau)
+    out[:, :s] = qd - 0.5 * h[:, None] * rg.dynamics(form, robot, q, qd, f).qdd
     return out
 
 

@@ -52,9 +52,14 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def g_matrix(e: np.ndarray) -> np.ndarray:
-    """G(e) = [−ε, −ε̃ + e0 I] (3 × 4): body angular velocity ω' = 2 G ė."""
-    e0, eps = e[0], e[1:]
-    return np.column_stack([-eps, -skew(eps) + e0 * np.eye(3)])
+    """G(e) = [−ε, −ε̃ + e0 I] (..., 3, 4) of Euler parameters e (..., 4): body angular velocity ω' = 2 G ė."""
+    e0, x, y, z = (e[..., k] for k in range(4))
+    out = np.empty(e.shape[:-1] + (3, 4))
+    out[..., :, 0] = -e[..., 1:]
+    out[..., 0, 1:] = np.stack([e0, z, -y], axis=-1)
+    out[..., 1, 1:] = np.stack([-z, e0, x], axis=-1)
+    out[..., 2, 1:] = np.stack([y, -x, e0], axis=-1)
+    return out
 
 
 def e_matrix(e: np.ndarray) -> np.ndarray:
@@ -82,23 +87,26 @@ def quaternion_of(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_derivative(e: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """∂(A(e) b)/∂e (..., 3, 4) = 2[e0 b + ε × b, (εᵀb) I + ε bᵀ − b εᵀ − e0 b̃] for points b (..., 3); linear in e,
-    and A b = ½ (∂(A b)/∂e) e."""
-    e0, eps = e[0], e[1:]
+    """∂(A(e) b)/∂e (..., 3, 4) = 2[e0 b + ε × b, (εᵀb) I + ε bᵀ − b εᵀ − e0 b̃] for points b (..., 3) and Euler
+    parameters e (..., 4), broadcast against each other; linear in e, and A b = ½ (∂(A b)/∂e) e."""
+    e = np.asarray(e, float)
     b = np.asarray(b, float)
-    out = np.empty(b.shape[:-1] + (3, 4))
+    e0, eps = e[..., 0, None], e[..., 1:]
+    ex, ey, ez = e[..., 1], e[..., 2], e[..., 3]
+    e0s = e[..., 0]
+    out = np.empty(np.broadcast_shapes(e.shape[:-1], b.shape[:-1]) + (3, 4))
     out[..., 0] = e0 * b + np.cross(eps, b)
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    eb = b @ eps
+    eb = ex * bx + ey * by + ez * bz
     # (εᵀb) I + ε bᵀ − b εᵀ − e0 b̃, row by row
     out[..., 0, 1] = eb
-    out[..., 0, 2] = eps[0] * by - bx * eps[1] + e0 * bz
-    out[..., 0, 3] = eps[0] * bz - bx * eps[2] - e0 * by
-    out[..., 1, 1] = eps[1] * bx - by * eps[0] - e0 * bz
+    out[..., 0, 2] = ex * by - bx * ey + e0s * bz
+    out[..., 0, 3] = ex * bz - bx * ez - e0s * by
+    out[..., 1, 1] = ey * bx - by * ex - e0s * bz
     out[..., 1, 2] = eb
-    out[..., 1, 3] = eps[1] * bz - by * eps[2] + e0 * bx
-    out[..., 2, 1] = eps[2] * bx - bz * eps[0] + e0 * by
-    out[..., 2, 2] = eps[2] * by - bz * eps[1] - e0 * bx
+    out[..., 1, 3] = ey * bz - by * ez + e0s * bx
+    out[..., 2, 1] = ez * bx - bz * ex + e0s * by
+    out[..., 2, 2] = ez * by - bz * ey - e0s * bx
     out[..., 2, 3] = eb
     return 2.0 * out
 
@@ -263,33 +271,41 @@ class RigidRobot:
 
 
 def split(robot: RigidRobot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """q → (r, rotation coordinates (e or [φ]), θ)."""
+    """q (..., s) → (r, rotation coordinates (e or [φ]), θ), each (..., ·)."""
     d, k = robot.platform.dim, robot.platform.n_rot
-    return q[:d], q[d : d + k], q[d + k :]
+    return q[..., :d], q[..., d : d + k], q[..., d + k :]
 
 
-def _planar_rotation(phi_: float) -> np.ndarray:
+def _planar_rotation(phi_) -> np.ndarray:
+    """R(φ) (..., 2, 2) of angles φ (...)."""
     c, s_ = np.cos(phi_), np.sin(phi_)
-    return np.array([[c, -s_], [s_, c]])
+    return np.stack([np.stack([c, -s_], axis=-1), np.stack([s_, c], axis=-1)], axis=-2)
+
+
+def _mv(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A v over leading axes: matrices (..., m, k) times vectors (..., k) → (..., m)."""
+    return (A @ v[..., None])[..., 0]
 
 
 def _levers(robot: RigidRobot, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World lever arms s_i = A b_i (n, dim) and their gradients ∂s_i/∂(rotation coordinates) (n, dim, n_rot)."""
+    """World lever arms s_i = A b_i (..., n, dim) and their gradients ∂s_i/∂(rotation coordinates)
+    (..., n, dim, n_rot) at rotation coordinates (..., n_rot)."""
     b = robot.platform.lever
     if robot.kind == "spatial":
-        Jr = rotation_derivative(rot, b)
-        return 0.5 * Jr @ rot, Jr
-    R = _planar_rotation(rot[0])
-    s_ = b @ R.T
-    return s_, np.stack([-s_[:, 1], s_[:, 0]], axis=1)[:, :, None]  # ∂(R b)/∂φ = S R b, S = [[0, −1], [1, 0]]
+        Jr = rotation_derivative(rot[..., None, :], b)
+        return 0.5 * _mv(Jr, rot[..., None, :]), Jr
+    R = _planar_rotation(rot[..., 0])
+    s_ = b @ np.swapaxes(R, -1, -2)
+    # ∂(R b)/∂φ = S R b, S = [[0, −1], [1, 0]]
+    return s_, np.stack([-s_[..., 1], s_[..., 0]], axis=-1)[..., None]
 
 
 def _levers_dot(robot: RigidRobot, rot: np.ndarray, rotd: np.ndarray) -> np.ndarray:
-    """d/dt ∂s_i/∂(rotation coordinates) (n, dim, n_rot): ∂(A b)/∂e at ė (linear in e); −R b φ̇ (planar)."""
+    """d/dt ∂s_i/∂(rotation coordinates) (..., n, dim, n_rot): ∂(A b)/∂e at ė (linear in e); −R b φ̇ (planar)."""
     b = robot.platform.lever
     if robot.kind == "spatial":
-        return rotation_derivative(rotd, b)
-    return -(b @ _planar_rotation(rot[0]).T)[:, :, None] * rotd[0]
+        return rotation_derivative(rotd[..., None, :], b)
+    return -(b @ np.swapaxes(_planar_rotation(rot[..., 0]), -1, -2))[..., None] * rotd[..., None, None, :]
 
 
 def cable_lengths(robot: RigidRobot, theta: np.ndarray) -> np.ndarray:
@@ -298,73 +314,78 @@ def cable_lengths(robot: RigidRobot, theta: np.ndarray) -> np.ndarray:
 
 
 def phi(robot: RigidRobot, q: np.ndarray) -> np.ndarray:
-    """Φ (n_constraints,): ‖r + A b_i − a_i‖² − l_i² (m²), then ½(eᵀe − 1) on a spatial platform."""
+    """Φ (..., n_constraints) at q (..., s): ‖r + A b_i − a_i‖² − l_i² (m²), then ½(eᵀe − 1) on a spatial
+    platform."""
     r, rot, theta = split(robot, q)
     s_, _ = _levers(robot, rot)
-    d = r + s_ - robot.exits
+    d = r[..., None, :] + s_ - robot.exits
     l = cable_lengths(robot, theta)
-    out = np.einsum("ij,ij->i", d, d) - l * l
-    return np.append(out, 0.5 * (rot @ rot - 1.0)) if robot.kind == "spatial" else out
+    out = np.einsum("...ij,...ij->...i", d, d) - l * l
+    if robot.kind != "spatial":
+        return out
+    return np.concatenate([out, 0.5 * (np.einsum("...i,...i->...", rot, rot) - 1.0)[..., None]], axis=-1)
 
 
 def phi_q(robot: RigidRobot, q: np.ndarray) -> np.ndarray:
-    """Φ_q (n_constraints, s): cable row i = 2[d_iᵀ, d_iᵀ ∂s_i/∂e, 0…, −ρ_i l_i, …0]; the normalisation row
-    [0, eᵀ, 0]."""
+    """Φ_q (..., n_constraints, s) at q (..., s): cable row i = 2[d_iᵀ, d_iᵀ ∂s_i/∂e, 0…, −ρ_i l_i, …0]; the
+    normalisation row [0, eᵀ, 0]."""
     r, rot, theta = split(robot, q)
     s_, Jr = _levers(robot, rot)
-    d = r + s_ - robot.exits
+    d = r[..., None, :] + s_ - robot.exits
     n, dim, k = robot.n, robot.platform.dim, robot.platform.n_rot
-    out = np.zeros((robot.n_constraints, robot.s))
-    out[:n, :dim] = 2.0 * d
-    out[:n, dim : dim + k] = 2.0 * np.einsum("ij,ijk->ik", d, Jr)
+    out = np.zeros(q.shape[:-1] + (robot.n_constraints, robot.s))
+    out[..., :n, :dim] = 2.0 * d
+    out[..., :n, dim : dim + k] = 2.0 * np.einsum("...ij,...ijk->...ik", d, Jr)
     rho = robot.cables.winch_radius
-    out[np.arange(n), dim + k + np.arange(n)] = -2.0 * rho * cable_lengths(robot, theta)
+    out[..., np.arange(n), dim + k + np.arange(n)] = -2.0 * rho * cable_lengths(robot, theta)
     if robot.kind == "spatial":
-        out[n, dim : dim + k] = rot
+        out[..., n, dim : dim + k] = rot
     return out
 
 
 def phi_q_dot(robot: RigidRobot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """Φ̇_q = d/dt Φ_q (n_constraints, s): row i = 2[ḋ_iᵀ, ḋ_iᵀ ∂s_i/∂e + d_iᵀ (∂s_i/∂e)˙, 0…, −ρ_i² θ̇_i, …0] with
-    ḋ_i = ṙ + (∂s_i/∂e) ė; the normalisation row [0, ėᵀ, 0]. Φ̈ = Φ_q q̈ + Φ̇_q q̇."""
+    """Φ̇_q = d/dt Φ_q (..., n_constraints, s): row i = 2[ḋ_iᵀ, ḋ_iᵀ ∂s_i/∂e + d_iᵀ (∂s_i/∂e)˙, 0…, −ρ_i² θ̇_i, …0]
+    with ḋ_i = ṙ + (∂s_i/∂e) ė; the normalisation row [0, ėᵀ, 0]. Φ̈ = Φ_q q̈ + Φ̇_q q̇."""
     r, rot, _ = split(robot, q)
     rd, rotd, thetad = split(robot, qd)
     s_, Jr = _levers(robot, rot)
     Jrd = _levers_dot(robot, rot, rotd)
-    d = r + s_ - robot.exits
-    dd = rd + Jr @ rotd
+    d = r[..., None, :] + s_ - robot.exits
+    dd = rd[..., None, :] + _mv(Jr, rotd[..., None, :])
     n, dim, k = robot.n, robot.platform.dim, robot.platform.n_rot
-    out = np.zeros((robot.n_constraints, robot.s))
-    out[:n, :dim] = 2.0 * dd
-    out[:n, dim : dim + k] = 2.0 * (np.einsum("ij,ijk->ik", dd, Jr) + np.einsum("ij,ijk->ik", d, Jrd))
-    out[np.arange(n), dim + k + np.arange(n)] = -2.0 * robot.cables.winch_radius**2 * thetad
+    out = np.zeros(q.shape[:-1] + (robot.n_constraints, robot.s))
+    out[..., :n, :dim] = 2.0 * dd
+    out[..., :n, dim : dim + k] = 2.0 * (np.einsum("...ij,...ijk->...ik", dd, Jr)
+                                         + np.einsum("...ij,...ijk->...ik", d, Jrd))
+    out[..., np.arange(n), dim + k + np.arange(n)] = -2.0 * robot.cables.winch_radius**2 * thetad
     if robot.kind == "spatial":
-        out[n, dim : dim + k] = rotd
+        out[..., n, dim : dim + k] = rotd
     return out
 
 
 def mass_matrix(robot: RigidRobot, q: np.ndarray) -> np.ndarray:
-    """M(q) (s × s): blockdiag(m I₃, 4 GᵀJ'G, J_m) (spatial, singular) or diag(m, m, I_z, J_m) (planar)."""
+    """M(q) (..., s, s) at q (..., s): blockdiag(m I₃, 4 GᵀJ'G, J_m) (spatial, singular) or diag(m, m, I_z, J_m)
+    (planar)."""
     _, rot, _ = split(robot, q)
     p = robot.platform
     dim, k = p.dim, p.n_rot
-    M = np.zeros((robot.s, robot.s))
-    M[np.arange(dim), np.arange(dim)] = p.mass
+    M = np.zeros(q.shape[:-1] + (robot.s, robot.s))
+    M[..., np.arange(dim), np.arange(dim)] = p.mass
     if robot.kind == "spatial":
         G = g_matrix(rot)
-        M[dim : dim + k, dim : dim + k] = 4.0 * G.T @ p.inertia @ G
+        M[..., dim : dim + k, dim : dim + k] = 4.0 * np.swapaxes(G, -1, -2) @ p.inertia @ G
     else:
-        M[dim, dim] = p.inertia[0, 0]
+        M[..., dim, dim] = p.inertia[0, 0]
     i = np.arange(dim + k, robot.s)
-    M[i, i] = robot.cables.motor_inertia
+    M[..., i, i] = robot.cables.motor_inertia
     return M
 
 
 def generalized_forces(robot: RigidRobot, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                        force: np.ndarray | None = None, torque: np.ndarray | None = None) -> np.ndarray:
-    """f (s,): gravity on the centre of mass, the quadratic-velocity term 8 ĠᵀJ'Ġ e (spatial), motor torques
-    ``tau`` (n,) less viscous friction c θ̇, and an optional external ``force`` (world, on the centre of mass)
-    and ``torque`` (spatial: body frame, entering as 2 Gᵀ n'; planar: about z).
+    """f (..., s) at (q, q̇) (..., s): gravity on the centre of mass, the quadratic-velocity term 8 ĠᵀJ'Ġ e
+    (spatial), motor torques ``tau`` (..., n) less viscous friction c θ̇, and an optional external ``force`` (world,
+    on the centre of mass) and ``torque`` (spatial: body frame, entering as 2 Gᵀ n'; planar: about z).
 
     ``tau`` is the net motor torque: Coulomb friction, when modelled, is subtracted by the caller (as
     :func:`cdpr_cli.core.mechanics.model.generalized_forces`). Cable forces need no term: Φ_qᵀλ gives them.
@@ -373,24 +394,25 @@ def generalized_forces(robot: RigidRobot, q: np.ndarray, qd: np.ndarray, tau: np
     _, rotd, thetad = split(robot, qd)
     p = robot.platform
     dim, k = p.dim, p.n_rot
-    f = np.zeros(robot.s)
-    f[:dim] = p.mass * robot.gravity_vector
+    f = np.zeros(np.broadcast_shapes(q.shape, qd.shape))
+    f[..., :dim] = p.mass * robot.gravity_vector
     if force is not None:
-        f[:dim] += force
+        f[..., :dim] += force
     if robot.kind == "spatial":
         Gd = g_matrix(rotd)
-        f[dim : dim + k] = 8.0 * Gd.T @ (p.inertia @ (Gd @ rot))
+        f[..., dim : dim + k] = 8.0 * _mv(np.swapaxes(Gd, -1, -2), _mv(p.inertia, _mv(Gd, rot)))
         if torque is not None:
-            f[dim : dim + k] += 2.0 * g_matrix(rot).T @ torque
+            f[..., dim : dim + k] += 2.0 * _mv(np.swapaxes(g_matrix(rot), -1, -2), np.asarray(torque, float))
     elif torque is not None:
-        f[dim] += float(np.asarray(torque).reshape(-1)[-1])
-    f[dim + k :] = tau - robot.cables.viscous_friction * thetad
+        t_ = np.asarray(torque, float)
+        f[..., dim] += t_.reshape(-1)[-1] if t_.ndim <= 1 else t_[..., -1]
+    f[..., dim + k :] = tau - robot.cables.viscous_friction * thetad
     return f
 
 
 def tensions(robot: RigidRobot, q: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """Cable tensions T_i = 2 l_i λ_i (N) from the cable multipliers (the first n of λ)."""
-    return 2.0 * cable_lengths(robot, split(robot, q)[2]) * lam[: robot.n]
+    return 2.0 * cable_lengths(robot, split(robot, q)[2]) * lam[..., : robot.n]
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -457,46 +479,71 @@ def _kinematics(robot: RigidRobot, q: np.ndarray, qd: np.ndarray):
     return mass_matrix(robot, q), phi_q(robot, q), phi_q_dot(robot, q, qd), phi(robot, q)
 
 
+def _t(A: np.ndarray) -> np.ndarray:
+    """Aᵀ of each matrix of a stack (..., m, k)."""
+    return np.swapaxes(A, -1, -2)
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A⁻¹ b over leading axes for vectors b (..., m) (numpy's solve reads a stacked b as matrices)."""
+    return np.linalg.solve(A, b[..., None])[..., 0]
+
+
+def _gen_inverse(form, B: np.ndarray) -> np.ndarray:
+    """The formulation's B⁺ of each matrix of a stack B (..., m, s) → (..., s, m): Udwadia–Kalaba's SVD
+    pseudo-inverse takes a stack whole; Udwadia–Kalaba–Phohomsiri's null-space basis is each matrix's own."""
+    if B.ndim == 2 or type(form) is UdwadiaKalaba:
+        return form.gen_inverse(B)
+    flat = B.reshape((-1,) + B.shape[-2:])
+    return np.stack([form.gen_inverse(b) for b in flat]).reshape(B.shape[:-2] + B.shape[:-3:-1])
+
+
 def _uk_family(form: UdwadiaKalaba, K: np.ndarray, M, A, Ad, Phi, qd, f) -> Dynamics:
     """Eq 18 / eq 20 (ERRATA 3–6) on the augmented system (M + AᵀKA) q̈ + Aᵀλ = f + AᵀK b, b = −(Φ̇_q + 2χΦ_q) q̇ − φ²Φ
     the stabilised acceleration constraint; with M + AᵀKA = L Lᵀ, B = A L^{−T}, q̈ = L^{−T}(g + B⁺(b − B g)),
-    g = L⁻¹ f̂, λ = −(B⁺)ᵀ B⁺(b − B g), A_vv = −L^{−T} B⁺ (Φ̇_q + 2χΦ_q). B⁺ is the formulation's own (SVD or N Bᵀ)."""
+    g = L⁻¹ f̂, λ = −(B⁺)ᵀ B⁺(b − B g), A_vv = −L^{−T} B⁺ (Φ̇_q + 2χΦ_q). B⁺ is the formulation's own (SVD or N Bᵀ).
+    Every array may carry the same leading axes (a batch of states)."""
     c1, c2, _ = form.coefficients()
     D = Ad + c1 * A
-    b = -(D @ qd) - c2 * Phi
-    L = np.linalg.cholesky(M + (A.T * K) @ A)
-    B = np.linalg.solve(L, A.T).T
-    g = np.linalg.solve(L, f + A.T @ (K * b))
-    Bp = form.gen_inverse(B)
-    y = Bp @ (b - B @ g)
-    qdd = np.linalg.solve(L.T, g + y)
-    return Dynamics(qdd, -(Bp.T @ y), -np.linalg.solve(L.T, Bp @ D))
+    b = -_mv(D, qd) - c2 * Phi
+    L = np.linalg.cholesky(M + (_t(A) * K[..., None, :]) @ A)
+    B = _t(np.linalg.solve(L, _t(A)))
+    g = _solve(L, f + _mv(_t(A), K * b))
+    Bp = _gen_inverse(form, B)
+    y = _mv(Bp, b - _mv(B, g))
+    Lt = _t(L)
+    qdd = _solve(Lt, g + y)
+    return Dynamics(qdd, -_mv(_t(Bp), y), -np.linalg.solve(Lt, Bp @ D))
 
 
 def _penalty(form: Penalty, K: np.ndarray, M, A, Ad, Phi, qd, f) -> Dynamics:
     """Eq 10, (M + αΦ_qᵀΦ_q) q̈ = f − αΦ_qᵀ c, c = (Φ̇_q + 2ξωΦ_q) q̇ + ω²Φ, with M + αAᵀA = M̃ + AᵀΛA, M̃ = M + AᵀKA = L Lᵀ,
     Λ = α − K: push-through form with B = A L^{−T}, R = Λ⁻¹ + BBᵀ, u = R⁻¹(B g + αΛ⁻¹ c), q̈ = L^{−T}(g − Bᵀ u),
     λ = α(Φ_q q̈ + c) = α(1 − αΛ⁻¹) c + αΛ⁻¹ u, A_vv = −L^{−T} Bᵀ R⁻¹ αΛ⁻¹ (Φ̇_q + 2ξωΦ_q).
-    K = 0 is the point-mass algebra of :class:`~cdpr_cli.core.mechanics.formulations.Penalty`."""
+    K = 0 is the point-mass algebra of :class:`~cdpr_cli.core.mechanics.formulations.Penalty`. Every array may carry
+    the same leading axes."""
     c1, c2, alpha = form.coefficients()
     D = Ad + c1 * A
-    c = D @ qd + c2 * Phi
+    c = _mv(D, qd) + c2 * Phi
     lam_ = alpha - K
-    L = np.linalg.cholesky(M + (A.T * K) @ A)
-    B = np.linalg.solve(L, A.T).T
-    g = np.linalg.solve(L, f)
-    R = np.diag(1.0 / lam_) + B @ B.T
+    L = np.linalg.cholesky(M + (_t(A) * K[..., None, :]) @ A)
+    B = _t(np.linalg.solve(L, _t(A)))
+    g = _solve(L, f)
+    R = np.eye(K.shape[-1]) * (1.0 / lam_)[..., None, :] + B @ _t(B)
     w = alpha / lam_
-    u = np.linalg.solve(R, B @ g + w * c)
-    qdd = np.linalg.solve(L.T, g - B.T @ u)
+    u = _solve(R, _mv(B, g) + w * c)
+    Lt = _t(L)
+    qdd = _solve(Lt, g - _mv(_t(B), u))
     lam = alpha * (1.0 - w) * c + w * u
-    A_vv = -np.linalg.solve(L.T, B.T @ np.linalg.solve(R, w[:, None] * D))
+    A_vv = -np.linalg.solve(Lt, _t(B) @ np.linalg.solve(R, w[..., :, None] * D))
     return Dynamics(qdd, lam, A_vv)
 
 
-def ukp_weight(M: np.ndarray, A: np.ndarray) -> float:
-    """The weight w of Udwadia–Phohomsiri's M + w AᵀA: tr M / tr AᵀA, so neither term swamps the other."""
-    return float(np.trace(M) / max(np.einsum("ij,ij->", A, A), np.finfo(float).tiny))
+def ukp_weight(M: np.ndarray, A: np.ndarray):
+    """The weight w of Udwadia–Phohomsiri's M + w AᵀA: tr M / tr AᵀA, so neither term swamps the other (a float, or
+    one per matrix of stacks M (..., s, s), A (..., m, s))."""
+    w = np.trace(M, axis1=-2, axis2=-1) / np.maximum(np.einsum("...ij,...ij->...", A, A), np.finfo(float).tiny)
+    return float(w) if np.ndim(w) == 0 else w
 
 
 def dynamics(form, robot: RigidRobot, q: np.ndarray, qd: np.ndarray, f: np.ndarray) -> Dynamics:
@@ -504,11 +551,13 @@ def dynamics(form, robot: RigidRobot, q: np.ndarray, qd: np.ndarray, f: np.ndarr
     :class:`~cdpr_cli.core.mechanics.formulations.Penalty`,
     :class:`~cdpr_cli.core.mechanics.formulations.UdwadiaKalaba`,
     :class:`~cdpr_cli.core.mechanics.formulations.UdwadiaKalabaPhohomsiri` (the module docstring gives the
-    augmentations)."""
+    augmentations). States (q, q̇, f) (..., s) with leading axes give every result with those axes: a batch of states
+    in one call (the filter's difference Jacobian)."""
     M, A, Ad, Phi = _kinematics(robot, q, qd)
-    K = np.zeros(robot.n_constraints)
+    nc = robot.n_constraints
+    K = np.zeros(nc)
     if isinstance(form, UdwadiaKalabaPhohomsiri):
-        return _uk_family(form, np.full(robot.n_constraints, ukp_weight(M, A)), M, A, Ad, Phi, qd, f)
+        return _uk_family(form, np.asarray(ukp_weight(M, A))[..., None] * np.ones(nc), M, A, Ad, Phi, qd, f)
     if robot.kind == "spatial":
         K[-1] = robot.augmentation()
     if isinstance(form, UdwadiaKalaba):
