@@ -6,8 +6,8 @@ On one of rigid_cases.py's logs: (1) the linearisation alone (x_{k+1}, A and Γ)
 reference (one `transition` per state column, 2s + 1 calls, and one dynamics call per motor, as the filter did up to
 2026-12-24) against :func:`rigid_ekf.linearised_step` (one batched call), and how far their A and Γ differ; (2) the
 whole filter and filter + RTS smoother, each way (the reference swapped in for the run), CPU ms a step, and how
-far the estimates differ; (3) the smoother's pseudo-inverses of P⁻, one call a step against one batched call.
-CPU time (process_time), the best of ``--repeat``.
+far the estimates differ; (3) the smoother's pseudo-inverses of P⁻ (the filter's posteriors P standing in), one call
+a step against one batched call. CPU time (process_time), the best of ``--repeat``.
 """
 
 from __future__ import annotations
@@ -135,8 +135,8 @@ def main() -> None:
               "largest")
 
     P = est.P[1:]
-    t1, _ = best(lambda: [np.linalg.pinv(p, rcond=1e-12, hermitian=True) for p in P], args.repeat)
-    t2, _ = best(lambda: np.linalg.pinv(P, rcond=1e-12, hermitian=True), args.repeat)
+    t1, _ = best(lambda: [rekf._gain_pinv(p) for p in P], args.repeat)
+    t2, _ = best(lambda: rekf._gain_pinv(P), args.repeat)
     print(f"  the smoother's (P⁻)⁺: one call a step {t1 * 1e6 / P.shape[0]:.0f} µs, batched "
           f"{t2 * 1e6 / P.shape[0]:.0f} µs a step")
 

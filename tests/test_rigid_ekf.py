@@ -57,6 +57,7 @@ def _run(kind: str, form_name: str, duration: float, samples: int | None = None)
     out = {}
     for name, X, P in (("filter", est.x, est.P), ("smoother", est.x_smooth, est.P_smooth)):
         out[name] = _errors(robot, sim, rekf.at_sample_times(robot, form, sim.t, X, sim.torque), P)
+    out["smoothed_min_variance"] = float(np.diagonal(est.P_smooth, axis1=1, axis2=2).min())
     d = robot.platform.dim
     out["fk"] = (np.sqrt(np.mean((fk.position - sim.position[:, :d])[SKIP:] ** 2, axis=0)),
                  np.sqrt(np.mean(rg.rotation_error(fk.rotation, _truth_rot(robot, sim))[SKIP:] ** 2, axis=0)))
@@ -90,7 +91,8 @@ def _errors(robot, sim, X, P):
 def test_planar_platform_pose_is_estimated_with_honest_sigma(form):
     """A 1R2T platform on four cables, 1024-line encoders at 500 Hz: position and angle below the all-cable FK's
     error, velocities at their samples' times; σ covering 0.7-0.999 of the errors (the filter's velocity σ is
-    conservative: up to 1.0), the smoother better than the filter on every axis."""
+    conservative: up to 1.0), the smoother better than the filter on every axis, no smoothed variance negative (the
+    smoother's pseudo-inverse of P⁻ cut at 1e-12 of its largest eigenvalue left round-off ones)."""
     robot, out = _run("planar", form, 1.0)
     rms, cov, d, r = out["filter"]
     fk_p, fk_r = out["fk"]
@@ -100,6 +102,7 @@ def test_planar_platform_pose_is_estimated_with_honest_sigma(form):
     srms, scov, _, _ = out["smoother"]
     assert np.all(srms < rms), (srms, rms)
     assert np.all(scov >= 0.7), scov
+    assert out["smoothed_min_variance"] >= 0.0, out["smoothed_min_variance"]
 
 
 def test_spatial_frame_pose_and_twist_against_the_truth():

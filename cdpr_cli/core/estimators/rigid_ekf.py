@@ -30,6 +30,7 @@ from cdpr_cli.core.estimators import ekf
 from cdpr_cli.core.mechanics import rigid as rg
 
 JACOBIAN_STEP = 1e-7  # the differences' relative step: ~1e-7 of A, far below what the covariance needs
+GAIN_RCOND = 1e-9  # the smoother's pseudo-inverse of P⁻: eigenvalues below this fraction of the largest are zero
 
 
 @dataclass(frozen=True)
@@ -104,9 +105,12 @@ def _joseph(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.nd
 
 
 def _gain_pinv(P: np.ndarray) -> np.ndarray:
-    """(P⁻)⁺ of each predicted covariance (N, 2s, 2s) for the smoother's gain: the constraints' stabilisation leaves
-    P⁻ singular along Φ's gradients."""
-    return np.linalg.pinv(P, rcond=1e-12, hermitian=True)
+    """(P⁻)⁺ of each predicted covariance (..., 2s, 2s) for the smoother's gain: the constraints' stabilisation leaves
+    P⁻ singular along Φ's gradients. Eigenvalues below :data:`GAIN_RCOND` of the largest are taken as zero: P⁻'s
+    spectrum runs from ~1e-3 down to round-off, and directions kept at 1e-12 of the largest were round-off (a change
+    of x0 by one ulp moved the smoothed σ by 25–50 % at the 99th percentile and left negative variances in 0.3–0.6 %
+    of the entries; at 1e-9 by 4e-5, none, the estimates' errors the same, benchmarks/RESULTS.md)."""
+    return np.linalg.pinv(P, rcond=GAIN_RCOND, hermitian=True)
 
 
 def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: np.ndarray, tau: np.ndarray,
