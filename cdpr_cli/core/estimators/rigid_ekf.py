@@ -151,37 +151,38 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
 
 
 def pose_of_state(robot: rg.RigidRobot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(position, orientation (4,) or [φ], velocity, angular velocity) of the platform frame at state x."""
+    """(position, orientation (4,) or [φ], velocity, angular velocity) of the platform frame at state x (states
+    (..., 2s): each with the leading axes)."""
     s = robot.s
-    pose = rg.pose_of(robot, x[s:2 * s], x[:s])
+    pose = rg.pose_of(robot, x[..., s:2 * s], x[..., :s])
     e = np.asarray(pose.orientation, float)
     if robot.kind == "spatial":
-        e = e / np.linalg.norm(e)
-    return pose.position, e, pose.velocity, np.asarray(pose.angular_velocity, float).reshape(-1)
+        e = e / np.linalg.norm(e, axis=-1, keepdims=True)
+    w = np.asarray(pose.angular_velocity, float)
+    return pose.position, e, pose.velocity, w.reshape(-1) if w.ndim == 0 else w
 
 
 def _tangent(robot: rg.RigidRobot, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """[p; δφ; v; ω] at x, δφ the rotation from ``ref`` to x's orientation (world rotation vector, or Δφ)."""
+    """[p; δφ; v; ω] at states x (..., 2s), δφ the rotation from ``ref`` to x's orientation (world rotation vector,
+    or Δφ)."""
     p, e, v, w = pose_of_state(robot, x)
     if robot.kind == "spatial":
         d = rg.quat_log(rg.quat_multiply(e, ref * np.array([1.0, -1.0, -1.0, -1.0])))
     else:
         d = e - ref
-        w = w[-1:]
-    return np.concatenate([p, d, v, w])
+        w = w[..., -1:]
+    return np.concatenate([p, d, v, w], axis=-1)
 
 
 def pose_sigma(robot: rg.RigidRobot, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The platform pose and twist ``[p; δφ (0 here); v; ω]`` at x and their covariance J P Jᵀ (J by central
-    differences of :func:`_tangent`): orientation uncertainty in the tangent space."""
+    differences of :func:`_tangent`, every perturbed state in one batch): orientation uncertainty in the tangent
+    space."""
     ref = pose_of_state(robot, x)[1]
     y0 = _tangent(robot, x, ref)
-    J = np.empty((y0.size, x.size))
-    for j in range(x.size):
-        h = 1e-7 * max(1.0, abs(x[j]))
-        e = np.zeros(x.size)
-        e[j] = h
-        J[:, j] = (_tangent(robot, x + e, ref) - _tangent(robot, x - e, ref)) / (2 * h)
+    h = 1e-7 * np.maximum(1.0, np.abs(x))
+    Y = _tangent(robot, np.concatenate([x + np.diag(h), x - np.diag(h)]), ref)
+    J = ((Y[:x.size] - Y[x.size:]) / (2 * h)[:, None]).T
     return y0, J @ P @ J.T
 
 

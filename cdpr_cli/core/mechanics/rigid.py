@@ -63,9 +63,14 @@ def g_matrix(e: np.ndarray) -> np.ndarray:
 
 
 def e_matrix(e: np.ndarray) -> np.ndarray:
-    """E(e) = [−ε, ε̃ + e0 I] (3 × 4): world angular velocity ω = 2 E ė."""
-    e0, eps = e[0], e[1:]
-    return np.column_stack([-eps, skew(eps) + e0 * np.eye(3)])
+    """E(e) = [−ε, ε̃ + e0 I] (..., 3, 4) of Euler parameters e (..., 4): world angular velocity ω = 2 E ė."""
+    e0, x, y, z = (e[..., k] for k in range(4))
+    out = np.empty(e.shape[:-1] + (3, 4))
+    out[..., :, 0] = -e[..., 1:]
+    out[..., 0, 1:] = np.stack([e0, -z, y], axis=-1)
+    out[..., 1, 1:] = np.stack([z, e0, -x], axis=-1)
+    out[..., 2, 1:] = np.stack([-y, x, e0], axis=-1)
+    return out
 
 
 def rotation(e: np.ndarray) -> np.ndarray:
@@ -431,14 +436,19 @@ class Pose:
 
 
 def world_com(robot: RigidRobot, rot: np.ndarray) -> np.ndarray:
-    """A c (dim,): the centre of mass relative to the platform origin, world frame."""
+    """A c (..., dim): the centre of mass relative to the platform origin, world frame, at rotation coordinates
+    (..., n_rot)."""
     c = robot.platform.centre_of_mass
-    return rotation(rot) @ c if robot.kind == "spatial" else _planar_rotation(rot[0]) @ c
+    if robot.kind != "spatial":
+        return _mv(_planar_rotation(rot[..., 0]), c)
+    return rotation(rot) @ c if rot.ndim == 1 else _mv(quat_to_matrix(rot), c)
 
 
 def cross(robot: RigidRobot, w: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """ω × v in the platform's coordinates (planar: φ̇ S v)."""
-    return np.cross(w, v) if robot.kind == "spatial" else w[0] * np.array([-v[1], v[0]])
+    """ω × v (..., dim) in the platform's coordinates (planar: φ̇ S v)."""
+    if robot.kind == "spatial":
+        return np.cross(w, v)
+    return w[..., :1] * np.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
 def consistent_state(robot: RigidRobot, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
@@ -463,10 +473,11 @@ def consistent_state(robot: RigidRobot, pose: Pose) -> tuple[np.ndarray, np.ndar
 
 
 def pose_of(robot: RigidRobot, q: np.ndarray, qd: np.ndarray) -> Pose:
-    """The platform-origin :class:`Pose` of a state (q, q̇): p = r − A c, v = ṙ − ω × A c, ω = 2 E ė."""
+    """The platform-origin :class:`Pose` of a state (q, q̇): p = r − A c, v = ṙ − ω × A c, ω = 2 E ė (states (..., s):
+    each field with the leading axes)."""
     r, rot, _ = split(robot, q)
     rd, rotd, _ = split(robot, qd)
-    w = 2.0 * e_matrix(rot) @ rotd if robot.kind == "spatial" else rotd
+    w = 2.0 * _mv(e_matrix(rot), rotd) if robot.kind == "spatial" else rotd
     ac = world_com(robot, rot)
     return Pose(position=r - ac, orientation=rot.copy(), velocity=rd - cross(robot, w, ac), angular_velocity=w)
 
