@@ -30,6 +30,7 @@ from cdpr_cli.core.estimators import ekf
 from cdpr_cli.core.mechanics import rigid as rg
 
 JACOBIAN_STEP = 1e-7  # the differences' relative step: ~1e-7 of A, far below what the covariance needs
+BATCH = 4096  # states a batched call takes at most (:func:`at_sample_times`, the smoother's pseudo-inverses)
 GAIN_RCOND = 1e-9  # the smoother's pseudo-inverse of P⁻: eigenvalues below this fraction of the largest are zero
 
 
@@ -142,11 +143,13 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         X[k], PP[k] = x, P
     if not smooth:
         return RigidEstimate(t, X, PP, nis)
-    pinv = _gain_pinv(Pp[1:]) if N > 1 else Pp[1:]
     Xs, Ps = X.copy(), PP.copy()
-    for k in range(N - 2, -1, -1):
-        pred = ekf.Prediction(Xp[k + 1], Pp[k + 1], Ad[k + 1], P_pinv=pinv[k])
-        Xs[k], Ps[k] = ekf.rts_step(X[k], PP[k], pred, Xs[k + 1], Ps[k + 1])
+    for hi in range(N - 1, 0, -BATCH):  # the predictions lo … hi, their (P⁻)⁺ in one call
+        lo = max(1, hi - BATCH + 1)
+        pinv = _gain_pinv(Pp[lo:hi + 1])
+        for k in range(hi, lo - 1, -1):
+            pred = ekf.Prediction(Xp[k], Pp[k], Ad[k], P_pinv=pinv[k - lo])
+            Xs[k - 1], Ps[k - 1] = ekf.rts_step(X[k - 1], PP[k - 1], pred, Xs[k], Ps[k])
     return RigidEstimate(t, X, PP, nis, Xs, Ps)
 
 
@@ -194,8 +197,9 @@ def at_sample_times(robot: rg.RigidRobot, form, t: np.ndarray, X: np.ndarray, ta
     dts = np.diff(t)
     h = np.append(dts, dts[-1:]) if dts.size else np.zeros(1)
     out = X.copy()
-    qd, q, f = _forces(robot, X, tau)
-    out[:, :s] = qd - 0.5 * h[:, None] * rg.dynamics(form, robot, q, qd, f).qdd
+    for a in range(0, X.shape[0], BATCH):  # a batch's dynamics hold (BATCH, s, s) arrays: a long log in blocks
+        qd, q, f = _forces(robot, X[a:a + BATCH], tau[a:a + BATCH])
+        out[a:a + BATCH, :s] = qd - 0.5 * h[a:a + BATCH, None] * rg.dynamics(form, robot, q, qd, f).qdd
     return out
 
 
