@@ -182,8 +182,22 @@ def planar_log(logs):
     return logs("planar")
 
 
+def test_the_penalty_formulation_matches_udwadia_kalaba(planar_log, tmp_path):
+    """EKF-P with the rigid default stabilisation (ξ = 1, ω = rate/2): the same estimate as EKF-UK to well within
+    its σ (measured equal to the printed digits in tests/test_rigid_ekf.py)."""
+    m = {}
+    for f in ("ekf-p", "ekf-uk"):
+        res = CliRunner().invoke(cli, ["estimate", str(planar_log), "--robot", str(PLANAR), "--filter", f,
+                                       "--no-figures", "-o", str(tmp_path / f)], catch_exceptions=False)
+        assert res.exit_code == 0, res.output
+        m[f] = json.loads((tmp_path / f / "metrics.json").read_text())
+    for block in ("position_error", "orientation_error"):
+        a, b = m["ekf-p"][block]["rms"], m["ekf-uk"][block]["rms"]
+        for axis in (k for k in a if a[k] is not None):
+            assert abs(a[axis] - b[axis]) <= 0.1 * b[axis] + 1e-6, (block, axis, a, b)
+
+
 @pytest.mark.parametrize("args, expect", [
-    (["--filter", "ekf-p"], "--filter: ekf-p on a rigid platform: the penalty formulation is not usable"),
     (["--filter", "ukf-uk"], "--filter: ukf-uk on a rigid platform"),
     (["--engine", "compiled"], "--engine: the rigid-platform filter has no compiled kernels"),
     (["--open-loop"], "--open-loop: not available on a rigid platform"),

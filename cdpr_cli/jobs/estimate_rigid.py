@@ -1,10 +1,10 @@
 """`cdpr estimate` on a rigid-platform robot file (issue 25 item 6): the EKF and RTS smoother of
 :mod:`cdpr_cli.core.estimators.rigid_ekf` over one log, measured against its truth, into OUTDIR.
 
-* the filter: EKF-UK or EKF-UKP on the platform's redundant coordinates; the penalty formulation is refused
-  (measured unusable on a rigid platform: benchmarks/RESULTS.md). Baumgarte gains default to half the
-  sample rate (χ = φ = 1/(2Δt), the setting benchmarks/rigid_cases.py and tests/test_rigid_ekf.py measure),
-  ``--chi``/``--phi`` override them;
+* the filter: EKF-P, EKF-UK or EKF-UKP on the platform's redundant coordinates. The stabilisation defaults to half
+  the sample rate (χ = φ = 1/(2Δt); the penalty's ξ = 1, ω = 1/(2Δt), its point-mass ω = 10 leaving the cables off
+  the platform: docs/your-robot.md), the setting benchmarks/rigid_cases.py and tests/test_rigid_ekf.py measure;
+  ``--chi``/``--phi``/``--xi``/``--omega`` override it;
 * the noise of the sensors tuning (:mod:`cdpr_cli.core.estimators.tuning`): R from the angles' quantisation
   (Δ²/12 + noise²), the torque σ from the logged effort's noise and the stated ``model_torque``;
 * the initial pose from the all-cable forward kinematics (:mod:`cdpr_cli.core.kinematics.rigid`) at the first
@@ -45,8 +45,9 @@ from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.report.verdict import sigma_verdict, smoothed_verdict
 
 P0_QD, P0_Q = 1e-4, 1e-6  # prior variances of q̇ (m²/s², 1/s²) and q (m², 1) about the FK start (1 cm/s, 1 mm)
-FILTERS = ("ekf-uk", "ekf-ukp")
+FILTERS = ("ekf-p", "ekf-uk", "ekf-ukp")
 DEFAULT_FILTER = "ekf-uk"  # without --filter on a rigid robot file
+GAIN_SYMBOL = {"chi": "χ", "phi": "φ", "xi": "ξ", "omega": "ω"}  # in the tuning notes
 AXES = {"spatial": {"position": ("x", "y", "z"), "orientation": ("rx", "ry", "rz"), "velocity": ("vx", "vy", "vz"),
                     "angular_velocity": ("wx", "wy", "wz")},
         "planar": {"position": ("x", "y"), "orientation": ("phi",), "velocity": ("vx", "vy"),
@@ -57,7 +58,7 @@ NOT_FOR_RIGID = (
     ("band", None, "--band", "a point-mass FK band"),
     ("reference", None, "--reference", "a tracker reference is compared with point-mass positions only"),
     ("initial", None, "--initial", "the rigid filter starts from the all-cable FK pose"),
-    ("jacobian", "paper", "--jacobian", "the rigid filter's Jacobian is its own (rigid_ekf.transition_jacobian)"),
+    ("jacobian", "paper", "--jacobian", "the rigid filter's Jacobian is its own (rigid_ekf.linearised_step)"),
     ("friction_comp", "none", "--friction-comp", "Coulomb compensation is not modelled on a rigid platform yet"),
     ("open_loop", False, "--open-loop", "an open-loop rigid run is not built yet"),
     ("mass_scale", 1.0, "--mass-scale", "a scaled rigid platform is not built yet"),
@@ -96,11 +97,8 @@ class RigidRun:
 def refuse_unsupported(cfg: EstimateConfig) -> None:
     """One line for what the rigid filter does not do (filter, engine, point-mass options), before any reading."""
     if cfg.filter not in FILTERS:
-        penalty = ("the penalty formulation is not usable there yet (on the planar robot at 500 Hz its position error "
-                   "was 5-10 times the all-cable FK's, 2σ coverage 0.45-0.75: tests/test_rigid_ekf.py)")
-        why = (penalty if cfg.filter.endswith("-p")
-               else f"{cfg.filter} has no rigid-platform filter: only the EKF is built for rigid platforms")
-        raise ConfigError(f"{cfg.filter} on a rigid platform: {why}", where="--filter", hint=", ".join(FILTERS))
+        raise ConfigError(f"{cfg.filter} on a rigid platform: {cfg.filter} has no rigid-platform filter: only the EKF "
+                          "is built for rigid platforms", where="--filter", hint=", ".join(FILTERS))
     if cfg.engine == "compiled":
         raise ConfigError("the rigid-platform filter has no compiled kernels (numpy only)", where="--engine",
                           hint="auto or numpy")
@@ -134,9 +132,11 @@ class RigidPrepared:
 
 
 def _formulation(cfg: EstimateConfig, tf, dt: float):  # noqa: ANN001, ANN202 - a TuningFile; (Formulation, params)
-    """The formulation with χ = φ = 1/(2Δt) unless given on the command line (module docstring)."""
+    """The formulation with χ = φ = 1/(2Δt), and the penalty's ξ = 1, ω = 1/(2Δt), unless given on the command line
+    (module docstring)."""
     half = 0.5 / dt
-    cfg = replace(cfg, chi=half if cfg.chi is None else cfg.chi, phi=half if cfg.phi is None else cfg.phi)
+    cfg = replace(cfg, chi=half if cfg.chi is None else cfg.chi, phi=half if cfg.phi is None else cfg.phi,
+                  xi=1.0 if cfg.xi is None else cfg.xi, omega=half if cfg.omega is None else cfg.omega)
     return make_formulation(cfg, tf)
 
 
@@ -172,13 +172,14 @@ def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
     try:
         check_stability(form, float(np.max(np.diff(log.t))))
     except BaumgarteUnstable as exc:
-        raise ConfigError(str(exc), where="--chi/--phi") from None
+        raise ConfigError(str(exc), where="--chi/--phi" if "chi" in params else "--xi/--omega") from None
     ang = sensor_tuning.angle_resolution(theta, log.metadata, cfg.read_options.counts_per_rev)
     tn, note = sensor_tuning.effort_torque_noise(log.effort, log.effort_kind, cables, log.metadata)
     pm = sensor_tuning.sensors_tuning(cables, dt, ang, tn, note, tf.sensors, name=tf.name)
     tuning = rekf.RigidTuning(angle_var=pm.r_diag(robot.n), torque_sigma=np.asarray(pm.torque_sigma, float))
-    notes = (*pm.notes[:2], f"Baumgarte χ = {params['chi']:g}, φ = {params['phi']:g} 1/s"
-             + (" (half the sample rate)" if cfg.chi is None and cfg.phi is None else ""))
+    given = [cfg.chi, cfg.phi] if "chi" in params else [cfg.xi, cfg.omega]
+    gains = ", ".join(f"{GAIN_SYMBOL.get(k, k)} = {v:g}" for k, v in params.items() if k != "alpha")
+    notes = (*pm.notes[:2], f"stabilisation {gains}" + (" (half the sample rate)" if given == [None, None] else ""))
     fk = rk.solve(robot, cables.cable_lengths(theta))
     if fk.flagged[0]:
         raise InputError("the all-cable forward kinematics finds no pose at the first sample, where the filter "
