@@ -19,10 +19,12 @@ What the log holds:
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -383,6 +385,16 @@ def _advance(progress: Progress, n_samples: int, name: str):  # noqa: ANN202 - t
     return advance
 
 
+@contextlib.contextmanager
+def _waypoint_file_named(cfg: SimulateConfig) -> Iterator[None]:
+    """A refusal of the motion (a pose outside the workspace, a slack cable) names the waypoint file it came from."""
+    try:
+        yield
+    except ConfigError as err:
+        if cfg.trajectory != "waypoints" or err.path:
+            raise
+        raise ConfigError(err.what, path=cfg.waypoints, where=err.where, hint=err.hint) from None
+
 def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult:
     """Simulate, write ``cfg.output`` atomically, and summarise (see the module docstring)."""
     progress = progress or NoProgress()
@@ -405,12 +417,8 @@ def run(cfg: SimulateConfig, progress: Progress | None = None) -> SimulateResult
     angle, effort = _sensors(cfg, robot)
     advance = _advance(progress, n_samples, traj.name)
     t0 = time.perf_counter()
-    try:
+    with _waypoint_file_named(cfg):
         sim = simulate(robot, traj, angle, effort, rng, settings, true_robot=true_robot, progress=advance)
-    except ConfigError as err:
-        if cfg.trajectory != "waypoints" or err.path:
-            raise
-        raise ConfigError(err.what, path=cfg.waypoints, where=err.where, hint=err.hint) from None
     wall = time.perf_counter() - t0
     metadata = {
         "generator": f"cdpr {__version__} simulate",
@@ -520,8 +528,9 @@ def run_rigid(cfg: SimulateConfig, robot: RigidRobot, progress: Progress) -> Sim
                                     else cfg.calibration_seed)
     true_robot = rigid_simulate.perturb_rigid_geometry(robot, cfg.calibration_error_mm / 1000.0, geo_rng)
     t0 = time.perf_counter()
-    sim = rigid_simulate.simulate_rigid(robot, traj, angle, effort, np.random.default_rng(cfg.seed), settings,
-                                        progress=_advance(progress, n_samples, traj.name), true_robot=true_robot)
+    with _waypoint_file_named(cfg):
+        sim = rigid_simulate.simulate_rigid(robot, traj, angle, effort, np.random.default_rng(cfg.seed), settings,
+                                            progress=_advance(progress, n_samples, traj.name), true_robot=true_robot)
     wall = time.perf_counter() - t0
     doc = settings_document(cfg, settings, robot.cables, angle, effort, traj.position)
     doc["trajectory"]["name"] = traj.name
