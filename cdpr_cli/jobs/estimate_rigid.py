@@ -34,12 +34,13 @@ from cdpr_cli.core.kinematics import rigid as rk
 from cdpr_cli.core.kinematics.fk import fk_velocity
 from cdpr_cli.core.mechanics import rigid as rg
 from cdpr_cli.core.mechanics.rigid import RigidRobot
-from cdpr_cli.errors import ConfigError, DivergenceError, InputError
+from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.jobs.measure import json_clean, time_metrics
 from cdpr_cli.jobs.prepare import calibrated_angles, check_inputs, make_formulation
+from cdpr_cli.jobs.rigid_observability import observability_block
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.report.verdict import sigma_verdict, smoothed_verdict
@@ -131,6 +132,7 @@ class RigidPrepared:
     P0: np.ndarray
     fk: rk.PoseSolution
     warnings: list[str]
+    observability: dict | None = None  # metrics.json's block (jobs.rigid_observability.observability_block)
 
 
 def _formulation(cfg: EstimateConfig, tf, dt: float):  # noqa: ANN001, ANN202 - a TuningFile; (Formulation, params)
@@ -189,8 +191,14 @@ def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
     q0, qd0 = rg.consistent_state(robot, rg.Pose(position=pos, orientation=fk.rotation[0]))
     s = robot.s
     P0 = np.diag(np.r_[np.full(s, P0_QD), np.full(s, P0_Q)])
+    tau = _torques(log, robot)
+    warnings_out = list(reg.warnings)
+    obs, msg = observability_block(robot, sensors, log.t, fk, tau, dt)
+    if obs["warned"]:  # else a note: the summary's observability line and metrics.json's block
+        warn(msg)
+        warnings_out.append(msg)
     return RigidPrepared(cfg, robot, log, reg, sensors, form, params, tuning, tf.name, notes, theta,
-                         _torques(log, robot), np.concatenate([qd0, q0]), P0, fk, list(reg.warnings))
+                         tau, np.concatenate([qd0, q0]), P0, fk, warnings_out, observability=obs)
 
 
 @dataclass(frozen=True, eq=False)
@@ -393,6 +401,8 @@ def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | N
     out["n_gaps"] = 0
     out["n_masked"] = sum(int(np.count_nonzero(~np.isfinite(log.theta[1:, i - 1]))) for i in prep.sensors)
     out["warnings"] = list(prep.warnings)
+    if prep.observability is not None:
+        out["observability"] = prep.observability
     out["time"] = time_metrics(prep.reg)
     out["verdict"] = _rigid_advice(sigma_verdict(out["nis"], out.get("consistency"), quantities=RP.BLOCKS))
     if res.smooth is not None:

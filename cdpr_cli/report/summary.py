@@ -103,10 +103,14 @@ def consistency_lines(m: Mapping[str, Any]) -> list[str]:
                 out.append(f"smoothed {key}: inside ±2σ " + "/".join(f"{c['coverage_2sigma'][a]:.2f}" for a in "xyz"))
         out.extend(verdict_lines(sm.get("verdict"), "smoothed "))
     out.extend(f"tuning: {note}" for note in m.get("tuning_notes", []))
-    obs = m.get("observability") or {}
-    if obs.get("note") and not obs.get("warned"):  # a warning was already said on stderr
-        out.append(f"observability: {obs['note']}")
+    out.extend(observability_lines(m))
     return out
+
+
+def observability_lines(m: Mapping[str, Any]) -> list[str]:
+    """The observability note of metrics.json's block, unless it was a warning (already said on stderr)."""
+    obs = m.get("observability") or {}
+    return [f"observability: {obs['note']}"] if obs.get("note") and not obs.get("warned") else []
 
 
 def verdict_lines(v: Mapping[str, Any] | None, what: str = "") -> list[str]:
@@ -168,6 +172,7 @@ def rigid_summary(m: Mapping[str, Any]) -> str:
         lines += _rigid_consistency(sm.get("consistency") or {}, "smoothed ")
         lines.extend(verdict_lines(sm.get("verdict"), "smoothed "))
     lines.extend(f"tuning: {note}" for note in m.get("tuning_notes", []))
+    lines.extend(observability_lines(m))
     return "\n".join(lines)
 
 
