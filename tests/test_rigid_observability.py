@@ -166,3 +166,16 @@ def test_the_cli_refuses_in_one_line_and_writes_the_block(logs, tmp_path):
     obs = m["observability"]
     assert obs["kinematic"] == "partial" and len(obs["sigma"]) == 1 and 0 < obs["sigma"][0] < 1e-4
     assert f"observability: {obs['note']}" in res.output
+
+
+def test_twist_between_two_poses_is_the_closed_form():
+    """v = Δp/Δt and ω = the rotation vector between the two orientations over Δt (spatial: a turn of 0.02 rad
+    about [0, 0.6, 0.8]; planar: Δφ), what the later samples' Gramians are linearised about."""
+    spatial, planar = load_any_robot(SPATIAL), load_any_robot(PLANAR)
+    axis = np.array([0.0, 0.6, 0.8])
+    e0 = rg.quat_exp(np.array([0.1, -0.2, 0.05]))
+    e1 = rg.quat_multiply(rg.quat_exp(0.02 * axis), e0)
+    tw = ro.twist_between(spatial, np.array([[1.0, 2.0, 1.0], [1.001, 2.0, 0.998]]), np.stack([e0, e1]), 0.01)
+    np.testing.assert_allclose(tw, np.r_[0.1, 0.0, -0.2, 2.0 * axis], atol=1e-12)
+    tw = ro.twist_between(planar, np.array([[1.0, 1.0], [1.0, 1.002]]), np.array([[0.3], [0.29]]), 0.01)
+    np.testing.assert_allclose(tw, [0.0, 0.2, -1.0], atol=1e-12)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cdpr_cli.core.estimators.ekf import gramian
 from cdpr_cli.core.kinematics import rigid as rk
 from cdpr_cli.core.mechanics import rigid as rg
 from cdpr_cli.core.simulation.rigid import RigidPlant
@@ -121,21 +122,8 @@ def observability(robot: rg.RigidRobot, position: np.ndarray, rot: np.ndarray, t
                   ) -> RigidObservability:
     """The Gramian of the (0-based) ``sensors`` over ``window`` s of samples ``dt`` apart at the linearisation of
     :func:`linearise` (module docstring)."""
-    from scipy.linalg import expm
-
-    dof = robot.dof
     A, C = linearise(robot, position, rot, twist, tau, sensors)
-    F = expm(A * dt)
-    Phi_k = np.eye(2 * dof)
-    W = np.zeros((2 * dof, 2 * dof))
-    for _ in range(max(1, int(round(window / dt)))):
-        O = C @ Phi_k
-        W += O.T @ O
-        Phi_k = F @ Phi_k
-    W /= noise**2
-    ev = np.linalg.eigvalsh(0.5 * (W + W.T))
-    rank = int(np.sum(ev > ev[-1] * 1e-13))
-    worst = float(1.0 / np.sqrt(ev[0])) if ev[0] > 0 else float("inf")
+    W, rank, worst = gramian(A, C, dt=dt, window=window, noise=noise)
     return RigidObservability(rank=rank, worst_std=worst, window=window, noise=noise, scale=rk.size(robot),
                               gramian=W)
 

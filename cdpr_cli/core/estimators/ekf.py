@@ -1223,8 +1223,6 @@ def observability(
     through gravity and the known torques (paper §5.3); one angle leaves a direction determined only
     to centimetres or worse.
     """
-    from scipy.linalg import expm
-
     from cdpr_cli.core.mechanics.formulations import Projection
     from cdpr_cli.core.mechanics.model import consistent_state
 
@@ -1243,9 +1241,18 @@ def observability(
     h = 1e-6
     A = np.column_stack([(fz(z0 + h * e) - fz(z0 - h * e)) / (2 * h) for e in np.eye(6)])
     C = np.column_stack([(gz(z0 + h * e) - gz(z0 - h * e)) / (2 * h) for e in np.eye(6)])
+    W, rank, worst = gramian(A, C, dt=dt, window=window, noise=noise)
+    return Observability(rank=rank, worst_std=worst, window=window, noise=noise, gramian=W)
+
+
+def gramian(A: np.ndarray, C: np.ndarray, *, dt: float, window: float, noise: float) -> tuple[np.ndarray, int, float]:
+    """(W, its numerical rank, 1/√λ_min(W)) of W = Σ_k (C Φ_k)ᵀ(C Φ_k)/noise², Φ_k = exp(A k Δt), over
+    ``window`` s of samples ``dt`` apart: the discrete observability Gramian of ż = A z, y = C z."""
+    from scipy.linalg import expm
+
     F = expm(A * dt)
-    Phi_k = np.eye(6)
-    W = np.zeros((6, 6))
+    Phi_k = np.eye(A.shape[0])
+    W = np.zeros_like(Phi_k)
     for _ in range(max(1, int(round(window / dt)))):
         O = C @ Phi_k
         W += O.T @ O
@@ -1254,4 +1261,4 @@ def observability(
     ev = np.linalg.eigvalsh(0.5 * (W + W.T))
     rank = int(np.sum(ev > ev[-1] * 1e-13))
     worst = float(1.0 / np.sqrt(ev[0])) if ev[0] > 0 else float("inf")
-    return Observability(rank=rank, worst_std=worst, window=window, noise=noise, gramian=W)
+    return W, rank, worst
