@@ -179,3 +179,15 @@ def test_twist_between_two_poses_is_the_closed_form():
     np.testing.assert_allclose(tw, np.r_[0.1, 0.0, -0.2, 2.0 * axis], atol=1e-12)
     tw = ro.twist_between(planar, np.array([[1.0, 1.0], [1.0, 1.002]]), np.array([[0.3], [0.29]]), 0.01)
     np.testing.assert_allclose(tw, [0.0, 0.2, -1.0], atol=1e-12)
+
+
+def test_a_sigma_above_the_limit_is_a_warning(logs, monkeypatch):
+    """The same block is a warning, not a note, when a direction's σ exceeds the limit (here lowered below the
+    measured 7.6 µm of planar {1,2})."""
+    import cdpr_cli.jobs.rigid_observability as job
+
+    monkeypatch.setattr(job, "OBSERVABILITY_LIMIT", 5e-6)
+    _, (block, msg) = _block("planar", logs, (1, 2))
+    assert block["warned"] and msg == block["note"]
+    monkeypatch.setattr(job, "OBSERVABILITY_LIMIT", 1e-5)
+    assert not _block("planar", logs, (1, 2))[1][0]["warned"]
