@@ -43,10 +43,12 @@ MSGDEFS = {
 }
 
 
-def tracker_message(kind: str, ns: int, p) -> dict:
+def tracker_message(kind: str, ns: int, p, q=None) -> dict:
+    """One tracker message at ``ns`` of position ``p`` and orientation ``q`` (qw qx qy qz; None: the identity)."""
     header = {"stamp": stamp(ns), "frame_id": "tracker"}
     xyz = {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
-    quat = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q is None else map(float, q)
+    quat = {"x": x, "y": y, "z": z, "w": w}
     if kind == "geometry_msgs/msg/PointStamped":
         return {"header": header, "point": xyz}
     if kind == "geometry_msgs/msg/PoseStamped":
@@ -55,8 +57,10 @@ def tracker_message(kind: str, ns: int, p) -> dict:
 
 
 def write_robot_and_tracker(path: Path, log_stamps_ns, names, position, effort, ref_stamps_ns, ref_p, *,
-                            kind: str = "geometry_msgs/msg/PoseStamped", topic: str = "/tracker/pose") -> Path:
-    """One MCAP (ros2 profile): /joint_states (JointState) and ``topic`` of ``kind``, interleaved by time."""
+                            kind: str = "geometry_msgs/msg/PoseStamped", topic: str = "/tracker/pose",
+                            ref_q=None) -> Path:
+    """One MCAP (ros2 profile): /joint_states (JointState) and ``topic`` of ``kind``, interleaved by time
+    (``ref_q``: the tracker's orientations qw qx qy qz, None: the identity)."""
     path = Path(path)
     events = [(int(s), 0, k) for k, s in enumerate(log_stamps_ns)] + [(int(s), 1, k) for k, s in
                                                                        enumerate(ref_stamps_ns)]
@@ -71,7 +75,8 @@ def write_robot_and_tracker(path: Path, log_stamps_ns, names, position, effort, 
                 w.write_message("/joint_states", js, joint_state(ns, names, position[k], effort[k]), log_time=lt,
                                 publish_time=lt, sequence=k)
             else:
-                w.write_message(topic, tk, tracker_message(kind, ns, np.asarray(ref_p)[k]), log_time=lt,
+                w.write_message(topic, tk, tracker_message(kind, ns, np.asarray(ref_p)[k],
+                                                                None if ref_q is None else ref_q[k]), log_time=lt,
                                 publish_time=lt, sequence=k)
         w.finish()
     return path

@@ -5,9 +5,10 @@ Three formats, recognised by content:
 * **ROS 2** (an MCAP file with the ``ros2`` profile, or a rosbag2 directory — the JointState log's own bag
   is fine): one topic of ``geometry_msgs/msg/PointStamped``, ``PoseStamped`` or ``TransformStamped``
   (``--reference-topic``, or the only such topic), times from ``header.stamp`` (``log_time`` when every
-  stamp is zero), read with the MCAP/CDR machinery of :mod:`cdpr_cli.ingest.ros2`;
+  stamp is zero), read with the MCAP/CDR machinery of :mod:`cdpr_cli.ingest.ros2`; a pose's or transform's
+  orientation is kept (``Reference.q``, for a rigid platform's evaluation);
 * **TUM** (``t x y z qx qy qz qw`` per line, whitespace-separated, ``#`` comments): what evo reads and
-  writes; stamps of 10⁹ s and more are taken as absolute (since 1970);
+  writes; stamps of 10⁹ s and more are taken as absolute (since 1970); the orientation is kept as ``q``;
 * **CSV** (``t,x,y,z[,vx,vy,vz]``): a header line, ``,``/``;``/tab delimiters, the column mapping and
   time units of the log CSV reader (``--reference-columns t=time_s,x=X,...``, ``--reference-time-unit``)
   and ``--reference-length-unit m|mm`` for positions (and velocities per second).
@@ -34,6 +35,9 @@ POINT_TYPES = {
     "geometry_msgs/msg/PoseStamped": ("pose", "position"),
     "geometry_msgs/msg/TransformStamped": ("transform", "translation"),
 }
+# where each type's orientation (geometry_msgs/Quaternion x y z w) is: a point has none
+ORIENTATION_OF = {"geometry_msgs/msg/PoseStamped": ("pose", "orientation"),
+                  "geometry_msgs/msg/TransformStamped": ("transform", "rotation")}
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3}
 _CANON = ("t", "x", "y", "z", "vx", "vy", "vz")
 _ABSOLUTE_S = 1e9  # a TUM stamp of this many seconds or more is a time since 1970 (2001 onwards)
@@ -72,7 +76,8 @@ class ReferenceOptions:
 class Reference:
     """A measured trajectory on its own clock: ``t`` (M,) s since ``t0_ns`` (0 = a relative clock),
     strictly increasing; ``p`` (M, 3) m; ``v`` (M, 3) m/s when the file carries velocities;
-    ``stamps`` (M,) the file's own times in seconds (what a TUM export of the pairs writes)."""
+    ``stamps`` (M,) the file's own times in seconds (what a TUM export of the pairs writes); ``q`` (M, 4) the
+    orientations as the file gives them, quaternions qw qx qy qz (not normalised; None: a file of points)."""
 
     t: np.ndarray
     p: np.ndarray
@@ -83,6 +88,7 @@ class Reference:
     kind: str
     n_rows: int  # rows/messages in the file
     n_skipped: int  # of them: non-finite or a repeated stamp
+    q: np.ndarray | None = None
 
     @property
     def n_samples(self) -> int:
@@ -90,9 +96,10 @@ class Reference:
 
 
 def _finish(t: np.ndarray, p: np.ndarray, v: np.ndarray | None, t0_ns: int, stamps: np.ndarray, path: Path,
-            kind: str, rows: np.ndarray | None = None, row: str = "line") -> Reference:
+            kind: str, rows: np.ndarray | None = None, row: str = "line", q: np.ndarray | None = None) -> Reference:
     """Drop non-finite rows, sort by time, drop repeated stamps; refuse a reference with under 2 samples, and
-    one whose samples go back in time (``rows``: each sample's number in the file, a ``row`` — line or message)."""
+    one whose samples go back in time (``rows``: each sample's number in the file, a ``row`` — line or message).
+    The orientations ``q`` follow the rows kept (a non-finite one does not drop its row: the positions stand)."""
     n_rows = int(t.shape[0])
     ok = np.isfinite(t) & np.isfinite(p).all(axis=1)
     if v is not None:
@@ -101,16 +108,18 @@ def _finish(t: np.ndarray, p: np.ndarray, v: np.ndarray | None, t0_ns: int, stam
         check_time_order(t[ok], np.asarray(rows)[ok], path, row)
     t, p, stamps = t[ok], p[ok], stamps[ok]
     v = None if v is None else v[ok]
+    q = None if q is None else q[ok]
     order = np.argsort(t, kind="stable")
     keep = order[np.concatenate([[True], np.diff(t[order]) > 0])] if t.size else order
     t, p, stamps = t[keep], p[keep], stamps[keep]
     v = None if v is None else v[keep]
+    q = None if q is None else q[keep]
     skipped = n_rows - int(t.shape[0])
     if t.shape[0] < 2:
         raise InputError(f"{t.shape[0]} usable sample(s) of {n_rows} ({skipped} skipped: non-finite or repeated "
                          "times); at least 2 are needed", path=path)
     return Reference(t=t, p=p, v=v, t0_ns=int(t0_ns), stamps=stamps, source=str(path), kind=kind, n_rows=n_rows,
-                     n_skipped=skipped)
+                     n_skipped=skipped, q=q)
 
 
 def check_time_order(t: np.ndarray, rows: np.ndarray, path: Path, row: str = "line") -> None:
@@ -178,7 +187,7 @@ def _looks_tum(head: bytes) -> bool:
 
 
 def read_tum(path: Path, length_scale: float = 1.0, max_memory: int | None = None) -> Reference:
-    """A TUM trajectory file: ``timestamp x y z qx qy qz qw`` per line (the orientation is not used); at most
+    """A TUM trajectory file: ``timestamp x y z qx qy qz qw`` per line (the orientation kept as qw qx qy qz); at most
     bytes and lines that fit the memory budget (``max_memory``, :data:`cdpr_cli.limits.TUM_PARSE_COST`)."""
     cost, budget = limits.TUM_PARSE_COST, limits.max_memory(max_memory)
     data = read_input(path, limits.text_budget(max_memory, cost), hint=limits.MEMORY_HINT,
@@ -218,7 +227,8 @@ def read_tum(path: Path, length_scale: float = 1.0, max_memory: int | None = Non
     if finite.size and finite.min() >= _ABSOLUTE_S:
         first = float(finite.min())
         t0_ns, t = round(first * 1e9), stamps - first
-    return _finish(t, arr[:, 1:4] * length_scale, None, t0_ns, stamps, path, "tum", rows=numbers[:n])
+    return _finish(t, arr[:, 1:4] * length_scale, None, t0_ns, stamps, path, "tum", rows=numbers[:n],
+                   q=arr[:, [7, 4, 5, 6]])
 
 
 def _is_float(x: str) -> bool:
@@ -327,10 +337,11 @@ def read_ros2_reference(path: Path, topic: str | None = None, max_memory: int | 
     if not raw:
         raise LogFormatError(f"no messages on {topic}", path=path)
     decode = ros2._decoder(col.schema_of[topic], path, topic)
-    attrs = POINT_TYPES[typ]
+    attrs, rot_attrs = POINT_TYPES[typ], ORIENTATION_OF.get(typ)
     M = len(raw)
     stamps = np.zeros(M, dtype=np.int64)
     p = np.empty((M, 3))
+    q = None if rot_attrs is None else np.empty((M, 4))
     for i, (_, payload) in enumerate(raw):
         try:
             msg = decode(payload)
@@ -339,6 +350,9 @@ def read_ros2_reference(path: Path, topic: str | None = None, max_memory: int | 
             for a in attrs:
                 obj = getattr(obj, a)
             p[i] = (float(obj.x), float(obj.y), float(obj.z))
+            if q is not None:
+                r = getattr(getattr(msg, rot_attrs[0]), rot_attrs[1])
+                q[i] = (float(r.w), float(r.x), float(r.y), float(r.z))
         except Exception as exc:  # noqa: BLE001 - the CDR decoder raises many types on damaged bytes
             raise LogFormatError(f"message cannot be decoded as {typ} ({type(exc).__name__}: {str(exc)[:80]})",
                                  path=path, where=f"{topic} message {i + 1}") from None
@@ -352,4 +366,4 @@ def read_ros2_reference(path: Path, topic: str | None = None, max_memory: int | 
     t0 = int(stamps.min())
     t = (stamps - t0) / 1e9
     return _finish(t, p, None, t0, t + t0 * 1e-9, path, f"ros2 {typ.rsplit('/', 1)[1]} {topic}",
-                   rows=np.arange(1, M + 1), row=f"{topic} message")
+                   rows=np.arange(1, M + 1), row=f"{topic} message", q=q)

@@ -40,6 +40,7 @@ from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.jobs.measure import json_clean, time_metrics
 from cdpr_cli.jobs.prepare import calibrated_angles, check_inputs, make_formulation
+from cdpr_cli.jobs.rigid_reference import RigidReference
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.report.verdict import sigma_verdict, smoothed_verdict
@@ -55,7 +56,6 @@ QUATERNION = ("qw", "qx", "qy", "qz")
 # the point-mass options the rigid filter does not take: (field, its default, option, why)
 NOT_FOR_RIGID = (
     ("band", None, "--band", "a point-mass FK band"),
-    ("reference", None, "--reference", "a tracker reference is compared with point-mass positions only"),
     ("initial", None, "--initial", "the rigid filter starts from the all-cable FK pose"),
     ("jacobian", "paper", "--jacobian", "the rigid filter's Jacobian is its own (rigid_ekf.transition_jacobian)"),
     ("friction_comp", "none", "--friction-comp", "Coulomb compensation is not modelled on a rigid platform yet"),
@@ -425,6 +425,7 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
     progress = progress or NoProgress()
     prep = prepare_rigid(cfg, robot)
     log = prep.log
+    ref = None if cfg.reference is None else RigidReference(cfg.reference, log, cfg.fk_cutoff_hz)  # read before the run
     fmt = table_format(log.n_samples)
     t0_ns, clock = export.clock_origin(log.t0_ns, cfg.t0_ns, log.source or cfg.log)
     progress.start(log.n_samples * (3 if cfg.smoother == "rts" else 2), f"{cfg.filter} {Path(cfg.log).name}")
@@ -434,6 +435,8 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
     truth, fk = truth_of(robot, log), _fk_track(robot, prep)
     cols = table(prep, res, truth, fk)
     m = rigid_metrics(prep, res, truth, fk, cpu)
+    if ref is not None:
+        m["reference_eval"] = json_clean(ref.result(robot, res.filt))
     meta = export.output_meta(m)
     with atomic_dir(Path(outdir), replace=True) as tmp:
         writer = export.TABLE_WRITERS[fmt](Path(tmp) / f"estimate.{fmt}", list(cols), comments=meta)
@@ -443,5 +446,7 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
                                 RP.positions3(res.filt.position), RP.quaternions(robot, res.filt.orientation))
         if cfg.export_tum:
             write_tum_of(Path(tmp) / "estimate.tum", robot, log.t, log.t0_ns, res.filt)
+        if ref is not None:
+            ref.write_pairs_tum(Path(tmp) / "estimate_at_reference.tum")
         export.write_metrics(Path(tmp) / "metrics.json", m)
     return RigidRun(cfg, robot, m, f"estimate.{fmt}", prep.warnings)

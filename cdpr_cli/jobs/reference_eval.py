@@ -108,6 +108,7 @@ class ReferenceEvaluation:
         self._check_overlap(float(log_t[0]), float(log_t[-1]))
         self.sync_window = self._sync_window(float(log_t[-1] - log_t[0]))
         self.pairs: Pairs | None = None
+        self.finite = self.association = self.transform = self.rpe_pairs = None  # (set by result)
 
     def _span(self, offset: float) -> tuple[float, float]:
         return (float(self.ref.t[0]) + self.base - offset, float(self.ref.t[-1]) + self.base - offset)
@@ -199,6 +200,8 @@ class ReferenceEvaluation:
         if pairs_rpe[0].size:
             rpe = {"delta_s": cfg.delta, "n_pairs": int(pairs_rpe[0].size), **evaluation.statistics(rpe_err)}
         ref_v, vsource = self._velocity(assoc.ref_index)
+        # what a rigid platform's pose evaluation (jobs/rigid_reference.py) builds on: the samples used, the pairs
+        self.finite, self.association, self.transform, self.rpe_pairs = ok, assoc, transform, pairs_rpe
         self.pairs = Pairs(ref_index=assoc.ref_index, stamps=ref.stamps[assoc.ref_index], t=tau, ref_p=ref_p,
                            est_p=est_al, est_p_raw=est_p, ape=ape, rpe_t=tau[pairs_rpe[1]], rpe=rpe_err)
         out = {

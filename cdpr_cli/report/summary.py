@@ -73,6 +73,19 @@ def reference_summary(r: Mapping[str, Any]) -> list[str]:
     return out
 
 
+def pose_reference_lines(r: Mapping[str, Any]) -> list[str]:
+    """A rigid platform's ``--reference`` poses: evo's APE and RPE RMSE per pose relation."""
+    out = []
+    for title, key in (("pose APE", "pose_ape"), ("pose RPE", "pose_rpe")):
+        e = r.get(key)
+        if e:
+            over = f" over {e['delta_s']:g} s" if "delta_s" in e else ""
+            out.append(f"{title}{over} (evo) RMSE: translation {_fmt(e['translation_part']['rmse'])} m, rotation "
+                       f"{_fmt(e['rotation_angle_deg']['rmse'])}°, full transformation "
+                       f"{_fmt(e['full_transformation']['rmse'])}")
+    return out
+
+
 def consistency_lines(m: Mapping[str, Any]) -> list[str]:
     """NIS against its χ² band; with truth, NEES, 2σ coverage and σ/RMS; the smoothed errors; tuning notes."""
     out = []
@@ -153,6 +166,8 @@ def rigid_summary(m: Mapping[str, Any]) -> str:
                      + ", rotation angle RMSE " + _fmt(a["rotation_angle_deg"]["rmse"]) + "°"
                      + (f" (FK: {_fmt(f['full_transformation']['rmse'])}, {_fmt(f['rotation_angle_deg']['rmse'])}°)"
                         if f else ""))
+    if m.get("reference_eval"):
+        lines += reference_summary(m["reference_eval"]) + pose_reference_lines(m["reference_eval"])
     lines.append(f"CPU per step {_fmt(m['timing']['step_mean_s'])} s (mean); ΦᵀΦ max "
                  f"{_fmt(m['constraint_violation']['max'])} m⁴; mean NIS {_fmt(m['nis_mean'])}")
     nis = m.get("nis") or {}
