@@ -70,7 +70,7 @@ def estimate_cmd(logs, outdir, table_format, no_figures, export_tum, force, t0, 
     if not quiet and run.metrics.get("platform"):
         click.echo(summary(run))
         click.echo(f"wrote {outdir}/ ({run.table_file}, estimate.mcap, metrics.json"
-                   + (", estimate.tum" if cfg.export_tum else "") + "; no figures of a rigid platform yet)")
+                   + (", estimate.tum" if cfg.export_tum else "") + ("" if no_figures else ", figures/") + ")")
     elif not quiet:
         click.echo(summary(run))
         click.echo(f"wrote {outdir}/ ({run.table_file}, estimate.mcap, estimate.layout.json, metrics.json"

@@ -212,7 +212,7 @@ def run_to_dir(cfg: EstimateConfig, outdir: str | Path, *, figures: bool = True,
         from cdpr_cli.jobs import estimate_rigid
 
         r = estimate_rigid.run_to_dir(cfg, rigid, outdir, progress=progress,
-                                      table_format=lambda n: table_format_for(table_format, n))
+                                      table_format=lambda n: table_format_for(table_format, n), figures=figures)
         return EstimateRun(cfg, rigid, None, None, r.metrics, None, warnings=r.warnings, table_file=r.table_file)
     progress = progress or NoProgress()
     prep = replace(prepare(cfg), keep_cov=True)  # P for estimate.mcap's 2σ ellipsoid (~3 % of the filter's CPU)

@@ -13,7 +13,8 @@
   angular velocity, their σ, orientation σ in the tangent space per axis, the smoothed estimate, the truth and the
   all-cable FK), estimate.mcap (every column, and the pose with its orientation as geometry_msgs/PoseStamped),
   metrics.json (``platform``: the orientation blocks of schemas/metrics.schema.json) and, with ``--export-tum``,
-  estimate.tum with the estimate's own quaternion.
+  estimate.tum with the estimate's own quaternion; figures/*.png (:mod:`cdpr_cli.report.figures_rigid`) unless
+  ``--no-figures``.
 """
 
 from __future__ import annotations
@@ -413,7 +414,7 @@ def write_tum_of(path: Path, robot: RigidRobot, t: np.ndarray, t0_ns: int, tr: R
 
 
 def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, progress: Progress | None = None,
-               table_format: Callable[[int], str] = lambda n: "csv") -> RigidRun:
+               table_format: Callable[[int], str] = lambda n: "csv", figures: bool = True) -> RigidRun:
     """`cdpr estimate` on a rigid platform into OUTDIR (atomic; module docstring), its table in the format
     ``table_format(n_samples)`` gives (``csv`` or ``parquet``: :func:`cdpr_cli.jobs.estimate.table_format_for`). The
     caller has checked OUTDIR."""
@@ -444,4 +445,8 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
         if cfg.export_tum:
             write_tum_of(Path(tmp) / "estimate.tum", robot, log.t, log.t0_ns, res.filt)
         export.write_metrics(Path(tmp) / "metrics.json", m)
+        if figures:
+            from cdpr_cli.report.figures_rigid import write_run_figures
+
+            write_run_figures(Path(tmp) / "figures", robot, cols, res.filt, m)
     return RigidRun(cfg, robot, m, f"estimate.{fmt}", prep.warnings)

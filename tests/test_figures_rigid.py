@@ -1,0 +1,123 @@
+"""Figures of a rigid-platform run (issue 25 item 6): the roll/pitch/yaw σ from the tangent covariance against a
+finite-difference Jacobian, the ±2σ bands drawn against the table's σ, and `cdpr estimate` on a rigid robot file
+writing them (or not, with --no-figures)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cdpr_cli.cli import cli
+from cdpr_cli.core.mechanics.rigid import quat_exp, quat_multiply
+from cdpr_cli.ingest import read_log, write_log
+from cdpr_cli.jobs.simulate import SimulateConfig
+from cdpr_cli.jobs.simulate import run as simulate
+from cdpr_cli.report import figures_rigid as FR
+
+PLANAR = Path(__file__).resolve().parent / "data" / "robots" / "planar4.toml"
+
+
+def _quats(rpy: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    xyzw = Rotation.from_euler("ZYX", rpy[:, ::-1]).as_quat()
+    return xyzw[:, [3, 0, 1, 2]]
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * a))
+
+
+def test_euler_sigma_is_the_first_order_map_of_the_tangent_covariance():
+    rng = np.random.default_rng(3)
+    rpy = rng.uniform([-0.6, -0.6, -2.5], [0.6, 0.6, 2.5], (20, 3))
+    q = _quats(rpy)
+    assert np.allclose(_wrap(FR.euler_angles(q) - rpy), 0.0, atol=1e-12)  # (unwrapped along the samples)
+    # the map: a small world rotation δφ moves the angles by E⁻¹ δφ (finite differences of scipy's Euler angles)
+    h = 1e-6
+    J = np.stack([_wrap(FR.euler_angles(quat_multiply(quat_exp(np.tile(h * e, (20, 1))), q)) - rpy) / h
+                  for e in np.eye(3)], axis=2)
+    assert np.allclose(J, np.linalg.inv(FR.euler_rate_matrix(rpy)), atol=1e-5)
+    A = rng.normal(size=(20, 3, 3)) * 1e-2
+    cov = A @ np.swapaxes(A, 1, 2)
+    _, sig = FR.euler_sigma(q, cov)
+    want = np.sqrt(np.diagonal(J @ cov @ np.swapaxes(J, 1, 2), axis1=1, axis2=2))
+    assert np.allclose(sig, want, rtol=1e-4)
+    # level, turned by yaw 90°: the roll axis is the world's y, the pitch axis its −x
+    _, sig0 = FR.euler_sigma(_quats(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, np.pi / 2]])),
+                             np.tile(np.diag([4e-4, 9e-4, 1e-4]), (2, 1, 1)))
+    assert np.allclose(sig0, [[0.02, 0.03, 0.01], [0.03, 0.02, 0.01]])
+
+
+def _band_at(ax, t_k: float) -> tuple[float, float]:
+    """(centre, half width) of the ±2σ band (gid ``band``) drawn on ``ax`` at time ``t_k``."""
+    band = [c for c in ax.collections if c.get_gid() == "band"]
+    assert len(band) == 1
+    v = band[0].get_paths()[0].vertices
+    y = v[np.isclose(v[:, 0], t_k), 1]
+    return 0.5 * (y.max() + y.min()), 0.5 * (y.max() - y.min())
+
+
+def _spatial_cols(n: int = 60) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    rng = np.random.default_rng(5)
+    t = np.linspace(0.0, 1.0, n)
+    rpy = np.column_stack([0.2 * np.sin(t), 0.1 * t, 0.5 * t])
+    cols = {"t": t}
+    for p in ("", "ref_", "fk_", "sigma_"):
+        for a in ("x", "y", "z", "vx", "vy", "vz", "wx", "wy", "wz"):
+            cols[p + a] = rng.uniform(1e-3, 2e-3, n) if p == "sigma_" else np.cos(t) + rng.normal(0, 1e-3, n)
+    for p in ("", "ref_", "fk_"):
+        q = _quats(rpy + (0 if p == "ref_" else rng.normal(0, 1e-3, (n, 3))))
+        cols.update({p + c: q[:, j] for j, c in enumerate(FR.QUAT)})
+    for a in ("rx", "ry", "rz"):
+        cols["sigma_" + a] = rng.uniform(1e-3, 2e-3, n)
+    A = rng.normal(size=(n, 3, 3)) * 1e-3
+    return cols, A @ np.swapaxes(A, 1, 2)
+
+
+def test_bands_are_twice_the_tables_sigma():
+    cols, cov = _spatial_cols()
+    figs = FR.rigid_figures(cols, "EKF-UK {1,2}", "ekf-uk", cov)
+    assert set(figs) == {"positions", "orientation", "errors", "velocities", "angular_velocity"}
+    k = 37
+    tk = cols["t"][k]
+    centre, half = _band_at(figs["positions"].axes[1], tk)  # y, around the estimate
+    assert centre == pytest.approx(cols["y"][k], abs=1e-12) and half == pytest.approx(2 * cols["sigma_y"][k])
+    _, half = _band_at(figs["errors"].axes[4], tk)  # e_z in mm (the axes row by row: e_x δφ_x e_y δφ_y e_z δφ_z)
+    assert half == pytest.approx(2e3 * cols["sigma_z"][k])
+    _, half = _band_at(figs["errors"].axes[3], tk)  # δφ_y in deg
+    assert half == pytest.approx(2 * np.degrees(cols["sigma_ry"][k]))
+    _, sig = FR.euler_sigma(np.column_stack([cols[c] for c in FR.QUAT]), cov)
+    centre, half = _band_at(figs["orientation"].axes[2], tk)  # yaw in deg
+    assert centre == pytest.approx(np.degrees(0.5 * tk), abs=0.5) and half == pytest.approx(2 * np.degrees(sig[k, 2]))
+    _, half = _band_at(figs["angular_velocity"].axes[0], tk)
+    assert half == pytest.approx(2 * np.degrees(cols["sigma_wx"][k]))
+
+
+@pytest.fixture(scope="module")
+def planar_log(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("planar")
+    full = tmp / "full.mcap"
+    simulate(SimulateConfig(output=str(full), trajectory="line", robot=str(PLANAR), rate=200.0, friction=False))
+    out = tmp / "planar.mcap"
+    write_log(read_log(full).slice(slice(150, 220)), out)
+    return out
+
+
+@pytest.mark.parametrize("no_figures", [False, True])
+def test_rigid_estimate_writes_its_figures(planar_log, tmp_path, no_figures):
+    out = tmp_path / "out"
+    res = CliRunner().invoke(cli, ["estimate", str(planar_log), "--robot", str(PLANAR), "-o", str(out),
+                                   *(["--no-figures"] if no_figures else [])], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    if no_figures:
+        assert not (out / "figures").exists() and "figures/" not in res.output
+        return
+    assert "figures/" in res.output
+    pngs = {p.name: p.stat().st_size for p in (out / "figures").iterdir()}
+    assert set(pngs) == {f"{s}.png" for s in ("positions", "orientation", "errors", "velocities", "angular_velocity")}
+    assert all(size > 10_000 for size in pngs.values())
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in (out / "figures").iterdir())
