@@ -316,6 +316,99 @@ def reference_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table | Non
                  tuple(labels), tuple(rows))
 
 
+# ------------------------------------------------------------------------- rigid platforms (orientation, ω)
+
+# The orientation and angular-velocity tables of `cdpr report` for rigid-platform runs (metrics.json with
+# ``platform``, :mod:`cdpr_cli.jobs.estimate_rigid`), beside the position and velocity tables every run has.
+#
+# The orientation error is the world rotation vector δφ from the reference's orientation to the estimate's, per axis,
+# and its angle |δφ|; the angular velocity's the world ω's. A planar platform's δφ and ω_z are its z rows (its x and
+# y rows are empty), so planar and spatial runs share the tables. Units are the metrics' (rad, rad/s) with SI
+# prefixes, evo's APE rotation angle in degrees, as evo gives it.
+
+#: the table's axis (x, y, z) → metrics.json's name of it, per block and platform kind
+_NAMES = {"orientation": {"spatial": ("rx", "ry", "rz"), "planar": (None, None, "phi")},
+          "angular_velocity": {"spatial": ("wx", "wy", "wz"), "planar": (None, None, "wz")}}
+
+
+def _axis_value(m: Mapping, block: str, path: tuple[str, ...], stat: str, j: int) -> float | None:
+    names = _NAMES[block].get(str(m.get("platform")))
+    if names is None or names[j] is None:
+        return None
+    return _num(_get(m, *path, stat, names[j]))
+
+
+def _rigid_rows(ms: Sequence[Mapping], block: str, path: tuple[str, ...], stats: Sequence[tuple[str, str]], key: str,
+          name: str, unit: str, kind: str = "value") -> list[Row]:
+    """x, y, z rows of ``metrics[path][stat][axis]`` per (stat, display) of ``stats``; none when no run has it."""
+    if all(_get(m, *path) is None for m in ms):
+        return []
+    return [Row(f"{key}{stat}_{a}", f"{name}{shown} [{unit}]" if unit else f"{name}{shown}", a, unit,
+                tuple(_axis_value(m, block, path, stat, j) for m in ms), kind)
+            for stat, shown in stats for j, a in enumerate(AXES)]
+
+
+_ERR = (("rms", "RMS"), ("max", "max"))
+_COVERAGE = (("coverage_2sigma", "inside ±2σ"),)
+_SPREAD = (("sigma_over_rms", "median σ / RMS"),)
+
+
+def _error_rows(ms: Sequence[Mapping], block: str, unit: str, sym: str) -> list[Row]:
+    """RMS and max per axis of the filter, the all-cable FK and the smoother."""
+    return [*_rigid_rows(ms, block, (f"{block}_error",), _ERR, "", f"{sym} ", unit),
+            *_rigid_rows(ms, block, (f"fk_{block}_error",), _ERR, "fk_", f"all-cable FK {sym} ", unit),
+            *_rigid_rows(ms, block, ("smoothed", f"{block}_error"), _ERR, "smoothed_", f"smoothed {sym} ", unit)]
+
+
+def _consistency_rows(ms: Sequence[Mapping], block: str) -> list[Row]:
+    """2σ coverage, median σ / RMS per axis and the block's NEES, of the filter and the smoother."""
+    rows: list[Row] = []
+    for pre, path in (("", ("consistency", block)), ("smoothed ", ("smoothed", "consistency", block))):
+        rows += _rigid_rows(ms, block, path, _COVERAGE, pre.replace(" ", "_"), pre, "", "fraction")
+        rows += _rigid_rows(ms, block, path, _SPREAD, pre.replace(" ", "_"), pre, "")
+        if any(_get(m, *path, "nees") is not None for m in ms):
+            dof = "/".join(sorted({str(_get(m, *path, "nees", "dof")) for m in ms if _get(m, *path, "nees")}))
+            key = f"{pre.replace(' ', '_')}nees"
+            rows += [_scalar_row(ms, key, f"{pre}NEES mean ({dof} dof)", "", (*path, "nees", "mean")),
+                     _scalar_row(ms, f"{key}_inside", f"{pre}NEES inside its χ² 95 % band", "",
+                                 (*path, "nees", "inside_fraction"), "fraction")]
+    return rows
+
+
+def orientation_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table:
+    """δφ per axis and its angle |δφ| (RMS, max) of the filter, the all-cable FK and the smoother; evo's APE
+    rotation angle; 2σ coverage, σ / RMS and the NEES of the orientation block."""
+    rows = _error_rows(ms, "orientation", "rad", "δφ")
+    for pre, name, path in (("", "", ("orientation_error",)), ("fk_", "all-cable FK ", ("fk_orientation_error",)),
+                            ("smoothed_", "smoothed ", ("smoothed", "orientation_error"))):
+        for stat in ("rms", "max"):
+            rows.append(_scalar_row(ms, f"{pre}angle_{stat}", f"{name}|δφ| {stat.upper() if stat == 'rms' else stat}",
+                                    "rad", (*path, f"angle_{stat}")))
+    for pre, name in (("", ""), ("fk_", "all-cable FK ")):
+        for stat in ("rmse", "max"):
+            rows.append(_scalar_row(ms, f"{pre}ape_rotation_{stat}", f"{name}APE rotation angle {stat}", "°",
+                                    (f"{pre}ape", "rotation_angle_deg", stat)))
+    rows += _consistency_rows(ms, "orientation")
+    rows = [r for r in rows if any(v is not None for v in r.values)]
+    return Table("orientation", f"Orientation {comparison([m.get('reference') for m in ms])}", tuple(labels),
+                 tuple(rows))
+
+
+def angular_velocity_table(labels: Sequence[str], ms: Sequence[Mapping]) -> Table:
+    """ω per axis (RMS, max) of the filter, the all-cable FK and the smoother; 2σ coverage, σ / RMS, NEES."""
+    rows = _error_rows(ms, "angular_velocity", "rad/s", "ω") + _consistency_rows(ms, "angular_velocity")
+    rows = [r for r in rows if any(v is not None for v in r.values)]
+    return Table("angular_velocity", f"Angular velocity {comparison([m.get('reference') for m in ms])}",
+                 tuple(labels), tuple(rows))
+
+
+def rigid_tables(labels: Sequence[str], ms: Sequence[Mapping]) -> list[Table]:
+    """The two tables when any run is a rigid platform's, else none (a point-mass report is unchanged)."""
+    if not any(m.get("platform") for m in ms):
+        return []
+    return [orientation_table(labels, ms), angular_velocity_table(labels, ms)]
+
+
 def _run_info(label: str, source: str, m: Mapping) -> RunInfo:
     return RunInfo(label=label, source=source, filter=str(m["filter"]),
                    sensors="{" + ",".join(str(i) for i in m["sensors"]) + "}",
@@ -330,7 +423,7 @@ def build_document(labels: Sequence[str], metrics: Sequence[Mapping[str, Any]],
     """All tables for runs ``metrics`` (labelled ``labels``, found at ``sources``)."""
     labels, ms = list(labels), list(metrics)
     sources = list(sources) if sources is not None else ["" for _ in ms]
-    tables = [position_table(labels, ms), velocity_table(labels, ms)]
+    tables = [position_table(labels, ms), velocity_table(labels, ms), *rigid_tables(labels, ms)]
     for extra in (mismatch_table(labels, ms), motor_table(labels, ms), reference_table(labels, ms)):
         if extra is not None:
             tables.append(extra)

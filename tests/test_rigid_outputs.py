@@ -1,6 +1,7 @@
-"""Figures of a rigid-platform run (issue 25 item 6): the roll/pitch/yaw σ from the tangent covariance against a
-finite-difference Jacobian, the ±2σ bands drawn against the table's σ, and `cdpr estimate` on a rigid robot file
-writing them (or not, with --no-figures)."""
+"""What people see of a rigid-platform run (issue 25 item 6): its figures (the roll/pitch/yaw σ from the tangent
+covariance against a finite-difference Jacobian, the ±2σ bands drawn against the table's σ, `cdpr estimate` on a
+rigid robot file writing them or not with --no-figures) and `cdpr report`'s orientation and angular-velocity tables
+(each cell the metrics.json value of its axis, planar runs in the z rows)."""
 
 from __future__ import annotations
 
@@ -107,17 +108,88 @@ def planar_log(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("no_figures", [False, True])
-def test_rigid_estimate_writes_its_figures(planar_log, tmp_path, no_figures):
-    out = tmp_path / "out"
-    res = CliRunner().invoke(cli, ["estimate", str(planar_log), "--robot", str(PLANAR), "-o", str(out),
-                                   *(["--no-figures"] if no_figures else [])], catch_exceptions=False)
+def _estimate(log: Path, out: Path, *args: str) -> str:
+    res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(PLANAR), "-o", str(out), *args],
+                             catch_exceptions=False)
     assert res.exit_code == 0, res.output
-    if no_figures:
-        assert not (out / "figures").exists() and "figures/" not in res.output
-        return
-    assert "figures/" in res.output
+    return res.output
+
+
+@pytest.fixture(scope="module")
+def planar_run(planar_log, tmp_path_factory):
+    """(OUTDIR, its CLI output) of a planar rigid run with the RTS smoother, figures on."""
+    out = tmp_path_factory.mktemp("run") / "out"
+    return out, _estimate(planar_log, out, "--smoother", "rts")
+
+
+def test_no_figures_writes_none(planar_log, tmp_path):
+    out = tmp_path / "out"
+    output = _estimate(planar_log, out, "--no-figures")
+    assert not (out / "figures").exists() and "figures/" not in output
+
+
+def test_rigid_estimate_writes_its_figures(planar_run):
+    out, output = planar_run
+    assert "figures/" in output
     pngs = {p.name: p.stat().st_size for p in (out / "figures").iterdir()}
     assert set(pngs) == {f"{s}.png" for s in ("positions", "orientation", "errors", "velocities", "angular_velocity")}
     assert all(size > 10_000 for size in pngs.values())
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in (out / "figures").iterdir())
+
+
+def _report_json(*run_dirs: Path, tmp: Path) -> dict[str, dict]:
+    """`cdpr report --format json` of run directories: its tables by key."""
+    import json
+
+    out = tmp / "report.json"
+    res = CliRunner().invoke(cli, ["report", *map(str, run_dirs), "--format", "json", "-o", str(out)],
+                             catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    return {t["key"]: t for t in json.loads(out.read_text())["tables"]}
+
+
+def _cell(table: dict, key: str, axis: str = "") -> list:
+    rows = [r for r in table["rows"] if r["key"] == key and r["axis"] == axis]
+    assert len(rows) == 1, (key, axis, [r["key"] for r in table["rows"]])
+    return rows[0]["values"]
+
+
+def test_report_shows_the_orientation_blocks(planar_run, tmp_path):
+    import json
+
+    out, _ = planar_run
+    m = json.loads((out / "metrics.json").read_text())
+    tabs = _report_json(out, tmp=tmp_path)
+    ori, ang = tabs["orientation"], tabs["angular_velocity"]
+    # a planar platform's δφ and ω_z are the z rows; its x and y rows are left out
+    assert _cell(ori, "rms_z", "z") == [pytest.approx(m["orientation_error"]["rms"]["phi"])]
+    assert _cell(ori, "fk_max_z", "z") == [pytest.approx(m["fk_orientation_error"]["max"]["phi"])]
+    assert _cell(ori, "smoothed_rms_z", "z") == [pytest.approx(m["smoothed"]["orientation_error"]["rms"]["phi"])]
+    assert _cell(ori, "angle_rms") == [pytest.approx(m["orientation_error"]["angle_rms"])]
+    assert _cell(ori, "ape_rotation_rmse") == [pytest.approx(m["ape"]["rotation_angle_deg"]["rmse"])]
+    assert _cell(ori, "coverage_2sigma_z", "z") == [pytest.approx(m["consistency"]["orientation"]["coverage_2sigma"]
+                                                                   ["phi"])]
+    assert _cell(ori, "nees") == [pytest.approx(m["consistency"]["orientation"]["nees"]["mean"])]
+    assert not [r for r in ori["rows"] if r["axis"] in ("x", "y")]
+    assert _cell(ang, "rms_z", "z") == [pytest.approx(m["angular_velocity_error"]["rms"]["wz"])]
+    assert _cell(ang, "smoothed_nees") == [pytest.approx(m["smoothed"]["consistency"]["angular_velocity"]["nees"]
+                                                         ["mean"])]
+
+
+def test_report_tables_of_spatial_and_point_mass_runs():
+    from cdpr_cli.report.tables import build_document
+
+    base = {"filter": "ekf-uk", "sensors": [1, 2], "log": "a.mcap", "reference": "truth", "n_samples": 10,
+            "dt": 0.005}
+    spatial = {**base, "platform": "spatial",
+               "orientation_error": {"rms": {"rx": 1e-3, "ry": 2e-3, "rz": 3e-3}, "max": {"rx": 4e-3, "ry": 5e-3,
+                                                                                       "rz": 6e-3},
+                                     "angle_rms": 7e-3, "angle_max": 8e-3},
+               "angular_velocity_error": {"rms": {"wx": 0.1, "wy": 0.2, "wz": 0.3}, "max": {"wx": 1, "wy": 2, "wz": 3}}}
+    doc = build_document(["rigid", "point mass"], [spatial, base])
+    tabs = {t.key: t for t in doc.tables}
+    rows = {(r.key, r.axis): r.values for r in tabs["orientation"].rows}
+    assert rows[("rms_y", "y")] == (2e-3, None) and rows[("max_z", "z")] == (6e-3, None)
+    assert rows[("angle_max", "")] == (8e-3, None)
+    assert {(r.key, r.axis): r.values for r in tabs["angular_velocity"].rows}[("rms_x", "x")] == (0.1, None)
+    assert "orientation" not in {t.key for t in build_document(["point mass"], [base]).tables}
