@@ -193,3 +193,13 @@ def test_report_tables_of_spatial_and_point_mass_runs():
     assert rows[("angle_max", "")] == (8e-3, None)
     assert {(r.key, r.axis): r.values for r in tabs["angular_velocity"].rows}[("rms_x", "x")] == (0.1, None)
     assert "orientation" not in {t.key for t in build_document(["point mass"], [base]).tables}
+
+
+def test_report_figures_of_a_planar_run(planar_run, tmp_path):
+    """A planar platform has no z: `cdpr report --figures` draws its x and y errors and leaves z empty."""
+    out, _ = planar_run
+    res = CliRunner().invoke(cli, ["report", str(out), "--figures", str(tmp_path / "figs"), "-o",
+                                   str(tmp_path / "r.md")], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "figs" / "errors_position.png").stat().st_size > 10_000
+    assert "## Orientation error against the truth" in (tmp_path / "r.md").read_text()

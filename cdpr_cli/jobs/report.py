@@ -122,9 +122,23 @@ def build_report(runs: Sequence[RunLike], fmt: str = "md", figures_dir: str | Pa
 
         # a run directory must have its estimate.csv or .parquet; an in-memory run without a table is left
         # out of the error-over-time overlay only
-        loaded = [r.with_table(ERROR_COLUMNS, SIGMA_COLUMNS) if r.path is not None else r for r in runs]
+        loaded = [_with_error_table(r) if r.path is not None else r for r in runs]
         rendered = figures.report_figures(labels, [r.metrics for r in loaded], [r.table for r in loaded])
     return _save(text, doc, rendered, fig_path, out_path)
+
+
+def _with_error_table(run: Run) -> Run:
+    """The run with the columns of the error overlay loaded; a planar platform's z columns NaN (it has no z: its
+    line is left out of the z axes)."""
+    if run.metrics.get("platform") != "planar":
+        return run.with_table(ERROR_COLUMNS, SIGMA_COLUMNS)
+    from dataclasses import replace
+
+    import numpy as np
+
+    run = run.with_table([c for c in ERROR_COLUMNS if not c.endswith("z")], SIGMA_COLUMNS)
+    nan = np.full(len(run.table["t"]), np.nan)
+    return replace(run, table={**run.table, **dict.fromkeys((c for c in ERROR_COLUMNS if c.endswith("z")), nan)})
 
 
 def _save(text: str, doc: Any, rendered: dict[str, Any], fig_path: Path | None, out_path: Path | None) -> ReportResult:
