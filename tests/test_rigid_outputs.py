@@ -203,3 +203,43 @@ def test_report_figures_of_a_planar_run(planar_run, tmp_path):
     assert res.exit_code == 0, res.output
     assert (tmp_path / "figs" / "errors_position.png").stat().st_size > 10_000
     assert "## Orientation error against the truth" in (tmp_path / "r.md").read_text()
+
+
+def test_mcap_scene_draws_the_platform_and_its_cables(planar_run):
+    """estimate.mcap's /cdpr/tf carries the estimated pose (the planar turn φ about z) and /cdpr/scene's cables end
+    at the attachment points p + R(φ) a_i, each frame checked against estimate.csv."""
+    import pandas as pd
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from cdpr_cli.jobs.estimate import rigid_robot
+    from cdpr_cli.report.foxglove_scene import DisplayClock
+
+    out, _ = planar_run
+    robot = rigid_robot(str(PLANAR))
+    tab = pd.read_csv(out / "estimate.csv", comment="#")
+    rows = DisplayClock(float(tab["t"].iloc[0])).pick(tab["t"].to_numpy())
+    msgs: dict[str, list] = {}
+    with open(out / "estimate.mcap", "rb") as fh:
+        for _, ch, _, dec in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=["/cdpr/tf", "/cdpr/scene"]):
+            msgs.setdefault(ch.topic, []).append(dec)
+    tf, scene = msgs["/cdpr/tf"], msgs["/cdpr/scene"]
+    assert len(tf) == rows.size > 10
+    x, y, phi = (tab[c].to_numpy()[rows] for c in ("x", "y", "phi"))
+    got = np.array([[m.translation.x, m.translation.y, m.translation.z, m.rotation.z, m.rotation.w] for m in tf])
+    assert np.allclose(got, np.column_stack([x, y, 0 * x, np.sin(phi / 2), np.cos(phi / 2)]), atol=1e-12)
+    body = [e for m in scene for e in m.entities if e.id == "platform"]
+    assert len(body) == 1 and body[0].frame_locked
+    a = robot.platform.attachments
+    assert np.allclose([[s.pose.position.x, s.pose.position.y] for s in body[0].spheres], a)
+    cables = [e.lines[0] for m in scene for e in m.entities if e.id == "robot"]
+    assert len(cables) == rows.size
+    n = robot.n
+    c, s = np.cos(phi), np.sin(phi)
+    want = np.stack([x[:, None] + c[:, None] * a[:, 0] - s[:, None] * a[:, 1],
+                     y[:, None] + s[:, None] * a[:, 0] + c[:, None] * a[:, 1]], axis=2)  # (frames, n, 2)
+    ends = np.array([[[p.x, p.y] for p in ln.points[n:]] for ln in cables])
+    assert np.allclose(ends, want, atol=1e-9)
+    exits = np.array([[p.x, p.y] for p in cables[0].points[:n]])
+    assert np.allclose(exits, robot.exits) and list(cables[0].indices) == [i for k in range(n) for i in (k, n + k)]

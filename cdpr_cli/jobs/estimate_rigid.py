@@ -441,7 +441,7 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
         writer.add(cols)
         writer.close()
         export.write_rigid_mcap(Path(tmp) / "estimate.mcap", cols, log.t, t0_ns, clock, meta,
-                                RP.positions3(res.filt.position), RP.quaternions(robot, res.filt.orientation))
+                                RP.positions3(res.filt.position), RP.quaternions(robot, res.filt.orientation), robot)
         if cfg.export_tum:
             write_tum_of(Path(tmp) / "estimate.tum", robot, log.t, log.t0_ns, res.filt)
         export.write_metrics(Path(tmp) / "metrics.json", m)

@@ -398,11 +398,13 @@ def write_metrics(path: Path, metrics: dict) -> None:
 
 
 def write_rigid_mcap(path: Path, cols: dict[str, np.ndarray], t: np.ndarray, t0_ns: int, clock: str, meta: dict,
-                     position: np.ndarray, quaternion: np.ndarray) -> None:
+                     position: np.ndarray, quaternion: np.ndarray, robot=None) -> None:  # noqa: ANN001 - a RigidRobot
     """A rigid platform's estimate.mcap: ``/cdpr/estimate`` (schema ``cdpr/msg/RigidEstimate``, one float64 field a
     table column, each sample) and, at the display rate, ``/cdpr/pose`` (geometry_msgs/PoseStamped: the platform
     frame's ``position`` (N, 3) and ``quaternion`` (N, 4) qw qx qy qz); log_time = sample time as
-    :class:`McapEstimateWriter`'s. ``path`` is meant to be inside an :func:`cdpr_cli.atomic.atomic_dir`."""
+    :class:`McapEstimateWriter`'s; with ``robot``, also ``/cdpr/tf`` and ``/cdpr/scene``, the platform and its cables
+    (:class:`cdpr_cli.report.foxglove_rigid.RigidScene`). ``path`` is meant to be inside an
+    :func:`cdpr_cli.atomic.atomic_dir`."""
     from collections import deque
 
     import foxglove
@@ -415,14 +417,22 @@ def write_rigid_mcap(path: Path, cols: dict[str, np.ndarray], t: np.ndarray, t0_
     names = [c for c in cols if c != "t"]
     w = CdrMcapWriter(path)
     w.channel(fs.ESTIMATE_TOPIC, "cdpr/msg/RigidEstimate", [(c, 0, "estimate.csv column " + c) for c in names])
-    pose = foxglove.Channel(fs.POSE_TOPIC, message_encoding="cdr", context=w.ctx,
-                            schema=foxglove.Schema(name=fs.POSE_SCHEMA, encoding="ros2msg",
-                                                   data=fs.POSE_DEFINITION.encode("utf-8")))
     w.add(stamps, [{c: cols[c] for c in names}])
-    rows = fs.DisplayClock(float(t[0]), fs.DISPLAY_HZ).pick(np.asarray(t))
-    ok = rows[np.isfinite(position[rows]).all(axis=1) & np.isfinite(quaternion[rows]).all(axis=1)]
-    msgs = fs.encode_poses(stamps[ok], position[ok], q_xyzw=quaternion[ok][:, [1, 2, 3, 0]])
-    deque(map(pose.base.log, msgs, stamps[ok].tolist()), maxlen=0)
+    if robot is not None:
+        from cdpr_cli.report.foxglove_rigid import RigidScene
+
+        scene = RigidScene(w.ctx, robot.cables.exit_points, list(robot.cables.motor_names),
+                           robot.platform.attachments, float(t[0]))
+        scene.add_poses(np.asarray(t), stamps, position, quaternion)
+        pose = scene
+    else:
+        pose = foxglove.Channel(fs.POSE_TOPIC, message_encoding="cdr", context=w.ctx,
+                                schema=foxglove.Schema(name=fs.POSE_SCHEMA, encoding="ros2msg",
+                                                       data=fs.POSE_DEFINITION.encode("utf-8")))
+        rows = fs.DisplayClock(float(t[0]), fs.DISPLAY_HZ).pick(np.asarray(t))
+        ok = rows[np.isfinite(position[rows]).all(axis=1) & np.isfinite(quaternion[rows]).all(axis=1)]
+        msgs = fs.encode_poses(stamps[ok], position[ok], q_xyzw=quaternion[ok][:, [1, 2, 3, 0]])
+        deque(map(pose.base.log, msgs, stamps[ok].tolist()), maxlen=0)
     metadata = {**{k: json.dumps(v) for k, v in meta.items()}, "t0_ns": str(t0_ns),
                 "clock": json.dumps(_CLOCKS[clock]), "display_hz": f"{fs.DISPLAY_HZ:g}",
                 "frame_id": json.dumps(fs.WORLD)}
