@@ -243,3 +243,9 @@ def test_mcap_scene_draws_the_platform_and_its_cables(planar_run):
     assert np.allclose(ends, want, atol=1e-9)
     exits = np.array([[p.x, p.y] for p in cables[0].points[:n]])
     assert np.allclose(exits, robot.exits) and list(cables[0].indices) == [i for k in range(n) for i in (k, n + k)]
+
+
+def test_unwrap_keeps_the_samples_after_a_missing_pose():
+    phi = np.array([[3.1], [np.nan], [-3.1], [-3.0]])  # φ crosses ±π; the FK misses one pose
+    assert np.allclose(FR.unwrap(phi)[[0, 2, 3], 0], [3.1, 2 * np.pi - 3.1, 2 * np.pi - 3.0])
+    assert np.isnan(FR.unwrap(phi)[1, 0])

@@ -39,8 +39,16 @@ def euler_angles(q: np.ndarray) -> np.ndarray:
     out = np.full((q.shape[0], 3), np.nan)
     ok = np.isfinite(q).all(axis=1)
     if ok.any():
-        ypr = Rotation.from_quat(q[ok][:, [1, 2, 3, 0]]).as_euler("ZYX")
-        out[ok] = np.unwrap(ypr[:, ::-1], axis=0)
+        out[ok] = Rotation.from_quat(q[ok][:, [1, 2, 3, 0]]).as_euler("ZYX")[:, ::-1]
+    return unwrap(out)
+
+
+def unwrap(a: np.ndarray) -> np.ndarray:
+    """Angles (N, k) unwrapped along the samples over the finite rows (a missing FK pose does not blank the rest)."""
+    out = np.array(a, dtype=float)
+    ok = np.isfinite(out).all(axis=1)
+    if ok.any():
+        out[ok] = np.unwrap(out[ok], axis=0)
     return out
 
 
@@ -143,7 +151,7 @@ def _orientation(cols: Mapping[str, np.ndarray], spatial: bool, prefix: str = ""
     """roll, pitch, yaw (spatial) or φ in degrees of a prefix's orientation columns, None without them."""
     if not spatial:
         phi = _stack(cols, ("phi",), prefix)
-        return None if phi is None else np.degrees(np.unwrap(phi, axis=0))
+        return None if phi is None else np.degrees(unwrap(phi))
     q = _stack(cols, QUAT, prefix)
     return None if q is None else np.degrees(euler_angles(q))
 
@@ -170,13 +178,13 @@ def rigid_figures(cols: Mapping[str, np.ndarray], label: str, filt: str | None,
     if spatial:
         rpy, sig = (euler_sigma(_stack(cols, QUAT), cov_orientation) if cov_orientation is not None
                     else (euler_angles(_stack(cols, QUAT)), None))
-        add("orientation", "platform orientation (R = Rz(yaw) Ry(pitch) Rx(roll))", np.degrees(rpy),
-            None if sig is None else np.degrees(sig), _orientation(cols, True, "ref_"),
+        add("orientation", "platform orientation (R = Rz(yaw) Ry(pitch) Rx(roll))", np.degrees(rpy), _deg(sig),
+            _orientation(cols, True, "ref_"),
             _orientation(cols, True, "fk_"), [f"{a} [deg]" for a in EULER])
     else:
         sig = _stack(cols, ("phi",), "sigma_")
-        add("orientation", "platform orientation", _orientation(cols, False), None if sig is None
-            else np.degrees(sig), _orientation(cols, False, "ref_"), _orientation(cols, False, "fk_"), ["φ [deg]"])
+        add("orientation", "platform orientation", _orientation(cols, False), _deg(sig),
+            _orientation(cols, False, "ref_"), _orientation(cols, False, "fk_"), ["φ [deg]"])
     pos_err = _error_figure(cols, label, filt, spatial, xyz)
     if pos_err is not None:
         figs["errors"] = pos_err
