@@ -69,6 +69,17 @@ def write_tracker(log_path: Path, out: Path, *, other_frame: bool, rate: float =
     return out
 
 
+def assert_jacobian_matches_differences(lay, x: np.ndarray) -> None:  # noqa: ANN001 - a cal.Layout
+    """The layout's analytic sparse Jacobian at ``x`` against central differences of its residuals."""
+    J = lay.jacobian(x, 1e-5, 1e-4).toarray()
+    num = np.empty_like(J)
+    for j in range(lay.size):
+        h = np.zeros(lay.size)
+        h[j] = 1e-3 * lay.units[j]
+        num[:, j] = (lay.residuals(x + h, 1e-5, 1e-4) - lay.residuals(x - h, 1e-5, 1e-4)) / (2 * h[j])
+    np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-4 * np.abs(num).max())
+
+
 def assert_consistent(z: np.ndarray) -> None:
     """Errors over their stated σ as a consistent estimate's are: 90 % or more within 2σ (of n normal draws,
     5 % fall outside), none beyond 3σ, mean square ≤ 2 (1 on average)."""
@@ -115,13 +126,7 @@ def test_jacobian_matches_central_differences(pentagon_robot):
         lay = cal.Layout(geo, prob, cal.Fit(g, gauge, notes, cal.PRIOR_DEFAULT, 1e-5))
         x = lay.x0() + rng.normal(0, 1, lay.size) * lay.units
         x[lay.frame_slice] = [0.02, -0.01, 0.03, 1e-3, 2e-3, -1e-3]
-        J = lay.jacobian(x, 1e-5, 1e-4).toarray()
-        num = np.empty_like(J)
-        for j in range(lay.size):
-            h = np.zeros(lay.size)
-            h[j] = 1e-3 * lay.units[j]
-            num[:, j] = (lay.residuals(x + h, 1e-5, 1e-4) - lay.residuals(x - h, 1e-5, 1e-4)) / (2 * h[j])
-        np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-4 * np.abs(num).max())
+        assert_jacobian_matches_differences(lay, x)
 
 
 def test_gauge_basis_is_the_kabsch_alignment(paper_robot):

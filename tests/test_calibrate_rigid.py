@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from test_calibrate import assert_consistent
+from test_calibrate import assert_consistent, assert_jacobian_matches_differences
 
 from cdpr_cli.cli import cli
 from cdpr_cli.core.calibration import identify as cal
@@ -136,13 +136,7 @@ def test_rigid_jacobian_matches_central_differences(path):
         lay = cal.Layout(geo, prob, cal.Fit(g, gauge, notes, cal.PRIOR_DEFAULT, 1e-5))
         assert np.abs(lay.residuals(lay.x0(), 1e-5, 1e-4, prior=False)).max() < 1e-6  # the poses' own lengths
         x = lay.x0() + rng.normal(0, 30, lay.size) * lay.units
-        J = lay.jacobian(x, 1e-5, 1e-4).toarray()
-        num = np.empty_like(J)
-        for j in range(lay.size):
-            h = np.zeros(lay.size)
-            h[j] = 1e-3 * lay.units[j]
-            num[:, j] = (lay.residuals(x + h, 1e-5, 1e-4) - lay.residuals(x - h, 1e-5, 1e-4)) / (2 * h[j])
-        np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-4 * np.abs(num).max())
+        assert_jacobian_matches_differences(lay, x)
 
 
 @pytest.mark.parametrize("path", [SPATIAL, PLANAR])

@@ -184,6 +184,24 @@ def _observability_along(robot: Robot, log: Log, theta: np.ndarray, fcfg: Filter
     return out
 
 
+def revealed_later(sigma: Sequence[float], size: float, directions: Sequence[np.ndarray],
+                   along: Callable[[], Sequence[tuple[float, object]]],
+                   std: Callable[[object, np.ndarray], float]) -> tuple[dict[int, tuple[float, float]], int | None]:
+    """Of the directions whose σ at the start is not within ``size`` (m), those a later sample of ``along()`` ((t,
+    observability) pairs, asked for only then) fixes: direction → (t, σ) at the best of them; and the first direction
+    none fixes (None when every one is fixed). ``std(observability, direction)`` is σ along a direction."""
+    lost = [j for j, s in enumerate(sigma) if not s <= size]
+    later: dict[int, tuple[float, float]] = {}
+    if not lost:
+        return later, None
+    tries = along()
+    for j in lost:
+        best = min(((std(o, directions[j]), t) for t, o in tries), default=(np.inf, None))
+        if best[0] <= size:
+            later[j] = (best[1], best[0])
+    gone = [j for j in lost if j not in later]
+    return later, (gone[0] if gone else None)
+
 def observability_block(robot: Robot, sensors: tuple[int, ...], p0: np.ndarray, poses: np.ndarray, obs,
                         along: Callable[[], Sequence[tuple[float, object]]] = tuple,
                         ) -> tuple[dict, str | None]:  # noqa: ANN001 - a core.estimators.ekf.Observability
@@ -199,24 +217,15 @@ def observability_block(robot: Robot, sensors: tuple[int, ...], p0: np.ndarray, 
     names = "{" + ",".join(map(str, sensors)) + "}"
     fmt = ["[" + ", ".join(f"{v:.3g}" for v in d) + "]" for d in span.directions]
     size = float(np.linalg.norm(np.ptp(np.vstack([robot.exit_points, p0]), axis=0)))  # m
-    later: dict[int, tuple[float, float]] = {}  # direction → (t, σ) where the motion reveals it
-    lost = [j for j, s in enumerate(sigma) if not s <= size]
-    if lost:
-        tries = along()
-        for j in lost:
-            best = min(((o.position_std(span.directions[j]), t) for t, o in tries), default=(np.inf, None))
-            if best[0] <= size:
-                later[j] = (best[1], best[0])
-        gone = [j for j in lost if j not in later]
-        if gone:
-            j = gone[0]
-            s = sigma[j]
-            raise ConfigError(f"motors {names} leave the position direction {fmt[j]} unobservable even through "
-                              f"the dynamics: after {obs.window:g} s at the start its σ is "
-                              f"{'infinite' if not np.isfinite(s) else f'{s:.3g} m'}, more than the robot's size "
-                              f"({size:.3g} m), and no later sample of the log tried does better",
-                              where="--sensors", hint="add a motor whose cable is not perpendicular to that "
-                                                      "direction")
+    later, j = revealed_later(sigma, size, span.directions, along, lambda o, d: o.position_std(d))
+    if j is not None:
+        s = sigma[j]
+        raise ConfigError(f"motors {names} leave the position direction {fmt[j]} unobservable even through "
+                          f"the dynamics: after {obs.window:g} s at the start its σ is "
+                          f"{'infinite' if not np.isfinite(s) else f'{s:.3g} m'}, more than the robot's size "
+                          f"({size:.3g} m), and no later sample of the log tried does better",
+                          where="--sensors", hint="add a motor whose cable is not perpendicular to that "
+                                                  "direction")
     block = {"kinematic": "full" if span.full else "partial",
              "unobserved_directions": [[float(v) for v in d] for d in span.directions],
              "sigma": [float(later[j][1] if j in later else s) for j, s in enumerate(sigma)],

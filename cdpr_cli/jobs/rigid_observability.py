@@ -13,7 +13,7 @@ from cdpr_cli.core.kinematics import rigid as rk
 from cdpr_cli.core.kinematics.fk import MAX_CONDITION
 from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.errors import ConfigError
-from cdpr_cli.jobs.prepare import ALONG_SAMPLES, FK_POSES, OBSERVABILITY_LIMIT
+from cdpr_cli.jobs.prepare import ALONG_SAMPLES, FK_POSES, OBSERVABILITY_LIMIT, revealed_later
 
 
 def _robot_size(robot: RigidRobot, position: np.ndarray) -> float:
@@ -56,24 +56,16 @@ def observability_block(robot: RigidRobot, sensors: tuple[int, ...], t: np.ndarr
     start = ro.observability(robot, fk.position[0], fk.rotation[0], np.zeros(robot.dof), tau[0], s0, dt=dt)
     sigma = [start.std(d) for d in span.directions]
     size = _robot_size(robot, fk.position[0])
-    later: dict[int, tuple[float, float]] = {}  # direction → (t, σ) where the motion reveals it
-    lost = [j for j, s in enumerate(sigma) if not s <= size]
-    if lost:
-        tries = _later(robot, t, fk, tau, s0, dt)
-        for j in lost:
-            best = min(((o.std(span.directions[j]), tt) for tt, o in tries), default=(np.inf, None))
-            if best[0] <= size:
-                later[j] = (best[1], best[0])
-        gone = [j for j in lost if j not in later]
-        if gone:
-            j = gone[0]
-            s = sigma[j]
-            raise ConfigError(
-                f"motors {names} leave the pose direction {rk.describe_direction(robot, span.directions[j])} "
-                f"unobservable even through the dynamics: after {start.window:g} s at the start its σ is "
-                f"{'infinite' if not np.isfinite(s) else f'{s:.3g} m'}, more than the robot's size ({size:.3g} m), "
-                "and no later sample of the log tried does better", where="--sensors",
-                hint="add a motor whose cable moves along that direction")
+    later, j = revealed_later(sigma, size, span.directions, lambda: _later(robot, t, fk, tau, s0, dt),
+                              lambda o, d: o.std(d))
+    if j is not None:
+        s = sigma[j]
+        raise ConfigError(
+            f"motors {names} leave the pose direction {rk.describe_direction(robot, span.directions[j])} "
+            f"unobservable even through the dynamics: after {start.window:g} s at the start its σ is "
+            f"{'infinite' if not np.isfinite(s) else f'{s:.3g} m'}, more than the robot's size ({size:.3g} m), "
+            "and no later sample of the log tried does better", where="--sensors",
+            hint="add a motor whose cable moves along that direction")
     sig = [later[j][1] if j in later else s for j, s in enumerate(sigma)]
     k = int(rows[span.pose]) if rows.size else 0
     block = {"kinematic": "full" if span.full else "partial",
