@@ -86,6 +86,28 @@ def test_first_sustained_excess_and_only_that():
     assert ex.ratio > 1.0 and ex.allowance == 0.01
 
 
+@pytest.mark.parametrize("block", [1 << 18, 1000, 1])
+def test_the_excess_is_found_the_same_a_block_of_windows_at_a_time(monkeypatch, block):
+    """The windows are searched a block at a time (no log-long temporaries): any block size finds the first excess
+    of the whole log's windows (ekf.windowed_nis over every sample at once) to the bit, one in a later block
+    included, and the same none."""
+    from cdpr_cli.core.estimators import ekf
+
+    rng = np.random.default_rng(3)
+    t = np.arange(5000) * 2e-3
+    z, c = rng.uniform(0.0, 0.02, t.size), np.ones(t.size, dtype=np.int16)
+    z[4100:4180], c[4100:4105] = 30.0, 0  # the excess: in the fifth block of 1000, its first samples uncounted
+    S, M, lo = ekf.windowed_nis(t, np.where(c > 0, z, np.nan), c)
+    mean = np.where(M > 0, S / np.maximum(M, 1), 0.0)
+    k = int(np.flatnonzero((mean > 1.0) & (t[lo] - t[0] >= 0.5))[0])
+    monkeypatch.setattr(ekf, "NIS_BLOCK", block)
+    ex = innovations.first_excess(t, z, c, 0.01)
+    assert k > 4105 and ex == innovations.CableExcess(t_start=float(t[lo[k]]), t_end=float(t[k]),
+                                                     t_peak=float(t[4105 + int(np.argmax(z[4105:k + 1]))]),
+                                                     ratio=float(np.sqrt(mean[k])), allowance=0.01)
+    assert innovations.first_excess(t, np.minimum(z, 0.5), c, 0.01) is None
+
+
 @pytest.fixture(scope="module")
 def line_prep() -> Prepared:
     return prepare(EstimateConfig(log=str(SAMPLES / "line_encoder.mcap"), sensors=(1, 2, 3), tuning="paper"))

@@ -62,7 +62,7 @@ class CableInnovations:
         self.prep = prep
         self.obs, self.r, self.limit = prep.cable_allowance()
         N = prep.log.n_samples
-        self.z, self.count = np.zeros(N), np.zeros(N, dtype=np.int64)
+        self.z, self.count = np.zeros(N), np.zeros(N, dtype=np.int16)  # (counts of angles, as Measure.n_obs)
         self.prev: tuple[float, np.ndarray] | None = None
 
     def add(self, start: int, part: EstimateResult) -> None:

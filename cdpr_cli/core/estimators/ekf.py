@@ -1052,6 +1052,16 @@ def windowed_nis(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: floa
     return _windows(t, z, m, window, 0, t.size)
 
 
+def windowed_blocks(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: float = NIS_WINDOW_S):
+    """:func:`windowed_nis` a block of :data:`NIS_BLOCK` windows at a time, for a search that stops at its first
+    hit: ``(a, S, M, lo)`` for the windows ending at samples a … a + len(S) − 1, the same numbers as the whole
+    arrays' (the running sums are the whole log's, built once), with no N-long temporaries but those sums."""
+    t = np.asarray(t, dtype=float)
+    z, m = _nis_sums(np.asarray(nis, dtype=float), n_obs)
+    for a in range(0, t.size, NIS_BLOCK):
+        yield (a, *_windows(t, z, m, window, a, min(t.size, a + NIS_BLOCK)))
+
+
 def calibrated_nis_limit(winch_radius: np.ndarray, r_diag: np.ndarray, mismatch: float = CABLE_MISMATCH_M) -> float:
     """The NIS per angle of an innovation of ``mismatch`` metres of cable length, for a tuning whose R is the
     sensors' own variance: (mismatch / r_i)² / R_i, the median over the measured cables (one odd channel, e.g. a
@@ -1093,10 +1103,9 @@ def nis_divergence(
     nis = np.asarray(nis, dtype=float)
     if t.size == 0 or not np.any(np.isfinite(nis)):
         return None
-    z, m = _nis_sums(nis, n_obs)
-    for a in range(0, t.size, NIS_BLOCK):  # windows a block at a time: no N-long temporaries but the sums
-        b = min(t.size, a + NIS_BLOCK)
-        S, M, lo = _windows(t, z, m, window, a, b)
+    for block in windowed_blocks(t, nis, n_obs, window):
+        a, S, M, lo = block
+        b = a + S.size
         has = M > 0
         bound = np.full(b - a, np.inf)
         dof, inv = np.unique(M[has], return_inverse=True)  # few distinct window sizes: isf once each

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdpr_cli.core.estimators.ekf import CABLE_MISMATCH_M, NIS_WINDOW_S, EstimateResult, windowed_nis
+from cdpr_cli.core.estimators.ekf import CABLE_MISMATCH_M, NIS_WINDOW_S, EstimateResult, windowed_blocks
 
 
 def allowance(winch_radius: np.ndarray, step: np.ndarray, noise: np.ndarray,
@@ -82,14 +82,18 @@ def first_excess(t: np.ndarray, z: np.ndarray, count: np.ndarray, allowance_m: f
     t = np.asarray(t, dtype=float)
     if t.size == 0:
         return None
-    S, M, lo = windowed_nis(t, np.where(count > 0, z, np.nan), count, window)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(M > 0, S / np.maximum(M, 1), 0.0)
-    over = np.flatnonzero((mean > 1.0) & (t[lo] - t[0] >= window))  # windows of samples after the first window
-    if not over.size:
+    # (the samples without a count are left out of the sums by windowed_blocks, as is a NaN z)
+    for block in windowed_blocks(t, z, count, window):  # stops at the first block with an excess
+        a, S, M, lo = block
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(M > 0, S / np.maximum(M, 1), 0.0)
+        over = np.flatnonzero((mean > 1.0) & (t[lo] - t[0] >= window))  # windows of samples after the first window
+        if over.size:
+            break
+    else:
         return None
-    k = int(over[0])
-    i0 = int(lo[k])
+    j = int(over[0])
+    k, i0 = a + j, int(lo[j])
     seg = np.where(count[i0:k + 1] > 0, z[i0:k + 1] / np.maximum(count[i0:k + 1], 1), -np.inf)
-    return CableExcess(float(t[i0]), float(t[k]), float(t[i0 + int(np.argmax(seg))]), float(np.sqrt(mean[k])),
+    return CableExcess(float(t[i0]), float(t[k]), float(t[i0 + int(np.argmax(seg))]), float(np.sqrt(mean[j])),
                        float(allowance_m))
