@@ -68,7 +68,9 @@ def warn_inconsistent(log: Log, robot: Robot, nis: dict, friction_comp: str) -> 
     mean, band = nis.get("mean"), nis.get("mean_band")
     if mean is None or band is None or not mean > SWAP_NIS_FACTOR * band[1]:
         return None
-    theta = (log.theta - robot.angle_offset) / robot.angle_sign
+    from cdpr_cli.jobs.prepare import calibrated_angles
+
+    theta = calibrated_angles(log, robot)  # (no copy of an hour-long log's angles at the run's end)
     swap = wiring.symmetric_swaps(robot, log.t, theta, log.effort, log.effort_kind)
     if swap is None and not mean > NIS_WARN_FACTOR * band[1]:
         return None
