@@ -144,6 +144,26 @@ def test_the_first_excess_does_not_depend_on_the_block_of_windows_tested(monkeyp
     assert t[1700] - 0.2 <= whole.t_end <= t[1720] and whole.t_peak <= t[1720]
 
 
+@pytest.mark.parametrize("block", [1, 7, 1000, 1 << 18])
+def test_the_windows_a_block_at_a_time_are_the_whole_logs_to_the_bit(monkeypatch, block):
+    """windowed_blocks builds the running sums a block at a time, carrying each into the next: every window's sums
+    and first sample are windowed_nis's over the whole log, bit for bit (uncorrected and NaN samples included)."""
+    import cdpr_cli.core.estimators.ekf as ekf
+
+    t, nis, n_obs = _consistent(N=3000)
+    rng = np.random.default_rng(5)
+    nis = nis * rng.lognormal(0.0, 3.0, nis.size)  # sums whose round-off depends on the order of the additions
+    nis[rng.integers(0, nis.size, 50)] = np.nan
+    n_obs = n_obs.copy()
+    n_obs[rng.integers(0, nis.size, 50)] = 0
+    S, M, lo = windowed_nis(t, nis, n_obs)
+    monkeypatch.setattr(ekf, "NIS_BLOCK", block)
+    got = list(ekf.windowed_blocks(t, nis, n_obs))
+    assert [a for a, *_ in got] == list(range(0, t.size, block))
+    for i, arr in enumerate((S, M, lo)):
+        assert np.array_equal(np.concatenate([g[1 + i] for g in got]), arr)
+
+
 def test_the_calibrated_limit_is_the_nis_of_a_cable_length_mismatch():
     r, R = np.array([0.036, 0.02, 0.05]), np.array([9e-6, 4e-6, 1e-8])
     lim = calibrated_nis_limit(r, R)

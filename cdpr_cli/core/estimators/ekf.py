@@ -1023,15 +1023,22 @@ class NisExcess:
 NIS_BLOCK = 1 << 18  # samples of windows tested at a time
 
 
-def _nis_sums(nis: np.ndarray, n_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Running sums (with a leading 0) of the NIS and of the angle counts of the corrected samples."""
+def _nis_terms(nis: np.ndarray, n_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The NIS and the angle counts of the corrected samples (0 elsewhere), behind a leading 0: what
+    :func:`_nis_sums` adds up."""
     n_obs = np.asarray(n_obs)
     ok = np.isfinite(nis) & (n_obs > 0)
     z = np.zeros(ok.size + 1)  # the sums are built in place: an hour-long log has no N-long temporaries here
     np.copyto(z[1:], nis, where=ok)
-    np.cumsum(z[1:], out=z[1:])
     m = np.zeros(ok.size + 1, dtype=np.int64)
     np.copyto(m[1:], n_obs, where=ok)
+    return z, m
+
+
+def _nis_sums(nis: np.ndarray, n_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Running sums (with a leading 0) of the NIS and of the angle counts of the corrected samples."""
+    z, m = _nis_terms(nis, n_obs)
+    np.cumsum(z[1:], out=z[1:])
     np.cumsum(m[1:], out=m[1:])
     return z, m
 
@@ -1054,12 +1061,29 @@ def windowed_nis(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: floa
 
 def windowed_blocks(t: np.ndarray, nis: np.ndarray, n_obs: np.ndarray, window: float = NIS_WINDOW_S):
     """:func:`windowed_nis` a block of :data:`NIS_BLOCK` windows at a time, for a search that stops at its first
-    hit: ``(a, S, M, lo)`` for the windows ending at samples a … a + len(S) − 1, the same numbers as the whole
-    arrays' (the running sums are the whole log's, built once), with no N-long temporaries but those sums."""
-    t = np.asarray(t, dtype=float)
-    z, m = _nis_sums(np.asarray(nis, dtype=float), n_obs)
+    hit: ``(a, S, M, lo)`` for the windows ending at samples a … a + len(S) − 1 (``t`` sorted).
+
+    The running sums are built a block at a time too, each block's continuing the last one's (the same additions in
+    the same order as :func:`_nis_sums` over the whole log, so the same bits), and only the part of them the next
+    block's windows reach back to is kept: no N-long array at all.
+    """
+    t, nis, n_obs = np.asarray(t, dtype=float), np.asarray(nis, dtype=float), np.asarray(n_obs)
+    r0, z, m = 0, np.zeros(1), np.zeros(1, dtype=np.int64)  # the sums at samples r0 … a (leading 0: r0 = a = 0)
     for a in range(0, t.size, NIS_BLOCK):
-        yield (a, *_windows(t, z, m, window, a, min(t.size, a + NIS_BLOCK)))
+        b = min(t.size, a + NIS_BLOCK)
+        zb, mb = _nis_terms(nis[a:b], n_obs[a:b])
+        if a:  # continued from the sum before the block: z[a] + x_a, … as the whole log's cumsum adds them
+            zb[0], mb[0] = z[-1], m[-1]
+            np.cumsum(zb, out=zb)
+            np.cumsum(mb, out=mb)
+        else:  # the whole log's first sums exactly (x_0, not 0 + x_0: a −0.0 would lose its sign)
+            np.cumsum(zb[1:], out=zb[1:])
+            np.cumsum(mb[1:], out=mb[1:])
+        z, m = np.concatenate([z[:-1], zb]), np.concatenate([m[:-1], mb])  # the sums at samples r0 … b
+        lo = np.searchsorted(t, t[a:b] - window, side="right")
+        yield a, z[a + 1 - r0:] - z[lo - r0], m[a + 1 - r0:] - m[lo - r0], lo
+        keep = int(lo[-1]) - r0  # the next windows start at lo[-1] or later
+        r0, z, m = r0 + keep, z[keep:], m[keep:]
 
 
 def calibrated_nis_limit(winch_radius: np.ndarray, r_diag: np.ndarray, mismatch: float = CABLE_MISMATCH_M) -> float:
