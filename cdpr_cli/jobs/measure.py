@@ -223,8 +223,13 @@ class Measure:
 def _metrics(prep: Prepared, meas: Measure) -> dict:
     cfg, robot, log, sensors = prep.cfg, prep.robot, prep.log, prep.sensors
     cv_max, cv_rms = meas.cv.result()
+    # the two means as numbers first: their log-long copies are not held while the rest (the NIS test's band, the
+    # timing medians, the σ medians: each a copy of its own) is computed
     nis = meas.nis[np.isfinite(meas.nis)]
+    nis_mean = float(np.mean(nis)) if nis.size else None
     obs_counts = meas.n_obs[meas.n_obs > 0]
+    nis_dof = float(np.mean(obs_counts)) if obs_counts.size else 0.0
+    del nis, obs_counts
     out = {
         "format": "cdpr.metrics/1",
         "cdpr_version": __version__,
@@ -250,11 +255,11 @@ def _metrics(prep: Prepared, meas: Measure) -> dict:
         "timing": {**metrics.timing_stats(meas.predict_s, meas.correct_s).to_dict(),
                    "engine": prep.estimator.engine},
         "constraint_violation": {"max": cv_max, "rms": cv_rms},
-        "nis_mean": float(np.mean(nis)) if nis.size else None,
+        "nis_mean": nis_mean,
         "nis": meas.nis_summary,
         "tuning_notes": list(prep.fcfg.tuning.notes),
         "smoother": cfg.smoother,
-        "nis_dof": float(np.mean(obs_counts)) if obs_counts.size else 0.0,
+        "nis_dof": nis_dof,
         "n_gaps": int(np.count_nonzero(meas.gaps)),
         "n_masked": sum(int(np.count_nonzero(~np.isfinite(log.theta[1:, i - 1]))) for i in sensors),
         "warnings": list(prep.warnings),

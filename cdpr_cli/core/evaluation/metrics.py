@@ -189,10 +189,9 @@ def nis_consistency(nis: np.ndarray, n_obs: np.ndarray) -> dict:
         return {"mean": None, "dof": None, "mean_band": None, "inside_fraction": None}
     v, m = np.asarray(nis, dtype=float)[ok], np.asarray(n_obs)[ok]
     inside = 0
-    for k in range(1, int(np.max(m)) + 1):  # per number of angles (a few): no per-sample band arrays
+    for k in range(1, int(np.max(m)) + 1):  # per number of angles (a few): no per-sample band arrays, no copies
         lo, hi = chi2_band(float(k))
-        vk = v[m == k]
-        inside += int(np.count_nonzero((vk >= lo) & (vk <= hi)))
+        inside += int(np.count_nonzero((m == k) & (v >= lo) & (v <= hi)))
     total = float(np.sum(m, dtype=np.float64))
     tot_lo, tot_hi = chi2_band(total)
     return {"mean": float(np.mean(v)), "dof": total / m.size,
@@ -236,6 +235,23 @@ def _chi2_3() -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def nanmedian_as_float64(a: np.ndarray) -> float:
+    """``np.nanmedian(a.astype(float))`` of a float32 array, bit for bit, without its two float64 copies: float32 →
+    float64 is exact and keeps the order, so the middle values are found among the float32 ones (a copy of those not
+    NaN, partitioned in place) and only they are widened; an even count's two are averaged in float64 as np.median
+    does, (a + b) / 2."""
+    v = np.asarray(a, dtype=np.float32)
+    v = v[~np.isnan(v)]
+    if not v.size:
+        return float("nan")
+    k = v.size // 2
+    if v.size % 2:
+        v.partition(k)
+        return float(np.float64(v[k]))
+    v.partition([k - 1, k])
+    return float(np.mean(v[k - 1:k + 1].astype(np.float64)))
+
+
 class ConsistencyAccumulator:
     """NEES (when covariance blocks are given), per-axis 2σ coverage and σ/RMS of one 3-axis quantity,
     accumulated part by part (σ kept per sample in float32 for the median: 12 bytes a sample)."""
@@ -275,9 +291,9 @@ class ConsistencyAccumulator:
         rms = np.sqrt(self.err2 / n)
         med = np.full(3, np.nan)
         for j in range(3):  # a column at a time: an hour-long log's σ are 43 MB as float32, 86 MB as float64
-            col = self.sig[:, j].astype(float)
+            col = self.sig[:, j]
             if np.any(np.isfinite(col)):
-                med[j] = np.nanmedian(col)
+                med[j] = nanmedian_as_float64(col)
         out = {"coverage_2sigma": dict(zip("xyz", map(float, self.inside / n), strict=True)),
                "sigma_over_rms": dict(zip("xyz", map(float, med / np.where(rms > 0, rms, np.nan)), strict=True))}
         if self.nees_n:
