@@ -59,6 +59,14 @@ def warn_negative_tensions(log: Log, acc: wiring.NegativeTensions) -> str | None
     return msg
 
 
+def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
+    """θ = (logged − angle_offset) / angle_sign, the robot file's per-motor convention (the logged
+    array itself when that is the identity: no copy of an hour-long log's angles)."""
+    if np.all(robot.angle_offset == 0.0) and np.all(robot.angle_sign == 1.0):
+        return log.theta
+    return (log.theta - robot.angle_offset) / robot.angle_sign
+
+
 def warn_inconsistent(log: Log, robot: Robot, nis: dict, friction_comp: str) -> str | None:
     """Warn (and return the message) when a calibrated run's mean NIS (``metrics.nis_consistency``) lies more
     than :data:`NIS_WARN_FACTOR` times above its χ² band — the model does not explain the angles, so its σ is
@@ -68,8 +76,6 @@ def warn_inconsistent(log: Log, robot: Robot, nis: dict, friction_comp: str) -> 
     mean, band = nis.get("mean"), nis.get("mean_band")
     if mean is None or band is None or not mean > SWAP_NIS_FACTOR * band[1]:
         return None
-    from cdpr_cli.jobs.prepare import calibrated_angles
-
     theta = calibrated_angles(log, robot)  # (no copy of an hour-long log's angles at the run's end)
     swap = wiring.symmetric_swaps(robot, log.t, theta, log.effort, log.effort_kind)
     if swap is None and not mean > NIS_WARN_FACTOR * band[1]:

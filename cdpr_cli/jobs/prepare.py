@@ -36,6 +36,7 @@ from cdpr_cli.ingest.names import match_names
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
 from cdpr_cli.inputs import read_json_text
 from cdpr_cli.interrupts import phase
+from cdpr_cli.jobs.checks import calibrated_angles
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.log import Log
 from cdpr_cli.options import MAX_GAIN
@@ -69,14 +70,6 @@ def make_formulation(cfg: EstimateConfig, tf) -> tuple[Formulation, dict[str, fl
     form = estimators.filter_kind(cfg.filter).formulation
     params = {name: pick(name) for name in form.parameters}
     return form(**params), params
-
-
-def calibrated_angles(log: Log, robot: Robot) -> np.ndarray:
-    """θ = (logged − angle_offset) / angle_sign, the robot file's per-motor convention (the logged
-    array itself when that is the identity: no copy of an hour-long log's angles)."""
-    if np.all(robot.angle_offset == 0.0) and np.all(robot.angle_sign == 1.0):
-        return log.theta
-    return (log.theta - robot.angle_offset) / robot.angle_sign
 
 
 def _check_inputs(cfg: EstimateConfig, log: Log, robot: Robot) -> tuple[int, ...]:
