@@ -1020,7 +1020,7 @@ class NisExcess:
         return self.nis_mean / self.bound
 
 
-NIS_BLOCK = 1 << 18  # samples of windows tested at a time
+NIS_BLOCK = 1 << 16  # samples of windows tested at a time (their temporaries: ~6 MB, at the run's RSS peak)
 
 
 def _nis_terms(nis: np.ndarray, n_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
