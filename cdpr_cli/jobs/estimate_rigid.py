@@ -38,9 +38,10 @@ from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
+from cdpr_cli.jobs.checks import calibrated_angles
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.jobs.measure import json_clean, time_metrics
-from cdpr_cli.jobs.prepare import calibrated_angles, check_inputs, make_formulation
+from cdpr_cli.jobs.prepare import check_inputs, make_formulation
 from cdpr_cli.jobs.rigid_observability import observability_block
 from cdpr_cli.jobs.rigid_reference import RigidReference
 from cdpr_cli.log import Log
