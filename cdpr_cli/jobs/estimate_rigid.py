@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli import __version__
+from cdpr_cli.core.estimators import registry as estimators
 from cdpr_cli.core.estimators import rigid_ekf as rekf
 from cdpr_cli.core.estimators import tuning as sensor_tuning
 from cdpr_cli.core.estimators.ekf import BaumgarteUnstable, check_stability
@@ -102,14 +103,16 @@ def refuse_unsupported(cfg: EstimateConfig) -> None:
     if cfg.filter not in FILTERS:
         raise ConfigError(f"{cfg.filter} on a rigid platform: {cfg.filter} has no rigid-platform filter: only the EKF "
                           "is built for rigid platforms", where="--filter", hint=", ".join(FILTERS))
-    if cfg.engine == "compiled":
+    if estimators.compiled_required(cfg.engine):
         raise ConfigError("the rigid-platform filter has no compiled kernels (numpy only)", where="--engine",
                           hint="auto or numpy")
     for name, default, option, why in NOT_FOR_RIGID:
         if option is not None and getattr(cfg, name) != default:
             raise ConfigError(f"not available on a rigid platform: {why}", where=option)
-    if cfg.smoother not in ("none", "rts"):
-        raise ConfigError(f"unknown smoother {cfg.smoother!r}", where="--smoother", hint="none, rts")
+    try:
+        estimators.smoothed(cfg.smoother)
+    except ValueError as exc:
+        raise ConfigError(str(exc), where="--smoother") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,7 +223,7 @@ class RigidResult:
 def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     """The filter (and the RTS smoother), its states at the samples' times turned into pose tracks."""
     robot, log = prep.robot, prep.log
-    smooth = prep.cfg.smoother == "rts"
+    smooth = estimators.smoothed(prep.cfg.smoother)
     est = rekf.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
                    prep.x0, prep.P0, smooth=smooth)
     bad = ~np.isfinite(est.x).all(axis=1)
@@ -441,7 +444,8 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
     ref = None if cfg.reference is None else RigidReference(cfg.reference, log, cfg.fk_cutoff_hz)  # read before the run
     fmt = table_format(log.n_samples)
     t0_ns, clock = export.clock_origin(log.t0_ns, cfg.t0_ns, log.source or cfg.log)
-    progress.start(log.n_samples * (3 if cfg.smoother == "rts" else 2), f"{cfg.filter} {Path(cfg.log).name}")
+    passes = 3 if estimators.smoothed(cfg.smoother) else 2
+    progress.start(log.n_samples * passes, f"{cfg.filter} {Path(cfg.log).name}")
     cpu = time.process_time()
     res = filter_log(prep, progress)
     cpu = time.process_time() - cpu

@@ -227,6 +227,11 @@ ALGORITHMS: dict[str, dict[str, type[Estimator]]] = {
 BUILD_BREAK_EVEN_STEPS = 150_000
 
 
+def compiled_required(engine: str) -> bool:
+    """Whether ``engine`` asks for the compiled loop outright (not ``auto``'s choice): an estimator without kernels
+    refuses it."""
+    return engine == "compiled"
+
 def may_compile(kind: FilterKind, engine: str) -> bool:
     """Whether a run of ``kind`` on ``engine`` may take the compiled loop (then its kernels must be built)."""
     return engine in ("auto", "compiled") and "compiled" in ALGORITHMS[kind.algorithm]
