@@ -87,7 +87,7 @@ def test_simulate_runs_a_pose_waypoint_file_on_the_spatial_frame(tmp_path):
      "a planar platform moves in z = 0 and turns about z only"),
     (SPATIAL, "x,y,z,duration,roll,pitch\n2.1,1.5,1.3,0.5,5,0\n", "is not x,y,z,duration[,dwell][,roll,pitch,yaw]"),
     (SPATIAL, "x,y,z,duration,roll,pitch,yaw\n3.9,1.5,1.25,0.5,0,0,10\n",
-     "leaves the wrench-feasible workspace: cable 8"),
+     "leaves the wrench-feasible workspace: cable "),  # 5 or 8: they tie at this pose (numpy's argmin decides)
 ])
 def test_pose_waypoints_refused_in_one_line(tmp_path, robot, text, expect):
     path = tmp_path / "w.csv"
