@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from cdpr_cli.core.estimators import rigid_ekf as rekf
+from cdpr_cli.core.evaluation.rigid_pose import fk_angular_velocity
 from cdpr_cli.core.kinematics import rigid as rk
-from cdpr_cli.core.kinematics.fk import fk_velocity, lowpass_first_order
+from cdpr_cli.core.kinematics.fk import fk_velocity
 from cdpr_cli.core.mechanics import rigid as rg
 from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 from cdpr_cli.core.simulation import rigid as rs
@@ -65,7 +66,7 @@ def case(kind: str, form_name: str) -> dict:
     w = sim.angular_velocity if kind == "spatial" else sim.angular_velocity[:, 2:]
     fk_rms = np.r_[np.sqrt(np.mean((fk.position - sim.position[:, :d]) ** 2, axis=0)),
                    np.sqrt(np.mean(rg.rotation_error(fk.rotation, rot) ** 2, axis=0))]
-    fk_twist = np.column_stack([fk_velocity(sim.t, fk.position), _fk_angular_velocity(sim.t, fk.rotation)])
+    fk_twist = np.column_stack([fk_velocity(sim.t, fk.position), fk_angular_velocity(sim.t, fk.rotation)])
     twist = np.column_stack([sim.velocity[:, :d], w])
     fk_twist_rms = np.sqrt(np.mean((fk_twist - twist) ** 2, axis=0))
     out = {"kind": kind, "form": form_name, "n": len(sim.t), "us_per_step": cpu / (len(sim.t) - 1) * 1e6,
@@ -79,15 +80,6 @@ def case(kind: str, form_name: str) -> dict:
                      "coverage": np.mean(np.abs(E) <= 2 * S, axis=0)}
     out["fk_rms"] = fk_rms * 1e3
     return out
-
-
-def _fk_angular_velocity(t: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """The FK baseline's angular velocity, as :func:`fk_velocity` does the position's: backward differences of the
-    orientation (the world rotation vector from one sample to the next over Δt; Δφ/Δt in the plane), then the
-    15 Hz first-order low-pass, at rest before the first sample."""
-    raw = np.zeros((rot.shape[0], 3 if rot.shape[1] == 4 else 1))
-    raw[1:] = rg.rotation_error(rot[1:], rot[:-1]) / np.diff(t)[:, None]
-    return lowpass_first_order(t, raw)
 
 
 def main() -> None:

@@ -66,7 +66,6 @@ NOT_FOR_RIGID = (
     ("friction_comp", "none", "--friction-comp", "Coulomb compensation is not modelled on a rigid platform yet"),
     ("open_loop", False, "--open-loop", "an open-loop rigid run is not built yet"),
     ("mass_scale", 1.0, "--mass-scale", "a scaled rigid platform is not built yet"),
-    ("smoother", "none", None, None),  # checked below: none or rts
 )
 
 
@@ -107,7 +106,7 @@ def refuse_unsupported(cfg: EstimateConfig) -> None:
         raise ConfigError("the rigid-platform filter has no compiled kernels (numpy only)", where="--engine",
                           hint="auto or numpy")
     for name, default, option, why in NOT_FOR_RIGID:
-        if option is not None and getattr(cfg, name) != default:
+        if getattr(cfg, name) != default:
             raise ConfigError(f"not available on a rigid platform: {why}", where=option)
     try:
         estimators.smoothed(cfg.smoother)
