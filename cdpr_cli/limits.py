@@ -99,6 +99,34 @@ def max_memory(option: int | None = None) -> int:
     return given if given is not None else DEFAULT_MAX_MEMORY
 
 
+def size_text(n_bytes: float) -> str:
+    """A size for a message: ``1.3 GB``, ``3.08 MB``."""
+    return f"{n_bytes / 1e9:.1f} GB" if n_bytes >= 1e9 else f"{n_bytes / 1e6:.3g} MB"
+
+
+def physical_memory() -> int | None:
+    """Bytes of memory this machine has free for a run now (Linux ``MemAvailable``, else the physical total), or
+    None where neither is known."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def held_budget(option: int | None = None) -> int | None:
+    """The most bytes a job may hold for one log's whole-log arrays: the budget the user set
+    (:func:`given_max_memory`), else the memory the machine has free (:func:`physical_memory`)."""
+    given = given_max_memory(option)
+    return given if given is not None else physical_memory()
+
+
 def text_budget(option: int | None = None, cost: tuple[int, int] = CSV_PARSE_COST) -> int:
     """The most bytes of a text table parsed whole: :func:`max_memory` over its ``cost`` per byte."""
     return max_memory(option) // cost[0]

@@ -237,3 +237,17 @@ def test_a_log_without_truth_is_measured_against_the_fk(planar_log, tmp_path):
     assert m["orientation_error"]["angle_rms"] < 3e-3  # the filter's difference from the FK: both within ~1.5 mrad
     cols = pq.read_table(out / "estimate.parquet").column_names
     assert {"phi", "sigma_phi", "fk_phi", "wz"} <= set(cols) and not any(c.startswith("ref_") for c in cols)
+
+
+def test_a_log_whose_covariances_exceed_the_memory_is_refused_before_filtering(logs, tmp_path):
+    """The rigid filter holds every sample's covariance (and the smoother three more): beyond the budget
+    (``--max-memory``, else the machine's free memory) the run is refused in one line with the size and what to do,
+    not killed minutes in; the same log within it runs."""
+    log = logs("spatial")  # 100 samples: ~0.8 MB of covariances filtered, ~3.1 MB smoothed
+    args = ["estimate", str(log), "--robot", str(SPATIAL), "--max-memory", "2M", "--no-figures"]
+    res = CliRunner().invoke(cli, [*args, "--smoother", "rts", "-o", str(tmp_path / "o")])
+    assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
+    assert "100 samples" in res.output and "3.08 MB" in res.output and "without --smoother rts" in res.output
+    assert str(log) in res.output and not (tmp_path / "o").exists()
+    res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "ok")])
+    assert res.exit_code == 0 and (tmp_path / "ok" / "metrics.json").exists(), res.output

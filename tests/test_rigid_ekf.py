@@ -27,7 +27,8 @@ SKIP = 25  # samples left out of the statistics: the first 50 ms, while the filt
 
 
 @cache
-def _run(kind: str, form_name: str, duration: float, samples: int | None = None):
+def _inputs(kind: str, form_name: str, duration: float, samples: int | None = None):
+    """(robot, simulation, formulation, tuning, x0, P0, fk) of a simulated run."""
     rate = RATE
     robot = load_any_robot(ROBOTS / ("spatial8.toml" if kind == "spatial" else "planar4.toml"))
     h = robot.cables.home
@@ -52,8 +53,14 @@ def _run(kind: str, form_name: str, duration: float, samples: int | None = None)
     pos[: robot.platform.dim] = fk.position[0]
     q0, qd0 = rg.consistent_state(robot, rg.Pose(position=pos, orientation=fk.rotation[0]))
     P0 = np.diag(np.r_[np.full(s, 1e-4), np.full(s, 1e-6)])
-    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, tuple(range(n)),
-                   np.concatenate([qd0, q0]), P0, smooth=True)
+    return robot, sim, form, tuning, np.concatenate([qd0, q0]), P0, fk
+
+
+@cache
+def _run(kind: str, form_name: str, duration: float, samples: int | None = None):
+    robot, sim, form, tuning, x0, P0, fk = _inputs(kind, form_name, duration, samples)
+    n = robot.n
+    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, tuple(range(n)), x0, P0, smooth=True)
     out = {}
     for name, X, P in (("filter", est.x, est.P), ("smoother", est.x_smooth, est.P_smooth)):
         out[name] = _errors(robot, sim, rekf.at_sample_times(robot, form, sim.t, X, sim.torque), P)
@@ -154,3 +161,29 @@ def test_the_batched_step_is_the_step_and_its_jacobian(form):
         hi, lo = (rekf.transition(robot, form, x + sgn * e, tau, dt)[0] for sgn in (1.0, -1.0))
         fd = (hi - lo) / (2 * h)
         np.testing.assert_allclose(A[:, j], fd, rtol=1e-4, atol=1e-6 * np.abs(A).max(), err_msg=f"column {j}")
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_progress_is_reported_through_both_passes_and_changes_nothing(smooth):
+    """``report`` hears of every sample once a pass, a part at a time (a bar that moves through a long log), and
+    the estimates are the same bits as without it."""
+    robot, sim, form, tuning, x0, P0, _ = _inputs("planar", "uk", 1.0, 600)
+    heard: list[int] = []
+    args = (robot, form, tuning, sim.t, sim.theta_measured, sim.torque, (0, 2, 3), x0, P0)
+    est = rekf.run(*args, smooth=smooth, report=heard.append)
+    quiet = rekf.run(*args, smooth=smooth)
+    n = sim.t.shape[0]
+    assert sum(heard) == n * (2 if smooth else 1) and max(heard) <= rekf.REPORT_EVERY
+    assert len(heard) >= (2 if smooth else 1) * (n // rekf.REPORT_EVERY)
+    for a, b in ((est.x, quiet.x), (est.P, quiet.P), (est.x_smooth, quiet.x_smooth)):
+        assert (a is None and b is None) or np.array_equal(a, b)
+
+
+def test_held_bytes_is_what_a_run_holds():
+    """held_bytes counts the per-sample arrays run() returns and keeps (the memory refusal rests on it)."""
+    robot, sim, form, tuning, x0, P0, _ = _inputs("planar", "uk", 1.0, 100)
+    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, (0, 1, 2, 3), x0, P0, smooth=False)
+    held = est.x.nbytes + est.P.nbytes + est.nis.nbytes
+    ns = 2 * robot.s
+    assert rekf.held_bytes(ns, sim.t.shape[0], False) == held + 8 * sim.t.shape[0] * ns  # and the predictions' x
+    assert rekf.held_bytes(ns, sim.t.shape[0], True) == 4 * rekf.held_bytes(ns, sim.t.shape[0], False)

@@ -45,6 +45,7 @@ from cdpr_cli.jobs.measure import json_clean, time_metrics
 from cdpr_cli.jobs.prepare import check_inputs, make_formulation
 from cdpr_cli.jobs.rigid_observability import observability_block
 from cdpr_cli.jobs.rigid_reference import RigidReference
+from cdpr_cli.limits import MEMORY_HINT, given_max_memory, held_budget, size_text
 from cdpr_cli.log import Log
 from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.report.verdict import sigma_verdict, smoothed_verdict
@@ -219,19 +220,34 @@ class RigidResult:
     omega: np.ndarray
 
 
+def check_held_memory(prep: RigidPrepared, smooth: bool) -> None:
+    """Refuse, before filtering, a log whose per-sample covariances (:func:`rigid_ekf.held_bytes`) would not fit
+    the memory budget (``--max-memory``, else what the machine has free): one line, not an out-of-memory kill
+    minutes into the run."""
+    need = rekf.held_bytes(2 * prep.robot.s, prep.log.n_samples, smooth)
+    budget = held_budget(prep.cfg.read_options.max_memory)
+    if budget is not None and need > budget:
+        raise InputError(f"{prep.log.n_samples} samples on this {prep.robot.kind} platform need about "
+                         f"{size_text(need)} for the rigid filter's covariances"
+                         f"{' and the smoother' if smooth else ''}, more than the {size_text(budget)} "
+                         f"{'budget' if given_max_memory(prep.cfg.read_options.max_memory) else 'free'}",
+                         path=prep.log.source, hint="estimate a shorter part of the log"
+                         f"{', or without --smoother rts' if smooth else ''}; {MEMORY_HINT}")
+
+
 def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     """The filter (and the RTS smoother), its states at the samples' times turned into pose tracks."""
     robot, log = prep.robot, prep.log
     smooth = estimators.smoothed(prep.cfg.smoother)
+    check_held_memory(prep, smooth)
     est = rekf.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
-                   prep.x0, prep.P0, smooth=smooth)
+                   prep.x0, prep.P0, smooth=smooth, report=progress.advance)
     bad = ~np.isfinite(est.x).all(axis=1)
     if bad.any():
         k = int(np.argmax(bad))
         raise DivergenceError("the rigid filter diverged (a non-finite state)", path=log.source,
                               where=f"t={log.t[k]:.6g} s",
                               hint="check units (rad, A or N m), --sensors and --chi/--phi")
-    progress.advance(log.n_samples)
     tracks = []
     for X, P in ((est.x, est.P), (est.x_smooth, est.P_smooth)) if smooth else ((est.x, est.P),):
         tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, prep.tau), P))
@@ -443,7 +459,7 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
     ref = None if cfg.reference is None else RigidReference(cfg.reference, log, cfg.fk_cutoff_hz)  # read before the run
     fmt = table_format(log.n_samples)
     t0_ns, clock = export.clock_origin(log.t0_ns, cfg.t0_ns, log.source or cfg.log)
-    passes = 3 if estimators.smoothed(cfg.smoother) else 2
+    passes = 4 if estimators.smoothed(cfg.smoother) else 2  # forward, backward, and each pose track
     progress.start(log.n_samples * passes, f"{cfg.filter} {Path(cfg.log).name}")
     cpu = time.process_time()
     res = filter_log(prep, progress)

@@ -22,6 +22,7 @@ tangent space (a world rotation vector, 3 dof; planar: φ).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ from cdpr_cli.core.mechanics import rigid as rg
 
 JACOBIAN_STEP = 1e-7  # the differences' relative step: ~1e-7 of A, far below what the covariance needs
 BATCH = 4096  # states a batched call takes at most (:func:`at_sample_times`, the smoother's pseudo-inverses)
+REPORT_EVERY = 256  # steps between two calls of run()'s ``report``: a few a second even on the 8-cable frame
 GAIN_RCOND = 1e-9  # the smoother's pseudo-inverse of P⁻: eigenvalues below this fraction of the largest are zero
 
 
@@ -114,10 +116,19 @@ def _gain_pinv(P: np.ndarray) -> np.ndarray:
     return np.linalg.pinv(P, rcond=GAIN_RCOND, hermitian=True)
 
 
+def held_bytes(ns: int, n_samples: int, smooth: bool) -> int:
+    """Bytes of the per-sample matrices :func:`run` holds for ``n_samples`` states of size ``ns``: P, and with the
+    smoother the predictions' P⁻ and A and the smoothed P (the states and NIS beside them, ~1/ns of that)."""
+    return 8 * n_samples * (ns * ns + 2 * ns + 1) * (4 if smooth else 1)
+
+
 def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: np.ndarray, tau: np.ndarray,
-        sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False) -> RigidEstimate:
+        sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False,
+        report: Callable[[int], None] | None = None) -> RigidEstimate:
     """The filter over a log: angles ``theta`` (N, n) of which the (0-based) ``sensors`` are measured, torques
-    ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``."""
+    ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``. ``report(k)``
+    is told every :data:`REPORT_EVERY` steps of each pass how many more are done (a progress bar's advance)."""
+    report = report or (lambda k: None)
     s, n, N = robot.s, robot.n, t.shape[0]
     ns = 2 * s
     sel = np.asarray(sensors, dtype=int)
@@ -141,6 +152,9 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
             x, P, nis[k] = _joseph(x, P, Hz[ok], z[ok] - x[s + (s - n) + sel[ok]], Rz[np.ix_(ok, ok)])
         P = 0.5 * (P + P.T)
         X[k], PP[k] = x, P
+        if k % REPORT_EVERY == 0:
+            report(REPORT_EVERY)
+    report(N - REPORT_EVERY * ((N - 1) // REPORT_EVERY))  # the pass's rest: N in all
     if not smooth:
         return RigidEstimate(t, X, PP, nis)
     Xs, Ps = X.copy(), PP.copy()
@@ -150,6 +164,10 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         for k in range(hi, lo - 1, -1):
             pred = ekf.Prediction(Xp[k], Pp[k], Ad[k], P_pinv=pinv[k - lo])
             Xs[k - 1], Ps[k - 1], _ = ekf.rts_step(X[k - 1], PP[k - 1], pred, Xs[k], Ps[k])
+            if (hi - k + 1) % REPORT_EVERY == 0:
+                report(REPORT_EVERY)
+        report((hi - lo + 1) % REPORT_EVERY)
+    report(1)  # the last sample, which the backward pass starts from
     return RigidEstimate(t, X, PP, nis, Xs, Ps)
 
 
