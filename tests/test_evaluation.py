@@ -67,6 +67,26 @@ def test_umeyama_refuses_collinear_points():
         ev.umeyama(x[:2], x[:2])
 
 
+def test_rotation_uncertainty_is_the_spread_of_umeyama_fits_about_a_nearly_straight_motion():
+    """σ_θ = σ/√(N(s₂² + s₃²)) against 300 Umeyama fits of noisy copies of a 0.6 m line 2 mm wide: the fitted
+    rotations' spread about the line's axis (measured 9.7 mrad against 9.2 predicted), and that axis found."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(1)
+    n, sigma = 400, 1e-4
+    u = np.linspace(0.0, 1.0, n)
+    base = np.c_[0.6 * u - 0.3, 2e-3 * np.sin(3 * u), 1e-3 * np.cos(5 * u)]
+    vecs = np.array([Rotation.from_matrix(np.array(ev.umeyama(base + rng.normal(0, sigma, base.shape),
+                                                               base + rng.normal(0, sigma, base.shape)).rotation))
+                     .as_rotvec() for _ in range(300)])
+    rms = math.sqrt(3 * 2) * sigma  # the 3-D residual of two noisy copies
+    predicted, axis = ev.rotation_uncertainty(base, rms)
+    assert abs(abs(axis[0]) - 1.0) < 1e-4
+    assert predicted == pytest.approx(vecs[:, 0].std(), rel=0.15)
+    assert vecs[:, 1:].std() < 0.01 * predicted  # the other two axes are fixed by the line's length
+    assert ev.rotation_uncertainty(base[:, :1] * [[1.0, 0.0, 0.0]], rms)[0] == math.inf  # exactly a line
+
+
 # ------------------------------------------------------------------------------------------- APE, RPE
 
 def test_statistics_closed_form():

@@ -96,3 +96,22 @@ def test_a_reference_mostly_outside_the_log_is_said(truth, tmp_path):
     p2 = np.concatenate([np.repeat(p[:1], 30, axis=0), p, np.repeat(p[-1:], 30, axis=0)])
     res, doc = _band(tmp_path, _csv(tmp_path / "padded.csv", t2, p2))
     assert res.exit_code == 0 and "outside the log" not in res.stderr, res.output
+
+
+def test_aligning_a_nearly_straight_motion_says_how_loosely_the_rotation_is_fixed(truth, tmp_path):
+    """The line log's own truth as a tracker, --align: the FK's fit turns it by ~7° about the line (the frames are
+    the same), fixed to ±5° only: said in one line and in band.json, and not said of a motion spanning a plane."""
+    t, p = truth
+    res, doc = _band(tmp_path, _csv(tmp_path / "line.csv", t, p), "--align")
+    assert res.exit_code == 0, res.output
+    lines = [x for x in res.stderr.splitlines() if "nearly a line" in x]
+    assert len(lines) == 1 and str(tmp_path / "line.csv") in lines[0] and "±5" in lines[0], res.stderr
+    assert doc["reference_eval"]["alignment_warning"] in lines[0]
+    assert doc["reference_eval"]["alignment"]["rotation_angle_deg"] > 3.0
+    circle = SAMPLES / "circle_resolver.mcap"
+    log = read_log(circle)
+    ref = _csv(tmp_path / "circle.csv", log.t[::10], log.truth.p[::10])
+    out = tmp_path / "circle.json"
+    res = CliRunner().invoke(cli, ["fk-band", str(circle), "-o", str(out), "--reference", str(ref), "--align"])
+    assert res.exit_code == 0 and "nearly a line" not in res.stderr, res.output
+    assert "alignment_warning" not in json.loads(out.read_text())["reference_eval"]

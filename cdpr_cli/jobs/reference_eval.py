@@ -31,6 +31,7 @@ FRAME_ERROR_MIN = 0.01
 # times the estimate's (or less than 1/SCALE_RATIO), the estimate moving at least SCALE_MIN_EXTENT_M
 SCALE_RATIO = 3.0
 SCALE_MIN_EXTENT_M = 0.005
+ALIGN_WARN_DEG = 1.0  # --align: a rotation fixed to worse than this (1σ about the motion's long axis) is said
 OUTSIDE_WARN_SHARE = 0.5  # more than this share of the reference outside the log's time: is it this run's?
 MAX_SYNC_LAGS = 100_001  # offsets --sync auto correlates (each over up to 20k samples): ±500 s at 100 Hz, ~10 s
 
@@ -188,6 +189,7 @@ class ReferenceEvaluation:
                     hint="pass --align to fit the tracker's frame to the robot's (Umeyama, as evo's --align); "
                          "if the frames do agree, the clocks may not: --sync auto")
         transform = fit if cfg.align else None
+        line = self._warn_line(ref_p, aligned_rmse, fit) if transform is not None else None
         if transform is not None:
             est_al, est_v_al = transform.apply(est_p), transform.rotate(est_v)
         else:
@@ -220,6 +222,8 @@ class ReferenceEvaluation:
         }
         if outside is not None:
             out["warning"] = outside
+        if line is not None:
+            out["alignment_warning"] = line
         if rpe is None:
             out["rpe_note"] = f"no pair of reference samples {cfg.delta:g} s apart (--delta)"
         return out
@@ -247,6 +251,22 @@ class ReferenceEvaluation:
         raise InputError(f"the reference's motion spans {ref:.4g} m (RMS about its centre, read in {unit}), "
                          f"{ratio:.4g} times the robot's estimated motion ({est:.4g} m)", path=self.ref.source,
                          hint=hint)
+
+    def _warn_line(self, ref_p: np.ndarray, aligned_rmse: float, fit: evaluation.Transform) -> str | None:
+        """Say (and return) when --align's rotation is fixed only loosely (:data:`ALIGN_WARN_DEG`): a motion close to
+        a line leaves the rotation about it to the noise (the Umeyama fit returns a rotation all the same, as evo's)."""
+        sigma, axis = evaluation.rotation_uncertainty(ref_p, aligned_rmse)
+        if not math.degrees(sigma) > ALIGN_WARN_DEG:
+            return None
+        c = ref_p - ref_p.mean(axis=0)
+        across = float(np.sqrt(np.mean(np.sum((c - np.outer(c @ axis, axis)) ** 2, axis=1))))
+        msg = (f"{self.ref.source}: --align: the motion is nearly a line (RMS {across * 1e3:.3g} mm across it, "
+               f"{float(np.ptp(c @ axis)):.3g} m along): the rotation about it is fixed only to about "
+               f"±{math.degrees(sigma):.2g}° by the residuals ({aligned_rmse * 1e3:.3g} mm), so the alignment's "
+               f"{fit.angle_deg:.4g}° and the aligned errors across the line are that uncertain; a motion that "
+               "spans a plane fixes it")
+        warn(msg)
+        return msg
 
     def _warn_outside(self, n_outside: int, offset: float, a: float, b: float) -> str | None:
         """Say (and return) when most of the reference lies outside the log's time (another run's trajectory, a

@@ -193,6 +193,18 @@ def umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> Transform
     return Transform(tuple(tuple(float(a) for a in row) for row in r), tuple(float(a) for a in t), c)
 
 
+def rotation_uncertainty(x: np.ndarray, residual_rms: float) -> tuple[float, np.ndarray]:
+    """1σ (rad) of a fitted rotation about its least-determined axis, and that axis: the points' principal axis
+    of largest spread, about which a rotation moves them least. With per-axis residual σ = ``residual_rms``/√3
+    (``residual_rms`` the 3-D APE RMSE after the fit) and spreads s₁ ≥ s₂ ≥ s₃ along the principal axes,
+    σ_θ = σ / √(N (s₂² + s₃²)) (the least-squares rotation's Fisher information about that axis)."""
+    x = np.asarray(x, dtype=float)
+    _, sv, vt = np.linalg.svd(x - x.mean(axis=0), full_matrices=False)  # sv² = N s²
+    across = float(np.sum(sv[1:] ** 2))
+    sigma = residual_rms / math.sqrt(x.shape[1])
+    return (math.inf if across <= 0.0 else sigma / math.sqrt(across)), vt[0]
+
+
 # ------------------------------------------------------------------------------------------- APE / RPE
 
 def ape(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
