@@ -210,11 +210,11 @@ def test_estimate_refuses_in_one_line(planar_log, tmp_path, args, expect):
     assert not (tmp_path / "o").exists()
 
 
-def test_tune_refuses_a_rigid_robot_and_log_in_one_line(planar_log, tmp_path):
-    for extra in (["--robot", str(PLANAR)], []):
-        res = CliRunner().invoke(cli, ["tune", str(planar_log), *extra, "-o", str(tmp_path / "t.toml")])
-        assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
-        assert "rigid platform" in res.output
+def test_tune_refuses_a_rigid_log_on_a_point_mass_robot_in_one_line(planar_log, tmp_path):
+    """(with the rigid robot file it fits the rigid filter: tests/test_tune_rigid.py)"""
+    res = CliRunner().invoke(cli, ["tune", str(planar_log), "-o", str(tmp_path / "t.toml")])
+    assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
+    assert "rigid platform" in res.output
 
 
 def test_a_log_without_truth_is_measured_against_the_fk(planar_log, tmp_path):

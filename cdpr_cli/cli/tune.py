@@ -12,6 +12,7 @@ import click
 from cdpr_cli.cli import cli
 from cdpr_cli.cli._common import default_jobs, parse_read_options
 from cdpr_cli.cli._options import estimate_config, estimate_options
+from cdpr_cli.cli.estimate import _rigid_default_filter
 from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT
 from cdpr_cli.jobs import tune as job
 from cdpr_cli.jobs.engine import Engine
@@ -86,7 +87,8 @@ OWN = (
 KEYS = ("robot", "mass_scale", "friction_comp", "filter", "sensors", "tuning", "jacobian", "engine", "checks",
         *(o.key for o in READ), "jobs", "scheduler", "quiet")
 HELP = {
-    "filter": "The filter the tuning is fitted for (as `cdpr estimate --filter`).",
+    "filter": "The filter the tuning is fitted for (as `cdpr estimate --filter`; a rigid-platform robot file's "
+              "default is its own, ekf-uk).",
     "tuning": "The [sensors] tuning whose parameters are fitted (a preset or a TOML file); its other values "
               "(constraints, P0, formulation) are kept.",
     "checks": "Fit even when the wiring checks suspect a log.",
@@ -107,7 +109,7 @@ def tune_cmd(logs, out, fit, max_iterations, as_json, jobs, scheduler, quiet, re
     processes or a Dask cluster (--scheduler), which give the same file as one process.
     """
     scheduler = scheduler or None
-    est = estimate_config(given, log=logs[0], read_options=read_options)
+    est = _rigid_default_filter(estimate_config(given, log=logs[0], read_options=read_options))
     names = None if fit is None else tuple(p.strip() for p in fit.split(",") if p.strip())
     cfg = job.TuneConfig(logs=tuple(logs), out=out, estimate=est, fit=names, max_iterations=max_iterations,
                          engine=Engine(jobs=default_jobs(jobs, scheduler), scheduler=scheduler))

@@ -69,13 +69,14 @@ NOT_FOR_RIGID = (
 )
 
 
-# the verdict's advice on a rigid platform (cdpr tune does not fit one yet): the point-mass ADVICE's, in its terms
+# the verdict's advice on a rigid platform: the point-mass ADVICE's, in its terms
 RIGID_ADVICE = {
-    "over-confident": ("σ is too small for the errors: raise model_torque in a tuning file's [sensors] table "
-                       "(--tuning FILE; cdpr tune does not fit rigid platforms yet), or record at a higher rate (the "
+    "over-confident": ("σ is too small for the errors: fit model_torque to the log with cdpr tune LOG --robot FILE "
+                       "-o TUNING.toml and estimate with --tuning TUNING.toml, or record at a higher rate (the "
                        "model's forward Euler step); check the robot file (mass, inertia, attachments)"),
-    "conservative": ("σ is larger than the errors: lower model_torque in a tuning file's [sensors] table "
-                     "(--tuning FILE), or give the angle sensor's resolution (--counts-per-rev)"),
+    "conservative": ("σ is larger than the errors: fit model_torque to the log with cdpr tune LOG --robot FILE "
+                     "-o TUNING.toml and estimate with --tuning TUNING.toml, or give the angle sensor's resolution "
+                     "(--counts-per-rev)"),
 }
 
 
@@ -151,6 +152,17 @@ def _torques(log: Log, robot: RigidRobot) -> np.ndarray:
     return robot.cables.torque_constant * log.effort if log.effort_kind == "current" else np.asarray(log.effort)
 
 
+def rigid_tuning(cfg: EstimateConfig, robot: RigidRobot, log: Log, theta: np.ndarray, dt: float,
+                 spec: sensor_tuning.SensorSpec, name: str) -> tuple[rekf.RigidTuning, tuple[str, ...]]:
+    """The rigid filter's noise from a ``[sensors]`` table ``spec`` (module docstring) and the tuning's notes: the
+    angle variances (× ``r_scale``) and the torque σ (the effort's noise and ``model_torque``); the table's other
+    values are the point-mass filter's. `cdpr tune` calls it with each trial ``spec``."""
+    ang = sensor_tuning.angle_resolution(theta, log.metadata, cfg.read_options.counts_per_rev)
+    tn, note = sensor_tuning.effort_torque_noise(log.effort, log.effort_kind, robot.cables, log.metadata)
+    pm = sensor_tuning.sensors_tuning(robot.cables, dt, ang, tn, note, spec, name=name)
+    return rekf.RigidTuning(angle_var=pm.r_diag(robot.n), torque_sigma=np.asarray(pm.torque_sigma, float)), pm.notes
+
+
 def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
     """Read and check the log, build the noise and the initial state."""
     from cdpr_cli.config import load_tuning
@@ -179,13 +191,10 @@ def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
         check_stability(form, float(np.max(np.diff(log.t))))
     except BaumgarteUnstable as exc:
         raise ConfigError(str(exc), where="--chi/--phi" if "chi" in params else "--xi/--omega") from None
-    ang = sensor_tuning.angle_resolution(theta, log.metadata, cfg.read_options.counts_per_rev)
-    tn, note = sensor_tuning.effort_torque_noise(log.effort, log.effort_kind, cables, log.metadata)
-    pm = sensor_tuning.sensors_tuning(cables, dt, ang, tn, note, tf.sensors, name=tf.name)
-    tuning = rekf.RigidTuning(angle_var=pm.r_diag(robot.n), torque_sigma=np.asarray(pm.torque_sigma, float))
+    tuning, pm_notes = rigid_tuning(cfg, robot, log, theta, dt, tf.sensors, tf.name)
     given = [cfg.chi, cfg.phi] if "chi" in params else [cfg.xi, cfg.omega]
     gains = ", ".join(f"{GAIN_SYMBOL.get(k, k)} = {v:g}" for k, v in params.items() if k != "alpha")
-    notes = (*pm.notes[:2], f"stabilisation {gains}" + (" (half the sample rate)" if given == [None, None] else ""))
+    notes = (*pm_notes[:2], f"stabilisation {gains}" + (" (half the sample rate)" if given == [None, None] else ""))
     fk = rk.solve(robot, cables.cable_lengths(theta))
     if fk.flagged[0]:
         raise InputError("the all-cable forward kinematics finds no pose at the first sample, where the filter "

@@ -9,6 +9,10 @@ evaluation filters every log with the compiled loop, and the (log, trial) runs o
 on an :class:`~cdpr_cli.jobs.engine.Engine` (this process, ``--jobs N`` processes, or Dask), kept open for the
 whole fit. The logs' sums are added in log order, so every engine gives the same bits.
 
+On a rigid-platform robot file the filter is the rigid EKF (:mod:`cdpr_cli.core.estimators.rigid_ekf`, numpy), run
+as `cdpr estimate` runs it (:func:`cdpr_cli.jobs.estimate_rigid.prepare_rigid`), each trial's noise built by
+:func:`cdpr_cli.jobs.estimate_rigid.rigid_tuning`: it reads :data:`RIGID_TUNABLE` of the ``[sensors]`` table only.
+
 The result is the base tuning file with the fitted values in its ``[sensors]`` table, written atomically under a
 header that says what it was fitted on and the consistency it reaches (NIS mean and its χ² band).
 """
@@ -35,13 +39,20 @@ from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT
 from cdpr_cli.core.evaluation import metrics
 from cdpr_cli.errors import CdprError, CdprWarning, ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.jobs.engine import LOCAL, Engine, Session, ledger_dir
-from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once, prepare, sensors_config
+from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once, prepare, rigid_robot, sensors_config
 
 MAX_ITERATIONS = 60
 CACHE_BYTES = 1 << 30  # prepared logs a worker keeps between trials (beyond it: read again)
 HEADER_LOGS = 20  # logs named one per line in the file's header
 NOT_WHITE = 0.9  # innovations inside their 95 % band below this share: not the white Gaussian the likelihood assumes
 UNDETERMINED = math.log(10.0)  # a standard error of log(value) above this (a factor 10): the logs do not say
+#: the [sensors] values the rigid-platform filter reads (jobs.estimate_rigid.rigid_tuning), and why it reads no other
+RIGID_TUNABLE: tuple[str, ...] = ("model_torque", "r_scale")
+RIGID_UNUSED = {
+    "model_force": "its Q is the motors' torque σ through the platform's dynamics, with no end-effector force term",
+    "disturbance_torque": "it carries no disturbance torques as states",
+    "disturbance_time": "it carries no disturbance torques as states",
+}
 
 
 def _factor(se: float) -> str:
@@ -142,8 +153,12 @@ def _prepared(run_id: str, cfg: EstimateConfig):  # noqa: ANN202 - prepare.Prepa
         return _cache[key]
     for k in [k for k in _cache if k[0] != run_id]:  # another tune's logs: not needed any more
         del _cache[k]
-    prep = prepare(cfg)
-    prep = replace(prep, log=replace(prep.log, truth=None))  # the fit never sees the truth a log may carry
+    robot = rigid_robot(cfg.robot)
+    if robot is None:
+        prep = prepare(cfg)
+        prep = replace(prep, log=replace(prep.log, truth=None))  # the fit never sees the truth a log may carry
+    else:
+        prep = _rigid_prepared(cfg, robot)
     _cache[key] = prep
     while sum(_size(p) for p in _cache.values()) > CACHE_BYTES and len(_cache) > 1:
         del _cache[next(iter(_cache))]
@@ -151,8 +166,25 @@ def _prepared(run_id: str, cfg: EstimateConfig):  # noqa: ANN202 - prepare.Prepa
 
 
 def _size(prep) -> int:  # noqa: ANN001
+    if isinstance(prep, RigidLog):
+        prep = prep.prep
     log = prep.log
     return int(log.t.nbytes + log.theta.nbytes + log.effort.nbytes + prep.theta.nbytes)
+
+
+@dataclass(frozen=True, eq=False)
+class RigidLog:
+    """A log prepared for the rigid filter (no truth) and the base ``[sensors]`` table the trials replace values of."""
+
+    prep: object  # jobs.estimate_rigid.RigidPrepared
+    spec: object  # core.estimators.tuning.SensorSpec
+
+
+def _rigid_prepared(cfg: EstimateConfig, robot) -> RigidLog:  # noqa: ANN001 - a RigidRobot
+    from cdpr_cli.jobs.estimate_rigid import prepare_rigid
+
+    prep = prepare_rigid(cfg, robot)
+    return RigidLog(replace(prep, log=replace(prep.log, truth=None)), load_tuning(cfg.tuning).sensors)
 
 
 def clear_cache() -> None:
@@ -164,12 +196,42 @@ def score_log(prep, fcfg) -> LogScore:  # noqa: ANN001 - prepare.Prepared, Filte
     """Filter one prepared log with ``fcfg`` and add up ℓ and the NIS sums, a part at a time."""
     parts = prep.estimator.parts(prep.inputs(fcfg), timed=False)
     fresh = fresh_readings(prep.theta[:, list(fcfg.sensors)])  # ℓ over these only (core/estimators/ml_fit.py)
+    return _score(((start, part.nis, part.log_det_s, part.n_obs) for start, part in parts), fresh)
+
+
+def score_rigid(log: RigidLog, values: dict[str, float]) -> LogScore:
+    """Filter one log prepared for the rigid filter with its ``[sensors]`` values replaced by ``values`` (the noise
+    `cdpr estimate` builds from them) and add up ℓ and the NIS sums; FilterDivergence where a state turns
+    non-finite."""
+    from cdpr_cli.core.estimators import rigid_ekf
+    from cdpr_cli.jobs.estimate_rigid import rigid_tuning
+
+    prep = log.prep
+    tuning, _ = rigid_tuning(prep.cfg, prep.robot, prep.log, prep.theta, float(prep.reg.axis.dt_nominal),
+                             replace(log.spec, **values), "trial")
+    sel = [i - 1 for i in prep.sensors]
+    t = prep.log.t
+    try:
+        with np.errstate(all="ignore"):
+            est = rigid_ekf.run(prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), prep.x0, prep.P0)
+    except np.linalg.LinAlgError as exc:
+        raise FilterDivergence(f"the rigid filter's innovation covariance is singular ({exc})", float(t[0])) from None
+    bad = ~np.isfinite(est.x).all(axis=1)
+    if bad.any():
+        raise FilterDivergence("the rigid filter diverged (a non-finite state)", float(t[int(np.argmax(bad))]))
+    n_obs = np.count_nonzero(np.isfinite(prep.theta[:, sel]), axis=1)
+    n_obs[0] = 0  # the filter starts at sample 0: no correction there
+    return _score([(0, est.nis, est.log_det_s, n_obs)], fresh_readings(prep.theta[:, sel]))
+
+
+def _score(parts, fresh: np.ndarray) -> LogScore:  # noqa: ANN001 - iterable of (start, nis, log det S, n_obs)
+    """ℓ over the fresh readings and the NIS sums over every correction of a filter run, a part at a time."""
     ll, n, nis_sum, dof_sum, inside, n_fresh, fresh_inside = 0.0, 0, 0.0, 0.0, 0, 0, 0
-    for start, part in parts:
-        use = fresh[start:start + len(part.nis)]
-        ll += innovation_loglik(part.nis[use], part.log_det_s[use], part.n_obs[use])[0]
-        ok = np.isfinite(part.nis) & (part.n_obs > 0)  # the consistency is over every correction, as estimate's
-        v, m = part.nis[ok], part.n_obs[ok].astype(float)
+    for start, part_nis, part_lds, part_n_obs in parts:
+        use = fresh[start:start + len(part_nis)]
+        ll += innovation_loglik(part_nis[use], part_lds[use], part_n_obs[use])[0]
+        ok = np.isfinite(part_nis) & (part_n_obs > 0)  # the consistency is over every correction, as estimate's
+        v, m = part_nis[ok], part_n_obs[ok].astype(float)
         lo, hi = metrics.chi2_band(m)
         n += int(np.count_nonzero(ok))
         nis_sum += float(np.sum(v))
@@ -192,8 +254,11 @@ def score_task(run_id: str, cfg: EstimateConfig, trials: tuple[tuple[tuple[str, 
             prep = _prepared(run_id, cfg)
             scores: list = []
             for values in trials:
-                fcfg = sensors_config(prep, replace(prep.tuning_file.sensors, **dict(values)))
                 try:
+                    if isinstance(prep, RigidLog):
+                        scores.append(score_rigid(prep, dict(values)))
+                        continue
+                    fcfg = sensors_config(prep, replace(prep.tuning_file.sensors, **dict(values)))
                     scores.append(score_log(prep, fcfg))
                 except FilterDivergence as exc:
                     scores.append({"diverged": f"{cfg.log}: t={exc.t:.6g} s: filter diverged: {exc.what}"})
@@ -210,9 +275,10 @@ class _TaskFailed(CdprError):
     """A log that cannot be filtered (its own one-line error), or a task whose worker died."""
 
 
-def _parameters(cfg: TuneConfig, spec, disturbance: float = 0.0) -> list[Parameter]:  # noqa: ANN001 - a SensorSpec
+def _parameters(cfg: TuneConfig, spec, disturbance: float = 0.0, rigid: bool = False) -> list[Parameter]:  # noqa: ANN001 - a SensorSpec
     """The parameters to fit and their starts; ``disturbance``: the largest 1σ of the disturbance torques the
-    tuning carries on the logs (0: none), which the default set then fits too, from there."""
+    tuning carries on the logs (0: none), which the default set then fits too, from there; ``rigid``: for the
+    rigid-platform filter, which reads :data:`RIGID_TUNABLE` only (any other is refused)."""
     names = TUNED_BY_DEFAULT if cfg.fit is None else cfg.fit
     if cfg.fit is None and disturbance > 0:  # d can follow what R would: their σ is fitted with R, or R collapses
         names = (*names, "disturbance_torque")
@@ -223,6 +289,10 @@ def _parameters(cfg: TuneConfig, spec, disturbance: float = 0.0) -> list[Paramet
         raise ConfigError(f"unknown parameter {bad[0]!r}", where="--fit", hint="one or more of " + ", ".join(TUNABLE))
     if len(set(names)) != len(names):
         raise ConfigError("a parameter is listed twice", where="--fit")
+    unused = [n for n in names if rigid and n not in RIGID_TUNABLE]
+    if unused:
+        raise ConfigError(f"{unused[0]} is not used by the rigid-platform filter: {RIGID_UNUSED[unused[0]]}",
+                          where="--fit", hint="one or more of " + ", ".join(RIGID_TUNABLE))
     out = []
     for n in names:
         t = TUNABLE[n]
@@ -232,12 +302,13 @@ def _parameters(cfg: TuneConfig, spec, disturbance: float = 0.0) -> list[Paramet
     return out
 
 
-def _first_prepared(cfg: EstimateConfig):  # noqa: ANN202 - prepare.Prepared
-    """The first log prepared as the fit will prepare it, so what it cannot take (a rigid platform, a bad log) is
-    refused before the compiled kernels are built and the fit starts; its warnings are the fit's to show, once."""
+def _first_prepared(cfg: EstimateConfig, robot=None):  # noqa: ANN001, ANN202 - a RigidRobot; Prepared or RigidLog
+    """The first log prepared as the fit will prepare it (``robot``: for the rigid filter), so what it cannot take (a
+    rigid log on a point-mass robot file, a bad log) is refused before the compiled kernels are built and the fit
+    starts; its warnings are the fit's to show, once."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CdprWarning)
-        return prepare(cfg)
+        return prepare(cfg) if robot is None else _rigid_prepared(cfg, robot)
 
 
 def _carried_disturbance(prep) -> float:  # noqa: ANN001 - prepare.Prepared
@@ -342,10 +413,12 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
         raise InputError("output directory does not exist", path=parent, where="-o")
     tf, doc = _base(cfg)
     configs = [replace(cfg.estimate, log=p, smoother="none", reference=None, band=None) for p in logs]
-    first = _first_prepared(configs[0])
-    params = _parameters(cfg, tf.sensors, _carried_disturbance(first) if cfg.fit is None else 0.0)
+    rigid = rigid_robot(cfg.estimate.robot)
+    first = _first_prepared(configs[0], rigid)
+    params = _parameters(cfg, tf.sensors, _carried_disturbance(first) if cfg.fit is None and rigid is None else 0.0,
+                         rigid=rigid is not None)
     del first
-    if cfg.engine.scheduler in (None, LOCAL):
+    if rigid is None and cfg.engine.scheduler in (None, LOCAL):  # (the rigid filter is numpy only)
         build_kernels_once(configs, on_note or (lambda text: None), runs=len(configs) * (cfg.max_iterations + 2))
     if on_start is not None:
         on_start(cfg.max_iterations + 2, f"tune: {len(params)} parameters on {len(logs)} log"
@@ -376,7 +449,7 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
     per_log = []
     for path, s in zip(logs, scores, strict=True):
         per_log.append({"log": path, "corrections": s.corrections, "loglik": s.loglik, "nis": s.consistency()})
-    header = _header(cfg, logs, tf, fit, cons, per_log)
+    header = _header(cfg, logs, tf, fit, cons, per_log, rigid)
     out = _write(cfg.out, doc, values, header, _tuning_name(cfg.out))
     return TuneResult(config=cfg, fit=fit, values=values, logs=tuple(per_log), consistency=cons,
                       base=str(tf.source), seconds=time.perf_counter() - t_start, filter_runs=trials.runs, out=out,
@@ -421,15 +494,17 @@ def _nis_text(c: dict) -> str:
             f"{100 * c['inside_fraction']:.1f} % of samples inside their band")
 
 
-def _header(cfg: TuneConfig, logs: Sequence[str], tf, fit: Fit, cons: dict, per_log: list[dict]) -> tuple[str, ...]:  # noqa: ANN001
+def _header(cfg: TuneConfig, logs: Sequence[str], tf, fit: Fit, cons: dict, per_log: list[dict],  # noqa: ANN001
+            rigid=None) -> tuple[str, ...]:  # noqa: ANN001 - a RigidRobot
     e = cfg.estimate
+    model = (f", on the {rigid.kind} rigid platform of {Path(e.robot).name} (stabilisation at half the sample rate)"
+             if rigid is not None else f", jacobian {e.jacobian}, friction compensation {e.friction_comp}"
+             + (f", mass scale {e.mass_scale:g}" if e.mass_scale != 1.0 else ""))
     lines = [
         f"Fitted by `cdpr tune` (cdpr {__version__}) from the logs alone, no truth used: the [sensors] values below",
         "maximise the innovations' log-likelihood -1/2 sum(nu' S^-1 nu + log det S + m log 2 pi) over every log.",
         f"Base tuning: {tf.name} ({Path(tf.source).name}); filter {e.filter}, motors "
-        + ("all" if e.sensors is None else ",".join(map(str, e.sensors)))
-        + f", jacobian {e.jacobian}, friction compensation {e.friction_comp}"
-        + (f", mass scale {e.mass_scale:g}" if e.mass_scale != 1.0 else "") + ".",
+        + ("all" if e.sensors is None else ",".join(map(str, e.sensors))) + model + ".",
         f"Fitted on {len(logs)} log" + ("s" if len(logs) > 1 else "") + ":",
     ]
     for d in per_log[:HEADER_LOGS]:
@@ -441,7 +516,8 @@ def _header(cfg: TuneConfig, logs: Sequence[str], tf, fit: Fit, cons: dict, per_
     lines.append(f"Log-likelihood {fit.loglik:.10g} after {fit.evaluations} evaluations, {fit.iterations} iterations "
                  f"({'converged' if fit.converged else 'NOT converged'}: {fit.message}).")
     lines.append(f"Consistency reached: {_nis_text(cons)}.")
-    lines.append("Use: cdpr estimate LOG --tuning THIS_FILE with the same filter options.")
+    lines.append("Use: cdpr estimate LOG --tuning THIS_FILE with the same filter options"
+                 + (f" and --robot {Path(e.robot).name}." if rigid is not None else "."))
     return tuple(lines)
 
 

@@ -44,8 +44,9 @@ class RigidTuning:
 
 @dataclass(frozen=True, eq=False)
 class RigidEstimate:
-    """Filter output, one row per sample: posterior x (N, 2s) and P (N, 2s, 2s), NIS of the angle correction;
-    with the smoother, x_smooth and P_smooth."""
+    """Filter output, one row per sample: posterior x (N, 2s) and P (N, 2s, 2s), NIS of the angle correction and
+    log det S of its innovation covariance (NaN where no angle corrected; the innovations' log-likelihood of
+    :mod:`cdpr_cli.core.estimators.ml_fit` from the two); with the smoother, x_smooth and P_smooth."""
 
     t: np.ndarray
     x: np.ndarray
@@ -53,6 +54,7 @@ class RigidEstimate:
     nis: np.ndarray
     x_smooth: np.ndarray | None = None
     P_smooth: np.ndarray | None = None
+    log_det_s: np.ndarray | None = None
 
 
 def _forces(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -98,11 +100,11 @@ def linearised_step(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, 
 
 
 def _joseph(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray):
-    """x⁺ = x + K r, P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ with K = P Hᵀ S⁻¹, S = H P Hᵀ + R; and r S⁻¹ r."""
+    """x⁺ = x + K r, P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ with K = P Hᵀ S⁻¹, S = H P Hᵀ + R; r S⁻¹ r and log det S."""
     S = H @ P @ H.T + R
     K = np.linalg.solve(S, H @ P).T
     IKH = np.eye(P.shape[0]) - K @ H
-    return x + K @ r, IKH @ P @ IKH.T + K @ R @ K.T, float(r @ np.linalg.solve(S, r))
+    return x + K @ r, IKH @ P @ IKH.T + K @ R @ K.T, float(r @ np.linalg.solve(S, r)), float(np.linalg.slogdet(S)[1])
 
 
 def _gain_pinv(P: np.ndarray) -> np.ndarray:
@@ -125,7 +127,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     Hz[np.arange(sel.size), s + (s - n) + sel] = 1.0
     Rz = np.diag(np.asarray(tuning.angle_var, float)[sel])
     St = np.diag(np.asarray(tuning.torque_sigma, float) ** 2)
-    X, PP, nis = np.empty((N, ns)), np.empty((N, ns, ns)), np.full(N, np.nan)
+    X, PP, nis, lds = np.empty((N, ns)), np.empty((N, ns, ns)), np.full(N, np.nan), np.full(N, np.nan)
     Xp, Pp, Ad = (np.empty((N, ns)), np.empty((N, ns, ns)), np.empty((N, ns, ns))) if smooth else (None, None, None)
     x, P = np.asarray(x0, float), np.asarray(P0, float)
     X[0], PP[0] = x, P
@@ -138,11 +140,11 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         z = theta[k, sel]
         ok = np.isfinite(z)
         if ok.any():
-            x, P, nis[k] = _joseph(x, P, Hz[ok], z[ok] - x[s + (s - n) + sel[ok]], Rz[np.ix_(ok, ok)])
+            x, P, nis[k], lds[k] = _joseph(x, P, Hz[ok], z[ok] - x[s + (s - n) + sel[ok]], Rz[np.ix_(ok, ok)])
         P = 0.5 * (P + P.T)
         X[k], PP[k] = x, P
     if not smooth:
-        return RigidEstimate(t, X, PP, nis)
+        return RigidEstimate(t, X, PP, nis, log_det_s=lds)
     Xs, Ps = X.copy(), PP.copy()
     for hi in range(N - 1, 0, -BATCH):  # the predictions lo … hi, their (P⁻)⁺ in one call
         lo = max(1, hi - BATCH + 1)
@@ -150,7 +152,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         for k in range(hi, lo - 1, -1):
             pred = ekf.Prediction(Xp[k], Pp[k], Ad[k], P_pinv=pinv[k - lo])
             Xs[k - 1], Ps[k - 1], _ = ekf.rts_step(X[k - 1], PP[k - 1], pred, Xs[k], Ps[k])
-    return RigidEstimate(t, X, PP, nis, Xs, Ps)
+    return RigidEstimate(t, X, PP, nis, Xs, Ps, log_det_s=lds)
 
 
 def pose_of_state(robot: rg.RigidRobot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
