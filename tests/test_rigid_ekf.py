@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cdpr_cli.core.estimators import registry as estimators
 from cdpr_cli.core.estimators import rigid_ekf as rekf
+from cdpr_cli.core.evaluation import rigid_pose as RP
 from cdpr_cli.core.kinematics import rigid as rk
 from cdpr_cli.core.mechanics import rigid as rg
 from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
@@ -27,8 +29,8 @@ SKIP = 25  # samples left out of the statistics: the first 50 ms, while the filt
 
 
 @cache
-def _run(kind: str, form_name: str, duration: float, samples: int | None = None):
-    rate = RATE
+def _simulated(kind: str, duration: float):
+    """(robot, simulation) of a case, simulated once for every formulation, algorithm and length run on it."""
     robot = load_any_robot(ROBOTS / ("spatial8.toml" if kind == "spatial" else "planar4.toml"))
     h = robot.cables.home
     if kind == "spatial":
@@ -37,7 +39,16 @@ def _run(kind: str, form_name: str, duration: float, samples: int | None = None)
         traj = rs.rotating_line(h - [0.2, 0.1, 0.0], h + [0.2, 0.1, 0.0], rotation=math.radians(15), duration=duration,
                                 rest=0.1)
     sim = rs.simulate_rigid(robot, traj, Encoder(ppr=PPR), TorqueSensor(), np.random.default_rng(0),
-                            SimulationSettings(rate=rate, max_substep=1e-3, friction=False))
+                            SimulationSettings(rate=RATE, max_substep=1e-3, friction=False))
+    return robot, sim
+
+
+@cache
+def _run(kind: str, form_name: str, duration: float, samples: int | None = None, algorithm: str = "ekf"):
+    """(robot, {filter, smoother: _errors and the mean NEES per block, nis, smoothed_min_variance, fk: RMS}) of one
+    case, run by the registry's rigid estimator of ``algorithm``."""
+    rate = RATE
+    robot, sim = _simulated(kind, duration)
     if samples is not None:
         sim = _first(sim, samples)
     # every formulation with one stabilisation, χ = ξω = φ = ω = rate/2 (the penalty's default ω = 10 closes a
@@ -52,11 +63,13 @@ def _run(kind: str, form_name: str, duration: float, samples: int | None = None)
     pos[: robot.platform.dim] = fk.position[0]
     q0, qd0 = rg.consistent_state(robot, rg.Pose(position=pos, orientation=fk.rotation[0]))
     P0 = np.diag(np.r_[np.full(s, 1e-4), np.full(s, 1e-6)])
-    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, tuple(range(n)),
-                   np.concatenate([qd0, q0]), P0, smooth=True)
-    out = {}
+    est = estimators.RIGID[algorithm]().run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque,
+                                             tuple(range(n)), np.concatenate([qd0, q0]), P0, smooth=True)
+    out = {"nis": est.nis}
     for name, X, P in (("filter", est.x, est.P), ("smoother", est.x_smooth, est.P_smooth)):
-        out[name] = _errors(robot, sim, rekf.at_sample_times(robot, form, sim.t, X, sim.torque), P)
+        X = rekf.at_sample_times(robot, form, sim.t, X, sim.torque)
+        out[name] = _errors(robot, sim, X, P)
+        out[f"{name}_nees"] = _nees(robot, sim, X, P)
     out["smoothed_min_variance"] = float(np.diagonal(est.P_smooth, axis1=1, axis2=2).min())
     d = robot.platform.dim
     out["fk"] = (np.sqrt(np.mean((fk.position - sim.position[:, :d])[SKIP:] ** 2, axis=0)),
@@ -76,6 +89,16 @@ def _first(sim: rs.RigidSimulation, k: int) -> rs.RigidSimulation:
 def _truth_rot(robot, sim) -> np.ndarray:
     q = sim.quaternion
     return q if robot.kind == "spatial" else 2.0 * np.arctan2(q[:, 3:4], q[:, :1])
+
+
+def _nees(robot, sim, X, P) -> dict[str, float]:
+    """The mean NEES of each block of [p; δφ; v; ω] against the truth past the first samples."""
+    tr = RP.track(robot, X[SKIP:], P[SKIP:])
+    w = sim.angular_velocity if robot.kind == "spatial" else sim.angular_velocity[:, 2:]
+    truth = RP.PoseTrack(sim.position[SKIP:, :robot.platform.dim], _truth_rot(robot, sim)[SKIP:],
+                         sim.velocity[SKIP:, :robot.platform.dim], w[SKIP:])
+    err, sl = RP.errors(tr, truth), RP.block_slices(robot)
+    return {b: float(np.nanmean(RP.nees(err[:, sl[b]], tr.cov[:, sl[b], sl[b]]))) for b in RP.BLOCKS}
 
 
 def _errors(robot, sim, X, P):

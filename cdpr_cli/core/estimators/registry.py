@@ -17,7 +17,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from cdpr_cli.core.estimators import ekf, ekf_fast, ukf
+from cdpr_cli.core.estimators import ekf, ekf_fast, rigid_ekf, rigid_ukf, ukf
 from cdpr_cli.core.estimators.ekf import EstimateResult, FilterConfig
 from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 from cdpr_cli.core.mechanics.robot import Robot
@@ -219,6 +219,49 @@ ALGORITHMS: dict[str, dict[str, type[Estimator]]] = {
     "ekf": {"numpy": EkfNumpy, "compiled": EkfCompiled},
     "ukf": {"numpy": UkfNumpy},
 }
+
+
+class RigidEstimator:
+    """An algorithm on a rigid platform's redundant coordinates (numpy only): the loop of
+    :func:`cdpr_cli.core.estimators.rigid_ekf.run` with this algorithm's time update (``predictor``), and its RTS
+    smoother with the gain that update's cross-covariance gives."""
+
+    algorithm: ClassVar[str]
+    predictor: ClassVar[Callable[..., ekf.Prediction]]
+
+    def run(self, robot, form, tuning: rigid_ekf.RigidTuning, t: np.ndarray, theta: np.ndarray,  # noqa: ANN001
+            tau: np.ndarray, sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray,
+            smooth: bool = False) -> rigid_ekf.RigidEstimate:
+        """The filter (and, ``smooth``, the smoother) over a log: :func:`cdpr_cli.core.estimators.rigid_ekf.run`'s
+        arguments."""
+        return rigid_ekf.run(robot, form, tuning, t, theta, tau, sensors, x0, P0, smooth, predictor=self.predictor)
+
+
+class RigidEkf(RigidEstimator):
+    """The rigid EKF (:func:`cdpr_cli.core.estimators.rigid_ekf.predict`)."""
+
+    algorithm = "ekf"
+    predictor = staticmethod(rigid_ekf.predict)
+
+
+class RigidUkf(RigidEstimator):
+    """The rigid UKF (:func:`cdpr_cli.core.estimators.rigid_ukf.predict`) and its unscented RTS smoother."""
+
+    algorithm = "ukf"
+    predictor = staticmethod(rigid_ukf.predict)
+
+
+RIGID: dict[str, type[RigidEstimator]] = {"ekf": RigidEkf, "ukf": RigidUkf}
+
+
+def choose_rigid(kind: FilterKind, engine: str) -> RigidEstimator:
+    """The rigid-platform estimator of ``kind`` (its formulation is the caller's to build). ValueError for an unknown
+    engine or ``compiled``, which no rigid estimator has."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r} ({', '.join(ENGINES)})")
+    if compiled_required(engine):
+        raise ValueError("the rigid-platform filter has no compiled kernels (numpy only)")
+    return RIGID[kind.algorithm]()
 
 
 # A log shorter than this many filter steps (forward and backward passes counted) runs on numpy when the

@@ -97,6 +97,14 @@ def linearised_step(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, 
     return np.concatenate([vel[0], q[0] + dt * qd[0]]), A, G
 
 
+def predict(robot: rg.RigidRobot, form, x: np.ndarray, P: np.ndarray, tau: np.ndarray, dt: float,
+            torque_cov: np.ndarray) -> ekf.Prediction:
+    """The EKF's time update: x⁻ by :func:`transition`, P⁻ = A P Aᵀ + Γ Σ_τ Γᵀ (:func:`linearised_step`), ``A`` for
+    the smoother's gain. :func:`cdpr_cli.core.estimators.rigid_ukf.predict` is the unscented one."""
+    x1, A, G = linearised_step(robot, form, x, tau, dt)
+    return ekf.Prediction(x1, A @ P @ A.T + G @ torque_cov @ G.T, A)
+
+
 def _joseph(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray):
     """x⁺ = x + K r, P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ with K = P Hᵀ S⁻¹, S = H P Hᵀ + R; and r S⁻¹ r."""
     S = H @ P @ H.T + R
@@ -115,9 +123,12 @@ def _gain_pinv(P: np.ndarray) -> np.ndarray:
 
 
 def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: np.ndarray, tau: np.ndarray,
-        sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False) -> RigidEstimate:
+        sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False,
+        predictor=predict) -> RigidEstimate:  # noqa: ANN001 - a time update with predict's signature
     """The filter over a log: angles ``theta`` (N, n) of which the (0-based) ``sensors`` are measured, torques
-    ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``."""
+    ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``, its gain from
+    each prediction's cross-covariance Cov(x⁻, x) (A P for the EKF; the sigma points' for the UKF, Särkkä 2008).
+    ``predictor``: the time update (:func:`predict`, or the unscented one), as the registry chooses it."""
     s, n, N = robot.s, robot.n, t.shape[0]
     ns = 2 * s
     sel = np.asarray(sensors, dtype=int)
@@ -126,15 +137,15 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     Rz = np.diag(np.asarray(tuning.angle_var, float)[sel])
     St = np.diag(np.asarray(tuning.torque_sigma, float) ** 2)
     X, PP, nis = np.empty((N, ns)), np.empty((N, ns, ns)), np.full(N, np.nan)
-    Xp, Pp, Ad = (np.empty((N, ns)), np.empty((N, ns, ns)), np.empty((N, ns, ns))) if smooth else (None, None, None)
+    Xp, Pp, Cr = (np.empty((N, ns)), np.empty((N, ns, ns)), np.empty((N, ns, ns))) if smooth else (None, None, None)
     x, P = np.asarray(x0, float), np.asarray(P0, float)
     X[0], PP[0] = x, P
     for k in range(1, N):
         dt = float(t[k] - t[k - 1])
-        x, A, G = linearised_step(robot, form, x, tau[k - 1], dt)
-        P = A @ P @ A.T + G @ St @ G.T
+        pred = predictor(robot, form, x, P, tau[k - 1], dt, St)
         if smooth:
-            Xp[k], Pp[k], Ad[k] = x, P, A
+            Xp[k], Pp[k], Cr[k] = pred.x, pred.P, pred.cross_covariance(P)
+        x, P = pred.x, pred.P
         z = theta[k, sel]
         ok = np.isfinite(z)
         if ok.any():
@@ -148,7 +159,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         lo = max(1, hi - BATCH + 1)
         pinv = _gain_pinv(Pp[lo:hi + 1])
         for k in range(hi, lo - 1, -1):
-            pred = ekf.Prediction(Xp[k], Pp[k], Ad[k], P_pinv=pinv[k - lo])
+            pred = ekf.Prediction(Xp[k], Pp[k], None, Cr[k], P_pinv=pinv[k - lo])
             Xs[k - 1], Ps[k - 1], _ = ekf.rts_step(X[k - 1], PP[k - 1], pred, Xs[k], Ps[k])
     return RigidEstimate(t, X, PP, nis, Xs, Ps)
 
