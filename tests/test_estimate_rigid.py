@@ -197,8 +197,40 @@ def test_the_penalty_formulation_matches_udwadia_kalaba(planar_log, tmp_path):
             assert abs(a[axis] - b[axis]) <= 0.1 * b[axis] + 1e-6, (block, axis, a, b)
 
 
+def _metrics(log: Path, out: Path, *args: str) -> dict:
+    res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(PLANAR), *args, "--no-figures", "-o", str(out)],
+                             catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def ekf_smoothed(planar_log, tmp_path_factory) -> dict:
+    """metrics.json of EKF-UK with the RTS smoother on the planar log."""
+    return _metrics(planar_log, tmp_path_factory.mktemp("ekf") / "out", "--filter", "ekf-uk", "--smoother", "rts")
+
+
+@pytest.mark.parametrize("f", ["ukf-uk", "ukf-ukp", "ukf-p"])
+def test_the_unscented_filter_and_smoother_match_the_ekf(planar_log, ekf_smoothed, tmp_path, f):
+    """`--filter ukf-* --smoother rts` on a rigid robot file: the unscented filter and smoother's errors within 5 % of
+    the EKF-UK's on every axis (measured equal to 4 digits, benchmarks/rigid_cases.py), the same 2σ coverage to 0.05,
+    the smoother's below the filter's."""
+    m = _metrics(planar_log, tmp_path / f, "--filter", f, "--smoother", "rts")
+    assert m["filter"] == f and m["smoother"] == "rts"
+    for src, ref in ((m, ekf_smoothed), (m["smoothed"], ekf_smoothed["smoothed"])):
+        for block in ("position_error", "orientation_error", "velocity_error", "angular_velocity_error"):
+            a, b = src[block]["rms"], ref[block]["rms"]
+            for axis in (k for k in a if a[k] is not None):
+                assert abs(a[axis] - b[axis]) <= 0.05 * b[axis], (block, axis, a, b)
+                if block in ("position_error", "orientation_error"):
+                    assert m["smoothed"][block]["rms"][axis] < m[block]["rms"][axis], (block, axis)
+        for block, c in src["consistency"].items():
+            for axis, v in c["coverage_2sigma"].items():
+                if v is not None:
+                    assert abs(v - ref["consistency"][block]["coverage_2sigma"][axis]) <= 0.05, (block, axis)
+
+
 @pytest.mark.parametrize("args, expect", [
-    (["--filter", "ukf-uk"], "--filter: ukf-uk on a rigid platform"),
     (["--engine", "compiled"], "--engine: the rigid-platform filter has no compiled kernels"),
     (["--open-loop"], "--open-loop: not available on a rigid platform"),
     (["--tuning", "paper"], "--tuning: tuning 'paper' gives point-mass Q and R blocks"),

@@ -1,7 +1,9 @@
-"""`cdpr estimate` on a rigid-platform robot file (issue 25 item 6): the EKF and RTS smoother of
-:mod:`cdpr_cli.core.estimators.rigid_ekf` over one log, measured against its truth, into OUTDIR.
+"""`cdpr estimate` on a rigid-platform robot file (issue 25 item 6): the EKF or UKF and RTS smoother of
+:mod:`cdpr_cli.core.estimators.rigid_ekf` (:mod:`~cdpr_cli.core.estimators.rigid_ukf`'s time update for the UKF) over
+one log, measured against its truth, into OUTDIR.
 
-* the filter: EKF-P, EKF-UK or EKF-UKP on the platform's redundant coordinates. The stabilisation defaults to half
+* the filter: EKF-P, EKF-UK, EKF-UKP, UKF-P, UKF-UK or UKF-UKP on the platform's redundant coordinates, the estimator
+  the registry chooses (:func:`cdpr_cli.core.estimators.registry.choose_rigid`). The stabilisation defaults to half
   the sample rate (χ = φ = 1/(2Δt); the penalty's ξ = 1, ω = 1/(2Δt), its point-mass ω = 10 leaving the cables off
   the platform: docs/your-robot.md), the setting benchmarks/rigid_cases.py and tests/test_rigid_ekf.py measure;
   ``--chi``/``--phi``/``--xi``/``--omega`` override it;
@@ -50,7 +52,6 @@ from cdpr_cli.progress import NoProgress, Progress
 from cdpr_cli.report.verdict import sigma_verdict, smoothed_verdict
 
 P0_QD, P0_Q = 1e-4, 1e-6  # prior variances of q̇ (m²/s², 1/s²) and q (m², 1) about the FK start (1 cm/s, 1 mm)
-FILTERS = ("ekf-p", "ekf-uk", "ekf-ukp")
 DEFAULT_FILTER = "ekf-uk"  # without --filter on a rigid robot file
 GAIN_SYMBOL = {"chi": "χ", "phi": "φ", "xi": "ξ", "omega": "ω"}  # in the tuning notes
 AXES = {"spatial": {"position": ("x", "y", "z"), "orientation": ("rx", "ry", "rz"), "velocity": ("vx", "vy", "vz"),
@@ -99,9 +100,10 @@ class RigidRun:
 
 def refuse_unsupported(cfg: EstimateConfig) -> None:
     """One line for what the rigid filter does not do (filter, engine, point-mass options), before any reading."""
-    if cfg.filter not in FILTERS:
-        raise ConfigError(f"{cfg.filter} on a rigid platform: {cfg.filter} has no rigid-platform filter: only the EKF "
-                          "is built for rigid platforms", where="--filter", hint=", ".join(FILTERS))
+    try:
+        estimators.filter_kind(cfg.filter)
+    except ValueError as exc:
+        raise ConfigError(str(exc), where="--filter") from None
     if estimators.compiled_required(cfg.engine):
         raise ConfigError("the rigid-platform filter has no compiled kernels (numpy only)", where="--engine",
                           hint="auto or numpy")
@@ -223,8 +225,9 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     """The filter (and the RTS smoother), its states at the samples' times turned into pose tracks."""
     robot, log = prep.robot, prep.log
     smooth = estimators.smoothed(prep.cfg.smoother)
-    est = rekf.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
-                   prep.x0, prep.P0, smooth=smooth)
+    estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine)
+    est = estimator.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
+                        prep.x0, prep.P0, smooth=smooth)
     bad = ~np.isfinite(est.x).all(axis=1)
     if bad.any():
         k = int(np.argmax(bad))
