@@ -1,10 +1,10 @@
-"""Rigid platforms against the simulator's truth: the EKF and RTS smoother of cdpr_cli.core.estimators.rigid_ekf beside
-the
-all-cable forward kinematics, per formulation, on the planar 4-cable robot (a line with a 15° turn) and the spatial
-8-cable fully constrained frame (a circle with a 10° tilt), 1024-line encoders (4x decoding) at 500 Hz.
+"""Rigid platforms against the simulator's truth: the EKF and the UKF (cdpr_cli.core.estimators.rigid_ekf, rigid_ukf)
+with their RTS smoothers beside the all-cable forward kinematics, per formulation, on the planar 4-cable robot (a line
+with a 15° turn) and the spatial 8-cable fully constrained frame (a circle with a 10° tilt), 1024-line encoders (4x
+decoding) at 500 Hz.
 
-Prints, per case and axis group, the RMS error as a fraction of the all-cable FK's (position, orientation; the
-velocities in mm/s and mrad/s, at the samples' times) and the 2σ coverage, and the filter's time a step.
+Prints, per case, algorithm and axis group, the RMS error as a fraction of the all-cable FK's (position, orientation;
+the velocities in mm/s and mrad/s, at the samples' times) and the 2σ coverage, and the filter's time a step.
 """
 
 from __future__ import annotations
@@ -13,10 +13,12 @@ import argparse
 import math
 import os
 import time
+from functools import cache
 from pathlib import Path
 
 import numpy as np
 
+from cdpr_cli.core.estimators import registry as estimators
 from cdpr_cli.core.estimators import rigid_ekf as rekf
 from cdpr_cli.core.evaluation.rigid_pose import fk_angular_velocity
 from cdpr_cli.core.kinematics import rigid as rk
@@ -32,8 +34,10 @@ ROBOTS = Path(__file__).resolve().parents[1] / "tests" / "data" / "robots"
 PPR, RATE = 1024, 500.0
 
 
+@cache
 def setup(kind: str, form_name: str):
-    """(robot, simulation, formulation, tuning, x0, P0, FK solution) of one case, as :func:`case` runs it."""
+    """(robot, simulation, formulation, tuning, x0, P0, FK solution) of one case, as :func:`case` runs it (once for
+    every algorithm)."""
     robot = load_any_robot(ROBOTS / ("spatial8.toml" if kind == "spatial" else "planar4.toml"))
     h = robot.cables.home
     traj = (rs.tilted_circle(h, radius=0.2, tilt=math.radians(10), duration=1.5, approach=0.5, rest=0.1)
@@ -56,11 +60,13 @@ def setup(kind: str, form_name: str):
     return robot, sim, form, tuning, np.concatenate([qd0, q0]), P0, fk
 
 
-def case(kind: str, form_name: str) -> dict:
+def case(kind: str, form_name: str, algorithm: str = "ekf") -> dict:
+    """One case run by the registry's rigid estimator of ``algorithm`` (``ekf`` or ``ukf``)."""
     robot, sim, form, tuning, x0, P0, fk = setup(kind, form_name)
     n, d = robot.n, robot.platform.dim
     t0 = time.process_time()
-    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, tuple(range(n)), x0, P0, smooth=True)
+    est = estimators.RIGID[algorithm]().run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque,
+                                             tuple(range(n)), x0, P0, smooth=True)
     cpu = time.process_time() - t0
     rot = sim.quaternion if kind == "spatial" else 2.0 * np.arctan2(sim.quaternion[:, 3:4], sim.quaternion[:, :1])
     w = sim.angular_velocity if kind == "spatial" else sim.angular_velocity[:, 2:]
@@ -86,18 +92,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="planar:uk,planar:ukp,planar:p,spatial:uk,spatial:ukp,spatial:p",
                     help="comma-separated kind:formulation pairs")
+    ap.add_argument("--algorithms", default="ekf,ukf", help="comma-separated: ekf, ukf")
     args = ap.parse_args()
     print(f"rigid_cases, {RATE:g} Hz, {PPR}-line encoders; load {os.getloadavg()[0]:.2f}")
     f = lambda a: " / ".join(f"{v:.2f}" for v in a)  # noqa: E731
     for spec in args.cases.split(","):
         kind, form = spec.split(":")
-        r = case(kind, form)
-        print(f"{kind} {form.upper()} ({r['n']} samples, {r['us_per_step']:.0f} µs a step): FK RMS (mm, mrad) "
-              f"{f(r['fk_rms'])}; FK-derivative twist RMS (mm/s, mrad/s) {f(r['fk_twist_rms'])}")
-        for name in ("filter", "smoother"):
-            x = r[name]
-            print(f"  {name:8s} RMS / FK's {f(x['ratio'])}; twist RMS (mm/s, mrad/s) {f(x['twist_rms'])}, / the FK "
-                  f"derivative's {f(x['twist_ratio'])}; 2σ coverage {f(x['coverage'])}")
+        for alg in args.algorithms.split(","):
+            r = case(kind, form, alg)
+            print(f"{kind} {alg.upper()}-{form.upper()} ({r['n']} samples, {r['us_per_step']:.0f} µs a step): FK RMS "
+                  f"(mm, mrad) {f(r['fk_rms'])}; FK-derivative twist RMS (mm/s, mrad/s) {f(r['fk_twist_rms'])}")
+            for name in ("filter", "smoother"):
+                x = r[name]
+                print(f"  {name:8s} RMS / FK's {f(x['ratio'])}; twist RMS (mm/s, mrad/s) {f(x['twist_rms'])}, / the "
+                      f"FK derivative's {f(x['twist_ratio'])}; 2σ coverage {f(x['coverage'])}")
 
 
 if __name__ == "__main__":
