@@ -111,3 +111,19 @@ def test_a_parameter_the_rigid_filter_does_not_read_is_refused_in_one_line(case,
     assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
     assert f"--fit: {name} is not used by the rigid-platform filter" in res.output
     assert not (tmp_path / "t.toml").exists()
+
+
+def test_the_fit_filters_with_the_algorithm_asked(case, tmp_path, monkeypatch):
+    """--filter ukf-uk on a rigid robot file: every trial runs the registry's rigid UKF, as `cdpr estimate` would."""
+    from cdpr_cli.core.estimators import registry
+
+    log, robot, base, _ = case
+    ran: list[str] = []
+    for cls in registry.RIGID.values():
+        real = cls.run
+        monkeypatch.setattr(cls, "run",
+                            lambda self, *a, _real=real, **k: ran.append(self.algorithm) or _real(self, *a, **k))
+    res = invoke("tune", log, "--robot", robot, "--tuning", base(0.05), "--fit", "model_torque", "--filter", "ukf-uk",
+                 "--max-iterations", "1", "-o", tmp_path / "t.toml")
+    assert res.exit_code == 0, res.output
+    assert ran and set(ran) == {"ukf"}, ran

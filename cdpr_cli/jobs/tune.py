@@ -9,8 +9,8 @@ evaluation filters every log with the compiled loop, and the (log, trial) runs o
 on an :class:`~cdpr_cli.jobs.engine.Engine` (this process, ``--jobs N`` processes, or Dask), kept open for the
 whole fit. The logs' sums are added in log order, so every engine gives the same bits.
 
-On a rigid-platform robot file the filter is the rigid EKF (:mod:`cdpr_cli.core.estimators.rigid_ekf`, numpy), run
-as `cdpr estimate` runs it (:func:`cdpr_cli.jobs.estimate_rigid.prepare_rigid`), each trial's noise built by
+On a rigid-platform robot file the filter is the rigid EKF or UKF the registry chooses (numpy), run as
+`cdpr estimate` runs it (:func:`cdpr_cli.jobs.estimate_rigid.prepare_rigid`), each trial's noise built by
 :func:`cdpr_cli.jobs.estimate_rigid.rigid_tuning`: it reads :data:`RIGID_TUNABLE` of the ``[sensors]`` table only.
 
 The result is the base tuning file with the fitted values in its ``[sensors]`` table, written atomically under a
@@ -33,6 +33,7 @@ import numpy as np
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_path, check_output
 from cdpr_cli.config import TUNINGS_DIR, load_tuning, read_toml
+from cdpr_cli.core.estimators import registry as estimators
 from cdpr_cli.core.estimators.ekf import FilterDivergence
 from cdpr_cli.core.estimators.ml_fit import Fit, Parameter, fresh_readings, innovation_loglik, maximise
 from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT
@@ -203,7 +204,6 @@ def score_rigid(log: RigidLog, values: dict[str, float]) -> LogScore:
     """Filter one log prepared for the rigid filter with its ``[sensors]`` values replaced by ``values`` (the noise
     `cdpr estimate` builds from them) and add up ℓ and the NIS sums; FilterDivergence where a state turns
     non-finite."""
-    from cdpr_cli.core.estimators import rigid_ekf
     from cdpr_cli.jobs.estimate_rigid import rigid_tuning
 
     prep = log.prep
@@ -213,7 +213,8 @@ def score_rigid(log: RigidLog, values: dict[str, float]) -> LogScore:
     t = prep.log.t
     try:
         with np.errstate(all="ignore"):
-            est = rigid_ekf.run(prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), prep.x0, prep.P0)
+            est = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine).run(
+                prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), prep.x0, prep.P0)
     except np.linalg.LinAlgError as exc:
         raise FilterDivergence(f"the rigid filter's innovation covariance is singular ({exc})", float(t[0])) from None
     bad = ~np.isfinite(est.x).all(axis=1)
