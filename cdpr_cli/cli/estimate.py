@@ -82,7 +82,7 @@ def estimate_cmd(logs, outdir, table_format, no_figures, export_tum, force, t0, 
 
 
 def _rigid_default_filter(cfg: EstimateConfig) -> EstimateConfig:
-    """A rigid-platform robot file without --filter: EKF-UK (the point-mass default, EKF-P, is refused there)."""
+    """A rigid-platform robot file without --filter: its default, EKF-UK (jobs.estimate_rigid.DEFAULT_FILTER)."""
     from dataclasses import replace
 
     from click.core import ParameterSource
