@@ -63,7 +63,6 @@ NOT_FOR_RIGID = (
     ("band", None, "--band", "a point-mass FK band"),
     ("initial", None, "--initial", "the rigid filter starts from the all-cable FK pose"),
     ("jacobian", "paper", "--jacobian", "the rigid filter's Jacobian is its own (rigid_ekf.linearised_step)"),
-    ("friction_comp", "none", "--friction-comp", "Coulomb compensation is not modelled on a rigid platform yet"),
     ("open_loop", False, "--open-loop", "an open-loop rigid run is not built yet"),
     ("mass_scale", 1.0, "--mass-scale", "a scaled rigid platform is not built yet"),
 )
@@ -224,7 +223,7 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     robot, log = prep.robot, prep.log
     smooth = estimators.smoothed(prep.cfg.smoother)
     est = rekf.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
-                   prep.x0, prep.P0, smooth=smooth)
+                   prep.x0, prep.P0, smooth=smooth, coulomb=prep.cfg.friction_comp == "coulomb")
     bad = ~np.isfinite(est.x).all(axis=1)
     if bad.any():
         k = int(np.argmax(bad))
@@ -234,7 +233,7 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     progress.advance(log.n_samples)
     tracks = []
     for X, P in ((est.x, est.P), (est.x_smooth, est.P_smooth)) if smooth else ((est.x, est.P),):
-        tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, prep.tau), P))
+        tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, est.tau), P))
         progress.advance(log.n_samples)
     s, n = robot.s, robot.n
     phi = np.array([rg.phi(robot, x[s:]) for x in est.x])
@@ -376,7 +375,8 @@ def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | N
     out = {
         "format": "cdpr.metrics/1", "cdpr_version": __version__, "platform": robot.kind, "filter": cfg.filter,
         "formulation": prep.params, "sensors": list(prep.sensors), "log": str(log.source or cfg.log),
-        "robot": robot.name, "robot_file": cfg.robot, "tuning": prep.tuning_name, "initial_state":
+        "robot": robot.name, "robot_file": cfg.robot, "tuning": prep.tuning_name, "friction_comp": cfg.friction_comp,
+        "initial_state":
         "all-cable FK at the first sample, at rest", "t0_ns": int(log.t0_ns), "n_samples": int(log.n_samples),
         "duration_s": float(log.duration), "dt": float(prep.reg.axis.dt_nominal),
         "reference": "truth" if truth is not None else "fk-all",

@@ -40,6 +40,7 @@ from cdpr_cli.core.mechanics.robot import Robot
 
 Jacobian = Literal["paper", "exact", "stiffness"]
 FrictionComp = Literal["none", "coulomb"]
+FRICTION_EPS = 0.05  # rad/s, width of the smooth sign tanh(θ̇/ε) of eq 48's Coulomb model
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,7 @@ class FilterConfig:
     sensors: tuple[int, ...]  # 0-based indices of the observed motors
     jacobian: Jacobian = "paper"
     friction_comp: FrictionComp = "none"
-    friction_eps: float = 0.05  # rad/s, width of the smooth sign tanh(θ̇/ε) of eq 48's Coulomb model
+    friction_eps: float = FRICTION_EPS
     open_loop: bool = False  # prediction only (paper §4.5, ΔM rows of Table 3)
     gap_factor: float = 5.0  # Δt > gap_factor × median Δt: a gap, predicted through (sub-stepped)
 
@@ -249,14 +250,23 @@ def input_torques(
     else:
         tau = effort
     if cfg.friction_comp == "coulomb":
-        if robot.has_ripple:
-            if theta_hat is None:
-                raise ValueError("the robot states a cogging ripple: the compensation needs the estimated angles")
-            level = robot.coulomb_level(theta_hat)
-        else:
-            level = robot.coulomb_friction
-        tau = tau - level * np.tanh(omega_hat / cfg.friction_eps)
+        tau = tau - coulomb_torque(robot, omega_hat, cfg.friction_eps, theta_hat)
     return tau
+
+
+def coulomb_torque(robot: Robot, omega_hat: np.ndarray, eps: float = FRICTION_EPS,
+                   theta_hat: np.ndarray | None = None) -> np.ndarray:
+    """Eq 48's estimated Coulomb friction F_C tanh(θ̂̇/ε) of the motors (``omega_hat`` (..., n) rad/s), its level
+    rippling with the estimated angles θ̂ when the robot file states a cogging ripple (:meth:`Robot.coulomb_level`):
+    what the compensation subtracts from the motor torques (point mass: :func:`input_torques`; rigid platform:
+    :func:`cdpr_cli.core.estimators.rigid_ekf.run`)."""
+    if robot.has_ripple:
+        if theta_hat is None:
+            raise ValueError("the robot states a cogging ripple: the compensation needs the estimated angles")
+        level = robot.coulomb_level(theta_hat)
+    else:
+        level = robot.coulomb_friction
+    return level * np.tanh(omega_hat / eps)
 
 
 def transition(robot: Robot, form: Formulation, x: np.ndarray, tau: np.ndarray, dt: float,

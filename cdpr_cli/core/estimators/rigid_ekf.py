@@ -44,13 +44,15 @@ class RigidTuning:
 
 @dataclass(frozen=True, eq=False)
 class RigidEstimate:
-    """Filter output, one row per sample: posterior x (N, 2s) and P (N, 2s, 2s), NIS of the angle correction;
+    """Filter output, one row per sample: posterior x (N, 2s) and P (N, 2s, 2s), NIS of the angle correction, the
+    motor torques held over the step after each sample (N, n: the input less the compensated Coulomb friction);
     with the smoother, x_smooth and P_smooth."""
 
     t: np.ndarray
     x: np.ndarray
     P: np.ndarray
     nis: np.ndarray
+    tau: np.ndarray
     x_smooth: np.ndarray | None = None
     P_smooth: np.ndarray | None = None
 
@@ -114,10 +116,25 @@ def _gain_pinv(P: np.ndarray) -> np.ndarray:
     return np.linalg.pinv(P, rcond=GAIN_RCOND, hermitian=True)
 
 
+def held_torques(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray, coulomb: bool) -> np.ndarray:
+    """The motor torques the model holds from state(s) x (..., 2s): the input ``tau`` less, with ``coulomb``, eq 48's
+    estimated Coulomb friction at the state's motor speeds and angles (the point-mass filter's
+    :func:`cdpr_cli.core.estimators.ekf.coulomb_torque`; the viscous part is the model's, in
+    :func:`~cdpr_cli.core.mechanics.rigid.generalized_forces`). Held over the step as the point-mass filter holds
+    it: the friction's dependence on θ̇ is not in the Jacobian."""
+    if not coulomb:
+        return tau
+    s, n = robot.s, robot.n
+    return tau - ekf.coulomb_torque(robot.cables, x[..., s - n:s], ekf.FRICTION_EPS, x[..., 2 * s - n:2 * s])
+
+
 def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: np.ndarray, tau: np.ndarray,
-        sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False) -> RigidEstimate:
+        sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False,
+        coulomb: bool = False) -> RigidEstimate:
     """The filter over a log: angles ``theta`` (N, n) of which the (0-based) ``sensors`` are measured, torques
-    ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``."""
+    ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``. With
+    ``coulomb`` the estimated Coulomb friction at each posterior is subtracted from the next step's torques
+    (:func:`held_torques`, ``--friction-comp coulomb``)."""
     s, n, N = robot.s, robot.n, t.shape[0]
     ns = 2 * s
     sel = np.asarray(sensors, dtype=int)
@@ -131,7 +148,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     X[0], PP[0] = x, P
     for k in range(1, N):
         dt = float(t[k] - t[k - 1])
-        x, A, G = linearised_step(robot, form, x, tau[k - 1], dt)
+        x, A, G = linearised_step(robot, form, x, held_torques(robot, x, tau[k - 1], coulomb), dt)
         P = A @ P @ A.T + G @ St @ G.T
         if smooth:
             Xp[k], Pp[k], Ad[k] = x, P, A
@@ -141,8 +158,9 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
             x, P, nis[k] = _joseph(x, P, Hz[ok], z[ok] - x[s + (s - n) + sel[ok]], Rz[np.ix_(ok, ok)])
         P = 0.5 * (P + P.T)
         X[k], PP[k] = x, P
+    held = held_torques(robot, X, tau, coulomb)  # each step's, as the loop held them
     if not smooth:
-        return RigidEstimate(t, X, PP, nis)
+        return RigidEstimate(t, X, PP, nis, held)
     Xs, Ps = X.copy(), PP.copy()
     for hi in range(N - 1, 0, -BATCH):  # the predictions lo … hi, their (P⁻)⁺ in one call
         lo = max(1, hi - BATCH + 1)
@@ -150,7 +168,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         for k in range(hi, lo - 1, -1):
             pred = ekf.Prediction(Xp[k], Pp[k], Ad[k], P_pinv=pinv[k - lo])
             Xs[k - 1], Ps[k - 1], _ = ekf.rts_step(X[k - 1], PP[k - 1], pred, Xs[k], Ps[k])
-    return RigidEstimate(t, X, PP, nis, Xs, Ps)
+    return RigidEstimate(t, X, PP, nis, held, Xs, Ps)
 
 
 def pose_of_state(robot: rg.RigidRobot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
