@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from cdpr_cli.core.checks import wiring
+from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.errors import ConfigError, warn
 from cdpr_cli.log import Log
@@ -17,14 +18,15 @@ NIS_WARN_FACTOR = 10.0  # a calibrated run's mean NIS this many times above its 
 SWAP_NIS_FACTOR = 3.0  # ... or this many times, with motors a frame symmetry lets be exchanged unseen
 
 
-def suspicions(log: Log, robot: Robot, theta: np.ndarray) -> list[str]:
-    """One line per wiring suspicion of ``log`` (calibrated angles ``theta``) on ``robot``."""
+def suspicions(log: Log, robot: Robot | RigidRobot, theta: np.ndarray) -> list[str]:
+    """One line per wiring suspicion of ``log`` (calibrated angles ``theta``) on ``robot`` (a point mass or a rigid
+    platform: :mod:`cdpr_cli.core.checks.wiring`)."""
     if log.n_motors != robot.n or log.n_samples < 10:
         return []
     return [s.detail for s in wiring.suspicions(robot, log.t, theta, log.effort, log.effort_kind)]
 
 
-def check_wiring(log: Log, robot: Robot, theta: np.ndarray) -> None:
+def check_wiring(log: Log, robot: Robot | RigidRobot, theta: np.ndarray) -> None:
     """Refuse a log whose angles or efforts do not fit the robot file (the first suspicion, with its fix)."""
     found = suspicions(log, robot, theta)
     if found:

@@ -39,7 +39,7 @@ from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
-from cdpr_cli.jobs.checks import calibrated_angles
+from cdpr_cli.jobs.checks import calibrated_angles, check_wiring
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.jobs.measure import json_clean, time_metrics
 from cdpr_cli.jobs.prepare import check_inputs, make_formulation
@@ -172,6 +172,8 @@ def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
                          hint="estimate the parts between the gaps, or raise --gap-factor")
     theta = calibrated_angles(log, cables)
     check_cable_speeds(log, cables, theta)
+    if cfg.checks:  # a flipped sign, swapped motors, whole turns, a frozen encoder: refused (jobs.checks)
+        check_wiring(log, robot, theta)
     dt = float(reg.axis.dt_nominal)
     form, params = _formulation(cfg, tf, dt)
     try:

@@ -16,6 +16,12 @@ log itself shows, without any filter:
 
 Every function returns :class:`Suspicion` records with the evidence (residual before → after, in m)
 and the fix; whether to refuse is the caller's.
+
+A rigid platform (:class:`~cdpr_cli.core.mechanics.rigid.RigidRobot`) takes the same kinematic checks with its
+all-cable least-squares FK over the pose (:func:`cdpr_cli.core.kinematics.rigid.fit`; more cables than its 3 or 6
+degrees of freedom). Its effort signs are not checked (:func:`effort_sign_suspicions`). The force-balance checks
+(:func:`statics_swaps`, :func:`symmetric_swaps`, the balance that tells mirrored repairs apart) are the point
+mass's statics and are not run on a rigid platform: repairs that fit alike are named together.
 """
 
 from __future__ import annotations
@@ -26,7 +32,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from cdpr_cli.core.kinematics import rigid as rk
 from cdpr_cli.core.kinematics.fk import forward_kinematics
+from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.core.mechanics.robot import Robot
 
 MAX_SAMPLES = 2000  # the kinematic tests look at this many samples, evenly spread over the log
@@ -65,50 +73,82 @@ def _subset(robot: Robot, idx: list[int]) -> Robot:
                    pulleys=None if robot.pulleys is None else robot.pulleys.subset(sel))
 
 
+def _cables(robot: Robot | RigidRobot) -> Robot:
+    """The winches and motors of a robot: a rigid platform's ``cables``, or the point-mass robot itself."""
+    return robot.cables if isinstance(robot, RigidRobot) else robot
+
+
+def _dof(robot: Robot | RigidRobot) -> int:
+    """The degrees of freedom the cables' lengths fix: the platform's (3 planar, 6 spatial), a point mass's 3."""
+    return robot.dof if isinstance(robot, RigidRobot) else 3
+
+
+def _length_from_others(robot: Robot | RigidRobot, th: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cable i's length (N,) at the FK of the other cables' lengths (angles ``th`` (N, n), all finite), and the
+    FK's flags (N,)."""
+    others = [k for k in range(robot.n) if k != i]
+    if isinstance(robot, RigidRobot):
+        l = robot.cables.cable_lengths(th)
+        pos, rot = rk.fit(robot, l, cables=tuple(others))
+        model = rk.lengths(robot, pos, rot)
+        res = np.sqrt(np.mean((model - l)[:, others] ** 2, axis=1))
+        return model[:, i], ~(res <= rk.FLAG_RESIDUAL)
+    sub = _subset(robot, others)
+    sol = forward_kinematics(sub, sub.cable_lengths(th[:, others]))
+    return np.linalg.norm(sol.p - robot.exit_points[i], axis=1), sol.flagged
+
+
 def sample_rows(n_samples: int, limit: int = MAX_SAMPLES) -> np.ndarray:
     """Indices of at most ``limit`` samples spread evenly over the log."""
     return np.unique(np.linspace(0, n_samples - 1, min(n_samples, limit)).round().astype(int))
 
 
-def fk_residual(robot: Robot, lengths: np.ndarray) -> float:
+def fk_residual(robot: Robot | RigidRobot, lengths: np.ndarray) -> float:
     """RMS over samples and cables of ``l_i − |p − a_i|`` at the least-squares position (m); samples with a
-    missing length are left out. Needs more cables than 3 (else it is 0 by construction)."""
+    missing length are left out. Needs more cables than 3 (else it is 0 by construction). A rigid platform: the
+    residual of its all-cable least-squares pose (more cables than its degrees of freedom)."""
     ok = np.all(np.isfinite(lengths), axis=1)
     if not ok.any():
         return float("nan")
     lengths = lengths[ok]
+    if isinstance(robot, RigidRobot):
+        r = lengths - rk.lengths(robot, *rk.fit(robot, lengths))
+        return float(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else float("nan")
     sol = forward_kinematics(robot, lengths)
     d = np.linalg.norm(sol.p[:, None, :] - robot.exit_points[None, :, :], axis=2)
     r = lengths - d
     return float(np.sqrt(np.nanmean(r**2)))
 
 
-def kinematic_suspicions(robot: Robot, theta: np.ndarray, effort: np.ndarray | None = None,
+def kinematic_suspicions(robot: Robot | RigidRobot, theta: np.ndarray, effort: np.ndarray | None = None,
                          effort_kind: str = "torque", t: np.ndarray | None = None) -> list[Suspicion]:
     """Angle-sign, swap and whole-turn suspicions from the FK residual (``theta``: calibrated angles,
     (N, n) rad; needs n > 3 cables). Each repair is tried alone; the best one that brings the residual
     down :data:`IMPROVEMENT` times to the noise floor is reported (none when the log fits as it is).
     Repairs that fit alike are told apart by the force balance (quasi-static, and dynamic with the times
-    ``t``); those it cannot tell apart are named together (kind ``ambiguous``)."""
-    n = robot.n
-    if n <= 3:
+    ``t``); those it cannot tell apart are named together (kind ``ambiguous``). A rigid platform: n > its degrees
+    of freedom, and no force balance (module docstring)."""
+    n, cab = robot.n, _cables(robot)
+    if n <= _dof(robot):
         return []
+    if isinstance(robot, RigidRobot):
+        effort = None
     th = theta[sample_rows(theta.shape[0])]
-    before = fk_residual(robot, robot.cable_lengths(th))
+    before = fk_residual(robot, cab.cable_lengths(th))
     if not before > RESIDUAL_FLOOR_M:
         return []
     trials: list[tuple[float, Suspicion]] = []
-    names = robot.motor_names
+    names = cab.motor_names
 
     def trial(kind: str, motors: tuple[int, ...], fixed: np.ndarray, words: str) -> None:
-        after = fk_residual(robot, robot.cable_lengths(fixed))
+        after = fk_residual(robot, cab.cable_lengths(fixed))
         if np.isfinite(after):
             trials.append((after, Suspicion(kind, motors, before, after, words), fixed))
 
     for i in range(n):
         fixed = th.copy()
         fixed[:, i] = -fixed[:, i]
-        new_sign = int(-robot.angle_sign[i])
+        new_sign = int(-cab.angle_sign[i])
         trial("angle_sign", (i + 1,), fixed, f"motor {i + 1} ({names[i]}) looks sign-flipped: residual "
               f"{_m(before)} → {_m(None)} with angle_sign = {new_sign} in the robot file (cable[{i + 1}])")
     for i, j in itertools.combinations(range(n), 2):
@@ -118,20 +158,19 @@ def kinematic_suspicions(robot: Robot, theta: np.ndarray, effort: np.ndarray | N
               f"residual {_m(before)} → {_m(None)} with their angles exchanged; fix the wiring or the log's "
               f"motor order (or exchange cable[{i + 1}] and cable[{j + 1}] in the robot file)")
     for i in range(n):
-        others = [k for k in range(n) if k != i]
-        if len(others) < 3:
+        if n - 1 < _dof(robot):
             continue
-        sub = _subset(robot, others)
         ok = np.all(np.isfinite(th), axis=1)
-        sol = forward_kinematics(sub, sub.cable_lengths(th[ok][:, others]))
-        pred = np.linalg.norm(sol.p - robot.exit_points[i], axis=1)
-        turns = float(np.nanmedian(pred - robot.cable_lengths(th[ok])[:, i])) / (TWO_PI * robot.winch_radius[i])
+        pred, _ = _length_from_others(robot, th[ok], i)
+        turns = float(np.nanmedian(pred - cab.cable_lengths(th[ok])[:, i])) / (TWO_PI * cab.winch_radius[i])
+        if not np.isfinite(turns):  # (the others' FK found no pose: a rigid platform's Gauss–Newton)
+            continue
         k = int(round(turns))
         if k == 0 or abs(turns - k) > 0.25:
             continue
         fixed = th.copy()
         fixed[:, i] += TWO_PI * k
-        offset = float(robot.angle_offset[i] - robot.angle_sign[i] * TWO_PI * k)
+        offset = float(cab.angle_offset[i] - cab.angle_sign[i] * TWO_PI * k)
         trial("turns", (i + 1,), fixed, f"motor {i + 1} ({names[i]}) looks offset by {-k:+d} whole turn(s): "
               f"residual {_m(before)} → {_m(None)} with angle_offset = {offset:.6g} rad in the robot file "
               f"(cable[{i + 1}])")
@@ -195,11 +234,12 @@ _REPAIR_WORDS = {"swap": ("motors {0} and {1} ({2}, {3})", "swapped"),
                  "turns": ("motor {0} ({1})", "offset by whole turns")}
 
 
-def _ambiguous(robot: Robot, fits: list[tuple[float, Suspicion]], before: float, balance: float | None) -> Suspicion:
+def _ambiguous(robot: Robot | RigidRobot, fits: list[tuple[float, Suspicion]], before: float,
+               balance: float | None) -> Suspicion:
     """One suspicion naming every repair of ``fits`` (residual after, suspicion): a frame symmetry makes them fit
     alike, so the log cannot tell which mistake it is."""
     fits = sorted(fits, key=lambda x: x[1].motors)
-    words = [(_REPAIR_WORDS[s.kind][0].format(*s.motors, *(robot.motor_names[m - 1] for m in s.motors)),
+    words = [(_REPAIR_WORDS[s.kind][0].format(*s.motors, *(_cables(robot).motor_names[m - 1] for m in s.motors)),
               _REPAIR_WORDS[s.kind][1]) for _, s in fits]
     if len({w for _, w in words}) == 1:
         said = [" or ".join(who for who, _ in words) + f" look {words[0][1]}"]
@@ -233,12 +273,12 @@ def _longest_run(values: np.ndarray) -> tuple[int, int]:
     return int(starts[k]), int(ends[k] - starts[k] + 1)
 
 
-def frozen_encoders(robot: Robot, t: np.ndarray, theta: np.ndarray) -> list[Suspicion]:
-    """Motors whose angle holds one value over a stretch in which the other cables (at least three) say
-    that its cable length changes by more than :data:`FROZEN_MOTION_M`."""
+def frozen_encoders(robot: Robot | RigidRobot, t: np.ndarray, theta: np.ndarray) -> list[Suspicion]:
+    """Motors whose angle holds one value over a stretch in which the other cables (at least three; a rigid
+    platform: its degrees of freedom) say that its cable length changes by more than :data:`FROZEN_MOTION_M`."""
     n = robot.n
     out: list[Suspicion] = []
-    if n <= 3:
+    if n <= _dof(robot):
         return out
     for i in range(n):
         start, length = _longest_run(theta[:, i])
@@ -247,28 +287,34 @@ def frozen_encoders(robot: Robot, t: np.ndarray, theta: np.ndarray) -> list[Susp
         rows = np.arange(start, start + length)
         rows = rows[sample_rows(rows.size)]
         others = [k for k in range(n) if k != i]
-        th = theta[rows][:, others]
-        ok = np.all(np.isfinite(th), axis=1)
+        ok = np.all(np.isfinite(theta[rows][:, others]), axis=1)
         if ok.sum() < 2:
             continue
-        sub = _subset(robot, others)
-        sol = forward_kinematics(sub, sub.cable_lengths(th[ok]))
-        pred = np.linalg.norm(sol.p[~sol.flagged] - robot.exit_points[i], axis=1)
+        th = theta[rows[ok]].copy()
+        th[:, i] = 0.0  # (its own angle may be missing: the others' FK does not read it)
+        pred, flagged = _length_from_others(robot, th, i)
+        pred = pred[~flagged]
         if pred.size < 2:
             continue
         moved = float(np.ptp(pred))
         if moved > FROZEN_MOTION_M:
             out.append(Suspicion("frozen", (i + 1,), None, None,
-                                 f"motor {i + 1} ({robot.motor_names[i]})'s encoder looks frozen: its angle stays at "
+                                 f"motor {i + 1} ({_cables(robot).motor_names[i]})'s encoder looks frozen: its "
+                                 f"angle stays at "
                                  f"{theta[start, i]:.6g} rad over t={t[start]:.6g}–{t[start + length - 1]:.6g} s "
                                  f"while the other cables change its length by {moved * 1e3:.3g} mm; check the "
                                  f"encoder and its wiring, or leave it out with --sensors"))
     return out
 
 
-def effort_sign_suspicions(robot: Robot, effort: np.ndarray, effort_kind: str) -> list[Suspicion]:
+def effort_sign_suspicions(robot: Robot | RigidRobot, effort: np.ndarray, effort_kind: str) -> list[Suspicion]:
     """Motors whose torque holds the cable the wrong way (positive: ``τ = −r T`` with ``T > 0``) on more
-    than :data:`TENSION_MIN_FRACTION` of the samples while the others hold it the right way."""
+    than :data:`TENSION_MIN_FRACTION` of the samples while the others hold it the right way (a rigid platform: its
+    motors'). Not on a rigid platform: its tension distribution (the rigid simulator's) holds the slack side at
+    the minimum tension, whose torque r T_min (5 N × 0.036 m = 0.18 N m) is about the Coulomb friction, so a
+    motor wired right pushes while it unwinds (a clean spatial8 log: motor 6 positive on 89 % of its samples)."""
+    if isinstance(robot, RigidRobot):
+        return []
     if robot.gravity <= 0:
         return []
     tau = effort[sample_rows(effort.shape[0], 20 * MAX_SAMPLES)] * (
@@ -507,14 +553,16 @@ def friction_seen(robot: Robot, t: np.ndarray, theta: np.ndarray, effort: np.nda
     return None
 
 
-def suspicions(robot: Robot, t: np.ndarray, theta: np.ndarray, effort: np.ndarray,
+def suspicions(robot: Robot | RigidRobot, t: np.ndarray, theta: np.ndarray, effort: np.ndarray,
                effort_kind: str) -> list[Suspicion]:
-    """Every wiring suspicion of a log (calibrated angles ``theta``), most telling first."""
+    """Every wiring suspicion of a log (calibrated angles ``theta``), most telling first (a rigid platform: no
+    force-balance checks, module docstring)."""
     out = frozen_encoders(robot, t, theta)
     if not out:  # a frozen motor spoils the residual of every repair
         out += kinematic_suspicions(robot, theta, effort, effort_kind, t)
     signs = effort_sign_suspicions(robot, effort, effort_kind)
-    if not out and not signs:  # (a sign or a kinematic mistake spoils the force balance too)
+    # (a sign or a kinematic mistake spoils the force balance too)
+    if not out and not signs and not isinstance(robot, RigidRobot):
         out += statics_swaps(robot, t, theta, effort, effort_kind)
     return out + signs
 

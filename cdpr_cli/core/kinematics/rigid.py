@@ -130,6 +130,22 @@ def home_pose(robot: rg.RigidRobot) -> tuple[np.ndarray, np.ndarray]:
     return p, (np.array([1.0, 0.0, 0.0, 0.0]) if robot.kind == "spatial" else np.zeros(1))
 
 
+def fit(robot: rg.RigidRobot, l: np.ndarray, cables: tuple[int, ...] | None = None
+        ) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares poses (position (N, dim), rotation (N, 4) or (N, 1)) of lengths ``l`` (N, n) over ``cables``,
+    Gauss–Newton from the home pose for every row at once, the last iterate kept where it has not converged (NaN
+    where it failed): the wiring checks' residual of lengths that may fit no pose
+    (:mod:`cdpr_cli.core.checks.wiring`), where :func:`solve`'s sample-by-sample retries cost a minute."""
+    l = np.atleast_2d(np.asarray(l, dtype=float))
+    sel = np.arange(robot.n) if cables is None else np.asarray(cables, dtype=int)
+    p0, e0 = home_pose(robot)
+    N = l.shape[0]
+    p, e, _ = _gauss_newton(robot, l, sel, np.repeat(p0[None], N, axis=0), np.repeat(e0[None], N, axis=0))
+    bad = ~np.isfinite(l[:, sel]).all(axis=1)
+    p[bad], e[bad] = np.nan, np.nan
+    return p, e
+
+
 def solve(robot: rg.RigidRobot, l: np.ndarray, cables: tuple[int, ...] | None = None,
           start: tuple[np.ndarray, np.ndarray] | None = None, near: PoseSolution | None = None) -> PoseSolution:
     """The poses whose cable lengths best match ``l`` (N, n) over ``cables`` (0-based; all by default), warm
