@@ -1,6 +1,7 @@
 """The wiring checks on rigid platforms (issue 25 item 2): a short simulated log of the planar and the spatial robot
-with one motor's angle sign flipped, two motors swapped, a whole-turn offset or a frozen encoder is named, and the
-estimate refuses it in one line (``--no-checks`` lets it through); the clean log raises nothing."""
+with one motor's angle sign flipped, two motors swapped, a whole-turn offset, a frozen encoder or an upper cable's
+current sign flipped is named, and the estimate refuses it in one line (``--no-checks`` lets it through); the clean
+log raises nothing."""
 
 from __future__ import annotations
 
@@ -45,6 +46,10 @@ def _miswired(log, how: str):  # noqa: ANN001, ANN202 - a Log
         th[:, 3] += 2.0 * np.pi
     elif how == "frozen":
         th[60:, 2] = th[60, 2]
+    elif how == "effort":
+        eff = np.array(log.effort, dtype=float)
+        eff[:, 0] = -eff[:, 0]
+        return replace(log, effort=eff)
     return replace(log, theta=th)
 
 
@@ -63,6 +68,7 @@ def test_clean_log_raises_nothing(case):
     ("swap", "motors 1 and 2 (motor1, motor2)"),
     ("turns", "motor 4 (motor4) looks offset by +1 whole turn(s)"),
     ("frozen", "motor 3 (motor3)'s encoder looks frozen"),
+    ("effort", "motor 1 (motor1)'s current looks sign-flipped"),  # (an upper cable: a slack one's can pass unseen)
 ])
 def test_miswired_motor_named(case, how, words):
     """The first suspicion names the motor(s) and the fix (the planar frame's swap of 1, 2 mirrors 3, 4: both

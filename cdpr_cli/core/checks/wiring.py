@@ -19,7 +19,7 @@ and the fix; whether to refuse is the caller's.
 
 A rigid platform (:class:`~cdpr_cli.core.mechanics.rigid.RigidRobot`) takes the same kinematic checks with its
 all-cable least-squares FK over the pose (:func:`cdpr_cli.core.kinematics.rigid.fit`; more cables than its 3 or 6
-degrees of freedom). Its effort signs are not checked (:func:`effort_sign_suspicions`). The force-balance checks
+degrees of freedom), and a stricter effort-sign check (:func:`effort_sign_suspicions`). The force-balance checks
 (:func:`statics_swaps`, :func:`symmetric_swaps`, the balance that tells mirrored repairs apart) are the point
 mass's statics and are not run on a rigid platform: repairs that fit alike are named together.
 """
@@ -307,22 +307,39 @@ def frozen_encoders(robot: Robot | RigidRobot, t: np.ndarray, theta: np.ndarray)
     return out
 
 
-def effort_sign_suspicions(robot: Robot | RigidRobot, effort: np.ndarray, effort_kind: str) -> list[Suspicion]:
+def effort_sign_suspicions(robot: Robot | RigidRobot, effort: np.ndarray, effort_kind: str,
+                           t: np.ndarray | None = None, theta: np.ndarray | None = None) -> list[Suspicion]:
     """Motors whose torque holds the cable the wrong way (positive: ``τ = −r T`` with ``T > 0``) on more
-    than :data:`TENSION_MIN_FRACTION` of the samples while the others hold it the right way (a rigid platform: its
-    motors'). Not on a rigid platform: its tension distribution (the rigid simulator's) holds the slack side at
-    the minimum tension, whose torque r T_min (5 N × 0.036 m = 0.18 N m) is about the Coulomb friction, so a
-    motor wired right pushes while it unwinds (a clean spatial8 log: motor 6 positive on 89 % of its samples)."""
+    than :data:`TENSION_MIN_FRACTION` of the samples while the others hold it the right way.
+
+    A rigid platform (its times ``t`` and calibrated angles ``theta`` needed): its slack side holds the minimum
+    tension, whose torque r T_min (5 N × 0.036 m = 0.18 N m on the test frames) is about the Coulomb friction, so a
+    motor wired right pushes while it unwinds (a clean spatial8 log: motor 6 positive on 89 % of a stretch). A motor
+    is named only when its torque is positive on that share both as logged and as the model's holding torque
+    τ − J θ̈ − c θ̇ − F_C tanh(θ̇/ε) = −r T (:func:`_rigid_holding`; a clean log: ≤ 3.3 % of the samples); a
+    flipped motor at low tension can pass unseen (its holding torque is then about its friction either way)."""
     if isinstance(robot, RigidRobot):
-        return []
-    if robot.gravity <= 0:
-        return []
-    tau = effort[sample_rows(effort.shape[0], 20 * MAX_SAMPLES)] * (
-        robot.torque_constant if effort_kind == "current" and robot.torque_constant is not None else 1.0)
-    ok = np.all(np.isfinite(tau), axis=1)
-    if ok.sum() < 10:
-        return []
-    pos = np.mean(tau[ok] > 0, axis=0)
+        if t is None or theta is None:
+            return []
+        cab = robot.cables
+        k = max(1, theta.shape[0] // DYNAMICS_SAMPLES)
+        tau = effort[::k] * (cab.torque_constant if effort_kind == "current" and cab.torque_constant is not None
+                             else 1.0)
+        hold = _rigid_holding(cab, t[::k], theta[::k], tau)
+        ok = np.all(np.isfinite(hold), axis=1)
+        robot = cab
+        if ok.sum() < 10:
+            return []
+        pos = np.minimum(np.mean(tau[ok] > 0, axis=0), np.mean(hold[ok] > 0, axis=0))
+    else:
+        if robot.gravity <= 0:
+            return []
+        tau = effort[sample_rows(effort.shape[0], 20 * MAX_SAMPLES)] * (
+            robot.torque_constant if effort_kind == "current" and robot.torque_constant is not None else 1.0)
+        ok = np.all(np.isfinite(tau), axis=1)
+        if ok.sum() < 10:
+            return []
+        pos = np.mean(tau[ok] > 0, axis=0)
     wrong = [i for i in range(robot.n) if pos[i] > TENSION_MIN_FRACTION]
     if not wrong or len(wrong) == robot.n:  # every motor positive: a convention, not one miswired motor
         if len(wrong) == robot.n:
@@ -336,6 +353,18 @@ def effort_sign_suspicions(robot: Robot | RigidRobot, effort: np.ndarray, effort
                       f"cable (positive) on {pos[i]:.0%} of the samples, where holding a hanging load is negative; "
                       f"negate that channel" + (" (or its torque_constant)" if effort_kind == "current" else ""))
             for i in wrong]
+
+
+def _rigid_holding(cables: Robot, t: np.ndarray, theta: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """−r T (N, n) from the motor equation J θ̈ = τ + r T − c θ̇ − τ_C: τ − J θ̈ − c θ̇ − F_C tanh(θ̇/ε) with θ̇, θ̈
+    by Savitzky–Golay derivatives of the angles (:data:`DYNAMICS_WINDOW` samples; NaN at the ends), ``tau`` the
+    motor torques (N m) at the times ``t``."""
+    if theta.shape[0] < 3 * DYNAMICS_WINDOW:
+        return np.full(theta.shape, np.nan)
+    dt = float(np.median(np.diff(t)))
+    om, al = _savgol(theta, DYNAMICS_WINDOW, 1, dt), _savgol(theta, DYNAMICS_WINDOW, 2, dt)
+    return (tau - cables.motor_inertia * al - cables.viscous_friction * om
+            - cables.coulomb_friction * np.tanh(om / FRICTION_SPEED))
 
 
 def _holding_tensions(robot: Robot, effort: np.ndarray, effort_kind: str) -> np.ndarray:
@@ -560,7 +589,7 @@ def suspicions(robot: Robot | RigidRobot, t: np.ndarray, theta: np.ndarray, effo
     out = frozen_encoders(robot, t, theta)
     if not out:  # a frozen motor spoils the residual of every repair
         out += kinematic_suspicions(robot, theta, effort, effort_kind, t)
-    signs = effort_sign_suspicions(robot, effort, effort_kind)
+    signs = effort_sign_suspicions(robot, effort, effort_kind, t, theta)
     # (a sign or a kinematic mistake spoils the force balance too)
     if not out and not signs and not isinstance(robot, RigidRobot):
         out += statics_swaps(robot, t, theta, effort, effort_kind)
