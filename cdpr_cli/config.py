@@ -251,8 +251,8 @@ def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
         kind = doc["platform"].get("kind", "rigid") if isinstance(doc["platform"], dict) else "rigid"
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
                           "only (its filters do not carry orientation)", path=path, where="platform",
-                          hint="cdpr estimate (into OUTDIR), cdpr simulate, cdpr fk-band and cdpr calibrate (not "
-                          "--plan) run rigid platforms (docs/your-robot.md)")
+                          hint="cdpr estimate (into OUTDIR), cdpr inspect, cdpr simulate, cdpr fk-band and cdpr "
+                          "calibrate (not --plan) run rigid platforms (docs/your-robot.md)")
     for i, c in enumerate(doc.get("cable", []), start=1):
         if isinstance(c, dict) and "attachment" in c:
             raise ConfigError("an attachment point needs a rigid platform ([platform]); a point-mass end-effector "

@@ -96,3 +96,14 @@ def test_estimate_refuses_then_no_checks(case, tmp_path):
         res = CliRunner().invoke(cli, ["estimate", str(bad), "--robot", str(robot), "--no-checks", "--no-figures",
                                        "-o", str(tmp_path / "out")])
         assert "looks sign-flipped" not in res.output
+
+
+def test_inspect_lists_them(case, tmp_path):
+    """`cdpr inspect LOG --robot RIGID.toml` shows the suspicion (and none on the clean log)."""
+    _, robot, log = case
+    write_log(log, tmp_path / "clean.mcap")
+    write_log(_miswired(log, "swap"), tmp_path / "bad.mcap")
+    clean = CliRunner().invoke(cli, ["inspect", str(tmp_path / "clean.mcap"), "--robot", str(robot)])
+    assert clean.exit_code == 0 and "suspect" not in clean.output, clean.output
+    bad = CliRunner().invoke(cli, ["inspect", str(tmp_path / "bad.mcap"), "--robot", str(robot)])
+    assert bad.exit_code == 0 and "suspect: motors 1 and 2 (motor1, motor2)" in bad.output, bad.output

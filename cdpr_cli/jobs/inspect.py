@@ -20,6 +20,7 @@ from cdpr_cli.core.checks.timeline import typical_peak_speed
 from cdpr_cli.ingest import ReadOptions, describe_log, detected_by, read_log
 from cdpr_cli.ingest.timeline import DEFAULT_GAP_FACTOR, MAX_CABLE_SPEED, regularise
 from cdpr_cli.jobs.checks import suspicions
+from cdpr_cli.jobs.estimate import rigid_robot
 
 MAX_LISTED_GAPS = 20  # the longest ones; the count is always complete
 
@@ -112,7 +113,8 @@ def effort_source(fmt: str, options: ReadOptions) -> str:
 
 def run(cfg: InspectConfig) -> InspectResult:
     """Read ``cfg.log`` like the other commands do and describe it."""
-    robot = load_robot(cfg.robot) if cfg.robot is not None else None
+    rigid = rigid_robot(cfg.robot) if cfg.robot is not None else None  # a rigid platform: its winches' checks
+    robot = rigid.cables if rigid is not None else load_robot(cfg.robot) if cfg.robot is not None else None
     options = cfg.read_options if robot is None else replace(cfg.read_options, robot_joints=robot.motor_names)
     fmt, how = detected_by(cfg.log, options)
     log = read_log(cfg.log, fmt=fmt, options=options)
@@ -129,7 +131,7 @@ def run(cfg: InspectConfig) -> InspectResult:
         else:
             theta = (reg.log.theta - robot.angle_offset) / robot.angle_sign
             speeds = tuple(float(v) for v in typical_peak_speed(reg.log.t, theta * robot.winch_radius))
-            found = tuple(suspicions(reg.log, robot, theta))
+            found = tuple(suspicions(reg.log, robot if rigid is None else rigid, theta))
             if any(v > MAX_CABLE_SPEED for v in speeds if math.isfinite(v)):
                 msgs.append(f"{log.source}: a cable moves faster than {MAX_CABLE_SPEED:g} m/s (99th percentile): "
                             "are the angles in degrees or counts? (--angle-unit)")
