@@ -41,7 +41,7 @@ from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.ingest import read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
-from cdpr_cli.jobs.checks import calibrated_angles
+from cdpr_cli.jobs.checks import calibrated_angles, check_wiring
 from cdpr_cli.jobs.estimate_config import EstimateConfig
 from cdpr_cli.jobs.measure import json_clean, time_metrics
 from cdpr_cli.jobs.prepare import check_inputs, make_formulation
@@ -65,7 +65,6 @@ NOT_FOR_RIGID = (
     ("band", None, "--band", "a point-mass FK band"),
     ("initial", None, "--initial", "the rigid filter starts from the all-cable FK pose"),
     ("jacobian", "paper", "--jacobian", "the rigid filter's Jacobian is its own (rigid_ekf.linearised_step)"),
-    ("friction_comp", "none", "--friction-comp", "Coulomb compensation is not modelled on a rigid platform yet"),
     ("open_loop", False, "--open-loop", "an open-loop rigid run is not built yet"),
     ("mass_scale", 1.0, "--mass-scale", "a scaled rigid platform is not built yet"),
 )
@@ -188,6 +187,8 @@ def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
                          hint="estimate the parts between the gaps, or raise --gap-factor")
     theta = calibrated_angles(log, cables)
     check_cable_speeds(log, cables, theta)
+    if cfg.checks:  # a flipped sign, swapped motors, whole turns, a frozen encoder: refused (jobs.checks)
+        check_wiring(log, robot, theta)
     dt = float(reg.axis.dt_nominal)
     form, params = _formulation(cfg, tf, dt)
     try:
@@ -253,7 +254,8 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     check_held_memory(prep, smooth)
     estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine)
     est = estimator.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
-                        prep.x0, prep.P0, smooth=smooth, report=progress.advance)
+                        prep.x0, prep.P0, smooth=smooth, report=progress.advance,
+                        coulomb=prep.cfg.friction_comp == "coulomb")
     bad = ~np.isfinite(est.x).all(axis=1)
     if bad.any():
         k = int(np.argmax(bad))
@@ -262,7 +264,7 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
                               hint="check units (rad, A or N m), --sensors and --chi/--phi")
     tracks = []
     for X, P in ((est.x, est.P), (est.x_smooth, est.P_smooth)) if smooth else ((est.x, est.P),):
-        tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, prep.tau), P))
+        tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, est.tau), P))
         progress.advance(log.n_samples)
     s, n = robot.s, robot.n
     phi = np.array([rg.phi(robot, x[s:]) for x in est.x])
@@ -404,7 +406,8 @@ def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | N
     out = {
         "format": "cdpr.metrics/1", "cdpr_version": __version__, "platform": robot.kind, "filter": cfg.filter,
         "formulation": prep.params, "sensors": list(prep.sensors), "log": str(log.source or cfg.log),
-        "robot": robot.name, "robot_file": cfg.robot, "tuning": prep.tuning_name, "initial_state":
+        "robot": robot.name, "robot_file": cfg.robot, "tuning": prep.tuning_name, "friction_comp": cfg.friction_comp,
+        "initial_state":
         "all-cable FK at the first sample, at rest", "t0_ns": int(log.t0_ns), "n_samples": int(log.n_samples),
         "duration_s": float(log.duration), "dt": float(prep.reg.axis.dt_nominal),
         "reference": "truth" if truth is not None else "fk-all",

@@ -214,7 +214,8 @@ def score_rigid(log: RigidLog, values: dict[str, float]) -> LogScore:
     try:
         with np.errstate(all="ignore"):
             est = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine).run(
-                prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), prep.x0, prep.P0)
+                prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), prep.x0, prep.P0,
+                coulomb=prep.cfg.friction_comp == "coulomb")
     except np.linalg.LinAlgError as exc:
         raise FilterDivergence(f"the rigid filter's innovation covariance is singular ({exc})", float(t[0])) from None
     bad = ~np.isfinite(est.x).all(axis=1)
@@ -498,7 +499,8 @@ def _nis_text(c: dict) -> str:
 def _header(cfg: TuneConfig, logs: Sequence[str], tf, fit: Fit, cons: dict, per_log: list[dict],  # noqa: ANN001
             rigid=None) -> tuple[str, ...]:  # noqa: ANN001 - a RigidRobot
     e = cfg.estimate
-    model = (f", on the {rigid.kind} rigid platform of {Path(e.robot).name} (stabilisation at half the sample rate)"
+    model = (f", on the {rigid.kind} rigid platform of {Path(e.robot).name} (stabilisation at half the sample rate), "
+             f"friction compensation {e.friction_comp}"
              if rigid is not None else f", jacobian {e.jacobian}, friction compensation {e.friction_comp}"
              + (f", mass scale {e.mass_scale:g}" if e.mass_scale != 1.0 else ""))
     lines = [

@@ -231,11 +231,12 @@ class RigidEstimator:
 
     def run(self, robot, form, tuning: rigid_ekf.RigidTuning, t: np.ndarray, theta: np.ndarray,  # noqa: ANN001
             tau: np.ndarray, sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray,
-            smooth: bool = False, report: Callable[[int], None] | None = None) -> rigid_ekf.RigidEstimate:
+            smooth: bool = False, report: Callable[[int], None] | None = None,
+            coulomb: bool = False) -> rigid_ekf.RigidEstimate:
         """The filter (and, ``smooth``, the smoother) over a log: :func:`cdpr_cli.core.estimators.rigid_ekf.run`'s
         arguments."""
         return rigid_ekf.run(robot, form, tuning, t, theta, tau, sensors, x0, P0, smooth, report=report,
-                             predictor=self.predictor)
+                             predictor=self.predictor, coulomb=coulomb)
 
 
 class RigidEkf(RigidEstimator):

@@ -48,12 +48,14 @@ class RigidTuning:
 class RigidEstimate:
     """Filter output, one row per sample: posterior x (N, 2s) and P (N, 2s, 2s), NIS of the angle correction and
     log det S of its innovation covariance (NaN where no angle corrected; the innovations' log-likelihood of
-    :mod:`cdpr_cli.core.estimators.ml_fit` from the two); with the smoother, x_smooth and P_smooth."""
+    :mod:`cdpr_cli.core.estimators.ml_fit` from the two), the motor torques held over the step after each sample
+    (N, n: the input less the compensated Coulomb friction); with the smoother, x_smooth and P_smooth."""
 
     t: np.ndarray
     x: np.ndarray
     P: np.ndarray
     nis: np.ndarray
+    tau: np.ndarray
     x_smooth: np.ndarray | None = None
     P_smooth: np.ndarray | None = None
     log_det_s: np.ndarray | None = None
@@ -132,14 +134,29 @@ def held_bytes(ns: int, n_samples: int, smooth: bool) -> int:
     return 8 * n_samples * (ns * ns + 2 * ns + 1) * (4 if smooth else 1)
 
 
+def held_torques(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray, coulomb: bool) -> np.ndarray:
+    """The motor torques the model holds from state(s) x (..., 2s): the input ``tau`` less, with ``coulomb``, eq 48's
+    estimated Coulomb friction at the state's motor speeds and angles (the point-mass filter's
+    :func:`cdpr_cli.core.estimators.ekf.coulomb_torque`; the viscous part is the model's, in
+    :func:`~cdpr_cli.core.mechanics.rigid.generalized_forces`). Held over the step as the point-mass filter holds
+    it: the friction's dependence on θ̇ is not in the Jacobian."""
+    if not coulomb:
+        return tau
+    s, n = robot.s, robot.n
+    return tau - ekf.coulomb_torque(robot.cables, x[..., s - n:s], ekf.FRICTION_EPS, x[..., 2 * s - n:2 * s])
+
+
 def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: np.ndarray, tau: np.ndarray,
         sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray, smooth: bool = False,
-        report: Callable[[int], None] | None = None, predictor=predict) -> RigidEstimate:  # noqa: ANN001 - predict's signature
+        report: Callable[[int], None] | None = None, predictor=predict,  # noqa: ANN001 - predict's signature
+        coulomb: bool = False) -> RigidEstimate:
     """The filter over a log: angles ``theta`` (N, n) of which the (0-based) ``sensors`` are measured, torques
     ``tau`` (N, n) held over each step, from (x0, P0) at t[0]; the RTS smoother too when ``smooth``, its gain from
     each prediction's cross-covariance Cov(x⁻, x) (A P for the EKF; the sigma points' for the UKF, Särkkä 2008).
-    ``predictor``: the time update (:func:`predict`, or the unscented one), as the registry chooses it. ``report(k)``
-    is told every :data:`REPORT_EVERY` steps of each pass how many more are done (a progress bar's advance)."""
+    ``predictor``: the time update (:func:`predict`, or the unscented one), as the registry chooses it. With
+    ``coulomb`` the estimated Coulomb friction at each posterior is subtracted from the next step's torques
+    (:func:`held_torques`, ``--friction-comp coulomb``). ``report(k)`` is told every :data:`REPORT_EVERY` steps of
+    each pass how many more are done (a progress bar's advance)."""
     report = report or (lambda k: None)
     s, n, N = robot.s, robot.n, t.shape[0]
     ns = 2 * s
@@ -154,7 +171,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     X[0], PP[0] = x, P
     for k in range(1, N):
         dt = float(t[k] - t[k - 1])
-        pred = predictor(robot, form, x, P, tau[k - 1], dt, St)
+        pred = predictor(robot, form, x, P, held_torques(robot, x, tau[k - 1], coulomb), dt, St)
         if smooth:
             Xp[k], Pp[k], Cr[k] = pred.x, pred.P, pred.cross_covariance(P)
         x, P = pred.x, pred.P
@@ -167,8 +184,9 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         if k % REPORT_EVERY == 0:
             report(REPORT_EVERY)
     report(N - REPORT_EVERY * ((N - 1) // REPORT_EVERY))  # the pass's rest: N in all
+    held = held_torques(robot, X, tau, coulomb)  # each step's, as the loop held them
     if not smooth:
-        return RigidEstimate(t, X, PP, nis, log_det_s=lds)
+        return RigidEstimate(t, X, PP, nis, held, log_det_s=lds)
     Xs, Ps = X.copy(), PP.copy()
     for hi in range(N - 1, 0, -BATCH):  # the predictions lo … hi, their (P⁻)⁺ in one call
         lo = max(1, hi - BATCH + 1)
@@ -180,7 +198,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
                 report(REPORT_EVERY)
         report((hi - lo + 1) % REPORT_EVERY)
     report(1)  # the last sample, which the backward pass starts from
-    return RigidEstimate(t, X, PP, nis, Xs, Ps, log_det_s=lds)
+    return RigidEstimate(t, X, PP, nis, held, Xs, Ps, log_det_s=lds)
 
 
 def pose_of_state(robot: rg.RigidRobot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
