@@ -114,12 +114,26 @@ def run(cfg: EstimateConfig, progress: Progress | None = None) -> EstimateRun:
     return EstimateRun(cfg, prep.robot, prep.log, res, meas.metrics(), table, prep.band, prep.warnings)
 
 
-def _has_pulleys(robot: str | None) -> bool:
-    """Whether the robot file has pulleys, which the compiled kernels do not model (its errors are the run's)."""
+def _without_kernels(robot: str | None) -> bool:
+    """Whether the robot file is one the compiled kernels do not run: a rigid platform (its filter is numpy) or a
+    point mass with pulleys (its errors are the run's)."""
     from cdpr_cli.config import load_robot
 
+    if is_rigid_file(robot):
+        return True
     try:
         return load_robot(robot).pulleys is not None
+    except ConfigError:
+        return False
+
+
+def is_rigid_file(robot: str | None) -> bool:
+    """Whether the robot file describes a rigid platform (``[platform]``); False for a point mass and for a file that
+    cannot be read (the run that reads it says why)."""
+    from cdpr_cli.config import PAPER_ROBOT, read_robot_doc
+
+    try:
+        return "platform" in read_robot_doc(PAPER_ROBOT if robot is None else Path(robot))
     except ConfigError:
         return False
 
@@ -132,12 +146,12 @@ def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], Non
     from cdpr_cli.core.estimators import ekf_fast
     from cdpr_cli.core.estimators import registry as estimators
 
-    pulleys: dict[str | None, bool] = {}  # per robot file, read once
+    without: dict[str | None, bool] = {}  # per robot file, read once
 
     def fixed_exits(robot: str | None) -> bool:
-        if robot not in pulleys:
-            pulleys[robot] = _has_pulleys(robot)
-        return not pulleys[robot]
+        if robot not in without:
+            without[robot] = _without_kernels(robot)
+        return not without[robot]
 
     wanted = [c for c in cfgs if estimators.may_compile(estimators.filter_kind(c.filter), c.engine)
               and fixed_exits(c.robot)]
@@ -314,9 +328,15 @@ def run_collected(cfg: EstimateConfig, progress: Progress | None = None, *, log:
 
 def run_metrics(cfg: EstimateConfig) -> dict:
     """The metrics document of :func:`run_to_dir` — the same parts, so the same numbers — without writing
-    anything (`cdpr sweep`'s cells: hundreds of runs whose tables nobody reads)."""
+    anything (`cdpr sweep`'s cells: hundreds of runs whose tables nobody reads); a rigid-platform robot file's by
+    :func:`cdpr_cli.jobs.estimate_rigid.run_metrics`, as :func:`run_to_dir` routes it."""
     from cdpr_cli.report import decimate
 
+    rigid = rigid_robot(cfg.robot)
+    if rigid is not None:
+        from cdpr_cli.jobs import estimate_rigid
+
+        return estimate_rigid.run_metrics(cfg, rigid)
     prep = prepare(cfg)
     chunk = max(STREAM_CHUNK, decimate.bin_size(prep.log.n_samples))
     return measure(prep, filter_parts(prep, chunk, Path(tempfile.gettempdir()), NoProgress())).metrics()

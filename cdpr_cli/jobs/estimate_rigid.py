@@ -35,7 +35,7 @@ from cdpr_cli.core.estimators.ekf import BaumgarteUnstable, check_stability
 from cdpr_cli.core.evaluation import metrics as M
 from cdpr_cli.core.evaluation import rigid_pose as RP
 from cdpr_cli.core.kinematics import rigid as rk
-from cdpr_cli.core.kinematics.fk import fk_velocity
+from cdpr_cli.core.kinematics.fk import FKVelocityStream
 from cdpr_cli.core.mechanics import rigid as rg
 from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.errors import ConfigError, DivergenceError, InputError, warn
@@ -293,14 +293,16 @@ def _track_columns(robot: RigidRobot, tr: RP.PoseTrack, prefix: str = "") -> dic
 
 
 def _fk_track(robot: RigidRobot, prep: RigidPrepared) -> RP.PoseTrack:
-    """The all-cable FK baseline: its poses, velocity and angular velocity (:func:`fk_velocity`,
-    :func:`~cdpr_cli.core.evaluation.rigid_pose.fk_angular_velocity` at ``--fk-cutoff``), NaN where the FK is flagged
-    (the twist from there on: its low-pass does not forget a missing pose)."""
+    """The all-cable FK baseline: its poses, velocity and angular velocity
+    (:func:`~cdpr_cli.core.kinematics.fk.fk_velocity`, :func:`~cdpr_cli.core.evaluation.rigid_pose.fk_angular_velocity`
+    at ``--fk-cutoff``), NaN where the FK is flagged: the velocity differentiates across the flagged samples
+    (:class:`~cdpr_cli.core.kinematics.fk.FKVelocityStream`), the twist is NaN from there on (its low-pass does not
+    forget a missing pose)."""
     bad = prep.fk.flagged[:, None]
     p = np.where(bad, np.nan, prep.fk.position)
     rot = np.where(bad, np.nan, prep.fk.rotation)
     t, fc = prep.log.t, prep.cfg.fk_cutoff_hz
-    return RP.PoseTrack(p, rot, fk_velocity(t, p, fc), RP.fk_angular_velocity(t, rot, fc))
+    return RP.PoseTrack(p, rot, FKVelocityStream(fc).add(t, p), RP.fk_angular_velocity(t, rot, fc))
 
 
 def truth_of(robot: RigidRobot, log: Log) -> RP.PoseTrack | None:
@@ -455,13 +457,37 @@ def write_tum_of(path: Path, robot: RigidRobot, t: np.ndarray, t0_ns: int, tr: R
     write_tum(path, t + t0_ns * 1e-9, RP.positions3(tr.position), RP.quaternions(robot, tr.orientation))
 
 
+def _measured(prep: RigidPrepared, ref: RigidReference | None, progress: Progress
+              ) -> tuple[RigidResult, RP.PoseTrack | None, RP.PoseTrack, dict]:
+    """The prepared run filtered (and smoothed) and measured: its result, the truth and FK tracks, metrics.json."""
+    import time
+
+    cfg, robot, log = prep.cfg, prep.robot, prep.log
+    passes = 4 if estimators.smoothed(cfg.smoother) else 2  # forward, backward, and each pose track
+    progress.start(log.n_samples * passes, f"{cfg.filter} {Path(cfg.log).name}")
+    cpu = time.process_time()
+    res = filter_log(prep, progress)
+    cpu = time.process_time() - cpu
+    truth, fk = truth_of(robot, log), _fk_track(robot, prep)
+    m = rigid_metrics(prep, res, truth, fk, cpu)
+    if ref is not None:
+        m["reference_eval"] = json_clean(ref.result(robot, res.filt))
+    return res, truth, fk, m
+
+
+def run_metrics(cfg: EstimateConfig, robot: RigidRobot) -> dict:
+    """The metrics document of :func:`run_to_dir` — the same filter on the same prepared log, so the same numbers
+    (but the CPU time) — without writing anything (`cdpr sweep`'s cells on a rigid-platform robot file)."""
+    prep = prepare_rigid(cfg, robot)
+    ref = None if cfg.reference is None else RigidReference(cfg.reference, prep.log, cfg.fk_cutoff_hz)
+    return _measured(prep, ref, NoProgress())[3]
+
+
 def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, progress: Progress | None = None,
                table_format: Callable[[int], str] = lambda n: "csv", figures: bool = True) -> RigidRun:
     """`cdpr estimate` on a rigid platform into OUTDIR (atomic; module docstring), its table in the format
     ``table_format(n_samples)`` gives (``csv`` or ``parquet``: :func:`cdpr_cli.jobs.estimate.table_format_for`). The
     caller has checked OUTDIR."""
-    import time
-
     from cdpr_cli.atomic import atomic_dir
     from cdpr_cli.report import export
 
@@ -471,16 +497,8 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
     ref = None if cfg.reference is None else RigidReference(cfg.reference, log, cfg.fk_cutoff_hz)  # read before the run
     fmt = table_format(log.n_samples)
     t0_ns, clock = export.clock_origin(log.t0_ns, cfg.t0_ns, log.source or cfg.log)
-    passes = 4 if estimators.smoothed(cfg.smoother) else 2  # forward, backward, and each pose track
-    progress.start(log.n_samples * passes, f"{cfg.filter} {Path(cfg.log).name}")
-    cpu = time.process_time()
-    res = filter_log(prep, progress)
-    cpu = time.process_time() - cpu
-    truth, fk = truth_of(robot, log), _fk_track(robot, prep)
+    res, truth, fk, m = _measured(prep, ref, progress)
     cols = table(prep, res, truth, fk)
-    m = rigid_metrics(prep, res, truth, fk, cpu)
-    if ref is not None:
-        m["reference_eval"] = json_clean(ref.result(robot, res.filt))
     meta = export.output_meta(m)
     with atomic_dir(Path(outdir), replace=True) as tmp:
         writer = export.TABLE_WRITERS[fmt](Path(tmp) / f"estimate.{fmt}", list(cols), comments=meta)

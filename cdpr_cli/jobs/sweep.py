@@ -31,7 +31,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,7 @@ from cdpr_cli.errors import CdprError, ConfigError, InputError, warn
 from cdpr_cli.ingest.options import ReadOptions, parse_columns
 from cdpr_cli.interrupts import critical, phase
 from cdpr_cli.jobs.engine import LOCAL, Engine, Outcome, ledger_dir, run_tasks
-from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once, run_metrics
+from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once, is_rigid_file, run_metrics
 from cdpr_cli.options import ESTIMATE, Option
 from cdpr_cli.report.sweep import JOURNAL, META, META_FORMAT, RESULTS_CSV, RESULTS_PARQUET
 from cdpr_cli.schemas_util import validate
@@ -428,6 +428,7 @@ def cells(spec: Spec) -> list[Cell]:
             digests[log] = {"sha256": file_digest(log)} if os.path.isfile(log) else {"dir": _dir_digest(log)}
         except OSError as exc:
             raise InputError(f"cannot read: {exc.strerror or exc}", path=log) from None
+    rigid: dict[str | None, bool] = {}  # per robot file: a rigid platform's, read once
     combos = itertools.product(spec.logs, *(a.values for a in spec.grid))
     shown_log = dict(zip(spec.logs, spec.log_shown, strict=True))
     for k, (log, *vals) in enumerate(combos):
@@ -440,12 +441,39 @@ def cells(spec: Spec) -> list[Cell]:
             key = (err.where or "").lstrip("-").replace("-", "_")
             raise ConfigError(err.what, path=spec.path, where=next((a.key for a, _ in chosen if a.key == key), key),
                               hint=err.hint) from None
+        if cfg.robot not in rigid:
+            rigid[cfg.robot] = is_rigid_file(cfg.robot)
+        if rigid[cfg.robot]:
+            cfg = _rigid_config(spec, cfg, chosen)
         hashed = {"cdpr": __version__, "log": digests[log],
                   "options": {a.target: v.hashed for a, v in sorted(chosen, key=lambda av: av[0].target)}}
         h = hashlib.sha256(json.dumps(hashed, sort_keys=True).encode()).hexdigest()
         options = {"log": shown_log[log], **{a.key: v.shown for a, v in chosen}}
         out.append(Cell(k, options, cfg, h))
     return out
+
+
+#: command-line flag -> EstimateConfig field, to name the spec's key of an option a run refuses by its flag
+_FLAG_TARGETS = {flag: o.target for o in ESTIMATE if o.target is not None for flag in o.flags}
+
+
+def _rigid_config(spec: Spec, cfg: EstimateConfig, chosen: Sequence[tuple[Axis, Value]]) -> EstimateConfig:
+    """A cell on a rigid-platform robot file: without a filter in the spec, the rigid default (as `cdpr estimate`
+    takes it); an option the rigid filter does not take (a point-mass one, a compiled engine) refused here, before
+    any cell runs, in the rigid estimate's words and naming the spec's key."""
+    from cdpr_cli.jobs import estimate_rigid
+
+    if not any(a.target == "filter" for a, _ in chosen):
+        cfg = replace(cfg, filter=estimate_rigid.DEFAULT_FILTER)
+    try:
+        estimate_rigid.refuse_unsupported(cfg)
+    except ConfigError as err:
+        target = _FLAG_TARGETS.get(err.where or "")
+        hit = next(((a, v) for a, v in chosen if a.target == target), None)
+        where = "robot" if hit is None else _where(hit[0].key, hit[0] in spec.grid, hit[0].values.index(hit[1]))
+        raise ConfigError(f"{err.what} (robot {Path(cfg.robot).name})", path=spec.path, where=where,
+                          hint=err.hint) from None
+    return cfg
 
 
 def _dir_digest(path: str) -> str:
@@ -460,31 +488,53 @@ def _dir_digest(path: str) -> str:
 
 # ------------------------------------------------------------------------------------------- worker
 
+#: (metrics block, column prefix) of the error blocks a results row spreads out: the point mass's and a rigid
+#: platform's (its orientation per tangent axis, ``phi`` on a planar one, and its angular velocity)
+ERROR_BLOCKS = (("position_error", "pos"), ("velocity_error", "vel"), ("orientation_error", "ori"),
+                ("angular_velocity_error", "angvel"))
+#: the timing columns: the point-mass filter's per-step medians and max, the rigid filter's mean CPU time a step
+TIMINGS = ("predict_median_s", "correct_median_s", "step_median_s", "step_max_s", "step_mean_s")
+
+
+def _error_columns(row: dict[str, Any], b: Mapping[str, Any], name: str, planar: bool) -> None:
+    """``{name}_{rms,max}_{axis}`` of one error block and ``{name}_rms``, the RMS of the error's norm (√(Σ RMS²));
+    an orientation block's own rotation-angle RMS and max (``angle_rms``, ``angle_max``) as ``ori_rms``, ``ori_max``.
+    A planar platform's z (None in its metrics) has no column."""
+    axes = [a for a in b["rms"] if not (planar and a == "z")]
+    for stat in ("rms", "max"):
+        for a in axes:
+            row[f"{name}_{stat}_{a}"] = b[stat][a]
+    if "angle_rms" in b:
+        row[f"{name}_rms"], row[f"{name}_max"] = b["angle_rms"], b["angle_max"]
+        return
+    rms = [b["rms"][a] for a in axes]
+    row[f"{name}_rms"] = math.sqrt(sum(v * v for v in rms)) if None not in rms else None
+
+
 def flatten(metrics: Mapping[str, Any]) -> dict[str, Any]:
-    """The table's metric columns of one metrics document: RMS/max per axis, the RMS of the error's norm
-    (√(Σ RMS²), the RMS of ‖e‖), NIS/NEES when present, constraint, timing."""
+    """The table's metric columns of one metrics document: RMS/max per axis of each error block
+    (:data:`ERROR_BLOCKS`; the all-cable FK's as ``fk_...``, the RTS smoother's as ``smoothed_...``), the RMS of the
+    error's norm, NIS/NEES when present (a block's mean NEES as ``nees_<block>``, its dof ``nees_<block>_dof``),
+    constraint, timing."""
     row: dict[str, Any] = {}
-    for block, name in (("position_error", "pos"), ("velocity_error", "vel"), ("fk_position_error", "fk_pos"),
-                        ("fk_velocity_error", "fk_vel")):
-        b = metrics.get(block)
-        if not b:
-            continue
-        for stat in ("rms", "max"):
-            for a in "xyz":
-                row[f"{name}_{stat}_{a}"] = b[stat][a]
-        rms = [b["rms"][a] for a in "xyz"]
-        row[f"{name}_rms"] = math.sqrt(sum(v * v for v in rms)) if None not in rms else None
+    planar = metrics.get("platform") == "planar"
+    for doc, prefix in ((metrics, ""), (metrics, "fk_"), (metrics.get("smoothed") or {}, "smoothed_")):
+        for block, name in ERROR_BLOCKS:
+            if b := doc.get(block if prefix == "smoothed_" else prefix + block):
+                _error_columns(row, b, prefix + name, planar)
     for key, v in metrics.items():  # nis_mean, nis_dof, and whatever NEES a cdpr writes
         if key.startswith(("nis", "nees")):
             if isinstance(v, int | float) and not isinstance(v, bool):
                 row[key] = float(v)
             elif isinstance(v, dict):
                 row.update({f"{key}_{k}": float(x) for k, x in v.items() if isinstance(x, int | float)})
+    for block, c in (metrics.get("consistency") or {}).items():
+        if isinstance(c.get("nees"), dict):
+            row[f"nees_{block}"], row[f"nees_{block}_dof"] = c["nees"].get("mean"), c["nees"].get("dof")
     cv = metrics.get("constraint_violation") or {}
     row["constraint_max"] = cv.get("max")
     tm = metrics.get("timing") or {}
-    for k in ("predict_median_s", "correct_median_s", "step_median_s", "step_max_s"):
-        row[k] = tm.get(k)
+    row.update({k: tm[k] for k in TIMINGS if k in tm})  # the point mass's medians, the rigid filter's mean step
     row["n_samples"] = metrics.get("n_samples")
     row["reference"] = metrics.get("reference")
     return row

@@ -44,8 +44,16 @@ RESULTS_CSV = "results.csv"
 META = "sweep.json"
 META_FORMAT = "cdpr.sweep/1"
 DEFAULT_METRIC = "pos_rms"
-#: metrics judged by how close they are to their expectation (a consistent filter's mean NIS is its dof)
+#: metrics judged by how close they are to their expectation (a consistent filter's mean NIS is its dof; a block's
+#: mean NEES, ``nees_<block>``, its ``nees_<block>_dof``: :func:`expectation`)
 CONSISTENCY = {"nis_mean": "nis_dof"}
+
+
+def expectation(metric: str) -> str | None:
+    """The column a consistency metric is judged against (:data:`CONSISTENCY`), else None."""
+    if metric in CONSISTENCY:
+        return CONSISTENCY[metric]
+    return f"{metric}_dof" if metric.startswith("nees_") and not metric.endswith("_dof") else None
 
 
 def is_sweep_dir(path: str | Path) -> bool:
@@ -108,7 +116,8 @@ def load_sweep(path: str | Path) -> Sweep:
 def metric_names(sweep: Sweep) -> list[str]:
     """The numeric metric columns a report may rank by."""
     skip = {"n_samples", "nis_dof", *sweep.options}
-    return [c for c in sweep.table.columns if c not in skip and sweep.table[c].dtype.kind == "f"]
+    return [c for c in sweep.table.columns if c not in skip and not c.endswith("_dof")
+            and sweep.table[c].dtype.kind == "f"]
 
 
 def score(sweep: Sweep, metric: str) -> pd.Series:
@@ -119,7 +128,7 @@ def score(sweep: Sweep, metric: str) -> pd.Series:
     if metric not in names:
         raise ConfigError(f"no metric {metric!r} in {sweep.path}", where="--metric", hint=", ".join(names))
     col = sweep.table[metric].astype(float)
-    ref = CONSISTENCY.get(metric)
+    ref = expectation(metric)
     if ref is not None and ref in sweep.table.columns:
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.abs(np.log(col / sweep.table[ref].astype(float)))
@@ -153,8 +162,10 @@ def _setting_columns(sweep: Sweep) -> list[str]:
     return [o for o in sweep.swept if o != "log"]
 
 
-#: the metrics of the grid table, when the results have them (the ranking metric always comes first)
-GRID_METRICS = ("pos_rms", "vel_rms", "nis_mean", "constraint_max", "step_median_s")
+#: the metrics of the grid table, when the results have them (the ranking metric always comes first); a rigid
+#: platform's orientation and angular velocity, the rigid filter's mean step
+GRID_METRICS = ("pos_rms", "vel_rms", "ori_rms", "angvel_rms", "nis_mean", "constraint_max", "step_median_s",
+                "step_mean_s")
 
 
 def _unit(sweep: Sweep, col: str) -> str | None:
@@ -218,7 +229,7 @@ def build(sweep: Sweep, metric: str = DEFAULT_METRIC) -> SweepDocument:
         tables.append(SweepTable("failed", "Failed cells", ("cell", "log", *settings, "error"),
                                  tuple((str(r["cell"]), r["log"], *(r[c] for c in settings), str(r["error"]))
                                        for _, r in failed.iterrows())))
-    how = (f"closest to its expectation ({CONSISTENCY[metric]})" if metric in CONSISTENCY else "lower is better")
+    how = f"closest to its expectation ({expectation(metric)})" if expectation(metric) else "lower is better"
     summary = (f"{len(t)} cells ({len(failed)} failed) over {n_logs} log{'s' * (n_logs != 1)}; swept: "
                f"{', '.join(sweep.swept) or 'nothing'}; metric {metric} ({how})")
     return SweepDocument("cdpr sweep report", summary, metric, tuple(tables))
@@ -332,11 +343,12 @@ DIMENSIONLESS = ("alpha", "xi", "chi", "phi", "mass_scale")
 
 def metric_unit(metric: str) -> tuple[float, str, str]:
     """(display scale, display unit, SI unit) of a results column: ``pos_*`` m shown in mm, ``vel_*`` m/s in mm/s,
-    timings ``*_s`` in s, the constraint ΦᵀΦ in m⁴, NIS/NEES and fractions without a unit ("")."""
-    if metric.startswith(("pos_", "fk_pos_")):
-        return 1e3, "mm", "m"
-    if metric.startswith(("vel_", "fk_vel_")):
-        return 1e3, "mm/s", "m/s"
+    a rigid platform's ``ori_*`` rad in mrad and ``angvel_*`` rad/s in mrad/s (each also as ``fk_*`` and
+    ``smoothed_*``), timings ``*_s`` in s, the constraint ΦᵀΦ in m⁴, NIS/NEES and fractions without a unit ("")."""
+    base = metric.removeprefix("fk_").removeprefix("smoothed_")
+    for prefix, unit in (("pos_", "m"), ("vel_", "m/s"), ("ori_", "rad"), ("angvel_", "rad/s")):
+        if base.startswith(prefix):
+            return 1e3, "m" + unit, unit
     if metric.endswith("_s"):
         return 1.0, "s", "s"
     if metric.startswith("constraint"):
@@ -345,6 +357,7 @@ def metric_unit(metric: str) -> tuple[float, str, str]:
 
 
 METRIC_NAMES = {"pos_rms": "position error RMS (norm)", "vel_rms": "velocity error RMS (norm)",
+                "ori_rms": "orientation error RMS (rotation angle)", "angvel_rms": "angular velocity error RMS (norm)",
                 "nis_mean": "NIS mean", "constraint_max": "ΦᵀΦ max"}
 
 
