@@ -3,7 +3,10 @@
 The spec (TOML) names the logs (paths or globs, relative to the spec), options every cell shares
 (top-level keys) and the swept ones (``[grid]``, each a list of values); any `cdpr estimate` option is
 allowed in either place. Every combination is a cell, run with :func:`cdpr_cli.jobs.estimate.run_metrics`
-(the numbers of `cdpr estimate` on that cell, without its files) on an :class:`~cdpr_cli.jobs.engine.Engine`.
+(the numbers of `cdpr estimate` on that cell, without its files) on an :class:`~cdpr_cli.jobs.engine.Engine`; a
+cell on a rigid-platform robot file runs the rigid filter (:func:`cdpr_cli.jobs.estimate_rigid.run_metrics`), with
+its default filter when the spec sets none, and an option it does not take is refused before any cell runs
+(:func:`_rigid_config`).
 
 Each cell has a content hash — the bytes of its inputs (log, robot, tuning, band files), its options
 and the cdpr version — and its outcome is appended to ``DIR/cells.jsonl`` as it arrives, on the
