@@ -1,7 +1,7 @@
 """Rigid platforms against the simulator's truth: the EKF and the UKF (cdpr_cli.core.estimators.rigid_ekf, rigid_ukf)
 with their RTS smoothers beside the all-cable forward kinematics, per formulation, on the planar 4-cable robot (a line
 with a 15° turn) and the spatial 8-cable fully constrained frame (a circle with a 10° tilt), 1024-line encoders (4x
-decoding) at 500 Hz.
+decoding) at 500 Hz (``--rate``).
 
 Prints, per case, algorithm and axis group, the RMS error as a fraction of the all-cable FK's (position, orientation;
 the velocities in mm/s and mrad/s, at the samples' times) and the 2σ coverage, and the filter's time a step.
@@ -35,7 +35,7 @@ PPR, RATE = 1024, 500.0
 
 
 @cache
-def setup(kind: str, form_name: str):
+def setup(kind: str, form_name: str, rate: float = RATE):
     """(robot, simulation, formulation, tuning, x0, P0, FK solution) of one case, as :func:`case` runs it (once for
     every algorithm)."""
     robot = load_any_robot(ROBOTS / ("spatial8.toml" if kind == "spatial" else "planar4.toml"))
@@ -45,10 +45,10 @@ def setup(kind: str, form_name: str):
             rs.rotating_line(h - [0.2, 0.1, 0.0], h + [0.2, 0.1, 0.0], rotation=math.radians(15), duration=1.0,
                              rest=0.1))
     sim = rs.simulate_rigid(robot, traj, Encoder(ppr=PPR), TorqueSensor(), np.random.default_rng(0),
-                            SimulationSettings(rate=RATE, max_substep=1e-3, friction=False))
-    # one stabilisation for all: χ = φ = ξω = ω = RATE/2 (the penalty's default ω = 10 is 25 times slower)
-    form = {"uk": UdwadiaKalaba(chi=RATE / 2, phi=RATE / 2), "ukp": UdwadiaKalabaPhohomsiri(chi=RATE / 2, phi=RATE / 2),
-            "p": Penalty(xi=1.0, omega=RATE / 2)}[form_name]
+                            SimulationSettings(rate=rate, max_substep=1e-3, friction=False))
+    # one stabilisation for all: χ = φ = ξω = ω = rate/2 (the penalty's default ω = 10 is 25 times slower at 500 Hz)
+    form = {"uk": UdwadiaKalaba(chi=rate / 2, phi=rate / 2), "ukp": UdwadiaKalabaPhohomsiri(chi=rate / 2, phi=rate / 2),
+            "p": Penalty(xi=1.0, omega=rate / 2)}[form_name]
     n, s, d = robot.n, robot.s, robot.platform.dim
     step = 2 * np.pi / (4 * PPR)
     tuning = rekf.RigidTuning(angle_var=np.full(n, step**2 / 12), torque_sigma=np.full(n, 0.01))
@@ -60,9 +60,9 @@ def setup(kind: str, form_name: str):
     return robot, sim, form, tuning, np.concatenate([qd0, q0]), P0, fk
 
 
-def case(kind: str, form_name: str, algorithm: str = "ekf") -> dict:
-    """One case run by the registry's rigid estimator of ``algorithm`` (``ekf`` or ``ukf``)."""
-    robot, sim, form, tuning, x0, P0, fk = setup(kind, form_name)
+def case(kind: str, form_name: str, algorithm: str = "ekf", rate: float = RATE) -> dict:
+    """One case run by the registry's rigid estimator of ``algorithm`` (``ekf`` or ``ukf``) at ``rate`` Hz."""
+    robot, sim, form, tuning, x0, P0, fk = setup(kind, form_name, rate)
     n, d = robot.n, robot.platform.dim
     t0 = time.process_time()
     est = estimators.RIGID[algorithm]().run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque,
@@ -93,13 +93,14 @@ def main() -> None:
     ap.add_argument("--cases", default="planar:uk,planar:ukp,planar:p,spatial:uk,spatial:ukp,spatial:p",
                     help="comma-separated kind:formulation pairs")
     ap.add_argument("--algorithms", default="ekf,ukf", help="comma-separated: ekf, ukf")
+    ap.add_argument("--rate", type=float, default=RATE, help="the encoders' sample rate (Hz)")
     args = ap.parse_args()
-    print(f"rigid_cases, {RATE:g} Hz, {PPR}-line encoders; load {os.getloadavg()[0]:.2f}")
+    print(f"rigid_cases, {args.rate:g} Hz, {PPR}-line encoders; load {os.getloadavg()[0]:.2f}")
     f = lambda a: " / ".join(f"{v:.2f}" for v in a)  # noqa: E731
     for spec in args.cases.split(","):
         kind, form = spec.split(":")
         for alg in args.algorithms.split(","):
-            r = case(kind, form, alg)
+            r = case(kind, form, alg, args.rate)
             print(f"{kind} {alg.upper()}-{form.upper()} ({r['n']} samples, {r['us_per_step']:.0f} µs a step): FK RMS "
                   f"(mm, mrad) {f(r['fk_rms'])}; FK-derivative twist RMS (mm/s, mrad/s) {f(r['fk_twist_rms'])}")
             for name in ("filter", "smoother"):
