@@ -9,12 +9,18 @@ one log, measured against its truth, into OUTDIR.
   ``--chi``/``--phi``/``--xi``/``--omega`` override it;
 * the noise of the sensors tuning (:mod:`cdpr_cli.core.estimators.tuning`): R from the angles' quantisation
   (Δ²/12 + noise²), the torque σ from the logged effort's noise and the stated ``model_torque``;
+* the unknown torques carried as states (x = [q̇; q; d], :class:`cdpr_cli.core.estimators.ekf.Disturbance`) by the
+  point-mass rule: the sensors tuning's prior (``disturbance_fraction`` × the robot file's Coulomb level, or
+  ``disturbance_torque``; ``disturbance_time``), dropped where the measured cables leave a pose direction free
+  kinematically (:func:`rigid_tuning`);
 * the initial pose from the all-cable forward kinematics (:mod:`cdpr_cli.core.kinematics.rigid`) at the first
   sample, at rest, with the prior :data:`P0_QD` / :data:`P0_Q`;
 * outputs: estimate.csv or .parquet with named columns (position, quaternion qw qx qy qz — planar: phi —, velocity,
   angular velocity, their σ, orientation σ in the tangent space per axis, the smoothed estimate, the truth and the
-  all-cable FK), estimate.mcap (every column, and the pose with its orientation as geometry_msgs/PoseStamped),
-  metrics.json (``platform``: the orientation blocks of schemas/metrics.schema.json) and, with ``--export-tum``,
+  all-cable FK; with the disturbance torques the point mass's disturbance_i, sigma_disturbance_i,
+  smoothed_disturbance_i and, on a cdpr simulation with friction, ref_disturbance_i), estimate.mcap (every column,
+  and the pose with its orientation as geometry_msgs/PoseStamped), metrics.json (``platform``: the orientation
+  blocks of schemas/metrics.schema.json; ``disturbance_error`` as a point mass's) and, with ``--export-tum``,
   estimate.tum with the estimate's own quaternion; figures/*.png (:mod:`cdpr_cli.report.figures_rigid`) unless
   ``--no-figures``.
 """
@@ -43,7 +49,7 @@ from cdpr_cli.ingest import read_log
 from cdpr_cli.ingest.timeline import Regularised, check_cable_speeds, regularise
 from cdpr_cli.jobs.checks import calibrated_angles, check_wiring
 from cdpr_cli.jobs.estimate_config import EstimateConfig
-from cdpr_cli.jobs.measure import json_clean, time_metrics
+from cdpr_cli.jobs.measure import json_clean, simulated_friction, time_metrics
 from cdpr_cli.jobs.prepare import check_inputs, make_formulation
 from cdpr_cli.jobs.rigid_observability import observability_block
 from cdpr_cli.jobs.rigid_reference import RigidReference
@@ -155,14 +161,37 @@ def _torques(log: Log, robot: RigidRobot) -> np.ndarray:
 
 
 def rigid_tuning(cfg: EstimateConfig, robot: RigidRobot, log: Log, theta: np.ndarray, dt: float,
-                 spec: sensor_tuning.SensorSpec, name: str) -> tuple[rekf.RigidTuning, tuple[str, ...]]:
+                 spec: sensor_tuning.SensorSpec, name: str, observability: dict | None = None,
+                 sensors: tuple[int, ...] = ()) -> tuple[rekf.RigidTuning, tuple[str, ...]]:
     """The rigid filter's noise from a ``[sensors]`` table ``spec`` (module docstring) and the tuning's notes: the
-    angle variances (× ``r_scale``) and the torque σ (the effort's noise and ``model_torque``); the table's other
-    values are the point-mass filter's. `cdpr tune` calls it with each trial ``spec``."""
+    angle variances (× ``r_scale``), the torque σ (the effort's noise and ``model_torque``) and the disturbance
+    torques of the point-mass rule (:func:`cdpr_cli.core.estimators.tuning.disturbance_prior`, not carried where the
+    angles resolve the cables coarsely), dropped where ``observability`` (its metrics.json block) says the measured
+    cables (1-based ``sensors``, named in the note) leave a pose direction free: an unknown torque cannot be told
+    from motion along it (as :func:`cdpr_cli.jobs.prepare.disturbance_where_fixed` for a point mass); the table's
+    other values are the point-mass filter's. `cdpr tune` calls it with each trial ``spec``."""
     ang = sensor_tuning.angle_resolution(theta, log.metadata, cfg.read_options.counts_per_rev)
     tn, note = sensor_tuning.effort_torque_noise(log.effort, log.effort_kind, robot.cables, log.metadata)
     pm = sensor_tuning.sensors_tuning(robot.cables, dt, ang, tn, note, spec, name=name)
-    return rekf.RigidTuning(angle_var=pm.r_diag(robot.n), torque_sigma=np.asarray(pm.torque_sigma, float)), pm.notes
+    if pm.disturbance is not None and observability is not None and observability["kinematic"] == "partial":
+        names = "{" + ",".join(map(str, sensors)) + "}"
+        pm = sensor_tuning.without_disturbance(pm, f"motors {names} do not fix the pose kinematically, so an unknown "
+                                                   "torque cannot be told from motion along the direction they leave "
+                                                   "free")
+    return rekf.RigidTuning(angle_var=pm.r_diag(robot.n), torque_sigma=np.asarray(pm.torque_sigma, float),
+                            disturbance=pm.disturbance), pm.notes
+
+
+def initial_state(prep: RigidPrepared, tuning: rekf.RigidTuning) -> tuple[np.ndarray, np.ndarray]:
+    """(x0, P0) of the filter with ``tuning``: the prepared [q̇; q] start and prior, and with disturbance torques d
+    = 0 at their stationary variance σ² (the point mass's P0)."""
+    dist = tuning.disturbance
+    if dist is None:
+        return prep.x0, prep.P0
+    m, n = prep.x0.size, prep.robot.n
+    P0 = np.zeros((m + n, m + n))
+    P0[:m, :m], P0[m:, m:] = prep.P0, np.diag(dist.variance())
+    return np.concatenate([prep.x0, np.zeros(n)]), P0
 
 
 def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
@@ -195,10 +224,6 @@ def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
         check_stability(form, float(np.max(np.diff(log.t))))
     except BaumgarteUnstable as exc:
         raise ConfigError(str(exc), where="--chi/--phi" if "chi" in params else "--xi/--omega") from None
-    tuning, pm_notes = rigid_tuning(cfg, robot, log, theta, dt, tf.sensors, tf.name)
-    given = [cfg.chi, cfg.phi] if "chi" in params else [cfg.xi, cfg.omega]
-    gains = ", ".join(f"{GAIN_SYMBOL.get(k, k)} = {v:g}" for k, v in params.items() if k != "alpha")
-    notes = (*pm_notes[:2], f"stabilisation {gains}" + (" (half the sample rate)" if given == [None, None] else ""))
     fk = rk.solve(robot, cables.cable_lengths(theta))
     if fk.flagged[0]:
         raise InputError("the all-cable forward kinematics finds no pose at the first sample, where the filter "
@@ -215,6 +240,11 @@ def prepare_rigid(cfg: EstimateConfig, robot: RigidRobot) -> RigidPrepared:
     if obs["warned"]:  # else a note: the summary's observability line and metrics.json's block
         warn(msg)
         warnings_out.append(msg)
+    tuning, pm_notes = rigid_tuning(cfg, robot, log, theta, dt, tf.sensors, tf.name, obs, sensors)
+    given = [cfg.chi, cfg.phi] if "chi" in params else [cfg.xi, cfg.omega]
+    gains = ", ".join(f"{GAIN_SYMBOL.get(k, k)} = {v:g}" for k, v in params.items() if k != "alpha")
+    notes = (*pm_notes[:2], f"stabilisation {gains}" + (" (half the sample rate)" if given == [None, None] else ""),
+             *(n for n in pm_notes[2:] if sensor_tuning.DISTURBANCE_NOTE in n))
     return RigidPrepared(cfg, robot, log, reg, sensors, form, params, tuning, tf.name, notes, theta,
                          tau, np.concatenate([qd0, q0]), P0, fk, warnings_out, observability=obs)
 
@@ -230,13 +260,17 @@ class RigidResult:
     phi_sq: np.ndarray
     theta: np.ndarray
     omega: np.ndarray
+    held: np.ndarray  # (N, n) the torques the filter held over each step (rigid_ekf.RigidEstimate.tau)
+    states: np.ndarray  # (N, 2s or 2s + n) the filter's posterior states
+    disturbance: tuple[np.ndarray, np.ndarray] | None = None  # the estimated d (N, n) and its 1σ, N m
+    smoothed_disturbance: np.ndarray | None = None  # the smoother's d (N, n)
 
 
 def check_held_memory(prep: RigidPrepared, smooth: bool) -> None:
     """Refuse, before filtering, a log whose per-sample covariances (:func:`rigid_ekf.held_bytes`) would not fit
     the memory budget (``--max-memory``, else what the machine has free): one line, not an out-of-memory kill
     minutes into the run."""
-    need = rekf.held_bytes(2 * prep.robot.s, prep.log.n_samples, smooth)
+    need = rekf.held_bytes(prep.tuning.state_size(prep.robot.s, prep.robot.n), prep.log.n_samples, smooth)
     budget = held_budget(prep.cfg.read_options.max_memory)
     if budget is not None and need > budget:
         raise InputError(f"{prep.log.n_samples} samples on this {prep.robot.kind} platform need about "
@@ -254,7 +288,7 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     check_held_memory(prep, smooth)
     estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine)
     est = estimator.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
-                        prep.x0, prep.P0, smooth=smooth, report=progress.advance,
+                        *initial_state(prep, prep.tuning), smooth=smooth, report=progress.advance,
                         coulomb=prep.cfg.friction_comp == "coulomb")
     bad = ~np.isfinite(est.x).all(axis=1)
     if bad.any():
@@ -267,12 +301,14 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
         tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, est.tau), P))
         progress.advance(log.n_samples)
     s, n = robot.s, robot.n
-    phi = np.array([rg.phi(robot, x[s:]) for x in est.x])
+    phi = np.array([rg.phi(robot, x[s:2 * s]) for x in est.x])
     obs = np.array([np.count_nonzero(np.isfinite(prep.theta[k, [i - 1 for i in prep.sensors]]))
                     for k in range(log.n_samples)])
     obs[0] = 0
+    ds = est.disturbance(robot, smoothed=True)
     return RigidResult(tracks[0], tracks[1] if smooth else None, est.nis, obs, np.einsum("ij,ij->i", phi, phi),
-                       est.x[:, 2 * s - n:], est.x[:, s - n:s])
+                       est.x[:, 2 * s - n:2 * s], est.x[:, s - n:s], est.tau, est.x, est.disturbance(robot),
+                       None if ds is None else ds[0])
 
 
 def _named(names: tuple[str, ...], a: np.ndarray, prefix: str = "") -> dict[str, np.ndarray]:
@@ -313,9 +349,45 @@ def truth_of(robot: RigidRobot, log: Log) -> RP.PoseTrack | None:
     return RP.truth_track(robot, tr.p, tr.quaternion, tr.v, tr.angular_velocity)
 
 
+def missed_torque(prep: RigidPrepared, res: RigidResult) -> np.ndarray | None:
+    """The truth of the disturbance torques d (N, n), N m, on a cdpr simulation with friction: what the filter's
+    model misses, −F_C(θ, θ̇) of the simulated motors (:func:`cdpr_cli.jobs.measure.simulated_friction`), plus the
+    Coulomb compensation the filter subtracted (τ − the held torque); None without d or such a truth."""
+    from cdpr_cli.rigid_config import rigid_robot_from_dict
+
+    if res.disturbance is None:
+        return None
+    law = simulated_friction(prep.log, lambda doc: rigid_robot_from_dict(doc).cables)
+    if law is None:
+        return None
+    th, om = prep.log.truth.theta, prep.log.truth.omega
+    return -(law.torque(th, om) - law.viscous * om) + (prep.tau - res.held)
+
+
+def disturbance_error(prep: RigidPrepared, res: RigidResult, X: np.ndarray, ref: np.ndarray) -> dict:
+    """metrics.json's ``disturbance_error``, as a point mass's (:class:`cdpr_cli.jobs.measure.MissedFriction`): per
+    motor the RMS of d − truth, the truth's RMS, their ratio and the share of samples inside d's ±2σ; and the
+    error's part that moves the platform (``observable_rms``, ``observable_relative``): without the torques along
+    which the cables only pull against each other at the filter's states X (:func:`rigid_ekf.unmoving_torques`),
+    which no angle tells (d keeps its prior there)."""
+    d, sig = res.disturbance
+    e = d - ref
+    rms = np.sqrt(np.mean(e**2, axis=0))
+    ref_rms = np.sqrt(np.mean(ref**2, axis=0))
+    seen = e - np.einsum("kij,kj->ki", rekf.unmoving_torques(prep.robot, prep.form, X, res.held), e)
+    seen_rms = np.sqrt(np.mean(seen**2, axis=0))
+
+    def ratio(num: np.ndarray) -> list[float | None]:
+        return [float(a / b) if b > 0 else None for a, b in zip(num, ref_rms, strict=True)]
+
+    return {"rms": [float(v) for v in rms], "truth_rms": [float(v) for v in ref_rms], "relative": ratio(rms),
+            "coverage_2sigma": [float(v) for v in np.mean(np.abs(e) <= 2.0 * sig, axis=0)],
+            "observable_rms": [float(v) for v in seen_rms], "observable_relative": ratio(seen_rms)}
+
+
 def table(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | None,
-          fk: RP.PoseTrack) -> dict[str, np.ndarray]:
-    """The per-sample table (module docstring), columns by name."""
+          fk: RP.PoseTrack, missed: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The per-sample table (module docstring), columns by name; ``missed``: the disturbance torques' truth."""
     robot = prep.robot
     cols = {"t": prep.log.t, **_track_columns(robot, res.filt)}
     for i in range(robot.n):
@@ -323,6 +395,17 @@ def table(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | None,
     for i in range(robot.n):
         cols[f"omega_{i + 1}"] = res.omega[:, i]
     cols["nis"] = res.nis
+    if res.disturbance is not None:  # the torques the robot file misses (ekf.Disturbance), N m
+        for i in range(robot.n):
+            cols[f"disturbance_{i + 1}"] = res.disturbance[0][:, i]
+        for i in range(robot.n):
+            cols[f"sigma_disturbance_{i + 1}"] = res.disturbance[1][:, i]
+        if res.smoothed_disturbance is not None:
+            for i in range(robot.n):
+                cols[f"smoothed_disturbance_{i + 1}"] = res.smoothed_disturbance[:, i]
+        if missed is not None:
+            for i in range(robot.n):
+                cols[f"ref_disturbance_{i + 1}"] = missed[:, i]
     if res.smooth is not None:
         cols.update(_track_columns(robot, res.smooth, "smoothed_"))
     if truth is not None:
@@ -398,8 +481,9 @@ def consistency(robot: RigidRobot, err: np.ndarray, tr: RP.PoseTrack, with_nees:
 
 
 def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | None, fk: RP.PoseTrack,
-                  cpu_s: float) -> dict:
-    """metrics.json of a rigid run (schemas/metrics.schema.json with ``platform``)."""
+                  cpu_s: float, missed: np.ndarray | None = None) -> dict:
+    """metrics.json of a rigid run (schemas/metrics.schema.json with ``platform``); ``missed``: the disturbance
+    torques' truth (:func:`missed_torque`)."""
     cfg, robot, log = prep.cfg, prep.robot, prep.log
     ref = truth if truth is not None else fk
     nis = res.nis[np.isfinite(res.nis)]
@@ -427,6 +511,8 @@ def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | N
         fk_ape = RP.ape(RP.positions3(fk.position[fk_ok]), RP.quaternions(robot, fk.orientation[fk_ok]),
                         RP.positions3(truth.position[fk_ok]), RP.quaternions(robot, truth.orientation[fk_ok]))
         out["fk_ape"] = {k: RP.stats(v) for k, v in fk_ape.items()}
+    if missed is not None:
+        out["disturbance_error"] = disturbance_error(prep, res, res.states, missed)
     out["timing"] = {"step_mean_s": cpu_s / max(log.n_samples - 1, 1), "engine": "numpy"}
     out["constraint_violation"] = {"max": float(np.max(res.phi_sq)), "rms": float(np.sqrt(np.mean(res.phi_sq**2)))}
     out["nis_mean"] = float(np.mean(nis)) if nis.size else None
@@ -480,8 +566,9 @@ def run_to_dir(cfg: EstimateConfig, robot: RigidRobot, outdir: str | Path, *, pr
     res = filter_log(prep, progress)
     cpu = time.process_time() - cpu
     truth, fk = truth_of(robot, log), _fk_track(robot, prep)
-    cols = table(prep, res, truth, fk)
-    m = rigid_metrics(prep, res, truth, fk, cpu)
+    missed = missed_torque(prep, res)
+    cols = table(prep, res, truth, fk, missed)
+    m = rigid_metrics(prep, res, truth, fk, cpu, missed)
     if ref is not None:
         m["reference_eval"] = json_clean(ref.result(robot, res.filt))
     meta = export.output_meta(m)

@@ -204,17 +204,17 @@ def score_rigid(log: RigidLog, values: dict[str, float]) -> LogScore:
     """Filter one log prepared for the rigid filter with its ``[sensors]`` values replaced by ``values`` (the noise
     `cdpr estimate` builds from them) and add up ℓ and the NIS sums; FilterDivergence where a state turns
     non-finite."""
-    from cdpr_cli.jobs.estimate_rigid import rigid_tuning
+    from cdpr_cli.jobs.estimate_rigid import initial_state, rigid_tuning
 
     prep = log.prep
     tuning, _ = rigid_tuning(prep.cfg, prep.robot, prep.log, prep.theta, float(prep.reg.axis.dt_nominal),
-                             replace(log.spec, **values), "trial")
+                             replace(log.spec, **values), "trial", prep.observability, prep.sensors)
     sel = [i - 1 for i in prep.sensors]
     t = prep.log.t
     try:
         with np.errstate(all="ignore"):
             est = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine).run(
-                prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), prep.x0, prep.P0,
+                prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), *initial_state(prep, tuning),
                 coulomb=prep.cfg.friction_comp == "coulomb")
     except np.linalg.LinAlgError as exc:
         raise FilterDivergence(f"the rigid filter's innovation covariance is singular ({exc})", float(t[0])) from None

@@ -1,14 +1,17 @@
 """The extended Kalman filter and RTS smoother on a rigid platform's redundant coordinates (issue 25 item 2), numpy.
 
 State x = [q̇; q] (2s), q = [r; e; θ] (spatial) or [x; y; φ; θ] (planar), r the centre of mass
-(:mod:`cdpr_cli.core.mechanics.rigid`). Each step is the point-mass filter's (:mod:`cdpr_cli.core.estimators.ekf`, the
-``sensors``
-tuning) on the platform's model:
+(:mod:`cdpr_cli.core.mechanics.rigid`), and with a disturbance n more: x = [q̇; q; d], the point-mass filter's
+first-order Gauss–Markov torque per motor (:class:`cdpr_cli.core.estimators.ekf.Disturbance`, issue 26): the motors get
+τ + d, d decays by φ = exp(−Δt/τ_c) and gains σ²(1 − φ²) of variance a step. Each step is the point-mass filter's
+(:mod:`cdpr_cli.core.estimators.ekf`, the ``sensors`` tuning) on the platform's model:
 
 * prediction, eq 33's forward Euler with the formulation's q̈ (:func:`cdpr_cli.core.mechanics.rigid.dynamics`) under
   held torques, the exact Jacobian of that step and Q = Γ Σ_τ Γᵀ with Γ = ∂x_{k+1}/∂τ = [Δt ∂q̈/∂τ; 0]
   (:func:`linearised_step`, one batched evaluation of the dynamics): the motors' torque uncertainty through the
   dynamics, so it moves the platform only as the cables let it;
+* with a disturbance, A = [[A_x, Γ], [0, φ I]] and Q gains diag(σ²(1 − φ²)) on d (:func:`predict`); H has zero d
+  columns;
 * correction by the measured motors' angles (H selects θ_i), Joseph form. The constraints are kept by the
   formulation's own stabilisation, not by pseudo-measurements: the point-mass filter's tight Φ(q) = 0 rows made
   this one diverge within 0.5 s on the planar robot (NIS 10⁴), a linearised Φ of a turning platform being too
@@ -38,10 +41,16 @@ GAIN_RCOND = 1e-9  # the smoother's pseudo-inverse of P⁻: eigenvalues below th
 
 @dataclass(frozen=True)
 class RigidTuning:
-    """The filter's noise: angle variances (n,) rad² and torque 1σ per motor held over a step (n,) N m."""
+    """The filter's noise: angle variances (n,) rad² and torque 1σ per motor held over a step (n,) N m; the unknown
+    torques carried as states (None: x = [q̇; q])."""
 
     angle_var: np.ndarray
     torque_sigma: np.ndarray
+    disturbance: ekf.Disturbance | None = None
+
+    def state_size(self, s: int, n: int) -> int:
+        """Entries of the state: 2s for x = [q̇; q], n more for the disturbance torques d."""
+        return 2 * s + (n if self.disturbance is not None else 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,10 +69,23 @@ class RigidEstimate:
     P_smooth: np.ndarray | None = None
     log_det_s: np.ndarray | None = None
 
+    def disturbance(self, robot: rg.RigidRobot, smoothed: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
+        """(N, n) the estimated disturbance torques d (N m) and their 1σ, filtered or smoothed; None without them
+        (or without the smoother, when ``smoothed``)."""
+        m = 2 * robot.s
+        X, P = (self.x_smooth, self.P_smooth) if smoothed else (self.x, self.P)
+        if X is None or X.shape[1] == m:
+            return None
+        return X[:, m:], np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, m:], 0.0))
+
 
 def _forces(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q̇, q and the generalized forces at states x (..., 2s) or (..., 2s + n): the motors get τ, plus d when x
+    carries it."""
     s = robot.s
     qd, q = x[..., :s], x[..., s:2 * s]
+    if x.shape[-1] > 2 * s:
+        tau = tau + x[..., 2 * s:]
     return qd, q, rg.generalized_forces(robot, q, qd, tau)
 
 
@@ -103,12 +125,29 @@ def linearised_step(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, 
     return np.concatenate([vel[0], q[0] + dt * qd[0]]), A, G
 
 
+def augmented(x1: np.ndarray, A: np.ndarray, G: np.ndarray, d: np.ndarray, dist: ekf.Disturbance, dt: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The step of x = [q̇; q; d] from the mechanical one's (x1, A, Γ) under τ + d: x⁺ = [x1; φ d],
+    A = [[A, Γ], [0, φ I]], Γ padded with zero d rows, and Q's d diagonal σ²(1 − φ²)
+    (:meth:`~cdpr_cli.core.estimators.ekf.Disturbance.q_diag`): ∂x_{k+1}/∂d = ∂x_{k+1}/∂τ, the motors get τ + d."""
+    m, n = x1.size, d.size
+    phi = dist.decay(dt)
+    Aa = np.zeros((m + n, m + n))
+    Aa[:m, :m], Aa[:m, m:], Aa[m:, m:] = A, G, phi * np.eye(n)
+    return np.concatenate([x1, phi * d]), Aa, np.vstack([G, np.zeros((n, n))]), dist.q_diag(dt)
+
+
 def predict(robot: rg.RigidRobot, form, x: np.ndarray, P: np.ndarray, tau: np.ndarray, dt: float,
-            torque_cov: np.ndarray) -> ekf.Prediction:
+            torque_cov: np.ndarray, dist: ekf.Disturbance | None = None) -> ekf.Prediction:
     """The EKF's time update: x⁻ by :func:`transition`, P⁻ = A P Aᵀ + Γ Σ_τ Γᵀ (:func:`linearised_step`), ``A`` for
-    the smoother's gain. :func:`cdpr_cli.core.estimators.rigid_ukf.predict` is the unscented one."""
-    x1, A, G = linearised_step(robot, form, x, tau, dt)
-    return ekf.Prediction(x1, A @ P @ A.T + G @ torque_cov @ G.T, A)
+    the smoother's gain; with a disturbance ``dist`` on x = [q̇; q; d] (:func:`augmented`) + diag(σ²(1 − φ²)) on d.
+    :func:`cdpr_cli.core.estimators.rigid_ukf.predict` is the unscented one."""
+    if dist is None:
+        x1, A, G = linearised_step(robot, form, x, tau, dt)
+        return ekf.Prediction(x1, A @ P @ A.T + G @ torque_cov @ G.T, A)
+    m = 2 * robot.s
+    x1, A, G, qd = augmented(*linearised_step(robot, form, x[:m], tau + x[m:], dt), x[m:], dist, dt)
+    return ekf.Prediction(x1, A @ P @ A.T + G @ torque_cov @ G.T + np.diag(np.r_[np.zeros(m), qd]), A)
 
 
 def _joseph(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray):
@@ -129,15 +168,16 @@ def _gain_pinv(P: np.ndarray) -> np.ndarray:
 
 
 def held_bytes(ns: int, n_samples: int, smooth: bool) -> int:
-    """Bytes of the per-sample matrices :func:`run` holds for ``n_samples`` states of size ``ns``: P, and with the
+    """Bytes of the per-sample matrices :func:`run` holds for ``n_samples`` states of size ``ns`` (2s, or 2s + n with
+    the disturbance torques: :meth:`RigidTuning.state_size`): P, and with the
     smoother the predictions' P⁻ and A and the smoothed P (the states and NIS beside them, ~1/ns of that)."""
     return 8 * n_samples * (ns * ns + 2 * ns + 1) * (4 if smooth else 1)
 
 
 def held_torques(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray, coulomb: bool) -> np.ndarray:
-    """The motor torques the model holds from state(s) x (..., 2s): the input ``tau`` less, with ``coulomb``, eq 48's
-    estimated Coulomb friction at the state's motor speeds and angles (the point-mass filter's
-    :func:`cdpr_cli.core.estimators.ekf.coulomb_torque`; the viscous part is the model's, in
+    """The motor torques the model holds from state(s) x (..., 2s or 2s + n; d is added by the dynamics): the input
+    ``tau`` less, with ``coulomb``, eq 48's estimated Coulomb friction at the state's motor speeds and angles (the
+    point-mass filter's :func:`cdpr_cli.core.estimators.ekf.coulomb_torque`; the viscous part is the model's, in
     :func:`~cdpr_cli.core.mechanics.rigid.generalized_forces`). Held over the step as the point-mass filter holds
     it: the friction's dependence on θ̇ is not in the Jacobian."""
     if not coulomb:
@@ -156,10 +196,12 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     ``predictor``: the time update (:func:`predict`, or the unscented one), as the registry chooses it. With
     ``coulomb`` the estimated Coulomb friction at each posterior is subtracted from the next step's torques
     (:func:`held_torques`, ``--friction-comp coulomb``). ``report(k)`` is told every :data:`REPORT_EVERY` steps of
-    each pass how many more are done (a progress bar's advance)."""
+    each pass how many more are done (a progress bar's advance). With ``tuning.disturbance`` the state is
+    [q̇; q; d] and (x0, P0) have its n more entries."""
     report = report or (lambda k: None)
     s, n, N = robot.s, robot.n, t.shape[0]
-    ns = 2 * s
+    ns = tuning.state_size(s, n)
+    extra = {} if tuning.disturbance is None else {"dist": tuning.disturbance}
     sel = np.asarray(sensors, dtype=int)
     Hz = np.zeros((sel.size, ns))
     Hz[np.arange(sel.size), s + (s - n) + sel] = 1.0
@@ -171,7 +213,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     X[0], PP[0] = x, P
     for k in range(1, N):
         dt = float(t[k] - t[k - 1])
-        pred = predictor(robot, form, x, P, held_torques(robot, x, tau[k - 1], coulomb), dt, St)
+        pred = predictor(robot, form, x, P, held_torques(robot, x, tau[k - 1], coulomb), dt, St, **extra)
         if smooth:
             Xp[k], Pp[k], Cr[k] = pred.x, pred.P, pred.cross_covariance(P)
         x, P = pred.x, pred.P
@@ -201,9 +243,33 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     return RigidEstimate(t, X, PP, nis, held, Xs, Ps, log_det_s=lds)
 
 
+def unmoving_torques(robot: rg.RigidRobot, form, X: np.ndarray, tau: np.ndarray, rcond: float = 1e-6  # noqa: ANN001
+                     ) -> np.ndarray:
+    """(N, n, n) the orthogonal projector onto the motor torques that do not accelerate the platform at each state of
+    X (N, 2s or 2s + n) under held torques ``tau`` (N, n): the left null space of ∂q̈/∂τ (n × s; singular values below
+    ``rcond`` of the largest are zero). With more cables than degrees of freedom such a torque only changes the
+    cables' internal tension, so the angles cannot tell a disturbance d along it (on the planar 4-cable robot one
+    direction, all motors pulling together). Batched as :func:`linearised_step`'s Γ: q̈ is affine in the forces."""
+    s, n, N = robot.s, robot.n, X.shape[0]
+    out = np.empty((N, n, n))
+    i = np.arange(n)
+    for a in range(0, N, BATCH // (1 + n)):
+        b = min(N, a + BATCH // (1 + n))
+        qd, q, f = _forces(robot, np.repeat(X[a:b], 1 + n, axis=0), np.repeat(tau[a:b], 1 + n, axis=0))
+        f = f.reshape(b - a, 1 + n, s)
+        f[:, 1 + i, s - n + i] += 1.0
+        qdd = rg.dynamics(form, robot, q, qd, f.reshape(-1, s)).qdd.reshape(b - a, 1 + n, s)
+        U, S, _ = np.linalg.svd(qdd[:, 1:] - qdd[:, :1])
+        keep = np.zeros((b - a, n))
+        keep[:, :S.shape[1]] = S > rcond * S[:, :1]
+        null = U * (1.0 - keep)[:, None, :]
+        out[a:b] = null @ np.swapaxes(U, 1, 2)
+    return out
+
+
 def pose_of_state(robot: rg.RigidRobot, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(position, orientation (4,) or [φ], velocity, angular velocity) of the platform frame at state x (states
-    (..., 2s): each with the leading axes)."""
+    (..., 2s) or (..., 2s + n): each with the leading axes)."""
     s = robot.s
     pose = rg.pose_of(robot, x[..., s:2 * s], x[..., :s])
     e = np.asarray(pose.orientation, float)
@@ -228,7 +294,9 @@ def _tangent(robot: rg.RigidRobot, x: np.ndarray, ref: np.ndarray) -> np.ndarray
 def pose_sigma(robot: rg.RigidRobot, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The platform pose and twist ``[p; δφ (0 here); v; ω]`` at x and their covariance J P Jᵀ (J by central
     differences of :func:`_tangent`, every perturbed state in one batch): orientation uncertainty in the tangent
-    space."""
+    space. A disturbance's entries of x do not move the pose: only the mechanical block [q̇; q] of (x, P) is used."""
+    m = 2 * robot.s
+    x, P = x[:m], P[:m, :m]
     ref = pose_of_state(robot, x)[1]
     y0 = _tangent(robot, x, ref)
     h = 1e-7 * np.maximum(1.0, np.abs(x))
@@ -238,9 +306,10 @@ def pose_sigma(robot: rg.RigidRobot, x: np.ndarray, P: np.ndarray) -> tuple[np.n
 
 
 def at_sample_times(robot: rg.RigidRobot, form, t: np.ndarray, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """States (N, 2s) with each velocity at its sample's time: eq 33's forward Euler moves q by Δt q̇_k over the step
-    after t_k, so q̇_k is the velocity at t_k + Δt/2 (docs/tuning-and-consistency.md); v(t_k) = q̇_k − (Δt_k/2) q̈(x_k)
-    with the model's q̈ under the step's torque, the last sample taking the step before it."""
+    """States (N, 2s) or (N, 2s + n) with each velocity at its sample's time: eq 33's forward Euler moves q by Δt q̇_k
+    over the step after t_k, so q̇_k is the velocity at t_k + Δt/2 (docs/tuning-and-consistency.md);
+    v(t_k) = q̇_k − (Δt_k/2) q̈(x_k) with the model's q̈ under the step's torque, the last sample taking the step before
+    it."""
     s = robot.s
     dts = np.diff(t)
     h = np.append(dts, dts[-1:]) if dts.size else np.zeros(1)

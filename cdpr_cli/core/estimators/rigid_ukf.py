@@ -23,9 +23,9 @@ from cdpr_cli.core.mechanics import rigid as rg
 
 def propagate(robot: rg.RigidRobot, form, X: np.ndarray, tau: np.ndarray, dt: float  # noqa: ANN001 - a Formulation
               ) -> tuple[np.ndarray, np.ndarray]:
-    """The step x_{k+1} of every state X (m, 2s) under held torques ``tau``, and Γ = ∂x_{k+1}/∂τ (2s × n) at X[0]
-    (= [Δt ∂q̈/∂τ; 0], exact: q̈ is affine in the forces), from one batched evaluation of the dynamics at X and at
-    X[0] under f + e_i for every motor i."""
+    """The mechanical step x_{k+1} = [q̇; q]_{k+1} of every state X (m, 2s), or (m, 2s + n) whose motors get τ + d,
+    under held torques ``tau``, and Γ = ∂x_{k+1}/∂τ (2s × n) at X[0] (= [Δt ∂q̈/∂τ; 0], exact: q̈ is affine in the
+    forces), from one batched evaluation of the dynamics at X and at X[0] under f + e_i for every motor i."""
     s, n, m = robot.s, robot.n, X.shape[0]
     qd, q, f = rekf._forces(robot, np.concatenate([X, np.repeat(X[:1], n, axis=0)]), tau)
     i = np.arange(n)
@@ -37,11 +37,20 @@ def propagate(robot: rg.RigidRobot, form, X: np.ndarray, tau: np.ndarray, dt: fl
 
 
 def predict(robot: rg.RigidRobot, form, x: np.ndarray, P: np.ndarray, tau: np.ndarray, dt: float,  # noqa: ANN001
-            torque_cov: np.ndarray, points: ukf.SigmaPoints = ukf.SIGMA_POINTS) -> ekf.Prediction:
+            torque_cov: np.ndarray, dist: ekf.Disturbance | None = None,
+            points: ukf.SigmaPoints = ukf.SIGMA_POINTS) -> ekf.Prediction:
     """The unscented prediction over one sample step (the EKF's :func:`cdpr_cli.core.estimators.rigid_ekf.predict`
     with the sigma points for A P Aᵀ): x⁻, P⁻ = P_y + Γ Σ_τ Γᵀ and the cross-covariance Cov(x⁻, x)
-    (:func:`cdpr_cli.core.estimators.ukf.unscented_transform`)."""
+    (:func:`cdpr_cli.core.estimators.ukf.unscented_transform`). With a disturbance ``dist`` the sigma points span
+    x = [q̇; q; d]: each moves under τ + its d, its d decays by φ, and Q gains σ²(1 − φ²) on d."""
     X = points.points(x, P)
     Y, G = propagate(robot, form, X, tau, dt)
+    Q = G @ torque_cov @ G.T
+    if dist is not None:
+        m, n = 2 * robot.s, robot.n
+        Y = np.concatenate([Y, dist.decay(dt) * X[:, m:]], axis=1)
+        Q = np.zeros((m + n, m + n))
+        Q[:m, :m] = G @ torque_cov @ G.T
+        Q[m:, m:] = np.diag(dist.q_diag(dt))
     y, Py, C = ukf.unscented_transform(Y, X, x, points)
-    return ekf.Prediction(y, Py + G @ torque_cov @ G.T, None, C)
+    return ekf.Prediction(y, Py + Q, None, C)
