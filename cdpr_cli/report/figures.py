@@ -476,6 +476,15 @@ def shade_gaps(axes: Sequence[Axes] | np.ndarray, gaps: Sequence[Sequence[float]
     first.legend(handles=handles, fontsize=8, loc="best")
 
 
+def disturbance_figure(cols: Mapping[str, np.ndarray], label: str) -> Figure | None:
+    """figures/disturbance.png of a point-mass or rigid run (:func:`plot_disturbance`); None without d columns."""
+    if "disturbance_1" not in cols:
+        return None
+    fig, ax = _figure(1, 1, (9.0, 3.8), f"{label}: disturbance torques (what the friction model misses)")
+    plot_disturbance(ax[0, 0], cols)
+    return fig
+
+
 def _figure(nrows: int, ncols: int, size: tuple[float, float], title: str) -> tuple[Figure, np.ndarray]:
     fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
@@ -534,10 +543,9 @@ def estimate_figures(table: Mapping[str, np.ndarray] | pd.DataFrame, label: str,
         fig, ax = _figure(1, 1, (9.0, 3.8), f"{label}: cable tensions")
         plot_tensions(ax[0, 0], cols)
         figs["tensions"] = fig
-    if "disturbance_1" in cols:
-        fig, ax = _figure(1, 1, (9.0, 3.8), f"{label}: disturbance torques (what the friction model misses)")
-        plot_disturbance(ax[0, 0], cols)
-        figs["disturbance"] = fig
+    dist = disturbance_figure(cols, label)
+    if dist is not None:
+        figs["disturbance"] = dist
     for fig in figs.values():
         shade_gaps(fig.axes, gaps)
         declutter(fig)

@@ -193,6 +193,9 @@ def rigid_figures(cols: Mapping[str, np.ndarray], label: str, filt: str | None,
         _stack(cols, v, "fk_"), [f"d{a}/dt [m/s]" for a in xyz])
     ang = [_deg(_stack(cols, w, p)) for p in ("", "sigma_", "ref_", "fk_")]
     add("angular_velocity", "platform angular velocity (world frame)", *ang, [f"ω_{a[1]} [deg/s]" for a in w])
+    dist = F.disturbance_figure(cols, label)  # the disturbance torques d carried as states, as a point mass's
+    if dist is not None:
+        figs["disturbance"] = dist
     return figs
 
 
