@@ -194,3 +194,25 @@ def test_not_carried_where_the_cables_leave_a_direction_free(log, tmp_path):
     assert cols.keys() == off.keys()
     for k in cols:
         np.testing.assert_array_equal(cols[k], off[k], err_msg=k)
+
+
+def test_tune_fits_the_disturbance_where_it_is_carried(log, tmp_path):
+    """`cdpr tune` on a rigid log that carries d fits disturbance_torque with the default set, from the prior's
+    0.18 N m; the innovations' likelihood prefers less (a full fit of this log gives 0.070 N m ±5 %, NIS 3.96 for 4
+    angles, and the estimate with it keeps 2σ coverage 0.94–0.97 and NEES 1.8 and 1.15, d's ±2σ then covering
+    84–99 % instead of 100 %)."""
+    from types import SimpleNamespace
+
+    from cdpr_cli.config import load_tuning
+    from cdpr_cli.jobs import tune
+    from cdpr_cli.jobs.estimate_config import EstimateConfig
+    from cdpr_cli.rigid_config import load_any_robot
+
+    short = tmp_path / "short.mcap"
+    write_log(read_log(log).slice(slice(0, 300)), short)
+    prepared = tune._rigid_prepared(EstimateConfig(log=str(short), robot=str(ROBOT)), load_any_robot(ROBOT))
+    assert tune._carried_disturbance(prepared) == pytest.approx(0.18)
+    params = tune._parameters(SimpleNamespace(fit=None), load_tuning("sensors").sensors, 0.18, rigid=True)
+    assert [(p.name, p.start) for p in params if p.name.startswith("disturbance")] == [("disturbance_torque", 0.18)]
+    prior, fitted = (tune.score_rigid(prepared, {"disturbance_torque": v}) for v in (0.18, 0.07))
+    assert fitted.loglik > prior.loglik

@@ -103,7 +103,7 @@ def test_both_starts_reach_the_same_maximum(case):
     assert abs(da["loglik"] - db["loglik"]) < 1e-3
 
 
-@pytest.mark.parametrize("name", ["model_force", "disturbance_torque"])
+@pytest.mark.parametrize("name", ["model_force"])
 def test_a_parameter_the_rigid_filter_does_not_read_is_refused_in_one_line(case, name, tmp_path):
     log, robot, _, _ = case
     res = CliRunner().invoke(cli, ["tune", str(log), "--robot", str(robot), "--fit", f"model_torque,{name}",

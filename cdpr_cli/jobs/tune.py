@@ -48,11 +48,9 @@ HEADER_LOGS = 20  # logs named one per line in the file's header
 NOT_WHITE = 0.9  # innovations inside their 95 % band below this share: not the white Gaussian the likelihood assumes
 UNDETERMINED = math.log(10.0)  # a standard error of log(value) above this (a factor 10): the logs do not say
 #: the [sensors] values the rigid-platform filter reads (jobs.estimate_rigid.rigid_tuning), and why it reads no other
-RIGID_TUNABLE: tuple[str, ...] = ("model_torque", "r_scale")
+RIGID_TUNABLE: tuple[str, ...] = ("model_torque", "r_scale", "disturbance_torque", "disturbance_time")
 RIGID_UNUSED = {
     "model_force": "its Q is the motors' torque σ through the platform's dynamics, with no end-effector force term",
-    "disturbance_torque": "it carries no disturbance torques as states",
-    "disturbance_time": "it carries no disturbance torques as states",
 }
 
 
@@ -313,9 +311,10 @@ def _first_prepared(cfg: EstimateConfig, robot=None):  # noqa: ANN001, ANN202 - 
         return prepare(cfg) if robot is None else _rigid_prepared(cfg, robot)
 
 
-def _carried_disturbance(prep) -> float:  # noqa: ANN001 - prepare.Prepared
-    """The largest 1σ (N m) of the disturbance torques the tuning carries on a prepared log, 0 for none."""
-    dist = prep.fcfg.disturbance
+def _carried_disturbance(prep) -> float:  # noqa: ANN001 - prepare.Prepared or RigidLog
+    """The largest 1σ (N m) of the disturbance torques the tuning carries on a prepared log (point-mass or rigid),
+    0 for none."""
+    dist = prep.prep.tuning.disturbance if isinstance(prep, RigidLog) else prep.fcfg.disturbance
     return 0.0 if dist is None else float(max(dist.sigma))
 
 
@@ -417,7 +416,7 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
     configs = [replace(cfg.estimate, log=p, smoother="none", reference=None, band=None) for p in logs]
     rigid = rigid_robot(cfg.estimate.robot)
     first = _first_prepared(configs[0], rigid)
-    params = _parameters(cfg, tf.sensors, _carried_disturbance(first) if cfg.fit is None and rigid is None else 0.0,
+    params = _parameters(cfg, tf.sensors, _carried_disturbance(first) if cfg.fit is None else 0.0,
                          rigid=rigid is not None)
     del first
     if rigid is None and cfg.engine.scheduler in (None, LOCAL):  # (the rigid filter is numpy only)
