@@ -127,7 +127,7 @@ def runs(log, tmp_path_factory) -> dict:
     """name → (metrics, table): the default tuning (d carried) with the smoother, and d off."""
     tmp = tmp_path_factory.mktemp("dist-out")
     return {"on": _estimate(log, tmp / "on", "--smoother", "rts"),
-            "off": _estimate(log, tmp / "off", "--tuning", str(_off_tuning(tmp)))}
+            "off": _estimate(log, tmp / "off", "--tuning", str(_off_tuning(tmp))), "on_dir": tmp / "on"}
 
 
 def test_the_disturbance_follows_the_friction(runs):
@@ -152,6 +152,13 @@ def test_the_disturbance_follows_the_friction(runs):
 
     np.testing.assert_allclose(rms(""), d["rms"], rtol=1e-9)
     assert np.linalg.norm(rms("smoothed_")) < np.linalg.norm(rms(""))
+    from mcap.reader import make_reader
+
+    with open(runs["on_dir"] / "estimate.mcap", "rb") as fh:  # estimate.mcap's /cdpr/estimate holds every column
+        schemas = make_reader(fh).get_summary().schemas.values()
+    text = b" ".join(sc.data for sc in schemas if sc.name == "cdpr/msg/RigidEstimate").decode()
+    for c in ("disturbance_4", "sigma_disturbance_4", "smoothed_disturbance_4", "ref_disturbance_4"):
+        assert c in text, c
 
 
 def test_with_the_disturbance_sigma_covers_the_pose_errors(runs):

@@ -321,6 +321,28 @@ def truth_metrics(tr, meas: Measure) -> dict:  # noqa: ANN001 - a Truth or None
     return out
 
 
+def simulated_friction(log: Log, cables_of):  # noqa: ANN001, ANN201 - dict -> Robot; a MotorFriction or None
+    """The true motors' friction law of a cdpr simulation with Coulomb friction, from the log's own simulation
+    settings and true robot file (``cables_of``: that file's TOML document → its cables' Robot), or None: no truth
+    of the motors, or not such a simulation."""
+    import json
+
+    from cdpr_cli.config import loads_toml
+    from cdpr_cli.core.simulation.simulate import MotorFriction
+
+    if log.truth is None or log.truth.theta is None or log.truth.omega is None:
+        return None
+    try:
+        fr = json.loads(log.metadata.get("simulate_settings", "") or "{}").get("friction") or {}
+        true_robot = cables_of(loads_toml(log.metadata["true_robot_toml"]))
+    except (KeyError, ValueError, TypeError, AttributeError):
+        return None
+    if not fr.get("coulomb"):
+        return None
+    return MotorFriction.of(true_robot, True, ripple=fr["ripple"], cogging=fr["cogging_periods_per_rev"],
+                            epsilon=fr["epsilon_rad_s"])
+
+
 class MissedFriction:
     """The truth of the disturbance torques on a cdpr simulation with friction: the torque the filter's model misses,
     −F_C(θ, θ̇) of the simulated motors (Coulomb level with its cogging ripple, from the log's own simulation
@@ -342,28 +364,6 @@ class MissedFriction:
             return None
         law = simulated_friction(prep.log, robot_from_dict)
         return None if law is None else cls(prep, law)
-
-
-def simulated_friction(log: Log, cables_of):  # noqa: ANN001, ANN201 - dict -> Robot; a MotorFriction or None
-    """The true motors' friction law of a cdpr simulation with Coulomb friction, from the log's own simulation
-    settings and true robot file (``cables_of``: that file's TOML document → its cables' Robot), or None: no truth
-    of the motors, or not such a simulation."""
-    import json
-
-    from cdpr_cli.config import loads_toml
-    from cdpr_cli.core.simulation.simulate import MotorFriction
-
-    if log.truth is None or log.truth.theta is None or log.truth.omega is None:
-        return None
-    try:
-        fr = json.loads(log.metadata.get("simulate_settings", "") or "{}").get("friction") or {}
-        true_robot = cables_of(loads_toml(log.metadata["true_robot_toml"]))
-    except (KeyError, ValueError, TypeError, AttributeError):
-        return None
-    if not fr.get("coulomb"):
-        return None
-    return MotorFriction.of(true_robot, True, ripple=fr["ripple"], cogging=fr["cogging_periods_per_rev"],
-                            epsilon=fr["epsilon_rad_s"])
 
     def add(self, start: int, part: EstimateResult) -> np.ndarray:
         """The truth of rows ``start …`` (m, n), N m, accumulating the filtered d's error and ±2σ coverage."""
