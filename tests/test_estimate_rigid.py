@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from rigid_logs import estimate_metrics
 
 from cdpr_cli.cli import cli
 from cdpr_cli.ingest import read_log, write_log
@@ -187,10 +188,7 @@ def test_the_penalty_formulation_matches_udwadia_kalaba(planar_log, tmp_path):
     its σ (measured equal to the printed digits in tests/test_rigid_ekf.py)."""
     m = {}
     for f in ("ekf-p", "ekf-uk"):
-        res = CliRunner().invoke(cli, ["estimate", str(planar_log), "--robot", str(PLANAR), "--filter", f,
-                                       "--no-figures", "-o", str(tmp_path / f)], catch_exceptions=False)
-        assert res.exit_code == 0, res.output
-        m[f] = json.loads((tmp_path / f / "metrics.json").read_text())
+        m[f] = estimate_metrics(planar_log, PLANAR, tmp_path / f, "--filter", f)
     for block in ("position_error", "orientation_error"):
         a, b = m["ekf-p"][block]["rms"], m["ekf-uk"][block]["rms"]
         for axis in (k for k in a if a[k] is not None):

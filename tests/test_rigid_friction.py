@@ -4,12 +4,12 @@ estimated with and without the compensation, measured against the truth."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from rigid_logs import estimate_metrics
 
 from cdpr_cli.cli import cli
 from cdpr_cli.ingest import read_log, write_log
@@ -50,10 +50,7 @@ def runs(request, tmp_path_factory, logs):
     tmp = tmp_path_factory.mktemp(f"friction-{kind}-out")
     out = {}
     for comp in ("none", "coulomb"):
-        res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(robot), "--friction-comp", comp,
-                                       "--no-figures", "-o", str(tmp / comp)], catch_exceptions=False)
-        assert res.exit_code == 0, res.output
-        out[comp] = json.loads((tmp / comp / "metrics.json").read_text())
+        out[comp] = estimate_metrics(log, robot, tmp / comp, "--friction-comp", comp)
     return kind, out["none"], out["coulomb"]
 
 

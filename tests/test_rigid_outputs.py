@@ -10,12 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from rigid_logs import planar_line
 
 from cdpr_cli.cli import cli
 from cdpr_cli.core.mechanics.rigid import quat_exp, quat_multiply
-from cdpr_cli.ingest import read_log, write_log
-from cdpr_cli.jobs.simulate import SimulateConfig
-from cdpr_cli.jobs.simulate import run as simulate
 from cdpr_cli.report import figures_rigid as FR
 
 PLANAR = Path(__file__).resolve().parent / "data" / "robots" / "planar4.toml"
@@ -100,12 +98,7 @@ def test_bands_are_twice_the_tables_sigma():
 
 @pytest.fixture(scope="module")
 def planar_log(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("planar")
-    full = tmp / "full.mcap"
-    simulate(SimulateConfig(output=str(full), trajectory="line", robot=str(PLANAR), rate=200.0, friction=False))
-    out = tmp / "planar.mcap"
-    write_log(read_log(full).slice(slice(150, 220)), out)
-    return out
+    return planar_line(tmp_path_factory.mktemp("planar"), slice(150, 220))
 
 
 def _estimate(log: Path, out: Path, *args: str) -> str:

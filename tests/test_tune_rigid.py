@@ -12,12 +12,10 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from rigid_logs import planar_line
 
 from cdpr_cli.cli import cli
 from cdpr_cli.config import TUNINGS_DIR, load_tuning
-from cdpr_cli.ingest import read_log, write_log
-from cdpr_cli.jobs.simulate import SimulateConfig
-from cdpr_cli.jobs.simulate import run as simulate
 
 ROBOTS = Path(__file__).resolve().parent / "data" / "robots"
 PLANAR = ROBOTS / "planar4.toml"
@@ -32,10 +30,7 @@ def invoke(*args):
 def case(tmp_path_factory):
     """(log, robot file stating k_t 10 % low, base tuning of a given model_torque): 150 samples of the line."""
     tmp = tmp_path_factory.mktemp("rigid-tune")
-    full = tmp / "full.mcap"
-    simulate(SimulateConfig(output=str(full), trajectory="line", robot=str(PLANAR), rate=200.0, friction=False))
-    log = tmp / "planar.mcap"
-    write_log(read_log(full).slice(slice(100, 250)), log)
+    log = planar_line(tmp, slice(100, 250))
     text = PLANAR.read_text()
     assert text.count("torque_constant = 0.3\n") == 4
     robot = tmp / "planar4_low_kt.toml"
