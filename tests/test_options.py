@@ -84,6 +84,17 @@ def test_the_sweep_table_is_the_declared_estimate_options():
     assert {f"read.{f.name}" for f in fields(ReadOptions)} - {"read.robot_joints"} <= targets
 
 
+@pytest.mark.parametrize("path", sorted((ROOT / "schemas").glob("*.json")), ids=lambda p: p.name)
+def test_no_schema_names_a_key_twice(path):
+    """json.loads keeps the last of two equal keys silently: a key written twice hides the first's meaning."""
+    def once(pairs: list) -> dict:
+        keys = [k for k, _ in pairs]
+        assert len(keys) == len(set(keys)), f"{path.name}: {sorted({k for k in keys if keys.count(k) > 1})}"
+        return dict(pairs)
+
+    json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=once)
+
+
 @pytest.mark.parametrize("schema_dir", [ROOT / "schemas", ROOT / "cdpr_cli" / "schemas"], ids=["repo", "package"])
 def test_metrics_schema_enums_are_the_declared_choices(schema_dir):
     props = json.loads((schema_dir / "metrics.schema.json").read_text(encoding="utf-8"))["properties"]
