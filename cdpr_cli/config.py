@@ -245,14 +245,15 @@ def robot_from_dict(doc: dict[str, Any], *, path: str | Path = "<robot>", point_
 
 
 def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
-    """One line for a rigid-platform file where a point-mass robot is read (the filters do not carry orientation yet),
-    and for attachment points without a platform."""
+    """One line for a rigid-platform file where a point-mass robot is read (a command, or a path of one, that has
+    no rigid-platform model), and for attachment points without a platform."""
     if "platform" in doc:
         kind = doc["platform"].get("kind", "rigid") if isinstance(doc["platform"], dict) else "rigid"
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
-                          "only (its filters do not carry orientation)", path=path, where="platform",
-                          hint="cdpr estimate (into OUTDIR), cdpr inspect, cdpr simulate, cdpr fk-band and cdpr "
-                          "calibrate (not --plan) run rigid platforms (docs/your-robot.md)")
+                          "only", path=path, where="platform",
+                          hint="cdpr estimate (into OUTDIR), cdpr tune, cdpr sweep, cdpr inspect, cdpr simulate, cdpr "
+                          "fk-band, cdpr report and cdpr calibrate (not --plan, not a tracker reference) run rigid "
+                          "platforms (docs/your-robot.md)")
     for i, c in enumerate(doc.get("cable", []), start=1):
         if isinstance(c, dict) and "attachment" in c:
             raise ConfigError("an attachment point needs a rigid platform ([platform]); a point-mass end-effector "

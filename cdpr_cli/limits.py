@@ -100,8 +100,8 @@ def max_memory(option: int | None = None) -> int:
 
 
 def size_text(n_bytes: float) -> str:
-    """A size for a message: ``1.3 GB``, ``3.08 MB``."""
-    return f"{n_bytes / 1e9:.1f} GB" if n_bytes >= 1e9 else f"{n_bytes / 1e6:.3g} MB"
+    """A size for a message in the units :func:`parse_size` reads (``2G`` is 2 GiB): ``1.3 GiB``, ``5.68 MiB``."""
+    return f"{n_bytes / 2**30:.3g} GiB" if n_bytes >= 2**30 else f"{n_bytes / 2**20:.3g} MiB"
 
 
 def physical_memory() -> int | None:

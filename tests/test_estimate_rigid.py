@@ -20,7 +20,7 @@ from cdpr_cli.schemas_util import validate
 
 ROBOTS = Path(__file__).resolve().parent / "data" / "robots"
 SPATIAL, PLANAR = ROBOTS / "spatial8.toml", ROBOTS / "planar4.toml"
-# samples of the main motion kept (the filter costs ~20 ms a step on the spatial frame)
+# samples of the main motion kept (the numpy filter costs ~2 ms a step on the spatial frame)
 CASES = {"spatial": (SPATIAL, "circle", slice(100, 200)), "planar": (PLANAR, "line", slice(100, 250))}
 
 
@@ -196,10 +196,7 @@ def test_the_penalty_formulation_matches_udwadia_kalaba(planar_log, tmp_path):
 
 
 def _metrics(log: Path, out: Path, *args: str) -> dict:
-    res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(PLANAR), *args, "--no-figures", "-o", str(out)],
-                             catch_exceptions=False)
-    assert res.exit_code == 0, res.output
-    return json.loads((out / "metrics.json").read_text())
+    return estimate_metrics(log, PLANAR, out, *args)
 
 
 @pytest.fixture(scope="module")
@@ -273,11 +270,12 @@ def test_a_log_whose_covariances_exceed_the_memory_is_refused_before_filtering(l
     """The rigid filter holds every sample's covariance (and the smoother three more): beyond the budget
     (``--max-memory``, else the machine's free memory) the run is refused in one line with the size and what to do,
     not killed minutes in; the same log within it runs."""
-    log = logs("spatial")  # 100 samples: ~0.8 MB of covariances filtered, ~3.1 MB smoothed
+    log = logs("spatial")  # 100 samples: ~0.7 MiB of covariances filtered, ~5.7 MiB smoothed
     args = ["estimate", str(log), "--robot", str(SPATIAL), "--max-memory", "2M", "--no-figures"]
     res = CliRunner().invoke(cli, [*args, "--smoother", "rts", "-o", str(tmp_path / "o")])
     assert res.exit_code != 0 and res.output.count("\n") == 1, res.output
-    assert "100 samples" in res.output and "3.08 MB" in res.output and "without --smoother rts" in res.output
+    assert "100 samples" in res.output and "5.68 MiB" in res.output and "the 2 MiB budget" in res.output
+    assert "without --smoother rts" in res.output
     assert str(log) in res.output and not (tmp_path / "o").exists()
     res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "ok")])
     assert res.exit_code == 0 and (tmp_path / "ok" / "metrics.json").exists(), res.output

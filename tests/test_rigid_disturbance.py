@@ -7,15 +7,13 @@ pose's σ against the truth, with d and without, and without d today's estimate 
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
+from rigid_logs import estimate_metrics
 from test_rigid_ekf import _moving_planar_state
 
-from cdpr_cli.cli import cli
 from cdpr_cli.core.estimators import rigid_ekf as rekf
 from cdpr_cli.core.estimators import rigid_ukf as rukf
 from cdpr_cli.core.estimators.ekf import Disturbance
@@ -113,13 +111,10 @@ def _off_tuning(tmp: Path) -> Path:
 
 
 def _estimate(log: Path, out: Path, *args: str) -> tuple[dict, dict[str, np.ndarray]]:
-    res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(ROBOT), *args, "--no-figures", "-o", str(out)],
-                             catch_exceptions=False)
-    assert res.exit_code == 0, res.output
+    m = estimate_metrics(log, ROBOT, out, *args)
     with open(out / "estimate.csv") as fh:
         rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
-    cols = {k: np.array([float(r[k] or "nan") for r in rows]) for k in rows[0]}
-    return json.loads((out / "metrics.json").read_text()), cols
+    return m, {k: np.array([float(r[k] or "nan") for r in rows]) for k in rows[0]}
 
 
 @pytest.fixture(scope="module")

@@ -203,10 +203,18 @@ def test_progress_is_reported_through_both_passes_and_changes_nothing(smooth):
 
 
 def test_held_bytes_is_what_a_run_holds():
-    """held_bytes counts the per-sample arrays run() returns and keeps (the memory refusal rests on it)."""
-    robot, sim, form, tuning, x0, P0, _ = _inputs("planar", "uk", 1.0, 100)
-    est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, (0, 1, 2, 3), x0, P0, smooth=False)
-    held = est.x.nbytes + est.P.nbytes + est.nis.nbytes
-    ns = 2 * robot.s
-    assert rekf.held_bytes(ns, sim.t.shape[0], False) == held + 8 * sim.t.shape[0] * ns  # and the predictions' x
-    assert rekf.held_bytes(ns, sim.t.shape[0], True) == 4 * rekf.held_bytes(ns, sim.t.shape[0], False)
+    """held_bytes, on which the memory refusal rests, is the peak a run allocates (tracemalloc, numpy's arrays
+    included), filter and smoother, within 10 %."""
+    import tracemalloc
+
+    robot, sim, form, tuning, x0, P0, _ = _inputs("planar", "uk", 1.0, 600)
+    for smooth in (False, True):
+        tracemalloc.start()
+        try:
+            est = rekf.run(robot, form, tuning, sim.t, sim.theta_measured, sim.torque, (0, 1, 2, 3), x0, P0,
+                           smooth=smooth)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        del est
+        assert rekf.held_bytes(2 * robot.s, sim.t.shape[0], smooth) == pytest.approx(peak, rel=0.1), smooth

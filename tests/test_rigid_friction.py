@@ -17,7 +17,7 @@ from cdpr_cli.jobs.simulate import SimulateConfig
 from cdpr_cli.jobs.simulate import run as simulate
 
 ROBOTS = Path(__file__).resolve().parent / "data" / "robots"
-# (robot file, trajectory, duration, samples kept: the main motion's; the spatial filter costs ~20 ms a step)
+# (robot file, trajectory, duration, samples kept: the main motion's; the numpy spatial filter costs ~2 ms a step)
 CASES = {"planar": (ROBOTS / "planar4.toml", "line", None, slice(100, 400)),
          "spatial": (ROBOTS / "spatial8.toml", "circle", 0.5, slice(100, 300))}
 MIN_TENSION = 10.0  # N: at 5 N the friction's mismatch near speed reversals lets a cable go slack in these motions

@@ -82,7 +82,7 @@ def test_miswired_motor_named(case, how, words):
 
 def test_estimate_refuses_then_no_checks(case, tmp_path):
     """`cdpr estimate` refuses the sign-flipped log in one line naming the motor and --no-checks; with --no-checks
-    the wiring is not judged (the run goes on past it)."""
+    the wiring is not judged (the run goes on past it, to the first sample's FK)."""
     kind, robot, log = case
     bad = tmp_path / "bad.mcap"
     write_log(_miswired(log, "sign"), bad)
@@ -92,10 +92,13 @@ def test_estimate_refuses_then_no_checks(case, tmp_path):
     line = [x for x in res.output.splitlines() if "error" in x]
     assert len(line) == 1 and "motor 2 (motor2) looks sign-flipped" in line[0] and "--no-checks" in line[0], res.output
     assert not (tmp_path / "out").exists()
-    if kind == "planar":  # (the spatial filter costs ~20 ms a step)
+    if kind == "planar":  # (a spatial run costs seconds more)
         res = CliRunner().invoke(cli, ["estimate", str(bad), "--robot", str(robot), "--no-checks", "--no-figures",
                                        "-o", str(tmp_path / "out")])
-        assert "looks sign-flipped" not in res.output
+        # past the wiring check, the next guard finds the flipped angle's lengths fit no pose: its own one line
+        line = [x for x in res.output.splitlines() if "error" in x]
+        assert res.exit_code == 2 and len(line) == 1 and "looks sign-flipped" not in res.output, res.output
+        assert "forward kinematics finds no pose at the first sample" in line[0]
 
 
 def test_inspect_lists_them(case, tmp_path):

@@ -287,9 +287,13 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     smooth = estimators.smoothed(prep.cfg.smoother)
     check_held_memory(prep, smooth)
     estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine)
-    est = estimator.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
-                        *initial_state(prep, prep.tuning), smooth=smooth, report=progress.advance,
-                        coulomb=prep.cfg.friction_comp == "coulomb")
+    try:
+        est = estimator.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau,
+                            tuple(i - 1 for i in prep.sensors), *initial_state(prep, prep.tuning), smooth=smooth,
+                            report=progress.advance, coulomb=prep.cfg.friction_comp == "coulomb")
+    except np.linalg.LinAlgError as exc:  # a singular innovation covariance or a smoother's SVD that fails
+        raise DivergenceError(f"the rigid filter's linear algebra failed ({exc})", path=log.source,
+                              hint="check units (rad, A or N m), --sensors and the tuning") from None
     bad = ~np.isfinite(est.x).all(axis=1)
     if bad.any():
         k = int(np.argmax(bad))

@@ -180,9 +180,10 @@ class RigidLog:
 
 
 def _rigid_prepared(cfg: EstimateConfig, robot) -> RigidLog:  # noqa: ANN001 - a RigidRobot
-    from cdpr_cli.jobs.estimate_rigid import prepare_rigid
+    from cdpr_cli.jobs.estimate_rigid import check_held_memory, prepare_rigid
 
     prep = prepare_rigid(cfg, robot)
+    check_held_memory(prep, smooth=False)  # each trial's filter holds every sample's covariance, as estimate's
     return RigidLog(replace(prep, log=replace(prep.log, truth=None)), load_tuning(cfg.tuning).sensors)
 
 

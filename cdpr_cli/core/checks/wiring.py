@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from cdpr_cli.core.estimators.ekf import coulomb_torque
 from cdpr_cli.core.kinematics import rigid as rk
 from cdpr_cli.core.kinematics.fk import forward_kinematics
 from cdpr_cli.core.mechanics.rigid import RigidRobot
@@ -322,9 +323,10 @@ def effort_sign_suspicions(robot: Robot | RigidRobot, effort: np.ndarray, effort
         if t is None or theta is None:
             return []
         cab = robot.cables
+        if effort_kind == "current" and cab.torque_constant is None:
+            return []  # currents without a torque constant: no torque to hold the motor equation against
         k = max(1, theta.shape[0] // DYNAMICS_SAMPLES)
-        tau = effort[::k] * (cab.torque_constant if effort_kind == "current" and cab.torque_constant is not None
-                             else 1.0)
+        tau = effort[::k] * (cab.torque_constant if effort_kind == "current" else 1.0)
         hold = _rigid_holding(cab, t[::k], theta[::k], tau)
         ok = np.all(np.isfinite(hold), axis=1)
         robot = cab
@@ -356,15 +358,16 @@ def effort_sign_suspicions(robot: Robot | RigidRobot, effort: np.ndarray, effort
 
 
 def _rigid_holding(cables: Robot, t: np.ndarray, theta: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """−r T (N, n) from the motor equation J θ̈ = τ + r T − c θ̇ − τ_C: τ − J θ̈ − c θ̇ − F_C tanh(θ̇/ε) with θ̇, θ̈
-    by Savitzky–Golay derivatives of the angles (:data:`DYNAMICS_WINDOW` samples; NaN at the ends), ``tau`` the
+    """−r T (N, n) from the motor equation J θ̈ = τ + r T − c θ̇ − τ_C: τ − J θ̈ − c θ̇ − τ_C with θ̇, θ̈ by
+    Savitzky–Golay derivatives of the angles (:data:`DYNAMICS_WINDOW` samples; NaN at the ends), τ_C eq 48's
+    Coulomb term as the compensation has it (its cogging ripple too, when the robot file states one), ``tau`` the
     motor torques (N m) at the times ``t``."""
     if theta.shape[0] < 3 * DYNAMICS_WINDOW:
         return np.full(theta.shape, np.nan)
     dt = float(np.median(np.diff(t)))
     om, al = _savgol(theta, DYNAMICS_WINDOW, 1, dt), _savgol(theta, DYNAMICS_WINDOW, 2, dt)
     return (tau - cables.motor_inertia * al - cables.viscous_friction * om
-            - cables.coulomb_friction * np.tanh(om / FRICTION_SPEED))
+            - coulomb_torque(cables, om, FRICTION_SPEED, theta_hat=theta))
 
 
 def _holding_tensions(robot: Robot, effort: np.ndarray, effort_kind: str) -> np.ndarray:

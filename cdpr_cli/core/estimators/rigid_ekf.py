@@ -55,7 +55,8 @@ class RigidTuning:
 
 @dataclass(frozen=True, eq=False)
 class RigidEstimate:
-    """Filter output, one row per sample: posterior x (N, 2s) and P (N, 2s, 2s), NIS of the angle correction and
+    """Filter output, one row per sample: posterior x (N, m) and P (N, m, m) (m = 2s, or 2s + n with the disturbance
+    torques), NIS of the angle correction and
     log det S of its innovation covariance (NaN where no angle corrected; the innovations' log-likelihood of
     :mod:`cdpr_cli.core.estimators.ml_fit` from the two), the motor torques held over the step after each sample
     (N, n: the input less the compensated Coulomb friction); with the smoother, x_smooth and P_smooth."""
@@ -91,7 +92,7 @@ def _forces(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray) -> tuple[np.nd
 
 def transition(robot: rg.RigidRobot, form, x: np.ndarray, tau: np.ndarray, dt: float):
     """Eq 33: x → [q̇ + Δt q̈; q + Δt q̇] under held torques ``tau``, and the formulation's Dynamics at x (states
-    (..., 2s): a batch in one call)."""
+    (..., 2s): a batch in one call; a disturbance's d is the caller's, :func:`augmented`)."""
     qd, q, f = _forces(robot, x, tau)
     dyn = rg.dynamics(form, robot, q, qd, f)
     return np.concatenate([qd + dt * dyn.qdd, q + dt * qd], axis=-1), dyn
@@ -169,9 +170,11 @@ def _gain_pinv(P: np.ndarray) -> np.ndarray:
 
 def held_bytes(ns: int, n_samples: int, smooth: bool) -> int:
     """Bytes of the per-sample matrices :func:`run` holds for ``n_samples`` states of size ``ns`` (2s, or 2s + n with
-    the disturbance torques: :meth:`RigidTuning.state_size`): P, and with the
-    smoother the predictions' P⁻ and A and the smoothed P (the states and NIS beside them, ~1/ns of that)."""
-    return 8 * n_samples * (ns * ns + 2 * ns + 1) * (4 if smooth else 1)
+    the disturbance torques: :meth:`RigidTuning.state_size`): P, and with the smoother the predictions' P⁻ and
+    cross-covariances and the smoothed P (the states and NIS beside them, ~1/ns of that), and the pseudo-inverses of
+    a block of at most :data:`BATCH` P⁻ with LAPACK's workspace (~4 such blocks)."""
+    per_sample = 8 * n_samples * (ns * ns + 2 * ns + 1) * (4 if smooth else 1)
+    return per_sample + (4 * 8 * min(n_samples, BATCH) * ns * ns if smooth else 0)
 
 
 def held_torques(robot: rg.RigidRobot, x: np.ndarray, tau: np.ndarray, coulomb: bool) -> np.ndarray:

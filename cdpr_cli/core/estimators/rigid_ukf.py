@@ -49,8 +49,6 @@ def predict(robot: rg.RigidRobot, form, x: np.ndarray, P: np.ndarray, tau: np.nd
     if dist is not None:
         m, n = 2 * robot.s, robot.n
         Y = np.concatenate([Y, dist.decay(dt) * X[:, m:]], axis=1)
-        Q = np.zeros((m + n, m + n))
-        Q[:m, :m] = G @ torque_cov @ G.T
-        Q[m:, m:] = np.diag(dist.q_diag(dt))
+        Q = np.block([[Q, np.zeros((m, n))], [np.zeros((n, m)), np.diag(dist.q_diag(dt))]])
     y, Py, C = ukf.unscented_transform(Y, X, x, points)
     return ekf.Prediction(y, Py + Q, None, C)
