@@ -250,7 +250,7 @@ def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
     if "platform" in doc:
         kind = doc["platform"].get("kind", "rigid") if isinstance(doc["platform"], dict) else "rigid"
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
-                          "only", path=path, where="platform",
+                          "only (it has no model of a platform's orientation)", path=path, where="platform",
                           hint="cdpr estimate (into OUTDIR), cdpr tune, cdpr sweep, cdpr inspect, cdpr simulate, cdpr "
                           "fk-band, cdpr report and cdpr calibrate (not --plan, not a tracker reference) run rigid "
                           "platforms (docs/your-robot.md)")
