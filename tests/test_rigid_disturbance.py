@@ -175,12 +175,13 @@ def test_with_the_disturbance_sigma_covers_the_pose_errors(runs):
 
 def test_without_the_disturbance_the_estimate_is_todays(runs):
     """disturbance_fraction = 0: no d columns or metrics, and the estimate the code before d gave on this log (to
-    round-off: measured bit-identical)."""
+    round-off: measured bit-identical with the same numpy; the oldest supported numpy's LAPACK moves a component
+    near zero by 1.6e-14 absolute, 3e-10 of itself)."""
     m, cols = runs["off"]
     assert "disturbance_error" not in m and "disturbance_1" not in cols
     for k, want in BEFORE.items():
         got = [cols[c][k] for c in ("x", "y", "phi", "sigma_x", "sigma_phi", "vx")]
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
 def test_not_carried_where_the_cables_leave_a_direction_free(log, tmp_path):
