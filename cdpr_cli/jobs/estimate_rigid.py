@@ -27,6 +27,7 @@ one log, measured against its truth, into OUTDIR.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -37,7 +38,7 @@ from cdpr_cli import __version__
 from cdpr_cli.core.estimators import registry as estimators
 from cdpr_cli.core.estimators import rigid_ekf as rekf
 from cdpr_cli.core.estimators import tuning as sensor_tuning
-from cdpr_cli.core.estimators.ekf import BaumgarteUnstable, check_stability
+from cdpr_cli.core.estimators.ekf import BaumgarteUnstable, FilterDivergence, check_stability
 from cdpr_cli.core.evaluation import metrics as M
 from cdpr_cli.core.evaluation import rigid_pose as RP
 from cdpr_cli.core.kinematics import rigid as rk
@@ -281,34 +282,51 @@ def check_held_memory(prep: RigidPrepared, smooth: bool) -> None:
                          f"{', or without --smoother rts' if smooth else ''}; {MEMORY_HINT}")
 
 
+def observed_angles(prep: RigidPrepared) -> np.ndarray:
+    """(N,) how many measured angles each sample's correction has (none at sample 0, where the filter starts)."""
+    obs = np.count_nonzero(np.isfinite(prep.theta[:, [i - 1 for i in prep.sensors]]), axis=1)
+    obs[0] = 0
+    return obs
+
+
+def run_filter(prep: RigidPrepared, tuning: rekf.RigidTuning, smooth: bool = False,
+               report: Callable[[int], None] | None = None) -> rekf.RigidEstimate:
+    """The estimator ``--filter`` names over the prepared log under ``tuning`` (estimate's and each tune trial's):
+    FilterDivergence at the sample where a state turns non-finite, or (t NaN: the step is not known) where the
+    linear algebra fails (a singular innovation covariance, a smoother's SVD)."""
+    estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine)
+    t = prep.log.t
+    try:
+        est = estimator.run(prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
+                            *initial_state(prep, tuning), smooth=smooth, report=report,
+                            coulomb=prep.cfg.friction_comp == "coulomb")
+    except np.linalg.LinAlgError as exc:
+        raise FilterDivergence(f"the rigid filter's linear algebra failed ({exc})", float("nan")) from None
+    bad = ~np.isfinite(est.x).all(axis=1)
+    if bad.any():
+        raise FilterDivergence("the rigid filter diverged (a non-finite state)", float(t[int(np.argmax(bad))]))
+    return est
+
+
 def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     """The filter (and the RTS smoother), its states at the samples' times turned into pose tracks."""
     robot, log = prep.robot, prep.log
     smooth = estimators.smoothed(prep.cfg.smoother)
     check_held_memory(prep, smooth)
-    estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine)
     try:
-        est = estimator.run(robot, prep.form, prep.tuning, log.t, prep.theta, prep.tau,
-                            tuple(i - 1 for i in prep.sensors), *initial_state(prep, prep.tuning), smooth=smooth,
-                            report=progress.advance, coulomb=prep.cfg.friction_comp == "coulomb")
-    except np.linalg.LinAlgError as exc:  # a singular innovation covariance or a smoother's SVD that fails
-        raise DivergenceError(f"the rigid filter's linear algebra failed ({exc})", path=log.source,
-                              hint="check units (rad, A or N m), --sensors and the tuning") from None
-    bad = ~np.isfinite(est.x).all(axis=1)
-    if bad.any():
-        k = int(np.argmax(bad))
-        raise DivergenceError("the rigid filter diverged (a non-finite state)", path=log.source,
-                              where=f"t={log.t[k]:.6g} s",
-                              hint="check units (rad, A or N m), --sensors and --chi/--phi")
+        est = run_filter(prep, prep.tuning, smooth, progress.advance)
+    except FilterDivergence as exc:
+        known = not math.isnan(exc.t)
+        raise DivergenceError(exc.what, path=log.source, where=f"t={exc.t:.6g} s" if known else None,
+                              hint="check units (rad, A or N m), --sensors and "
+                              + ("--chi/--phi" if known else "the tuning")) from None
     tracks = []
     for X, P in ((est.x, est.P), (est.x_smooth, est.P_smooth)) if smooth else ((est.x, est.P),):
         tracks.append(RP.track(robot, rekf.at_sample_times(robot, prep.form, log.t, X, est.tau), P))
         progress.advance(log.n_samples)
     s, n = robot.s, robot.n
     phi = np.array([rg.phi(robot, x[s:2 * s]) for x in est.x])
-    obs = np.array([np.count_nonzero(np.isfinite(prep.theta[k, [i - 1 for i in prep.sensors]]))
-                    for k in range(log.n_samples)])
-    obs[0] = 0
+    obs = observed_angles(prep)
     ds = est.disturbance(robot, smoothed=True)
     return RigidResult(tracks[0], tracks[1] if smooth else None, est.nis, obs, np.einsum("ij,ij->i", phi, phi),
                        est.x[:, 2 * s - n:2 * s], est.x[:, s - n:s], est.tau, est.x, est.disturbance(robot),

@@ -33,7 +33,6 @@ import numpy as np
 from cdpr_cli import __version__
 from cdpr_cli.atomic import atomic_path, check_output
 from cdpr_cli.config import TUNINGS_DIR, load_tuning, read_toml
-from cdpr_cli.core.estimators import registry as estimators
 from cdpr_cli.core.estimators.ekf import FilterDivergence
 from cdpr_cli.core.estimators.ml_fit import Fit, Parameter, fresh_readings, innovation_loglik, maximise
 from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT
@@ -203,26 +202,15 @@ def score_rigid(log: RigidLog, values: dict[str, float]) -> LogScore:
     """Filter one log prepared for the rigid filter with its ``[sensors]`` values replaced by ``values`` (the noise
     `cdpr estimate` builds from them) and add up ℓ and the NIS sums; FilterDivergence where a state turns
     non-finite."""
-    from cdpr_cli.jobs.estimate_rigid import initial_state, rigid_tuning
+    from cdpr_cli.jobs.estimate_rigid import observed_angles, rigid_tuning, run_filter
 
     prep = log.prep
     tuning, _ = rigid_tuning(prep.cfg, prep.robot, prep.log, prep.theta, float(prep.reg.axis.dt_nominal),
                              replace(log.spec, **values), "trial", prep.observability, prep.sensors)
+    with np.errstate(all="ignore"):
+        est = run_filter(prep, tuning)
     sel = [i - 1 for i in prep.sensors]
-    t = prep.log.t
-    try:
-        with np.errstate(all="ignore"):
-            est = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine).run(
-                prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(sel), *initial_state(prep, tuning),
-                coulomb=prep.cfg.friction_comp == "coulomb")
-    except np.linalg.LinAlgError as exc:
-        raise FilterDivergence(f"the rigid filter's innovation covariance is singular ({exc})", float(t[0])) from None
-    bad = ~np.isfinite(est.x).all(axis=1)
-    if bad.any():
-        raise FilterDivergence("the rigid filter diverged (a non-finite state)", float(t[int(np.argmax(bad))]))
-    n_obs = np.count_nonzero(np.isfinite(prep.theta[:, sel]), axis=1)
-    n_obs[0] = 0  # the filter starts at sample 0: no correction there
-    return _score([(0, est.nis, est.log_det_s, n_obs)], fresh_readings(prep.theta[:, sel]))
+    return _score([(0, est.nis, est.log_det_s, observed_angles(prep))], fresh_readings(prep.theta[:, sel]))
 
 
 def _score(parts, fresh: np.ndarray) -> LogScore:  # noqa: ANN001 - iterable of (start, nis, log det S, n_obs)
@@ -262,7 +250,8 @@ def score_task(run_id: str, cfg: EstimateConfig, trials: tuple[tuple[tuple[str, 
                     fcfg = sensors_config(prep, replace(prep.tuning_file.sensors, **dict(values)))
                     scores.append(score_log(prep, fcfg))
                 except FilterDivergence as exc:
-                    scores.append({"diverged": f"{cfg.log}: t={exc.t:.6g} s: filter diverged: {exc.what}"})
+                    at = "" if math.isnan(exc.t) else f" t={exc.t:.6g} s:"
+                    scores.append({"diverged": f"{cfg.log}:{at} filter diverged: {exc.what}"})
             out: dict = {"scores": scores}
         except CdprError as exc:
             out = {"error": exc.message, "kind": type(exc).__name__}
