@@ -44,10 +44,8 @@ import numpy as np
 from numba import njit
 
 from cdpr_cli.core.estimators._clock import CLOCK_ID, CLOCK_NAME, TICK_S, _ticks  # noqa: F401 - CLOCK_ID, CLOCK_NAME, TICK_S for ekf_fast
+from cdpr_cli.core.estimators._quant_kernels import quantised_reading
 from cdpr_cli.core.estimators._small_linalg import _jacobi_svd, _lu, _lu_solve
-
-REPEAT_WEIGHT_MIN = 1e-12  # ekf.REPEAT_WEIGHT_MIN
-FRESH_TOL = 1e-6  # ekf.FRESH_TOL
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 # Called from one place in the loop: inlined into run_chunk (numba IR level), so the tuples of arrays they
@@ -663,17 +661,8 @@ def _correct(x, P, theta, k, obs, s, rdiag, qstep, dt_step, cw):
             st = qstep[0, obs[c]]
             if st > 0.0 and k >= 2:  # from k = 2, as ekf
                 j = 3 + obs[c]
-                u = math.sqrt(x[j] ** 2 + P[j, j]) * dt_step / st
-                change = v - theta[k - 1, obs[c]]
-                q = st**2 / 12.0
-                if change == 0.0:  # ekf.repeat_variance
-                    rho = 1.0 - 6.0 * u * (1.0 - u) if u < 1.0 else 0.0
-                    w = min(max((1.0 - rho) / (1.0 + rho), REPEAT_WEIGHT_MIN), 1.0)
-                    rs[m] = rs[m] + q * (1.0 / w - 1.0)
-                elif u < 1.0 and abs(abs(change) - st) <= FRESH_TOL * st:  # ekf.fresh_reading
-                    sgn = 1.0 if change > 0.0 else -1.0
-                    nu[m] = nu[m] + -sgn * (1.0 - u) * 0.5 * st
-                    rs[m] = rs[m] - (1.0 - u**2) * qstep[1, obs[c]]
+                nu[m], rs[m] = quantised_reading(nu[m], rs[m], v, theta[k - 1, obs[c]], st, qstep[1, obs[c]],
+                                                 math.sqrt(x[j] ** 2 + P[j, j]), dt_step)
             m += 1
     if m == 0:
         return 0, np.nan, np.nan

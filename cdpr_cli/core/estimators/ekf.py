@@ -585,6 +585,17 @@ def fresh_reading(nu: np.ndarray, r: np.ndarray, step: np.ndarray, qvar: np.ndar
     return np.where(one, nu + shift, nu), np.where(one, r - (1.0 - u**2) * qvar, r)
 
 
+def quantised_reading(nu: np.ndarray, r: np.ndarray, step: np.ndarray, qvar: np.ndarray, y: np.ndarray,
+                      y_prev: np.ndarray, x: np.ndarray, P: np.ndarray, speed_idx: np.ndarray, dt: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """ν and R of rounded readings ``y`` after their previous ones ``y_prev``: :func:`repeat_variance` where a reading
+    repeats, :func:`fresh_reading` where it changed by one step, at the prediction's RMS motor speed
+    √(θ̇² + P_θ̇θ̇) of the state entries ``speed_idx`` of (x, P) (the point-mass and the rigid filters' θ̇)."""
+    speed = np.sqrt(x[speed_idx] ** 2 + P[speed_idx, speed_idx])
+    r = repeat_variance(r, step, y == y_prev, speed, dt)
+    return fresh_reading(nu, r, step, qvar, y - y_prev, speed, dt)
+
+
 def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np.ndarray,
             y_prev: np.ndarray | None = None, dt: float = 0.0) -> Correction:
     """Eqs 36, 38–40 with the finite angles ``y`` of the observed motors (H a selector, ERRATA 9).
@@ -609,12 +620,8 @@ def correct(robot: Robot, cfg: FilterConfig, x: np.ndarray, P: np.ndarray, y: np
     Ph = P[:, idx]  # P Hᵀ
     r = cfg.tuning.r_diag(robot.n)[obs[ok]]
     if cfg.tuning.quant_step is not None and y_prev is not None:
-        step = np.asarray(cfg.tuning.quant_step, dtype=float)[obs[ok]]
-        w_idx = 3 + obs[ok]
-        speed = np.sqrt(x[w_idx] ** 2 + P[w_idx, w_idx])
-        r = repeat_variance(r, step, y[ok] == y_prev[ok], speed, dt)
-        nu, r = fresh_reading(nu, r, step, cfg.tuning.quant_var_diag(robot.n)[obs[ok]], y[ok] - y_prev[ok], speed,
-                              dt)
+        nu, r = quantised_reading(nu, r, np.asarray(cfg.tuning.quant_step, dtype=float)[obs[ok]],
+                                  cfg.tuning.quant_var_diag(robot.n)[obs[ok]], y[ok], y_prev[ok], x, P, 3 + obs[ok], dt)
     S = Ph[idx] + np.diag(r)  # H P Hᵀ + R
     Kt = np.linalg.solve(S, Ph.T)  # Kᵀ, no explicit inverse
     x = x + Kt.T @ nu
