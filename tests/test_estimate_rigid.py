@@ -226,7 +226,7 @@ def test_the_unscented_filter_and_smoother_match_the_ekf(planar_log, ekf_smoothe
 
 
 @pytest.mark.parametrize("args, expect", [
-    (["--engine", "compiled"], "--engine: the rigid-platform filter has no compiled kernels"),
+    (["--engine", "compiled", "--filter", "ukf-uk"], "--engine: the rigid-platform UKF-UK has no compiled kernels"),
     (["--open-loop"], "--open-loop: not available on a rigid platform"),
     (["--tuning", "paper"], "--tuning: tuning 'paper' gives point-mass Q and R blocks"),
 ])

@@ -114,7 +114,7 @@ def test_the_sweep_report_ranks_and_draws_the_orientation(swept):
     ("open_loop = true", "open_loop", "an open-loop rigid run is not built yet"),
     ("[grid]\nmass_scale = [1.0, 1.2]", "grid.mass_scale[2]", "a scaled rigid platform is not built yet"),
     ('jacobian = "exact"', "jacobian", "the rigid filter's Jacobian is its own"),
-    ('engine = "compiled"', "engine", "no compiled kernels"),
+    ('engine = "compiled"\nfilter = "ukf-uk"', "engine", "UKF-UK has no compiled kernels"),  # (its EKFs have)
 ])
 def test_point_mass_options_are_refused_up_front_naming_the_key(planar_log, tmp_path, body, key, what):
     """Before any cell runs and before anything is written: the rigid estimate's own refusal, at the spec's key."""
@@ -123,7 +123,7 @@ def test_point_mass_options_are_refused_up_front_naming_the_key(planar_log, tmp_
     lines = res.stderr.strip().splitlines()
     assert res.exit_code == 2 and len(lines) == 1, res.output
     assert lines[0].startswith(f"cdpr: error: {spec}: {key}: not available on a rigid platform" if key != "engine"
-                               else f"cdpr: error: {spec}: {key}: the rigid-platform filter"), lines[0]
+                               else f"cdpr: error: {spec}: {key}: the rigid-platform UKF-UK"), lines[0]
     assert what in lines[0] and "planar4.toml" in lines[0]
     assert not (tmp_path / "out").exists()
 
@@ -153,7 +153,7 @@ def test_a_robot_axis_mixes_point_mass_and_rigid_cells(swept, planar_log, tmp_pa
 
 
 def test_rigid_cells_build_no_compiled_kernels(monkeypatch):
-    """The rigid filter is numpy: a sweep of rigid cells does not build the point-mass kernels up front."""
+    """A sweep of rigid cells does not build the point-mass kernels up front: its cells do not use them."""
     from cdpr_cli.core.estimators import ekf_fast
     from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once
 

@@ -109,12 +109,16 @@ class RigidRun:
 def refuse_unsupported(cfg: EstimateConfig) -> None:
     """One line for what the rigid filter does not do (filter, engine, point-mass options), before any reading."""
     try:
-        estimators.filter_kind(cfg.filter)
+        kind = estimators.filter_kind(cfg.filter)
     except ValueError as exc:
         raise ConfigError(str(exc), where="--filter") from None
     if estimators.compiled_required(cfg.engine):
-        raise ConfigError("the rigid-platform filter has no compiled kernels (numpy only)", where="--engine",
-                          hint="auto or numpy")
+        if kind.algorithm not in estimators.RIGID_COMPILED:
+            raise ConfigError(f"the rigid-platform {kind.label} has no compiled kernels (numpy only)",
+                              where="--engine", hint="auto or numpy")
+        if not estimators.ekf_fast.available():
+            raise ConfigError("the compiled filter needs numba, which is not installed", where="--engine",
+                              hint="pip install numba, or --engine numpy")
     for name, default, option, why in NOT_FOR_RIGID:
         if getattr(cfg, name) != default:
             raise ConfigError(f"not available on a rigid platform: {why}", where=option)
@@ -179,8 +183,10 @@ def rigid_tuning(cfg: EstimateConfig, robot: RigidRobot, log: Log, theta: np.nda
         pm = sensor_tuning.without_disturbance(pm, f"motors {names} do not fix the pose kinematically, so an unknown "
                                                    "torque cannot be told from motion along the direction they leave "
                                                    "free")
+    quant = None if pm.quant_step is None else np.asarray(pm.quant_step, float)  # rounded readings: the sensors rule
     return rekf.RigidTuning(angle_var=pm.r_diag(robot.n), torque_sigma=np.asarray(pm.torque_sigma, float),
-                            disturbance=pm.disturbance), pm.notes
+                            disturbance=pm.disturbance, quant_step=quant,
+                            quant_var=None if quant is None else pm.quant_var_diag(robot.n)), pm.notes
 
 
 def initial_state(prep: RigidPrepared, tuning: rekf.RigidTuning) -> tuple[np.ndarray, np.ndarray]:
@@ -265,6 +271,7 @@ class RigidResult:
     states: np.ndarray  # (N, 2s or 2s + n) the filter's posterior states
     disturbance: tuple[np.ndarray, np.ndarray] | None = None  # the estimated d (N, n) and its 1σ, N m
     smoothed_disturbance: np.ndarray | None = None  # the smoother's d (N, n)
+    engine: str = "numpy"  # the forward pass's (rigid_ekf.RigidEstimate.engine)
 
 
 def check_held_memory(prep: RigidPrepared, smooth: bool) -> None:
@@ -294,7 +301,8 @@ def run_filter(prep: RigidPrepared, tuning: rekf.RigidTuning, smooth: bool = Fal
     """The estimator ``--filter`` names over the prepared log under ``tuning`` (estimate's and each tune trial's):
     FilterDivergence at the sample where a state turns non-finite, or (t NaN: the step is not known) where the
     linear algebra fails (a singular innovation covariance, a smoother's SVD)."""
-    estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine)
+    estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine,
+                                        steps=prep.log.n_samples - 1)
     t = prep.log.t
     try:
         est = estimator.run(prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
@@ -330,7 +338,7 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     ds = est.disturbance(robot, smoothed=True)
     return RigidResult(tracks[0], tracks[1] if smooth else None, est.nis, obs, np.einsum("ij,ij->i", phi, phi),
                        est.x[:, 2 * s - n:2 * s], est.x[:, s - n:s], est.tau, est.x, est.disturbance(robot),
-                       None if ds is None else ds[0])
+                       None if ds is None else ds[0], est.engine)
 
 
 def _named(names: tuple[str, ...], a: np.ndarray, prefix: str = "") -> dict[str, np.ndarray]:
@@ -537,7 +545,7 @@ def rigid_metrics(prep: RigidPrepared, res: RigidResult, truth: RP.PoseTrack | N
         out["fk_ape"] = {k: RP.stats(v) for k, v in fk_ape.items()}
     if missed is not None:
         out["disturbance_error"] = disturbance_error(prep, res, res.states, missed)
-    out["timing"] = {"step_mean_s": cpu_s / max(log.n_samples - 1, 1), "engine": "numpy"}
+    out["timing"] = {"step_mean_s": cpu_s / max(log.n_samples - 1, 1), "engine": res.engine}
     out["constraint_violation"] = {"max": float(np.max(res.phi_sq)), "rms": float(np.sqrt(np.mean(res.phi_sq**2)))}
     out["nis_mean"] = float(np.mean(nis)) if nis.size else None
     out["nis"] = M.nis_consistency(res.nis, res.n_obs)

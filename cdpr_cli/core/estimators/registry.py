@@ -17,7 +17,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from cdpr_cli.core.estimators import ekf, ekf_fast, rigid_ekf, rigid_ukf, ukf
+from cdpr_cli.core.estimators import ekf, ekf_fast, rigid_ekf, rigid_fast, rigid_ukf, ukf
 from cdpr_cli.core.estimators.ekf import EstimateResult, FilterConfig
 from cdpr_cli.core.mechanics.formulations import Penalty, UdwadiaKalaba, UdwadiaKalabaPhohomsiri
 from cdpr_cli.core.mechanics.robot import Robot
@@ -222,11 +222,12 @@ ALGORITHMS: dict[str, dict[str, type[Estimator]]] = {
 
 
 class RigidEstimator:
-    """An algorithm on a rigid platform's redundant coordinates (numpy only): the loop of
+    """An algorithm on a rigid platform's redundant coordinates: the loop of
     :func:`cdpr_cli.core.estimators.rigid_ekf.run` with this algorithm's time update (``predictor``), and its RTS
-    smoother with the gain that update's cross-covariance gives."""
+    smoother with the gain that update's cross-covariance gives; ``engine`` as :class:`Estimator`'s."""
 
     algorithm: ClassVar[str]
+    engine: ClassVar[str] = "numpy"
     predictor: ClassVar[Callable[..., ekf.Prediction]]
 
     def run(self, robot, form, tuning: rigid_ekf.RigidTuning, t: np.ndarray, theta: np.ndarray,  # noqa: ANN001
@@ -246,6 +247,21 @@ class RigidEkf(RigidEstimator):
     predictor = staticmethod(rigid_ekf.predict)
 
 
+class RigidEkfCompiled(RigidEkf):
+    """The rigid EKF, its forward pass compiled (:func:`cdpr_cli.core.estimators.rigid_fast.run`: the same time update
+    and correction as :class:`RigidEkf`, the numpy reference's numbers to its own round-off sensitivity), the numpy
+    RTS smoother on the kernel's stored predictions."""
+
+    engine = "compiled"
+
+    def run(self, robot, form, tuning: rigid_ekf.RigidTuning, t: np.ndarray, theta: np.ndarray,  # noqa: ANN001
+            tau: np.ndarray, sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray,
+            smooth: bool = False, report: Callable[[int], None] | None = None,
+            coulomb: bool = False) -> rigid_ekf.RigidEstimate:
+        return rigid_fast.run(robot, form, tuning, t, theta, tau, sensors, x0, P0, smooth, report=report,
+                              coulomb=coulomb)
+
+
 class RigidUkf(RigidEstimator):
     """The rigid UKF (:func:`cdpr_cli.core.estimators.rigid_ukf.predict`) and its unscented RTS smoother."""
 
@@ -254,15 +270,29 @@ class RigidUkf(RigidEstimator):
 
 
 RIGID: dict[str, type[RigidEstimator]] = {"ekf": RigidEkf, "ukf": RigidUkf}
+RIGID_COMPILED: dict[str, type[RigidEstimator]] = {"ekf": RigidEkfCompiled}
+# The rigid kernels' first build against the numpy step on the 8-cable frame (both in benchmarks/RESULTS.md, "Rigid
+# platforms"): ``auto`` builds them for a log this long
+RIGID_BUILD_BREAK_EVEN_STEPS = 100_000
 
 
-def choose_rigid(kind: FilterKind, engine: str) -> RigidEstimator:
-    """The rigid-platform estimator of ``kind`` (its formulation is the caller's to build). ValueError for an unknown
-    engine or ``compiled``, which no rigid estimator has."""
+def choose_rigid(kind: FilterKind, engine: str, steps: int = 0) -> RigidEstimator:
+    """The rigid-platform estimator of ``kind`` on ``engine`` for a log of ``steps`` filter steps (its formulation
+    is the caller's to build). ``auto`` takes the compiled EKF when numba is installed and the log is long enough to
+    pay for the kernels' build (:data:`RIGID_BUILD_BREAK_EVEN_STEPS`: whether or not they are built already, so that
+    a short log's numbers do not hang on numba's cache); else numpy. ValueError for an unknown engine or
+    ``compiled`` for an algorithm without kernels (the UKF); ImportError for ``compiled`` without numba."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r} ({', '.join(ENGINES)})")
+    compiled = RIGID_COMPILED.get(kind.algorithm)
     if compiled_required(engine):
-        raise ValueError("the rigid-platform filter has no compiled kernels (numpy only)")
+        if compiled is None:
+            raise ValueError(f"the rigid-platform {kind.label} has no compiled kernels (numpy only)")
+        if not ekf_fast.available():
+            raise ImportError("the compiled filter needs numba, which is not installed")
+        return compiled()
+    if engine == "auto" and compiled is not None and ekf_fast.available() and steps >= RIGID_BUILD_BREAK_EVEN_STEPS:
+        return compiled()
     return RIGID[kind.algorithm]()
 
 

@@ -42,11 +42,25 @@ GAIN_RCOND = 1e-9  # the smoother's pseudo-inverse of P⁻: eigenvalues below th
 @dataclass(frozen=True)
 class RigidTuning:
     """The filter's noise: angle variances (n,) rad² and torque 1σ per motor held over a step (n,) N m; the unknown
-    torques carried as states (None: x = [q̇; q])."""
+    torques carried as states (None: x = [q̇; q]); with ``quant_step`` Δ per motor (rad; 0: not quantised) the angles
+    are rounded readings whose R holds the rounding variance ``quant_var`` (n,) (None: min(Δ²/12, angle_var)), as the
+    point-mass tuning's (:class:`cdpr_cli.core.estimators.ekf.Tuning`): a repeated or one-step reading gets
+    :func:`cdpr_cli.core.estimators.ekf.quantised_reading`'s ν and R (None: R white)."""
 
     angle_var: np.ndarray
     torque_sigma: np.ndarray
     disturbance: ekf.Disturbance | None = None
+    quant_step: np.ndarray | None = None
+    quant_var: np.ndarray | None = None
+
+    def quant_table(self) -> np.ndarray:
+        """(2, n) each motor's Δ and R's rounding part (zeros without ``quant_step``: every reading white)."""
+        var = np.asarray(self.angle_var, float)
+        if self.quant_step is None:
+            return np.zeros((2, var.size))
+        step = np.asarray(self.quant_step, float)
+        qv = np.minimum(step**2 / 12.0, var) if self.quant_var is None else np.asarray(self.quant_var, float)
+        return np.stack([step, qv])
 
     def state_size(self, s: int, n: int) -> int:
         """Entries of the state: 2s for x = [q̇; q], n more for the disturbance torques d."""
@@ -69,6 +83,7 @@ class RigidEstimate:
     x_smooth: np.ndarray | None = None
     P_smooth: np.ndarray | None = None
     log_det_s: np.ndarray | None = None
+    engine: str = "numpy"  # the forward pass's: "numpy" (run) or "compiled" (rigid_fast.run)
 
     def disturbance(self, robot: rg.RigidRobot, smoothed: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
         """(N, n) the estimated disturbance torques d (N m) and their 1σ, filtered or smoothed; None without them
@@ -200,7 +215,9 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     ``coulomb`` the estimated Coulomb friction at each posterior is subtracted from the next step's torques
     (:func:`held_torques`, ``--friction-comp coulomb``). ``report(k)`` is told every :data:`REPORT_EVERY` steps of
     each pass how many more are done (a progress bar's advance). With ``tuning.disturbance`` the state is
-    [q̇; q; d] and (x0, P0) have its n more entries."""
+    [q̇; q; d] and (x0, P0) have its n more entries. With ``tuning.quant_step`` a reading equal to the previous
+    sample's, or one step from it, gets :func:`cdpr_cli.core.estimators.ekf.quantised_reading`'s ν and R at the
+    prediction's RMS motor speed (a slow motor's rounding error is a held offset, not white noise)."""
     report = report or (lambda k: None)
     s, n, N = robot.s, robot.n, t.shape[0]
     ns = tuning.state_size(s, n)
@@ -208,7 +225,8 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     sel = np.asarray(sensors, dtype=int)
     Hz = np.zeros((sel.size, ns))
     Hz[np.arange(sel.size), s + (s - n) + sel] = 1.0
-    Rz = np.diag(np.asarray(tuning.angle_var, float)[sel])
+    rz = np.asarray(tuning.angle_var, float)[sel]
+    quant = tuning.quant_table()[:, sel]
     St = np.diag(np.asarray(tuning.torque_sigma, float) ** 2)
     X, PP, nis, lds = np.empty((N, ns)), np.empty((N, ns, ns)), np.full(N, np.nan), np.full(N, np.nan)
     Xp, Pp, Cr = (np.empty((N, ns)), np.empty((N, ns, ns)), np.empty((N, ns, ns))) if smooth else (None, None, None)
@@ -223,7 +241,11 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
         z = theta[k, sel]
         ok = np.isfinite(z)
         if ok.any():
-            x, P, nis[k], lds[k] = _joseph(x, P, Hz[ok], z[ok] - x[s + (s - n) + sel[ok]], Rz[np.ix_(ok, ok)])
+            nu, r = z[ok] - x[s + (s - n) + sel[ok]], rz[ok]
+            if tuning.quant_step is not None and k >= 2:  # from k = 2, as the point-mass filter (sample 0 gave x0)
+                nu, r = ekf.quantised_reading(nu, r, quant[0, ok], quant[1, ok], z[ok], theta[k - 1, sel][ok], x, P,
+                                              (s - n) + sel[ok], dt)
+            x, P, nis[k], lds[k] = _joseph(x, P, Hz[ok], nu, np.diag(r))
         P = 0.5 * (P + P.T)
         X[k], PP[k] = x, P
         if k % REPORT_EVERY == 0:
@@ -232,6 +254,16 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
     held = held_torques(robot, X, tau, coulomb)  # each step's, as the loop held them
     if not smooth:
         return RigidEstimate(t, X, PP, nis, held, log_det_s=lds)
+    return RigidEstimate(t, X, PP, nis, held, *smooth_pass(X, PP, Xp, Pp, Cr, report), log_det_s=lds)
+
+
+def smooth_pass(X: np.ndarray, PP: np.ndarray, Xp: np.ndarray, Pp: np.ndarray, Cr: np.ndarray,
+                report: Callable[[int], None]) -> tuple[np.ndarray, np.ndarray]:
+    """The RTS backward pass (:func:`cdpr_cli.core.estimators.ekf.rts_step`) over the filter's posteriors (X, PP)
+    and each step's prediction (Xp, Pp) and cross-covariance Cr = Cov(x⁻, x) (rows 1 … N − 1), the gain through
+    (P⁻)⁺ (:func:`_gain_pinv`, a block of :data:`BATCH` at a time): the smoothed (x, P), ``report`` told as
+    :func:`run`'s."""
+    N = X.shape[0]
     Xs, Ps = X.copy(), PP.copy()
     for hi in range(N - 1, 0, -BATCH):  # the predictions lo … hi, their (P⁻)⁺ in one call
         lo = max(1, hi - BATCH + 1)
@@ -243,7 +275,7 @@ def run(robot: rg.RigidRobot, form, tuning: RigidTuning, t: np.ndarray, theta: n
                 report(REPORT_EVERY)
         report((hi - lo + 1) % REPORT_EVERY)
     report(1)  # the last sample, which the backward pass starts from
-    return RigidEstimate(t, X, PP, nis, held, Xs, Ps, log_det_s=lds)
+    return Xs, Ps
 
 
 def unmoving_torques(robot: rg.RigidRobot, form, X: np.ndarray, tau: np.ndarray, rcond: float = 1e-6  # noqa: ANN001
