@@ -252,7 +252,7 @@ def _refuse_platform(doc: dict[str, Any], path: str | Path) -> None:
         raise ConfigError(f"describes a {kind} rigid platform ([platform]): this command handles point-mass robots "
                           "only (it has no model of a platform's orientation)", path=path, where="platform",
                           hint="cdpr estimate (into OUTDIR), cdpr tune, cdpr sweep, cdpr inspect, cdpr simulate, cdpr "
-                          "fk-band, cdpr report and cdpr calibrate (not --plan, not a tracker reference) run rigid "
+                          "fk-band, cdpr report and cdpr calibrate (with --plan and --reference) run rigid "
                           "platforms (docs/your-robot.md)")
     for i, c in enumerate(doc.get("cable", []), start=1):
         if isinstance(c, dict) and "attachment" in c:

@@ -253,7 +253,6 @@ def test_rigid_log_at_rest_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("robot, args, expect", [
-    (SPATIAL, ["--reference", "x.csv"], "--reference: a tracker's reference is not modelled for a spatial rigid"),
     (SPATIAL, ["--homing", "auto"], "--homing: initial-pose self-calibration is not modelled for a spatial rigid"),
     (PLANAR, ["--fit", "l0,pulley_radius"], "--fit: pulley_radius: pulleys are not modelled on a planar rigid"),
     (Path(__file__).resolve().parents[1] / "sample_logs" / "robot.toml", ["--fit", "exit_points,attachment"],
@@ -261,9 +260,6 @@ def test_rigid_log_at_rest_is_refused(tmp_path):
 ])
 def test_what_rigid_calibration_does_not_model_is_one_line(tmp_path, robot, args, expect):
     paths, _ = _logs(SPATIAL)
-    args = [str(tmp_path / a) if a == "x.csv" else a for a in args]
-    if "x.csv" in " ".join(args):
-        (tmp_path / "x.csv").write_text("t,x,y,z\n0,0,0,0\n")
     res = CliRunner().invoke(cli, ["calibrate", paths[0], "--robot", str(robot), "-o", str(tmp_path / "c.toml"),
                                    *args])
     assert res.exit_code != 0 and expect in res.output and res.output.count("\n") == 1, res.output

@@ -98,7 +98,9 @@ def summary(doc: dict) -> list[str]:
     mm = doc["unit_m"] * 1e3
     out = [f"calibrated {', '.join(doc['fit'])} from {doc['samples']['chosen']} of {doc['samples']['candidates']} "
            f"samples; length 1σ {doc['sigma_length'] * 1e6:.3g} µm"
-           + ("" if doc["sigma_reference"] is None else f", reference 1σ {doc['sigma_reference'] * 1e6:.3g} µm")]
+           + ("" if doc["sigma_reference"] is None else f", reference 1σ {doc['sigma_reference'] * 1e6:.3g} µm")
+           + ("" if "sigma_reference_rotation" not in doc else
+              f" and {doc['sigma_reference_rotation'] * 1e3:.3g} mrad")]
     out += [f"note: {n}" for n in doc["notes"]]
     out.append(f"identified {doc['n_identified']} of {doc['n_parameters']} combinations (1σ ≤ "
                f"{doc['identified_sigma_units'] * mm:g} mm; condition {doc['condition'] or float('inf'):.3g}):")

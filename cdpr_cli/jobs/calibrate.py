@@ -1,4 +1,4 @@
-"""`cdpr calibrate`: the geometry a robot really has, from its logs (and, for a point mass, a tracker's reference).
+"""`cdpr calibrate`: the geometry a robot really has, from its logs (and a tracker's reference).
 
 ``run(config) -> CalibrateRun``: read the nominal robot and the logs (the robot file's angle convention and
 cable order, as fk-band), choose K informative samples spread over the logs (the logs' rests, where the robot
@@ -13,8 +13,9 @@ clock (``--t-offset``/``--sync auto``, as estimate), solve the identification pr
 * ``<stem>.png`` beside it: residuals per cable before and after.
 
 A log that does not determine the geometry (the robot at rest) is refused with the Jacobian's rank and condition.
-A rigid-platform robot file (``[platform]``) is self-calibrated from its logs alone: each sample's pose (position
-and orientation, first from the rigid FK) is solved for, and ``--fit attachment`` adds the attachment points.
+A rigid-platform robot file (``[platform]``) is calibrated likewise: each sample's pose (position and orientation,
+first from the rigid FK, or the tracker's, whose orientations a rigid platform's reference must carry) is solved
+for, and ``--fit attachment`` adds the attachment points.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from cdpr_cli.config import loads_toml, robot_from_dict, robot_to_toml
 from cdpr_cli.core.calibration import identify as cal
 from cdpr_cli.core.estimators.tuning import angle_resolution
 from cdpr_cli.core.evaluation import reference as evaluation
+from cdpr_cli.core.evaluation.rigid_pose import positions3
 from cdpr_cli.core.kinematics import fk as K
 from cdpr_cli.core.kinematics import rigid as rk
 from cdpr_cli.core.mechanics.rigid import RigidRobot, quat_to_matrix
@@ -43,6 +45,7 @@ from cdpr_cli.ingest.timeline import check_cable_speeds, regularise
 from cdpr_cli.jobs import calibrate_homing as homing
 from cdpr_cli.jobs.fk_band import logged_angles
 from cdpr_cli.jobs.reference_eval import ReferenceConfig, ReferenceEvaluation, Trajectory
+from cdpr_cli.jobs.rigid_reference import RigidReference
 from cdpr_cli.rigid_config import load_any_robot, rigid_robot_from_dict, rigid_robot_to_toml
 
 DEFAULT_FIT = ("exit_points", "l0")
@@ -212,15 +215,24 @@ def _read(cfg: CalibrateConfig, robot: Robot) -> tuple[list, _Logs]:
                        tuple(log.source for log in logs))
 
 
-def _reference_samples(cfg: CalibrateConfig, robot: Robot, log, data: _Logs):  # noqa: ANN001 - a Log
-    """The tracker's samples on the log's clock with the log's angles interpolated at them, and the first
-    transform robot ← tracker (with --align: Umeyama of the nominal robot's FK onto the reference; else none)."""
+def _reference_samples(cfg: CalibrateConfig, robot: Robot, log, data: _Logs,  # noqa: ANN001 - a Log
+                       rigid: RigidRobot | None = None):
+    """The tracker's samples on the log's clock with the log's angles interpolated at them, the first
+    transform robot ← tracker (with --align: Umeyama of the nominal robot's FK onto the reference; else none)
+    and, for a rigid platform (whose reference must carry orientations, as estimate's), the tracker's rotations
+    (K, 3, 3) of the platform frame (else None); samples without a usable orientation are dropped."""
     # without --align the reference must be in the robot's frame: estimate's own check refuses one that is not
-    ev = ReferenceEvaluation(cfg.reference, log.t0_ns, log.t, 15.0)
-    fk = K.forward_kinematics(robot, data.lengths)
-    p = np.where(fk.flagged[:, None], np.nan, fk.p)
+    if rigid is None:
+        ev = ReferenceEvaluation(cfg.reference, log.t0_ns, log.t, 15.0)
+        fk = K.forward_kinematics(robot, data.lengths)
+        p = np.where(fk.flagged[:, None], np.nan, fk.p)
+    else:
+        ev = RigidReference(cfg.reference, log, 15.0).ev
+        pose = rk.solve(rigid, data.lengths)
+        p = positions3(pose.position)  # flagged too: the nominal geometry's residuals, not a failed FK
     traj = Trajectory()
-    traj.add(data.t, p, K.fk_velocity(data.t, p))
+    ok = np.isfinite(p).all(axis=1)
+    traj.add(data.t[ok], p[ok], K.fk_velocity(data.t[ok], p[ok]))
     block = ev.result(traj)  # the clock offset (given or --sync auto) and the alignment, as estimate measures
     offset = float(block["t_offset"])
     assoc = evaluation.associate(data.t, ev.ref.t + ev.base - offset, cfg.reference.t_max_diff)
@@ -231,7 +243,16 @@ def _reference_samples(cfg: CalibrateConfig, robot: Robot, log, data: _Logs):  #
     t0 = np.zeros(3) if al is None else -R @ np.array(al["translation"])
     info = {"file": ev.ref.source, "kind": ev.ref.kind, "n_samples": ev.ref.n_samples,
             "n_matched": assoc.n_matched, "t_offset": offset, "sync": block["sync"]}
-    return phi, ref, R, t0, info
+    if rigid is None:
+        return phi, ref, None, R, t0, info
+    q = ev.ref.q[assoc.ref_index]
+    norm = np.linalg.norm(np.where(np.isfinite(q), q, 0.0), axis=1)
+    ok = np.isfinite(q).all(axis=1) & (norm > 0)
+    info["n_no_orientation"] = int(np.count_nonzero(~ok))
+    if np.count_nonzero(ok) < MIN_SAMPLES:
+        raise InputError(f"{np.count_nonzero(ok)} of the {ok.size} reference samples on the log have an orientation, "
+                         f"fewer than {MIN_SAMPLES}", path=ev.ref.source, where="--reference")
+    return phi[ok], ref[ok], quat_to_matrix(q[ok] / norm[ok, None]), R, t0, info
 
 
 def _check_informative(problem: cal.Problem, geometry: cal.Geometry, fit: cal.Fit, where: str) -> None:
@@ -273,9 +294,6 @@ def _check_platform(cfg: CalibrateConfig, rigid: RigidRobot | None, name: str) -
                               "points", where="--fit", hint="drop attachment, or give a rigid-platform robot file")
         return
     kind = f"a {rigid.kind} rigid platform"
-    if cfg.reference is not None:
-        raise ConfigError(f"a tracker's reference is not modelled for {kind} yet (its orientation is not measured)",
-                          where="--reference", hint="self-calibrate from the log alone (drop --reference)")
     if cfg.homing is not None:
         raise ConfigError(f"initial-pose self-calibration is not modelled for {kind} yet", where="--homing")
     if "pulley_radius" in cfg.fit:
@@ -368,12 +386,18 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
         ref_info = None
         _check_informative(problem, _geometry(robot, rigid), fit, ", ".join(data.sources))
     else:
-        phi_r, ref, R0, t0, ref_info = _reference_samples(cfg, robot, logs[0], data)
+        phi_r, ref, ref_rot, R0, t0, ref_info = _reference_samples(cfg, robot, logs[0], data, rigid)
         lengths = robot.cable_lengths((phi_r - robot.angle_offset) / robot.angle_sign)
         chosen = farthest_points(lengths, cfg.samples)
-        problem = cal.Problem(phi=phi_r[chosen], p0=ref[chosen] @ R0.T + t0, ref=ref[chosen], frame=frame,
-                              R0=R0, t0=t0)
-        _check_informative(problem, _geometry(robot), fit, ", ".join(data.sources))
+        p0, rot0 = ref[chosen] @ R0.T + t0, None
+        if rigid is not None:  # the tracker's poses in the robot's frame, first guesses of the platform's
+            rot = R0 @ ref_rot[chosen]
+            p0 = (np.column_stack([p0[:, :2], np.arctan2(rot[:, 1, 0], rot[:, 0, 0])]) if rigid.kind == "planar"
+                  else np.column_stack([p0, np.zeros((p0.shape[0], 3))]))
+            rot0 = None if rigid.kind == "planar" else rot
+        problem = cal.Problem(phi=phi_r[chosen], p0=p0, rot0=rot0, ref=ref[chosen],
+                              ref_rot=None if ref_rot is None else ref_rot[chosen], frame=frame, R0=R0, t0=t0)
+        _check_informative(problem, _geometry(robot, rigid), fit, ", ".join(data.sources))
     start = _geometry(robot, rigid)
     if cfg.homing is not None:  # the offsets may be metres of cable off: a first guess of where the robot started
         start, p0 = homing.initial_guess(robot, start, problem.phi, groups)
@@ -381,7 +405,8 @@ def run(cfg: CalibrateConfig) -> CalibrateRun:
     sol = cal.solve(start, problem, fit)
     # the nominal geometry's residuals, its poses (and frame) fitted with the calibration's σ
     before = cal.solve(_geometry(robot, rigid), problem,
-                       cal.Fit((), (), (), fit.prior, sol.sigma_length, sol.sigma_ref), rounds=0)
+                       cal.Fit((), (), (), fit.prior, sol.sigma_length, sol.sigma_ref,
+                               sol.sigma_rot or fit.sigma_rot), rounds=0)
     _check_rank(sol, ", ".join(data.sources))
     _check_pulley_radii(sol.geometry, ", ".join(data.sources))
     n_un = sol.ident.singular_values.size - sol.ident.n_identified
@@ -519,6 +544,10 @@ def _document(cfg: CalibrateConfig, robot: Robot, sol: cal.Solution, before: cal
                                   "sigma_translation": fs[3:].tolist()}
     if ref_info is not None:
         doc["reference"] = ref_info
+    if sol.residual_rot is not None:  # a rigid platform's tracker rotations (world-frame rotation vectors, rad)
+        doc["sigma_reference_rotation"] = sol.sigma_rot
+        doc["residuals"]["reference_rotation_before_rms"] = _rms(before.residual_rot)
+        doc["residuals"]["reference_rotation_after_rms"] = _rms(sol.residual_rot)
     return doc
 
 

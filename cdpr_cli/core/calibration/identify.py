@@ -11,7 +11,10 @@ R0_k, planar R(φ_k)), the fitted geometry parameters β and, with a tracker in 
   angle offset: the robot file's convention θ = (φ − o)/s; b_i the attachment in the platform frame, 0 for a
   point mass); its pose row is −[u_kiᵀ, (R_k b_i × u_ki)ᵀ J_l(w_k)] (planar: −[u_kiᵀ, u_ki · S R_k b_i]),
   its attachment row −(R_kᵀ u_ki)ᵀ, u_ki the unit vector from the exit point to the attachment;
-* with a tracker, ``p_k − (R ref_k + t)``, R = exp([ω]×) R0;
+* with a tracker, ``p_k − (R ref_k + t)``, R = exp([ω]×) R0; on a rigid platform also its orientation,
+  ``Log(R_k (R Q_k)ᵀ)`` (Q_k the tracker's rotation of the platform frame; the world-frame rotation error, its own
+  1σ), both in 3-D (a planar platform at z = 0 turning about z, as its estimate is evaluated): the pose row of
+  the rotation is J_l(r)⁻¹ J_l(w_k) (planar J_l(r)⁻¹ e_z), the transform's −J_l(r)⁻¹ E J_l(ω), E = R_k (R Q_k)ᵀ;
 * a weak prior ``(β − β_nominal)/σ_prior`` (the nominal file's ``[calibration]`` or a tape measure's 10 mm):
   it leaves every combination the data determine alone and gives the rest the prior's σ, so each fitted
   value has a finite, honest σ; the combinations the data cannot determine are held at the nominal values
@@ -42,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import sparse
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from cdpr_cli.core.mechanics.pulleys import Pulleys, pulley_state
 from cdpr_cli.core.mechanics.rigid import quat_exp, quat_to_matrix
@@ -115,7 +119,8 @@ class Geometry:
 @dataclass(frozen=True, eq=False)
 class Problem:
     """The chosen samples: logged angles ``phi`` (K, n), rad (all finite); the tracker's positions ``ref``
-    (K, 3) in its own frame or None; first poses ``p0`` (K, pose_dof) in the robot's frame (a point mass: its
+    (K, 3) in its own frame or None (on a rigid platform with its rotations ``ref_rot`` (K, 3, 3) of the platform
+    frame); first poses ``p0`` (K, pose_dof) in the robot's frame (a point mass: its
     positions; planar: x, y, φ; spatial: the position and a rotation vector about ``rot0`` (K, 3, 3), the
     poses' first rotations); the frame mode (:data:`FRAMES`) and, for ``fit``, the first transform
     robot ← tracker (R0, t0)."""
@@ -124,6 +129,7 @@ class Problem:
     p0: np.ndarray
     rot0: np.ndarray | None = None
     ref: np.ndarray | None = None
+    ref_rot: np.ndarray | None = None
     frame: str = "none"
     R0: np.ndarray = field(default_factory=lambda: np.eye(3))
     t0: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -136,7 +142,8 @@ class Problem:
 @dataclass(frozen=True)
 class Fit:
     """What is fitted and how: the parameter groups, the gauge (its names), the notes that explain any
-    group held, the priors' 1σ per group, and the first 1σ of a length and a tracker coordinate."""
+    group held, the priors' 1σ per group, and the first 1σ of a length, a tracker coordinate and (a rigid
+    platform's) a tracker's rotation (rad, about each axis)."""
 
     groups: tuple[str, ...]
     gauge: tuple[str, ...]
@@ -144,6 +151,7 @@ class Fit:
     prior: dict
     sigma_length: float
     sigma_ref: float = 1e-4
+    sigma_rot: float = 1e-3
 
 
 PLATFORM_GAUGE = "platform frame"  # the gauge's name for the platform frame's own choice (attachments fitted)
@@ -156,7 +164,8 @@ def resolve_fit(requested: tuple[str, ...], frame: str, n: int, kind: str = "poi
 
     l0 and angle offset of a cable are one parameter (l0 − r o/s): with both requested, offsets are held. With the
     attachments fitted, the platform frame is a gauge of its own: b_i → R0ᵀ(b_i − c) with every pose compensating
-    (p_k → p_k + R_k c, R_k → R_k R0) leaves every length unchanged (6 DOF spatial, 3 planar).
+    (p_k → p_k + R_k c, R_k → R_k R0) leaves every length unchanged (6 DOF spatial, 3 planar); with a tracker
+    (``frame`` not ``none``) its measured poses fix the platform frame (the tracker's body frame) instead.
     """
     groups = tuple(g for g in GROUPS if g in requested)
     notes: list[str] = []
@@ -176,7 +185,10 @@ def resolve_fit(requested: tuple[str, ...], frame: str, n: int, kind: str = "poi
                + (" nor, with l0 and winch radii free, a common scale" if "scale" in gauge else ""))
         notes.append(f"gauge ({why}): the exit points are fitted Kabsch-aligned onto the nominal ones "
                      "(no net translation or rotation" + (" or scale" if "scale" in gauge else "") + " of them)")
-    if "attachment" in groups:
+    if "attachment" in groups and frame != "none":
+        notes.append("the tracker measures the platform frame's pose: the attachment points are fitted in the "
+                     "tracker's body frame, taken as the platform frame (no gauge)")
+    elif "attachment" in groups:
         gauge.append(PLATFORM_GAUGE)
         notes.append("gauge (cable lengths do not change when the platform frame moves on the platform, the poses "
                      "compensating): the attachment points are fitted Kabsch-aligned onto the nominal ones (no net "
@@ -218,6 +230,18 @@ def rotation(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) / th * W + (1.0 - np.cos(th)) / th**2 * (W @ W)
 
 
+def _left_jacobian_inverse(r: np.ndarray) -> np.ndarray:
+    """J_l(r)⁻¹ of SO(3) for rotation vectors ``r`` (K, 3): I − ½[r]× + (1/θ² − (1 + cos θ)/(2θ sin θ)) [r]×²."""
+    th = np.linalg.norm(r, axis=1)[:, None, None]
+    W = np.zeros((r.shape[0], 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
+    W = W - W.transpose(0, 2, 1)
+    small = th < 1e-6
+    safe = np.where(small, 1.0, th)
+    c = np.where(small, 1.0 / 12.0, 1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
+    return np.eye(3) - 0.5 * W + c * (W @ W)
+
+
 def _left_jacobian(w: np.ndarray) -> np.ndarray:
     """J_l(ω) of SO(3): d(exp([ω]×) v)/dω = −[exp([ω]×) v]× J_l(ω); ``w`` (3,) or (K, 3)."""
     w2 = np.atleast_2d(w)
@@ -243,8 +267,8 @@ class Layout:
         self.nominal, self.problem, self.fit = nominal, problem, fit
         n, K, dim = nominal.n, problem.K, nominal.dim
         self.m = nominal.pose_dof
-        if problem.ref is not None and nominal.attachments is not None:
-            raise ValueError("a tracker's reference is not modelled for a rigid platform")
+        if problem.ref is not None and (nominal.attachments is None) != (problem.ref_rot is None):
+            raise ValueError("a rigid platform's tracker reference needs its rotations (a point mass's has none)")
         self.P0 = self.m * K  # the pose columns come first
         self.bases = {g: gauge_basis(getattr(nominal, "exit_points" if g == "exit_points" else "attachments"),
                                      tuple(x for x in fit.gauge if (x == PLATFORM_GAUGE) == (g == "attachment")))
@@ -261,7 +285,9 @@ class Layout:
         at += self.frame_slice.stop - self.frame_slice.start
         self.size = at
         self.n_cable_rows = K * n
-        self.n_ref_rows = 0 if problem.ref is None else 3 * K
+        self.ref_per_pose = 0 if problem.ref is None else 3 if problem.ref_rot is None else 6
+        self.n_ref_rows = self.ref_per_pose * K
+        self.sigma_rot = fit.sigma_rot  # 1σ of a tracker's rotation (rad), re-estimated by :func:`solve`
         self.n_prior_rows = self.n_geometry
         # units: the change of each unknown that moves a length by about UNIT_M
         span = float(np.max(np.abs(problem.phi))) if problem.phi.size else 1.0
@@ -358,14 +384,38 @@ class Layout:
         d = g.geometric(p, self.rotations(x))[0]  # (K, n)
         parts = [((g.lengths(self.problem.phi) - d) / sigma_length).ravel()]
         if self.problem.ref is not None:
-            R, t = self.transform(x)
-            parts.append(((p - (self.problem.ref @ R.T + t)) / sigma_ref).ravel())
+            e_p, e_r = self.tracker_errors(x)
+            parts.append((e_p / sigma_ref if e_r is None else
+                          np.concatenate([e_p / sigma_ref, e_r / self.sigma_rot], axis=1)).ravel())
         if prior and self.n_geometry:
             beta = x[self.P0:self.P0 + self.n_geometry]
             parts.append((beta - self._beta_nominal()) / self.prior_sigma())
         if prior and self.pin is not None:
             parts.append(self.pin @ ((x[self.P0:] - self.pin_at) / self.units[self.P0:]) / PIN_SIGMA)
         return np.concatenate(parts)
+
+    def rotations3(self, x: np.ndarray) -> np.ndarray:
+        """(K, 3, 3): the platform's rotations in 3-D (planar: about z by φ_k)."""
+        R = self.rotations(x)
+        if R.shape[1] == 3:
+            return R
+        out = np.zeros((R.shape[0], 3, 3))
+        out[:, :2, :2], out[:, 2, 2] = R, 1.0
+        return out
+
+    def tracker_errors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The tracker's position errors p_k − (R ref_k + t) (K, 3) (a planar platform's p at z = 0) and, on a
+        rigid platform, the rotation errors Log(R_k (R Q_k)ᵀ) (K, 3) (else None)."""
+        pr = self.problem
+        R, t = self.transform(x)
+        p = self.positions(x)
+        if p.shape[1] == 2:
+            p = np.column_stack([p, np.zeros(p.shape[0])])
+        e_p = p - (pr.ref @ R.T + t)
+        if pr.ref_rot is None:
+            return e_p, None
+        E = self.rotations3(x) @ np.swapaxes(R @ pr.ref_rot, 1, 2)
+        return e_p, Rotation.from_matrix(E).as_rotvec()
 
     def _beta_nominal(self) -> np.ndarray:
         out = []
@@ -407,25 +457,43 @@ class Layout:
             vals.append((d / sigma_length).ravel())
         at = K * n
         if pr.ref is not None:
-            rr = at + np.arange(3 * K)
-            rows.append(rr)
-            cols.append(np.arange(3 * K))
-            vals.append(np.full(3 * K, 1.0 / sigma_ref))
+            q = self.ref_per_pose
+            rr = (at + q * np.arange(K)[:, None] + np.arange(3)).ravel()  # the position rows
+            dim = self.nominal.dim if self.nominal.attachments is not None else 3
+            rows.append((at + q * np.arange(K)[:, None] + np.arange(dim)).ravel())
+            cols.append((m * np.arange(K)[:, None] + np.arange(dim)).ravel())
+            vals.append(np.full(dim * K, 1.0 / sigma_ref))
+            f0 = self.frame_slice.start
+            w = x[self.frame_slice][:3] if pr.frame == "fit" else np.zeros(3)
+            Jl = _left_jacobian(w)
             if pr.frame == "fit":
-                w = x[self.frame_slice][:3]
-                Rw = rotation(w)
-                v = pr.ref @ (Rw @ pr.R0).T  # R ref_k
-                Jl = _left_jacobian(w)
+                v = pr.ref @ (rotation(w) @ pr.R0).T  # R ref_k
                 # ∂(p − R ref − t)/∂ω = [R ref]× J_l ; ∂/∂t = −I
                 dw = np.einsum("kab,bc->kac", np.stack([_so3(vk) for vk in v]), Jl) / sigma_ref  # (K, 3, 3)
-                f0 = self.frame_slice.start
                 rows.append(np.repeat(rr, 3))
                 cols.append(np.tile(f0 + np.arange(3), 3 * K))
                 vals.append(dw.ravel())
                 rows.append(rr)
                 cols.append(np.tile(f0 + 3 + np.arange(3), K))
                 vals.append(np.full(3 * K, -1.0 / sigma_ref))
-            at += 3 * K
+            if pr.ref_rot is not None:  # the rotation rows (module docstring)
+                ro = at + q * np.arange(K)[:, None] + 3 + np.arange(3)  # (K, 3)
+                R, _ = self.transform(x)
+                E = self.rotations3(x) @ np.swapaxes(R @ pr.ref_rot, 1, 2)
+                Ji = _left_jacobian_inverse(Rotation.from_matrix(E).as_rotvec()) / self.sigma_rot
+                if dim == 2:  # ∂/∂φ_k: J_l(r)⁻¹ e_z
+                    rows.append(ro.ravel())
+                    cols.append(np.repeat(m * np.arange(K) + 2, 3))
+                    vals.append(Ji[:, :, 2].ravel())
+                else:  # ∂/∂w_k: J_l(r)⁻¹ J_l(w_k)
+                    rows.append(np.repeat(ro.ravel(), 3))
+                    cols.append(np.tile(m * np.arange(K)[:, None, None] + 3 + np.arange(3), (1, 3, 1)).ravel())
+                    vals.append((Ji @ _left_jacobian(self.poses(x)[:, 3:])).ravel())
+                if pr.frame == "fit":  # ∂/∂ω: −J_l(r)⁻¹ E J_l(ω)
+                    rows.append(np.repeat(ro.ravel(), 3))
+                    cols.append(np.tile(f0 + np.arange(3), 3 * K))
+                    vals.append((-(Ji @ E) @ Jl).ravel())
+            at += q * K
         n_rows = at
         if prior and self.n_geometry:
             c = self.P0 + np.arange(self.n_geometry)
@@ -471,7 +539,8 @@ def _pose_blocks(layout: Layout, x: np.ndarray, sigma_length: float, sigma_ref: 
     P0 = layout.P0
     idx = [np.arange(K * n).reshape(K, n)]
     if layout.problem.ref is not None:
-        idx.append(K * n + np.arange(3 * K).reshape(K, 3))
+        q = layout.ref_per_pose
+        idx.append(K * n + np.arange(q * K).reshape(K, q))
     rows = np.concatenate(idx, axis=1)  # (K, m)
     where = np.empty(J.shape[0], dtype=np.int64)  # row -> its place among its pose's rows
     where[rows.ravel()] = np.tile(np.arange(rows.shape[1]), K)
@@ -535,6 +604,8 @@ class Solution:
     residual_length: np.ndarray  # (K, n) m, l_model − ‖p − a‖ at the solution
     residual_ref: np.ndarray | None  # (K, 3) m
     converged: bool = True  # the last solve met its tolerances (not its evaluation limit)
+    sigma_rot: float | None = None  # rad, a rigid platform's tracker rotation 1σ (None: no tracker rotations)
+    residual_rot: np.ndarray | None = None  # (K, 3) rad, Log(R_k (R Q_k)ᵀ) at the solution
 
     def parameter_sigma(self) -> dict[str, np.ndarray]:
         """1σ of every physical parameter per group (exit points, attachments (n, dim) via the gauges' bases),
@@ -615,8 +686,9 @@ def _solve(layout: Layout, x0: np.ndarray, sl: float, sr: float, max_nfev: int) 
     return res.x, float(res.cost), int(res.nfev), bool(res.status > 0)
 
 
-def _redundancy(layout: Layout, x: np.ndarray, sl: float, sr: float) -> tuple[float, float]:
-    """Redundancy of the cable and of the tracker rows (Förstner's variance components: Σ (1 − h_ii) per group),
+def _redundancy(layout: Layout, x: np.ndarray, sl: float, sr: float) -> tuple[float, float, float]:
+    """Redundancy of the cable, the tracker's position and its rotation rows (Förstner's variance components:
+    Σ (1 − h_ii) per group),
     h_ii = j_iᵀ(JᵀJ)⁻¹j_i by the block inverse of the poses' arrow-shaped normal matrix (with the prior)."""
     Ak, Bk = _pose_blocks(layout, x, sl, sr)
     F, GH = _schur(Ak, Bk)
@@ -626,7 +698,7 @@ def _redundancy(layout: Layout, x: np.ndarray, sl: float, sr: float) -> tuple[fl
     Z = Bk - np.einsum("kmi,kip->kmp", Ak, GH)
     h += np.einsum("kmp,pq,kmq->km", Z, S_inv, Z)
     n = layout.nominal.n
-    return float(np.sum(1.0 - h[:, :n])), float(np.sum(1.0 - h[:, n:]))
+    return float(np.sum(1.0 - h[:, :n])), float(np.sum(1.0 - h[:, n:n + 3])), float(np.sum(1.0 - h[:, n + 3:]))
 
 
 def solve(nominal: Geometry, problem: Problem, fit: Fit, *, max_nfev: int = 200, rounds: int = 3) -> Solution:
@@ -640,13 +712,16 @@ def solve(nominal: Geometry, problem: Problem, fit: Fit, *, max_nfev: int = 200,
     for _ in range(rounds):
         x, cost, k, _ = _solve(layout, x, sl, sr, max_nfev)
         nfev += k
-        rc, rr = _redundancy(layout, x, sl, sr)
+        rc, rr, ro = _redundancy(layout, x, sl, sr)
         res = layout.residuals(x, sl, sr, prior=False)
         nc = layout.n_cable_rows
+        tracker = res[nc:nc + layout.n_ref_rows].reshape(problem.K, -1)
         new_sl = sl * np.sqrt(np.sum(res[:nc] ** 2) / rc) if rc > 0.5 else sl
-        new_sr = sr * np.sqrt(np.sum(res[nc:] ** 2) / rr) if rr > 0.5 else sr
-        done = abs(new_sl / sl - 1.0) < 0.05 and abs(new_sr / sr - 1.0) < 0.05
-        sl, sr = max(float(new_sl), 1e-9), max(float(new_sr), 1e-9)
+        new_sr = sr * np.sqrt(np.sum(tracker[:, :3] ** 2) / rr) if rr > 0.5 else sr
+        so = layout.sigma_rot
+        new_so = so * np.sqrt(np.sum(tracker[:, 3:] ** 2) / ro) if ro > 0.5 else so
+        done = all(abs(a / b - 1.0) < 0.05 for a, b in ((new_sl, sl), (new_sr, sr), (new_so, so)))
+        sl, sr, layout.sigma_rot = max(float(new_sl), 1e-9), max(float(new_sr), 1e-9), max(float(new_so), 1e-9)
         if done:
             break
     x, cost, k, converged = _solve(layout, x, sl, sr, max_nfev)
@@ -663,5 +738,6 @@ def solve(nominal: Geometry, problem: Problem, fit: Fit, *, max_nfev: int = 200,
     p = layout.positions(x)
     R, t = layout.transform(x)
     e_len = g.lengths(problem.phi) - g.geometric(p, layout.rotations(x))[0]
-    e_ref = None if problem.ref is None else p - (problem.ref @ R.T + t)
-    return Solution(layout, x, g, p, R, t, sl, sr, ident, cost, nfev, e_len, e_ref, converged)
+    e_ref, e_rot = (None, None) if problem.ref is None else layout.tracker_errors(x)
+    return Solution(layout, x, g, p, R, t, sl, sr, ident, cost, nfev, e_len, e_ref, converged,
+                    None if e_rot is None else layout.sigma_rot, e_rot)

@@ -16,7 +16,11 @@ non-smooth (the greedy step chases one eigenvalue at a time). The worst σ is wh
 
 Candidates (:func:`candidate_poses`) are a grid about the robot's home inside the region where taut cables hold
 the mass at rest (:func:`cdpr_cli.core.simulation.control.workspace_facets`, as the simulator checks) with a tension
-distribution within bounds (:func:`cdpr_cli.core.simulation.control.distribute_tensions`).
+distribution within bounds (:func:`cdpr_cli.core.simulation.control.distribute_tensions`). A rigid platform's
+(:func:`candidate_rigid_poses`) are poses: a grid of its frame origin's positions about home, each with every tilt
+of a grid of roll–pitch–yaw angles (planar: turns about z), kept where the static wrench is met by tensions within
+the same bounds (the rigid simulator's structure matrix); their rows are the rigid identification's (cable lengths of
+the pose, the attachments rotated), so Z_k eliminates each pose's 6 (planar 3) coordinates.
 """
 
 from __future__ import annotations
@@ -26,8 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdpr_cli.core.calibration import identify as cal
+from cdpr_cli.core.mechanics.rigid import RigidRobot
 from cdpr_cli.core.mechanics.robot import Robot
 from cdpr_cli.core.simulation import control
+from cdpr_cli.core.simulation import rigid as rigid_sim
 
 GRID_PER_AXIS = 11  # candidate grid points per axis of the region about home
 REGION_FRACTION = 0.8  # the region's half-width: this fraction of home's distance to the workspace's border
@@ -37,6 +43,15 @@ MIN_TENSION = 5.0  # N: as `cdpr simulate --min-tension`'s default
 PEAK_ACCELERATION = 2.0  # m/s²: the planned segments' 5th-degree law peaks at most at this
 PEAK_SPEED = 1.0  # m/s
 MIN_SEGMENT = 0.5  # s
+PEAK_ANGULAR_ACCELERATION = 2.0  # rad/s²: a rigid platform's turn between poses, as PEAK_ACCELERATION
+PEAK_ANGULAR_SPEED = 1.0  # rad/s
+RIGID_GRID = {"spatial": 4, "planar": 9}  # candidate positions per axis of a rigid platform's region
+TILTS_DEG = {"spatial": (-15.0, 0.0, 15.0), "planar": (-12.0, -6.0, 0.0, 6.0, 12.0)}  # per angle (planar: yaw)
+RIGID_REGION_FRACTION = 0.6  # a rigid platform's region: this fraction of home's room (a tilt reaches further)
+RIGID_TENSION_MARGIN = 2.0  # a rigid candidate's static tensions stay above this many times t_min: the straight
+# paths between candidates, which the tilts' interpolation bends, keep their cables taut
+SINGULAR_RCOND = 1e-3  # a candidate whose structure matrix's smallest singular value is below this fraction of
+# its largest is near a singular pose (a lost DOF): left out
 
 
 def candidate_poses(robot: Robot, per_axis: int = GRID_PER_AXIS, t_min: float = MIN_TENSION) -> np.ndarray:
@@ -66,11 +81,89 @@ def candidate_poses(robot: Robot, per_axis: int = GRID_PER_AXIS, t_min: float = 
     return grid[ok]
 
 
+@dataclass(frozen=True, eq=False)
+class RigidCandidates:
+    """Candidate poses of a rigid platform: its frame origin's ``position`` (N, 3) (planar: z = 0), the
+    roll–pitch–yaw ``rpy`` (N, 3) rad (:func:`cdpr_cli.core.simulation.rigid.rpy_matrix`) and ``rotation``
+    (N, 3, 3)."""
+
+    position: np.ndarray
+    rpy: np.ndarray
+    rotation: np.ndarray
+
+    def take(self, idx) -> RigidCandidates:  # noqa: ANN001 - indices
+        return RigidCandidates(self.position[idx], self.rpy[idx], self.rotation[idx])
+
+    def path_points(self, reach: float) -> np.ndarray:
+        """(N, 6) points for :func:`tour`: the position and the rotation vector scaled by ``reach`` (m per rad)."""
+        from scipy.spatial.transform import Rotation
+
+        return np.column_stack([self.position, reach * Rotation.from_matrix(self.rotation).as_rotvec()])
+
+
+def candidate_rigid_poses(robot: RigidRobot, t_min: float = MIN_TENSION) -> RigidCandidates:
+    """Poses about home: positions on a grid of :data:`RIGID_GRID` per axis (spatial x, y, z; planar x, y) over a
+    box of half-width :data:`RIGID_REGION_FRACTION` of home's distance to the exit points' bounding box on each
+    axis (half their span where home lies outside it), each with every combination of :data:`TILTS_DEG` (spatial
+    roll, pitch, yaw; planar yaw); kept where no cable nears its exit point, the structure matrix keeps every DOF
+    and the static wrench is met by tensions between :data:`RIGID_TENSION_MARGIN` ``t_min`` and
+    :data:`MAX_TENSION_FACTOR` m g (without gravity: the lower bound only), as the rigid simulator's plan checks."""
+    c, dim, kind = robot.cables, robot.platform.dim, robot.kind
+    home = np.array(c.home, float)
+    ex = np.array(c.exit_points, float)[:, :dim]
+    lo, hi = ex.min(axis=0), ex.max(axis=0)
+    room = np.minimum(home[:dim] - lo, hi - home[:dim])
+    half = RIGID_REGION_FRACTION * np.where(room > 0, room, 0.5 * (hi - lo))
+    axes = [home[j] + np.linspace(-half[j], half[j], RIGID_GRID[kind]) for j in range(dim)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dim)
+    tilt = np.radians(TILTS_DEG[kind])
+    if kind == "spatial":
+        rpy = np.stack(np.meshgrid(tilt, tilt, tilt, indexing="ij"), axis=-1).reshape(-1, 3)
+    else:
+        rpy = np.column_stack([np.zeros((tilt.size, 2)), tilt])
+    pos = np.zeros((grid.shape[0] * rpy.shape[0], 3))
+    pos[:, :dim] = np.repeat(grid, rpy.shape[0], axis=0)
+    rpy = np.tile(rpy, (grid.shape[0], 1))
+    R = rigid_sim.rpy_matrix(rpy)
+    fr = rigid_sim.PlatformFrame.of(robot)
+    cm = np.zeros(3)
+    cm[:dim] = robot.platform.centre_of_mass
+    zero = np.zeros_like(pos)
+    length, _, _, Jc, _ = rigid_sim.cable_motion(fr, pos + R @ cm, zero, R, zero)
+    sv = np.linalg.svd(Jc, compute_uv=False)
+    ok = (length.min(axis=1) > MARGIN_FRACTION * float(np.ptp(ex, axis=0).max())) & (
+        sv[:, -1] > SINGULAR_RCOND * sv[:, 0])
+    wg = rigid_sim.platform_terms(fr, R[:1], zero[:1])[2]
+    idx = np.flatnonzero(ok)
+    T, feasible = control.distribute_tensions(Jc[idx], np.broadcast_to(wg, (idx.size, wg.size)),
+                                              RIGID_TENSION_MARGIN * t_min)
+    if c.gravity > 0:
+        feasible &= T.max(axis=1) <= MAX_TENSION_FACTOR * robot.platform.mass * c.gravity
+    keep = idx[feasible]
+    return RigidCandidates(pos[keep], rpy[keep], R[keep])
+
+
+def rigid_problem(geometry: cal.Geometry, poses: RigidCandidates) -> cal.Problem:
+    """The identification problem of a rigid platform at ``poses`` on ``geometry`` (the logged angles they give,
+    eq 3 inverted; first poses exactly these: planar x, y, φ; spatial the position and a zero rotation vector about
+    their rotations)."""
+    dim = geometry.dim
+    R = poses.rotation[:, :dim, :dim]
+    phi = _angles(geometry, geometry.geometric(poses.position[:, :dim], R)[0])
+    if dim == 2:
+        return cal.Problem(phi=phi, p0=np.column_stack([poses.position[:, :2], poses.rpy[:, 2]]))
+    return cal.Problem(phi=phi, p0=np.column_stack([poses.position, np.zeros((len(R), 3))]), rot0=poses.rotation)
+
+
+def _angles(geometry: cal.Geometry, length: np.ndarray) -> np.ndarray:
+    """Eq 3 inverted in the file's convention: φ = s (l − l0)/r + o."""
+    return geometry.angle_sign * (length - geometry.l0) / geometry.winch_radius + geometry.angle_offset
+
+
 def angles_at(geometry: cal.Geometry, p: np.ndarray) -> np.ndarray:
     """The logged angles (K, n) of positions ``p`` (K, 3) on ``geometry``: eq 3 inverted in the file's convention,
     φ = s (‖p − a‖ − l0)/r + o."""
-    length = np.linalg.norm(p[:, None, :] - geometry.exit_points[None], axis=2)
-    return geometry.angle_sign * (length - geometry.l0) / geometry.winch_radius + geometry.angle_offset
+    return _angles(geometry, np.linalg.norm(p[:, None, :] - geometry.exit_points[None], axis=2))
 
 
 def pose_rows(layout: cal.Layout, x: np.ndarray, sigma_length: float, sigma_ref: float) -> np.ndarray:
@@ -170,11 +263,16 @@ def tour(start: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.array([order[i - 1] for i in idx[1:]])
 
 
-def segment_durations(start: np.ndarray, points: np.ndarray, scale: float = 1.0) -> np.ndarray:
+def segment_durations(start: np.ndarray, points: np.ndarray, scale: float = 1.0,
+                      turns: np.ndarray | None = None) -> np.ndarray:
     """Seconds of each rest-to-rest straight segment (k,) so that the 5th-degree law's peaks stay within
-    :data:`PEAK_ACCELERATION` (5.77 d/T²) and :data:`PEAK_SPEED` (1.875 d/T), at least :data:`MIN_SEGMENT`;
-    ``scale`` lengthens them all (a plan the controller cannot follow is slowed down)."""
+    :data:`PEAK_ACCELERATION` (5.77 d/T²) and :data:`PEAK_SPEED` (1.875 d/T), at least :data:`MIN_SEGMENT`, and
+    a rigid platform's turn of ``turns`` (k,) rad on each within :data:`PEAK_ANGULAR_ACCELERATION` and
+    :data:`PEAK_ANGULAR_SPEED`; ``scale`` lengthens them all (a plan the controller cannot follow is slowed
+    down)."""
     d = np.linalg.norm(np.diff(np.vstack([start, points]), axis=0), axis=1)
-    T = np.maximum.reduce([np.full_like(d, MIN_SEGMENT), np.sqrt(10.0 / np.sqrt(3.0) * d / PEAK_ACCELERATION),
-                           1.875 * d / PEAK_SPEED])
-    return T * scale
+    limits = [np.full_like(d, MIN_SEGMENT), np.sqrt(10.0 / np.sqrt(3.0) * d / PEAK_ACCELERATION),
+              1.875 * d / PEAK_SPEED]
+    if turns is not None:
+        limits += [np.sqrt(10.0 / np.sqrt(3.0) * turns / PEAK_ANGULAR_ACCELERATION), 1.875 * turns / PEAK_ANGULAR_SPEED]
+    return np.maximum.reduce(limits) * scale
