@@ -35,7 +35,7 @@ HOUR = ROOT / "benchmarks" / ".cache" / "circle_1h_1000hz_batched.mcap"
 OPTIONS = ["--filter", "ekf-p", "--sensors", "1,2,3,4", "--format", "parquet", "--no-figures"]
 
 _WORKER = r"""
-import json, queue, sys, tempfile, threading, time
+import atexit, json, queue, shutil, sys, tempfile, threading, time
 root = sys.argv[1]
 sys.path.insert(0, root)
 import cdpr_cli
@@ -82,21 +82,25 @@ def watched(*a, **k):
 stream.parts = watched
 
 from cdpr_cli.cli import main
-with tempfile.TemporaryDirectory() as tmp:
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        main(["estimate", sys.argv[2], *sys.argv[3:], "-o", tmp + "/out", "-q"])
-    except SystemExit as exc:
-        if exc.code:
-            raise
+tmp = tempfile.mkdtemp()
+t0, c0 = time.perf_counter(), time.process_time()
+
+
+def report():  # run by the exit functions cdpr's main runs before it ends the process (os._exit)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-calls = ev["calls"]
-steps = sum(c[4] for c in calls)
-between = [(calls[i + 1][0] - calls[i][1], calls[i + 1][2] - calls[i][3]) for i in range(len(calls) - 1)]
-print(json.dumps({"wall": wall, "cpu": cpu, **{f"filter_{k}": v for k, v in ev["filter"].items()},
-                  "queue_full": ev["put"], "writers_waiting": ev["get"], "parts": len(calls),
-                  "kernel_us": sum(c[3] - c[2] for c in calls) / steps * 1e6,
-                  "between_wall": sum(b[0] for b in between), "between_cpu": sum(b[1] for b in between)}))
+    shutil.rmtree(tmp, ignore_errors=True)
+    calls = ev["calls"]
+    steps = sum(c[4] for c in calls)
+    between = [(calls[i + 1][0] - calls[i][1], calls[i + 1][2] - calls[i][3]) for i in range(len(calls) - 1)]
+    print(json.dumps({"wall": wall, "cpu": cpu, **{f"filter_{k}": v for k, v in ev["filter"].items()},
+                      "queue_full": ev["put"], "writers_waiting": ev["get"], "parts": len(calls),
+                      "kernel_us": sum(c[3] - c[2] for c in calls) / steps * 1e6,
+                      "between_wall": sum(b[0] for b in between), "between_cpu": sum(b[1] for b in between)}),
+          flush=True)
+
+
+atexit.register(report)
+main(["estimate", sys.argv[2], *sys.argv[3:], "-o", tmp + "/out", "-q"])
 """
 
 

@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
 
-from cdpr_cli.cli import cli
+from cdpr_cli.cli import all_commands, cli
 from cdpr_cli.cli._options import Bounded
 from cdpr_cli.ingest import read_log, write_log
 from cdpr_cli.log import Log
@@ -60,7 +60,7 @@ def test_a_tuning_files_gains_are_checked_too(tmp_path, name, value):
 
 def _numeric_options():
     """(command, flag, click type) of every numeric option of every command."""
-    for name, cmd in sorted(cli.commands.items()):
+    for name, cmd in sorted(all_commands().items()):
         for p in cmd.params:
             if isinstance(p, click.Option) and isinstance(p.type, click.types.FloatParamType | click.types.IntParamType
                                                            | Bounded):

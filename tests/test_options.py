@@ -14,7 +14,7 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from cdpr_cli.cli import cli
+from cdpr_cli.cli import all_commands, cli
 from cdpr_cli.cli._options import estimate_config
 from cdpr_cli.errors import ConfigError
 from cdpr_cli.ingest.options import ReadOptions
@@ -35,13 +35,13 @@ CHOICE_KEYS = [o.key for o in ESTIMATE if o.choices is not None]
 
 
 def _params(command: str) -> dict[str, click.Parameter]:
-    return {p.name: p for p in cli.commands[command].params if p.expose_value}
+    return {p.name: p for p in all_commands()[command].params if p.expose_value}
 
 
 @pytest.mark.parametrize("command", sorted(COMMAND_KEYS))
 def test_click_options_are_the_declared_ones(command):
     params = _params(command)
-    ctx = click.Context(cli.commands[command])
+    ctx = click.Context(all_commands()[command])
     for key in COMMAND_KEYS[command]:
         opt = OPTIONS[key]
         p = params[opt.param]
@@ -165,3 +165,18 @@ def test_help_shows_the_options_under_group_headings(command, headings):
     for key in COMMAND_KEYS[command]:
         opt = OPTIONS[key]
         assert any(opt.flag in entry.split() for entry in sections[titles[opt.group]]), key
+
+
+def test_every_command_module_is_in_the_lazy_table():
+    """The CLI imports a command's module only when its name is asked for (cdpr_cli.cli.COMMANDS): a module that
+    registers a command and is missing from the table would never load nor show in --help."""
+    import re
+    from pathlib import Path
+
+    from cdpr_cli import cli as cli_pkg
+
+    here = Path(cli_pkg.__file__).parent
+    declared = {m.group(1): f.stem for f in here.glob("*.py")
+                for m in re.finditer(r'@cli\.command\("([^"]+)"\)', f.read_text(encoding="utf-8"))}
+    assert declared == cli_pkg.COMMANDS
+    assert sorted(all_commands()) == sorted(declared)

@@ -107,6 +107,14 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):  #
 
 
 class CdprGroup(click.Group):
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in COMMANDS and cmd_name not in self.commands:
+            importlib.import_module(f"cdpr_cli.cli.{COMMANDS[cmd_name]}")  # registers the command on `cli`
+        return super().get_command(ctx, cmd_name)
+
     def make_context(self, info_name, args, parent=None, **extra):  # noqa: ANN001, ANN003 - click's signature
         try:
             return super().make_context(info_name, args, parent=parent, **extra)
@@ -115,7 +123,7 @@ class CdprGroup(click.Group):
 
     def invoke(self, ctx: click.Context):
         words = [*getattr(ctx, "_protected_args", []), *ctx.args][:1]  # before click consumes them
-        sub = words[0] if words and words[0] in self.commands else None
+        sub = words[0] if words and words[0] in COMMANDS else None
         old = warnings.showwarning
         warnings.showwarning = _show_warning
         try:
@@ -156,13 +164,15 @@ def cli() -> None:
     given_max_memory()  # a $CDPR_MAX_MEMORY that is not a size: refused before any command starts
 
 
-# Command modules register themselves on `cli` when imported.
-for _name in ("simulate", "fk_band", "estimate", "sweep", "tune", "report", "reproduce", "inspect", "calibrate"):
-    try:
-        importlib.import_module(f"cdpr_cli.cli.{_name}")
-    except ModuleNotFoundError as _exc:  # pragma: no cover - only while a command is being written
-        if _exc.name != f"cdpr_cli.cli.{_name}":
-            raise
+# Command modules register themselves on `cli` when imported; each is imported when its command is asked for (a
+# run of `estimate` does not import calibrate's scipy.optimize). `cdpr --help` lists them all, so imports them all.
+COMMANDS = {"simulate": "simulate", "fk-band": "fk_band", "estimate": "estimate", "sweep": "sweep", "tune": "tune",
+            "report": "report", "reproduce-paper": "reproduce", "inspect": "inspect", "calibrate": "calibrate"}
+
+
+def all_commands() -> dict[str, click.Command]:
+    """Every command by name, all modules imported (for tests and docs that walk the whole CLI)."""
+    return {name: cli.get_command(click.Context(cli), name) for name in cli.list_commands(click.Context(cli))}
 
 
 def main(argv: list[str] | None = None) -> None:
