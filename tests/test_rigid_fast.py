@@ -197,3 +197,28 @@ def test_cdpr_estimate_engine_compiled_writes_the_numpy_engines_estimate(tmp_pat
         tol = (CAP["x_smooth"] if "smooth" in name else 1e-6) * max(scale[j], 1e-300)
         assert np.nanmax(np.abs(a[:, j] - b[:, j])) <= tol, name
         assert np.array_equal(np.isnan(a[:, j]), np.isnan(b[:, j])), name
+
+
+def test_a_first_build_is_said_before_the_bar_stops_for_it(tmp_path, monkeypatch):
+    """numba builds the rigid kernels for minutes on a machine's first compiled run, the bar still: `estimate` says so
+    first, in one line on stderr (none with -q, none once built: numba's own cache index answers)."""
+    from click.testing import CliRunner
+
+    from cdpr_cli.cli import cli
+
+    log = planar_line(tmp_path, slice(0, 80))
+    robot, sim, form, tun, x0, P0, _ = _inputs("planar", "uk", 1.0, 20)
+    rigid_fast.run(robot, form, tun, sim.t, sim.theta_measured, sim.torque, (0, 1), x0, P0)
+    assert rigid_fast.built()  # the run above built (or loaded) them
+
+    def stderr(*extra: str, built: bool) -> str:
+        monkeypatch.setattr(rigid_fast, "built", lambda: built)
+        res = CliRunner().invoke(cli, ["estimate", str(log), "--robot", str(PLANAR), "--engine", "compiled",
+                                       "--no-figures", "-o", str(tmp_path / f"out{len(extra)}{built}"), *extra])
+        assert res.exit_code == 0, res.output
+        return res.stderr
+
+    lines = [s for s in stderr(built=False).splitlines() if "building the compiled rigid filter" in s]
+    assert len(lines) == 1 and "80-sample log" in lines[0], lines
+    assert "building" not in stderr(built=True)
+    assert "building" not in stderr("-q", built=False)

@@ -296,13 +296,26 @@ def observed_angles(prep: RigidPrepared) -> np.ndarray:
     return obs
 
 
+def estimator_for(prep: RigidPrepared) -> estimators.RigidEstimator:
+    """The rigid estimator ``--filter`` and ``--engine`` choose for the prepared log."""
+    return estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine,
+                                   steps=prep.log.n_samples - 1)
+
+
+def build_note(prep: RigidPrepared, what: str) -> str | None:
+    """The line to say before a run that first builds the compiled rigid filter for this machine (the bar does not
+    move while numba builds it), or None when nothing is built."""
+    if not estimator_for(prep).needs_build():
+        return None
+    return f"building the compiled rigid filter for this machine before {what} (once; a few minutes, then cached)"
+
+
 def run_filter(prep: RigidPrepared, tuning: rekf.RigidTuning, smooth: bool = False,
                report: Callable[[int], None] | None = None) -> rekf.RigidEstimate:
     """The estimator ``--filter`` names over the prepared log under ``tuning`` (estimate's and each tune trial's):
     FilterDivergence at the sample where a state turns non-finite, or (t NaN: the step is not known) where the
     linear algebra fails (a singular innovation covariance, a smoother's SVD)."""
-    estimator = estimators.choose_rigid(estimators.filter_kind(prep.cfg.filter), prep.cfg.engine,
-                                        steps=prep.log.n_samples - 1)
+    estimator = estimator_for(prep)
     t = prep.log.t
     try:
         est = estimator.run(prep.robot, prep.form, tuning, t, prep.theta, prep.tau, tuple(i - 1 for i in prep.sensors),
@@ -321,6 +334,9 @@ def filter_log(prep: RigidPrepared, progress: Progress) -> RigidResult:
     robot, log = prep.robot, prep.log
     smooth = estimators.smoothed(prep.cfg.smoother)
     check_held_memory(prep, smooth)
+    note = build_note(prep, f"the {log.n_samples}-sample log")
+    if note is not None:
+        progress.note(note)
     try:
         est = run_filter(prep, prep.tuning, smooth, progress.advance)
     except FilterDivergence as exc:

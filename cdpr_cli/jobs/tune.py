@@ -408,8 +408,14 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
     first = _first_prepared(configs[0], rigid)
     params = _parameters(cfg, tf.sensors, _carried_disturbance(first) if cfg.fit is None else 0.0,
                          rigid=rigid is not None)
+    if rigid is not None:  # the first trial builds the compiled rigid filter, if it is chosen and not yet built
+        from cdpr_cli.jobs.estimate_rigid import build_note
+
+        note = build_note(first.prep, "the fit's filter runs")
+        if note is not None and on_note is not None:
+            on_note(note)
     del first
-    if rigid is None and cfg.engine.scheduler in (None, LOCAL):  # (the rigid filter is numpy only)
+    if rigid is None and cfg.engine.scheduler in (None, LOCAL):
         build_kernels_once(configs, on_note or (lambda text: None), runs=len(configs) * (cfg.max_iterations + 2))
     if on_start is not None:
         on_start(cfg.max_iterations + 2, f"tune: {len(params)} parameters on {len(logs)} log"

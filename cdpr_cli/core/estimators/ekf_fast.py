@@ -65,7 +65,7 @@ def supports(cfg: FilterConfig) -> bool:
     return getattr(cfg.formulation, "kernel", None) is not None
 
 
-def _on_disk(dispatcher) -> bool:  # noqa: ANN001 - a numba dispatcher
+def on_disk(dispatcher) -> bool:  # noqa: ANN001 - a numba dispatcher
     """Whether numba's cache holds a build of ``dispatcher`` for this machine. numba has no public call for it:
     its index, read as numba reads it (stale source → empty), keys each build by (signature, target, …)."""
     try:
@@ -81,7 +81,7 @@ def compiled_for(smoother: bool) -> bool:
     for this machine, so that nothing compiles (a first build takes long: benchmarks/RESULTS.md measures it)."""
     K = kernels()
     entry = (K.constrain_state, K.run_chunk) + ((K.smooth_chunk,) if smoother else ())
-    return all(_on_disk(f) for f in entry)
+    return all(on_disk(f) for f in entry)
 
 
 def build(smoother: bool) -> None:

@@ -230,6 +230,10 @@ class RigidEstimator:
     engine: ClassVar[str] = "numpy"
     predictor: ClassVar[Callable[..., ekf.Prediction]]
 
+    def needs_build(self) -> bool:
+        """Whether a run first compiles code for this machine (as :meth:`Estimator.needs_build`)."""
+        return False
+
     def run(self, robot, form, tuning: rigid_ekf.RigidTuning, t: np.ndarray, theta: np.ndarray,  # noqa: ANN001
             tau: np.ndarray, sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray,
             smooth: bool = False, report: Callable[[int], None] | None = None,
@@ -253,6 +257,9 @@ class RigidEkfCompiled(RigidEkf):
     RTS smoother on the kernel's stored predictions."""
 
     engine = "compiled"
+
+    def needs_build(self) -> bool:
+        return not rigid_fast.built()
 
     def run(self, robot, form, tuning: rigid_ekf.RigidTuning, t: np.ndarray, theta: np.ndarray,  # noqa: ANN001
             tau: np.ndarray, sensors: tuple[int, ...], x0: np.ndarray, P0: np.ndarray,

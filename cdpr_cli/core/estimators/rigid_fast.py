@@ -20,6 +20,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from cdpr_cli.core.estimators import ekf_fast
 from cdpr_cli.core.estimators import rigid_ekf as rekf
 from cdpr_cli.core.mechanics import rigid as rg
 
@@ -31,6 +32,11 @@ def kernels():  # noqa: ANN201 - the numba module
     from cdpr_cli.core.estimators import _rigid_kernels
 
     return _rigid_kernels
+
+
+def built() -> bool:
+    """Whether numba's cache holds this machine's build of the kernels (a first run builds them, for minutes)."""
+    return ekf_fast.on_disk(kernels().run_steps)
 
 
 def model(robot: rg.RigidRobot) -> tuple:
