@@ -237,6 +237,17 @@ def test_estimate_refuses_in_one_line(planar_log, tmp_path, args, expect):
     assert not (tmp_path / "o").exists()
 
 
+def test_compiled_without_numba_is_refused_in_one_line(planar_log, tmp_path, monkeypatch):
+    from cdpr_cli.core.estimators import ekf_fast
+
+    monkeypatch.setattr(ekf_fast, "available", lambda: False)
+    res = CliRunner().invoke(cli, ["estimate", str(planar_log), "--robot", str(PLANAR), "--engine", "compiled",
+                                   "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2 and res.output.count("\n") == 1, res.output
+    assert "--engine: the compiled filter needs numba" in res.output and "pip install numba" in res.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_tune_refuses_a_rigid_log_on_a_point_mass_robot_in_one_line(planar_log, tmp_path):
     """(with the rigid robot file it fits the rigid filter: tests/test_tune_rigid.py)"""
     res = CliRunner().invoke(cli, ["tune", str(planar_log), "-o", str(tmp_path / "t.toml")])

@@ -112,13 +112,12 @@ def refuse_unsupported(cfg: EstimateConfig) -> None:
         kind = estimators.filter_kind(cfg.filter)
     except ValueError as exc:
         raise ConfigError(str(exc), where="--filter") from None
-    if estimators.compiled_required(cfg.engine):
-        if kind.algorithm not in estimators.RIGID_COMPILED:
-            raise ConfigError(f"the rigid-platform {kind.label} has no compiled kernels (numpy only)",
-                              where="--engine", hint="auto or numpy")
-        if not estimators.ekf_fast.available():
-            raise ConfigError("the compiled filter needs numba, which is not installed", where="--engine",
-                              hint="pip install numba, or --engine numpy")
+    try:  # the registry's own refusal (an algorithm without kernels, numba missing)
+        estimators.choose_rigid(kind, cfg.engine)
+    except ValueError as exc:
+        raise ConfigError(str(exc), where="--engine", hint="auto or numpy") from None
+    except ImportError as exc:
+        raise ConfigError(str(exc), where="--engine", hint="pip install numba, or --engine numpy") from None
     for name, default, option, why in NOT_FOR_RIGID:
         if getattr(cfg, name) != default:
             raise ConfigError(f"not available on a rigid platform: {why}", where=option)
