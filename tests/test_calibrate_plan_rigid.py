@@ -183,3 +183,21 @@ def read_log_metadata(path: Path) -> dict:
 def test_what_the_rigid_plan_refuses_is_one_line(tmp_path, args, expect):
     res = invoke("calibrate", "--plan", "--robot", PLANAR, *args, "-o", tmp_path / "p.toml")
     assert res.exit_code != 0 and expect in res.output and res.output.count("\n") == 1, res.output
+
+
+def test_a_suspended_platforms_candidates_spread_in_height_without_copies(tmp_path):
+    """Home below every exit point (all at one height): the candidates' heights spread about home by the region's
+    fraction of home's distance to the exit height, and no position is listed twice (a zero-height box gave four
+    copies of one layer)."""
+    from test_rigid import _suspended_toml
+
+    path = tmp_path / "suspended8.toml"
+    path.write_text(_suspended_toml(), encoding="utf-8")
+    rigid = load_any_robot(path)
+    home, top = np.asarray(rigid.cables.home), float(rigid.cables.exit_points[0, 2])
+    cands = plan.candidate_rigid_poses(rigid, t_min=1.0)
+    z = np.unique(np.round(cands.position[:, 2], 9))
+    half = plan.RIGID_REGION_FRACTION * (top - home[2])
+    assert z.size == plan.RIGID_GRID["spatial"] and np.allclose([z[0], z[-1]], home[2] + np.array([-half, half]))
+    poses = np.column_stack([cands.position, cands.rpy])
+    assert np.unique(np.round(poses, 9), axis=0).shape[0] == poses.shape[0]

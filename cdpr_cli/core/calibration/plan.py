@@ -103,17 +103,20 @@ class RigidCandidates:
 
 def candidate_rigid_poses(robot: RigidRobot, t_min: float = MIN_TENSION) -> RigidCandidates:
     """Poses about home: positions on a grid of :data:`RIGID_GRID` per axis (spatial x, y, z; planar x, y) over a
-    box of half-width :data:`RIGID_REGION_FRACTION` of home's distance to the exit points' bounding box on each
-    axis (half their span where home lies outside it), each with every combination of :data:`TILTS_DEG` (spatial
-    roll, pitch, yaw; planar yaw); kept where no cable nears its exit point, the structure matrix keeps every DOF
-    and the static wrench is met by tensions between :data:`RIGID_TENSION_MARGIN` ``t_min`` and
-    :data:`MAX_TENSION_FACTOR` m g (without gravity: the lower bound only), as the rigid simulator's plan checks."""
+    box of half-width :data:`RIGID_REGION_FRACTION` of home's distance to the exit points' bounding box's nearer face
+    on each axis (outside the box: to the face it lies beyond, a suspended robot's exit height), each with every
+    combination of :data:`TILTS_DEG` (spatial roll, pitch, yaw; planar yaw); kept where no cable nears its exit
+    point, the structure matrix keeps every DOF and the static wrench is met by tensions between
+    :data:`RIGID_TENSION_MARGIN` ``t_min`` and :data:`MAX_TENSION_FACTOR` m g (without gravity: the lower bound
+    only), as the rigid simulator's plan checks."""
     c, dim, kind = robot.cables, robot.platform.dim, robot.kind
     home = np.array(c.home, float)
     ex = np.array(c.exit_points, float)[:, :dim]
     lo, hi = ex.min(axis=0), ex.max(axis=0)
-    room = np.minimum(home[:dim] - lo, hi - home[:dim])
-    half = RIGID_REGION_FRACTION * np.where(room > 0, room, 0.5 * (hi - lo))
+    # home's distance to the box's nearer face on each axis; outside the box (a suspended robot's height, where the
+    # exit points may all be at one height) its distance to the face it is beyond; on a face, half the largest span
+    room = np.abs(np.minimum(home[:dim] - lo, hi - home[:dim]))
+    half = RIGID_REGION_FRACTION * np.where(room > 0, room, 0.5 * float(np.ptp(ex, axis=0).max()))
     axes = [home[j] + np.linspace(-half[j], half[j], RIGID_GRID[kind]) for j in range(dim)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dim)
     tilt = np.radians(TILTS_DEG[kind])
