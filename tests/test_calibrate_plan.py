@@ -155,6 +155,7 @@ def test_plan_refuses_what_it_cannot_plan(tmp_path, paper_robot):
     for args, expect in ((["--robot", tmp_path / "three.toml"], "has 3: no poses make its geometry"),
                          (["--robot", NOMINAL, "--poses", "2"], "--poses: must be 3 to 500"),
                          (["--robot", NOMINAL, "--homing", "0:1"], "--homing: is not a planning option"),
+                         (["--robot", NOMINAL, "--fit", "l0,pulley_radius"], "--fit: pulley_radius: the plan"),
                          (["--robot", NOMINAL, "-o", tmp_path / "p.csv"], "-o: the plan is a TOML waypoint file")):
         res = invoke("calibrate", "--plan", "-o", tmp_path / "p.toml", *args)
         lines = res.stderr.strip().splitlines()

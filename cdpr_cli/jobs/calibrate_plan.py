@@ -158,6 +158,9 @@ def _check(cfg: PlanConfig) -> None:
     if cfg.length_sigma is not None and not (np.isfinite(cfg.length_sigma) and 0 < cfg.length_sigma <= 0.1):
         raise ConfigError(f"must be a 1σ above 0 and at most 100 mm, got {cfg.length_sigma * 1e3:g} mm",
                           where="--length-sigma")
+    if "pulley_radius" in cfg.fit:  # the plan's cable lengths are the straight exit-point model's
+        raise ConfigError("pulley_radius: the plan does not model pulleys", where="--fit",
+                          hint="plan without pulley_radius; cdpr calibrate fits it from the planned log")
 
 
 def run(cfg: PlanConfig, progress: Progress | None = None) -> PlanRun:
