@@ -158,9 +158,6 @@ def _check(cfg: PlanConfig) -> None:
     if cfg.length_sigma is not None and not (np.isfinite(cfg.length_sigma) and 0 < cfg.length_sigma <= 0.1):
         raise ConfigError(f"must be a 1σ above 0 and at most 100 mm, got {cfg.length_sigma * 1e3:g} mm",
                           where="--length-sigma")
-    if "pulley_radius" in cfg.fit:  # the plan's cable lengths are the straight exit-point model's
-        raise ConfigError("pulley_radius: the plan does not model pulleys", where="--fit",
-                          hint="plan without pulley_radius; cdpr calibrate fits it from the planned log")
 
 
 def run(cfg: PlanConfig, progress: Progress | None = None) -> PlanRun:
@@ -183,6 +180,9 @@ def run(cfg: PlanConfig, progress: Progress | None = None) -> PlanRun:
                           f"{robot.n}: no poses make its geometry identifiable from its angles alone", where="--plan",
                           hint="calibrate against a tracker (--reference)")
     _check_platform(CalibrateConfig(logs=cfg.logs, out=cfg.out, fit=cfg.fit), rigid, robot.name)
+    if "pulley_radius" in cfg.fit:  # the plan's cable lengths are the straight exit-point model's
+        raise ConfigError("pulley_radius: the plan does not model pulleys", where="--fit",
+                          hint="plan without pulley_radius; cdpr calibrate fits it from the planned log")
     groups, gauge, notes = cal.resolve_fit(cfg.fit, "none", robot.n, "point" if rigid is None else rigid.kind)
     geo = _geometry(robot, rigid)
     cands = _candidates(robot, rigid)
