@@ -218,7 +218,12 @@ def gauge_basis(a: np.ndarray, gauge: tuple[str, ...]) -> np.ndarray:
 
 
 def _so3(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    """[w]×, the cross-product matrices (..., 3, 3) of vectors ``w`` (..., 3)."""
+    w = np.asarray(w, dtype=float)
+    W = np.zeros(w.shape[:-1] + (3, 3))
+    W[..., 0, 1], W[..., 0, 2], W[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    W[..., 1, 0], W[..., 2, 0], W[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    return W
 
 
 def rotation(w: np.ndarray) -> np.ndarray:
@@ -233,9 +238,7 @@ def rotation(w: np.ndarray) -> np.ndarray:
 def _left_jacobian_inverse(r: np.ndarray) -> np.ndarray:
     """J_l(r)⁻¹ of SO(3) for rotation vectors ``r`` (K, 3): I − ½[r]× + (1/θ² − (1 + cos θ)/(2θ sin θ)) [r]×²."""
     th = np.linalg.norm(r, axis=1)[:, None, None]
-    W = np.zeros((r.shape[0], 3, 3))
-    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
-    W = W - W.transpose(0, 2, 1)
+    W = _so3(r)
     small = th < 1e-6
     safe = np.where(small, 1.0, th)
     c = np.where(small, 1.0 / 12.0, 1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
@@ -246,9 +249,7 @@ def _left_jacobian(w: np.ndarray) -> np.ndarray:
     """J_l(ω) of SO(3): d(exp([ω]×) v)/dω = −[exp([ω]×) v]× J_l(ω); ``w`` (3,) or (K, 3)."""
     w2 = np.atleast_2d(w)
     th = np.linalg.norm(w2, axis=1)[:, None, None]
-    W = np.zeros((w2.shape[0], 3, 3))
-    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w2[:, 2], w2[:, 1], -w2[:, 0]
-    W = W - W.transpose(0, 2, 1)
+    W = _so3(w2)
     small = th < 1e-8
     safe = np.where(small, 1.0, th)
     a = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
@@ -469,7 +470,7 @@ class Layout:
             if pr.frame == "fit":
                 v = pr.ref @ (rotation(w) @ pr.R0).T  # R ref_k
                 # ∂(p − R ref − t)/∂ω = [R ref]× J_l ; ∂/∂t = −I
-                dw = np.einsum("kab,bc->kac", np.stack([_so3(vk) for vk in v]), Jl) / sigma_ref  # (K, 3, 3)
+                dw = np.einsum("kab,bc->kac", _so3(v), Jl) / sigma_ref  # (K, 3, 3)
                 rows.append(np.repeat(rr, 3))
                 cols.append(np.tile(f0 + np.arange(3), 3 * K))
                 vals.append(dw.ravel())
