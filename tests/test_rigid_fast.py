@@ -148,6 +148,19 @@ def test_a_logs_read_only_arrays_reach_the_kernel_writable(monkeypatch):
     np.testing.assert_array_equal(est.x, ref.x)
 
 
+def test_build_makes_the_kernel_every_run_calls():
+    """rigid_fast.build (a batch's or sweep's up-front build) leaves the kernels built, with the argument types of a
+    spatial run under another formulation and options: that run adds no second build."""
+    rigid_fast.build()
+    assert rigid_fast.built()
+    K = rigid_fast.kernels()
+    before = len(K.run_steps.signatures)
+    robot, sim, form, tun, x0, P0, _ = _inputs("spatial", "ukp", 1.5, 6)
+    rigid_fast.run(robot, form, tun, sim.t, sim.theta_measured, sim.torque, (0, 2, 5), x0, P0, smooth=True,
+                   coulomb=True)
+    assert len(K.run_steps.signatures) == before
+
+
 def test_a_diverged_pass_is_not_smoothed():
     """A state that turns non-finite ends the compiled pass; the smoother is not run on the rows it never reached (it
     failed in LAPACK, and the divergence lost its time): the caller's check then names the first bad sample."""

@@ -152,6 +152,33 @@ def test_a_robot_axis_mixes_point_mass_and_rigid_cells(swept, planar_log, tmp_pa
     assert res.exit_code == 0 and "4 cells (1 failed)" in res.stdout, res.output
 
 
+def test_rigid_cells_on_the_compiled_engine_build_its_kernels_once_up_front(monkeypatch):
+    """Rigid runs that ask for ``--engine compiled`` build the rigid kernels once before the runs, said in one note,
+    not once in each worker; not for one run, for ``auto`` (short logs stay numpy), the UKF or kernels already
+    built."""
+    from cdpr_cli.core.estimators import ekf_fast, rigid_fast
+    from cdpr_cli.core.estimators import registry as estimators
+    from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once
+
+    built: list[int] = []
+    missing = [True]
+    monkeypatch.setattr(ekf_fast, "available", lambda: True)
+    monkeypatch.setattr(estimators.RigidEkfCompiled, "needs_build", lambda self: missing[0])
+    monkeypatch.setattr(rigid_fast, "build", lambda: built.append(1))
+
+    def cells(engine: str = "compiled", name: str = "ekf-uk", k: int = 2) -> list:
+        return [EstimateConfig(log=f"{i}.mcap", robot=str(PLANAR), engine=engine, filter=name) for i in range(k)]
+
+    notes: list[str] = []
+    build_kernels_once(cells(), notes.append)
+    assert built == [1] and len(notes) == 1 and "compiled rigid filter" in notes[0]
+    for cfgs in (cells(k=1), cells("auto"), cells("numpy"), cells(name="ukf-uk")):
+        build_kernels_once(cfgs, notes.append)
+    missing[0] = False
+    build_kernels_once(cells(), notes.append)
+    assert built == [1] and len(notes) == 1
+
+
 def test_rigid_cells_build_no_compiled_kernels(monkeypatch):
     """A sweep of rigid cells does not build the point-mass kernels up front: its cells do not use them."""
     from cdpr_cli.core.estimators import ekf_fast

@@ -146,6 +146,9 @@ def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], Non
     from cdpr_cli.core.estimators import ekf_fast
     from cdpr_cli.core.estimators import registry as estimators
 
+    if (len(cfgs) if runs is None else runs) >= 2 and _rigid_wants_build(cfgs):
+        note("building the compiled rigid filter for this machine before the runs (once; a few minutes, then cached)")
+        _build_in_thread(_build_rigid)
     without: dict[str | None, bool] = {}  # per robot file, read once
 
     def fixed_exits(robot: str | None) -> bool:
@@ -161,16 +164,44 @@ def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], Non
     if ekf_fast.compiled_for(smoothed):
         return
     note("building the compiled filter for this machine before the runs (once; about a minute, then cached)")
-    # in a daemon thread: a build is a minute inside LLVM, where the main thread could not take Ctrl-C or SIGTERM
+    _build_in_thread(lambda: ekf_fast.build(smoothed))
+
+
+def _rigid_wants_build(cfgs: Sequence[EstimateConfig]) -> bool:
+    """Whether a rigid run among ``cfgs`` asks for the compiled rigid filter (``--engine compiled``) and its kernels
+    are not yet built here. ``auto`` takes them only for a log of 100 000 steps and more
+    (:func:`cdpr_cli.core.estimators.registry.choose_rigid`), which is not read up front: such a run builds them itself,
+    and says so."""
+    from cdpr_cli.core.estimators import registry as estimators
+
+    for robot, name, engine in {(c.robot, c.filter, c.engine) for c in cfgs if estimators.compiled_required(c.engine)}:
+        if is_rigid_file(robot):
+            try:
+                if estimators.choose_rigid(estimators.filter_kind(name), engine).needs_build():
+                    return True
+            except (ValueError, ImportError):  # the UKF, no numba: that run says why
+                continue
+    return False
+
+
+def _build_rigid() -> None:
+    from cdpr_cli.core.estimators import rigid_fast
+
+    rigid_fast.build()
+
+
+def _build_in_thread(build: Callable[[], None]) -> None:
+    """Run a kernels' build in a daemon thread and wait for it: a build is minutes inside LLVM, where the main thread
+    could not take Ctrl-C or SIGTERM. Its exception is raised here."""
     failed: list[BaseException] = []
 
-    def build() -> None:
+    def target() -> None:
         try:
-            ekf_fast.build(smoothed)
+            build()
         except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
             failed.append(exc)
 
-    worker = threading.Thread(target=build, name="cdpr-build", daemon=True)
+    worker = threading.Thread(target=target, name="cdpr-build", daemon=True)
     worker.start()
     while worker.is_alive():
         worker.join(0.1)

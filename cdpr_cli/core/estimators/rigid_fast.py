@@ -39,6 +39,30 @@ def built() -> bool:
     return ekf_fast.on_disk(kernels().run_steps)
 
 
+def build() -> None:
+    """Build (or load) the kernels by running them on a few samples of a planar robot of four cables: a run's argument
+    types are the same for every platform kind, formulation and option, so this is the build later runs find in
+    numba's cache."""
+    from cdpr_cli.core.mechanics.formulations import UdwadiaKalaba
+    from cdpr_cli.core.mechanics.robot import Robot
+
+    a = np.array([[0.0, 2.0, 0.0], [2.0, 2.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    b = np.array([[-0.1, 0.05], [0.1, 0.05], [0.1, -0.05], [-0.1, -0.05]])
+    home = np.array([1.0, 1.0])
+    l0 = np.linalg.norm(home + b - a[:, :2], axis=1)
+    cables = Robot(name="build", mass=1.5, exit_points=a, winch_radius=[0.036] * 4, motor_inertia=[5e-4] * 4,
+                   l0=l0, home=[1.0, 1.0, 0.0])
+    robot = rg.RigidRobot(cables=cables, platform=rg.RigidPlatform(kind="planar", mass=1.5, inertia=[[6e-3]],
+                                                                  centre_of_mass=[0.0, 0.0], attachments=b))
+    s, n = robot.s, robot.n
+    t = np.arange(4) * 1e-3
+    theta = np.zeros((t.size, n))
+    tuning = rekf.RigidTuning(angle_var=np.full(n, 1e-8), torque_sigma=np.full(n, 0.01))
+    x0 = np.concatenate([np.zeros(s), home, [0.0], np.zeros(n)])
+    run(robot, UdwadiaKalaba(chi=500.0, phi=500.0), tuning, t, theta, np.zeros((t.size, n)), tuple(range(n)), x0,
+        np.eye(2 * s) * 1e-6)
+
+
 def model(robot: rg.RigidRobot) -> tuple:
     """The kernels' robot: (kind 1 spatial / 0 planar, dim, rotation coordinates, n, s, levers b − c (n, dim), exit
     points (n, dim), l0, winch radii, motor inertias, mass, inertia (k × k), viscous c, g (dim), 0, the augmentation
