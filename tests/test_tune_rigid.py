@@ -122,3 +122,22 @@ def test_the_fit_filters_with_the_algorithm_asked(case, tmp_path, monkeypatch):
                  "--max-iterations", "1", "-o", tmp_path / "t.toml")
     assert res.exit_code == 0, res.output
     assert ran and set(ran) == {"ukf"}, ran
+
+
+def test_the_compiled_rigid_filter_is_built_once_before_the_trials(case, tmp_path, monkeypatch):
+    """--engine compiled on a machine without the rigid kernels: tune says so and builds them before the trials (which
+    may run in other processes), once; not when they are built."""
+    from cdpr_cli.core.estimators import rigid_fast
+
+    pytest.importorskip("numba")
+    log, robot, base, _ = case
+    built: list[int] = []
+    monkeypatch.setattr(rigid_fast, "build", lambda: built.append(1))
+    for missing in (True, False):
+        monkeypatch.setattr(rigid_fast, "built", lambda missing=missing: not missing)
+        res = CliRunner().invoke(cli, ["tune", str(log), "--robot", str(robot), "--tuning", str(base(0.05)), "--fit",
+                                       "model_torque", "--engine", "compiled", "--max-iterations", "1", "-o",
+                                       str(tmp_path / f"t{missing}.toml")])
+        assert res.exit_code == 0, res.output
+        assert res.stderr.count("building the compiled rigid filter") == int(missing), res.stderr
+    assert built == [1]

@@ -148,7 +148,7 @@ def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], Non
 
     if (len(cfgs) if runs is None else runs) >= 2 and _rigid_wants_build(cfgs):
         note("building the compiled rigid filter for this machine before the runs (once; a few minutes, then cached)")
-        _build_in_thread(_build_rigid)
+        build_rigid_kernels()
     without: dict[str | None, bool] = {}  # per robot file, read once
 
     def fixed_exits(robot: str | None) -> bool:
@@ -184,10 +184,12 @@ def _rigid_wants_build(cfgs: Sequence[EstimateConfig]) -> bool:
     return False
 
 
-def _build_rigid() -> None:
+def build_rigid_kernels() -> None:
+    """Build the compiled rigid filter here, now (:func:`cdpr_cli.core.estimators.rigid_fast.build`), before runs in
+    other processes that would each build it; the caller has said so."""
     from cdpr_cli.core.estimators import rigid_fast
 
-    rigid_fast.build()
+    _build_in_thread(rigid_fast.build)
 
 
 def _build_in_thread(build: Callable[[], None]) -> None:

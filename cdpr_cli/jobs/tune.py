@@ -39,7 +39,14 @@ from cdpr_cli.core.estimators.tuning import TUNABLE, TUNED_BY_DEFAULT
 from cdpr_cli.core.evaluation import metrics
 from cdpr_cli.errors import CdprError, CdprWarning, ConfigError, DivergenceError, InputError, warn
 from cdpr_cli.jobs.engine import LOCAL, Engine, Session, ledger_dir
-from cdpr_cli.jobs.estimate import EstimateConfig, build_kernels_once, prepare, rigid_robot, sensors_config
+from cdpr_cli.jobs.estimate import (
+    EstimateConfig,
+    build_kernels_once,
+    build_rigid_kernels,
+    prepare,
+    rigid_robot,
+    sensors_config,
+)
 
 MAX_ITERATIONS = 60
 CACHE_BYTES = 1 << 30  # prepared logs a worker keeps between trials (beyond it: read again)
@@ -408,12 +415,14 @@ def run(cfg: TuneConfig, *, on_start: Callable[[int, str], None] | None = None,
     first = _first_prepared(configs[0], rigid)
     params = _parameters(cfg, tf.sensors, _carried_disturbance(first) if cfg.fit is None else 0.0,
                          rigid=rigid is not None)
-    if rigid is not None:  # the first trial builds the compiled rigid filter, if it is chosen and not yet built
+    if rigid is not None:  # the compiled rigid filter, if chosen and not yet built: here, once, not in each worker
         from cdpr_cli.jobs.estimate_rigid import build_note
 
         note = build_note(first.prep, "the fit's filter runs")
         if note is not None and on_note is not None:
             on_note(note)
+        if note is not None and cfg.engine.scheduler in (None, LOCAL):
+            build_rigid_kernels()
     del first
     if rigid is None and cfg.engine.scheduler in (None, LOCAL):
         build_kernels_once(configs, on_note or (lambda text: None), runs=len(configs) * (cfg.max_iterations + 2))
