@@ -290,3 +290,22 @@ def test_a_log_whose_covariances_exceed_the_memory_is_refused_before_filtering(l
     assert str(log) in res.output and not (tmp_path / "o").exists()
     res = CliRunner().invoke(cli, [*args, "-o", str(tmp_path / "ok")])
     assert res.exit_code == 0 and (tmp_path / "ok" / "metrics.json").exists(), res.output
+
+
+def test_an_over_confident_verdict_names_the_uncompensated_friction_first():
+    """σ too small while the robot file's Coulomb friction is left out of the model: the advice names
+    --friction-comp coulomb before the tuning fit (on a simulated planar log it takes position RMS 1.8 → 0.07 mm);
+    not when it is compensated, stated nowhere, or σ is conservative."""
+    from cdpr_cli.jobs.estimate_config import EstimateConfig
+    from cdpr_cli.jobs.estimate_rigid import _rigid_advice, friction_left_out
+    from cdpr_cli.rigid_config import load_any_robot
+
+    over, cons = {"sigma": "over-confident", "advice": ""}, {"sigma": "conservative", "advice": ""}
+    advice = _rigid_advice(over, 0.18)["advice"]
+    assert advice.startswith("σ is too small for the errors: the robot file states Coulomb friction (up to 0.18 N m)")
+    assert "--friction-comp coulomb subtracts it" in advice and "cdpr tune" in advice
+    assert "--friction-comp" not in _rigid_advice(over, 0.0)["advice"]
+    assert "--friction-comp" not in _rigid_advice(cons, 0.18)["advice"]
+    robot = load_any_robot(PLANAR)
+    assert friction_left_out(EstimateConfig(log="a.mcap", robot=str(PLANAR)), robot) == pytest.approx(0.18)
+    assert friction_left_out(EstimateConfig(log="a.mcap", robot=str(PLANAR), friction_comp="coulomb"), robot) == 0.0
