@@ -92,7 +92,7 @@ RIGID_ADVICE = {
 def _rigid_advice(verdict: dict | None, friction_left_out: float = 0.0) -> dict | None:
     """The verdict with :data:`RIGID_ADVICE` in place of the point-mass advice; an over-confident σ while the robot
     file's Coulomb friction (``friction_left_out``, its largest, N m) is not compensated names ``--friction-comp
-    coulomb`` first (on the planar frame's simulated log: position RMS 1.8 → 0.07 mm)."""
+    coulomb`` first: the point mass's force balance that confirms it in the efforts is not a rigid platform's."""
     if verdict is None or verdict["sigma"] not in RIGID_ADVICE:
         return verdict
     problem, remedy = RIGID_ADVICE[verdict["sigma"]]
