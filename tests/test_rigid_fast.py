@@ -148,17 +148,27 @@ def test_a_logs_read_only_arrays_reach_the_kernel_writable(monkeypatch):
     np.testing.assert_array_equal(est.x, ref.x)
 
 
-def test_build_makes_the_kernel_every_run_calls():
+def test_build_makes_the_kernel_every_run_calls(monkeypatch):
     """rigid_fast.build (a batch's or sweep's up-front build) leaves the kernels built, with the argument types of a
     spatial run under another formulation and options: that run adds no second build."""
-    rigid_fast.build()
-    assert rigid_fast.built()
+    from numba import typeof
+
     K = rigid_fast.kernels()
-    before = len(K.run_steps.signatures)
+    types: list[tuple] = []
+
+    def watched(*args):  # noqa: ANN002, ANN202
+        types.append(tuple(typeof(a) for a in args))
+        return run_steps(*args)
+
+    run_steps = K.run_steps
+    monkeypatch.setattr(K, "run_steps", watched)
+    rigid_fast.build()
     robot, sim, form, tun, x0, P0, _ = _inputs("spatial", "ukp", 1.5, 6)
     rigid_fast.run(robot, form, tun, sim.t, sim.theta_measured, sim.torque, (0, 2, 5), x0, P0, smooth=True,
                    coulomb=True)
-    assert len(K.run_steps.signatures) == before
+    assert len(types) == 2 and types[0] == types[1], types
+    monkeypatch.undo()
+    assert rigid_fast.built()
 
 
 def test_a_diverged_pass_is_not_smoothed():

@@ -147,7 +147,9 @@ def build_kernels_once(cfgs: Sequence[EstimateConfig], note: Callable[[str], Non
     from cdpr_cli.core.estimators import registry as estimators
 
     if (len(cfgs) if runs is None else runs) >= 2 and _rigid_wants_build(cfgs):
-        note("building the compiled rigid filter for this machine before the runs (once; a few minutes, then cached)")
+        from cdpr_cli.jobs.estimate_rigid import building_line
+
+        note(building_line("the runs"))
         build_rigid_kernels()
     without: dict[str | None, bool] = {}  # per robot file, read once
 

@@ -318,6 +318,11 @@ def build_note(prep: RigidPrepared, what: str) -> str | None:
     move while numba builds it), or None when nothing is built."""
     if not estimator_for(prep).needs_build():
         return None
+    return building_line(what)
+
+
+def building_line(what: str) -> str:
+    """The one line said before the compiled rigid filter's first build on this machine (before ``what``)."""
     return f"building the compiled rigid filter for this machine before {what} (once; a few minutes, then cached)"
 
 
